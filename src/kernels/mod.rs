@@ -1,0 +1,116 @@
+//! Kernel families. Each module holds the typed launcher and the scalar Rust
+//! reference side by side; the SPIR-V variants are embedded from spv/.
+
+pub mod dense;
+mod rows;
+
+pub use rows::Rows;
+
+use crate::error::{Error, Result};
+use crate::vk::Capabilities;
+
+/// Storage and arithmetic precision of a kernel variant (DESIGN.md §4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Precision {
+    /// fp16 storage, fp32 arithmetic (`*_f16s.spv`): the default where the
+    /// device has 16-bit storage.
+    F16Storage,
+    /// fp16 storage, fp16 arithmetic (`*_f16a.spv`): needs `shaderFloat16`;
+    /// for GPUs with fast fp16 ALUs (on lavapipe it is emulated and slower).
+    F16Arith,
+    /// fp32 storage and arithmetic (`*_f32.spv`): the fallback without 16-bit storage.
+    F32,
+}
+
+impl Precision {
+    pub const ALL: [Precision; 3] = [Precision::F16Storage, Precision::F16Arith, Precision::F32];
+
+    /// Suffix of the SPIR-V file.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Precision::F16Storage => "f16s",
+            Precision::F16Arith => "f16a",
+            Precision::F32 => "f32",
+        }
+    }
+
+    /// Bytes per stored element.
+    pub fn storage_bytes(self) -> usize {
+        match self {
+            Precision::F32 => 4,
+            _ => 2,
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Precision> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "f16s" | "f16" | "fp16" | "f16-storage" => Some(Precision::F16Storage),
+            "f16a" | "f16-arith" => Some(Precision::F16Arith),
+            "f32" | "fp32" => Some(Precision::F32),
+            _ => None,
+        }
+    }
+
+    /// The variant to use on a device: `requested` (or `NBF_PRECISION`) if
+    /// the device supports it, else fp16 storage where the device enabled
+    /// 16-bit storage, else fp32.
+    ///
+    /// The f16s kernels read halves packed in 32-bit words, so they would run
+    /// without `storageBuffer16BitAccess`; the rule still keys on it so that a
+    /// device reported without 16-bit support gets the fp32 path for every
+    /// kernel family alike.
+    pub fn select(caps: &Capabilities, requested: Option<Precision>) -> Result<Precision> {
+        let requested = requested.or_else(|| std::env::var("NBF_PRECISION").ok().and_then(|s| Precision::parse(&s)));
+        match requested {
+            Some(Precision::F16Arith) if !caps.shader_float16 => Err(Error::Unsupported {
+                device: caps.device_name.clone(),
+                why: "the fp16-arithmetic variant needs shaderFloat16".into(),
+            }),
+            Some(Precision::F16Storage) if !caps.storage_buffer_16bit => Err(Error::Unsupported {
+                device: caps.device_name.clone(),
+                why: "the fp16-storage variant was requested but storageBuffer16BitAccess is not enabled".into(),
+            }),
+            Some(p) => Ok(p),
+            None if caps.storage_buffer_16bit => Ok(Precision::F16Storage),
+            None => Ok(Precision::F32),
+        }
+    }
+
+    /// Rounds a value the way storage in this precision does (the scalar
+    /// references see exactly the values the kernels read).
+    pub fn round(self, v: f32) -> f32 {
+        match self {
+            Precision::F32 => v,
+            _ => half::f16::from_f32(v).to_f32(),
+        }
+    }
+}
+
+/// Embeds the three precision variants of kernel `$name` from spv/.
+macro_rules! spv_variants {
+    ($name:literal) => {
+        [
+            (
+                $crate::kernels::Precision::F16Storage,
+                concat!($name, "_f16s"),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16s.spv")).as_slice(),
+            ),
+            (
+                $crate::kernels::Precision::F16Arith,
+                concat!($name, "_f16a"),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16a.spv")).as_slice(),
+            ),
+            (
+                $crate::kernels::Precision::F32,
+                concat!($name, "_f32"),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f32.spv")).as_slice(),
+            ),
+        ]
+    };
+}
+pub(crate) use spv_variants;
+
+/// Every embedded module, for `nbf info` and the interface tests.
+pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
+    Precision::ALL.iter().map(|&p| dense::desc(p)).collect()
+}

@@ -1,0 +1,125 @@
+//! `Rows`: a batch of N vectors on the device in the layout every kernel
+//! reads and writes: row-major, each row padded to a multiple of 8 elements
+//! (16 bytes of fp16, so one `uvec4` load never straddles two rows), padding
+//! zero, elements fp16 or fp32 according to the precision.
+
+use crate::error::{Error, Result};
+use crate::kernels::Precision;
+use crate::vk::{Buffer, Context};
+
+/// Row padding in elements.
+pub const ROW_ALIGN: usize = 8;
+
+pub struct Rows {
+    pub buffer: Buffer,
+    pub n: usize,
+    pub cols: usize,
+    /// Row stride in elements (cols rounded up to [`ROW_ALIGN`]).
+    pub stride: usize,
+    pub precision: Precision,
+}
+
+impl Rows {
+    pub fn stride_for(cols: usize) -> usize {
+        cols.div_ceil(ROW_ALIGN).max(1) * ROW_ALIGN
+    }
+
+    pub fn bytes_for(n: usize, cols: usize, precision: Precision) -> u64 {
+        (n * Self::stride_for(cols) * precision.storage_bytes()) as u64
+    }
+
+    /// Uninitialized-content rows (zero on lavapipe; write before reading).
+    pub fn new(ctx: &Context, name: &str, n: usize, cols: usize, precision: Precision) -> Result<Rows> {
+        if cols == 0 {
+            return Err(Error::arg(name, "rows with 0 columns"));
+        }
+        let buffer = ctx.create_buffer(name, Self::bytes_for(n, cols, precision))?;
+        Ok(Rows {
+            buffer,
+            n,
+            cols,
+            stride: Self::stride_for(cols),
+            precision,
+        })
+    }
+
+    /// Uploads `data` (n × cols, row-major f32), converting to the storage type.
+    pub fn upload(ctx: &Context, name: &str, data: &[f32], n: usize, cols: usize, precision: Precision) -> Result<Rows> {
+        if data.len() != n * cols {
+            return Err(Error::arg(
+                name,
+                format!("{} values given for {n} rows of {cols}", data.len()),
+            ));
+        }
+        let rows = Rows::new(ctx, name, n, cols, precision)?;
+        rows.write(ctx, data)?;
+        Ok(rows)
+    }
+
+    /// Overwrites the contents with `data` (n × cols f32).
+    pub fn write(&self, ctx: &Context, data: &[f32]) -> Result<()> {
+        if data.len() != self.n * self.cols {
+            return Err(Error::arg(
+                self.buffer.name(),
+                format!("{} values given for {} rows of {}", data.len(), self.n, self.cols),
+            ));
+        }
+        let s = self.stride;
+        match self.precision {
+            Precision::F32 => {
+                let mut v = vec![0f32; self.n * s];
+                for (r, src) in data.chunks_exact(self.cols).enumerate() {
+                    v[r * s..r * s + self.cols].copy_from_slice(src);
+                }
+                ctx.upload(&self.buffer, 0, &v)
+            }
+            _ => {
+                let mut v = vec![half::f16::ZERO; self.n * s];
+                for (r, src) in data.chunks_exact(self.cols).enumerate() {
+                    for (d, &x) in v[r * s..r * s + self.cols].iter_mut().zip(src) {
+                        *d = half::f16::from_f32(x);
+                    }
+                }
+                ctx.upload(&self.buffer, 0, &v)
+            }
+        }
+    }
+
+    /// Downloads as n × cols f32 (padding dropped).
+    pub fn read(&self, ctx: &Context) -> Result<Vec<f32>> {
+        let s = self.stride;
+        let mut out = Vec::with_capacity(self.n * self.cols);
+        match self.precision {
+            Precision::F32 => {
+                let v: Vec<f32> = ctx.download(&self.buffer, 0, self.n * s)?;
+                for r in 0..self.n {
+                    out.extend_from_slice(&v[r * s..r * s + self.cols]);
+                }
+            }
+            _ => {
+                let v: Vec<half::f16> = ctx.download(&self.buffer, 0, self.n * s)?;
+                for r in 0..self.n {
+                    out.extend(v[r * s..r * s + self.cols].iter().map(|h| h.to_f32()));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Downloads the raw padded rows (to check the padding contract).
+    pub fn read_padded(&self, ctx: &Context) -> Result<Vec<f32>> {
+        let len = self.n * self.stride;
+        Ok(match self.precision {
+            Precision::F32 => ctx.download(&self.buffer, 0, len)?,
+            _ => ctx
+                .download::<half::f16>(&self.buffer, 0, len)?
+                .iter()
+                .map(|h| h.to_f32())
+                .collect(),
+        })
+    }
+
+    pub fn row_bytes(&self) -> u64 {
+        (self.stride * self.precision.storage_bytes()) as u64
+    }
+}

@@ -1,0 +1,13 @@
+//! nbf: neural basis functions for all-frequency shading (Xu et al. 2022) as
+//! hand-written Vulkan compute kernels, each checked against a scalar Rust
+//! reference.
+//!
+//! - [`vk`]: the runtime (device, buffers, pipelines, recording, profiling).
+//! - [`kernels`]: one module per kernel family: the typed launcher and the
+//!   scalar reference side by side.
+
+pub mod error;
+pub mod kernels;
+pub mod vk;
+
+pub use error::{Error, Result};

@@ -1,0 +1,14 @@
+//! The Vulkan runtime: device, memory, pipelines, recording and profiling.
+
+mod context;
+mod memory;
+mod pipeline;
+mod record;
+mod validation;
+
+pub use ash::vk as raw;
+pub use context::{Capabilities, Context, ContextOptions, Limits, LimitsOverride, RawDevice, describe_device};
+pub use memory::{Buffer, BufferRange};
+pub use pipeline::{KernelDesc, Pipeline, Reflection, SpecConstants, check_interface, reflect};
+pub use record::{Dispatch, KernelSummary, Profile, Recorder, Recording};
+pub use validation::ValidationLog;

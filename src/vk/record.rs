@@ -1,0 +1,497 @@
+//! Recording dispatches into a command buffer (the caller's or nbf's own),
+//! with per-dispatch timestamps, descriptor binding and work splitting.
+//!
+//! # Synchronization contract for `record()`
+//! A kernel's `record()` only records: it never submits and never waits.
+//! - **Before** it, the caller makes the kernel's input buffers visible to
+//!   compute-shader reads, e.g. after a transfer upload:
+//!   `srcStage TRANSFER / srcAccess TRANSFER_WRITE -> dstStage COMPUTE_SHADER /
+//!   dstAccess SHADER_READ`; after its own compute pass:
+//!   `COMPUTE_SHADER / SHADER_WRITE -> COMPUTE_SHADER / SHADER_READ`.
+//!   Outputs must not be in use by earlier work (WAR: `COMPUTE_SHADER ->
+//!   COMPUTE_SHADER`, no access flags needed, or whatever stage read them).
+//! - **Inside** a multi-dispatch kernel, nbf places the compute->compute
+//!   barriers its own dispatches need.
+//! - **After** it, outputs were written by `COMPUTE_SHADER` with
+//!   `SHADER_WRITE`; the caller places a barrier from there to the consumer
+//!   (e.g. `-> TRANSFER / TRANSFER_READ` before a copy, `-> HOST / HOST_READ`
+//!   before mapping).
+//! - Keep the [`Recording`] returned by [`Recorder::finish`] alive until the
+//!   command buffer has completed (it owns descriptor pools and timestamp
+//!   queries), and keep every bound buffer alive as long.
+
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::context::{Context, Shared};
+use super::memory::BufferRange;
+use super::pipeline::Pipeline;
+use crate::error::{Error, Result};
+
+const QUERIES_PER_POOL: u32 = 512;
+
+/// Records nbf dispatches into one command buffer in the recording state.
+pub struct Recorder<'a> {
+    ctx: &'a Context,
+    cmd: vk::CommandBuffer,
+    pools: Vec<vk::DescriptorPool>,
+    query_pools: Vec<vk::QueryPool>,
+    next_query: u32,
+    labels: Vec<&'static str>,
+    profile: bool,
+}
+
+/// What a recording leaves behind until its command buffer completes.
+pub struct Recording {
+    shared: Arc<Shared>,
+    pools: Vec<vk::DescriptorPool>,
+    query_pools: Vec<vk::QueryPool>,
+    labels: Vec<&'static str>,
+}
+
+impl Context {
+    /// Starts recording into `cmd` (a primary command buffer of a pool on this
+    /// context's queue family, already begun by the caller). With `profile`,
+    /// every dispatch is bracketed by timestamps (when the queue supports them).
+    pub fn recorder(&self, cmd: vk::CommandBuffer, profile: bool) -> Recorder<'_> {
+        Recorder {
+            ctx: self,
+            cmd,
+            pools: Vec::new(),
+            query_pools: Vec::new(),
+            next_query: 0,
+            labels: Vec::new(),
+            profile: profile && self.caps().timestamps,
+        }
+    }
+
+    /// Records `f` into a fresh command buffer, submits it, waits, and returns
+    /// the per-dispatch profile.
+    pub fn run<F>(&self, f: F) -> Result<Profile>
+    where
+        F: FnOnce(&mut Recorder<'_>) -> Result<()>,
+    {
+        let mut recording = None;
+        self.submit_and_wait(|cmd| {
+            let mut rec = self.recorder(cmd, true);
+            let r = f(&mut rec);
+            recording = Some(rec.finish());
+            r
+        })?;
+        recording.map_or(Ok(Profile::default()), |r| r.profile())
+    }
+
+    /// One-shot command buffer on nbf's pool: record, submit, wait for a fence.
+    pub(crate) fn submit_and_wait<F>(&self, f: F) -> Result<()>
+    where
+        F: FnOnce(vk::CommandBuffer) -> Result<()>,
+    {
+        let sh = &self.shared;
+        let dev = &sh.device;
+        let pool = sh
+            .cmd_pool
+            .lock()
+            .map_err(|_| Error::arg("run", "command pool lock poisoned"))?;
+        let ai = vk::CommandBufferAllocateInfo::default()
+            .command_pool(*pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        // SAFETY: pool is ours and externally synchronized by the mutex.
+        let cmd = unsafe { dev.allocate_command_buffers(&ai) }.map_err(Error::vk("vkAllocateCommandBuffers"))?[0];
+        struct Free<'a> {
+            dev: &'a ash::Device,
+            pool: vk::CommandPool,
+            cmd: vk::CommandBuffer,
+            fence: vk::Fence,
+        }
+        impl Drop for Free<'_> {
+            fn drop(&mut self) {
+                // SAFETY: the work is complete (or was never submitted) when this drops.
+                unsafe {
+                    self.dev.destroy_fence(self.fence, None);
+                    self.dev.free_command_buffers(self.pool, &[self.cmd]);
+                }
+            }
+        }
+        let mut guard = Free {
+            dev,
+            pool: *pool,
+            cmd,
+            fence: vk::Fence::null(),
+        };
+        // SAFETY: standard begin/end/submit/wait on objects we own.
+        unsafe {
+            dev.begin_command_buffer(
+                cmd,
+                &vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
+            )
+            .map_err(Error::vk("vkBeginCommandBuffer"))?;
+            let r = f(cmd);
+            dev.end_command_buffer(cmd).map_err(Error::vk("vkEndCommandBuffer"))?;
+            r?;
+            guard.fence = dev
+                .create_fence(&vk::FenceCreateInfo::default(), None)
+                .map_err(Error::vk("vkCreateFence"))?;
+            let cmds = [cmd];
+            let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+            {
+                let q = sh
+                    .queue
+                    .lock()
+                    .map_err(|_| Error::arg("run", "queue lock poisoned"))?;
+                dev.queue_submit(*q, &submit, guard.fence)
+                    .map_err(Error::vk("vkQueueSubmit"))?;
+            }
+            dev.wait_for_fences(&[guard.fence], true, u64::MAX)
+                .map_err(Error::vk("vkWaitForFences"))?;
+        }
+        drop(guard);
+        Ok(())
+    }
+}
+
+impl<'a> Recorder<'a> {
+    pub fn context(&self) -> &'a Context {
+        self.ctx
+    }
+    pub fn command_buffer(&self) -> vk::CommandBuffer {
+        self.cmd
+    }
+
+    /// Compute-write -> compute-read/write barrier between two dependent dispatches.
+    pub fn compute_barrier(&mut self) {
+        let mb = [vk::MemoryBarrier::default()
+            .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+            .dst_access_mask(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE)];
+        // SAFETY: cmd is in the recording state (caller contract).
+        unsafe {
+            self.ctx.device().cmd_pipeline_barrier(
+                self.cmd,
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::DependencyFlags::empty(),
+                &mb,
+                &[],
+                &[],
+            )
+        };
+    }
+
+    fn timestamp(&mut self, label: Option<&'static str>) -> Result<()> {
+        if !self.profile {
+            return Ok(());
+        }
+        let dev = self.ctx.device();
+        if self.next_query % QUERIES_PER_POOL == 0 {
+            let qi = vk::QueryPoolCreateInfo::default()
+                .query_type(vk::QueryType::TIMESTAMP)
+                .query_count(QUERIES_PER_POOL);
+            // SAFETY: valid create info; reset before first use below.
+            let qp = unsafe { dev.create_query_pool(&qi, None) }.map_err(Error::vk("vkCreateQueryPool"))?;
+            self.query_pools.push(qp);
+            // SAFETY: recording state; outside any render pass (compute only).
+            unsafe { dev.cmd_reset_query_pool(self.cmd, qp, 0, QUERIES_PER_POOL) };
+        }
+        let qp = *self.query_pools.last().expect("pushed above");
+        let stage = if label.is_some() {
+            vk::PipelineStageFlags::TOP_OF_PIPE
+        } else {
+            vk::PipelineStageFlags::BOTTOM_OF_PIPE
+        };
+        // SAFETY: query index within the pool, reset above.
+        unsafe { dev.cmd_write_timestamp(self.cmd, stage, qp, self.next_query % QUERIES_PER_POOL) };
+        self.next_query += 1;
+        if let Some(l) = label {
+            self.labels.push(l);
+        }
+        Ok(())
+    }
+
+    /// Binds `buffers` (bindings 0..n-1) and `push`, and dispatches `groups`
+    /// workgroups, split into several vkCmdDispatchBase calls where a count
+    /// exceeds maxComputeWorkGroupCount (the shader sees one global grid).
+    /// `label` names the dispatch in the profile.
+    pub fn dispatch(
+        &mut self,
+        pipe: &Pipeline,
+        label: &'static str,
+        buffers: &[BufferRange],
+        push: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let lim = *self.ctx.limits();
+        if buffers.len() != pipe.bindings as usize {
+            return Err(Error::arg(
+                pipe.name,
+                format!("{} buffers given, the kernel has {} bindings", buffers.len(), pipe.bindings),
+            ));
+        }
+        if push.len() != pipe.push_size as usize {
+            return Err(Error::arg(
+                pipe.name,
+                format!("{} push-constant bytes given, the kernel takes {}", push.len(), pipe.push_size),
+            ));
+        }
+        for (i, b) in buffers.iter().enumerate() {
+            if b.range > lim.max_storage_buffer_range {
+                return Err(Error::Limit {
+                    what: format!("kernel {} binding {i} ({} bytes)", pipe.name, b.range),
+                    limit_name: "maxStorageBufferRange",
+                    limit: lim.max_storage_buffer_range,
+                });
+            }
+            if b.offset % lim.min_storage_buffer_offset_alignment != 0 {
+                return Err(Error::arg(
+                    pipe.name,
+                    format!(
+                        "binding {i} offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
+                        b.offset, lim.min_storage_buffer_offset_alignment
+                    ),
+                ));
+            }
+        }
+        if groups.contains(&0) {
+            return Ok(());
+        }
+        let dev = self.ctx.device();
+        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+            .iter()
+            .map(|b| [vk::DescriptorBufferInfo::default().buffer(b.buffer).offset(b.offset).range(b.range)])
+            .collect();
+        self.timestamp(Some(label))?;
+        // SAFETY: cmd is recording; the set layout matches the writes (checked above).
+        unsafe {
+            dev.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.pipeline);
+            if pipe.push_descriptor {
+                let writes: Vec<_> = infos
+                    .iter()
+                    .enumerate()
+                    .map(|(i, info)| {
+                        vk::WriteDescriptorSet::default()
+                            .dst_binding(i as u32)
+                            .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                            .buffer_info(info)
+                    })
+                    .collect();
+                let pd = self.ctx.shared.push_desc.as_ref().expect("pipeline made with push descriptors");
+                pd.cmd_push_descriptor_set(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &writes);
+            } else {
+                let set = self.allocate_set(pipe)?;
+                let writes: Vec<_> = infos
+                    .iter()
+                    .enumerate()
+                    .map(|(i, info)| {
+                        vk::WriteDescriptorSet::default()
+                            .dst_set(set)
+                            .dst_binding(i as u32)
+                            .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                            .buffer_info(info)
+                    })
+                    .collect();
+                dev.update_descriptor_sets(&writes, &[]);
+                dev.cmd_bind_descriptor_sets(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &[set], &[]);
+            }
+            if !push.is_empty() {
+                dev.cmd_push_constants(self.cmd, pipe.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
+            }
+            let max = lim.max_workgroup_count;
+            let mut z = 0;
+            while z < groups[2] {
+                let nz = (groups[2] - z).min(max[2]);
+                let mut y = 0;
+                while y < groups[1] {
+                    let ny = (groups[1] - y).min(max[1]);
+                    let mut x = 0;
+                    while x < groups[0] {
+                        let nx = (groups[0] - x).min(max[0]);
+                        if (x, y, z) == (0, 0, 0) {
+                            dev.cmd_dispatch(self.cmd, nx, ny, nz);
+                        } else {
+                            dev.cmd_dispatch_base(self.cmd, x, y, z, nx, ny, nz);
+                        }
+                        x += nx;
+                    }
+                    y += ny;
+                }
+                z += nz;
+            }
+        }
+        self.timestamp(None)?;
+        Ok(())
+    }
+
+    fn allocate_set(&mut self, pipe: &Pipeline) -> Result<vk::DescriptorSet> {
+        let dev = self.ctx.device();
+        let layouts = [pipe.set_layout];
+        if let Some(&pool) = self.pools.last() {
+            let ai = vk::DescriptorSetAllocateInfo::default()
+                .descriptor_pool(pool)
+                .set_layouts(&layouts);
+            // SAFETY: pool is ours, used by this recorder only.
+            if let Ok(s) = unsafe { dev.allocate_descriptor_sets(&ai) } {
+                return Ok(s[0]);
+            }
+        }
+        let sizes = [vk::DescriptorPoolSize {
+            ty: vk::DescriptorType::STORAGE_BUFFER,
+            descriptor_count: 1024,
+        }];
+        let pi = vk::DescriptorPoolCreateInfo::default().max_sets(128).pool_sizes(&sizes);
+        // SAFETY: valid create info.
+        let pool = unsafe { dev.create_descriptor_pool(&pi, None) }.map_err(Error::vk("vkCreateDescriptorPool"))?;
+        self.pools.push(pool);
+        let ai = vk::DescriptorSetAllocateInfo::default()
+            .descriptor_pool(pool)
+            .set_layouts(&layouts);
+        // SAFETY: fresh pool with room.
+        Ok(unsafe { dev.allocate_descriptor_sets(&ai) }.map_err(Error::vk("vkAllocateDescriptorSets"))?[0])
+    }
+
+    /// Ends this recorder; keep the result until the command buffer completed.
+    pub fn finish(mut self) -> Recording {
+        Recording {
+            shared: self.ctx.shared.clone(),
+            pools: std::mem::take(&mut self.pools),
+            query_pools: std::mem::take(&mut self.query_pools),
+            labels: std::mem::take(&mut self.labels),
+        }
+    }
+}
+
+impl Drop for Recorder<'_> {
+    fn drop(&mut self) {
+        // Not finished (an error path): the command buffer is never submitted
+        // by nbf, but the caller's might be; the objects go with a Recording.
+        if !self.pools.is_empty() || !self.query_pools.is_empty() {
+            let _ = Recording {
+                shared: self.ctx.shared.clone(),
+                pools: std::mem::take(&mut self.pools),
+                query_pools: std::mem::take(&mut self.query_pools),
+                labels: Vec::new(),
+            };
+        }
+    }
+}
+
+impl Recording {
+    /// Reads the timestamps (waits until they are available: call after the
+    /// command buffer completed).
+    pub fn profile(&self) -> Result<Profile> {
+        let mut ticks = Vec::with_capacity(self.labels.len() * 2);
+        let n = self.labels.len() as u32 * 2;
+        for (i, &qp) in self.query_pools.iter().enumerate() {
+            let first = i as u32 * QUERIES_PER_POOL;
+            let count = (n - first).min(QUERIES_PER_POOL);
+            let mut data = vec![0u64; count as usize];
+            // SAFETY: `count` queries written by this recording.
+            unsafe {
+                self.shared
+                    .device
+                    .get_query_pool_results(qp, 0, &mut data, vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT)
+            }
+            .map_err(Error::vk("vkGetQueryPoolResults"))?;
+            ticks.extend(data);
+        }
+        let period = self.shared.caps.timestamp_period_ns as f64;
+        Ok(Profile {
+            dispatches: self
+                .labels
+                .iter()
+                .enumerate()
+                .map(|(i, &label)| Dispatch {
+                    label,
+                    ns: ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period,
+                })
+                .collect(),
+        })
+    }
+}
+
+impl Drop for Recording {
+    fn drop(&mut self) {
+        // SAFETY: per the contract, the command buffer has completed.
+        unsafe {
+            for &p in &self.pools {
+                self.shared.device.destroy_descriptor_pool(p, None);
+            }
+            for &q in &self.query_pools {
+                self.shared.device.destroy_query_pool(q, None);
+            }
+        }
+    }
+}
+
+/// GPU time of one dispatch.
+#[derive(Clone, Debug)]
+pub struct Dispatch {
+    pub label: &'static str,
+    pub ns: f64,
+}
+
+/// Per-dispatch GPU times of one recording, in recording order.
+#[derive(Clone, Debug, Default)]
+pub struct Profile {
+    pub dispatches: Vec<Dispatch>,
+}
+
+/// Totals for one kernel name.
+#[derive(Clone, Debug)]
+pub struct KernelSummary {
+    pub label: &'static str,
+    pub count: usize,
+    pub total_ns: f64,
+    pub median_ns: f64,
+    pub min_ns: f64,
+}
+
+impl Profile {
+    pub fn total_ns(&self) -> f64 {
+        self.dispatches.iter().map(|d| d.ns).sum()
+    }
+    /// Appends another profile (e.g. several runs of a benchmark).
+    pub fn extend(&mut self, other: Profile) {
+        self.dispatches.extend(other.dispatches);
+    }
+    /// One row per kernel name, in order of first appearance.
+    pub fn summary(&self) -> Vec<KernelSummary> {
+        let mut order: Vec<&'static str> = Vec::new();
+        for d in &self.dispatches {
+            if !order.contains(&d.label) {
+                order.push(d.label);
+            }
+        }
+        order
+            .into_iter()
+            .map(|label| {
+                let mut v: Vec<f64> = self.dispatches.iter().filter(|d| d.label == label).map(|d| d.ns).collect();
+                v.sort_by(f64::total_cmp);
+                KernelSummary {
+                    label,
+                    count: v.len(),
+                    total_ns: v.iter().sum(),
+                    median_ns: v[v.len() / 2],
+                    min_ns: v[0],
+                }
+            })
+            .collect()
+    }
+}
+
+impl std::fmt::Display for Profile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "{:<28} {:>6} {:>12} {:>12} {:>12}", "kernel", "count", "total ms", "median ms", "min ms")?;
+        for s in self.summary() {
+            writeln!(
+                f,
+                "{:<28} {:>6} {:>12.3} {:>12.3} {:>12.3}",
+                s.label,
+                s.count,
+                s.total_ns * 1e-6,
+                s.median_ns * 1e-6,
+                s.min_ns * 1e-6
+            )?;
+        }
+        Ok(())
+    }
+}
