@@ -7,15 +7,24 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 out=${1:-$root/spv}
 mkdir -p "$out"
 command -v glslangValidator >/dev/null || { echo "glslangValidator not found: apt-get install glslang-tools" >&2; exit 1; }
-# kernel  variants
+# One line per kernel: the source, then its variants. A variant is a name
+# suffix; each dash-separated part of it defines a macro NBF_<PART>, e.g.
+# dense_f16s_wssbo.spv is dense.comp with -DNBF_F16S -DNBF_W_SSBO... (see below).
 kernels=(
-  "dense f16s f32 f16a"
+  "dense f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"
   for v in $variants; do
-    def=NBF_$(echo "$v" | tr a-z A-Z)
-    glslangValidator --quiet --target-env vulkan1.2 -I"$root/glsl/include" -D"$def" \
-      -o "$out/${name}_${v}.spv" "$root/glsl/$name.comp"
+    defs=()
+    IFS=- read -ra parts <<<"$v"
+    for part in "${parts[@]}"; do
+      case $part in
+        wssbo) defs+=(-DNBF_W_SSBO) ;;
+        *) defs+=(-DNBF_$(echo "$part" | tr a-z A-Z)) ;;
+      esac
+    done
+    glslangValidator --quiet --target-env vulkan1.2 -I"$root/glsl/include" "${defs[@]}" \
+      -o "$out/${name}_${v//-/_}.spv" "$root/glsl/$name.comp"
   done
 done

@@ -5,7 +5,7 @@ fn smoke() {
     let ctx = common::ctx();
     println!("{:?}", ctx.caps());
     let mut rng = common::Rng::new(1);
-    let (n, k, m) = (100, 37, 20);
+    let (n, k, m) = (1003, 37, 200);
     let shape = DenseShape { k, m, act: Activation::None };
     let w = rng.vec(m * k, 0.5);
     let b = rng.vec(m, 0.5);

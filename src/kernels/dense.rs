@@ -10,22 +10,45 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::kernels::{Precision, Rows, spv_variants};
-use crate::vk::{Buffer, Context, KernelDesc, Pipeline, Recorder};
+use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
-/// MT in dense.comp: outputs per invocation (and output block per workgroup column).
+/// MT in dense.comp: outputs per invocation, and the width of one weight block.
 pub const OUTPUTS_PER_INVOCATION: usize = 16;
-/// Rows per workgroup (local_size_x).
-pub const ROWS_PER_WORKGROUP: u32 = 64;
-const PUSH_SIZE: u32 = 28;
+/// R in dense.comp: rows per invocation.
+pub const ROWS_PER_INVOCATION: u32 = 8;
+/// Invocations per workgroup (local_size_x).
+pub const WORKGROUP_SIZE: u32 = 64;
+/// Words (uvec4) the shader declares for its uniform weight block array.
+const UBO_WORDS: u64 = 4096;
+const PUSH_SIZE: u32 = 36;
+
+const X_Y_W_B_UBO: &[Binding] = &[Binding::TexelRgba32Uint, Binding::Storage, Binding::Uniform, Binding::Storage];
+const X_Y_W_B_SSBO: &[Binding] = &[Binding::TexelRgba32Uint, Binding::Storage, Binding::Storage, Binding::Storage];
 
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("dense");
+static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("dense", "_wssbo");
 
-pub fn desc(p: Precision) -> KernelDesc {
-    let (_, name, spv) = VARIANTS.iter().find(|v| v.0 == p).expect("every precision is built");
+/// Where the weights live: a uniform buffer (fast on lavapipe) when one
+/// output block fits maxUniformBufferRange, else a storage buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightBinding {
+    Uniform,
+    Storage,
+}
+
+pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
+    let table = match wb {
+        WeightBinding::Uniform => &VARIANTS,
+        WeightBinding::Storage => &VARIANTS_WSSBO,
+    };
+    let (_, name, spv) = table.iter().find(|v| v.0 == p).expect("every precision is built");
     KernelDesc {
         name,
         spv,
-        bindings: 4,
+        bindings: match wb {
+            WeightBinding::Uniform => X_Y_W_B_UBO,
+            WeightBinding::Storage => X_Y_W_B_SSBO,
+        },
         push_size: PUSH_SIZE,
     }
 }
@@ -86,6 +109,8 @@ struct Push {
     ys: u32,
     act: u32,
     slope: f32,
+    block0: u32,
+    wbs: u32,
 }
 
 /// A dense layer with its weights on the device.
@@ -96,6 +121,12 @@ pub struct Dense {
     weights: Buffer,
     bias: Buffer,
     specialized: bool,
+    weight_binding: WeightBinding,
+    /// Words (16 bytes) per weight block, padded to the offset alignment.
+    block_words: u64,
+    blocks: usize,
+    /// Output blocks one dispatch can bind.
+    blocks_per_dispatch: usize,
 }
 
 impl Dense {
@@ -125,25 +156,51 @@ impl Dense {
         precision: Precision,
         specialized: bool,
     ) -> Result<Dense> {
-        let d = desc(precision);
+        let name = desc(precision, WeightBinding::Uniform).name;
         let DenseShape { k, m, .. } = shape;
         if k == 0 || m == 0 {
-            return Err(Error::arg(d.name, format!("empty layer k={k} m={m}")));
+            return Err(Error::arg(name, format!("empty layer k={k} m={m}")));
         }
         if w.len() != m * k || b.len() != m {
             return Err(Error::arg(
-                d.name,
+                name,
                 format!("weights have {} values and bias {} for k={k} m={m}", w.len(), b.len()),
             ));
         }
         if let Some(i) = w.iter().chain(b).position(|v| !v.is_finite()) {
-            return Err(Error::arg(d.name, format!("weight or bias value {i} is not finite")));
+            return Err(Error::arg(name, format!("weight or bias value {i} is not finite")));
         }
-        let mp = m.next_multiple_of(OUTPUTS_PER_INVOCATION);
-        let mut wt = vec![0f32; k * mp];
+        // Blocked, k-major layout (see dense.comp): block j = W^T[k][j*MT..j*MT+MT)
+        // for k < K8, each block padded to the binding offset alignment.
+        let lim = *ctx.limits();
+        let mt = OUTPUTS_PER_INVOCATION;
+        let k8 = k.next_multiple_of(8);
+        let mp = m.next_multiple_of(mt);
+        let blocks = mp / mt;
+        let per_word = 16 / precision.storage_bytes();
+        let align_words = (lim.min_uniform_buffer_offset_alignment.max(lim.min_storage_buffer_offset_alignment) / 16).max(1);
+        let block_words = ((k8 * mt / per_word) as u64).next_multiple_of(align_words);
+        let ubo_blocks = (lim.max_uniform_buffer_range.min(UBO_WORDS * 16) / (block_words * 16)) as usize;
+        let (weight_binding, blocks_per_dispatch) = if ubo_blocks >= 1 {
+            (WeightBinding::Uniform, ubo_blocks)
+        } else {
+            let fit = (lim.max_storage_buffer_range / (block_words * 16)) as usize;
+            if fit == 0 {
+                return Err(Error::Limit {
+                    what: format!("one weight block of K={k} x {mt} outputs"),
+                    limit_name: "maxStorageBufferRange",
+                    limit: lim.max_storage_buffer_range,
+                });
+            }
+            (WeightBinding::Storage, fit)
+        };
+        let d = desc(precision, weight_binding);
+        let elems_per_block = block_words as usize * per_word;
+        let mut wt = vec![0f32; blocks * elems_per_block];
         for mi in 0..m {
+            let (blk, col) = (mi / mt, mi % mt);
             for ki in 0..k {
-                wt[ki * mp + mi] = w[mi * k + ki];
+                wt[blk * elems_per_block + ki * mt + col] = w[mi * k + ki];
             }
         }
         let mut bp = vec![0f32; mp];
@@ -157,13 +214,13 @@ impl Dense {
         };
         let spec = if specialized {
             vec![
-                (0, ROWS_PER_WORKGROUP),
+                (0, WORKGROUP_SIZE),
                 (1, k as u32),
                 (2, m as u32),
                 (3, shape.act.code()),
             ]
         } else {
-            vec![(0, ROWS_PER_WORKGROUP)]
+            vec![(0, WORKGROUP_SIZE)]
         };
         let pipeline = ctx.pipeline(&d, &spec)?;
         Ok(Dense {
@@ -173,12 +230,26 @@ impl Dense {
             weights,
             bias,
             specialized,
+            weight_binding,
+            block_words,
+            blocks,
+            blocks_per_dispatch,
         })
     }
 
     /// Whether K, M and the activation are specialization constants.
     pub fn is_specialized(&self) -> bool {
         self.specialized
+    }
+
+    /// Whether the weights are bound as a uniform or a storage buffer.
+    pub fn weight_binding(&self) -> WeightBinding {
+        self.weight_binding
+    }
+
+    /// The kernel variant's name (also its profile label).
+    pub fn name(&self) -> &'static str {
+        self.pipeline.name()
     }
 
     /// Records `y = act(W x + b)` for every row of `x` into `rec` (see the
@@ -210,28 +281,44 @@ impl Dense {
             return Ok(());
         }
         let lim = *rec.context().limits();
-        let chunk = chunk_rows(&[x.row_bytes(), y.row_bytes()], &lim, x.n)?;
-        let groups_y = (m.next_multiple_of(OUTPUTS_PER_INVOCATION) / OUTPUTS_PER_INVOCATION) as u32;
+        let chunk = chunk_rows(
+            &[
+                (x.row_bytes(), lim.max_texel_buffer_elements * 16, lim.min_texel_buffer_offset_alignment),
+                (y.row_bytes(), lim.max_storage_buffer_range, lim.min_storage_buffer_offset_alignment),
+            ],
+            x.n,
+        )?;
+        let rows_per_group = (WORKGROUP_SIZE * ROWS_PER_INVOCATION) as usize;
+        let block_bytes = self.block_words * 16;
         let mut r0 = 0;
         while r0 < x.n {
             let n = chunk.min(x.n - r0);
-            let push = Push {
-                n: n as u32,
-                k: k as u32,
-                m: m as u32,
-                xs: x.stride as u32,
-                ys: y.stride as u32,
-                act: act.code(),
-                slope: act.slope(),
-            };
-            let bufs = [
-                x.buffer.range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?,
-                y.buffer.range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?,
-                self.weights.whole(),
-                self.bias.whole(),
-            ];
-            let groups_x = (n as u32).div_ceil(ROWS_PER_WORKGROUP);
-            rec.dispatch(&self.pipeline, name, &bufs, bytemuck::bytes_of(&push), [groups_x, groups_y, 1])?;
+            let xr = x.buffer.range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?;
+            let yr = y.buffer.range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?;
+            let mut b0 = 0;
+            while b0 < self.blocks {
+                let nb = self.blocks_per_dispatch.min(self.blocks - b0);
+                let push = Push {
+                    n: n as u32,
+                    k: k as u32,
+                    m: m as u32,
+                    xs: x.stride as u32,
+                    ys: y.stride as u32,
+                    act: act.code(),
+                    slope: act.slope(),
+                    block0: b0 as u32,
+                    wbs: self.block_words as u32,
+                };
+                let bufs = [
+                    xr,
+                    yr,
+                    self.weights.range(b0 as u64 * block_bytes, nb as u64 * block_bytes)?,
+                    self.bias.whole(),
+                ];
+                let groups_x = n.div_ceil(rows_per_group) as u32;
+                rec.dispatch(&self.pipeline, name, &bufs, bytemuck::bytes_of(&push), [groups_x, nb as u32, 1])?;
+                b0 += nb;
+            }
             r0 += n;
         }
         Ok(())
@@ -243,22 +330,23 @@ impl Dense {
     }
 }
 
-/// The most rows per dispatch such that every per-row buffer's range fits
-/// maxStorageBufferRange and every offset stays aligned.
-pub(crate) fn chunk_rows(row_bytes: &[u64], lim: &crate::vk::Limits, n: usize) -> Result<usize> {
+/// The most rows per dispatch such that every per-row binding, given as
+/// (bytes per row, largest range, offset alignment), fits its range and every
+/// chunk's offset stays aligned.
+pub(crate) fn chunk_rows(bindings: &[(u64, u64, u64)], n: usize) -> Result<usize> {
     let mut rows = n as u64;
     let mut align_rows = 1u64;
-    for &rb in row_bytes {
-        let fit = lim.max_storage_buffer_range / rb;
+    for &(rb, max, align) in bindings {
+        let fit = max / rb;
         if fit == 0 {
             return Err(Error::Limit {
                 what: format!("one row of {rb} bytes"),
-                limit_name: "maxStorageBufferRange",
-                limit: lim.max_storage_buffer_range,
+                limit_name: "maxStorageBufferRange / maxTexelBufferElements",
+                limit: max,
             });
         }
         rows = rows.min(fit);
-        let a = lim.min_storage_buffer_offset_alignment.max(1);
+        let a = align.max(1);
         align_rows = lcm(align_rows, a / gcd(rb, a));
     }
     if rows < n as u64 {
@@ -266,8 +354,8 @@ pub(crate) fn chunk_rows(row_bytes: &[u64], lim: &crate::vk::Limits, n: usize) -
         if rows == 0 {
             return Err(Error::Limit {
                 what: format!("an aligned chunk of {align_rows} rows"),
-                limit_name: "maxStorageBufferRange",
-                limit: lim.max_storage_buffer_range,
+                limit_name: "maxStorageBufferRange / maxTexelBufferElements",
+                limit: bindings.iter().map(|b| b.1).min().unwrap_or(0),
             });
         }
     }

@@ -87,23 +87,27 @@ impl Precision {
 }
 
 /// Embeds the three precision variants of kernel `$name` from spv/.
+/// `$suffix` names a further variant axis (e.g. `"_wssbo"`), empty by default.
 macro_rules! spv_variants {
     ($name:literal) => {
+        $crate::kernels::spv_variants!($name, "")
+    };
+    ($name:literal, $suffix:literal) => {
         [
             (
                 $crate::kernels::Precision::F16Storage,
-                concat!($name, "_f16s"),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16s.spv")).as_slice(),
+                concat!($name, "_f16s", $suffix),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16s", $suffix, ".spv")).as_slice(),
             ),
             (
                 $crate::kernels::Precision::F16Arith,
-                concat!($name, "_f16a"),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16a.spv")).as_slice(),
+                concat!($name, "_f16a", $suffix),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16a", $suffix, ".spv")).as_slice(),
             ),
             (
                 $crate::kernels::Precision::F32,
-                concat!($name, "_f32"),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f32.spv")).as_slice(),
+                concat!($name, "_f32", $suffix),
+                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f32", $suffix, ".spv")).as_slice(),
             ),
         ]
     };
@@ -112,5 +116,9 @@ pub(crate) use spv_variants;
 
 /// Every embedded module, for `nbf info` and the interface tests.
 pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
-    Precision::ALL.iter().map(|&p| dense::desc(p)).collect()
+    use dense::WeightBinding::{Storage, Uniform};
+    Precision::ALL
+        .iter()
+        .flat_map(|&p| [dense::desc(p, Uniform), dense::desc(p, Storage)])
+        .collect()
 }

@@ -43,12 +43,16 @@ pub struct LimitsOverride {
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
     pub max_storage_buffer_range: u64,
+    pub max_uniform_buffer_range: u64,
+    pub max_texel_buffer_elements: u64,
     pub max_workgroup_count: [u32; 3],
     pub max_workgroup_size: [u32; 3],
     pub max_workgroup_invocations: u32,
     pub max_shared_memory: u32,
     pub max_push_constants_size: u32,
     pub min_storage_buffer_offset_alignment: u64,
+    pub min_uniform_buffer_offset_alignment: u64,
+    pub min_texel_buffer_offset_alignment: u64,
 }
 
 /// What the device offers and what nbf enabled on it.
@@ -635,6 +639,8 @@ fn query_caps(
             .max_storage_buffer_range
             .unwrap_or(l.max_storage_buffer_range as u64)
             .min(l.max_storage_buffer_range as u64),
+        max_uniform_buffer_range: l.max_uniform_buffer_range as u64,
+        max_texel_buffer_elements: l.max_texel_buffer_elements as u64,
         max_workgroup_count: match o.max_workgroup_count {
             Some(c) => [
                 c[0].min(l.max_compute_work_group_count[0]),
@@ -648,6 +654,8 @@ fn query_caps(
         max_shared_memory: l.max_compute_shared_memory_size,
         max_push_constants_size: l.max_push_constants_size,
         min_storage_buffer_offset_alignment: l.min_storage_buffer_offset_alignment,
+        min_uniform_buffer_offset_alignment: l.min_uniform_buffer_offset_alignment,
+        min_texel_buffer_offset_alignment: l.min_texel_buffer_offset_alignment,
     };
     let unified = matches!(
         p.device_type,

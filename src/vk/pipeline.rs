@@ -12,16 +12,40 @@ use super::context::{Context, Shared};
 use crate::error::{Error, Result};
 
 /// The Rust side of one kernel variant: what its launcher binds and pushes.
-/// Bindings are storage buffers 0..bindings-1 in set 0, in the order
-/// inputs, outputs, weights, biases (DESIGN.md §4).
+/// Bindings are 0..n-1 in set 0, in the order inputs, outputs, weights,
+/// biases (DESIGN.md §4).
 #[derive(Clone, Copy, Debug)]
 pub struct KernelDesc {
     /// Kernel variant name, e.g. `dense_f16s` (also the profile label).
     pub name: &'static str,
     pub spv: &'static [u8],
-    pub bindings: u32,
+    pub bindings: &'static [Binding],
     /// Push-constant block size in bytes (0 for none).
     pub push_size: u32,
+}
+
+/// The kind of one descriptor binding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Binding {
+    /// `buffer` block (SSBO).
+    Storage,
+    /// `uniform` block (UBO): at most maxUniformBufferRange bytes, but on
+    /// lavapipe loads at lane-uniform offsets are single scalar loads.
+    Uniform,
+    /// `usamplerBuffer` over a `R32G32B32A32_UINT` view: one fetch returns a
+    /// uvec4 (8 halves). On lavapipe a texel fetch is a plain gather, about 2x
+    /// cheaper than an SSBO load at a lane-varying address (DESIGN.md §5).
+    TexelRgba32Uint,
+}
+
+impl Binding {
+    pub(crate) fn descriptor_type(self) -> vk::DescriptorType {
+        match self {
+            Binding::Storage => vk::DescriptorType::STORAGE_BUFFER,
+            Binding::Uniform => vk::DescriptorType::UNIFORM_BUFFER,
+            Binding::TexelRgba32Uint => vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+        }
+    }
 }
 
 /// Specialization constants: (constant_id, 32-bit value).
@@ -41,7 +65,7 @@ pub struct Pipeline {
     pub(crate) pipeline: vk::Pipeline,
     pub(crate) layout: vk::PipelineLayout,
     pub(crate) set_layout: vk::DescriptorSetLayout,
-    pub(crate) bindings: u32,
+    pub(crate) bindings: &'static [Binding],
     pub(crate) push_size: u32,
     pub(crate) push_descriptor: bool,
 }
@@ -62,11 +86,11 @@ impl Pipeline {
     }
 }
 
-/// What naga reads off a module: storage-buffer bindings of set 0 and the
-/// push-constant block size.
+/// What naga reads off a module: buffer bindings of set 0 (sorted by
+/// binding number), anything else it binds, and the push-constant block size.
 #[derive(Debug, PartialEq, Eq)]
 pub struct Reflection {
-    pub storage_bindings: Vec<u32>,
+    pub buffer_bindings: Vec<(u32, Binding)>,
     pub other_bindings: Vec<(u32, u32, String)>,
     pub push_size: u32,
 }
@@ -89,13 +113,33 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
         return Err(iface("no compute entry point `main`".into()));
     }
     let mut r = Reflection {
-        storage_bindings: Vec::new(),
+        buffer_bindings: Vec::new(),
         other_bindings: Vec::new(),
         push_size: 0,
     };
     for (_, g) in module.global_variables.iter() {
         match (&g.space, &g.binding) {
-            (naga::AddressSpace::Storage { .. }, Some(b)) if b.group == 0 => r.storage_bindings.push(b.binding),
+            (naga::AddressSpace::Storage { .. }, Some(b)) if b.group == 0 => {
+                r.buffer_bindings.push((b.binding, Binding::Storage))
+            }
+            (naga::AddressSpace::Uniform, Some(b)) if b.group == 0 => r.buffer_bindings.push((b.binding, Binding::Uniform)),
+            // A texel buffer, seen by naga as the 1D image `for_reflection` made of it.
+            (naga::AddressSpace::Handle, Some(b))
+                if b.group == 0
+                    && matches!(
+                        module.types[g.ty].inner,
+                        naga::TypeInner::Image {
+                            dim: naga::ImageDimension::D1,
+                            arrayed: false,
+                            class: naga::ImageClass::Sampled {
+                                kind: naga::ScalarKind::Uint,
+                                multi: false
+                            },
+                        }
+                    ) =>
+            {
+                r.buffer_bindings.push((b.binding, Binding::TexelRgba32Uint))
+            }
             (naga::AddressSpace::Immediate, _) => {
                 r.push_size = module.types[g.ty].inner.size(module.to_ctx());
             }
@@ -103,18 +147,29 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
             _ => {}
         }
     }
-    r.storage_bindings.sort_unstable();
+    r.buffer_bindings.sort_unstable_by_key(|b| b.0);
     Ok(r)
 }
 
-/// The module's words with every `OpSpecConstantOp` replaced by an
-/// `OpConstantNull` of the same type and id. naga's SPIR-V front end does not
-/// implement OpSpecConstantOp (glslang emits it for `gl_WorkGroupSize.x` and
-/// for arithmetic on specialization constants); such expressions never change
-/// the bindings or the push-constant block, which is all that is reflected.
+/// The module's words rewritten for naga, whose SPIR-V front end lacks two
+/// things nbf's kernels use; neither changes the interface that is reflected:
+/// - `OpSpecConstantOp` (glslang emits it for `gl_WorkGroupSize.x` and for
+///   arithmetic on specialization constants) becomes an `OpConstantNull` of
+///   the same type and id;
+/// - texel buffers (`Dim Buffer` images, capabilities SampledBuffer and
+///   ImageBuffer) become 1D images, which reflection maps back to
+///   [`Binding::TexelRgba32Uint`] (only `usamplerBuffer` is accepted there).
 fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
+    const OP_CAPABILITY: u32 = 17;
+    const OP_TYPE_IMAGE: u32 = 25;
     const OP_CONSTANT_NULL: u32 = 46;
     const OP_SPEC_CONSTANT_OP: u32 = 52;
+    const DIM_1D: u32 = 0;
+    const DIM_BUFFER: u32 = 5;
+    const CAP_SAMPLED_1D: u32 = 43;
+    const CAP_IMAGE_1D: u32 = 44;
+    const CAP_SAMPLED_BUFFER: u32 = 46;
+    const CAP_IMAGE_BUFFER: u32 = 47;
     if spv.len() % 4 != 0 || spv.len() < 20 {
         return None;
     }
@@ -129,10 +184,22 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
         if count == 0 || i + count > words.len() {
             return None;
         }
-        if words[i] & 0xffff == OP_SPEC_CONSTANT_OP && count >= 4 {
+        let op = words[i] & 0xffff;
+        let at = out.len();
+        if op == OP_SPEC_CONSTANT_OP && count >= 4 {
             out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, words[i + 1], words[i + 2]]);
         } else {
             out.extend_from_slice(&words[i..i + count]);
+        }
+        if op == OP_TYPE_IMAGE && count >= 4 && out[at + 3] == DIM_BUFFER {
+            out[at + 3] = DIM_1D;
+        }
+        if op == OP_CAPABILITY && count == 2 {
+            match out[at + 1] {
+                CAP_SAMPLED_BUFFER => out[at + 1] = CAP_SAMPLED_1D,
+                CAP_IMAGE_BUFFER => out[at + 1] = CAP_IMAGE_1D,
+                _ => {}
+            }
         }
         i += count;
     }
@@ -148,15 +215,15 @@ pub fn check_interface(desc: &KernelDesc) -> Result<()> {
     };
     if !r.other_bindings.is_empty() {
         return Err(iface(format!(
-            "the module has bindings the launcher does not bind: {:?} (only storage buffers in set 0 are supported)",
+            "the module has bindings the launcher does not bind: {:?} (only storage and uniform buffers in set 0 are supported)",
             r.other_bindings
         )));
     }
-    let expect: Vec<u32> = (0..desc.bindings).collect();
-    if r.storage_bindings != expect {
+    let expect: Vec<(u32, Binding)> = desc.bindings.iter().enumerate().map(|(i, &b)| (i as u32, b)).collect();
+    if r.buffer_bindings != expect {
         return Err(iface(format!(
-            "the launcher binds {} storage buffers (bindings {:?}) but the module declares {:?}",
-            desc.bindings, expect, r.storage_bindings
+            "the launcher binds {expect:?} but the module declares {:?}",
+            r.buffer_bindings
         )));
     }
     if r.push_size != desc.push_size {
@@ -217,11 +284,14 @@ fn create_pipeline(sh: &Shared, desc: &KernelDesc, spec: &[(u32, u32)]) -> Resul
         why: format!("not SPIR-V: {e}"),
     })?;
     let push_descriptor = sh.push_desc.is_some();
-    let binds: Vec<_> = (0..desc.bindings)
-        .map(|b| {
+    let binds: Vec<_> = desc
+        .bindings
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
             vk::DescriptorSetLayoutBinding::default()
-                .binding(b)
-                .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                .binding(i as u32)
+                .descriptor_type(b.descriptor_type())
                 .descriptor_count(1)
                 .stage_flags(vk::ShaderStageFlags::COMPUTE)
         })

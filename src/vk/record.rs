@@ -26,7 +26,7 @@ use ash::vk;
 
 use super::context::{Context, Shared};
 use super::memory::BufferRange;
-use super::pipeline::Pipeline;
+use super::pipeline::{Binding, Pipeline};
 use crate::error::{Error, Result};
 
 const QUERIES_PER_POOL: u32 = 512;
@@ -36,6 +36,7 @@ pub struct Recorder<'a> {
     ctx: &'a Context,
     cmd: vk::CommandBuffer,
     pools: Vec<vk::DescriptorPool>,
+    views: Vec<vk::BufferView>,
     query_pools: Vec<vk::QueryPool>,
     next_query: u32,
     labels: Vec<&'static str>,
@@ -46,6 +47,7 @@ pub struct Recorder<'a> {
 pub struct Recording {
     shared: Arc<Shared>,
     pools: Vec<vk::DescriptorPool>,
+    views: Vec<vk::BufferView>,
     query_pools: Vec<vk::QueryPool>,
     labels: Vec<&'static str>,
 }
@@ -59,6 +61,7 @@ impl Context {
             ctx: self,
             cmd,
             pools: Vec::new(),
+            views: Vec::new(),
             query_pools: Vec::new(),
             next_query: 0,
             labels: Vec::new(),
@@ -221,10 +224,10 @@ impl<'a> Recorder<'a> {
         groups: [u32; 3],
     ) -> Result<()> {
         let lim = *self.ctx.limits();
-        if buffers.len() != pipe.bindings as usize {
+        if buffers.len() != pipe.bindings.len() {
             return Err(Error::arg(
                 pipe.name,
-                format!("{} buffers given, the kernel has {} bindings", buffers.len(), pipe.bindings),
+                format!("{} buffers given, the kernel has {} bindings", buffers.len(), pipe.bindings.len()),
             ));
         }
         if push.len() != pipe.push_size as usize {
@@ -233,21 +236,44 @@ impl<'a> Recorder<'a> {
                 format!("{} push-constant bytes given, the kernel takes {}", push.len(), pipe.push_size),
             ));
         }
-        for (i, b) in buffers.iter().enumerate() {
-            if b.range > lim.max_storage_buffer_range {
-                return Err(Error::Limit {
-                    what: format!("kernel {} binding {i} ({} bytes)", pipe.name, b.range),
-                    limit_name: "maxStorageBufferRange",
-                    limit: lim.max_storage_buffer_range,
-                });
-            }
-            if b.offset % lim.min_storage_buffer_offset_alignment != 0 {
+        for (i, (b, kind)) in buffers.iter().zip(pipe.bindings).enumerate() {
+            let (max, max_name, align, align_name) = match kind {
+                Binding::Storage => (
+                    lim.max_storage_buffer_range,
+                    "maxStorageBufferRange",
+                    lim.min_storage_buffer_offset_alignment,
+                    "minStorageBufferOffsetAlignment",
+                ),
+                Binding::Uniform => (
+                    lim.max_uniform_buffer_range,
+                    "maxUniformBufferRange",
+                    lim.min_uniform_buffer_offset_alignment,
+                    "minUniformBufferOffsetAlignment",
+                ),
+                Binding::TexelRgba32Uint => (
+                    lim.max_texel_buffer_elements * 16,
+                    "maxTexelBufferElements (x16 bytes)",
+                    lim.min_texel_buffer_offset_alignment,
+                    "minTexelBufferOffsetAlignment",
+                ),
+            };
+            if *kind == Binding::TexelRgba32Uint && b.range % 16 != 0 {
                 return Err(Error::arg(
                     pipe.name,
-                    format!(
-                        "binding {i} offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
-                        b.offset, lim.min_storage_buffer_offset_alignment
-                    ),
+                    format!("binding {i}: a texel-buffer range of {} bytes is not whole texels", b.range),
+                ));
+            }
+            if b.range > max {
+                return Err(Error::Limit {
+                    what: format!("kernel {} binding {i} ({} bytes)", pipe.name, b.range),
+                    limit_name: max_name,
+                    limit: max,
+                });
+            }
+            if b.offset % align.max(1) != 0 {
+                return Err(Error::arg(
+                    pipe.name,
+                    format!("binding {i} offset {} is not a multiple of {align_name} ({align})", b.offset),
                 ));
             }
         }
@@ -259,36 +285,44 @@ impl<'a> Recorder<'a> {
             .iter()
             .map(|b| [vk::DescriptorBufferInfo::default().buffer(b.buffer).offset(b.offset).range(b.range)])
             .collect();
+        let mut views: Vec<[vk::BufferView; 1]> = Vec::with_capacity(buffers.len());
+        for (b, kind) in buffers.iter().zip(pipe.bindings) {
+            let mut v = vk::BufferView::null();
+            if *kind == Binding::TexelRgba32Uint {
+                let vi = vk::BufferViewCreateInfo::default()
+                    .buffer(b.buffer)
+                    .format(vk::Format::R32G32B32A32_UINT)
+                    .offset(b.offset)
+                    .range(b.range);
+                // SAFETY: valid create info (range and alignment checked above);
+                // the view is destroyed with the Recording.
+                v = unsafe { dev.create_buffer_view(&vi, None) }.map_err(Error::vk("vkCreateBufferView"))?;
+                self.views.push(v);
+            }
+            views.push([v]);
+        }
+        let write = |i: usize, set: vk::DescriptorSet| {
+            let w = vk::WriteDescriptorSet::default()
+                .dst_set(set)
+                .dst_binding(i as u32)
+                .descriptor_type(pipe.bindings[i].descriptor_type());
+            if pipe.bindings[i] == Binding::TexelRgba32Uint {
+                w.texel_buffer_view(&views[i])
+            } else {
+                w.buffer_info(&infos[i])
+            }
+        };
         self.timestamp(Some(label))?;
         // SAFETY: cmd is recording; the set layout matches the writes (checked above).
         unsafe {
             dev.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.pipeline);
             if pipe.push_descriptor {
-                let writes: Vec<_> = infos
-                    .iter()
-                    .enumerate()
-                    .map(|(i, info)| {
-                        vk::WriteDescriptorSet::default()
-                            .dst_binding(i as u32)
-                            .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
-                            .buffer_info(info)
-                    })
-                    .collect();
+                let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, vk::DescriptorSet::null())).collect();
                 let pd = self.ctx.shared.push_desc.as_ref().expect("pipeline made with push descriptors");
                 pd.cmd_push_descriptor_set(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &writes);
             } else {
                 let set = self.allocate_set(pipe)?;
-                let writes: Vec<_> = infos
-                    .iter()
-                    .enumerate()
-                    .map(|(i, info)| {
-                        vk::WriteDescriptorSet::default()
-                            .dst_set(set)
-                            .dst_binding(i as u32)
-                            .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
-                            .buffer_info(info)
-                    })
-                    .collect();
+                let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, set)).collect();
                 dev.update_descriptor_sets(&writes, &[]);
                 dev.cmd_bind_descriptor_sets(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &[set], &[]);
             }
@@ -333,10 +367,20 @@ impl<'a> Recorder<'a> {
                 return Ok(s[0]);
             }
         }
-        let sizes = [vk::DescriptorPoolSize {
-            ty: vk::DescriptorType::STORAGE_BUFFER,
-            descriptor_count: 1024,
-        }];
+        let sizes = [
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::STORAGE_BUFFER,
+                descriptor_count: 1024,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::UNIFORM_BUFFER,
+                descriptor_count: 512,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+                descriptor_count: 512,
+            },
+        ];
         let pi = vk::DescriptorPoolCreateInfo::default().max_sets(128).pool_sizes(&sizes);
         // SAFETY: valid create info.
         let pool = unsafe { dev.create_descriptor_pool(&pi, None) }.map_err(Error::vk("vkCreateDescriptorPool"))?;
@@ -353,6 +397,7 @@ impl<'a> Recorder<'a> {
         Recording {
             shared: self.ctx.shared.clone(),
             pools: std::mem::take(&mut self.pools),
+            views: std::mem::take(&mut self.views),
             query_pools: std::mem::take(&mut self.query_pools),
             labels: std::mem::take(&mut self.labels),
         }
@@ -363,10 +408,11 @@ impl Drop for Recorder<'_> {
     fn drop(&mut self) {
         // Not finished (an error path): the command buffer is never submitted
         // by nbf, but the caller's might be; the objects go with a Recording.
-        if !self.pools.is_empty() || !self.query_pools.is_empty() {
+        if !self.pools.is_empty() || !self.query_pools.is_empty() || !self.views.is_empty() {
             let _ = Recording {
                 shared: self.ctx.shared.clone(),
                 pools: std::mem::take(&mut self.pools),
+                views: std::mem::take(&mut self.views),
                 query_pools: std::mem::take(&mut self.query_pools),
                 labels: Vec::new(),
             };
@@ -417,6 +463,9 @@ impl Drop for Recording {
             }
             for &q in &self.query_pools {
                 self.shared.device.destroy_query_pool(q, None);
+            }
+            for &v in &self.views {
+                self.shared.device.destroy_buffer_view(v, None);
             }
         }
     }
