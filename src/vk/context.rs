@@ -36,6 +36,8 @@ pub struct ContextOptions {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LimitsOverride {
     pub max_storage_buffer_range: Option<u64>,
+    pub max_uniform_buffer_range: Option<u64>,
+    pub max_texel_buffer_elements: Option<u64>,
     pub max_workgroup_count: Option<[u32; 3]>,
 }
 
@@ -637,10 +639,16 @@ fn query_caps(
     let limits = Limits {
         max_storage_buffer_range: o
             .max_storage_buffer_range
-            .unwrap_or(l.max_storage_buffer_range as u64)
+            .unwrap_or(u64::MAX)
             .min(l.max_storage_buffer_range as u64),
-        max_uniform_buffer_range: l.max_uniform_buffer_range as u64,
-        max_texel_buffer_elements: l.max_texel_buffer_elements as u64,
+        max_uniform_buffer_range: o
+            .max_uniform_buffer_range
+            .unwrap_or(u64::MAX)
+            .min(l.max_uniform_buffer_range as u64),
+        max_texel_buffer_elements: o
+            .max_texel_buffer_elements
+            .unwrap_or(u64::MAX)
+            .min(l.max_texel_buffer_elements as u64),
         max_workgroup_count: match o.max_workgroup_count {
             Some(c) => [
                 c[0].min(l.max_compute_work_group_count[0]),
