@@ -33,7 +33,9 @@ fn cpu_seconds() -> f64 {
 fn data(len: usize, seed: u32) -> Vec<f32> {
     (0..len)
         .map(|i| {
-            let h = (i as u32).wrapping_mul(2654435761).wrapping_add(seed.wrapping_mul(40503));
+            let h = (i as u32)
+                .wrapping_mul(2654435761)
+                .wrapping_add(seed.wrapping_mul(40503));
             ((h >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 0.2
         })
         .collect()
@@ -53,7 +55,10 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group(format!("dense_{N}x{K}x{M}"));
     g.sample_size(10).throughput(Throughput::Elements(FLOP));
     let mut lines = Vec::new();
-    let variants: Vec<Precision> = match std::env::var("NBF_BENCH_PRECISION").ok().and_then(|s| Precision::parse(&s)) {
+    let variants: Vec<Precision> = match std::env::var("NBF_BENCH_PRECISION")
+        .ok()
+        .and_then(|s| Precision::parse(&s))
+    {
         Some(p) => vec![p],
         None => vec![Precision::F16Storage, Precision::F32],
     };
@@ -87,11 +92,20 @@ fn bench(c: &mut Criterion) {
     let sgemm = |y: &mut [f32]| unsafe {
         // SAFETY: the strides describe the slices' row-major shapes.
         matrixmultiply::sgemm(
-            N, K, M, 1.0,
-            x.as_ptr(), K as isize, 1,
-            w.as_ptr(), 1, K as isize,
+            N,
+            K,
+            M,
+            1.0,
+            x.as_ptr(),
+            K as isize,
+            1,
+            w.as_ptr(),
+            1,
+            K as isize,
             0.0,
-            y.as_mut_ptr(), M as isize, 1,
+            y.as_mut_ptr(),
+            M as isize,
+            1,
         )
     };
     sgemm(&mut y);
@@ -108,7 +122,10 @@ fn bench(c: &mut Criterion) {
     ));
     g.bench_function("matrixmultiply_sgemm", |bch| bch.iter(|| sgemm(&mut y)));
     g.finish();
-    println!("\n== dense N={N} K={K} M={M} ({:.1} GFLOP per call) ==", FLOP as f64 * 1e-9);
+    println!(
+        "\n== dense N={N} K={K} M={M} ({:.1} GFLOP per call) ==",
+        FLOP as f64 * 1e-9
+    );
     for l in lines {
         println!("{l}");
     }

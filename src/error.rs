@@ -29,7 +29,10 @@ pub enum Error {
     Unsupported { device: String, why: String },
     /// A Vulkan call failed.
     #[error("Vulkan call {call} failed: {result}")]
-    Vk { call: &'static str, result: vk::Result },
+    Vk {
+        call: &'static str,
+        result: vk::Result,
+    },
     /// gpu-allocator failed (out of memory, no suitable memory type...).
     #[error("allocating {what} ({bytes} bytes) failed: {source}")]
     Alloc {

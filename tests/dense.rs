@@ -90,7 +90,11 @@ fn check(ctx: &Context, p: Precision, c: &Case, specialized: bool) -> Dense {
     let padded = yr.read_padded(ctx).unwrap();
     for r in 0..c.n {
         for col in m..yr.stride {
-            assert_eq!(padded[r * yr.stride + col], 0.0, "padding of row {r} col {col}");
+            assert_eq!(
+                padded[r * yr.stride + col],
+                0.0,
+                "padding of row {r} col {col}"
+            );
         }
     }
     layer
@@ -99,12 +103,52 @@ fn check(ctx: &Context, p: Precision, c: &Case, specialized: bool) -> Dense {
 fn cases() -> Vec<Case> {
     vec![
         // The odd shapes: N not a multiple of the 512-row tile, K=144, M=200.
-        Case { n: 1003, shape: DenseShape { k: 144, m: 200, act: Activation::Relu }, seed: 1 },
+        Case {
+            n: 1003,
+            shape: DenseShape {
+                k: 144,
+                m: 200,
+                act: Activation::Relu,
+            },
+            seed: 1,
+        },
         // K not a multiple of 8, M = 13 (one partial output block).
-        Case { n: 1003, shape: DenseShape { k: 37, m: 13, act: Activation::LeakyRelu(0.01) }, seed: 2 },
-        Case { n: 9, shape: DenseShape { k: 7, m: 48, act: Activation::None }, seed: 3 },
-        Case { n: 1, shape: DenseShape { k: 1, m: 1, act: Activation::Relu }, seed: 4 },
-        Case { n: 517, shape: DenseShape { k: 200, m: 48, act: Activation::LeakyRelu(0.2) }, seed: 5 },
+        Case {
+            n: 1003,
+            shape: DenseShape {
+                k: 37,
+                m: 13,
+                act: Activation::LeakyRelu(0.01),
+            },
+            seed: 2,
+        },
+        Case {
+            n: 9,
+            shape: DenseShape {
+                k: 7,
+                m: 48,
+                act: Activation::None,
+            },
+            seed: 3,
+        },
+        Case {
+            n: 1,
+            shape: DenseShape {
+                k: 1,
+                m: 1,
+                act: Activation::Relu,
+            },
+            seed: 4,
+        },
+        Case {
+            n: 517,
+            shape: DenseShape {
+                k: 200,
+                m: 48,
+                act: Activation::LeakyRelu(0.2),
+            },
+            seed: 5,
+        },
     ]
 }
 
@@ -139,12 +183,28 @@ fn dense_splits_beyond_limits() {
         ..Default::default()
     });
     for p in Precision::ALL {
-        let c = Case { n: 1003, shape: DenseShape { k: 37, m: 40, act: Activation::Relu }, seed: 7 };
+        let c = Case {
+            n: 1003,
+            shape: DenseShape {
+                k: 37,
+                m: 40,
+                act: Activation::Relu,
+            },
+            seed: 7,
+        };
         // K8 = 40 rows x 16 outputs of fp16 = 1280 bytes per block: 3 blocks of UBO per dispatch.
         let layer = check(&ctx, p, &c, true);
         assert_eq!(layer.weight_binding(), WeightBinding::Uniform);
         // K = 300: one block (9.6 KiB fp16) exceeds the 4 KiB uniform range -> storage buffer.
-        let c = Case { n: 70, shape: DenseShape { k: 300, m: 20, act: Activation::None }, seed: 8 };
+        let c = Case {
+            n: 70,
+            shape: DenseShape {
+                k: 300,
+                m: 20,
+                act: Activation::None,
+            },
+            seed: 8,
+        };
         let ctx2 = common::ctx_with(ContextOptions {
             limits_override: LimitsOverride {
                 max_uniform_buffer_range: Some(4096),
@@ -160,7 +220,11 @@ fn dense_splits_beyond_limits() {
     // The split is visible in the profile: 1003 rows of 80 (fp16) bytes in
     // 4 KiB ranges are 21 row chunks (51 rows = 4080 bytes), 3 output blocks each.
     let p = Precision::F16Storage;
-    let shape = DenseShape { k: 37, m: 40, act: Activation::Relu };
+    let shape = DenseShape {
+        k: 37,
+        m: 40,
+        act: Activation::Relu,
+    };
     let mut rng = Rng::new(9);
     let layer = Dense::new(&ctx, shape, &rng.vec(40 * 37, 0.3), &rng.vec(40, 0.1), p).unwrap();
     let x = Rows::upload(&ctx, "x", &rng.vec(1003 * 37, 1.0), 1003, 37, p).unwrap();
@@ -180,24 +244,46 @@ fn dense_output_beyond_max_storage_buffer_range() {
     let p = Precision::F16Storage;
     let (k, m) = (8, 8);
     let n = (lim.max_storage_buffer_range / 16 + 1_000_000) as usize;
-    let shape = DenseShape { k, m, act: Activation::None };
+    let shape = DenseShape {
+        k,
+        m,
+        act: Activation::None,
+    };
     let mut rng = Rng::new(11);
-    let w: Vec<f32> = rng.vec(m * k, 0.5).into_iter().map(|v| p.round(v)).collect();
+    let w: Vec<f32> = rng
+        .vec(m * k, 0.5)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
     let b: Vec<f32> = rng.vec(m, 0.5).into_iter().map(|v| p.round(v)).collect();
     // Inputs that identify their row, so a chunk written to the wrong place shows.
-    let x: Vec<f32> = (0..n * k).map(|i| p.round(((i / k) % 2048) as f32 / 2048.0 - 0.5 + (i % k) as f32 * 0.01)).collect();
+    let x: Vec<f32> = (0..n * k)
+        .map(|i| p.round(((i / k) % 2048) as f32 / 2048.0 - 0.5 + (i % k) as f32 * 0.01))
+        .collect();
     let layer = Dense::new(&ctx, shape, &w, &b, p).unwrap();
     let xr = Rows::upload(&ctx, "x", &x, n, k, p).unwrap();
     let yr = Rows::new(&ctx, "y", n, m, p).unwrap();
     assert!(yr.buffer.size() > lim.max_storage_buffer_range);
     let prof = layer.run(&ctx, &xr, &yr).unwrap();
-    assert!(prof.dispatches.len() >= 2, "expected a split, got {} dispatch(es)", prof.dispatches.len());
+    assert!(
+        prof.dispatches.len() >= 2,
+        "expected a split, got {} dispatch(es)",
+        prof.dispatches.len()
+    );
     let got = yr.read(&ctx).unwrap();
     let want = dense::reference(&x, n, shape, &w, &b);
     let scale = dense::abs_scale(&x, n, shape, &w, &b);
     for i in 0..n * m {
-        let tol = 10.0 * 2f32.powi(-24) * scale[i] + want[i].abs() * 2f32.powi(-11) + 2f32.powi(-25);
-        assert!((got[i] - want[i]).abs() <= tol, "row {} col {}: {} vs {}", i / m, i % m, got[i], want[i]);
+        let tol =
+            10.0 * 2f32.powi(-24) * scale[i] + want[i].abs() * 2f32.powi(-11) + 2f32.powi(-25);
+        assert!(
+            (got[i] - want[i]).abs() <= tol,
+            "row {} col {}: {} vs {}",
+            i / m,
+            i % m,
+            got[i],
+            want[i]
+        );
     }
     common::assert_clean(&ctx);
 }
@@ -206,12 +292,20 @@ fn dense_output_beyond_max_storage_buffer_range() {
 fn dense_rejects_bad_arguments() {
     let ctx = common::ctx();
     let p = Precision::F16Storage;
-    let shape = DenseShape { k: 4, m: 3, act: Activation::None };
-    let err = Dense::new(&ctx, shape, &[0.0; 11], &[0.0; 3], p).err().expect("wrong weight count");
+    let shape = DenseShape {
+        k: 4,
+        m: 3,
+        act: Activation::None,
+    };
+    let err = Dense::new(&ctx, shape, &[0.0; 11], &[0.0; 3], p)
+        .err()
+        .expect("wrong weight count");
     assert!(err.to_string().contains("weights have 11 values"), "{err}");
     let mut w = vec![0.0; 12];
     w[5] = f32::NAN;
-    let err = Dense::new(&ctx, shape, &w, &[0.0; 3], p).err().expect("NaN weight");
+    let err = Dense::new(&ctx, shape, &w, &[0.0; 3], p)
+        .err()
+        .expect("NaN weight");
     assert!(err.to_string().contains("not finite"), "{err}");
     let layer = Dense::new(&ctx, shape, &[0.1; 12], &[0.0; 3], p).unwrap();
     let x = Rows::new(&ctx, "x", 5, 5, p).unwrap();
@@ -219,6 +313,9 @@ fn dense_rejects_bad_arguments() {
     let err = layer.run(&ctx, &x, &y).err().expect("shape mismatch");
     assert!(err.to_string().contains("the layer maps 4 -> 3"), "{err}");
     let x32 = Rows::new(&ctx, "x", 5, 4, Precision::F32).unwrap();
-    assert!(layer.run(&ctx, &x32, &y).is_err(), "precision mismatch must be refused");
+    assert!(
+        layer.run(&ctx, &x32, &y).is_err(),
+        "precision mismatch must be refused"
+    );
     common::assert_clean(&ctx);
 }

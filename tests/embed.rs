@@ -18,7 +18,10 @@ unsafe extern "system" fn engine_callback(
     data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
     _: *mut c_void,
 ) -> vk::Bool32 {
-    if severity.intersects(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING) {
+    if severity.intersects(
+        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
+            | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
+    ) {
         ENGINE_VALIDATION_MESSAGES.fetch_add(1, Ordering::SeqCst);
         // SAFETY: the layer passes a valid callback data struct.
         let msg = unsafe { (*data).message_as_c_str() }.map(|s| s.to_string_lossy().into_owned());
@@ -36,7 +39,8 @@ fn record_into_the_engines_command_buffer() {
         let layers = [c"VK_LAYER_KHRONOS_validation".as_ptr()];
         let exts = [ash::ext::debug_utils::NAME.as_ptr()];
         let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+        let mut features =
+            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
         let instance = entry
             .create_instance(
                 &vk::InstanceCreateInfo::default()
@@ -52,7 +56,8 @@ fn record_into_the_engines_command_buffer() {
             .create_debug_utils_messenger(
                 &vk::DebugUtilsMessengerCreateInfoEXT::default()
                     .message_severity(
-                        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
+                        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
+                            | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
                     )
                     .message_type(
                         vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
@@ -69,10 +74,13 @@ fn record_into_the_engines_command_buffer() {
             .iter()
             .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
             .unwrap() as u32;
-        let mut f11 = vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(true);
+        let mut f11 =
+            vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(true);
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(true);
         let prio = [1.0];
-        let qci = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&prio)];
+        let qci = [vk::DeviceQueueCreateInfo::default()
+            .queue_family_index(family)
+            .queue_priorities(&prio)];
         let dexts = [ash::khr::push_descriptor::NAME.as_ptr()];
         let device = instance
             .create_device(
@@ -107,17 +115,32 @@ fn record_into_the_engines_command_buffer() {
             .unwrap();
             let p = Precision::select(ctx.caps(), None).unwrap();
             let mut rng = common::Rng::new(5);
-            let shape = DenseShape { k: 40, m: 24, act: Activation::LeakyRelu(0.1) };
-            let w: Vec<f32> = rng.vec(24 * 40, 0.3).into_iter().map(|v| p.round(v)).collect();
+            let shape = DenseShape {
+                k: 40,
+                m: 24,
+                act: Activation::LeakyRelu(0.1),
+            };
+            let w: Vec<f32> = rng
+                .vec(24 * 40, 0.3)
+                .into_iter()
+                .map(|v| p.round(v))
+                .collect();
             let b: Vec<f32> = rng.vec(24, 0.1).into_iter().map(|v| p.round(v)).collect();
-            let x: Vec<f32> = rng.vec(300 * 40, 1.0).into_iter().map(|v| p.round(v)).collect();
+            let x: Vec<f32> = rng
+                .vec(300 * 40, 1.0)
+                .into_iter()
+                .map(|v| p.round(v))
+                .collect();
             let layer = Dense::new(&ctx, shape, &w, &b, p).unwrap();
             let xr = Rows::upload(&ctx, "x", &x, 300, 40, p).unwrap();
             let yr = Rows::new(&ctx, "y", 300, 24, p).unwrap();
 
             // The engine's own frame: its own pool, command buffer, work and barriers.
             let pool = device
-                .create_command_pool(&vk::CommandPoolCreateInfo::default().queue_family_index(family), None)
+                .create_command_pool(
+                    &vk::CommandPoolCreateInfo::default().queue_family_index(family),
+                    None,
+                )
                 .unwrap();
             let cmd = device
                 .allocate_command_buffers(
@@ -127,7 +150,9 @@ fn record_into_the_engines_command_buffer() {
                         .command_buffer_count(1),
                 )
                 .unwrap()[0];
-            device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default()).unwrap();
+            device
+                .begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
+                .unwrap();
             // Engine work before nbf: clear y with a transfer (nbf overwrites it).
             device.cmd_fill_buffer(cmd, yr.buffer.raw(), 0, vk::WHOLE_SIZE, 0x7e00_7e00);
             let before = [vk::MemoryBarrier::default()
@@ -158,10 +183,16 @@ fn record_into_the_engines_command_buffer() {
                 &[],
             );
             device.end_command_buffer(cmd).unwrap();
-            let fence = device.create_fence(&vk::FenceCreateInfo::default(), None).unwrap();
+            let fence = device
+                .create_fence(&vk::FenceCreateInfo::default(), None)
+                .unwrap();
             let cmds = [cmd];
             device
-                .queue_submit(queue, &[vk::SubmitInfo::default().command_buffers(&cmds)], fence)
+                .queue_submit(
+                    queue,
+                    &[vk::SubmitInfo::default().command_buffers(&cmds)],
+                    fence,
+                )
                 .unwrap();
             device.wait_for_fences(&[fence], true, u64::MAX).unwrap();
             let prof = recording.profile().unwrap();
@@ -170,7 +201,10 @@ fn record_into_the_engines_command_buffer() {
             let got = yr.read(&ctx).unwrap();
             let want = dense::reference(&x, 300, shape, &w, &b);
             for (i, (g, r)) in got.iter().zip(&want).enumerate() {
-                assert!((g - r).abs() <= 1e-3 * r.abs().max(1.0), "output {i}: {g} vs {r}");
+                assert!(
+                    (g - r).abs() <= 1e-3 * r.abs().max(1.0),
+                    "output {i}: {g} vs {r}"
+                );
             }
             device.destroy_fence(fence, None);
             device.destroy_command_pool(pool, None);
@@ -180,5 +214,9 @@ fn record_into_the_engines_command_buffer() {
         du.destroy_debug_utils_messenger(messenger, None);
         instance.destroy_instance(None);
     }
-    assert_eq!(ENGINE_VALIDATION_MESSAGES.load(Ordering::SeqCst), 0, "validation messages (see stderr)");
+    assert_eq!(
+        ENGINE_VALIDATION_MESSAGES.load(Ordering::SeqCst),
+        0,
+        "validation messages (see stderr)"
+    );
 }

@@ -10,10 +10,22 @@ use nbf::vk::{Binding, Context, ContextOptions, KernelDesc, check_interface, raw
 
 fn small_dense(ctx: &Context, p: Precision) -> (Dense, Rows, Rows, Vec<f32>) {
     let mut rng = Rng::new(42);
-    let shape = DenseShape { k: 24, m: 20, act: Activation::Relu };
-    let w: Vec<f32> = rng.vec(20 * 24, 0.4).into_iter().map(|v| p.round(v)).collect();
+    let shape = DenseShape {
+        k: 24,
+        m: 20,
+        act: Activation::Relu,
+    };
+    let w: Vec<f32> = rng
+        .vec(20 * 24, 0.4)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
     let b: Vec<f32> = rng.vec(20, 0.1).into_iter().map(|v| p.round(v)).collect();
-    let x: Vec<f32> = rng.vec(77 * 24, 1.0).into_iter().map(|v| p.round(v)).collect();
+    let x: Vec<f32> = rng
+        .vec(77 * 24, 1.0)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
     let want = nbf::kernels::dense::reference(&x, 77, shape, &w, &b);
     let layer = Dense::new(ctx, shape, &w, &b, p).unwrap();
     let xr = Rows::upload(ctx, "x", &x, 77, 24, p).unwrap();
@@ -24,7 +36,10 @@ fn small_dense(ctx: &Context, p: Precision) -> (Dense, Rows, Rows, Vec<f32>) {
 fn assert_close(got: &[f32], want: &[f32]) {
     // 24-term sums of O(1) values: fp16 output rounding (2^-11 relative) dominates.
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!((g - w).abs() <= 1e-3 * w.abs().max(1.0), "output {i}: {g} vs {w}");
+        assert!(
+            (g - w).abs() <= 1e-3 * w.abs().max(1.0),
+            "output {i}: {g} vs {w}"
+        );
     }
 }
 
@@ -43,8 +58,16 @@ fn validation_layer_catches_a_real_error() {
             ctx.device().destroy_buffer(b, None);
         }
     }
-    assert!(ctx.validation().errors() >= 1, "the debug messenger did not count the error");
-    assert!(ctx.validation().messages().iter().any(|m| m.contains("00912")));
+    assert!(
+        ctx.validation().errors() >= 1,
+        "the debug messenger did not count the error"
+    );
+    assert!(
+        ctx.validation()
+            .messages()
+            .iter()
+            .any(|m| m.contains("00912"))
+    );
 }
 
 #[test]
@@ -59,32 +82,77 @@ fn every_shipped_module_matches_its_launcher() {
 #[test]
 fn interface_mismatch_names_the_kernel() {
     let ctx = common::ctx();
-    let good = nbf::kernels::dense::desc(Precision::F16Storage, nbf::kernels::dense::WeightBinding::Uniform);
-    let wrong_push = KernelDesc { push_size: good.push_size + 4, ..good };
-    let e = ctx.pipeline(&wrong_push, &[]).err().expect("push size mismatch");
-    assert!(matches!(&e, Error::KernelInterface { kernel, .. } if kernel == "dense_f16s"), "{e}");
+    let good = nbf::kernels::dense::desc(
+        Precision::F16Storage,
+        nbf::kernels::dense::WeightBinding::Uniform,
+    );
+    let wrong_push = KernelDesc {
+        push_size: good.push_size + 4,
+        ..good
+    };
+    let e = ctx
+        .pipeline(&wrong_push, &[])
+        .err()
+        .expect("push size mismatch");
+    assert!(
+        matches!(&e, Error::KernelInterface { kernel, .. } if kernel == "dense_f16s"),
+        "{e}"
+    );
     assert!(e.to_string().contains("push constants"), "{e}");
-    let wrong_kinds = KernelDesc { bindings: &[Binding::Storage; 4], ..good };
-    let e = ctx.pipeline(&wrong_kinds, &[]).err().expect("binding kinds mismatch");
-    assert!(e.to_string().contains("dense_f16s") && e.to_string().contains("declares"), "{e}");
-    let too_few = KernelDesc { bindings: &[Binding::TexelRgba32Uint, Binding::Storage], ..good };
+    let wrong_kinds = KernelDesc {
+        bindings: &[Binding::Storage; 4],
+        ..good
+    };
+    let e = ctx
+        .pipeline(&wrong_kinds, &[])
+        .err()
+        .expect("binding kinds mismatch");
+    assert!(
+        e.to_string().contains("dense_f16s") && e.to_string().contains("declares"),
+        "{e}"
+    );
+    let too_few = KernelDesc {
+        bindings: &[Binding::TexelRgba32Uint, Binding::Storage],
+        ..good
+    };
     assert!(ctx.pipeline(&too_few, &[]).is_err());
-    let not_spirv = KernelDesc { spv: b"not spir-v at all", ..good };
+    let not_spirv = KernelDesc {
+        spv: b"not spir-v at all",
+        ..good
+    };
     assert!(ctx.pipeline(&not_spirv, &[]).is_err());
     common::assert_clean(&ctx);
 }
 
 #[test]
 fn device_selection_by_name_and_index() {
-    let by_name = common::ctx_with(ContextOptions { device: Some("LLVMPIPE".into()), ..Default::default() });
-    assert!(by_name.caps().device_name.to_lowercase().contains("llvmpipe"));
-    let by_index = common::ctx_with(ContextOptions { device: Some("0".into()), ..Default::default() });
+    let by_name = common::ctx_with(ContextOptions {
+        device: Some("LLVMPIPE".into()),
+        ..Default::default()
+    });
+    assert!(
+        by_name
+            .caps()
+            .device_name
+            .to_lowercase()
+            .contains("llvmpipe")
+    );
+    let by_index = common::ctx_with(ContextOptions {
+        device: Some("0".into()),
+        ..Default::default()
+    });
     assert!(!by_index.caps().device_name.is_empty());
-    let e = Context::new(&ContextOptions { device: Some("no-such-gpu".into()), ..Default::default() })
-        .err()
-        .expect("unknown device");
+    let e = Context::new(&ContextOptions {
+        device: Some("no-such-gpu".into()),
+        ..Default::default()
+    })
+    .err()
+    .expect("unknown device");
     assert!(matches!(e, Error::DeviceNotFound { .. }), "{e}");
-    assert!(e.to_string().contains("llvmpipe"), "the error lists the devices: {e}");
+    assert!(
+        e.to_string().contains("llvmpipe"),
+        "the error lists the devices: {e}"
+    );
     common::assert_clean(&by_name);
     common::assert_clean(&by_index);
 }
@@ -102,7 +170,10 @@ fn capabilities_on_lavapipe() {
 
 #[test]
 fn descriptor_pool_path_without_push_descriptors() {
-    let ctx = common::ctx_with(ContextOptions { no_push_descriptor: true, ..Default::default() });
+    let ctx = common::ctx_with(ContextOptions {
+        no_push_descriptor: true,
+        ..Default::default()
+    });
     assert!(!ctx.caps().push_descriptor);
     let (layer, x, y, want) = small_dense(&ctx, Precision::F16Storage);
     for _ in 0..3 {
@@ -114,7 +185,10 @@ fn descriptor_pool_path_without_push_descriptors() {
 
 #[test]
 fn fp32_fallback_without_16bit_storage() {
-    let ctx = common::ctx_with(ContextOptions { no_fp16: true, ..Default::default() });
+    let ctx = common::ctx_with(ContextOptions {
+        no_fp16: true,
+        ..Default::default()
+    });
     let c = ctx.caps();
     assert!(!c.storage_buffer_16bit && !c.shader_float16);
     assert_eq!(Precision::select(c, None).unwrap(), Precision::F32);
@@ -129,7 +203,10 @@ fn fp32_fallback_without_16bit_storage() {
 #[test]
 fn pipeline_cache_on_disk() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = ContextOptions { pipeline_cache_dir: Some(dir.path().to_path_buf()), ..Default::default() };
+    let opts = ContextOptions {
+        pipeline_cache_dir: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
     {
         let ctx = common::ctx_with(opts.clone());
         let (layer, x, y, want) = small_dense(&ctx, Precision::F16Storage);
@@ -137,10 +214,16 @@ fn pipeline_cache_on_disk() {
         assert_close(&y.read(&ctx).unwrap(), &want);
         common::assert_clean(&ctx);
     }
-    let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+    let files: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert_eq!(files.len(), 1, "{files:?}");
     let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
-    assert!(name.starts_with("nbf-pipelines-") && name.ends_with(".bin"), "{name}");
+    assert!(
+        name.starts_with("nbf-pipelines-") && name.ends_with(".bin"),
+        "{name}"
+    );
     assert!(std::fs::metadata(&files[0]).unwrap().len() >= 32);
     // A second context reads it; a corrupt one is ignored, not fatal.
     for corrupt in [false, true] {
@@ -170,7 +253,11 @@ fn profile_has_one_entry_per_dispatch() {
         })
         .unwrap();
     assert_eq!(prof.dispatches.len(), 2);
-    assert!(prof.dispatches.iter().all(|d| d.label == "dense_f16s" && d.ns > 0.0));
+    assert!(
+        prof.dispatches
+            .iter()
+            .all(|d| d.label == "dense_f16s" && d.ns > 0.0)
+    );
     let s = prof.summary();
     assert_eq!(s.len(), 1);
     assert_eq!(s[0].count, 2);

@@ -22,8 +22,18 @@ pub const WORKGROUP_SIZE: u32 = 64;
 const UBO_WORDS: u64 = 4096;
 const PUSH_SIZE: u32 = 36;
 
-const X_Y_W_B_UBO: &[Binding] = &[Binding::TexelRgba32Uint, Binding::Storage, Binding::Uniform, Binding::Storage];
-const X_Y_W_B_SSBO: &[Binding] = &[Binding::TexelRgba32Uint, Binding::Storage, Binding::Storage, Binding::Storage];
+const X_Y_W_B_UBO: &[Binding] = &[
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+    Binding::Uniform,
+    Binding::Storage,
+];
+const X_Y_W_B_SSBO: &[Binding] = &[
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+];
 
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("dense");
 static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("dense", "_wssbo");
@@ -41,7 +51,10 @@ pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
         WeightBinding::Uniform => &VARIANTS,
         WeightBinding::Storage => &VARIANTS_WSSBO,
     };
-    let (_, name, spv) = table.iter().find(|v| v.0 == p).expect("every precision is built");
+    let (_, name, spv) = table
+        .iter()
+        .find(|v| v.0 == p)
+        .expect("every precision is built");
     KernelDesc {
         name,
         spv,
@@ -132,7 +145,13 @@ pub struct Dense {
 impl Dense {
     /// Uploads `w` (m × k, row-major, PyTorch layout) and `b` (m) and creates
     /// the pipeline with K, M and the activation as specialization constants.
-    pub fn new(ctx: &Context, shape: DenseShape, w: &[f32], b: &[f32], precision: Precision) -> Result<Dense> {
+    pub fn new(
+        ctx: &Context,
+        shape: DenseShape,
+        w: &[f32],
+        b: &[f32],
+        precision: Precision,
+    ) -> Result<Dense> {
         Self::build(ctx, shape, w, b, precision, true)
     }
 
@@ -164,11 +183,18 @@ impl Dense {
         if w.len() != m * k || b.len() != m {
             return Err(Error::arg(
                 name,
-                format!("weights have {} values and bias {} for k={k} m={m}", w.len(), b.len()),
+                format!(
+                    "weights have {} values and bias {} for k={k} m={m}",
+                    w.len(),
+                    b.len()
+                ),
             ));
         }
         if let Some(i) = w.iter().chain(b).position(|v| !v.is_finite()) {
-            return Err(Error::arg(name, format!("weight or bias value {i} is not finite")));
+            return Err(Error::arg(
+                name,
+                format!("weight or bias value {i} is not finite"),
+            ));
         }
         // Blocked, k-major layout (see dense.comp): block j = W^T[k][j*MT..j*MT+MT)
         // for k < K8, each block padded to the binding offset alignment.
@@ -178,9 +204,14 @@ impl Dense {
         let mp = m.next_multiple_of(mt);
         let blocks = mp / mt;
         let per_word = 16 / precision.storage_bytes();
-        let align_words = (lim.min_uniform_buffer_offset_alignment.max(lim.min_storage_buffer_offset_alignment) / 16).max(1);
+        let align_words = (lim
+            .min_uniform_buffer_offset_alignment
+            .max(lim.min_storage_buffer_offset_alignment)
+            / 16)
+            .max(1);
         let block_words = ((k8 * mt / per_word) as u64).next_multiple_of(align_words);
-        let ubo_blocks = (lim.max_uniform_buffer_range.min(UBO_WORDS * 16) / (block_words * 16)) as usize;
+        let ubo_blocks =
+            (lim.max_uniform_buffer_range.min(UBO_WORDS * 16) / (block_words * 16)) as usize;
         let (weight_binding, blocks_per_dispatch) = if ubo_blocks >= 1 {
             (WeightBinding::Uniform, ubo_blocks)
         } else {
@@ -206,10 +237,20 @@ impl Dense {
         let mut bp = vec![0f32; mp];
         bp[..m].copy_from_slice(b);
         let (weights, bias) = match precision {
-            Precision::F32 => (ctx.buffer_from("dense.w", &wt)?, ctx.buffer_from("dense.b", &bp)?),
+            Precision::F32 => (
+                ctx.buffer_from("dense.w", &wt)?,
+                ctx.buffer_from("dense.b", &bp)?,
+            ),
             _ => {
-                let h = |v: &[f32]| v.iter().map(|&x| half::f16::from_f32(x)).collect::<Vec<_>>();
-                (ctx.buffer_from("dense.w", &h(&wt))?, ctx.buffer_from("dense.b", &h(&bp))?)
+                let h = |v: &[f32]| {
+                    v.iter()
+                        .map(|&x| half::f16::from_f32(x))
+                        .collect::<Vec<_>>()
+                };
+                (
+                    ctx.buffer_from("dense.w", &h(&wt))?,
+                    ctx.buffer_from("dense.b", &h(&bp))?,
+                )
             }
         };
         let spec = if specialized {
@@ -283,8 +324,16 @@ impl Dense {
         let lim = *rec.context().limits();
         let chunk = chunk_rows(
             &[
-                (x.row_bytes(), lim.max_texel_buffer_elements * 16, lim.min_texel_buffer_offset_alignment),
-                (y.row_bytes(), lim.max_storage_buffer_range, lim.min_storage_buffer_offset_alignment),
+                (
+                    x.row_bytes(),
+                    lim.max_texel_buffer_elements * 16,
+                    lim.min_texel_buffer_offset_alignment,
+                ),
+                (
+                    y.row_bytes(),
+                    lim.max_storage_buffer_range,
+                    lim.min_storage_buffer_offset_alignment,
+                ),
             ],
             x.n,
         )?;
@@ -293,8 +342,12 @@ impl Dense {
         let mut r0 = 0;
         while r0 < x.n {
             let n = chunk.min(x.n - r0);
-            let xr = x.buffer.range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?;
-            let yr = y.buffer.range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?;
+            let xr = x
+                .buffer
+                .range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?;
+            let yr = y
+                .buffer
+                .range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?;
             let mut b0 = 0;
             while b0 < self.blocks {
                 let nb = self.blocks_per_dispatch.min(self.blocks - b0);
@@ -312,11 +365,18 @@ impl Dense {
                 let bufs = [
                     xr,
                     yr,
-                    self.weights.range(b0 as u64 * block_bytes, nb as u64 * block_bytes)?,
+                    self.weights
+                        .range(b0 as u64 * block_bytes, nb as u64 * block_bytes)?,
                     self.bias.whole(),
                 ];
                 let groups_x = n.div_ceil(rows_per_group) as u32;
-                rec.dispatch(&self.pipeline, name, &bufs, bytemuck::bytes_of(&push), [groups_x, nb as u32, 1])?;
+                rec.dispatch(
+                    &self.pipeline,
+                    name,
+                    &bufs,
+                    bytemuck::bytes_of(&push),
+                    [groups_x, nb as u32, 1],
+                )?;
                 b0 += nb;
             }
             r0 += n;
@@ -378,7 +438,12 @@ pub fn reference(x: &[f32], n: usize, shape: DenseShape, w: &[f32], b: &[f32]) -
         let xr = &x[r * k..(r + 1) * k];
         for i in 0..m {
             let wr = &w[i * k..(i + 1) * k];
-            let s: f64 = xr.iter().zip(wr).map(|(&a, &c)| a as f64 * c as f64).sum::<f64>() + b[i] as f64;
+            let s: f64 = xr
+                .iter()
+                .zip(wr)
+                .map(|(&a, &c)| a as f64 * c as f64)
+                .sum::<f64>()
+                + b[i] as f64;
             y[r * m + i] = act.apply(s as f32);
         }
     }
@@ -392,7 +457,9 @@ pub fn abs_scale(x: &[f32], n: usize, shape: DenseShape, w: &[f32], b: &[f32]) -
     let mut s = vec![0f32; n * m];
     for r in 0..n {
         for i in 0..m {
-            let acc: f64 = (0..k).map(|j| (x[r * k + j] as f64 * w[i * k + j] as f64).abs()).sum::<f64>()
+            let acc: f64 = (0..k)
+                .map(|j| (x[r * k + j] as f64 * w[i * k + j] as f64).abs())
+                .sum::<f64>()
                 + (b[i] as f64).abs();
             s[r * m + i] = acc as f32;
         }

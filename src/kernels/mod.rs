@@ -60,7 +60,11 @@ impl Precision {
     /// device reported without 16-bit support gets the fp32 path for every
     /// kernel family alike.
     pub fn select(caps: &Capabilities, requested: Option<Precision>) -> Result<Precision> {
-        let requested = requested.or_else(|| std::env::var("NBF_PRECISION").ok().and_then(|s| Precision::parse(&s)));
+        let requested = requested.or_else(|| {
+            std::env::var("NBF_PRECISION")
+                .ok()
+                .and_then(|s| Precision::parse(&s))
+        });
         match requested {
             Some(Precision::F16Arith) if !caps.shader_float16 => Err(Error::Unsupported {
                 device: caps.device_name.clone(),
@@ -97,17 +101,41 @@ macro_rules! spv_variants {
             (
                 $crate::kernels::Precision::F16Storage,
                 concat!($name, "_f16s", $suffix),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16s", $suffix, ".spv")).as_slice(),
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/spv/",
+                    $name,
+                    "_f16s",
+                    $suffix,
+                    ".spv"
+                ))
+                .as_slice(),
             ),
             (
                 $crate::kernels::Precision::F16Arith,
                 concat!($name, "_f16a", $suffix),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f16a", $suffix, ".spv")).as_slice(),
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/spv/",
+                    $name,
+                    "_f16a",
+                    $suffix,
+                    ".spv"
+                ))
+                .as_slice(),
             ),
             (
                 $crate::kernels::Precision::F32,
                 concat!($name, "_f32", $suffix),
-                include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/spv/", $name, "_f32", $suffix, ".spv")).as_slice(),
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/spv/",
+                    $name,
+                    "_f32",
+                    $suffix,
+                    ".spv"
+                ))
+                .as_slice(),
             ),
         ]
     };

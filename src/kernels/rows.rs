@@ -29,7 +29,13 @@ impl Rows {
     }
 
     /// Uninitialized-content rows (zero on lavapipe; write before reading).
-    pub fn new(ctx: &Context, name: &str, n: usize, cols: usize, precision: Precision) -> Result<Rows> {
+    pub fn new(
+        ctx: &Context,
+        name: &str,
+        n: usize,
+        cols: usize,
+        precision: Precision,
+    ) -> Result<Rows> {
         if cols == 0 {
             return Err(Error::arg(name, "rows with 0 columns"));
         }
@@ -44,7 +50,14 @@ impl Rows {
     }
 
     /// Uploads `data` (n × cols, row-major f32), converting to the storage type.
-    pub fn upload(ctx: &Context, name: &str, data: &[f32], n: usize, cols: usize, precision: Precision) -> Result<Rows> {
+    pub fn upload(
+        ctx: &Context,
+        name: &str,
+        data: &[f32],
+        n: usize,
+        cols: usize,
+        precision: Precision,
+    ) -> Result<Rows> {
         if data.len() != n * cols {
             return Err(Error::arg(
                 name,
@@ -61,7 +74,12 @@ impl Rows {
         if data.len() != self.n * self.cols {
             return Err(Error::arg(
                 self.buffer.name(),
-                format!("{} values given for {} rows of {}", data.len(), self.n, self.cols),
+                format!(
+                    "{} values given for {} rows of {}",
+                    data.len(),
+                    self.n,
+                    self.cols
+                ),
             ));
         }
         let s = self.stride;

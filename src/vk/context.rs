@@ -134,7 +134,9 @@ pub(crate) struct Shared {
 
 impl Shared {
     pub fn allocator(&self) -> &Arc<Mutex<Allocator>> {
-        self.allocator.as_ref().expect("allocator lives as long as Shared")
+        self.allocator
+            .as_ref()
+            .expect("allocator lives as long as Shared")
     }
 }
 
@@ -150,7 +152,8 @@ impl Drop for Shared {
                     pipe.destroy(&self.device);
                 }
             }
-            self.device.destroy_pipeline_cache(self.pipeline_cache, None);
+            self.device
+                .destroy_pipeline_cache(self.pipeline_cache, None);
             if let Ok(pool) = self.cmd_pool.lock() {
                 self.device.destroy_command_pool(*pool, None);
             }
@@ -179,7 +182,9 @@ const VK_12: u32 = vk::API_VERSION_1_2;
 
 fn cstr_array(a: &[c_char]) -> String {
     // SAFETY: Vulkan fixed-size name arrays are NUL-terminated.
-    unsafe { CStr::from_ptr(a.as_ptr()) }.to_string_lossy().into_owned()
+    unsafe { CStr::from_ptr(a.as_ptr()) }
+        .to_string_lossy()
+        .into_owned()
 }
 
 /// One line per physical device, for errors and `nbf info`.
@@ -321,9 +326,10 @@ impl Context {
             {
                 return Err(Error::Unsupported {
                     device: "instance".into(),
-                    why: "validation was requested but VK_LAYER_KHRONOS_validation is not installed \
+                    why:
+                        "validation was requested but VK_LAYER_KHRONOS_validation is not installed \
                           (apt-get install vulkan-validationlayers)"
-                        .into(),
+                            .into(),
                 });
             }
             layers.push(validation::LAYER_NAME.as_ptr());
@@ -331,7 +337,8 @@ impl Context {
         }
         let log = Arc::new(ValidationLog::default());
         let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut vfeatures = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+        let mut vfeatures =
+            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
         let mut inst_messenger = validation::messenger_info(&log);
         let mut ici = vk::InstanceCreateInfo::default()
             .application_info(&app)
@@ -341,12 +348,13 @@ impl Context {
             ici = ici.push_next(&mut vfeatures).push_next(&mut inst_messenger);
         }
         // SAFETY: valid create info.
-        let instance = unsafe { entry.create_instance(&ici, None) }
-            .map_err(Error::vk("vkCreateInstance"))?;
+        let instance = unsafe { entry.create_instance(&ici, None) }.map_err(instance_error)?;
         let debug = if validation {
             let du = ash::ext::debug_utils::Instance::new(&entry, &instance);
             // SAFETY: valid create info; log outlives the messenger (both in Shared).
-            match unsafe { du.create_debug_utils_messenger(&validation::messenger_info(&log), None) } {
+            match unsafe {
+                du.create_debug_utils_messenger(&validation::messenger_info(&log), None)
+            } {
                 Ok(m) => Some((du, m)),
                 Err(e) => {
                     // SAFETY: nothing else was created from the instance.
@@ -360,16 +368,20 @@ impl Context {
         } else {
             None
         };
-        let destroy_instance = |debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
-            // SAFETY: no device was created yet.
-            unsafe {
-                if let Some((du, m)) = debug {
-                    du.destroy_debug_utils_messenger(m, None);
+        let destroy_instance =
+            |debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
+                // SAFETY: no device was created yet.
+                unsafe {
+                    if let Some((du, m)) = debug {
+                        du.destroy_debug_utils_messenger(m, None);
+                    }
+                    instance.destroy_instance(None);
                 }
-                instance.destroy_instance(None);
-            }
-        };
-        let selector = opts.device.clone().or_else(|| std::env::var("NBF_DEVICE").ok());
+            };
+        let selector = opts
+            .device
+            .clone()
+            .or_else(|| std::env::var("NBF_DEVICE").ok());
         let (pd, family, _ts_bits) = match select_device(&instance, selector.as_deref()) {
             Ok(x) => x,
             Err(e) => {
@@ -381,7 +393,9 @@ impl Context {
         let mut f11 = vk::PhysicalDeviceVulkan11Features::default();
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
         {
-            let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f11).push_next(&mut f12);
+            let mut f2 = vk::PhysicalDeviceFeatures2::default()
+                .push_next(&mut f11)
+                .push_next(&mut f12);
             // SAFETY: device supports 1.2 (checked), so these structs are valid.
             unsafe { instance.get_physical_device_features2(pd, &mut f2) };
         }
@@ -409,7 +423,8 @@ impl Context {
         if push {
             dexts.push(ash::khr::push_descriptor::NAME.as_ptr());
         }
-        let mut e11 = vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(s16);
+        let mut e11 =
+            vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(s16);
         let mut e12 = vk::PhysicalDeviceVulkan12Features::default()
             .shader_float16(f16)
             .shader_int8(i8);
@@ -538,7 +553,10 @@ impl Context {
         });
         let pci = vk::CommandPoolCreateInfo::default()
             .queue_family_index(queue_family)
-            .flags(vk::CommandPoolCreateFlags::TRANSIENT | vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+            .flags(
+                vk::CommandPoolCreateFlags::TRANSIENT
+                    | vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER,
+            );
         // SAFETY: valid create info.
         let pool = unsafe { shared.device.create_command_pool(&pci, None) }
             .map_err(Error::vk("vkCreateCommandPool"))?;
@@ -582,8 +600,11 @@ impl Context {
             let entry = ash::Entry::load().map_err(|e| Error::NoLoader(e.to_string()))?;
             let app = vk::ApplicationInfo::default().api_version(VK_12);
             let inst = entry
-                .create_instance(&vk::InstanceCreateInfo::default().application_info(&app), None)
-                .map_err(Error::vk("vkCreateInstance"))?;
+                .create_instance(
+                    &vk::InstanceCreateInfo::default().application_info(&app),
+                    None,
+                )
+                .map_err(instance_error)?;
             let pds = inst.enumerate_physical_devices().unwrap_or_default();
             let v = pds
                 .iter()
@@ -593,6 +614,22 @@ impl Context {
             inst.destroy_instance(None);
             Ok(v)
         }
+    }
+}
+
+/// vkCreateInstance fails with INCOMPATIBLE_DRIVER when the loader finds no
+/// driver at all: say so, with the package that provides one.
+fn instance_error(result: vk::Result) -> Error {
+    match result {
+        vk::Result::ERROR_INCOMPATIBLE_DRIVER | vk::Result::ERROR_INITIALIZATION_FAILED => {
+            Error::NoDevice(format!(
+                " (vkCreateInstance: {result}: the loader found no Vulkan driver)"
+            ))
+        }
+        result => Error::Vk {
+            call: "vkCreateInstance",
+            result,
+        },
     }
 }
 
@@ -627,13 +664,17 @@ fn query_caps(
 ) -> Capabilities {
     let mut sg = vk::PhysicalDeviceSubgroupProperties::default();
     let mut drv = vk::PhysicalDeviceDriverProperties::default();
-    let mut p2 = vk::PhysicalDeviceProperties2::default().push_next(&mut sg).push_next(&mut drv);
+    let mut p2 = vk::PhysicalDeviceProperties2::default()
+        .push_next(&mut sg)
+        .push_next(&mut drv);
     // SAFETY: 1.2 device; valid chain.
     unsafe { instance.get_physical_device_properties2(pd, &mut p2) };
     let p = p2.properties;
     // SAFETY: plain query.
     let fams = unsafe { instance.get_physical_device_queue_family_properties(pd) };
-    let ts_bits = fams.get(family as usize).map_or(0, |f| f.timestamp_valid_bits);
+    let ts_bits = fams
+        .get(family as usize)
+        .map_or(0, |f| f.timestamp_valid_bits);
     let l = p.limits;
     let o = opts.limits_override;
     let limits = Limits {
@@ -673,7 +714,11 @@ fn query_caps(
         device_name: cstr_array(&p.device_name),
         device_type: p.device_type,
         api_version: p.api_version,
-        driver: format!("{} {}", cstr_array(&drv.driver_name), cstr_array(&drv.driver_info)),
+        driver: format!(
+            "{} {}",
+            cstr_array(&drv.driver_name),
+            cstr_array(&drv.driver_info)
+        ),
         storage_buffer_16bit: s16,
         shader_float16: f16,
         shader_int8: i8,

@@ -54,7 +54,10 @@ impl Buffer {
         if offset.checked_add(len).is_none_or(|e| e > self.size) {
             return Err(Error::arg(
                 &self.name,
-                format!("range {offset}+{len} is outside the buffer ({} bytes)", self.size),
+                format!(
+                    "range {offset}+{len} is outside the buffer ({} bytes)",
+                    self.size
+                ),
             ));
         }
         Ok(BufferRange {
@@ -92,7 +95,12 @@ impl Context {
         self.create_buffer_at(name, size, location)
     }
 
-    pub(crate) fn create_buffer_at(&self, name: &str, size: u64, location: MemoryLocation) -> Result<Buffer> {
+    pub(crate) fn create_buffer_at(
+        &self,
+        name: &str,
+        size: u64,
+        location: MemoryLocation,
+    ) -> Result<Buffer> {
         let size = size.max(16).next_multiple_of(16);
         let sh = &self.shared;
         let bci = vk::BufferCreateInfo::default()
@@ -106,7 +114,8 @@ impl Context {
             )
             .sharing_mode(vk::SharingMode::EXCLUSIVE);
         // SAFETY: valid create info.
-        let raw = unsafe { sh.device.create_buffer(&bci, None) }.map_err(Error::vk("vkCreateBuffer"))?;
+        let raw =
+            unsafe { sh.device.create_buffer(&bci, None) }.map_err(Error::vk("vkCreateBuffer"))?;
         // SAFETY: raw is a live buffer.
         let req = unsafe { sh.device.get_buffer_memory_requirements(raw) };
         let alloc = sh
@@ -173,10 +182,15 @@ impl Context {
             dst.copy_from_slice(bytes);
             return Ok(());
         }
-        let mut staging = self.create_buffer_at("staging-upload", bytes.len() as u64, MemoryLocation::CpuToGpu)?;
+        let mut staging = self.create_buffer_at(
+            "staging-upload",
+            bytes.len() as u64,
+            MemoryLocation::CpuToGpu,
+        )?;
         staging
             .host_slice_mut()
-            .ok_or_else(|| Error::arg("staging-upload", "staging memory is not mapped"))?[..bytes.len()]
+            .ok_or_else(|| Error::arg("staging-upload", "staging memory is not mapped"))?
+            [..bytes.len()]
             .copy_from_slice(bytes);
         self.submit_and_wait(|cmd| {
             let region = [vk::BufferCopy {
@@ -185,13 +199,21 @@ impl Context {
                 size: bytes.len() as u64,
             }];
             // SAFETY: both buffers live and large enough.
-            unsafe { self.device().cmd_copy_buffer(cmd, staging.raw, buf.raw, &region) };
+            unsafe {
+                self.device()
+                    .cmd_copy_buffer(cmd, staging.raw, buf.raw, &region)
+            };
             Ok(())
         })
     }
 
     /// Reads `count` elements of `T` from byte `offset`.
-    pub fn download<T: bytemuck::Pod>(&self, buf: &Buffer, offset: u64, count: usize) -> Result<Vec<T>> {
+    pub fn download<T: bytemuck::Pod>(
+        &self,
+        buf: &Buffer,
+        offset: u64,
+        count: usize,
+    ) -> Result<Vec<T>> {
         let len = (count * std::mem::size_of::<T>()) as u64;
         buf.range(offset, len)?;
         let mut out = vec![T::zeroed(); count];
@@ -203,7 +225,10 @@ impl Context {
             // SAFETY: mapped memory of at least offset+len bytes; the device
             // is done with it (run() waits; callers of record() wait).
             let src = unsafe {
-                std::slice::from_raw_parts((p.as_ptr() as *const u8).add(offset as usize), len as usize)
+                std::slice::from_raw_parts(
+                    (p.as_ptr() as *const u8).add(offset as usize),
+                    len as usize,
+                )
             };
             dst.copy_from_slice(src);
             return Ok(out);
@@ -216,7 +241,10 @@ impl Context {
                 size: len,
             }];
             // SAFETY: both buffers live and large enough.
-            unsafe { self.device().cmd_copy_buffer(cmd, buf.raw, staging.raw, &region) };
+            unsafe {
+                self.device()
+                    .cmd_copy_buffer(cmd, buf.raw, staging.raw, &region)
+            };
             Ok(())
         })?;
         let p = staging

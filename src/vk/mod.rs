@@ -7,8 +7,12 @@ mod record;
 mod validation;
 
 pub use ash::vk as raw;
-pub use context::{Capabilities, Context, ContextOptions, Limits, LimitsOverride, RawDevice, describe_device};
+pub use context::{
+    Capabilities, Context, ContextOptions, Limits, LimitsOverride, RawDevice, describe_device,
+};
 pub use memory::{Buffer, BufferRange};
-pub use pipeline::{Binding, KernelDesc, Pipeline, Reflection, SpecConstants, check_interface, reflect};
+pub use pipeline::{
+    Binding, KernelDesc, Pipeline, Reflection, SpecConstants, check_interface, reflect,
+};
 pub use record::{Dispatch, KernelSummary, Profile, Recorder, Recording};
 pub use validation::ValidationLog;

@@ -102,9 +102,10 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
         why,
     };
     let words = for_reflection(spv).ok_or_else(|| iface("not a SPIR-V module".into()))?;
-    let module = naga::front::spv::Frontend::new(words.into_iter(), &naga::front::spv::Options::default())
-        .parse()
-        .map_err(|e| iface(format!("naga cannot parse the SPIR-V: {e}")))?;
+    let module =
+        naga::front::spv::Frontend::new(words.into_iter(), &naga::front::spv::Options::default())
+            .parse()
+            .map_err(|e| iface(format!("naga cannot parse the SPIR-V: {e}")))?;
     if !module
         .entry_points
         .iter()
@@ -122,7 +123,9 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
             (naga::AddressSpace::Storage { .. }, Some(b)) if b.group == 0 => {
                 r.buffer_bindings.push((b.binding, Binding::Storage))
             }
-            (naga::AddressSpace::Uniform, Some(b)) if b.group == 0 => r.buffer_bindings.push((b.binding, Binding::Uniform)),
+            (naga::AddressSpace::Uniform, Some(b)) if b.group == 0 => {
+                r.buffer_bindings.push((b.binding, Binding::Uniform))
+            }
             // A texel buffer, seen by naga as the 1D image `for_reflection` made of it.
             (naga::AddressSpace::Handle, Some(b))
                 if b.group == 0
@@ -138,12 +141,15 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
                         }
                     ) =>
             {
-                r.buffer_bindings.push((b.binding, Binding::TexelRgba32Uint))
+                r.buffer_bindings
+                    .push((b.binding, Binding::TexelRgba32Uint))
             }
             (naga::AddressSpace::Immediate, _) => {
                 r.push_size = module.types[g.ty].inner.size(module.to_ctx());
             }
-            (space, Some(b)) => r.other_bindings.push((b.group, b.binding, format!("{space:?}"))),
+            (space, Some(b)) => r
+                .other_bindings
+                .push((b.group, b.binding, format!("{space:?}"))),
             _ => {}
         }
     }
@@ -173,7 +179,10 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     if spv.len() % 4 != 0 || spv.len() < 20 {
         return None;
     }
-    let words: Vec<u32> = spv.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let words: Vec<u32> = spv
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     if words[0] != 0x0723_0203 {
         return None;
     }
@@ -219,7 +228,12 @@ pub fn check_interface(desc: &KernelDesc) -> Result<()> {
             r.other_bindings
         )));
     }
-    let expect: Vec<(u32, Binding)> = desc.bindings.iter().enumerate().map(|(i, &b)| (i as u32, b)).collect();
+    let expect: Vec<(u32, Binding)> = desc
+        .bindings
+        .iter()
+        .enumerate()
+        .map(|(i, &b)| (i as u32, b))
+        .collect();
     if r.buffer_bindings != expect {
         return Err(iface(format!(
             "the launcher binds {expect:?} but the module declares {:?}",
@@ -250,7 +264,10 @@ impl Context {
         }
         if desc.push_size > self.limits().max_push_constants_size {
             return Err(Error::Limit {
-                what: format!("kernel {}'s push constants ({} bytes)", desc.name, desc.push_size),
+                what: format!(
+                    "kernel {}'s push constants ({} bytes)",
+                    desc.name, desc.push_size
+                ),
                 limit_name: "maxPushConstantsSize",
                 limit: self.limits().max_push_constants_size as u64,
             });
@@ -279,9 +296,11 @@ impl Context {
 
 fn create_pipeline(sh: &Shared, desc: &KernelDesc, spec: &[(u32, u32)]) -> Result<Pipeline> {
     let dev = &sh.device;
-    let code = ash::util::read_spv(&mut std::io::Cursor::new(desc.spv)).map_err(|e| Error::KernelInterface {
-        kernel: desc.name.into(),
-        why: format!("not SPIR-V: {e}"),
+    let code = ash::util::read_spv(&mut std::io::Cursor::new(desc.spv)).map_err(|e| {
+        Error::KernelInterface {
+            kernel: desc.name.into(),
+            why: format!("not SPIR-V: {e}"),
+        }
     })?;
     let push_descriptor = sh.push_desc.is_some();
     let binds: Vec<_> = desc
@@ -315,7 +334,8 @@ fn create_pipeline(sh: &Shared, desc: &KernelDesc, spec: &[(u32, u32)]) -> Resul
                 self.dev.destroy_shader_module(self.module, None);
                 if !self.keep {
                     self.dev.destroy_pipeline_layout(self.layout, None);
-                    self.dev.destroy_descriptor_set_layout(self.set_layout, None);
+                    self.dev
+                        .destroy_descriptor_set_layout(self.set_layout, None);
                 }
             }
         }

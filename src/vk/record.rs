@@ -101,7 +101,8 @@ impl Context {
             .level(vk::CommandBufferLevel::PRIMARY)
             .command_buffer_count(1);
         // SAFETY: pool is ours and externally synchronized by the mutex.
-        let cmd = unsafe { dev.allocate_command_buffers(&ai) }.map_err(Error::vk("vkAllocateCommandBuffers"))?[0];
+        let cmd = unsafe { dev.allocate_command_buffers(&ai) }
+            .map_err(Error::vk("vkAllocateCommandBuffers"))?[0];
         struct Free<'a> {
             dev: &'a ash::Device,
             pool: vk::CommandPool,
@@ -127,11 +128,13 @@ impl Context {
         unsafe {
             dev.begin_command_buffer(
                 cmd,
-                &vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
+                &vk::CommandBufferBeginInfo::default()
+                    .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
             )
             .map_err(Error::vk("vkBeginCommandBuffer"))?;
             let r = f(cmd);
-            dev.end_command_buffer(cmd).map_err(Error::vk("vkEndCommandBuffer"))?;
+            dev.end_command_buffer(cmd)
+                .map_err(Error::vk("vkEndCommandBuffer"))?;
             r?;
             guard.fence = dev
                 .create_fence(&vk::FenceCreateInfo::default(), None)
@@ -160,6 +163,13 @@ impl<'a> Recorder<'a> {
     }
     pub fn command_buffer(&self) -> vk::CommandBuffer {
         self.cmd
+    }
+
+    /// Profiled dispatches recorded so far: the index the next one will have
+    /// in the [`Profile`], so a caller can attribute a kernel's dispatches
+    /// (a layer may be split into several) to the work it asked for.
+    pub fn profiled_dispatches(&self) -> usize {
+        self.labels.len()
     }
 
     /// Compute-write -> compute-read/write barrier between two dependent dispatches.
@@ -191,7 +201,8 @@ impl<'a> Recorder<'a> {
                 .query_type(vk::QueryType::TIMESTAMP)
                 .query_count(QUERIES_PER_POOL);
             // SAFETY: valid create info; reset before first use below.
-            let qp = unsafe { dev.create_query_pool(&qi, None) }.map_err(Error::vk("vkCreateQueryPool"))?;
+            let qp = unsafe { dev.create_query_pool(&qi, None) }
+                .map_err(Error::vk("vkCreateQueryPool"))?;
             self.query_pools.push(qp);
             // SAFETY: recording state; outside any render pass (compute only).
             unsafe { dev.cmd_reset_query_pool(self.cmd, qp, 0, QUERIES_PER_POOL) };
@@ -227,13 +238,21 @@ impl<'a> Recorder<'a> {
         if buffers.len() != pipe.bindings.len() {
             return Err(Error::arg(
                 pipe.name,
-                format!("{} buffers given, the kernel has {} bindings", buffers.len(), pipe.bindings.len()),
+                format!(
+                    "{} buffers given, the kernel has {} bindings",
+                    buffers.len(),
+                    pipe.bindings.len()
+                ),
             ));
         }
         if push.len() != pipe.push_size as usize {
             return Err(Error::arg(
                 pipe.name,
-                format!("{} push-constant bytes given, the kernel takes {}", push.len(), pipe.push_size),
+                format!(
+                    "{} push-constant bytes given, the kernel takes {}",
+                    push.len(),
+                    pipe.push_size
+                ),
             ));
         }
         for (i, (b, kind)) in buffers.iter().zip(pipe.bindings).enumerate() {
@@ -260,7 +279,10 @@ impl<'a> Recorder<'a> {
             if *kind == Binding::TexelRgba32Uint && b.range % 16 != 0 {
                 return Err(Error::arg(
                     pipe.name,
-                    format!("binding {i}: a texel-buffer range of {} bytes is not whole texels", b.range),
+                    format!(
+                        "binding {i}: a texel-buffer range of {} bytes is not whole texels",
+                        b.range
+                    ),
                 ));
             }
             if b.range > max {
@@ -273,7 +295,10 @@ impl<'a> Recorder<'a> {
             if b.offset % align.max(1) != 0 {
                 return Err(Error::arg(
                     pipe.name,
-                    format!("binding {i} offset {} is not a multiple of {align_name} ({align})", b.offset),
+                    format!(
+                        "binding {i} offset {} is not a multiple of {align_name} ({align})",
+                        b.offset
+                    ),
                 ));
             }
         }
@@ -283,7 +308,12 @@ impl<'a> Recorder<'a> {
         let dev = self.ctx.device();
         let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
             .iter()
-            .map(|b| [vk::DescriptorBufferInfo::default().buffer(b.buffer).offset(b.offset).range(b.range)])
+            .map(|b| {
+                [vk::DescriptorBufferInfo::default()
+                    .buffer(b.buffer)
+                    .offset(b.offset)
+                    .range(b.range)]
+            })
             .collect();
         let mut views: Vec<[vk::BufferView; 1]> = Vec::with_capacity(buffers.len());
         for (b, kind) in buffers.iter().zip(pipe.bindings) {
@@ -296,7 +326,8 @@ impl<'a> Recorder<'a> {
                     .range(b.range);
                 // SAFETY: valid create info (range and alignment checked above);
                 // the view is destroyed with the Recording.
-                v = unsafe { dev.create_buffer_view(&vi, None) }.map_err(Error::vk("vkCreateBufferView"))?;
+                v = unsafe { dev.create_buffer_view(&vi, None) }
+                    .map_err(Error::vk("vkCreateBufferView"))?;
                 self.views.push(v);
             }
             views.push([v]);
@@ -317,17 +348,43 @@ impl<'a> Recorder<'a> {
         unsafe {
             dev.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.pipeline);
             if pipe.push_descriptor {
-                let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, vk::DescriptorSet::null())).collect();
-                let pd = self.ctx.shared.push_desc.as_ref().expect("pipeline made with push descriptors");
-                pd.cmd_push_descriptor_set(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &writes);
+                let writes: Vec<_> = (0..buffers.len())
+                    .map(|i| write(i, vk::DescriptorSet::null()))
+                    .collect();
+                let pd = self
+                    .ctx
+                    .shared
+                    .push_desc
+                    .as_ref()
+                    .expect("pipeline made with push descriptors");
+                pd.cmd_push_descriptor_set(
+                    self.cmd,
+                    vk::PipelineBindPoint::COMPUTE,
+                    pipe.layout,
+                    0,
+                    &writes,
+                );
             } else {
                 let set = self.allocate_set(pipe)?;
                 let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, set)).collect();
                 dev.update_descriptor_sets(&writes, &[]);
-                dev.cmd_bind_descriptor_sets(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.layout, 0, &[set], &[]);
+                dev.cmd_bind_descriptor_sets(
+                    self.cmd,
+                    vk::PipelineBindPoint::COMPUTE,
+                    pipe.layout,
+                    0,
+                    &[set],
+                    &[],
+                );
             }
             if !push.is_empty() {
-                dev.cmd_push_constants(self.cmd, pipe.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
+                dev.cmd_push_constants(
+                    self.cmd,
+                    pipe.layout,
+                    vk::ShaderStageFlags::COMPUTE,
+                    0,
+                    push,
+                );
             }
             let max = lim.max_workgroup_count;
             let mut z = 0;
@@ -381,15 +438,19 @@ impl<'a> Recorder<'a> {
                 descriptor_count: 512,
             },
         ];
-        let pi = vk::DescriptorPoolCreateInfo::default().max_sets(128).pool_sizes(&sizes);
+        let pi = vk::DescriptorPoolCreateInfo::default()
+            .max_sets(128)
+            .pool_sizes(&sizes);
         // SAFETY: valid create info.
-        let pool = unsafe { dev.create_descriptor_pool(&pi, None) }.map_err(Error::vk("vkCreateDescriptorPool"))?;
+        let pool = unsafe { dev.create_descriptor_pool(&pi, None) }
+            .map_err(Error::vk("vkCreateDescriptorPool"))?;
         self.pools.push(pool);
         let ai = vk::DescriptorSetAllocateInfo::default()
             .descriptor_pool(pool)
             .set_layouts(&layouts);
         // SAFETY: fresh pool with room.
-        Ok(unsafe { dev.allocate_descriptor_sets(&ai) }.map_err(Error::vk("vkAllocateDescriptorSets"))?[0])
+        Ok(unsafe { dev.allocate_descriptor_sets(&ai) }
+            .map_err(Error::vk("vkAllocateDescriptorSets"))?[0])
     }
 
     /// Ends this recorder; keep the result until the command buffer completed.
@@ -432,9 +493,12 @@ impl Recording {
             let mut data = vec![0u64; count as usize];
             // SAFETY: `count` queries written by this recording.
             unsafe {
-                self.shared
-                    .device
-                    .get_query_pool_results(qp, 0, &mut data, vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT)
+                self.shared.device.get_query_pool_results(
+                    qp,
+                    0,
+                    &mut data,
+                    vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT,
+                )
             }
             .map_err(Error::vk("vkGetQueryPoolResults"))?;
             ticks.extend(data);
@@ -513,7 +577,12 @@ impl Profile {
         order
             .into_iter()
             .map(|label| {
-                let mut v: Vec<f64> = self.dispatches.iter().filter(|d| d.label == label).map(|d| d.ns).collect();
+                let mut v: Vec<f64> = self
+                    .dispatches
+                    .iter()
+                    .filter(|d| d.label == label)
+                    .map(|d| d.ns)
+                    .collect();
                 v.sort_by(f64::total_cmp);
                 KernelSummary {
                     label,
@@ -529,7 +598,11 @@ impl Profile {
 
 impl std::fmt::Display for Profile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "{:<28} {:>6} {:>12} {:>12} {:>12}", "kernel", "count", "total ms", "median ms", "min ms")?;
+        writeln!(
+            f,
+            "{:<28} {:>6} {:>12} {:>12} {:>12}",
+            "kernel", "count", "total ms", "median ms", "min ms"
+        )?;
         for s in self.summary() {
             writeln!(
                 f,
