@@ -310,7 +310,7 @@ fn dense_rejects_bad_arguments() {
     let layer = Dense::new(&ctx, shape, &[0.1; 12], &[0.0; 3], p).unwrap();
     let x = Rows::new(&ctx, "x", 5, 5, p).unwrap();
     let y = Rows::new(&ctx, "y", 5, 3, p).unwrap();
-    let err = layer.run(&ctx, &x, &y).err().expect("shape mismatch");
+    let err = layer.run(&ctx, &x, &y).expect_err("shape mismatch");
     assert!(err.to_string().contains("the layer maps 4 -> 3"), "{err}");
     let x32 = Rows::new(&ctx, "x", 5, 4, Precision::F32).unwrap();
     assert!(

@@ -296,3 +296,25 @@ fn create_and_drop_contexts() {
         common::assert_clean(&ctx);
     }
 }
+
+#[test]
+fn staging_path_for_device_local_memory() {
+    let ctx = common::ctx_with(ContextOptions {
+        force_staging: true,
+        ..Default::default()
+    });
+    let (layer, x, y, want) = small_dense(&ctx, Precision::F16Storage);
+    layer.run(&ctx, &x, &y).unwrap();
+    assert_close(&y.read(&ctx).unwrap(), &want);
+    // Partial upload at an offset and typed round trips.
+    let buf = ctx.create_buffer("bytes", 64).unwrap();
+    ctx.upload(&buf, 0, &[0u32; 16]).unwrap();
+    ctx.upload(&buf, 8, &[7u32, 8, 9]).unwrap();
+    let back: Vec<u32> = ctx.download(&buf, 0, 6).unwrap();
+    assert_eq!(back, [0, 0, 7, 8, 9, 0]);
+    assert!(
+        ctx.upload(&buf, 60, &[1u32, 2]).is_err(),
+        "writes past the end are refused"
+    );
+    common::assert_clean(&ctx);
+}

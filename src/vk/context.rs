@@ -28,6 +28,9 @@ pub struct ContextOptions {
     pub no_push_descriptor: bool,
     /// Do not enable 16-bit storage or fp16 arithmetic (tests the fp32 fallback).
     pub no_fp16: bool,
+    /// Upload and download through staging buffers and queue copies even on
+    /// unified-memory devices (the discrete-GPU path, testable on lavapipe).
+    pub force_staging: bool,
     /// Pretend the device has smaller limits, so splitting can be tested cheaply.
     pub limits_override: LimitsOverride,
 }
@@ -127,6 +130,7 @@ pub(crate) struct Shared {
     pub pipeline_cache: vk::PipelineCache,
     pub cache_path: Option<PathBuf>,
     pub pipelines: Mutex<HashMap<PipelineKey, Arc<Pipeline>>>,
+    pub force_staging: bool,
     owned: bool,
     debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
     pub validation: Arc<ValidationLog>,
@@ -528,6 +532,7 @@ impl Context {
             pipeline_cache: vk::PipelineCache::null(),
             cache_path: None,
             pipelines: Mutex::new(HashMap::new()),
+            force_staging: opts.force_staging,
             owned,
             debug,
             validation: log,
@@ -725,7 +730,8 @@ fn query_caps(
         subgroup_size: sg.subgroup_size,
         subgroup_ops: sg.supported_operations,
         push_descriptor: push,
-        timestamps: ts_bits > 0 && l.timestamp_compute_and_graphics == vk::TRUE || ts_bits > 0,
+        // timestamp_valid_bits > 0 is what makes timestamps valid on this queue family.
+        timestamps: ts_bits > 0,
         timestamp_period_ns: l.timestamp_period,
         unified_memory: unified,
         pipeline_cache_uuid: p.pipeline_cache_uuid,

@@ -75,10 +75,10 @@ impl Drop for Buffer {
     fn drop(&mut self) {
         // SAFETY: the buffer belongs to this device and is not in use (see type docs).
         unsafe { self.shared.device.destroy_buffer(self.raw, None) };
-        if let Some(a) = self.alloc.take() {
-            if let Ok(mut al) = self.shared.allocator().lock() {
-                let _ = al.free(a);
-            }
+        if let Some(a) = self.alloc.take()
+            && let Ok(mut al) = self.shared.allocator().lock()
+        {
+            let _ = al.free(a);
         }
     }
 }
@@ -87,7 +87,7 @@ impl Context {
     /// Creates a storage buffer of `size` bytes (at least 16), usable as a
     /// transfer source and destination too.
     pub fn create_buffer(&self, name: &str, size: u64) -> Result<Buffer> {
-        let location = if self.caps().unified_memory {
+        let location = if self.caps().unified_memory && !self.shared.force_staging {
             MemoryLocation::CpuToGpu
         } else {
             MemoryLocation::GpuOnly
@@ -171,7 +171,9 @@ impl Context {
         if bytes.is_empty() {
             return Ok(());
         }
-        if buf.alloc.as_ref().is_some_and(|a| a.mapped_ptr().is_some()) {
+        if !self.shared.force_staging
+            && buf.alloc.as_ref().is_some_and(|a| a.mapped_ptr().is_some())
+        {
             // SAFETY: mapped host-coherent (gpu-allocator maps HOST_VISIBLE
             // memory; CpuToGpu picks coherent types) memory of at least
             // offset+len bytes, not in use by the device (see Buffer docs).
@@ -221,7 +223,12 @@ impl Context {
             return Ok(out);
         }
         let dst: &mut [u8] = bytemuck::cast_slice_mut(&mut out);
-        if let Some(p) = buf.alloc.as_ref().and_then(|a| a.mapped_ptr()) {
+        if let Some(p) = buf
+            .alloc
+            .as_ref()
+            .and_then(|a| a.mapped_ptr())
+            .filter(|_| !self.shared.force_staging)
+        {
             // SAFETY: mapped memory of at least offset+len bytes; the device
             // is done with it (run() waits; callers of record() wait).
             let src = unsafe {

@@ -176,7 +176,7 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     const CAP_IMAGE_1D: u32 = 44;
     const CAP_SAMPLED_BUFFER: u32 = 46;
     const CAP_IMAGE_BUFFER: u32 = 47;
-    if spv.len() % 4 != 0 || spv.len() < 20 {
+    if !spv.len().is_multiple_of(4) || spv.len() < 20 {
         return None;
     }
     let words: Vec<u32> = spv

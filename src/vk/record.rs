@@ -196,7 +196,7 @@ impl<'a> Recorder<'a> {
             return Ok(());
         }
         let dev = self.ctx.device();
-        if self.next_query % QUERIES_PER_POOL == 0 {
+        if self.next_query.is_multiple_of(QUERIES_PER_POOL) {
             let qi = vk::QueryPoolCreateInfo::default()
                 .query_type(vk::QueryType::TIMESTAMP)
                 .query_count(QUERIES_PER_POOL);

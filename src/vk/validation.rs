@@ -39,10 +39,10 @@ impl ValidationLog {
             return;
         }
         eprintln!("[vulkan validation] {text}");
-        if let Ok(mut m) = self.messages.lock() {
-            if m.len() < 64 {
-                m.push(text);
-            }
+        if let Ok(mut m) = self.messages.lock()
+            && m.len() < 64
+        {
+            m.push(text);
         }
     }
 }
