@@ -466,3 +466,29 @@ pub fn abs_scale(x: &[f32], n: usize, shape: DenseShape, w: &[f32], b: &[f32]) -
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunks_fit_ranges_and_alignment() {
+        // Everything fits: one chunk.
+        assert_eq!(chunk_rows(&[(80, 1 << 20, 16), (48, 1 << 20, 16)], 1003).unwrap(), 1003);
+        // 4096-byte ranges of 80-byte rows: 51 rows, a multiple of 1 (80 % 16 == 0).
+        assert_eq!(chunk_rows(&[(80, 4096, 16)], 1003).unwrap(), 51);
+        // 256-byte offset alignment with 80-byte rows: chunks are multiples of 16 rows.
+        assert_eq!(chunk_rows(&[(80, 4096, 256)], 1003).unwrap(), 48);
+        // A row larger than the range cannot be split.
+        assert!(chunk_rows(&[(8192, 4096, 16)], 10).is_err());
+    }
+
+    #[test]
+    fn reference_is_the_textbook_formula() {
+        let shape = DenseShape { k: 2, m: 2, act: Activation::LeakyRelu(0.5) };
+        // y = act([[1, 2], [3, -4]] x + [0.5, -1]), x = [1, 1]
+        let y = reference(&[1.0, 1.0], 1, shape, &[1.0, 2.0, 3.0, -4.0], &[0.5, -1.0]);
+        assert_eq!(y, vec![3.5, -1.0]);
+        assert_eq!(abs_scale(&[1.0, 1.0], 1, shape, &[1.0, 2.0, 3.0, -4.0], &[0.5, -1.0]), vec![3.5, 8.0]);
+    }
+}
