@@ -19,8 +19,9 @@
 //                  columns K..xs-1 zero (finite)
 //   y  [N][ys]     ys a multiple of 8; columns M..ys-1 are written as act(0) = 0
 //   w  [blocks][wbs words]  block j holds W^T[k][j*MT .. j*MT+MT) for k < K8
-//                  (K rounded up to 8), zero padded; the binding starts at the
-//                  dispatch's first block (p.block0), block j is gl_WorkGroupID.y
+//                  (K rounded up to 8), zero padded; texel buffer (or SSBO);
+//                  the binding starts at the dispatch's first block (p.block0),
+//                  block j is gl_WorkGroupID.y
 //   b  [MP]        bias, MP = M rounded up to MT, zero padded
 // Workgroups: x covers rows (local_size_x * R each), y covers output blocks.
 #extension GL_GOOGLE_include_directive : require
@@ -43,10 +44,12 @@ layout(constant_id = 3) const uint ACT_SC = 0; // 0: take p.act
 layout(binding = 0) uniform utextureBuffer x;
 layout(binding = 1) writeonly buffer Y { uvec4 y[]; };
 #if defined(NBF_W_SSBO)
+// Fallback when a weight block exceeds maxTexelBufferElements.
 layout(binding = 2) readonly buffer W { uvec4 w[]; };
+#define WLOAD(i) w[i]
 #else
-// Declared at 64 KiB; the launcher binds at most maxUniformBufferRange.
-layout(binding = 2) uniform W { uvec4 w[4096]; };
+layout(binding = 2) uniform utextureBuffer w;
+#define WLOAD(i) texelFetch(w, int(i))
 #endif
 layout(binding = 3) readonly buffer B { uvec4 b[]; };
 
@@ -101,7 +104,7 @@ void main() {
         [[unroll]] for (uint j = 0; j < 8; j++) {
             const uint wi = wb + (kk + j) * WPK;
             [[unroll]] for (uint c = 0; c < WPK; c++) {
-                const uvec4 word = w[wi + c];
+                const uvec4 word = WLOAD(wi + c);
 #if SFP_PER_UVEC4 == 8
                 const afpvec4 w0 = sfp_lo(word), w1 = sfp_hi(word);
                 [[unroll]] for (uint r = 0; r < R; r++) {

@@ -12,6 +12,7 @@ command -v glslangValidator >/dev/null || { echo "glslangValidator not found: ap
 # dense_f16s_wssbo.spv is dense.comp with -DNBF_F16S -DNBF_W_SSBO... (see below).
 kernels=(
   "dense f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
+  "mlp_fused f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

@@ -8,6 +8,7 @@
 
 pub mod error;
 pub mod kernels;
+pub mod nn;
 pub mod vk;
 
 pub use error::{Error, Result};

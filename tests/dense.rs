@@ -158,7 +158,7 @@ fn dense_matches_reference_all_variants() {
     for p in Precision::ALL {
         for c in cases() {
             let layer = check(&ctx, p, &c, true);
-            assert_eq!(layer.weight_binding(), WeightBinding::Uniform);
+            assert_eq!(layer.weight_binding(), WeightBinding::Texel);
         }
         // The push-constant fallback (spec constant 0) on two shapes.
         for c in cases().into_iter().take(2) {
@@ -169,15 +169,15 @@ fn dense_matches_reference_all_variants() {
 }
 
 /// Work beyond the device limits is split, not refused: tiny limits force
-/// one dispatch per row chunk and per output block, vkCmdDispatchBase for
-/// workgroup counts, and the storage-buffer weight variant.
+/// several dispatches per row chunk and output-block group, vkCmdDispatchBase
+/// for workgroup counts, and the storage-buffer weight variant.
 #[test]
 fn dense_splits_beyond_limits() {
     let ctx = common::ctx_with(ContextOptions {
         limits_override: LimitsOverride {
             max_storage_buffer_range: Some(4096),
             max_texel_buffer_elements: Some(300),
-            max_uniform_buffer_range: Some(4096),
+            max_uniform_buffer_range: None,
             max_workgroup_count: Some([1, 1, 1]),
         },
         ..Default::default()
@@ -192,10 +192,10 @@ fn dense_splits_beyond_limits() {
             },
             seed: 7,
         };
-        // K8 = 40 rows x 16 outputs of fp16 = 1280 bytes per block: 3 blocks of UBO per dispatch.
+        // K8 = 40 rows x 16 outputs of fp16 = 80 texels per block: 3 blocks per dispatch.
         let layer = check(&ctx, p, &c, true);
-        assert_eq!(layer.weight_binding(), WeightBinding::Uniform);
-        // K = 300: one block (9.6 KiB fp16) exceeds the 4 KiB uniform range -> storage buffer.
+        assert_eq!(layer.weight_binding(), WeightBinding::Texel);
+        // K = 300: one block (608 texels of fp16) exceeds 300 texels -> storage buffer.
         let c = Case {
             n: 70,
             shape: DenseShape {
@@ -207,7 +207,7 @@ fn dense_splits_beyond_limits() {
         };
         let ctx2 = common::ctx_with(ContextOptions {
             limits_override: LimitsOverride {
-                max_uniform_buffer_range: Some(4096),
+                max_texel_buffer_elements: Some(300),
                 max_workgroup_count: Some([1, 1, 1]),
                 ..Default::default()
             },
@@ -217,8 +217,9 @@ fn dense_splits_beyond_limits() {
         assert_eq!(layer.weight_binding(), WeightBinding::Storage);
         common::assert_clean(&ctx2);
     }
-    // The split is visible in the profile: 1003 rows of 80 (fp16) bytes in
-    // 4 KiB ranges are 21 row chunks (51 rows = 4080 bytes), 3 output blocks each.
+    // The split is visible in the profile: 1003 rows of 80 bytes (fp16) in
+    // 4 KiB storage ranges are chunks of 51 rows, one dispatch each (the 3
+    // output blocks of 80 texels fit one 300-texel weight range).
     let p = Precision::F16Storage;
     let shape = DenseShape {
         k: 37,

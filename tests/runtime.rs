@@ -84,7 +84,7 @@ fn interface_mismatch_names_the_kernel() {
     let ctx = common::ctx();
     let good = nbf::kernels::dense::desc(
         Precision::F16Storage,
-        nbf::kernels::dense::WeightBinding::Uniform,
+        nbf::kernels::dense::WeightBinding::Texel,
     );
     let wrong_push = KernelDesc {
         push_size: good.push_size + 4,

@@ -18,14 +18,12 @@ pub const OUTPUTS_PER_INVOCATION: usize = 16;
 pub const ROWS_PER_INVOCATION: u32 = 8;
 /// Invocations per workgroup (local_size_x).
 pub const WORKGROUP_SIZE: u32 = 64;
-/// Words (uvec4) the shader declares for its uniform weight block array.
-const UBO_WORDS: u64 = 4096;
 const PUSH_SIZE: u32 = 36;
 
-const X_Y_W_B_UBO: &[Binding] = &[
+const X_Y_W_B_TEXEL: &[Binding] = &[
     Binding::TexelRgba32Uint,
     Binding::Storage,
-    Binding::Uniform,
+    Binding::TexelRgba32Uint,
     Binding::Storage,
 ];
 const X_Y_W_B_SSBO: &[Binding] = &[
@@ -38,18 +36,19 @@ const X_Y_W_B_SSBO: &[Binding] = &[
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("dense");
 static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("dense", "_wssbo");
 
-/// Where the weights live: a uniform buffer (fast on lavapipe) when one
-/// output block fits maxUniformBufferRange, else a storage buffer.
+/// How a kernel reads its weights: as a texel buffer (the fast path on
+/// lavapipe: a texel fetch is a plain gather, an SSBO load a per-lane loop),
+/// or, where the weights exceed maxTexelBufferElements, a storage buffer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightBinding {
-    Uniform,
+    Texel,
     Storage,
 }
 
 pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
-    let table = match wb {
-        WeightBinding::Uniform => &VARIANTS,
-        WeightBinding::Storage => &VARIANTS_WSSBO,
+    let (table, bindings) = match wb {
+        WeightBinding::Texel => (&VARIANTS, X_Y_W_B_TEXEL),
+        WeightBinding::Storage => (&VARIANTS_WSSBO, X_Y_W_B_SSBO),
     };
     let (_, name, spv) = table
         .iter()
@@ -58,10 +57,7 @@ pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
     KernelDesc {
         name,
         spv,
-        bindings: match wb {
-            WeightBinding::Uniform => X_Y_W_B_UBO,
-            WeightBinding::Storage => X_Y_W_B_SSBO,
-        },
+        bindings,
         push_size: PUSH_SIZE,
     }
 }
@@ -175,7 +171,7 @@ impl Dense {
         precision: Precision,
         specialized: bool,
     ) -> Result<Dense> {
-        let name = desc(precision, WeightBinding::Uniform).name;
+        let name = desc(precision, WeightBinding::Texel).name;
         let DenseShape { k, m, .. } = shape;
         if k == 0 || m == 0 {
             return Err(Error::arg(name, format!("empty layer k={k} m={m}")));
@@ -204,16 +200,16 @@ impl Dense {
         let mp = m.next_multiple_of(mt);
         let blocks = mp / mt;
         let per_word = 16 / precision.storage_bytes();
+        // Blocks are padded so that a binding may start at any block.
         let align_words = (lim
-            .min_uniform_buffer_offset_alignment
+            .min_texel_buffer_offset_alignment
             .max(lim.min_storage_buffer_offset_alignment)
             / 16)
             .max(1);
         let block_words = ((k8 * mt / per_word) as u64).next_multiple_of(align_words);
-        let ubo_blocks =
-            (lim.max_uniform_buffer_range.min(UBO_WORDS * 16) / (block_words * 16)) as usize;
-        let (weight_binding, blocks_per_dispatch) = if ubo_blocks >= 1 {
-            (WeightBinding::Uniform, ubo_blocks)
+        let texel_blocks = (lim.max_texel_buffer_elements / block_words) as usize;
+        let (weight_binding, blocks_per_dispatch) = if texel_blocks >= 1 {
+            (WeightBinding::Texel, texel_blocks)
         } else {
             let fit = (lim.max_storage_buffer_range / (block_words * 16)) as usize;
             if fit == 0 {
@@ -283,7 +279,7 @@ impl Dense {
         self.specialized
     }
 
-    /// Whether the weights are bound as a uniform or a storage buffer.
+    /// Whether the weights are bound as a texel or a storage buffer.
     pub fn weight_binding(&self) -> WeightBinding {
         self.weight_binding
     }
@@ -474,7 +470,10 @@ mod tests {
     #[test]
     fn chunks_fit_ranges_and_alignment() {
         // Everything fits: one chunk.
-        assert_eq!(chunk_rows(&[(80, 1 << 20, 16), (48, 1 << 20, 16)], 1003).unwrap(), 1003);
+        assert_eq!(
+            chunk_rows(&[(80, 1 << 20, 16), (48, 1 << 20, 16)], 1003).unwrap(),
+            1003
+        );
         // 4096-byte ranges of 80-byte rows: 51 rows, a multiple of 1 (80 % 16 == 0).
         assert_eq!(chunk_rows(&[(80, 4096, 16)], 1003).unwrap(), 51);
         // 256-byte offset alignment with 80-byte rows: chunks are multiples of 16 rows.
@@ -485,10 +484,17 @@ mod tests {
 
     #[test]
     fn reference_is_the_textbook_formula() {
-        let shape = DenseShape { k: 2, m: 2, act: Activation::LeakyRelu(0.5) };
+        let shape = DenseShape {
+            k: 2,
+            m: 2,
+            act: Activation::LeakyRelu(0.5),
+        };
         // y = act([[1, 2], [3, -4]] x + [0.5, -1]), x = [1, 1]
         let y = reference(&[1.0, 1.0], 1, shape, &[1.0, 2.0, 3.0, -4.0], &[0.5, -1.0]);
         assert_eq!(y, vec![3.5, -1.0]);
-        assert_eq!(abs_scale(&[1.0, 1.0], 1, shape, &[1.0, 2.0, 3.0, -4.0], &[0.5, -1.0]), vec![3.5, 8.0]);
+        assert_eq!(
+            abs_scale(&[1.0, 1.0], 1, shape, &[1.0, 2.0, 3.0, -4.0], &[0.5, -1.0]),
+            vec![3.5, 8.0]
+        );
     }
 }

@@ -2,6 +2,7 @@
 //! reference side by side; the SPIR-V variants are embedded from spv/.
 
 pub mod dense;
+pub mod mlp;
 mod rows;
 
 pub use rows::Rows;
@@ -144,9 +145,16 @@ pub(crate) use spv_variants;
 
 /// Every embedded module, for `nbf info` and the interface tests.
 pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
-    use dense::WeightBinding::{Storage, Uniform};
+    use dense::WeightBinding::{Storage, Texel};
     Precision::ALL
         .iter()
-        .flat_map(|&p| [dense::desc(p, Uniform), dense::desc(p, Storage)])
+        .flat_map(|&p| {
+            [
+                dense::desc(p, Texel),
+                dense::desc(p, Storage),
+                mlp::desc(p, Texel),
+                mlp::desc(p, Storage),
+            ]
+        })
         .collect()
 }

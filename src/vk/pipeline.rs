@@ -159,15 +159,20 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
 
 /// The module's words rewritten for naga, whose SPIR-V front end lacks two
 /// things nbf's kernels use; neither changes the interface that is reflected:
-/// - `OpSpecConstantOp` (glslang emits it for `gl_WorkGroupSize.x` and for
-///   arithmetic on specialization constants) becomes an `OpConstantNull` of
-///   the same type and id;
+/// - `OpSpecConstantOp` (glslang emits it for `gl_WorkGroupSize.x`, for
+///   arithmetic on specialization constants and for spec-constant array
+///   sizes) becomes a plain constant of the same type and id: 1 for integers
+///   (a valid array size), true for booleans, null otherwise;
 /// - texel buffers (`Dim Buffer` images, capabilities SampledBuffer and
 ///   ImageBuffer) become 1D images, which reflection maps back to
-///   [`Binding::TexelRgba32Uint`] (only `usamplerBuffer` is accepted there).
+///   [`Binding::TexelRgba32Uint`] (only `utextureBuffer` is accepted there).
 fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     const OP_CAPABILITY: u32 = 17;
+    const OP_TYPE_BOOL: u32 = 20;
+    const OP_TYPE_INT: u32 = 21;
     const OP_TYPE_IMAGE: u32 = 25;
+    const OP_CONSTANT_TRUE: u32 = 41;
+    const OP_CONSTANT: u32 = 43;
     const OP_CONSTANT_NULL: u32 = 46;
     const OP_SPEC_CONSTANT_OP: u32 = 52;
     const DIM_1D: u32 = 0;
@@ -186,6 +191,8 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     if words[0] != 0x0723_0203 {
         return None;
     }
+    let mut int_width = std::collections::HashMap::new();
+    let mut bools = std::collections::HashSet::new();
     let mut out = words[..5].to_vec();
     let mut i = 5;
     while i < words.len() {
@@ -195,8 +202,25 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
         }
         let op = words[i] & 0xffff;
         let at = out.len();
+        match op {
+            OP_TYPE_INT if count >= 3 => {
+                int_width.insert(words[i + 1], words[i + 2]);
+            }
+            OP_TYPE_BOOL if count >= 2 => {
+                bools.insert(words[i + 1]);
+            }
+            _ => {}
+        }
         if op == OP_SPEC_CONSTANT_OP && count >= 4 {
-            out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, words[i + 1], words[i + 2]]);
+            let (ty, id) = (words[i + 1], words[i + 2]);
+            match int_width.get(&ty) {
+                Some(64) => out.extend_from_slice(&[(5 << 16) | OP_CONSTANT, ty, id, 1, 0]),
+                Some(_) => out.extend_from_slice(&[(4 << 16) | OP_CONSTANT, ty, id, 1]),
+                None if bools.contains(&ty) => {
+                    out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_TRUE, ty, id])
+                }
+                None => out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, ty, id]),
+            }
         } else {
             out.extend_from_slice(&words[i..i + count]);
         }

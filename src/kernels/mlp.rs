@@ -1,0 +1,442 @@
+//! Fully fused MLP (`glsl/mlp_fused.comp`): all layers of a network in one
+//! dispatch per row chunk, activations kept in each invocation's private
+//! arrays. With the first-layer split, the light segment's contribution
+//! `c = W_L z_L + b0` is computed once per frame by a one-row [`Dense`]
+//! dispatch (fp32) and the per-pixel kernel takes only the other segments.
+//!
+//! The scalar reference is [`crate::nn::reference::mlp`].
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding, chunk_rows};
+use crate::kernels::{Precision, Rows, spv_variants};
+use crate::nn::{MlpSpec, MlpWeights};
+use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
+
+/// R and MT in mlp_fused.comp.
+const ROWS_PER_INVOCATION: usize = 8;
+const BLOCK: usize = 16;
+/// Invocations per workgroup.
+pub const WORKGROUP_SIZE: u32 = 64;
+/// Layers the shader is written for.
+pub const MAX_LAYERS: usize = 5;
+const PUSH_SIZE: u32 = 16;
+
+/// x, idx, c (layer-0 bias, fp32), y, w, b.
+const BINDINGS_TEXEL: &[Binding] = &[
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+];
+const BINDINGS_SSBO: &[Binding] = &[
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+];
+
+static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("mlp_fused");
+static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("mlp_fused", "_wssbo");
+
+pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
+    let (table, bindings) = match wb {
+        WeightBinding::Texel => (&VARIANTS, BINDINGS_TEXEL),
+        WeightBinding::Storage => (&VARIANTS_WSSBO, BINDINGS_SSBO),
+    };
+    let (_, name, spv) = table
+        .iter()
+        .find(|v| v.0 == p)
+        .expect("every precision is built");
+    KernelDesc {
+        name,
+        spv,
+        bindings,
+        push_size: PUSH_SIZE,
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    xs: u32,
+    ys: u32,
+    slope: f32,
+}
+
+/// Which rows a dispatch works on.
+pub enum Items<'a> {
+    /// Every row of x, in order (row i of y from row i of x).
+    All,
+    /// Only these rows (u32 indices into x and y, e.g. the valid pixels of a
+    /// frame); other rows of y are not touched.
+    Indexed(&'a IndexList),
+}
+
+/// A list of row indices on the device (e.g. the hit pixels of a G-buffer).
+pub struct IndexList {
+    pub buffer: Buffer,
+    pub len: usize,
+}
+
+impl IndexList {
+    pub fn upload(ctx: &Context, indices: &[u32]) -> Result<IndexList> {
+        Ok(IndexList {
+            buffer: ctx.buffer_from("row-indices", indices)?,
+            len: indices.len(),
+        })
+    }
+}
+
+fn act_code(a: Activation) -> u32 {
+    match a {
+        Activation::None => 1,
+        Activation::Relu => 2,
+        Activation::LeakyRelu(_) => 3,
+    }
+}
+
+fn slope(a: Activation) -> f32 {
+    match a {
+        Activation::LeakyRelu(s) => s,
+        _ => 0.0,
+    }
+}
+
+/// An MLP with its weights on the device.
+pub struct FusedMlp {
+    pub spec: MlpSpec,
+    pub precision: Precision,
+    /// Widths the kernel sees: [per-row input, hidden..., output].
+    widths: Vec<usize>,
+    spec_consts: Vec<(u32, u32)>,
+    weights: Buffer,
+    biases: Buffer,
+    /// Layer-0 bias the kernel reads: b0, or the per-frame light term.
+    c: Rows,
+    light: Option<Dense>,
+    dummy_idx: Buffer,
+    slope: f32,
+    weight_binding: WeightBinding,
+    pipelines: [Arc<Pipeline>; 2],
+}
+
+impl FusedMlp {
+    /// Uploads `weights` for `spec`. With `split_first_layer`, input segment 0
+    /// (the light latent) is taken out of the per-row kernel: call
+    /// [`FusedMlp::record_light`] once per frame before [`FusedMlp::record`],
+    /// and give `record` rows of the remaining segments only.
+    pub fn new(
+        ctx: &Context,
+        spec: &MlpSpec,
+        weights: &MlpWeights,
+        precision: Precision,
+        split_first_layer: bool,
+    ) -> Result<FusedMlp> {
+        weights.check(spec)?;
+        let name = desc(precision, WeightBinding::Texel).name;
+        let full = spec.widths();
+        let nl = full.len() - 1;
+        if nl > MAX_LAYERS {
+            return Err(Error::arg(
+                name,
+                format!("{nl} layers; the kernel takes at most {MAX_LAYERS}"),
+            ));
+        }
+        if split_first_layer && spec.inputs.len() < 2 {
+            return Err(Error::arg(
+                name,
+                "the first-layer split needs at least two input segments",
+            ));
+        }
+        let light_w = if split_first_layer { spec.inputs[0] } else { 0 };
+        let mut widths = full.clone();
+        widths[0] -= light_w;
+        let (w0, b0) = &weights.layers[0];
+        let k_full = full[0];
+        let m0 = full[1];
+        // Per-row part of layer 0: columns light_w.. of W0.
+        let mut layers: Vec<(Vec<f32>, Vec<f32>)> = weights.layers.clone();
+        layers[0].0 = (0..m0)
+            .flat_map(|i| w0[i * k_full + light_w..(i + 1) * k_full].iter().copied())
+            .collect();
+        let light = if split_first_layer {
+            let wl: Vec<f32> = (0..m0)
+                .flat_map(|i| w0[i * k_full..i * k_full + light_w].iter().copied())
+                .collect();
+            Some(Dense::new(
+                ctx,
+                DenseShape {
+                    k: light_w,
+                    m: m0,
+                    act: Activation::None,
+                },
+                &wl,
+                b0,
+                Precision::F32,
+            )?)
+        } else {
+            None
+        };
+        let c = Rows::upload(ctx, "mlp.c", b0, 1, m0, Precision::F32)?;
+        // Blocked weights, layer after layer; biases of layers 1.. padded to blocks.
+        let mut wt: Vec<f32> = Vec::new();
+        let mut bt: Vec<f32> = Vec::new();
+        for (l, (w, b)) in layers.iter().enumerate() {
+            let (k, m) = (widths[l], widths[l + 1]);
+            let k8 = k.next_multiple_of(8);
+            let mp = m.next_multiple_of(BLOCK);
+            let start = wt.len();
+            wt.resize(start + k8 * mp, 0.0);
+            for mi in 0..m {
+                let (blk, col) = (mi / BLOCK, mi % BLOCK);
+                for ki in 0..k {
+                    wt[start + blk * k8 * BLOCK + ki * BLOCK + col] = w[mi * k + ki];
+                }
+            }
+            if l > 0 {
+                let s = bt.len();
+                bt.resize(s + mp, 0.0);
+                bt[s..s + m].copy_from_slice(b);
+            }
+        }
+        bt.resize(bt.len().max(8), 0.0);
+        let (weights_buf, biases) = match precision {
+            Precision::F32 => (
+                ctx.buffer_from("mlp.w", &wt)?,
+                ctx.buffer_from("mlp.b", &bt)?,
+            ),
+            _ => {
+                let h = |v: &[f32]| {
+                    v.iter()
+                        .map(|&x| half::f16::from_f32(x))
+                        .collect::<Vec<_>>()
+                };
+                (
+                    ctx.buffer_from("mlp.w", &h(&wt))?,
+                    ctx.buffer_from("mlp.b", &h(&bt))?,
+                )
+            }
+        };
+        let hmax = widths[1..nl]
+            .iter()
+            .map(|w| w.next_multiple_of(BLOCK))
+            .max()
+            .unwrap_or(BLOCK);
+        let mut spec_consts = vec![(0, WORKGROUP_SIZE), (1, nl as u32)];
+        for i in 0..=MAX_LAYERS {
+            spec_consts.push((2 + i as u32, widths.get(i).copied().unwrap_or(8) as u32));
+        }
+        spec_consts.push((8, act_code(spec.hidden_act)));
+        spec_consts.push((9, act_code(spec.output_act)));
+        spec_consts.push((10, hmax as u32));
+        let lim = *ctx.limits();
+        let weight_binding = if weights_buf.size() <= lim.max_texel_buffer_elements * 16 {
+            WeightBinding::Texel
+        } else if weights_buf.size() <= lim.max_storage_buffer_range {
+            WeightBinding::Storage
+        } else {
+            return Err(Error::Limit {
+                what: format!(
+                    "the weights of {} ({} bytes)",
+                    spec.name,
+                    weights_buf.size()
+                ),
+                limit_name: "maxStorageBufferRange",
+                limit: lim.max_storage_buffer_range,
+            });
+        };
+        let d = desc(precision, weight_binding);
+        let mut indexed = spec_consts.clone();
+        spec_consts.push((11, 0));
+        indexed.push((11, 1));
+        let pipelines = [ctx.pipeline(&d, &spec_consts)?, ctx.pipeline(&d, &indexed)?];
+        if spec.hidden_act != spec.output_act
+            && matches!(spec.hidden_act, Activation::LeakyRelu(_))
+            && matches!(spec.output_act, Activation::LeakyRelu(_))
+            && slope(spec.hidden_act) != slope(spec.output_act)
+        {
+            return Err(Error::arg(
+                name,
+                "hidden and output LeakyReLU slopes must be equal",
+            ));
+        }
+        let slope = if matches!(spec.hidden_act, Activation::LeakyRelu(_)) {
+            slope(spec.hidden_act)
+        } else {
+            slope(spec.output_act)
+        };
+        Ok(FusedMlp {
+            spec: spec.clone(),
+            precision,
+            widths,
+            spec_consts,
+            weights: weights_buf,
+            biases,
+            c,
+            light,
+            dummy_idx: ctx.create_buffer("mlp.idx-unused", 16)?,
+            slope,
+            weight_binding,
+            pipelines,
+        })
+    }
+
+    /// Whether the weights are bound as a texel or a storage buffer.
+    pub fn weight_binding(&self) -> WeightBinding {
+        self.weight_binding
+    }
+
+    /// Per-row input width (the input segments after the split).
+    pub fn row_input_width(&self) -> usize {
+        self.widths[0]
+    }
+
+    pub fn name(&self) -> &'static str {
+        self.pipelines[0].name()
+    }
+
+    /// Whether the first layer is split (the light term is per frame).
+    pub fn is_split(&self) -> bool {
+        self.light.is_some()
+    }
+
+    /// Records the per-frame light term `c = W_L z_L + b0` from `z_light`
+    /// (one row, fp32, input segment 0), followed by the barrier
+    /// [`FusedMlp::record`] needs.
+    pub fn record_light(&self, rec: &mut Recorder<'_>, z_light: &Rows) -> Result<()> {
+        let light = self.light.as_ref().ok_or_else(|| {
+            Error::arg(
+                self.name(),
+                "record_light on a network built without the first-layer split",
+            )
+        })?;
+        if z_light.n != 1 {
+            return Err(Error::arg(
+                self.name(),
+                format!("the light latent has {} rows, not 1", z_light.n),
+            ));
+        }
+        light.record(rec, z_light, &self.c)?;
+        rec.compute_barrier();
+        Ok(())
+    }
+
+    /// Records the network over `items` of `x` (rows of the per-row input
+    /// width), writing rows of y (output width).
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        x: &Rows,
+        y: &Rows,
+        items: Items<'_>,
+    ) -> Result<()> {
+        let name = self.name();
+        let (win, wout) = (self.widths[0], *self.widths.last().expect("layers"));
+        if x.cols != win || y.cols != wout || x.n != y.n {
+            return Err(Error::arg(
+                name,
+                format!(
+                    "x is {}x{}, y is {}x{}, the network maps {win} -> {wout} per row",
+                    x.n, x.cols, y.n, y.cols
+                ),
+            ));
+        }
+        if x.precision != self.precision || y.precision != self.precision {
+            return Err(Error::arg(
+                name,
+                format!(
+                    "x is {:?}, y is {:?}, the network is {:?}",
+                    x.precision, y.precision, self.precision
+                ),
+            ));
+        }
+        let rows_per_group = ROWS_PER_INVOCATION * WORKGROUP_SIZE as usize;
+        let lim = *rec.context().limits();
+        let push = |n: usize| Push {
+            n: n as u32,
+            xs: x.stride as u32,
+            ys: y.stride as u32,
+            slope: self.slope,
+        };
+        match items {
+            Items::Indexed(list) => {
+                if list.len == 0 {
+                    return Ok(());
+                }
+                // Indices may point anywhere: x and y are bound whole.
+                let bufs = [
+                    x.buffer.range(0, x.n as u64 * x.row_bytes())?,
+                    list.buffer.range(0, list.len as u64 * 4)?,
+                    self.c.buffer.whole(),
+                    y.buffer.range(0, y.n as u64 * y.row_bytes())?,
+                    self.weights.whole(),
+                    self.biases.whole(),
+                ];
+                let groups = list.len.div_ceil(rows_per_group) as u32;
+                rec.dispatch(
+                    &self.pipelines[1],
+                    name,
+                    &bufs,
+                    bytemuck::bytes_of(&push(list.len)),
+                    [groups, 1, 1],
+                )
+            }
+            Items::All => {
+                if x.n == 0 {
+                    return Ok(());
+                }
+                let chunk = chunk_rows(
+                    &[
+                        (
+                            x.row_bytes(),
+                            lim.max_texel_buffer_elements * 16,
+                            lim.min_texel_buffer_offset_alignment,
+                        ),
+                        (
+                            y.row_bytes(),
+                            lim.max_storage_buffer_range,
+                            lim.min_storage_buffer_offset_alignment,
+                        ),
+                    ],
+                    x.n,
+                )?;
+                let mut r0 = 0;
+                while r0 < x.n {
+                    let n = chunk.min(x.n - r0);
+                    let bufs = [
+                        x.buffer
+                            .range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?,
+                        self.dummy_idx.whole(),
+                        self.c.buffer.whole(),
+                        y.buffer
+                            .range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?,
+                        self.weights.whole(),
+                        self.biases.whole(),
+                    ];
+                    let groups = n.div_ceil(rows_per_group) as u32;
+                    rec.dispatch(
+                        &self.pipelines[0],
+                        name,
+                        &bufs,
+                        bytemuck::bytes_of(&push(n)),
+                        [groups, 1, 1],
+                    )?;
+                    r0 += n;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The specialization constants of the non-indexed pipeline (for tests).
+    pub fn spec_constants(&self) -> &[(u32, u32)] {
+        &self.spec_consts
+    }
+}

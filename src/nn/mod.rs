@@ -1,0 +1,9 @@
+//! Network specifications, weights and the CPU reference forward pass.
+//!
+//! One [`NetSpec`] describes every network; the kernels, the scalar
+//! reference, the weights loader and training all read their shapes from it.
+
+pub mod reference;
+mod spec;
+
+pub use spec::{MlpSpec, MlpWeights, NetSpec};

@@ -1,0 +1,50 @@
+//! Scalar CPU references, independent of any kernel's tiling.
+
+use super::{MlpSpec, MlpWeights};
+use crate::kernels::dense;
+
+/// The MLP's forward pass on `n` rows of `x` (n × input width), each layer by
+/// [`dense::reference`]; `round` is applied to every hidden activation (the
+/// identity for fp32 arithmetic, fp16 rounding for the fp16-arithmetic variant).
+pub fn mlp(
+    spec: &MlpSpec,
+    weights: &MlpWeights,
+    x: &[f32],
+    n: usize,
+    round: impl Fn(f32) -> f32,
+) -> Vec<f32> {
+    let shapes = spec.layers();
+    let mut v = x.to_vec();
+    for (i, (s, (w, b))) in shapes.iter().zip(&weights.layers).enumerate() {
+        v = dense::reference(&v, n, *s, w, b);
+        if i + 1 < shapes.len() {
+            v.iter_mut().for_each(|a| *a = round(*a));
+        }
+    }
+    v
+}
+
+/// Per output, the sum over the last layer of |w|·|input| where the inputs
+/// are the reference activations in absolute value: the scale of the
+/// rounding error (tests derive tolerances from it and the total depth).
+pub fn mlp_abs_scale(spec: &MlpSpec, weights: &MlpWeights, x: &[f32], n: usize) -> Vec<f32> {
+    let shapes = spec.layers();
+    let mut v: Vec<f32> = x.iter().map(|a| a.abs()).collect();
+    let mut out = Vec::new();
+    for (s, (w, b)) in shapes.iter().zip(&weights.layers) {
+        let wa: Vec<f32> = w.iter().map(|a| a.abs()).collect();
+        let ba: Vec<f32> = b.iter().map(|a| a.abs()).collect();
+        out = dense::reference(
+            &v,
+            n,
+            dense::DenseShape {
+                act: dense::Activation::None,
+                ..*s
+            },
+            &wa,
+            &ba,
+        );
+        v = out.clone();
+    }
+    out
+}

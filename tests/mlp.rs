@@ -1,0 +1,196 @@
+//! Fused MLP kernel vs the scalar reference, on lavapipe with validation.
+mod common;
+
+use common::Rng;
+use nbf::kernels::dense::Activation;
+use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
+use nbf::kernels::{Precision, Rows};
+use nbf::nn::{MlpSpec, MlpWeights, NetSpec, reference};
+use nbf::vk::Context;
+
+fn unit_roundoff(p: Precision) -> f64 {
+    match p {
+        Precision::F16Arith => 2f64.powi(-11),
+        _ => 2f64.powi(-24),
+    }
+}
+
+/// Tolerance per output, with S the reference chain run on |x|, |W|, |b|
+/// (`mlp_abs_scale`): each of L layers adds at most γ_{K+2} relative error
+/// on its own sums, and errors of earlier layers pass through later ones
+/// scaled by at most |W| (activations are 1-Lipschitz), so the total is
+/// bounded by Σ_l (K_l + 3)·u · S.
+/// The fp16 variants keep hidden activations in fp16 and the reference
+/// rounds them the same way, but a sum that differs by a few u may round to
+/// the neighbouring half: up to one fp16 ulp (2^-10 relative) per hidden
+/// layer, again passed on scaled by at most |W|: + (L-1)·2^-10·S. The output
+/// itself is rounded to fp16: + half an ulp of it.
+fn tolerance(spec: &MlpSpec, p: Precision, s: f64, want: f64) -> f64 {
+    let layers = spec.layers();
+    let ks: f64 = layers.iter().map(|l| l.k as f64 + 3.0).sum();
+    let mut t = ks * unit_roundoff(p) * s;
+    if p != Precision::F32 {
+        t += (layers.len() - 1) as f64 * 2f64.powi(-10) * s;
+        t += want.abs() * 2f64.powi(-11) + 2f64.powi(-25);
+    }
+    t
+}
+
+fn check_case(ctx: &Context, spec: &MlpSpec, p: Precision, n: usize, split: bool, seed: u64) {
+    let round = |v: f32| p.round(v);
+    let weights = MlpWeights::random(spec, seed).rounded(round);
+    let mut rng = Rng::new(seed + 1);
+    let x: Vec<f32> = rng
+        .vec(n * spec.input_width(), 1.0)
+        .into_iter()
+        .map(round)
+        .collect();
+    let net = FusedMlp::new(ctx, spec, &weights, p, split).unwrap();
+    let yr = Rows::new(ctx, "y", n, spec.output, p).unwrap();
+    yr.write(ctx, &vec![777.0; n * spec.output]).unwrap();
+    if split {
+        let lw = spec.inputs[0];
+        let win = spec.input_width();
+        // The light latent is the same for every row: use row 0's.
+        let light: Vec<f32> = x[..lw].to_vec();
+        let mut xs = x.clone();
+        for r in 0..n {
+            xs[r * win..r * win + lw].copy_from_slice(&light);
+        }
+        let per_row: Vec<f32> = (0..n)
+            .flat_map(|r| xs[r * win + lw..(r + 1) * win].to_vec())
+            .collect();
+        let zl = Rows::upload(ctx, "z_light", &light, 1, lw, Precision::F32).unwrap();
+        let xr = Rows::upload(ctx, "x", &per_row, n, win - lw, p).unwrap();
+        ctx.run(|rec| {
+            net.record_light(rec, &zl)?;
+            net.record(rec, &xr, &yr, Items::All)
+        })
+        .unwrap();
+        compare(
+            spec,
+            &weights,
+            &xs,
+            n,
+            p,
+            &yr.read(ctx).unwrap(),
+            net.name(),
+        );
+    } else {
+        let xr = Rows::upload(ctx, "x", &x, n, spec.input_width(), p).unwrap();
+        ctx.run(|rec| net.record(rec, &xr, &yr, Items::All))
+            .unwrap();
+        compare(spec, &weights, &x, n, p, &yr.read(ctx).unwrap(), net.name());
+    }
+}
+
+fn compare(
+    spec: &MlpSpec,
+    weights: &MlpWeights,
+    x: &[f32],
+    n: usize,
+    p: Precision,
+    got: &[f32],
+    name: &str,
+) {
+    // Hidden activations are stored in the storage precision between layers.
+    let hidden_round = |v: f32| p.round(v);
+    let want = reference::mlp(spec, weights, x, n, hidden_round);
+    let scale = reference::mlp_abs_scale(spec, weights, x, n);
+    for i in 0..n * spec.output {
+        let tol = tolerance(spec, p, scale[i] as f64, want[i] as f64);
+        let err = (got[i] as f64 - want[i] as f64).abs();
+        assert!(
+            err <= tol,
+            "{name} {}: row {} out {}: got {}, want {}, err {err:e} > tol {tol:e}",
+            spec.name,
+            i / spec.output,
+            i % spec.output,
+            got[i],
+            want[i]
+        );
+    }
+}
+
+fn odd_spec() -> MlpSpec {
+    MlpSpec {
+        name: "odd",
+        inputs: vec![13, 35],
+        hidden: vec![200, 48],
+        output: 13,
+        hidden_act: Activation::LeakyRelu(0.05),
+        output_act: Activation::None,
+    }
+}
+
+#[test]
+fn fused_mlp_matches_reference() {
+    let ctx = common::ctx();
+    let net = NetSpec::default();
+    for p in Precision::ALL {
+        check_case(&ctx, &odd_spec(), p, 1003, false, 1);
+        check_case(&ctx, &odd_spec(), p, 1003, true, 2);
+        let relu = MlpSpec {
+            hidden_act: Activation::Relu,
+            output_act: Activation::Relu,
+            hidden: vec![16],
+            ..odd_spec()
+        };
+        check_case(&ctx, &relu, p, 9, false, 3);
+        check_case(&ctx, &net.dpi, p, 517, true, 4);
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn fused_mlp_default_networks() {
+    let ctx = common::ctx();
+    let net = NetSpec::default();
+    for spec in [&net.dpi, &net.tpi, &net.rotation] {
+        check_case(&ctx, spec, Precision::F16Storage, 300, false, 5);
+    }
+    check_case(&ctx, &net.tpi, Precision::F16Storage, 300, true, 6);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn indexed_rows_only_touch_listed_rows() {
+    let ctx = common::ctx();
+    let spec = odd_spec();
+    let p = Precision::F16Storage;
+    let weights = MlpWeights::random(&spec, 9).rounded(|v| p.round(v));
+    let n = 700;
+    let mut rng = Rng::new(10);
+    let x: Vec<f32> = rng
+        .vec(n * 48, 1.0)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
+    // Every third row is "valid", in a shuffled order.
+    let mut list: Vec<u32> = (0..n as u32).filter(|i| i % 3 == 1).collect();
+    list.reverse();
+    list.swap(3, 100);
+    let net = FusedMlp::new(&ctx, &spec, &weights, p, false).unwrap();
+    let xr = Rows::upload(&ctx, "x", &x, n, 48, p).unwrap();
+    let yr = Rows::new(&ctx, "y", n, 13, p).unwrap();
+    yr.write(&ctx, &vec![777.0; n * 13]).unwrap();
+    let idx = IndexList::upload(&ctx, &list).unwrap();
+    ctx.run(|rec| net.record(rec, &xr, &yr, Items::Indexed(&idx)))
+        .unwrap();
+    let got = yr.read(&ctx).unwrap();
+    let want = reference::mlp(&spec, &weights, &x, n, |v| v);
+    for r in 0..n {
+        for o in 0..13 {
+            let (g, w) = (got[r * 13 + o], want[r * 13 + o]);
+            if r % 3 == 1 {
+                assert!(
+                    (g - w).abs() <= 2e-3 * w.abs().max(1.0),
+                    "row {r} out {o}: {g} vs {w}"
+                );
+            } else {
+                assert_eq!(g, 777.0, "background row {r} was touched");
+            }
+        }
+    }
+    common::assert_clean(&ctx);
+}
