@@ -28,7 +28,6 @@
 #extension GL_EXT_control_flow_attributes : require
 #include "precision.glsl"
 
-#define R 8   // rows per invocation
 #define MT 16 // outputs per block
 #define WPK (MT / SFP_PER_UVEC4)
 #define ACT_NONE 1
@@ -48,6 +47,10 @@ layout(constant_id = 8) const uint ACT_H = ACT_LEAKY; // hidden activation
 layout(constant_id = 9) const uint ACT_O = ACT_NONE;  // output activation
 layout(constant_id = 10) const uint HMAX = 16;        // widest hidden layer, a multiple of 16
 layout(constant_id = 11) const uint INDEXED = 0;
+// Rows per invocation: 8 for large batches (weights reused over 8 rows); the
+// launcher picks 1 for tiny ones (one light), where 8 rows x 64 invocations
+// would compute 512 rows for one.
+layout(constant_id = 12) const uint R = 8;
 
 layout(binding = 0) uniform utextureBuffer x;
 layout(binding = 1) readonly buffer Idx { uint idx[]; };

@@ -138,6 +138,9 @@ fn fused_mlp_matches_reference() {
         };
         check_case(&ctx, &relu, p, 9, false, 3);
         check_case(&ctx, &net.dpi, p, 517, true, 4);
+        // Tiny batches take the small kernel shapes (8 x 1 and 8 x 8 rows per workgroup).
+        check_case(&ctx, &odd_spec(), p, 1, false, 11);
+        check_case(&ctx, &odd_spec(), p, 100, true, 12);
     }
     common::assert_clean(&ctx);
 }
@@ -149,6 +152,9 @@ fn fused_mlp_default_networks() {
     for spec in [&net.dpi, &net.tpi, &net.rotation] {
         check_case(&ctx, spec, Precision::F16Storage, 300, false, 5);
     }
+    // The rotation net for one light and for a batch of lights.
+    check_case(&ctx, &net.rotation, Precision::F16Storage, 1, false, 7);
+    check_case(&ctx, &net.rotation, Precision::F16Storage, 1024, false, 8);
     check_case(&ctx, &net.tpi, Precision::F16Storage, 300, true, 6);
     common::assert_clean(&ctx);
 }

@@ -6,8 +6,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
-use nbf::kernels::dense::{self, Activation, Dense, DenseShape};
+use nbf::kernels::dense::{Activation, Dense, DenseShape};
+use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
 use nbf::kernels::{Precision, Rows};
+use nbf::nn::{MlpWeights, NetSpec, reference};
 use nbf::vk::{Context, ContextOptions, Profile};
 
 #[derive(Parser)]
@@ -34,8 +36,8 @@ struct Cli {
 enum Command {
     /// Print the devices, the chosen device's capabilities and limits, and the kernel variants it uses.
     Info,
-    /// The main job (the default): the per-pixel DPI network shape on one frame, on the device,
-    /// checked against the scalar reference, with per-layer GPU times.
+    /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
+    /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
     Run {
         /// Frame width and height in pixels (rows = width * height).
         #[arg(long, default_value_t = 256)]
@@ -167,6 +169,7 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
     let t0 = Instant::now();
     let ctx = Context::new(opts)?;
     let p = Precision::select(ctx.caps(), requested)?;
+    let spec = NetSpec::default().dpi;
     let n = size * size;
     println!(
         "nbf: device {} ({:?}), precision {:?}",
@@ -175,105 +178,96 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
         p
     );
     println!(
-        "main job: the per-pixel DPI network shape (concat(z_light, z_transport) 384 -> 256 -> 256 -> 256 -> 3)\n\
-         on a {size}x{size} frame ({n} rows) with seeded He-initialised weights and synthetic latents.\n\
+        "main job: one DPI frame ({size}x{size}): the fused MLP {:?} over the pixels inside a disc,\n\
+         light term once per frame (first-layer split), seeded He-initialised weights, synthetic latents.\n\
          (Trained weights, the embedded default scene and rendering arrive with the training and\n\
-         application issues; this run exercises the kernel path they will use.)"
+         application issues; this run exercises the kernel path they will use.)",
+        spec.widths()
     );
-    let widths = [384, 256, 256, 256, 3];
     let round = |v: Vec<f32>| v.into_iter().map(|x| p.round(x)).collect::<Vec<_>>();
-    let mut layers = Vec::new();
-    let mut host = Vec::new();
-    for (i, win) in widths.windows(2).enumerate() {
-        let (k, m) = (win[0], win[1]);
-        let act = if i + 2 == widths.len() {
-            Activation::None
-        } else {
-            Activation::LeakyRelu(0.01)
-        };
-        let shape = DenseShape { k, m, act };
-        let w = round(seeded(m * k, 10 + i as u64, (6.0 / k as f32).sqrt()));
-        let b = round(seeded(m, 20 + i as u64, 0.05));
-        layers.push(Dense::new(&ctx, shape, &w, &b, p)?);
-        host.push((shape, w, b));
-    }
-    let x = round(seeded(n * 384, 1, 1.0));
-    let mut acts = vec![Rows::upload(&ctx, "latents", &x, n, 384, p)?];
-    for &m in &widths[1..] {
-        acts.push(Rows::new(&ctx, "activations", n, m, p)?);
-    }
+    let weights = MlpWeights::random(&spec, 10).rounded(|v| p.round(v));
+    let net = FusedMlp::new(&ctx, &spec, &weights, p, true)?;
+    let lw = spec.inputs[0];
+    let tw = net.row_input_width();
+    // The "G-buffer": pixels inside a disc are hits, the rest background.
+    let c = (size as f32 - 1.0) / 2.0;
+    let valid: Vec<u32> = (0..n as u32)
+        .filter(|&i| {
+            let (x, y) = (
+                (i as usize % size) as f32 - c,
+                (i as usize / size) as f32 - c,
+            );
+            x * x + y * y <= c * c
+        })
+        .collect();
+    let z_light = seeded(lw, 2, 1.0);
+    let z_t = round(seeded(n * tw, 1, 1.0));
+    let zl = Rows::upload(&ctx, "z_light", &z_light, 1, lw, Precision::F32)?;
+    let xt = Rows::upload(&ctx, "z_transport", &z_t, n, tw, p)?;
+    let rgb = Rows::new(&ctx, "rgb", n, spec.output, p)?;
+    rgb.write(&ctx, &vec![0.0; n * spec.output])?; // background stays black
+    let list = IndexList::upload(&ctx, &valid)?;
     let setup = t0.elapsed();
-    let record = |ctx: &Context| -> nbf::Result<(Profile, Vec<usize>)> {
-        let mut starts = Vec::new();
-        let prof = ctx.run(|rec| {
-            for (i, layer) in layers.iter().enumerate() {
-                if i > 0 {
-                    rec.compute_barrier();
-                }
-                starts.push(rec.profiled_dispatches());
-                layer.record(rec, &acts[i], &acts[i + 1])?;
-            }
-            Ok(())
-        })?;
-        starts.push(prof.dispatches.len());
-        Ok((prof, starts))
+    let frame = |ctx: &Context| -> nbf::Result<Profile> {
+        ctx.run(|rec| {
+            net.record_light(rec, &zl)?;
+            net.record(rec, &xt, &rgb, Items::Indexed(&list))
+        })
     };
-    record(&ctx)?; // warm-up (lavapipe compiles shaders on first use)
+    frame(&ctx)?; // warm-up (lavapipe compiles shaders on first use)
     let t1 = Instant::now();
-    let (prof, starts) = record(&ctx)?;
-    let frame = t1.elapsed();
-    println!("\nper-layer GPU time (timestamps):");
-    for (i, (shape, ..)) in host.iter().enumerate() {
-        let d = &prof.dispatches[starts[i]..starts[i + 1]];
-        let ms: f64 = d.iter().map(|d| d.ns).sum::<f64>() * 1e-6;
-        println!(
-            "  layer {i}: {:<12} {:>4} -> {:<4} {:9.3} ms  ({} dispatch{})",
-            layers[i].name(),
-            shape.k,
-            shape.m,
-            ms,
-            d.len(),
-            if d.len() == 1 { "" } else { "es" }
-        );
-    }
-    let flop: f64 = host
-        .iter()
-        .map(|(s, ..)| 2.0 * (n * s.k * s.m) as f64)
-        .sum();
+    let prof = frame(&ctx)?;
+    let wall = t1.elapsed();
     println!(
-        "frame: {:.3} ms GPU, {:.3} ms wall, {:.2} GFLOP/s; setup {:.0} ms",
+        "\nper-stage GPU time (timestamps), {} of {n} pixels valid:",
+        valid.len()
+    );
+    println!(
+        "  light term (once per frame)  {:<16} {:9.3} ms",
+        prof.dispatches[0].label,
+        prof.dispatches[0].ns * 1e-6
+    );
+    let mlp_ns: f64 = prof.dispatches[1..].iter().map(|d| d.ns).sum();
+    println!(
+        "  per-pixel MLP (valid only)   {:<16} {:9.3} ms",
+        net.name(),
+        mlp_ns * 1e-6
+    );
+    let flop = 2.0 * (spec.macs() - lw * spec.widths()[1]) as f64 * valid.len() as f64;
+    println!(
+        "frame: {:.3} ms GPU, {:.3} ms wall, {:.1} ns per valid pixel, {:.2} GFLOP/s; setup {:.0} ms",
         prof.total_ns() * 1e-6,
-        frame.as_secs_f64() * 1e3,
-        flop / (prof.total_ns() * 1e-9) * 1e-9,
+        wall.as_secs_f64() * 1e3,
+        mlp_ns / valid.len() as f64,
+        flop / mlp_ns,
         setup.as_secs_f64() * 1e3
     );
-    // Check 64 rows of the final output against the scalar reference chain.
-    let got = acts.last().expect("output").read(&ctx)?;
-    let rows: Vec<usize> = (0..64)
-        .map(|i| i * (n / 64).max(1))
-        .filter(|&r| r < n)
-        .collect();
+    // Check 64 valid pixels against the scalar reference (full concatenated input).
+    let got = rgb.read(&ctx)?;
+    let step = (valid.len() / 64).max(1);
     let mut max_rel = 0f64;
-    for &r in &rows {
-        let mut v = x[r * 384..(r + 1) * 384].to_vec();
-        for (shape, w, b) in &host {
-            v = dense::reference(&v, 1, *shape, w, b)
-                .into_iter()
-                .map(|y| p.round(y))
-                .collect();
+    let mut checked = 0;
+    for &px in valid.iter().step_by(step) {
+        let px = px as usize;
+        let mut input: Vec<f32> = z_light.clone();
+        input.extend_from_slice(&z_t[px * tw..(px + 1) * tw]);
+        let want = reference::mlp(&spec, &weights, &input, 1, |v| p.round(v));
+        for (ch, &w) in want.iter().enumerate() {
+            let g = got[px * 3 + ch] as f64;
+            max_rel = max_rel.max((g - w as f64).abs() / (w as f64).abs().max(0.1));
         }
-        for (c, &want) in v.iter().enumerate() {
-            let g = got[r * 3 + c] as f64;
-            max_rel = max_rel.max((g - want as f64).abs() / (want as f64).abs().max(0.1));
-        }
+        checked += 1;
     }
+    // Background pixels were never written.
+    let untouched = (0..n as u32)
+        .filter(|i| valid.binary_search(i).is_err())
+        .all(|i| got[i as usize * 3..i as usize * 3 + 3] == [0.0; 3]);
     println!(
-        "check vs scalar reference on {} rows: max relative error {max_rel:.2e}",
-        rows.len()
+        "check vs scalar reference on {checked} pixels: max relative error {max_rel:.2e}; background untouched: {untouched}"
     );
-    // Each layer rounds its outputs to the storage type (2^-11 relative for
-    // fp16) and the error grows through 4 layers; 2 % means a broken kernel.
-    if max_rel > 2e-2 {
+    // Hidden activations are rounded to fp16 between layers (one ulp of
+    // difference per layer at most); 2 % means a broken kernel.
+    if max_rel > 2e-2 || !untouched {
         anyhow::bail!(
             "the device result disagrees with the scalar reference (max relative error {max_rel:.2e})"
         );

@@ -14,11 +14,15 @@ use crate::kernels::{Precision, Rows, spv_variants};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
-/// R and MT in mlp_fused.comp.
-const ROWS_PER_INVOCATION: usize = 8;
+/// MT in mlp_fused.comp.
 const BLOCK: usize = 16;
-/// Invocations per workgroup.
-pub const WORKGROUP_SIZE: u32 = 64;
+/// (invocations per workgroup, rows per invocation): the kernel shapes the
+/// launcher picks from, largest first. 64 x 8 reuses each weight over 8 rows;
+/// the small ones keep a single light (the rotation net) from computing 512
+/// rows: on lavapipe 1 row took 21 ms with 64 x 8, about 64x the work.
+const CONFIGS: [(u32, u32); 3] = [(64, 8), (8, 8), (8, 1)];
+/// Workgroups the launcher wants at least (both CPU cores of lavapipe busy).
+const MIN_GROUPS: usize = 2;
 /// Layers the shader is written for.
 pub const MAX_LAYERS: usize = 5;
 const PUSH_SIZE: u32 = 16;
@@ -124,7 +128,6 @@ pub struct FusedMlp {
     dummy_idx: Buffer,
     slope: f32,
     weight_binding: WeightBinding,
-    pipelines: [Arc<Pipeline>; 2],
 }
 
 impl FusedMlp {
@@ -229,7 +232,7 @@ impl FusedMlp {
             .map(|w| w.next_multiple_of(BLOCK))
             .max()
             .unwrap_or(BLOCK);
-        let mut spec_consts = vec![(0, WORKGROUP_SIZE), (1, nl as u32)];
+        let mut spec_consts = vec![(1, nl as u32)];
         for i in 0..=MAX_LAYERS {
             spec_consts.push((2 + i as u32, widths.get(i).copied().unwrap_or(8) as u32));
         }
@@ -252,11 +255,15 @@ impl FusedMlp {
                 limit: lim.max_storage_buffer_range,
             });
         };
-        let d = desc(precision, weight_binding);
-        let mut indexed = spec_consts.clone();
-        spec_consts.push((11, 0));
-        indexed.push((11, 1));
-        let pipelines = [ctx.pipeline(&d, &spec_consts)?, ctx.pipeline(&d, &indexed)?];
+        // The large-batch pipeline now, so that interface errors surface here.
+        pipeline_for(
+            ctx,
+            precision,
+            weight_binding,
+            &spec_consts,
+            CONFIGS[0],
+            false,
+        )?;
         if spec.hidden_act != spec.output_act
             && matches!(spec.hidden_act, Activation::LeakyRelu(_))
             && matches!(spec.output_act, Activation::LeakyRelu(_))
@@ -284,7 +291,6 @@ impl FusedMlp {
             dummy_idx: ctx.create_buffer("mlp.idx-unused", 16)?,
             slope,
             weight_binding,
-            pipelines,
         })
     }
 
@@ -299,7 +305,31 @@ impl FusedMlp {
     }
 
     pub fn name(&self) -> &'static str {
-        self.pipelines[0].name()
+        desc(self.precision, self.weight_binding).name
+    }
+
+    /// The pipeline for `items` work items: the largest kernel shape that
+    /// still gives [`MIN_GROUPS`] workgroups, else the smallest.
+    fn pipeline(
+        &self,
+        ctx: &Context,
+        items: usize,
+        indexed: bool,
+    ) -> Result<(Arc<Pipeline>, usize)> {
+        let cfg = CONFIGS
+            .iter()
+            .copied()
+            .find(|&(wg, r)| items.div_ceil((wg * r) as usize) >= MIN_GROUPS)
+            .unwrap_or(CONFIGS[CONFIGS.len() - 1]);
+        let p = pipeline_for(
+            ctx,
+            self.precision,
+            self.weight_binding,
+            &self.spec_consts,
+            cfg,
+            indexed,
+        )?;
+        Ok((p, (cfg.0 * cfg.1) as usize))
     }
 
     /// Whether the first layer is split (the light term is per frame).
@@ -357,8 +387,8 @@ impl FusedMlp {
                 ),
             ));
         }
-        let rows_per_group = ROWS_PER_INVOCATION * WORKGROUP_SIZE as usize;
-        let lim = *rec.context().limits();
+        let ctx = rec.context();
+        let lim = *ctx.limits();
         let push = |n: usize| Push {
             n: n as u32,
             xs: x.stride as u32,
@@ -379,9 +409,10 @@ impl FusedMlp {
                     self.weights.whole(),
                     self.biases.whole(),
                 ];
+                let (pipe, rows_per_group) = self.pipeline(ctx, list.len, true)?;
                 let groups = list.len.div_ceil(rows_per_group) as u32;
                 rec.dispatch(
-                    &self.pipelines[1],
+                    &pipe,
                     name,
                     &bufs,
                     bytemuck::bytes_of(&push(list.len)),
@@ -420,9 +451,10 @@ impl FusedMlp {
                         self.weights.whole(),
                         self.biases.whole(),
                     ];
+                    let (pipe, rows_per_group) = self.pipeline(ctx, n, false)?;
                     let groups = n.div_ceil(rows_per_group) as u32;
                     rec.dispatch(
-                        &self.pipelines[0],
+                        &pipe,
                         name,
                         &bufs,
                         bytemuck::bytes_of(&push(n)),
@@ -434,9 +466,17 @@ impl FusedMlp {
             }
         }
     }
+}
 
-    /// The specialization constants of the non-indexed pipeline (for tests).
-    pub fn spec_constants(&self) -> &[(u32, u32)] {
-        &self.spec_consts
-    }
+fn pipeline_for(
+    ctx: &Context,
+    p: Precision,
+    wb: WeightBinding,
+    shape: &[(u32, u32)],
+    (wg, rows): (u32, u32),
+    indexed: bool,
+) -> Result<Arc<Pipeline>> {
+    let mut spec = shape.to_vec();
+    spec.extend([(0, wg), (11, indexed as u32), (12, rows)]);
+    ctx.pipeline(&desc(p, wb), &spec)
 }

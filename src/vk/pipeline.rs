@@ -159,9 +159,12 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
 
 /// The module's words rewritten for naga, whose SPIR-V front end lacks two
 /// things nbf's kernels use; neither changes the interface that is reflected:
-/// - `OpSpecConstantOp` (glslang emits it for `gl_WorkGroupSize.x`, for
-///   arithmetic on specialization constants and for spec-constant array
-///   sizes) becomes a plain constant of the same type and id: 1 for integers
+/// - specialization constants: `OpSpecConstant{,True,False,Composite}`
+///   become the plain constants with their default values (their SpecId
+///   decorations are dropped), and
+///   `OpSpecConstantOp` (glslang emits it for `gl_WorkGroupSize.x`, for
+///   arithmetic on specialization constants and for array sizes computed
+///   from them) becomes a constant of the same type and id: 1 for integers
 ///   (a valid array size), true for booleans, null otherwise;
 /// - texel buffers (`Dim Buffer` images, capabilities SampledBuffer and
 ///   ImageBuffer) become 1D images, which reflection maps back to
@@ -174,6 +177,12 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     const OP_CONSTANT_TRUE: u32 = 41;
     const OP_CONSTANT: u32 = 43;
     const OP_CONSTANT_NULL: u32 = 46;
+    const OP_DECORATE: u32 = 71;
+    const DECORATION_SPEC_ID: u32 = 1;
+    const OP_SPEC_CONSTANT_TRUE: u32 = 48;
+    const OP_SPEC_CONSTANT_FALSE: u32 = 49;
+    const OP_SPEC_CONSTANT: u32 = 50;
+    const OP_SPEC_CONSTANT_COMPOSITE: u32 = 51;
     const OP_SPEC_CONSTANT_OP: u32 = 52;
     const DIM_1D: u32 = 0;
     const DIM_BUFFER: u32 = 5;
@@ -211,7 +220,9 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
             }
             _ => {}
         }
-        if op == OP_SPEC_CONSTANT_OP && count >= 4 {
+        if op == OP_DECORATE && count >= 3 && words[i + 2] == DECORATION_SPEC_ID {
+            // Dropped with the specialization: the constants are plain now.
+        } else if op == OP_SPEC_CONSTANT_OP && count >= 4 {
             let (ty, id) = (words[i + 1], words[i + 2]);
             match int_width.get(&ty) {
                 Some(64) => out.extend_from_slice(&[(5 << 16) | OP_CONSTANT, ty, id, 1, 0]),
@@ -223,6 +234,16 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
             }
         } else {
             out.extend_from_slice(&words[i..i + count]);
+        }
+        // OpSpecConstant{True,False,,Composite} (48..51) -> OpConstant{True,False,,Composite} (41..44).
+        if matches!(
+            op,
+            OP_SPEC_CONSTANT_TRUE
+                | OP_SPEC_CONSTANT_FALSE
+                | OP_SPEC_CONSTANT
+                | OP_SPEC_CONSTANT_COMPOSITE
+        ) {
+            out[at] = (out[at] & 0xffff_0000) | (op - 7);
         }
         if op == OP_TYPE_IMAGE && count >= 4 && out[at + 3] == DIM_BUFFER {
             out[at + 3] = DIM_1D;
