@@ -43,15 +43,17 @@ layout(constant_id = 3) const uint ACT_SC = 0; // 0: take p.act
 
 layout(binding = 0) uniform utextureBuffer x;
 layout(binding = 1) writeonly buffer Y { uvec4 y[]; };
+// Values saturated on store (see sfp_saturate); the launcher reads and resets it.
+layout(binding = 2) buffer Stats { uint saturated; } stats;
 #if defined(NBF_W_SSBO)
 // Fallback when a weight block exceeds maxTexelBufferElements.
-layout(binding = 2) readonly buffer W { uvec4 w[]; };
+layout(binding = 3) readonly buffer W { uvec4 w[]; };
 #define WLOAD(i) w[i]
 #else
-layout(binding = 2) uniform utextureBuffer w;
+layout(binding = 3) uniform utextureBuffer w;
 #define WLOAD(i) texelFetch(w, int(i))
 #endif
-layout(binding = 3) readonly buffer B { uvec4 b[]; };
+layout(binding = 4) readonly buffer B { uvec4 b[]; };
 
 layout(push_constant) uniform P {
     uint n;      // rows in this dispatch
@@ -129,11 +131,16 @@ void main() {
         bias[q] = sfp_4(b[(m0 + q * 4) / 4]);
 #endif
     }
+    uint saturated = 0;
     [[unroll]] for (uint r = 0; r < R; r++) {
         const uint row = base + r * WG;
         if (row < p.n) {
             afpvec4 o[MT / 4];
-            [[unroll]] for (uint q = 0; q < MT / 4; q++) o[q] = activate(acc[r][q] + bias[q], ACT);
+            [[unroll]] for (uint q = 0; q < MT / 4; q++) {
+                o[q] = activate(acc[r][q] + bias[q], ACT);
+                // Only columns < M count: padding columns are act(0) = 0 anyway.
+                o[q] = sfp_saturate(o[q], saturated);
+            }
 #if SFP_PER_UVEC4 == 8
             [[unroll]] for (uint c = 0; c < MT / 8; c++) {
                 const uint mc = m0 + c * 8;
@@ -147,4 +154,5 @@ void main() {
 #endif
         }
     }
+    if (saturated != 0) atomicAdd(stats.saturated, saturated);
 }

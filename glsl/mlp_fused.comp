@@ -20,6 +20,7 @@
 //   idx  [n] u32 row indices when INDEXED: work item i reads x[idx[i]], writes y[idx[i]]
 //   c    [W1] fp32 layer-0 bias (read up to W1)
 //   y    [N][ys] ys a multiple of 8; columns W_L..ys-1 written as act(0) = 0
+//   stats  one u32: values saturated on store (hidden or output)
 //   w    texel buffer (or SSBO): layers one after another; layer l = blocks of
 //        W_l^T [K8_l][MT], MP_l/MT blocks
 //   b    biases of layers 1..NL-1, each padded to MP_l
@@ -56,18 +57,20 @@ layout(binding = 0) uniform utextureBuffer x;
 layout(binding = 1) readonly buffer Idx { uint idx[]; };
 layout(binding = 2) readonly buffer C { vec4 c[]; };
 layout(binding = 3) writeonly buffer Y { uvec4 y[]; };
+// Values saturated on store, hidden or output (see sfp_saturate).
+layout(binding = 4) buffer Stats { uint saturated; } stats;
 #if defined(NBF_W_SSBO)
 // Fallback when the weights exceed maxTexelBufferElements.
-layout(binding = 4) readonly buffer W { uvec4 w[]; };
+layout(binding = 5) readonly buffer W { uvec4 w[]; };
 #define WLOAD(i) w[i]
 #else
 // Weights by texel fetch at lane-uniform texels: on lavapipe a texel fetch is
 // a plain gather, an SSBO load a per-lane loop (measured on the DPI network:
 // 960 ms with W in an SSBO, 679 ms as a texel buffer).
-layout(binding = 4) uniform utextureBuffer w;
+layout(binding = 5) uniform utextureBuffer w;
 #define WLOAD(i) texelFetch(w, int(i))
 #endif
-layout(binding = 5) readonly buffer B { uvec4 b[]; };
+layout(binding = 6) readonly buffer B { uvec4 b[]; };
 
 layout(push_constant) uniform P {
     uint n;      // work items (rows, or entries of idx)
@@ -105,6 +108,7 @@ uvec4 ha[R][HMAX / SFP_PER_UVEC4];
 uvec4 hb[R][HMAX / SFP_PER_UVEC4];
 uint rowx[R]; // texel index of each row's start in x
 uint rowy[R]; // output row (or ~0u: none)
+uint saturated = 0;
 
 afpvec4 acc[R][MT / 4];
 
@@ -161,7 +165,8 @@ afpvec4 bias4(uint l, uint m) {
         [[unroll]] for (uint q = 0; q < MT / 4; q++) bq[q] = bias4(l, (blk) * MT + q * 4); \
         [[unroll]] for (uint r = 0; r < R; r++) {                                        \
             afpvec4 o[MT / 4];                                                           \
-            [[unroll]] for (uint q = 0; q < MT / 4; q++) o[q] = activate(acc[r][q] + bq[q], act); \
+            [[unroll]] for (uint q = 0; q < MT / 4; q++)                                 \
+                o[q] = sfp_saturate(activate(acc[r][q] + bq[q], act), saturated);        \
             if (last) {                                                                  \
                 if (rowy[r] != ~0u) store_out(rowy[r], (blk) * MT, o);                   \
             } else {                                                                     \
@@ -243,4 +248,5 @@ void main() {
     if (NL > 2) { LAYER_FROM(hb, ha, 2) }
     if (NL > 3) { LAYER_FROM(ha, hb, 3) }
     if (NL > 4) { LAYER_FROM(hb, ha, 4) }
+    if (saturated != 0) atomicAdd(stats.saturated, saturated);
 }

@@ -17,7 +17,8 @@ fn main_job_runs_and_checks_itself() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("per-layer GPU time"), "{stdout}");
+    assert!(stdout.contains("per-stage GPU time"), "{stdout}");
+    assert!(stdout.contains("background untouched: true"), "{stdout}");
     assert!(stdout.contains("check vs scalar reference"), "{stdout}");
     assert!(!String::from_utf8_lossy(&out.stderr).contains("[vulkan validation]"));
 }

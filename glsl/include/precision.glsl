@@ -57,6 +57,27 @@ afpvec4 sfp_4(uvec4 w) { return afpvec4(uintBitsToFloat(w)); }
 uvec4 sfp_pack4(afpvec4 v) { return floatBitsToUint(vec4(v)); }
 #endif
 
+// Saturation before a store: values the storage type cannot hold (|v| above
+// fp16's 65504, or Inf) are clamped to the largest finite value and NaN
+// becomes 0, and each such value is counted in `n` (the kernel adds the count
+// to its stats buffer, which the launcher reports). fp32 accumulation cannot
+// overflow on finite fp16 inputs, fp16 accumulation can: this keeps Inf/NaN
+// out of every buffer.
+#if SFP_PER_UVEC4 == 8
+#define SFP_MAX 65504.0
+#else
+#define SFP_MAX 3.4028234e38
+#endif
+afpvec4 sfp_saturate(afpvec4 v, inout uint n) {
+    const bvec4 bad = not(lessThanEqual(abs(v), afpvec4(SFP_MAX))); // also true for NaN
+    if (any(bad)) {
+        n += uint(bad.x) + uint(bad.y) + uint(bad.z) + uint(bad.w);
+        const afpvec4 c = mix(clamp(v, afpvec4(-SFP_MAX), afpvec4(SFP_MAX)), afpvec4(0), isnan(v));
+        v = mix(v, c, bad);
+    }
+    return v;
+}
+
 // ncnn's "spec constant or push constant": a specialization constant of 0
 // falls back to the push-constant value, so one pipeline serves any shape.
 #define psc(sc, field) (sc == 0 ? p.field : sc)

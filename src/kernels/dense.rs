@@ -9,7 +9,7 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::kernels::{Precision, Rows, spv_variants};
+use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
 /// MT in dense.comp: outputs per invocation, and the width of one weight block.
@@ -20,14 +20,17 @@ pub const ROWS_PER_INVOCATION: u32 = 8;
 pub const WORKGROUP_SIZE: u32 = 64;
 const PUSH_SIZE: u32 = 36;
 
+/// x, y, saturation counter, w, b.
 const X_Y_W_B_TEXEL: &[Binding] = &[
     Binding::TexelRgba32Uint,
+    Binding::Storage,
     Binding::Storage,
     Binding::TexelRgba32Uint,
     Binding::Storage,
 ];
 const X_Y_W_B_SSBO: &[Binding] = &[
     Binding::TexelRgba32Uint,
+    Binding::Storage,
     Binding::Storage,
     Binding::Storage,
     Binding::Storage,
@@ -129,6 +132,7 @@ pub struct Dense {
     pipeline: Arc<Pipeline>,
     weights: Buffer,
     bias: Buffer,
+    saturated: SaturationCounter,
     specialized: bool,
     weight_binding: WeightBinding,
     /// Words (16 bytes) per weight block, padded to the offset alignment.
@@ -266,6 +270,7 @@ impl Dense {
             pipeline,
             weights,
             bias,
+            saturated: SaturationCounter::new(ctx)?,
             specialized,
             weight_binding,
             block_words,
@@ -358,9 +363,14 @@ impl Dense {
                     block0: b0 as u32,
                     wbs: self.block_words as u32,
                 };
+                if r0 > 0 || b0 > 0 {
+                    // Every dispatch adds to the saturation counter.
+                    rec.compute_barrier();
+                }
                 let bufs = [
                     xr,
                     yr,
+                    self.saturated.binding(),
                     self.weights
                         .range(b0 as u64 * block_bytes, nb as u64 * block_bytes)?,
                     self.bias.whole(),
@@ -378,6 +388,11 @@ impl Dense {
             r0 += n;
         }
         Ok(())
+    }
+
+    /// Values saturated on store since the last call (see [`SaturationCounter`]).
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
     }
 
     /// Standalone: record, submit, wait; returns the GPU profile.

@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding, chunk_rows};
-use crate::kernels::{Precision, Rows, spv_variants};
+use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
@@ -27,9 +27,10 @@ const MIN_GROUPS: usize = 2;
 pub const MAX_LAYERS: usize = 5;
 const PUSH_SIZE: u32 = 16;
 
-/// x, idx, c (layer-0 bias, fp32), y, w, b.
+/// x, idx, c (layer-0 bias, fp32), y, saturation counter, w, b.
 const BINDINGS_TEXEL: &[Binding] = &[
     Binding::TexelRgba32Uint,
+    Binding::Storage,
     Binding::Storage,
     Binding::Storage,
     Binding::Storage,
@@ -38,6 +39,7 @@ const BINDINGS_TEXEL: &[Binding] = &[
 ];
 const BINDINGS_SSBO: &[Binding] = &[
     Binding::TexelRgba32Uint,
+    Binding::Storage,
     Binding::Storage,
     Binding::Storage,
     Binding::Storage,
@@ -126,6 +128,7 @@ pub struct FusedMlp {
     c: Rows,
     light: Option<Dense>,
     dummy_idx: Buffer,
+    saturated: SaturationCounter,
     slope: f32,
     weight_binding: WeightBinding,
 }
@@ -289,9 +292,20 @@ impl FusedMlp {
             c,
             light,
             dummy_idx: ctx.create_buffer("mlp.idx-unused", 16)?,
+            saturated: SaturationCounter::new(ctx)?,
             slope,
             weight_binding,
         })
+    }
+
+    /// Values saturated on store (hidden or output) since the last call,
+    /// including the light term's (see [`SaturationCounter`]).
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        let light = match &self.light {
+            Some(l) => l.take_saturated(ctx)?,
+            None => 0,
+        };
+        Ok(light + self.saturated.take(ctx)?)
     }
 
     /// Whether the weights are bound as a texel or a storage buffer.
@@ -406,6 +420,7 @@ impl FusedMlp {
                     list.buffer.range(0, list.len as u64 * 4)?,
                     self.c.buffer.whole(),
                     y.buffer.range(0, y.n as u64 * y.row_bytes())?,
+                    self.saturated.binding(),
                     self.weights.whole(),
                     self.biases.whole(),
                 ];
@@ -441,6 +456,10 @@ impl FusedMlp {
                 let mut r0 = 0;
                 while r0 < x.n {
                     let n = chunk.min(x.n - r0);
+                    if r0 > 0 {
+                        // Every dispatch adds to the saturation counter.
+                        rec.compute_barrier();
+                    }
                     let bufs = [
                         x.buffer
                             .range(r0 as u64 * x.row_bytes(), n as u64 * x.row_bytes())?,
@@ -448,6 +467,7 @@ impl FusedMlp {
                         self.c.buffer.whole(),
                         y.buffer
                             .range(r0 as u64 * y.row_bytes(), n as u64 * y.row_bytes())?,
+                        self.saturated.binding(),
                         self.weights.whole(),
                         self.biases.whole(),
                     ];

@@ -10,6 +10,32 @@ pub use rows::Rows;
 use crate::error::{Error, Result};
 use crate::vk::Capabilities;
 
+/// A device counter of the values a kernel saturated on store: results the
+/// storage type cannot hold (beyond fp16's ±65504, or Inf) are clamped and NaN
+/// becomes 0 (`sfp_saturate` in precision.glsl), so no Inf/NaN reaches a
+/// buffer; this says how many there were. Every dispatch of a kernel adds to
+/// it (atomically), so it is one of the kernel's outputs for synchronization.
+pub struct SaturationCounter {
+    buffer: crate::vk::Buffer,
+}
+
+impl SaturationCounter {
+    pub fn new(ctx: &crate::vk::Context) -> Result<SaturationCounter> {
+        let buffer = ctx.create_buffer("saturation-counter", 16)?;
+        ctx.upload(&buffer, 0, &[0u32; 4])?;
+        Ok(SaturationCounter { buffer })
+    }
+    pub(crate) fn binding(&self) -> crate::vk::BufferRange {
+        self.buffer.whole()
+    }
+    /// Reads and resets the count (after the work that wrote it completed).
+    pub fn take(&self, ctx: &crate::vk::Context) -> Result<u32> {
+        let n: Vec<u32> = ctx.download(&self.buffer, 0, 1)?;
+        ctx.upload(&self.buffer, 0, &[0u32])?;
+        Ok(n[0])
+    }
+}
+
 /// Storage and arithmetic precision of a kernel variant (DESIGN.md §4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Precision {
@@ -83,10 +109,15 @@ impl Precision {
 
     /// Rounds a value the way storage in this precision does (the scalar
     /// references see exactly the values the kernels read).
+    /// Values beyond fp16's range are clamped to ±65504, as [`Rows::write`]
+    /// and the kernels' saturation do.
     pub fn round(self, v: f32) -> f32 {
         match self {
             Precision::F32 => v,
-            _ => half::f16::from_f32(v).to_f32(),
+            _ => {
+                let max = half::f16::MAX.to_f32();
+                half::f16::from_f32(v.clamp(-max, max)).to_f32()
+            }
         }
     }
 }

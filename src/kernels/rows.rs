@@ -49,37 +49,32 @@ impl Rows {
         })
     }
 
-    /// Uploads `data` (n × cols, row-major f32), converting to the storage type.
-    pub fn upload(
-        ctx: &Context,
-        name: &str,
-        data: &[f32],
-        n: usize,
-        cols: usize,
-        precision: Precision,
-    ) -> Result<Rows> {
+    /// Uploads `data` (n × cols, row-major f32), converting to the storage
+    /// type (see [`Rows::write`] for what is refused and what is clamped).
+    pub fn upload(ctx: &Context, name: &str, data: &[f32], n: usize, cols: usize, precision: Precision) -> Result<Rows> {
         if data.len() != n * cols {
-            return Err(Error::arg(
-                name,
-                format!("{} values given for {n} rows of {cols}", data.len()),
-            ));
+            return Err(Error::arg(name, format!("{} values given for {n} rows of {cols}", data.len())));
         }
         let rows = Rows::new(ctx, name, n, cols, precision)?;
         rows.write(ctx, data)?;
         Ok(rows)
     }
 
-    /// Overwrites the contents with `data` (n × cols f32).
-    pub fn write(&self, ctx: &Context, data: &[f32]) -> Result<()> {
+    /// Overwrites the contents with `data` (n × cols f32). NaN and ±Inf are
+    /// refused (the error names the buffer, row and column); finite values
+    /// beyond fp16's ±65504 are clamped for fp16 storage, and their number is
+    /// returned (0 for fp32 storage).
+    pub fn write(&self, ctx: &Context, data: &[f32]) -> Result<usize> {
         if data.len() != self.n * self.cols {
             return Err(Error::arg(
                 self.buffer.name(),
-                format!(
-                    "{} values given for {} rows of {}",
-                    data.len(),
-                    self.n,
-                    self.cols
-                ),
+                format!("{} values given for {} rows of {}", data.len(), self.n, self.cols),
+            ));
+        }
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::arg(
+                self.buffer.name(),
+                format!("value {} at row {} column {} is not finite", data[i], i / self.cols, i % self.cols),
             ));
         }
         let s = self.stride;
@@ -89,16 +84,23 @@ impl Rows {
                 for (r, src) in data.chunks_exact(self.cols).enumerate() {
                     v[r * s..r * s + self.cols].copy_from_slice(src);
                 }
-                ctx.upload(&self.buffer, 0, &v)
+                ctx.upload(&self.buffer, 0, &v)?;
+                Ok(0)
             }
             _ => {
+                let max = half::f16::MAX.to_f32();
+                let mut clamped = 0;
                 let mut v = vec![half::f16::ZERO; self.n * s];
                 for (r, src) in data.chunks_exact(self.cols).enumerate() {
                     for (d, &x) in v[r * s..r * s + self.cols].iter_mut().zip(src) {
-                        *d = half::f16::from_f32(x);
+                        if x.abs() > max {
+                            clamped += 1;
+                        }
+                        *d = half::f16::from_f32(x.clamp(-max, max));
                     }
                 }
-                ctx.upload(&self.buffer, 0, &v)
+                ctx.upload(&self.buffer, 0, &v)?;
+                Ok(clamped)
             }
         }
     }
