@@ -51,9 +51,19 @@ impl Rows {
 
     /// Uploads `data` (n × cols, row-major f32), converting to the storage
     /// type (see [`Rows::write`] for what is refused and what is clamped).
-    pub fn upload(ctx: &Context, name: &str, data: &[f32], n: usize, cols: usize, precision: Precision) -> Result<Rows> {
+    pub fn upload(
+        ctx: &Context,
+        name: &str,
+        data: &[f32],
+        n: usize,
+        cols: usize,
+        precision: Precision,
+    ) -> Result<Rows> {
         if data.len() != n * cols {
-            return Err(Error::arg(name, format!("{} values given for {n} rows of {cols}", data.len())));
+            return Err(Error::arg(
+                name,
+                format!("{} values given for {n} rows of {cols}", data.len()),
+            ));
         }
         let rows = Rows::new(ctx, name, n, cols, precision)?;
         rows.write(ctx, data)?;
@@ -68,13 +78,23 @@ impl Rows {
         if data.len() != self.n * self.cols {
             return Err(Error::arg(
                 self.buffer.name(),
-                format!("{} values given for {} rows of {}", data.len(), self.n, self.cols),
+                format!(
+                    "{} values given for {} rows of {}",
+                    data.len(),
+                    self.n,
+                    self.cols
+                ),
             ));
         }
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(Error::arg(
                 self.buffer.name(),
-                format!("value {} at row {} column {} is not finite", data[i], i / self.cols, i % self.cols),
+                format!(
+                    "value {} at row {} column {} is not finite",
+                    data[i],
+                    i / self.cols,
+                    i % self.cols
+                ),
             ));
         }
         let s = self.stride;
