@@ -54,6 +54,14 @@ pub enum Error {
         limit_name: &'static str,
         limit: u64,
     },
+    /// A weights file is unusable: `tensor` names the tensor (empty when the
+    /// file as a whole is the problem).
+    #[error("{path}: {}{why}", if tensor.is_empty() { String::new() } else { format!("tensor {tensor:?}: ") })]
+    Weights {
+        path: PathBuf,
+        tensor: String,
+        why: String,
+    },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {

@@ -5,5 +5,7 @@
 
 pub mod reference;
 mod spec;
+mod weights;
 
 pub use spec::{MlpSpec, MlpWeights, NetSpec};
+pub use weights::WeightsDtype;

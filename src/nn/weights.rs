@@ -1,0 +1,192 @@
+//! MLP weights in safetensors files (fp16, bf16 or fp32).
+//!
+//! Tensor names: `{prefix}.layers.{i}.weight` with shape [out, in] (PyTorch's
+//! nn.Linear layout) and `{prefix}.layers.{i}.bias` with shape [out], for
+//! i = 0..layers-1; `prefix` is usually the spec's name (`dpi`, `tpi`,
+//! `rotation`). Every way a file can be wrong is an [`Error::Weights`] naming
+//! the file and, where there is one, the tensor.
+
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+
+use super::{MlpSpec, MlpWeights};
+use crate::error::{Error, Result};
+
+/// Storage type for [`MlpWeights::save`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightsDtype {
+    F16,
+    F32,
+}
+
+fn tensor_names(prefix: &str, layer: usize) -> (String, String) {
+    (
+        format!("{prefix}.layers.{layer}.weight"),
+        format!("{prefix}.layers.{layer}.bias"),
+    )
+}
+
+impl MlpWeights {
+    /// Loads the weights of `spec` stored under `prefix` from a safetensors file.
+    pub fn load(path: &Path, prefix: &str, spec: &MlpSpec) -> Result<MlpWeights> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path, prefix, spec)
+    }
+
+    /// As [`MlpWeights::load`], from the file's bytes (`path` names it in errors).
+    pub fn from_bytes(
+        bytes: &[u8],
+        path: &Path,
+        prefix: &str,
+        spec: &MlpSpec,
+    ) -> Result<MlpWeights> {
+        let err = |tensor: &str, why: String| Error::Weights {
+            path: path.to_path_buf(),
+            tensor: tensor.to_string(),
+            why,
+        };
+        if bytes.is_empty() {
+            return Err(err("", "the file is empty, not a safetensors file".into()));
+        }
+        let st = SafeTensors::deserialize(bytes).map_err(|e| {
+            err(
+                "",
+                format!("not a readable safetensors file (truncated or corrupt?): {e}"),
+            )
+        })?;
+        let mut layers = Vec::new();
+        for (i, shape) in spec.layers().iter().enumerate() {
+            let (wn, bn) = tensor_names(prefix, i);
+            let w = read_tensor(&st, &wn, &[shape.m, shape.k]).map_err(|why| err(&wn, why))?;
+            let b = read_tensor(&st, &bn, &[shape.m]).map_err(|why| err(&bn, why))?;
+            layers.push((w, b));
+        }
+        Ok(MlpWeights { layers })
+    }
+
+    /// Writes the weights (to a temporary file, then renamed: never a half-written file).
+    pub fn save(
+        &self,
+        path: &Path,
+        prefix: &str,
+        spec: &MlpSpec,
+        dtype: WeightsDtype,
+    ) -> Result<()> {
+        self.check(spec)?;
+        let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (i, (shape, (w, b))) in spec.layers().iter().zip(&self.layers).enumerate() {
+            let (wn, bn) = tensor_names(prefix, i);
+            tensors.push((
+                wn,
+                dtype_of(dtype),
+                vec![shape.m, shape.k],
+                encode(w, dtype),
+            ));
+            tensors.push((bn, dtype_of(dtype), vec![shape.m], encode(b, dtype)));
+        }
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+            .iter()
+            .map(|(n, d, s, data)| {
+                safetensors::tensor::TensorView::new(*d, s.clone(), data)
+                    .map(|v| (n.clone(), v))
+                    .map_err(|e| Error::Weights {
+                        path: path.to_path_buf(),
+                        tensor: n.clone(),
+                        why: e.to_string(),
+                    })
+            })
+            .collect::<Result<_>>()?;
+        let bytes = safetensors::serialize(views, None).map_err(|e| Error::Weights {
+            path: path.to_path_buf(),
+            tensor: String::new(),
+            why: e.to_string(),
+        })?;
+        write_atomic(path, &bytes)
+    }
+}
+
+fn dtype_of(d: WeightsDtype) -> Dtype {
+    match d {
+        WeightsDtype::F16 => Dtype::F16,
+        WeightsDtype::F32 => Dtype::F32,
+    }
+}
+
+fn encode(v: &[f32], d: WeightsDtype) -> Vec<u8> {
+    match d {
+        WeightsDtype::F32 => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        WeightsDtype::F16 => v
+            .iter()
+            .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
+            .collect(),
+    }
+}
+
+fn read_tensor(
+    st: &SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+) -> std::result::Result<Vec<f32>, String> {
+    let t = st.tensor(name).map_err(|_| {
+        let mut have: Vec<&str> = st.names();
+        have.sort_unstable();
+        have.truncate(8);
+        format!(
+            "missing (the file has {} tensors: {}{})",
+            st.len(),
+            have.join(", "),
+            if st.len() > 8 { ", ..." } else { "" }
+        )
+    })?;
+    if t.shape() != shape {
+        return Err(format!(
+            "shape {:?}, the network needs {:?}",
+            t.shape(),
+            shape
+        ));
+    }
+    let data = t.data();
+    let values: Vec<f32> = match t.dtype() {
+        Dtype::F32 => data
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+        Dtype::F16 => data
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        Dtype::BF16 => data
+            .chunks_exact(2)
+            .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        other => return Err(format!("dtype {other:?}; nbf reads F16, BF16 or F32")),
+    };
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        let count = values.iter().filter(|v| !v.is_finite()).count();
+        return Err(format!(
+            "{count} non-finite value(s), the first at flat index {i} ({})",
+            values[i]
+        ));
+    }
+    Ok(values)
+}
+
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    let r = std::fs::File::create(&tmp)
+        .and_then(|mut f| f.write_all(bytes).and_then(|_| f.sync_all()))
+        .and_then(|_| std::fs::rename(&tmp, path));
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r.map_err(io)
+}

@@ -1,0 +1,174 @@
+//! safetensors weights: round trips, and every way a file can be wrong is a
+//! clear error naming the file and the tensor.
+mod common;
+
+use std::path::Path;
+
+use nbf::Error;
+use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::{Precision, Rows};
+use nbf::nn::{MlpWeights, NetSpec, WeightsDtype, reference};
+
+fn raw_file(tensors: &[(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
+    let views: Vec<_> = tensors
+        .iter()
+        .map(|(n, d, s, data)| {
+            (
+                n.to_string(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), data).unwrap(),
+            )
+        })
+        .collect();
+    safetensors::serialize(views, None).unwrap()
+}
+
+fn expect_err(bytes: &[u8], what: &[&str]) {
+    let spec = NetSpec::default().dpi;
+    let e = MlpWeights::from_bytes(bytes, Path::new("models/dpi.safetensors"), "dpi", &spec)
+        .err()
+        .expect("must be refused");
+    assert!(matches!(e, Error::Weights { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("models/dpi.safetensors"), "{msg}");
+    for w in what {
+        assert!(msg.contains(w), "{msg:?} lacks {w:?}");
+    }
+}
+
+fn valid_file(dtype: WeightsDtype) -> (Vec<u8>, MlpWeights) {
+    let spec = NetSpec::default().dpi;
+    let w = MlpWeights::random(&spec, 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    w.save(&path, "dpi", &spec, dtype).unwrap();
+    (std::fs::read(&path).unwrap(), w)
+}
+
+#[test]
+fn round_trip_fp32_and_fp16() {
+    let spec = NetSpec::default().dpi;
+    for dtype in [WeightsDtype::F32, WeightsDtype::F16] {
+        let (bytes, w) = valid_file(dtype);
+        let back = MlpWeights::from_bytes(&bytes, Path::new("w"), "dpi", &spec).unwrap();
+        for ((w0, b0), (w1, b1)) in w.layers.iter().zip(&back.layers) {
+            let tol = if dtype == WeightsDtype::F32 {
+                0.0
+            } else {
+                2f32.powi(-11)
+            };
+            for (a, b) in w0.iter().chain(b0).zip(w1.iter().chain(b1)) {
+                assert!((a - b).abs() <= tol * a.abs() + 1e-7, "{a} vs {b}");
+            }
+        }
+    }
+}
+
+#[test]
+fn broken_files_name_the_file_and_the_tensor() {
+    let (good, _) = valid_file(WeightsDtype::F16);
+    expect_err(&[], &["empty"]);
+    expect_err(
+        b"definitely not safetensors",
+        &["not a readable safetensors file"],
+    );
+    expect_err(&good[..good.len() / 2], &["truncated or corrupt"]);
+    expect_err(&good[..7], &["truncated or corrupt"]);
+    // A file that lacks a tensor, has a wrong shape, a wrong dtype, or NaN.
+    let spec = NetSpec::default().dpi;
+    let shapes = spec.layers();
+    let f16 = |n: usize, v: f32| {
+        std::iter::repeat_n(half::f16::from_f32(v).to_le_bytes(), n)
+            .flatten()
+            .collect::<Vec<u8>>()
+    };
+    let mut base: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (i, s) in shapes.iter().enumerate() {
+        base.push((
+            format!("dpi.layers.{i}.weight"),
+            safetensors::Dtype::F16,
+            vec![s.m, s.k],
+            f16(s.m * s.k, 0.01),
+        ));
+        base.push((
+            format!("dpi.layers.{i}.bias"),
+            safetensors::Dtype::F16,
+            vec![s.m],
+            f16(s.m, 0.0),
+        ));
+    }
+    let build = |edit: &dyn Fn(&mut Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>)| {
+        let mut t = base.clone();
+        edit(&mut t);
+        let refs: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)> = t
+            .iter()
+            .map(|(n, d, s, b)| (n.as_str(), *d, s.clone(), b.clone()))
+            .collect();
+        raw_file(&refs)
+    };
+    // Sanity: the unedited file loads.
+    MlpWeights::from_bytes(&build(&|_| {}), Path::new("ok"), "dpi", &spec).unwrap();
+    expect_err(
+        &build(&|t| t.retain(|x| x.0 != "dpi.layers.2.bias")),
+        &["dpi.layers.2.bias", "missing"],
+    );
+    expect_err(
+        &build(&|t| {
+            t[2].2 = vec![256, 255];
+            t[2].3.truncate(256 * 255 * 2);
+        }),
+        &["dpi.layers.1.weight", "shape [256, 255]", "[256, 256]"],
+    );
+    expect_err(
+        &build(&|t| {
+            t[1].1 = safetensors::Dtype::I16;
+        }),
+        &["dpi.layers.0.bias", "dtype I16"],
+    );
+    expect_err(
+        &build(&|t| {
+            let nan = half::f16::NAN.to_le_bytes();
+            t[4].3[20..22].copy_from_slice(&nan);
+        }),
+        &["dpi.layers.2.weight", "non-finite", "flat index 10"],
+    );
+    // Through the file system: a missing file is an I/O error naming it.
+    let e = MlpWeights::load(Path::new("/nonexistent/dpi.safetensors"), "dpi", &spec)
+        .err()
+        .unwrap();
+    assert!(
+        e.to_string().contains("/nonexistent/dpi.safetensors"),
+        "{e}"
+    );
+}
+
+#[test]
+fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
+    let ctx = common::ctx();
+    let spec = NetSpec::default().dpi;
+    let p = Precision::F16Storage;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dpi.safetensors");
+    let w = MlpWeights::random(&spec, 3);
+    w.save(&path, "dpi", &spec, WeightsDtype::F16).unwrap();
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "no temporary file left: {names:?}");
+    let loaded = MlpWeights::load(&path, "dpi", &spec).unwrap();
+    let net = FusedMlp::new(&ctx, &spec, &loaded, p, false).unwrap();
+    let n = 70;
+    let x: Vec<f32> = common::Rng::new(4)
+        .vec(n * 384, 1.0)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
+    let xr = Rows::upload(&ctx, "x", &x, n, 384, p).unwrap();
+    let yr = Rows::new(&ctx, "y", n, 3, p).unwrap();
+    ctx.run(|r| net.record(r, &xr, &yr, Items::All)).unwrap();
+    let want = reference::mlp(&spec, &loaded, &x, n, |v| p.round(v));
+    for (g, r) in yr.read(&ctx).unwrap().iter().zip(&want) {
+        assert!((g - r).abs() <= 5e-3 * r.abs().max(0.5), "{g} vs {r}");
+    }
+    common::assert_clean(&ctx);
+}
