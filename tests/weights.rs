@@ -9,6 +9,8 @@ use nbf::kernels::mlp::{FusedMlp, Items};
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpWeights, NetSpec, WeightsDtype, reference};
 
+type RawTensor = (String, safetensors::Dtype, Vec<usize>, Vec<u8>);
+
 fn raw_file(tensors: &[(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
     let views: Vec<_> = tensors
         .iter()
@@ -25,8 +27,7 @@ fn raw_file(tensors: &[(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)]) -> Vec<
 fn expect_err(bytes: &[u8], what: &[&str]) {
     let spec = NetSpec::default().dpi;
     let e = MlpWeights::from_bytes(bytes, Path::new("models/dpi.safetensors"), "dpi", &spec)
-        .err()
-        .expect("must be refused");
+        .expect_err("must be refused");
     assert!(matches!(e, Error::Weights { .. }), "{e}");
     let msg = e.to_string();
     assert!(msg.contains("models/dpi.safetensors"), "{msg}");
@@ -81,7 +82,7 @@ fn broken_files_name_the_file_and_the_tensor() {
             .flatten()
             .collect::<Vec<u8>>()
     };
-    let mut base: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    let mut base: Vec<RawTensor> = Vec::new();
     for (i, s) in shapes.iter().enumerate() {
         base.push((
             format!("dpi.layers.{i}.weight"),
@@ -96,7 +97,7 @@ fn broken_files_name_the_file_and_the_tensor() {
             f16(s.m, 0.0),
         ));
     }
-    let build = |edit: &dyn Fn(&mut Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>)| {
+    let build = |edit: &dyn Fn(&mut Vec<RawTensor>)| {
         let mut t = base.clone();
         edit(&mut t);
         let refs: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)> = t
