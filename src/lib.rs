@@ -9,6 +9,7 @@
 pub mod error;
 pub mod kernels;
 pub mod nn;
+pub mod sphere;
 pub mod vk;
 
 pub use error::{Error, Result};

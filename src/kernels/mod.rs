@@ -3,6 +3,7 @@
 
 pub mod dense;
 pub mod mlp;
+pub mod rotation;
 mod rows;
 
 pub use rows::Rows;

@@ -1,0 +1,3 @@
+//! Spherical functions: rotations (and, later, octahedral maps).
+
+pub mod rotation;
