@@ -312,7 +312,7 @@ fn dense_rejects_bad_arguments() {
     let x = Rows::new(&ctx, "x", 5, 5, p).unwrap();
     let y = Rows::new(&ctx, "y", 5, 3, p).unwrap();
     let err = layer.run(&ctx, &x, &y).expect_err("shape mismatch");
-    assert!(err.to_string().contains("the layer maps 4 -> 3"), "{err}");
+    assert!(err.to_string().contains("maps 4 -> 3 per row"), "{err}");
     let x32 = Rows::new(&ctx, "x", 5, 4, Precision::F32).unwrap();
     assert!(
         layer.run(&ctx, &x32, &y).is_err(),

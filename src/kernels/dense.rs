@@ -9,7 +9,7 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants};
+use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
 /// MT in dense.comp: outputs per invocation, and the width of one weight block.
@@ -236,23 +236,8 @@ impl Dense {
         }
         let mut bp = vec![0f32; mp];
         bp[..m].copy_from_slice(b);
-        let (weights, bias) = match precision {
-            Precision::F32 => (
-                ctx.buffer_from("dense.w", &wt)?,
-                ctx.buffer_from("dense.b", &bp)?,
-            ),
-            _ => {
-                let h = |v: &[f32]| {
-                    v.iter()
-                        .map(|&x| half::f16::from_f32(x))
-                        .collect::<Vec<_>>()
-                };
-                (
-                    ctx.buffer_from("dense.w", &h(&wt))?,
-                    ctx.buffer_from("dense.b", &h(&bp))?,
-                )
-            }
-        };
+        let weights = buffer_in(ctx, "dense.w", &wt, precision)?;
+        let bias = buffer_in(ctx, "dense.b", &bp, precision)?;
         let spec = if specialized {
             vec![
                 (0, WORKGROUP_SIZE),
@@ -301,43 +286,12 @@ impl Dense {
     pub fn record(&self, rec: &mut Recorder<'_>, x: &Rows, y: &Rows) -> Result<()> {
         let name = self.pipeline.name();
         let DenseShape { k, m, act } = self.shape;
-        if x.cols != k || y.cols != m || x.n != y.n {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "x is {}x{}, y is {}x{}, the layer maps {k} -> {m}",
-                    x.n, x.cols, y.n, y.cols
-                ),
-            ));
-        }
-        if x.precision != self.precision || y.precision != self.precision {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "x is {:?}, y is {:?}, the layer is {:?}",
-                    x.precision, y.precision, self.precision
-                ),
-            ));
-        }
+        Rows::check_io(name, x, y, k, m, self.precision)?;
         if x.n == 0 {
             return Ok(());
         }
         let lim = *rec.context().limits();
-        let chunk = chunk_rows(
-            &[
-                (
-                    x.row_bytes(),
-                    lim.max_texel_buffer_elements * 16,
-                    lim.min_texel_buffer_offset_alignment,
-                ),
-                (
-                    y.row_bytes(),
-                    lim.max_storage_buffer_range,
-                    lim.min_storage_buffer_offset_alignment,
-                ),
-            ],
-            x.n,
-        )?;
+        let chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
         let rows_per_group = (WORKGROUP_SIZE * ROWS_PER_INVOCATION) as usize;
         let block_bytes = self.block_words * 16;
         let mut r0 = 0;

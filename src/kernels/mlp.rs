@@ -9,8 +9,8 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding, chunk_rows};
-use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants};
+use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding};
+use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
@@ -213,23 +213,8 @@ impl FusedMlp {
             }
         }
         bt.resize(bt.len().max(8), 0.0);
-        let (weights_buf, biases) = match precision {
-            Precision::F32 => (
-                ctx.buffer_from("mlp.w", &wt)?,
-                ctx.buffer_from("mlp.b", &bt)?,
-            ),
-            _ => {
-                let h = |v: &[f32]| {
-                    v.iter()
-                        .map(|&x| half::f16::from_f32(x))
-                        .collect::<Vec<_>>()
-                };
-                (
-                    ctx.buffer_from("mlp.w", &h(&wt))?,
-                    ctx.buffer_from("mlp.b", &h(&bt))?,
-                )
-            }
-        };
+        let weights_buf = buffer_in(ctx, "mlp.w", &wt, precision)?;
+        let biases = buffer_in(ctx, "mlp.b", &bt, precision)?;
         let hmax = widths[1..nl]
             .iter()
             .map(|w| w.next_multiple_of(BLOCK))
@@ -383,24 +368,7 @@ impl FusedMlp {
     ) -> Result<()> {
         let name = self.name();
         let (win, wout) = (self.widths[0], *self.widths.last().expect("layers"));
-        if x.cols != win || y.cols != wout || x.n != y.n {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "x is {}x{}, y is {}x{}, the network maps {win} -> {wout} per row",
-                    x.n, x.cols, y.n, y.cols
-                ),
-            ));
-        }
-        if x.precision != self.precision || y.precision != self.precision {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "x is {:?}, y is {:?}, the network is {:?}",
-                    x.precision, y.precision, self.precision
-                ),
-            ));
-        }
+        Rows::check_io(name, x, y, win, wout, self.precision)?;
         let ctx = rec.context();
         let lim = *ctx.limits();
         let push = |n: usize| Push {
@@ -438,21 +406,7 @@ impl FusedMlp {
                 if x.n == 0 {
                     return Ok(());
                 }
-                let chunk = chunk_rows(
-                    &[
-                        (
-                            x.row_bytes(),
-                            lim.max_texel_buffer_elements * 16,
-                            lim.min_texel_buffer_offset_alignment,
-                        ),
-                        (
-                            y.row_bytes(),
-                            lim.max_storage_buffer_range,
-                            lim.min_storage_buffer_offset_alignment,
-                        ),
-                    ],
-                    x.n,
-                )?;
+                let chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
                 let mut r0 = 0;
                 while r0 < x.n {
                     let n = chunk.min(x.n - r0);

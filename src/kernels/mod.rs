@@ -123,6 +123,22 @@ impl Precision {
     }
 }
 
+/// A buffer holding `data` in the storage type of `p` (fp32, or fp16).
+pub(crate) fn buffer_in(
+    ctx: &crate::vk::Context,
+    name: &str,
+    data: &[f32],
+    p: Precision,
+) -> Result<crate::vk::Buffer> {
+    match p {
+        Precision::F32 => ctx.buffer_from(name, data),
+        _ => {
+            let h: Vec<half::f16> = data.iter().map(|&x| half::f16::from_f32(x)).collect();
+            ctx.buffer_from(name, &h)
+        }
+    }
+}
+
 /// Embeds the three precision variants of kernel `$name` from spv/.
 /// `$suffix` names a further variant axis (e.g. `"_wssbo"`), empty by default.
 macro_rules! spv_variants {

@@ -162,4 +162,58 @@ impl Rows {
     pub fn row_bytes(&self) -> u64 {
         (self.stride * self.precision.storage_bytes()) as u64
     }
+
+    /// Checks a kernel's input and output rows: widths, row counts, precision.
+    pub(crate) fn check_io(
+        kernel: &str,
+        x: &Rows,
+        y: &Rows,
+        cols_in: usize,
+        cols_out: usize,
+        precision: Precision,
+    ) -> Result<()> {
+        if x.cols != cols_in || y.cols != cols_out || x.n != y.n {
+            return Err(Error::arg(
+                kernel,
+                format!(
+                    "x is {}x{}, y is {}x{}, the kernel maps {cols_in} -> {cols_out} per row",
+                    x.n, x.cols, y.n, y.cols
+                ),
+            ));
+        }
+        if x.precision != precision || y.precision != precision {
+            return Err(Error::arg(
+                kernel,
+                format!(
+                    "x is {:?}, y is {:?}, the kernel is {:?}",
+                    x.precision, y.precision, precision
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Rows per dispatch when `x` is bound as a texel buffer and `y` as a
+    /// storage buffer (see [`crate::kernels::dense::chunk_rows`]).
+    pub(crate) fn texel_to_storage_chunk(
+        lim: &crate::vk::Limits,
+        x: &Rows,
+        y: &Rows,
+    ) -> Result<usize> {
+        crate::kernels::dense::chunk_rows(
+            &[
+                (
+                    x.row_bytes(),
+                    lim.max_texel_buffer_elements * 16,
+                    lim.min_texel_buffer_offset_alignment,
+                ),
+                (
+                    y.row_bytes(),
+                    lim.max_storage_buffer_range,
+                    lim.min_storage_buffer_offset_alignment,
+                ),
+            ],
+            x.n,
+        )
+    }
 }
