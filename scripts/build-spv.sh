@@ -13,6 +13,7 @@ command -v glslangValidator >/dev/null || { echo "glslangValidator not found: ap
 kernels=(
   "dense f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
   "mlp_fused f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
+  "conv2d f16s f32 f16a"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

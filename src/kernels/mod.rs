@@ -1,6 +1,7 @@
 //! Kernel families. Each module holds the typed launcher and the scalar Rust
 //! reference side by side; the SPIR-V variants are embedded from spv/.
 
+pub mod conv;
 pub mod dense;
 pub mod mlp;
 pub mod rotation;
@@ -202,6 +203,7 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
                 dense::desc(p, Storage),
                 mlp::desc(p, Texel),
                 mlp::desc(p, Storage),
+                conv::desc(p),
             ]
         })
         .collect()

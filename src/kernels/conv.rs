@@ -1,0 +1,422 @@
+//! 2D convolution over batches of maps (`glsl/conv2d.comp`): the encoder's
+//! layers. Octahedral wrap padding (the map is a closed sphere), bias and
+//! activation fused, optional μ-law compression of the input (first layer)
+//! and an optional latent output layout (last layer: rows the MLP kernels
+//! read). Weights in PyTorch's Conv2d layout `W[co][ci][ky][kx]`.
+//!
+//! Maps are [`Rows`] in channels-last order: row `(b*H + y)*W + x` holds the
+//! C channels of one texel, padded to 8 with zeros.
+
+use crate::error::{Error, Result};
+use crate::kernels::dense::Activation;
+use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
+use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
+
+const R: usize = 8;
+const BLOCK: usize = 16;
+const WORKGROUP_SIZE: u32 = 64;
+const PUSH_SIZE: u32 = 32;
+/// x, y (words), y (scalars: latent layout), saturation counter, w, b.
+const BINDINGS: &[Binding] = &[
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::Storage,
+    Binding::TexelRgba32Uint,
+    Binding::Storage,
+];
+static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("conv2d");
+
+pub fn desc(p: Precision) -> KernelDesc {
+    let (_, name, spv) = VARIANTS
+        .iter()
+        .find(|v| v.0 == p)
+        .expect("every precision is built");
+    KernelDesc {
+        name,
+        spv,
+        bindings: BINDINGS,
+        push_size: PUSH_SIZE,
+    }
+}
+
+/// Border handling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Padding {
+    /// The equal-area octahedral map's border wrap (square maps only).
+    Wrap,
+    Zero,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConvShape {
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub padding: Padding,
+    pub act: Activation,
+    /// μ for the input compression T(x) = ln(1+μx)/ln(1+μ), or None.
+    pub mu_law: Option<f32>,
+}
+
+impl ConvShape {
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let f = |n: usize| {
+            (n + 2 * self.pad)
+                .checked_sub(self.kernel)
+                .map(|v| v / self.stride + 1)
+        };
+        Some((f(h)?, f(w)?))
+    }
+}
+
+/// Where a convolution writes.
+pub enum ConvOutput<'a> {
+    /// Maps (channels-last rows, batch × Ho × Wo rows of Cout).
+    Maps(&'a Rows),
+    /// One row per map of Ho·Wo·Cout values in (y, x, c) order: latents.
+    Latent(&'a Rows),
+}
+
+fn act_code(a: Activation) -> u32 {
+    match a {
+        Activation::None => 1,
+        Activation::Relu => 2,
+        Activation::LeakyRelu(_) => 3,
+    }
+}
+
+/// One convolution layer with its weights on the device, for H × W inputs.
+pub struct Conv2d {
+    pub shape: ConvShape,
+    pub precision: Precision,
+    pub h: usize,
+    pub w: usize,
+    pub ho: usize,
+    pub wo: usize,
+    pipelines: [std::sync::Arc<Pipeline>; 2],
+    weights: Buffer,
+    bias: Buffer,
+    saturated: SaturationCounter,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    h: u32,
+    wd: u32,
+    ho: u32,
+    wo: u32,
+    ls: u32,
+    slope: f32,
+    mu: f32,
+}
+
+impl Conv2d {
+    pub fn new(
+        ctx: &Context,
+        shape: ConvShape,
+        h: usize,
+        w: usize,
+        weights: &[f32],
+        bias: &[f32],
+        precision: Precision,
+    ) -> Result<Conv2d> {
+        let name = desc(precision).name;
+        let ConvShape {
+            cin,
+            cout,
+            kernel: k,
+            ..
+        } = shape;
+        if cin == 0 || cout == 0 || k == 0 || shape.stride == 0 {
+            return Err(Error::arg(name, format!("empty convolution {shape:?}")));
+        }
+        if shape.padding == Padding::Wrap && (h != w || shape.pad >= h) {
+            return Err(Error::arg(
+                name,
+                format!("wrap padding needs a square map larger than the padding, got {h}x{w}"),
+            ));
+        }
+        let (ho, wo) = shape.out_size(h, w).ok_or_else(|| {
+            Error::arg(
+                name,
+                format!(
+                    "a {k}x{k} kernel does not fit a {h}x{w} map with padding {}",
+                    shape.pad
+                ),
+            )
+        })?;
+        if weights.len() != cout * cin * k * k || bias.len() != cout {
+            return Err(Error::arg(
+                name,
+                format!(
+                    "{} weights / {} biases for {cout}x{cin}x{k}x{k}",
+                    weights.len(),
+                    bias.len()
+                ),
+            ));
+        }
+        if let Some(i) = weights.iter().chain(bias).position(|v| !v.is_finite()) {
+            return Err(Error::arg(
+                name,
+                format!("weight or bias value {i} is not finite"),
+            ));
+        }
+        let cs = cin.next_multiple_of(8);
+        let blocks = cout.div_ceil(BLOCK);
+        let per_block = k * k * cs * BLOCK;
+        let mut wt = vec![0f32; blocks * per_block];
+        for co in 0..cout {
+            for ci in 0..cin {
+                for tap in 0..k * k {
+                    wt[(co / BLOCK) * per_block + (tap * cs + ci) * BLOCK + co % BLOCK] =
+                        weights[(co * cin + ci) * k * k + tap];
+                }
+            }
+        }
+        let mut bp = vec![0f32; blocks * BLOCK];
+        bp[..cout].copy_from_slice(bias);
+        let spec = |latent: u32| {
+            vec![
+                (0, WORKGROUP_SIZE),
+                (1, cin as u32),
+                (2, cout as u32),
+                (3, k as u32),
+                (4, shape.stride as u32),
+                (5, shape.pad as u32),
+                (6, (shape.padding == Padding::Wrap) as u32),
+                (7, act_code(shape.act)),
+                (8, shape.mu_law.is_some() as u32),
+                (9, latent),
+            ]
+        };
+        let d = desc(precision);
+        Ok(Conv2d {
+            shape,
+            precision,
+            h,
+            w,
+            ho,
+            wo,
+            pipelines: [ctx.pipeline(&d, &spec(0))?, ctx.pipeline(&d, &spec(1))?],
+            weights: buffer_in(ctx, "conv.w", &wt, precision)?,
+            bias: buffer_in(ctx, "conv.b", &bp, precision)?,
+            saturated: SaturationCounter::new(ctx)?,
+        })
+    }
+
+    pub fn name(&self) -> &'static str {
+        desc(self.precision).name
+    }
+
+    /// Values saturated on store since the last call.
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
+    }
+
+    /// Records the convolution of every map in `x` (batch × H × W rows of Cin).
+    pub fn record(&self, rec: &mut Recorder<'_>, x: &Rows, out: ConvOutput<'_>) -> Result<()> {
+        let name = self.name();
+        let per_in = self.h * self.w;
+        let per_out = self.ho * self.wo;
+        if x.cols != self.shape.cin || x.n % per_in != 0 || x.precision != self.precision {
+            return Err(Error::arg(
+                name,
+                format!(
+                    "x has {} rows of {} ({:?}); the layer takes {}x{} maps of {} channels",
+                    x.n, x.cols, x.precision, self.h, self.w, self.shape.cin
+                ),
+            ));
+        }
+        let maps = x.n / per_in;
+        let (y, latent) = match out {
+            ConvOutput::Maps(y) => {
+                if y.cols != self.shape.cout || y.n != maps * per_out {
+                    return Err(Error::arg(
+                        name,
+                        format!(
+                            "y has {} rows of {}, expected {} rows of {}",
+                            y.n,
+                            y.cols,
+                            maps * per_out,
+                            self.shape.cout
+                        ),
+                    ));
+                }
+                (y, false)
+            }
+            ConvOutput::Latent(y) => {
+                let width = per_out * self.shape.cout;
+                if y.cols != width || y.n != maps || width % 8 != 0 {
+                    return Err(Error::arg(
+                        name,
+                        format!(
+                            "latents are {} rows of {}, expected {maps} rows of {width} (a multiple of 8)",
+                            y.n, y.cols
+                        ),
+                    ));
+                }
+                (y, true)
+            }
+        };
+        if y.precision != self.precision {
+            return Err(Error::arg(
+                name,
+                "output precision differs from the layer's",
+            ));
+        }
+        if maps == 0 {
+            return Ok(());
+        }
+        // Chunks of whole maps that fit the texel and storage ranges.
+        let lim = *rec.context().limits();
+        let in_bytes = per_in as u64 * x.row_bytes();
+        let out_bytes = if latent {
+            y.row_bytes()
+        } else {
+            per_out as u64 * y.row_bytes()
+        };
+        let chunk = crate::kernels::dense::chunk_rows(
+            &[
+                (
+                    in_bytes,
+                    lim.max_texel_buffer_elements * 16,
+                    lim.min_texel_buffer_offset_alignment,
+                ),
+                (
+                    out_bytes,
+                    lim.max_storage_buffer_range,
+                    lim.min_storage_buffer_offset_alignment,
+                ),
+            ],
+            maps,
+        )?;
+        let slope = match self.shape.act {
+            Activation::LeakyRelu(s) => s,
+            _ => 0.0,
+        };
+        let pipe = &self.pipelines[latent as usize];
+        let mut m0 = 0;
+        while m0 < maps {
+            let nm = chunk.min(maps - m0);
+            if m0 > 0 {
+                rec.compute_barrier(); // the saturation counter
+            }
+            let n = nm * per_out;
+            let push = Push {
+                n: n as u32,
+                h: self.h as u32,
+                wd: self.w as u32,
+                ho: self.ho as u32,
+                wo: self.wo as u32,
+                ls: y.stride as u32,
+                slope,
+                mu: self.shape.mu_law.unwrap_or(0.0),
+            };
+            let yr = y
+                .buffer
+                .range(m0 as u64 * out_bytes, nm as u64 * out_bytes)?;
+            let bufs = [
+                x.buffer.range(m0 as u64 * in_bytes, nm as u64 * in_bytes)?,
+                yr,
+                yr,
+                self.saturated.binding(),
+                self.weights.whole(),
+                self.bias.whole(),
+            ];
+            let groups = [
+                n.div_ceil(R * WORKGROUP_SIZE as usize) as u32,
+                self.shape.cout.div_ceil(BLOCK) as u32,
+                1,
+            ];
+            rec.dispatch(pipe, name, &bufs, bytemuck::bytes_of(&push), groups)?;
+            m0 += nm;
+        }
+        Ok(())
+    }
+}
+
+/// The octahedral wrap of texel (iy, ix) on an n × n map (DESIGN.md §2).
+pub fn wrap_texel(mut iy: i64, mut ix: i64, n: i64) -> (i64, i64) {
+    for _ in 0..2 {
+        if ix < 0 {
+            ix = -1 - ix;
+            iy = n - 1 - iy;
+        } else if ix >= n {
+            ix = 2 * n - 1 - ix;
+            iy = n - 1 - iy;
+        }
+        if iy < 0 {
+            iy = -1 - iy;
+            ix = n - 1 - ix;
+        } else if iy >= n {
+            iy = 2 * n - 1 - iy;
+            ix = n - 1 - ix;
+        }
+    }
+    (iy, ix)
+}
+
+/// Scalar reference: `x` is maps × H × W × Cin (channels last, unpadded),
+/// the result maps × Ho × Wo × Cout; f64 accumulation in index order.
+pub fn reference(
+    shape: &ConvShape,
+    h: usize,
+    w: usize,
+    x: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+) -> Vec<f32> {
+    let ConvShape {
+        cin,
+        cout,
+        kernel: k,
+        stride,
+        pad,
+        ..
+    } = *shape;
+    let (ho, wo) = shape.out_size(h, w).expect("kernel fits");
+    let maps = x.len() / (h * w * cin);
+    let t = |v: f32| match shape.mu_law {
+        Some(mu) => ((1.0 + mu as f64 * v.max(0.0) as f64).ln() / (1.0 + mu as f64).ln()) as f32,
+        None => v,
+    };
+    let mut y = vec![0f32; maps * ho * wo * cout];
+    for b in 0..maps {
+        for oy in 0..ho {
+            for ox in 0..wo {
+                for co in 0..cout {
+                    let mut s = bias[co] as f64;
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let (mut iy, mut ix) = (
+                                (oy * stride + ky) as i64 - pad as i64,
+                                (ox * stride + kx) as i64 - pad as i64,
+                            );
+                            match shape.padding {
+                                Padding::Wrap => (iy, ix) = wrap_texel(iy, ix, h as i64),
+                                Padding::Zero
+                                    if iy < 0 || ix < 0 || iy >= h as i64 || ix >= w as i64 =>
+                                {
+                                    continue;
+                                }
+                                Padding::Zero => {}
+                            }
+                            for ci in 0..cin {
+                                let xv = t(x[((b * h + iy as usize) * w + ix as usize) * cin + ci]);
+                                s +=
+                                    xv as f64 * weights[((co * cin + ci) * k + ky) * k + kx] as f64;
+                            }
+                        }
+                    }
+                    y[((b * ho + oy) * wo + ox) * cout + co] = shape.act.apply(s as f32);
+                }
+            }
+        }
+    }
+    y
+}

@@ -1,0 +1,260 @@
+//! Convolution kernel vs its scalar reference: wrap padding at every border
+//! and corner, odd shapes, μ-law input, latent output, every precision.
+mod common;
+
+use common::Rng;
+use nbf::kernels::conv::{self, Conv2d, ConvOutput, ConvShape, Padding, wrap_texel};
+use nbf::kernels::dense::Activation;
+use nbf::kernels::{Precision, Rows};
+
+#[test]
+fn wrap_matches_the_continuous_formula() {
+    // DESIGN.md §2 on [0,1]²: u<0 → (−u, 1−v); u>1 → (2−u, 1−v); v<0 → (1−u, −v); v>1 → (1−u, 2−v),
+    // applied to texel centres of an n×n map, for every texel within 2 of the border.
+    let n = 9i64;
+    let wrap_uv = |mut u: f64, mut v: f64| {
+        for _ in 0..2 {
+            if u < 0.0 {
+                (u, v) = (-u, 1.0 - v);
+            } else if u > 1.0 {
+                (u, v) = (2.0 - u, 1.0 - v);
+            }
+            if v < 0.0 {
+                (u, v) = (1.0 - u, -v);
+            } else if v > 1.0 {
+                (u, v) = (1.0 - u, 2.0 - v);
+            }
+        }
+        (u, v)
+    };
+    for iy in -2..n + 2 {
+        for ix in -2..n + 2 {
+            let (u, v) = wrap_uv((ix as f64 + 0.5) / n as f64, (iy as f64 + 0.5) / n as f64);
+            let want = (
+                (v * n as f64 - 0.5).round() as i64,
+                (u * n as f64 - 0.5).round() as i64,
+            );
+            assert_eq!(wrap_texel(iy, ix, n), want, "texel ({iy}, {ix})");
+        }
+    }
+    // The four edges and corners go where the octahedron folds them.
+    assert_eq!(wrap_texel(3, -1, n), (5, 0));
+    assert_eq!(wrap_texel(-1, 3, n), (0, 5));
+    assert_eq!(wrap_texel(-1, -1, n), (8, 8));
+    assert_eq!(wrap_texel(9, 9, n), (0, 0));
+    assert_eq!(wrap_texel(-1, 9, n), (8, 0));
+}
+
+struct Case {
+    shape: ConvShape,
+    h: usize,
+    w: usize,
+    maps: usize,
+    latent: bool,
+    input_scale: f32,
+}
+
+fn check(ctx: &nbf::vk::Context, p: Precision, c: &Case, seed: u64) {
+    let ConvShape {
+        cin,
+        cout,
+        kernel: k,
+        ..
+    } = c.shape;
+    let mut rng = Rng::new(seed);
+    let round = |v: Vec<f32>| v.into_iter().map(|x| p.round(x)).collect::<Vec<_>>();
+    let a = (6.0 / (cin * k * k) as f32).sqrt();
+    let w = round(rng.vec(cout * cin * k * k, a));
+    let b = round(rng.vec(cout, 0.2));
+    let x: Vec<f32> = if c.shape.mu_law.is_some() {
+        // Non-negative radiance over several decades.
+        round(
+            (0..c.maps * c.h * c.w * cin)
+                .map(|_| 10f32.powf(rng.sym() * 3.0) * c.input_scale)
+                .collect(),
+        )
+    } else {
+        round(rng.vec(c.maps * c.h * c.w * cin, c.input_scale))
+    };
+    let layer = Conv2d::new(ctx, c.shape, c.h, c.w, &w, &b, p).unwrap();
+    let (ho, wo) = (layer.ho, layer.wo);
+    let xr = Rows::upload(ctx, "maps", &x, c.maps * c.h * c.w, cin, p).unwrap();
+    let want = conv::reference(&c.shape, c.h, c.w, &x, &w, &b);
+    let abs_shape = ConvShape {
+        act: Activation::None,
+        ..c.shape
+    };
+    let wa: Vec<f32> = w.iter().map(|v| v.abs()).collect();
+    let ba: Vec<f32> = b.iter().map(|v| v.abs()).collect();
+    let xa: Vec<f32> = x.iter().map(|v| v.abs()).collect();
+    let scale = conv::reference(&abs_shape, c.h, c.w, &xa, &wa, &ba);
+    let got = if c.latent {
+        let y = Rows::new(ctx, "latents", c.maps, ho * wo * cout, p).unwrap();
+        y.write(ctx, &vec![99.0; c.maps * ho * wo * cout]).unwrap();
+        ctx.run(|r| layer.record(r, &xr, ConvOutput::Latent(&y)))
+            .unwrap();
+        y.read(ctx).unwrap()
+    } else {
+        let y = Rows::new(ctx, "out", c.maps * ho * wo, cout, p).unwrap();
+        y.write(ctx, &vec![99.0; c.maps * ho * wo * cout]).unwrap();
+        ctx.run(|r| layer.record(r, &xr, ConvOutput::Maps(&y)))
+            .unwrap();
+        y.read(ctx).unwrap()
+    };
+    // Tolerance as for the dense layer (tests/dense.rs), K = Cin·k·k terms; with
+    // μ-law and fp16 arithmetic the compressed input is rounded to fp16 once more,
+    // inside the (K+2)·2^-11 bound. fp16 output: + half an ulp.
+    let kk = (cin * k * k) as f64;
+    let u = if p == Precision::F16Arith {
+        2f64.powi(-11)
+    } else {
+        2f64.powi(-24)
+    };
+    let mu_extra = if c.shape.mu_law.is_some() && p != Precision::F32 {
+        2f64.powi(-11)
+    } else {
+        0.0
+    };
+    for i in 0..got.len() {
+        let (g, r, s) = (got[i] as f64, want[i] as f64, scale[i] as f64);
+        let mut tol = (kk + 2.0) * u * s + mu_extra * s;
+        if p != Precision::F32 {
+            tol += r.abs() * 2f64.powi(-11) + 2f64.powi(-25);
+        }
+        assert!(
+            (g - r).abs() <= tol,
+            "{} {:?} {}x{}: output {i} (pixel {}, channel {}): got {g}, want {r}, tol {tol:e}",
+            layer.name(),
+            c.shape,
+            c.h,
+            c.w,
+            i / cout,
+            i % cout
+        );
+    }
+    common::assert_clean(ctx);
+}
+
+fn shape(
+    cin: usize,
+    cout: usize,
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+    padding: Padding,
+    act: Activation,
+) -> ConvShape {
+    ConvShape {
+        cin,
+        cout,
+        kernel,
+        stride,
+        pad,
+        padding,
+        act,
+        mu_law: None,
+    }
+}
+
+#[test]
+fn conv_matches_reference() {
+    let ctx = common::ctx();
+    let leaky = Activation::LeakyRelu(0.01);
+    let cases = [
+        // Encoder-like stride-2 layer on an odd square map: every border and corner wraps.
+        Case {
+            shape: shape(13, 20, 4, 2, 1, Padding::Wrap, leaky),
+            h: 9,
+            w: 9,
+            maps: 3,
+            latent: false,
+            input_scale: 1.0,
+        },
+        // Stride 1, 3x3, wrap: every border texel reads wrapped neighbours.
+        Case {
+            shape: shape(8, 16, 3, 1, 1, Padding::Wrap, Activation::None),
+            h: 7,
+            w: 7,
+            maps: 2,
+            latent: false,
+            input_scale: 1.0,
+        },
+        // Non-square 9x7 with zero padding, 13 channels in, 5 out.
+        Case {
+            shape: shape(13, 5, 3, 1, 1, Padding::Zero, Activation::Relu),
+            h: 9,
+            w: 7,
+            maps: 2,
+            latent: false,
+            input_scale: 1.0,
+        },
+        // 1x1 convolution, more than one output block.
+        Case {
+            shape: shape(5, 40, 1, 1, 0, Padding::Zero, leaky),
+            h: 5,
+            w: 6,
+            maps: 1,
+            latent: false,
+            input_scale: 1.0,
+        },
+        // First encoder layer: mu-law compressed HDR input, 3 channels.
+        Case {
+            shape: ConvShape {
+                mu_law: Some(16.0),
+                ..shape(3, 32, 4, 2, 1, Padding::Wrap, leaky)
+            },
+            h: 16,
+            w: 16,
+            maps: 2,
+            latent: false,
+            input_scale: 1.0,
+        },
+        // Last encoder layer: 16x16x8 -> 8x8x3 written as 192-wide latent rows.
+        Case {
+            shape: shape(8, 3, 4, 2, 1, Padding::Wrap, Activation::None),
+            h: 16,
+            w: 16,
+            maps: 5,
+            latent: true,
+            input_scale: 1.0,
+        },
+    ];
+    for p in Precision::ALL {
+        for (i, c) in cases.iter().enumerate() {
+            check(&ctx, p, c, 10 + i as u64);
+        }
+    }
+}
+
+#[test]
+fn conv_rejects_bad_shapes() {
+    let ctx = common::ctx();
+    let s = shape(3, 4, 4, 2, 1, Padding::Wrap, Activation::None);
+    let p = Precision::F16Storage;
+    assert!(
+        Conv2d::new(&ctx, s, 9, 7, &[0.0; 192], &[0.0; 4], p).is_err(),
+        "wrap needs a square map"
+    );
+    assert!(
+        Conv2d::new(&ctx, s, 8, 8, &[0.0; 10], &[0.0; 4], p).is_err(),
+        "weight count"
+    );
+    let layer = Conv2d::new(&ctx, s, 8, 8, &[0.1; 192], &[0.0; 4], p).unwrap();
+    let x = Rows::new(&ctx, "x", 64, 5, p).unwrap();
+    let y = Rows::new(&ctx, "y", 16, 4, p).unwrap();
+    let e = layer.record_err(&ctx, &x, &y);
+    assert!(e.contains("channels"), "{e}");
+    common::assert_clean(&ctx);
+}
+
+trait RecordErr {
+    fn record_err(&self, ctx: &nbf::vk::Context, x: &Rows, y: &Rows) -> String;
+}
+impl RecordErr for Conv2d {
+    fn record_err(&self, ctx: &nbf::vk::Context, x: &Rows, y: &Rows) -> String {
+        ctx.run(|r| self.record(r, x, ConvOutput::Maps(y)))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
+    }
+}
