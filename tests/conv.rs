@@ -258,3 +258,42 @@ impl RecordErr for Conv2d {
             .unwrap_or_default()
     }
 }
+
+#[test]
+fn encoder_matches_reference_chain() {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::nn::{ConvWeights, NetSpec, reference};
+    let ctx = common::ctx();
+    let spec = NetSpec::default().encoder;
+    assert_eq!(spec.sizes(), vec![128, 64, 32, 16, 8]);
+    assert_eq!(spec.output_width(), 192);
+    for p in [Precision::F16Storage, Precision::F32] {
+        let w = ConvWeights::random(&spec, 3).rounded(|v| p.round(v));
+        let maps = 2;
+        let mut rng = Rng::new(4);
+        let x: Vec<f32> = (0..maps * 128 * 128 * 3)
+            .map(|_| p.round(10f32.powf(rng.sym() * 2.0)))
+            .collect();
+        let enc = Encoder::new(&ctx, &spec, &w, p).unwrap();
+        let scratch = enc.scratch(&ctx, maps).unwrap();
+        let xr = Rows::upload(&ctx, "maps", &x, maps * 128 * 128, 3, p).unwrap();
+        let z = Rows::new(&ctx, "latents", maps, 192, p).unwrap();
+        let prof = ctx.run(|r| enc.record(r, &xr, &scratch, &z)).unwrap();
+        assert_eq!(prof.dispatches.len(), 4);
+        let got = z.read(&ctx).unwrap();
+        let want = reference::encoder(&spec, &w, &x, |v| p.round(v));
+        // Four layers of K up to 1024 terms; between layers fp16 storage rounds
+        // (and may round to the neighbour, as in tests/mlp.rs): relative to the
+        // latents' overall scale, 1 % for fp16 storage, 1e-4 for fp32.
+        let rms = (want.iter().map(|v| v * v).sum::<f32>() / want.len() as f32).sqrt();
+        let tol = if p == Precision::F32 { 1e-4 } else { 1e-2 } * rms;
+        for (i, (g, r)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (g - r).abs() <= tol,
+                "{p:?} latent value {i}: {g} vs {r} (tol {tol:e})"
+            );
+        }
+        assert_eq!(enc.take_saturated(&ctx).unwrap(), 0);
+    }
+    common::assert_clean(&ctx);
+}

@@ -3,6 +3,7 @@
 
 pub mod conv;
 pub mod dense;
+pub mod encoder;
 pub mod mlp;
 pub mod rotation;
 mod rows;

@@ -7,5 +7,5 @@ pub mod reference;
 mod spec;
 mod weights;
 
-pub use spec::{MlpSpec, MlpWeights, NetSpec};
+pub use spec::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights, NetSpec};
 pub use weights::WeightsDtype;

@@ -1,7 +1,7 @@
 //! Scalar CPU references, independent of any kernel's tiling.
 
-use super::{MlpSpec, MlpWeights};
-use crate::kernels::dense;
+use super::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights};
+use crate::kernels::{conv, dense};
 
 /// The MLP's forward pass on `n` rows of `x` (n × input width), each layer by
 /// [`dense::reference`]; `round` is applied to every hidden activation (the
@@ -47,4 +47,25 @@ pub fn mlp_abs_scale(spec: &MlpSpec, weights: &MlpWeights, x: &[f32], n: usize) 
         v = out.clone();
     }
     out
+}
+
+/// The encoder's forward pass on maps (channels last, maps × N × N × 3):
+/// one latent row (Ho·Wo·Cout, (y, x, c) order) per map; `round` is applied
+/// to every intermediate activation (fp16 storage between layers).
+pub fn encoder(
+    spec: &ConvNetSpec,
+    weights: &ConvWeights,
+    maps: &[f32],
+    round: impl Fn(f32) -> f32,
+) -> Vec<f32> {
+    let sizes = spec.sizes();
+    let mut v = maps.to_vec();
+    let last = spec.layers.len() - 1;
+    for (i, (l, (w, b))) in spec.layers.iter().zip(&weights.layers).enumerate() {
+        v = conv::reference(l, sizes[i], sizes[i], &v, w, b);
+        if i < last {
+            v.iter_mut().for_each(|a| *a = round(*a));
+        }
+    }
+    v
 }

@@ -1,4 +1,5 @@
 use crate::error::{Error, Result};
+use crate::kernels::conv::{ConvShape, Padding};
 use crate::kernels::dense::{Activation, DenseShape};
 
 /// An MLP: inputs (concatenated segments, e.g. [light latent, transport
@@ -47,10 +48,72 @@ impl MlpSpec {
     }
 }
 
+/// A convolutional network on square maps (the encoder).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvNetSpec {
+    pub name: &'static str,
+    /// Input map size (square).
+    pub map_size: usize,
+    pub layers: Vec<ConvShape>,
+}
+
+impl ConvNetSpec {
+    /// Map sizes before each layer and after the last.
+    pub fn sizes(&self) -> Vec<usize> {
+        let mut v = vec![self.map_size];
+        for l in &self.layers {
+            let s = *v.last().expect("non-empty");
+            v.push(l.out_size(s, s).map_or(0, |(h, _)| h));
+        }
+        v
+    }
+    /// Width of the flattened output (the latent): Ho·Wo·Cout.
+    pub fn output_width(&self) -> usize {
+        let s = *self.sizes().last().expect("non-empty");
+        s * s * self.layers.last().map_or(0, |l| l.cout)
+    }
+    /// Multiply-adds per map (unpadded channels).
+    pub fn macs(&self) -> usize {
+        let sizes = self.sizes();
+        self.layers
+            .iter()
+            .zip(&sizes[1..])
+            .map(|(l, &s)| s * s * l.cout * l.cin * l.kernel * l.kernel)
+            .sum()
+    }
+}
+
+/// Seeded He-uniform layers: (fan-in, weight count, bias count) each.
+pub(crate) fn random_layers(
+    shapes: &[(usize, usize, usize)],
+    seed: u64,
+) -> Vec<(Vec<f32>, Vec<f32>)> {
+    let mut s = seed ^ 0x9E37_79B9_7F4A_7C15;
+    let mut next = move || {
+        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = s;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    };
+    shapes
+        .iter()
+        .map(|&(fan_in, nw, nb)| {
+            let a = (6.0 / fan_in as f32).sqrt();
+            let w = (0..nw).map(|_| next() * a).collect();
+            let b = (0..nb).map(|_| next() * 0.05).collect();
+            (w, b)
+        })
+        .collect()
+}
+
 /// The networks of nbf (DESIGN.md §3). Latents are 3×8×8 = 192 floats.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NetSpec {
     pub latent: usize,
+    /// E: 3×128×128 (μ-law compressed on load) -> 3×8×8, stride-2 4×4
+    /// convolutions with octahedral wrap padding.
+    pub encoder: ConvNetSpec,
     pub dpi: MlpSpec,
     pub tpi: MlpSpec,
     pub rotation: MlpSpec,
@@ -60,8 +123,28 @@ impl Default for NetSpec {
     fn default() -> NetSpec {
         let latent = 3 * 8 * 8;
         let leaky = Activation::LeakyRelu(0.01);
+        let conv = |cin, cout, act, mu_law| ConvShape {
+            cin,
+            cout,
+            kernel: 4,
+            stride: 2,
+            pad: 1,
+            padding: Padding::Wrap,
+            act,
+            mu_law,
+        };
         NetSpec {
             latent,
+            encoder: ConvNetSpec {
+                name: "encoder",
+                map_size: 128,
+                layers: vec![
+                    conv(3, 32, leaky, Some(16.0)),
+                    conv(32, 64, leaky, None),
+                    conv(64, 64, leaky, None),
+                    conv(64, 3, Activation::None, None),
+                ],
+            },
             dpi: MlpSpec {
                 name: "dpi",
                 inputs: vec![latent, latent],
@@ -100,25 +183,14 @@ impl MlpWeights {
     /// Seeded He-uniform weights (U(±sqrt(6/k))) and small biases: the scale
     /// of a freshly initialised network, for tests until trained weights exist.
     pub fn random(spec: &MlpSpec, seed: u64) -> MlpWeights {
-        let mut s = seed ^ 0x9E37_79B9_7F4A_7C15;
-        let mut next = move || {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
-        };
-        let layers = spec
+        let shapes: Vec<_> = spec
             .layers()
             .iter()
-            .map(|l| {
-                let a = (6.0 / l.k as f32).sqrt();
-                let w = (0..l.m * l.k).map(|_| next() * a).collect();
-                let b = (0..l.m).map(|_| next() * 0.05).collect();
-                (w, b)
-            })
+            .map(|l| (l.k, l.m * l.k, l.m))
             .collect();
-        MlpWeights { layers }
+        MlpWeights {
+            layers: random_layers(&shapes, seed),
+        }
     }
 
     /// Checks the shapes against `spec` and that every value is finite.
@@ -160,6 +232,45 @@ impl MlpWeights {
     /// Every value rounded as `f` rounds it (e.g. through fp16).
     pub fn rounded(&self, f: impl Fn(f32) -> f32) -> MlpWeights {
         MlpWeights {
+            layers: self
+                .layers
+                .iter()
+                .map(|(w, b)| {
+                    (
+                        w.iter().map(|&v| f(v)).collect(),
+                        b.iter().map(|&v| f(v)).collect(),
+                    )
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Weights of a convolutional network, per layer: `w` in PyTorch's Conv2d
+/// layout [cout][cin][k][k], `b` [cout].
+#[derive(Clone, Debug)]
+pub struct ConvWeights {
+    pub layers: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+impl ConvWeights {
+    /// Seeded He-uniform weights (fan-in cin·k·k).
+    pub fn random(spec: &ConvNetSpec, seed: u64) -> ConvWeights {
+        let shapes: Vec<_> = spec
+            .layers
+            .iter()
+            .map(|l| {
+                let fan = l.cin * l.kernel * l.kernel;
+                (fan, l.cout * fan, l.cout)
+            })
+            .collect();
+        ConvWeights {
+            layers: random_layers(&shapes, seed),
+        }
+    }
+
+    pub fn rounded(&self, f: impl Fn(f32) -> f32) -> ConvWeights {
+        ConvWeights {
             layers: self
                 .layers
                 .iter()

@@ -1,0 +1,114 @@
+//! The encoder E: a chain of [`Conv2d`] layers from maps to latent rows.
+
+use crate::error::{Error, Result};
+use crate::kernels::conv::{Conv2d, ConvOutput};
+use crate::kernels::{Precision, Rows};
+use crate::nn::{ConvNetSpec, ConvWeights};
+use crate::vk::{Context, Recorder};
+
+pub struct Encoder {
+    pub spec: ConvNetSpec,
+    pub precision: Precision,
+    layers: Vec<Conv2d>,
+}
+
+/// Intermediate activations for a batch of maps (allocate once per batch size).
+pub struct EncoderScratch {
+    maps: usize,
+    acts: Vec<Rows>,
+}
+
+impl Encoder {
+    pub fn new(
+        ctx: &Context,
+        spec: &ConvNetSpec,
+        weights: &ConvWeights,
+        precision: Precision,
+    ) -> Result<Encoder> {
+        if spec.layers.is_empty() || weights.layers.len() != spec.layers.len() {
+            return Err(Error::arg(
+                spec.name,
+                format!(
+                    "{} weight layers for {} conv layers",
+                    weights.layers.len(),
+                    spec.layers.len()
+                ),
+            ));
+        }
+        let sizes = spec.sizes();
+        let layers = spec
+            .layers
+            .iter()
+            .zip(&weights.layers)
+            .enumerate()
+            .map(|(i, (l, (w, b)))| Conv2d::new(ctx, *l, sizes[i], sizes[i], w, b, precision))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Encoder {
+            spec: spec.clone(),
+            precision,
+            layers,
+        })
+    }
+
+    pub fn scratch(&self, ctx: &Context, maps: usize) -> Result<EncoderScratch> {
+        let sizes = self.spec.sizes();
+        let acts = self.spec.layers[..self.spec.layers.len() - 1]
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                Rows::new(
+                    ctx,
+                    "encoder.act",
+                    maps * sizes[i + 1] * sizes[i + 1],
+                    l.cout,
+                    self.precision,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(EncoderScratch { maps, acts })
+    }
+
+    /// Records E over `maps` (maps × N × N rows of 3 channels, channels last)
+    /// into `latents` (one row of [`ConvNetSpec::output_width`] per map).
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        maps: &Rows,
+        scratch: &EncoderScratch,
+        latents: &Rows,
+    ) -> Result<()> {
+        let n = self.spec.map_size;
+        if maps.n != scratch.maps * n * n || latents.n != scratch.maps {
+            return Err(Error::arg(
+                self.spec.name,
+                format!(
+                    "{} map rows and {} latent rows for a scratch of {} maps of {n}x{n}",
+                    maps.n, latents.n, scratch.maps
+                ),
+            ));
+        }
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            if i > 0 {
+                rec.compute_barrier();
+            }
+            let input = if i == 0 { maps } else { &scratch.acts[i - 1] };
+            let out = if i == last {
+                ConvOutput::Latent(latents)
+            } else {
+                ConvOutput::Maps(&scratch.acts[i])
+            };
+            layer.record(rec, input, out)?;
+        }
+        Ok(())
+    }
+
+    pub fn layers(&self) -> &[Conv2d] {
+        &self.layers
+    }
+
+    /// Values saturated on store in any layer since the last call.
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.layers.iter().map(|l| l.take_saturated(ctx)).sum()
+    }
+}
