@@ -77,6 +77,19 @@ impl Encoder {
         scratch: &EncoderScratch,
         latents: &Rows,
     ) -> Result<()> {
+        self.record_marked(rec, maps, scratch, latents, &mut Vec::new())
+    }
+
+    /// As [`Encoder::record`], pushing onto `starts` the profile index of each
+    /// layer's first dispatch (a layer may be split into several).
+    pub fn record_marked(
+        &self,
+        rec: &mut Recorder<'_>,
+        maps: &Rows,
+        scratch: &EncoderScratch,
+        latents: &Rows,
+        starts: &mut Vec<usize>,
+    ) -> Result<()> {
         let n = self.spec.map_size;
         if maps.n != scratch.maps * n * n || latents.n != scratch.maps {
             return Err(Error::arg(
@@ -98,6 +111,7 @@ impl Encoder {
             } else {
                 ConvOutput::Maps(&scratch.acts[i])
             };
+            starts.push(rec.profiled_dispatches());
             layer.record(rec, input, out)?;
         }
         Ok(())
