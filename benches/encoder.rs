@@ -40,7 +40,7 @@ fn bench(c: &mut Criterion) {
         let run = |r: &mut nbf::vk::Recorder<'_>| enc.record(r, &xr, &scratch, &z);
         ctx.run(run).expect("warm-up");
         let mut t = Vec::new();
-        let mut per_layer = vec![0.0; 4];
+        let mut per_layer = [0.0; 4];
         for _ in 0..3 {
             let mut starts = Vec::new();
             let prof = ctx

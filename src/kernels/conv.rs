@@ -223,7 +223,8 @@ impl Conv2d {
         let name = self.name();
         let per_in = self.h * self.w;
         let per_out = self.ho * self.wo;
-        if x.cols != self.shape.cin || x.n % per_in != 0 || x.precision != self.precision {
+        if x.cols != self.shape.cin || !x.n.is_multiple_of(per_in) || x.precision != self.precision
+        {
             return Err(Error::arg(
                 name,
                 format!(
@@ -251,7 +252,7 @@ impl Conv2d {
             }
             ConvOutput::Latent(y) => {
                 let width = per_out * self.shape.cout;
-                if y.cols != width || y.n != maps || width % 8 != 0 {
+                if y.cols != width || y.n != maps || !width.is_multiple_of(8) {
                     return Err(Error::arg(
                         name,
                         format!(
