@@ -1,8 +1,15 @@
 #version 450
-// 2D convolution over a batch of maps as an implicit GEMM, with bias and
-// activation fused, octahedral wrap (or zero) padding, optional mu-law
-// compression of the input (first encoder layer) and an optional latent
-// output layout (last encoder layer).
+// 2D convolution (or transposed convolution) over a batch of maps as an
+// implicit GEMM, with bias and activation fused, octahedral wrap (or zero)
+// padding, optional mu-law compression of the input (first encoder layer),
+// and optional latent layouts of the output (last encoder layer) or of the
+// input (first decoder layer).
+//
+// Transposed: output (oy, ox) gathers input (iy, ix) where iy*S - P + ky = oy
+// (PyTorch's ConvTranspose2d, outputs outside the map cropped): per tap only
+// the pixels of one parity find an input, the others contribute zero. That
+// does S*S times the useful work, acceptable for the decoder (reconstruction
+// and training only, never in shading).
 //
 // Same register blocking as dense.comp, for the same reasons (DESIGN.md §5):
 // an invocation owns R output pixels x MT output channels; per kernel tap it
@@ -45,18 +52,22 @@ layout(constant_id = 6) const uint WRAP = 1;   // 1: octahedral wrap padding, 0:
 layout(constant_id = 7) const uint ACT = ACT_LEAKY;
 layout(constant_id = 8) const uint MU_LAW = 0; // 1: x -> ln(1 + mu x) / ln(1 + mu) on load
 layout(constant_id = 9) const uint LATENT = 0; // 1: latent output layout
+layout(constant_id = 10) const uint TRANSPOSED = 0;
+layout(constant_id = 11) const uint LATENT_IN = 0; // 1: input rows are latents (scalar loads)
 
 layout(binding = 0) uniform utextureBuffer x;
 #if SFP_PER_UVEC4 == 8
-layout(binding = 1) writeonly buffer Y { uvec4 y[]; };
-layout(binding = 2) writeonly buffer Yl { float16_t yl[]; };
+layout(binding = 1) readonly buffer Xl { float16_t xl[]; };
+layout(binding = 2) writeonly buffer Y { uvec4 y[]; };
+layout(binding = 3) writeonly buffer Yl { float16_t yl[]; };
 #else
-layout(binding = 1) writeonly buffer Y { uvec4 y[]; };
-layout(binding = 2) writeonly buffer Yl { float yl[]; };
+layout(binding = 1) readonly buffer Xl { float xl[]; };
+layout(binding = 2) writeonly buffer Y { uvec4 y[]; };
+layout(binding = 3) writeonly buffer Yl { float yl[]; };
 #endif
-layout(binding = 3) buffer Stats { uint saturated; } stats;
-layout(binding = 4) uniform utextureBuffer w;
-layout(binding = 5) readonly buffer B { uvec4 b[]; };
+layout(binding = 4) buffer Stats { uint saturated; } stats;
+layout(binding = 5) uniform utextureBuffer w;
+layout(binding = 6) readonly buffer B { uvec4 b[]; };
 
 layout(push_constant) uniform P {
     uint n;     // output pixels in this dispatch (maps * Ho * Wo)
@@ -64,7 +75,7 @@ layout(push_constant) uniform P {
     uint wd;
     uint ho;    // output map size
     uint wo;
-    uint ls;    // latent row stride (elements), latent mode
+    uint ls;    // latent row stride (elements): of y (LATENT) or of x (LATENT_IN)
     float slope;
     float mu;
 } p;
@@ -75,10 +86,17 @@ afpvec4 activate(afpvec4 v) {
     return v;
 }
 
-// Input texel index of (map, iy, ix), or -1 for a zero-padded tap.
+// Input texel index of (map, iy, ix) (element index with LATENT_IN), or -1
+// for a tap that reads nothing (zero padding, or no input for a transposed tap).
 int tap_texel(uint map, int iy, int ix) {
     const int hh = int(p.h), ww = int(p.wd);
-    if (WRAP != 0) {
+    if (TRANSPOSED != 0) {
+        // (iy, ix) are oy + P - ky etc.: an input exists where they divide by S.
+        if (iy < 0 || ix < 0 || iy % int(STRIDE) != 0 || ix % int(STRIDE) != 0) return -1;
+        iy /= int(STRIDE);
+        ix /= int(STRIDE);
+        if (iy >= hh || ix >= ww) return -1;
+    } else if (WRAP != 0) {
         [[unroll]] for (int it = 0; it < 2; it++) {
             if (ix < 0) { ix = -1 - ix; iy = hh - 1 - iy; }
             else if (ix >= ww) { ix = 2 * ww - 1 - ix; iy = hh - 1 - iy; }
@@ -88,6 +106,7 @@ int tap_texel(uint map, int iy, int ix) {
     } else if (ix < 0 || iy < 0 || ix >= ww || iy >= hh) {
         return -1;
     }
+    if (LATENT_IN != 0) return int(map * p.ls + (uint(iy) * p.wd + uint(ix)) * CIN);
     const uint cs = (CIN + 7) / 8 * 8;
     return int(((map * p.h + uint(iy)) * p.wd + uint(ix)) * (cs / SFP_PER_UVEC4));
 }
@@ -123,18 +142,34 @@ void main() {
     for (uint tap = 0; tap < KS * KS; tap++) {
         const int ky = int(tap / KS), kx = int(tap % KS);
         int t[R];
-        [[unroll]] for (uint r = 0; r < R; r++)
-            t[r] = tap_texel(map[r], oy[r] * int(STRIDE) - int(PAD) + ky, ox[r] * int(STRIDE) - int(PAD) + kx);
+        [[unroll]] for (uint r = 0; r < R; r++) {
+            if (TRANSPOSED != 0)
+                t[r] = tap_texel(map[r], oy[r] + int(PAD) - ky, ox[r] + int(PAD) - kx);
+            else
+                t[r] = tap_texel(map[r], oy[r] * int(STRIDE) - int(PAD) + ky, ox[r] * int(STRIDE) - int(PAD) + kx);
+        }
         for (uint c8 = 0; c8 < CS; c8 += 8) {
             afp xv[R][8];
             [[unroll]] for (uint r = 0; r < R; r++) {
+                afpvec4 lo, hi;
+                if (LATENT_IN != 0) {
+                    // Channels c8.. of a latent pixel: scalar loads (the decoder's
+                    // first layer only, a few channels).
+                    afp v[8];
+                    [[unroll]] for (uint c = 0; c < 8; c++)
+                        v[c] = (t[r] < 0 || c8 + c >= CIN) ? afp(0) : afp(xl[t[r] + int(c8 + c)]);
+                    lo = afpvec4(v[0], v[1], v[2], v[3]);
+                    hi = afpvec4(v[4], v[5], v[6], v[7]);
+                } else {
 #if SFP_PER_UVEC4 == 8
-                const uvec4 tx = t[r] < 0 ? uvec4(0) : texelFetch(x, t[r] + int(c8 / 8));
-                afpvec4 lo = sfp_lo(tx), hi = sfp_hi(tx);
+                    const uvec4 tx = t[r] < 0 ? uvec4(0) : texelFetch(x, t[r] + int(c8 / 8));
+                    lo = sfp_lo(tx);
+                    hi = sfp_hi(tx);
 #else
-                afpvec4 lo = t[r] < 0 ? afpvec4(0) : sfp_4(texelFetch(x, t[r] + int(c8 / 4)));
-                afpvec4 hi = t[r] < 0 ? afpvec4(0) : sfp_4(texelFetch(x, t[r] + int(c8 / 4) + 1));
+                    lo = t[r] < 0 ? afpvec4(0) : sfp_4(texelFetch(x, t[r] + int(c8 / 4)));
+                    hi = t[r] < 0 ? afpvec4(0) : sfp_4(texelFetch(x, t[r] + int(c8 / 4) + 1));
 #endif
+                }
                 if (MU_LAW != 0) {
                     lo = mu_law(lo);
                     hi = mu_law(hi);

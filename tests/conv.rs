@@ -3,7 +3,7 @@
 mod common;
 
 use common::Rng;
-use nbf::kernels::conv::{self, Conv2d, ConvOutput, ConvShape, Padding, wrap_texel};
+use nbf::kernels::conv::{self, Conv2d, ConvInput, ConvOutput, ConvShape, Padding, wrap_texel};
 use nbf::kernels::dense::Activation;
 use nbf::kernels::{Precision, Rows};
 
@@ -91,13 +91,13 @@ fn check(ctx: &nbf::vk::Context, p: Precision, c: &Case, seed: u64) {
     let got = if c.latent {
         let y = Rows::new(ctx, "latents", c.maps, ho * wo * cout, p).unwrap();
         y.write(ctx, &vec![99.0; c.maps * ho * wo * cout]).unwrap();
-        ctx.run(|r| layer.record(r, &xr, ConvOutput::Latent(&y)))
+        ctx.run(|r| layer.record(r, ConvInput::Maps(&xr), ConvOutput::Latent(&y)))
             .unwrap();
         y.read(ctx).unwrap()
     } else {
         let y = Rows::new(ctx, "out", c.maps * ho * wo, cout, p).unwrap();
         y.write(ctx, &vec![99.0; c.maps * ho * wo * cout]).unwrap();
-        ctx.run(|r| layer.record(r, &xr, ConvOutput::Maps(&y)))
+        ctx.run(|r| layer.record(r, ConvInput::Maps(&xr), ConvOutput::Maps(&y)))
             .unwrap();
         y.read(ctx).unwrap()
     };
@@ -153,6 +153,7 @@ fn shape(
         padding,
         act,
         mu_law: None,
+        transposed: false,
     }
 }
 
@@ -252,7 +253,7 @@ trait RecordErr {
 }
 impl RecordErr for Conv2d {
     fn record_err(&self, ctx: &nbf::vk::Context, x: &Rows, y: &Rows) -> String {
-        ctx.run(|r| self.record(r, x, ConvOutput::Maps(y)))
+        ctx.run(|r| self.record(r, ConvInput::Maps(x), ConvOutput::Maps(y)))
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default()
@@ -294,6 +295,139 @@ fn encoder_matches_reference_chain() {
             );
         }
         assert_eq!(enc.take_saturated(&ctx).unwrap(), 0);
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn transposed_conv_matches_reference() {
+    let ctx = common::ctx();
+    let leaky = Activation::LeakyRelu(0.01);
+    let tr = |cin, cout, k, s, pad, act| ConvShape {
+        transposed: true,
+        ..shape(cin, cout, k, s, pad, Padding::Zero, act)
+    };
+    for p in Precision::ALL {
+        for (i, (sh, h, w, maps, latent_in)) in [
+            (tr(13, 5, 4, 2, 1, leaky), 5, 7, 2, false),
+            (tr(8, 20, 3, 1, 1, Activation::None), 6, 6, 1, false),
+            (tr(16, 8, 4, 2, 0, Activation::Relu), 3, 4, 3, false),
+            // The decoder's first layer: 8x8x3 latents -> 16x16x16 maps.
+            (tr(3, 16, 4, 2, 1, leaky), 8, 8, 4, true),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let ConvShape {
+                cin,
+                cout,
+                kernel: k,
+                ..
+            } = sh;
+            let mut rng = Rng::new(40 + i as u64);
+            let round = |v: Vec<f32>| v.into_iter().map(|x| p.round(x)).collect::<Vec<_>>();
+            let wts = round(rng.vec(cin * cout * k * k, (6.0 / (cin * k * k) as f32).sqrt()));
+            let b = round(rng.vec(cout, 0.2));
+            let x = round(rng.vec(maps * h * w * cin, 1.0));
+            let layer = Conv2d::new(&ctx, sh, h, w, &wts, &b, p).unwrap();
+            let (ho, wo) = (layer.ho, layer.wo);
+            let xr = if latent_in {
+                Rows::upload(&ctx, "latents", &x, maps, h * w * cin, p).unwrap()
+            } else {
+                Rows::upload(&ctx, "maps", &x, maps * h * w, cin, p).unwrap()
+            };
+            let y = Rows::new(&ctx, "out", maps * ho * wo, cout, p).unwrap();
+            let input = if latent_in {
+                ConvInput::Latent(&xr)
+            } else {
+                ConvInput::Maps(&xr)
+            };
+            ctx.run(|r| layer.record(r, input, ConvOutput::Maps(&y)))
+                .unwrap();
+            let got = y.read(&ctx).unwrap();
+            let want = conv::reference(&sh, h, w, &x, &wts, &b);
+            let abs = |v: &[f32]| v.iter().map(|a| a.abs()).collect::<Vec<_>>();
+            let scale = conv::reference(
+                &ConvShape {
+                    act: Activation::None,
+                    ..sh
+                },
+                h,
+                w,
+                &abs(&x),
+                &abs(&wts),
+                &abs(&b),
+            );
+            // As for the forward convolution: (K+2)·u·S with K = Cin·k·k
+            // (a transposed tap set is a subset of those), + fp16 output rounding.
+            let u = if p == Precision::F16Arith {
+                2f64.powi(-11)
+            } else {
+                2f64.powi(-24)
+            };
+            let kk = (cin * k * k) as f64;
+            for j in 0..got.len() {
+                let (g, r, s) = (got[j] as f64, want[j] as f64, scale[j] as f64);
+                let mut tol = (kk + 2.0) * u * s;
+                if p != Precision::F32 {
+                    tol += r.abs() * 2f64.powi(-11) + 2f64.powi(-25);
+                }
+                assert!(
+                    (g - r).abs() <= tol,
+                    "{} case {i}: output {j}: got {g}, want {r}, tol {tol:e}",
+                    layer.name()
+                );
+            }
+        }
+    }
+    let bad = ConvShape {
+        transposed: true,
+        ..shape(3, 4, 4, 2, 1, Padding::Wrap, leaky)
+    };
+    assert!(Conv2d::new(&ctx, bad, 8, 8, &[0.0; 192], &[0.0; 4], Precision::F32).is_err());
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn decoder_matches_reference_chain() {
+    use nbf::kernels::encoder::Decoder;
+    use nbf::nn::{ConvWeights, NetSpec, reference};
+    let ctx = common::ctx();
+    let spec = NetSpec::default().decoder;
+    assert_eq!(spec.sizes(), vec![8, 16, 32, 64, 128]);
+    for p in [Precision::F16Storage, Precision::F32] {
+        let w = ConvWeights::random(&spec, 5).rounded(|v| p.round(v));
+        let maps = 2;
+        let z: Vec<f32> = Rng::new(6)
+            .vec(maps * 192, 1.0)
+            .into_iter()
+            .map(|v| p.round(v))
+            .collect();
+        let dec = Decoder::new(&ctx, &spec, &w, p).unwrap();
+        let scratch = dec.scratch(&ctx, maps).unwrap();
+        let zr = Rows::upload(&ctx, "latents", &z, maps, 192, p).unwrap();
+        let out = Rows::new(&ctx, "maps", maps * 128 * 128, 3, p).unwrap();
+        ctx.run(|r| {
+            dec.record_io(
+                r,
+                ConvInput::Latent(&zr),
+                &scratch,
+                ConvOutput::Maps(&out),
+                &mut Vec::new(),
+            )
+        })
+        .unwrap();
+        let got = out.read(&ctx).unwrap();
+        let want = reference::decoder(&spec, &w, &z, |v| p.round(v));
+        // As for the encoder chain: relative to the output's RMS.
+        let rms = (want.iter().map(|v| v * v).sum::<f32>() / want.len() as f32).sqrt();
+        let tol = if p == Precision::F32 { 1e-4 } else { 1e-2 } * rms;
+        for (i, (g, r)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (g - r).abs() <= tol,
+                "{p:?} value {i}: {g} vs {r} (tol {tol:e})"
+            );
+        }
     }
     common::assert_clean(&ctx);
 }

@@ -10,15 +10,17 @@
 use crate::error::{Error, Result};
 use crate::kernels::dense::Activation;
 use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
-use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
+use crate::vk::{Binding, Buffer, Context, KernelDesc, Recorder};
 
 const R: usize = 8;
 const BLOCK: usize = 16;
 const WORKGROUP_SIZE: u32 = 64;
 const PUSH_SIZE: u32 = 32;
-/// x, y (words), y (scalars: latent layout), saturation counter, w, b.
+/// x (texels), x (scalars: latent input), y (words), y (scalars: latent
+/// output), saturation counter, w, b.
 const BINDINGS: &[Binding] = &[
     Binding::TexelRgba32Uint,
+    Binding::Storage,
     Binding::Storage,
     Binding::Storage,
     Binding::Storage,
@@ -59,17 +61,33 @@ pub struct ConvShape {
     pub act: Activation,
     /// μ for the input compression T(x) = ln(1+μx)/ln(1+μ), or None.
     pub mu_law: Option<f32>,
+    /// A transposed convolution (PyTorch ConvTranspose2d: outputs outside
+    /// the map are cropped; only [`Padding::Zero`]).
+    pub transposed: bool,
 }
 
 impl ConvShape {
     pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
         let f = |n: usize| {
-            (n + 2 * self.pad)
-                .checked_sub(self.kernel)
-                .map(|v| v / self.stride + 1)
+            if self.transposed {
+                ((n.checked_sub(1)?) * self.stride + self.kernel).checked_sub(2 * self.pad)
+            } else {
+                (n + 2 * self.pad)
+                    .checked_sub(self.kernel)
+                    .map(|v| v / self.stride + 1)
+            }
         };
-        Some((f(h)?, f(w)?))
+        Some((f(h)?, f(w)?)).filter(|&(a, b)| a > 0 && b > 0)
     }
+}
+
+/// What a convolution reads.
+pub enum ConvInput<'a> {
+    /// Maps (channels-last rows, batch × H × W rows of Cin).
+    Maps(&'a Rows),
+    /// One row per map of H·W·Cin values in (y, x, c) order (the decoder's
+    /// first layer reads latents).
+    Latent(&'a Rows),
 }
 
 /// Where a convolution writes.
@@ -96,7 +114,7 @@ pub struct Conv2d {
     pub w: usize,
     pub ho: usize,
     pub wo: usize,
-    pipelines: [std::sync::Arc<Pipeline>; 2],
+    spec: Vec<(u32, u32)>,
     weights: Buffer,
     bias: Buffer,
     saturated: SaturationCounter,
@@ -134,6 +152,12 @@ impl Conv2d {
         } = shape;
         if cin == 0 || cout == 0 || k == 0 || shape.stride == 0 {
             return Err(Error::arg(name, format!("empty convolution {shape:?}")));
+        }
+        if shape.transposed && shape.padding == Padding::Wrap {
+            return Err(Error::arg(
+                name,
+                "transposed convolutions crop (Padding::Zero); wrap is not implemented for them",
+            ));
         }
         if shape.padding == Padding::Wrap && (h != w || shape.pad >= h) {
             return Err(Error::arg(
@@ -173,28 +197,33 @@ impl Conv2d {
         for co in 0..cout {
             for ci in 0..cin {
                 for tap in 0..k * k {
+                    // Conv2d is [co][ci][ky][kx], ConvTranspose2d [ci][co][ky][kx].
+                    let src = if shape.transposed {
+                        (ci * cout + co) * k * k + tap
+                    } else {
+                        (co * cin + ci) * k * k + tap
+                    };
                     wt[(co / BLOCK) * per_block + (tap * cs + ci) * BLOCK + co % BLOCK] =
-                        weights[(co * cin + ci) * k * k + tap];
+                        weights[src];
                 }
             }
         }
         let mut bp = vec![0f32; blocks * BLOCK];
         bp[..cout].copy_from_slice(bias);
-        let spec = |latent: u32| {
-            vec![
-                (0, WORKGROUP_SIZE),
-                (1, cin as u32),
-                (2, cout as u32),
-                (3, k as u32),
-                (4, shape.stride as u32),
-                (5, shape.pad as u32),
-                (6, (shape.padding == Padding::Wrap) as u32),
-                (7, act_code(shape.act)),
-                (8, shape.mu_law.is_some() as u32),
-                (9, latent),
-            ]
-        };
-        let d = desc(precision);
+        let spec = vec![
+            (0, WORKGROUP_SIZE),
+            (1, cin as u32),
+            (2, cout as u32),
+            (3, k as u32),
+            (4, shape.stride as u32),
+            (5, shape.pad as u32),
+            (6, (shape.padding == Padding::Wrap) as u32),
+            (7, act_code(shape.act)),
+            (8, shape.mu_law.is_some() as u32),
+            (10, shape.transposed as u32),
+        ];
+        // The plain pipeline now, so that interface errors surface here.
+        ctx.pipeline(&desc(precision), &with_io(&spec, false, false))?;
         Ok(Conv2d {
             shape,
             precision,
@@ -202,7 +231,7 @@ impl Conv2d {
             w,
             ho,
             wo,
-            pipelines: [ctx.pipeline(&d, &spec(0))?, ctx.pipeline(&d, &spec(1))?],
+            spec,
             weights: buffer_in(ctx, "conv.w", &wt, precision)?,
             bias: buffer_in(ctx, "conv.b", &bp, precision)?,
             saturated: SaturationCounter::new(ctx)?,
@@ -218,22 +247,48 @@ impl Conv2d {
         self.saturated.take(ctx)
     }
 
-    /// Records the convolution of every map in `x` (batch × H × W rows of Cin).
-    pub fn record(&self, rec: &mut Recorder<'_>, x: &Rows, out: ConvOutput<'_>) -> Result<()> {
+    /// Records the convolution of every map of `input` into `out` (a latent
+    /// input and a latent output in one layer are not supported).
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        input: ConvInput<'_>,
+        out: ConvOutput<'_>,
+    ) -> Result<()> {
         let name = self.name();
         let per_in = self.h * self.w;
         let per_out = self.ho * self.wo;
-        if x.cols != self.shape.cin || !x.n.is_multiple_of(per_in) || x.precision != self.precision
-        {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "x has {} rows of {} ({:?}); the layer takes {}x{} maps of {} channels",
-                    x.n, x.cols, x.precision, self.h, self.w, self.shape.cin
-                ),
-            ));
+        let (x, latent_in) = match input {
+            ConvInput::Maps(x) => (x, false),
+            ConvInput::Latent(x) => (x, true),
+        };
+        let maps = if latent_in {
+            if x.cols != per_in * self.shape.cin {
+                return Err(Error::arg(
+                    name,
+                    format!(
+                        "latent input rows of {}, expected {}",
+                        x.cols,
+                        per_in * self.shape.cin
+                    ),
+                ));
+            }
+            x.n
+        } else {
+            if x.cols != self.shape.cin || !x.n.is_multiple_of(per_in) {
+                return Err(Error::arg(
+                    name,
+                    format!(
+                        "x has {} rows of {}; the layer takes {}x{} maps of {} channels",
+                        x.n, x.cols, self.h, self.w, self.shape.cin
+                    ),
+                ));
+            }
+            x.n / per_in
+        };
+        if x.precision != self.precision {
+            return Err(Error::arg(name, "input precision differs from the layer's"));
         }
-        let maps = x.n / per_in;
         let (y, latent) = match out {
             ConvOutput::Maps(y) => {
                 if y.cols != self.shape.cout || y.n != maps * per_out {
@@ -264,6 +319,12 @@ impl Conv2d {
                 (y, true)
             }
         };
+        if latent && latent_in {
+            return Err(Error::arg(
+                name,
+                "a latent input and a latent output in one layer",
+            ));
+        }
         if y.precision != self.precision {
             return Err(Error::arg(
                 name,
@@ -275,7 +336,11 @@ impl Conv2d {
         }
         // Chunks of whole maps that fit the texel and storage ranges.
         let lim = *rec.context().limits();
-        let in_bytes = per_in as u64 * x.row_bytes();
+        let in_bytes = if latent_in {
+            x.row_bytes()
+        } else {
+            per_in as u64 * x.row_bytes()
+        };
         let out_bytes = if latent {
             y.row_bytes()
         } else {
@@ -300,7 +365,10 @@ impl Conv2d {
             Activation::LeakyRelu(s) => s,
             _ => 0.0,
         };
-        let pipe = &self.pipelines[latent as usize];
+        let pipe = rec.context().pipeline(
+            &desc(self.precision),
+            &with_io(&self.spec, latent, latent_in),
+        )?;
         let mut m0 = 0;
         while m0 < maps {
             let nm = chunk.min(maps - m0);
@@ -314,15 +382,21 @@ impl Conv2d {
                 wd: self.w as u32,
                 ho: self.ho as u32,
                 wo: self.wo as u32,
-                ls: y.stride as u32,
+                ls: if latent_in {
+                    x.stride as u32
+                } else {
+                    y.stride as u32
+                },
                 slope,
                 mu: self.shape.mu_law.unwrap_or(0.0),
             };
             let yr = y
                 .buffer
                 .range(m0 as u64 * out_bytes, nm as u64 * out_bytes)?;
+            let xr = x.buffer.range(m0 as u64 * in_bytes, nm as u64 * in_bytes)?;
             let bufs = [
-                x.buffer.range(m0 as u64 * in_bytes, nm as u64 * in_bytes)?,
+                xr,
+                xr,
                 yr,
                 yr,
                 self.saturated.binding(),
@@ -334,11 +408,17 @@ impl Conv2d {
                 self.shape.cout.div_ceil(BLOCK) as u32,
                 1,
             ];
-            rec.dispatch(pipe, name, &bufs, bytemuck::bytes_of(&push), groups)?;
+            rec.dispatch(&pipe, name, &bufs, bytemuck::bytes_of(&push), groups)?;
             m0 += nm;
         }
         Ok(())
     }
+}
+
+fn with_io(spec: &[(u32, u32)], latent_out: bool, latent_in: bool) -> Vec<(u32, u32)> {
+    let mut s = spec.to_vec();
+    s.extend([(9, latent_out as u32), (11, latent_in as u32)]);
+    s
 }
 
 /// The octahedral wrap of texel (iy, ix) on an n × n map (DESIGN.md §2).
@@ -382,6 +462,9 @@ pub fn reference(
     } = *shape;
     let (ho, wo) = shape.out_size(h, w).expect("kernel fits");
     let maps = x.len() / (h * w * cin);
+    if shape.transposed {
+        return reference_transposed(shape, h, w, x, weights, bias);
+    }
     let t = |v: f32| match shape.mu_law {
         Some(mu) => ((1.0 + mu as f64 * v.max(0.0) as f64).ln() / (1.0 + mu as f64).ln()) as f32,
         None => v,
@@ -420,4 +503,56 @@ pub fn reference(
         }
     }
     y
+}
+
+/// Transposed convolution by its definition (scatter): input (iy, ix) adds
+/// W[ci][co][ky][kx]·x to output (iy·S − P + ky, ix·S − P + kx) when that is
+/// inside the output map.
+fn reference_transposed(
+    shape: &ConvShape,
+    h: usize,
+    w: usize,
+    x: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+) -> Vec<f32> {
+    let ConvShape {
+        cin,
+        cout,
+        kernel: k,
+        stride,
+        pad,
+        ..
+    } = *shape;
+    let (ho, wo) = shape.out_size(h, w).expect("kernel fits");
+    let maps = x.len() / (h * w * cin);
+    let mut acc = vec![0f64; maps * ho * wo * cout];
+    for b in 0..maps {
+        for iy in 0..h {
+            for ix in 0..w {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let (oy, ox) = (
+                            (iy * stride + ky) as i64 - pad as i64,
+                            (ix * stride + kx) as i64 - pad as i64,
+                        );
+                        if oy < 0 || ox < 0 || oy >= ho as i64 || ox >= wo as i64 {
+                            continue;
+                        }
+                        for ci in 0..cin {
+                            let xv = x[((b * h + iy) * w + ix) * cin + ci] as f64;
+                            for co in 0..cout {
+                                acc[((b * ho + oy as usize) * wo + ox as usize) * cout + co] +=
+                                    xv * weights[((ci * cout + co) * k + ky) * k + kx] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    acc.iter()
+        .enumerate()
+        .map(|(i, &s)| shape.act.apply((s + bias[i % cout] as f64) as f32))
+        .collect()
 }

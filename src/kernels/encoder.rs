@@ -1,7 +1,8 @@
-//! The encoder E: a chain of [`Conv2d`] layers from maps to latent rows.
+//! Convolutional networks: the encoder E (maps to latent rows) and the
+//! decoder D (latent rows back to maps), chains of [`Conv2d`] layers.
 
 use crate::error::{Error, Result};
-use crate::kernels::conv::{Conv2d, ConvOutput};
+use crate::kernels::conv::{Conv2d, ConvInput, ConvOutput};
 use crate::kernels::{Precision, Rows};
 use crate::nn::{ConvNetSpec, ConvWeights};
 use crate::vk::{Context, Recorder};
@@ -100,19 +101,44 @@ impl Encoder {
                 ),
             ));
         }
+        self.record_io(
+            rec,
+            ConvInput::Maps(maps),
+            scratch,
+            ConvOutput::Latent(latents),
+            starts,
+        )
+    }
+
+    /// The chain from any input to any output kind (the decoder reads latents
+    /// and writes maps); each layer checks its shapes.
+    pub fn record_io(
+        &self,
+        rec: &mut Recorder<'_>,
+        input: ConvInput<'_>,
+        scratch: &EncoderScratch,
+        output: ConvOutput<'_>,
+        starts: &mut Vec<usize>,
+    ) -> Result<()> {
         let last = self.layers.len() - 1;
+        let mut input = Some(input);
+        let mut output = Some(output);
         for (i, layer) in self.layers.iter().enumerate() {
             if i > 0 {
                 rec.compute_barrier();
             }
-            let input = if i == 0 { maps } else { &scratch.acts[i - 1] };
+            let inp = if i == 0 {
+                input.take().expect("first layer")
+            } else {
+                ConvInput::Maps(&scratch.acts[i - 1])
+            };
             let out = if i == last {
-                ConvOutput::Latent(latents)
+                output.take().expect("last layer")
             } else {
                 ConvOutput::Maps(&scratch.acts[i])
             };
             starts.push(rec.profiled_dispatches());
-            layer.record(rec, input, out)?;
+            layer.record(rec, inp, out)?;
         }
         Ok(())
     }
@@ -126,3 +152,7 @@ impl Encoder {
         self.layers.iter().map(|l| l.take_saturated(ctx)).sum()
     }
 }
+
+/// The decoder is the same chain, recorded from latents to maps with
+/// [`Encoder::record_io`].
+pub type Decoder = Encoder;

@@ -69,3 +69,14 @@ pub fn encoder(
     }
     v
 }
+
+/// The decoder's forward pass from latent rows ((y, x, c) order, which is the
+/// unpadded channels-last layout of an 8×8×3 map) to maps × N × N × 3.
+pub fn decoder(
+    spec: &ConvNetSpec,
+    weights: &ConvWeights,
+    latents: &[f32],
+    round: impl Fn(f32) -> f32,
+) -> Vec<f32> {
+    encoder(spec, weights, latents, round)
+}

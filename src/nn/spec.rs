@@ -114,6 +114,9 @@ pub struct NetSpec {
     /// E: 3×128×128 (μ-law compressed on load) -> 3×8×8, stride-2 4×4
     /// convolutions with octahedral wrap padding.
     pub encoder: ConvNetSpec,
+    /// D: 3×8×8 latents -> 3×128×128 (in the μ-law domain), transposed 4×4
+    /// stride-2 convolutions mirroring E (reconstruction and training only).
+    pub decoder: ConvNetSpec,
     pub dpi: MlpSpec,
     pub tpi: MlpSpec,
     pub rotation: MlpSpec,
@@ -132,6 +135,12 @@ impl Default for NetSpec {
             padding: Padding::Wrap,
             act,
             mu_law,
+            transposed: false,
+        };
+        let deconv = |cin, cout, act| ConvShape {
+            transposed: true,
+            padding: Padding::Zero,
+            ..conv(cin, cout, act, None)
         };
         NetSpec {
             latent,
@@ -143,6 +152,16 @@ impl Default for NetSpec {
                     conv(32, 64, leaky, None),
                     conv(64, 64, leaky, None),
                     conv(64, 3, Activation::None, None),
+                ],
+            },
+            decoder: ConvNetSpec {
+                name: "decoder",
+                map_size: 8,
+                layers: vec![
+                    deconv(3, 64, leaky),
+                    deconv(64, 64, leaky),
+                    deconv(64, 32, leaky),
+                    deconv(32, 3, Activation::None),
                 ],
             },
             dpi: MlpSpec {
