@@ -173,3 +173,32 @@ fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
     }
     common::assert_clean(&ctx);
 }
+
+#[test]
+fn conv_weights_round_trip_and_name_bad_tensors() {
+    use nbf::nn::ConvWeights;
+    let net = NetSpec::default();
+    let dir = tempfile::tempdir().unwrap();
+    for (spec, prefix) in [(&net.encoder, "encoder"), (&net.decoder, "decoder")] {
+        let w = ConvWeights::random(spec, 2);
+        let path = dir.path().join(format!("{prefix}.safetensors"));
+        w.save(&path, prefix, spec, WeightsDtype::F32).unwrap();
+        let back = ConvWeights::load(&path, prefix, spec).unwrap();
+        assert_eq!(back.layers.len(), spec.layers.len());
+        for ((w0, b0), (w1, b1)) in w.layers.iter().zip(&back.layers) {
+            assert_eq!(w0, w1);
+            assert_eq!(b0, b1);
+        }
+        // The encoder's file does not fit the decoder (transposed shapes differ).
+        let other = if prefix == "encoder" {
+            &net.decoder
+        } else {
+            &net.encoder
+        };
+        let e = ConvWeights::load(&path, prefix, other).expect_err("wrong network");
+        assert!(
+            e.to_string().contains(&format!("{prefix}.layers.0.weight")),
+            "{e}"
+        );
+    }
+}

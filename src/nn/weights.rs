@@ -1,16 +1,16 @@
 //! MLP weights in safetensors files (fp16, bf16 or fp32).
 //!
-//! Tensor names: `{prefix}.layers.{i}.weight` with shape [out, in] (PyTorch's
-//! nn.Linear layout) and `{prefix}.layers.{i}.bias` with shape [out], for
-//! i = 0..layers-1; `prefix` is usually the spec's name (`dpi`, `tpi`,
-//! `rotation`). Every way a file can be wrong is an [`Error::Weights`] naming
+//! Tensor names: `{prefix}.layers.{i}.weight` and `{prefix}.layers.{i}.bias`
+//! for i = 0..layers-1, `prefix` usually the spec's name (`dpi`, `tpi`,
+//! `rotation`, `encoder`, `decoder`). Shapes are PyTorch's: nn.Linear
+//! [out, in], Conv2d [out, in, k, k], ConvTranspose2d [in, out, k, k]; biases [out]. Every way a file can be wrong is an [`Error::Weights`] naming
 //! the file and, where there is one, the tensor.
 
 use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
-use super::{MlpSpec, MlpWeights};
+use super::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights};
 use crate::error::{Error, Result};
 
 /// Storage type for [`MlpWeights::save`].
@@ -77,36 +77,106 @@ impl MlpWeights {
         dtype: WeightsDtype,
     ) -> Result<()> {
         self.check(spec)?;
-        let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        let mut tensors = Vec::new();
         for (i, (shape, (w, b))) in spec.layers().iter().zip(&self.layers).enumerate() {
             let (wn, bn) = tensor_names(prefix, i);
-            tensors.push((
-                wn,
-                dtype_of(dtype),
-                vec![shape.m, shape.k],
-                encode(w, dtype),
-            ));
-            tensors.push((bn, dtype_of(dtype), vec![shape.m], encode(b, dtype)));
+            tensors.push((wn, vec![shape.m, shape.k], encode(w, dtype)));
+            tensors.push((bn, vec![shape.m], encode(b, dtype)));
         }
-        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
-            .iter()
-            .map(|(n, d, s, data)| {
-                safetensors::tensor::TensorView::new(*d, s.clone(), data)
-                    .map(|v| (n.clone(), v))
-                    .map_err(|e| Error::Weights {
-                        path: path.to_path_buf(),
-                        tensor: n.clone(),
-                        why: e.to_string(),
-                    })
-            })
-            .collect::<Result<_>>()?;
-        let bytes = safetensors::serialize(views, None).map_err(|e| Error::Weights {
-            path: path.to_path_buf(),
-            tensor: String::new(),
-            why: e.to_string(),
-        })?;
-        write_atomic(path, &bytes)
+        save_tensors(path, dtype, &tensors)
     }
+}
+
+impl ConvWeights {
+    /// Loads the weights of a convolutional network stored under `prefix`.
+    pub fn load(path: &Path, prefix: &str, spec: &ConvNetSpec) -> Result<ConvWeights> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path, prefix, spec)
+    }
+
+    pub fn from_bytes(
+        bytes: &[u8],
+        path: &Path,
+        prefix: &str,
+        spec: &ConvNetSpec,
+    ) -> Result<ConvWeights> {
+        let err = |tensor: &str, why: String| Error::Weights {
+            path: path.to_path_buf(),
+            tensor: tensor.to_string(),
+            why,
+        };
+        if bytes.is_empty() {
+            return Err(err("", "the file is empty, not a safetensors file".into()));
+        }
+        let st = SafeTensors::deserialize(bytes).map_err(|e| {
+            err(
+                "",
+                format!("not a readable safetensors file (truncated or corrupt?): {e}"),
+            )
+        })?;
+        let mut layers = Vec::new();
+        for (i, l) in spec.layers.iter().enumerate() {
+            let (wn, bn) = tensor_names(prefix, i);
+            let shape = conv_weight_shape(l);
+            let w = read_tensor(&st, &wn, &shape).map_err(|why| err(&wn, why))?;
+            let b = read_tensor(&st, &bn, &[l.cout]).map_err(|why| err(&bn, why))?;
+            layers.push((w, b));
+        }
+        Ok(ConvWeights { layers })
+    }
+
+    /// Writes the weights atomically (temporary file, then rename).
+    pub fn save(
+        &self,
+        path: &Path,
+        prefix: &str,
+        spec: &ConvNetSpec,
+        dtype: WeightsDtype,
+    ) -> Result<()> {
+        let mut tensors = Vec::new();
+        for (i, (l, (w, b))) in spec.layers.iter().zip(&self.layers).enumerate() {
+            let (wn, bn) = tensor_names(prefix, i);
+            tensors.push((wn, conv_weight_shape(l), encode(w, dtype)));
+            tensors.push((bn, vec![l.cout], encode(b, dtype)));
+        }
+        save_tensors(path, dtype, &tensors)
+    }
+}
+
+fn conv_weight_shape(l: &crate::kernels::conv::ConvShape) -> Vec<usize> {
+    if l.transposed {
+        vec![l.cin, l.cout, l.kernel, l.kernel]
+    } else {
+        vec![l.cout, l.cin, l.kernel, l.kernel]
+    }
+}
+
+fn save_tensors(
+    path: &Path,
+    dtype: WeightsDtype,
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+) -> Result<()> {
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .iter()
+        .map(|(n, s, data)| {
+            safetensors::tensor::TensorView::new(dtype_of(dtype), s.clone(), data)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::Weights {
+                    path: path.to_path_buf(),
+                    tensor: n.clone(),
+                    why: e.to_string(),
+                })
+        })
+        .collect::<Result<_>>()?;
+    let bytes = safetensors::serialize(views, None).map_err(|e| Error::Weights {
+        path: path.to_path_buf(),
+        tensor: String::new(),
+        why: e.to_string(),
+    })?;
+    write_atomic(path, &bytes)
 }
 
 fn dtype_of(d: WeightsDtype) -> Dtype {
