@@ -431,3 +431,49 @@ fn decoder_matches_reference_chain() {
     }
     common::assert_clean(&ctx);
 }
+
+/// A batch beyond the binding limits is split into chunks of whole maps.
+#[test]
+fn conv_splits_batches_beyond_limits() {
+    use nbf::vk::{ContextOptions, LimitsOverride};
+    let ctx = common::ctx_with(ContextOptions {
+        limits_override: LimitsOverride {
+            max_storage_buffer_range: Some(3 * 8 * 8 * 16 * 2), // 3 output maps of 8x8x16 fp16
+            max_texel_buffer_elements: Some(5 * 16 * 16),       // 5 input maps of 16x16x8 fp16
+            ..Default::default()
+        },
+        ..Default::default()
+    });
+    let p = Precision::F16Storage;
+    let sh = shape(8, 16, 4, 2, 1, Padding::Wrap, Activation::Relu);
+    let maps = 11;
+    let mut rng = Rng::new(70);
+    let w: Vec<f32> = rng
+        .vec(16 * 8 * 16, 0.3)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
+    let b: Vec<f32> = rng.vec(16, 0.1).into_iter().map(|v| p.round(v)).collect();
+    let x: Vec<f32> = rng
+        .vec(maps * 16 * 16 * 8, 1.0)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
+    let layer = Conv2d::new(&ctx, sh, 16, 16, &w, &b, p).unwrap();
+    let xr = Rows::upload(&ctx, "maps", &x, maps * 256, 8, p).unwrap();
+    let y = Rows::new(&ctx, "out", maps * 64, 16, p).unwrap();
+    let prof = ctx
+        .run(|r| layer.record(r, ConvInput::Maps(&xr), ConvOutput::Maps(&y)))
+        .unwrap();
+    assert_eq!(prof.dispatches.len(), 4, "11 maps in chunks of 3");
+    let got = y.read(&ctx).unwrap();
+    let want = conv::reference(&sh, 16, 16, &x, &w, &b);
+    for (i, (g, r)) in got.iter().zip(&want).enumerate() {
+        // (K+2)·u·S with K = 128 and S ≤ 128·0.3·1 + 0.1 < 40 (
+        assert!(
+            (g - r).abs() <= 130.0 * 2f32.powi(-24) * 40.0 + r.abs() * 2f32.powi(-11) + 1e-6,
+            "{i}: {g} vs {r}"
+        );
+    }
+    common::assert_clean(&ctx);
+}

@@ -358,6 +358,16 @@ impl Conv2d {
                     lim.max_storage_buffer_range,
                     lim.min_storage_buffer_offset_alignment,
                 ),
+                // A latent input is also bound as a storage buffer (scalar loads).
+                if latent_in {
+                    (
+                        in_bytes,
+                        lim.max_storage_buffer_range,
+                        lim.min_storage_buffer_offset_alignment,
+                    )
+                } else {
+                    (1, u64::MAX, 1)
+                },
             ],
             maps,
         )?;
@@ -394,9 +404,16 @@ impl Conv2d {
                 .buffer
                 .range(m0 as u64 * out_bytes, nm as u64 * out_bytes)?;
             let xr = x.buffer.range(m0 as u64 * in_bytes, nm as u64 * in_bytes)?;
+            // The scalar input binding is read only for latent inputs; otherwise
+            // it gets a token range (a whole batch may exceed maxStorageBufferRange).
+            let xs = if latent_in {
+                xr
+            } else {
+                x.buffer.range(0, 16)?
+            };
             let bufs = [
                 xr,
-                xr,
+                xs,
                 yr,
                 yr,
                 self.saturated.binding(),
