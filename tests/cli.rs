@@ -25,9 +25,10 @@ fn main_job_runs_and_checks_itself() {
 
 #[test]
 fn info_lists_device_and_variants() {
-    let out = nbf(&["info"]);
+    let out = nbf(&["--validation", "info"]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("[vulkan validation]"));
     for needle in [
         "llvmpipe",
         "maxStorageBufferRange",
@@ -36,7 +37,7 @@ fn info_lists_device_and_variants() {
     ] {
         assert!(stdout.contains(needle), "missing {needle:?} in:\n{stdout}");
     }
-    let out = nbf(&["--precision", "f32", "info"]);
+    let out = nbf(&["--validation", "--precision", "f32", "info"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("dense_f32"));
 }
 

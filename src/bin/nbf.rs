@@ -149,6 +149,9 @@ fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Result<(
             layer.weight_binding()
         );
     }
+    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
+        anyhow::bail!("the validation layer reported problems (see above)");
+    }
     Ok(())
 }
 
