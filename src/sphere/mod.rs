@@ -1,3 +1,4 @@
-//! Spherical functions: rotations (and, later, octahedral maps).
+//! Spherical functions: the equal-area octahedral map and rotations.
 
+pub mod octahedral;
 pub mod rotation;

@@ -1,0 +1,360 @@
+//! Clarberg's equal-area octahedral mapping (2008), as in pbrt-v4's
+//! `EqualAreaSquareToSphere` / `EqualAreaSphereToSquare`, its border wrap,
+//! and `SphericalMap`, an N×N map of RGB values over the sphere.
+//!
+//! Convention: p ∈ [0,1]², texel (ix, iy) of an N×N map covers
+//! [ix/N, (ix+1)/N) × [iy/N, (iy+1)/N) and is stored at index iy·N + ix.
+//! Every texel covers the same solid angle 4π/N² (|det J| = 4π on [0,1]²).
+
+use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+
+use crate::error::{Error, Result};
+
+/// Square → sphere (DESIGN.md §2).
+pub fn square_to_sphere(p: [f32; 2]) -> [f32; 3] {
+    let u = 2.0 * p[0] - 1.0;
+    let v = 2.0 * p[1] - 1.0;
+    let (up, vp) = (u.abs(), v.abs());
+    let sd = 1.0 - (up + vp);
+    let d = sd.abs();
+    let r = 1.0 - d;
+    let phi = if r == 0.0 { 1.0 } else { (vp - up) / r + 1.0 } * FRAC_PI_4;
+    let z = (1.0 - r * r).copysign(sd);
+    let (s, c) = phi.sin_cos();
+    let k = r * (2.0 - r * r).max(0.0).sqrt();
+    [c.copysign(u) * k, s.copysign(v) * k, z]
+}
+
+/// Sphere → square (DESIGN.md §2); `d` need not be normalised.
+pub fn sphere_to_square(d: [f32; 3]) -> [f32; 2] {
+    let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let (x, y, z) = (d[0] / l, d[1] / l, d[2] / l);
+    let (xa, ya, za) = (x.abs(), y.abs(), z.abs());
+    let r = (1.0 - za).max(0.0).sqrt();
+    let (a, b) = (xa.max(ya), xa.min(ya));
+    let mut phi = if a == 0.0 {
+        0.0
+    } else {
+        (b / a).atan() / FRAC_PI_2
+    };
+    if xa < ya {
+        phi = 1.0 - phi;
+    }
+    let mut v = phi * r;
+    let mut u = r - v;
+    if z < 0.0 {
+        (u, v) = (1.0 - v, 1.0 - u);
+    }
+    u = u.copysign(x);
+    v = v.copysign(y);
+    [(u + 1.0) * 0.5, (v + 1.0) * 0.5]
+}
+
+/// The border wrap of the equal-area square: a point just outside an edge
+/// maps to the point across that edge of the octahedron, so that
+/// `square_to_sphere(wrap(p))` continues `square_to_sphere` over the border.
+pub fn wrap(mut p: [f32; 2]) -> [f32; 2] {
+    for _ in 0..2 {
+        if p[0] < 0.0 {
+            p = [-p[0], 1.0 - p[1]];
+        } else if p[0] > 1.0 {
+            p = [2.0 - p[0], 1.0 - p[1]];
+        }
+        if p[1] < 0.0 {
+            p = [1.0 - p[0], -p[1]];
+        } else if p[1] > 1.0 {
+            p = [1.0 - p[0], 2.0 - p[1]];
+        }
+    }
+    p
+}
+
+/// Solid angle of one texel of an N×N map.
+pub fn texel_solid_angle(n: usize) -> f32 {
+    4.0 * PI / (n * n) as f32
+}
+
+/// An N×N equal-area octahedral map of RGB values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SphericalMap {
+    pub n: usize,
+    /// Row-major: index iy·N + ix.
+    pub rgb: Vec<[f32; 3]>,
+}
+
+impl SphericalMap {
+    /// The default resolution (DESIGN.md: 3×128×128).
+    pub const DEFAULT_N: usize = 128;
+
+    pub fn zeros(n: usize) -> SphericalMap {
+        SphericalMap {
+            n,
+            rgb: vec![[0.0; 3]; n * n],
+        }
+    }
+
+    /// Texel centre in [0,1]².
+    pub fn texel_center(&self, ix: usize, iy: usize) -> [f32; 2] {
+        [
+            (ix as f32 + 0.5) / self.n as f32,
+            (iy as f32 + 0.5) / self.n as f32,
+        ]
+    }
+
+    /// Direction of a texel's centre.
+    pub fn texel_direction(&self, ix: usize, iy: usize) -> [f32; 3] {
+        square_to_sphere(self.texel_center(ix, iy))
+    }
+
+    /// Projects `f` by averaging `s`×`s` stratified samples per texel, so a
+    /// feature smaller than a texel keeps its energy.
+    pub fn from_fn(n: usize, s: usize, f: impl Fn([f32; 3]) -> [f32; 3]) -> SphericalMap {
+        let mut m = SphericalMap::zeros(n);
+        let s = s.max(1);
+        let w = 1.0 / (s * s) as f32;
+        for iy in 0..n {
+            for ix in 0..n {
+                let mut acc = [0f32; 3];
+                for sy in 0..s {
+                    for sx in 0..s {
+                        let p = [
+                            (ix as f32 + (sx as f32 + 0.5) / s as f32) / n as f32,
+                            (iy as f32 + (sy as f32 + 0.5) / s as f32) / n as f32,
+                        ];
+                        let v = f(square_to_sphere(p));
+                        for c in 0..3 {
+                            acc[c] += v[c] * w;
+                        }
+                    }
+                }
+                m.rgb[iy * n + ix] = acc;
+            }
+        }
+        m
+    }
+
+    /// ∫ f dω per channel, by the equal-area quadrature (4π/N²) Σ f.
+    pub fn integral(&self) -> [f64; 3] {
+        let dw = texel_solid_angle(self.n) as f64;
+        let mut s = [0f64; 3];
+        for v in &self.rgb {
+            for c in 0..3 {
+                s[c] += v[c] as f64 * dw;
+            }
+        }
+        s
+    }
+
+    /// Bilinear lookup at a direction, with the border wrap.
+    pub fn lookup(&self, d: [f32; 3]) -> [f32; 3] {
+        let p = sphere_to_square(d);
+        let n = self.n as f32;
+        let (fx, fy) = (p[0] * n - 0.5, p[1] * n - 0.5);
+        let (x0, y0) = (fx.floor(), fy.floor());
+        let (tx, ty) = (fx - x0, fy - y0);
+        let mut out = [0f32; 3];
+        for (dy, wy) in [(0.0, 1.0 - ty), (1.0, ty)] {
+            for (dx, wx) in [(0.0, 1.0 - tx), (1.0, tx)] {
+                let q = wrap([(x0 + dx + 0.5) / n, (y0 + dy + 0.5) / n]);
+                let ix = ((q[0] * n) as usize).min(self.n - 1);
+                let iy = ((q[1] * n) as usize).min(self.n - 1);
+                let v = self.rgb[iy * self.n + ix];
+                for c in 0..3 {
+                    out[c] += v[c] * wx * wy;
+                }
+            }
+        }
+        out
+    }
+
+    /// Checks every texel: NaN/Inf is an error with the count; negative values
+    /// are clamped to 0 and their count returned (for a warning).
+    pub fn sanitize(&mut self, what: &str) -> Result<usize> {
+        let bad = self.rgb.iter().flatten().filter(|v| !v.is_finite()).count();
+        if bad > 0 {
+            return Err(Error::arg(
+                what,
+                format!("{bad} texel values are NaN or infinite"),
+            ));
+        }
+        let mut neg = 0;
+        for v in self.rgb.iter_mut().flatten() {
+            if *v < 0.0 {
+                *v = 0.0;
+                neg += 1;
+            }
+        }
+        Ok(neg)
+    }
+
+    /// Channels-last rows for the kernels (n·n rows of 3), as a flat vector.
+    pub fn to_rows(&self) -> Vec<f32> {
+        self.rgb.iter().flatten().copied().collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn norm(d: [f32; 3]) -> f32 {
+        (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+    }
+
+    fn dist(a: [f32; 3], b: [f32; 3]) -> f32 {
+        norm([a[0] - b[0], a[1] - b[1], a[2] - b[2]])
+    }
+
+    /// SplitMix64 in [0, 1).
+    fn rng(seed: u64) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = s;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    #[test]
+    fn round_trips_both_ways() {
+        let mut r = rng(1);
+        for _ in 0..100_000 {
+            let p = [r(), r()];
+            let d = square_to_sphere(p);
+            assert!((norm(d) - 1.0).abs() < 1e-5, "{p:?} -> {d:?}");
+            let q = sphere_to_square(d);
+            assert!(
+                (q[0] - p[0]).abs() < 2e-5 && (q[1] - p[1]).abs() < 2e-5,
+                "{p:?} -> {q:?}"
+            );
+        }
+        // The poles and the octahedron's corners.
+        assert!(dist(square_to_sphere([0.5, 0.5]), [0.0, 0.0, 1.0]) < 1e-6);
+        for c in [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]] {
+            assert!(dist(square_to_sphere(c), [0.0, 0.0, -1.0]) < 1e-3, "{c:?}");
+        }
+    }
+
+    #[test]
+    fn equal_area_by_monte_carlo() {
+        // Uniform directions on the sphere land uniformly in the square: with
+        // 16×16 cells and 2.56M samples, each cell expects 10,000 ± 100 (σ);
+        // allow 6σ for the maximum over 256 cells.
+        let n = 16;
+        let samples = 2_560_000;
+        let mut count = vec![0u32; n * n];
+        let mut r = rng(2);
+        for _ in 0..samples {
+            let z = 2.0 * r() - 1.0;
+            let phi = 2.0 * PI * r();
+            let s = (1.0 - z * z).max(0.0).sqrt();
+            let p = sphere_to_square([s * phi.cos(), s * phi.sin(), z]);
+            let (ix, iy) = (
+                ((p[0] * n as f32) as usize).min(n - 1),
+                ((p[1] * n as f32) as usize).min(n - 1),
+            );
+            count[iy * n + ix] += 1;
+        }
+        let expect = samples as f32 / (n * n) as f32;
+        for (i, &c) in count.iter().enumerate() {
+            assert!(
+                (c as f32 - expect).abs() < 6.0 * expect.sqrt(),
+                "cell {i}: {c} vs {expect}"
+            );
+        }
+        // And the quadrature integrates a constant exactly.
+        let m = SphericalMap::from_fn(9, 1, |_| [1.0, 2.0, 0.5]);
+        let i = m.integral();
+        assert!((i[0] - 4.0 * std::f64::consts::PI).abs() < 1e-4);
+    }
+
+    #[test]
+    fn wrap_continues_the_map_across_every_edge_and_corner() {
+        // Just outside the square, the wrapped point's direction is the
+        // continuation of the nearby direction inside.
+        let e = 1e-3;
+        let mut r = rng(3);
+        for _ in 0..2000 {
+            let t = r() * 0.98 + 0.01;
+            for (outside, inside) in [
+                ([-e, t], [e, t]),
+                ([1.0 + e, t], [1.0 - e, t]),
+                ([t, -e], [t, e]),
+                ([t, 1.0 + e], [t, 1.0 - e]),
+            ] {
+                let a = square_to_sphere(wrap(outside));
+                let b = square_to_sphere(inside);
+                assert!(
+                    dist(a, b) < 2e-2,
+                    "{outside:?} -> {:?}: {a:?} vs {b:?}",
+                    wrap(outside)
+                );
+                let w = wrap(outside);
+                assert!((0.0..=1.0).contains(&w[0]) && (0.0..=1.0).contains(&w[1]));
+            }
+        }
+        // Corners: all four corner neighbourhoods are around the south pole.
+        for c in [[-e, -e], [1.0 + e, -e], [-e, 1.0 + e], [1.0 + e, 1.0 + e]] {
+            assert!(
+                dist(square_to_sphere(wrap(c)), [0.0, 0.0, -1.0]) < 1e-2,
+                "{c:?}"
+            );
+        }
+        // The discrete texel wrap of the convolution kernel agrees with this one.
+        let n = 8i64;
+        for iy in -1..=n {
+            for ix in -1..=n {
+                let w = wrap([(ix as f32 + 0.5) / n as f32, (iy as f32 + 0.5) / n as f32]);
+                let want = ((w[1] * n as f32) as i64, (w[0] * n as f32) as i64);
+                assert_eq!(crate::kernels::conv::wrap_texel(iy, ix, n), want);
+            }
+        }
+    }
+
+    #[test]
+    fn supersampling_keeps_a_small_suns_energy() {
+        // A disc of 0.5° radius (smaller than a 128² texel, 1.6° wide) with
+        // radiance L: its integral is L·2π(1−cos θ). 32×32 samples per texel
+        // (0.05° apart) resolve its edge; the error is the samples straddling
+        // the rim, a few per mille, well inside the 1 % of issue 4.
+        let theta = 0.5f32.to_radians();
+        let l = 1e5f32;
+        let sun = [0.3f32, 0.4, (1.0f32 - 0.25).sqrt()];
+        let m = SphericalMap::from_fn(128, 32, |d| {
+            let c = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
+            if c >= theta.cos() { [l; 3] } else { [0.0; 3] }
+        });
+        let want = l as f64 * 2.0 * std::f64::consts::PI * (1.0 - (theta as f64).cos());
+        let got = m.integral()[0];
+        assert!((got - want).abs() < 0.01 * want, "{got} vs {want}");
+    }
+
+    #[test]
+    fn sanitize_refuses_nan_and_clamps_negatives() {
+        let mut m = SphericalMap::zeros(4);
+        m.rgb[3] = [-1.0, 2.0, -0.5];
+        assert_eq!(m.sanitize("env").unwrap(), 2);
+        assert_eq!(m.rgb[3], [0.0, 2.0, 0.0]);
+        m.rgb[5][1] = f32::NAN;
+        m.rgb[6][0] = f32::INFINITY;
+        let e = m.sanitize("env.hdr").unwrap_err().to_string();
+        assert!(e.contains("env.hdr") && e.contains("2 texel values"), "{e}");
+    }
+
+    #[test]
+    fn lookup_reproduces_a_smooth_function() {
+        let f = |d: [f32; 3]| [d[0] * 0.5 + 0.5, d[1] * 0.5 + 0.5, d[2] * 0.5 + 0.5];
+        let m = SphericalMap::from_fn(64, 1, f);
+        let mut r = rng(4);
+        for _ in 0..1000 {
+            let d = square_to_sphere([r(), r()]);
+            let (a, b) = (m.lookup(d), f(d));
+            for c in 0..3 {
+                // Bilinear error of a linear function on curved texels: O(texel²).
+                assert!((a[c] - b[c]).abs() < 0.02, "{d:?}: {a:?} vs {b:?}");
+            }
+        }
+    }
+}
