@@ -8,6 +8,7 @@
 
 pub mod error;
 pub mod kernels;
+pub mod metrics;
 pub mod nn;
 pub mod sphere;
 pub mod vk;

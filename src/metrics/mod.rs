@@ -1,0 +1,166 @@
+//! Image metrics (DESIGN.md §7): tonemapping to sRGB, SSIM as Wang et al.
+//! (Gaussian window 11, σ = 1.5, k1 = 0.01, k2 = 0.03, data range 1, mean
+//! over channels), DSSIM = (1 − SSIM)/2, relative L1 and PSNR on linear HDR.
+
+/// An RGB image, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<[f32; 3]>,
+}
+
+impl Image {
+    pub fn new(width: usize, height: usize) -> Image {
+        Image {
+            width,
+            height,
+            rgb: vec![[0.0; 3]; width * height],
+        }
+    }
+}
+
+/// sRGB OETF of a linear value in [0, 1].
+pub fn srgb_oetf(v: f32) -> f32 {
+    if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// Fixed exposure, clamp to [0, 1], sRGB OETF: what SSIM is computed on.
+pub fn tonemap(img: &Image, exposure: f32) -> Image {
+    Image {
+        width: img.width,
+        height: img.height,
+        rgb: img
+            .rgb
+            .iter()
+            .map(|p| p.map(|v| srgb_oetf((v * exposure).clamp(0.0, 1.0))))
+            .collect(),
+    }
+}
+
+const RADIUS: usize = 5; // 11 taps: scipy's gaussian_filter truncates at 3.5σ -> int(3.5*1.5+0.5)
+const SIGMA: f64 = 1.5;
+
+fn gaussian() -> [f64; 2 * RADIUS + 1] {
+    let mut g = [0f64; 2 * RADIUS + 1];
+    for (i, v) in g.iter_mut().enumerate() {
+        let x = i as f64 - RADIUS as f64;
+        *v = (-x * x / (2.0 * SIGMA * SIGMA)).exp();
+    }
+    let s: f64 = g.iter().sum();
+    g.map(|v| v / s)
+}
+
+/// Mean SSIM over channels, on images with values in [0, 1] (data range 1),
+/// averaged over the pixels whose 11×11 window lies inside the image (as
+/// scikit-image does, cropping (11−1)/2 pixels at each border). Population
+/// (not sample) covariances. Images smaller than 11×11 give `None`.
+pub fn ssim(a: &Image, b: &Image) -> Option<f64> {
+    if a.width != b.width
+        || a.height != b.height
+        || a.width < 2 * RADIUS + 1
+        || a.height < 2 * RADIUS + 1
+    {
+        return None;
+    }
+    let (w, h) = (a.width, a.height);
+    let g = gaussian();
+    let (c1, c2) = ((0.01f64).powi(2), (0.03f64).powi(2));
+    let mut total = 0f64;
+    for c in 0..3 {
+        // Separable weighted sums of x, y, x², y², xy.
+        let planes: [Vec<f64>; 5] = {
+            let x: Vec<f64> = a.rgb.iter().map(|p| p[c] as f64).collect();
+            let y: Vec<f64> = b.rgb.iter().map(|p| p[c] as f64).collect();
+            [
+                x.clone(),
+                y.clone(),
+                x.iter().map(|v| v * v).collect(),
+                y.iter().map(|v| v * v).collect(),
+                x.iter().zip(&y).map(|(p, q)| p * q).collect(),
+            ]
+        };
+        let filtered: Vec<Vec<f64>> = planes
+            .iter()
+            .map(|p| {
+                // Horizontal pass on valid columns, then vertical on valid rows.
+                let mut t = vec![0f64; w * h];
+                for yy in 0..h {
+                    for xx in RADIUS..w - RADIUS {
+                        t[yy * w + xx] = (0..=2 * RADIUS)
+                            .map(|k| g[k] * p[yy * w + xx + k - RADIUS])
+                            .sum();
+                    }
+                }
+                let mut o = vec![0f64; w * h];
+                for yy in RADIUS..h - RADIUS {
+                    for xx in RADIUS..w - RADIUS {
+                        o[yy * w + xx] = (0..=2 * RADIUS)
+                            .map(|k| g[k] * t[(yy + k - RADIUS) * w + xx])
+                            .sum();
+                    }
+                }
+                o
+            })
+            .collect();
+        let mut sum = 0f64;
+        let mut count = 0usize;
+        for yy in RADIUS..h - RADIUS {
+            for xx in RADIUS..w - RADIUS {
+                let i = yy * w + xx;
+                let (mx, my) = (filtered[0][i], filtered[1][i]);
+                let vx = filtered[2][i] - mx * mx;
+                let vy = filtered[3][i] - my * my;
+                let cxy = filtered[4][i] - mx * my;
+                sum += ((2.0 * mx * my + c1) * (2.0 * cxy + c2))
+                    / ((mx * mx + my * my + c1) * (vx + vy + c2));
+                count += 1;
+            }
+        }
+        total += sum / count as f64;
+    }
+    Some(total / 3.0)
+}
+
+/// (1 − SSIM) / 2.
+pub fn dssim(a: &Image, b: &Image) -> Option<f64> {
+    ssim(a, b).map(|s| (1.0 - s) / 2.0)
+}
+
+/// Σ|a − ref| / Σ|ref| over all channels (linear values).
+pub fn relative_l1(a: &Image, reference: &Image) -> f64 {
+    let (mut num, mut den) = (0f64, 0f64);
+    for (p, q) in a.rgb.iter().zip(&reference.rgb) {
+        for c in 0..3 {
+            num += (p[c] as f64 - q[c] as f64).abs();
+            den += (q[c] as f64).abs();
+        }
+    }
+    if den == 0.0 {
+        if num == 0.0 { 0.0 } else { f64::INFINITY }
+    } else {
+        num / den
+    }
+}
+
+/// PSNR in dB with the reference's maximum as the peak (linear HDR).
+pub fn psnr(a: &Image, reference: &Image) -> f64 {
+    let peak = reference.rgb.iter().flatten().fold(0f32, |m, &v| m.max(v)) as f64;
+    let n = (reference.rgb.len() * 3) as f64;
+    let mse: f64 = a
+        .rgb
+        .iter()
+        .zip(&reference.rgb)
+        .flat_map(|(p, q)| (0..3).map(move |c| (p[c] as f64 - q[c] as f64).powi(2)))
+        .sum::<f64>()
+        / n;
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (peak * peak / mse).log10()
+    }
+}
