@@ -62,6 +62,9 @@ pub enum Error {
         tensor: String,
         why: String,
     },
+    /// A file's contents are unusable (format, values); `why` says what to do.
+    #[error("{path}: {why}")]
+    BadFile { path: PathBuf, why: String },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {

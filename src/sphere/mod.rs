@@ -1,4 +1,5 @@
 //! Spherical functions: the equal-area octahedral map and rotations.
 
+pub mod envmap;
 pub mod octahedral;
 pub mod rotation;

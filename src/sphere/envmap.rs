@@ -1,0 +1,209 @@
+//! Environment maps: equirectangular Radiance .hdr and OpenEXR files,
+//! resampled to the equal-area octahedral map without losing energy.
+//!
+//! Equirectangular convention (z up, like the octahedral map): pixel (c, r)
+//! of a W×H map has θ = π(r + ½)/H from +z and φ = 2π(c + ½)/W, direction
+//! (sin θ cos φ, sin θ sin φ, cos θ), and solid angle (2π/W)(cos θ₀ − cos θ₁).
+
+use std::f64::consts::PI;
+use std::path::Path;
+
+use super::octahedral::{SphericalMap, sphere_to_square, texel_solid_angle};
+use crate::error::{Error, Result};
+
+/// An equirectangular RGB map, row-major (row 0 at +z).
+#[derive(Clone, Debug)]
+pub struct Equirect {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<[f32; 3]>,
+}
+
+/// What loading found and fixed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LoadReport {
+    /// Negative texel values clamped to 0 (DWAB compression leaves some).
+    pub negative_clamped: usize,
+}
+
+fn bad(path: &Path, why: impl Into<String>) -> Error {
+    Error::BadFile {
+        path: path.to_path_buf(),
+        why: why.into(),
+    }
+}
+
+/// Loads a `.hdr` or `.exr` equirectangular map. NaN/Inf texels are an
+/// error with their count; negative values are clamped and counted.
+pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let mut eq = match ext.as_str() {
+        "hdr" => {
+            let img = image::open(path)
+                .map_err(|e| bad(path, format!("not a readable Radiance .hdr file: {e}")))?;
+            let img = img.to_rgb32f();
+            Equirect {
+                width: img.width() as usize,
+                height: img.height() as usize,
+                rgb: img.pixels().map(|p| [p[0], p[1], p[2]]).collect(),
+            }
+        }
+        "exr" => load_exr(path)?,
+        _ => {
+            return Err(bad(
+                path,
+                "unknown environment map format: use a Radiance .hdr or an OpenEXR .exr file",
+            ));
+        }
+    };
+    if eq.width < 2 || eq.height < 1 {
+        return Err(bad(
+            path,
+            format!(
+                "{}x{} is too small for an environment map",
+                eq.width, eq.height
+            ),
+        ));
+    }
+    let non_finite = eq.rgb.iter().flatten().filter(|v| !v.is_finite()).count();
+    if non_finite > 0 {
+        return Err(bad(
+            path,
+            format!("{non_finite} texel values are NaN or infinite"),
+        ));
+    }
+    let mut report = LoadReport::default();
+    for v in eq.rgb.iter_mut().flatten() {
+        if *v < 0.0 {
+            *v = 0.0;
+            report.negative_clamped += 1;
+        }
+    }
+    if report.negative_clamped > 0 {
+        eprintln!(
+            "warning: {}: {} negative texel values clamped to 0",
+            path.display(),
+            report.negative_clamped
+        );
+    }
+    Ok((eq, report))
+}
+
+fn load_exr(path: &Path) -> Result<Equirect> {
+    use exr::prelude::*;
+    let convert = |path: &Path| {
+        format!(
+            "convert it once with `oiiotool {} --clamp:min=0 -o {}` (apt-get install openimageio-tools)",
+            path.display(),
+            path.with_extension("hdr").display()
+        )
+    };
+    let dwa = exr::meta::MetaData::read_from_file(path, false)
+        .map(|m| {
+            m.headers.iter().any(|h| {
+                matches!(
+                    h.compression,
+                    exr::compression::Compression::DWAA(_) | exr::compression::Compression::DWAB(_)
+                )
+            })
+        })
+        .map_err(|e| bad(path, format!("not a readable OpenEXR file: {e}")))?;
+    let img = read_first_rgba_layer_from_file(
+        path,
+        |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
+        |(w, px): &mut (usize, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+            px[pos.y() * *w + pos.x()] = [r, g, b];
+        },
+    )
+    .map_err(|e| {
+        if dwa {
+            bad(
+                path,
+                format!(
+                    "DWAA/DWAB-compressed OpenEXR that the exr crate cannot decode ({e}); {}",
+                    convert(path)
+                ),
+            )
+        } else {
+            bad(path, format!("not a readable OpenEXR file: {e}"))
+        }
+    })?;
+    let size = img.layer_data.size;
+    Ok(Equirect {
+        width: size.width(),
+        height: size.height(),
+        rgb: img.layer_data.channel_data.pixels.1,
+    })
+}
+
+impl Equirect {
+    /// Solid angle of a texel in row `r`.
+    pub fn texel_solid_angle(&self, r: usize) -> f64 {
+        let h = self.height as f64;
+        let (t0, t1) = (PI * r as f64 / h, PI * (r + 1) as f64 / h);
+        2.0 * PI / self.width as f64 * (t0.cos() - t1.cos())
+    }
+
+    /// ∫ L dω per channel.
+    pub fn integral(&self) -> [f64; 3] {
+        let mut s = [0f64; 3];
+        for r in 0..self.height {
+            let dw = self.texel_solid_angle(r);
+            for c in 0..self.width {
+                let v = self.rgb[r * self.width + c];
+                for k in 0..3 {
+                    s[k] += v[k] as f64 * dw;
+                }
+            }
+        }
+        s
+    }
+
+    /// Resamples to an N×N octahedral map by splatting: each equirect texel is
+    /// split into `sub`×`sub` parts of equal solid angle (uniform in φ and in
+    /// cos θ), and each part's energy L·ΔΩ/sub² goes to the octahedral texel
+    /// its centre falls in; texel values are energy / (4π/N²). The integral
+    /// over the sphere is therefore kept exactly (up to rounding), a one-texel
+    /// sun included.
+    pub fn to_octahedral(&self, n: usize, sub: usize) -> SphericalMap {
+        let sub = sub.max(1);
+        let mut energy = vec![[0f64; 3]; n * n];
+        let (w, h) = (self.width as f64, self.height as f64);
+        for r in 0..self.height {
+            let dw = self.texel_solid_angle(r) / (sub * sub) as f64;
+            let (c0, c1) = ((PI * r as f64 / h).cos(), (PI * (r + 1) as f64 / h).cos());
+            for c in 0..self.width {
+                let v = self.rgb[r * self.width + c];
+                if v == [0.0; 3] {
+                    continue;
+                }
+                for sy in 0..sub {
+                    let z = c0 + (c1 - c0) * (sy as f64 + 0.5) / sub as f64;
+                    let s = (1.0 - z * z).max(0.0).sqrt();
+                    for sx in 0..sub {
+                        let phi = 2.0 * PI * (c as f64 + (sx as f64 + 0.5) / sub as f64) / w;
+                        let p = sphere_to_square([
+                            (s * phi.cos()) as f32,
+                            (s * phi.sin()) as f32,
+                            z as f32,
+                        ]);
+                        let ix = ((p[0] * n as f32) as usize).min(n - 1);
+                        let iy = ((p[1] * n as f32) as usize).min(n - 1);
+                        for k in 0..3 {
+                            energy[iy * n + ix][k] += v[k] as f64 * dw;
+                        }
+                    }
+                }
+            }
+        }
+        let inv = 1.0 / texel_solid_angle(n) as f64;
+        SphericalMap {
+            n,
+            rgb: energy.iter().map(|e| e.map(|v| (v * inv) as f32)).collect(),
+        }
+    }
+}
