@@ -6,6 +6,7 @@
 //! - [`kernels`]: one module per kernel family: the typed launcher and the
 //!   scalar reference side by side.
 
+pub mod basis;
 pub mod error;
 pub mod kernels;
 pub mod metrics;

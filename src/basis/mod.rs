@@ -1,0 +1,3 @@
+//! The classical bases the neural basis functions are measured against.
+
+pub mod sh;

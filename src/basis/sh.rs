@@ -1,0 +1,231 @@
+//! Real spherical harmonics, degrees 0..=L ((L+1)² coefficients per channel;
+//! L = 7 gives the paper's 64).
+//!
+//! Convention: index i = l(l+1) + m; Y_l^0 = K_l^0 P_l^0(cos θ),
+//! Y_l^m = √2 K_l^m cos(mφ) P_l^m(cos θ) for m > 0 and
+//! √2 K_l^|m| sin(|m|φ) P_l^|m|(cos θ) for m < 0, with
+//! K_l^m = √((2l+1)/(4π) · (l−m)!/(l+m)!) and P_l^m the associated Legendre
+//! functions without the Condon–Shortley phase. θ is measured from +z,
+//! φ = atan2(y, x). Orthonormal on the sphere.
+
+use std::f64::consts::PI;
+
+use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
+
+/// Number of coefficients of degrees 0..=l_max.
+pub fn count(l_max: usize) -> usize {
+    (l_max + 1) * (l_max + 1)
+}
+
+/// Evaluates every Y_l^m (l ≤ l_max) at the unit direction `d` into `out`.
+pub fn eval(l_max: usize, d: [f64; 3], out: &mut [f64]) {
+    assert!(out.len() >= count(l_max));
+    let z = d[2].clamp(-1.0, 1.0);
+    let s = (1.0 - z * z).max(0.0).sqrt();
+    let phi = d[1].atan2(d[0]);
+    // P_l^m(z) by the standard recurrences, m outer.
+    let mut pmm = 1.0; // P_m^m = (2m-1)!! s^m
+    for m in 0..=l_max {
+        if m > 0 {
+            pmm *= (2 * m - 1) as f64 * s;
+        }
+        let (cm, sm) = ((m as f64 * phi).cos(), (m as f64 * phi).sin());
+        let mut p_prev = 0.0;
+        let mut p = pmm;
+        for l in m..=l_max {
+            if l == m + 1 {
+                p_prev = pmm;
+                p = z * (2 * m + 1) as f64 * pmm;
+            } else if l > m + 1 {
+                let pn =
+                    ((2 * l - 1) as f64 * z * p - (l + m - 1) as f64 * p_prev) / (l - m) as f64;
+                p_prev = p;
+                p = pn;
+            }
+            let k = norm(l, m);
+            if m == 0 {
+                out[l * (l + 1)] = k * p;
+            } else {
+                out[l * (l + 1) + m] = std::f64::consts::SQRT_2 * k * cm * p;
+                out[l * (l + 1) - m] = std::f64::consts::SQRT_2 * k * sm * p;
+            }
+        }
+    }
+}
+
+fn norm(l: usize, m: usize) -> f64 {
+    // (l-m)!/(l+m)! as a product, to stay finite for l up to ~80.
+    let mut r = 1.0f64;
+    for k in (l - m + 1)..=(l + m) {
+        r /= k as f64;
+    }
+    ((2 * l + 1) as f64 / (4.0 * PI) * r).sqrt()
+}
+
+/// Projects a map onto SH by the equal-area quadrature: c_i = (4π/N²) Σ f Y_i.
+/// Returns `count(l_max)` coefficients per channel, channel-major.
+pub fn project(map: &SphericalMap, l_max: usize) -> [Vec<f64>; 3] {
+    let k = count(l_max);
+    let mut c = [vec![0f64; k], vec![0f64; k], vec![0f64; k]];
+    let mut y = vec![0f64; k];
+    let dw = texel_solid_angle(map.n) as f64;
+    for iy in 0..map.n {
+        for ix in 0..map.n {
+            let d = map.texel_direction(ix, iy);
+            eval(l_max, [d[0] as f64, d[1] as f64, d[2] as f64], &mut y);
+            let v = map.rgb[iy * map.n + ix];
+            for ch in 0..3 {
+                let f = v[ch] as f64 * dw;
+                for (ci, yi) in c[ch].iter_mut().zip(&y) {
+                    *ci += f * yi;
+                }
+            }
+        }
+    }
+    c
+}
+
+/// Reconstructs the function at `d` from one channel's coefficients.
+pub fn reconstruct(coeffs: &[f64], l_max: usize, d: [f64; 3]) -> f64 {
+    let mut y = vec![0f64; count(l_max)];
+    eval(l_max, d, &mut y);
+    coeffs.iter().zip(&y).map(|(a, b)| a * b).sum()
+}
+
+/// Double product integral ∫ f g dω = Σ f_i g_i (orthonormality).
+pub fn dpi(f: &[f64], g: &[f64]) -> f64 {
+    f.iter().zip(g).map(|(a, b)| a * b).sum()
+}
+
+/// Gauss–Legendre nodes and weights on [-1, 1] (Newton on P_n), for the exact
+/// quadratures the SH tests and Gaunt coefficients need.
+pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
+    (0..n)
+        .map(|i| {
+            let mut x = (PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
+            let mut dp = 1.0;
+            for _ in 0..100 {
+                let (mut p0, mut p1) = (1.0, x);
+                for k in 2..=n {
+                    let p2 = ((2 * k - 1) as f64 * x * p1 - (k - 1) as f64 * p0) / k as f64;
+                    p0 = p1;
+                    p1 = p2;
+                }
+                let pn = if n == 0 { 1.0 } else { p1 };
+                let pm = if n <= 1 { 1.0 } else { p0 };
+                dp = n as f64 * (x * pn - pm) / (x * x - 1.0);
+                let dx = pn / dp;
+                x -= dx;
+                if dx.abs() < 1e-15 {
+                    break;
+                }
+            }
+            (x, 2.0 / ((1.0 - x * x) * dp * dp))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// (direction, weight) of a quadrature exact for polynomials of degree
+    /// < 2·nt in cos θ and < nphi in φ harmonics.
+    fn quadrature(nt: usize, nphi: usize) -> Vec<([f64; 3], f64)> {
+        let mut q = Vec::new();
+        for (z, w) in gauss_legendre(nt) {
+            let s = (1.0 - z * z).sqrt();
+            for j in 0..nphi {
+                let phi = 2.0 * PI * (j as f64 + 0.5) / nphi as f64;
+                q.push((
+                    [s * phi.cos(), s * phi.sin(), z],
+                    w * 2.0 * PI / nphi as f64,
+                ));
+            }
+        }
+        q
+    }
+
+    #[test]
+    fn gauss_legendre_is_exact_for_polynomials() {
+        let q = gauss_legendre(11);
+        for p in 0..22 {
+            let got: f64 = q.iter().map(|(x, w)| w * x.powi(p)).sum();
+            let want = if p % 2 == 1 {
+                0.0
+            } else {
+                2.0 / (p as f64 + 1.0)
+            };
+            assert!((got - want).abs() < 1e-13, "x^{p}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn orthonormal_up_to_degree_15() {
+        for l_max in [7usize, 15] {
+            let k = count(l_max);
+            // Products have degree <= 2 l_max: exact with l_max + 1 GL nodes
+            // and 2 l_max + 1 (here 2 l_max + 2) uniform φ samples.
+            let q = quadrature(l_max + 1, 2 * l_max + 2);
+            let mut gram = vec![0f64; k * k];
+            let mut y = vec![0f64; k];
+            for (d, w) in &q {
+                eval(l_max, *d, &mut y);
+                for i in 0..k {
+                    for j in 0..k {
+                        gram[i * k + j] += w * y[i] * y[j];
+                    }
+                }
+            }
+            for i in 0..k {
+                for j in 0..k {
+                    let want = if i == j { 1.0 } else { 0.0 };
+                    assert!(
+                        (gram[i * k + j] - want).abs() < 1e-10,
+                        "L={l_max} <Y{i},Y{j}> = {}",
+                        gram[i * k + j]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn known_low_order_values() {
+        let mut y = vec![0f64; 4];
+        eval(1, [0.0, 0.0, 1.0], &mut y);
+        let c0 = 0.5 / PI.sqrt();
+        let c1 = (3.0 / (4.0 * PI)).sqrt();
+        assert!((y[0] - c0).abs() < 1e-12);
+        assert!((y[2] - c1).abs() < 1e-12, "Y_1^0 at +z");
+        eval(1, [1.0, 0.0, 0.0], &mut y);
+        assert!((y[3] - c1).abs() < 1e-12, "Y_1^1 is c1·x");
+        eval(1, [0.0, 1.0, 0.0], &mut y);
+        assert!((y[1] - c1).abs() < 1e-12, "Y_1^-1 is c1·y");
+    }
+
+    #[test]
+    fn projection_recovers_a_band_limited_map_and_dpi_is_the_integral() {
+        let l_max = 4;
+        let k = count(l_max);
+        let truth: Vec<f64> = (0..k).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.1).collect();
+        let map = SphericalMap::from_fn(128, 2, |d| {
+            let v = reconstruct(&truth, l_max, [d[0] as f64, d[1] as f64, d[2] as f64]) as f32;
+            [v, 2.0 * v, 1.0]
+        });
+        let c = project(&map, l_max);
+        for i in 0..k {
+            // Equal-area quadrature on 128² (texel 1.6°): error ~1e-3 for degree 8 products.
+            assert!(
+                (c[0][i] - truth[i]).abs() < 2e-3,
+                "coefficient {i}: {} vs {}",
+                c[0][i],
+                truth[i]
+            );
+            assert!((c[1][i] - 2.0 * truth[i]).abs() < 4e-3);
+        }
+        // DPI of channel 0 with the constant channel 2 is ∫ f.
+        let integral = map.integral()[0];
+        assert!((dpi(&c[0], &c[2]) - integral).abs() < 1e-3 * integral.abs().max(1.0));
+    }
+}
