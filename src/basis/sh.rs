@@ -125,6 +125,114 @@ pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Rotation of SH coefficients, band by band (Ivanic & Ruedenberg 1996,
+/// with their 1998 corrections): for a rotation matrix `r` (acting on
+/// column vectors), the coefficients of f(R⁻¹ω) are `M_l · c_l` per band.
+#[derive(Clone, Debug)]
+pub struct Rotation {
+    l_max: usize,
+    /// Band l: a (2l+1)² row-major matrix indexed by (m + l, n + l).
+    bands: Vec<Vec<f64>>,
+}
+
+impl Rotation {
+    pub fn new(r: &[[f64; 3]; 3], l_max: usize) -> Rotation {
+        let mut bands = vec![vec![1.0]];
+        if l_max >= 1 {
+            // Band 1 in the (y, z, x) order of m = -1, 0, 1.
+            let p = [1usize, 2, 0];
+            let mut b1 = vec![0f64; 9];
+            for i in 0..3 {
+                for j in 0..3 {
+                    b1[i * 3 + j] = r[p[i]][p[j]];
+                }
+            }
+            bands.push(b1);
+        }
+        for l in 2..=l_max {
+            let size = 2 * l + 1;
+            let mut b = vec![0f64; size * size];
+            for m in -(l as i64)..=l as i64 {
+                for n in -(l as i64)..=l as i64 {
+                    let (u, v, w) = uvw(l as i64, m, n);
+                    let mut x = 0.0;
+                    if u != 0.0 {
+                        x += u * p_term(&bands, 0, m, n, l as i64);
+                    }
+                    if v != 0.0 {
+                        x += v * v_term(&bands, m, n, l as i64);
+                    }
+                    if w != 0.0 {
+                        x += w * w_term(&bands, m, n, l as i64);
+                    }
+                    b[(m + l as i64) as usize * size + (n + l as i64) as usize] = x;
+                }
+            }
+            bands.push(b);
+        }
+        Rotation { l_max, bands }
+    }
+
+    /// Rotates one channel's coefficients.
+    pub fn apply(&self, c: &[f64]) -> Vec<f64> {
+        let mut out = vec![0f64; count(self.l_max)];
+        for l in 0..=self.l_max {
+            let size = 2 * l + 1;
+            let off = l * l;
+            let b = &self.bands[l];
+            for i in 0..size {
+                out[off + i] = (0..size).map(|j| b[i * size + j] * c[off + j]).sum();
+            }
+        }
+        out
+    }
+}
+
+fn band(bands: &[Vec<f64>], l: i64, m: i64, n: i64) -> f64 {
+    let size = (2 * l + 1) as usize;
+    bands[l as usize][(m + l) as usize * size + (n + l) as usize]
+}
+
+fn uvw(l: i64, m: i64, n: i64) -> (f64, f64, f64) {
+    let d = if m == 0 { 1.0 } else { 0.0 };
+    let denom = if n.abs() == l { (2 * l * (2 * l - 1)) as f64 } else { ((l + n) * (l - n)) as f64 };
+    let am = m.abs();
+    let u = (((l + m) * (l - m)) as f64 / denom).sqrt();
+    let v = 0.5 * ((1.0 + d) * ((l + am - 1) * (l + am)) as f64 / denom).sqrt() * (1.0 - 2.0 * d);
+    let w = -0.5 * (((l - am - 1) * (l - am)) as f64 / denom).max(0.0).sqrt() * (1.0 - d);
+    (u, v, w)
+}
+
+fn p_term(bands: &[Vec<f64>], i: i64, a: i64, b: i64, l: i64) -> f64 {
+    if b == l {
+        band(bands, 1, i, 1) * band(bands, l - 1, a, l - 1) - band(bands, 1, i, -1) * band(bands, l - 1, a, -l + 1)
+    } else if b == -l {
+        band(bands, 1, i, 1) * band(bands, l - 1, a, -l + 1) + band(bands, 1, i, -1) * band(bands, l - 1, a, l - 1)
+    } else {
+        band(bands, 1, i, 0) * band(bands, l - 1, a, b)
+    }
+}
+
+fn v_term(bands: &[Vec<f64>], m: i64, n: i64, l: i64) -> f64 {
+    if m == 0 {
+        p_term(bands, 1, 1, n, l) + p_term(bands, -1, -1, n, l)
+    } else if m > 0 {
+        let d: f64 = if m == 1 { 1.0 } else { 0.0 };
+        p_term(bands, 1, m - 1, n, l) * (1.0 + d).sqrt() - p_term(bands, -1, -m + 1, n, l) * (1.0 - d)
+    } else {
+        let d: f64 = if m == -1 { 1.0 } else { 0.0 };
+        p_term(bands, 1, m + 1, n, l) * (1.0 - d) + p_term(bands, -1, -m - 1, n, l) * (1.0 + d).sqrt()
+    }
+}
+
+fn w_term(bands: &[Vec<f64>], m: i64, n: i64, l: i64) -> f64 {
+    if m > 0 {
+        p_term(bands, 1, m + 1, n, l) + p_term(bands, -1, -m - 1, n, l)
+    } else {
+        p_term(bands, 1, m - 1, n, l) - p_term(bands, -1, -m + 1, n, l)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,6 +294,39 @@ mod tests {
                         gram[i * k + j]
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_matches_rotate_then_project() {
+        for l_max in [7usize, 15] {
+            let k = count(l_max);
+            let c: Vec<f64> = (0..k).map(|i| ((i * 7919 % 23) as f64 - 11.0) * 0.05).collect();
+            let rf = crate::sphere::rotation::axis_angle([0.3, -0.5, 0.8], 1.234);
+            let r: [[f64; 3]; 3] = rf.map(|row| row.map(|v| v as f64));
+            let rot = Rotation::new(&r, l_max);
+            let got = rot.apply(&c);
+            // f'(ω) = f(R⁻¹ω) projected with a quadrature exact for degree 2·l_max.
+            let q = quadrature(l_max + 1, 2 * l_max + 2);
+            let mut want = vec![0f64; k];
+            let mut y = vec![0f64; k];
+            for (d, w) in &q {
+                // R⁻¹ = Rᵀ
+                let back = [
+                    r[0][0] * d[0] + r[1][0] * d[1] + r[2][0] * d[2],
+                    r[0][1] * d[0] + r[1][1] * d[1] + r[2][1] * d[2],
+                    r[0][2] * d[0] + r[1][2] * d[1] + r[2][2] * d[2],
+                ];
+                let f = reconstruct(&c, l_max, back);
+                eval(l_max, *d, &mut y);
+                for i in 0..k {
+                    want[i] += w * f * y[i];
+                }
+            }
+            for i in 0..k {
+                // r is f32-accurate (axis_angle), so agreement is to ~1e-6.
+                assert!((got[i] - want[i]).abs() < 1e-5, "L={l_max} coefficient {i}: {} vs {}", got[i], want[i]);
             }
         }
     }
