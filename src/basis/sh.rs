@@ -195,7 +195,11 @@ fn band(bands: &[Vec<f64>], l: i64, m: i64, n: i64) -> f64 {
 
 fn uvw(l: i64, m: i64, n: i64) -> (f64, f64, f64) {
     let d = if m == 0 { 1.0 } else { 0.0 };
-    let denom = if n.abs() == l { (2 * l * (2 * l - 1)) as f64 } else { ((l + n) * (l - n)) as f64 };
+    let denom = if n.abs() == l {
+        (2 * l * (2 * l - 1)) as f64
+    } else {
+        ((l + n) * (l - n)) as f64
+    };
     let am = m.abs();
     let u = (((l + m) * (l - m)) as f64 / denom).sqrt();
     let v = 0.5 * ((1.0 + d) * ((l + am - 1) * (l + am)) as f64 / denom).sqrt() * (1.0 - 2.0 * d);
@@ -205,9 +209,11 @@ fn uvw(l: i64, m: i64, n: i64) -> (f64, f64, f64) {
 
 fn p_term(bands: &[Vec<f64>], i: i64, a: i64, b: i64, l: i64) -> f64 {
     if b == l {
-        band(bands, 1, i, 1) * band(bands, l - 1, a, l - 1) - band(bands, 1, i, -1) * band(bands, l - 1, a, -l + 1)
+        band(bands, 1, i, 1) * band(bands, l - 1, a, l - 1)
+            - band(bands, 1, i, -1) * band(bands, l - 1, a, -l + 1)
     } else if b == -l {
-        band(bands, 1, i, 1) * band(bands, l - 1, a, -l + 1) + band(bands, 1, i, -1) * band(bands, l - 1, a, l - 1)
+        band(bands, 1, i, 1) * band(bands, l - 1, a, -l + 1)
+            + band(bands, 1, i, -1) * band(bands, l - 1, a, l - 1)
     } else {
         band(bands, 1, i, 0) * band(bands, l - 1, a, b)
     }
@@ -218,10 +224,12 @@ fn v_term(bands: &[Vec<f64>], m: i64, n: i64, l: i64) -> f64 {
         p_term(bands, 1, 1, n, l) + p_term(bands, -1, -1, n, l)
     } else if m > 0 {
         let d: f64 = if m == 1 { 1.0 } else { 0.0 };
-        p_term(bands, 1, m - 1, n, l) * (1.0 + d).sqrt() - p_term(bands, -1, -m + 1, n, l) * (1.0 - d)
+        p_term(bands, 1, m - 1, n, l) * (1.0 + d).sqrt()
+            - p_term(bands, -1, -m + 1, n, l) * (1.0 - d)
     } else {
         let d: f64 = if m == -1 { 1.0 } else { 0.0 };
-        p_term(bands, 1, m + 1, n, l) * (1.0 - d) + p_term(bands, -1, -m - 1, n, l) * (1.0 + d).sqrt()
+        p_term(bands, 1, m + 1, n, l) * (1.0 - d)
+            + p_term(bands, -1, -m - 1, n, l) * (1.0 + d).sqrt()
     }
 }
 
@@ -230,6 +238,69 @@ fn w_term(bands: &[Vec<f64>], m: i64, n: i64, l: i64) -> f64 {
         p_term(bands, 1, m + 1, n, l) + p_term(bands, -1, -m - 1, n, l)
     } else {
         p_term(bands, 1, m - 1, n, l) - p_term(bands, -1, -m + 1, n, l)
+    }
+}
+
+/// Real Gaunt coefficients G_ijk = ∫ Y_i Y_j Y_k dω for degrees ≤ l_max,
+/// kept sparse (|G| > 1e-12). Computed with a Gauss–Legendre (in cos θ) ×
+/// uniform-φ quadrature that is exact for the degree-3·l_max products.
+#[derive(Clone, Debug)]
+pub struct Gaunt {
+    pub l_max: usize,
+    /// (i, j, k, G) with i ≤ j ≤ k; symmetric in its indices.
+    pub entries: Vec<(u16, u16, u16, f64)>,
+}
+
+impl Gaunt {
+    pub fn new(l_max: usize) -> Gaunt {
+        let k = count(l_max);
+        let deg = 3 * l_max;
+        let nt = deg / 2 + 1;
+        let nphi = deg + 1;
+        let mut ys: Vec<(f64, Vec<f64>)> = Vec::new();
+        for (z, w) in gauss_legendre(nt) {
+            let s = (1.0 - z * z).max(0.0).sqrt();
+            for j in 0..nphi {
+                let phi = 2.0 * PI * (j as f64 + 0.5) / nphi as f64;
+                let mut y = vec![0f64; k];
+                eval(l_max, [s * phi.cos(), s * phi.sin(), z], &mut y);
+                ys.push((w * 2.0 * PI / nphi as f64, y));
+            }
+        }
+        let mut entries = Vec::new();
+        for a in 0..k {
+            for b in a..k {
+                for c in b..k {
+                    let g: f64 = ys.iter().map(|(w, y)| w * y[a] * y[b] * y[c]).sum();
+                    if g.abs() > 1e-12 {
+                        entries.push((a as u16, b as u16, c as u16, g));
+                    }
+                }
+            }
+        }
+        Gaunt { l_max, entries }
+    }
+
+    /// Triple product integral ∫ f g h dω of three band-limited functions.
+    pub fn tpi(&self, f: &[f64], g: &[f64], h: &[f64]) -> f64 {
+        let mut s = 0.0;
+        for &(a, b, c, w) in &self.entries {
+            let (a, b, c) = (a as usize, b as usize, c as usize);
+            // All distinct orderings of (a, b, c) over (f, g, h).
+            let t = if a == b && b == c {
+                f[a] * g[a] * h[a]
+            } else if a == b {
+                f[a] * g[a] * h[c] + f[a] * g[c] * h[a] + f[c] * g[a] * h[a]
+            } else if b == c {
+                f[a] * g[b] * h[b] + f[b] * g[a] * h[b] + f[b] * g[b] * h[a]
+            } else {
+                f[a] * (g[b] * h[c] + g[c] * h[b])
+                    + f[b] * (g[a] * h[c] + g[c] * h[a])
+                    + f[c] * (g[a] * h[b] + g[b] * h[a])
+            };
+            s += w * t;
+        }
+        s
     }
 }
 
@@ -302,7 +373,9 @@ mod tests {
     fn rotation_matches_rotate_then_project() {
         for l_max in [7usize, 15] {
             let k = count(l_max);
-            let c: Vec<f64> = (0..k).map(|i| ((i * 7919 % 23) as f64 - 11.0) * 0.05).collect();
+            let c: Vec<f64> = (0..k)
+                .map(|i| ((i * 7919 % 23) as f64 - 11.0) * 0.05)
+                .collect();
             let rf = crate::sphere::rotation::axis_angle([0.3, -0.5, 0.8], 1.234);
             let r: [[f64; 3]; 3] = rf.map(|row| row.map(|v| v as f64));
             let rot = Rotation::new(&r, l_max);
@@ -326,9 +399,49 @@ mod tests {
             }
             for i in 0..k {
                 // r is f32-accurate (axis_angle), so agreement is to ~1e-6.
-                assert!((got[i] - want[i]).abs() < 1e-5, "L={l_max} coefficient {i}: {} vs {}", got[i], want[i]);
+                assert!(
+                    (got[i] - want[i]).abs() < 1e-5,
+                    "L={l_max} coefficient {i}: {} vs {}",
+                    got[i],
+                    want[i]
+                );
             }
         }
+    }
+
+    #[test]
+    fn gaunt_tpi_matches_quadrature() {
+        let l_max = 7;
+        let k = count(l_max);
+        let gaunt = Gaunt::new(l_max);
+        assert!(gaunt.entries.len() > 1000);
+        let coeffs = |seed: usize| {
+            (0..k)
+                .map(|i| (((i + seed) * 7919 % 29) as f64 - 14.0) * 0.03)
+                .collect::<Vec<_>>()
+        };
+        let (f, g, h) = (coeffs(1), coeffs(5), coeffs(11));
+        // Direct quadrature of the product of the three reconstructions:
+        // degree 21 in cos θ and φ, exact with 11 GL nodes and 22 φ samples (DESIGN §6).
+        let q = quadrature(11, 22);
+        let direct: f64 = q
+            .iter()
+            .map(|(d, w)| {
+                w * reconstruct(&f, l_max, *d)
+                    * reconstruct(&g, l_max, *d)
+                    * reconstruct(&h, l_max, *d)
+            })
+            .sum();
+        let got = gaunt.tpi(&f, &g, &h);
+        assert!(
+            (got - direct).abs() < 1e-10 * direct.abs().max(1.0),
+            "{got} vs {direct}"
+        );
+        // With h = Y_0 (a constant 1/sqrt(4π)), TPI is DPI / sqrt(4π).
+        let mut one = vec![0f64; k];
+        one[0] = 1.0;
+        let t = gaunt.tpi(&f, &g, &one);
+        assert!((t - dpi(&f, &g) / (4.0 * PI).sqrt()).abs() < 1e-12);
     }
 
     #[test]
