@@ -1,3 +1,4 @@
 //! The classical bases the neural basis functions are measured against.
 
+pub mod haar;
 pub mod sh;

@@ -1,0 +1,231 @@
+//! Non-standard 2D Haar wavelets on the N×N octahedral square (N a power of
+//! two), orthonormal with respect to the solid-angle measure: since every
+//! texel has the same solid angle 4π/N², the orthonormal discrete transform
+//! of the texel values times sqrt(4π/N²) gives the continuous coefficients,
+//! and ∫ f g dω = Σ f_i g_i exactly for the piecewise-constant maps.
+//!
+//! Layout (Mallat's non-standard decomposition): a square array of N² values;
+//! after the full transform entry (0, 0) is the scaling coefficient and the
+//! level-j details of type (horizontal, vertical, diagonal) sit in the
+//! quadrants [0,s)×[s,2s), [s,2s)×[0,s), [s,2s)×[s,2s) with s = 2^j.
+
+use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
+
+/// Forward transform of one channel (N² values, row-major), in place.
+pub fn forward(v: &mut [f64], n: usize) {
+    assert!(n.is_power_of_two() && v.len() == n * n);
+    let mut size = n;
+    let mut tmp = vec![0f64; n * n];
+    let h = 0.5; // (1/sqrt 2)² for the 2×2 orthonormal step
+    while size > 1 {
+        let half = size / 2;
+        for y in 0..half {
+            for x in 0..half {
+                let a = v[(2 * y) * n + 2 * x];
+                let b = v[(2 * y) * n + 2 * x + 1];
+                let c = v[(2 * y + 1) * n + 2 * x];
+                let d = v[(2 * y + 1) * n + 2 * x + 1];
+                tmp[y * n + x] = (a + b + c + d) * h;
+                tmp[y * n + x + half] = (a - b + c - d) * h;
+                tmp[(y + half) * n + x] = (a + b - c - d) * h;
+                tmp[(y + half) * n + x + half] = (a - b - c + d) * h;
+            }
+        }
+        for y in 0..size {
+            v[y * n..y * n + size].copy_from_slice(&tmp[y * n..y * n + size]);
+        }
+        size = half;
+    }
+}
+
+/// Inverse of [`forward`], in place.
+pub fn inverse(v: &mut [f64], n: usize) {
+    assert!(n.is_power_of_two() && v.len() == n * n);
+    let mut size = 2;
+    let mut tmp = vec![0f64; n * n];
+    while size <= n {
+        let half = size / 2;
+        for y in 0..half {
+            for x in 0..half {
+                let s = v[y * n + x];
+                let hx = v[y * n + x + half];
+                let vy = v[(y + half) * n + x];
+                let dg = v[(y + half) * n + x + half];
+                tmp[(2 * y) * n + 2 * x] = 0.5 * (s + hx + vy + dg);
+                tmp[(2 * y) * n + 2 * x + 1] = 0.5 * (s - hx + vy - dg);
+                tmp[(2 * y + 1) * n + 2 * x] = 0.5 * (s + hx - vy - dg);
+                tmp[(2 * y + 1) * n + 2 * x + 1] = 0.5 * (s - hx - vy + dg);
+            }
+        }
+        for y in 0..size {
+            v[y * n..y * n + size].copy_from_slice(&tmp[y * n..y * n + size]);
+        }
+        size *= 2;
+    }
+}
+
+/// A sparse approximation of one channel: the scaling coefficient plus the
+/// K largest details (value and index), i.e. 1 + 2K stored numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sparse {
+    pub n: usize,
+    pub scaling: f64,
+    /// (index into the N² coefficient array, value), sorted by index.
+    pub details: Vec<(u32, f64)>,
+}
+
+impl Sparse {
+    /// Numbers that must be stored (indices count, as in the paper).
+    pub fn storage_floats(&self) -> usize {
+        1 + 2 * self.details.len()
+    }
+}
+
+/// Continuous coefficients of each channel of a map (N a power of two).
+pub fn project(map: &SphericalMap) -> [Vec<f64>; 3] {
+    let n = map.n;
+    let scale = (texel_solid_angle(n) as f64).sqrt();
+    let mut out = [vec![0f64; n * n], vec![0f64; n * n], vec![0f64; n * n]];
+    for (c, o) in out.iter_mut().enumerate() {
+        for (i, v) in map.rgb.iter().enumerate() {
+            o[i] = v[c] as f64 * scale;
+        }
+        forward(o, n);
+    }
+    out
+}
+
+/// Keeps the scaling coefficient and the `k` largest-magnitude details.
+pub fn truncate(coeffs: &[f64], n: usize, k: usize) -> Sparse {
+    let mut idx: Vec<u32> = (1..coeffs.len() as u32).collect();
+    idx.sort_by(|&a, &b| {
+        coeffs[b as usize]
+            .abs()
+            .total_cmp(&coeffs[a as usize].abs())
+            .then(a.cmp(&b))
+    });
+    idx.truncate(k);
+    idx.sort_unstable();
+    Sparse {
+        n,
+        scaling: coeffs[0],
+        details: idx.iter().map(|&i| (i, coeffs[i as usize])).collect(),
+    }
+}
+
+/// Texel values of one channel from a sparse approximation.
+pub fn reconstruct(s: &Sparse) -> Vec<f64> {
+    let n = s.n;
+    let mut v = vec![0f64; n * n];
+    v[0] = s.scaling;
+    for &(i, c) in &s.details {
+        v[i as usize] = c;
+    }
+    inverse(&mut v, n);
+    let inv = 1.0 / (texel_solid_angle(n) as f64).sqrt();
+    v.iter_mut().for_each(|x| *x *= inv);
+    v
+}
+
+/// Double product integral of two sparse approximations: the sparse dot
+/// product (orthonormal basis).
+pub fn dpi(a: &Sparse, b: &Sparse) -> f64 {
+    let mut s = a.scaling * b.scaling;
+    let (mut i, mut j) = (0, 0);
+    while i < a.details.len() && j < b.details.len() {
+        match a.details[i].0.cmp(&b.details[j].0) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                s += a.details[i].1 * b.details[j].1;
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map(n: usize, seed: u32) -> SphericalMap {
+        SphericalMap::from_fn(n, 1, |d| {
+            let v = (d[0] * 3.0 + seed as f32).sin() * (d[1] * 5.0).cos()
+                + 1.5
+                + d[2].max(0.0).powi(20) * 50.0;
+            [v, v * 0.5, 1.0]
+        })
+    }
+
+    #[test]
+    fn transform_is_orthonormal_and_invertible() {
+        let n = 32;
+        let m = map(n, 1);
+        let c = project(&m);
+        // Parseval: Σ c² = ∫ f² dω = (4π/N²) Σ f².
+        let dw = texel_solid_angle(n) as f64;
+        for ch in 0..3 {
+            let energy: f64 = m.rgb.iter().map(|v| (v[ch] as f64).powi(2) * dw).sum();
+            let coef: f64 = c[ch].iter().map(|v| v * v).sum();
+            assert!(
+                (coef - energy).abs() < 1e-9 * energy,
+                "channel {ch}: {coef} vs {energy}"
+            );
+        }
+        // The scaling coefficient is ∫ f / sqrt(4π) (texel_solid_angle is an
+        // f32, hence the 1e-6).
+        let integral = m.integral()[0];
+        assert!((c[0][0] - integral / (4.0 * std::f64::consts::PI).sqrt()).abs() < 1e-6 * integral);
+        // Dense round trip.
+        let s = truncate(&c[0], n, n * n - 1);
+        let back = reconstruct(&s);
+        for (b, v) in back.iter().zip(&m.rgb) {
+            assert!((b - v[0] as f64).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn truncation_and_sparse_dpi() {
+        let n = 64;
+        let (a, b) = (project(&map(n, 1)), project(&map(n, 2)));
+        // Dense DPI equals the quadrature of the product.
+        let (ma, mb) = (map(n, 1), map(n, 2));
+        let dw = texel_solid_angle(n) as f64;
+        let quad: f64 = ma
+            .rgb
+            .iter()
+            .zip(&mb.rgb)
+            .map(|(x, y)| x[0] as f64 * y[0] as f64 * dw)
+            .sum();
+        let (da, db) = (truncate(&a[0], n, n * n - 1), truncate(&b[0], n, n * n - 1));
+        assert!((dpi(&da, &db) - quad).abs() < 1e-9 * quad);
+        // K = 31: 64 stored numbers, the largest coefficients are kept and the
+        // error is the energy of what was dropped (Parseval).
+        let s = truncate(&a[0], n, 31);
+        assert_eq!(s.storage_floats(), 63);
+        let min_kept = s
+            .details
+            .iter()
+            .map(|d| d.1.abs())
+            .fold(f64::INFINITY, f64::min);
+        let kept: std::collections::HashSet<u32> = s.details.iter().map(|d| d.0).collect();
+        assert!(
+            (1..a[0].len() as u32)
+                .filter(|i| !kept.contains(i))
+                .all(|i| a[0][i as usize].abs() <= min_kept)
+        );
+        let rec = reconstruct(&s);
+        let err: f64 = rec
+            .iter()
+            .zip(&ma.rgb)
+            .map(|(r, v)| (r - v[0] as f64).powi(2) * dw)
+            .sum();
+        let dropped: f64 = (1..a[0].len() as u32)
+            .filter(|i| !kept.contains(i))
+            .map(|i| a[0][i as usize].powi(2))
+            .sum();
+        assert!((err - dropped).abs() < 1e-9 * dropped.max(1e-12));
+    }
+}
