@@ -146,6 +146,112 @@ pub fn dpi(a: &Sparse, b: &Sparse) -> f64 {
     s
 }
 
+/// A detail coefficient's place: level l (2^l squares per side), square
+/// (x, y), type 0 = horizontal (sign by column half), 1 = vertical (by row
+/// half), 2 = diagonal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+struct Place {
+    level: u32,
+    x: u32,
+    y: u32,
+    kind: u32,
+}
+
+fn place(index: u32, n: usize) -> Place {
+    let (row, col) = (index as usize / n, index as usize % n);
+    // The largest power of two s <= max(row, col) is the level's block size.
+    let s = (row.max(col) + 1).next_power_of_two() / 2;
+    let (kind, x, y) = match (row >= s, col >= s) {
+        (false, true) => (0, col - s, row),
+        (true, false) => (1, col, row - s),
+        _ => (2, col - s, row - s),
+    };
+    Place {
+        level: s.trailing_zeros(),
+        x: x as u32,
+        y: y as u32,
+        kind,
+    }
+}
+
+fn index_of(p: Place, n: usize) -> u32 {
+    let s = 1usize << p.level;
+    let (row, col) = match p.kind {
+        0 => (p.y as usize, p.x as usize + s),
+        1 => (p.y as usize + s, p.x as usize),
+        _ => (p.y as usize + s, p.x as usize + s),
+    };
+    (row * n + col) as u32
+}
+
+/// Sign of a level-l' wavelet of type `kind` over the quadrant containing
+/// the finer square (x, y) at level l > l'.
+fn sign(kind: u32, level: u32, x: u32, y: u32, coarse: u32) -> f64 {
+    let shift = level - coarse - 1;
+    let (qx, qy) = ((x >> shift) & 1, (y >> shift) & 1);
+    let plus = match kind {
+        0 => qx == 0,
+        1 => qy == 0,
+        _ => qx == qy,
+    };
+    if plus { 1.0 } else { -1.0 }
+}
+
+/// Triple product integral ∫ f g h dω of three sparse approximations by the
+/// Haar tripling theorem (Ng, Ramamoorthi, Hanrahan 2004), in O(K log N).
+/// With ψ normalised over solid angle, the non-zero cases are (all over
+/// sqrt(4π)): three scaling functions (1); the three distinct wavelet types
+/// of one level-l square (2^l per permutation); two identical wavelets and
+/// the scaling function (1) or a coarser wavelet whose square contains theirs
+/// (±2^l', the sign of the quadrant).
+pub fn tpi(f: &Sparse, g: &Sparse, h: &Sparse) -> f64 {
+    use std::collections::HashMap;
+    let n = f.n;
+    let maps: [HashMap<u32, f64>; 3] = [f, g, h].map(|s| s.details.iter().copied().collect());
+    let scal = [f.scaling, g.scaling, h.scaling];
+    let get = |which: usize, p: Place| maps[which].get(&index_of(p, n)).copied().unwrap_or(0.0);
+    let mut total = scal[0] * scal[1] * scal[2];
+    // Three distinct types on one square: every term has F's type first.
+    for (&i, &fv) in &maps[0] {
+        let p = place(i, n);
+        let others: Vec<u32> = (0..3).filter(|&k| k != p.kind).collect();
+        let w = (1u64 << p.level) as f64;
+        for (b, c) in [(others[0], others[1]), (others[1], others[0])] {
+            total += w * fv * get(1, Place { kind: b, ..p }) * get(2, Place { kind: c, ..p });
+        }
+    }
+    // Two identical wavelets times the third function's value over their square.
+    let parent_sum = |which: usize, p: Place| {
+        let mut s = scal[which];
+        for coarse in 0..p.level {
+            let shift = p.level - coarse;
+            for kind in 0..3 {
+                let v = get(
+                    which,
+                    Place {
+                        level: coarse,
+                        x: p.x >> shift,
+                        y: p.y >> shift,
+                        kind,
+                    },
+                );
+                if v != 0.0 {
+                    s += v * (1u64 << coarse) as f64 * sign(kind, p.level, p.x, p.y, coarse);
+                }
+            }
+        }
+        s
+    };
+    for (a, b, c) in [(0usize, 1usize, 2usize), (1, 2, 0), (2, 0, 1)] {
+        for (&i, &av) in &maps[a] {
+            if let Some(&bv) = maps[b].get(&i) {
+                total += av * bv * parent_sum(c, place(i, n));
+            }
+        }
+    }
+    total / (4.0 * std::f64::consts::PI).sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -184,6 +290,75 @@ mod tests {
         for (b, v) in back.iter().zip(&m.rgb) {
             assert!((b - v[0] as f64).abs() < 1e-9);
         }
+    }
+
+    /// ∫ f g h dω of the piecewise-constant reconstructions, texel by texel.
+    fn brute_tpi(a: &Sparse, b: &Sparse, c: &Sparse) -> f64 {
+        let dw = texel_solid_angle(a.n) as f64;
+        let (ra, rb, rc) = (reconstruct(a), reconstruct(b), reconstruct(c));
+        ra.iter()
+            .zip(&rb)
+            .zip(&rc)
+            .map(|((x, y), z)| x * y * z * dw)
+            .sum()
+    }
+
+    #[test]
+    fn place_and_index_are_inverse() {
+        let n = 16;
+        for i in 1..(n * n) as u32 {
+            let p = place(i, n);
+            assert_eq!(index_of(p, n), i, "{p:?}");
+            assert!(p.x < (1 << p.level) && p.y < (1 << p.level));
+        }
+    }
+
+    #[test]
+    fn tripling_tpi_equals_brute_force() {
+        let n = 16;
+        let (a, b, c) = (
+            project(&map(n, 1)),
+            project(&map(n, 2)),
+            project(&map(n, 3)),
+        );
+        // Dense coefficients (every detail kept) and sparse ones (K = 31, 10).
+        for k in [n * n - 1, 31, 10] {
+            let (sa, sb, sc) = (
+                truncate(&a[0], n, k),
+                truncate(&b[1], n, k),
+                truncate(&c[0], n, k),
+            );
+            let want = brute_tpi(&sa, &sb, &sc);
+            let got = tpi(&sa, &sb, &sc);
+            assert!(
+                (got - want).abs() < 1e-6 * want.abs(),
+                "K={k}: {got} vs {want}"
+            );
+        }
+        // Rough coefficients at every level: random values for all N² entries.
+        let mut r = 1u64;
+        let mut rnd = move || {
+            r = r
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((r >> 40) as f64 / (1u64 << 24) as f64) - 0.5
+        };
+        let rand_sparse = |rnd: &mut dyn FnMut() -> f64| Sparse {
+            n,
+            scaling: rnd(),
+            details: (1..(n * n) as u32).map(|i| (i, rnd())).collect(),
+        };
+        let (x, y, z) = (
+            rand_sparse(&mut rnd),
+            rand_sparse(&mut rnd),
+            rand_sparse(&mut rnd),
+        );
+        let want = brute_tpi(&x, &y, &z);
+        assert!(
+            (tpi(&x, &y, &z) - want).abs() < 1e-6 * want.abs().max(1e-3),
+            "{} vs {want}",
+            tpi(&x, &y, &z)
+        );
     }
 
     #[test]
