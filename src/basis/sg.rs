@@ -1,0 +1,218 @@
+//! Spherical Gaussians G(v) = a·exp(λ(μ·v − 1)) (isotropic lobes, RGB
+//! amplitude): closed-form integrals, double and triple product integrals of
+//! mixtures, and rotation (DESIGN.md §6). Storage per lobe: axis 2 (as a
+//! direction), sharpness 1, amplitude 1 per channel.
+
+use std::f64::consts::PI;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lobe {
+    /// Unit axis μ.
+    pub axis: [f64; 3],
+    /// Sharpness λ > 0.
+    pub sharpness: f64,
+    pub amplitude: [f64; 3],
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+impl Lobe {
+    pub fn eval(&self, d: [f64; 3]) -> [f64; 3] {
+        let e = (self.sharpness * (dot(self.axis, d) - 1.0)).exp();
+        self.amplitude.map(|a| a * e)
+    }
+
+    /// ∫ G dω = 2πa(1 − e^{−2λ})/λ.
+    pub fn integral(&self) -> [f64; 3] {
+        let l = self.sharpness;
+        let k = 2.0 * PI * (-(-2.0 * l).exp_m1()) / l;
+        self.amplitude.map(|a| a * k)
+    }
+}
+
+/// Stored numbers per channel of a J-lobe fit, each channel with its own
+/// lobes (axis 2, sharpness 1, amplitude 1; DESIGN.md §6): 4J, so J = 16
+/// gives the 64 of the equal-storage comparison.
+pub fn storage_floats(lobes: usize) -> usize {
+    4 * lobes
+}
+
+pub fn eval(lobes: &[Lobe], d: [f64; 3]) -> [f64; 3] {
+    let mut s = [0f64; 3];
+    for l in lobes {
+        let v = l.eval(d);
+        for c in 0..3 {
+            s[c] += v[c];
+        }
+    }
+    s
+}
+
+/// ∫ Π_k exp(λ_k(μ_k·v − 1)) dω = 2π (e^{‖w‖−Σλ} − e^{−‖w‖−Σλ})/‖w‖ with
+/// w = Σ λ_k μ_k (the stable form: no e^{+λ} overflow for sharp lobes).
+fn product_integral(lobes: &[&Lobe]) -> f64 {
+    let mut w = [0f64; 3];
+    let mut sum = 0.0;
+    for l in lobes {
+        for c in 0..3 {
+            w[c] += l.sharpness * l.axis[c];
+        }
+        sum += l.sharpness;
+    }
+    let n = dot(w, w).sqrt();
+    if n < 1e-8 {
+        // lim (e^{n} − e^{−n})/n = 2.
+        return 4.0 * PI * (-sum).exp();
+    }
+    2.0 * PI * ((n - sum).exp() - (-n - sum).exp()) / n
+}
+
+/// ∫ f g dω of two mixtures, per channel.
+pub fn dpi(f: &[Lobe], g: &[Lobe]) -> [f64; 3] {
+    let mut s = [0f64; 3];
+    for a in f {
+        for b in g {
+            let k = product_integral(&[a, b]);
+            for c in 0..3 {
+                s[c] += a.amplitude[c] * b.amplitude[c] * k;
+            }
+        }
+    }
+    s
+}
+
+/// ∫ f g h dω of three mixtures, per channel.
+pub fn tpi(f: &[Lobe], g: &[Lobe], h: &[Lobe]) -> [f64; 3] {
+    let mut s = [0f64; 3];
+    for a in f {
+        for b in g {
+            for e in h {
+                let k = product_integral(&[a, b, e]);
+                for c in 0..3 {
+                    s[c] += a.amplitude[c] * b.amplitude[c] * e.amplitude[c] * k;
+                }
+            }
+        }
+    }
+    s
+}
+
+/// The mixture of f(R⁻¹ω): every axis rotated by R.
+pub fn rotate(lobes: &[Lobe], r: &[[f64; 3]; 3]) -> Vec<Lobe> {
+    lobes
+        .iter()
+        .map(|l| Lobe {
+            axis: [dot(r[0], l.axis), dot(r[1], l.axis), dot(r[2], l.axis)],
+            ..*l
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::basis::sh::gauss_legendre;
+
+    fn quad(f: impl Fn([f64; 3]) -> f64) -> f64 {
+        // Fine product quadrature; SGs with λ ≤ 40 are resolved to ~1e-9.
+        let mut s = 0.0;
+        let nphi = 800;
+        for (z, w) in gauss_legendre(400) {
+            let r = (1.0 - z * z).sqrt();
+            for j in 0..nphi {
+                let phi = 2.0 * PI * (j as f64 + 0.5) / nphi as f64;
+                s += w * 2.0 * PI / nphi as f64 * f([r * phi.cos(), r * phi.sin(), z]);
+            }
+        }
+        s
+    }
+
+    fn unit(v: [f64; 3]) -> [f64; 3] {
+        let n = dot(v, v).sqrt();
+        v.map(|x| x / n)
+    }
+
+    fn lobes(seed: u64) -> Vec<Lobe> {
+        (0..3)
+            .map(|i| {
+                let t = (seed * 3 + i) as f64;
+                Lobe {
+                    axis: unit([t.sin(), (t * 1.7).cos(), (t * 0.3).sin() + 0.2]),
+                    sharpness: 2.0 + 12.0 * ((t * 2.3).sin() * 0.5 + 0.5),
+                    amplitude: [1.0 + 0.1 * t, 0.5, 2.0],
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn closed_forms_match_quadrature() {
+        let (f, g, h) = (lobes(1), lobes(2), lobes(3));
+        for l in &f {
+            let want = quad(|d| l.eval(d)[0]);
+            assert!(
+                (l.integral()[0] - want).abs() < 1e-8 * want,
+                "integral {} vs {want}",
+                l.integral()[0]
+            );
+        }
+        let want = quad(|d| eval(&f, d)[2] * eval(&g, d)[2]);
+        assert!(
+            (dpi(&f, &g)[2] - want).abs() < 1e-8 * want,
+            "dpi {} vs {want}",
+            dpi(&f, &g)[2]
+        );
+        let want = quad(|d| eval(&f, d)[0] * eval(&g, d)[0] * eval(&h, d)[0]);
+        assert!(
+            (tpi(&f, &g, &h)[0] - want).abs() < 1e-8 * want,
+            "tpi {} vs {want}",
+            tpi(&f, &g, &h)[0]
+        );
+        // A very sharp lobe (λ = 5000, a small sun) stays finite: ∫ ≈ 2πa/λ.
+        let sun = Lobe {
+            axis: [0.0, 0.0, 1.0],
+            sharpness: 5000.0,
+            amplitude: [1e5; 3],
+        };
+        let i = sun.integral()[0];
+        assert!(i.is_finite() && (i - 2.0 * PI * 1e5 / 5000.0).abs() < 1e-9 * i);
+        let self_dpi = dpi(&[sun], &[sun])[0];
+        assert!(
+            self_dpi.is_finite() && (self_dpi - 2.0 * PI * 1e10 / 10000.0).abs() < 1e-6 * self_dpi
+        );
+        // Opposite lobes: the product integral's ‖w‖ = 0 limit.
+        let a = Lobe {
+            axis: [0.0, 0.0, 1.0],
+            sharpness: 3.0,
+            amplitude: [1.0; 3],
+        };
+        let b = Lobe {
+            axis: [0.0, 0.0, -1.0],
+            ..a
+        };
+        let want = quad(|d| a.eval(d)[0] * b.eval(d)[0]);
+        assert!((dpi(&[a], &[b])[0] - want).abs() < 1e-8 * want);
+    }
+
+    #[test]
+    fn rotation_rotates_the_function() {
+        let f = lobes(4);
+        let r32 = crate::sphere::rotation::axis_angle([1.0, 2.0, -0.5], 0.9);
+        let r = r32.map(|row| row.map(|v| v as f64));
+        let g = rotate(&f, &r);
+        for t in 0..50 {
+            let t = t as f64;
+            let d = unit([t.cos(), (t * 0.7).sin(), (t * 1.3).cos()]);
+            let rd = [dot(r[0], d), dot(r[1], d), dot(r[2], d)];
+            let (a, b) = (eval(&g, rd), eval(&f, d));
+            for c in 0..3 {
+                assert!(
+                    (a[c] - b[c]).abs() < 1e-5 * b[c].abs().max(1e-3),
+                    "{a:?} vs {b:?}"
+                );
+            }
+        }
+    }
+}
