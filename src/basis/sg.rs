@@ -3,6 +3,8 @@
 //! mixtures, and rotation (DESIGN.md §6). Storage per lobe: axis 2 (as a
 //! direction), sharpness 1, amplitude 1 per channel.
 
+#![allow(clippy::needless_range_loop)] // per-channel math reads clearer indexed
+
 use std::f64::consts::PI;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
