@@ -193,6 +193,59 @@ impl SphericalMap {
     }
 }
 
+/// Ground truth by the equal-area quadrature: ∫ f g dω per channel.
+pub fn dpi(f: &SphericalMap, g: &SphericalMap) -> [f64; 3] {
+    assert_eq!(f.n, g.n, "maps of one resolution");
+    let dw = texel_solid_angle(f.n) as f64;
+    let mut s = [0f64; 3];
+    for (a, b) in f.rgb.iter().zip(&g.rgb) {
+        for c in 0..3 {
+            s[c] += a[c] as f64 * b[c] as f64 * dw;
+        }
+    }
+    s
+}
+
+/// Ground truth by the equal-area quadrature: ∫ f g h dω per channel.
+pub fn tpi(f: &SphericalMap, g: &SphericalMap, h: &SphericalMap) -> [f64; 3] {
+    assert!(f.n == g.n && g.n == h.n, "maps of one resolution");
+    let dw = texel_solid_angle(f.n) as f64;
+    let mut s = [0f64; 3];
+    for ((a, b), e) in f.rgb.iter().zip(&g.rgb).zip(&h.rgb) {
+        for c in 0..3 {
+            s[c] += a[c] as f64 * b[c] as f64 * e[c] as f64 * dw;
+        }
+    }
+    s
+}
+
+impl SphericalMap {
+    /// The map of f(R⁻¹ω) (R acting on column vectors): each texel averages
+    /// `s`×`s` bilinear lookups of f at R⁻¹ of its sample directions.
+    pub fn rotated(&self, r: &crate::sphere::rotation::Mat3, s: usize) -> SphericalMap {
+        let rt = [
+            [r[0][0], r[1][0], r[2][0]],
+            [r[0][1], r[1][1], r[2][1]],
+            [r[0][2], r[1][2], r[2][2]],
+        ];
+        SphericalMap::from_fn(self.n, s, |d| {
+            self.lookup(crate::sphere::rotation::apply(&rt, d))
+        })
+    }
+
+    /// Relative L2 error of `approx` against this map (reconstruction error).
+    pub fn relative_l2(&self, approx: &SphericalMap) -> f64 {
+        let (mut num, mut den) = (0f64, 0f64);
+        for (a, b) in self.rgb.iter().zip(&approx.rgb) {
+            for c in 0..3 {
+                num += (a[c] as f64 - b[c] as f64).powi(2);
+                den += (a[c] as f64).powi(2);
+            }
+        }
+        (num / den.max(1e-300)).sqrt()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -341,6 +394,32 @@ mod tests {
         m.rgb[6][0] = f32::INFINITY;
         let e = m.sanitize("env.hdr").unwrap_err().to_string();
         assert!(e.contains("env.hdr") && e.contains("2 texel values"), "{e}");
+    }
+
+    #[test]
+    fn ground_truth_products_and_rotation() {
+        use crate::sphere::rotation::{apply, axis_angle};
+        let f = |d: [f32; 3]| [1.0 + d[2], 1.0 + d[0] * 0.5, 2.0];
+        let m = SphericalMap::from_fn(64, 2, f);
+        let one = SphericalMap::from_fn(64, 1, |_| [1.0; 3]);
+        // ∫(1 + z) = 4π, ∫(1 + z)² = 4π + 4π/3.
+        let p4 = 4.0 * std::f64::consts::PI;
+        assert!((dpi(&m, &one)[0] - p4).abs() < 1e-4 * p4);
+        assert!((dpi(&m, &m)[0] - (p4 + p4 / 3.0)).abs() < 2e-3 * p4);
+        assert!((tpi(&m, &one, &one)[2] - 2.0 * p4).abs() < 1e-4 * p4);
+        // Rotating a smooth map is the map of the rotated function, and back.
+        let r = axis_angle([0.2, 1.0, 0.4], 0.8);
+        let rot = m.rotated(&r, 2);
+        let rt = [
+            [r[0][0], r[1][0], r[2][0]],
+            [r[0][1], r[1][1], r[2][1]],
+            [r[0][2], r[1][2], r[2][2]],
+        ];
+        let want = SphericalMap::from_fn(64, 2, |d| f(apply(&rt, d)));
+        assert!(want.relative_l2(&rot) < 2e-3, "{}", want.relative_l2(&rot));
+        assert!((rot.integral()[0] - m.integral()[0]).abs() < 1e-3 * m.integral()[0]);
+        let back = rot.rotated(&rt, 2);
+        assert!(m.relative_l2(&back) < 4e-3);
     }
 
     #[test]
