@@ -112,6 +112,113 @@ pub fn rotate(lobes: &[Lobe], r: &[[f64; 3]; 3]) -> Vec<Lobe> {
         .collect()
 }
 
+/// Fits `j` lobes to one channel of a map by Adam on the solid-angle
+/// weighted L2 error Σ dω (Σ G − f)², with λ = exp(s) and axes normalised in
+/// the forward pass. Initial lobes sit on the brightest texels (at least
+/// `2π/j`-ish apart), λ = 8, amplitude = the texel's value. Returns lobes
+/// whose amplitude is in `channel` only.
+pub fn fit(
+    map: &crate::sphere::octahedral::SphericalMap,
+    channel: usize,
+    j: usize,
+    steps: usize,
+) -> Vec<Lobe> {
+    let n = map.n;
+    let dw = crate::sphere::octahedral::texel_solid_angle(n) as f64;
+    let dirs: Vec<[f64; 3]> = (0..n * n)
+        .map(|i| {
+            let d = map.texel_direction(i % n, i / n);
+            [d[0] as f64, d[1] as f64, d[2] as f64]
+        })
+        .collect();
+    let f: Vec<f64> = map.rgb.iter().map(|v| v[channel] as f64).collect();
+    // Greedy initialisation: brightest texels, not within ~25° of a chosen one.
+    let mut order: Vec<usize> = (0..n * n).collect();
+    order.sort_by(|&a, &b| f[b].total_cmp(&f[a]));
+    let mut init: Vec<usize> = Vec::new();
+    for &i in &order {
+        if init.len() == j {
+            break;
+        }
+        if init.iter().all(|&k| dot(dirs[i], dirs[k]) < 0.9) {
+            init.push(i);
+        }
+    }
+    while init.len() < j {
+        init.push(order[init.len()]);
+    }
+    // Parameters per lobe: u (3), s, a.
+    let mut p: Vec<[f64; 5]> = init
+        .iter()
+        .map(|&i| {
+            [
+                dirs[i][0],
+                dirs[i][1],
+                dirs[i][2],
+                8f64.ln(),
+                f[i].max(1e-6),
+            ]
+        })
+        .collect();
+    let (mut m1, mut m2) = (vec![[0f64; 5]; j], vec![[0f64; 5]; j]);
+    let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-12);
+    let amp_scale = f.iter().fold(0f64, |a, &b| a.max(b.abs())).max(1e-12);
+    for step in 1..=steps {
+        let mut grad = vec![[0f64; 5]; j];
+        let (mut g, mut e) = (vec![0f64; j], vec![0f64; j]);
+        // Lobe values per texel, residuals, gradients.
+        for (t, d) in dirs.iter().enumerate() {
+            let mut sum = 0.0;
+            for (k, q) in p.iter().enumerate() {
+                let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+                let mu = [q[0] / un, q[1] / un, q[2] / un];
+                let lam = q[3].exp();
+                e[k] = (lam * (dot(mu, *d) - 1.0)).exp();
+                g[k] = q[4] * e[k];
+                sum += g[k];
+            }
+            let r = 2.0 * dw * (sum - f[t]);
+            if r == 0.0 {
+                continue;
+            }
+            for (k, q) in p.iter().enumerate() {
+                let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+                let mu = [q[0] / un, q[1] / un, q[2] / un];
+                let lam = q[3].exp();
+                let c = dot(mu, *d);
+                grad[k][4] += r * e[k];
+                grad[k][3] += r * g[k] * lam * (c - 1.0);
+                // d/du of μ·d = (d − (μ·d) μ)/|u|
+                for a in 0..3 {
+                    grad[k][a] += r * g[k] * lam * (d[a] - c * mu[a]) / un;
+                }
+            }
+        }
+        let lr_t = 0.02 * (1.0 - b2.powi(step as i32)).sqrt() / (1.0 - b1.powi(step as i32));
+        for k in 0..j {
+            for a in 0..5 {
+                // Amplitudes move on the map's scale, the rest on O(1).
+                let scale = if a == 4 { amp_scale } else { 1.0 };
+                m1[k][a] = b1 * m1[k][a] + (1.0 - b1) * grad[k][a];
+                m2[k][a] = b2 * m2[k][a] + (1.0 - b2) * grad[k][a] * grad[k][a];
+                p[k][a] -= lr_t * scale * m1[k][a] / (m2[k][a].sqrt() + eps);
+            }
+        }
+    }
+    p.iter()
+        .map(|q| {
+            let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+            let mut amplitude = [0.0; 3];
+            amplitude[channel] = q[4];
+            Lobe {
+                axis: [q[0] / un, q[1] / un, q[2] / un],
+                sharpness: q[3].exp(),
+                amplitude,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,6 +303,49 @@ mod tests {
         };
         let want = quad(|d| a.eval(d)[0] * b.eval(d)[0]);
         assert!((dpi(&[a], &[b])[0] - want).abs() < 1e-8 * want);
+    }
+
+    #[test]
+    fn fitting_recovers_three_known_lobes() {
+        let truth = [
+            Lobe {
+                axis: unit([0.0, 0.0, 1.0]),
+                sharpness: 5.0,
+                amplitude: [1.0, 0.0, 0.0],
+            },
+            Lobe {
+                axis: unit([1.0, 0.2, -0.3]),
+                sharpness: 20.0,
+                amplitude: [3.0, 0.0, 0.0],
+            },
+            Lobe {
+                axis: unit([-0.4, -1.0, -0.2]),
+                sharpness: 40.0,
+                amplitude: [10.0, 0.0, 0.0],
+            },
+        ];
+        let map = crate::sphere::octahedral::SphericalMap::from_fn(64, 2, |d| {
+            let v = eval(&truth, [d[0] as f64, d[1] as f64, d[2] as f64])[0] as f32;
+            [v, 0.0, 0.0]
+        });
+        let fitted = fit(&map, 0, 3, 600);
+        for t in &truth {
+            // The fitted lobe nearest in axis.
+            let f = fitted
+                .iter()
+                .max_by(|a, b| dot(a.axis, t.axis).total_cmp(&dot(b.axis, t.axis)))
+                .unwrap();
+            let angle = dot(f.axis, t.axis).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(angle < 1.0, "axis off by {angle}°: {f:?} vs {t:?}");
+            assert!(
+                (f.sharpness / t.sharpness - 1.0).abs() < 0.05,
+                "{f:?} vs {t:?}"
+            );
+            assert!(
+                (f.amplitude[0] / t.amplitude[0] - 1.0).abs() < 0.05,
+                "{f:?} vs {t:?}"
+            );
+        }
     }
 
     #[test]
