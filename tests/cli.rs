@@ -68,3 +68,58 @@ fn no_vulkan_driver_names_the_package() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("mesa-vulkan-drivers"), "{err}");
 }
+
+#[test]
+fn compare_bases_writes_grid_and_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let env = dir.path().join("sky.exr");
+    // A small equirect sky with a bright spot, written with the exr crate.
+    exr::prelude::write_rgb_file(&env, 64, 32, |x, y| {
+        let sun = if (x, y) == (20, 8) { 500.0f32 } else { 0.0 };
+        let sky = 0.2 + 0.8 * (1.0 - y as f32 / 32.0);
+        (sky + sun, sky * 0.9 + sun, sky * 1.1 + sun)
+    })
+    .unwrap();
+    let out_dir = dir.path().join("out");
+    let out = nbf(&[
+        "compare-bases",
+        env.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--n",
+        "32",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for m in ["sh", "wavelet", "sg"] {
+        assert!(stdout.contains(&format!("  {m}")), "{stdout}");
+    }
+    let png = image::open(out_dir.join("sky_bases.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (4 * 32, 32));
+    let csv = std::fs::read_to_string(out_dir.join("sky_metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert!(csv.starts_with("map,method,storage_floats_per_channel,dssim,rel_l1,psnr,cpu_seconds"));
+    // Every method at (about) 64 numbers per channel; DSSIM in [0, 1].
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let storage: usize = f[2].parse().unwrap();
+        assert!((63..=64).contains(&storage), "{line}");
+        let dssim: f64 = f[3].parse().unwrap();
+        assert!((0.0..=1.0).contains(&dssim), "{line}");
+    }
+    // A bad map is a clear error, not a panic.
+    let bad = dir.path().join("bad.exr");
+    std::fs::write(&bad, b"nope").unwrap();
+    let out = nbf(&[
+        "compare-bases",
+        bad.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.exr"));
+}

@@ -36,6 +36,19 @@ struct Cli {
 enum Command {
     /// Print the devices, the chosen device's capabilities and limits, and the kernel variants it uses.
     Info,
+    /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
+    /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
+    /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
+    CompareBases {
+        /// Equirectangular .hdr or .exr map.
+        env: std::path::PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Octahedral map size (a power of two for the wavelets).
+        #[arg(long, default_value_t = 128)]
+        n: usize,
+    },
     /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
     /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
     Run {
@@ -72,6 +85,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     match cli.command.unwrap_or(Command::Run { size: 256 }) {
         Command::Info => info(&opts, requested),
         Command::Run { size } => run(&opts, requested, size),
+        Command::CompareBases { env, out, n } => compare_bases(&env, &out, n),
     }
 }
 
@@ -278,5 +292,138 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
     if ctx.validation().errors() + ctx.validation().warnings() > 0 {
         anyhow::bail!("the validation layer reported problems (see above)");
     }
+    Ok(())
+}
+
+fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyhow::Result<()> {
+    use nbf::basis::{haar, sg, sh};
+    use nbf::metrics::{self, Image};
+    use nbf::sphere::envmap::load_equirect;
+    use nbf::sphere::octahedral::SphericalMap;
+    if !n.is_power_of_two() || n < 16 {
+        anyhow::bail!("--n must be a power of two of at least 16 (the Haar transform), got {n}");
+    }
+    let (eq, report) = load_equirect(env)?;
+    let gt = eq.to_octahedral(n, 4);
+    let name = env
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("env")
+        .to_string();
+    let dirs: Vec<[f64; 3]> = (0..n * n)
+        .map(|i| {
+            let d = gt.texel_direction(i % n, i / n);
+            [d[0] as f64, d[1] as f64, d[2] as f64]
+        })
+        .collect();
+    let t0 = Instant::now();
+    // SH, degree 7: 64 coefficients per channel.
+    let l_max = 7;
+    let c = sh::project(&gt, l_max);
+    let mut sh_map = SphericalMap::zeros(n);
+    for (i, d) in dirs.iter().enumerate() {
+        for ch in 0..3 {
+            sh_map.rgb[i][ch] = sh::reconstruct(&c[ch], l_max, *d) as f32;
+        }
+    }
+    let t_sh = t0.elapsed();
+    // Haar: scaling + 31 largest (value + index) = 63 numbers per channel.
+    let t0 = Instant::now();
+    let hc = haar::project(&gt);
+    let mut haar_map = SphericalMap::zeros(n);
+    for ch in 0..3 {
+        let rec = haar::reconstruct(&haar::truncate(&hc[ch], n, 31));
+        for (i, v) in rec.iter().enumerate() {
+            haar_map.rgb[i][ch] = *v as f32;
+        }
+    }
+    let t_haar = t0.elapsed();
+    // SG: 16 lobes per channel (4 numbers each), fitted on a 64x64 version.
+    let t0 = Instant::now();
+    let fit_map = if n > 64 {
+        eq.to_octahedral(64, 4)
+    } else {
+        gt.clone()
+    };
+    let mut sg_map = SphericalMap::zeros(n);
+    for ch in 0..3 {
+        let lobes = sg::fit(&fit_map, ch, 16, 400);
+        for (i, d) in dirs.iter().enumerate() {
+            sg_map.rgb[i][ch] = sg::eval(&lobes, *d)[ch] as f32;
+        }
+    }
+    let t_sg = t0.elapsed();
+    // Tonemap: a fixed exposure per map, mean luminance to 0.18.
+    let mean: f64 = gt
+        .rgb
+        .iter()
+        .map(|v| (0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]) as f64)
+        .sum::<f64>()
+        / (n * n) as f64;
+    let exposure = (0.18 / mean.max(1e-12)) as f32;
+    let image = |m: &SphericalMap| Image {
+        width: n,
+        height: n,
+        rgb: m.rgb.clone(),
+    };
+    let gt_img = image(&gt);
+    let gt_tm = metrics::tonemap(&gt_img, exposure);
+    std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+    let mut grid = image::RgbImage::new((4 * n) as u32, n as u32);
+    let methods: [(&str, &SphericalMap, usize, f64); 4] = [
+        ("gt", &gt, 0, 0.0),
+        ("sh", &sh_map, sh::count(l_max), t_sh.as_secs_f64()),
+        (
+            "wavelet",
+            &haar_map,
+            haar::Sparse {
+                n,
+                scaling: 0.0,
+                details: vec![(0, 0.0); 31],
+            }
+            .storage_floats(),
+            t_haar.as_secs_f64(),
+        ),
+        ("sg", &sg_map, sg::storage_floats(16), t_sg.as_secs_f64()),
+    ];
+    let mut csv =
+        String::from("map,method,storage_floats_per_channel,dssim,rel_l1,psnr,cpu_seconds\n");
+    println!(
+        "{name}: {}x{} equirect, {} negative texels clamped, octahedral {n}x{n}, exposure {exposure:.3}",
+        eq.width, eq.height, report.negative_clamped
+    );
+    println!(
+        "  {:<8} {:>8} {:>10} {:>10} {:>8} {:>8}",
+        "method", "storage", "DSSIM", "rel L1", "PSNR", "CPU s"
+    );
+    for (k, (label, m, storage, secs)) in methods.iter().enumerate() {
+        let img = image(m);
+        let tm = metrics::tonemap(&img, exposure);
+        for (i, p) in tm.rgb.iter().enumerate() {
+            let px = p.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
+            grid.put_pixel((k * n + i % n) as u32, (i / n) as u32, image::Rgb(px));
+        }
+        if k > 0 {
+            let dssim = metrics::dssim(&tm, &gt_tm).unwrap_or(f64::NAN);
+            let l1 = metrics::relative_l1(&img, &gt_img);
+            let psnr = metrics::psnr(&img, &gt_img);
+            println!("  {label:<8} {storage:>8} {dssim:>10.5} {l1:>10.4} {psnr:>8.2} {secs:>8.2}");
+            csv.push_str(&format!(
+                "{name},{label},{storage},{dssim:.6},{l1:.6},{psnr:.3},{secs:.3}\n"
+            ));
+        }
+    }
+    let png = out.join(format!("{name}_bases.png"));
+    let tmp = out.join(format!(".{name}_bases.png.tmp"));
+    grid.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &png).map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
+    let csv_path = out.join(format!("{name}_metrics.csv"));
+    std::fs::write(&csv_path, csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv_path.display()))?;
+    println!(
+        "wrote {} (GT | SH | wavelet | SG) and {}",
+        png.display(),
+        csv_path.display()
+    );
     Ok(())
 }
