@@ -295,6 +295,7 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
     Ok(())
 }
 
+#[allow(clippy::needless_range_loop)] // per-channel loops over three coefficient sets
 fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyhow::Result<()> {
     use nbf::basis::{haar, sg, sh};
     use nbf::metrics::{self, Image};
