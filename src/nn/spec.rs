@@ -83,6 +83,22 @@ impl ConvNetSpec {
     }
 }
 
+/// Every weight and bias of `layers` through `f`.
+fn map_layers(
+    layers: &[(Vec<f32>, Vec<f32>)],
+    f: impl Fn(f32) -> f32,
+) -> Vec<(Vec<f32>, Vec<f32>)> {
+    layers
+        .iter()
+        .map(|(w, b)| {
+            (
+                w.iter().map(|&v| f(v)).collect(),
+                b.iter().map(|&v| f(v)).collect(),
+            )
+        })
+        .collect()
+}
+
 /// Seeded He-uniform layers: (fan-in, weight count, bias count) each.
 pub(crate) fn random_layers(
     shapes: &[(usize, usize, usize)],
@@ -251,16 +267,7 @@ impl MlpWeights {
     /// Every value rounded as `f` rounds it (e.g. through fp16).
     pub fn rounded(&self, f: impl Fn(f32) -> f32) -> MlpWeights {
         MlpWeights {
-            layers: self
-                .layers
-                .iter()
-                .map(|(w, b)| {
-                    (
-                        w.iter().map(|&v| f(v)).collect(),
-                        b.iter().map(|&v| f(v)).collect(),
-                    )
-                })
-                .collect(),
+            layers: map_layers(&self.layers, f),
         }
     }
 }
@@ -290,16 +297,7 @@ impl ConvWeights {
 
     pub fn rounded(&self, f: impl Fn(f32) -> f32) -> ConvWeights {
         ConvWeights {
-            layers: self
-                .layers
-                .iter()
-                .map(|(w, b)| {
-                    (
-                        w.iter().map(|&v| f(v)).collect(),
-                        b.iter().map(|&v| f(v)).collect(),
-                    )
-                })
-                .collect(),
+            layers: map_layers(&self.layers, f),
         }
     }
 }

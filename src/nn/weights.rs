@@ -30,11 +30,7 @@ fn tensor_names(prefix: &str, layer: usize) -> (String, String) {
 impl MlpWeights {
     /// Loads the weights of `spec` stored under `prefix` from a safetensors file.
     pub fn load(path: &Path, prefix: &str, spec: &MlpSpec) -> Result<MlpWeights> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, path, prefix, spec)
+        Self::from_bytes(&read_file(path)?, path, prefix, spec)
     }
 
     /// As [`MlpWeights::load`], from the file's bytes (`path` names it in errors).
@@ -44,28 +40,14 @@ impl MlpWeights {
         prefix: &str,
         spec: &MlpSpec,
     ) -> Result<MlpWeights> {
-        let err = |tensor: &str, why: String| Error::Weights {
-            path: path.to_path_buf(),
-            tensor: tensor.to_string(),
-            why,
-        };
-        if bytes.is_empty() {
-            return Err(err("", "the file is empty, not a safetensors file".into()));
-        }
-        let st = SafeTensors::deserialize(bytes).map_err(|e| {
-            err(
-                "",
-                format!("not a readable safetensors file (truncated or corrupt?): {e}"),
-            )
-        })?;
-        let mut layers = Vec::new();
-        for (i, shape) in spec.layers().iter().enumerate() {
-            let (wn, bn) = tensor_names(prefix, i);
-            let w = read_tensor(&st, &wn, &[shape.m, shape.k]).map_err(|why| err(&wn, why))?;
-            let b = read_tensor(&st, &bn, &[shape.m]).map_err(|why| err(&bn, why))?;
-            layers.push((w, b));
-        }
-        Ok(MlpWeights { layers })
+        let shapes: Vec<_> = spec
+            .layers()
+            .iter()
+            .map(|l| (vec![l.m, l.k], l.m))
+            .collect();
+        Ok(MlpWeights {
+            layers: read_layers(bytes, path, prefix, &shapes)?,
+        })
     }
 
     /// Writes the weights (to a temporary file, then renamed: never a half-written file).
@@ -90,11 +72,7 @@ impl MlpWeights {
 impl ConvWeights {
     /// Loads the weights of a convolutional network stored under `prefix`.
     pub fn load(path: &Path, prefix: &str, spec: &ConvNetSpec) -> Result<ConvWeights> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, path, prefix, spec)
+        Self::from_bytes(&read_file(path)?, path, prefix, spec)
     }
 
     pub fn from_bytes(
@@ -103,29 +81,14 @@ impl ConvWeights {
         prefix: &str,
         spec: &ConvNetSpec,
     ) -> Result<ConvWeights> {
-        let err = |tensor: &str, why: String| Error::Weights {
-            path: path.to_path_buf(),
-            tensor: tensor.to_string(),
-            why,
-        };
-        if bytes.is_empty() {
-            return Err(err("", "the file is empty, not a safetensors file".into()));
-        }
-        let st = SafeTensors::deserialize(bytes).map_err(|e| {
-            err(
-                "",
-                format!("not a readable safetensors file (truncated or corrupt?): {e}"),
-            )
-        })?;
-        let mut layers = Vec::new();
-        for (i, l) in spec.layers.iter().enumerate() {
-            let (wn, bn) = tensor_names(prefix, i);
-            let shape = conv_weight_shape(l);
-            let w = read_tensor(&st, &wn, &shape).map_err(|why| err(&wn, why))?;
-            let b = read_tensor(&st, &bn, &[l.cout]).map_err(|why| err(&bn, why))?;
-            layers.push((w, b));
-        }
-        Ok(ConvWeights { layers })
+        let shapes: Vec<_> = spec
+            .layers
+            .iter()
+            .map(|l| (conv_weight_shape(l), l.cout))
+            .collect();
+        Ok(ConvWeights {
+            layers: read_layers(bytes, path, prefix, &shapes)?,
+        })
     }
 
     /// Writes the weights atomically (temporary file, then rename).
@@ -144,6 +107,46 @@ impl ConvWeights {
         }
         save_tensors(path, dtype, &tensors)
     }
+}
+
+fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads `{prefix}.layers.{i}.weight` / `.bias` for each (weight shape, bias length).
+fn read_layers(
+    bytes: &[u8],
+    path: &Path,
+    prefix: &str,
+    shapes: &[(Vec<usize>, usize)],
+) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
+    let err = |tensor: &str, why: String| Error::Weights {
+        path: path.to_path_buf(),
+        tensor: tensor.to_string(),
+        why,
+    };
+    if bytes.is_empty() {
+        return Err(err("", "the file is empty, not a safetensors file".into()));
+    }
+    let st = SafeTensors::deserialize(bytes).map_err(|e| {
+        err(
+            "",
+            format!("not a readable safetensors file (truncated or corrupt?): {e}"),
+        )
+    })?;
+    shapes
+        .iter()
+        .enumerate()
+        .map(|(i, (wshape, bias))| {
+            let (wn, bn) = tensor_names(prefix, i);
+            let w = read_tensor(&st, &wn, wshape).map_err(|why| err(&wn, why))?;
+            let b = read_tensor(&st, &bn, &[*bias]).map_err(|why| err(&bn, why))?;
+            Ok((w, b))
+        })
+        .collect()
 }
 
 fn conv_weight_shape(l: &crate::kernels::conv::ConvShape) -> Vec<usize> {
