@@ -295,9 +295,8 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
     Ok(())
 }
 
-#[allow(clippy::needless_range_loop)] // per-channel loops over three coefficient sets
 fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyhow::Result<()> {
-    use nbf::basis::{haar, sg, sh};
+    use nbf::basis::{Basis, HaarBasis, SgBasis, ShBasis};
     use nbf::metrics::{self, Image};
     use nbf::sphere::envmap::load_equirect;
     use nbf::sphere::octahedral::SphericalMap;
@@ -311,49 +310,29 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
         .and_then(|s| s.to_str())
         .unwrap_or("env")
         .to_string();
-    let dirs: Vec<[f64; 3]> = (0..n * n)
-        .map(|i| {
-            let d = gt.texel_direction(i % n, i / n);
-            [d[0] as f64, d[1] as f64, d[2] as f64]
-        })
-        .collect();
-    let t0 = Instant::now();
-    // SH, degree 7: 64 coefficients per channel.
-    let l_max = 7;
-    let c = sh::project(&gt, l_max);
-    let mut sh_map = SphericalMap::zeros(n);
-    for (i, d) in dirs.iter().enumerate() {
-        for ch in 0..3 {
-            sh_map.rgb[i][ch] = sh::reconstruct(&c[ch], l_max, *d) as f32;
-        }
+    // All at ~64 numbers per channel, through the one basis interface.
+    fn run_basis<B: Basis>(b: &B, fit_on: &SphericalMap, n: usize) -> (SphericalMap, usize, f64) {
+        let t0 = Instant::now();
+        let c = b.project(fit_on);
+        let m = b.reconstruct(&c, n);
+        (m, b.storage_floats(&c), t0.elapsed().as_secs_f64())
     }
-    let t_sh = t0.elapsed();
-    // Haar: scaling + 31 largest (value + index) = 63 numbers per channel.
-    let t0 = Instant::now();
-    let hc = haar::project(&gt);
-    let mut haar_map = SphericalMap::zeros(n);
-    for ch in 0..3 {
-        let rec = haar::reconstruct(&haar::truncate(&hc[ch], n, 31));
-        for (i, v) in rec.iter().enumerate() {
-            haar_map.rgb[i][ch] = *v as f32;
-        }
-    }
-    let t_haar = t0.elapsed();
-    // SG: 16 lobes per channel (4 numbers each), fitted on a 64x64 version.
-    let t0 = Instant::now();
+    let (sh_map, sh_storage, t_sh) = run_basis(&ShBasis::new(7), &gt, n);
+    let (haar_map, haar_storage, t_haar) = run_basis(&HaarBasis { k: 31 }, &gt, n);
+    // SG lobes are fitted on a 64x64 copy (the fit's cost grows with texels).
     let fit_map = if n > 64 {
         eq.to_octahedral(64, 4)
     } else {
         gt.clone()
     };
-    let mut sg_map = SphericalMap::zeros(n);
-    for ch in 0..3 {
-        let lobes = sg::fit(&fit_map, ch, 16, 400);
-        for (i, d) in dirs.iter().enumerate() {
-            sg_map.rgb[i][ch] = sg::eval(&lobes, *d)[ch] as f32;
-        }
-    }
-    let t_sg = t0.elapsed();
+    let (sg_map, sg_storage, t_sg) = run_basis(
+        &SgBasis {
+            lobes: 16,
+            steps: 400,
+        },
+        &fit_map,
+        n,
+    );
     // Tonemap: a fixed exposure per map, mean luminance to 0.18.
     let mean: f64 = gt
         .rgb
@@ -373,19 +352,9 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
     let mut grid = image::RgbImage::new((4 * n) as u32, n as u32);
     let methods: [(&str, &SphericalMap, usize, f64); 4] = [
         ("gt", &gt, 0, 0.0),
-        ("sh", &sh_map, sh::count(l_max), t_sh.as_secs_f64()),
-        (
-            "wavelet",
-            &haar_map,
-            haar::Sparse {
-                n,
-                scaling: 0.0,
-                details: vec![(0, 0.0); 31],
-            }
-            .storage_floats(),
-            t_haar.as_secs_f64(),
-        ),
-        ("sg", &sg_map, sg::storage_floats(16), t_sg.as_secs_f64()),
+        ("sh", &sh_map, sh_storage, t_sh),
+        ("wavelet", &haar_map, haar_storage, t_haar),
+        ("sg", &sg_map, sg_storage, t_sg),
     ];
     let mut csv =
         String::from("map,method,storage_floats_per_channel,dssim,rel_l1,psnr,cpu_seconds\n");
