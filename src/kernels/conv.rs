@@ -9,7 +9,9 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::dense::Activation;
-use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
+use crate::kernels::{
+    Precision, Rows, SaturationCounter, buffer_in, check_finite, spv_variants, variant_desc,
+};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Recorder};
 
 const R: usize = 8;
@@ -30,16 +32,7 @@ const BINDINGS: &[Binding] = &[
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("conv2d");
 
 pub fn desc(p: Precision) -> KernelDesc {
-    let (_, name, spv) = VARIANTS
-        .iter()
-        .find(|v| v.0 == p)
-        .expect("every precision is built");
-    KernelDesc {
-        name,
-        spv,
-        bindings: BINDINGS,
-        push_size: PUSH_SIZE,
-    }
+    variant_desc(&VARIANTS, p, BINDINGS, PUSH_SIZE)
 }
 
 /// Border handling.
@@ -184,12 +177,7 @@ impl Conv2d {
                 ),
             ));
         }
-        if let Some(i) = weights.iter().chain(bias).position(|v| !v.is_finite()) {
-            return Err(Error::arg(
-                name,
-                format!("weight or bias value {i} is not finite"),
-            ));
-        }
+        check_finite(name, weights, bias)?;
         let cs = cin.next_multiple_of(8);
         let blocks = cout.div_ceil(BLOCK);
         let per_block = k * k * cs * BLOCK;

@@ -9,7 +9,9 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
+use crate::kernels::{
+    Precision, Rows, SaturationCounter, buffer_in, check_finite, spv_variants, variant_desc,
+};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
 /// MT in dense.comp: outputs per invocation, and the width of one weight block.
@@ -53,16 +55,7 @@ pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
         WeightBinding::Texel => (&VARIANTS, X_Y_W_B_TEXEL),
         WeightBinding::Storage => (&VARIANTS_WSSBO, X_Y_W_B_SSBO),
     };
-    let (_, name, spv) = table
-        .iter()
-        .find(|v| v.0 == p)
-        .expect("every precision is built");
-    KernelDesc {
-        name,
-        spv,
-        bindings,
-        push_size: PUSH_SIZE,
-    }
+    variant_desc(table, p, bindings, PUSH_SIZE)
 }
 
 /// Activation after the affine map.
@@ -190,12 +183,7 @@ impl Dense {
                 ),
             ));
         }
-        if let Some(i) = w.iter().chain(b).position(|v| !v.is_finite()) {
-            return Err(Error::arg(
-                name,
-                format!("weight or bias value {i} is not finite"),
-            ));
-        }
+        check_finite(name, w, b)?;
         // Blocked, k-major layout (see dense.comp): block j = W^T[k][j*MT..j*MT+MT)
         // for k < K8, each block padded to the binding offset alignment.
         let lim = *ctx.limits();

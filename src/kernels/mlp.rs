@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding};
-use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants};
+use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants, variant_desc};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
@@ -55,16 +55,7 @@ pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
         WeightBinding::Texel => (&VARIANTS, BINDINGS_TEXEL),
         WeightBinding::Storage => (&VARIANTS_WSSBO, BINDINGS_SSBO),
     };
-    let (_, name, spv) = table
-        .iter()
-        .find(|v| v.0 == p)
-        .expect("every precision is built");
-    KernelDesc {
-        name,
-        spv,
-        bindings,
-        push_size: PUSH_SIZE,
-    }
+    variant_desc(table, p, bindings, PUSH_SIZE)
 }
 
 #[repr(C)]

@@ -125,6 +125,36 @@ impl Precision {
     }
 }
 
+/// The `KernelDesc` of precision `p` from a table built by `spv_variants!`.
+pub(crate) fn variant_desc(
+    table: &'static [(Precision, &'static str, &'static [u8])],
+    p: Precision,
+    bindings: &'static [crate::vk::Binding],
+    push_size: u32,
+) -> crate::vk::KernelDesc {
+    let (_, name, spv) = table
+        .iter()
+        .find(|v| v.0 == p)
+        .expect("every precision is built");
+    crate::vk::KernelDesc {
+        name,
+        spv,
+        bindings,
+        push_size,
+    }
+}
+
+/// Refuses NaN/Inf in a layer's weights and biases, naming the kernel.
+pub(crate) fn check_finite(kernel: &str, w: &[f32], b: &[f32]) -> Result<()> {
+    match w.iter().chain(b).position(|v| !v.is_finite()) {
+        Some(i) => Err(Error::arg(
+            kernel,
+            format!("weight or bias value {i} is not finite"),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// A buffer holding `data` in the storage type of `p` (fp32, or fp16).
 pub(crate) fn buffer_in(
     ctx: &crate::vk::Context,
