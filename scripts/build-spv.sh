@@ -14,6 +14,10 @@ kernels=(
   "dense f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
   "mlp_fused f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
   "conv2d f16s f32 f16a"
+  "sh_dpi f16s f32 f16a"
+  "sh_tpi f16s f32 f16a"
+  "haar_dpi f16s f32 f16a"
+  "sg_dpi f16s f32 f16a"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

@@ -1,6 +1,7 @@
 //! Kernel families. Each module holds the typed launcher and the scalar Rust
 //! reference side by side; the SPIR-V variants are embedded from spv/.
 
+pub mod baselines;
 pub mod conv;
 pub mod dense;
 pub mod encoder;
@@ -236,6 +237,8 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
                 mlp::desc(p, Storage),
                 conv::desc(p),
             ]
+            .into_iter()
+            .chain(baselines::descs(p))
         })
         .collect()
 }

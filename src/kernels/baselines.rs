@@ -1,0 +1,943 @@
+//! The classical bases' per-pixel work on the device, so that run-time
+//! comparisons with the neural basis happen on the same device: SH double and
+//! triple products (`glsl/sh_dpi.comp`, `glsl/sh_tpi.comp`), the Haar-wavelet
+//! sparse double product (`glsl/haar_dpi.comp`) and the spherical-Gaussian
+//! double product (`glsl/sg_dpi.comp`). Each launcher sits next to its scalar
+//! reference, which runs the CPU implementation of [`crate::basis`] on exactly
+//! the values the kernel reads (rounded to the storage type).
+//!
+//! Per frame a launcher takes the light (`set_light`); per pixel it reads a
+//! transport (or visibility and BRDF) record uploaded by its
+//! `upload_*` helper, and writes RGB as [`Rows`] of 3 columns, the layout
+//! the DPI/TPI networks write. Per-pixel records keep every channel padded to
+//! a multiple of 8 stored values, so that no texel straddles two channels.
+
+use crate::basis::{haar, sg, sh};
+use crate::error::{Error, Result};
+use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants, variant_desc};
+use crate::vk::{Binding, Buffer, BufferRange, Context, KernelDesc, Pipeline, Recorder};
+
+/// Invocations per workgroup (local_size_x); one invocation per pixel.
+pub const WORKGROUP_SIZE: u32 = 64;
+const PUSH_SIZE: u32 = 4;
+
+static SH_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sh_dpi");
+static SH_TPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sh_tpi");
+static HAAR_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("haar_dpi");
+static SG_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sg_dpi");
+
+use Binding::{Storage, TexelRgba32Uint as Texel};
+/// t, y, saturation counter, light.
+const SH_DPI_BINDINGS: &[Binding] = &[Texel, Storage, Storage, Storage];
+/// v, b, y, saturation counter, light product matrices.
+const SH_TPI_BINDINGS: &[Binding] = &[Texel, Texel, Storage, Storage, Storage];
+/// values, indices, y, saturation counter, light coefficients.
+const HAAR_DPI_BINDINGS: &[Binding] = &[Texel, Texel, Storage, Storage, Texel];
+/// t, y, saturation counter, light lobes.
+const SG_DPI_BINDINGS: &[Binding] = &[Texel, Storage, Storage, Storage];
+
+/// Every baseline module of precision `p` (for `nbf info` and the interface tests).
+pub fn descs(p: Precision) -> [KernelDesc; 4] {
+    [
+        variant_desc(&SH_DPI, p, SH_DPI_BINDINGS, PUSH_SIZE),
+        variant_desc(&SH_TPI, p, SH_TPI_BINDINGS, PUSH_SIZE),
+        variant_desc(&HAAR_DPI, p, HAAR_DPI_BINDINGS, PUSH_SIZE),
+        variant_desc(&SG_DPI, p, SG_DPI_BINDINGS, PUSH_SIZE),
+    ]
+}
+
+/// A per-channel width rounded up to whole texels of 8 stored values.
+pub fn pad8(w: usize) -> usize {
+    w.div_ceil(8).max(1) * 8
+}
+
+/// The light as the kernels see it: fp32, except that the fp16-arithmetic
+/// variants convert it to fp16 on load.
+fn light_round(p: Precision, v: f64) -> f64 {
+    match p {
+        Precision::F16Arith => p.round(v as f32) as f64,
+        _ => v as f32 as f64,
+    }
+}
+
+fn store_round(p: Precision, v: f64) -> f64 {
+    p.round(v as f32) as f64
+}
+
+fn not_finite(kernel: &str, what: &str) -> Error {
+    Error::arg(kernel, format!("{what} is not finite"))
+}
+
+/// Uploads `n` records of 3 channels × `w` values (`data`, channel-major per
+/// record) as rows of 3 × [`pad8`]`(w)` values, each channel zero padded.
+fn channel_rows(
+    ctx: &Context,
+    name: &str,
+    data: &[f32],
+    n: usize,
+    w: usize,
+    precision: Precision,
+) -> Result<Rows> {
+    if data.len() != n * 3 * w {
+        return Err(Error::arg(
+            name,
+            format!("{} values given for {n} records of 3 x {w}", data.len()),
+        ));
+    }
+    let w8 = pad8(w);
+    let mut padded = vec![0f32; n * 3 * w8];
+    for (r, src) in data.chunks_exact(w).enumerate() {
+        padded[r * w8..r * w8 + w].copy_from_slice(src);
+    }
+    rows_of(ctx, name, &padded, n, 3 * w8, precision)
+}
+
+/// `Rows::upload`, but also for 0 rows (a 1-row buffer with `n` = 0, since
+/// a buffer cannot be empty).
+fn rows_of(
+    ctx: &Context,
+    name: &str,
+    data: &[f32],
+    n: usize,
+    cols: usize,
+    precision: Precision,
+) -> Result<Rows> {
+    if n == 0 {
+        let mut rows = Rows::new(ctx, name, 1, cols, precision)?;
+        rows.n = 0;
+        return Ok(rows);
+    }
+    Rows::upload(ctx, name, data, n, cols, precision)
+}
+
+/// Checks one per-pixel input and the RGB output.
+fn check_rows(kernel: &str, x: &Rows, cols: usize, y: &Rows, p: Precision) -> Result<()> {
+    Rows::check_io(kernel, x, y, cols, 3, p)
+}
+
+/// Records `pipe` over `n` pixels, split so that every per-pixel binding
+/// (given as (rows' buffer, bytes per row, kind), outputs included, in binding
+/// order) fits its range; `fixed` follow (saturation counter, light).
+fn record_pixels(
+    rec: &mut Recorder<'_>,
+    pipe: &Pipeline,
+    label: &'static str,
+    per_row: &[(&Buffer, u64, Binding)],
+    fixed: &[BufferRange],
+    n: usize,
+) -> Result<()> {
+    if n == 0 {
+        return Ok(());
+    }
+    let lim = *rec.context().limits();
+    let bounds: Vec<(u64, u64, u64)> = per_row
+        .iter()
+        .map(|&(_, rb, kind)| match kind {
+            Binding::TexelRgba32Uint => (
+                rb,
+                lim.max_texel_buffer_elements * 16,
+                lim.min_texel_buffer_offset_alignment,
+            ),
+            _ => (
+                rb,
+                lim.max_storage_buffer_range,
+                lim.min_storage_buffer_offset_alignment,
+            ),
+        })
+        .collect();
+    let chunk = crate::kernels::dense::chunk_rows(&bounds, n)?;
+    let mut r0 = 0;
+    while r0 < n {
+        let m = chunk.min(n - r0);
+        if r0 > 0 {
+            rec.compute_barrier(); // every dispatch adds to the saturation counter
+        }
+        let mut bufs = Vec::with_capacity(per_row.len() + fixed.len());
+        for &(b, rb, _) in per_row {
+            bufs.push(b.range(r0 as u64 * rb, m as u64 * rb)?);
+        }
+        bufs.extend_from_slice(fixed);
+        let groups = (m as u32).div_ceil(WORKGROUP_SIZE);
+        rec.dispatch(
+            pipe,
+            label,
+            &bufs,
+            bytemuck::bytes_of(&(m as u32)),
+            [groups, 1, 1],
+        )?;
+        r0 += m;
+    }
+    Ok(())
+}
+
+/// A reference result: the value and the sum of the magnitudes of its terms
+/// (what rounding errors scale with).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefRgb {
+    pub rgb: [f64; 3],
+    pub abs: [f64; 3],
+}
+
+impl RefRgb {
+    /// The largest excess of |got − rgb| over a tolerance of `rel_terms` × abs
+    /// + `rel_out` × |rgb| over the channels (≤ 0 means within tolerance).
+    pub fn excess(&self, got: &[f32], rel_terms: f64, rel_out: f64) -> f64 {
+        (0..3)
+            .map(|c| {
+                (got[c] as f64 - self.rgb[c]).abs()
+                    - rel_terms * self.abs[c]
+                    - rel_out * self.rgb[c].abs()
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
+/// Flattens per-pixel SH coefficients (3 channels of (l_max+1)² each) into
+/// the channel-major layout the SH kernels read.
+fn flatten_sh(kernel: &str, pixels: &[[Vec<f64>; 3]], c: usize) -> Result<Vec<f32>> {
+    let mut flat = Vec::with_capacity(pixels.len() * 3 * c);
+    for (i, px) in pixels.iter().enumerate() {
+        for ch in px {
+            if ch.len() != c {
+                return Err(Error::arg(
+                    kernel,
+                    format!("pixel {i}: {} coefficients, not {c}", ch.len()),
+                ));
+            }
+            flat.extend(ch.iter().map(|&v| v as f32));
+        }
+    }
+    Ok(flat)
+}
+
+// ---------------------------------------------------------------- SH DPI
+
+/// SH double product per pixel: `rgb[c] = Σ_k T[c][k] L[c][k]`.
+pub struct ShDpi {
+    l_max: usize,
+    c: usize,
+    precision: Precision,
+    light: Buffer,
+    saturated: SaturationCounter,
+}
+
+impl ShDpi {
+    pub fn new(ctx: &Context, l_max: usize, precision: Precision) -> Result<ShDpi> {
+        let c = sh::count(l_max);
+        let me = ShDpi {
+            l_max,
+            c,
+            precision,
+            light: ctx.create_buffer("sh_dpi.light", (3 * pad8(c) * 4) as u64)?,
+            saturated: SaturationCounter::new(ctx)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&SH_DPI, self.precision, SH_DPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![(0, WORKGROUP_SIZE), (1, pad8(self.c) as u32)]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+    pub fn coefficients(&self) -> usize {
+        self.c
+    }
+
+    /// The frame's light: 3 channels of (l_max+1)² coefficients. Call it when
+    /// earlier work reading the light has completed.
+    pub fn set_light(&self, ctx: &Context, light: &[Vec<f64>; 3]) -> Result<()> {
+        let flat = flatten_sh(self.name(), std::slice::from_ref(light), self.c)?;
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(not_finite(self.name(), "a light coefficient"));
+        }
+        let c8 = pad8(self.c);
+        let mut padded = vec![0f32; 3 * c8];
+        for ch in 0..3 {
+            padded[ch * c8..ch * c8 + self.c].copy_from_slice(&flat[ch * self.c..][..self.c]);
+        }
+        ctx.upload(&self.light, 0, &padded)
+    }
+
+    /// Per-pixel transport coefficients as the kernel's rows.
+    pub fn upload_transport(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[Vec<f64>; 3]],
+    ) -> Result<Rows> {
+        let flat = flatten_sh(name, pixels, self.c)?;
+        channel_rows(ctx, name, &flat, pixels.len(), self.c, self.precision)
+    }
+
+    /// Records the shading of every row of `t` into `y` (3 columns).
+    pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
+        check_rows(self.name(), t, 3 * pad8(self.c), y, self.precision)?;
+        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
+        record_pixels(
+            rec,
+            &pipe,
+            self.name(),
+            &[
+                (&t.buffer, t.row_bytes(), Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            &[self.saturated.binding(), self.light.whole()],
+            t.n,
+        )
+    }
+
+    /// Values saturated on store since the last call (after the work completed).
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`sh::dpi`] per channel on the values the kernel reads.
+    pub fn reference(&self, light: &[Vec<f64>; 3], pixels: &[[Vec<f64>; 3]]) -> Vec<RefRgb> {
+        let p = self.precision;
+        let l = light
+            .clone()
+            .map(|ch| ch.iter().map(|&v| light_round(p, v)).collect::<Vec<_>>());
+        pixels
+            .iter()
+            .map(|px| {
+                let t = px
+                    .clone()
+                    .map(|ch| ch.iter().map(|&v| store_round(p, v)).collect::<Vec<_>>());
+                RefRgb {
+                    rgb: [0, 1, 2].map(|c| sh::dpi(&l[c], &t[c])),
+                    abs: [0, 1, 2]
+                        .map(|c| l[c].iter().zip(&t[c]).map(|(a, b)| (a * b).abs()).sum()),
+                }
+            })
+            .collect()
+    }
+
+    pub fn l_max(&self) -> usize {
+        self.l_max
+    }
+}
+
+// ---------------------------------------------------------------- SH TPI
+
+/// SH triple product per pixel: `rgb[c] = Σ_ijk G_ijk L[c][i] V[c][j] B[c][k]`
+/// through the light's product matrix, computed once per frame.
+pub struct ShTpi {
+    c: usize,
+    precision: Precision,
+    gaunt: sh::Gaunt,
+    /// Per channel C×C (unpadded), the last light's product matrix.
+    matrix: Vec<f64>,
+    light: Buffer,
+    saturated: SaturationCounter,
+}
+
+impl ShTpi {
+    pub fn new(ctx: &Context, l_max: usize, precision: Precision) -> Result<ShTpi> {
+        let c = sh::count(l_max);
+        let c8 = pad8(c);
+        let me = ShTpi {
+            c,
+            precision,
+            gaunt: sh::Gaunt::new(l_max),
+            matrix: vec![0.0; 3 * c * c],
+            light: ctx.create_buffer("sh_tpi.light_matrix", (3 * c8 * c8 * 4) as u64)?,
+            saturated: SaturationCounter::new(ctx)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&SH_TPI, self.precision, SH_TPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![(0, WORKGROUP_SIZE), (1, pad8(self.c) as u32)]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+
+    /// The frame's light: builds M[c][j][k] = Σ_i G_ijk L[c][i] from the
+    /// sparse Gaunt table (every distinct ordering of each stored entry) and
+    /// uploads it. Call it when earlier work reading the light has completed.
+    pub fn set_light(&mut self, ctx: &Context, light: &[Vec<f64>; 3]) -> Result<()> {
+        let flat = flatten_sh(self.name(), std::slice::from_ref(light), self.c)?;
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(not_finite(self.name(), "a light coefficient"));
+        }
+        let (c, c8, p) = (self.c, pad8(self.c), self.precision);
+        let l: Vec<f64> = flat.iter().map(|&v| light_round(p, v as f64)).collect();
+        self.matrix.iter_mut().for_each(|v| *v = 0.0);
+        for &(a, b, e, g) in &self.gaunt.entries {
+            let (a, b, e) = (a as usize, b as usize, e as usize);
+            let mut perms = [
+                (a, b, e),
+                (a, e, b),
+                (b, a, e),
+                (b, e, a),
+                (e, a, b),
+                (e, b, a),
+            ];
+            perms.sort_unstable();
+            let mut last = None;
+            for &(i, j, k) in &perms {
+                if last == Some((i, j, k)) {
+                    continue;
+                }
+                last = Some((i, j, k));
+                for ch in 0..3 {
+                    self.matrix[(ch * c + j) * c + k] += g * l[ch * c + i];
+                }
+            }
+        }
+        let mut padded = vec![0f32; 3 * c8 * c8];
+        for ch in 0..3 {
+            for j in 0..c {
+                for k in 0..c {
+                    padded[(ch * c8 + j) * c8 + k] = self.matrix[(ch * c + j) * c + k] as f32;
+                }
+            }
+        }
+        ctx.upload(&self.light, 0, &padded)
+    }
+
+    /// Per-pixel visibility or BRDF coefficients as the kernel's rows.
+    pub fn upload_coefficients(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[Vec<f64>; 3]],
+    ) -> Result<Rows> {
+        let flat = flatten_sh(name, pixels, self.c)?;
+        channel_rows(ctx, name, &flat, pixels.len(), self.c, self.precision)
+    }
+
+    /// Records the relighting of every pixel: visibility rows `v`, BRDF rows
+    /// `b`, RGB into `y`.
+    pub fn record(&self, rec: &mut Recorder<'_>, v: &Rows, b: &Rows, y: &Rows) -> Result<()> {
+        let cols = 3 * pad8(self.c);
+        check_rows(self.name(), v, cols, y, self.precision)?;
+        check_rows(self.name(), b, cols, y, self.precision)?;
+        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
+        record_pixels(
+            rec,
+            &pipe,
+            self.name(),
+            &[
+                (&v.buffer, v.row_bytes(), Texel),
+                (&b.buffer, b.row_bytes(), Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            &[self.saturated.binding(), self.light.whole()],
+            v.n,
+        )
+    }
+
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`sh::Gaunt::tpi`] per channel on the values the
+    /// kernel reads (independent of the product matrix); `abs` is
+    /// Σ_jk |V_j| |M_jk| |B_k| of the last light's matrix.
+    pub fn reference(
+        &self,
+        light: &[Vec<f64>; 3],
+        vis: &[[Vec<f64>; 3]],
+        brdf: &[[Vec<f64>; 3]],
+    ) -> Vec<RefRgb> {
+        let (p, c) = (self.precision, self.c);
+        let l = light
+            .clone()
+            .map(|ch| ch.iter().map(|&v| light_round(p, v)).collect::<Vec<_>>());
+        let round = |px: &[Vec<f64>; 3]| {
+            px.clone()
+                .map(|ch| ch.iter().map(|&v| store_round(p, v)).collect::<Vec<_>>())
+        };
+        vis.iter()
+            .zip(brdf)
+            .map(|(v, b)| {
+                let (v, b) = (round(v), round(b));
+                RefRgb {
+                    rgb: [0, 1, 2].map(|ch| self.gaunt.tpi(&l[ch], &v[ch], &b[ch])),
+                    abs: [0, 1, 2].map(|ch| {
+                        let m = &self.matrix[ch * c * c..(ch + 1) * c * c];
+                        (0..c)
+                            .map(|j| {
+                                v[ch][j].abs()
+                                    * (0..c).map(|k| (m[j * c + k] * b[ch][k]).abs()).sum::<f64>()
+                            })
+                            .sum()
+                    }),
+                }
+            })
+            .collect()
+    }
+}
+
+// ---------------------------------------------------------------- Haar DPI
+
+/// Detail indices must be strictly increasing (the `Sparse` contract): a
+/// repeated index would be summed by the kernel but not by [`haar::dpi`].
+fn check_increasing(kernel: &str, what: &str, s: &haar::Sparse) -> Result<()> {
+    match s.details.windows(2).position(|w| w[0].0 >= w[1].0) {
+        Some(k) => Err(Error::arg(
+            kernel,
+            format!(
+                "{what}: detail indices are not strictly increasing at entry {}",
+                k + 1
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Per-pixel kept wavelet coefficients on the device: values (storage type)
+/// and u16 indices in the same layout, the scaling coefficient first (index 0).
+pub struct HaarTransport {
+    pub values: Rows,
+    pub indices: Buffer,
+    /// (index, value) pairs per channel, padded to 8.
+    pub pairs8: usize,
+    /// The octahedral resolution the indices refer to.
+    pub n_map: usize,
+}
+
+/// Haar-wavelet sparse double product per pixel.
+pub struct HaarDpi {
+    pairs8: usize,
+    n_map: usize,
+    precision: Precision,
+    light: Buffer,
+    saturated: SaturationCounter,
+}
+
+impl HaarDpi {
+    /// `n_map`: the octahedral resolution (a power of two, at most 256 so that
+    /// indices fit 16 bits); `k`: details kept per channel (pixels may keep fewer).
+    pub fn new(ctx: &Context, n_map: usize, k: usize, precision: Precision) -> Result<HaarDpi> {
+        if !n_map.is_power_of_two() || n_map > 256 {
+            return Err(Error::arg(
+                "haar_dpi",
+                format!("map resolution {n_map}: a power of two up to 256 (16-bit indices)"),
+            ));
+        }
+        let me = HaarDpi {
+            pairs8: pad8(1 + k),
+            n_map,
+            precision,
+            light: ctx.create_buffer("haar_dpi.light", (n_map * n_map * 16) as u64)?,
+            saturated: SaturationCounter::new(ctx)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&HAAR_DPI, self.precision, HAAR_DPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![(0, WORKGROUP_SIZE), (1, self.pairs8 as u32)]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+
+    fn check_map(&self, what: &str, s: &haar::Sparse) -> Result<()> {
+        if s.n != self.n_map {
+            return Err(Error::arg(
+                self.name(),
+                format!(
+                    "{what}: coefficients of a {0}x{0} map, the kernel was made for {1}x{1}",
+                    s.n, self.n_map
+                ),
+            ));
+        }
+        if s.details.len() + 1 > self.pairs8 {
+            return Err(Error::arg(
+                self.name(),
+                format!(
+                    "{what}: {} details, the kernel keeps at most {}",
+                    s.details.len(),
+                    self.pairs8 - 1
+                ),
+            ));
+        }
+        let n2 = (self.n_map * self.n_map) as u32;
+        if let Some(&(i, _)) = s.details.iter().find(|&&(i, _)| i == 0 || i >= n2) {
+            return Err(Error::arg(
+                self.name(),
+                format!("{what}: detail index {i} outside 1..{n2}"),
+            ));
+        }
+        check_increasing(self.name(), what, s)?;
+        if !s.scaling.is_finite() || s.details.iter().any(|d| !d.1.is_finite()) {
+            return Err(not_finite(self.name(), &format!("{what}: a coefficient")));
+        }
+        Ok(())
+    }
+
+    /// The frame's light (its kept coefficients, any number of them) as the
+    /// dense coefficient array the kernel gathers from.
+    pub fn set_light(&self, ctx: &Context, light: &[haar::Sparse; 3]) -> Result<()> {
+        let n2 = self.n_map * self.n_map;
+        let mut dense = vec![[0f32; 4]; n2];
+        for (ch, s) in light.iter().enumerate() {
+            if s.n != self.n_map || !s.scaling.is_finite() {
+                return Err(Error::arg(
+                    self.name(),
+                    format!(
+                        "light channel {ch}: a {0}x{0} map (the kernel's is {1}x{1}) or a scaling coefficient that is not finite",
+                        s.n, self.n_map
+                    ),
+                ));
+            }
+            check_increasing(self.name(), &format!("light channel {ch}"), s)?;
+            dense[0][ch] = s.scaling as f32;
+            for &(i, v) in &s.details {
+                if i as usize >= n2 || !v.is_finite() {
+                    return Err(Error::arg(
+                        self.name(),
+                        format!("light: detail {i} = {v} unusable"),
+                    ));
+                }
+                dense[i as usize][ch] = v as f32;
+            }
+        }
+        ctx.upload(&self.light, 0, &dense)
+    }
+
+    /// Per-pixel kept transport coefficients as the kernel's two buffers.
+    pub fn upload_transport(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[haar::Sparse; 3]],
+    ) -> Result<HaarTransport> {
+        let n = pixels.len();
+        let p8 = self.pairs8;
+        let mut values = vec![0f32; n * 3 * p8];
+        let mut indices = vec![0u16; n.max(1) * 3 * p8];
+        for (i, px) in pixels.iter().enumerate() {
+            for (ch, s) in px.iter().enumerate() {
+                self.check_map(&format!("{name} pixel {i} channel {ch}"), s)?;
+                let e0 = (i * 3 + ch) * p8;
+                values[e0] = s.scaling as f32;
+                for (k, &(idx, v)) in s.details.iter().enumerate() {
+                    values[e0 + 1 + k] = v as f32;
+                    indices[e0 + 1 + k] = idx as u16;
+                }
+            }
+        }
+        Ok(HaarTransport {
+            values: rows_of(ctx, name, &values, n, 3 * p8, self.precision)?,
+            indices: ctx.buffer_from(&format!("{name}.indices"), &indices)?,
+            pairs8: p8,
+            n_map: self.n_map,
+        })
+    }
+
+    pub fn record(&self, rec: &mut Recorder<'_>, t: &HaarTransport, y: &Rows) -> Result<()> {
+        if t.pairs8 != self.pairs8 || t.n_map != self.n_map {
+            return Err(Error::arg(
+                self.name(),
+                "transport uploaded for another wavelet kernel",
+            ));
+        }
+        check_rows(self.name(), &t.values, 3 * self.pairs8, y, self.precision)?;
+        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
+        record_pixels(
+            rec,
+            &pipe,
+            self.name(),
+            &[
+                (&t.values.buffer, t.values.row_bytes(), Texel),
+                (&t.indices, (3 * self.pairs8 * 2) as u64, Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            &[self.saturated.binding(), self.light.whole()],
+            t.values.n,
+        )
+    }
+
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`haar::dpi`] per channel on the values the kernel reads.
+    pub fn reference(
+        &self,
+        light: &[haar::Sparse; 3],
+        pixels: &[[haar::Sparse; 3]],
+    ) -> Vec<RefRgb> {
+        let p = self.precision;
+        let l = light.clone().map(|s| haar::Sparse {
+            scaling: light_round(p, s.scaling),
+            details: s
+                .details
+                .iter()
+                .map(|&(i, v)| (i, light_round(p, v)))
+                .collect(),
+            ..s
+        });
+        pixels
+            .iter()
+            .map(|px| {
+                let t = px.clone().map(|s| haar::Sparse {
+                    scaling: store_round(p, s.scaling),
+                    details: s
+                        .details
+                        .iter()
+                        .map(|&(i, v)| (i, store_round(p, v)))
+                        .collect(),
+                    ..s
+                });
+                let abs = |a: &haar::Sparse, b: &haar::Sparse| {
+                    let abs_of = |s: &haar::Sparse| haar::Sparse {
+                        n: s.n,
+                        scaling: s.scaling.abs(),
+                        details: s.details.iter().map(|&(i, v)| (i, v.abs())).collect(),
+                    };
+                    haar::dpi(&abs_of(a), &abs_of(b))
+                };
+                RefRgb {
+                    rgb: [0, 1, 2].map(|c| haar::dpi(&l[c], &t[c])),
+                    abs: [0, 1, 2].map(|c| abs(&l[c], &t[c])),
+                }
+            })
+            .collect()
+    }
+}
+
+// ---------------------------------------------------------------- SG DPI
+
+/// Signed octahedral encoding of a unit vector into [-1, 1]² (Meyer et al.
+/// 2010): how a transport lobe's axis is stored in 2 numbers.
+pub fn oct_encode(d: [f64; 3]) -> [f64; 2] {
+    let s = d[0].abs() + d[1].abs() + d[2].abs();
+    let (x, y) = (d[0] / s, d[1] / s);
+    let sign = |v: f64| if v >= 0.0 { 1.0 } else { -1.0 };
+    if d[2] < 0.0 {
+        [(1.0 - y.abs()) * sign(x), (1.0 - x.abs()) * sign(y)]
+    } else {
+        [x, y]
+    }
+}
+
+/// The inverse of [`oct_encode`], as `sg_dpi.comp` decodes it.
+pub fn oct_decode(e: [f64; 2]) -> [f64; 3] {
+    let sign = |v: f64| if v >= 0.0 { 1.0 } else { -1.0 };
+    let mut d = [e[0], e[1], 1.0 - e[0].abs() - e[1].abs()];
+    if d[2] < 0.0 {
+        let (x, y) = (d[0], d[1]);
+        d[0] = (1.0 - y.abs()) * sign(x);
+        d[1] = (1.0 - x.abs()) * sign(y);
+    }
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    d.map(|v| v / n)
+}
+
+/// Spherical-Gaussian double product per pixel (closed form per lobe pair).
+pub struct SgDpi {
+    /// Transport lobes per channel, rounded up to even.
+    j2: usize,
+    light_lobes: usize,
+    precision: Precision,
+    light: Buffer,
+    saturated: SaturationCounter,
+}
+
+impl SgDpi {
+    /// `lobes`: transport lobes per channel (pixels may have fewer);
+    /// `light_lobes`: lobes per channel of the light.
+    pub fn new(
+        ctx: &Context,
+        lobes: usize,
+        light_lobes: usize,
+        precision: Precision,
+    ) -> Result<SgDpi> {
+        if light_lobes == 0 {
+            return Err(Error::arg("sg_dpi", "a light of 0 lobes"));
+        }
+        let me = SgDpi {
+            j2: lobes.max(1).div_ceil(2) * 2,
+            light_lobes,
+            precision,
+            light: ctx.create_buffer("sg_dpi.light", (3 * light_lobes * 32) as u64)?,
+            saturated: SaturationCounter::new(ctx)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&SG_DPI, self.precision, SG_DPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![
+            (0, WORKGROUP_SIZE),
+            (1, self.j2 as u32),
+            (2, self.light_lobes as u32),
+        ]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+
+    fn check_lobe(&self, what: &str, l: &sg::Lobe, ch: usize) -> Result<()> {
+        let ok = l.axis.iter().all(|v| v.is_finite())
+            && l.sharpness.is_finite()
+            && l.sharpness >= 0.0
+            && l.amplitude[ch].is_finite()
+            && (l.axis[0].abs() + l.axis[1].abs() + l.axis[2].abs()) > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::arg(
+                self.name(),
+                format!(
+                    "{what}: a lobe needs a non-zero finite axis, finite sharpness >= 0 and a finite amplitude"
+                ),
+            ))
+        }
+    }
+
+    /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
+    pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
+        let mut data = vec![[0f32; 4]; 3 * self.light_lobes * 2];
+        for (ch, lobes) in light.iter().enumerate() {
+            if lobes.len() != self.light_lobes {
+                return Err(Error::arg(
+                    self.name(),
+                    format!(
+                        "light channel {ch}: {} lobes, the kernel takes {}",
+                        lobes.len(),
+                        self.light_lobes
+                    ),
+                ));
+            }
+            for (k, l) in lobes.iter().enumerate() {
+                self.check_lobe(&format!("light channel {ch} lobe {k}"), l, ch)?;
+                let n =
+                    (l.axis[0] * l.axis[0] + l.axis[1] * l.axis[1] + l.axis[2] * l.axis[2]).sqrt();
+                let w = l.axis.map(|a| (l.sharpness * a / n) as f32);
+                data[2 * (ch * self.light_lobes + k)] = [w[0], w[1], w[2], l.sharpness as f32];
+                data[2 * (ch * self.light_lobes + k) + 1] = [l.amplitude[ch] as f32, 0.0, 0.0, 0.0];
+            }
+        }
+        ctx.upload(&self.light, 0, &data)
+    }
+
+    /// Per-pixel transport lobes (`pixels[i][c]`: the lobes of channel c,
+    /// their amplitude[c]) as the kernel's rows: 4 stored numbers per lobe.
+    pub fn upload_transport(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[Vec<sg::Lobe>; 3]],
+    ) -> Result<Rows> {
+        let w = 4 * self.j2;
+        let mut flat = vec![0f32; pixels.len() * 3 * w];
+        for (i, px) in pixels.iter().enumerate() {
+            for (ch, lobes) in px.iter().enumerate() {
+                if lobes.len() > self.j2 {
+                    return Err(Error::arg(
+                        name,
+                        format!(
+                            "pixel {i} channel {ch}: {} lobes, the kernel takes at most {}",
+                            lobes.len(),
+                            self.j2
+                        ),
+                    ));
+                }
+                for (k, l) in lobes.iter().enumerate() {
+                    self.check_lobe(&format!("{name} pixel {i} channel {ch} lobe {k}"), l, ch)?;
+                    let e = oct_encode(l.axis);
+                    let o = (i * 3 + ch) * w + 4 * k;
+                    flat[o..o + 4].copy_from_slice(&[
+                        e[0] as f32,
+                        e[1] as f32,
+                        l.sharpness as f32,
+                        l.amplitude[ch] as f32,
+                    ]);
+                }
+            }
+        }
+        channel_rows(ctx, name, &flat, pixels.len(), w, self.precision)
+    }
+
+    pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
+        check_rows(self.name(), t, 3 * 4 * self.j2, y, self.precision)?;
+        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
+        record_pixels(
+            rec,
+            &pipe,
+            self.name(),
+            &[
+                (&t.buffer, t.row_bytes(), Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            &[self.saturated.binding(), self.light.whole()],
+            t.n,
+        )
+    }
+
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`sg::dpi`] per channel on the lobes the kernel
+    /// reads (stored values rounded, axes decoded from the rounded octahedral
+    /// coordinates); `abs` is the same sum of magnitudes (every term is
+    /// positive but for the amplitudes' signs).
+    pub fn reference(
+        &self,
+        light: &[Vec<sg::Lobe>; 3],
+        pixels: &[[Vec<sg::Lobe>; 3]],
+    ) -> Vec<RefRgb> {
+        let p = self.precision;
+        let r = |v: f64| store_round(p, v);
+        let abs_amp = |ls: &[sg::Lobe]| -> Vec<sg::Lobe> {
+            ls.iter()
+                .map(|l| sg::Lobe {
+                    amplitude: l.amplitude.map(f64::abs),
+                    ..*l
+                })
+                .collect()
+        };
+        let l: [Vec<sg::Lobe>; 3] = light.clone().map(|ls| {
+            ls.iter()
+                .map(|l| sg::Lobe {
+                    axis: {
+                        let n = l.axis.iter().map(|a| a * a).sum::<f64>().sqrt();
+                        l.axis.map(|a| a / n)
+                    },
+                    sharpness: l.sharpness as f32 as f64,
+                    amplitude: l.amplitude.map(|a| a as f32 as f64),
+                })
+                .collect()
+        });
+        pixels
+            .iter()
+            .map(|px| {
+                let t: [Vec<sg::Lobe>; 3] = px.clone().map(|ls| {
+                    ls.iter()
+                        .map(|l| {
+                            let e = oct_encode(l.axis).map(|v| r(v as f32 as f64));
+                            sg::Lobe {
+                                axis: oct_decode(e),
+                                sharpness: r(l.sharpness),
+                                amplitude: l.amplitude.map(r),
+                            }
+                        })
+                        .collect()
+                });
+                RefRgb {
+                    rgb: [0, 1, 2].map(|c| sg::dpi(&l[c], &t[c])[c]),
+                    abs: [0, 1, 2].map(|c| sg::dpi(&abs_amp(&l[c]), &abs_amp(&t[c]))[c]),
+                }
+            })
+            .collect()
+    }
+}
