@@ -11,6 +11,7 @@ pub mod error;
 pub mod kernels;
 pub mod metrics;
 pub mod nn;
+pub mod render;
 pub mod sphere;
 pub mod vk;
 

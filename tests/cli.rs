@@ -99,7 +99,16 @@ fn compare_bases_writes_grid_and_metrics() {
         assert!(stdout.contains(&format!("  {m}")), "{stdout}");
     }
     let png = image::open(out_dir.join("sky_bases.png")).unwrap();
-    assert_eq!((png.width(), png.height()), (4 * 32, 32));
+    // Four panels upscaled x8 to 256 pixels, two caption lines of 10 pixels
+    // (method, DSSIM) under them.
+    assert_eq!((png.width(), png.height()), (4 * 256, 256 + 2 * 10 + 4));
+    let png = png.to_rgb8();
+    for k in 0..4 {
+        let lit = (k * 256..(k + 1) * 256)
+            .filter(|&x| (256..png.height()).any(|y| png.get_pixel(x, y)[0] == 255))
+            .count();
+        assert!(lit > 20, "no caption under panel {k}");
+    }
     let csv = std::fs::read_to_string(out_dir.join("sky_metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
     assert!(csv.starts_with("map,method,storage_floats_per_channel,dssim,rel_l1,psnr,cpu_seconds"));

@@ -349,13 +349,13 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
     let gt_img = image(&gt);
     let gt_tm = metrics::tonemap(&gt_img, exposure);
     std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-    let mut grid = image::RgbImage::new((4 * n) as u32, n as u32);
-    let methods: [(&str, &SphericalMap, usize, f64); 4] = [
-        ("gt", &gt, 0, 0.0),
-        ("sh", &sh_map, sh_storage, t_sh),
-        ("wavelet", &haar_map, haar_storage, t_haar),
-        ("sg", &sg_map, sg_storage, t_sg),
+    let methods: [(&str, &str, &SphericalMap, usize, f64); 4] = [
+        ("gt", "GT", &gt, 0, 0.0),
+        ("sh", "SH L=7", &sh_map, sh_storage, t_sh),
+        ("wavelet", "wavelet 1+31", &haar_map, haar_storage, t_haar),
+        ("sg", "SG 16 lobes", &sg_map, sg_storage, t_sg),
     ];
+    let mut panels: Vec<(image::RgbImage, Vec<String>)> = Vec::new();
     let mut csv =
         String::from("map,method,storage_floats_per_channel,dssim,rel_l1,psnr,cpu_seconds\n");
     println!(
@@ -366,23 +366,34 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
         "  {:<8} {:>8} {:>10} {:>10} {:>8} {:>8}",
         "method", "storage", "DSSIM", "rel L1", "PSNR", "CPU s"
     );
-    for (k, (label, m, storage, secs)) in methods.iter().enumerate() {
+    for (k, (label, caption, m, storage, secs)) in methods.iter().enumerate() {
         let img = image(m);
         let tm = metrics::tonemap(&img, exposure);
+        let mut panel = image::RgbImage::new(n as u32, n as u32);
         for (i, p) in tm.rgb.iter().enumerate() {
             let px = p.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
-            grid.put_pixel((k * n + i % n) as u32, (i / n) as u32, image::Rgb(px));
+            panel.put_pixel((i % n) as u32, (i / n) as u32, image::Rgb(px));
+        }
+        let mut lines = vec![caption.to_string()];
+        if k == 0 {
+            lines.push(format!("{n}x{n} octahedral"));
         }
         if k > 0 {
             let dssim = metrics::dssim(&tm, &gt_tm).unwrap_or(f64::NAN);
             let l1 = metrics::relative_l1(&img, &gt_img);
             let psnr = metrics::psnr(&img, &gt_img);
             println!("  {label:<8} {storage:>8} {dssim:>10.5} {l1:>10.4} {psnr:>8.2} {secs:>8.2}");
+            lines.push(format!("DSSIM {dssim:.4}"));
             csv.push_str(&format!(
                 "{name},{label},{storage},{dssim:.6},{l1:.6},{psnr:.3},{secs:.3}\n"
             ));
         }
+        panels.push((panel, lines));
     }
+    let refs: Vec<(&image::RgbImage, Vec<String>)> =
+        panels.iter().map(|(p, c)| (p, c.clone())).collect();
+    // Panels at least 256 pixels wide, so that the captions fit.
+    let grid = nbf::render::figure::panel_row(&refs, 256);
     let png = out.join(format!("{name}_bases.png"));
     let tmp = out.join(format!(".{name}_bases.png.tmp"));
     grid.save_with_format(&tmp, image::ImageFormat::Png)
@@ -391,7 +402,7 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
     let csv_path = out.join(format!("{name}_metrics.csv"));
     std::fs::write(&csv_path, csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv_path.display()))?;
     println!(
-        "wrote {} (GT | SH | wavelet | SG) and {}",
+        "wrote {} (GT | SH | wavelet | SG, DSSIM under each) and {}",
         png.display(),
         csv_path.display()
     );
