@@ -18,6 +18,7 @@ kernels=(
   "sh_tpi f16s f32 f16a"
   "haar_dpi f16s f32 f16a"
   "sg_dpi f16s f32 f16a"
+  "bvh_trace closest any"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

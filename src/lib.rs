@@ -12,6 +12,7 @@ pub mod kernels;
 pub mod metrics;
 pub mod nn;
 pub mod render;
+pub mod scene;
 pub mod sphere;
 pub mod vk;
 

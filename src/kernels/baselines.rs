@@ -15,10 +15,10 @@
 use crate::basis::{haar, sg, sh};
 use crate::error::{Error, Result};
 use crate::kernels::{Precision, Rows, SaturationCounter, spv_variants, variant_desc};
-use crate::vk::{Binding, Buffer, BufferRange, Context, KernelDesc, Pipeline, Recorder};
+use crate::vk::{Binding, Buffer, Context, KernelDesc, Recorder};
 
 /// Invocations per workgroup (local_size_x); one invocation per pixel.
-pub const WORKGROUP_SIZE: u32 = 64;
+pub const WORKGROUP_SIZE: u32 = crate::kernels::ITEMS_PER_WORKGROUP;
 const PUSH_SIZE: u32 = 4;
 
 static SH_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sh_dpi");
@@ -113,61 +113,6 @@ fn rows_of(
 /// Checks one per-pixel input and the RGB output.
 fn check_rows(kernel: &str, x: &Rows, cols: usize, y: &Rows, p: Precision) -> Result<()> {
     Rows::check_io(kernel, x, y, cols, 3, p)
-}
-
-/// Records `pipe` over `n` pixels, split so that every per-pixel binding
-/// (given as (rows' buffer, bytes per row, kind), outputs included, in binding
-/// order) fits its range; `fixed` follow (saturation counter, light).
-fn record_pixels(
-    rec: &mut Recorder<'_>,
-    pipe: &Pipeline,
-    label: &'static str,
-    per_row: &[(&Buffer, u64, Binding)],
-    fixed: &[BufferRange],
-    n: usize,
-) -> Result<()> {
-    if n == 0 {
-        return Ok(());
-    }
-    let lim = *rec.context().limits();
-    let bounds: Vec<(u64, u64, u64)> = per_row
-        .iter()
-        .map(|&(_, rb, kind)| match kind {
-            Binding::TexelRgba32Uint => (
-                rb,
-                lim.max_texel_buffer_elements * 16,
-                lim.min_texel_buffer_offset_alignment,
-            ),
-            _ => (
-                rb,
-                lim.max_storage_buffer_range,
-                lim.min_storage_buffer_offset_alignment,
-            ),
-        })
-        .collect();
-    let chunk = crate::kernels::dense::chunk_rows(&bounds, n)?;
-    let mut r0 = 0;
-    while r0 < n {
-        let m = chunk.min(n - r0);
-        if r0 > 0 {
-            rec.compute_barrier(); // every dispatch adds to the saturation counter
-        }
-        let mut bufs = Vec::with_capacity(per_row.len() + fixed.len());
-        for &(b, rb, _) in per_row {
-            bufs.push(b.range(r0 as u64 * rb, m as u64 * rb)?);
-        }
-        bufs.extend_from_slice(fixed);
-        let groups = (m as u32).div_ceil(WORKGROUP_SIZE);
-        rec.dispatch(
-            pipe,
-            label,
-            &bufs,
-            bytemuck::bytes_of(&(m as u32)),
-            [groups, 1, 1],
-        )?;
-        r0 += m;
-    }
-    Ok(())
 }
 
 /// A reference result: the value and the sum of the magnitudes of its terms
@@ -277,7 +222,7 @@ impl ShDpi {
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
         check_rows(self.name(), t, 3 * pad8(self.c), y, self.precision)?;
         let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        record_pixels(
+        crate::kernels::record_items(
             rec,
             &pipe,
             self.name(),
@@ -422,7 +367,7 @@ impl ShTpi {
         check_rows(self.name(), v, cols, y, self.precision)?;
         check_rows(self.name(), b, cols, y, self.precision)?;
         let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        record_pixels(
+        crate::kernels::record_items(
             rec,
             &pipe,
             self.name(),
@@ -648,7 +593,7 @@ impl HaarDpi {
         }
         check_rows(self.name(), &t.values, 3 * self.pairs8, y, self.precision)?;
         let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        record_pixels(
+        crate::kernels::record_items(
             rec,
             &pipe,
             self.name(),
@@ -870,7 +815,7 @@ impl SgDpi {
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
         check_rows(self.name(), t, 3 * 4 * self.j2, y, self.precision)?;
         let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        record_pixels(
+        crate::kernels::record_items(
             rec,
             &pipe,
             self.name(),

@@ -2,6 +2,7 @@
 //! reference side by side; the SPIR-V variants are embedded from spv/.
 
 pub mod baselines;
+pub mod bvh;
 pub mod conv;
 pub mod dense;
 pub mod encoder;
@@ -12,7 +13,7 @@ mod rows;
 pub use rows::Rows;
 
 use crate::error::{Error, Result};
-use crate::vk::Capabilities;
+use crate::vk::{Binding, Buffer, BufferRange, Capabilities, Pipeline, Recorder};
 
 /// A device counter of the values a kernel saturated on store: results the
 /// storage type cannot hold (beyond fp16's ±65504, or Inf) are clamped and NaN
@@ -241,4 +242,63 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
             .chain(baselines::descs(p))
         })
         .collect()
+}
+
+/// Workgroup size (local_size_x) of the one-invocation-per-item kernels.
+pub const ITEMS_PER_WORKGROUP: u32 = 64;
+
+/// Records `pipe` (one invocation per item, [`ITEMS_PER_WORKGROUP`] per
+/// workgroup, push constant = the item count) over `n` items, split so that every per-pixel binding
+/// (given as (rows' buffer, bytes per row, kind), outputs included, in binding
+/// order) fits its range; `fixed` follow (counters, weights).
+pub(crate) fn record_items(
+    rec: &mut Recorder<'_>,
+    pipe: &Pipeline,
+    label: &'static str,
+    per_row: &[(&Buffer, u64, Binding)],
+    fixed: &[BufferRange],
+    n: usize,
+) -> Result<()> {
+    if n == 0 {
+        return Ok(());
+    }
+    let lim = *rec.context().limits();
+    let bounds: Vec<(u64, u64, u64)> = per_row
+        .iter()
+        .map(|&(_, rb, kind)| match kind {
+            Binding::TexelRgba32Uint => (
+                rb,
+                lim.max_texel_buffer_elements * 16,
+                lim.min_texel_buffer_offset_alignment,
+            ),
+            _ => (
+                rb,
+                lim.max_storage_buffer_range,
+                lim.min_storage_buffer_offset_alignment,
+            ),
+        })
+        .collect();
+    let chunk = crate::kernels::dense::chunk_rows(&bounds, n)?;
+    let mut r0 = 0;
+    while r0 < n {
+        let m = chunk.min(n - r0);
+        if r0 > 0 {
+            rec.compute_barrier(); // dispatches may add to a shared counter
+        }
+        let mut bufs = Vec::with_capacity(per_row.len() + fixed.len());
+        for &(b, rb, _) in per_row {
+            bufs.push(b.range(r0 as u64 * rb, m as u64 * rb)?);
+        }
+        bufs.extend_from_slice(fixed);
+        let groups = (m as u32).div_ceil(ITEMS_PER_WORKGROUP);
+        rec.dispatch(
+            pipe,
+            label,
+            &bufs,
+            bytemuck::bytes_of(&(m as u32)),
+            [groups, 1, 1],
+        )?;
+        r0 += m;
+    }
+    Ok(())
 }

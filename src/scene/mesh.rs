@@ -1,0 +1,444 @@
+//! Triangle meshes: OBJ (`tobj`) and PLY (`ply-rs`) loading, triangulation,
+//! normals where a file has none, and the checks every loaded mesh passes:
+//! NaN/Inf vertices and out-of-range indices are errors naming the file;
+//! degenerate triangles are dropped and counted (a warning, not an error).
+
+use std::path::Path;
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+
+/// Material of a triangle: the subset of Burley's principled BRDF nbf shades.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Material {
+    pub base_color: [f32; 3],
+    pub roughness: f32,
+    pub metallic: f32,
+    /// Specular reflectance at normal incidence, scaled so 0.5 = 4 % (Burley 2012).
+    pub specular: f32,
+}
+
+impl Default for Material {
+    fn default() -> Material {
+        Material {
+            base_color: [0.8, 0.8, 0.8],
+            roughness: 0.5,
+            metallic: 0.0,
+            specular: 0.5,
+        }
+    }
+}
+
+/// An indexed triangle mesh with per-vertex unit normals and per-triangle materials.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Index into `materials`, one per triangle.
+    pub material_ids: Vec<u32>,
+    pub materials: Vec<Material>,
+}
+
+/// What loading changed about a mesh (the caller warns with it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MeshReport {
+    /// Triangles dropped: repeated vertices or (near) zero area.
+    pub degenerate_dropped: usize,
+    /// Polygons with more than 3 corners split into triangles.
+    pub polygons_triangulated: usize,
+    /// The file had no (usable) normals; they were computed from the faces.
+    pub normals_computed: bool,
+}
+
+impl MeshReport {
+    /// A one-line warning for what was repaired, or `None`.
+    pub fn warning(&self, path: &Path) -> Option<String> {
+        (self.degenerate_dropped > 0).then(|| {
+            format!(
+                "{}: {} degenerate triangle(s) dropped",
+                path.display(),
+                self.degenerate_dropped
+            )
+        })
+    }
+}
+
+fn bad(path: &Path, why: impl Into<String>) -> Error {
+    Error::BadFile {
+        path: path.to_path_buf(),
+        why: why.into(),
+    }
+}
+
+impl Mesh {
+    /// Loads an .obj or .ply file (by extension).
+    pub fn load(path: &Path) -> Result<(Mesh, MeshReport)> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref()
+        {
+            Some("obj") => load_obj(path),
+            Some("ply") => load_ply(path),
+            _ => Err(bad(path, "unknown mesh format: expected .obj or .ply")),
+        }
+    }
+
+    /// Appends `other` (its materials appended too).
+    pub fn append(&mut self, other: &Mesh) {
+        let v0 = self.positions.len() as u32;
+        let m0 = self.materials.len() as u32;
+        self.positions.extend_from_slice(&other.positions);
+        self.normals.extend_from_slice(&other.normals);
+        self.triangles
+            .extend(other.triangles.iter().map(|t| t.map(|i| i + v0)));
+        self.material_ids
+            .extend(other.material_ids.iter().map(|m| m + m0));
+        self.materials.extend_from_slice(&other.materials);
+    }
+
+    /// Axis-aligned bounds (min, max); zero for an empty mesh.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        if self.positions.is_empty() {
+            return (Vec3::ZERO, Vec3::ZERO);
+        }
+        self.positions.iter().fold(
+            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+            |(lo, hi), &p| (lo.min(p), hi.max(p)),
+        )
+    }
+
+    /// The geometric (face) normal of triangle `t`, unit length.
+    pub fn face_normal(&self, t: usize) -> Vec3 {
+        let [a, b, c] = self.triangles[t].map(|i| self.positions[i as usize]);
+        (b - a).cross(c - a).normalize_or_zero()
+    }
+
+    /// Area-weighted vertex normals from the faces.
+    pub fn compute_normals(&mut self) {
+        let mut n = vec![Vec3::ZERO; self.positions.len()];
+        for t in &self.triangles {
+            let [a, b, c] = t.map(|i| self.positions[i as usize]);
+            let f = (b - a).cross(c - a); // length = 2 area
+            for &i in t {
+                n[i as usize] += f;
+            }
+        }
+        self.normals = n
+            .into_iter()
+            .map(|v| {
+                let u = v.normalize_or_zero();
+                if u == Vec3::ZERO { Vec3::Z } else { u }
+            })
+            .collect();
+    }
+
+    /// Checks and repairs a freshly built mesh: refuses non-finite vertices
+    /// and out-of-range indices (naming `origin`), drops degenerate triangles,
+    /// computes normals where they are missing or unusable.
+    pub fn finish(mut self, origin: &Path, mut report: MeshReport) -> Result<(Mesh, MeshReport)> {
+        if let Some(i) = self.positions.iter().position(|p| !p.is_finite()) {
+            return Err(bad(
+                origin,
+                format!("vertex {i} is not finite ({:?})", self.positions[i]),
+            ));
+        }
+        let nv = self.positions.len() as u32;
+        if let Some(t) = self
+            .triangles
+            .iter()
+            .position(|t| t.iter().any(|&i| i >= nv))
+        {
+            return Err(bad(
+                origin,
+                format!(
+                    "triangle {t} indexes vertex {:?}, the mesh has {nv} vertices",
+                    self.triangles[t]
+                ),
+            ));
+        }
+        if self.material_ids.len() != self.triangles.len() {
+            self.material_ids = vec![0; self.triangles.len()];
+        }
+        if self.materials.is_empty() {
+            self.materials.push(Material::default());
+        }
+        let nm = self.materials.len() as u32;
+        for m in &mut self.material_ids {
+            if *m >= nm {
+                *m = 0;
+            }
+        }
+        // Degenerate: a repeated vertex, or an area below 1e-12 of the
+        // bounding box's squared diagonal (no ray can hit it reliably).
+        let (lo, hi) = self.bounds();
+        let min_area2 = (1e-12 * (hi - lo).length_squared()).powi(2);
+        let before = self.triangles.len();
+        let keep: Vec<bool> = self
+            .triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| self.positions[i as usize]);
+                t[0] != t[1]
+                    && t[1] != t[2]
+                    && t[0] != t[2]
+                    && (b - a).cross(c - a).length_squared() > 4.0 * min_area2
+            })
+            .collect();
+        let mut k = keep.iter();
+        self.triangles
+            .retain(|_| *k.next().expect("one flag per triangle"));
+        let mut k = keep.iter();
+        self.material_ids
+            .retain(|_| *k.next().expect("one flag per triangle"));
+        report.degenerate_dropped += before - self.triangles.len();
+        if self.triangles.is_empty() {
+            return Err(bad(origin, "the mesh has no (non-degenerate) triangles"));
+        }
+        let normals_ok = self.normals.len() == self.positions.len()
+            && self
+                .normals
+                .iter()
+                .all(|n| n.is_finite() && n.length_squared() > 1e-12);
+        if normals_ok {
+            for n in &mut self.normals {
+                *n = n.normalize();
+            }
+        } else {
+            self.compute_normals();
+            report.normals_computed = true;
+        }
+        Ok((self, report))
+    }
+}
+
+fn load_obj(path: &Path) -> Result<(Mesh, MeshReport)> {
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        single_index: true,
+        ..Default::default()
+    };
+    let (models, materials) =
+        tobj::load_obj(path, &opts).map_err(|e| bad(path, format!("cannot read OBJ: {e}")))?;
+    // A missing or broken .mtl leaves the default material (not an error).
+    let materials: Vec<Material> = materials
+        .unwrap_or_default()
+        .iter()
+        .map(|m| Material {
+            base_color: m.diffuse.unwrap_or([0.8, 0.8, 0.8]),
+            // Phong exponent to roughness (Walter et al. 2007's α = sqrt(2/(Ns+2))).
+            roughness: m
+                .shininess
+                .map(|ns| (2.0 / (ns.max(0.0) + 2.0)).sqrt())
+                .unwrap_or(0.5),
+            ..Material::default()
+        })
+        .collect();
+    let mut mesh = Mesh {
+        materials,
+        ..Mesh::default()
+    };
+    let mut with_normals = true;
+    for m in &models {
+        let mm = &m.mesh;
+        let v0 = mesh.positions.len() as u32;
+        let nv = mm.positions.len() / 3;
+        mesh.positions.extend(
+            mm.positions
+                .chunks_exact(3)
+                .map(|p| Vec3::new(p[0], p[1], p[2])),
+        );
+        if mm.normals.len() == mm.positions.len() {
+            mesh.normals.extend(
+                mm.normals
+                    .chunks_exact(3)
+                    .map(|n| Vec3::new(n[0], n[1], n[2])),
+            );
+        } else {
+            with_normals = false;
+            mesh.normals.extend(std::iter::repeat_n(Vec3::ZERO, nv));
+        }
+        let mat = mm.material_id.unwrap_or(0) as u32;
+        for t in mm.indices.chunks_exact(3) {
+            mesh.triangles.push([t[0] + v0, t[1] + v0, t[2] + v0]);
+            mesh.material_ids.push(mat);
+        }
+    }
+    if !with_normals {
+        mesh.normals.clear();
+    }
+    mesh.finish(path, MeshReport::default())
+}
+
+fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
+    use ply_rs::ply::Property;
+    let file = std::fs::File::open(path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let mut reader = std::io::BufReader::new(file);
+    let parser = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new();
+    let ply = parser
+        .read_ply(&mut reader)
+        .map_err(|e| bad(path, format!("cannot read PLY: {e}")))?;
+    let scalar = |p: Option<&Property>| -> Option<f32> {
+        Some(match p? {
+            Property::Float(v) => *v,
+            Property::Double(v) => *v as f32,
+            Property::Char(v) => *v as f32,
+            Property::UChar(v) => *v as f32,
+            Property::Short(v) => *v as f32,
+            Property::UShort(v) => *v as f32,
+            Property::Int(v) => *v as f32,
+            Property::UInt(v) => *v as f32,
+            _ => return None,
+        })
+    };
+    let list = |p: &Property| -> Option<Vec<i64>> {
+        Some(match p {
+            Property::ListChar(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUChar(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListShort(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUShort(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListInt(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUInt(v) => v.iter().map(|&x| x as i64).collect(),
+            _ => return None,
+        })
+    };
+    let verts = ply
+        .payload
+        .get("vertex")
+        .ok_or_else(|| bad(path, "no `vertex` element"))?;
+    let mut mesh = Mesh::default();
+    let mut with_normals = true;
+    for (i, v) in verts.iter().enumerate() {
+        let c = |k: &str| scalar(v.get(k));
+        let (Some(x), Some(y), Some(z)) = (c("x"), c("y"), c("z")) else {
+            return Err(bad(path, format!("vertex {i} lacks a numeric x, y or z")));
+        };
+        mesh.positions.push(Vec3::new(x, y, z));
+        match (c("nx"), c("ny"), c("nz")) {
+            (Some(a), Some(b), Some(d)) => mesh.normals.push(Vec3::new(a, b, d)),
+            _ => with_normals = false,
+        }
+    }
+    if !with_normals {
+        mesh.normals.clear();
+    }
+    let faces = ply
+        .payload
+        .get("face")
+        .ok_or_else(|| bad(path, "no `face` element"))?;
+    let mut report = MeshReport::default();
+    let nv = mesh.positions.len() as i64;
+    for (f, face) in faces.iter().enumerate() {
+        let idx = face
+            .get("vertex_indices")
+            .or_else(|| face.get("vertex_index"))
+            .and_then(list)
+            .ok_or_else(|| bad(path, format!("face {f} has no vertex_indices list")))?;
+        if let Some(&i) = idx.iter().find(|&&i| i < 0 || i >= nv) {
+            return Err(bad(
+                path,
+                format!("face {f} indexes vertex {i}, the mesh has {nv} vertices"),
+            ));
+        }
+        if idx.len() < 3 {
+            report.degenerate_dropped += 1;
+            continue;
+        }
+        if idx.len() > 3 {
+            report.polygons_triangulated += 1;
+        }
+        // Fan triangulation (faces of PLY scans are convex).
+        for k in 1..idx.len() - 1 {
+            mesh.triangles
+                .push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
+        }
+    }
+    mesh.finish(path, report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn obj_quads_are_triangulated_and_degenerates_dropped() {
+        let d = tempfile::tempdir().unwrap();
+        // A quad, a triangle with a repeated vertex, and one of zero area.
+        let p = write(
+            d.path(),
+            "m.obj",
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\nf 1 2 3 4\nf 1 1 2\nf 1 2 5\n",
+        );
+        let (m, r) = Mesh::load(&p).unwrap();
+        assert_eq!(m.triangles.len(), 2);
+        assert_eq!(r.degenerate_dropped, 2);
+        assert!(r.normals_computed);
+        assert!(m.normals.iter().all(|n| (n.z.abs() - 1.0).abs() < 1e-6));
+        assert!(r.warning(&p).unwrap().contains("2 degenerate"));
+    }
+
+    #[test]
+    fn bad_meshes_are_clear_errors() {
+        let d = tempfile::tempdir().unwrap();
+        let nan = write(
+            d.path(),
+            "nan.obj",
+            "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+        );
+        let e = Mesh::load(&nan).unwrap_err().to_string();
+        assert!(e.contains("nan.obj") && e.contains("vertex 1"), "{e}");
+        let inf = write(
+            d.path(),
+            "inf.ply",
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1e39 0 0\n0 1 0\n3 0 1 2\n",
+        );
+        let e = Mesh::load(&inf).unwrap_err().to_string();
+        assert!(e.contains("inf.ply") && e.contains("vertex 1"), "{e}");
+        let far = write(
+            d.path(),
+            "far.ply",
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n",
+        );
+        let e = Mesh::load(&far).unwrap_err().to_string();
+        assert!(e.contains("far.ply") && e.contains("vertex 7"), "{e}");
+        let junk = write(d.path(), "junk.ply", "not a ply file\n");
+        assert!(
+            Mesh::load(&junk)
+                .unwrap_err()
+                .to_string()
+                .contains("junk.ply")
+        );
+        let e = Mesh::load(&d.path().join("m.stl")).unwrap_err().to_string();
+        assert!(e.contains(".obj or .ply"), "{e}");
+        let only_degenerate = write(d.path(), "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n");
+        let e = Mesh::load(&only_degenerate).unwrap_err().to_string();
+        assert!(e.contains("no (non-degenerate) triangles"), "{e}");
+    }
+
+    #[test]
+    fn ply_polygons_and_normals() {
+        let d = tempfile::tempdir().unwrap();
+        let p = write(
+            d.path(),
+            "q.ply",
+            "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0 0 0 2\n1 0 0 0 0 2\n1 1 0 0 0 2\n0 1 0 0 0 2\n4 0 1 2 3\n",
+        );
+        let (m, r) = Mesh::load(&p).unwrap();
+        assert_eq!((m.triangles.len(), r.polygons_triangulated), (2, 1));
+        assert!(!r.normals_computed);
+        // Stored normals are kept, normalised.
+        assert!(m.normals.iter().all(|n| (*n - Vec3::Z).length() < 1e-6));
+    }
+}

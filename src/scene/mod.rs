@@ -1,0 +1,66 @@
+//! Scenes: meshes, materials, the camera, and the BVH the traversal kernels
+//! read (built on the CPU with obvhs, flattened to nbf's GPU layout).
+
+pub mod builtin;
+pub mod bvh;
+pub mod camera;
+pub mod mesh;
+
+pub use bvh::SceneBvh;
+pub use camera::Camera;
+pub use mesh::{Material, Mesh, MeshReport};
+
+use crate::error::{Error, Result};
+
+/// A scene: its mesh and the camera it is seen from.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// `builtin:NAME` or the mesh file's path.
+    pub name: String,
+    pub mesh: Mesh,
+    pub camera: Camera,
+    pub report: MeshReport,
+}
+
+impl Scene {
+    /// `builtin:teapot` / `builtin:sphere` / `builtin:box`, or a mesh file
+    /// (.obj or .ply, on a ground plane under it), framed by the default camera.
+    pub fn open(spec: &str) -> Result<Scene> {
+        let path = std::path::Path::new(spec);
+        let (mesh, camera, report) = match spec.strip_prefix("builtin:") {
+            Some(name) => {
+                let (mesh, camera) = builtin::scene(name).ok_or_else(|| Error::BadFile {
+                    path: path.to_path_buf(),
+                    why: format!(
+                        "no built-in scene {name:?}; the built-in scenes are {}",
+                        builtin::NAMES.map(|n| format!("builtin:{n}")).join(", ")
+                    ),
+                })?;
+                let (mesh, report) = mesh.finish(path, MeshReport::default())?;
+                (mesh, camera, report)
+            }
+            None => {
+                let (m, report) = Mesh::load(path)?;
+                // Stand the object on a ground plane at its lowest point.
+                let (lo, hi) = m.bounds();
+                let half = 2.0 * (hi - lo).max_element().max(1e-3);
+                let mut scene = builtin::plane(
+                    half,
+                    lo.z,
+                    Material {
+                        base_color: [0.7, 0.7, 0.7],
+                        ..Material::default()
+                    },
+                );
+                scene.append(&m);
+                (scene, Camera::framing(lo, hi), report)
+            }
+        };
+        Ok(Scene {
+            name: spec.to_string(),
+            mesh,
+            camera,
+            report,
+        })
+    }
+}
