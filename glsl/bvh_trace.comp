@@ -36,65 +36,19 @@ layout(binding = 3) uniform utextureBuffer tris;
 layout(push_constant) uniform P { uint n; } p;
 
 uint stack[STACK];
+#include "bvh_traverse.glsl"
 
 void main() {
     const uint i = gl_GlobalInvocationID.x;
     if (i >= p.n) return;
     const vec4 o = rays[2 * i], d = rays[2 * i + 1];
     const PreparedRay r = prepare_ray(o.xyz, d.xyz);
-    const float tmin = o.w;
     float tmax = d.w;
-    uint best = ~0u;
-    vec2 best_uv = vec2(0.0);
-    uint sp = 0;
-    uint node = 0;
-    bool done = ray_box(r, uintBitsToFloat(texelFetch(nodes, 0).xyz),
-                        uintBitsToFloat(texelFetch(nodes, 1).xyz), tmin, tmax) < 0.0;
-    while (!done) {
-        const uvec4 n0 = texelFetch(nodes, int(2 * node));
-        const uvec4 n1 = texelFetch(nodes, int(2 * node + 1));
-        const uint first = n0.w, count = n1.w;
-        bool pop = true;
-        if (count > 0) {
-            for (uint k = first; k < first + count; k++) {
-                const uvec4 t0 = texelFetch(tris, int(3 * k));
-                const uvec4 t1 = texelFetch(tris, int(3 * k + 1));
-                const uvec4 t2 = texelFetch(tris, int(3 * k + 2));
-                vec3 tuv;
-                if (ray_triangle(r, uintBitsToFloat(t0.xyz), uintBitsToFloat(t1.xyz),
-                                 uintBitsToFloat(t2.xyz), tmin, tmax, tuv)) {
-                    tmax = tuv.x;
-                    best = t0.w;
-                    best_uv = tuv.yz;
-#if defined(NBF_ANY)
-                    done = true;
-                    break;
-#endif
-                }
-            }
-        } else {
-            const uint c0 = first, c1 = first + 1;
-            const float h0 = ray_box(r, uintBitsToFloat(texelFetch(nodes, int(2 * c0)).xyz),
-                                     uintBitsToFloat(texelFetch(nodes, int(2 * c0 + 1)).xyz), tmin, tmax);
-            const float h1 = ray_box(r, uintBitsToFloat(texelFetch(nodes, int(2 * c1)).xyz),
-                                     uintBitsToFloat(texelFetch(nodes, int(2 * c1 + 1)).xyz), tmin, tmax);
-            if (h0 >= 0.0 && h1 >= 0.0) {
-                stack[sp++] = h0 <= h1 ? c1 : c0; // the far child waits
-                node = h0 <= h1 ? c0 : c1;
-                pop = false;
-            } else if (h0 >= 0.0 || h1 >= 0.0) {
-                node = h0 >= 0.0 ? c0 : c1;
-                pop = false;
-            }
-        }
-        if (pop && !done) {
-            if (sp == 0) break;
-            node = stack[--sp];
-        }
-    }
+    vec2 uv;
 #if defined(NBF_CLOSEST)
-    hits[i] = vec4(tmax, uintBitsToFloat(best), best_uv);
+    const uint best = bvh_trace(r, o.w, tmax, uv, false);
+    hits[i] = vec4(tmax, uintBitsToFloat(best), uv);
 #else
-    hit[i] = best != ~0u ? 1u : 0u;
+    hit[i] = bvh_trace(r, o.w, tmax, uv, true) != ~0u ? 1u : 0u;
 #endif
 }

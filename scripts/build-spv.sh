@@ -19,6 +19,7 @@ kernels=(
   "haar_dpi f16s f32 f16a"
   "sg_dpi f16s f32 f16a"
   "bvh_trace closest any"
+  "transport_map f16s f32 f16a"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

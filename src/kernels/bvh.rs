@@ -116,6 +116,12 @@ impl BvhTracer {
         Ok(true)
     }
 
+    /// The node and triangle buffers and the stack depth, for kernels that
+    /// traverse the BVH themselves.
+    pub(crate) fn device_bvh(&self) -> (&Buffer, &Buffer, u32) {
+        (&self.nodes, &self.tris, self.stack)
+    }
+
     pub fn key(&self) -> u64 {
         self.key
     }

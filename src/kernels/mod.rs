@@ -9,6 +9,7 @@ pub mod encoder;
 pub mod mlp;
 pub mod rotation;
 mod rows;
+pub mod transport;
 
 pub use rows::Rows;
 
@@ -240,7 +241,9 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
             ]
             .into_iter()
             .chain(baselines::descs(p))
+            .chain([transport::desc(p)])
         })
+        .chain([bvh::desc(bvh::Query::Closest), bvh::desc(bvh::Query::Any)])
         .collect()
 }
 

@@ -221,6 +221,42 @@ impl SceneBvh {
         }
     }
 
+    /// Whether any triangle has a vertex more than `eps` above the plane
+    /// through `p` with normal `n`: if none does, nothing can occlude the
+    /// hemisphere above it. Walks the flattened nodes, skipping every box
+    /// entirely below the plane.
+    pub fn geometry_above(&self, p: Vec3, n: Vec3, eps: f32) -> bool {
+        let f = |b: &[u32]| {
+            Vec3::new(
+                f32::from_bits(b[0]),
+                f32::from_bits(b[1]),
+                f32::from_bits(b[2]),
+            )
+        };
+        let np = n.dot(p);
+        let mut todo = vec![0usize];
+        while let Some(i) = todo.pop() {
+            let node = &self.nodes[i];
+            let (lo, hi) = (f(&node[0..3]), f(&node[4..7]));
+            // The box corner furthest along n.
+            let top = Vec3::select(n.cmpge(Vec3::ZERO), hi, lo);
+            if n.dot(top) - np <= eps {
+                continue;
+            }
+            let (first, count) = (node[3] as usize, node[7] as usize);
+            if count == 0 {
+                todo.push(first);
+                todo.push(first + 1);
+            } else if self.ordered[first..first + count]
+                .iter()
+                .any(|t| t.iter().any(|&v| n.dot(v) - np > eps))
+            {
+                return true;
+            }
+        }
+        false
+    }
+
     fn obvhs_ray(r: &TraceRay) -> Ray {
         Ray::new(Vec3A::from(r.org), Vec3A::from(r.dir), r.tmin, r.tmax)
     }

@@ -1,9 +1,11 @@
 //! Scenes: meshes, materials, the camera, and the BVH the traversal kernels
 //! read (built on the CPU with obvhs, flattened to nbf's GPU layout).
 
+pub mod brdf;
 pub mod builtin;
 pub mod bvh;
 pub mod camera;
+pub mod gbuffer;
 pub mod mesh;
 
 pub use bvh::SceneBvh;
