@@ -132,3 +132,48 @@ fn compare_bases_writes_grid_and_metrics() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.exr"));
 }
+
+#[test]
+fn precompute_writes_then_reuses_the_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let args = [
+        "--validation",
+        "precompute",
+        "--scene",
+        "builtin:teapot",
+        "--res",
+        "10x8",
+        "--cache",
+        cache.to_str().unwrap(),
+        "--quiet",
+    ];
+    let first = nbf(&args);
+    let stdout = String::from_utf8_lossy(&first.stdout);
+    assert!(
+        first.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert!(
+        stdout.contains("valid pixels") && stdout.contains("wrote"),
+        "{stdout}"
+    );
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+    let second = nbf(&args);
+    let stdout = String::from_utf8_lossy(&second.stdout);
+    assert!(
+        second.status.success() && stdout.contains("reused"),
+        "{stdout}"
+    );
+    // Bad arguments are clear errors.
+    for (bad, what) in [
+        (["--scene", "builtin:nope"], "built-in scenes are"),
+        (["--res", "12"], "expected WxH"),
+        (["--target", "xyz"], "dpi or tpi"),
+    ] {
+        let out = nbf(&[&["precompute", "--quiet"][..], &bad[..]].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(what), "{err}");
+    }
+}

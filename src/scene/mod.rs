@@ -7,6 +7,7 @@ pub mod bvh;
 pub mod camera;
 pub mod gbuffer;
 pub mod mesh;
+pub mod precompute;
 
 pub use bvh::SceneBvh;
 pub use camera::Camera;

@@ -1,0 +1,471 @@
+//! The scene precompute: for every valid pixel the spherical functions the
+//! renderer needs (DPI: the transport map; TPI: the visibility map and the
+//! BRDF slice), traced on the device and encoded to latents on the device
+//! in batches, streaming: only the fp16 latents are kept, so peak memory is
+//! bounded by the batch size (300k maps of 3×128×128 would be 59 GB).
+//!
+//! Results are cached on disk under a key of (scene geometry and materials,
+//! camera, resolution, map size, target, encoder spec and weights): a changed
+//! key recomputes, a truncated or corrupt file is detected by its length and
+//! checksum and recomputed, never half-read; files are written atomically.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use half::f16;
+
+use super::Scene;
+use super::bvh::{SceneBvh, geometry_key};
+use super::gbuffer::GBuffer;
+use crate::error::{Error, Result};
+use crate::kernels::bvh::BvhTracer;
+use crate::kernels::encoder::Encoder;
+use crate::kernels::transport::{FLAG_NOTHING_ABOVE, MapKind, TransportMaps};
+use crate::kernels::{Precision, Rows};
+use crate::nn::ConvWeights;
+use crate::vk::Context;
+
+/// What the latents are for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Target {
+    /// One latent per pixel: the transport map (diffuse shading, DPI).
+    Dpi,
+    /// Two latents per pixel: visibility, then the BRDF slice (glossy, TPI).
+    Tpi,
+}
+
+impl Target {
+    pub fn kinds(self) -> &'static [MapKind] {
+        match self {
+            Target::Dpi => &[MapKind::Transport],
+            Target::Tpi => &[MapKind::Visibility, MapKind::Brdf],
+        }
+    }
+    fn code(self) -> u32 {
+        match self {
+            Target::Dpi => 0,
+            Target::Tpi => 1,
+        }
+    }
+    pub fn parse(s: &str) -> Option<Target> {
+        match s.to_ascii_lowercase().as_str() {
+            "dpi" => Some(Target::Dpi),
+            "tpi" => Some(Target::Tpi),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct PrecomputeOptions {
+    pub width: u32,
+    pub height: u32,
+    pub target: Target,
+    /// Pixels traced and encoded per batch (bounds device memory).
+    pub batch: usize,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// The per-pixel latents of one image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Latents {
+    pub width: u32,
+    pub height: u32,
+    pub target: Target,
+    /// Raster index of each valid pixel.
+    pub index: Vec<u32>,
+    /// Values per latent.
+    pub latent: usize,
+    /// Per valid pixel, `target.kinds().len()` latents one after another.
+    pub data: Vec<f16>,
+}
+
+impl Latents {
+    pub fn maps_per_pixel(&self) -> usize {
+        self.target.kinds().len()
+    }
+    /// The `k`-th latent of valid pixel `i`.
+    pub fn get(&self, i: usize, k: usize) -> &[f16] {
+        let o = (i * self.maps_per_pixel() + k) * self.latent;
+        &self.data[o..o + self.latent]
+    }
+}
+
+/// What a precompute did.
+#[derive(Clone, Debug, Default)]
+pub struct PrecomputeStats {
+    pub valid_pixels: usize,
+    /// Valid pixels that traced nothing (no geometry above their tangent plane).
+    pub skipped_pixels: usize,
+    /// Shadow rays traced (texels above both horizons of pixels that trace).
+    pub rays: u64,
+    pub gbuffer: Duration,
+    pub trace_and_encode: Duration,
+    pub batches: usize,
+    /// Device memory held while the batches ran (gpu-allocator's live
+    /// allocations, BVH and scene buffers included).
+    pub peak_device_bytes: u64,
+    /// The latents came from the cache file.
+    pub from_cache: bool,
+}
+
+/// FNV-1a, the cache keys' hash (stable across machines and runs).
+fn fnv(h: &mut u64, bytes: &[u8]) {
+    for &b in bytes {
+        *h ^= b as u64;
+        *h = h.wrapping_mul(0x100000001b3);
+    }
+}
+
+/// The cache key of a precompute.
+pub fn cache_key(
+    scene: &Scene,
+    opts: &PrecomputeOptions,
+    encoder: &Encoder,
+    weights: &ConvWeights,
+) -> u64 {
+    let mut h = 0xcbf29ce484222325u64;
+    fnv(&mut h, b"nbf-latents-v1");
+    fnv(&mut h, &geometry_key(&scene.mesh).to_le_bytes());
+    for m in &scene.mesh.materials {
+        for v in m
+            .base_color
+            .iter()
+            .chain(&[m.roughness, m.metallic, m.specular])
+        {
+            fnv(&mut h, &v.to_bits().to_le_bytes());
+        }
+    }
+    let c = &scene.camera;
+    for v in c
+        .eye
+        .to_array()
+        .iter()
+        .chain(&c.target.to_array())
+        .chain(&[c.fov_y])
+    {
+        fnv(&mut h, &v.to_bits().to_le_bytes());
+    }
+    for v in [opts.width, opts.height, opts.target.code()] {
+        fnv(&mut h, &v.to_le_bytes());
+    }
+    fnv(
+        &mut h,
+        format!("{:?}{:?}", encoder.spec, encoder.precision).as_bytes(),
+    );
+    for (w, b) in &weights.layers {
+        fnv(&mut h, bytemuck::cast_slice(w));
+        fnv(&mut h, bytemuck::cast_slice(b));
+    }
+    h
+}
+
+/// The default cache folder: `$NBF_CACHE_DIR`, else `$XDG_CACHE_HOME/nbf`,
+/// else `~/.cache/nbf`, else `.nbf-cache` in the working directory.
+pub fn default_cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("NBF_CACHE_DIR") {
+        return PathBuf::from(d);
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(d).join("nbf");
+    }
+    if let Some(h) = std::env::var_os("HOME") {
+        return PathBuf::from(h).join(".cache/nbf");
+    }
+    PathBuf::from(".nbf-cache")
+}
+
+const MAGIC: &[u8; 8] = b"NBFLAT\x00\x01";
+
+/// The cache file of a key in `dir`.
+pub fn cache_path(dir: &Path, key: u64) -> PathBuf {
+    dir.join(format!("latents-{key:016x}.nbflat"))
+}
+
+/// Writes `l` under `key` atomically (a temporary file renamed into place).
+pub fn write_cache(path: &Path, key: u64, l: &Latents) -> Result<()> {
+    let mut b = Vec::with_capacity(48 + 4 * l.index.len() + 2 * l.data.len());
+    b.extend_from_slice(MAGIC);
+    b.extend_from_slice(&key.to_le_bytes());
+    for v in [
+        l.width,
+        l.height,
+        l.target.code(),
+        l.latent as u32,
+        l.index.len() as u32,
+        0,
+    ] {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    b.extend_from_slice(bytemuck::cast_slice(&l.index));
+    b.extend_from_slice(bytemuck::cast_slice(&l.data));
+    let mut h = 0xcbf29ce484222325u64;
+    fnv(&mut h, &b);
+    b.extend_from_slice(&h.to_le_bytes());
+    let io = |e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).map_err(io)?;
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, &b).map_err(|e| Error::Io {
+        path: tmp.clone(),
+        source: e,
+    })?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Reads the cache file of `key`: `Ok(None)` when it is missing; an error
+/// (which callers treat as "recompute") when it is truncated, corrupt, or
+/// holds another key.
+pub fn read_cache(path: &Path, key: u64) -> Result<Option<Latents>> {
+    let b = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(Error::Io {
+                path: path.to_path_buf(),
+                source: e,
+            });
+        }
+    };
+    let bad = |why: &str| Error::BadFile {
+        path: path.to_path_buf(),
+        why: why.to_string(),
+    };
+    if b.len() < 48 || &b[..8] != MAGIC {
+        return Err(bad(
+            "not an nbf latent cache file, or truncated before its header",
+        ));
+    }
+    let u32_at = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
+    let stored_key = u64::from_le_bytes(b[8..16].try_into().expect("8 bytes"));
+    let (width, height, target, latent, count) = (
+        u32_at(16),
+        u32_at(20),
+        u32_at(24),
+        u32_at(28) as usize,
+        u32_at(32) as usize,
+    );
+    let target = match target {
+        0 => Target::Dpi,
+        1 => Target::Tpi,
+        _ => return Err(bad("unknown target")),
+    };
+    let values = count * target.kinds().len() * latent;
+    let want = 40 + 4 * count + 2 * values + 8;
+    if b.len() != want {
+        return Err(bad(&format!(
+            "{} bytes where the header announces {want}: truncated or corrupt",
+            b.len()
+        )));
+    }
+    let mut h = 0xcbf29ce484222325u64;
+    fnv(&mut h, &b[..want - 8]);
+    if h.to_le_bytes() != b[want - 8..] {
+        return Err(bad("checksum mismatch: corrupt"));
+    }
+    if stored_key != key {
+        return Err(bad("written for another key"));
+    }
+    let index: Vec<u32> = bytemuck::pod_collect_to_vec(&b[40..40 + 4 * count]);
+    let data: Vec<f16> = bytemuck::pod_collect_to_vec(&b[40 + 4 * count..want - 8]);
+    Ok(Some(Latents {
+        width,
+        height,
+        target,
+        index,
+        latent,
+        data,
+    }))
+}
+
+fn device_bytes(ctx: &Context) -> u64 {
+    ctx.allocator()
+        .lock()
+        .map(|a| a.generate_report().total_allocated_bytes)
+        .unwrap_or(0)
+}
+
+/// Per-batch device buffers, (re)allocated only when the batch size changes.
+struct BatchBuffers {
+    pixels: usize,
+    maps: Rows,
+    scratch: crate::kernels::encoder::EncoderScratch,
+    latents: Rows,
+}
+
+/// Traces and encodes the latents of `scene` at `opts` (no cache; see
+/// [`precompute_cached`]). `progress` is called after every batch with
+/// (pixels done, pixels in all, rays so far).
+pub fn precompute(
+    ctx: &Context,
+    scene: &Scene,
+    encoder: &Encoder,
+    opts: &PrecomputeOptions,
+    mut progress: impl FnMut(usize, usize, u64),
+) -> Result<(Latents, PrecomputeStats)> {
+    let n = encoder.spec.map_size;
+    let p: Precision = encoder.precision;
+    if opts.width == 0 || opts.height == 0 || opts.batch == 0 {
+        return Err(Error::arg(
+            "precompute",
+            "resolution and batch size must be positive",
+        ));
+    }
+    let mut stats = PrecomputeStats::default();
+    let t0 = Instant::now();
+    let bvh = SceneBvh::build(&scene.mesh);
+    let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
+    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, opts.width, opts.height)?;
+    stats.gbuffer = t0.elapsed();
+    stats.valid_pixels = g.pixels.len();
+    stats.skipped_pixels = g
+        .pixels
+        .iter()
+        .filter(|r| r.flags & FLAG_NOTHING_ABOVE != 0)
+        .count();
+    let kernel = TransportMaps::new(ctx, p)?;
+    let latent = encoder.spec.output_width();
+    let kinds = opts.target.kinds();
+    let mut data: Vec<f16> = Vec::with_capacity(g.pixels.len() * kinds.len() * latent);
+    // A batch's maps must fit one storage-buffer binding.
+    let map_bytes = (n * n) as u64 * Rows::bytes_for(1, 3, p);
+    let max_batch = (ctx.limits().max_storage_buffer_range / map_bytes).max(1) as usize;
+    let batch = opts.batch.min(max_batch);
+    // Texel directions once, to count the rays a pixel traces.
+    let dirs: Vec<glam::Vec3> = (0..n * n)
+        .map(|t| {
+            glam::Vec3::from(crate::sphere::octahedral::square_to_sphere([
+                ((t % n) as f32 + 0.5) / n as f32,
+                ((t / n) as f32 + 0.5) / n as f32,
+            ]))
+        })
+        .collect();
+    let t1 = Instant::now();
+    let mut bufs: Option<BatchBuffers> = None;
+    let mut done = 0;
+    for chunk in g.pixels.chunks(batch) {
+        let count = chunk.len();
+        if bufs.as_ref().map(|b| b.pixels) != Some(count) {
+            // Free the old size first: peak memory stays one batch.
+            drop(bufs.take());
+            bufs = Some(BatchBuffers {
+                pixels: count,
+                maps: Rows::new(ctx, "precompute.maps", count * n * n, 3, p)?,
+                scratch: encoder.scratch(ctx, count)?,
+                latents: Rows::new(ctx, "precompute.latents", count, latent, p)?,
+            });
+        }
+        let b = bufs.as_ref().expect("allocated above");
+        let px = TransportMaps::upload_pixels(ctx, "precompute.pixels", chunk)?;
+        let mut batch_latents = Vec::with_capacity(kinds.len());
+        for &kind in kinds {
+            ctx.run(|rec| {
+                kernel.record(rec, &tracer, kind, &px, count, n, &b.maps)?;
+                rec.compute_barrier();
+                encoder.record(rec, &b.maps, &b.scratch, &b.latents)
+            })?;
+            batch_latents.push(b.latents.read(ctx)?);
+            stats.peak_device_bytes = stats.peak_device_bytes.max(device_bytes(ctx));
+        }
+        for i in 0..count {
+            for l in &batch_latents {
+                data.extend(
+                    l[i * latent..(i + 1) * latent]
+                        .iter()
+                        .map(|&v| f16::from_f32(v)),
+                );
+            }
+        }
+        if kinds.iter().any(|&k| k != MapKind::Brdf) {
+            for r in chunk.iter().filter(|r| r.flags & FLAG_NOTHING_ABOVE == 0) {
+                let (nrm, ng) = (glam::Vec3::from(r.normal), glam::Vec3::from(r.geo_normal));
+                stats.rays += dirs
+                    .iter()
+                    .filter(|w| nrm.dot(**w) > 0.0 && ng.dot(**w) > 0.0)
+                    .count() as u64;
+            }
+        }
+        stats.batches += 1;
+        done += count;
+        progress(done, g.pixels.len(), stats.rays);
+    }
+    let saturated = kernel.take_saturated(ctx)?;
+    if saturated > 0 {
+        eprintln!(
+            "warning: {saturated} map values beyond fp16's range were clamped (sharp specular peaks)"
+        );
+    }
+    stats.trace_and_encode = t1.elapsed();
+    Ok((
+        Latents {
+            width: opts.width,
+            height: opts.height,
+            target: opts.target,
+            index: g.index,
+            latent,
+            data,
+        },
+        stats,
+    ))
+}
+
+/// [`precompute`] through the cache in `cache_dir` (None: no cache). A
+/// progress bar (indicatif, with rays/s and ETA) appears once the work has
+/// run for a second, unless `opts.quiet`.
+pub fn precompute_cached(
+    ctx: &Context,
+    scene: &Scene,
+    encoder: &Encoder,
+    weights: &ConvWeights,
+    opts: &PrecomputeOptions,
+    cache_dir: Option<&Path>,
+) -> Result<(Latents, PrecomputeStats, Option<PathBuf>)> {
+    let key = cache_key(scene, opts, encoder, weights);
+    let path = cache_dir.map(|d| cache_path(d, key));
+    if let Some(path) = &path {
+        match read_cache(path, key) {
+            Ok(Some(l)) => {
+                let stats = PrecomputeStats {
+                    valid_pixels: l.index.len(),
+                    from_cache: true,
+                    ..Default::default()
+                };
+                return Ok((l, stats, Some(path.clone())));
+            }
+            Ok(None) => {}
+            Err(e) => eprintln!("warning: {e}; recomputing"),
+        }
+    }
+    let bar =
+        indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::hidden());
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} precompute [{bar:30}] {pos}/{len} pixels  {msg}  ETA {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let start = Instant::now();
+    let mut shown = false;
+    let result = precompute(ctx, scene, encoder, opts, |done, all, rays| {
+        bar.set_length(all as u64);
+        bar.set_position(done.min(all) as u64);
+        let s = start.elapsed().as_secs_f64();
+        bar.set_message(format!("{:.2} Mrays/s", rays as f64 / s.max(1e-9) * 1e-6));
+        if !shown && !opts.quiet && start.elapsed() > Duration::from_secs(1) {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            shown = true;
+        }
+    });
+    bar.finish_and_clear();
+    let (l, stats) = result?;
+    if let Some(path) = &path {
+        write_cache(path, key, &l)?;
+    }
+    Ok((l, stats, path))
+}
