@@ -5,6 +5,8 @@
 
 pub mod reference;
 mod spec;
+#[cfg(feature = "train")]
+pub mod train;
 mod weights;
 
 pub use spec::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights, NetSpec};

@@ -1,0 +1,8 @@
+//! Training on the CPU with candle (feature `train`): the networks of
+//! [`crate::nn::NetSpec`] as candle graphs whose parameters export to (and
+//! import from) the same [`MlpWeights`] / [`ConvWeights`] the kernels and the
+//! scalar reference read, so a trained model runs unchanged on the device.
+
+pub mod model;
+
+pub use model::{TrainConvNet, TrainMlp};
