@@ -3,6 +3,8 @@
 //! import from) the same [`MlpWeights`] / [`ConvWeights`] the kernels and the
 //! scalar reference read, so a trained model runs unchanged on the device.
 
+pub mod data;
 pub mod model;
+pub mod trainer;
 
 pub use model::{TrainConvNet, TrainMlp};

@@ -1,0 +1,629 @@
+//! Training data (`nbf dataset`): spherical functions as N×N octahedral maps,
+//! written as safetensors shards with a manifest.
+//!
+//! - Lights: the real HDRIs of DESIGN.md §8 under random rotations and
+//!   exposures (two held out for validation), and procedural lights reaching
+//!   all frequencies: a sun disc of 0.5°–10° over a sky gradient, rectangular
+//!   and spot lights, several small lights. Every light is stored normalised
+//!   to mean 1 over the sphere and channels (DPI is linear in the light: the
+//!   renderer scales the result back), in fp32 (suns exceed fp16).
+//! - Transport: maps traced by the precompute kernels from random scenes
+//!   (random boxes and spheres on a plane, touching: crevices; the built-in
+//!   scenes; the bunny when data/ has it) seen from random cameras, with
+//!   random albedos; fp16. Validation geometry: the built-in teapot only.
+//!
+//! Targets (DPI by the 4π/N² quadrature) are computed at training time from
+//! the uncompressed maps, so any light pairs with any transport.
+
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+use crate::kernels::Precision;
+use crate::kernels::bvh::BvhTracer;
+use crate::kernels::transport::{MapKind, TransportMaps};
+use crate::scene::bvh::SceneBvh;
+use crate::scene::gbuffer::GBuffer;
+use crate::scene::{Camera, Material, Mesh, MeshReport, Scene, builtin};
+use crate::sphere::envmap::Equirect;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::Context;
+
+/// SplitMix64: seeded, reproducible data on every machine.
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x5DEECE66D)
+    }
+    /// The generator's state (checkpoints store it).
+    pub fn state(&self) -> u64 {
+        self.0
+    }
+    pub fn from_state(s: u64) -> Rng {
+        Rng(s)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn f(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.f()
+    }
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+    /// Uniform on the unit sphere.
+    pub fn direction(&mut self) -> Vec3 {
+        let z = self.range(-1.0, 1.0);
+        let phi = self.range(0.0, std::f32::consts::TAU);
+        let s = (1.0 - z * z).max(0.0).sqrt();
+        Vec3::new(s * phi.cos(), s * phi.sin(), z)
+    }
+    /// A uniformly random rotation (unit quaternion from four Gaussians).
+    pub fn rotation(&mut self) -> crate::sphere::rotation::Mat3 {
+        let mut g = || {
+            let (u1, u2) = (self.f().max(1e-7), self.f());
+            (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+        };
+        let q = glam::Quat::from_xyzw(g(), g(), g(), g()).normalize();
+        let m = glam::Mat3::from_quat(q);
+        // Row-major [[f32; 3]; 3] (Mat3 of sphere::rotation).
+        let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
+        [[c0.x, c1.x, c2.x], [c0.y, c1.y, c2.y], [c0.z, c1.z, c2.z]]
+    }
+}
+
+/// Scales a map to mean 1 over texels and channels; returns the factor divided out.
+pub fn normalize_light(m: &mut SphericalMap) -> f32 {
+    let mean = m.rgb.iter().flatten().map(|&v| v as f64).sum::<f64>() / (3 * m.rgb.len()) as f64;
+    let s = mean.max(1e-12) as f32;
+    m.rgb.iter_mut().flatten().for_each(|v| *v /= s);
+    s
+}
+
+/// Adds a disc light of angular radius `radius` (radians) and radiance `l`
+/// around `dir`, by supersampling the texels near it (16×16 per texel), then
+/// rescales so its energy is exactly 2π(1 − cos r)·l: a disc smaller than a
+/// texel keeps its energy.
+fn add_disc(m: &mut SphericalMap, dir: Vec3, radius: f32, l: [f32; 3]) {
+    let n = m.n;
+    let texel_angle = (4.0 * std::f32::consts::PI / (n * n) as f32).sqrt();
+    let cos_r = radius.cos();
+    let reach = (radius + 2.0 * texel_angle).min(std::f32::consts::PI).cos();
+    let mut cover = vec![0f32; n * n];
+    let s = 16;
+    for iy in 0..n {
+        for ix in 0..n {
+            if Vec3::from(m.texel_direction(ix, iy)).dot(dir) < reach {
+                continue;
+            }
+            let mut hit = 0;
+            for sy in 0..s {
+                for sx in 0..s {
+                    let p = [
+                        (ix as f32 + (sx as f32 + 0.5) / s as f32) / n as f32,
+                        (iy as f32 + (sy as f32 + 0.5) / s as f32) / n as f32,
+                    ];
+                    if Vec3::from(crate::sphere::octahedral::square_to_sphere(p)).dot(dir) >= cos_r
+                    {
+                        hit += 1;
+                    }
+                }
+            }
+            cover[iy * n + ix] = hit as f32 / (s * s) as f32;
+        }
+    }
+    let dw = crate::sphere::octahedral::texel_solid_angle(n);
+    let covered: f32 = cover.iter().sum::<f32>() * dw;
+    let exact = std::f32::consts::TAU * (1.0 - cos_r);
+    if covered <= 0.0 {
+        // Below the sampling: put the whole energy in the nearest texel.
+        let p = crate::sphere::octahedral::sphere_to_square(dir.to_array());
+        let (ix, iy) = (
+            ((p[0] * n as f32) as usize).min(n - 1),
+            ((p[1] * n as f32) as usize).min(n - 1),
+        );
+        cover[iy * n + ix] = exact / dw;
+    } else {
+        cover.iter_mut().for_each(|c| *c *= exact / covered);
+    }
+    for (t, c) in m.rgb.iter_mut().zip(&cover) {
+        for k in 0..3 {
+            t[k] += c * l[k];
+        }
+    }
+}
+
+fn color(rng: &mut Rng, sat: f32) -> [f32; 3] {
+    let base = [rng.f(), rng.f(), rng.f()];
+    base.map(|c| 1.0 - sat + sat * c)
+}
+
+/// A procedural light of one of four families (chosen by `rng`).
+pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
+    let kind = rng.below(4);
+    let up = rng.direction();
+    let sky = color(rng, 0.4);
+    let sky_level = rng.range(0.02, 1.0);
+    let horizon = rng.range(0.0, 1.0);
+    // Sky gradient around a random "up".
+    let mut m = SphericalMap::from_fn(n, 1, |d| {
+        let h = Vec3::from(d).dot(up);
+        let g = sky_level * (horizon + (1.0 - horizon) * h.max(0.0)) + 0.02 * sky_level;
+        sky.map(|c| c * g)
+    });
+    match kind {
+        0 => {
+            // Sun: 0.5°–10°, carrying 1–50x the sky's energy.
+            let r = rng.range(0.5, 10.0).to_radians();
+            let e = rng.range(1.0, 50.0) * 4.0 * std::f32::consts::PI * sky_level;
+            let l = e / (std::f32::consts::TAU * (1.0 - r.cos()));
+            add_disc(&mut m, rng.direction(), r, color(rng, 0.3).map(|c| c * l));
+        }
+        1 => {
+            // Rectangular area light: a box in (u, v) around a direction.
+            let c = rng.direction();
+            let t = c.any_orthonormal_vector();
+            let b = c.cross(t);
+            let (hu, hv) = (rng.range(0.05, 0.6), rng.range(0.05, 0.6));
+            let l = rng.range(2.0, 30.0) * sky_level.max(0.1);
+            let col = color(rng, 0.3);
+            let rect = SphericalMap::from_fn(n, 4, |d| {
+                let d = Vec3::from(d);
+                let z = d.dot(c);
+                if z <= 0.0 {
+                    return [0.0; 3];
+                }
+                let (u, v) = (d.dot(t) / z, d.dot(b) / z);
+                if u.abs() <= hu && v.abs() <= hv {
+                    col.map(|k| k * l)
+                } else {
+                    [0.0; 3]
+                }
+            });
+            for (a, r) in m.rgb.iter_mut().zip(&rect.rgb) {
+                for k in 0..3 {
+                    a[k] += r[k];
+                }
+            }
+        }
+        2 => {
+            // Spot: a smooth lobe with a sharp cut-off.
+            let c = rng.direction();
+            let cut = rng.range(5.0, 40.0).to_radians().cos();
+            let l = rng.range(2.0, 20.0) * sky_level.max(0.1);
+            let col = color(rng, 0.3);
+            let spot = SphericalMap::from_fn(n, 4, |d| {
+                let z = Vec3::from(d).dot(c);
+                if z < cut {
+                    [0.0; 3]
+                } else {
+                    col.map(|k| k * l * ((z - cut) / (1.0 - cut)).powf(0.5))
+                }
+            });
+            for (a, r) in m.rgb.iter_mut().zip(&spot.rgb) {
+                for k in 0..3 {
+                    a[k] += r[k];
+                }
+            }
+        }
+        _ => {
+            // Several small lights.
+            for _ in 0..2 + rng.below(6) {
+                let r = rng.range(0.5, 4.0).to_radians();
+                let e = rng.range(0.5, 10.0) * sky_level.max(0.05);
+                let l = e / (std::f32::consts::TAU * (1.0 - r.cos()));
+                add_disc(&mut m, rng.direction(), r, color(rng, 0.5).map(|c| c * l));
+            }
+        }
+    }
+    m
+}
+
+/// A real HDRI under a random rotation and exposure (2^±2).
+pub fn real_light(rng: &mut Rng, eq: &Equirect, n: usize) -> SphericalMap {
+    let m = eq.to_octahedral(n, 2).rotated(&rng.rotation(), 2);
+    let e = 2f32.powf(rng.range(-2.0, 2.0));
+    SphericalMap {
+        n,
+        rgb: m.rgb.iter().map(|t| t.map(|v| v * e)).collect(),
+    }
+}
+
+/// Random boxes and spheres on a ground plane, some touching (crevices).
+pub fn random_primitives(rng: &mut Rng) -> Mesh {
+    let mut m = builtin::plane(6.0, 0.0, Material::default());
+    let count = 2 + rng.below(5);
+    let mut x = rng.range(-1.5, -0.5);
+    for _ in 0..count {
+        let size = rng.range(0.3, 1.2);
+        let y = rng.range(-1.0, 1.0);
+        if rng.below(2) == 0 {
+            let h = rng.range(0.3, 2.0);
+            m.append(&builtin::cuboid(
+                Vec3::new(x, y - size / 2.0, 0.0),
+                Vec3::new(x + size, y + size / 2.0, h),
+                Material::default(),
+            ));
+        } else {
+            let z = if rng.below(2) == 0 {
+                size / 2.0
+            } else {
+                rng.range(size, 2.5)
+            };
+            m.append(&builtin::sphere(
+                Vec3::new(x + size / 2.0, y, z),
+                size / 2.0,
+                16,
+                32,
+                Material::default(),
+            ));
+        }
+        // The next one touches or overlaps this one half the time.
+        x += size * rng.range(0.7, 1.5);
+    }
+    m
+}
+
+/// `count` transport maps from random scenes (see the module docs); the
+/// built-in teapot only when `validation`.
+pub fn transport_maps(
+    ctx: &Context,
+    rng: &mut Rng,
+    count: usize,
+    n: usize,
+    bunny: Option<&Mesh>,
+    validation: bool,
+) -> Result<Vec<SphericalMap>> {
+    let kernel = TransportMaps::new(ctx, Precision::F32)?;
+    let mut out = Vec::with_capacity(count);
+    while out.len() < count {
+        let mesh = if validation {
+            builtin::scene("teapot").expect("built in").0
+        } else {
+            match rng.below(5) {
+                0 => builtin::scene("sphere").expect("built in").0,
+                1 => builtin::scene("box").expect("built in").0,
+                2 if bunny.is_some() => {
+                    let b = bunny.expect("checked");
+                    let (lo, hi) = b.bounds();
+                    let s = 2.0 / (hi - lo).max_element().max(1e-6);
+                    let mut scaled = b.clone();
+                    for p in &mut scaled.positions {
+                        *p = (*p - Vec3::new(0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y), lo.z)) * s;
+                    }
+                    let mut m = builtin::plane(6.0, 0.0, Material::default());
+                    m.append(&scaled);
+                    m
+                }
+                _ => random_primitives(rng),
+            }
+        };
+        let (mesh, _) = mesh.finish(Path::new("dataset scene"), MeshReport::default())?;
+        let (lo, hi) = mesh.bounds();
+        let target = Vec3::new(0.0, 0.0, rng.range(0.0, 1.0));
+        let dir = Vec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(0.2, 1.0),
+        )
+        .normalize();
+        let dist = rng.range(4.0, 9.0).min((hi - lo).length());
+        let scene = Scene {
+            name: "dataset".into(),
+            mesh,
+            camera: Camera {
+                eye: target + dist * dir,
+                target,
+                fov_y: 40.0,
+            },
+            report: MeshReport::default(),
+        };
+        let bvh = SceneBvh::build(&scene.mesh);
+        let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
+        let g = GBuffer::trace(ctx, &tracer, &bvh, &scene, 24, 24)?;
+        if g.pixels.is_empty() {
+            continue;
+        }
+        let take = (count - out.len()).min(16);
+        let mut px: Vec<_> = (0..take)
+            .map(|_| g.pixels[rng.below(g.pixels.len())])
+            .collect();
+        for p in &mut px {
+            p.base_color = [
+                rng.range(0.05, 0.95),
+                rng.range(0.05, 0.95),
+                rng.range(0.05, 0.95),
+            ];
+        }
+        let buf = TransportMaps::upload_pixels(ctx, "dataset.pixels", &px)?;
+        let maps =
+            crate::kernels::Rows::new(ctx, "dataset.maps", px.len() * n * n, 3, Precision::F32)?;
+        ctx.run(|rec| kernel.record(rec, &tracer, MapKind::Transport, &buf, px.len(), n, &maps))?;
+        let v = maps.read(ctx)?;
+        for i in 0..px.len() {
+            let mut m = SphericalMap::zeros(n);
+            for t in 0..n * n {
+                let o = 3 * (i * n * n + t);
+                m.rgb[t] = [v[o], v[o + 1], v[o + 2]];
+            }
+            out.push(m);
+        }
+    }
+    Ok(out)
+}
+
+/// One shard: maps of one kind, stored as a safetensors tensor "maps"
+/// (count × N × N × 3; fp32 for lights, fp16 for transport).
+pub fn write_shard(path: &Path, maps: &[SphericalMap], f16: bool) -> Result<u64> {
+    let n = maps.first().map_or(0, |m| m.n);
+    let flat: Vec<f32> = maps
+        .iter()
+        .flat_map(|m| m.rgb.iter().flatten().copied())
+        .collect();
+    let (dtype, bytes): (safetensors::Dtype, Vec<u8>) = if f16 {
+        (
+            safetensors::Dtype::F16,
+            flat.iter()
+                .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
+                .collect(),
+        )
+    } else {
+        (
+            safetensors::Dtype::F32,
+            bytemuck::cast_slice(&flat).to_vec(),
+        )
+    };
+    let view = safetensors::tensor::TensorView::new(dtype, vec![maps.len(), n, n, 3], &bytes)
+        .map_err(|e| bad(path, e.to_string()))?;
+    let data =
+        safetensors::serialize([("maps", view)], None).map_err(|e| bad(path, e.to_string()))?;
+    let mut h = 0xcbf29ce484222325u64;
+    for &b in &data {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, &data).map_err(|e| Error::Io {
+        path: tmp.clone(),
+        source: e,
+    })?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    Ok(h)
+}
+
+fn bad(path: &Path, why: String) -> Error {
+    Error::BadFile {
+        path: path.to_path_buf(),
+        why,
+    }
+}
+
+/// Reads a shard written by [`write_shard`].
+pub fn read_shard(path: &Path) -> Result<Vec<SphericalMap>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(path, format!("not a shard: {e}")))?;
+    let t = st
+        .tensor("maps")
+        .map_err(|e| bad(path, format!("no tensor \"maps\": {e}")))?;
+    let s = t.shape();
+    if s.len() != 4 || s[1] != s[2] || s[3] != 3 {
+        return Err(bad(
+            path,
+            format!("maps of shape {s:?}, expected [count, N, N, 3]"),
+        ));
+    }
+    let vals: Vec<f32> = match t.dtype() {
+        safetensors::Dtype::F32 => bytemuck::pod_collect_to_vec(t.data()),
+        safetensors::Dtype::F16 => t
+            .data()
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        d => return Err(bad(path, format!("maps of dtype {d:?}"))),
+    };
+    if let Some(i) = vals.iter().position(|v| !v.is_finite()) {
+        return Err(bad(path, format!("value {i} is not finite")));
+    }
+    let n = s[1];
+    Ok(vals
+        .chunks_exact(n * n * 3)
+        .map(|c| SphericalMap {
+            n,
+            rgb: c.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+        })
+        .collect())
+}
+
+/// What `nbf dataset` writes: `light-*.safetensors`, `transport-*.safetensors`
+/// and `manifest.json` in `dir`.
+pub struct DatasetOptions {
+    pub dir: PathBuf,
+    pub n: usize,
+    pub lights: usize,
+    pub transports: usize,
+    pub seed: u64,
+    pub validation: bool,
+    /// Folder of the real HDRIs (data/envmaps), if present.
+    pub envmaps: Option<PathBuf>,
+    pub bunny: Option<Mesh>,
+}
+
+/// The real HDRIs held out for validation.
+pub const HELD_OUT: [&str; 2] = ["courtyard", "sunset"];
+
+pub fn write_dataset(
+    ctx: &Context,
+    o: &DatasetOptions,
+    mut progress: impl FnMut(&str, usize, usize),
+) -> Result<String> {
+    std::fs::create_dir_all(&o.dir).map_err(|e| Error::Io {
+        path: o.dir.clone(),
+        source: e,
+    })?;
+    let mut rng = Rng::new(o.seed);
+    let mut real = Vec::new();
+    if let Some(d) = &o.envmaps {
+        for name in [
+            "city",
+            "courtyard",
+            "forest",
+            "interior",
+            "night",
+            "studio",
+            "sunrise",
+            "sunset",
+        ] {
+            if HELD_OUT.contains(&name) != o.validation {
+                continue;
+            }
+            let p = d.join(format!("{name}.exr"));
+            if p.exists() {
+                real.push(crate::sphere::envmap::load_equirect(&p)?.0);
+            }
+        }
+    }
+    let per_shard = 64;
+    let mut entries = Vec::new();
+    let mut done = 0;
+    while done < o.lights {
+        let k = per_shard.min(o.lights - done);
+        let maps: Vec<SphericalMap> = (0..k)
+            .map(|_| {
+                let mut m = if !real.is_empty() && rng.below(2) == 0 {
+                    let i = rng.below(real.len());
+                    real_light(&mut rng, &real[i], o.n)
+                } else {
+                    procedural_light(&mut rng, o.n)
+                };
+                normalize_light(&mut m);
+                m
+            })
+            .collect();
+        let file = format!("light-{:03}.safetensors", entries.len());
+        let h = write_shard(&o.dir.join(&file), &maps, false)?;
+        entries.push(format!(
+            "{{\"file\":\"{file}\",\"kind\":\"light\",\"count\":{k},\"fnv1a\":\"{h:016x}\"}}"
+        ));
+        done += k;
+        progress("lights", done, o.lights);
+    }
+    let mut done = 0;
+    let mut t = 0;
+    while done < o.transports {
+        let k = per_shard.min(o.transports - done);
+        let maps = transport_maps(ctx, &mut rng, k, o.n, o.bunny.as_ref(), o.validation)?;
+        let file = format!("transport-{t:03}.safetensors");
+        t += 1;
+        let h = write_shard(&o.dir.join(&file), &maps, true)?;
+        entries.push(format!(
+            "{{\"file\":\"{file}\",\"kind\":\"transport\",\"count\":{k},\"fnv1a\":\"{h:016x}\"}}"
+        ));
+        done += k;
+        progress("transport", done, o.transports);
+    }
+    let manifest = format!(
+        "{{\"n\":{},\"seed\":{},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
+        o.n,
+        o.seed,
+        o.validation,
+        real.len(),
+        HELD_OUT,
+        entries.join(",\n  ")
+    );
+    let mut h = 0xcbf29ce484222325u64;
+    for &b in manifest.as_bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    let p = o.dir.join("manifest.json");
+    std::fs::write(&p, &manifest).map_err(|e| Error::Io { path: p, source: e })?;
+    Ok(format!("{h:016x}"))
+}
+
+/// Loads every shard of `kind` ("light" or "transport") in `dir`, in name order.
+pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::Io {
+            path: dir.to_path_buf(),
+            source: e,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|s| s.to_str())
+                .is_some_and(|s| s.starts_with(&format!("{kind}-")) && s.ends_with(".safetensors"))
+        })
+        .collect();
+    files.sort();
+    let mut out = Vec::new();
+    for f in files {
+        out.extend(read_shard(&f)?);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_suns_keep_their_energy() {
+        for r_deg in [0.5f32, 2.0, 10.0] {
+            let mut m = SphericalMap::zeros(64);
+            let r = r_deg.to_radians();
+            add_disc(
+                &mut m,
+                Vec3::new(0.3, -0.5, 0.8).normalize(),
+                r,
+                [1.0, 2.0, 3.0],
+            );
+            let e = m.integral();
+            let exact = std::f64::consts::TAU * (1.0 - (r as f64).cos());
+            for (c, &k) in [1.0, 2.0, 3.0].iter().enumerate() {
+                assert!(
+                    (e[c] - k * exact).abs() < 1e-3 * k * exact,
+                    "{r_deg}°: {} vs {}",
+                    e[c],
+                    k * exact
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn lights_are_normalised_and_rotations_orthonormal() {
+        let mut rng = Rng::new(3);
+        for _ in 0..8 {
+            let mut m = procedural_light(&mut rng, 32);
+            assert!(m.rgb.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+            normalize_light(&mut m);
+            let mean =
+                m.rgb.iter().flatten().map(|&v| v as f64).sum::<f64>() / (3 * m.rgb.len()) as f64;
+            assert!((mean - 1.0).abs() < 1e-4);
+            let r = rng.rotation();
+            for i in 0..3 {
+                for j in 0..3 {
+                    let d: f32 = (0..3).map(|k| r[i][k] * r[j][k]).sum();
+                    assert!((d - if i == j { 1.0 } else { 0.0 }).abs() < 1e-5);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,334 @@
+//! Joint training of the representation (encoder E, decoder D) with the DPI
+//! network, as the paper: loss = 0.05·L_ED + L_DPI with
+//! L_ED = L1(D(E(f)), T(f)) in the μ-law domain T and
+//! L_DPI = |x − y| / (|y| + 0.01), y = ∫ L·T dω by the 4π/N² quadrature of the
+//! uncompressed maps. Lights are stored normalised to mean 1 (see `data`).
+//!
+//! Adam with decoupled weight decay (AdamW), written here so that its moments
+//! are part of the checkpoint: a resumed run continues exactly. Seeded batch
+//! sampling; the RNG state is in the checkpoint too.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Result, Tensor, Var};
+
+use super::data::Rng;
+use super::model::{TrainConvNet, TrainMlp, l1, relative_l1};
+use crate::nn::{ConvWeights, MlpWeights, NetSpec};
+use crate::sphere::octahedral::SphericalMap;
+
+/// AdamW over a set of variables, moments kept as tensors.
+pub struct AdamW {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+    pub step: usize,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+}
+
+impl AdamW {
+    pub fn new(vars: &[Var], lr: f64) -> Result<AdamW> {
+        Ok(AdamW {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-5,
+            step: 0,
+            m: vars.iter().map(|v| v.zeros_like()).collect::<Result<_>>()?,
+            v: vars.iter().map(|v| v.zeros_like()).collect::<Result<_>>()?,
+        })
+    }
+
+    pub fn update(&mut self, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<()> {
+        self.step += 1;
+        let t = self.step as i32;
+        let (c1, c2) = (1.0 - self.beta1.powi(t), 1.0 - self.beta2.powi(t));
+        for (i, var) in vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            self.m[i] = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?;
+            self.v[i] = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            let mh = (&self.m[i] / c1)?;
+            let vh = (&self.v[i] / c2)?;
+            let upd = (mh / (vh.sqrt()? + self.eps)?)?;
+            let decayed = (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?;
+            var.set(&(decayed - (upd * self.lr)?)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// The networks trained together.
+pub struct DpiModel {
+    pub spec: NetSpec,
+    pub encoder: TrainConvNet,
+    pub decoder: TrainConvNet,
+    pub dpi: TrainMlp,
+}
+
+impl DpiModel {
+    /// Seeded He initialisation (the same as the kernels' tests).
+    pub fn new(spec: &NetSpec, seed: u64, dev: &Device) -> Result<DpiModel> {
+        Ok(DpiModel {
+            spec: spec.clone(),
+            encoder: TrainConvNet::from_weights(
+                &spec.encoder,
+                &ConvWeights::random(&spec.encoder, seed),
+                dev,
+            )?,
+            decoder: TrainConvNet::from_weights(
+                &spec.decoder,
+                &ConvWeights::random(&spec.decoder, seed + 1),
+                dev,
+            )?,
+            dpi: TrainMlp::from_weights(&spec.dpi, &MlpWeights::random(&spec.dpi, seed + 2), dev)?,
+        })
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        let mut v = self.encoder.vars();
+        v.extend(self.decoder.vars());
+        v.extend(self.dpi.vars());
+        v
+    }
+}
+
+/// One batch: lights and transports NHWC, DPI targets, μ-law maps.
+pub struct Batch {
+    pub lights: Tensor,
+    pub transports: Tensor,
+    pub target: Tensor,
+}
+
+fn nhwc(maps: &[&SphericalMap], dev: &Device) -> Result<Tensor> {
+    let n = maps[0].n;
+    let flat: Vec<f32> = maps
+        .iter()
+        .flat_map(|m| m.rgb.iter().flatten().copied())
+        .collect();
+    Tensor::from_vec(flat, (maps.len(), n, n, 3), dev)
+}
+
+/// Pairs `lights[li[k]]` with `transports[ti[k]]`.
+pub fn make_batch(
+    lights: &[SphericalMap],
+    transports: &[SphericalMap],
+    li: &[usize],
+    ti: &[usize],
+    dev: &Device,
+) -> Result<Batch> {
+    let l: Vec<&SphericalMap> = li.iter().map(|&i| &lights[i]).collect();
+    let t: Vec<&SphericalMap> = ti.iter().map(|&i| &transports[i]).collect();
+    let target: Vec<f32> = l
+        .iter()
+        .zip(&t)
+        .flat_map(|(a, b)| crate::sphere::octahedral::dpi(a, b).map(|v| v as f32))
+        .collect();
+    Ok(Batch {
+        lights: nhwc(&l, dev)?,
+        transports: nhwc(&t, dev)?,
+        target: Tensor::from_vec(target, (li.len(), 3), dev)?,
+    })
+}
+
+/// The losses of one forward pass: (total, L_ED, L_DPI).
+pub fn losses(m: &DpiModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
+    let maps = Tensor::cat(&[&b.lights, &b.transports], 0)?;
+    let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0) as f64;
+    let tmaps = (((maps.relu()? * mu)? + 1.0)?.log()? / (1.0 + mu).ln())?;
+    let z = m.encoder.encode(&maps)?;
+    let rec = m.decoder.decode(&z)?;
+    let l_ed = l1(&rec, &tmaps)?;
+    let nb = b.target.dim(0)?;
+    let zl = z.narrow(0, 0, nb)?;
+    let zt = z.narrow(0, nb, nb)?;
+    let pred = m.dpi.forward(&Tensor::cat(&[&zl, &zt], 1)?)?;
+    let l_dpi = relative_l1(&pred, &b.target)?;
+    let total = ((&l_ed * 0.05)? + &l_dpi)?;
+    Ok((total, l_ed, l_dpi))
+}
+
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub steps: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
+    /// Steps between checkpoints (and validation).
+    pub every: usize,
+    pub out: PathBuf,
+}
+
+/// One logged point of the training curve.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LogPoint {
+    pub step: usize,
+    pub loss: f32,
+    pub l_ed: f32,
+    pub l_dpi: f32,
+    /// Mean relative DPI error on the validation pairs (NaN when not measured).
+    pub val_dpi: f32,
+}
+
+/// A checkpoint: parameters, Adam moments, step and RNG state, one file.
+pub fn save_checkpoint(path: &Path, m: &DpiModel, opt: &AdamW, rng_state: u64) -> Result<()> {
+    let mut t: HashMap<String, Tensor> = HashMap::new();
+    for (i, v) in m.vars().iter().enumerate() {
+        t.insert(format!("param.{i:03}"), v.as_tensor().clone());
+        t.insert(format!("adam_m.{i:03}"), opt.m[i].clone());
+        t.insert(format!("adam_v.{i:03}"), opt.v[i].clone());
+    }
+    let dev = Device::Cpu;
+    t.insert(
+        "state".into(),
+        Tensor::from_vec(
+            vec![opt.step as u32, (rng_state >> 32) as u32, rng_state as u32],
+            3,
+            &dev,
+        )?,
+    );
+    let tmp = path.with_extension("tmp");
+    candle_core::safetensors::save(&t, &tmp)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+/// Restores a checkpoint into `m` and `opt`; returns the RNG state.
+pub fn load_checkpoint(path: &Path, m: &DpiModel, opt: &mut AdamW) -> Result<u64> {
+    let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+    let get = |k: &str| {
+        t.get(k)
+            .cloned()
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no tensor {k}", path.display())))
+    };
+    for (i, v) in m.vars().iter().enumerate() {
+        let p = get(&format!("param.{i:03}"))?;
+        if p.dims() != v.dims() {
+            candle_core::bail!(
+                "{}: parameter {i} has shape {:?}, the model {:?}",
+                path.display(),
+                p.dims(),
+                v.dims()
+            );
+        }
+        v.set(&p)?;
+        opt.m[i] = get(&format!("adam_m.{i:03}"))?;
+        opt.v[i] = get(&format!("adam_v.{i:03}"))?;
+    }
+    let s: Vec<u32> = get("state")?.to_vec1()?;
+    opt.step = s[0] as usize;
+    Ok(((s[1] as u64) << 32) | s[2] as u64)
+}
+
+/// Mean relative DPI error on fixed validation pairs (light k with transport k).
+pub fn validate(
+    m: &DpiModel,
+    lights: &[SphericalMap],
+    transports: &[SphericalMap],
+    dev: &Device,
+) -> Result<f32> {
+    let k = lights.len().min(transports.len());
+    if k == 0 {
+        return Ok(f32::NAN);
+    }
+    let mut sum = 0.0;
+    let mut count = 0;
+    for c0 in (0..k).step_by(16) {
+        let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
+        let b = make_batch(lights, transports, &idx, &idx, dev)?;
+        let (_, _, l) = losses(m, &b)?;
+        sum += l.to_scalar::<f32>()? * idx.len() as f32;
+        count += idx.len();
+    }
+    Ok(sum / count as f32)
+}
+
+/// Trains (resuming from `out/checkpoint.safetensors` when it exists);
+/// `on_step` sees every logged point (progress bar, curves).
+pub fn train_dpi(
+    spec: &NetSpec,
+    train: (&[SphericalMap], &[SphericalMap]),
+    val: (&[SphericalMap], &[SphericalMap]),
+    o: &TrainOptions,
+    mut on_step: impl FnMut(&LogPoint),
+) -> Result<(DpiModel, Vec<LogPoint>)> {
+    let dev = Device::Cpu;
+    let (lights, transports) = train;
+    if lights.is_empty() || transports.is_empty() {
+        candle_core::bail!(
+            "no training data: {} lights, {} transport maps",
+            lights.len(),
+            transports.len()
+        );
+    }
+    let m = DpiModel::new(spec, o.seed, &dev)?;
+    let vars = m.vars();
+    let mut opt = AdamW::new(&vars, o.lr)?;
+    std::fs::create_dir_all(&o.out)?;
+    let ckpt = o.out.join("checkpoint.safetensors");
+    let mut rng = Rng::new(o.seed);
+    if ckpt.exists() {
+        let state = load_checkpoint(&ckpt, &m, &mut opt)?;
+        rng = Rng::from_state(state);
+    }
+    let mut log = Vec::new();
+    while opt.step < o.steps {
+        let li: Vec<usize> = (0..o.batch).map(|_| rng.below(lights.len())).collect();
+        let ti: Vec<usize> = (0..o.batch).map(|_| rng.below(transports.len())).collect();
+        let b = make_batch(lights, transports, &li, &ti, &dev)?;
+        let (loss, l_ed, l_dpi) = losses(&m, &b)?;
+        let grads = loss.backward()?;
+        opt.update(&vars, &grads)?;
+        let mut p = LogPoint {
+            step: opt.step,
+            loss: loss.to_scalar()?,
+            l_ed: l_ed.to_scalar()?,
+            l_dpi: l_dpi.to_scalar()?,
+            val_dpi: f32::NAN,
+        };
+        if opt.step % o.every == 0 || opt.step == o.steps {
+            p.val_dpi = validate(&m, val.0, val.1, &dev)?;
+            save_checkpoint(&ckpt, &m, &opt, rng.state())?;
+        }
+        on_step(&p);
+        log.push(p);
+    }
+    Ok((m, log))
+}
+
+/// A small NetSpec on `map`×`map` maps (three stride-2 layers of `ch`
+/// channels: latent 3×(map/8)²) for smoke tests and quick experiments; the
+/// same architecture family as [`NetSpec::default`].
+pub fn small_spec(map: usize, ch: usize) -> NetSpec {
+    let mut s = NetSpec::default();
+    let last = s.encoder.layers.len() - 1;
+    s.encoder.map_size = map;
+    s.encoder.layers.remove(1);
+    s.encoder.layers[0].cout = ch;
+    s.encoder.layers[1].cin = ch;
+    s.encoder.layers[1].cout = ch;
+    s.encoder.layers[last - 1].cin = ch;
+    s.decoder.layers.remove(1);
+    s.decoder.map_size = map / 8;
+    s.decoder.layers[0].cout = ch;
+    s.decoder.layers[1].cin = ch;
+    s.decoder.layers[1].cout = ch;
+    s.decoder.layers[last - 1].cin = ch;
+    s.latent = s.encoder.output_width();
+    for m in [&mut s.dpi, &mut s.tpi] {
+        for w in m.inputs.iter_mut() {
+            *w = 3 * (map / 8) * (map / 8);
+        }
+        m.hidden = vec![64, 64];
+    }
+    s.rotation.inputs[0] = s.latent;
+    s.rotation.output = s.latent;
+    s.rotation.hidden = vec![64];
+    s
+}

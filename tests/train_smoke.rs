@@ -1,0 +1,86 @@
+//! Smoke training (feature `train`): a small network of the default family
+//! on tiny data (procedural lights, transport maps traced from random scenes
+//! by the precompute kernels) for a few hundred steps; the loss must fall by
+//! a stated factor, and a resumed run continues exactly where it stopped.
+#![cfg(feature = "train")]
+mod common;
+
+use nbf::nn::train::data::{Rng, normalize_light, procedural_light, transport_maps};
+use nbf::nn::train::trainer::{TrainOptions, small_spec, train_dpi};
+
+#[test]
+fn loss_falls_and_resume_is_exact() {
+    let ctx = common::ctx();
+    let n = 32;
+    let mut rng = Rng::new(11);
+    let lights: Vec<_> = (0..24)
+        .map(|_| {
+            let mut m = procedural_light(&mut rng, n);
+            normalize_light(&mut m);
+            m
+        })
+        .collect();
+    let transports = transport_maps(&ctx, &mut rng, 24, n, None, false).unwrap();
+    common::assert_clean(&ctx);
+    let spec = small_spec(n, 8);
+    let dir = tempfile::tempdir().unwrap();
+    let o = TrainOptions {
+        steps: 600,
+        batch: 8,
+        lr: 2e-3,
+        seed: 5,
+        every: 100,
+        out: dir.path().join("run"),
+    };
+    let t0 = std::time::Instant::now();
+    let (_, log) = train_dpi(
+        &spec,
+        (&lights, &transports),
+        (&lights[..8], &transports[..8]),
+        &o,
+        |_| {},
+    )
+    .unwrap();
+    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
+    };
+    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    println!(
+        "600 steps in {:.1} s: loss {first:.4} -> {last:.4}, validation DPI error {:.4} -> {:.4}",
+        t0.elapsed().as_secs_f64(),
+        log[99].val_dpi,
+        log[599].val_dpi
+    );
+    // Stated factor: the loss falls at least 3x in 600 steps (measured: 4.2x).
+    assert!(last * 3.0 < first, "loss {first} -> {last}");
+
+    // Resume: 200 steps, stop, continue to 300 = the first 300 steps in one go.
+    let o2 = TrainOptions {
+        out: dir.path().join("resumed"),
+        steps: 200,
+        ..o.clone()
+    };
+    train_dpi(
+        &spec,
+        (&lights, &transports),
+        (&lights[..8], &transports[..8]),
+        &o2,
+        |_| {},
+    )
+    .unwrap();
+    let o3 = TrainOptions { steps: 300, ..o2 };
+    let (_, rest) = train_dpi(
+        &spec,
+        (&lights, &transports),
+        (&lights[..8], &transports[..8]),
+        &o3,
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(rest.len(), 100);
+    assert_eq!(
+        rest.last().unwrap().loss,
+        log[299].loss,
+        "resumed run diverged"
+    );
+}
