@@ -75,6 +75,55 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Writes training data: light maps and transport maps as safetensors shards with a
+    /// manifest (needs --features train).
+    Dataset {
+        /// Output folder.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 512)]
+        lights: usize,
+        #[arg(long, default_value_t = 1024)]
+        transport: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Map resolution.
+        #[arg(long, default_value_t = 128)]
+        n: usize,
+        /// The validation split: held-out HDRIs, the teapot's geometry.
+        #[arg(long)]
+        validation: bool,
+        /// Folder of the real HDRIs (scripts/fetch-data.sh).
+        #[arg(long, default_value = "data/envmaps")]
+        envmaps: std::path::PathBuf,
+    },
+    /// Trains the encoder, decoder and DPI network jointly (needs --features train);
+    /// resumes from OUT/checkpoint.safetensors; writes OUT/weights.*.safetensors (fp16),
+    /// OUT/manifest.json and OUT/curve.csv.
+    Train {
+        /// Training data folder (nbf dataset).
+        #[arg(long)]
+        data: std::path::PathBuf,
+        /// Validation data folder (nbf dataset --validation).
+        #[arg(long)]
+        val: std::path::PathBuf,
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 20000)]
+        steps: usize,
+        /// Light/transport pairs per step.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        #[arg(long, default_value_t = 5e-4)]
+        lr: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Steps between checkpoints and validation.
+        #[arg(long, default_value_t = 100)]
+        every: usize,
+        #[arg(long)]
+        quiet: bool,
+    },
     /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
     /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
     Run {
@@ -123,6 +172,34 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         } => precompute(
             &opts, requested, &scene, &res, &target, cache, no_cache, batch, quiet,
         ),
+        #[cfg(feature = "train")]
+        Command::Dataset {
+            out,
+            lights,
+            transport,
+            seed,
+            n,
+            validation,
+            envmaps,
+        } => training::dataset(
+            &opts, &out, lights, transport, seed, n, validation, &envmaps,
+        ),
+        #[cfg(feature = "train")]
+        Command::Train {
+            data,
+            val,
+            out,
+            steps,
+            batch,
+            lr,
+            seed,
+            every,
+            quiet,
+        } => training::train(&data, &val, &out, steps, batch, lr, seed, every, quiet),
+        #[cfg(not(feature = "train"))]
+        Command::Dataset { .. } | Command::Train { .. } => Err(anyhow::anyhow!(
+            "this nbf was built without training: cargo run --release --features train -- ..."
+        )),
     }
 }
 
@@ -537,4 +614,197 @@ fn precompute(
         None => println!("  done in {total:.2} s (no cache)"),
     }
     Ok(())
+}
+
+#[cfg(feature = "train")]
+mod training {
+    use std::path::Path;
+    use std::time::Instant;
+
+    use nbf::nn::train::data::{DatasetOptions, load_kind, write_dataset};
+    use nbf::nn::train::trainer::{TrainOptions, train_dpi};
+    use nbf::nn::{NetSpec, WeightsDtype};
+    use nbf::vk::{Context, ContextOptions};
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn dataset(
+        opts: &ContextOptions,
+        out: &Path,
+        lights: usize,
+        transport: usize,
+        seed: u64,
+        n: usize,
+        validation: bool,
+        envmaps: &Path,
+    ) -> anyhow::Result<()> {
+        let ctx = Context::new(opts)?;
+        let bunny_path = Path::new("data/meshes/bunny.obj");
+        let bunny = if bunny_path.exists() {
+            Some(nbf::scene::Mesh::load(bunny_path)?.0)
+        } else {
+            None
+        };
+        let t0 = Instant::now();
+        let o = DatasetOptions {
+            dir: out.to_path_buf(),
+            n,
+            lights,
+            transports: transport,
+            seed,
+            validation,
+            envmaps: envmaps.exists().then(|| envmaps.to_path_buf()),
+            bunny,
+        };
+        if o.envmaps.is_none() {
+            eprintln!(
+                "warning: {} not found: procedural lights only (run scripts/fetch-data.sh)",
+                envmaps.display()
+            );
+        }
+        let hash = write_dataset(&ctx, &o, |what, done, all| {
+            eprintln!("  {what}: {done}/{all}");
+        })?;
+        println!(
+            "wrote {lights} lights and {transport} transport maps ({n}x{n}) to {} in {:.1} s; manifest fnv1a {hash}",
+            out.display(),
+            t0.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn train(
+        data: &Path,
+        val: &Path,
+        out: &Path,
+        steps: usize,
+        batch: usize,
+        lr: f64,
+        seed: u64,
+        every: usize,
+        quiet: bool,
+    ) -> anyhow::Result<()> {
+        let spec = NetSpec::default();
+        let (lights, transports) = (load_kind(data, "light")?, load_kind(data, "transport")?);
+        let (vl, vt) = (load_kind(val, "light")?, load_kind(val, "transport")?);
+        for (what, m) in [
+            ("training lights", &lights),
+            ("training transport", &transports),
+        ] {
+            if let Some(x) = m.iter().find(|x| x.n != spec.encoder.map_size) {
+                anyhow::bail!(
+                    "{what}: maps of {0}x{0}, the network takes {1}x{1}",
+                    x.n,
+                    spec.encoder.map_size
+                );
+            }
+        }
+        println!(
+            "training on {} lights x {} transport maps, validating on {} pairs; {steps} steps of {batch} pairs",
+            lights.len(),
+            transports.len(),
+            vl.len().min(vt.len())
+        );
+        std::fs::create_dir_all(out)?;
+        let curve = out.join("curve.csv");
+        if !curve.exists() {
+            std::fs::write(&curve, "step,loss,l_ed,l_dpi,val_dpi\n")?;
+        }
+        let mut csv = std::fs::OpenOptions::new().append(true).open(&curve)?;
+        let bar = if quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(steps as u64)
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}",
+            )?
+            .progress_chars("=> "),
+        );
+        let t0 = Instant::now();
+        let mut first_step = None;
+        let o = TrainOptions {
+            steps,
+            batch,
+            lr,
+            seed,
+            every,
+            out: out.to_path_buf(),
+        };
+        let (m, log) = train_dpi(&spec, (&lights, &transports), (&vl, &vt), &o, |p| {
+            use std::io::Write;
+            let s0 = *first_step.get_or_insert(p.step);
+            let rate = (p.step - s0 + 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+            bar.set_position(p.step as u64);
+            bar.set_message(format!(
+                "loss {:.4} (ED {:.4}, DPI {:.4}) {rate:.2} steps/s",
+                p.loss, p.l_ed, p.l_dpi
+            ));
+            let _ = writeln!(
+                csv,
+                "{},{},{},{},{}",
+                p.step, p.loss, p.l_ed, p.l_dpi, p.val_dpi
+            );
+            if p.val_dpi.is_finite() {
+                bar.println(format!(
+                    "step {}: validation DPI relative error {:.4} ({rate:.2} steps/s)",
+                    p.step, p.val_dpi
+                ));
+            }
+        })?;
+        bar.finish_and_clear();
+        m.encoder.export()?.save(
+            &out.join("encoder.safetensors"),
+            "encoder",
+            &spec.encoder,
+            WeightsDtype::F16,
+        )?;
+        m.decoder.export()?.save(
+            &out.join("decoder.safetensors"),
+            "decoder",
+            &spec.decoder,
+            WeightsDtype::F16,
+        )?;
+        m.dpi.export()?.save(
+            &out.join("dpi.safetensors"),
+            "dpi",
+            &spec.dpi,
+            WeightsDtype::F16,
+        )?;
+        let last = log.last().copied().unwrap_or_default();
+        let val_last = log
+            .iter()
+            .rev()
+            .find(|p| p.val_dpi.is_finite())
+            .map_or(f32::NAN, |p| p.val_dpi);
+        let manifest = format!(
+            "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
+            fnv(format!("{spec:?}").as_bytes()),
+            data.display(),
+            last.step,
+            last.loss,
+            last.l_ed,
+            last.l_dpi,
+            val_last
+        );
+        std::fs::write(out.join("manifest.json"), manifest)?;
+        println!(
+            "trained to step {} in {:.0} s: loss {:.4}, validation DPI error {val_last:.4}; weights in {}",
+            last.step,
+            t0.elapsed().as_secs_f64(),
+            last.loss,
+            out.display()
+        );
+        Ok(())
+    }
+
+    fn fnv(b: &[u8]) -> u64 {
+        let mut h = 0xcbf29ce484222325u64;
+        for &x in b {
+            h ^= x as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        }
+        h
+    }
 }
