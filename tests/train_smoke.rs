@@ -33,7 +33,7 @@ fn loss_falls_and_resume_is_exact() {
         out: dir.path().join("run"),
     };
     let t0 = std::time::Instant::now();
-    let (_, log) = train_dpi(
+    let (model, log) = train_dpi(
         &spec,
         (&lights, &transports),
         (&lights[..8], &transports[..8]),
@@ -53,6 +53,18 @@ fn loss_falls_and_resume_is_exact() {
     );
     // Stated factor: the loss falls at least 3x in 600 steps (measured: 4.2x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
+
+    // The evaluation table runs on the trained model (small held-out set).
+    let table = nbf::nn::train::eval::table(&model, &lights[..4], &transports[..4], 2).unwrap();
+    println!("{table}");
+    for row in [
+        "neural (ours)",
+        "SH, degree 7",
+        "Haar, scaling + 31",
+        "SG, 16 lobes",
+    ] {
+        assert!(table.contains(row), "{table}");
+    }
 
     // Resume: 200 steps, stop, continue to 300 = the first 300 steps in one go.
     let o2 = TrainOptions {

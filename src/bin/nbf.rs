@@ -124,6 +124,20 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Evaluates trained weights (RUN/*.safetensors from nbf train) on held-out data against
+    /// SH, Haar and SG at equal storage; prints the table and writes RUN/eval.md
+    /// (needs --features train).
+    Eval {
+        /// The training output folder.
+        #[arg(long)]
+        run: std::path::PathBuf,
+        /// Validation data folder (nbf dataset --validation).
+        #[arg(long)]
+        val: std::path::PathBuf,
+        /// Maps the (slow) SG fit runs on.
+        #[arg(long, default_value_t = 8)]
+        sg_maps: usize,
+    },
     /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
     /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
     Run {
@@ -196,10 +210,14 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             every,
             quiet,
         } => training::train(&data, &val, &out, steps, batch, lr, seed, every, quiet),
+        #[cfg(feature = "train")]
+        Command::Eval { run, val, sg_maps } => training::eval(&run, &val, sg_maps),
         #[cfg(not(feature = "train"))]
-        Command::Dataset { .. } | Command::Train { .. } => Err(anyhow::anyhow!(
-            "this nbf was built without training: cargo run --release --features train -- ..."
-        )),
+        Command::Dataset { .. } | Command::Train { .. } | Command::Eval { .. } => {
+            Err(anyhow::anyhow!(
+                "this nbf was built without training: cargo run --release --features train -- ..."
+            ))
+        }
     }
 }
 
@@ -796,6 +814,36 @@ mod training {
             last.loss,
             out.display()
         );
+        Ok(())
+    }
+
+    pub fn eval(run: &Path, val: &Path, sg_maps: usize) -> anyhow::Result<()> {
+        use nbf::nn::train::{TrainConvNet, TrainMlp, eval, trainer::DpiModel};
+        use nbf::nn::{ConvWeights, MlpWeights};
+        let spec = NetSpec::default();
+        let dev = candle_core::Device::Cpu;
+        let m = DpiModel {
+            spec: spec.clone(),
+            encoder: TrainConvNet::from_weights(
+                &spec.encoder,
+                &ConvWeights::load(&run.join("encoder.safetensors"), "encoder", &spec.encoder)?,
+                &dev,
+            )?,
+            decoder: TrainConvNet::from_weights(
+                &spec.decoder,
+                &ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
+                &dev,
+            )?,
+            dpi: TrainMlp::from_weights(
+                &spec.dpi,
+                &MlpWeights::load(&run.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+                &dev,
+            )?,
+        };
+        let (vl, vt) = (load_kind(val, "light")?, load_kind(val, "transport")?);
+        let t = eval::table(&m, &vl, &vt, sg_maps)?;
+        print!("{t}");
+        std::fs::write(run.join("eval.md"), &t)?;
         Ok(())
     }
 

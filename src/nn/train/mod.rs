@@ -4,6 +4,7 @@
 //! scalar reference read, so a trained model runs unchanged on the device.
 
 pub mod data;
+pub mod eval;
 pub mod model;
 pub mod trainer;
 
