@@ -54,6 +54,16 @@ fn loss_falls_and_resume_is_exact() {
     // Stated factor: the loss falls at least 3x in 600 steps (measured: 4.2x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
 
+    // The training curve plots.
+    let png = dir.path().join("curve.png");
+    nbf::nn::train::curve::plot(&log, &png).unwrap();
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (800, 480));
+    assert!(
+        img.pixels().any(|p| p.0 == [255, 150, 60]),
+        "the L_DPI series is drawn"
+    );
+
     // The evaluation table runs on the trained model (small held-out set).
     let table = nbf::nn::train::eval::table(&model, &lights[..4], &transports[..4], 2).unwrap();
     println!("{table}");

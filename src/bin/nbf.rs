@@ -772,6 +772,9 @@ mod training {
             }
         })?;
         bar.finish_and_clear();
+        drop(csv);
+        let points = nbf::nn::train::curve::read_csv(&curve)?;
+        nbf::nn::train::curve::plot(&points, &out.join("curve.png"))?;
         m.encoder.export()?.save(
             &out.join("encoder.safetensors"),
             "encoder",

@@ -3,6 +3,7 @@
 //! import from) the same [`MlpWeights`] / [`ConvWeights`] the kernels and the
 //! scalar reference read, so a trained model runs unchanged on the device.
 
+pub mod curve;
 pub mod data;
 pub mod eval;
 pub mod model;

@@ -52,13 +52,15 @@ impl AdamW {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            self.m[i] = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?;
-            self.v[i] = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            // Detached: otherwise every moment would keep the graph of every
+            // earlier step alive (memory grows without bound).
+            self.m[i] = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?.detach();
+            self.v[i] = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
             let mh = (&self.m[i] / c1)?;
             let vh = (&self.v[i] / c2)?;
             let upd = (mh / (vh.sqrt()? + self.eps)?)?;
             let decayed = (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?;
-            var.set(&(decayed - (upd * self.lr)?)?)?;
+            var.set(&(decayed - (upd * self.lr)?)?.detach())?;
         }
         Ok(())
     }
