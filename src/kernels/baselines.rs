@@ -115,6 +115,42 @@ fn check_rows(kernel: &str, x: &Rows, cols: usize, y: &Rows, p: Precision) -> Re
     Rows::check_io(kernel, x, y, cols, 3, p)
 }
 
+/// What every baseline launcher holds besides its shape: the frame's light
+/// (or light product matrix) and the saturation counter, and how it records.
+struct PixelKernel {
+    light: Buffer,
+    saturated: SaturationCounter,
+}
+
+impl PixelKernel {
+    fn new(ctx: &Context, light_name: &str, light_bytes: u64) -> Result<PixelKernel> {
+        Ok(PixelKernel {
+            light: ctx.create_buffer(light_name, light_bytes)?,
+            saturated: SaturationCounter::new(ctx)?,
+        })
+    }
+
+    /// Records `desc` over `n` pixels: per-pixel bindings, then the counter and the light.
+    fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        desc: &KernelDesc,
+        spec: &[(u32, u32)],
+        per_row: &[(&Buffer, u64, Binding)],
+        n: usize,
+    ) -> Result<()> {
+        let pipe = rec.context().pipeline(desc, spec)?;
+        crate::kernels::record_items(
+            rec,
+            &pipe,
+            desc.name,
+            per_row,
+            &[self.saturated.binding(), self.light.whole()],
+            n,
+        )
+    }
+}
+
 /// A reference result: the value and the sum of the magnitudes of its terms
 /// (what rounding errors scale with).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -162,8 +198,7 @@ pub struct ShDpi {
     l_max: usize,
     c: usize,
     precision: Precision,
-    light: Buffer,
-    saturated: SaturationCounter,
+    k: PixelKernel,
 }
 
 impl ShDpi {
@@ -173,8 +208,7 @@ impl ShDpi {
             l_max,
             c,
             precision,
-            light: ctx.create_buffer("sh_dpi.light", (3 * pad8(c) * 4) as u64)?,
-            saturated: SaturationCounter::new(ctx)?,
+            k: PixelKernel::new(ctx, "sh_dpi.light", (3 * pad8(c) * 4) as u64)?,
         };
         ctx.pipeline(&me.desc(), &me.spec())?;
         Ok(me)
@@ -204,7 +238,7 @@ impl ShDpi {
         for ch in 0..3 {
             padded[ch * c8..ch * c8 + self.c].copy_from_slice(&flat[ch * self.c..][..self.c]);
         }
-        ctx.upload(&self.light, 0, &padded)
+        ctx.upload(&self.k.light, 0, &padded)
     }
 
     /// Per-pixel transport coefficients as the kernel's rows.
@@ -221,23 +255,21 @@ impl ShDpi {
     /// Records the shading of every row of `t` into `y` (3 columns).
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
         check_rows(self.name(), t, 3 * pad8(self.c), y, self.precision)?;
-        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        crate::kernels::record_items(
+        self.k.record(
             rec,
-            &pipe,
-            self.name(),
+            &self.desc(),
+            &self.spec(),
             &[
                 (&t.buffer, t.row_bytes(), Texel),
                 (&y.buffer, y.row_bytes(), Storage),
             ],
-            &[self.saturated.binding(), self.light.whole()],
             t.n,
         )
     }
 
     /// Values saturated on store since the last call (after the work completed).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.saturated.take(ctx)
+        self.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`sh::dpi`] per channel on the values the kernel reads.
@@ -276,8 +308,7 @@ pub struct ShTpi {
     gaunt: sh::Gaunt,
     /// Per channel C×C (unpadded), the last light's product matrix.
     matrix: Vec<f64>,
-    light: Buffer,
-    saturated: SaturationCounter,
+    k: PixelKernel,
 }
 
 impl ShTpi {
@@ -289,8 +320,7 @@ impl ShTpi {
             precision,
             gaunt: sh::Gaunt::new(l_max),
             matrix: vec![0.0; 3 * c * c],
-            light: ctx.create_buffer("sh_tpi.light_matrix", (3 * c8 * c8 * 4) as u64)?,
-            saturated: SaturationCounter::new(ctx)?,
+            k: PixelKernel::new(ctx, "sh_tpi.light_matrix", (3 * c8 * c8 * 4) as u64)?,
         };
         ctx.pipeline(&me.desc(), &me.spec())?;
         Ok(me)
@@ -346,7 +376,7 @@ impl ShTpi {
                 }
             }
         }
-        ctx.upload(&self.light, 0, &padded)
+        ctx.upload(&self.k.light, 0, &padded)
     }
 
     /// Per-pixel visibility or BRDF coefficients as the kernel's rows.
@@ -366,23 +396,21 @@ impl ShTpi {
         let cols = 3 * pad8(self.c);
         check_rows(self.name(), v, cols, y, self.precision)?;
         check_rows(self.name(), b, cols, y, self.precision)?;
-        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        crate::kernels::record_items(
+        self.k.record(
             rec,
-            &pipe,
-            self.name(),
+            &self.desc(),
+            &self.spec(),
             &[
                 (&v.buffer, v.row_bytes(), Texel),
                 (&b.buffer, b.row_bytes(), Texel),
                 (&y.buffer, y.row_bytes(), Storage),
             ],
-            &[self.saturated.binding(), self.light.whole()],
             v.n,
         )
     }
 
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.saturated.take(ctx)
+        self.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`sh::Gaunt::tpi`] per channel on the values the
@@ -456,8 +484,7 @@ pub struct HaarDpi {
     pairs8: usize,
     n_map: usize,
     precision: Precision,
-    light: Buffer,
-    saturated: SaturationCounter,
+    k: PixelKernel,
 }
 
 impl HaarDpi {
@@ -474,8 +501,7 @@ impl HaarDpi {
             pairs8: pad8(1 + k),
             n_map,
             precision,
-            light: ctx.create_buffer("haar_dpi.light", (n_map * n_map * 16) as u64)?,
-            saturated: SaturationCounter::new(ctx)?,
+            k: PixelKernel::new(ctx, "haar_dpi.light", (n_map * n_map * 16) as u64)?,
         };
         ctx.pipeline(&me.desc(), &me.spec())?;
         Ok(me)
@@ -551,7 +577,7 @@ impl HaarDpi {
                 dense[i as usize][ch] = v as f32;
             }
         }
-        ctx.upload(&self.light, 0, &dense)
+        ctx.upload(&self.k.light, 0, &dense)
     }
 
     /// Per-pixel kept transport coefficients as the kernel's two buffers.
@@ -592,23 +618,21 @@ impl HaarDpi {
             ));
         }
         check_rows(self.name(), &t.values, 3 * self.pairs8, y, self.precision)?;
-        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        crate::kernels::record_items(
+        self.k.record(
             rec,
-            &pipe,
-            self.name(),
+            &self.desc(),
+            &self.spec(),
             &[
                 (&t.values.buffer, t.values.row_bytes(), Texel),
                 (&t.indices, (3 * self.pairs8 * 2) as u64, Texel),
                 (&y.buffer, y.row_bytes(), Storage),
             ],
-            &[self.saturated.binding(), self.light.whole()],
             t.values.n,
         )
     }
 
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.saturated.take(ctx)
+        self.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`haar::dpi`] per channel on the values the kernel reads.
@@ -690,8 +714,7 @@ pub struct SgDpi {
     j2: usize,
     light_lobes: usize,
     precision: Precision,
-    light: Buffer,
-    saturated: SaturationCounter,
+    k: PixelKernel,
 }
 
 impl SgDpi {
@@ -710,8 +733,7 @@ impl SgDpi {
             j2: lobes.max(1).div_ceil(2) * 2,
             light_lobes,
             precision,
-            light: ctx.create_buffer("sg_dpi.light", (3 * light_lobes * 32) as u64)?,
-            saturated: SaturationCounter::new(ctx)?,
+            k: PixelKernel::new(ctx, "sg_dpi.light", (3 * light_lobes * 32) as u64)?,
         };
         ctx.pipeline(&me.desc(), &me.spec())?;
         Ok(me)
@@ -771,7 +793,7 @@ impl SgDpi {
                 data[2 * (ch * self.light_lobes + k) + 1] = [l.amplitude[ch] as f32, 0.0, 0.0, 0.0];
             }
         }
-        ctx.upload(&self.light, 0, &data)
+        ctx.upload(&self.k.light, 0, &data)
     }
 
     /// Per-pixel transport lobes (`pixels[i][c]`: the lobes of channel c,
@@ -814,22 +836,20 @@ impl SgDpi {
 
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
         check_rows(self.name(), t, 3 * 4 * self.j2, y, self.precision)?;
-        let pipe = rec.context().pipeline(&self.desc(), &self.spec())?;
-        crate::kernels::record_items(
+        self.k.record(
             rec,
-            &pipe,
-            self.name(),
+            &self.desc(),
+            &self.spec(),
             &[
                 (&t.buffer, t.row_bytes(), Texel),
                 (&y.buffer, y.row_bytes(), Storage),
             ],
-            &[self.saturated.binding(), self.light.whole()],
             t.n,
         )
     }
 
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.saturated.take(ctx)
+        self.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`sg::dpi`] per channel on the lobes the kernel

@@ -109,7 +109,8 @@ pub fn plot(points: &[LogPoint], path: &Path) -> Result<()> {
     })
 }
 
-/// Reads the `curve.csv` that `nbf train` appends to (step,loss,l_ed,l_dpi,val_dpi).
+/// Reads the `curve.csv` that `nbf train` appends to (step,loss,l_ed,l_dpi,val_dpi);
+/// a resumed run repeats the steps after its checkpoint: the last row of a step wins.
 pub fn read_csv(path: &Path) -> Result<Vec<LogPoint>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
         path: path.to_path_buf(),
@@ -128,5 +129,11 @@ pub fn read_csv(path: &Path) -> Result<Vec<LogPoint>> {
                 val_dpi: f[4].parse().unwrap_or(f32::NAN),
             })
         })
-        .collect())
+        .fold(Vec::<LogPoint>::new(), |mut v, p| {
+            while v.last().is_some_and(|q| q.step >= p.step) {
+                v.pop();
+            }
+            v.push(p);
+            v
+        }))
 }
