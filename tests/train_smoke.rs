@@ -33,7 +33,7 @@ fn loss_falls_and_resume_is_exact() {
         out: dir.path().join("run"),
     };
     let t0 = std::time::Instant::now();
-    let (model, log) = train_dpi(
+    let (model, log, _) = train_dpi(
         &spec,
         (&lights, &transports),
         (&lights[..8], &transports[..8]),
@@ -91,7 +91,7 @@ fn loss_falls_and_resume_is_exact() {
     )
     .unwrap();
     let o3 = TrainOptions { steps: 300, ..o2 };
-    let (_, rest) = train_dpi(
+    let (_, rest, step) = train_dpi(
         &spec,
         (&lights, &transports),
         (&lights[..8], &transports[..8]),
@@ -99,7 +99,7 @@ fn loss_falls_and_resume_is_exact() {
         |_| {},
     )
     .unwrap();
-    assert_eq!(rest.len(), 100);
+    assert_eq!((rest.len(), step), (100, 300));
     assert_eq!(
         rest.last().unwrap().loss,
         log[299].loss,

@@ -74,6 +74,9 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// A folder of trained weights (encoder.safetensors, ...) instead of the shipped ones.
+        #[arg(long)]
+        weights: Option<std::path::PathBuf>,
     },
     /// Writes training data: light maps and transport maps as safetensors shards with a
     /// manifest (needs --features train).
@@ -137,6 +140,10 @@ enum Command {
         /// Maps the (slow) SG fit runs on.
         #[arg(long, default_value_t = 8)]
         sg_maps: usize,
+        /// Also copy the weights to this folder (e.g. models/) with a manifest holding the
+        /// run's manifest, this table and the error on the fixed regression set.
+        #[arg(long)]
+        ship: Option<std::path::PathBuf>,
     },
     /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
     /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
@@ -183,8 +190,18 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             no_cache,
             batch,
             quiet,
+            weights,
         } => precompute(
-            &opts, requested, &scene, &res, &target, cache, no_cache, batch, quiet,
+            &opts,
+            requested,
+            &scene,
+            &res,
+            &target,
+            cache,
+            no_cache,
+            batch,
+            quiet,
+            weights.as_deref(),
         ),
         #[cfg(feature = "train")]
         Command::Dataset {
@@ -211,7 +228,12 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             quiet,
         } => training::train(&data, &val, &out, steps, batch, lr, seed, every, quiet),
         #[cfg(feature = "train")]
-        Command::Eval { run, val, sg_maps } => training::eval(&run, &val, sg_maps),
+        Command::Eval {
+            run,
+            val,
+            sg_maps,
+            ship,
+        } => training::eval(&opts, &run, &val, sg_maps, ship.as_deref()),
         #[cfg(not(feature = "train"))]
         Command::Dataset { .. } | Command::Train { .. } | Command::Eval { .. } => {
             Err(anyhow::anyhow!(
@@ -552,9 +574,9 @@ fn precompute(
     no_cache: bool,
     batch: usize,
     quiet: bool,
+    weights_dir: Option<&std::path::Path>,
 ) -> anyhow::Result<()> {
     use nbf::kernels::encoder::Encoder;
-    use nbf::nn::ConvWeights;
     use nbf::scene::Scene;
     use nbf::scene::precompute::{PrecomputeOptions, Target, default_cache_dir, precompute_cached};
     let (w, h) = res
@@ -571,9 +593,13 @@ fn precompute(
     }
     let ctx = Context::new(opts)?;
     let p = Precision::select(ctx.caps(), requested)?;
-    let spec = NetSpec::default();
-    // Seeded weights until trained ones ship (the maps are what is checked).
-    let weights = ConvWeights::random(&spec.encoder, 1);
+    // The shipped encoder (models/), or the user's (--weights DIR).
+    let models = match weights_dir {
+        Some(d) => nbf::nn::models::Models::load(d)?,
+        None => nbf::nn::models::Models::shipped()?,
+    };
+    let spec = models.spec.clone();
+    let weights = models.encoder.clone();
     let encoder = Encoder::new(&ctx, &spec.encoder, &weights, p)?;
     let cache_dir = (!no_cache).then(|| cache.unwrap_or_else(default_cache_dir));
     let popts = PrecomputeOptions {
@@ -750,7 +776,7 @@ mod training {
             every,
             out: out.to_path_buf(),
         };
-        let (m, log) = train_dpi(&spec, (&lights, &transports), (&vl, &vt), &o, |p| {
+        let (m, log, step) = train_dpi(&spec, (&lights, &transports), (&vl, &vt), &o, |p| {
             use std::io::Write;
             let s0 = *first_step.get_or_insert(p.step);
             let rate = (p.step - s0 + 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
@@ -793,21 +819,26 @@ mod training {
             &spec.dpi,
             WeightsDtype::F16,
         )?;
-        let last = log.last().copied().unwrap_or_default();
-        let val_last = log
-            .iter()
-            .rev()
-            .find(|p| p.val_dpi.is_finite())
-            .map_or(f32::NAN, |p| p.val_dpi);
+        // The last logged losses (of this run, or from curve.csv when the
+        // checkpoint was already at `steps`), and the validation error now.
+        let last = log
+            .last()
+            .copied()
+            .or_else(|| points.iter().rev().find(|p| p.step == step).copied())
+            .unwrap_or(nbf::nn::train::trainer::LogPoint {
+                step,
+                ..Default::default()
+            });
+        let val_last = nbf::nn::train::trainer::validate(&m, &vl, &vt, &candle_core::Device::Cpu)?;
         let manifest = format!(
             "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
             fnv(format!("{spec:?}").as_bytes()),
             data.display(),
             last.step,
-            last.loss,
-            last.l_ed,
-            last.l_dpi,
-            val_last
+            json_num(last.loss),
+            json_num(last.l_ed),
+            json_num(last.l_dpi),
+            json_num(val_last)
         );
         std::fs::write(out.join("manifest.json"), manifest)?;
         println!(
@@ -820,7 +851,13 @@ mod training {
         Ok(())
     }
 
-    pub fn eval(run: &Path, val: &Path, sg_maps: usize) -> anyhow::Result<()> {
+    pub fn eval(
+        opts: &ContextOptions,
+        run: &Path,
+        val: &Path,
+        sg_maps: usize,
+        ship: Option<&Path>,
+    ) -> anyhow::Result<()> {
         use nbf::nn::train::{TrainConvNet, TrainMlp, eval, trainer::DpiModel};
         use nbf::nn::{ConvWeights, MlpWeights};
         let spec = NetSpec::default();
@@ -847,7 +884,48 @@ mod training {
         let t = eval::table(&m, &vl, &vt, sg_maps)?;
         print!("{t}");
         std::fs::write(run.join("eval.md"), &t)?;
+        if let Some(dir) = ship {
+            let ctx = Context::new(opts)?;
+            let (rl, rt) = nbf::nn::train::data::regression_set(&ctx, spec.encoder.map_size)?;
+            let reg = nbf::nn::train::trainer::validate(&m, &rl, &rt, &dev)?;
+            std::fs::create_dir_all(dir)?;
+            for f in ["encoder", "decoder", "dpi"] {
+                std::fs::copy(
+                    run.join(format!("{f}.safetensors")),
+                    dir.join(format!("{f}.safetensors")),
+                )?;
+            }
+            let run_manifest = std::fs::read_to_string(run.join("manifest.json"))?;
+            // The training data's manifest, named by the run's manifest ("data":"DIR").
+            let data_dir = run_manifest
+                .split("\"data\":\"")
+                .nth(1)
+                .and_then(|r| r.split('"').next())
+                .unwrap_or("");
+            let data_manifest = std::fs::read(Path::new(data_dir).join("manifest.json"))
+                .map_err(|e| anyhow::anyhow!("{data_dir}/manifest.json: {e}"))?;
+            let manifest = format!(
+                "{{\"run\":{},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg},\"eval\":{:?}}}\n",
+                run_manifest.trim(),
+                fnv(&data_manifest),
+                t
+            );
+            std::fs::write(dir.join("manifest.json"), manifest)?;
+            println!(
+                "shipped to {} (regression-set DPI error {reg:.5})",
+                dir.display()
+            );
+        }
         Ok(())
+    }
+
+    /// A JSON number, or null for NaN/Inf (which JSON cannot hold).
+    fn json_num(v: f32) -> String {
+        if v.is_finite() {
+            v.to_string()
+        } else {
+            "null".into()
+        }
     }
 
     fn fnv(b: &[u8]) -> u64 {

@@ -3,6 +3,7 @@
 //! One [`NetSpec`] describes every network; the kernels, the scalar
 //! reference, the weights loader and training all read their shapes from it.
 
+pub mod models;
 pub mod reference;
 mod spec;
 #[cfg(feature = "train")]

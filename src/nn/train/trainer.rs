@@ -251,15 +251,17 @@ pub fn validate(
     Ok(sum / count as f32)
 }
 
-/// Trains (resuming from `out/checkpoint.safetensors` when it exists);
-/// `on_step` sees every logged point (progress bar, curves).
+/// Trains (resuming from `out/checkpoint.safetensors` when it exists) up to
+/// step `o.steps`; `on_step` sees every logged point (progress bar, curves).
+/// Returns the model, the points of this run and the step reached (a
+/// checkpoint already at or past `o.steps` just loads).
 pub fn train_dpi(
     spec: &NetSpec,
     train: (&[SphericalMap], &[SphericalMap]),
     val: (&[SphericalMap], &[SphericalMap]),
     o: &TrainOptions,
     mut on_step: impl FnMut(&LogPoint),
-) -> Result<(DpiModel, Vec<LogPoint>)> {
+) -> Result<(DpiModel, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
     let (lights, transports) = train;
     if lights.is_empty() || transports.is_empty() {
@@ -301,7 +303,7 @@ pub fn train_dpi(
         on_step(&p);
         log.push(p);
     }
-    Ok((m, log))
+    Ok((m, log, opt.step))
 }
 
 /// A small NetSpec on `map`×`map` maps (three stride-2 layers of `ch`

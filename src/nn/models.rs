@@ -1,0 +1,79 @@
+//! The shipped default weights (`models/`, fp16 safetensors, embedded in the
+//! library so an engine needs no files): the encoder E, the decoder D and the
+//! DPI network, trained jointly by `nbf train` (see `models/manifest.json`
+//! for the steps, losses and validation metrics). The TPI and rotation
+//! networks are not trained yet. A user passes their own with [`Models::load`].
+
+use std::path::Path;
+
+use crate::error::Result;
+use crate::nn::{ConvWeights, MlpWeights, NetSpec};
+
+static ENCODER: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/encoder.safetensors"
+));
+static DECODER: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/decoder.safetensors"
+));
+static DPI: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/dpi.safetensors"
+));
+/// The manifest shipped with the weights (JSON).
+pub static MANIFEST: &str =
+    include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/models/manifest.json"));
+
+/// A set of trained weights for [`NetSpec::default`].
+#[derive(Clone, Debug)]
+pub struct Models {
+    pub spec: NetSpec,
+    pub encoder: ConvWeights,
+    pub decoder: ConvWeights,
+    pub dpi: MlpWeights,
+}
+
+impl Models {
+    /// The weights shipped in `models/`.
+    pub fn shipped() -> Result<Models> {
+        let spec = NetSpec::default();
+        let p = Path::new("models (embedded)");
+        Ok(Models {
+            encoder: ConvWeights::from_bytes(
+                ENCODER,
+                &p.join("encoder.safetensors"),
+                "encoder",
+                &spec.encoder,
+            )?,
+            decoder: ConvWeights::from_bytes(
+                DECODER,
+                &p.join("decoder.safetensors"),
+                "decoder",
+                &spec.decoder,
+            )?,
+            dpi: MlpWeights::from_bytes(DPI, &p.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+            spec,
+        })
+    }
+
+    /// Weights from a folder laid out as `models/` (what `nbf train` writes):
+    /// encoder.safetensors, decoder.safetensors, dpi.safetensors.
+    pub fn load(dir: &Path) -> Result<Models> {
+        let spec = NetSpec::default();
+        Ok(Models {
+            encoder: ConvWeights::load(&dir.join("encoder.safetensors"), "encoder", &spec.encoder)?,
+            decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
+            dpi: MlpWeights::load(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+            spec,
+        })
+    }
+
+    /// A number from the manifest (`"key":value`), if present.
+    pub fn manifest_value(key: &str) -> Option<f64> {
+        let k = format!("\"{key}\":");
+        let rest = &MANIFEST[MANIFEST.find(&k)? + k.len()..];
+        let end = rest.find([',', '}']).unwrap_or(rest.len());
+        rest[..end].trim().parse().ok()
+    }
+}

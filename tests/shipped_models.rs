@@ -1,0 +1,101 @@
+//! The shipped weights (models/): they load, and their DPI error on the fixed
+//! regression set matches what their manifest recorded (a regression guard),
+//! through candle and through the Vulkan kernels alike.
+mod common;
+
+use nbf::nn::models::Models;
+
+#[test]
+fn shipped_weights_load_and_are_finite() {
+    let m = Models::shipped().unwrap();
+    for (w, b) in m
+        .encoder
+        .layers
+        .iter()
+        .chain(&m.decoder.layers)
+        .chain(&m.dpi.layers)
+    {
+        assert!(w.iter().chain(b).all(|v| v.is_finite()));
+    }
+    assert!(
+        Models::manifest_value("regression_dpi_rel_error").is_some(),
+        "{}",
+        nbf::nn::models::MANIFEST
+    );
+}
+
+#[cfg(feature = "train")]
+#[test]
+fn shipped_weights_keep_their_regression_error() {
+    use candle_core::Device;
+    use nbf::kernels::encoder::Encoder;
+    use nbf::kernels::mlp::{FusedMlp, Items};
+    use nbf::kernels::{Precision, Rows};
+    use nbf::nn::train::trainer::{DpiModel, validate};
+    use nbf::nn::train::{TrainConvNet, TrainMlp, data::regression_set};
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let dev = Device::Cpu;
+    let model = DpiModel {
+        spec: m.spec.clone(),
+        encoder: TrainConvNet::from_weights(&m.spec.encoder, &m.encoder, &dev).unwrap(),
+        decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
+        dpi: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),
+    };
+    let n = m.spec.encoder.map_size;
+    let (lights, transports) = regression_set(&ctx, n).unwrap();
+    let err = validate(&model, &lights, &transports, &dev).unwrap() as f64;
+    let want = Models::manifest_value("regression_dpi_rel_error").unwrap();
+    // Same data, same weights, same code: only float summation order may
+    // differ (thread counts): 1e-3 absolute on a relative error.
+    assert!(
+        (err - want).abs() < 1e-3,
+        "regression-set DPI error {err} vs the manifest's {want}"
+    );
+
+    // The kernels (fp32) predict what candle predicts on these pairs.
+    let pairs: Vec<_> = lights.iter().zip(&transports).collect();
+    let maps: Vec<f32> = pairs
+        .iter()
+        .flat_map(|(l, _)| l.rgb.iter().flatten().copied())
+        .chain(
+            pairs
+                .iter()
+                .flat_map(|(_, t)| t.rgb.iter().flatten().copied()),
+        )
+        .collect();
+    let k = pairs.len();
+    let enc = Encoder::new(&ctx, &m.spec.encoder, &m.encoder, Precision::F32).unwrap();
+    let scratch = enc.scratch(&ctx, 2 * k).unwrap();
+    let xr = Rows::upload(&ctx, "maps", &maps, 2 * k * n * n, 3, Precision::F32).unwrap();
+    let z = Rows::new(&ctx, "z", 2 * k, m.spec.latent, Precision::F32).unwrap();
+    ctx.run(|rec| enc.record(rec, &xr, &scratch, &z)).unwrap();
+    let zv = z.read(&ctx).unwrap();
+    let lw = m.spec.latent;
+    let x: Vec<f32> = (0..k)
+        .flat_map(|i| {
+            zv[i * lw..(i + 1) * lw]
+                .iter()
+                .chain(&zv[(k + i) * lw..(k + i + 1) * lw])
+                .copied()
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let net = FusedMlp::new(&ctx, &m.spec.dpi, &m.dpi, Precision::F32, false).unwrap();
+    let xin = Rows::upload(&ctx, "x", &x, k, 2 * lw, Precision::F32).unwrap();
+    let y = Rows::new(&ctx, "y", k, 3, Precision::F32).unwrap();
+    ctx.run(|rec| net.record(rec, &xin, &y, Items::All))
+        .unwrap();
+    let got = y.read(&ctx).unwrap();
+    let want = nbf::nn::train::eval::neural_dpi(&model, &lights, &transports).unwrap();
+    for i in 0..k {
+        for c in 0..3 {
+            let (g, w) = (got[3 * i + c] as f64, want[i][c]);
+            assert!(
+                (g - w).abs() <= 1e-3 * w.abs().max(0.1),
+                "pair {i} channel {c}: kernels {g} vs candle {w}"
+            );
+        }
+    }
+    common::assert_clean(&ctx);
+}
