@@ -579,6 +579,22 @@ pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
     Ok(out)
 }
 
+/// The fixed small set the shipped weights' manifest records its error on
+/// (the CI regression guard): 16 seeded procedural lights and 16 transport
+/// maps of the validation geometry, at `n`.
+pub fn regression_set(ctx: &Context, n: usize) -> Result<(Vec<SphericalMap>, Vec<SphericalMap>)> {
+    let mut rng = Rng::new(20261213);
+    let lights = (0..16)
+        .map(|_| {
+            let mut m = procedural_light(&mut rng, n);
+            normalize_light(&mut m);
+            m
+        })
+        .collect();
+    let transports = transport_maps(ctx, &mut rng, 16, n, None, true)?;
+    Ok((lights, transports))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -626,20 +642,4 @@ mod tests {
             }
         }
     }
-}
-
-/// The fixed small set the shipped weights' manifest records its error on
-/// (the CI regression guard): 16 seeded procedural lights and 16 transport
-/// maps of the validation geometry, at `n`.
-pub fn regression_set(ctx: &Context, n: usize) -> Result<(Vec<SphericalMap>, Vec<SphericalMap>)> {
-    let mut rng = Rng::new(20261213);
-    let lights = (0..16)
-        .map(|_| {
-            let mut m = procedural_light(&mut rng, n);
-            normalize_light(&mut m);
-            m
-        })
-        .collect();
-    let transports = transport_maps(ctx, &mut rng, 16, n, None, true)?;
-    Ok((lights, transports))
 }
