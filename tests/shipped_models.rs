@@ -31,20 +31,21 @@ fn shipped_weights_keep_their_regression_error() {
     use nbf::kernels::encoder::Encoder;
     use nbf::kernels::mlp::{FusedMlp, Items};
     use nbf::kernels::{Precision, Rows};
-    use nbf::nn::train::trainer::{DpiModel, validate};
+    use nbf::nn::train::trainer::{Head, ProductModel, validate};
     use nbf::nn::train::{TrainConvNet, TrainMlp, data::regression_set};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
     let dev = Device::Cpu;
-    let model = DpiModel {
+    let model = ProductModel {
         spec: m.spec.clone(),
+        head: Head::Dpi,
         encoder: TrainConvNet::from_weights(&m.spec.encoder, &m.encoder, &dev).unwrap(),
         decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
-        dpi: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),
+        net: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),
     };
     let n = m.spec.encoder.map_size;
     let (lights, transports) = regression_set(&ctx, n).unwrap();
-    let err = validate(&model, &lights, &transports, &dev).unwrap() as f64;
+    let err = validate(&model, &lights, &[&transports[..]], &dev).unwrap() as f64;
     let want = Models::manifest_value("regression_dpi_rel_error").unwrap();
     // Same data, same weights, same code: only float summation order may
     // differ (thread counts): 1e-3 absolute on a relative error.

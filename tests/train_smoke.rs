@@ -6,7 +6,7 @@
 mod common;
 
 use nbf::nn::train::data::{Rng, normalize_light, procedural_light, transport_maps};
-use nbf::nn::train::trainer::{TrainOptions, small_spec, train_dpi};
+use nbf::nn::train::trainer::{Head, TrainOptions, small_spec, train_product};
 
 #[test]
 fn loss_falls_and_resume_is_exact() {
@@ -33,10 +33,11 @@ fn loss_falls_and_resume_is_exact() {
         out: dir.path().join("run"),
     };
     let t0 = std::time::Instant::now();
-    let (model, log, _) = train_dpi(
+    let (model, log, _) = train_product(
         &spec,
-        (&lights, &transports),
-        (&lights[..8], &transports[..8]),
+        Head::Dpi,
+        (&lights, &[&transports[..]]),
+        (&lights[..8], &[&transports[..8]]),
         &o,
         |_| {},
     )
@@ -82,19 +83,21 @@ fn loss_falls_and_resume_is_exact() {
         steps: 200,
         ..o.clone()
     };
-    train_dpi(
+    train_product(
         &spec,
-        (&lights, &transports),
-        (&lights[..8], &transports[..8]),
+        Head::Dpi,
+        (&lights, &[&transports[..]]),
+        (&lights[..8], &[&transports[..8]]),
         &o2,
         |_| {},
     )
     .unwrap();
     let o3 = TrainOptions { steps: 300, ..o2 };
-    let (_, rest, step) = train_dpi(
+    let (_, rest, step) = train_product(
         &spec,
-        (&lights, &transports),
-        (&lights[..8], &transports[..8]),
+        Head::Dpi,
+        (&lights, &[&transports[..]]),
+        (&lights[..8], &[&transports[..8]]),
         &o3,
         |_| {},
     )
@@ -105,4 +108,58 @@ fn loss_falls_and_resume_is_exact() {
         log[299].loss,
         "resumed run diverged"
     );
+}
+
+#[test]
+fn tpi_loss_falls() {
+    use nbf::kernels::transport::MapKind;
+    use nbf::nn::train::data::pixel_maps;
+    let ctx = common::ctx();
+    let n = 32;
+    let mut rng = Rng::new(12);
+    let lights: Vec<_> = (0..24)
+        .map(|_| {
+            let mut m = procedural_light(&mut rng, n);
+            normalize_light(&mut m);
+            m
+        })
+        .collect();
+    let px = pixel_maps(
+        &ctx,
+        &mut rng,
+        24,
+        n,
+        None,
+        false,
+        &[MapKind::Visibility, MapKind::Brdf],
+    )
+    .unwrap();
+    common::assert_clean(&ctx);
+    let dir = tempfile::tempdir().unwrap();
+    let o = TrainOptions {
+        steps: 400,
+        batch: 8,
+        lr: 2e-3,
+        seed: 6,
+        every: 200,
+        out: dir.path().to_path_buf(),
+    };
+    let pp = [&px[0][..], &px[1][..]];
+    let vp = [&px[0][..8], &px[1][..8]];
+    let (_, log, _) = train_product(
+        &small_spec(n, 8),
+        Head::Tpi,
+        (&lights, &pp),
+        (&lights[..8], &vp),
+        &o,
+        |_| {},
+    )
+    .unwrap();
+    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
+    };
+    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    println!("TPI 400 steps: loss {first:.4} -> {last:.4}");
+    // Stated factor: the TPI loss falls at least 3x in 400 steps (measured: 4.3x).
+    assert!(last * 3.0 < first, "loss {first} -> {last}");
 }

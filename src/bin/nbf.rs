@@ -124,6 +124,9 @@ enum Command {
         /// Steps between checkpoints and validation.
         #[arg(long, default_value_t = 100)]
         every: usize,
+        /// dpi (with transport maps) or tpi (with visibility and BRDF slices).
+        #[arg(long, default_value = "dpi")]
+        head: String,
         #[arg(long)]
         quiet: bool,
     },
@@ -225,8 +228,11 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             lr,
             seed,
             every,
+            head,
             quiet,
-        } => training::train(&data, &val, &out, steps, batch, lr, seed, every, quiet),
+        } => training::train(
+            &data, &val, &out, steps, batch, lr, seed, every, &head, quiet,
+        ),
         #[cfg(feature = "train")]
         Command::Eval {
             run,
@@ -666,7 +672,7 @@ mod training {
     use std::time::Instant;
 
     use nbf::nn::train::data::{DatasetOptions, load_kind, write_dataset};
-    use nbf::nn::train::trainer::{TrainOptions, train_dpi};
+    use nbf::nn::train::trainer::{Head, TrainOptions, train_product};
     use nbf::nn::{NetSpec, WeightsDtype};
     use nbf::vk::{Context, ContextOptions};
 
@@ -726,28 +732,47 @@ mod training {
         lr: f64,
         seed: u64,
         every: usize,
+        head: &str,
         quiet: bool,
     ) -> anyhow::Result<()> {
         let spec = NetSpec::default();
-        let (lights, transports) = (load_kind(data, "light")?, load_kind(data, "transport")?);
-        let (vl, vt) = (load_kind(val, "light")?, load_kind(val, "transport")?);
-        for (what, m) in [
-            ("training lights", &lights),
-            ("training transport", &transports),
-        ] {
+        let (head, kinds, name, head_spec) = match head {
+            "dpi" => (Head::Dpi, &["transport"][..], "dpi", &spec.dpi),
+            "tpi" => (Head::Tpi, &["visibility", "brdf"][..], "tpi", &spec.tpi),
+            _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
+        };
+        let lights = load_kind(data, "light")?;
+        let per_pixel: Vec<_> = kinds
+            .iter()
+            .map(|k| load_kind(data, k))
+            .collect::<Result<_, _>>()?;
+        let vl = load_kind(val, "light")?;
+        let vpp: Vec<_> = kinds
+            .iter()
+            .map(|k| load_kind(val, k))
+            .collect::<Result<_, _>>()?;
+        for (what, m) in
+            std::iter::once(("lights", &lights)).chain(kinds.iter().copied().zip(&per_pixel))
+        {
+            if m.is_empty() {
+                anyhow::bail!("{}: no {what} shards", data.display());
+            }
             if let Some(x) = m.iter().find(|x| x.n != spec.encoder.map_size) {
                 anyhow::bail!(
-                    "{what}: maps of {0}x{0}, the network takes {1}x{1}",
+                    "training {what}: maps of {0}x{0}, the network takes {1}x{1}",
                     x.n,
                     spec.encoder.map_size
                 );
             }
         }
+        let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
+        let vp: Vec<&[_]> = vpp.iter().map(|v| &v[..]).collect();
         println!(
-            "training on {} lights x {} transport maps, validating on {} pairs; {steps} steps of {batch} pairs",
+            "training {name}: {} lights x {} pixels ({}), validating on {} samples; {steps} steps of {batch}",
             lights.len(),
-            transports.len(),
-            vl.len().min(vt.len())
+            pp[0].len(),
+            kinds.join(" + "),
+            vp.iter().map(|v| v.len()).fold(vl.len(), usize::min)
         );
         std::fs::create_dir_all(out)?;
         let curve = out.join("curve.csv");
@@ -776,7 +801,7 @@ mod training {
             every,
             out: out.to_path_buf(),
         };
-        let (m, log, step) = train_dpi(&spec, (&lights, &transports), (&vl, &vt), &o, |p| {
+        let (m, log, step) = train_product(&spec, head, (&lights, &pp), (&vl, &vp), &o, |p| {
             use std::io::Write;
             let s0 = *first_step.get_or_insert(p.step);
             let rate = (p.step - s0 + 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
@@ -813,10 +838,10 @@ mod training {
             &spec.decoder,
             WeightsDtype::F16,
         )?;
-        m.dpi.export()?.save(
-            &out.join("dpi.safetensors"),
-            "dpi",
-            &spec.dpi,
+        m.net.export()?.save(
+            &out.join(format!("{name}.safetensors")),
+            name,
+            head_spec,
             WeightsDtype::F16,
         )?;
         // The last logged losses (of this run, or from curve.csv when the
@@ -829,7 +854,7 @@ mod training {
                 step,
                 ..Default::default()
             });
-        let val_last = nbf::nn::train::trainer::validate(&m, &vl, &vt, &candle_core::Device::Cpu)?;
+        let val_last = nbf::nn::train::trainer::validate(&m, &vl, &vp, &candle_core::Device::Cpu)?;
         let manifest = format!(
             "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
             fnv(format!("{spec:?}").as_bytes()),
@@ -858,12 +883,16 @@ mod training {
         sg_maps: usize,
         ship: Option<&Path>,
     ) -> anyhow::Result<()> {
-        use nbf::nn::train::{TrainConvNet, TrainMlp, eval, trainer::DpiModel};
+        use nbf::nn::train::{
+            TrainConvNet, TrainMlp, eval,
+            trainer::{Head, ProductModel},
+        };
         use nbf::nn::{ConvWeights, MlpWeights};
         let spec = NetSpec::default();
         let dev = candle_core::Device::Cpu;
-        let m = DpiModel {
+        let m = ProductModel {
             spec: spec.clone(),
+            head: Head::Dpi,
             encoder: TrainConvNet::from_weights(
                 &spec.encoder,
                 &ConvWeights::load(&run.join("encoder.safetensors"), "encoder", &spec.encoder)?,
@@ -874,7 +903,7 @@ mod training {
                 &ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
                 &dev,
             )?,
-            dpi: TrainMlp::from_weights(
+            net: TrainMlp::from_weights(
                 &spec.dpi,
                 &MlpWeights::load(&run.join("dpi.safetensors"), "dpi", &spec.dpi)?,
                 &dev,
@@ -887,7 +916,7 @@ mod training {
         if let Some(dir) = ship {
             let ctx = Context::new(opts)?;
             let (rl, rt) = nbf::nn::train::data::regression_set(&ctx, spec.encoder.map_size)?;
-            let reg = nbf::nn::train::trainer::validate(&m, &rl, &rt, &dev)?;
+            let reg = nbf::nn::train::trainer::validate(&m, &rl, &[&rt[..]], &dev)?;
             std::fs::create_dir_all(dir)?;
             for f in ["encoder", "decoder", "dpi"] {
                 std::fs::copy(

@@ -284,9 +284,27 @@ pub fn transport_maps(
     bunny: Option<&Mesh>,
     validation: bool,
 ) -> Result<Vec<SphericalMap>> {
+    Ok(pixel_maps(ctx, rng, count, n, bunny, validation, &[MapKind::Transport])?.remove(0))
+}
+
+/// For `count` random pixels of random scenes, one map per kind in `kinds`
+/// (lists aligned by pixel: the visibility and BRDF slice of TPI sample k
+/// belong to one pixel). BRDF parameters are randomised (roughness 0.05–1,
+/// metallic 0 or 1, specular 0–1) only when a BRDF slice is asked for.
+pub fn pixel_maps(
+    ctx: &Context,
+    rng: &mut Rng,
+    count: usize,
+    n: usize,
+    bunny: Option<&Mesh>,
+    validation: bool,
+    kinds: &[MapKind],
+) -> Result<Vec<Vec<SphericalMap>>> {
     let kernel = TransportMaps::new(ctx, Precision::F32)?;
-    let mut out = Vec::with_capacity(count);
-    while out.len() < count {
+    let mut lists: Vec<Vec<SphericalMap>> =
+        kinds.iter().map(|_| Vec::with_capacity(count)).collect();
+    while lists[0].len() < count {
+        let done = lists[0].len();
         let mesh = if validation {
             builtin::scene("teapot").expect("built in").0
         } else {
@@ -334,7 +352,7 @@ pub fn transport_maps(
         if g.pixels.is_empty() {
             continue;
         }
-        let take = (count - out.len()).min(16);
+        let take = (count - done).min(16);
         let mut px: Vec<_> = (0..take)
             .map(|_| g.pixels[rng.below(g.pixels.len())])
             .collect();
@@ -344,22 +362,29 @@ pub fn transport_maps(
                 rng.range(0.05, 0.95),
                 rng.range(0.05, 0.95),
             ];
+            if kinds.contains(&MapKind::Brdf) {
+                p.roughness = rng.range(0.05, 1.0);
+                p.metallic = if rng.below(4) == 0 { 1.0 } else { 0.0 };
+                p.specular = rng.f();
+            }
         }
         let buf = TransportMaps::upload_pixels(ctx, "dataset.pixels", &px)?;
         let maps =
             crate::kernels::Rows::new(ctx, "dataset.maps", px.len() * n * n, 3, Precision::F32)?;
-        ctx.run(|rec| kernel.record(rec, &tracer, MapKind::Transport, &buf, px.len(), n, &maps))?;
-        let v = maps.read(ctx)?;
-        for i in 0..px.len() {
-            let mut m = SphericalMap::zeros(n);
-            for t in 0..n * n {
-                let o = 3 * (i * n * n + t);
-                m.rgb[t] = [v[o], v[o + 1], v[o + 2]];
+        for (&kind, out) in kinds.iter().zip(lists.iter_mut()) {
+            ctx.run(|rec| kernel.record(rec, &tracer, kind, &buf, px.len(), n, &maps))?;
+            let v = maps.read(ctx)?;
+            for i in 0..px.len() {
+                let mut m = SphericalMap::zeros(n);
+                for t in 0..n * n {
+                    let o = 3 * (i * n * n + t);
+                    m.rgb[t] = [v[o], v[o + 1], v[o + 2]];
+                }
+                out.push(m);
             }
-            out.push(m);
         }
     }
-    Ok(out)
+    Ok(lists)
 }
 
 /// One shard: maps of one kind, stored as a safetensors tensor "maps"
@@ -524,19 +549,33 @@ pub fn write_dataset(
         done += k;
         progress("lights", done, o.lights);
     }
+    // Per pixel: its transport (DPI), and its visibility and BRDF slice
+    // (TPI), shards aligned by pixel.
     let mut done = 0;
     let mut t = 0;
+    let kinds = [MapKind::Transport, MapKind::Visibility, MapKind::Brdf];
     while done < o.transports {
         let k = per_shard.min(o.transports - done);
-        let maps = transport_maps(ctx, &mut rng, k, o.n, o.bunny.as_ref(), o.validation)?;
-        let file = format!("transport-{t:03}.safetensors");
+        let lists = pixel_maps(
+            ctx,
+            &mut rng,
+            k,
+            o.n,
+            o.bunny.as_ref(),
+            o.validation,
+            &kinds,
+        )?;
+        for (name, maps) in ["transport", "visibility", "brdf"].iter().zip(&lists) {
+            let file = format!("{name}-{t:03}.safetensors");
+            // BRDF slices of glossy metals exceed fp16: fp32 for them.
+            let h = write_shard(&o.dir.join(&file), maps, *name != "brdf")?;
+            entries.push(format!(
+                "{{\"file\":\"{file}\",\"kind\":\"{name}\",\"count\":{k},\"fnv1a\":\"{h:016x}\"}}"
+            ));
+        }
         t += 1;
-        let h = write_shard(&o.dir.join(&file), &maps, true)?;
-        entries.push(format!(
-            "{{\"file\":\"{file}\",\"kind\":\"transport\",\"count\":{k},\"fnv1a\":\"{h:016x}\"}}"
-        ));
         done += k;
-        progress("transport", done, o.transports);
+        progress("per-pixel maps", done, o.transports);
     }
     let manifest = format!(
         "{{\"n\":{},\"seed\":{},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",

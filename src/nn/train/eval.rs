@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Result, Tensor};
 
-use super::trainer::DpiModel;
+use super::trainer::ProductModel;
 use crate::basis::{Basis, HaarBasis, SgBasis, ShBasis};
 use crate::metrics::{self, Image};
 use crate::sphere::octahedral::{SphericalMap, dpi};
@@ -36,7 +36,7 @@ pub fn map_dssim(gt: &SphericalMap, approx: &SphericalMap) -> f64 {
 }
 
 /// D(E(f)) back in linear units (the decoder works in the μ-law domain).
-pub fn reconstruct(m: &DpiModel, maps: &[SphericalMap]) -> Result<Vec<SphericalMap>> {
+pub fn reconstruct(m: &ProductModel, maps: &[SphericalMap]) -> Result<Vec<SphericalMap>> {
     let n = m.spec.encoder.map_size;
     let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
     let dev = Device::Cpu;
@@ -70,7 +70,7 @@ pub fn reconstruct(m: &DpiModel, maps: &[SphericalMap]) -> Result<Vec<SphericalM
 
 /// The DPI network's predictions for pairs (lights[k], transports[k]).
 pub fn neural_dpi(
-    m: &DpiModel,
+    m: &ProductModel,
     lights: &[SphericalMap],
     transports: &[SphericalMap],
 ) -> Result<Vec<[f64; 3]>> {
@@ -89,7 +89,7 @@ pub fn neural_dpi(
             &[&z.narrow(0, 0, l.len())?, &z.narrow(0, l.len(), l.len())?],
             1,
         )?;
-        let p: Vec<f32> = m.dpi.forward(&zz)?.flatten_all()?.to_vec1()?;
+        let p: Vec<f32> = m.net.forward(&zz)?.flatten_all()?.to_vec1()?;
         out.extend(
             p.chunks_exact(3)
                 .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]),
@@ -109,7 +109,7 @@ fn rel(pred: &[f64; 3], gt: &[f64; 3]) -> f64 {
 /// pairs (lights[k], transports[k]) (DPI); `sg_maps` caps the maps the slow
 /// SG fit runs on.
 pub fn table(
-    m: &DpiModel,
+    m: &ProductModel,
     lights: &[SphericalMap],
     transports: &[SphericalMap],
     sg_maps: usize,

@@ -66,19 +66,44 @@ impl AdamW {
     }
 }
 
-/// The networks trained together.
-pub struct DpiModel {
-    pub spec: NetSpec,
-    pub encoder: TrainConvNet,
-    pub decoder: TrainConvNet,
-    pub dpi: TrainMlp,
+/// Which product the head network learns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Head {
+    /// ∫ L·T dω from (z_light, z_transport).
+    Dpi,
+    /// ∫ L·V·B dω from (z_light, z_visibility, z_brdf).
+    Tpi,
 }
 
-impl DpiModel {
+impl Head {
+    /// Per-pixel maps per sample (transport; or visibility and BRDF slice).
+    pub fn per_pixel(self) -> usize {
+        match self {
+            Head::Dpi => 1,
+            Head::Tpi => 2,
+        }
+    }
+}
+
+/// The networks trained together: E, D and the DPI or TPI head.
+pub struct ProductModel {
+    pub spec: NetSpec,
+    pub head: Head,
+    pub encoder: TrainConvNet,
+    pub decoder: TrainConvNet,
+    pub net: TrainMlp,
+}
+
+impl ProductModel {
     /// Seeded He initialisation (the same as the kernels' tests).
-    pub fn new(spec: &NetSpec, seed: u64, dev: &Device) -> Result<DpiModel> {
-        Ok(DpiModel {
+    pub fn new(spec: &NetSpec, head: Head, seed: u64, dev: &Device) -> Result<ProductModel> {
+        let hs = match head {
+            Head::Dpi => &spec.dpi,
+            Head::Tpi => &spec.tpi,
+        };
+        Ok(ProductModel {
             spec: spec.clone(),
+            head,
             encoder: TrainConvNet::from_weights(
                 &spec.encoder,
                 &ConvWeights::random(&spec.encoder, seed),
@@ -89,22 +114,21 @@ impl DpiModel {
                 &ConvWeights::random(&spec.decoder, seed + 1),
                 dev,
             )?,
-            dpi: TrainMlp::from_weights(&spec.dpi, &MlpWeights::random(&spec.dpi, seed + 2), dev)?,
+            net: TrainMlp::from_weights(hs, &MlpWeights::random(hs, seed + 2), dev)?,
         })
     }
 
     pub fn vars(&self) -> Vec<Var> {
         let mut v = self.encoder.vars();
         v.extend(self.decoder.vars());
-        v.extend(self.dpi.vars());
+        v.extend(self.net.vars());
         v
     }
 }
 
-/// One batch: lights and transports NHWC, DPI targets, μ-law maps.
+/// One batch: the maps of each input NHWC (lights first), and the targets.
 pub struct Batch {
-    pub lights: Tensor,
-    pub transports: Tensor,
+    pub groups: Vec<Tensor>,
     pub target: Tensor,
 }
 
@@ -117,40 +141,53 @@ fn nhwc(maps: &[&SphericalMap], dev: &Device) -> Result<Tensor> {
     Tensor::from_vec(flat, (maps.len(), n, n, 3), dev)
 }
 
-/// Pairs `lights[li[k]]` with `transports[ti[k]]`.
+/// Samples k: `lights[li[k]]` with the per-pixel maps `per_pixel[j][pi[k]]`
+/// (one list for DPI, visibility and BRDF for TPI, aligned by pixel); the
+/// targets by the 4π/N² quadrature of the uncompressed maps.
 pub fn make_batch(
     lights: &[SphericalMap],
-    transports: &[SphericalMap],
+    per_pixel: &[&[SphericalMap]],
     li: &[usize],
-    ti: &[usize],
+    pi: &[usize],
     dev: &Device,
 ) -> Result<Batch> {
     let l: Vec<&SphericalMap> = li.iter().map(|&i| &lights[i]).collect();
-    let t: Vec<&SphericalMap> = ti.iter().map(|&i| &transports[i]).collect();
-    let target: Vec<f32> = l
+    let px: Vec<Vec<&SphericalMap>> = per_pixel
         .iter()
-        .zip(&t)
-        .flat_map(|(a, b)| crate::sphere::octahedral::dpi(a, b).map(|v| v as f32))
+        .map(|list| pi.iter().map(|&i| &list[i]).collect())
         .collect();
+    let target: Vec<f32> = (0..li.len())
+        .flat_map(|k| {
+            let v = match px.len() {
+                1 => crate::sphere::octahedral::dpi(l[k], px[0][k]),
+                _ => crate::sphere::octahedral::tpi(l[k], px[0][k], px[1][k]),
+            };
+            v.map(|x| x as f32)
+        })
+        .collect();
+    let mut groups = vec![nhwc(&l, dev)?];
+    for g in &px {
+        groups.push(nhwc(g, dev)?);
+    }
     Ok(Batch {
-        lights: nhwc(&l, dev)?,
-        transports: nhwc(&t, dev)?,
+        groups,
         target: Tensor::from_vec(target, (li.len(), 3), dev)?,
     })
 }
 
-/// The losses of one forward pass: (total, L_ED, L_DPI).
-pub fn losses(m: &DpiModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
-    let maps = Tensor::cat(&[&b.lights, &b.transports], 0)?;
+/// The losses of one forward pass: (total, L_ED, L_DPI or L_TPI).
+pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
+    let maps = Tensor::cat(&b.groups, 0)?;
     let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0) as f64;
     let tmaps = (((maps.relu()? * mu)? + 1.0)?.log()? / (1.0 + mu).ln())?;
     let z = m.encoder.encode(&maps)?;
     let rec = m.decoder.decode(&z)?;
     let l_ed = l1(&rec, &tmaps)?;
     let nb = b.target.dim(0)?;
-    let zl = z.narrow(0, 0, nb)?;
-    let zt = z.narrow(0, nb, nb)?;
-    let pred = m.dpi.forward(&Tensor::cat(&[&zl, &zt], 1)?)?;
+    let zs: Vec<Tensor> = (0..b.groups.len())
+        .map(|g| z.narrow(0, g * nb, nb))
+        .collect::<Result<_>>()?;
+    let pred = m.net.forward(&Tensor::cat(&zs, 1)?)?;
     let l_dpi = relative_l1(&pred, &b.target)?;
     let total = ((&l_ed * 0.05)? + &l_dpi)?;
     Ok((total, l_ed, l_dpi))
@@ -179,7 +216,7 @@ pub struct LogPoint {
 }
 
 /// A checkpoint: parameters, Adam moments, step and RNG state, one file.
-pub fn save_checkpoint(path: &Path, m: &DpiModel, opt: &AdamW, rng_state: u64) -> Result<()> {
+pub fn save_checkpoint(path: &Path, m: &ProductModel, opt: &AdamW, rng_state: u64) -> Result<()> {
     let mut t: HashMap<String, Tensor> = HashMap::new();
     for (i, v) in m.vars().iter().enumerate() {
         t.insert(format!("param.{i:03}"), v.as_tensor().clone());
@@ -202,7 +239,7 @@ pub fn save_checkpoint(path: &Path, m: &DpiModel, opt: &AdamW, rng_state: u64) -
 }
 
 /// Restores a checkpoint into `m` and `opt`; returns the RNG state.
-pub fn load_checkpoint(path: &Path, m: &DpiModel, opt: &mut AdamW) -> Result<u64> {
+pub fn load_checkpoint(path: &Path, m: &ProductModel, opt: &mut AdamW) -> Result<u64> {
     let t = candle_core::safetensors::load(path, &Device::Cpu)?;
     let get = |k: &str| {
         t.get(k)
@@ -228,14 +265,18 @@ pub fn load_checkpoint(path: &Path, m: &DpiModel, opt: &mut AdamW) -> Result<u64
     Ok(((s[1] as u64) << 32) | s[2] as u64)
 }
 
-/// Mean relative DPI error on fixed validation pairs (light k with transport k).
+/// Mean relative DPI/TPI error on fixed validation samples (light k with
+/// the per-pixel maps k).
 pub fn validate(
-    m: &DpiModel,
+    m: &ProductModel,
     lights: &[SphericalMap],
-    transports: &[SphericalMap],
+    per_pixel: &[&[SphericalMap]],
     dev: &Device,
 ) -> Result<f32> {
-    let k = lights.len().min(transports.len());
+    let k = per_pixel
+        .iter()
+        .map(|l| l.len())
+        .fold(lights.len(), usize::min);
     if k == 0 {
         return Ok(f32::NAN);
     }
@@ -243,7 +284,7 @@ pub fn validate(
     let mut count = 0;
     for c0 in (0..k).step_by(16) {
         let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
-        let b = make_batch(lights, transports, &idx, &idx, dev)?;
+        let b = make_batch(lights, per_pixel, &idx, &idx, dev)?;
         let (_, _, l) = losses(m, &b)?;
         sum += l.to_scalar::<f32>()? * idx.len() as f32;
         count += idx.len();
@@ -255,23 +296,30 @@ pub fn validate(
 /// step `o.steps`; `on_step` sees every logged point (progress bar, curves).
 /// Returns the model, the points of this run and the step reached (a
 /// checkpoint already at or past `o.steps` just loads).
-pub fn train_dpi(
+pub fn train_product(
     spec: &NetSpec,
-    train: (&[SphericalMap], &[SphericalMap]),
-    val: (&[SphericalMap], &[SphericalMap]),
+    head: Head,
+    train: (&[SphericalMap], &[&[SphericalMap]]),
+    val: (&[SphericalMap], &[&[SphericalMap]]),
     o: &TrainOptions,
     mut on_step: impl FnMut(&LogPoint),
-) -> Result<(DpiModel, Vec<LogPoint>, usize)> {
+) -> Result<(ProductModel, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
-    let (lights, transports) = train;
-    if lights.is_empty() || transports.is_empty() {
+    let (lights, per_pixel) = train;
+    let pixels = per_pixel.first().map_or(0, |l| l.len());
+    if per_pixel.len() != head.per_pixel() || per_pixel.iter().any(|l| l.len() != pixels) {
         candle_core::bail!(
-            "no training data: {} lights, {} transport maps",
-            lights.len(),
-            transports.len()
+            "{head:?} takes {} aligned per-pixel map lists",
+            head.per_pixel()
         );
     }
-    let m = DpiModel::new(spec, o.seed, &dev)?;
+    if lights.is_empty() || pixels == 0 {
+        candle_core::bail!(
+            "no training data: {} lights, {pixels} per-pixel maps",
+            lights.len()
+        );
+    }
+    let m = ProductModel::new(spec, head, o.seed, &dev)?;
     let vars = m.vars();
     let mut opt = AdamW::new(&vars, o.lr)?;
     std::fs::create_dir_all(&o.out)?;
@@ -284,8 +332,8 @@ pub fn train_dpi(
     let mut log = Vec::new();
     while opt.step < o.steps {
         let li: Vec<usize> = (0..o.batch).map(|_| rng.below(lights.len())).collect();
-        let ti: Vec<usize> = (0..o.batch).map(|_| rng.below(transports.len())).collect();
-        let b = make_batch(lights, transports, &li, &ti, &dev)?;
+        let pi: Vec<usize> = (0..o.batch).map(|_| rng.below(pixels)).collect();
+        let b = make_batch(lights, per_pixel, &li, &pi, &dev)?;
         let (loss, l_ed, l_dpi) = losses(&m, &b)?;
         let grads = loss.backward()?;
         opt.update(&vars, &grads)?;
