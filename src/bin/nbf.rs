@@ -130,6 +130,35 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Continues a training run on one scene's own geometry, materials and view (the paper's
+    /// hybrid strategy; needs --features train): copies RUN's checkpoint into OUT, traces
+    /// the scene's per-pixel maps (90 % to train, 10 % to validate) and trains STEPS more.
+    Finetune {
+        #[arg(long)]
+        scene: String,
+        /// The training run to start from (its checkpoint.safetensors).
+        #[arg(long)]
+        run: std::path::PathBuf,
+        /// Training data with the light shards (nbf dataset).
+        #[arg(long)]
+        data: std::path::PathBuf,
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Further steps.
+        #[arg(long, default_value_t = 1000)]
+        steps: usize,
+        /// Pixels of the scene to trace maps for.
+        #[arg(long, default_value_t = 512)]
+        pixels: usize,
+        #[arg(long, default_value = "dpi")]
+        head: String,
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        #[arg(long, default_value_t = 2e-4)]
+        lr: f64,
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Evaluates trained weights (RUN/*.safetensors from nbf train) on held-out data against
     /// SH, Haar and SG at equal storage; prints the table and writes RUN/eval.md
     /// (needs --features train).
@@ -234,6 +263,21 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             &data, &val, &out, steps, batch, lr, seed, every, &head, quiet,
         ),
         #[cfg(feature = "train")]
+        Command::Finetune {
+            scene,
+            run,
+            data,
+            out,
+            steps,
+            pixels,
+            head,
+            batch,
+            lr,
+            quiet,
+        } => training::finetune(
+            &opts, &scene, &run, &data, &out, steps, pixels, &head, batch, lr, quiet,
+        ),
+        #[cfg(feature = "train")]
         Command::Eval {
             run,
             val,
@@ -241,11 +285,12 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             ship,
         } => training::eval(&opts, &run, &val, sg_maps, ship.as_deref()),
         #[cfg(not(feature = "train"))]
-        Command::Dataset { .. } | Command::Train { .. } | Command::Eval { .. } => {
-            Err(anyhow::anyhow!(
-                "this nbf was built without training: cargo run --release --features train -- ..."
-            ))
-        }
+        Command::Dataset { .. }
+        | Command::Train { .. }
+        | Command::Finetune { .. }
+        | Command::Eval { .. } => Err(anyhow::anyhow!(
+            "this nbf was built without training: cargo run --release --features train -- ..."
+        )),
     }
 }
 
@@ -774,6 +819,110 @@ mod training {
             kinds.join(" + "),
             vp.iter().map(|v| v.len()).fold(vl.len(), usize::min)
         );
+        run_training(
+            &spec, head, name, head_spec, data, out, &lights, &pp, &vl, &vp, steps, batch, lr,
+            seed, every, quiet,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn finetune(
+        opts: &ContextOptions,
+        scene: &str,
+        run: &Path,
+        data: &Path,
+        out: &Path,
+        steps: usize,
+        pixels: usize,
+        head: &str,
+        batch: usize,
+        lr: f64,
+        quiet: bool,
+    ) -> anyhow::Result<()> {
+        use nbf::kernels::transport::MapKind;
+        let spec = NetSpec::default();
+        let (head, kinds, name, head_spec) = match head {
+            "dpi" => (Head::Dpi, &[MapKind::Transport][..], "dpi", &spec.dpi),
+            "tpi" => (
+                Head::Tpi,
+                &[MapKind::Visibility, MapKind::Brdf][..],
+                "tpi",
+                &spec.tpi,
+            ),
+            _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
+        };
+        let scene = nbf::scene::Scene::open(scene)?;
+        std::fs::create_dir_all(out)?;
+        let ckpt = out.join("checkpoint.safetensors");
+        if !ckpt.exists() {
+            std::fs::copy(run.join("checkpoint.safetensors"), &ckpt).map_err(|e| {
+                anyhow::anyhow!("{}: {e}", run.join("checkpoint.safetensors").display())
+            })?;
+        }
+        let start = nbf::nn::train::trainer::checkpoint_step(&ckpt)?;
+        let ctx = Context::new(opts)?;
+        let mut rng = nbf::nn::train::data::Rng::new(start as u64 ^ 0xF1E7);
+        let maps = nbf::nn::train::data::scene_maps(
+            &ctx,
+            &scene,
+            &mut rng,
+            pixels.max(10),
+            spec.encoder.map_size,
+            kinds,
+        )?;
+        let split = maps[0].len() * 9 / 10;
+        let pp: Vec<&[_]> = maps.iter().map(|m| &m[..split]).collect();
+        let vp: Vec<&[_]> = maps.iter().map(|m| &m[split..]).collect();
+        let lights = load_kind(data, "light")?;
+        let vl: Vec<_> = lights.iter().take(vp[0].len()).cloned().collect();
+        println!(
+            "finetuning {name} from step {start} on {} ({} pixels, {} held out), {} lights",
+            scene.name,
+            split,
+            maps[0].len() - split,
+            lights.len()
+        );
+        run_training(
+            &spec,
+            head,
+            name,
+            head_spec,
+            Path::new(&scene.name),
+            out,
+            &lights,
+            &pp,
+            &vl,
+            &vp,
+            start + steps,
+            batch,
+            lr,
+            start as u64,
+            100,
+            quiet,
+        )
+    }
+
+    /// Trains `head` (resuming from OUT's checkpoint) and writes the weights,
+    /// manifest and curves into OUT; `data` names the training data in the manifest.
+    #[allow(clippy::too_many_arguments)]
+    fn run_training(
+        spec: &NetSpec,
+        head: Head,
+        name: &str,
+        head_spec: &nbf::nn::MlpSpec,
+        data: &Path,
+        out: &Path,
+        lights: &[nbf::sphere::octahedral::SphericalMap],
+        pp: &[&[nbf::sphere::octahedral::SphericalMap]],
+        vl: &[nbf::sphere::octahedral::SphericalMap],
+        vp: &[&[nbf::sphere::octahedral::SphericalMap]],
+        steps: usize,
+        batch: usize,
+        lr: f64,
+        seed: u64,
+        every: usize,
+        quiet: bool,
+    ) -> anyhow::Result<()> {
         std::fs::create_dir_all(out)?;
         let curve = out.join("curve.csv");
         if !curve.exists() {
@@ -854,7 +1003,7 @@ mod training {
                 step,
                 ..Default::default()
             });
-        let val_last = nbf::nn::train::trainer::validate(&m, &vl, &vp, &candle_core::Device::Cpu)?;
+        let val_last = nbf::nn::train::trainer::validate(&m, vl, vp, &candle_core::Device::Cpu)?;
         let manifest = format!(
             "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
             fnv(format!("{spec:?}").as_bytes()),

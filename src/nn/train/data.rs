@@ -368,21 +368,67 @@ pub fn pixel_maps(
                 p.specular = rng.f();
             }
         }
-        let buf = TransportMaps::upload_pixels(ctx, "dataset.pixels", &px)?;
-        let maps =
-            crate::kernels::Rows::new(ctx, "dataset.maps", px.len() * n * n, 3, Precision::F32)?;
-        for (&kind, out) in kinds.iter().zip(lists.iter_mut()) {
-            ctx.run(|rec| kernel.record(rec, &tracer, kind, &buf, px.len(), n, &maps))?;
-            let v = maps.read(ctx)?;
-            for i in 0..px.len() {
-                let mut m = SphericalMap::zeros(n);
-                for t in 0..n * n {
-                    let o = 3 * (i * n * n + t);
-                    m.rgb[t] = [v[o], v[o + 1], v[o + 2]];
-                }
-                out.push(m);
+        trace_maps(ctx, &kernel, &tracer, &px, n, kinds, &mut lists)?;
+    }
+    Ok(lists)
+}
+
+/// Appends to `lists[k]` the `kinds[k]` map of every pixel record.
+fn trace_maps(
+    ctx: &Context,
+    kernel: &TransportMaps,
+    tracer: &BvhTracer,
+    px: &[crate::kernels::transport::PixelRecord],
+    n: usize,
+    kinds: &[MapKind],
+    lists: &mut [Vec<SphericalMap>],
+) -> Result<()> {
+    let buf = TransportMaps::upload_pixels(ctx, "dataset.pixels", px)?;
+    let maps = crate::kernels::Rows::new(ctx, "dataset.maps", px.len() * n * n, 3, Precision::F32)?;
+    for (&kind, out) in kinds.iter().zip(lists.iter_mut()) {
+        ctx.run(|rec| kernel.record(rec, tracer, kind, &buf, px.len(), n, &maps))?;
+        let v = maps.read(ctx)?;
+        for i in 0..px.len() {
+            let mut m = SphericalMap::zeros(n);
+            for t in 0..n * n {
+                let o = 3 * (i * n * n + t);
+                m.rgb[t] = [v[o], v[o + 1], v[o + 2]];
             }
+            out.push(m);
         }
+    }
+    Ok(())
+}
+
+/// One scene's own per-pixel maps (its geometry, materials and camera): the
+/// data `nbf finetune` continues training on (the paper's hybrid strategy).
+/// `count` pixels drawn uniformly from the valid ones of a 64×64 G-buffer.
+pub fn scene_maps(
+    ctx: &Context,
+    scene: &Scene,
+    rng: &mut Rng,
+    count: usize,
+    n: usize,
+    kinds: &[MapKind],
+) -> Result<Vec<Vec<SphericalMap>>> {
+    let bvh = SceneBvh::build(&scene.mesh);
+    let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
+    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, 64, 64)?;
+    if g.pixels.is_empty() {
+        return Err(Error::arg(
+            "finetune",
+            format!("{}: no pixel of the view sees geometry", scene.name),
+        ));
+    }
+    let kernel = TransportMaps::new(ctx, Precision::F32)?;
+    let mut lists: Vec<Vec<SphericalMap>> =
+        kinds.iter().map(|_| Vec::with_capacity(count)).collect();
+    while lists[0].len() < count {
+        let take = (count - lists[0].len()).min(16);
+        let px: Vec<_> = (0..take)
+            .map(|_| g.pixels[rng.below(g.pixels.len())])
+            .collect();
+        trace_maps(ctx, &kernel, &tracer, &px, n, kinds, &mut lists)?;
     }
     Ok(lists)
 }

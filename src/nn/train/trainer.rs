@@ -265,6 +265,16 @@ pub fn load_checkpoint(path: &Path, m: &ProductModel, opt: &mut AdamW) -> Result
     Ok(((s[1] as u64) << 32) | s[2] as u64)
 }
 
+/// The step a checkpoint was written at.
+pub fn checkpoint_step(path: &Path) -> Result<usize> {
+    let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+    let s: Vec<u32> = t
+        .get("state")
+        .ok_or_else(|| candle_core::Error::Msg(format!("{}: not a checkpoint", path.display())))?
+        .to_vec1()?;
+    Ok(s[0] as usize)
+}
+
 /// Mean relative DPI/TPI error on fixed validation samples (light k with
 /// the per-pixel maps k).
 pub fn validate(
