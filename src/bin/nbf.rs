@@ -950,7 +950,7 @@ mod training {
             every,
             out: out.to_path_buf(),
         };
-        let (m, log, step) = train_product(&spec, head, (&lights, &pp), (&vl, &vp), &o, |p| {
+        let (m, log, step) = train_product(spec, head, (lights, pp), (vl, vp), &o, |p| {
             use std::io::Write;
             let s0 = *first_step.get_or_insert(p.step);
             let rate = (p.step - s0 + 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
