@@ -124,9 +124,13 @@ enum Command {
         /// Steps between checkpoints and validation.
         #[arg(long, default_value_t = 100)]
         every: usize,
-        /// dpi (with transport maps) or tpi (with visibility and BRDF slices).
+        /// dpi (with transport maps), tpi (with visibility and BRDF slices), or rotation
+        /// (the rotation net in the latent space of --encoder, which stays fixed).
         #[arg(long, default_value = "dpi")]
         head: String,
+        /// The trained encoder the rotation net works with (encoder.safetensors).
+        #[arg(long)]
+        encoder: Option<std::path::PathBuf>,
         #[arg(long)]
         quiet: bool,
     },
@@ -258,10 +262,27 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             seed,
             every,
             head,
+            encoder,
             quiet,
-        } => training::train(
-            &data, &val, &out, steps, batch, lr, seed, every, &head, quiet,
-        ),
+        } => match head.as_str() {
+            "rotation" => training::train_rotation_cli(
+                &data,
+                &val,
+                &out,
+                encoder.as_deref(),
+                TrainOptionsCli {
+                    steps,
+                    batch,
+                    lr,
+                    seed,
+                    every,
+                },
+                quiet,
+            ),
+            _ => training::train(
+                &data, &val, &out, steps, batch, lr, seed, every, &head, quiet,
+            ),
+        },
         #[cfg(feature = "train")]
         Command::Finetune {
             scene,
@@ -711,6 +732,16 @@ fn precompute(
     Ok(())
 }
 
+/// The optimiser settings of `nbf train` passed on as one value.
+#[cfg(feature = "train")]
+struct TrainOptionsCli {
+    steps: usize,
+    batch: usize,
+    lr: f64,
+    seed: u64,
+    every: usize,
+}
+
 #[cfg(feature = "train")]
 mod training {
     use std::path::Path;
@@ -1104,6 +1135,76 @@ mod training {
         } else {
             "null".into()
         }
+    }
+
+    pub fn train_rotation_cli(
+        data: &Path,
+        val: &Path,
+        out: &Path,
+        encoder: Option<&Path>,
+        t: super::TrainOptionsCli,
+        quiet: bool,
+    ) -> anyhow::Result<()> {
+        let spec = NetSpec::default();
+        let enc_path = encoder.ok_or_else(|| {
+            anyhow::anyhow!("--head rotation needs --encoder RUN/encoder.safetensors")
+        })?;
+        let enc = nbf::nn::ConvWeights::load(enc_path, "encoder", &spec.encoder)?;
+        let (lights, vl) = (load_kind(data, "light")?, load_kind(val, "light")?);
+        println!(
+            "training rotation on {} lights (encoder {})",
+            lights.len(),
+            enc_path.display()
+        );
+        let o = TrainOptions {
+            steps: t.steps,
+            batch: t.batch,
+            lr: t.lr,
+            seed: t.seed,
+            every: t.every,
+            out: out.to_path_buf(),
+        };
+        let bar = if quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(t.steps as u64)
+        };
+        let (net, log, step) =
+            nbf::nn::train::trainer::train_rotation(&spec, &enc, &lights, &vl, &o, |p| {
+                bar.set_position(p.step as u64);
+                bar.set_message(format!("latent L1 {:.4}", p.loss));
+                if p.val_dpi.is_finite() {
+                    bar.println(format!(
+                        "step {}: validation latent L1 {:.4}",
+                        p.step, p.val_dpi
+                    ));
+                }
+            })?;
+        bar.finish_and_clear();
+        net.export()?.save(
+            &out.join("rotation.safetensors"),
+            "rotation",
+            &spec.rotation,
+            WeightsDtype::F16,
+        )?;
+        let val = log
+            .iter()
+            .rev()
+            .find(|p| p.val_dpi.is_finite())
+            .map_or(f32::NAN, |p| p.val_dpi);
+        std::fs::write(
+            out.join("rotation-manifest.json"),
+            format!(
+                "{{\"encoder\":\"{}\",\"steps\":{step},\"val_latent_l1\":{}}}\n",
+                enc_path.display(),
+                json_num(val)
+            ),
+        )?;
+        println!(
+            "trained rotation to step {step}: validation latent L1 {val:.4}; weights in {}",
+            out.display()
+        );
+        Ok(())
     }
 
     fn fnv(b: &[u8]) -> u64 {

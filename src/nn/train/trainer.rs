@@ -217,52 +217,12 @@ pub struct LogPoint {
 
 /// A checkpoint: parameters, Adam moments, step and RNG state, one file.
 pub fn save_checkpoint(path: &Path, m: &ProductModel, opt: &AdamW, rng_state: u64) -> Result<()> {
-    let mut t: HashMap<String, Tensor> = HashMap::new();
-    for (i, v) in m.vars().iter().enumerate() {
-        t.insert(format!("param.{i:03}"), v.as_tensor().clone());
-        t.insert(format!("adam_m.{i:03}"), opt.m[i].clone());
-        t.insert(format!("adam_v.{i:03}"), opt.v[i].clone());
-    }
-    let dev = Device::Cpu;
-    t.insert(
-        "state".into(),
-        Tensor::from_vec(
-            vec![opt.step as u32, (rng_state >> 32) as u32, rng_state as u32],
-            3,
-            &dev,
-        )?,
-    );
-    let tmp = path.with_extension("tmp");
-    candle_core::safetensors::save(&t, &tmp)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    save_params(path, &m.vars(), opt, rng_state)
 }
 
 /// Restores a checkpoint into `m` and `opt`; returns the RNG state.
 pub fn load_checkpoint(path: &Path, m: &ProductModel, opt: &mut AdamW) -> Result<u64> {
-    let t = candle_core::safetensors::load(path, &Device::Cpu)?;
-    let get = |k: &str| {
-        t.get(k)
-            .cloned()
-            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no tensor {k}", path.display())))
-    };
-    for (i, v) in m.vars().iter().enumerate() {
-        let p = get(&format!("param.{i:03}"))?;
-        if p.dims() != v.dims() {
-            candle_core::bail!(
-                "{}: parameter {i} has shape {:?}, the model {:?}",
-                path.display(),
-                p.dims(),
-                v.dims()
-            );
-        }
-        v.set(&p)?;
-        opt.m[i] = get(&format!("adam_m.{i:03}"))?;
-        opt.v[i] = get(&format!("adam_v.{i:03}"))?;
-    }
-    let s: Vec<u32> = get("state")?.to_vec1()?;
-    opt.step = s[0] as usize;
-    Ok(((s[1] as u64) << 32) | s[2] as u64)
+    load_params(path, &m.vars(), opt)
 }
 
 /// The step a checkpoint was written at.
@@ -393,4 +353,134 @@ pub fn small_spec(map: usize, ch: usize) -> NetSpec {
     s.rotation.output = s.latent;
     s.rotation.hidden = vec![64];
     s
+}
+
+/// Trains the rotation network R(z, r6) → z' with the encoder frozen, as the
+/// paper: L1 between R(E(f), α) and E(rotate(f, α)) in latent space, α a
+/// uniformly random rotation (6D code of Zhou et al.: the first two columns).
+/// Batches of `o.batch` lights, each under a fresh rotation; the rotated maps
+/// are resampled on the CPU (2×2 supersampled). Resumes like [`train_product`].
+pub fn train_rotation(
+    spec: &NetSpec,
+    encoder: &ConvWeights,
+    lights: &[SphericalMap],
+    val: &[SphericalMap],
+    o: &TrainOptions,
+    mut on_step: impl FnMut(&LogPoint),
+) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
+    let dev = Device::Cpu;
+    if lights.is_empty() {
+        candle_core::bail!("no training lights");
+    }
+    let enc = TrainConvNet::from_weights(&spec.encoder, encoder, &dev)?;
+    let net = TrainMlp::from_weights(
+        &spec.rotation,
+        &MlpWeights::random(&spec.rotation, o.seed),
+        &dev,
+    )?;
+    let vars = net.vars();
+    let mut opt = AdamW::new(&vars, o.lr)?;
+    std::fs::create_dir_all(&o.out)?;
+    let ckpt = o.out.join("rotation-checkpoint.safetensors");
+    let mut rng = Rng::new(o.seed);
+    if ckpt.exists() {
+        rng = Rng::from_state(load_params(&ckpt, &vars, &mut opt)?);
+    }
+    // One batch: latents of the maps, their rotated maps' latents, r6 codes.
+    let batch = |rng: &mut Rng, maps: &[&SphericalMap]| -> Result<(Tensor, Tensor)> {
+        let rots: Vec<_> = maps.iter().map(|_| rng.rotation()).collect();
+        let rotated: Vec<SphericalMap> = maps
+            .iter()
+            .zip(&rots)
+            .map(|(m, r)| m.rotated(r, 2))
+            .collect();
+        let z = enc.encode(&nhwc(maps, &dev)?)?.detach();
+        let zr = enc
+            .encode(&nhwc(&rotated.iter().collect::<Vec<_>>(), &dev)?)?
+            .detach();
+        let r6: Vec<f32> = rots
+            .iter()
+            .flat_map(crate::sphere::rotation::to_r6)
+            .collect();
+        let r6 = Tensor::from_vec(r6, (maps.len(), 6), &dev)?;
+        Ok((Tensor::cat(&[&z, &r6], 1)?, zr))
+    };
+    let mut log = Vec::new();
+    while opt.step < o.steps {
+        let maps: Vec<&SphericalMap> = (0..o.batch)
+            .map(|_| &lights[rng.below(lights.len())])
+            .collect();
+        let (x, y) = batch(&mut rng, &maps)?;
+        let loss = l1(&net.forward(&x)?, &y)?;
+        let grads = loss.backward()?;
+        opt.update(&vars, &grads)?;
+        let mut p = LogPoint {
+            step: opt.step,
+            loss: loss.to_scalar()?,
+            l_ed: f32::NAN,
+            l_dpi: f32::NAN,
+            val_dpi: f32::NAN,
+        };
+        if opt.step % o.every == 0 || opt.step == o.steps {
+            // Validation: fixed rotations (seeded by the step count 0).
+            let mut vr = Rng::new(1);
+            let vm: Vec<&SphericalMap> = val.iter().take(16).collect();
+            if !vm.is_empty() {
+                let (x, y) = batch(&mut vr, &vm)?;
+                p.val_dpi = l1(&net.forward(&x)?, &y)?.to_scalar()?;
+            }
+            save_params(&ckpt, &vars, &opt, rng.state())?;
+        }
+        on_step(&p);
+        log.push(p);
+    }
+    Ok((net, log, opt.step))
+}
+
+/// A checkpoint of a bare set of parameters with their Adam state.
+fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64) -> Result<()> {
+    let mut t: HashMap<String, Tensor> = HashMap::new();
+    for (i, v) in vars.iter().enumerate() {
+        t.insert(format!("param.{i:03}"), v.as_tensor().clone());
+        t.insert(format!("adam_m.{i:03}"), opt.m[i].clone());
+        t.insert(format!("adam_v.{i:03}"), opt.v[i].clone());
+    }
+    t.insert(
+        "state".into(),
+        Tensor::from_vec(
+            vec![opt.step as u32, (rng_state >> 32) as u32, rng_state as u32],
+            3,
+            &Device::Cpu,
+        )?,
+    );
+    let tmp = path.with_extension("tmp");
+    candle_core::safetensors::save(&t, &tmp)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+fn load_params(path: &Path, vars: &[Var], opt: &mut AdamW) -> Result<u64> {
+    let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+    let get = |k: &str| {
+        t.get(k)
+            .cloned()
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no tensor {k}", path.display())))
+    };
+    for (i, v) in vars.iter().enumerate() {
+        let p = get(&format!("param.{i:03}"))?;
+        if p.dims() != v.dims() {
+            candle_core::bail!(
+                "{}: parameter {i} has shape {:?}, the model {:?}",
+                path.display(),
+                p.dims(),
+                v.dims()
+            );
+        }
+        v.set(&p)?;
+        opt.m[i] = get(&format!("adam_m.{i:03}"))?;
+        opt.v[i] = get(&format!("adam_v.{i:03}"))?;
+    }
+    let s: Vec<u32> = get("state")?.to_vec1()?;
+    opt.step = s[0] as usize;
+    Ok(((s[1] as u64) << 32) | s[2] as u64)
 }
