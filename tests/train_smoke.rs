@@ -5,7 +5,7 @@
 #![cfg(feature = "train")]
 mod common;
 
-use nbf::nn::train::data::{Rng, normalize_light, procedural_light, transport_maps};
+use nbf::nn::train::data::{Rng, procedural_lights, transport_maps};
 use nbf::nn::train::trainer::{Head, TrainOptions, small_spec, train_product};
 
 #[test]
@@ -13,13 +13,7 @@ fn loss_falls_and_resume_is_exact() {
     let ctx = common::ctx();
     let n = 32;
     let mut rng = Rng::new(11);
-    let lights: Vec<_> = (0..24)
-        .map(|_| {
-            let mut m = procedural_light(&mut rng, n);
-            normalize_light(&mut m);
-            m
-        })
-        .collect();
+    let lights = procedural_lights(&mut rng, 24, n);
     let transports = transport_maps(&ctx, &mut rng, 24, n, None, false).unwrap();
     common::assert_clean(&ctx);
     let spec = small_spec(n, 8);
@@ -117,13 +111,7 @@ fn tpi_loss_falls() {
     let ctx = common::ctx();
     let n = 32;
     let mut rng = Rng::new(12);
-    let lights: Vec<_> = (0..24)
-        .map(|_| {
-            let mut m = procedural_light(&mut rng, n);
-            normalize_light(&mut m);
-            m
-        })
-        .collect();
+    let lights = procedural_lights(&mut rng, 24, n);
     let px = pixel_maps(
         &ctx,
         &mut rng,
@@ -170,13 +158,7 @@ fn rotation_loss_falls() {
     use nbf::nn::train::trainer::train_rotation;
     let n = 32;
     let mut rng = Rng::new(13);
-    let lights: Vec<_> = (0..24)
-        .map(|_| {
-            let mut m = procedural_light(&mut rng, n);
-            normalize_light(&mut m);
-            m
-        })
-        .collect();
+    let lights = procedural_lights(&mut rng, 24, n);
     let spec = small_spec(n, 8);
     // A fixed (random) encoder: the rotation net learns in its latent space.
     let enc = ConvWeights::random(&spec.encoder, 3);

@@ -1034,7 +1034,11 @@ mod training {
                 step,
                 ..Default::default()
             });
-        let val_last = nbf::nn::train::trainer::validate(&m, vl, vp, &candle_core::Device::Cpu)?;
+        // Validated at the last step already (every checkpoint step is): reuse it.
+        let val_last = match log.last() {
+            Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
+            _ => nbf::nn::train::trainer::validate(&m, vl, vp, &candle_core::Device::Cpu)?,
+        };
         let manifest = format!(
             "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
             fnv(format!("{spec:?}").as_bytes()),

@@ -229,6 +229,17 @@ pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
     m
 }
 
+/// `count` procedural lights, each normalised to mean 1 (as stored in shards).
+pub fn procedural_lights(rng: &mut Rng, count: usize, n: usize) -> Vec<SphericalMap> {
+    (0..count)
+        .map(|_| {
+            let mut m = procedural_light(rng, n);
+            normalize_light(&mut m);
+            m
+        })
+        .collect()
+}
+
 /// A real HDRI under a random rotation and exposure (2^±2).
 pub fn real_light(rng: &mut Rng, eq: &Equirect, n: usize) -> SphericalMap {
     let m = eq.to_octahedral(n, 2).rotated(&rng.rotation(), 2);
@@ -669,13 +680,7 @@ pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
 /// maps of the validation geometry, at `n`.
 pub fn regression_set(ctx: &Context, n: usize) -> Result<(Vec<SphericalMap>, Vec<SphericalMap>)> {
     let mut rng = Rng::new(20261213);
-    let lights = (0..16)
-        .map(|_| {
-            let mut m = procedural_light(&mut rng, n);
-            normalize_light(&mut m);
-            m
-        })
-        .collect();
+    let lights = procedural_lights(&mut rng, 16, n);
     let transports = transport_maps(ctx, &mut rng, 16, n, None, true)?;
     Ok((lights, transports))
 }
