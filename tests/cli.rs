@@ -177,3 +177,94 @@ fn precompute_writes_then_reuses_the_cache() {
         assert!(!out.status.success() && err.contains(what), "{err}");
     }
 }
+
+#[test]
+fn render_writes_neural_and_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("out");
+    let out = nbf(&[
+        "--validation",
+        "render",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "12x9",
+        "--rotate",
+        "30",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for s in [
+        "encode light",
+        "rotation net",
+        "light term",
+        "per-pixel MLP",
+        "neural vs ground truth: DSSIM",
+    ] {
+        assert!(stdout.contains(s), "{s}: {stdout}");
+    }
+    for f in ["render-neural", "render-gt"] {
+        for ext in ["exr", "png"] {
+            let p = out_dir.join(format!("{f}.{ext}"));
+            assert!(std::fs::metadata(&p).unwrap().len() > 0, "{}", p.display());
+        }
+    }
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("[vulkan validation]"));
+    // A light that is not there: an error naming it, nothing written.
+    let bad = nbf(&["render", "--env", "/nonexistent/sky.exr", "--quiet"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && err.contains("sky.exr"), "{err}");
+}
+
+#[test]
+fn compare_writes_the_grid_and_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("cmp");
+    let out = nbf(&[
+        "--validation",
+        "compare",
+        "--scene",
+        "builtin:box",
+        "--res",
+        "13x11",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(out_dir.join("metrics.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let methods: Vec<&str> = rows.iter().map(|r| r[0]).collect();
+    assert_eq!(methods, ["gt", "neural", "sh", "wavelet"]);
+    for r in &rows[1..] {
+        assert_eq!(r.len(), 7);
+        let dssim: f64 = r[3].parse().unwrap();
+        let ms: f64 = r[6].parse().unwrap();
+        assert!((0.0..=1.0).contains(&dssim) && ms > 0.0, "{r:?}");
+    }
+    for f in ["compare.png", "errors.png", "gt.exr", "neural.exr"] {
+        assert!(out_dir.join(f).exists(), "{f}");
+    }
+    let small = nbf(&["compare", "--res", "11x7", "--quiet"]);
+    let err = String::from_utf8_lossy(&small.stderr);
+    assert!(!small.status.success() && err.contains("11x11"), "{err}");
+}

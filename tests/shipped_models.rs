@@ -14,14 +14,61 @@ fn shipped_weights_load_and_are_finite() {
         .iter()
         .chain(&m.decoder.layers)
         .chain(&m.dpi.layers)
+        .chain(&m.tpi.layers)
+        .chain(&m.rotation.layers)
     {
         assert!(w.iter().chain(b).all(|v| v.is_finite()));
     }
+    for key in [
+        "regression_dpi_rel_error",
+        "regression_tpi_rel_error",
+        "regression_rotation_latent_l1",
+    ] {
+        assert!(
+            Models::manifest_value(key).is_some(),
+            "{key} missing: {}",
+            nbf::nn::models::MANIFEST
+        );
+    }
+}
+
+/// The TPI and rotation heads keep the errors their manifest recorded on
+/// their fixed regression sets (candle; same tolerance as the DPI guard).
+#[cfg(feature = "train")]
+#[test]
+fn shipped_tpi_and_rotation_keep_their_regression_error() {
+    use candle_core::Device;
+    use nbf::nn::train::data::{regression_set, regression_tpi_set};
+    use nbf::nn::train::trainer::{Head, ProductModel, rotation_error, validate};
+    use nbf::nn::train::{TrainConvNet, TrainMlp};
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let dev = Device::Cpu;
+    let n = m.spec.encoder.map_size;
+    let encoder = TrainConvNet::from_weights(&m.spec.encoder, &m.encoder, &dev).unwrap();
+    let model = ProductModel {
+        spec: m.spec.clone(),
+        head: Head::Tpi,
+        encoder: encoder.clone(),
+        decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
+        net: TrainMlp::from_weights(&m.spec.tpi, &m.tpi, &dev).unwrap(),
+    };
+    let [l, v, b] = regression_tpi_set(&ctx, n).unwrap();
+    let err = validate(&model, &l, &[&v[..], &b[..]], &dev).unwrap() as f64;
+    let want = Models::manifest_value("regression_tpi_rel_error").unwrap();
     assert!(
-        Models::manifest_value("regression_dpi_rel_error").is_some(),
-        "{}",
-        nbf::nn::models::MANIFEST
+        (err - want).abs() < 1e-3,
+        "regression-set TPI error {err} vs the manifest's {want}"
     );
+    let (lights, _) = regression_set(&ctx, n).unwrap();
+    let rot = TrainMlp::from_weights(&m.spec.rotation, &m.rotation, &dev).unwrap();
+    let err = rotation_error(&encoder, &rot, &lights).unwrap() as f64;
+    let want = Models::manifest_value("regression_rotation_latent_l1").unwrap();
+    assert!(
+        (err - want).abs() < 1e-3,
+        "regression-set rotation latent L1 {err} vs the manifest's {want}"
+    );
+    common::assert_clean(&ctx);
 }
 
 #[cfg(feature = "train")]

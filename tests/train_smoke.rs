@@ -6,7 +6,7 @@
 mod common;
 
 use nbf::nn::train::data::{Rng, procedural_lights, transport_maps};
-use nbf::nn::train::trainer::{Head, TrainOptions, small_spec, train_product};
+use nbf::nn::train::trainer::{Head, Pairs, TrainOptions, small_spec, train_product};
 
 #[test]
 fn loss_falls_and_resume_is_exact() {
@@ -25,6 +25,7 @@ fn loss_falls_and_resume_is_exact() {
         seed: 5,
         every: 100,
         out: dir.path().join("run"),
+        pairs: Pairs::All,
     };
     let t0 = std::time::Instant::now();
     let (model, log, _) = train_product(
@@ -46,7 +47,7 @@ fn loss_falls_and_resume_is_exact() {
         log[99].val_dpi,
         log[599].val_dpi
     );
-    // Stated factor: the loss falls at least 3x in 600 steps (measured: 4.2x).
+    // Stated factor: the loss falls at least 3x in 600 steps (measured: 5.9x with all pairs, 4.2x diagonal).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
 
     // The training curve plots.
@@ -63,7 +64,8 @@ fn loss_falls_and_resume_is_exact() {
     let table = nbf::nn::train::eval::table(&model, &lights[..4], &transports[..4], 2).unwrap();
     println!("{table}");
     for row in [
-        "neural (ours)",
+        "neural D(E(f)) (ours)",
+        "neural DPI(z_l, z_t) (ours)",
         "SH, degree 7",
         "Haar, scaling + 31",
         "SG, 16 lobes",
@@ -131,6 +133,7 @@ fn tpi_loss_falls() {
         seed: 6,
         every: 200,
         out: dir.path().to_path_buf(),
+        pairs: Pairs::All,
     };
     let pp = [&px[0][..], &px[1][..]];
     let vp = [&px[0][..8], &px[1][..8]];
@@ -148,7 +151,7 @@ fn tpi_loss_falls() {
     };
     let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
     println!("TPI 400 steps: loss {first:.4} -> {last:.4}");
-    // Stated factor: the TPI loss falls at least 3x in 400 steps (measured: 4.3x).
+    // Stated factor: the TPI loss falls at least 3x in 400 steps (measured: 6.6x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
 }
 
@@ -170,6 +173,7 @@ fn rotation_loss_falls() {
         seed: 7,
         every: 100,
         out: dir.path().to_path_buf(),
+        pairs: Pairs::All,
     };
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
     let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
@@ -181,5 +185,135 @@ fn rotation_loss_falls() {
         log[99].val_dpi, log[299].val_dpi
     );
     // Stated factor: the latent L1 falls at least 3x in 300 steps (measured: 4.3x).
+    assert!(last * 3.0 < first, "loss {first} -> {last}");
+}
+
+/// The second stage's tables: every (light, pixel) target equals the
+/// quadrature of the maps (DPI and TPI), and every mixture light's targets
+/// (made by linearity, without quadrature) equal the quadrature of the mixed
+/// map, its latent the encoder's output on it.
+#[test]
+fn latent_tables_match_the_quadrature() {
+    use nbf::nn::ConvWeights;
+    use nbf::nn::train::TrainConvNet;
+    use nbf::nn::train::latent::{LatentData, encode_all};
+    use nbf::sphere::octahedral::{dpi, tpi};
+    let n = 32;
+    let mut rng = Rng::new(21);
+    let lights = procedural_lights(&mut rng, 7, n);
+    // Any non-negative maps serve as per-pixel maps for the arithmetic.
+    let px = procedural_lights(&mut rng, 5, n);
+    let px2 = procedural_lights(&mut rng, 5, n);
+    let spec = small_spec(n, 8);
+    let dev = candle_core::Device::Cpu;
+    let enc =
+        TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
+            .unwrap();
+    // fp32 sums of 32² positive terms against fp64: 1e-4 relative is ~100x
+    // the accumulated rounding and far below any error the loss could see.
+    let close = |a: f32, b: f64| ((a as f64) - b).abs() <= 1e-4 * b.abs() + 1e-7;
+    let d = LatentData::new(&enc, &lights, &[&px[..]], 4, 9, &dev).unwrap();
+    assert_eq!((d.n_lights, d.n_pixels, d.mixes.len()), (11, 5, 4));
+    let t: Vec<Vec<f32>> = d.targets.to_vec2().unwrap();
+    for l in 0..7 {
+        for p in 0..5 {
+            let y = dpi(&lights[l], &px[p]);
+            for c in 0..3 {
+                assert!(
+                    close(t[l * 5 + p][c], y[c]),
+                    "DPI ({l},{p}) {c}: {} vs {}",
+                    t[l * 5 + p][c],
+                    y[c]
+                );
+            }
+        }
+    }
+    let mixed: Vec<_> = d.mixes.iter().map(|m| m.map(&lights)).collect();
+    let z_mix: Vec<Vec<f32>> = encode_all(&enc, &mixed, &dev).unwrap().to_vec2().unwrap();
+    let z_all: Vec<Vec<f32>> = d.lights.to_vec2().unwrap();
+    for (k, m) in mixed.iter().enumerate() {
+        for (a, b) in z_mix[k].iter().zip(&z_all[7 + k]) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + a.abs()),
+                "mixture {k} latent"
+            );
+        }
+        for p in 0..5 {
+            let y = dpi(m, &px[p]);
+            let row = &t[(7 + k) * 5 + p];
+            for c in 0..3 {
+                assert!(
+                    close(row[c], y[c]),
+                    "mixture {k} pixel {p} {c}: {} vs {}",
+                    row[c],
+                    y[c]
+                );
+            }
+        }
+    }
+    let d = LatentData::new(&enc, &lights, &[&px[..], &px2[..]], 0, 9, &dev).unwrap();
+    let t: Vec<Vec<f32>> = d.targets.to_vec2().unwrap();
+    for l in 0..7 {
+        for p in 0..5 {
+            let y = tpi(&lights[l], &px[p], &px2[p]);
+            for c in 0..3 {
+                assert!(
+                    close(t[l * 5 + p][c], y[c]),
+                    "TPI ({l},{p}) {c}: {} vs {}",
+                    t[l * 5 + p][c],
+                    y[c]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn latent_head_loss_falls() {
+    use nbf::nn::train::TrainConvNet;
+    use nbf::nn::train::latent::{LatentData, train_head};
+    use nbf::nn::{ConvWeights, MlpWeights};
+    let ctx = common::ctx();
+    let n = 32;
+    let mut rng = Rng::new(22);
+    let lights = procedural_lights(&mut rng, 24, n);
+    let transports = transport_maps(&ctx, &mut rng, 24, n, None, false).unwrap();
+    common::assert_clean(&ctx);
+    let spec = small_spec(n, 8);
+    let dev = candle_core::Device::Cpu;
+    let enc =
+        TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
+            .unwrap();
+    let data = LatentData::new(&enc, &lights, &[&transports[..]], 16, 3, &dev).unwrap();
+    let val = LatentData::new(&enc, &lights[..8], &[&transports[..8]], 0, 3, &dev).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let o = TrainOptions {
+        steps: 300,
+        batch: 64,
+        lr: 2e-3,
+        seed: 8,
+        every: 100,
+        out: dir.path().to_path_buf(),
+        pairs: Pairs::All,
+    };
+    let (_, log, _) = train_head(
+        "dpi",
+        &spec.dpi,
+        &MlpWeights::random(&spec.dpi, 8),
+        &data,
+        &val,
+        &o,
+        |_| {},
+    )
+    .unwrap();
+    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
+    };
+    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    println!(
+        "latent DPI head 300 steps: loss {first:.4} -> {last:.4}, validation {:.4} -> {:.4}",
+        log[99].val_dpi, log[299].val_dpi
+    );
+    // Stated factor: the loss falls at least 3x in 300 steps (measured: 7.2x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
 }

@@ -36,6 +36,65 @@ struct Cli {
 enum Command {
     /// Print the devices, the chosen device's capabilities and limits, and the kernel variants it uses.
     Info,
+    /// Renders a scene under an environment light (the default command): all-frequency
+    /// diffuse shading with shadows (DPI) by the neural method on the device, and the
+    /// brute-force ground truth over the same transport maps; writes linear EXR and
+    /// tonemapped PNG and prints the per-stage times.
+    Render {
+        /// builtin:teapot, builtin:sphere, builtin:box, or an .obj/.ply mesh.
+        #[arg(long, default_value = "builtin:teapot")]
+        scene: String,
+        /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+        #[arg(long, default_value = "builtin:sky")]
+        env: String,
+        /// neural, gt, or both (side by side, with the DSSIM of neural against gt).
+        #[arg(long, default_value = "both", value_parser = ["neural", "gt", "both"])]
+        method: String,
+        /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
+        /// (the ground truth rotates the map).
+        #[arg(long, default_value_t = 0.0)]
+        rotate: f32,
+        #[arg(long, default_value = "128x128")]
+        res: String,
+        /// Output folder.
+        #[arg(long, default_value = "out")]
+        out: std::path::PathBuf,
+        /// A folder of trained weights instead of the shipped ones.
+        #[arg(long)]
+        weights: Option<std::path::PathBuf>,
+        /// Latent cache folder (as precompute).
+        #[arg(long)]
+        cache: Option<std::path::PathBuf>,
+        #[arg(long)]
+        no_cache: bool,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// One scene, one light, every method at equal storage (64 numbers per channel): a PNG
+    /// grid GT | neural | SH | wavelet with DSSIM and per-frame device time under each, error
+    /// heat maps, and DIR/metrics.csv (method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame).
+    Compare {
+        #[arg(long, default_value = "builtin:teapot")]
+        scene: String,
+        /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+        #[arg(long, default_value = "builtin:sky")]
+        env: String,
+        /// dpi (diffuse shading with shadows), or auto (dpi: TPI comparisons are not built yet).
+        #[arg(long, default_value = "auto", value_parser = ["dpi", "auto"])]
+        app: String,
+        #[arg(long, default_value = "128x128")]
+        res: String,
+        #[arg(long, default_value = "out/compare")]
+        out: std::path::PathBuf,
+        #[arg(long)]
+        weights: Option<std::path::PathBuf>,
+        #[arg(long)]
+        cache: Option<std::path::PathBuf>,
+        #[arg(long)]
+        no_cache: bool,
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
     /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
@@ -100,9 +159,10 @@ enum Command {
         #[arg(long, default_value = "data/envmaps")]
         envmaps: std::path::PathBuf,
     },
-    /// Trains the encoder, decoder and DPI network jointly (needs --features train);
-    /// resumes from OUT/checkpoint.safetensors; writes OUT/weights.*.safetensors (fp16),
-    /// OUT/manifest.json and OUT/curve.csv.
+    /// Trains (needs --features train): the encoder, decoder and DPI (or TPI) head jointly;
+    /// with --encoder, a head alone in that encoder's fixed latent space (the second stage);
+    /// --head rotation, the rotation net. Resumes from OUT's checkpoint; writes the fp16
+    /// weights, a manifest and the training curve (csv, png) into OUT.
     Train {
         /// Training data folder (nbf dataset).
         #[arg(long)]
@@ -128,9 +188,27 @@ enum Command {
         /// (the rotation net in the latent space of --encoder, which stays fixed).
         #[arg(long, default_value = "dpi")]
         head: String,
-        /// The trained encoder the rotation net works with (encoder.safetensors).
+        /// A trained encoder (RUN/encoder.safetensors) that stays fixed: the rotation net
+        /// works in its latent space; with dpi/tpi only the head trains, on latents and
+        /// targets computed once (the fast second stage).
         #[arg(long)]
         encoder: Option<std::path::PathBuf>,
+        /// With --encoder: the head's starting weights (e.g. the joint run's dpi.safetensors);
+        /// seeded He initialisation without.
+        #[arg(long)]
+        init: Option<std::path::PathBuf>,
+        /// Joint stage: which light/pixel pairs of a batch are samples: all (batch² per
+        /// step) or diagonal (batch per step, as runs before it existed).
+        #[arg(long, default_value = "all")]
+        pairs: String,
+        /// With --encoder: extra training lights made as tinted mixtures of three (targets
+        /// by linearity, no quadrature), against overfitting to the training lights.
+        #[arg(long, default_value_t = 0)]
+        mixes: usize,
+        /// With --encoder: a folder of more training lights (nbf dataset --transport 0)
+        /// added to DATA's.
+        #[arg(long)]
+        extra_lights: Option<std::path::PathBuf>,
         #[arg(long)]
         quiet: bool,
     },
@@ -176,6 +254,15 @@ enum Command {
         /// Maps the (slow) SG fit runs on.
         #[arg(long, default_value_t = 8)]
         sg_maps: usize,
+        /// A folder of second-stage heads (dpi/tpi/rotation.safetensors from nbf train
+        /// --encoder RUN/encoder.safetensors --out DIR) used instead of RUN's.
+        #[arg(long)]
+        heads: Option<std::path::PathBuf>,
+        /// The held-out scene of the shaded-view section, and its view size.
+        #[arg(long, default_value = "builtin:teapot")]
+        view_scene: String,
+        #[arg(long, default_value_t = 48)]
+        view_size: u32,
         /// Also copy the weights to this folder (e.g. models/) with a manifest holding the
         /// run's manifest, this table and the error on the fixed regression set.
         #[arg(long)]
@@ -214,8 +301,73 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         validation: cli.validation,
         ..Default::default()
     };
-    match cli.command.unwrap_or(Command::Run { size: 256 }) {
+    let default = Command::Render {
+        scene: "builtin:teapot".into(),
+        env: "builtin:sky".into(),
+        method: "both".into(),
+        rotate: 0.0,
+        res: "128x128".into(),
+        out: "out".into(),
+        weights: None,
+        cache: None,
+        no_cache: false,
+        quiet: false,
+    };
+    match cli.command.unwrap_or(default) {
         Command::Info => info(&opts, requested),
+        Command::Compare {
+            scene,
+            env,
+            app: _,
+            res,
+            out,
+            weights,
+            cache,
+            no_cache,
+            quiet,
+        } => compare(
+            &opts,
+            requested,
+            RenderArgs {
+                scene,
+                env,
+                method: "all".into(),
+                rotate: 0.0,
+                res,
+                out,
+                weights,
+                cache: (!no_cache)
+                    .then(|| cache.unwrap_or_else(nbf::scene::precompute::default_cache_dir)),
+                quiet,
+            },
+        ),
+        Command::Render {
+            scene,
+            env,
+            method,
+            rotate,
+            res,
+            out,
+            weights,
+            cache,
+            no_cache,
+            quiet,
+        } => render(
+            &opts,
+            requested,
+            RenderArgs {
+                scene,
+                env,
+                method,
+                rotate,
+                res,
+                out,
+                weights,
+                cache: (!no_cache)
+                    .then(|| cache.unwrap_or_else(nbf::scene::precompute::default_cache_dir)),
+                quiet,
+            },
+        ),
         Command::Run { size } => run(&opts, requested, size),
         Command::CompareBases { env, out, n } => compare_bases(&env, &out, n),
         Command::Precompute {
@@ -263,26 +415,39 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             every,
             head,
             encoder,
+            init,
+            pairs,
+            mixes,
+            extra_lights,
             quiet,
-        } => match head.as_str() {
-            "rotation" => training::train_rotation_cli(
-                &data,
-                &val,
-                &out,
-                encoder.as_deref(),
-                TrainOptionsCli {
-                    steps,
-                    batch,
-                    lr,
-                    seed,
-                    every,
-                },
-                quiet,
-            ),
-            _ => training::train(
-                &data, &val, &out, steps, batch, lr, seed, every, &head, quiet,
-            ),
-        },
+        } => {
+            let t = TrainOptionsCli {
+                steps,
+                batch,
+                lr,
+                seed,
+                every,
+                pairs,
+                mixes,
+            };
+            match (head.as_str(), &encoder) {
+                ("rotation", _) => {
+                    training::train_rotation_cli(&data, &val, &out, encoder.as_deref(), t, quiet)
+                }
+                (_, Some(enc)) => training::train_latent(
+                    &data,
+                    extra_lights.as_deref(),
+                    &val,
+                    &out,
+                    enc,
+                    init.as_deref(),
+                    &head,
+                    t,
+                    quiet,
+                ),
+                _ => training::train(&data, &val, &out, &head, t, quiet),
+            }
+        }
         #[cfg(feature = "train")]
         Command::Finetune {
             scene,
@@ -303,8 +468,19 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             run,
             val,
             sg_maps,
+            heads,
+            view_scene,
+            view_size,
             ship,
-        } => training::eval(&opts, &run, &val, sg_maps, ship.as_deref()),
+        } => training::eval(
+            &opts,
+            &run,
+            &val,
+            sg_maps,
+            heads.as_deref(),
+            (&view_scene, view_size),
+            ship.as_deref(),
+        ),
         #[cfg(not(feature = "train"))]
         Command::Dataset { .. }
         | Command::Train { .. }
@@ -635,6 +811,371 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
     Ok(())
 }
 
+/// `nbf render`'s arguments, passed on as one value.
+struct RenderArgs {
+    scene: String,
+    env: String,
+    method: String,
+    rotate: f32,
+    res: String,
+    out: std::path::PathBuf,
+    weights: Option<std::path::PathBuf>,
+    cache: Option<std::path::PathBuf>,
+    quiet: bool,
+}
+
+fn parse_res(res: &str) -> anyhow::Result<(u32, u32)> {
+    res.split_once(['x', 'X'])
+        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
+        .filter(|&(a, b)| a > 0 && b > 0)
+        .ok_or_else(|| anyhow::anyhow!("--res {res:?}: expected WxH, e.g. 128x128"))
+}
+
+/// The light map of `--env` at the encoder's resolution.
+fn load_light(env: &str, n: usize) -> anyhow::Result<nbf::sphere::octahedral::SphericalMap> {
+    if env == "builtin:sky" {
+        return Ok(nbf::render::dpi::builtin_sky(n));
+    }
+    let path = std::path::Path::new(env);
+    let (eq, report) = nbf::sphere::envmap::load_equirect(path)?;
+    if report.negative_clamped > 0 {
+        eprintln!(
+            "warning: {}: {} negative texel values clamped to 0",
+            path.display(),
+            report.negative_clamped
+        );
+    }
+    Ok(eq.to_octahedral(n, 4))
+}
+
+fn render(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: RenderArgs,
+) -> anyhow::Result<()> {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::render::{dpi, output};
+    use nbf::scene::Scene;
+    use nbf::scene::precompute::{PrecomputeOptions, Target, precompute_cached};
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    let scene = Scene::open(&a.scene)?;
+    if let Some(warn) = scene.report.warning(std::path::Path::new(&scene.name)) {
+        eprintln!("warning: {warn}");
+    }
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = match &a.weights {
+        Some(d) => nbf::nn::models::Models::load(d)?,
+        None => nbf::nn::models::Models::shipped()?,
+    };
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], a.rotate.to_radians());
+    let r6 = (a.rotate != 0.0).then(|| nbf::sphere::rotation::to_r6(&rot));
+    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("{}: {e}", a.out.display()))?;
+    println!(
+        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, DPI, on {} ({:?})",
+        scene.name,
+        scene.mesh.triangles.len(),
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        ctx.caps().device_name,
+        p
+    );
+    let mut images = Vec::new();
+    if a.method != "gt" {
+        let encoder = Encoder::new(&ctx, &models.spec.encoder, &models.encoder, p)?;
+        let popts = PrecomputeOptions {
+            width: w,
+            height: h,
+            target: Target::Dpi,
+            batch: 64,
+            quiet: a.quiet,
+        };
+        let tp = Instant::now();
+        let (lat, stats, _) = precompute_cached(
+            &ctx,
+            &scene,
+            &encoder,
+            &models.encoder,
+            &popts,
+            a.cache.as_deref(),
+        )?;
+        let tp = tp.elapsed().as_secs_f64();
+        drop(encoder);
+        let mut r = dpi::NeuralDpi::new(&ctx, &models, &lat, p)?;
+        let enc_ms = r.set_light(&ctx, &light)?;
+        r.frame(&ctx, r6)?; // warm-up: lavapipe compiles pipelines on first use
+        r.set_light(&ctx, &light)?;
+        let tf = Instant::now();
+        let (rgb, t) = r.frame(&ctx, r6)?;
+        let wall = tf.elapsed().as_secs_f64() * 1e3;
+        println!(
+            "  precompute: {} valid pixels, {} ({tp:.2} s)",
+            lat.index.len(),
+            if stats.from_cache {
+                "latents from the cache".to_string()
+            } else {
+                format!(
+                    "{:.1} M shadow rays traced and encoded",
+                    stats.rays as f64 * 1e-6
+                )
+            }
+        );
+        println!("  per-stage device time (timestamps):");
+        println!("    encode light (once per light)   {enc_ms:9.3} ms");
+        println!(
+            "    rotation net (when it moved)    {:9.3} ms{}",
+            t.rotation,
+            if r6.is_none() {
+                " (skipped: unrotated)"
+            } else {
+                ""
+            }
+        );
+        println!(
+            "    light term (once per frame)     {:9.3} ms",
+            t.light_term
+        );
+        println!(
+            "    per-pixel MLP ({} pixels)     {:9.3} ms ({:.0} ns/pixel)",
+            lat.index.len(),
+            t.per_pixel,
+            t.per_pixel * 1e6 / lat.index.len().max(1) as f64
+        );
+        println!(
+            "  frame: {:.3} ms device ({:.1} ms wall, readback included)",
+            t.rotation + t.light_term + t.per_pixel,
+            wall
+        );
+        images.push(("neural", dpi::to_image(w, h, &lat.index, &rgb)));
+    }
+    if a.method != "neural" {
+        let tg = Instant::now();
+        let lit = if a.rotate != 0.0 {
+            light.rotated(&rot, 2)
+        } else {
+            light.clone()
+        };
+        let (index, mut vals) = dpi::ground_truth(&ctx, &scene, w, h, &[&lit], 64)?;
+        println!(
+            "  ground truth: {} pixels x {} texels quadrature ({:.2} s)",
+            index.len(),
+            n * n,
+            tg.elapsed().as_secs_f64()
+        );
+        images.push(("gt", dpi::to_image(w, h, &index, &vals.remove(0))));
+    }
+    // One exposure for every image (the ground truth's when there is one).
+    let e = output::auto_exposure(&images.last().expect("a method ran").1);
+    for (name, img) in &images {
+        let exr = a.out.join(format!("render-{name}.exr"));
+        let png = a.out.join(format!("render-{name}.png"));
+        output::write_exr(&exr, img)?;
+        output::write_png(&png, img, e)?;
+        println!("  wrote {} and {}", exr.display(), png.display());
+    }
+    if let [(_, nimg), (_, gimg)] = &images[..] {
+        let d = nbf::metrics::dssim(
+            &nbf::metrics::tonemap(nimg, e),
+            &nbf::metrics::tonemap(gimg, e),
+        )
+        .unwrap_or(f64::NAN);
+        println!(
+            "  neural vs ground truth: DSSIM {d:.4}, relative L1 {:.4}, PSNR {:.2} dB",
+            nbf::metrics::relative_l1(nimg, gimg),
+            nbf::metrics::psnr(nimg, gimg)
+        );
+    }
+    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
+        anyhow::bail!("the validation layer reported problems (see above)");
+    }
+    Ok(())
+}
+
+/// Valid pixels' raster indices and RGB, the frame's device times, the precompute's seconds.
+type NeuralFrame = (
+    Vec<u32>,
+    nbf::render::dpi::PixelValues,
+    nbf::render::dpi::FrameTimes,
+    f64,
+);
+
+/// The neural DPI frame of a view: precompute (cached) and one timed frame.
+fn neural_frame(
+    ctx: &Context,
+    p: Precision,
+    models: &nbf::nn::models::Models,
+    scene: &nbf::scene::Scene,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    (w, h): (u32, u32),
+    a: &RenderArgs,
+) -> anyhow::Result<NeuralFrame> {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::scene::precompute::{PrecomputeOptions, Target, precompute_cached};
+    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, p)?;
+    let popts = PrecomputeOptions {
+        width: w,
+        height: h,
+        target: Target::Dpi,
+        batch: 64,
+        quiet: a.quiet,
+    };
+    let tp = Instant::now();
+    let (lat, _, _) = precompute_cached(
+        ctx,
+        scene,
+        &encoder,
+        &models.encoder,
+        &popts,
+        a.cache.as_deref(),
+    )?;
+    let tp = tp.elapsed().as_secs_f64();
+    drop(encoder);
+    let mut r = nbf::render::dpi::NeuralDpi::new(ctx, models, &lat, p)?;
+    r.set_light(ctx, light)?;
+    r.frame(ctx, None)?; // warm-up
+    let (rgb, t) = r.frame(ctx, None)?;
+    Ok((lat.index, rgb, t, tp))
+}
+
+fn compare(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: RenderArgs,
+) -> anyhow::Result<()> {
+    use nbf::render::compare::{self as cmp, MethodFrame};
+    use nbf::render::{figure, output};
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    if w < 11 || h < 11 {
+        anyhow::bail!(
+            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
+            a.res
+        );
+    }
+    let scene = nbf::scene::Scene::open(&a.scene)?;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = match &a.weights {
+        Some(d) => nbf::nn::models::Models::load(d)?,
+        None => nbf::nn::models::Models::shipped()?,
+    };
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("{}: {e}", a.out.display()))?;
+    println!(
+        "nbf compare: {} under {}, {w}x{h}, DPI, 64 numbers per channel, on {} ({p:?})",
+        scene.name,
+        a.env,
+        ctx.caps().device_name
+    );
+    let (index, nrgb, nt, tp) = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
+    println!("  neural precompute {tp:.1} s");
+    let tc = Instant::now();
+    let v = cmp::trace_coefficients(&ctx, &scene, w, h, &light, 64)?;
+    println!(
+        "  traced {} transport maps once for GT, SH and wavelet coefficients ({:.1} s)",
+        v.index.len(),
+        tc.elapsed().as_secs_f64()
+    );
+    if v.index != index {
+        anyhow::bail!("the precompute and the tracing pass saw different pixels");
+    }
+    let frames = vec![
+        MethodFrame {
+            name: "neural",
+            storage_floats: models.spec.latent / 3,
+            rgb: nrgb,
+            ms: nt.light_term + nt.per_pixel,
+        },
+        cmp::sh_frame(&ctx, &v, &light, p)?,
+        cmp::wavelet_frame(&ctx, &v, &light, p)?,
+    ];
+    let gt = cmp::frame_image(&v, &v.gt);
+    let e = output::auto_exposure(&gt);
+    let tonemapped = |img: &nbf::metrics::Image| {
+        let t = nbf::metrics::tonemap(img, e);
+        let mut o = image::RgbImage::new(img.width as u32, img.height as u32);
+        for (px, c) in o.pixels_mut().zip(&t.rgb) {
+            *px = image::Rgb(c.map(|x| (x * 255.0 + 0.5) as u8));
+        }
+        o
+    };
+    let mut csv = String::from("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame\n");
+    csv += "gt,dpi,49152,0,0,inf,\n";
+    let gt_png = tonemapped(&gt);
+    let mut panels = vec![(
+        gt_png,
+        vec!["ground truth".to_string(), "128x128 map".to_string()],
+    )];
+    let mut heat = vec![(
+        cmp::error_map(&gt, &gt),
+        vec!["|error| / (0.5 mean)".to_string()],
+    )];
+    println!("\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame (device) |");
+    println!("|---|---|---|---|---|---|");
+    for f in &frames {
+        let img = cmp::frame_image(&v, &f.rgb);
+        let s = cmp::score(&img, &gt, e);
+        println!(
+            "| {} | {} | {:.4} | {:.4} | {:.2} | {:.3} |",
+            f.name, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+        );
+        csv += &format!(
+            "{},dpi,{},{},{},{},{}\n",
+            f.name, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+        );
+        output::write_exr(&a.out.join(format!("{}.exr", f.name)), &img)?;
+        panels.push((
+            tonemapped(&img),
+            vec![
+                f.name.to_string(),
+                format!("DSSIM {:.4}", s.dssim),
+                format!("{:.2} ms", f.ms),
+            ],
+        ));
+        heat.push((cmp::error_map(&img, &gt), vec![f.name.to_string()]));
+    }
+    output::write_exr(&a.out.join("gt.exr"), &gt)?;
+    let refs: Vec<(&image::RgbImage, Vec<String>)> =
+        panels.iter().map(|(i, c)| (i, c.clone())).collect();
+    let grid = figure::panel_row(&refs, 256);
+    let hrefs: Vec<(&image::RgbImage, Vec<String>)> =
+        heat.iter().map(|(i, c)| (i, c.clone())).collect();
+    let hgrid = figure::panel_row(&hrefs, 256);
+    let save = |img: &image::RgbImage, name: &str| -> anyhow::Result<std::path::PathBuf> {
+        let path = a.out.join(name);
+        let tmp = a.out.join(format!(".{name}.partial"));
+        img.save_with_format(&tmp, image::ImageFormat::Png)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        std::fs::rename(&tmp, &path)?;
+        Ok(path)
+    };
+    let g = save(&grid, "compare.png")?;
+    let hm = save(&hgrid, "errors.png")?;
+    let mp = a.out.join("metrics.csv");
+    std::fs::write(a.out.join(".metrics.csv.partial"), &csv)?;
+    std::fs::rename(a.out.join(".metrics.csv.partial"), &mp)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        g.display(),
+        hm.display(),
+        mp.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
+        anyhow::bail!("the validation layer reported problems (see above)");
+    }
+    Ok(())
+}
+
 #[allow(clippy::too_many_arguments)]
 fn precompute(
     opts: &ContextOptions,
@@ -740,6 +1281,31 @@ struct TrainOptionsCli {
     lr: f64,
     seed: u64,
     every: usize,
+    pairs: String,
+    mixes: usize,
+}
+
+#[cfg(feature = "train")]
+impl TrainOptionsCli {
+    fn options(
+        &self,
+        out: &std::path::Path,
+    ) -> anyhow::Result<nbf::nn::train::trainer::TrainOptions> {
+        use nbf::nn::train::trainer::Pairs;
+        Ok(nbf::nn::train::trainer::TrainOptions {
+            steps: self.steps,
+            batch: self.batch,
+            lr: self.lr,
+            seed: self.seed,
+            every: self.every.max(1),
+            out: out.to_path_buf(),
+            pairs: match self.pairs.as_str() {
+                "all" => Pairs::All,
+                "diagonal" => Pairs::Diagonal,
+                p => anyhow::bail!("--pairs {p:?}: use all or diagonal"),
+            },
+        })
+    }
 }
 
 #[cfg(feature = "train")]
@@ -803,14 +1369,11 @@ mod training {
         data: &Path,
         val: &Path,
         out: &Path,
-        steps: usize,
-        batch: usize,
-        lr: f64,
-        seed: u64,
-        every: usize,
         head: &str,
+        t: super::TrainOptionsCli,
         quiet: bool,
     ) -> anyhow::Result<()> {
+        let o = t.options(out)?;
         let spec = NetSpec::default();
         let (head, kinds, name, head_spec) = match head {
             "dpi" => (Head::Dpi, &["transport"][..], "dpi", &spec.dpi),
@@ -844,15 +1407,18 @@ mod training {
         let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
         let vp: Vec<&[_]> = vpp.iter().map(|v| &v[..]).collect();
         println!(
-            "training {name}: {} lights x {} pixels ({}), validating on {} samples; {steps} steps of {batch}",
+            "training {name}: {} lights x {} pixels ({}), validating on {} samples; {} steps of {} x {} maps ({:?} pairs)",
             lights.len(),
             pp[0].len(),
             kinds.join(" + "),
-            vp.iter().map(|v| v.len()).fold(vl.len(), usize::min)
+            vp.iter().map(|v| v.len()).fold(vl.len(), usize::min),
+            o.steps,
+            o.batch,
+            o.batch,
+            o.pairs
         );
         run_training(
-            &spec, head, name, head_spec, data, out, &lights, &pp, &vl, &vp, steps, batch, lr,
-            seed, every, quiet,
+            &spec, head, name, head_spec, data, &lights, &pp, &vl, &vp, &o, quiet,
         )
     }
 
@@ -919,16 +1485,19 @@ mod training {
             name,
             head_spec,
             Path::new(&scene.name),
-            out,
             &lights,
             &pp,
             &vl,
             &vp,
-            start + steps,
-            batch,
-            lr,
-            start as u64,
-            100,
+            &TrainOptions {
+                steps: start + steps,
+                batch,
+                lr,
+                seed: start as u64,
+                every: 100,
+                out: out.to_path_buf(),
+                pairs: nbf::nn::train::trainer::Pairs::All,
+            },
             quiet,
         )
     }
@@ -942,18 +1511,14 @@ mod training {
         name: &str,
         head_spec: &nbf::nn::MlpSpec,
         data: &Path,
-        out: &Path,
         lights: &[nbf::sphere::octahedral::SphericalMap],
         pp: &[&[nbf::sphere::octahedral::SphericalMap]],
         vl: &[nbf::sphere::octahedral::SphericalMap],
         vp: &[&[nbf::sphere::octahedral::SphericalMap]],
-        steps: usize,
-        batch: usize,
-        lr: f64,
-        seed: u64,
-        every: usize,
+        o: &TrainOptions,
         quiet: bool,
     ) -> anyhow::Result<()> {
+        let (out, steps, batch, lr, seed) = (&o.out, o.steps, o.batch, o.lr, o.seed);
         std::fs::create_dir_all(out)?;
         let curve = out.join("curve.csv");
         if !curve.exists() {
@@ -973,15 +1538,7 @@ mod training {
         );
         let t0 = Instant::now();
         let mut first_step = None;
-        let o = TrainOptions {
-            steps,
-            batch,
-            lr,
-            seed,
-            every,
-            out: out.to_path_buf(),
-        };
-        let (m, log, step) = train_product(spec, head, (lights, pp), (vl, vp), &o, |p| {
+        let (m, log, step) = train_product(spec, head, (lights, pp), (vl, vp), o, |p| {
             use std::io::Write;
             let s0 = *first_step.get_or_insert(p.step);
             let rate = (p.step - s0 + 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
@@ -1060,13 +1617,25 @@ mod training {
         Ok(())
     }
 
+    /// The weights file of `name`: from the heads folder when it has one, else RUN's.
+    fn head_file(run: &Path, heads: Option<&Path>, name: &str) -> Option<std::path::PathBuf> {
+        let f = format!("{name}.safetensors");
+        heads
+            .map(|h| h.join(&f))
+            .filter(|p| p.exists())
+            .or_else(|| Some(run.join(&f)).filter(|p| p.exists()))
+    }
+
     pub fn eval(
         opts: &ContextOptions,
         run: &Path,
         val: &Path,
         sg_maps: usize,
+        heads: Option<&Path>,
+        view: (&str, u32),
         ship: Option<&Path>,
     ) -> anyhow::Result<()> {
+        use nbf::kernels::transport::MapKind;
         use nbf::nn::train::{
             TrainConvNet, TrainMlp, eval,
             trainer::{Head, ProductModel},
@@ -1074,6 +1643,9 @@ mod training {
         use nbf::nn::{ConvWeights, MlpWeights};
         let spec = NetSpec::default();
         let dev = candle_core::Device::Cpu;
+        let t0 = Instant::now();
+        let dpi_file = head_file(run, heads, "dpi")
+            .ok_or_else(|| anyhow::anyhow!("{}: no dpi.safetensors", run.display()))?;
         let m = ProductModel {
             spec: spec.clone(),
             head: Head::Dpi,
@@ -1089,24 +1661,120 @@ mod training {
             )?,
             net: TrainMlp::from_weights(
                 &spec.dpi,
-                &MlpWeights::load(&run.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+                &MlpWeights::load(&dpi_file, "dpi", &spec.dpi)?,
                 &dev,
             )?,
         };
-        let (vl, vt) = (load_kind(val, "light")?, load_kind(val, "transport")?);
-        let t = eval::table(&m, &vl, &vt, sg_maps)?;
+        let load_head = |name: &str, hs: &nbf::nn::MlpSpec| -> anyhow::Result<Option<TrainMlp>> {
+            match head_file(run, heads, name) {
+                Some(p) => Ok(Some(TrainMlp::from_weights(
+                    hs,
+                    &MlpWeights::load(&p, name, hs)?,
+                    &dev,
+                )?)),
+                None => Ok(None),
+            }
+        };
+        let tpi = load_head("tpi", &spec.tpi)?;
+        let rotation = load_head("rotation", &spec.rotation)?;
+        let vl = load_kind(val, "light")?;
+        let vt = load_kind(val, "transport")?;
+        let vv = load_kind(val, "visibility")?;
+        let vb = load_kind(val, "brdf")?;
+        let ctx = Context::new(opts)?;
+        let scene = nbf::scene::Scene::open(view.0)?;
+        let (index, transport) = nbf::nn::train::data::view_maps(
+            &ctx,
+            &scene,
+            view.1,
+            view.1,
+            spec.encoder.map_size,
+            MapKind::Transport,
+        )?;
+        let sv = eval::ShadedView {
+            width: view.1 as usize,
+            height: view.1 as usize,
+            index,
+            transport,
+        };
+        let mut t = format!(
+            "weights: {} (encoder, decoder), {} (DPI){}{}; held-out data {}; shaded view {} at {}x{}\n\n",
+            run.display(),
+            dpi_file.display(),
+            tpi.as_ref().map_or(String::new(), |_| ", TPI".into()),
+            rotation
+                .as_ref()
+                .map_or(String::new(), |_| ", rotation".into()),
+            val.display(),
+            scene.name,
+            view.1,
+            view.1
+        );
+        t += &eval::evaluate(
+            &m,
+            eval::Heads {
+                tpi: tpi.as_ref(),
+                rotation: rotation.as_ref(),
+            },
+            &eval::HeldOut {
+                lights: &vl,
+                transport: &vt,
+                visibility: &vv,
+                brdf: &vb,
+                view: Some(&sv),
+            },
+            &eval::EvalOptions {
+                sg_maps,
+                ..Default::default()
+            },
+        )?;
         print!("{t}");
+        println!("(evaluated in {:.0} s)", t0.elapsed().as_secs_f64());
         std::fs::write(run.join("eval.md"), &t)?;
         if let Some(dir) = ship {
-            let ctx = Context::new(opts)?;
             let (rl, rt) = nbf::nn::train::data::regression_set(&ctx, spec.encoder.map_size)?;
             let reg = nbf::nn::train::trainer::validate(&m, &rl, &[&rt[..]], &dev)?;
+            // The TPI and rotation guards, when those heads ship.
+            let mut extra = String::new();
+            if let Some(net) = &tpi {
+                let [tl, tv, tb] =
+                    nbf::nn::train::data::regression_tpi_set(&ctx, spec.encoder.map_size)?;
+                let mt = ProductModel {
+                    spec: spec.clone(),
+                    head: Head::Tpi,
+                    encoder: m.encoder.clone(),
+                    decoder: m.decoder.clone(),
+                    net: net.clone(),
+                };
+                let e = nbf::nn::train::trainer::validate(&mt, &tl, &[&tv[..], &tb[..]], &dev)?;
+                extra += &format!(",\"regression_tpi_rel_error\":{e}");
+            }
+            if let Some(net) = &rotation {
+                let e = nbf::nn::train::trainer::rotation_error(&m.encoder, net, &rl)?;
+                extra += &format!(",\"regression_rotation_latent_l1\":{e}");
+            }
             std::fs::create_dir_all(dir)?;
-            for f in ["encoder", "decoder", "dpi"] {
-                std::fs::copy(
-                    run.join(format!("{f}.safetensors")),
-                    dir.join(format!("{f}.safetensors")),
-                )?;
+            let mut files = vec![
+                (run.join("encoder.safetensors"), "encoder"),
+                (run.join("decoder.safetensors"), "decoder"),
+                (dpi_file.clone(), "dpi"),
+            ];
+            for name in ["tpi", "rotation"] {
+                if let Some(p) = head_file(run, heads, name) {
+                    files.push((p, name));
+                }
+            }
+            let mut heads_json = Vec::new();
+            for (src, name) in &files {
+                let dst = dir.join(format!("{name}.safetensors"));
+                let tmp = dst.with_extension("tmp");
+                std::fs::copy(src, &tmp).map_err(|e| anyhow::anyhow!("{}: {e}", src.display()))?;
+                std::fs::rename(&tmp, &dst)?;
+                // The second stage's manifest, when the file came from one.
+                let hm = src.with_file_name(format!("{name}-manifest.json"));
+                if let Ok(j) = std::fs::read_to_string(&hm) {
+                    heads_json.push(format!("\"{name}\":{}", j.trim()));
+                }
             }
             let run_manifest = std::fs::read_to_string(run.join("manifest.json"))?;
             // The training data's manifest, named by the run's manifest ("data":"DIR").
@@ -1118,14 +1786,18 @@ mod training {
             let data_manifest = std::fs::read(Path::new(data_dir).join("manifest.json"))
                 .map_err(|e| anyhow::anyhow!("{data_dir}/manifest.json: {e}"))?;
             let manifest = format!(
-                "{{\"run\":{},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg},\"eval\":{:?}}}\n",
+                "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{:?}}}\n",
                 run_manifest.trim(),
+                heads_json.join(","),
                 fnv(&data_manifest),
                 t
             );
-            std::fs::write(dir.join("manifest.json"), manifest)?;
+            let mp = dir.join("manifest.json");
+            std::fs::write(mp.with_extension("tmp"), manifest)?;
+            std::fs::rename(mp.with_extension("tmp"), &mp)?;
             println!(
-                "shipped to {} (regression-set DPI error {reg:.5})",
+                "shipped {} to {} (regression-set DPI error {reg:.5})",
+                files.iter().map(|f| f.1).collect::<Vec<_>>().join(", "),
                 dir.display()
             );
         }
@@ -1160,14 +1832,7 @@ mod training {
             lights.len(),
             enc_path.display()
         );
-        let o = TrainOptions {
-            steps: t.steps,
-            batch: t.batch,
-            lr: t.lr,
-            seed: t.seed,
-            every: t.every,
-            out: out.to_path_buf(),
-        };
+        let o = t.options(out)?;
         let bar = if quiet {
             indicatif::ProgressBar::hidden()
         } else {
@@ -1206,6 +1871,156 @@ mod training {
         )?;
         println!(
             "trained rotation to step {step}: validation latent L1 {val:.4}; weights in {}",
+            out.display()
+        );
+        Ok(())
+    }
+
+    /// The second stage: the DPI/TPI head alone on a fixed encoder's latents (see
+    /// `nn::train::latent`); writes OUT/NAME.safetensors, OUT/NAME-manifest.json and
+    /// OUT/NAME-curve.{csv,png}.
+    #[allow(clippy::too_many_arguments)]
+    pub fn train_latent(
+        data: &Path,
+        extra_lights: Option<&Path>,
+        val: &Path,
+        out: &Path,
+        encoder: &Path,
+        init: Option<&Path>,
+        head: &str,
+        t: super::TrainOptionsCli,
+        quiet: bool,
+    ) -> anyhow::Result<()> {
+        use nbf::nn::train::TrainConvNet;
+        use nbf::nn::train::latent::{LatentData, train_head};
+        let o = t.options(out)?;
+        let spec = NetSpec::default();
+        let (kinds, name, head_spec) = match head {
+            "dpi" => (&["transport"][..], "dpi", &spec.dpi),
+            "tpi" => (&["visibility", "brdf"][..], "tpi", &spec.tpi),
+            _ => anyhow::bail!("--head {head:?}: use dpi, tpi or rotation"),
+        };
+        let dev = candle_core::Device::Cpu;
+        let enc_w = nbf::nn::ConvWeights::load(encoder, "encoder", &spec.encoder)?;
+        let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev)?;
+        let init_w = match init {
+            Some(p) => nbf::nn::MlpWeights::load(p, name, head_spec)?,
+            None => nbf::nn::MlpWeights::random(head_spec, o.seed),
+        };
+        let t0 = Instant::now();
+        let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> anyhow::Result<LatentData> {
+            let mut lights = load_kind(dir, "light")?;
+            if let Some(e) = extra {
+                let more = load_kind(e, "light")?;
+                if more.is_empty() {
+                    anyhow::bail!("{}: no light shards", e.display());
+                }
+                lights.extend(more);
+            }
+            let pp: Vec<_> = kinds
+                .iter()
+                .map(|k| load_kind(dir, k))
+                .collect::<Result<_, _>>()?;
+            for (what, m) in
+                std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&pp))
+            {
+                if m.is_empty() {
+                    anyhow::bail!("{}: no {what} shards", dir.display());
+                }
+                if let Some(x) = m.iter().find(|x| x.n != spec.encoder.map_size) {
+                    anyhow::bail!(
+                        "{}: {what} maps of {1}x{1}, the encoder takes {2}x{2}",
+                        dir.display(),
+                        x.n,
+                        spec.encoder.map_size
+                    );
+                }
+            }
+            let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
+            Ok(LatentData::new(&enc, &lights, &refs, mixes, o.seed, &dev)?)
+        };
+        let train = load(data, extra_lights, t.mixes)?;
+        let vald = load(val, None, 0)?;
+        println!(
+            "training {name} on the latents of {} (fixed): {} lights x {} pixels ({}), validating on all {} x {} pairs; encoded in {:.0} s",
+            encoder.display(),
+            train.n_lights,
+            train.n_pixels,
+            kinds.join(" + "),
+            vald.n_lights,
+            vald.n_pixels,
+            t0.elapsed().as_secs_f64()
+        );
+        std::fs::create_dir_all(out)?;
+        let curve = out.join(format!("{name}-curve.csv"));
+        if !curve.exists() {
+            std::fs::write(&curve, "step,loss,l_ed,l_dpi,val_dpi\n")?;
+        }
+        let mut csv = std::fs::OpenOptions::new().append(true).open(&curve)?;
+        let bar = if quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(o.steps as u64)
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}",
+            )?
+            .progress_chars("=> "),
+        );
+        let t1 = Instant::now();
+        let mut first_step = None;
+        let (net, log, step) = train_head(name, head_spec, &init_w, &train, &vald, &o, |p| {
+            use std::io::Write;
+            let s0 = *first_step.get_or_insert(p.step);
+            let rate = (p.step - s0 + 1) as f64 / t1.elapsed().as_secs_f64().max(1e-9);
+            bar.set_position(p.step as u64);
+            bar.set_message(format!("rel. error {:.4} {rate:.1} steps/s", p.loss));
+            let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
+            if p.val_dpi.is_finite() {
+                bar.println(format!(
+                    "step {}: validation {name} relative error {:.4} ({rate:.1} steps/s)",
+                    p.step, p.val_dpi
+                ));
+            }
+        })?;
+        bar.finish_and_clear();
+        drop(csv);
+        let points = nbf::nn::train::curve::read_csv(&curve)?;
+        nbf::nn::train::curve::plot(&points, &out.join(format!("{name}-curve.png")))?;
+        net.export()?.save(
+            &out.join(format!("{name}.safetensors")),
+            name,
+            head_spec,
+            WeightsDtype::F16,
+        )?;
+        let val_last = match log.last() {
+            Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
+            _ => vald.error(&net)?,
+        };
+        let last_loss = log.last().map_or(f32::NAN, |p| p.loss);
+        std::fs::write(
+            out.join(format!("{name}-manifest.json")),
+            format!(
+                "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"seed\":{},\"final_loss\":{},\"val_rel_error\":{}}}\n",
+                encoder.display(),
+                fnv(&std::fs::read(encoder)?),
+                init.map_or("he".into(), |p| p.display().to_string()),
+                data.display(),
+                extra_lights.map_or(String::new(), |p| p.display().to_string()),
+                train.n_lights - train.mixes.len(),
+                train.mixes.len(),
+                train.n_pixels,
+                o.batch,
+                o.lr,
+                o.seed,
+                json_num(last_loss),
+                json_num(val_last)
+            ),
+        )?;
+        println!(
+            "trained {name} to step {step} in {:.0} s: validation relative error {val_last:.4} (all pairs); weights in {}",
+            t1.elapsed().as_secs_f64(),
             out.display()
         );
         Ok(())

@@ -1,8 +1,10 @@
 //! The shipped default weights (`models/`, fp16 safetensors, embedded in the
-//! library so an engine needs no files): the encoder E, the decoder D and the
-//! DPI network, trained jointly by `nbf train` (see `models/manifest.json`
-//! for the steps, losses and validation metrics). The TPI and rotation
-//! networks are not trained yet. A user passes their own with [`Models::load`].
+//! library so an engine needs no files): the encoder E and the decoder D
+//! (trained jointly with a DPI head by `nbf train`), and the DPI, TPI and
+//! rotation networks trained in E's fixed latent space (the second stage;
+//! `scripts/train-models.sh` reproduces them, `models/manifest.json` holds the
+//! steps, losses and validation metrics). A user passes their own with
+//! [`Models::load`].
 
 use std::path::Path;
 
@@ -21,6 +23,14 @@ static DPI: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/models/dpi.safetensors"
 ));
+static TPI: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/tpi.safetensors"
+));
+static ROTATION: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/rotation.safetensors"
+));
 /// The manifest shipped with the weights (JSON).
 pub static MANIFEST: &str =
     include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/models/manifest.json"));
@@ -32,6 +42,8 @@ pub struct Models {
     pub encoder: ConvWeights,
     pub decoder: ConvWeights,
     pub dpi: MlpWeights,
+    pub tpi: MlpWeights,
+    pub rotation: MlpWeights,
 }
 
 impl Models {
@@ -53,18 +65,32 @@ impl Models {
                 &spec.decoder,
             )?,
             dpi: MlpWeights::from_bytes(DPI, &p.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+            tpi: MlpWeights::from_bytes(TPI, &p.join("tpi.safetensors"), "tpi", &spec.tpi)?,
+            rotation: MlpWeights::from_bytes(
+                ROTATION,
+                &p.join("rotation.safetensors"),
+                "rotation",
+                &spec.rotation,
+            )?,
             spec,
         })
     }
 
     /// Weights from a folder laid out as `models/` (what `nbf train` writes):
-    /// encoder.safetensors, decoder.safetensors, dpi.safetensors.
+    /// encoder.safetensors, decoder.safetensors, dpi.safetensors,
+    /// tpi.safetensors, rotation.safetensors.
     pub fn load(dir: &Path) -> Result<Models> {
         let spec = NetSpec::default();
         Ok(Models {
             encoder: ConvWeights::load(&dir.join("encoder.safetensors"), "encoder", &spec.encoder)?,
             decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
             dpi: MlpWeights::load(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?,
+            tpi: MlpWeights::load(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?,
+            rotation: MlpWeights::load(
+                &dir.join("rotation.safetensors"),
+                "rotation",
+                &spec.rotation,
+            )?,
             spec,
         })
     }

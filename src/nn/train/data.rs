@@ -411,6 +411,27 @@ fn trace_maps(
     Ok(())
 }
 
+/// A `w`×`h` view of `scene` from its camera: the raster index of every
+/// valid pixel and its `kind` map (the shaded views of `nbf eval`).
+pub fn view_maps(
+    ctx: &Context,
+    scene: &Scene,
+    w: u32,
+    h: u32,
+    n: usize,
+    kind: MapKind,
+) -> Result<(Vec<u32>, Vec<SphericalMap>)> {
+    let bvh = SceneBvh::build(&scene.mesh);
+    let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
+    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, w, h)?;
+    let kernel = TransportMaps::new(ctx, Precision::F32)?;
+    let mut lists = vec![Vec::with_capacity(g.pixels.len())];
+    for chunk in g.pixels.chunks(64) {
+        trace_maps(ctx, &kernel, &tracer, chunk, n, &[kind], &mut lists)?;
+    }
+    Ok((g.index, lists.pop().unwrap_or_default()))
+}
+
 /// One scene's own per-pixel maps (its geometry, materials and camera): the
 /// data `nbf finetune` continues training on (the paper's hybrid strategy).
 /// `count` pixels drawn uniformly from the valid ones of a 64×64 G-buffer.
@@ -683,6 +704,25 @@ pub fn regression_set(ctx: &Context, n: usize) -> Result<(Vec<SphericalMap>, Vec
     let lights = procedural_lights(&mut rng, 16, n);
     let transports = transport_maps(ctx, &mut rng, 16, n, None, true)?;
     Ok((lights, transports))
+}
+
+/// The TPI regression set: 16 seeded procedural lights and the visibility
+/// maps and BRDF slices of 16 pixels of the validation geometry.
+pub fn regression_tpi_set(ctx: &Context, n: usize) -> Result<[Vec<SphericalMap>; 3]> {
+    let mut rng = Rng::new(20261214);
+    let lights = procedural_lights(&mut rng, 16, n);
+    let mut px = pixel_maps(
+        ctx,
+        &mut rng,
+        16,
+        n,
+        None,
+        true,
+        &[MapKind::Visibility, MapKind::Brdf],
+    )?;
+    let brdf = px.pop().unwrap_or_default();
+    let vis = px.pop().unwrap_or_default();
+    Ok([lights, vis, brdf])
 }
 
 #[cfg(test)]

@@ -6,10 +6,11 @@
 
 use candle_core::{Device, Result, Tensor};
 
+use super::model::TrainMlp;
 use super::trainer::ProductModel;
 use crate::basis::{Basis, HaarBasis, SgBasis, ShBasis};
 use crate::metrics::{self, Image};
-use crate::sphere::octahedral::{SphericalMap, dpi};
+use crate::sphere::octahedral::{SphericalMap, dpi, tpi};
 
 fn image(m: &SphericalMap) -> Image {
     Image {
@@ -35,37 +36,9 @@ pub fn map_dssim(gt: &SphericalMap, approx: &SphericalMap) -> f64 {
     .unwrap_or(f64::NAN)
 }
 
-/// D(E(f)) back in linear units (the decoder works in the μ-law domain).
+/// D(E(f)) back in linear units.
 pub fn reconstruct(m: &ProductModel, maps: &[SphericalMap]) -> Result<Vec<SphericalMap>> {
-    let n = m.spec.encoder.map_size;
-    let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
-    let dev = Device::Cpu;
-    let mut out = Vec::new();
-    for chunk in maps.chunks(8) {
-        let flat: Vec<f32> = chunk
-            .iter()
-            .flat_map(|x| x.rgb.iter().flatten().copied())
-            .collect();
-        let x = Tensor::from_vec(flat, (chunk.len(), n, n, 3), &dev)?;
-        let y: Vec<f32> = m
-            .decoder
-            .decode(&m.encoder.encode(&x)?)?
-            .flatten_all()?
-            .to_vec1()?;
-        for c in y.chunks_exact(n * n * 3) {
-            out.push(SphericalMap {
-                n,
-                rgb: c
-                    .chunks_exact(3)
-                    .map(|t| {
-                        [t[0], t[1], t[2]]
-                            .map(|v| (((1.0 + mu).powf(v.max(0.0)) - 1.0) / mu).max(0.0))
-                    })
-                    .collect(),
-            });
-        }
-    }
-    Ok(out)
+    decode(m, &latents(m, maps)?)
 }
 
 /// The DPI network's predictions for pairs (lights[k], transports[k]).
@@ -105,83 +78,456 @@ fn rel(pred: &[f64; 3], gt: &[f64; 3]) -> f64 {
         / 3.0
 }
 
-/// The evaluation table (markdown), on `lights` (reconstruction), and the
-/// pairs (lights[k], transports[k]) (DPI); `sg_maps` caps the maps the slow
-/// SG fit runs on.
+/// The evaluation of the DPI model alone on lights and transport maps (the
+/// reconstruction and DPI sections of [`evaluate`]).
 pub fn table(
     m: &ProductModel,
     lights: &[SphericalMap],
     transports: &[SphericalMap],
     sg_maps: usize,
 ) -> Result<String> {
+    evaluate(
+        m,
+        Heads::default(),
+        &HeldOut {
+            lights,
+            transport: transports,
+            visibility: &[],
+            brdf: &[],
+            view: None,
+        },
+        &EvalOptions {
+            sg_maps,
+            ..Default::default()
+        },
+    )
+}
+
+/// The trained heads besides the DPI one (either may be missing: its
+/// section is left out).
+#[derive(Clone, Copy, Default)]
+pub struct Heads<'a> {
+    pub tpi: Option<&'a TrainMlp>,
+    pub rotation: Option<&'a TrainMlp>,
+}
+
+/// A shaded view of a held-out scene: per valid pixel (raster index) its
+/// transport map. DPI images are shaded from it under held-out lights.
+pub struct ShadedView {
+    pub width: usize,
+    pub height: usize,
+    pub index: Vec<u32>,
+    pub transport: Vec<SphericalMap>,
+}
+
+/// Held-out data (`nbf dataset --validation`): lights, and per pixel its
+/// transport, visibility and BRDF slice (aligned; visibility/BRDF may be empty).
+pub struct HeldOut<'a> {
+    pub lights: &'a [SphericalMap],
+    pub transport: &'a [SphericalMap],
+    pub visibility: &'a [SphericalMap],
+    pub brdf: &'a [SphericalMap],
+    pub view: Option<&'a ShadedView>,
+}
+
+/// How much of the held-out data each (slow) method runs on.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    /// Maps the SG fit (300 Adam steps per map and channel) runs on.
+    pub sg_maps: usize,
+    /// Lights paired with every pixel for DPI; lights for TPI.
+    pub dpi_lights: usize,
+    pub tpi_lights: usize,
+    /// Triples the SH Gaunt TPI (O(64³) per triple) runs on.
+    pub sh_tpi: usize,
+    /// Lights the shaded view is rendered under.
+    pub view_lights: usize,
+    /// Lights rotated for the rotation section.
+    pub rotations: usize,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            sg_maps: 8,
+            dpi_lights: 64,
+            tpi_lights: 16,
+            sh_tpi: 256,
+            view_lights: 4,
+            rotations: 16,
+        }
+    }
+}
+
+/// E(maps) as (maps, latent).
+fn latents(m: &ProductModel, maps: &[SphericalMap]) -> Result<Tensor> {
+    super::latent::encode_all(&m.encoder, maps, &Device::Cpu)
+}
+
+/// The head's predictions on rows of concatenated latents, chunked.
+fn predict(net: &TrainMlp, x: &Tensor) -> Result<Vec<[f64; 3]>> {
+    let mut out = Vec::new();
+    let rows = x.dim(0)?;
+    for s in (0..rows).step_by(4096) {
+        let p: Vec<f32> = net
+            .forward(&x.narrow(0, s, (rows - s).min(4096))?)?
+            .flatten_all()?
+            .to_vec1()?;
+        out.extend(
+            p.chunks_exact(3)
+                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]),
+        );
+    }
+    Ok(out)
+}
+
+/// Rows (light a, pixel b) for every a < na, b < nb (a-major).
+fn pair_rows(zl: &Tensor, zp: &[&Tensor], na: usize, nb: usize) -> Result<Tensor> {
+    let dev = zl.device();
+    let a: Vec<u32> = (0..na as u32)
+        .flat_map(|a| std::iter::repeat_n(a, nb))
+        .collect();
+    let b: Vec<u32> = (0..na).flat_map(|_| 0..nb as u32).collect();
+    let (at, bt) = (
+        Tensor::from_vec(a, na * nb, dev)?,
+        Tensor::from_vec(b, na * nb, dev)?,
+    );
+    let mut x = vec![zl.index_select(&at, 0)?];
+    for z in zp {
+        x.push(z.index_select(&bt, 0)?);
+    }
+    Tensor::cat(&x, 1)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    s[s.len() / 2]
+}
+
+fn row(s: &mut String, name: &str, cells: &[Option<f64>]) {
+    s.push_str(&format!("| {name} |"));
+    for c in cells {
+        match c {
+            Some(v) if v.is_finite() => s.push_str(&format!(" {v:.4} |")),
+            _ => s.push_str(" - |"),
+        }
+    }
+    s.push('\n');
+}
+
+/// D(z) back in linear units (the decoder works in the μ-law domain).
+pub fn decode(m: &ProductModel, z: &Tensor) -> Result<Vec<SphericalMap>> {
+    let n = m.spec.encoder.map_size;
+    let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
+    let mut out = Vec::new();
+    let rows = z.dim(0)?;
+    for s in (0..rows).step_by(8) {
+        let y: Vec<f32> = m
+            .decoder
+            .decode(&z.narrow(0, s, (rows - s).min(8))?)?
+            .flatten_all()?
+            .to_vec1()?;
+        for c in y.chunks_exact(n * n * 3) {
+            out.push(SphericalMap {
+                n,
+                rgb: c
+                    .chunks_exact(3)
+                    .map(|t| {
+                        [t[0], t[1], t[2]]
+                            .map(|v| (((1.0 + mu).powf(v.max(0.0)) - 1.0) / mu).max(0.0))
+                    })
+                    .collect(),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The evaluation (markdown): reconstruction DSSIM; DPI relative error on
+/// every pair of the first `dpi_lights` lights with every transport map, and
+/// DSSIM of shaded views; TPI relative error; rotation DSSIM. All at equal
+/// storage: 64 numbers per channel (SH degree 7 = 64, Haar scaling + 31
+/// details with their indices = 63, SG 16 lobes × 4 = 64, ours 3×8×8 = 192
+/// for 3 channels).
+pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) -> Result<String> {
     let sh = ShBasis::new(7);
     let haar = HaarBasis { k: 31 };
     let sg = SgBasis {
         lobes: 16,
         steps: 300,
     };
-    let rec = reconstruct(m, lights)?;
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let d_neural: Vec<f64> = lights
+    let mut s = String::new();
+
+    // Reconstruction.
+    let zl = latents(m, d.lights)?;
+    let rec = decode(m, &zl)?;
+    let sh_l: Vec<_> = d.lights.iter().map(|g| sh.project(g)).collect();
+    let haar_l: Vec<_> = d.lights.iter().map(|g| haar.project(g)).collect();
+    let sg_l: Vec<_> = d
+        .lights
+        .iter()
+        .take(o.sg_maps)
+        .map(|g| sg.project(g))
+        .collect();
+    let d_neural: Vec<f64> = d
+        .lights
         .iter()
         .zip(&rec)
         .map(|(g, r)| map_dssim(g, r))
         .collect();
-    let d_sh: Vec<f64> = lights
+    let d_sh: Vec<f64> = d
+        .lights
         .iter()
-        .map(|g| map_dssim(g, &sh.reconstruct(&sh.project(g), g.n)))
+        .zip(&sh_l)
+        .map(|(g, c)| map_dssim(g, &sh.reconstruct(c, g.n)))
         .collect();
-    let d_haar: Vec<f64> = lights
+    let d_haar: Vec<f64> = d
+        .lights
         .iter()
-        .map(|g| map_dssim(g, &haar.reconstruct(&haar.project(g), g.n)))
+        .zip(&haar_l)
+        .map(|(g, c)| map_dssim(g, &haar.reconstruct(c, g.n)))
         .collect();
-    let d_sg: Vec<f64> = lights
+    let d_sg: Vec<f64> = d
+        .lights
         .iter()
-        .take(sg_maps)
-        .map(|g| map_dssim(g, &sg.reconstruct(&sg.project(g), g.n)))
+        .zip(&sg_l)
+        .map(|(g, c)| map_dssim(g, &sg.reconstruct(c, g.n)))
         .collect();
-    let k = lights.len().min(transports.len());
-    let gt: Vec<[f64; 3]> = (0..k).map(|i| dpi(&lights[i], &transports[i])).collect();
-    let pn = neural_dpi(m, &lights[..k], &transports[..k])?;
-    let e_neural: Vec<f64> = pn.iter().zip(&gt).map(|(p, g)| rel(p, g)).collect();
-    let e_sh: Vec<f64> = (0..k)
-        .map(|i| {
-            rel(
-                &sh.dpi(&sh.project(&lights[i]), &sh.project(&transports[i])),
-                &gt[i],
-            )
-        })
-        .collect();
-    let e_haar: Vec<f64> = (0..k)
-        .map(|i| {
-            rel(
-                &haar.dpi(&haar.project(&lights[i]), &haar.project(&transports[i])),
-                &gt[i],
-            )
-        })
-        .collect();
-    let mut s = String::new();
     s.push_str(&format!(
-        "held-out: {} lights (reconstruction; SG on the first {}), {k} light/transport pairs (DPI)\n\n",
-        lights.len(),
+        "## Reconstruction of held-out lights ({} maps; SG on the first {})\n\n| method (64 numbers/channel) | DSSIM mean | DSSIM median |\n|---|---|---|\n",
+        d.lights.len(),
         d_sg.len()
     ));
-    s.push_str("| method (64 numbers/channel) | reconstruction DSSIM | DPI relative error |\n|---|---|---|\n");
-    s.push_str(&format!(
-        "| neural (ours) | {:.4} | {:.4} |\n",
-        mean(&d_neural),
-        mean(&e_neural)
-    ));
-    s.push_str(&format!(
-        "| SH, degree 7 | {:.4} | {:.4} |\n",
-        mean(&d_sh),
-        mean(&e_sh)
-    ));
-    s.push_str(&format!(
-        "| Haar, scaling + 31 | {:.4} | {:.4} |\n",
-        mean(&d_haar),
-        mean(&e_haar)
-    ));
-    s.push_str(&format!("| SG, 16 lobes | {:.4} | - |\n", mean(&d_sg)));
+    for (name, v) in [
+        ("neural D(E(f)) (ours)", &d_neural),
+        ("SH, degree 7", &d_sh),
+        ("Haar, scaling + 31", &d_haar),
+        ("SG, 16 lobes", &d_sg),
+    ] {
+        row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+    }
+
+    // DPI on pairs.
+    let na = o.dpi_lights.min(d.lights.len());
+    let nb = d.transport.len();
+    if na > 0 && nb > 0 {
+        let zt = latents(m, d.transport)?;
+        let pred = predict(&m.net, &pair_rows(&zl, &[&zt], na, nb)?)?;
+        let sh_t: Vec<_> = d.transport.iter().map(|g| sh.project(g)).collect();
+        let haar_t: Vec<_> = d.transport.iter().map(|g| haar.project(g)).collect();
+        let sg_t: Vec<_> = d
+            .transport
+            .iter()
+            .take(o.sg_maps)
+            .map(|g| sg.project(g))
+            .collect();
+        let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
+        for a in 0..na {
+            for b in 0..nb {
+                let gt = dpi(&d.lights[a], &d.transport[b]);
+                en.push(rel(&pred[a * nb + b], &gt));
+                esh.push(rel(&sh.dpi(&sh_l[a], &sh_t[b]), &gt));
+                eh.push(rel(&haar.dpi(&haar_l[a], &haar_t[b]), &gt));
+                if a < sg_l.len() && b < sg_t.len() {
+                    esg.push(rel(&sg.dpi(&sg_l[a], &sg_t[b]), &gt));
+                }
+            }
+        }
+        s.push_str(&format!(
+            "\n## DPI on held-out pairs ({na} lights x {nb} transport maps; SG on {} x {})\n\nrelative error |x - y| / (|y| + 0.01) per channel\n\n| method | mean | median |\n|---|---|---|\n",
+            sg_l.len(),
+            sg_t.len()
+        ));
+        for (name, v) in [
+            ("neural DPI(z_l, z_t) (ours)", &en),
+            ("SH, degree 7", &esh),
+            ("Haar, scaling + 31", &eh),
+            ("SG, 16 lobes", &esg),
+        ] {
+            row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+        }
+    }
+
+    // Shaded views.
+    if let Some(v) = d.view {
+        let nl = o.view_lights.min(d.lights.len());
+        let np = v.transport.len();
+        let zt = latents(m, &v.transport)?;
+        let pred = predict(&m.net, &pair_rows(&zl, &[&zt], nl, np)?)?;
+        let sh_t: Vec<_> = v.transport.iter().map(|g| sh.project(g)).collect();
+        let haar_t: Vec<_> = v.transport.iter().map(|g| haar.project(g)).collect();
+        let image = |vals: &dyn Fn(usize) -> [f64; 3]| {
+            let mut img = Image {
+                width: v.width,
+                height: v.height,
+                rgb: vec![[0.0; 3]; v.width * v.height],
+            };
+            for (k, &i) in v.index.iter().enumerate() {
+                img.rgb[i as usize] = vals(k).map(|x| x.max(0.0) as f32);
+            }
+            img
+        };
+        let (mut dn, mut dsh, mut dh) = (vec![], vec![], vec![]);
+        for a in 0..nl {
+            let gt_vals: Vec<[f64; 3]> = v.transport.iter().map(|t| dpi(&d.lights[a], t)).collect();
+            let gt = image(&|k| gt_vals[k]);
+            let lum: f64 = gt
+                .rgb
+                .iter()
+                .map(|p| (0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]) as f64)
+                .sum::<f64>()
+                / gt.rgb.len() as f64;
+            let e = (0.18 / lum.max(1e-12)) as f32;
+            let score = |img: Image| {
+                metrics::dssim(&metrics::tonemap(&img, e), &metrics::tonemap(&gt, e))
+                    .unwrap_or(f64::NAN)
+            };
+            dn.push(score(image(&|k| pred[a * np + k])));
+            dsh.push(score(image(&|k| sh.dpi(&sh_l[a], &sh_t[k]))));
+            dh.push(score(image(&|k| haar.dpi(&haar_l[a], &haar_t[k]))));
+        }
+        s.push_str(&format!(
+            "\n## DPI shaded view of held-out geometry ({}x{}, {np} shaded pixels, {nl} held-out lights)\n\n| method | image DSSIM mean | max |\n|---|---|---|\n",
+            v.width, v.height
+        ));
+        for (name, x) in [
+            ("neural (ours)", &dn),
+            ("SH, degree 7", &dsh),
+            ("Haar, scaling + 31", &dh),
+        ] {
+            row(
+                &mut s,
+                name,
+                &[
+                    Some(mean(x)),
+                    Some(x.iter().copied().fold(f64::NAN, f64::max)),
+                ],
+            );
+        }
+    }
+
+    // TPI on triples (light a, pixel b's visibility and BRDF).
+    let nb = d.visibility.len().min(d.brdf.len());
+    let na = o.tpi_lights.min(d.lights.len());
+    if let (Some(tpi_net), true) = (heads.tpi, na > 0 && nb > 0) {
+        let zv = latents(m, &d.visibility[..nb])?;
+        let zb = latents(m, &d.brdf[..nb])?;
+        let pred = predict(tpi_net, &pair_rows(&zl, &[&zv, &zb], na, nb)?)?;
+        let sh_v: Vec<_> = d.visibility[..nb].iter().map(|g| sh.project(g)).collect();
+        let sh_b: Vec<_> = d.brdf[..nb].iter().map(|g| sh.project(g)).collect();
+        let haar_v: Vec<_> = d.visibility[..nb].iter().map(|g| haar.project(g)).collect();
+        let haar_b: Vec<_> = d.brdf[..nb].iter().map(|g| haar.project(g)).collect();
+        let sgn = o.sg_maps.min(nb).min(sg_l.len());
+        let sg_v: Vec<_> = d.visibility[..sgn].iter().map(|g| sg.project(g)).collect();
+        let sg_b: Vec<_> = d.brdf[..sgn].iter().map(|g| sg.project(g)).collect();
+        let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
+        for a in 0..na {
+            for b in 0..nb {
+                let gt = tpi(&d.lights[a], &d.visibility[b], &d.brdf[b]);
+                en.push(rel(&pred[a * nb + b], &gt));
+                eh.push(rel(&haar.tpi(&haar_l[a], &haar_v[b], &haar_b[b]), &gt));
+                if a * nb + b < o.sh_tpi {
+                    esh.push(rel(&sh.tpi(&sh_l[a], &sh_v[b], &sh_b[b]), &gt));
+                }
+                if a < sgn && b < sgn {
+                    esg.push(rel(&sg.tpi(&sg_l[a], &sg_v[b], &sg_b[b]), &gt));
+                }
+            }
+        }
+        s.push_str(&format!(
+            "\n## TPI on held-out triples ({na} lights x {nb} visibility/BRDF pairs; SH on the first {}, SG on {sgn} x {sgn})\n\n| method | mean | median |\n|---|---|---|\n",
+            esh.len()
+        ));
+        for (name, v) in [
+            ("neural TPI(z_l, z_v, z_b) (ours)", &en),
+            ("SH, degree 7 (Gaunt)", &esh),
+            ("Haar, scaling + 31", &eh),
+            ("SG, 16 lobes", &esg),
+        ] {
+            row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+        }
+    }
+
+    // Rotation: D(R(z, α)) and D(E(rotate(f, α))) against rotate(f, α).
+    let nr = o.rotations.min(d.lights.len());
+    if let (Some(rot), true) = (heads.rotation, nr > 0) {
+        let mut rng = super::data::Rng::new(0xA0_7A7E);
+        let rots: Vec<_> = (0..nr).map(|_| rng.rotation()).collect();
+        let gt: Vec<SphericalMap> = (0..nr).map(|i| d.lights[i].rotated(&rots[i], 2)).collect();
+        let r6: Vec<f32> = rots
+            .iter()
+            .flat_map(crate::sphere::rotation::to_r6)
+            .collect();
+        let x = Tensor::cat(
+            &[
+                &zl.narrow(0, 0, nr)?,
+                &Tensor::from_vec(r6, (nr, 6), &Device::Cpu)?,
+            ],
+            1,
+        )?;
+        let by_net = decode(m, &rot.forward(&x)?)?;
+        let by_reencode = decode(m, &latents(m, &gt)?)?;
+        let mut rows: Vec<(&str, Vec<f64>)> = vec![
+            (
+                "neural D(R(E(f), α)) (ours)",
+                (0..nr).map(|i| map_dssim(&gt[i], &by_net[i])).collect(),
+            ),
+            (
+                "neural D(E(rotate(f, α))) (re-encoded)",
+                (0..nr)
+                    .map(|i| map_dssim(&gt[i], &by_reencode[i]))
+                    .collect(),
+            ),
+            (
+                "SH, degree 7 (exact rotation)",
+                (0..nr)
+                    .map(|i| {
+                        map_dssim(
+                            &gt[i],
+                            &sh.reconstruct(&sh.rotate(&sh_l[i], &rots[i]), gt[i].n),
+                        )
+                    })
+                    .collect(),
+            ),
+            (
+                "Haar, scaling + 31 (re-projected)",
+                (0..nr)
+                    .map(|i| {
+                        map_dssim(
+                            &gt[i],
+                            &haar.reconstruct(&haar.rotate(&haar_l[i], &rots[i]), gt[i].n),
+                        )
+                    })
+                    .collect(),
+            ),
+        ];
+        if !sg_l.is_empty() {
+            rows.push((
+                "SG, 16 lobes (exact rotation)",
+                (0..nr.min(sg_l.len()))
+                    .map(|i| {
+                        map_dssim(
+                            &gt[i],
+                            &sg.reconstruct(&sg.rotate(&sg_l[i], &rots[i]), gt[i].n),
+                        )
+                    })
+                    .collect(),
+            ));
+        }
+        s.push_str(&format!(
+            "\n## Rotation of held-out lights ({nr} maps, uniformly random rotations)\n\nDSSIM against the rotated ground truth rotate(f, α)\n\n| method | DSSIM mean | DSSIM median |\n|---|---|---|\n"
+        ));
+        for (name, v) in &rows {
+            row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+        }
+    }
     Ok(s)
 }

@@ -6,6 +6,7 @@
 pub mod curve;
 pub mod data;
 pub mod eval;
+pub mod latent;
 pub mod model;
 pub mod trainer;
 

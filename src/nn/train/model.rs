@@ -26,7 +26,8 @@ fn var(data: &[f32], shape: &[usize], dev: &Device) -> Result<Var> {
     Var::from_tensor(&Tensor::from_slice(data, shape, dev)?)
 }
 
-/// An MLP (`MlpSpec`) with trainable parameters.
+/// An MLP (`MlpSpec`) with trainable parameters (a clone shares them).
+#[derive(Clone)]
 pub struct TrainMlp {
     pub spec: MlpSpec,
     /// Per layer (w: m × k, b: m).
@@ -103,12 +104,14 @@ impl TrainMlp {
 /// ((K/S)² taps each), gathers and multiplies per class with that class's
 /// sub-kernel, then permutes the outputs back to raster order. The gathers'
 /// backward is candle's scatter-add.
+#[derive(Clone)]
 pub struct TrainConvNet {
     pub spec: ConvNetSpec,
     pub layers: Vec<(Var, Var)>,
     plans: Vec<LayerPlan>,
 }
 
+#[derive(Clone)]
 enum LayerPlan {
     /// Gather index (Ho·Wo·K²) into the input's H·W texels (H·W = the zero row).
     Conv { gather: Gather, out: usize },

@@ -126,9 +126,12 @@ impl ProductModel {
     }
 }
 
-/// One batch: the maps of each input NHWC (lights first), and the targets.
+/// One batch: the maps of each input NHWC (lights first), the samples as
+/// (light, pixel) index pairs into them, and the targets of the samples.
 pub struct Batch {
     pub groups: Vec<Tensor>,
+    /// Per sample: its light's and its pixel's row in `groups` (u32).
+    pub pairs: (Tensor, Tensor),
     pub target: Tensor,
 }
 
@@ -141,14 +144,27 @@ fn nhwc(maps: &[&SphericalMap], dev: &Device) -> Result<Tensor> {
     Tensor::from_vec(flat, (maps.len(), n, n, 3), dev)
 }
 
-/// Samples k: `lights[li[k]]` with the per-pixel maps `per_pixel[j][pi[k]]`
+/// Which (light, pixel) combinations of a batch's maps are samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pairs {
+    /// Light k with pixel k (validation: fixed pairs).
+    Diagonal,
+    /// Every light with every pixel: B² samples for the price of encoding
+    /// 2B maps (the encoder dominates a step; the head and the targets are
+    /// cheap), so the head sees 8× more products at B = 8.
+    All,
+}
+
+/// The maps `lights[li[a]]` and the per-pixel maps `per_pixel[j][pi[b]]`
 /// (one list for DPI, visibility and BRDF for TPI, aligned by pixel); the
-/// targets by the 4π/N² quadrature of the uncompressed maps.
+/// samples (a, b) chosen by `pairs`, their targets by the 4π/N² quadrature
+/// of the uncompressed maps.
 pub fn make_batch(
     lights: &[SphericalMap],
     per_pixel: &[&[SphericalMap]],
     li: &[usize],
     pi: &[usize],
+    pairs: Pairs,
     dev: &Device,
 ) -> Result<Batch> {
     let l: Vec<&SphericalMap> = li.iter().map(|&i| &lights[i]).collect();
@@ -156,11 +172,19 @@ pub fn make_batch(
         .iter()
         .map(|list| pi.iter().map(|&i| &list[i]).collect())
         .collect();
-    let target: Vec<f32> = (0..li.len())
-        .flat_map(|k| {
+    let samples: Vec<(u32, u32)> = match pairs {
+        Pairs::Diagonal => (0..li.len().min(pi.len()) as u32).map(|k| (k, k)).collect(),
+        Pairs::All => (0..li.len() as u32)
+            .flat_map(|a| (0..pi.len() as u32).map(move |b| (a, b)))
+            .collect(),
+    };
+    let target: Vec<f32> = samples
+        .iter()
+        .flat_map(|&(a, b)| {
+            let (a, b) = (a as usize, b as usize);
             let v = match px.len() {
-                1 => crate::sphere::octahedral::dpi(l[k], px[0][k]),
-                _ => crate::sphere::octahedral::tpi(l[k], px[0][k], px[1][k]),
+                1 => crate::sphere::octahedral::dpi(l[a], px[0][b]),
+                _ => crate::sphere::octahedral::tpi(l[a], px[0][b], px[1][b]),
             };
             v.map(|x| x as f32)
         })
@@ -169,9 +193,15 @@ pub fn make_batch(
     for g in &px {
         groups.push(nhwc(g, dev)?);
     }
+    let ns = samples.len();
+    let (sa, sb): (Vec<u32>, Vec<u32>) = samples.into_iter().unzip();
     Ok(Batch {
         groups,
-        target: Tensor::from_vec(target, (li.len(), 3), dev)?,
+        pairs: (
+            Tensor::from_vec(sa, ns, dev)?,
+            Tensor::from_vec(sb, ns, dev)?,
+        ),
+        target: Tensor::from_vec(target, (ns, 3), dev)?,
     })
 }
 
@@ -183,10 +213,14 @@ pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
     let z = m.encoder.encode(&maps)?;
     let rec = m.decoder.decode(&z)?;
     let l_ed = l1(&rec, &tmaps)?;
-    let nb = b.target.dim(0)?;
-    let zs: Vec<Tensor> = (0..b.groups.len())
-        .map(|g| z.narrow(0, g * nb, nb))
-        .collect::<Result<_>>()?;
+    let mut start = 0;
+    let mut zs = Vec::new();
+    for (g, maps) in b.groups.iter().enumerate() {
+        let k = maps.dim(0)?;
+        let idx = if g == 0 { &b.pairs.0 } else { &b.pairs.1 };
+        zs.push(z.narrow(0, start, k)?.index_select(idx, 0)?);
+        start += k;
+    }
     let pred = m.net.forward(&Tensor::cat(&zs, 1)?)?;
     let l_dpi = relative_l1(&pred, &b.target)?;
     let total = ((&l_ed * 0.05)? + &l_dpi)?;
@@ -202,6 +236,8 @@ pub struct TrainOptions {
     /// Steps between checkpoints (and validation).
     pub every: usize,
     pub out: PathBuf,
+    /// Samples per batch of `batch` lights and `batch` pixels.
+    pub pairs: Pairs,
 }
 
 /// One logged point of the training curve.
@@ -254,7 +290,7 @@ pub fn validate(
     let mut count = 0;
     for c0 in (0..k).step_by(16) {
         let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
-        let b = make_batch(lights, per_pixel, &idx, &idx, dev)?;
+        let b = make_batch(lights, per_pixel, &idx, &idx, Pairs::Diagonal, dev)?;
         let (_, _, l) = losses(m, &b)?;
         sum += l.to_scalar::<f32>()? * idx.len() as f32;
         count += idx.len();
@@ -303,7 +339,7 @@ pub fn train_product(
     while opt.step < o.steps {
         let li: Vec<usize> = (0..o.batch).map(|_| rng.below(lights.len())).collect();
         let pi: Vec<usize> = (0..o.batch).map(|_| rng.below(pixels)).collect();
-        let b = make_batch(lights, per_pixel, &li, &pi, &dev)?;
+        let b = make_batch(lights, per_pixel, &li, &pi, o.pairs, &dev)?;
         let (loss, l_ed, l_dpi) = losses(&m, &b)?;
         let grads = loss.backward()?;
         opt.update(&vars, &grads)?;
@@ -386,25 +422,7 @@ pub fn train_rotation(
     if ckpt.exists() {
         rng = Rng::from_state(load_params(&ckpt, &vars, &mut opt)?);
     }
-    // One batch: latents of the maps, their rotated maps' latents, r6 codes.
-    let batch = |rng: &mut Rng, maps: &[&SphericalMap]| -> Result<(Tensor, Tensor)> {
-        let rots: Vec<_> = maps.iter().map(|_| rng.rotation()).collect();
-        let rotated: Vec<SphericalMap> = maps
-            .iter()
-            .zip(&rots)
-            .map(|(m, r)| m.rotated(r, 2))
-            .collect();
-        let z = enc.encode(&nhwc(maps, &dev)?)?.detach();
-        let zr = enc
-            .encode(&nhwc(&rotated.iter().collect::<Vec<_>>(), &dev)?)?
-            .detach();
-        let r6: Vec<f32> = rots
-            .iter()
-            .flat_map(crate::sphere::rotation::to_r6)
-            .collect();
-        let r6 = Tensor::from_vec(r6, (maps.len(), 6), &dev)?;
-        Ok((Tensor::cat(&[&z, &r6], 1)?, zr))
-    };
+    let batch = |rng: &mut Rng, maps: &[&SphericalMap]| rotation_batch(&enc, rng, maps);
     let mut log = Vec::new();
     while opt.step < o.steps {
         let maps: Vec<&SphericalMap> = (0..o.batch)
@@ -422,12 +440,8 @@ pub fn train_rotation(
             val_dpi: f32::NAN,
         };
         if opt.step % o.every == 0 || opt.step == o.steps {
-            // Validation: fixed rotations (seeded by the step count 0).
-            let mut vr = Rng::new(1);
-            let vm: Vec<&SphericalMap> = val.iter().take(16).collect();
-            if !vm.is_empty() {
-                let (x, y) = batch(&mut vr, &vm)?;
-                p.val_dpi = l1(&net.forward(&x)?, &y)?.to_scalar()?;
+            if !val.is_empty() {
+                p.val_dpi = rotation_error(&enc, &net, &val[..val.len().min(16)])?;
             }
             save_params(&ckpt, &vars, &opt, rng.state())?;
         }
@@ -437,8 +451,44 @@ pub fn train_rotation(
     Ok((net, log, opt.step))
 }
 
+/// One rotation batch: rows (E(f), r6(α)) and targets E(rotate(f, α)) for
+/// a fresh random rotation α per map.
+pub fn rotation_batch(
+    enc: &TrainConvNet,
+    rng: &mut Rng,
+    maps: &[&SphericalMap],
+) -> Result<(Tensor, Tensor)> {
+    let dev = Device::Cpu;
+    let rots: Vec<_> = maps.iter().map(|_| rng.rotation()).collect();
+    let rotated: Vec<SphericalMap> = maps
+        .iter()
+        .zip(&rots)
+        .map(|(m, r)| m.rotated(r, 2))
+        .collect();
+    let z = enc.encode(&nhwc(maps, &dev)?)?.detach();
+    let zr = enc
+        .encode(&nhwc(&rotated.iter().collect::<Vec<_>>(), &dev)?)?
+        .detach();
+    let r6: Vec<f32> = rots
+        .iter()
+        .flat_map(crate::sphere::rotation::to_r6)
+        .collect();
+    let r6 = Tensor::from_vec(r6, (maps.len(), 6), &dev)?;
+    Ok((Tensor::cat(&[&z, &r6], 1)?, zr))
+}
+
+/// Latent L1 of the rotation net on `lights` under fixed rotations (seed 1):
+/// the validation figure of [`train_rotation`] and the shipped weights'
+/// regression guard.
+pub fn rotation_error(enc: &TrainConvNet, net: &TrainMlp, lights: &[SphericalMap]) -> Result<f32> {
+    let mut rng = Rng::new(1);
+    let maps: Vec<&SphericalMap> = lights.iter().collect();
+    let (x, y) = rotation_batch(enc, &mut rng, &maps)?;
+    l1(&net.forward(&x)?, &y)?.to_scalar()
+}
+
 /// A checkpoint of a bare set of parameters with their Adam state.
-fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64) -> Result<()> {
+pub(crate) fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64) -> Result<()> {
     let mut t: HashMap<String, Tensor> = HashMap::new();
     for (i, v) in vars.iter().enumerate() {
         t.insert(format!("param.{i:03}"), v.as_tensor().clone());
@@ -459,7 +509,7 @@ fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64) -> Result
     Ok(())
 }
 
-fn load_params(path: &Path, vars: &[Var], opt: &mut AdamW) -> Result<u64> {
+pub(crate) fn load_params(path: &Path, vars: &[Var], opt: &mut AdamW) -> Result<u64> {
     let t = candle_core::safetensors::load(path, &Device::Cpu)?;
     let get = |k: &str| {
         t.get(k)

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Reproduces the shipped weights (models/) from a fresh clone: data, the joint
+# stage (encoder + decoder + DPI head), the second stage (DPI and TPI heads on
+# the fixed encoder's latents, rotation net in its latent space), the
+# evaluation table, and the copy into models/.  Every stage resumes from its
+# checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
+# docs/training.md.
+#
+#   bash scripts/train-models.sh            # the shipped run
+#   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+D=${NBF_TRAIN_DIR:-data/t2}
+JOINT_STEPS=${JOINT_STEPS:?set JOINT_STEPS (the shipped value is in models/manifest.json, run.steps)}
+HEAD_STEPS=${HEAD_STEPS:-8000}
+ROT_STEPS=${ROT_STEPS:-2000}
+SHIP=${SHIP:-models}
+bash scripts/fetch-data.sh
+cargo build --release --features train
+nbf=target/release/nbf
+[ -f "$D/train/manifest.json" ] || $nbf dataset --out "$D/train" --lights 1024 --transport 4096 --seed 1
+[ -f "$D/lights/manifest.json" ] || $nbf dataset --out "$D/lights" --lights 4096 --transport 0 --seed 3
+[ -f "$D/val/manifest.json" ] || $nbf dataset --out "$D/val" --lights 128 --transport 128 --seed 2 --validation
+$nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 100 --quiet
+enc="$D/run/encoder.safetensors"
+$nbf train --head dpi --encoder "$enc" --init "$D/run/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
+  --out "$D/heads" --steps "$HEAD_STEPS" --batch 512 --lr 3e-4 --every 500 --mixes 8192 --quiet
+$nbf train --head tpi --encoder "$enc" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
+  --out "$D/heads" --steps "$HEAD_STEPS" --batch 512 --lr 3e-4 --every 500 --mixes 8192 --quiet
+$nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
+  --out "$D/heads" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
+$nbf eval --run "$D/run" --heads "$D/heads" --val "$D/val" --sg-maps 8 --ship "$SHIP"

@@ -1,0 +1,294 @@
+//! The second training stage: a DPI or TPI head alone, in the latent space
+//! of a fixed encoder. With E frozen every latent and every target is
+//! computed once: the latents of all training maps by one encoder pass, the
+//! targets of every (light, pixel) pair as one matrix product per channel
+//! (∫ L·T dω = 4π/N² · Σ_texels L T; for TPI the per-pixel product V·B is
+//! formed first, so ∫ L·V·B is the same product). A step is then the MLP
+//! alone on a batch of random pairs drawn from all nl × np of them —
+//! hundreds of pairs per step at a small fraction of a joint step's cost,
+//! where the joint stage (`trainer::train_product`) pays for two encoder
+//! passes per map. Resumable like the other stages (own checkpoint).
+
+use candle_core::{DType, Device, Result, Tensor};
+
+use super::data::Rng;
+use super::model::{TrainConvNet, TrainMlp, relative_l1};
+use super::trainer::{AdamW, LogPoint, TrainOptions, load_params, save_params};
+use crate::nn::{MlpSpec, MlpWeights};
+use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
+
+/// Latents of the lights and of each per-pixel kind, and the table of every
+/// pair's target.
+pub struct LatentData {
+    /// (lights, latent).
+    pub lights: Tensor,
+    /// Per kind (transport; or visibility, BRDF): (pixels, latent).
+    pub pixels: Vec<Tensor>,
+    /// (lights · pixels, 3): row l · pixels + p is ∫ of light l with pixel p.
+    pub targets: Tensor,
+    pub n_lights: usize,
+    pub n_pixels: usize,
+    /// The mixtures appended after the plain lights (rows n_lights − mixes.len() ..).
+    pub mixes: Vec<Mixture>,
+}
+
+/// One augmented light: tint ⊙ Σ weights[j] · lights[lights[j]].
+#[derive(Clone, Debug)]
+pub struct Mixture {
+    pub lights: [usize; 3],
+    /// Convex weights (sum 1).
+    pub weights: [f32; 3],
+    /// Per-channel tint in [0.5, 1.5], normalised to mean 1.
+    pub tint: [f32; 3],
+}
+
+impl Mixture {
+    fn draw(rng: &mut Rng, n: usize) -> Mixture {
+        let lights = [0; 3].map(|_| rng.below(n));
+        let mut weights = [0; 3].map(|_| rng.f() + 1e-3);
+        let sum: f32 = weights.iter().sum();
+        weights.iter_mut().for_each(|x| *x /= sum);
+        let mut tint = [0; 3].map(|_| 0.5 + rng.f());
+        let m = (tint[0] + tint[1] + tint[2]) / 3.0;
+        tint.iter_mut().for_each(|x| *x /= m);
+        Mixture {
+            lights,
+            weights,
+            tint,
+        }
+    }
+
+    /// The mixed map.
+    pub fn map(&self, lights: &[SphericalMap]) -> SphericalMap {
+        let mut m = SphericalMap::zeros(lights[0].n);
+        for (&i, &w) in self.lights.iter().zip(&self.weights) {
+            for (o, v) in m.rgb.iter_mut().zip(&lights[i].rgb) {
+                for ch in 0..3 {
+                    o[ch] += self.tint[ch] * w * v[ch];
+                }
+            }
+        }
+        m
+    }
+}
+
+/// E(maps) as (maps, latent), in chunks of 16 maps (bounds memory).
+pub fn encode_all(enc: &TrainConvNet, maps: &[SphericalMap], dev: &Device) -> Result<Tensor> {
+    let mut out = Vec::new();
+    for chunk in maps.chunks(16) {
+        let n = chunk[0].n;
+        let flat: Vec<f32> = chunk
+            .iter()
+            .flat_map(|m| m.rgb.iter().flatten().copied())
+            .collect();
+        let x = Tensor::from_vec(flat, (chunk.len(), n, n, 3), dev)?;
+        out.push(enc.encode(&x)?.detach());
+    }
+    Tensor::cat(&out, 0)
+}
+
+/// Channel `c` of the maps as a (maps, texels) matrix.
+fn channel(maps: &[SphericalMap], c: usize, dev: &Device) -> Result<Tensor> {
+    let texels = maps[0].rgb.len();
+    let v: Vec<f32> = maps
+        .iter()
+        .flat_map(|m| m.rgb.iter().map(move |t| t[c]))
+        .collect();
+    Tensor::from_vec(v, (maps.len(), texels), dev)
+}
+
+/// The targets of every (light, pixel) pair, (lights · pixels, 3): the DPI
+/// with one per-pixel list, the TPI with two (their texel-wise product).
+/// fp32 sums of N² non-negative terms (candle's matmul): relative error
+/// ~1e-6, far below the loss's 0.01 floor.
+pub fn product_table(
+    lights: &[SphericalMap],
+    per_pixel: &[&[SphericalMap]],
+    dev: &Device,
+) -> Result<Tensor> {
+    let n = lights[0].n;
+    let dw = texel_solid_angle(n) as f64;
+    let mut cols = Vec::new();
+    for c in 0..3 {
+        let l = channel(lights, c, dev)?;
+        let mut p = channel(per_pixel[0], c, dev)?;
+        for more in &per_pixel[1..] {
+            p = (p * channel(more, c, dev)?)?;
+        }
+        // (lights, pixels) → flattened column.
+        let t = (l.matmul(&p.t()?)? * dw)?;
+        cols.push(t.flatten_all()?.unsqueeze(1)?);
+    }
+    Tensor::cat(&cols, 1)
+}
+
+impl LatentData {
+    /// Latents and targets of `lights` × `per_pixel`, plus `mixes` extra
+    /// lights made from them (see [`LatentData::add_mixes`]).
+    pub fn new(
+        enc: &TrainConvNet,
+        lights: &[SphericalMap],
+        per_pixel: &[&[SphericalMap]],
+        mixes: usize,
+        seed: u64,
+        dev: &Device,
+    ) -> Result<LatentData> {
+        let mut d = Self::plain(enc, lights, per_pixel, dev)?;
+        if mixes > 0 {
+            d.add_mixes(enc, lights, mixes, seed)?;
+        }
+        Ok(d)
+    }
+
+    /// Light augmentation that costs no quadrature: the products are linear
+    /// in the light, so a tinted convex combination L' = c ⊙ Σ w_i L_i of
+    /// three lights has the targets c ⊙ Σ w_i y_i, a row combination of the
+    /// table. Only L' is encoded (its latent is not linear in the lights).
+    /// The tint c (per channel, mean 1) and the weights are seeded.
+    pub fn add_mixes(
+        &mut self,
+        enc: &TrainConvNet,
+        lights: &[SphericalMap],
+        count: usize,
+        seed: u64,
+    ) -> Result<()> {
+        let dev = self.lights.device().clone();
+        let mut rng = Rng::new(seed ^ 0x11C7_5EED);
+        let base = self.n_lights;
+        let mut zs = vec![self.lights.clone()];
+        let mut ts = vec![self.targets.clone()];
+        let mut done = 0;
+        while done < count {
+            let k = (count - done).min(16);
+            let mix: Vec<Mixture> = (0..k).map(|_| Mixture::draw(&mut rng, base)).collect();
+            let maps: Vec<SphericalMap> = mix.iter().map(|x| x.map(lights)).collect();
+            zs.push(encode_all(enc, &maps, &dev)?);
+            for x in &mix {
+                let mut t = Tensor::zeros((self.n_pixels, 3), DType::F32, &dev)?;
+                for (&i, &w) in x.lights.iter().zip(&x.weights) {
+                    let r = self.targets.narrow(0, i * self.n_pixels, self.n_pixels)?;
+                    t = (t + (r * w as f64)?)?;
+                }
+                let tint = Tensor::from_vec(x.tint.to_vec(), (1, 3), &dev)?;
+                ts.push(t.broadcast_mul(&tint)?);
+            }
+            self.mixes.extend(mix);
+            done += k;
+        }
+        self.lights = Tensor::cat(&zs, 0)?;
+        self.targets = Tensor::cat(&ts, 0)?;
+        self.n_lights = base + count;
+        Ok(())
+    }
+
+    fn plain(
+        enc: &TrainConvNet,
+        lights: &[SphericalMap],
+        per_pixel: &[&[SphericalMap]],
+        dev: &Device,
+    ) -> Result<LatentData> {
+        let n_pixels = per_pixel.first().map_or(0, |l| l.len());
+        if lights.is_empty() || n_pixels == 0 || per_pixel.iter().any(|l| l.len() != n_pixels) {
+            candle_core::bail!(
+                "latent data needs lights ({}) and aligned per-pixel lists (lengths {:?})",
+                lights.len(),
+                per_pixel.iter().map(|l| l.len()).collect::<Vec<_>>()
+            );
+        }
+        Ok(LatentData {
+            lights: encode_all(enc, lights, dev)?,
+            pixels: per_pixel
+                .iter()
+                .map(|l| encode_all(enc, l, dev))
+                .collect::<Result<_>>()?,
+            targets: product_table(lights, per_pixel, dev)?,
+            n_lights: lights.len(),
+            n_pixels,
+            mixes: Vec::new(),
+        })
+    }
+
+    /// The head's input rows and the targets of pairs (li[k], pi[k]).
+    pub fn batch(&self, li: &[u32], pi: &[u32]) -> Result<(Tensor, Tensor)> {
+        let dev = self.lights.device();
+        let rows: Vec<u32> = li
+            .iter()
+            .zip(pi)
+            .map(|(&l, &p)| l * self.n_pixels as u32 + p)
+            .collect();
+        let lt = Tensor::from_vec(li.to_vec(), li.len(), dev)?;
+        let pt = Tensor::from_vec(pi.to_vec(), pi.len(), dev)?;
+        let mut x = vec![self.lights.index_select(&lt, 0)?];
+        for k in &self.pixels {
+            x.push(k.index_select(&pt, 0)?);
+        }
+        let rt = Tensor::from_vec(rows.clone(), rows.len(), dev)?;
+        Ok((Tensor::cat(&x, 1)?, self.targets.index_select(&rt, 0)?))
+    }
+
+    /// Mean relative error of `net` over every pair (chunks of 4096).
+    pub fn error(&self, net: &TrainMlp) -> Result<f32> {
+        let total = self.n_lights * self.n_pixels;
+        let mut sum = 0f64;
+        for start in (0..total).step_by(4096) {
+            let k: Vec<u32> = (start as u32..(start + 4096).min(total) as u32).collect();
+            let li: Vec<u32> = k.iter().map(|r| r / self.n_pixels as u32).collect();
+            let pi: Vec<u32> = k.iter().map(|r| r % self.n_pixels as u32).collect();
+            let (x, y) = self.batch(&li, &pi)?;
+            let e = relative_l1(&net.forward(&x)?, &y)?.to_dtype(DType::F64)?;
+            sum += e.to_scalar::<f64>()? * k.len() as f64;
+        }
+        Ok((sum / total as f64) as f32)
+    }
+}
+
+/// Trains the head `spec` from `init` (the joint stage's head, or seeded He
+/// weights when None) on random pairs of `data`, `o.batch` per step,
+/// validating on every pair of `val`; checkpoint `o.out/NAME-checkpoint.safetensors`.
+pub fn train_head(
+    name: &str,
+    spec: &MlpSpec,
+    init: &MlpWeights,
+    data: &LatentData,
+    val: &LatentData,
+    o: &TrainOptions,
+    mut on_step: impl FnMut(&LogPoint),
+) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
+    let dev = Device::Cpu;
+    let net = TrainMlp::from_weights(spec, init, &dev)?;
+    let vars = net.vars();
+    let mut opt = AdamW::new(&vars, o.lr)?;
+    std::fs::create_dir_all(&o.out)?;
+    let ckpt = o.out.join(format!("{name}-checkpoint.safetensors"));
+    let mut rng = Rng::new(o.seed);
+    if ckpt.exists() {
+        rng = Rng::from_state(load_params(&ckpt, &vars, &mut opt)?);
+    }
+    let mut log = Vec::new();
+    while opt.step < o.steps {
+        let li: Vec<u32> = (0..o.batch)
+            .map(|_| rng.below(data.n_lights) as u32)
+            .collect();
+        let pi: Vec<u32> = (0..o.batch)
+            .map(|_| rng.below(data.n_pixels) as u32)
+            .collect();
+        let (x, y) = data.batch(&li, &pi)?;
+        let loss = relative_l1(&net.forward(&x)?, &y)?;
+        let grads = loss.backward()?;
+        opt.update(&vars, &grads)?;
+        let mut p = LogPoint {
+            step: opt.step,
+            loss: loss.to_scalar()?,
+            l_ed: f32::NAN,
+            l_dpi: loss.to_scalar()?,
+            val_dpi: f32::NAN,
+        };
+        if opt.step % o.every == 0 || opt.step == o.steps {
+            p.val_dpi = val.error(&net)?;
+            save_params(&ckpt, &vars, &opt, rng.state())?;
+        }
+        on_step(&p);
+        log.push(p);
+    }
+    Ok((net, log, opt.step))
+}

@@ -1,0 +1,341 @@
+//! All-frequency shading of diffuse scenes (the paper's DPI application).
+//!
+//! Per frame, on the device: the light map is normalised to mean 1 (the
+//! networks were trained on such lights; the product is linear in the light,
+//! so the frame is scaled back by the mean), encoded once to z_L, rotated in
+//! latent space by the rotation net (only when the rotation changed), folded
+//! into the DPI net's first layer once (c = W_L z_L + b), and the per-pixel
+//! MLP runs over the valid pixels only, on their precomputed transport
+//! latents. The ground truth is the brute-force 4π/N² quadrature over the
+//! same transport maps (traced again, in batches, never all held at once).
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+use crate::kernels::encoder::{Encoder, EncoderScratch};
+use crate::kernels::mlp::{FusedMlp, Items};
+use crate::kernels::transport::{MapKind, TransportMaps};
+use crate::kernels::{Precision, Rows};
+use crate::nn::models::Models;
+use crate::scene::Scene;
+use crate::scene::bvh::SceneBvh;
+use crate::scene::gbuffer::GBuffer;
+use crate::scene::precompute::Latents;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::{Context, Profile};
+
+/// The built-in light: a sky gradient (z up) and a 2.5° sun at 35°
+/// elevation, which holds about half of the light — an all-frequency light
+/// (sharp shadows) that needs no file.
+pub fn builtin_sky(n: usize) -> SphericalMap {
+    let (el, az) = (35f32.to_radians(), 40f32.to_radians());
+    let sun = Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+    let cos_r = 2.5f32.to_radians().cos();
+    // Sun radiance: ~the sky's power over the disc's ~6e-3 sr.
+    let sun_l = [900.0, 820.0, 700.0];
+    SphericalMap::from_fn(n, 4, |d| {
+        let d = Vec3::from(d);
+        let up = d.z;
+        let mut c = if up >= 0.0 {
+            let t = up.sqrt();
+            [
+                0.9 - 0.6 * t + 0.1,
+                0.95 - 0.45 * t + 0.1,
+                1.0 - 0.1 * t + 0.1,
+            ]
+        } else {
+            // Dim ground bounce below the horizon.
+            [0.12, 0.1, 0.08]
+        };
+        if d.dot(sun) >= cos_r {
+            for k in 0..3 {
+                c[k] += sun_l[k];
+            }
+        }
+        c
+    })
+}
+
+/// Mean over texels of the luminance-free channel mean (the light's scale).
+fn light_scale(m: &SphericalMap) -> f64 {
+    let s: f64 = m
+        .rgb
+        .iter()
+        .map(|v| (v[0] as f64 + v[1] as f64 + v[2] as f64) / 3.0)
+        .sum();
+    s / m.rgb.len() as f64
+}
+
+/// Refuses maps the networks cannot take: wrong size, NaN/Inf or negative
+/// texels, an all-black light.
+pub fn check_light(m: &SphericalMap, n: usize, what: &str) -> Result<f64> {
+    if m.n != n {
+        return Err(Error::arg(
+            what,
+            format!("a {0}x{0} light map; the encoder takes {n}x{n}", m.n),
+        ));
+    }
+    if let Some(i) = m.rgb.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
+        return Err(Error::arg(what, format!("texel {i} is NaN or infinite")));
+    }
+    if let Some(i) = m.rgb.iter().position(|v| v.iter().any(|&x| x < 0.0)) {
+        return Err(Error::arg(what, format!("texel {i} is negative")));
+    }
+    let s = light_scale(m);
+    if s <= 0.0 {
+        return Err(Error::arg(what, "the light is black everywhere"));
+    }
+    Ok(s)
+}
+
+/// Per-stage device times of one frame, ms (0 for a stage that was skipped).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FrameTimes {
+    pub encode_light: f64,
+    pub rotation: f64,
+    pub light_term: f64,
+    pub per_pixel: f64,
+}
+
+impl FrameTimes {
+    pub fn total(&self) -> f64 {
+        self.encode_light + self.rotation + self.light_term + self.per_pixel
+    }
+}
+
+fn ms(p: &Profile) -> f64 {
+    p.total_ns() * 1e-6
+}
+
+/// The neural DPI renderer of one view: device buffers for the light, its
+/// latent, the pixels' transport latents and their RGB, allocated once.
+pub struct NeuralDpi {
+    n: usize,
+    latent: usize,
+    precision: Precision,
+    encoder: Encoder,
+    scratch: EncoderScratch,
+    light_map: Rows,
+    z_light: Rows,
+    rotation: FusedMlp,
+    rot_in: Rows,
+    z_rot: Rows,
+    /// Host copy of the unrotated light latent (the rotation net's input).
+    z_host: Vec<f32>,
+    last_r6: Option<[f32; 6]>,
+    net: FusedMlp,
+    z_t: Rows,
+    rgb: Rows,
+    pixels: usize,
+    scale: f64,
+}
+
+impl NeuralDpi {
+    /// `latents`: the DPI precompute of the view (`Target::Dpi`).
+    pub fn new(
+        ctx: &Context,
+        models: &Models,
+        latents: &Latents,
+        precision: Precision,
+    ) -> Result<NeuralDpi> {
+        let spec = &models.spec;
+        if latents.maps_per_pixel() != 1 || latents.latent != spec.latent {
+            return Err(Error::arg(
+                "render",
+                format!(
+                    "the DPI renderer takes one {}-value transport latent per pixel, the precompute has {} of {}",
+                    spec.latent,
+                    latents.maps_per_pixel(),
+                    latents.latent
+                ),
+            ));
+        }
+        let n = spec.encoder.map_size;
+        let pixels = latents.index.len();
+        // The light's path (one map, one latent row) runs in fp32: the
+        // first-layer light term takes an fp32 latent, and its cost is
+        // once per light, not per pixel.
+        let f32p = Precision::F32;
+        let encoder = Encoder::new(ctx, &spec.encoder, &models.encoder, f32p)?;
+        let scratch = encoder.scratch(ctx, 1)?;
+        let net = FusedMlp::new(ctx, &spec.dpi, &models.dpi, precision, true)?;
+        let zt: Vec<f32> = latents.data.iter().map(|v| v.to_f32()).collect();
+        Ok(NeuralDpi {
+            n,
+            latent: spec.latent,
+            precision,
+            scratch,
+            light_map: Rows::new(ctx, "render.light", n * n, 3, f32p)?,
+            z_light: Rows::new(ctx, "render.z_light", 1, spec.latent, f32p)?,
+            rotation: FusedMlp::new(ctx, &spec.rotation, &models.rotation, f32p, false)?,
+            rot_in: Rows::new(ctx, "render.rot_in", 1, spec.latent + 6, f32p)?,
+            z_rot: Rows::new(ctx, "render.z_rot", 1, spec.latent, f32p)?,
+            z_host: vec![0.0; spec.latent],
+            last_r6: None,
+            z_t: Rows::upload(
+                ctx,
+                "render.z_transport",
+                &zt,
+                pixels.max(1),
+                spec.latent,
+                precision,
+            )?,
+            rgb: Rows::new(ctx, "render.rgb", pixels.max(1), 3, precision)?,
+            net,
+            encoder,
+            pixels,
+            scale: 1.0,
+        })
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Encodes a new light (once per light change); returns the device ms.
+    pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
+        let scale = check_light(light, self.n, "render light")?;
+        let inv = (1.0 / scale) as f32;
+        let flat: Vec<f32> = light.rgb.iter().flat_map(|v| v.map(|x| x * inv)).collect();
+        self.light_map.write(ctx, &flat)?;
+        let prof = ctx.run(|rec| {
+            self.encoder
+                .record(rec, &self.light_map, &self.scratch, &self.z_light)
+        })?;
+        self.z_host = self.z_light.read(ctx)?;
+        self.z_host.truncate(self.latent);
+        self.scale = scale;
+        self.last_r6 = None;
+        Ok(ms(&prof))
+    }
+
+    /// One frame under the current light rotated by `r6` (None: unrotated;
+    /// the rotation net runs only when `r6` changed). Returns the RGB of
+    /// every valid pixel and the per-stage device times.
+    pub fn frame(
+        &mut self,
+        ctx: &Context,
+        r6: Option<[f32; 6]>,
+    ) -> Result<(Vec<[f32; 3]>, FrameTimes)> {
+        let mut t = FrameTimes::default();
+        if let Some(r) = r6
+            && self.last_r6 != Some(r)
+        {
+            let mut x = self.z_host.clone();
+            x.extend_from_slice(&r);
+            self.rot_in.write(ctx, &x)?;
+            let p = ctx.run(|rec| {
+                self.rotation
+                    .record(rec, &self.rot_in, &self.z_rot, Items::All)
+            })?;
+            t.rotation = ms(&p);
+            self.last_r6 = Some(r);
+        }
+        let zl = if r6.is_some() {
+            &self.z_rot
+        } else {
+            &self.z_light
+        };
+        if self.pixels > 0 {
+            let p = ctx.run(|rec| {
+                self.net.record_light(rec, zl)?;
+                self.net.record(rec, &self.z_t, &self.rgb, Items::All)
+            })?;
+            t.light_term = p.dispatches.first().map_or(0.0, |d| d.ns * 1e-6);
+            t.per_pixel = p.dispatches.iter().skip(1).map(|d| d.ns).sum::<f64>() * 1e-6;
+        }
+        let v = self.rgb.read(ctx)?;
+        let s = self.scale as f32;
+        let rgb = (0..self.pixels)
+            .map(|i| [v[3 * i] * s, v[3 * i + 1] * s, v[3 * i + 2] * s])
+            .collect();
+        Ok((rgb, t))
+    }
+}
+
+/// RGB per valid pixel of a view.
+pub type PixelValues = Vec<[f32; 3]>;
+
+/// Traces the transport map of every valid pixel of a `width`×`height`
+/// view (the same G-buffer as the precompute: the same pixels, in order) at
+/// `n`×`n`, `batch` pixels at a time, and hands each batch to `each` (its
+/// first pixel's position in the valid list, and its maps): the maps are
+/// never all held at once. Returns the raster index of the valid pixels.
+pub fn trace_view(
+    ctx: &Context,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+    n: usize,
+    batch: usize,
+    mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+) -> Result<Vec<u32>> {
+    let bvh = SceneBvh::build(&scene.mesh);
+    let tracer = crate::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, width, height)?;
+    let kernel = TransportMaps::new(ctx, Precision::F32)?;
+    let batch = batch.max(1);
+    let maps = Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32)?;
+    for (b, chunk) in g.pixels.chunks(batch).enumerate() {
+        let buf = TransportMaps::upload_pixels(ctx, "view.pixels", chunk)?;
+        ctx.run(|rec| {
+            kernel.record(
+                rec,
+                &tracer,
+                MapKind::Transport,
+                &buf,
+                chunk.len(),
+                n,
+                &maps,
+            )
+        })?;
+        let v = maps.read(ctx)?;
+        let list: Vec<SphericalMap> = (0..chunk.len())
+            .map(|i| SphericalMap {
+                n,
+                rgb: v[3 * i * n * n..3 * (i + 1) * n * n]
+                    .chunks_exact(3)
+                    .map(|t| [t[0], t[1], t[2]])
+                    .collect(),
+            })
+            .collect();
+        each(b * batch, &list)?;
+    }
+    Ok(g.index)
+}
+
+/// The ground truth of a view: per valid pixel ∫ L·T dω by the 4π/N²
+/// quadrature over its transport map (fp64 sums), for each of `lights`.
+pub fn ground_truth(
+    ctx: &Context,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+    lights: &[&SphericalMap],
+    batch: usize,
+) -> Result<(Vec<u32>, Vec<PixelValues>)> {
+    let n = lights.first().map_or(128, |l| l.n);
+    for l in lights {
+        check_light(l, n, "ground-truth light")?;
+    }
+    let mut out: Vec<PixelValues> = vec![Vec::new(); lights.len()];
+    let index = trace_view(ctx, scene, width, height, n, batch, |_, maps| {
+        for (li, l) in lights.iter().enumerate() {
+            out[li].extend(
+                maps.iter()
+                    .map(|t| crate::sphere::octahedral::dpi(l, t).map(|x| x as f32)),
+            );
+        }
+        Ok(())
+    })?;
+    Ok((index, out))
+}
+
+/// Scatters per-valid-pixel RGB into a black w×h image.
+pub fn to_image(width: u32, height: u32, index: &[u32], rgb: &[[f32; 3]]) -> crate::metrics::Image {
+    let mut img = crate::metrics::Image::new(width as usize, height as usize);
+    for (&i, v) in index.iter().zip(rgb) {
+        img.rgb[i as usize] = *v;
+    }
+    img
+}
