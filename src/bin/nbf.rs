@@ -1380,30 +1380,8 @@ mod training {
             "tpi" => (Head::Tpi, &["visibility", "brdf"][..], "tpi", &spec.tpi),
             _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
         };
-        let lights = load_kind(data, "light")?;
-        let per_pixel: Vec<_> = kinds
-            .iter()
-            .map(|k| load_kind(data, k))
-            .collect::<Result<_, _>>()?;
-        let vl = load_kind(val, "light")?;
-        let vpp: Vec<_> = kinds
-            .iter()
-            .map(|k| load_kind(val, k))
-            .collect::<Result<_, _>>()?;
-        for (what, m) in
-            std::iter::once(("lights", &lights)).chain(kinds.iter().copied().zip(&per_pixel))
-        {
-            if m.is_empty() {
-                anyhow::bail!("{}: no {what} shards", data.display());
-            }
-            if let Some(x) = m.iter().find(|x| x.n != spec.encoder.map_size) {
-                anyhow::bail!(
-                    "training {what}: maps of {0}x{0}, the network takes {1}x{1}",
-                    x.n,
-                    spec.encoder.map_size
-                );
-            }
-        }
+        let (lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
+        let (vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
         let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
         let vp: Vec<&[_]> = vpp.iter().map(|v| &v[..]).collect();
         println!(
@@ -1876,6 +1854,46 @@ mod training {
         Ok(())
     }
 
+    /// The light maps of `dir` (and of `extra`) and its per-pixel maps of
+    /// `kinds`, refused when a kind is missing or a map is not `n`×`n`.
+    #[allow(clippy::type_complexity)]
+    fn load_maps(
+        dir: &Path,
+        extra: Option<&Path>,
+        kinds: &[&str],
+        n: usize,
+    ) -> anyhow::Result<(
+        Vec<nbf::sphere::octahedral::SphericalMap>,
+        Vec<Vec<nbf::sphere::octahedral::SphericalMap>>,
+    )> {
+        let mut lights = load_kind(dir, "light")?;
+        if let Some(e) = extra {
+            let more = load_kind(e, "light")?;
+            if more.is_empty() {
+                anyhow::bail!("{}: no light shards", e.display());
+            }
+            lights.extend(more);
+        }
+        let pp: Vec<_> = kinds
+            .iter()
+            .map(|k| load_kind(dir, k))
+            .collect::<Result<_, _>>()?;
+        for (what, m) in std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&pp)) {
+            if m.is_empty() {
+                anyhow::bail!("{}: no {what} shards", dir.display());
+            }
+            if let Some(x) = m.iter().find(|x| x.n != n) {
+                anyhow::bail!(
+                    "{}: {what} maps of {1}x{1}, the networks take {2}x{2}",
+                    dir.display(),
+                    x.n,
+                    n
+                );
+            }
+        }
+        Ok((lights, pp))
+    }
+
     /// The second stage: the DPI/TPI head alone on a fixed encoder's latents (see
     /// `nn::train::latent`); writes OUT/NAME.safetensors, OUT/NAME-manifest.json and
     /// OUT/NAME-curve.{csv,png}.
@@ -1909,33 +1927,7 @@ mod training {
         };
         let t0 = Instant::now();
         let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> anyhow::Result<LatentData> {
-            let mut lights = load_kind(dir, "light")?;
-            if let Some(e) = extra {
-                let more = load_kind(e, "light")?;
-                if more.is_empty() {
-                    anyhow::bail!("{}: no light shards", e.display());
-                }
-                lights.extend(more);
-            }
-            let pp: Vec<_> = kinds
-                .iter()
-                .map(|k| load_kind(dir, k))
-                .collect::<Result<_, _>>()?;
-            for (what, m) in
-                std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&pp))
-            {
-                if m.is_empty() {
-                    anyhow::bail!("{}: no {what} shards", dir.display());
-                }
-                if let Some(x) = m.iter().find(|x| x.n != spec.encoder.map_size) {
-                    anyhow::bail!(
-                        "{}: {what} maps of {1}x{1}, the encoder takes {2}x{2}",
-                        dir.display(),
-                        x.n,
-                        spec.encoder.map_size
-                    );
-                }
-            }
+            let (lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
             let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
             Ok(LatentData::new(&enc, &lights, &refs, mixes, o.seed, &dev)?)
         };
