@@ -1115,10 +1115,7 @@ fn compare(
         gt_png,
         vec!["ground truth".to_string(), "128x128 map".to_string()],
     )];
-    let mut heat = vec![(
-        cmp::error_map(&gt, &gt),
-        vec!["|error| / (0.5 mean)".to_string()],
-    )];
+    let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
     println!("\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame (device) |");
     println!("|---|---|---|---|---|---|");
     for f in &frames {

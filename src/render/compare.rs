@@ -153,13 +153,14 @@ pub fn score(img: &Image, gt: &Image, exposure: f32) -> Scores {
 }
 
 /// A heat map of |img − gt| (luminance) relative to the ground truth's mean
-/// luminance: black 0, white ≥ 50 %.
+/// luminance over its lit pixels: black 0, white ≥ 100 %.
 pub fn error_map(img: &Image, gt: &Image) -> image::RgbImage {
     let lum = |p: &[f32; 3]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
-    let mean = gt.rgb.iter().map(lum).sum::<f32>() / gt.rgb.len().max(1) as f32;
+    let lit: Vec<f32> = gt.rgb.iter().map(lum).filter(|&l| l > 0.0).collect();
+    let mean = lit.iter().sum::<f32>() / lit.len().max(1) as f32;
     let mut out = image::RgbImage::new(img.width as u32, img.height as u32);
     for (o, (a, b)) in out.pixels_mut().zip(img.rgb.iter().zip(&gt.rgb)) {
-        let e = ((lum(a) - lum(b)).abs() / (0.5 * mean.max(1e-12))).clamp(0.0, 1.0);
+        let e = ((lum(a) - lum(b)).abs() / mean.max(1e-12)).clamp(0.0, 1.0);
         // Black → red → yellow → white.
         let r = (3.0 * e).min(1.0);
         let g = (3.0 * e - 1.0).clamp(0.0, 1.0);

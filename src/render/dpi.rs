@@ -231,25 +231,48 @@ impl NeuralDpi {
             t.rotation = ms(&p);
             self.last_r6 = Some(r);
         }
-        let zl = if r6.is_some() {
+        if self.pixels > 0 {
+            let rotated = r6.is_some();
+            let p = ctx.run(|rec| self.record_shading(rec, rotated))?;
+            t.light_term = p.dispatches.first().map_or(0.0, |d| d.ns * 1e-6);
+            t.per_pixel = p.dispatches.iter().skip(1).map(|d| d.ns).sum::<f64>() * 1e-6;
+        }
+        Ok((self.read_rgb(ctx)?, t))
+    }
+
+    /// Records the per-frame shading — the light term, then the per-pixel
+    /// MLP into the RGB rows — into a caller's recording (an engine's command
+    /// buffer, see `examples/embed.rs`); `rotated`: use the latent of the
+    /// last rotation [`NeuralDpi::frame`] computed. Read the result with
+    /// [`NeuralDpi::read_rgb`] once the work has completed.
+    pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>, rotated: bool) -> Result<()> {
+        let zl = if rotated && self.last_r6.is_some() {
             &self.z_rot
         } else {
             &self.z_light
         };
-        if self.pixels > 0 {
-            let p = ctx.run(|rec| {
-                self.net.record_light(rec, zl)?;
-                self.net.record(rec, &self.z_t, &self.rgb, Items::All)
-            })?;
-            t.light_term = p.dispatches.first().map_or(0.0, |d| d.ns * 1e-6);
-            t.per_pixel = p.dispatches.iter().skip(1).map(|d| d.ns).sum::<f64>() * 1e-6;
-        }
+        self.net.record_light(rec, zl)?;
+        self.net.record(rec, &self.z_t, &self.rgb, Items::All)
+    }
+
+    /// The RGB rows (device) the shading writes: one row of 3 per valid pixel,
+    /// in units of the normalised light (multiply by [`NeuralDpi::light_scale`]).
+    pub fn rgb_rows(&self) -> &Rows {
+        &self.rgb
+    }
+
+    /// The current light's scale (the mean it was normalised by).
+    pub fn light_scale(&self) -> f64 {
+        self.scale
+    }
+
+    /// The last shading's RGB per valid pixel, scaled back to the light's units.
+    pub fn read_rgb(&self, ctx: &Context) -> Result<PixelValues> {
         let v = self.rgb.read(ctx)?;
         let s = self.scale as f32;
-        let rgb = (0..self.pixels)
+        Ok((0..self.pixels)
             .map(|i| [v[3 * i] * s, v[3 * i + 1] * s, v[3 * i + 2] * s])
-            .collect();
-        Ok((rgb, t))
+            .collect())
     }
 }
 
