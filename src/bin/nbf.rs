@@ -853,10 +853,8 @@ fn render(
     requested: Option<Precision>,
     a: RenderArgs,
 ) -> anyhow::Result<()> {
-    use nbf::kernels::encoder::Encoder;
     use nbf::render::{dpi, output};
     use nbf::scene::Scene;
-    use nbf::scene::precompute::{PrecomputeOptions, Target, precompute_cached};
     let t0 = Instant::now();
     let (w, h) = parse_res(&a.res)?;
     let scene = Scene::open(&a.scene)?;
@@ -871,8 +869,8 @@ fn render(
     };
     let n = models.spec.encoder.map_size;
     let light = load_light(&a.env, n)?;
-    let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], a.rotate.to_radians());
-    let r6 = (a.rotate != 0.0).then(|| nbf::sphere::rotation::to_r6(&rot));
+    let rot = light_rotation(a.rotate);
+    let r6 = light_r6(a.rotate);
     std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("{}: {e}", a.out.display()))?;
     println!(
         "nbf render: {} ({} triangles) under {}{}, {w}x{h}, DPI, on {} ({:?})",
@@ -889,32 +887,15 @@ fn render(
     );
     let mut images = Vec::new();
     if a.method != "gt" {
-        let encoder = Encoder::new(&ctx, &models.spec.encoder, &models.encoder, p)?;
-        let popts = PrecomputeOptions {
-            width: w,
-            height: h,
-            target: Target::Dpi,
-            batch: 64,
-            quiet: a.quiet,
-        };
-        let tp = Instant::now();
-        let (lat, stats, _) = precompute_cached(
-            &ctx,
-            &scene,
-            &encoder,
-            &models.encoder,
-            &popts,
-            a.cache.as_deref(),
-        )?;
-        let tp = tp.elapsed().as_secs_f64();
-        drop(encoder);
-        let mut r = dpi::NeuralDpi::new(&ctx, &models, &lat, p)?;
-        let enc_ms = r.set_light(&ctx, &light)?;
-        r.frame(&ctx, r6)?; // warm-up: lavapipe compiles pipelines on first use
-        r.set_light(&ctx, &light)?;
-        let tf = Instant::now();
-        let (rgb, t) = r.frame(&ctx, r6)?;
-        let wall = tf.elapsed().as_secs_f64() * 1e3;
+        let NeuralFrame {
+            lat,
+            stats,
+            precompute_s: tp,
+            encode_ms: enc_ms,
+            rgb,
+            times: t,
+            wall_ms: wall,
+        } = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
         println!(
             "  precompute: {} valid pixels, {} ({tp:.2} s)",
             lat.index.len(),
@@ -999,15 +980,33 @@ fn render(
     Ok(())
 }
 
-/// Valid pixels' raster indices and RGB, the frame's device times, the precompute's seconds.
-type NeuralFrame = (
-    Vec<u32>,
-    nbf::render::dpi::PixelValues,
-    nbf::render::dpi::FrameTimes,
-    f64,
-);
+/// `--rotate DEG`: the light's rotation about the up (z) axis.
+fn light_rotation(deg: f32) -> nbf::sphere::rotation::Mat3 {
+    nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians())
+}
 
-/// The neural DPI frame of a view: precompute (cached) and one timed frame.
+/// The rotation net's input for `--rotate DEG` (None: unrotated, the net is skipped).
+fn light_r6(deg: f32) -> Option<[f32; 6]> {
+    (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&light_rotation(deg)))
+}
+
+/// A view's neural DPI frame and what it cost.
+struct NeuralFrame {
+    lat: nbf::scene::precompute::Latents,
+    stats: nbf::scene::precompute::PrecomputeStats,
+    /// Precompute wall seconds (tracing + encoding, or the cache read).
+    precompute_s: f64,
+    /// Device ms of encoding the light (once per light).
+    encode_ms: f64,
+    rgb: nbf::render::dpi::PixelValues,
+    times: nbf::render::dpi::FrameTimes,
+    /// Wall ms of the timed frame, readback included.
+    wall_ms: f64,
+}
+
+/// The neural DPI frame of a view: precompute (cached), the light encoded,
+/// a warm-up frame (lavapipe compiles pipelines on first use), then the
+/// timed frame (the rotation net rerun for it when `a.rotate` is not 0).
 fn neural_frame(
     ctx: &Context,
     p: Precision,
@@ -1028,7 +1027,7 @@ fn neural_frame(
         quiet: a.quiet,
     };
     let tp = Instant::now();
-    let (lat, _, _) = precompute_cached(
+    let (lat, stats, _) = precompute_cached(
         ctx,
         scene,
         &encoder,
@@ -1036,13 +1035,25 @@ fn neural_frame(
         &popts,
         a.cache.as_deref(),
     )?;
-    let tp = tp.elapsed().as_secs_f64();
+    let precompute_s = tp.elapsed().as_secs_f64();
     drop(encoder);
+    let r6 = light_r6(a.rotate);
     let mut r = nbf::render::dpi::NeuralDpi::new(ctx, models, &lat, p)?;
-    r.set_light(ctx, light)?;
-    r.frame(ctx, None)?; // warm-up
-    let (rgb, t) = r.frame(ctx, None)?;
-    Ok((lat.index, rgb, t, tp))
+    let encode_ms = r.set_light(ctx, light)?;
+    r.frame(ctx, r6)?;
+    r.forget_rotation();
+    let tf = Instant::now();
+    let (rgb, times) = r.frame(ctx, r6)?;
+    let wall_ms = tf.elapsed().as_secs_f64() * 1e3;
+    Ok(NeuralFrame {
+        lat,
+        stats,
+        precompute_s,
+        encode_ms,
+        rgb,
+        times,
+        wall_ms,
+    })
 }
 
 fn compare(
@@ -1076,7 +1087,14 @@ fn compare(
         a.env,
         ctx.caps().device_name
     );
-    let (index, nrgb, nt, tp) = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
+    let NeuralFrame {
+        lat,
+        precompute_s: tp,
+        rgb: nrgb,
+        times: nt,
+        ..
+    } = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
+    let index = lat.index;
     println!("  neural precompute {tp:.1} s");
     let tc = Instant::now();
     let v = cmp::trace_coefficients(&ctx, &scene, w, h, &light, 64)?;
@@ -1100,14 +1118,7 @@ fn compare(
     ];
     let gt = cmp::frame_image(&v, &v.gt);
     let e = output::auto_exposure(&gt);
-    let tonemapped = |img: &nbf::metrics::Image| {
-        let t = nbf::metrics::tonemap(img, e);
-        let mut o = image::RgbImage::new(img.width as u32, img.height as u32);
-        for (px, c) in o.pixels_mut().zip(&t.rgb) {
-            *px = image::Rgb(c.map(|x| (x * 255.0 + 0.5) as u8));
-        }
-        o
-    };
+    let tonemapped = |img: &nbf::metrics::Image| output::to_rgb8(img, e);
     let mut csv = String::from("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame\n");
     csv += "gt,dpi,49152,0,0,inf,\n";
     let gt_png = tonemapped(&gt);
@@ -1149,10 +1160,7 @@ fn compare(
     let hgrid = figure::panel_row(&hrefs, 256);
     let save = |img: &image::RgbImage, name: &str| -> anyhow::Result<std::path::PathBuf> {
         let path = a.out.join(name);
-        let tmp = a.out.join(format!(".{name}.partial"));
-        img.save_with_format(&tmp, image::ImageFormat::Png)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        std::fs::rename(&tmp, &path)?;
+        output::write_rgb8_png(&path, img)?;
         Ok(path)
     };
     let g = save(&grid, "compare.png")?;

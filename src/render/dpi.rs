@@ -209,6 +209,12 @@ impl NeuralDpi {
         Ok(ms(&prof))
     }
 
+    /// Forgets the last rotation, so that the next rotated frame reruns the
+    /// rotation net (to time it, or after the net's weights changed).
+    pub fn forget_rotation(&mut self) {
+        self.last_r6 = None;
+    }
+
     /// One frame under the current light rotated by `r6` (None: unrotated;
     /// the rotation net runs only when `r6` changed). Returns the RGB of
     /// every valid pixel and the per-stage device times.

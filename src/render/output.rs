@@ -67,15 +67,25 @@ pub fn write_exr(path: &Path, img: &Image) -> Result<()> {
     })
 }
 
-/// Tonemapped (fixed `exposure`, clamp, sRGB) 8-bit PNG.
-pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<()> {
+/// Tonemapped (fixed `exposure`, clamp, sRGB) 8-bit RGB.
+pub fn to_rgb8(img: &Image, exposure: f32) -> image::RgbImage {
     let t = metrics::tonemap(img, exposure);
     let mut out = image::RgbImage::new(img.width as u32, img.height as u32);
     for (o, v) in out.pixels_mut().zip(&t.rgb) {
         *o = image::Rgb(v.map(|x| (x * 255.0 + 0.5) as u8));
     }
+    out
+}
+
+/// An 8-bit image as PNG.
+pub fn write_rgb8_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     atomically(path, |tmp| {
-        out.save_with_format(tmp, image::ImageFormat::Png)
+        img.save_with_format(tmp, image::ImageFormat::Png)
             .map_err(|e| io(tmp, e))
     })
+}
+
+/// Tonemapped (fixed `exposure`, clamp, sRGB) 8-bit PNG.
+pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<()> {
+    write_rgb8_png(path, &to_rgb8(img, exposure))
 }

@@ -22,16 +22,11 @@ fn image(m: &SphericalMap) -> Image {
 
 /// DSSIM of `approx` against `gt` after the fixed tonemap (mean luminance to 0.18).
 pub fn map_dssim(gt: &SphericalMap, approx: &SphericalMap) -> f64 {
-    let mean: f64 = gt
-        .rgb
-        .iter()
-        .map(|v| (0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]) as f64)
-        .sum::<f64>()
-        / gt.rgb.len() as f64;
-    let e = (0.18 / mean.max(1e-12)) as f32;
+    let g = image(gt);
+    let e = crate::render::output::auto_exposure(&g);
     metrics::dssim(
         &metrics::tonemap(&image(approx), e),
-        &metrics::tonemap(&image(gt), e),
+        &metrics::tonemap(&g, e),
     )
     .unwrap_or(f64::NAN)
 }
@@ -379,13 +374,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         for a in 0..nl {
             let gt_vals: Vec<[f64; 3]> = v.transport.iter().map(|t| dpi(&d.lights[a], t)).collect();
             let gt = image(&|k| gt_vals[k]);
-            let lum: f64 = gt
-                .rgb
-                .iter()
-                .map(|p| (0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]) as f64)
-                .sum::<f64>()
-                / gt.rgb.len() as f64;
-            let e = (0.18 / lum.max(1e-12)) as f32;
+            let e = crate::render::output::auto_exposure(&gt);
             let score = |img: Image| {
                 metrics::dssim(&metrics::tonemap(&img, e), &metrics::tonemap(&gt, e))
                     .unwrap_or(f64::NAN)
