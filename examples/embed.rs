@@ -16,7 +16,7 @@ use ash::vk;
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::Models;
-use nbf::render::dpi::{NeuralDpi, builtin_sky, to_image};
+use nbf::render::shading::{NeuralShading, builtin_sky, to_image};
 use nbf::scene::Scene;
 use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::vk::{Context, ContextOptions, RawDevice};
@@ -136,7 +136,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             let (latents, _) = precompute(&ctx, &scene, &encoder, &opts, |_, _, _| {})?;
             drop(encoder);
-            let mut dpi = NeuralDpi::new(&ctx, &models, &latents, p)?;
+            let mut dpi = NeuralShading::new(&ctx, &models, &latents, p)?;
             dpi.set_light(&ctx, &builtin_sky(models.spec.encoder.map_size))?;
 
             // ---- one frame in the engine's command buffer -------------------

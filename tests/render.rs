@@ -1,4 +1,4 @@
-//! The DPI renderer (`render::dpi`): a neural frame equals the scalar chain
+//! The DPI renderer (`render::shading`): a neural frame equals the scalar chain
 //! (reference encoder on the normalised light, reference rotation net,
 //! reference DPI net on the precomputed latents, scaled back); the ground
 //! truth equals the quadrature of CPU-traced transport maps; bad lights are
@@ -9,7 +9,7 @@ use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::Models;
 use nbf::nn::reference;
-use nbf::render::dpi::{NeuralDpi, builtin_sky, check_light, ground_truth};
+use nbf::render::shading::{NeuralShading, builtin_sky, check_light, ground_truth};
 use nbf::scene::Scene;
 use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
@@ -57,7 +57,7 @@ fn neural_frame_matches_the_scalar_chain() {
             lat.index.len() > 10,
             "the sphere scene fills part of the view"
         );
-        let mut r = NeuralDpi::new(&ctx, &m, &lat, p).unwrap();
+        let mut r = NeuralShading::new(&ctx, &m, &lat, p).unwrap();
         r.set_light(&ctx, &light).unwrap();
         for (zl, r6) in [(&z_l, None), (&z_r, Some(r6))] {
             let (got, t) = r.frame(&ctx, r6).unwrap();
@@ -109,7 +109,8 @@ fn ground_truth_is_the_quadrature_of_the_transport_maps() {
     let scene = Scene::open("builtin:sphere").unwrap();
     let n = 32;
     let light = builtin_sky(n);
-    let (index, vals) = ground_truth(&ctx, &scene, 7, 5, &[&light, &light], 3).unwrap();
+    let (index, vals) =
+        ground_truth(&ctx, &scene, 7, 5, Target::Dpi, &[&light, &light], 3).unwrap();
     let bvh = SceneBvh::build(&scene.mesh);
     let tracer = BvhTracer::from_bvh(&ctx, &bvh).unwrap();
     let g = GBuffer::trace(&ctx, &tracer, &bvh, &scene, 7, 5).unwrap();

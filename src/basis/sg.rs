@@ -219,6 +219,108 @@ pub fn fit(
         .collect()
 }
 
+/// A cheaper fit for many maps (the per-pixel maps of a view, thousands of
+/// them): the lobes' axes and sharpness by [`fit`] on the channel mean
+/// downsampled to `fit_n`×`fit_n` (box filtered, `fit_n` divides the map's
+/// N), then each channel's amplitudes by non-negative least squares on the
+/// same coarse map (the error is quadratic in them: a J×J problem). A map
+/// that is 0 everywhere gets J lobes of amplitude 0.
+pub fn fit_rgb_fast(
+    map: &crate::sphere::octahedral::SphericalMap,
+    j: usize,
+    fit_n: usize,
+    steps: usize,
+) -> [Vec<Lobe>; 3] {
+    use crate::sphere::octahedral::SphericalMap;
+    let coarse = map.downsample(map.n / fit_n.clamp(1, map.n));
+    let mean = SphericalMap {
+        n: coarse.n,
+        rgb: coarse
+            .rgb
+            .iter()
+            .map(|v| [(v[0] + v[1] + v[2]) / 3.0, 0.0, 0.0])
+            .collect(),
+    };
+    let shape = fit(&mean, 0, j, steps);
+    let n = coarse.n;
+    // Lobe values at the coarse texels (the solid angle is common to every
+    // term and cancels).
+    let e: Vec<Vec<f64>> = (0..n * n)
+        .map(|t| {
+            let d = coarse.texel_direction(t % n, t / n).map(|x| x as f64);
+            shape
+                .iter()
+                .map(|l| (l.sharpness * (dot(l.axis, d) - 1.0)).exp())
+                .collect()
+        })
+        .collect();
+    let mut g = vec![0f64; j * j];
+    for row in &e {
+        for a in 0..j {
+            for b in 0..j {
+                g[a * j + b] += row[a] * row[b];
+            }
+        }
+    }
+    let ridge = 1e-9 * (0..j).map(|a| g[a * j + a]).sum::<f64>() / j as f64 + 1e-300;
+    for a in 0..j {
+        g[a * j + a] += ridge;
+    }
+    [0, 1, 2].map(|ch| {
+        let r: Vec<f64> = (0..j)
+            .map(|a| {
+                e.iter()
+                    .zip(&coarse.rgb)
+                    .map(|(row, v)| row[a] * v[ch] as f64)
+                    .sum()
+            })
+            .collect();
+        let amps = nnls(&g, &r, j);
+        shape
+            .iter()
+            .zip(amps)
+            .map(|(l, a)| {
+                let mut amplitude = [0.0; 3];
+                amplitude[ch] = a;
+                Lobe { amplitude, ..*l }
+            })
+            .collect()
+    })
+}
+
+/// Non-negative least squares on the normal equations G a = r (G J×J
+/// symmetric positive semidefinite, row-major) by projected Gauss–Seidel:
+/// the fitted functions (transport, visibility, BRDF slices, lights) are
+/// non-negative, and negative amplitudes from a plain solve ring (dark and
+/// coloured lobes) where the coarse fit cannot follow a sharp feature.
+fn nnls(g: &[f64], r: &[f64], j: usize) -> Vec<f64> {
+    let mut a = vec![0f64; j];
+    for _ in 0..200 {
+        let mut change = 0f64;
+        for k in 0..j {
+            let d = g[k * j + k];
+            if d <= 0.0 {
+                continue;
+            }
+            let s: f64 = (0..j)
+                .filter(|&l| l != k)
+                .map(|l| g[k * j + l] * a[l])
+                .sum();
+            let v = ((r[k] - s) / d).max(0.0);
+            change = change.max((v - a[k]).abs() * d.sqrt());
+            a[k] = v;
+        }
+        if change <= 1e-12 * (1.0 + r.iter().fold(0f64, |m, x| m.max(x.abs()))) {
+            break;
+        }
+    }
+    if a.iter().all(|v| v.is_finite()) {
+        a
+    } else {
+        vec![0.0; j]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,6 +356,45 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn fast_fit_is_close_to_the_full_fit() {
+        use crate::sphere::octahedral::SphericalMap;
+        // A transport-like map: cosine lobe around +z, a shadowed wedge,
+        // channels scaled by an albedo.
+        let m = SphericalMap::from_fn(32, 2, |d| {
+            let v = if d[2] > 0.0 && !(d[0] > 0.2 && d[1] > 0.0) {
+                d[2]
+            } else {
+                0.0
+            };
+            [0.8 * v, 0.5 * v, 0.2 * v]
+        });
+        let err = |l: &[Vec<Lobe>; 3]| {
+            let r = SphericalMap::from_fn(32, 1, |d| {
+                let d = d.map(|x| x as f64);
+                [0, 1, 2].map(|c| eval(&l[c], d)[c] as f32)
+            });
+            m.relative_l2(&r)
+        };
+        let full = [0, 1, 2].map(|c| fit(&m, c, 8, 300));
+        let fast = fit_rgb_fast(&m, 8, 16, 150);
+        let (ef, eq) = (err(&full), err(&fast));
+        assert!(eq < 1.3 * ef + 0.03, "fast {eq} vs full {ef}");
+        // The channels keep their albedo ratio.
+        let i = fast
+            .clone()
+            .map(|l| l.iter().map(|x| x.integral()).collect::<Vec<_>>());
+        let tot = |c: usize| i[c].iter().map(|v| v[c]).sum::<f64>();
+        assert!((tot(2) / tot(0) - 0.25).abs() < 1e-6, "{}", tot(2) / tot(0));
+        // A black map: zero amplitudes, no NaN.
+        let z = fit_rgb_fast(&SphericalMap::zeros(32), 4, 16, 20);
+        assert!(
+            z.iter()
+                .flatten()
+                .all(|l| l.amplitude.iter().all(|a| *a == 0.0))
+        );
     }
 
     #[test]

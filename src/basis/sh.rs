@@ -85,6 +85,88 @@ pub fn project(map: &SphericalMap, l_max: usize) -> [Vec<f64>; 3] {
     c
 }
 
+/// [`project`] of many maps at once as one matrix product (the basis
+/// sampled at the texel centres, weighted by the texel's solid angle, times
+/// the maps' channels): for the high degrees of a storage sweep, where the
+/// per-texel evaluation of `project` would dominate.
+pub struct Projector {
+    pub l_max: usize,
+    pub n: usize,
+    /// count(l_max) × N², row-major: dω · Y_i(texel).
+    y: Vec<f32>,
+}
+
+impl Projector {
+    pub fn new(l_max: usize, n: usize) -> Projector {
+        let k = count(l_max);
+        let n2 = n * n;
+        let map = SphericalMap::zeros(n);
+        let dw = texel_solid_angle(n) as f64;
+        let mut y = vec![0f32; k * n2];
+        let mut v = vec![0f64; k];
+        for t in 0..n2 {
+            let d = map.texel_direction(t % n, t / n);
+            eval(l_max, [d[0] as f64, d[1] as f64, d[2] as f64], &mut v);
+            for i in 0..k {
+                y[i * n2 + t] = (v[i] * dw) as f32;
+            }
+        }
+        Projector { l_max, n, y }
+    }
+
+    /// Coefficients of every map, channel-major per map (fp32 products, fp32
+    /// sums: a relative error of ~1e-6 · √N² against `project`); groups of
+    /// 16 maps on rayon's threads.
+    pub fn project(&self, maps: &[SphericalMap]) -> Vec<[Vec<f32>; 3]> {
+        use rayon::prelude::*;
+        maps.par_chunks(16)
+            .flat_map_iter(|c| self.project_group(c))
+            .collect()
+    }
+
+    fn project_group(&self, maps: &[SphericalMap]) -> Vec<[Vec<f32>; 3]> {
+        let (k, n2, m) = (count(self.l_max), self.n * self.n, 3 * maps.len());
+        if maps.is_empty() {
+            return Vec::new();
+        }
+        // X: N² × 3·maps (texel-major), C = Y·X: k × 3·maps.
+        let mut x = vec![0f32; n2 * m];
+        for (j, map) in maps.iter().enumerate() {
+            assert_eq!(
+                map.n, self.n,
+                "a {0}x{0} map for a {1}x{1} projector",
+                map.n, self.n
+            );
+            for (t, v) in map.rgb.iter().enumerate() {
+                x[t * m + 3 * j..t * m + 3 * j + 3].copy_from_slice(v);
+            }
+        }
+        let mut c = vec![0f32; k * m];
+        // SAFETY: y is k×n2, x is n2×m, c is k×m, all row-major and in bounds.
+        unsafe {
+            matrixmultiply::sgemm(
+                k,
+                n2,
+                m,
+                1.0,
+                self.y.as_ptr(),
+                n2 as isize,
+                1,
+                x.as_ptr(),
+                m as isize,
+                1,
+                0.0,
+                c.as_mut_ptr(),
+                m as isize,
+                1,
+            );
+        }
+        (0..maps.len())
+            .map(|j| [0, 1, 2].map(|ch| (0..k).map(|i| c[i * m + 3 * j + ch]).collect()))
+            .collect()
+    }
+}
+
 /// Reconstructs the function at `d` from one channel's coefficients.
 pub fn reconstruct(coeffs: &[f64], l_max: usize, d: [f64; 3]) -> f64 {
     let mut y = vec![0f64; count(l_max)];
@@ -307,6 +389,33 @@ impl Gaunt {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn projector_equals_project() {
+        let maps: Vec<SphericalMap> = (0..3)
+            .map(|s| {
+                SphericalMap::from_fn(16, 1, move |d| {
+                    [
+                        1.0 + d[2] * s as f32,
+                        (d[0] * 4.0).sin() + 1.5,
+                        d[1].max(0.0).powi(8),
+                    ]
+                })
+            })
+            .collect();
+        let p = Projector::new(9, 16);
+        let got = p.project(&maps);
+        for (m, g) in maps.iter().zip(&got) {
+            let want = project(m, 9);
+            for ch in 0..3 {
+                let scale = want[ch].iter().fold(0f64, |a, b| a.max(b.abs()));
+                for (a, b) in g[ch].iter().zip(&want[ch]) {
+                    // fp32 basis values and sums over 256 texels.
+                    assert!((*a as f64 - b).abs() < 1e-5 * scale, "{a} vs {b}");
+                }
+            }
+        }
+    }
 
     /// (direction, weight) of a quadrature exact for polynomials of degree
     /// < 2·nt in cos θ and < nphi in φ harmonics.

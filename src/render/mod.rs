@@ -1,8 +1,10 @@
-//! Rendering: the DPI shading pipeline (neural on the device, the ground
-//! truth by quadrature), the side-by-side comparisons with the classical
-//! bases, figures, and writing frames (EXR, PNG).
+//! Rendering: the DPI and TPI shading pipelines (neural on the device, the
+//! ground truth by quadrature), the classical bases at any storage, the
+//! comparisons, the storage sweep, the rotating-light animation, figures,
+//! and writing frames (EXR, PNG).
 
 pub mod compare;
-pub mod dpi;
 pub mod figure;
+pub mod methods;
 pub mod output;
+pub mod shading;

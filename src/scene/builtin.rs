@@ -8,11 +8,13 @@ use glam::Vec3;
 
 use super::mesh::{Material, Mesh};
 
+/// Diffuse grey (the DPI application shades it exactly; TPI's BRDF slice of
+/// a Lambertian is the cosine over π).
 const GROUND: Material = Material {
     base_color: [0.7, 0.7, 0.7],
     roughness: 0.8,
     metallic: 0.0,
-    specular: 0.5,
+    specular: 0.0,
 };
 
 /// A square [-half, half]² in the plane z = `z`, facing +z.
@@ -255,18 +257,21 @@ pub fn teapot(material: Material) -> Mesh {
 }
 
 /// The built-in scenes by name (`builtin:NAME` on the command line).
-pub const NAMES: [&str; 3] = ["teapot", "sphere", "box"];
+pub const NAMES: [&str; 4] = ["teapot", "glossy", "sphere", "box"];
 
 /// A built-in scene's mesh and camera, or `None` for an unknown name.
 pub fn scene(name: &str) -> Option<(Mesh, super::Camera)> {
     let mut m = plane(6.0, 0.0, GROUND);
     match name {
+        // Diffuse (the default scene: DPI under `--app auto`).
         "teapot" => m.append(&teapot(Material {
             base_color: [0.8, 0.35, 0.2],
             roughness: 0.3,
             metallic: 0.0,
-            specular: 0.5,
+            specular: 0.0,
         })),
+        // A copper teapot: glossy, the TPI application's built-in scene.
+        "glossy" => m.append(&teapot(Material::parse("metal").expect("a preset"))),
         // Unit sphere, its centre 2 above the ground.
         "sphere" => m.append(&sphere(
             Vec3::new(0.0, 0.0, 2.0),

@@ -20,13 +20,81 @@ pub struct Material {
 }
 
 impl Default for Material {
+    /// Light grey Lambertian (no specular lobe): what a mesh without a
+    /// material gets.
     fn default() -> Material {
         Material {
             base_color: [0.8, 0.8, 0.8],
             roughness: 0.5,
             metallic: 0.0,
-            specular: 0.5,
+            specular: 0.0,
         }
+    }
+}
+
+impl Material {
+    /// No specular lobe (a dielectric with F0 = 0): its shading needs only
+    /// the cosine-weighted transport, the DPI application.
+    pub fn is_diffuse(&self) -> bool {
+        self.metallic == 0.0 && self.specular == 0.0
+    }
+
+    /// A material from the command line: a preset (`diffuse`, `glossy`,
+    /// `metal`) and/or `key=value` pairs separated by commas, e.g.
+    /// `glossy,base=0.9:0.3:0.2,roughness=0.2` (base: r:g:b in 0..1;
+    /// roughness, metallic, specular in 0..1).
+    pub fn parse(spec: &str) -> std::result::Result<Material, String> {
+        let mut m = Material::default();
+        for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let unit = |v: &str| -> std::result::Result<f32, String> {
+                v.parse::<f32>()
+                    .ok()
+                    .filter(|x| (0.0..=1.0).contains(x))
+                    .ok_or_else(|| format!("{part:?}: expected a number in 0..1"))
+            };
+            match part.split_once('=') {
+                None => {
+                    m = match part {
+                        "diffuse" => Material::default(),
+                        "glossy" => Material {
+                            base_color: [0.8, 0.35, 0.2],
+                            roughness: 0.3,
+                            metallic: 0.0,
+                            specular: 0.5,
+                        },
+                        "metal" => Material {
+                            base_color: [0.95, 0.64, 0.54],
+                            roughness: 0.3,
+                            metallic: 1.0,
+                            specular: 0.5,
+                        },
+                        _ => {
+                            return Err(format!(
+                                "unknown material preset {part:?}: diffuse, glossy or metal"
+                            ));
+                        }
+                    }
+                }
+                Some(("base", v)) => {
+                    let c: Vec<f32> = v
+                        .split(':')
+                        .map(unit)
+                        .collect::<std::result::Result<_, _>>()?;
+                    m.base_color = c
+                        .try_into()
+                        .map_err(|_| format!("{part:?}: base takes r:g:b"))?;
+                }
+                Some(("roughness", v)) => m.roughness = unit(v)?,
+                Some(("metallic", v)) => m.metallic = unit(v)?,
+                Some(("specular", v)) => m.specular = unit(v)?,
+                Some((k, _)) => {
+                    return Err(format!(
+                        "unknown material key {k:?}: base, roughness, metallic, specular"
+                    ));
+                }
+            }
+        }
+        Ok(m)
     }
 }
 
@@ -234,6 +302,11 @@ fn load_obj(path: &Path) -> Result<(Mesh, MeshReport)> {
                 .shininess
                 .map(|ns| (2.0 / (ns.max(0.0) + 2.0)).sqrt())
                 .unwrap_or(0.5),
+            // Ks is F0 (4 % for common dielectrics = specular 0.5); no Ks: diffuse.
+            specular: m
+                .specular
+                .map(|ks| ((ks[0] + ks[1] + ks[2]) / 3.0 / 0.08).clamp(0.0, 1.0))
+                .unwrap_or(0.0),
             ..Material::default()
         })
         .collect();

@@ -26,7 +26,7 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// `builtin:teapot` / `builtin:sphere` / `builtin:box`, or a mesh file
+    /// `builtin:teapot` / `builtin:glossy` / `builtin:sphere` / `builtin:box`, or a mesh file
     /// (.obj or .ply, on a ground plane under it), framed by the default camera.
     pub fn open(spec: &str) -> Result<Scene> {
         let path = std::path::Path::new(spec);
@@ -65,5 +65,33 @@ impl Scene {
             camera,
             report,
         })
+    }
+}
+
+impl Scene {
+    /// The application the scene needs: DPI when every triangle's material
+    /// is diffuse (the cosine-weighted transport is all there is to shade),
+    /// TPI (visibility × BRDF slice, fixed view) otherwise.
+    pub fn app(&self) -> precompute::Target {
+        let glossy = self
+            .mesh
+            .material_ids
+            .iter()
+            .any(|&m| !self.mesh.materials[m as usize].is_diffuse());
+        if glossy {
+            precompute::Target::Tpi
+        } else {
+            precompute::Target::Dpi
+        }
+    }
+
+    /// Gives every triangle but the ground plane's (the first two, in every
+    /// scene [`Scene::open`] makes) the material `m`.
+    pub fn set_object_material(&mut self, m: Material) {
+        let id = self.mesh.materials.len() as u32;
+        self.mesh.materials.push(m);
+        for t in self.mesh.material_ids.iter_mut().skip(2) {
+            *t = id;
+        }
     }
 }

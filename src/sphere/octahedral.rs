@@ -106,6 +106,27 @@ impl SphericalMap {
         square_to_sphere(self.texel_center(ix, iy))
     }
 
+    /// The map at `n / k` by averaging k×k texel blocks: exact box filtering
+    /// (every texel of the equal-area map spans the same solid angle, and a
+    /// coarse texel is the union of its fine ones), so integrals are kept.
+    /// `k` must divide `n`.
+    pub fn downsample(&self, k: usize) -> SphericalMap {
+        assert!(k > 0 && self.n % k == 0, "downsample {} by {k}", self.n);
+        let m = self.n / k;
+        let mut out = SphericalMap::zeros(m);
+        let w = 1.0 / (k * k) as f32;
+        for iy in 0..self.n {
+            for ix in 0..self.n {
+                let v = self.rgb[iy * self.n + ix];
+                let o = &mut out.rgb[(iy / k) * m + ix / k];
+                for c in 0..3 {
+                    o[c] += v[c] * w;
+                }
+            }
+        }
+        out
+    }
+
     /// Projects `f` by averaging `s`×`s` stratified samples per texel, so a
     /// feature smaller than a texel keeps its energy.
     pub fn from_fn(n: usize, s: usize, f: impl Fn([f32; 3]) -> [f32; 3]) -> SphericalMap {

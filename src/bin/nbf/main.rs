@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
+
+mod apps;
 use nbf::kernels::dense::{Activation, Dense, DenseShape};
 use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
 use nbf::kernels::{Precision, Rows};
@@ -36,22 +38,23 @@ struct Cli {
 enum Command {
     /// Print the devices, the chosen device's capabilities and limits, and the kernel variants it uses.
     Info,
-    /// Renders a scene under an environment light (the default command): all-frequency
-    /// diffuse shading with shadows (DPI) by the neural method on the device, and the
-    /// brute-force ground truth over the same transport maps; writes linear EXR and
-    /// tonemapped PNG and prints the per-stage times.
+    /// Renders a scene under an environment light (the default command): DPI (diffuse
+    /// shading with shadows) or TPI (glossy relighting from the fixed view) by the neural
+    /// method on the device, a classical basis, or the brute-force ground truth over the
+    /// same maps; writes linear EXR and tonemapped PNG and prints the per-stage times.
     Render {
-        /// builtin:teapot, builtin:sphere, builtin:box, or an .obj/.ply mesh.
+        /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
         #[arg(long, default_value = "builtin:teapot")]
         scene: String,
         /// An equirectangular .exr/.hdr environment map, or builtin:sky.
         #[arg(long, default_value = "builtin:sky")]
         env: String,
-        /// neural, gt, or both (side by side, with the DSSIM of neural against gt).
-        #[arg(long, default_value = "both", value_parser = ["neural", "gt", "both"])]
+        /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
+        /// with the DSSIM of neural against gt).
+        #[arg(long, default_value = "both", value_parser = ["neural", "sh", "wavelet", "sg", "gt", "both"])]
         method: String,
         /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
-        /// (the ground truth rotates the map).
+        /// (SH and SG rotate exactly, the wavelets and the ground truth rotate the map).
         #[arg(long, default_value_t = 0.0)]
         rotate: f32,
         #[arg(long, default_value = "128x128")]
@@ -59,19 +62,11 @@ enum Command {
         /// Output folder.
         #[arg(long, default_value = "out")]
         out: std::path::PathBuf,
-        /// A folder of trained weights instead of the shipped ones.
-        #[arg(long)]
-        weights: Option<std::path::PathBuf>,
-        /// Latent cache folder (as precompute).
-        #[arg(long)]
-        cache: Option<std::path::PathBuf>,
-        #[arg(long)]
-        no_cache: bool,
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        common: apps::CommonArgs,
     },
     /// One scene, one light, every method at equal storage (64 numbers per channel): a PNG
-    /// grid GT | neural | SH | wavelet with DSSIM and per-frame device time under each, error
+    /// grid GT | neural | SH | wavelet | SG with DSSIM and per-frame time under each, error
     /// heat maps, and DIR/metrics.csv (method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame).
     Compare {
         #[arg(long, default_value = "builtin:teapot")]
@@ -79,21 +74,12 @@ enum Command {
         /// An equirectangular .exr/.hdr environment map, or builtin:sky.
         #[arg(long, default_value = "builtin:sky")]
         env: String,
-        /// dpi (diffuse shading with shadows), or auto (dpi: TPI comparisons are not built yet).
-        #[arg(long, default_value = "auto", value_parser = ["dpi", "auto"])]
-        app: String,
         #[arg(long, default_value = "128x128")]
         res: String,
         #[arg(long, default_value = "out/compare")]
         out: std::path::PathBuf,
-        #[arg(long)]
-        weights: Option<std::path::PathBuf>,
-        #[arg(long)]
-        cache: Option<std::path::PathBuf>,
-        #[arg(long)]
-        no_cache: bool,
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        common: apps::CommonArgs,
     },
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
@@ -308,37 +294,32 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         rotate: 0.0,
         res: "128x128".into(),
         out: "out".into(),
-        weights: None,
-        cache: None,
-        no_cache: false,
-        quiet: false,
+        common: apps::CommonArgs {
+            material: None,
+            app: "auto".into(),
+            weights: None,
+            cache: None,
+            no_cache: false,
+            quiet: false,
+        },
     };
     match cli.command.unwrap_or(default) {
         Command::Info => info(&opts, requested),
         Command::Compare {
             scene,
             env,
-            app: _,
             res,
             out,
-            weights,
-            cache,
-            no_cache,
-            quiet,
-        } => compare(
+            common,
+        } => apps::compare(
             &opts,
             requested,
-            RenderArgs {
+            apps::CompareArgs {
                 scene,
                 env,
-                method: "all".into(),
-                rotate: 0.0,
                 res,
                 out,
-                weights,
-                cache: (!no_cache)
-                    .then(|| cache.unwrap_or_else(nbf::scene::precompute::default_cache_dir)),
-                quiet,
+                common,
             },
         ),
         Command::Render {
@@ -348,24 +329,18 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             rotate,
             res,
             out,
-            weights,
-            cache,
-            no_cache,
-            quiet,
-        } => render(
+            common,
+        } => apps::render(
             &opts,
             requested,
-            RenderArgs {
+            apps::RenderArgs {
                 scene,
                 env,
                 method,
                 rotate,
                 res,
                 out,
-                weights,
-                cache: (!no_cache)
-                    .then(|| cache.unwrap_or_else(nbf::scene::precompute::default_cache_dir)),
-                quiet,
+                common,
             },
         ),
         Command::Run { size } => run(&opts, requested, size),
@@ -808,376 +783,6 @@ fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyh
         png.display(),
         csv_path.display()
     );
-    Ok(())
-}
-
-/// `nbf render`'s arguments, passed on as one value.
-struct RenderArgs {
-    scene: String,
-    env: String,
-    method: String,
-    rotate: f32,
-    res: String,
-    out: std::path::PathBuf,
-    weights: Option<std::path::PathBuf>,
-    cache: Option<std::path::PathBuf>,
-    quiet: bool,
-}
-
-fn parse_res(res: &str) -> anyhow::Result<(u32, u32)> {
-    res.split_once(['x', 'X'])
-        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
-        .filter(|&(a, b)| a > 0 && b > 0)
-        .ok_or_else(|| anyhow::anyhow!("--res {res:?}: expected WxH, e.g. 128x128"))
-}
-
-/// The light map of `--env` at the encoder's resolution.
-fn load_light(env: &str, n: usize) -> anyhow::Result<nbf::sphere::octahedral::SphericalMap> {
-    if env == "builtin:sky" {
-        return Ok(nbf::render::dpi::builtin_sky(n));
-    }
-    let path = std::path::Path::new(env);
-    let (eq, report) = nbf::sphere::envmap::load_equirect(path)?;
-    if report.negative_clamped > 0 {
-        eprintln!(
-            "warning: {}: {} negative texel values clamped to 0",
-            path.display(),
-            report.negative_clamped
-        );
-    }
-    Ok(eq.to_octahedral(n, 4))
-}
-
-fn render(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: RenderArgs,
-) -> anyhow::Result<()> {
-    use nbf::render::{dpi, output};
-    use nbf::scene::Scene;
-    let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
-    let scene = Scene::open(&a.scene)?;
-    if let Some(warn) = scene.report.warning(std::path::Path::new(&scene.name)) {
-        eprintln!("warning: {warn}");
-    }
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = match &a.weights {
-        Some(d) => nbf::nn::models::Models::load(d)?,
-        None => nbf::nn::models::Models::shipped()?,
-    };
-    let n = models.spec.encoder.map_size;
-    let light = load_light(&a.env, n)?;
-    let rot = light_rotation(a.rotate);
-    let r6 = light_r6(a.rotate);
-    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("{}: {e}", a.out.display()))?;
-    println!(
-        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, DPI, on {} ({:?})",
-        scene.name,
-        scene.mesh.triangles.len(),
-        a.env,
-        if a.rotate != 0.0 {
-            format!(" rotated {}° about z", a.rotate)
-        } else {
-            String::new()
-        },
-        ctx.caps().device_name,
-        p
-    );
-    let mut images = Vec::new();
-    if a.method != "gt" {
-        let NeuralFrame {
-            lat,
-            stats,
-            precompute_s: tp,
-            encode_ms: enc_ms,
-            rgb,
-            times: t,
-            wall_ms: wall,
-        } = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
-        println!(
-            "  precompute: {} valid pixels, {} ({tp:.2} s)",
-            lat.index.len(),
-            if stats.from_cache {
-                "latents from the cache".to_string()
-            } else {
-                format!(
-                    "{:.1} M shadow rays traced and encoded",
-                    stats.rays as f64 * 1e-6
-                )
-            }
-        );
-        println!("  per-stage device time (timestamps):");
-        println!("    encode light (once per light)   {enc_ms:9.3} ms");
-        println!(
-            "    rotation net (when it moved)    {:9.3} ms{}",
-            t.rotation,
-            if r6.is_none() {
-                " (skipped: unrotated)"
-            } else {
-                ""
-            }
-        );
-        println!(
-            "    light term (once per frame)     {:9.3} ms",
-            t.light_term
-        );
-        println!(
-            "    per-pixel MLP ({} pixels)     {:9.3} ms ({:.0} ns/pixel)",
-            lat.index.len(),
-            t.per_pixel,
-            t.per_pixel * 1e6 / lat.index.len().max(1) as f64
-        );
-        println!(
-            "  frame: {:.3} ms device ({:.1} ms wall, readback included)",
-            t.rotation + t.light_term + t.per_pixel,
-            wall
-        );
-        images.push(("neural", dpi::to_image(w, h, &lat.index, &rgb)));
-    }
-    if a.method != "neural" {
-        let tg = Instant::now();
-        let lit = if a.rotate != 0.0 {
-            light.rotated(&rot, 2)
-        } else {
-            light.clone()
-        };
-        let (index, mut vals) = dpi::ground_truth(&ctx, &scene, w, h, &[&lit], 64)?;
-        println!(
-            "  ground truth: {} pixels x {} texels quadrature ({:.2} s)",
-            index.len(),
-            n * n,
-            tg.elapsed().as_secs_f64()
-        );
-        images.push(("gt", dpi::to_image(w, h, &index, &vals.remove(0))));
-    }
-    // One exposure for every image (the ground truth's when there is one).
-    let e = output::auto_exposure(&images.last().expect("a method ran").1);
-    for (name, img) in &images {
-        let exr = a.out.join(format!("render-{name}.exr"));
-        let png = a.out.join(format!("render-{name}.png"));
-        output::write_exr(&exr, img)?;
-        output::write_png(&png, img, e)?;
-        println!("  wrote {} and {}", exr.display(), png.display());
-    }
-    if let [(_, nimg), (_, gimg)] = &images[..] {
-        let d = nbf::metrics::dssim(
-            &nbf::metrics::tonemap(nimg, e),
-            &nbf::metrics::tonemap(gimg, e),
-        )
-        .unwrap_or(f64::NAN);
-        println!(
-            "  neural vs ground truth: DSSIM {d:.4}, relative L1 {:.4}, PSNR {:.2} dB",
-            nbf::metrics::relative_l1(nimg, gimg),
-            nbf::metrics::psnr(nimg, gimg)
-        );
-    }
-    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
-    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
-        anyhow::bail!("the validation layer reported problems (see above)");
-    }
-    Ok(())
-}
-
-/// `--rotate DEG`: the light's rotation about the up (z) axis.
-fn light_rotation(deg: f32) -> nbf::sphere::rotation::Mat3 {
-    nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians())
-}
-
-/// The rotation net's input for `--rotate DEG` (None: unrotated, the net is skipped).
-fn light_r6(deg: f32) -> Option<[f32; 6]> {
-    (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&light_rotation(deg)))
-}
-
-/// A view's neural DPI frame and what it cost.
-struct NeuralFrame {
-    lat: nbf::scene::precompute::Latents,
-    stats: nbf::scene::precompute::PrecomputeStats,
-    /// Precompute wall seconds (tracing + encoding, or the cache read).
-    precompute_s: f64,
-    /// Device ms of encoding the light (once per light).
-    encode_ms: f64,
-    rgb: nbf::render::dpi::PixelValues,
-    times: nbf::render::dpi::FrameTimes,
-    /// Wall ms of the timed frame, readback included.
-    wall_ms: f64,
-}
-
-/// The neural DPI frame of a view: precompute (cached), the light encoded,
-/// a warm-up frame (lavapipe compiles pipelines on first use), then the
-/// timed frame (the rotation net rerun for it when `a.rotate` is not 0).
-fn neural_frame(
-    ctx: &Context,
-    p: Precision,
-    models: &nbf::nn::models::Models,
-    scene: &nbf::scene::Scene,
-    light: &nbf::sphere::octahedral::SphericalMap,
-    (w, h): (u32, u32),
-    a: &RenderArgs,
-) -> anyhow::Result<NeuralFrame> {
-    use nbf::kernels::encoder::Encoder;
-    use nbf::scene::precompute::{PrecomputeOptions, Target, precompute_cached};
-    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, p)?;
-    let popts = PrecomputeOptions {
-        width: w,
-        height: h,
-        target: Target::Dpi,
-        batch: 64,
-        quiet: a.quiet,
-    };
-    let tp = Instant::now();
-    let (lat, stats, _) = precompute_cached(
-        ctx,
-        scene,
-        &encoder,
-        &models.encoder,
-        &popts,
-        a.cache.as_deref(),
-    )?;
-    let precompute_s = tp.elapsed().as_secs_f64();
-    drop(encoder);
-    let r6 = light_r6(a.rotate);
-    let mut r = nbf::render::dpi::NeuralDpi::new(ctx, models, &lat, p)?;
-    let encode_ms = r.set_light(ctx, light)?;
-    r.frame(ctx, r6)?;
-    r.forget_rotation();
-    let tf = Instant::now();
-    let (rgb, times) = r.frame(ctx, r6)?;
-    let wall_ms = tf.elapsed().as_secs_f64() * 1e3;
-    Ok(NeuralFrame {
-        lat,
-        stats,
-        precompute_s,
-        encode_ms,
-        rgb,
-        times,
-        wall_ms,
-    })
-}
-
-fn compare(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: RenderArgs,
-) -> anyhow::Result<()> {
-    use nbf::render::compare::{self as cmp, MethodFrame};
-    use nbf::render::{figure, output};
-    let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
-    if w < 11 || h < 11 {
-        anyhow::bail!(
-            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
-            a.res
-        );
-    }
-    let scene = nbf::scene::Scene::open(&a.scene)?;
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = match &a.weights {
-        Some(d) => nbf::nn::models::Models::load(d)?,
-        None => nbf::nn::models::Models::shipped()?,
-    };
-    let n = models.spec.encoder.map_size;
-    let light = load_light(&a.env, n)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("{}: {e}", a.out.display()))?;
-    println!(
-        "nbf compare: {} under {}, {w}x{h}, DPI, 64 numbers per channel, on {} ({p:?})",
-        scene.name,
-        a.env,
-        ctx.caps().device_name
-    );
-    let NeuralFrame {
-        lat,
-        precompute_s: tp,
-        rgb: nrgb,
-        times: nt,
-        ..
-    } = neural_frame(&ctx, p, &models, &scene, &light, (w, h), &a)?;
-    let index = lat.index;
-    println!("  neural precompute {tp:.1} s");
-    let tc = Instant::now();
-    let v = cmp::trace_coefficients(&ctx, &scene, w, h, &light, 64)?;
-    println!(
-        "  traced {} transport maps once for GT, SH and wavelet coefficients ({:.1} s)",
-        v.index.len(),
-        tc.elapsed().as_secs_f64()
-    );
-    if v.index != index {
-        anyhow::bail!("the precompute and the tracing pass saw different pixels");
-    }
-    let frames = vec![
-        MethodFrame {
-            name: "neural",
-            storage_floats: models.spec.latent / 3,
-            rgb: nrgb,
-            ms: nt.light_term + nt.per_pixel,
-        },
-        cmp::sh_frame(&ctx, &v, &light, p)?,
-        cmp::wavelet_frame(&ctx, &v, &light, p)?,
-    ];
-    let gt = cmp::frame_image(&v, &v.gt);
-    let e = output::auto_exposure(&gt);
-    let tonemapped = |img: &nbf::metrics::Image| output::to_rgb8(img, e);
-    let mut csv = String::from("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame\n");
-    csv += "gt,dpi,49152,0,0,inf,\n";
-    let gt_png = tonemapped(&gt);
-    let mut panels = vec![(
-        gt_png,
-        vec!["ground truth".to_string(), "128x128 map".to_string()],
-    )];
-    let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
-    println!("\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame (device) |");
-    println!("|---|---|---|---|---|---|");
-    for f in &frames {
-        let img = cmp::frame_image(&v, &f.rgb);
-        let s = cmp::score(&img, &gt, e);
-        println!(
-            "| {} | {} | {:.4} | {:.4} | {:.2} | {:.3} |",
-            f.name, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
-        );
-        csv += &format!(
-            "{},dpi,{},{},{},{},{}\n",
-            f.name, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
-        );
-        output::write_exr(&a.out.join(format!("{}.exr", f.name)), &img)?;
-        panels.push((
-            tonemapped(&img),
-            vec![
-                f.name.to_string(),
-                format!("DSSIM {:.4}", s.dssim),
-                format!("{:.2} ms", f.ms),
-            ],
-        ));
-        heat.push((cmp::error_map(&img, &gt), vec![f.name.to_string()]));
-    }
-    output::write_exr(&a.out.join("gt.exr"), &gt)?;
-    let refs: Vec<(&image::RgbImage, Vec<String>)> =
-        panels.iter().map(|(i, c)| (i, c.clone())).collect();
-    let grid = figure::panel_row(&refs, 256);
-    let hrefs: Vec<(&image::RgbImage, Vec<String>)> =
-        heat.iter().map(|(i, c)| (i, c.clone())).collect();
-    let hgrid = figure::panel_row(&hrefs, 256);
-    let save = |img: &image::RgbImage, name: &str| -> anyhow::Result<std::path::PathBuf> {
-        let path = a.out.join(name);
-        output::write_rgb8_png(&path, img)?;
-        Ok(path)
-    };
-    let g = save(&grid, "compare.png")?;
-    let hm = save(&hgrid, "errors.png")?;
-    let mp = a.out.join("metrics.csv");
-    std::fs::write(a.out.join(".metrics.csv.partial"), &csv)?;
-    std::fs::rename(a.out.join(".metrics.csv.partial"), &mp)?;
-    println!(
-        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
-        g.display(),
-        hm.display(),
-        mp.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
-        anyhow::bail!("the validation layer reported problems (see above)");
-    }
     Ok(())
 }
 

@@ -1,26 +1,30 @@
-//! All-frequency shading of diffuse scenes (the paper's DPI application).
+//! The paper's two applications on the device: all-frequency shading of
+//! diffuse scenes with shadows (DPI: ∫ L·T over each pixel's transport map)
+//! and relighting of glossy scenes from a fixed view (TPI: ∫ L·V·B over each
+//! pixel's visibility and BRDF slice).
 //!
-//! Per frame, on the device: the light map is normalised to mean 1 (the
-//! networks were trained on such lights; the product is linear in the light,
-//! so the frame is scaled back by the mean), encoded once to z_L, rotated in
-//! latent space by the rotation net (only when the rotation changed), folded
-//! into the DPI net's first layer once (c = W_L z_L + b), and the per-pixel
-//! MLP runs over the valid pixels only, on their precomputed transport
-//! latents. The ground truth is the brute-force 4π/N² quadrature over the
-//! same transport maps (traced again, in batches, never all held at once).
+//! Per frame: the light map is normalised to mean 1 (the networks were
+//! trained on such lights; both products are linear in the light, so the
+//! frame is scaled back by the mean), encoded once to z_L, rotated in latent
+//! space by the rotation net (only when the rotation changed), folded into
+//! the DPI or TPI net's first layer once (c = W_L z_L + b), and the per-pixel
+//! MLP runs over the valid pixels only, on their precomputed latents (one
+//! transport latent, or visibility then BRDF). The ground truth is the
+//! brute-force 4π/N² quadrature over the same maps (traced again, in
+//! batches, never all held at once).
 
 use glam::Vec3;
 
 use crate::error::{Error, Result};
 use crate::kernels::encoder::{Encoder, EncoderScratch};
 use crate::kernels::mlp::{FusedMlp, Items};
-use crate::kernels::transport::{MapKind, TransportMaps};
+use crate::kernels::transport::TransportMaps;
 use crate::kernels::{Precision, Rows};
 use crate::nn::models::Models;
 use crate::scene::Scene;
 use crate::scene::bvh::SceneBvh;
 use crate::scene::gbuffer::GBuffer;
-use crate::scene::precompute::Latents;
+use crate::scene::precompute::{Latents, Target};
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::{Context, Profile};
 
@@ -107,9 +111,11 @@ fn ms(p: &Profile) -> f64 {
     p.total_ns() * 1e-6
 }
 
-/// The neural DPI renderer of one view: device buffers for the light, its
-/// latent, the pixels' transport latents and their RGB, allocated once.
-pub struct NeuralDpi {
+/// The neural renderer of one view (DPI or TPI, as its precompute):
+/// device buffers for the light, its latent, the pixels' latents and their
+/// RGB, allocated once.
+pub struct NeuralShading {
+    target: Target,
     n: usize,
     latent: usize,
     precision: Precision,
@@ -130,20 +136,29 @@ pub struct NeuralDpi {
     scale: f64,
 }
 
-impl NeuralDpi {
-    /// `latents`: the DPI precompute of the view (`Target::Dpi`).
+impl NeuralShading {
+    /// `latents`: the precompute of the view; its target picks the
+    /// application (`Target::Dpi`: the DPI net on transport latents,
+    /// `Target::Tpi`: the TPI net on visibility + BRDF latents).
     pub fn new(
         ctx: &Context,
         models: &Models,
         latents: &Latents,
         precision: Precision,
-    ) -> Result<NeuralDpi> {
+    ) -> Result<NeuralShading> {
         let spec = &models.spec;
-        if latents.maps_per_pixel() != 1 || latents.latent != spec.latent {
+        let (net_spec, net_weights) = match latents.target {
+            Target::Dpi => (&spec.dpi, &models.dpi),
+            Target::Tpi => (&spec.tpi, &models.tpi),
+        };
+        let per_pixel = latents.maps_per_pixel() * latents.latent;
+        if latents.latent != spec.latent || net_spec.input_width() != spec.latent + per_pixel {
             return Err(Error::arg(
                 "render",
                 format!(
-                    "the DPI renderer takes one {}-value transport latent per pixel, the precompute has {} of {}",
+                    "the {} net takes {} values per pixel after the light's {}; the precompute has {} latents of {}",
+                    net_spec.name,
+                    net_spec.input_width().saturating_sub(spec.latent),
                     spec.latent,
                     latents.maps_per_pixel(),
                     latents.latent
@@ -158,9 +173,10 @@ impl NeuralDpi {
         let f32p = Precision::F32;
         let encoder = Encoder::new(ctx, &spec.encoder, &models.encoder, f32p)?;
         let scratch = encoder.scratch(ctx, 1)?;
-        let net = FusedMlp::new(ctx, &spec.dpi, &models.dpi, precision, true)?;
+        let net = FusedMlp::new(ctx, net_spec, net_weights, precision, true)?;
         let zt: Vec<f32> = latents.data.iter().map(|v| v.to_f32()).collect();
-        Ok(NeuralDpi {
+        Ok(NeuralShading {
+            target: latents.target,
             n,
             latent: spec.latent,
             precision,
@@ -177,7 +193,7 @@ impl NeuralDpi {
                 "render.z_transport",
                 &zt,
                 pixels.max(1),
-                spec.latent,
+                per_pixel,
                 precision,
             )?,
             rgb: Rows::new(ctx, "render.rgb", pixels.max(1), 3, precision)?,
@@ -190,6 +206,11 @@ impl NeuralDpi {
 
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// The application: DPI or TPI.
+    pub fn target(&self) -> Target {
+        self.target
     }
 
     /// Encodes a new light (once per light change); returns the device ms.
@@ -249,8 +270,8 @@ impl NeuralDpi {
     /// Records the per-frame shading — the light term, then the per-pixel
     /// MLP into the RGB rows — into a caller's recording (an engine's command
     /// buffer, see `examples/embed.rs`); `rotated`: use the latent of the
-    /// last rotation [`NeuralDpi::frame`] computed. Read the result with
-    /// [`NeuralDpi::read_rgb`] once the work has completed.
+    /// last rotation [`NeuralShading::frame`] computed. Read the result with
+    /// [`NeuralShading::read_rgb`] once the work has completed.
     pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>, rotated: bool) -> Result<()> {
         let zl = if rotated && self.last_r6.is_some() {
             &self.z_rot
@@ -262,7 +283,7 @@ impl NeuralDpi {
     }
 
     /// The RGB rows (device) the shading writes: one row of 3 per valid pixel,
-    /// in units of the normalised light (multiply by [`NeuralDpi::light_scale`]).
+    /// in units of the normalised light (multiply by [`NeuralShading::light_scale`]).
     pub fn rgb_rows(&self) -> &Rows {
         &self.rgb
     }
@@ -285,17 +306,21 @@ impl NeuralDpi {
 /// RGB per valid pixel of a view.
 pub type PixelValues = Vec<[f32; 3]>;
 
-/// Traces the transport map of every valid pixel of a `width`×`height`
-/// view (the same G-buffer as the precompute: the same pixels, in order) at
-/// `n`×`n`, `batch` pixels at a time, and hands each batch to `each` (its
-/// first pixel's position in the valid list, and its maps): the maps are
-/// never all held at once. Returns the raster index of the valid pixels.
+/// Traces the maps `target` needs (DPI: transport; TPI: visibility, BRDF
+/// slice) of every valid pixel of a `width`×`height` view (the same
+/// G-buffer as the precompute: the same pixels, in order) at `n`×`n`,
+/// `batch` pixels at a time, and hands each batch to `each` (its first
+/// pixel's position in the valid list, and per pixel its maps, one after
+/// another): the maps are never all held at once. Returns the raster index
+/// of the valid pixels.
+#[allow(clippy::too_many_arguments)]
 pub fn trace_view(
     ctx: &Context,
     scene: &Scene,
     width: u32,
     height: u32,
     n: usize,
+    target: Target,
     batch: usize,
     mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
 ) -> Result<Vec<u32>> {
@@ -304,42 +329,46 @@ pub fn trace_view(
     let g = GBuffer::trace(ctx, &tracer, &bvh, scene, width, height)?;
     let kernel = TransportMaps::new(ctx, Precision::F32)?;
     let batch = batch.max(1);
-    let maps = Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32)?;
+    let kinds = target.kinds();
+    let maps: Vec<Rows> = kinds
+        .iter()
+        .map(|_| Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32))
+        .collect::<Result<_>>()?;
     for (b, chunk) in g.pixels.chunks(batch).enumerate() {
         let buf = TransportMaps::upload_pixels(ctx, "view.pixels", chunk)?;
         ctx.run(|rec| {
-            kernel.record(
-                rec,
-                &tracer,
-                MapKind::Transport,
-                &buf,
-                chunk.len(),
-                n,
-                &maps,
-            )
+            for (&kind, m) in kinds.iter().zip(&maps) {
+                kernel.record(rec, &tracer, kind, &buf, chunk.len(), n, m)?;
+            }
+            Ok(())
         })?;
-        let v = maps.read(ctx)?;
-        let list: Vec<SphericalMap> = (0..chunk.len())
-            .map(|i| SphericalMap {
-                n,
-                rgb: v[3 * i * n * n..3 * (i + 1) * n * n]
-                    .chunks_exact(3)
-                    .map(|t| [t[0], t[1], t[2]])
-                    .collect(),
-            })
-            .collect();
+        let v: Vec<Vec<f32>> = maps.iter().map(|m| m.read(ctx)).collect::<Result<_>>()?;
+        let mut list = Vec::with_capacity(chunk.len() * kinds.len());
+        for i in 0..chunk.len() {
+            for vk in &v {
+                list.push(SphericalMap {
+                    n,
+                    rgb: vk[3 * i * n * n..3 * (i + 1) * n * n]
+                        .chunks_exact(3)
+                        .map(|t| [t[0], t[1], t[2]])
+                        .collect(),
+                });
+            }
+        }
         each(b * batch, &list)?;
     }
     Ok(g.index)
 }
 
-/// The ground truth of a view: per valid pixel ∫ L·T dω by the 4π/N²
-/// quadrature over its transport map (fp64 sums), for each of `lights`.
+/// The ground truth of a view: per valid pixel ∫ L·T dω (DPI) or
+/// ∫ L·V·B dω (TPI) by the 4π/N² quadrature over its maps (fp64 sums), for
+/// each of `lights`.
 pub fn ground_truth(
     ctx: &Context,
     scene: &Scene,
     width: u32,
     height: u32,
+    target: Target,
     lights: &[&SphericalMap],
     batch: usize,
 ) -> Result<(Vec<u32>, Vec<PixelValues>)> {
@@ -348,16 +377,25 @@ pub fn ground_truth(
         check_light(l, n, "ground-truth light")?;
     }
     let mut out: Vec<PixelValues> = vec![Vec::new(); lights.len()];
-    let index = trace_view(ctx, scene, width, height, n, batch, |_, maps| {
+    let index = trace_view(ctx, scene, width, height, n, target, batch, |_, maps| {
         for (li, l) in lights.iter().enumerate() {
-            out[li].extend(
-                maps.iter()
-                    .map(|t| crate::sphere::octahedral::dpi(l, t).map(|x| x as f32)),
-            );
+            out[li].extend(maps.chunks(target.kinds().len()).map(|m| product(l, m)));
         }
         Ok(())
     })?;
     Ok((index, out))
+}
+
+/// The exact product of a light with one pixel's maps (DPI: `[T]`, TPI:
+/// `[V, B]`) by quadrature.
+pub fn product(light: &SphericalMap, maps: &[SphericalMap]) -> [f32; 3] {
+    use crate::sphere::octahedral::{dpi, tpi};
+    match maps {
+        [t] => dpi(light, t),
+        [v, b] => tpi(light, v, b),
+        _ => [f64::NAN; 3],
+    }
+    .map(|x| x as f32)
 }
 
 /// Scatters per-valid-pixel RGB into a black w×h image.

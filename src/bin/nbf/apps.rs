@@ -1,0 +1,542 @@
+//! The applications on the command line: `nbf render`, `nbf compare`,
+//! `nbf bench` and `nbf animate`. The work is in `nbf::render`; this file
+//! parses, prints the per-stage times and writes the files.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::metrics::Image;
+use nbf::nn::models::Models;
+use nbf::render::methods::{self, Budgets, LightCoefficients, MethodFrame, SgFit};
+use nbf::render::{compare as cmp, figure, output, shading};
+use nbf::scene::Scene;
+use nbf::scene::precompute::{Latents, PrecomputeOptions, PrecomputeStats, Target};
+use nbf::sphere::octahedral::SphericalMap;
+use nbf::vk::{Context, ContextOptions};
+
+/// Options every application command shares.
+#[derive(clap::Args, Clone, Debug)]
+pub struct CommonArgs {
+    /// The object's material (not the ground's): a preset (diffuse, glossy, metal) and/or
+    /// key=value pairs, e.g. "glossy,base=0.9:0.3:0.2,roughness=0.2". Default: the scene's own.
+    #[arg(long)]
+    pub material: Option<String>,
+    /// dpi (diffuse shading with shadows), tpi (glossy relighting from the fixed view), or
+    /// auto (dpi when every material is diffuse).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "dpi", "tpi"])]
+    pub app: String,
+    /// A folder of trained weights instead of the shipped ones.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Latent cache folder (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Recompute the latents and do not write the cache.
+    #[arg(long)]
+    pub no_cache: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl CommonArgs {
+    fn cache_dir(&self) -> Option<PathBuf> {
+        (!self.no_cache).then(|| {
+            self.cache
+                .clone()
+                .unwrap_or_else(nbf::scene::precompute::default_cache_dir)
+        })
+    }
+
+    fn models(&self) -> anyhow::Result<Models> {
+        Ok(match &self.weights {
+            Some(d) => Models::load(d)?,
+            None => Models::shipped()?,
+        })
+    }
+
+    /// Opens the scene, applies --material, warns about repairs, picks the application.
+    fn scene(&self, spec: &str) -> anyhow::Result<(Scene, Target)> {
+        let mut scene = Scene::open(spec)?;
+        if let Some(warn) = scene.report.warning(Path::new(&scene.name)) {
+            eprintln!("warning: {warn}");
+        }
+        if let Some(m) = &self.material {
+            let m = nbf::scene::Material::parse(m)
+                .map_err(|e| anyhow::anyhow!("--material {m:?}: {e}"))?;
+            scene.set_object_material(m);
+        }
+        let app = match self.app.as_str() {
+            "dpi" => Target::Dpi,
+            "tpi" => Target::Tpi,
+            _ => scene.app(),
+        };
+        Ok((scene, app))
+    }
+}
+
+pub fn app_name(t: Target) -> &'static str {
+    match t {
+        Target::Dpi => "dpi",
+        Target::Tpi => "tpi",
+    }
+}
+
+pub fn parse_res(res: &str) -> anyhow::Result<(u32, u32)> {
+    res.split_once(['x', 'X'])
+        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
+        .filter(|&(a, b)| a > 0 && b > 0)
+        .ok_or_else(|| anyhow::anyhow!("--res {res:?}: expected WxH, e.g. 128x128"))
+}
+
+/// The light map of `--env` at the encoder's resolution.
+pub fn load_light(env: &str, n: usize) -> anyhow::Result<SphericalMap> {
+    if env == "builtin:sky" {
+        return Ok(shading::builtin_sky(n));
+    }
+    let path = Path::new(env);
+    let (eq, report) = nbf::sphere::envmap::load_equirect(path)?;
+    if report.negative_clamped > 0 {
+        eprintln!(
+            "warning: {}: {} negative texel values clamped to 0",
+            path.display(),
+            report.negative_clamped
+        );
+    }
+    Ok(eq.to_octahedral(n, 4))
+}
+
+/// `--rotate DEG`: the light's rotation about the up (z) axis.
+pub fn light_rotation(deg: f32) -> nbf::sphere::rotation::Mat3 {
+    nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians())
+}
+
+/// The rotation net's input for `--rotate DEG` (None: unrotated, the net is skipped).
+pub fn light_r6(deg: f32) -> Option<[f32; 6]> {
+    (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&light_rotation(deg)))
+}
+
+fn create_dir(d: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(d).map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))
+}
+
+fn check_validation(ctx: &Context) -> anyhow::Result<()> {
+    if ctx.validation().errors() + ctx.validation().warnings() > 0 {
+        anyhow::bail!("the validation layer reported problems (see above)");
+    }
+    Ok(())
+}
+
+/// Writes `text` to `path` whole or not at all (temporary file, then rename).
+fn write_text(path: &Path, text: &str) -> anyhow::Result<()> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, text).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(())
+}
+
+/// A view's latents (precompute, cached) and the neural renderer on them.
+pub struct NeuralView {
+    pub lat: Latents,
+    pub stats: PrecomputeStats,
+    /// Precompute wall seconds (tracing + encoding, or the cache read).
+    pub precompute_s: f64,
+}
+
+pub fn neural_view(
+    ctx: &Context,
+    p: Precision,
+    models: &Models,
+    scene: &Scene,
+    app: Target,
+    (w, h): (u32, u32),
+    c: &CommonArgs,
+) -> anyhow::Result<NeuralView> {
+    use nbf::kernels::encoder::Encoder;
+    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, p)?;
+    let popts = PrecomputeOptions {
+        width: w,
+        height: h,
+        target: app,
+        batch: 64,
+        quiet: c.quiet,
+    };
+    let tp = Instant::now();
+    let (lat, stats, _) = nbf::scene::precompute::precompute_cached(
+        ctx,
+        scene,
+        &encoder,
+        &models.encoder,
+        &popts,
+        c.cache_dir().as_deref(),
+    )?;
+    Ok(NeuralView {
+        lat,
+        stats,
+        precompute_s: tp.elapsed().as_secs_f64(),
+    })
+}
+
+/// One timed neural frame: the light encoded, a warm-up frame (lavapipe
+/// compiles pipelines on first use), then the timed frame (the rotation
+/// net rerun for it when `r6` is some).
+pub struct NeuralFrame {
+    pub encode_ms: f64,
+    pub rgb: shading::PixelValues,
+    pub times: shading::FrameTimes,
+    pub wall_ms: f64,
+}
+
+pub fn neural_frame(
+    ctx: &Context,
+    p: Precision,
+    models: &Models,
+    lat: &Latents,
+    light: &SphericalMap,
+    r6: Option<[f32; 6]>,
+) -> anyhow::Result<NeuralFrame> {
+    let mut r = shading::NeuralShading::new(ctx, models, lat, p)?;
+    let encode_ms = r.set_light(ctx, light)?;
+    r.frame(ctx, r6)?;
+    r.forget_rotation();
+    let tf = Instant::now();
+    let (rgb, times) = r.frame(ctx, r6)?;
+    Ok(NeuralFrame {
+        encode_ms,
+        rgb,
+        times,
+        wall_ms: tf.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+fn print_precompute(v: &NeuralView) {
+    println!(
+        "  precompute: {} valid pixels, {} ({:.2} s)",
+        v.lat.index.len(),
+        if v.stats.from_cache {
+            "latents from the cache".to_string()
+        } else {
+            format!(
+                "{:.1} M shadow rays traced and encoded",
+                v.stats.rays as f64 * 1e-6
+            )
+        },
+        v.precompute_s
+    );
+}
+
+fn print_neural_stages(f: &NeuralFrame, pixels: usize, rotated: bool, app: Target) {
+    let t = &f.times;
+    println!("  per-stage device time (timestamps):");
+    println!("    encode light (once per light)   {:9.3} ms", f.encode_ms);
+    println!(
+        "    rotation net (when it moved)    {:9.3} ms{}",
+        t.rotation,
+        if rotated { "" } else { " (skipped: unrotated)" }
+    );
+    println!(
+        "    light term (once per frame)     {:9.3} ms",
+        t.light_term
+    );
+    println!(
+        "    per-pixel {} MLP ({pixels} px)  {:9.3} ms ({:.0} ns/pixel)",
+        app_name(app).to_uppercase(),
+        t.per_pixel,
+        t.per_pixel * 1e6 / pixels.max(1) as f64
+    );
+    println!(
+        "  frame: {:.3} ms device ({:.1} ms wall, readback included)",
+        t.rotation + t.light_term + t.per_pixel,
+        f.wall_ms
+    );
+}
+
+/// `nbf render`.
+pub struct RenderArgs {
+    pub scene: String,
+    pub env: String,
+    pub method: String,
+    pub rotate: f32,
+    pub res: String,
+    pub out: PathBuf,
+    pub common: CommonArgs,
+}
+
+pub fn render(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: RenderArgs,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = a.common.models()?;
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    let rot = light_rotation(a.rotate);
+    let r6 = light_r6(a.rotate);
+    create_dir(&a.out)?;
+    println!(
+        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, {}, {} on {} ({:?})",
+        scene.name,
+        scene.mesh.triangles.len(),
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        app_name(app).to_uppercase(),
+        a.method,
+        ctx.caps().device_name,
+        p
+    );
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
+    let mut images: Vec<(String, Image)> = Vec::new();
+    if a.method == "neural" || a.method == "both" {
+        let v = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+        print_precompute(&v);
+        let f = neural_frame(&ctx, p, &models, &v.lat, &light, r6)?;
+        print_neural_stages(&f, v.lat.index.len(), r6.is_some(), app);
+        images.push((
+            "neural".into(),
+            shading::to_image(w, h, &v.lat.index, &f.rgb),
+        ));
+    }
+    if matches!(a.method.as_str(), "sh" | "wavelet" | "sg") {
+        let mut b = Budgets::equal_storage();
+        b.sh_degrees.retain(|_| a.method == "sh");
+        b.haar_details.retain(|_| a.method == "wavelet");
+        b.sg_lobes.retain(|_| a.method == "sg");
+        let fit = SgFit::default();
+        let tc = Instant::now();
+        let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&lit], &b, fit, 64)?;
+        println!(
+            "  precompute: {} valid pixels, maps traced and projected ({:.2} s)",
+            v.pixels(),
+            tc.elapsed().as_secs_f64()
+        );
+        let tl = Instant::now();
+        // The light projected once (SH and SG rotate exactly; the
+        // wavelets re-project the rotated map).
+        let lc = LightCoefficients::new(&light, &b, fit);
+        let (lsh, lsg) = if a.rotate != 0.0 {
+            (lc.rotated_sh(&rot), lc.rotated_sg(&rot))
+        } else {
+            (lc.sh.clone(), lc.sg.clone())
+        };
+        let lhaar = if a.rotate != 0.0 {
+            Some(nbf::basis::haar::project(&lit))
+        } else {
+            lc.haar.clone()
+        };
+        println!(
+            "  light projection (once per light, CPU) {:.1} ms",
+            tl.elapsed().as_secs_f64() * 1e3
+        );
+        let f = match a.method.as_str() {
+            "sh" => methods::sh_frame(&ctx, &v, lsh.as_ref().expect("sh"), methods::SH_DEGREE, p)?,
+            "wavelet" => methods::wavelet_frame(
+                &ctx,
+                &v,
+                lhaar.as_ref().expect("haar"),
+                methods::HAAR_DETAILS,
+                p,
+            )?,
+            _ => methods::sg_frame(&ctx, &v, &lsg[0], 0, p)?,
+        };
+        println!(
+            "  frame ({}, {}): {:.3} ms {}",
+            f.method,
+            f.config,
+            f.ms,
+            if f.device {
+                "device (timestamps)"
+            } else {
+                "CPU (wall clock; no device kernel)"
+            }
+        );
+        images.push((a.method.clone(), cmp::frame_image(&v, &f.rgb)));
+    }
+    if a.method == "gt" || a.method == "both" {
+        let tg = Instant::now();
+        let (index, mut vals) = shading::ground_truth(&ctx, &scene, w, h, app, &[&lit], 64)?;
+        println!(
+            "  ground truth: {} pixels x {} texels quadrature ({:.2} s)",
+            index.len(),
+            n * n,
+            tg.elapsed().as_secs_f64()
+        );
+        images.push((
+            "gt".into(),
+            shading::to_image(w, h, &index, &vals.remove(0)),
+        ));
+    }
+    // One exposure for every image (the ground truth's when there is one).
+    let e = output::auto_exposure(&images.last().expect("a method ran").1);
+    let mut tonemap_ms = 0.0;
+    for (name, img) in &images {
+        let exr = a.out.join(format!("render-{name}.exr"));
+        let png = a.out.join(format!("render-{name}.png"));
+        output::write_exr(&exr, img)?;
+        let tt = Instant::now();
+        let rgb8 = output::to_rgb8(img, e);
+        tonemap_ms += tt.elapsed().as_secs_f64() * 1e3;
+        output::write_rgb8_png(&png, &rgb8)?;
+        println!("  wrote {} and {}", exr.display(), png.display());
+    }
+    println!("  tonemap (CPU) {tonemap_ms:.2} ms");
+    if let [(_, nimg), (_, gimg)] = &images[..] {
+        let s = cmp::score(nimg, gimg, e);
+        println!(
+            "  neural vs ground truth: DSSIM {:.4}, relative L1 {:.4}, PSNR {:.2} dB",
+            s.dssim, s.rel_l1, s.psnr
+        );
+    }
+    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+    check_validation(&ctx)
+}
+
+/// The neural frame of a view as a [`MethodFrame`] (its time: light term +
+/// per-pixel MLP, what a frame costs under an unrotated light).
+fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFrame {
+    MethodFrame {
+        method: "neural",
+        config: format!("{p:?}"),
+        storage_floats: models.spec.latent / 3,
+        rgb: f.rgb.clone(),
+        ms: f.times.light_term + f.times.per_pixel,
+        device: true,
+    }
+}
+
+pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame";
+
+/// `nbf compare`.
+pub struct CompareArgs {
+    pub scene: String,
+    pub env: String,
+    pub res: String,
+    pub out: PathBuf,
+    pub common: CommonArgs,
+}
+
+pub fn compare(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: CompareArgs,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    if w < 11 || h < 11 {
+        anyhow::bail!(
+            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
+            a.res
+        );
+    }
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = a.common.models()?;
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    create_dir(&a.out)?;
+    let an = app_name(app);
+    println!(
+        "nbf compare: {} under {}, {w}x{h}, {}, 64 numbers per channel, on {} ({p:?})",
+        scene.name,
+        a.env,
+        an.to_uppercase(),
+        ctx.caps().device_name
+    );
+    let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+    print_precompute(&nv);
+    let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, None)?;
+    let b = Budgets::equal_storage();
+    let fit = SgFit::default();
+    let tc = Instant::now();
+    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&light], &b, fit, 64)?;
+    println!(
+        "  traced {} pixels' maps once for GT, SH, wavelet and SG ({:.1} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    if v.index != nv.lat.index {
+        anyhow::bail!("the precompute and the tracing pass saw different pixels");
+    }
+    let lc = LightCoefficients::new(&light, &b, fit);
+    let frames = vec![
+        neural_method(&nf, &models, p),
+        methods::sh_frame(&ctx, &v, lc.sh.as_ref().expect("sh"), methods::SH_DEGREE, p)?,
+        methods::wavelet_frame(
+            &ctx,
+            &v,
+            lc.haar.as_ref().expect("haar"),
+            methods::HAAR_DETAILS,
+            p,
+        )?,
+        methods::sg_frame(&ctx, &v, &lc.sg[0], 0, p)?,
+    ];
+    let gt = cmp::frame_image(&v, &v.gt[0]);
+    let e = output::auto_exposure(&gt);
+    let mut csv = format!("{CSV_HEADER}\n");
+    csv += &format!("gt,{an},{},0,0,inf,\n", n * n);
+    let mut panels = vec![(
+        output::to_rgb8(&gt, e),
+        vec!["ground truth".to_string(), format!("{n}x{n} map")],
+    )];
+    let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
+    println!("\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame |");
+    println!("|---|---|---|---|---|---|");
+    for f in &frames {
+        let img = cmp::frame_image(&v, &f.rgb);
+        let s = cmp::score(&img, &gt, e);
+        let on = if f.device { "" } else { " (CPU)" };
+        println!(
+            "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} |",
+            f.method, f.config, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+        );
+        csv += &format!(
+            "{},{an},{},{},{},{},{}\n",
+            f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+        );
+        output::write_exr(&a.out.join(format!("{}.exr", f.method)), &img)?;
+        panels.push((
+            output::to_rgb8(&img, e),
+            vec![
+                f.method.to_string(),
+                format!("DSSIM {:.4}", s.dssim),
+                format!("{:.2} ms{on}", f.ms),
+            ],
+        ));
+        heat.push((cmp::error_map(&img, &gt), vec![f.method.to_string()]));
+    }
+    output::write_exr(&a.out.join("gt.exr"), &gt)?;
+    let grid = figure::panel_row(&refs(&panels), 256);
+    let hgrid = figure::panel_row(&refs(&heat), 256);
+    let g = a.out.join("compare.png");
+    output::write_rgb8_png(&g, &grid)?;
+    let hm = a.out.join("errors.png");
+    output::write_rgb8_png(&hm, &hgrid)?;
+    let mp = a.out.join("metrics.csv");
+    write_text(&mp, &csv)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        g.display(),
+        hm.display(),
+        mp.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+fn refs(v: &[(image::RgbImage, Vec<String>)]) -> Vec<(&image::RgbImage, Vec<String>)> {
+    v.iter().map(|(i, c)| (i, c.clone())).collect()
+}

@@ -1,0 +1,442 @@
+//! The classical methods of a view, at any storage: spherical harmonics of
+//! degree L ((L+1)² numbers per channel), Haar wavelets (the scaling
+//! coefficient + K largest details with their indices: 1 + 2K) and
+//! spherical Gaussians (J lobes: 4J), for both applications (DPI: light ×
+//! transport; TPI: light × visibility × BRDF slice).
+//!
+//! One tracing pass ([`trace_view_coefficients`]) reduces every pixel's maps
+//! to what every budget needs and computes the ground truth under every
+//! light, so no map is held beyond its batch: SH to the largest degree (a
+//! smaller degree is a prefix), the largest-magnitude Haar details to the
+//! largest count, sorted by magnitude (a smaller count is a prefix), and an
+//! SG fit per lobe count. Shading then runs per method and budget: on the
+//! device for DPI (SH, Haar, SG kernels of `kernels::baselines`) and for SH
+//! TPI; Haar and SG TPI have no device kernel and run on the CPU (rayon),
+//! which [`MethodFrame::device`] says.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::basis::{haar, sg, sh};
+use crate::error::Result;
+use crate::kernels::baselines::{HaarDpi, SgDpi, ShDpi, ShTpi};
+use crate::kernels::{Precision, Rows};
+use crate::scene::Scene;
+use crate::scene::precompute::Target;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::Context;
+
+use super::shading::{PixelValues, check_light, product, trace_view};
+
+/// The storage budgets a tracing pass prepares (per channel).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Budgets {
+    pub sh_degrees: Vec<usize>,
+    pub haar_details: Vec<usize>,
+    pub sg_lobes: Vec<usize>,
+}
+
+/// SH degree, wavelet details and SG lobes at the paper's equal storage:
+/// 64 numbers per channel (63 for the wavelets).
+pub const SH_DEGREE: usize = 7;
+pub const HAAR_DETAILS: usize = 31;
+pub const SG_LOBES: usize = 16;
+
+impl Budgets {
+    /// One budget per basis, at the neural latent's 64 numbers per channel.
+    pub fn equal_storage() -> Budgets {
+        Budgets {
+            sh_degrees: vec![SH_DEGREE],
+            haar_details: vec![HAAR_DETAILS],
+            sg_lobes: vec![SG_LOBES],
+        }
+    }
+}
+
+/// How the per-pixel SG fits are made (thousands of maps: the cheap fit of
+/// [`sg::fit_rgb_fast`]); the light gets the full fit of every channel.
+#[derive(Clone, Copy, Debug)]
+pub struct SgFit {
+    /// Coarse resolution the pixels' lobes are fitted at.
+    pub pixel_n: usize,
+    pub pixel_steps: usize,
+    /// Resolution and steps of the light's fit.
+    pub light_n: usize,
+    pub light_steps: usize,
+}
+
+impl Default for SgFit {
+    fn default() -> SgFit {
+        SgFit {
+            pixel_n: 16,
+            pixel_steps: 120,
+            light_n: 64,
+            light_steps: 300,
+        }
+    }
+}
+
+/// A Haar channel kept to the largest count of a sweep: the scaling
+/// coefficient and the details by decreasing magnitude.
+#[derive(Clone, Debug)]
+pub struct HaarChannel {
+    pub scaling: f32,
+    pub details: Vec<(u32, f32)>,
+}
+
+impl HaarChannel {
+    fn of(coeffs: &[f64], k: usize) -> HaarChannel {
+        let mut idx: Vec<u32> = (1..coeffs.len() as u32).collect();
+        let by_mag = |a: &u32, b: &u32| {
+            coeffs[*b as usize]
+                .abs()
+                .total_cmp(&coeffs[*a as usize].abs())
+                .then(a.cmp(b))
+        };
+        let k = k.min(idx.len());
+        if k < idx.len() && k > 0 {
+            idx.select_nth_unstable_by(k - 1, by_mag);
+        }
+        idx.truncate(k);
+        idx.sort_by(by_mag);
+        HaarChannel {
+            scaling: coeffs[0] as f32,
+            details: idx
+                .iter()
+                .map(|&i| (i, coeffs[i as usize] as f32))
+                .collect(),
+        }
+    }
+
+    /// The `k` largest details as a [`haar::Sparse`] (what
+    /// [`haar::truncate`] keeps: magnitude ties by lower index).
+    pub fn sparse(&self, n: usize, k: usize) -> haar::Sparse {
+        let mut d: Vec<(u32, f64)> = self.details[..k.min(self.details.len())]
+            .iter()
+            .map(|&(i, v)| (i, v as f64))
+            .collect();
+        d.sort_unstable_by_key(|x| x.0);
+        haar::Sparse {
+            n,
+            scaling: self.scaling as f64,
+            details: d,
+        }
+    }
+}
+
+/// What the tracing pass keeps per valid pixel.
+pub struct ViewCoefficients {
+    pub width: u32,
+    pub height: u32,
+    pub app: Target,
+    /// Octahedral resolution of the traced maps.
+    pub n: usize,
+    pub index: Vec<u32>,
+    /// Ground truth per light (the order of `lights`), per valid pixel.
+    pub gt: Vec<PixelValues>,
+    pub budgets: Budgets,
+    /// Per pixel, its maps one after another (DPI: T; TPI: V, B): SH to the
+    /// largest degree of `budgets`.
+    pub sh: Vec<[Vec<f32>; 3]>,
+    /// Per pixel and map: Haar to the largest count of `budgets`.
+    pub haar: Vec<[HaarChannel; 3]>,
+    /// Per lobe count of `budgets`: per pixel and map, the fitted lobes.
+    pub sg: Vec<Vec<[Vec<sg::Lobe>; 3]>>,
+}
+
+impl ViewCoefficients {
+    pub fn maps_per_pixel(&self) -> usize {
+        self.app.kinds().len()
+    }
+    pub fn pixels(&self) -> usize {
+        self.index.len()
+    }
+}
+
+/// Traces the view once (batches of `batch` pixels) and keeps the ground
+/// truth under every light and each pixel's coefficients for `budgets`.
+#[allow(clippy::too_many_arguments)]
+pub fn trace_view_coefficients(
+    ctx: &Context,
+    scene: &Scene,
+    (width, height): (u32, u32),
+    app: Target,
+    lights: &[&SphericalMap],
+    budgets: &Budgets,
+    fit: SgFit,
+    batch: usize,
+) -> Result<ViewCoefficients> {
+    let n = lights.first().map_or(128, |l| l.n);
+    for l in lights {
+        check_light(l, n, "compare light")?;
+    }
+    let sh_max = budgets.sh_degrees.iter().copied().max();
+    let haar_max = budgets.haar_details.iter().copied().max();
+    let projector = sh_max.map(|l| sh::Projector::new(l, n));
+    let mut gt: Vec<PixelValues> = vec![Vec::new(); lights.len()];
+    let (mut shc, mut hc) = (Vec::new(), Vec::new());
+    let mut sgc: Vec<Vec<[Vec<sg::Lobe>; 3]>> = vec![Vec::new(); budgets.sg_lobes.len()];
+    let kinds = app.kinds().len();
+    let index = trace_view(ctx, scene, width, height, n, app, batch, |_, maps| {
+        for (li, l) in lights.iter().enumerate() {
+            let v: Vec<[f32; 3]> = maps.par_chunks(kinds).map(|m| product(l, m)).collect();
+            gt[li].extend(v);
+        }
+        if let Some(p) = &projector {
+            shc.extend(p.project(maps));
+        }
+        if let Some(k) = haar_max {
+            let v: Vec<[HaarChannel; 3]> = maps
+                .par_iter()
+                .map(|m| haar::project(m).map(|c| HaarChannel::of(&c, k)))
+                .collect();
+            hc.extend(v);
+        }
+        for (j, out) in budgets.sg_lobes.iter().zip(sgc.iter_mut()) {
+            let v: Vec<[Vec<sg::Lobe>; 3]> = maps
+                .par_iter()
+                .map(|m| sg::fit_rgb_fast(m, *j, fit.pixel_n.min(m.n), fit.pixel_steps))
+                .collect();
+            out.extend(v);
+        }
+        Ok(())
+    })?;
+    Ok(ViewCoefficients {
+        width,
+        height,
+        app,
+        n,
+        index,
+        gt,
+        budgets: budgets.clone(),
+        sh: shc,
+        haar: hc,
+        sg: sgc,
+    })
+}
+
+/// One method's frame and its time per frame (ms; the light's projection
+/// or encoding, once per light, is not in it for any method).
+#[derive(Clone, Debug)]
+pub struct MethodFrame {
+    /// neural, sh, wavelet, sg.
+    pub method: &'static str,
+    /// The budget in the method's own terms, e.g. "degree 7", "31 details".
+    pub config: String,
+    /// Numbers stored per pixel, map and channel.
+    pub storage_floats: usize,
+    pub rgb: PixelValues,
+    pub ms: f64,
+    /// Timed on the device (timestamps) or on the CPU (wall clock).
+    pub device: bool,
+}
+
+fn read_rgb(ctx: &Context, y: &Rows, n: usize) -> Result<PixelValues> {
+    let v = y.read(ctx)?;
+    Ok((0..n)
+        .map(|i| [v[3 * i], v[3 * i + 1], v[3 * i + 2]])
+        .collect())
+}
+
+fn to64(c: &[Vec<f32>; 3], k: usize) -> [Vec<f64>; 3] {
+    [0, 1, 2].map(|ch| c[ch][..k].iter().map(|&v| v as f64).collect())
+}
+
+/// The light's representations (projected once per light).
+pub struct LightCoefficients {
+    pub sh: Option<(usize, [Vec<f64>; 3])>,
+    /// Dense Haar coefficients of each channel (truncated per budget).
+    pub haar: Option<[Vec<f64>; 3]>,
+    /// Per lobe count of the budgets.
+    pub sg: Vec<[Vec<sg::Lobe>; 3]>,
+}
+
+impl LightCoefficients {
+    pub fn new(light: &SphericalMap, budgets: &Budgets, fit: SgFit) -> LightCoefficients {
+        let sh_max = budgets.sh_degrees.iter().copied().max();
+        let fitted = if fit.light_n < light.n {
+            light.downsample(light.n / fit.light_n.max(1))
+        } else {
+            light.clone()
+        };
+        LightCoefficients {
+            sh: sh_max.map(|l| (l, sh::project(light, l))),
+            haar: (!budgets.haar_details.is_empty()).then(|| haar::project(light)),
+            sg: budgets
+                .sg_lobes
+                .par_iter()
+                .map(|&j| [0, 1, 2].map(|ch| sg::fit(&fitted, ch, j, fit.light_steps)))
+                .collect(),
+        }
+    }
+
+    /// The SH of a light rotated by `r` (exact: the rotation acts within
+    /// each band).
+    pub fn rotated_sh(&self, r: &crate::sphere::rotation::Mat3) -> Option<(usize, [Vec<f64>; 3])> {
+        self.sh.as_ref().map(|(l, c)| {
+            let rot = sh::Rotation::new(&mat64(r), *l);
+            (*l, c.clone().map(|ch| rot.apply(&ch)))
+        })
+    }
+
+    /// The SG lobes rotated by `r` (exact).
+    pub fn rotated_sg(&self, r: &crate::sphere::rotation::Mat3) -> Vec<[Vec<sg::Lobe>; 3]> {
+        let r = mat64(r);
+        self.sg
+            .iter()
+            .map(|c| c.clone().map(|ch| sg::rotate(&ch, &r)))
+            .collect()
+    }
+}
+
+fn mat64(r: &crate::sphere::rotation::Mat3) -> [[f64; 3]; 3] {
+    r.map(|row| row.map(|v| v as f64))
+}
+
+/// Runs a recorded shading twice and returns the second run's device ms
+/// (lavapipe compiles pipelines on first use).
+fn timed(ctx: &Context, f: impl Fn(&mut crate::vk::Recorder<'_>) -> Result<()>) -> Result<f64> {
+    ctx.run(&f)?;
+    Ok(ctx.run(&f)?.total_ns() * 1e-6)
+}
+
+/// CPU shading of every pixel (rayon), timed on its second run.
+fn cpu_timed(f: impl Fn(usize) -> [f64; 3] + Sync, n: usize) -> (PixelValues, f64) {
+    let run = || -> PixelValues {
+        (0..n)
+            .into_par_iter()
+            .map(|i| f(i).map(|x| x as f32))
+            .collect()
+    };
+    let _ = run();
+    let t = Instant::now();
+    let v = run();
+    (v, t.elapsed().as_secs_f64() * 1e3)
+}
+
+/// SH of degree `degree` (≤ the view's and the light's largest).
+pub fn sh_frame(
+    ctx: &Context,
+    v: &ViewCoefficients,
+    light: &(usize, [Vec<f64>; 3]),
+    degree: usize,
+    p: Precision,
+) -> Result<MethodFrame> {
+    let k = sh::count(degree);
+    let l = [0, 1, 2].map(|ch| light.1[ch][..k].to_vec());
+    let px = v.pixels();
+    let (rgb, ms) = match v.app {
+        Target::Dpi => {
+            let kern = ShDpi::new(ctx, degree, p)?;
+            kern.set_light(ctx, &l)?;
+            let t: Vec<[Vec<f64>; 3]> = v.sh.iter().map(|c| to64(c, k)).collect();
+            let t = kern.upload_transport(ctx, "compare.sh", &t)?;
+            let y = Rows::new(ctx, "compare.sh.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
+            (read_rgb(ctx, &y, px)?, ms)
+        }
+        Target::Tpi => {
+            let mut kern = ShTpi::new(ctx, degree, p)?;
+            kern.set_light(ctx, &l)?;
+            let vis: Vec<[Vec<f64>; 3]> = v.sh.iter().step_by(2).map(|c| to64(c, k)).collect();
+            let brdf: Vec<[Vec<f64>; 3]> =
+                v.sh.iter().skip(1).step_by(2).map(|c| to64(c, k)).collect();
+            let vr = kern.upload_coefficients(ctx, "compare.sh.v", &vis)?;
+            let br = kern.upload_coefficients(ctx, "compare.sh.b", &brdf)?;
+            let y = Rows::new(ctx, "compare.sh.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &vr, &br, &y))?;
+            (read_rgb(ctx, &y, px)?, ms)
+        }
+    };
+    Ok(MethodFrame {
+        method: "sh",
+        config: format!("degree {degree}"),
+        storage_floats: k,
+        rgb,
+        ms,
+        device: true,
+    })
+}
+
+/// Haar with `k` details: the light keeps its own `k` largest per channel.
+pub fn wavelet_frame(
+    ctx: &Context,
+    v: &ViewCoefficients,
+    light: &[Vec<f64>; 3],
+    k: usize,
+    p: Precision,
+) -> Result<MethodFrame> {
+    let n = v.n;
+    let ls = [0, 1, 2].map(|ch| haar::truncate(&light[ch], n, k));
+    let px = v.pixels();
+    let sparse = |c: &[HaarChannel; 3]| [0, 1, 2].map(|ch| c[ch].sparse(n, k));
+    let (rgb, ms, device) = match v.app {
+        Target::Dpi => {
+            let kern = HaarDpi::new(ctx, n, k, p)?;
+            kern.set_light(ctx, &ls)?;
+            let t: Vec<[haar::Sparse; 3]> = v.haar.iter().map(sparse).collect();
+            let t = kern.upload_transport(ctx, "compare.haar", &t)?;
+            let y = Rows::new(ctx, "compare.haar.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
+            (read_rgb(ctx, &y, px)?, ms, true)
+        }
+        Target::Tpi => {
+            let vb: Vec<[haar::Sparse; 3]> = v.haar.iter().map(sparse).collect();
+            let (rgb, ms) = cpu_timed(
+                |i| [0, 1, 2].map(|ch| haar::tpi(&ls[ch], &vb[2 * i][ch], &vb[2 * i + 1][ch])),
+                px,
+            );
+            (rgb, ms, false)
+        }
+    };
+    Ok(MethodFrame {
+        method: "wavelet",
+        config: format!("{k} details"),
+        storage_floats: 1 + 2 * k,
+        rgb,
+        ms,
+        device,
+    })
+}
+
+/// SG with the `which`-th lobe count of the view's budgets.
+pub fn sg_frame(
+    ctx: &Context,
+    v: &ViewCoefficients,
+    light: &[Vec<sg::Lobe>; 3],
+    which: usize,
+    p: Precision,
+) -> Result<MethodFrame> {
+    let j = v.budgets.sg_lobes[which];
+    let px = v.pixels();
+    let pix = &v.sg[which];
+    let (rgb, ms, device) = match v.app {
+        Target::Dpi => {
+            let kern = SgDpi::new(ctx, j, light[0].len(), p)?;
+            kern.set_light(ctx, light)?;
+            let t = kern.upload_transport(ctx, "compare.sg", pix)?;
+            let y = Rows::new(ctx, "compare.sg.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
+            (read_rgb(ctx, &y, px)?, ms, true)
+        }
+        Target::Tpi => {
+            let (rgb, ms) = cpu_timed(
+                |i| {
+                    [0, 1, 2]
+                        .map(|ch| sg::tpi(&light[ch], &pix[2 * i][ch], &pix[2 * i + 1][ch])[ch])
+                },
+                px,
+            );
+            (rgb, ms, false)
+        }
+    };
+    Ok(MethodFrame {
+        method: "sg",
+        config: format!("{j} lobes"),
+        storage_floats: sg::storage_floats(j),
+        rgb,
+        ms,
+        device,
+    })
+}
