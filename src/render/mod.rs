@@ -3,8 +3,10 @@
 //! comparisons, the storage sweep, the rotating-light animation, figures,
 //! and writing frames (EXR, PNG).
 
+pub mod bench;
 pub mod compare;
 pub mod figure;
 pub mod methods;
 pub mod output;
+pub mod plot;
 pub mod shading;

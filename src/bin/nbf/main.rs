@@ -81,6 +81,37 @@ enum Command {
         #[command(flatten)]
         common: apps::CommonArgs,
     },
+    /// Run time against error: every method at storage budgets from 1x to 40x the neural
+    /// latent's 64 numbers per channel (SH degree, wavelet details, SG lobes; neural in its
+    /// precisions), over scenes x lights x rotations, scored against the ground truth;
+    /// writes DIR/bench.csv, DIR/bench.md (the table, and the storage each basis needs to
+    /// match neural) and DIR/pareto.png (time vs error, storage vs error).
+    Bench {
+        /// Scenes (repeat the option for several).
+        #[arg(long, default_value = "builtin:teapot")]
+        scene: Vec<String>,
+        /// Lights (repeat for several): .exr/.hdr files or builtin:sky.
+        #[arg(long, default_value = "builtin:sky")]
+        env: Vec<String>,
+        /// Each light also rotated about z by 360/K degree steps (K in all; 1: unrotated only).
+        #[arg(long, default_value_t = 2)]
+        rotations: usize,
+        #[arg(long, default_value = "64x64")]
+        res: String,
+        #[arg(long, default_value = "out/bench")]
+        out: std::path::PathBuf,
+        /// Storage multipliers of 64 numbers per channel.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,40")]
+        scales: Vec<f64>,
+        /// Largest SG lobe count (the per-pixel fits grow with it).
+        #[arg(long, default_value_t = 64)]
+        sg_max: usize,
+        /// Largest SH degree for TPI (the Gaunt product grows as (L+1)^4 per pixel).
+        #[arg(long, default_value_t = 15)]
+        tpi_sh_max: usize,
+        #[command(flatten)]
+        common: apps::CommonArgs,
+    },
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
     /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
@@ -340,6 +371,31 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 rotate,
                 res,
                 out,
+                common,
+            },
+        ),
+        Command::Bench {
+            scene,
+            env,
+            rotations,
+            res,
+            out,
+            scales,
+            sg_max,
+            tpi_sh_max,
+            common,
+        } => apps::bench(
+            &opts,
+            requested,
+            apps::BenchArgs {
+                scenes: scene,
+                envs: env,
+                rotations,
+                res,
+                out,
+                scales,
+                sg_max,
+                tpi_sh_max,
                 common,
             },
         ),

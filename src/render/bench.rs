@@ -1,0 +1,178 @@
+//! Run time against error (`nbf bench`): the rows of a storage sweep, their
+//! summary per method and budget, and the storage a classical basis needs to
+//! match a target error.
+
+/// One frame of the sweep: a method at a budget, for one scene and light.
+#[derive(Clone, Debug)]
+pub struct BenchRow {
+    pub method: &'static str,
+    /// The budget in the method's terms ("degree 7", "31 details", "F16Storage").
+    pub config: String,
+    pub app: &'static str,
+    pub storage_floats: usize,
+    pub scene: String,
+    pub light: String,
+    pub rotation_deg: f32,
+    pub dssim: f64,
+    pub rel_l1: f64,
+    pub psnr: f64,
+    pub ms: f64,
+    /// Timed on the device (else on the CPU).
+    pub device: bool,
+}
+
+pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame,config,scene,light,rotation_deg,timed_on";
+
+impl BenchRow {
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            self.method,
+            self.app,
+            self.storage_floats,
+            self.dssim,
+            self.rel_l1,
+            self.psnr,
+            self.ms,
+            self.config,
+            self.scene.replace(',', ";"),
+            self.light.replace(',', ";"),
+            self.rotation_deg,
+            if self.device { "device" } else { "cpu" }
+        )
+    }
+}
+
+/// A method at one budget over every scene and light of the sweep.
+#[derive(Clone, Debug)]
+pub struct Summary {
+    pub method: &'static str,
+    pub config: String,
+    pub storage_floats: usize,
+    pub frames: usize,
+    pub mean_dssim: f64,
+    pub mean_rel_l1: f64,
+    pub median_ms: f64,
+    pub device: bool,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+/// Groups rows by (method, config), in the order they first appear.
+pub fn summarize(rows: &[BenchRow]) -> Vec<Summary> {
+    let mut keys: Vec<(&'static str, String)> = Vec::new();
+    for r in rows {
+        if !keys.iter().any(|k| k.0 == r.method && k.1 == r.config) {
+            keys.push((r.method, r.config.clone()));
+        }
+    }
+    keys.into_iter()
+        .map(|(m, c)| {
+            let g: Vec<&BenchRow> = rows
+                .iter()
+                .filter(|r| r.method == m && r.config == c)
+                .collect();
+            let n = g.len() as f64;
+            let mut ms: Vec<f64> = g.iter().map(|r| r.ms).collect();
+            Summary {
+                method: m,
+                storage_floats: g[0].storage_floats,
+                frames: g.len(),
+                mean_dssim: g.iter().map(|r| r.dssim).sum::<f64>() / n,
+                mean_rel_l1: g.iter().map(|r| r.rel_l1).sum::<f64>() / n,
+                median_ms: median(&mut ms),
+                device: g.iter().all(|r| r.device),
+                config: c,
+            }
+        })
+        .collect()
+}
+
+/// The storage at which `points` (storage, error; any order) first reach
+/// `target` or below, interpolated log-log between the two budgets around
+/// the crossing; `None` when no budget reaches it. Errors need not fall
+/// monotonically: the first crossing from the smallest storage counts.
+pub fn storage_to_match(points: &[(usize, f64)], target: f64) -> Option<f64> {
+    let mut p: Vec<(usize, f64)> = points
+        .iter()
+        .copied()
+        .filter(|q| q.1.is_finite() && q.0 > 0)
+        .collect();
+    p.sort_by_key(|q| q.0);
+    let first = p.iter().position(|q| q.1 <= target)?;
+    if first == 0 {
+        return Some(p[0].0 as f64);
+    }
+    let ((s0, e0), (s1, e1)) = (p[first - 1], p[first]);
+    let (ls0, ls1) = ((s0 as f64).ln(), (s1 as f64).ln());
+    let (le0, le1, lt) = (
+        e0.max(1e-12).ln(),
+        e1.max(1e-12).ln(),
+        target.max(1e-12).ln(),
+    );
+    if le0 == le1 {
+        return Some(s1 as f64);
+    }
+    let t = ((lt - le0) / (le1 - le0)).clamp(0.0, 1.0);
+    Some((ls0 + t * (ls1 - ls0)).exp())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn storage_to_match_interpolates_the_first_crossing() {
+        // Error halves per doubling: 0.4 at 64, 0.2 at 128, 0.1 at 256.
+        let p = [(256, 0.1), (64, 0.4), (128, 0.2)];
+        assert_eq!(storage_to_match(&p, 0.5), Some(64.0));
+        let s = storage_to_match(&p, 0.2 / 2f64.sqrt()).unwrap();
+        assert!((s - 128.0 * 2f64.sqrt()).abs() < 1e-6, "{s}");
+        assert_eq!(storage_to_match(&p, 0.05), None);
+        // Not monotone: the first crossing counts.
+        let q = [(64, 0.3), (128, 0.1), (256, 0.2)];
+        assert!(storage_to_match(&q, 0.15).unwrap() < 128.0);
+    }
+
+    #[test]
+    fn summary_groups_and_takes_medians() {
+        let row = |m: &'static str, c: &str, d: f64, ms: f64| BenchRow {
+            method: m,
+            config: c.into(),
+            app: "dpi",
+            storage_floats: 64,
+            scene: "s".into(),
+            light: "l".into(),
+            rotation_deg: 0.0,
+            dssim: d,
+            rel_l1: d,
+            psnr: 0.0,
+            ms,
+            device: true,
+        };
+        let rows = [
+            row("sh", "degree 7", 0.1, 1.0),
+            row("sh", "degree 7", 0.3, 5.0),
+            row("sh", "degree 7", 0.2, 2.0),
+            row("sg", "16 lobes", 0.5, 9.0),
+        ];
+        let s = summarize(&rows);
+        assert_eq!(s.len(), 2);
+        assert_eq!((s[0].method, s[0].frames), ("sh", 3));
+        assert!((s[0].mean_dssim - 0.2).abs() < 1e-12);
+        assert_eq!(s[0].median_ms, 2.0);
+        assert_eq!(s[1].median_ms, 9.0);
+        assert!(rows[0].csv().split(',').count() == CSV_HEADER.split(',').count());
+    }
+}
