@@ -254,9 +254,10 @@ fn compare_writes_the_grid_and_metrics() {
     );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let methods: Vec<&str> = rows.iter().map(|r| r[0]).collect();
-    assert_eq!(methods, ["gt", "neural", "sh", "wavelet"]);
+    assert_eq!(methods, ["gt", "neural", "sh", "wavelet", "sg"]);
     for r in &rows[1..] {
         assert_eq!(r.len(), 7);
+        assert_eq!(r[1], "dpi", "builtin:box is diffuse: auto picks DPI");
         let dssim: f64 = r[3].parse().unwrap();
         let ms: f64 = r[6].parse().unwrap();
         assert!((0.0..=1.0).contains(&dssim) && ms > 0.0, "{r:?}");
@@ -267,4 +268,199 @@ fn compare_writes_the_grid_and_metrics() {
     let small = nbf(&["compare", "--res", "11x7", "--quiet"]);
     let err = String::from_utf8_lossy(&small.stderr);
     assert!(!small.status.success() && err.contains("11x11"), "{err}");
+}
+
+#[test]
+fn compare_picks_tpi_for_glossy_materials() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("cmp");
+    // The sphere made glossy by --material: auto picks TPI.
+    let out = nbf(&[
+        "--validation",
+        "compare",
+        "--scene",
+        "builtin:sphere",
+        "--material",
+        "glossy,roughness=0.4",
+        "--res",
+        "12x11",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("TPI"), "{stdout}");
+    let csv = std::fs::read_to_string(out_dir.join("metrics.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 5);
+    for r in &rows {
+        assert_eq!(r[1], "tpi", "{r:?}");
+    }
+    for r in &rows[1..] {
+        let dssim: f64 = r[3].parse().unwrap();
+        assert!((0.0..=1.0).contains(&dssim), "{r:?}");
+    }
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("[vulkan validation]"));
+    let bad = nbf(&["compare", "--material", "shiny", "--quiet"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && err.contains("diffuse, glossy or metal"),
+        "{err}"
+    );
+}
+
+#[test]
+fn render_classical_methods() {
+    let dir = tempfile::tempdir().unwrap();
+    for m in ["sh", "wavelet", "sg"] {
+        let out_dir = dir.path().join(m);
+        let out = nbf(&[
+            "--validation",
+            "render",
+            "--scene",
+            "builtin:sphere",
+            "--method",
+            m,
+            "--rotate",
+            "45",
+            "--res",
+            "9x8",
+            "--quiet",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{m}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.contains("light projection") && stdout.contains("tonemap"),
+            "{stdout}"
+        );
+        assert!(out_dir.join(format!("render-{m}.png")).exists());
+        assert!(out_dir.join(format!("render-{m}.exr")).exists());
+    }
+}
+
+#[test]
+fn bench_sweeps_storage_and_writes_the_pareto_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("bench");
+    let out = nbf(&[
+        "--validation",
+        "bench",
+        "--scene",
+        "builtin:sphere",
+        "--scene",
+        "builtin:box",
+        "--rotations",
+        "2",
+        "--scales",
+        "1,2",
+        "--sg-max",
+        "16",
+        "--res",
+        "12x12",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(out_dir.join("bench.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // 2 scenes x 1 light x 2 rotations x (2 neural + 2 SH + 2 wavelet + 1 SG).
+    assert_eq!(rows.len(), 2 * 2 * 7, "{csv}");
+    let storages: Vec<usize> = rows
+        .iter()
+        .filter(|r| r[0] == "sh")
+        .map(|r| r[2].parse().unwrap())
+        .collect();
+    assert!(
+        storages.contains(&64) && storages.contains(&121),
+        "{storages:?}"
+    );
+    for r in &rows {
+        let d: f64 = r[3].parse().unwrap();
+        let ms: f64 = r[6].parse().unwrap();
+        assert!((0.0..=1.0).contains(&d) && ms > 0.0, "{r:?}");
+    }
+    let md = std::fs::read_to_string(out_dir.join("bench.md")).unwrap();
+    assert!(
+        md.contains("storage each basis needs to match neural"),
+        "{md}"
+    );
+    let png = image::open(out_dir.join("pareto.png")).unwrap();
+    assert!(png.width() >= 800);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("[vulkan validation]"));
+    let bad = nbf(&["bench", "--scales", "0", "--quiet"]);
+    assert!(!bad.status.success());
+}
+
+#[test]
+fn animate_writes_frames_and_the_stability_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("anim");
+    let out = nbf(&[
+        "--validation",
+        "animate",
+        "--scene",
+        "builtin:sphere",
+        "--frames",
+        "4",
+        "--res",
+        "12x11",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for m in ["neural", "sh", "wavelet", "sg", "gt"] {
+        for k in 0..4 {
+            assert!(
+                out_dir.join(m).join(format!("frame_{k:03}.png")).exists(),
+                "{m} {k}"
+            );
+        }
+    }
+    assert!(out_dir.join("stability.png").exists());
+    let csv = std::fs::read_to_string(out_dir.join("stability.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 5 * 4);
+    assert!(stdout.contains("temporal error"), "{stdout}");
+    let bad = nbf(&["animate", "--frames", "1", "--quiet"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && err.contains("at least 2 frames"),
+        "{err}"
+    );
 }

@@ -189,3 +189,207 @@ fn frames_are_written_whole_or_not_at_all() {
         .collect();
     assert_eq!(left.len(), 2, "only the two frames: {left:?}");
 }
+
+#[test]
+fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
+    // The glossy application: visibility and BRDF latents per pixel into the
+    // TPI net, the light folded into its first layer.
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let spec = &m.spec;
+    let scene = Scene::open("builtin:glossy").unwrap();
+    assert_eq!(scene.app(), Target::Tpi, "a copper teapot is not diffuse");
+    assert_eq!(Scene::open("builtin:teapot").unwrap().app(), Target::Dpi);
+    let light = builtin_sky(spec.encoder.map_size);
+    let scale = light
+        .rgb
+        .iter()
+        .map(|v| (v[0] + v[1] + v[2]) as f64 / 3.0)
+        .sum::<f64>()
+        / light.rgb.len() as f64;
+    let flat: Vec<f32> = light
+        .rgb
+        .iter()
+        .flat_map(|v| v.map(|x| x * (1.0 / scale) as f32))
+        .collect();
+    let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
+    let p = Precision::F32;
+    let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();
+    let o = PrecomputeOptions {
+        width: 7,
+        height: 6,
+        target: Target::Tpi,
+        batch: 4,
+        quiet: true,
+    };
+    let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
+    assert!(lat.index.len() > 8);
+    let mut r = NeuralShading::new(&ctx, &m, &lat, p).unwrap();
+    assert_eq!(r.target(), Target::Tpi);
+    r.set_light(&ctx, &light).unwrap();
+    let (got, _) = r.frame(&ctx, None).unwrap();
+    for (i, g) in got.iter().enumerate() {
+        let mut x = z_l.clone();
+        for k in 0..2 {
+            x.extend(lat.get(i, k).iter().map(|v| v.to_f32()));
+        }
+        let want = reference::mlp(&spec.tpi, &m.tpi, &x, 1, |v| v);
+        for c in 0..3 {
+            let w = want[c] as f64 * scale;
+            // fp32 throughout: only the summation order differs (as DPI).
+            let tol = 1e-5 * w.abs().max(0.05 * scale);
+            assert!(
+                (g[c] as f64 - w).abs() <= tol,
+                "pixel {i} channel {c}: {} vs {w}",
+                g[c]
+            );
+        }
+    }
+    // The target of the latents picks the net.
+    let o_dpi = PrecomputeOptions {
+        target: Target::Dpi,
+        ..o.clone()
+    };
+    let (lat_dpi, _) = precompute(&ctx, &scene, &enc, &o_dpi, |_, _, _| {}).unwrap();
+    let d = NeuralShading::new(&ctx, &m, &lat_dpi, p).unwrap();
+    assert_eq!(d.target(), Target::Dpi);
+    // TPI ground truth = ∫ L·V·B of CPU-traced visibility and BRDF maps.
+    use nbf::kernels::bvh::BvhTracer;
+    use nbf::kernels::transport::{MapKind, reference_map};
+    use nbf::scene::bvh::SceneBvh;
+    use nbf::scene::gbuffer::GBuffer;
+    let n = 32;
+    let small = builtin_sky(n);
+    let (index, vals) = ground_truth(&ctx, &scene, 7, 6, Target::Tpi, &[&small], 3).unwrap();
+    let bvh = SceneBvh::build(&scene.mesh);
+    let tracer = BvhTracer::from_bvh(&ctx, &bvh).unwrap();
+    let g = GBuffer::trace(&ctx, &tracer, &bvh, &scene, 7, 6).unwrap();
+    assert_eq!(index, g.index);
+    for (i, px) in g.pixels.iter().enumerate() {
+        let v = reference_map(&bvh, px, MapKind::Visibility, n);
+        let b = reference_map(&bvh, px, MapKind::Brdf, n);
+        let want = nbf::sphere::octahedral::tpi(&small, &v, &b);
+        for c in 0..3 {
+            // Device maps equal the CPU's up to fp32 BRDF arithmetic
+            // (tests/transport.rs); fp32 vs fp64 sums.
+            let tol = 1e-3 * want[c].abs() + 1e-6;
+            assert!(
+                (vals[0][i][c] as f64 - want[c]).abs() <= tol,
+                "pixel {i} channel {c}: {} vs {}",
+                vals[0][i][c],
+                want[c]
+            );
+        }
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn classical_frames_equal_their_scalar_bases() {
+    // Every basis of render::methods, both applications, against the CPU
+    // products of nbf::basis on the same coefficients; a budget below the
+    // largest is the prefix the tracing pass promises.
+    use nbf::basis::{haar, sg, sh};
+    use nbf::render::methods::{
+        Budgets, LightCoefficients, SgFit, sg_frame, sh_frame, trace_view_coefficients,
+        wavelet_frame,
+    };
+    let ctx = common::ctx();
+    let n = 32;
+    let light = builtin_sky(n);
+    let b = Budgets {
+        sh_degrees: vec![3, 5],
+        haar_details: vec![10, 40],
+        sg_lobes: vec![4],
+    };
+    let fit = SgFit {
+        pixel_n: 8,
+        pixel_steps: 30,
+        light_n: 32,
+        light_steps: 50,
+    };
+    let lc = LightCoefficients::new(&light, &b, fit);
+    for (name, app) in [
+        ("builtin:sphere", Target::Dpi),
+        ("builtin:glossy", Target::Tpi),
+    ] {
+        let scene = Scene::open(name).unwrap();
+        let v = trace_view_coefficients(&ctx, &scene, (6, 5), app, &[&light], &b, fit, 4).unwrap();
+        assert!(v.pixels() > 3, "{name}");
+        let k = v.maps_per_pixel();
+        let check = |got: &[[f32; 3]], want: &dyn Fn(usize) -> [f64; 3], what: &str, tol: f64| {
+            for (i, g) in got.iter().enumerate() {
+                let w = want(i);
+                let s = w.iter().fold(0f64, |a, x| a.max(x.abs())).max(1e-6);
+                for c in 0..3 {
+                    assert!(
+                        (g[c] as f64 - w[c]).abs() <= tol * s,
+                        "{name} {what} pixel {i} ch {c}: {} vs {}",
+                        g[c],
+                        w[c]
+                    );
+                }
+            }
+        };
+        let p = Precision::F32;
+        // fp32 storage and sums over ≤ 64 terms (1e-4 of the largest channel).
+        let lsh = lc.sh.as_ref().unwrap();
+        let f = sh_frame(&ctx, &v, lsh, 3, p).unwrap();
+        assert_eq!(f.storage_floats, 16);
+        let gaunt = sh::Gaunt::new(3);
+        let c16 = |x: &[f32]| x[..16].iter().map(|&a| a as f64).collect::<Vec<_>>();
+        check(
+            &f.rgb,
+            &|i| {
+                [0, 1, 2].map(|c| {
+                    let l = &lsh.1[c][..16];
+                    if k == 1 {
+                        sh::dpi(l, &c16(&v.sh[i][c]))
+                    } else {
+                        gaunt.tpi(l, &c16(&v.sh[2 * i][c]), &c16(&v.sh[2 * i + 1][c]))
+                    }
+                })
+            },
+            "sh",
+            1e-4,
+        );
+        let lh = lc.haar.as_ref().unwrap();
+        let f = wavelet_frame(&ctx, &v, lh, 10, p).unwrap();
+        assert_eq!(f.storage_floats, 21);
+        check(
+            &f.rgb,
+            &|i| {
+                [0, 1, 2].map(|c| {
+                    let l = haar::truncate(&lh[c], n, 10);
+                    let t = |j: usize| v.haar[j][c].sparse(n, 10);
+                    if k == 1 {
+                        haar::dpi(&l, &t(i))
+                    } else {
+                        haar::tpi(&l, &t(2 * i), &t(2 * i + 1))
+                    }
+                })
+            },
+            "wavelet",
+            1e-4,
+        );
+        let f = sg_frame(&ctx, &v, &lc.sg[0], 0, p).unwrap();
+        assert_eq!(f.storage_floats, 16);
+        check(
+            &f.rgb,
+            &|i| {
+                [0, 1, 2].map(|c| {
+                    let px = &v.sg[0];
+                    if k == 1 {
+                        sg::dpi(&lc.sg[0][c], &px[i][c])[c]
+                    } else {
+                        sg::tpi(&lc.sg[0][c], &px[2 * i][c], &px[2 * i + 1][c])[c]
+                    }
+                })
+            },
+            "sg",
+            // The kernel stores axes octahedrally encoded in fp32.
+            1e-3,
+        );
+    }
+    common::assert_clean(&ctx);
+}

@@ -176,3 +176,87 @@ mod tests {
         assert!(rows[0].csv().split(',').count() == CSV_HEADER.split(',').count());
     }
 }
+
+/// Frame-to-frame change of an animation, per frame t ≥ 1: the mean over
+/// pixels of |lum(I_t) − lum(I_{t−1})|, relative to the ground truth's mean
+/// lit luminance (what flicker looks like: a change the light's motion
+/// does not explain), and the temporal error: the mean of
+/// |Δ_method − Δ_gt| per pixel, same normalisation.
+#[derive(Clone, Debug)]
+pub struct Stability {
+    pub change: Vec<f64>,
+    pub gt_change: Vec<f64>,
+    pub temporal_error: f64,
+}
+
+fn lum(p: &[f32; 3]) -> f64 {
+    0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64
+}
+
+/// `frames` and `gt` per frame, per valid pixel (the same pixels in both).
+pub fn stability(frames: &[Vec<[f32; 3]>], gt: &[Vec<[f32; 3]>]) -> Stability {
+    let lit: Vec<f64> = gt
+        .iter()
+        .flat_map(|f| f.iter().map(lum))
+        .filter(|&l| l > 0.0)
+        .collect();
+    let norm = (lit.iter().sum::<f64>() / lit.len().max(1) as f64).max(1e-30);
+    let (mut change, mut gt_change, mut terr) = (Vec::new(), Vec::new(), 0.0);
+    for t in 1..frames.len().min(gt.len()) {
+        let px = frames[t].len().max(1) as f64;
+        let (mut c, mut g, mut e) = (0.0, 0.0, 0.0);
+        for i in 0..frames[t].len() {
+            let dm = lum(&frames[t][i]) - lum(&frames[t - 1][i]);
+            let dg = lum(&gt[t][i]) - lum(&gt[t - 1][i]);
+            c += dm.abs();
+            g += dg.abs();
+            e += (dm - dg).abs();
+        }
+        change.push(c / px / norm);
+        gt_change.push(g / px / norm);
+        terr += e / px / norm;
+    }
+    let steps = change.len().max(1) as f64;
+    Stability {
+        change,
+        gt_change,
+        temporal_error: terr / steps,
+    }
+}
+
+#[cfg(test)]
+mod stability_tests {
+    use super::*;
+
+    #[test]
+    fn the_ground_truth_has_no_temporal_error_and_flicker_does() {
+        let gt: Vec<Vec<[f32; 3]>> = (0..5)
+            .map(|t| (0..10).map(|i| [1.0 + 0.1 * (t + i) as f32; 3]).collect())
+            .collect();
+        let s = stability(&gt, &gt);
+        assert_eq!(s.temporal_error, 0.0);
+        assert_eq!(s.change, s.gt_change);
+        // Alternating ±5 % on top of the truth: flicker the motion does not explain.
+        let flick: Vec<Vec<[f32; 3]>> = gt
+            .iter()
+            .enumerate()
+            .map(|(t, f)| {
+                let k = if t % 2 == 0 { 1.05 } else { 0.95 };
+                f.iter().map(|p| p.map(|v| v * k)).collect()
+            })
+            .collect();
+        let s = stability(&flick, &gt);
+        assert!(s.temporal_error > 0.05, "{}", s.temporal_error);
+        // A constant 10 % bias is an error, but not a temporal one.
+        let biased: Vec<Vec<[f32; 3]>> = gt
+            .iter()
+            .map(|f| f.iter().map(|p| p.map(|v| v * 1.1)).collect())
+            .collect();
+        let b = stability(&biased, &gt);
+        assert!(
+            b.temporal_error < 0.2 * s.temporal_error,
+            "{}",
+            b.temporal_error
+        );
+    }
+}

@@ -440,3 +440,37 @@ pub fn sg_frame(
         device,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_smaller_haar_budget_is_what_truncate_keeps() {
+        let m = SphericalMap::from_fn(16, 1, |d| {
+            [
+                1.0 + d[2],
+                (d[0] * 5.0).sin() + 1.2,
+                d[1].max(0.0).powi(12) * 9.0,
+            ]
+        });
+        let c = haar::project(&m);
+        for ch in 0..3 {
+            let kept = HaarChannel::of(&c[ch], 60);
+            for k in [0, 1, 7, 31, 60] {
+                assert_eq!(kept.sparse(16, k).details.len(), k);
+                let want = haar::truncate(&c[ch], 16, k);
+                let got = kept.sparse(16, k);
+                assert_eq!(
+                    got.details.iter().map(|d| d.0).collect::<Vec<_>>(),
+                    want.details.iter().map(|d| d.0).collect::<Vec<_>>(),
+                    "k {k}"
+                );
+                for (a, b) in got.details.iter().zip(&want.details) {
+                    // Kept in fp32.
+                    assert!((a.1 - b.1).abs() <= 1e-6 * b.1.abs().max(1e-6));
+                }
+            }
+        }
+    }
+}

@@ -240,7 +240,7 @@ fn print_neural_stages(f: &NeuralFrame, pixels: usize, rotated: bool, app: Targe
         t.light_term
     );
     println!(
-        "    per-pixel {} MLP ({pixels} px)  {:9.3} ms ({:.0} ns/pixel)",
+        "    per-pixel MLP ({}, {pixels} px) {:9.3} ms ({:.0} ns/pixel)",
         app_name(app).to_uppercase(),
         t.per_pixel,
         t.per_pixel * 1e6 / pixels.max(1) as f64
@@ -873,6 +873,243 @@ pub fn bench(
         csv_path.display(),
         a.out.join("bench.md").display(),
         png.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+/// `nbf animate`.
+pub struct AnimateArgs {
+    pub scene: String,
+    pub env: String,
+    pub frames: usize,
+    pub degrees: f32,
+    pub res: String,
+    pub methods: Vec<String>,
+    pub out: PathBuf,
+    pub common: CommonArgs,
+}
+
+pub fn animate(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: AnimateArgs,
+) -> anyhow::Result<()> {
+    use nbf::render::bench::stability;
+    use nbf::render::plot;
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    if w < 11 || h < 11 {
+        anyhow::bail!(
+            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
+            a.res
+        );
+    }
+    if a.frames < 2 {
+        anyhow::bail!(
+            "--frames {}: an animation needs at least 2 frames",
+            a.frames
+        );
+    }
+    for m in &a.methods {
+        if !["neural", "sh", "wavelet", "sg"].contains(&m.as_str()) {
+            anyhow::bail!("--methods: {m:?} is not one of neural, sh, wavelet, sg");
+        }
+    }
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = a.common.models()?;
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    create_dir(&a.out)?;
+    let f_n = a.frames;
+    let degs: Vec<f32> = (0..f_n)
+        .map(|f| a.degrees * f as f32 / f_n as f32)
+        .collect();
+    println!(
+        "nbf animate: {} under {} rotating {}° about z over {f_n} frames, {w}x{h}, {}, on {} ({p:?})",
+        scene.name,
+        a.env,
+        a.degrees,
+        app_name(app).to_uppercase(),
+        ctx.caps().device_name
+    );
+    let want = |m: &str| a.methods.iter().any(|x| x == m);
+    let mut b = Budgets::equal_storage();
+    b.sh_degrees.retain(|_| want("sh"));
+    b.haar_details.retain(|_| want("wavelet"));
+    b.sg_lobes.retain(|_| want("sg"));
+    let fit = SgFit::default();
+    let rotated: Vec<SphericalMap> = degs
+        .iter()
+        .map(|&d| {
+            if d == 0.0 {
+                light.clone()
+            } else {
+                light.rotated(&light_rotation(d), 2)
+            }
+        })
+        .collect();
+    let refs: Vec<&SphericalMap> = rotated.iter().collect();
+    let tc = Instant::now();
+    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &refs, &b, fit, 64)?;
+    println!(
+        "  traced {} pixels once: GT under {f_n} rotations and the classical coefficients ({:.1} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    let lc = LightCoefficients::new(&light, &b, fit);
+    // Per method: its frames (per valid pixel), per-frame ms.
+    let mut runs: Vec<(String, Vec<shading::PixelValues>, Vec<f64>)> = Vec::new();
+    if want("neural") {
+        let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+        print_precompute(&nv);
+        if nv.lat.index != v.index {
+            anyhow::bail!("the precompute and the tracing pass saw different pixels");
+        }
+        let mut r = shading::NeuralShading::new(&ctx, &models, &nv.lat, p)?;
+        r.set_light(&ctx, &light)?;
+        let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
+        r.frame(&ctx, r6(1.0))?; // warm-up: pipelines compile on first use
+        let (mut fr, mut ms) = (Vec::new(), Vec::new());
+        for &d in &degs {
+            // The rotation net every frame, frame 0 (identity) included: the
+            // light moves every frame, and skipping the net at 0° would make
+            // a jump of the net's own error between frames 0 and 1.
+            let (rgb, t) = r.frame(&ctx, r6(d))?;
+            fr.push(rgb);
+            ms.push(t.rotation + t.light_term + t.per_pixel);
+        }
+        runs.push(("neural".into(), fr, ms));
+    }
+    for m in ["sh", "wavelet", "sg"] {
+        if !want(m) {
+            continue;
+        }
+        let (mut fr, mut ms) = (Vec::new(), Vec::new());
+        for (k, &d) in degs.iter().enumerate() {
+            let rot = light_rotation(d);
+            let f = match m {
+                "sh" => {
+                    let l = lc.rotated_sh(&rot).expect("sh budget");
+                    methods::sh_frame(&ctx, &v, &l, methods::SH_DEGREE, p)?
+                }
+                // The wavelets cannot rotate their coefficients: the
+                // rotated map is projected and truncated again per frame.
+                "wavelet" => methods::wavelet_frame(
+                    &ctx,
+                    &v,
+                    &nbf::basis::haar::project(&rotated[k]),
+                    methods::HAAR_DETAILS,
+                    p,
+                )?,
+                _ => methods::sg_frame(&ctx, &v, &lc.rotated_sg(&rot)[0], 0, p)?,
+            };
+            fr.push(f.rgb);
+            ms.push(f.ms);
+        }
+        runs.push((m.into(), fr, ms));
+    }
+    runs.push(("gt".into(), v.gt.clone(), vec![f64::NAN; f_n]));
+    // Frames: one exposure for the whole animation (the GT's first frame).
+    let e = output::auto_exposure(&cmp::frame_image(&v, &v.gt[0]));
+    let mut tonemap_ms = 0.0;
+    for (m, fr, _) in &runs {
+        let dir = a.out.join(m);
+        create_dir(&dir)?;
+        for (k, rgb) in fr.iter().enumerate() {
+            let tt = Instant::now();
+            let img = output::to_rgb8(&cmp::frame_image(&v, rgb), e);
+            tonemap_ms += tt.elapsed().as_secs_f64() * 1e3;
+            output::write_rgb8_png(&dir.join(format!("frame_{k:03}.png")), &img)?;
+        }
+    }
+    // Stability table and figure.
+    println!(
+        "\n| method | mean DSSIM | mean frame-to-frame change | GT's | temporal error | median ms/frame |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let mut series = Vec::new();
+    let mut csv = String::from("method,frame,change,gt_change,dssim,ms\n");
+    for (m, fr, ms) in &runs {
+        let st = stability(fr, &v.gt);
+        let dssim: Vec<f64> = fr
+            .iter()
+            .zip(&v.gt)
+            .map(|(x, g)| {
+                let gi = cmp::frame_image(&v, g);
+                let ge = output::auto_exposure(&gi);
+                cmp::score(&cmp::frame_image(&v, x), &gi, ge).dssim
+            })
+            .collect();
+        let mut sorted: Vec<f64> = ms.iter().copied().filter(|x| x.is_finite()).collect();
+        sorted.sort_by(f64::total_cmp);
+        let med = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        println!(
+            "| {m} | {:.4} | {:.4} | {:.4} | {:.4} | {} |",
+            mean(&dssim),
+            mean(&st.change),
+            mean(&st.gt_change),
+            st.temporal_error,
+            if med.is_finite() {
+                format!("{med:.3}")
+            } else {
+                "-".into()
+            }
+        );
+        for k in 0..f_n {
+            csv += &format!(
+                "{m},{k},{},{},{},{}\n",
+                if k == 0 { f64::NAN } else { st.change[k - 1] },
+                if k == 0 {
+                    f64::NAN
+                } else {
+                    st.gt_change[k - 1]
+                },
+                dssim[k],
+                ms[k]
+            );
+        }
+        series.push(plot::Series {
+            name: m.clone(),
+            color: plot::method_color(m),
+            points: st
+                .change
+                .iter()
+                .enumerate()
+                .map(|(k, c)| ((k + 1) as f64, *c))
+                .collect(),
+        });
+    }
+    let chart = plot::chart(
+        &series,
+        &plot::Axes {
+            title: "temporal stability: mean |frame t - frame t-1| / mean GT",
+            x_label: "frame",
+            y_label: "change",
+            log_x: false,
+            log_y: true,
+        },
+    )?;
+    let fig = a.out.join("stability.png");
+    plot::write(&fig, &chart)?;
+    let csv_path = a.out.join("stability.csv");
+    write_text(&csv_path, &csv)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
+        f_n * runs.len()
+    );
+    println!(
+        "wrote {}/{{{}}}/frame_*.png, {}, {} in {:.1} s",
+        a.out.display(),
+        runs.iter()
+            .map(|r| r.0.as_str())
+            .collect::<Vec<_>>()
+            .join(","),
+        fig.display(),
+        csv_path.display(),
         t0.elapsed().as_secs_f64()
     );
     check_validation(&ctx)

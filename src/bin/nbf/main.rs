@@ -112,6 +112,29 @@ enum Command {
         #[command(flatten)]
         common: apps::CommonArgs,
     },
+    /// The light rotating about z over F frames: every method's frames (PNG per frame),
+    /// DIR/stability.png (mean frame-to-frame change per method against the ground
+    /// truth's), DIR/stability.csv, and the temporal error table.
+    Animate {
+        #[arg(long, default_value = "builtin:teapot")]
+        scene: String,
+        #[arg(long, default_value = "builtin:sky")]
+        env: String,
+        #[arg(long, default_value_t = 24)]
+        frames: usize,
+        /// The total rotation over the animation (the last frame stops one step short).
+        #[arg(long, default_value_t = 360.0)]
+        degrees: f32,
+        #[arg(long, default_value = "64x64")]
+        res: String,
+        /// Methods besides the ground truth.
+        #[arg(long, value_delimiter = ',', default_value = "neural,sh,wavelet,sg")]
+        methods: Vec<String>,
+        #[arg(long, default_value = "out/animate")]
+        out: std::path::PathBuf,
+        #[command(flatten)]
+        common: apps::CommonArgs,
+    },
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
     /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
@@ -396,6 +419,29 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 scales,
                 sg_max,
                 tpi_sh_max,
+                common,
+            },
+        ),
+        Command::Animate {
+            scene,
+            env,
+            frames,
+            degrees,
+            res,
+            methods,
+            out,
+            common,
+        } => apps::animate(
+            &opts,
+            requested,
+            apps::AnimateArgs {
+                scene,
+                env,
+                frames,
+                degrees,
+                res,
+                methods,
+                out,
                 common,
             },
         ),
