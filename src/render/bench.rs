@@ -46,6 +46,7 @@ impl BenchRow {
 /// A method at one budget over every scene and light of the sweep.
 #[derive(Clone, Debug)]
 pub struct Summary {
+    pub app: &'static str,
     pub method: &'static str,
     pub config: String,
     pub storage_floats: usize,
@@ -69,23 +70,27 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// Groups rows by (method, config), in the order they first appear.
+/// Groups rows by (application, method, config), in the order they first appear.
 pub fn summarize(rows: &[BenchRow]) -> Vec<Summary> {
-    let mut keys: Vec<(&'static str, String)> = Vec::new();
+    let mut keys: Vec<(&'static str, &'static str, String)> = Vec::new();
     for r in rows {
-        if !keys.iter().any(|k| k.0 == r.method && k.1 == r.config) {
-            keys.push((r.method, r.config.clone()));
+        if !keys
+            .iter()
+            .any(|k| k.0 == r.app && k.1 == r.method && k.2 == r.config)
+        {
+            keys.push((r.app, r.method, r.config.clone()));
         }
     }
     keys.into_iter()
-        .map(|(m, c)| {
+        .map(|(app, m, c)| {
             let g: Vec<&BenchRow> = rows
                 .iter()
-                .filter(|r| r.method == m && r.config == c)
+                .filter(|r| r.app == app && r.method == m && r.config == c)
                 .collect();
             let n = g.len() as f64;
             let mut ms: Vec<f64> = g.iter().map(|r| r.ms).collect();
             Summary {
+                app,
                 method: m,
                 storage_floats: g[0].storage_floats,
                 frames: g.len(),

@@ -26,6 +26,44 @@ impl Camera {
         }
     }
 
+    /// This camera changed by a command-line spec: comma-separated
+    /// `eye=x:y:z`, `target=x:y:z`, `fov=degrees` (any of them; the rest
+    /// stay), e.g. `eye=6:-7:5,fov=35`.
+    pub fn with_spec(mut self, spec: &str) -> std::result::Result<Camera, String> {
+        for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let vec3 = |v: &str| -> std::result::Result<Vec3, String> {
+                let c: Vec<f32> = v
+                    .split(':')
+                    .map(|x| x.parse::<f32>().ok().filter(|x| x.is_finite()))
+                    .collect::<Option<_>>()
+                    .ok_or_else(|| format!("{part:?}: expected x:y:z numbers"))?;
+                <[f32; 3]>::try_from(c)
+                    .map(Vec3::from)
+                    .map_err(|_| format!("{part:?}: expected x:y:z"))
+            };
+            match part.split_once('=') {
+                Some(("eye", v)) => self.eye = vec3(v)?,
+                Some(("target", v)) => self.target = vec3(v)?,
+                Some(("fov", v)) => {
+                    self.fov_y = v
+                        .parse::<f32>()
+                        .ok()
+                        .filter(|f| *f > 0.0 && *f < 180.0)
+                        .ok_or_else(|| format!("{part:?}: a field of view in (0, 180) degrees"))?
+                }
+                _ => {
+                    return Err(format!(
+                        "{part:?}: expected eye=x:y:z, target=x:y:z or fov=deg"
+                    ));
+                }
+            }
+        }
+        if (self.target - self.eye).length() < 1e-6 {
+            return Err("the eye and the target coincide".into());
+        }
+        Ok(self)
+    }
+
     /// The unit direction through the centre of pixel (x, y) of a w×h image
     /// (y down), as (origin, direction).
     pub fn ray(&self, x: u32, y: u32, w: u32, h: u32) -> (Vec3, Vec3) {
@@ -56,5 +94,23 @@ mod tests {
         assert!(top.z > bottom.z, "y runs down the image");
         let half = top.angle_between(bottom).to_degrees() / 2.0;
         assert!((half - 20.0 * 100.0 / 101.0).abs() < 0.5, "{half}");
+    }
+
+    #[test]
+    fn camera_specs_change_what_they_name() {
+        let c = Camera::framing(Vec3::ZERO, Vec3::ONE);
+        let d = c.with_spec("eye=1:2:3, fov=30").unwrap();
+        assert_eq!(
+            (d.eye, d.target, d.fov_y),
+            (Vec3::new(1.0, 2.0, 3.0), c.target, 30.0)
+        );
+        for bad in ["eye=1:2", "fov=200", "zoom=2", "target=a:b:c"] {
+            assert!(c.with_spec(bad).is_err(), "{bad}");
+        }
+        let t = c.target;
+        assert!(
+            c.with_spec(&format!("eye={}:{}:{}", t.x, t.y, t.z))
+                .is_err()
+        );
     }
 }

@@ -22,6 +22,10 @@ pub struct CommonArgs {
     /// key=value pairs, e.g. "glossy,base=0.9:0.3:0.2,roughness=0.2". Default: the scene's own.
     #[arg(long)]
     pub material: Option<String>,
+    /// The camera: eye=x:y:z, target=x:y:z, fov=degrees (any of them, comma-separated);
+    /// default: the scene's framing of its objects.
+    #[arg(long)]
+    pub camera: Option<String>,
     /// dpi (diffuse shading with shadows), tpi (glossy relighting from the fixed view), or
     /// auto (dpi when every material is diffuse).
     #[arg(long, default_value = "auto", value_parser = ["auto", "dpi", "tpi"])]
@@ -66,6 +70,12 @@ impl CommonArgs {
             let m = nbf::scene::Material::parse(m)
                 .map_err(|e| anyhow::anyhow!("--material {m:?}: {e}"))?;
             scene.set_object_material(m);
+        }
+        if let Some(c) = &self.camera {
+            scene.camera = scene
+                .camera
+                .with_spec(c)
+                .map_err(|e| anyhow::anyhow!("--camera {c:?}: {e}"))?;
         }
         let app = match self.app.as_str() {
             "dpi" => Target::Dpi,
@@ -459,6 +469,7 @@ pub fn compare(
     let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
     print_precompute(&nv);
     let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, None)?;
+    print_neural_stages(&nf, nv.lat.index.len(), false, app);
     let b = Budgets::equal_storage();
     let fit = SgFit::default();
     let tc = Instant::now();
@@ -488,8 +499,15 @@ pub fn compare(
     let e = output::auto_exposure(&gt);
     let mut csv = format!("{CSV_HEADER}\n");
     csv += &format!("gt,{an},{},0,0,inf,\n", n * n);
+    let mut tonemap_ms = 0.0;
+    let mut tonemap = |img: &Image| {
+        let t = Instant::now();
+        let out = output::to_rgb8(img, e);
+        tonemap_ms += t.elapsed().as_secs_f64() * 1e3;
+        out
+    };
     let mut panels = vec![(
-        output::to_rgb8(&gt, e),
+        tonemap(&gt),
         vec!["ground truth".to_string(), format!("{n}x{n} map")],
     )];
     let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
@@ -509,7 +527,7 @@ pub fn compare(
         );
         output::write_exr(&a.out.join(format!("{}.exr", f.method)), &img)?;
         panels.push((
-            output::to_rgb8(&img, e),
+            tonemap(&img),
             vec![
                 f.method.to_string(),
                 format!("DSSIM {:.4}", s.dssim),
@@ -519,6 +537,10 @@ pub fn compare(
         heat.push((cmp::error_map(&img, &gt), vec![f.method.to_string()]));
     }
     output::write_exr(&a.out.join("gt.exr"), &gt)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.2} ms for {} frames",
+        frames.len() + 1
+    );
     let grid = figure::panel_row(&refs(&panels), 256);
     let hgrid = figure::panel_row(&refs(&heat), 256);
     let g = a.out.join("compare.png");
@@ -633,9 +655,22 @@ pub fn bench(
         ctx.caps().device_name
     );
     let fit = SgFit::default();
-    let mut rows: Vec<BenchRow> = Vec::new();
+    // One application per sweep: its table and plot compare like with like.
+    let mut scenes = Vec::new();
     for spec in &a.scenes {
-        let (scene, app) = a.common.scene(spec)?;
+        scenes.push(a.common.scene(spec)?);
+    }
+    if let Some((s, t)) = scenes.iter().find(|s| s.1 != scenes[0].1) {
+        anyhow::bail!(
+            "bench one application at a time: {} is {}, {} is {} (pass --app dpi or --app tpi)",
+            scenes[0].0.name,
+            app_name(scenes[0].1).to_uppercase(),
+            s.name,
+            app_name(*t).to_uppercase()
+        );
+    }
+    let mut rows: Vec<BenchRow> = Vec::new();
+    for (scene, app) in scenes {
         let an = app_name(app);
         let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
         println!(

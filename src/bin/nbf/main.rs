@@ -350,6 +350,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         out: "out".into(),
         common: apps::CommonArgs {
             material: None,
+            camera: None,
             app: "auto".into(),
             weights: None,
             cache: None,
