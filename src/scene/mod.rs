@@ -15,6 +15,13 @@ pub use mesh::{Material, Mesh, MeshReport};
 
 use crate::error::{Error, Result};
 
+/// The up axis of a mesh file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Up {
+    Y,
+    Z,
+}
+
 /// A scene: its mesh and the camera it is seen from.
 #[derive(Clone, Debug)]
 pub struct Scene {
@@ -29,6 +36,13 @@ impl Scene {
     /// `builtin:teapot` / `builtin:glossy` / `builtin:sphere` / `builtin:box`, or a mesh file
     /// (.obj or .ply, on a ground plane under it), framed by the default camera.
     pub fn open(spec: &str) -> Result<Scene> {
+        Scene::open_up(spec, Up::Z)
+    }
+
+    /// [`Scene::open`] for a mesh file whose up axis is `up` (most OBJ/PLY
+    /// exporters write y up; nbf's scenes are z up): the object is turned to
+    /// z up before it is stood on the ground. Built-in scenes are z up.
+    pub fn open_up(spec: &str, up: Up) -> Result<Scene> {
         let path = std::path::Path::new(spec);
         let (mesh, camera, report) = match spec.strip_prefix("builtin:") {
             Some(name) => {
@@ -43,7 +57,13 @@ impl Scene {
                 (mesh, camera, report)
             }
             None => {
-                let (m, report) = Mesh::load(path)?;
+                let (mut m, report) = Mesh::load(path)?;
+                if up == Up::Y {
+                    // A quarter turn about x: y → z, z → −y (right-handed).
+                    let turn = |v: glam::Vec3| glam::Vec3::new(v.x, -v.z, v.y);
+                    m.positions.iter_mut().for_each(|p| *p = turn(*p));
+                    m.normals.iter_mut().for_each(|n| *n = turn(*n));
+                }
                 // Stand the object on a ground plane at its lowest point.
                 let (lo, hi) = m.bounds();
                 let half = 2.0 * (hi - lo).max_element().max(1e-3);
@@ -93,5 +113,35 @@ impl Scene {
         for t in self.mesh.material_ids.iter_mut().skip(2) {
             *t = id;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn y_up_meshes_are_turned_to_z_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("tall.obj");
+        // A thin tall triangle along +y (y up: it stands), normal +z.
+        std::fs::write(
+            &p,
+            "v 0 0 0\nv 1 0 0\nv 0 3 0\nvn 0 0 1\nf 1//1 2//1 3//1\n",
+        )
+        .unwrap();
+        let spec = p.to_str().unwrap();
+        let z = Scene::open(spec).unwrap();
+        let y = Scene::open_up(spec, Up::Y).unwrap();
+        // The object is after the ground's 4 vertices.
+        let height = |s: &Scene| {
+            let zs = s.mesh.positions[4..].iter().map(|v| v.z);
+            zs.clone().fold(f32::MIN, f32::max) - zs.fold(f32::MAX, f32::min)
+        };
+        assert_eq!(height(&z), 0.0, "as written, z up: flat");
+        assert!((height(&y) - 3.0).abs() < 1e-6, "turned: 3 tall");
+        let n = y.mesh.normals[4];
+        assert!((n - glam::Vec3::new(0.0, -1.0, 0.0)).length() < 1e-6, "{n}");
+        assert_eq!(y.app(), precompute::Target::Dpi, "no .mtl: diffuse");
     }
 }

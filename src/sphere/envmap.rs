@@ -83,13 +83,7 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
             report.negative_clamped += 1;
         }
     }
-    if report.negative_clamped > 0 {
-        eprintln!(
-            "warning: {}: {} negative texel values clamped to 0",
-            path.display(),
-            report.negative_clamped
-        );
-    }
+    // The caller warns with the report (a library does not print).
     Ok((eq, report))
 }
 

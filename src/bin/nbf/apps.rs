@@ -22,6 +22,9 @@ pub struct CommonArgs {
     /// key=value pairs, e.g. "glossy,base=0.9:0.3:0.2,roughness=0.2". Default: the scene's own.
     #[arg(long)]
     pub material: Option<String>,
+    /// The up axis of a mesh file: z (as nbf's scenes) or y (as most OBJ/PLY exporters).
+    #[arg(long, default_value = "z", value_parser = ["y", "z"])]
+    pub up: String,
     /// The camera: eye=x:y:z, target=x:y:z, fov=degrees (any of them, comma-separated);
     /// default: the scene's framing of its objects.
     #[arg(long)]
@@ -62,7 +65,12 @@ impl CommonArgs {
 
     /// Opens the scene, applies --material, warns about repairs, picks the application.
     fn scene(&self, spec: &str) -> anyhow::Result<(Scene, Target)> {
-        let mut scene = Scene::open(spec)?;
+        let up = if self.up == "y" {
+            nbf::scene::Up::Y
+        } else {
+            nbf::scene::Up::Z
+        };
+        let mut scene = Scene::open_up(spec, up)?;
         if let Some(warn) = scene.report.warning(Path::new(&scene.name)) {
             eprintln!("warning: {warn}");
         }

@@ -351,6 +351,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         common: apps::CommonArgs {
             material: None,
             camera: None,
+            up: "z".into(),
             app: "auto".into(),
             weights: None,
             cache: None,
