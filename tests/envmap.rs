@@ -135,7 +135,7 @@ fn bad_maps_are_clear_errors() {
     write_exr(&p, w, h, &px, exr::compression::Compression::Uncompressed);
     let e = load_equirect(&p).unwrap_err().to_string();
     assert!(
-        e.contains("nan.exr") && e.contains("2 texel values are NaN or infinite"),
+        e.contains("nan.exr") && e.contains("2 texel value(s) are NaN or infinite"),
         "{e}"
     );
     // Negative texels: clamped and counted.

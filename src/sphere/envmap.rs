@@ -41,6 +41,11 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
+    match std::fs::metadata(path) {
+        Err(e) => return Err(bad(path, format!("cannot read it: {e}"))),
+        Ok(m) if m.len() == 0 => return Err(bad(path, "the file is empty")),
+        Ok(_) => {}
+    }
     let mut eq = match ext.as_str() {
         "hdr" => {
             let img = image::open(path)
@@ -73,7 +78,9 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
     if non_finite > 0 {
         return Err(bad(
             path,
-            format!("{non_finite} texel values are NaN or infinite"),
+            format!(
+                "{non_finite} texel value(s) are NaN or infinite: refused (nbf does not guess what they meant)"
+            ),
         ));
     }
     let mut report = LoadReport::default();
@@ -114,7 +121,19 @@ fn load_exr(path: &Path) -> Result<Equirect> {
         },
     )
     .map_err(|e| {
-        if dwa {
+        let short = e.to_string().contains("missing bytes");
+        if short && !dwa {
+            // The pixel data ends early: the header promised more.
+            bad(path, format!("truncated or corrupt OpenEXR file ({e})"))
+        } else if short {
+            bad(
+                path,
+                format!(
+                    "truncated or corrupt, or a DWAA/DWAB-compressed OpenEXR the exr crate cannot decode ({e}); if the file is whole, {}",
+                    convert(path)
+                ),
+            )
+        } else if dwa {
             bad(
                 path,
                 format!(
