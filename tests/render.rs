@@ -334,7 +334,8 @@ fn classical_frames_equal_their_scalar_bases() {
         let p = Precision::F32;
         // fp32 storage and sums over ≤ 64 terms (1e-4 of the largest channel).
         let lsh = lc.sh.as_ref().unwrap();
-        let f = sh_frame(&ctx, &v, lsh, 3, p).unwrap();
+        let ls = lc.scale;
+        let f = sh_frame(&ctx, &v, lsh, ls, 3, p).unwrap();
         assert_eq!(f.storage_floats, 16);
         let gaunt = sh::Gaunt::new(3);
         let c16 = |x: &[f32]| x[..16].iter().map(|&a| a as f64).collect::<Vec<_>>();
@@ -343,7 +344,7 @@ fn classical_frames_equal_their_scalar_bases() {
             &|i| {
                 [0, 1, 2].map(|c| {
                     let l = &lsh.1[c][..16];
-                    if k == 1 {
+                    ls * if k == 1 {
                         sh::dpi(l, &c16(&v.sh[i][c]))
                     } else {
                         gaunt.tpi(l, &c16(&v.sh[2 * i][c]), &c16(&v.sh[2 * i + 1][c]))
@@ -354,7 +355,7 @@ fn classical_frames_equal_their_scalar_bases() {
             1e-4,
         );
         let lh = lc.haar.as_ref().unwrap();
-        let f = wavelet_frame(&ctx, &v, lh, 10, p).unwrap();
+        let f = wavelet_frame(&ctx, &v, lh, ls, 10, p).unwrap();
         assert_eq!(f.storage_floats, 21);
         check(
             &f.rgb,
@@ -362,7 +363,7 @@ fn classical_frames_equal_their_scalar_bases() {
                 [0, 1, 2].map(|c| {
                     let l = haar::truncate(&lh[c], n, 10);
                     let t = |j: usize| v.haar[j][c].sparse(n, 10);
-                    if k == 1 {
+                    ls * if k == 1 {
                         haar::dpi(&l, &t(i))
                     } else {
                         haar::tpi(&l, &t(2 * i), &t(2 * i + 1))
@@ -372,14 +373,14 @@ fn classical_frames_equal_their_scalar_bases() {
             "wavelet",
             1e-4,
         );
-        let f = sg_frame(&ctx, &v, &lc.sg[0], 0, p).unwrap();
+        let f = sg_frame(&ctx, &v, &lc.sg[0], ls, 0, p).unwrap();
         assert_eq!(f.storage_floats, 16);
         check(
             &f.rgb,
             &|i| {
                 [0, 1, 2].map(|c| {
                     let px = &v.sg[0];
-                    if k == 1 {
+                    ls * if k == 1 {
                         sg::dpi(&lc.sg[0][c], &px[i][c])[c]
                     } else {
                         sg::tpi(&lc.sg[0][c], &px[2 * i][c], &px[2 * i + 1][c])[c]

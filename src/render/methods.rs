@@ -230,6 +230,9 @@ pub struct MethodFrame {
     pub ms: f64,
     /// Timed on the device (timestamps) or on the CPU (wall clock).
     pub device: bool,
+    /// Values the device kernel saturated on store (fp16 range) while
+    /// making this frame (0 on the CPU).
+    pub saturated: u32,
 }
 
 fn read_rgb(ctx: &Context, y: &Rows, n: usize) -> Result<PixelValues> {
@@ -243,8 +246,13 @@ fn to64(c: &[Vec<f32>; 3], k: usize) -> [Vec<f64>; 3] {
     [0, 1, 2].map(|ch| c[ch][..k].iter().map(|&v| v as f64).collect())
 }
 
-/// The light's representations (projected once per light).
+/// The light's representations (projected once per light), of the light
+/// normalised to mean 1 as the neural path is: the products are linear in
+/// the light, so each frame is scaled back by `scale`, and the fp16 paths
+/// never see a light's absolute range (a light × 1e6 would saturate them).
 pub struct LightCoefficients {
+    /// The light's mean (what it was divided by).
+    pub scale: f64,
     pub sh: Option<(usize, [Vec<f64>; 3])>,
     /// Dense Haar coefficients of each channel (truncated per budget).
     pub haar: Option<[Vec<f64>; 3]>,
@@ -254,6 +262,17 @@ pub struct LightCoefficients {
 
 impl LightCoefficients {
     pub fn new(light: &SphericalMap, budgets: &Budgets, fit: SgFit) -> LightCoefficients {
+        let scale = super::shading::light_scale(light);
+        let scale = if scale.is_finite() && scale > 0.0 {
+            scale
+        } else {
+            1.0
+        };
+        let inv = (1.0 / scale) as f32;
+        let light = &SphericalMap {
+            n: light.n,
+            rgb: light.rgb.iter().map(|v| v.map(|x| x * inv)).collect(),
+        };
         let sh_max = budgets.sh_degrees.iter().copied().max();
         let fitted = if fit.light_n < light.n {
             light.downsample(light.n / fit.light_n.max(1))
@@ -261,6 +280,7 @@ impl LightCoefficients {
             light.clone()
         };
         LightCoefficients {
+            scale,
             sh: sh_max.map(|l| (l, sh::project(light, l))),
             haar: (!budgets.haar_details.is_empty()).then(|| haar::project(light)),
             sg: budgets
@@ -269,6 +289,13 @@ impl LightCoefficients {
                 .map(|&j| [0, 1, 2].map(|ch| sg::fit(&fitted, ch, j, fit.light_steps)))
                 .collect(),
         }
+    }
+
+    /// Haar coefficients of another map (e.g. the light rotated: the
+    /// wavelets cannot rotate their coefficients) on this light's scale.
+    pub fn project_haar(&self, map: &SphericalMap) -> [Vec<f64>; 3] {
+        let inv = 1.0 / self.scale;
+        haar::project(map).map(|c| c.into_iter().map(|x| x * inv).collect())
     }
 
     /// The SH of a light rotated by `r` (exact: the rotation acts within
@@ -315,18 +342,26 @@ fn cpu_timed(f: impl Fn(usize) -> [f64; 3] + Sync, n: usize) -> (PixelValues, f6
     (v, t.elapsed().as_secs_f64() * 1e3)
 }
 
-/// SH of degree `degree` (≤ the view's and the light's largest).
+/// Scales a frame made under the normalised light back to the light's units.
+fn scaled(rgb: PixelValues, scale: f64) -> PixelValues {
+    let s = scale as f32;
+    rgb.into_iter().map(|v| v.map(|x| x * s)).collect()
+}
+
+/// SH of degree `degree` (≤ the view's and the light's largest); `light`
+/// of the normalised light, `scale` its mean ([`LightCoefficients`]).
 pub fn sh_frame(
     ctx: &Context,
     v: &ViewCoefficients,
     light: &(usize, [Vec<f64>; 3]),
+    scale: f64,
     degree: usize,
     p: Precision,
 ) -> Result<MethodFrame> {
     let k = sh::count(degree);
     let l = [0, 1, 2].map(|ch| light.1[ch][..k].to_vec());
     let px = v.pixels();
-    let (rgb, ms) = match v.app {
+    let (rgb, ms, saturated) = match v.app {
         Target::Dpi => {
             let kern = ShDpi::new(ctx, degree, p)?;
             kern.set_light(ctx, &l)?;
@@ -334,7 +369,7 @@ pub fn sh_frame(
             let t = kern.upload_transport(ctx, "compare.sh", &t)?;
             let y = Rows::new(ctx, "compare.sh.rgb", px.max(1), 3, p)?;
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
-            (read_rgb(ctx, &y, px)?, ms)
+            (read_rgb(ctx, &y, px)?, ms, kern.take_saturated(ctx)?)
         }
         Target::Tpi => {
             let mut kern = ShTpi::new(ctx, degree, p)?;
@@ -346,16 +381,17 @@ pub fn sh_frame(
             let br = kern.upload_coefficients(ctx, "compare.sh.b", &brdf)?;
             let y = Rows::new(ctx, "compare.sh.rgb", px.max(1), 3, p)?;
             let ms = timed(ctx, |rec| kern.record(rec, &vr, &br, &y))?;
-            (read_rgb(ctx, &y, px)?, ms)
+            (read_rgb(ctx, &y, px)?, ms, kern.take_saturated(ctx)?)
         }
     };
     Ok(MethodFrame {
         method: "sh",
         config: format!("degree {degree}"),
         storage_floats: k,
-        rgb,
+        rgb: scaled(rgb, scale),
         ms,
         device: true,
+        saturated,
     })
 }
 
@@ -364,6 +400,7 @@ pub fn wavelet_frame(
     ctx: &Context,
     v: &ViewCoefficients,
     light: &[Vec<f64>; 3],
+    scale: f64,
     k: usize,
     p: Precision,
 ) -> Result<MethodFrame> {
@@ -371,7 +408,7 @@ pub fn wavelet_frame(
     let ls = [0, 1, 2].map(|ch| haar::truncate(&light[ch], n, k));
     let px = v.pixels();
     let sparse = |c: &[HaarChannel; 3]| [0, 1, 2].map(|ch| c[ch].sparse(n, k));
-    let (rgb, ms, device) = match v.app {
+    let (rgb, ms, device, saturated) = match v.app {
         Target::Dpi => {
             let kern = HaarDpi::new(ctx, n, k, p)?;
             kern.set_light(ctx, &ls)?;
@@ -379,7 +416,7 @@ pub fn wavelet_frame(
             let t = kern.upload_transport(ctx, "compare.haar", &t)?;
             let y = Rows::new(ctx, "compare.haar.rgb", px.max(1), 3, p)?;
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
-            (read_rgb(ctx, &y, px)?, ms, true)
+            (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
         Target::Tpi => {
             let vb: Vec<[haar::Sparse; 3]> = v.haar.iter().map(sparse).collect();
@@ -387,16 +424,17 @@ pub fn wavelet_frame(
                 |i| [0, 1, 2].map(|ch| haar::tpi(&ls[ch], &vb[2 * i][ch], &vb[2 * i + 1][ch])),
                 px,
             );
-            (rgb, ms, false)
+            (rgb, ms, false, 0)
         }
     };
     Ok(MethodFrame {
         method: "wavelet",
         config: format!("{k} details"),
         storage_floats: 1 + 2 * k,
-        rgb,
+        rgb: scaled(rgb, scale),
         ms,
         device,
+        saturated,
     })
 }
 
@@ -405,20 +443,21 @@ pub fn sg_frame(
     ctx: &Context,
     v: &ViewCoefficients,
     light: &[Vec<sg::Lobe>; 3],
+    scale: f64,
     which: usize,
     p: Precision,
 ) -> Result<MethodFrame> {
     let j = v.budgets.sg_lobes[which];
     let px = v.pixels();
     let pix = &v.sg[which];
-    let (rgb, ms, device) = match v.app {
+    let (rgb, ms, device, saturated) = match v.app {
         Target::Dpi => {
             let kern = SgDpi::new(ctx, j, light[0].len(), p)?;
             kern.set_light(ctx, light)?;
             let t = kern.upload_transport(ctx, "compare.sg", pix)?;
             let y = Rows::new(ctx, "compare.sg.rgb", px.max(1), 3, p)?;
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
-            (read_rgb(ctx, &y, px)?, ms, true)
+            (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
         Target::Tpi => {
             let (rgb, ms) = cpu_timed(
@@ -428,16 +467,17 @@ pub fn sg_frame(
                 },
                 px,
             );
-            (rgb, ms, false)
+            (rgb, ms, false, 0)
         }
     };
     Ok(MethodFrame {
         method: "sg",
         config: format!("{j} lobes"),
         storage_floats: sg::storage_floats(j),
-        rgb,
+        rgb: scaled(rgb, scale),
         ms,
         device,
+        saturated,
     })
 }
 

@@ -10,3 +10,4 @@ pub mod methods;
 pub mod output;
 pub mod plot;
 pub mod shading;
+pub mod stress;

@@ -61,7 +61,7 @@ pub fn builtin_sky(n: usize) -> SphericalMap {
 }
 
 /// Mean over texels of the luminance-free channel mean (the light's scale).
-fn light_scale(m: &SphericalMap) -> f64 {
+pub(crate) fn light_scale(m: &SphericalMap) -> f64 {
     let s: f64 = m
         .rgb
         .iter()
@@ -286,6 +286,14 @@ impl NeuralShading {
     /// in units of the normalised light (multiply by [`NeuralShading::light_scale`]).
     pub fn rgb_rows(&self) -> &Rows {
         &self.rgb
+    }
+
+    /// Values the encoder, the rotation net and the shading net saturated on
+    /// store (fp16 range) since the last call (after the work completed).
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        Ok(self.encoder.take_saturated(ctx)?
+            + self.rotation.take_saturated(ctx)?
+            + self.net.take_saturated(ctx)?)
     }
 
     /// The current light's scale (the mean it was normalised by).

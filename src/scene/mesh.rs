@@ -284,13 +284,45 @@ impl Mesh {
 }
 
 fn load_obj(path: &Path) -> Result<(Mesh, MeshReport)> {
+    let file = std::fs::File::open(path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+    // The .mtl next to the .obj, as tobj::load_obj would find it.
+    obj_from_reader(&mut std::io::BufReader::new(file), path, move |m| {
+        tobj::load_mtl(dir.join(m))
+    })
+}
+
+impl Mesh {
+    /// An OBJ file's bytes (no .mtl: every face gets the default material);
+    /// `origin` names it in errors. What the fuzz target `mesh_obj` feeds.
+    pub fn from_obj_bytes(bytes: &[u8], origin: &Path) -> Result<(Mesh, MeshReport)> {
+        obj_from_reader(&mut std::io::Cursor::new(bytes), origin, |_| {
+            Err(tobj::LoadError::OpenFileFailed)
+        })
+    }
+
+    /// A PLY file's bytes; `origin` names it in errors. What the fuzz target
+    /// `mesh_ply` feeds.
+    pub fn from_ply_bytes(bytes: &[u8], origin: &Path) -> Result<(Mesh, MeshReport)> {
+        ply_from_reader(&mut std::io::Cursor::new(bytes), origin)
+    }
+}
+
+fn obj_from_reader(
+    reader: &mut impl std::io::BufRead,
+    path: &Path,
+    mtl: impl Fn(&Path) -> tobj::MTLLoadResult,
+) -> Result<(Mesh, MeshReport)> {
     let opts = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
         ..Default::default()
     };
-    let (models, materials) =
-        tobj::load_obj(path, &opts).map_err(|e| bad(path, format!("cannot read OBJ: {e}")))?;
+    let (models, materials) = tobj::load_obj_buf(reader, &opts, mtl)
+        .map_err(|e| bad(path, format!("cannot read OBJ: {e}")))?;
     // A missing or broken .mtl leaves the default material (not an error).
     let materials: Vec<Material> = materials
         .unwrap_or_default()
@@ -347,15 +379,50 @@ fn load_obj(path: &Path) -> Result<(Mesh, MeshReport)> {
 }
 
 fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
-    use ply_rs::ply::Property;
     let file = std::fs::File::open(path).map_err(|e| Error::Io {
         path: path.to_path_buf(),
         source: e,
     })?;
-    let mut reader = std::io::BufReader::new(file);
+    ply_from_reader(&mut std::io::BufReader::new(file), path)
+}
+
+/// ply-rs 0.1 panics (unwrap) on a header count beyond u64: refuse such a
+/// header before it parses it (found by the fuzz target `mesh_ply`).
+fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
+    let end = bytes
+        .windows(10)
+        .position(|w| w == b"end_header")
+        .unwrap_or(bytes.len().min(1 << 16));
+    let mut run = 0usize;
+    let mut value = 0u128;
+    for &b in &bytes[..end] {
+        if b.is_ascii_digit() {
+            run += 1;
+            value = value.saturating_mul(10).saturating_add((b - b'0') as u128);
+            if value > u64::MAX as u128 {
+                return Err(bad(
+                    path,
+                    format!("cannot read PLY: a header number of {run}+ digits (beyond 64 bits)"),
+                ));
+            }
+        } else {
+            run = 0;
+            value = 0;
+        }
+    }
+    Ok(())
+}
+
+fn ply_from_reader(reader: &mut impl std::io::BufRead, path: &Path) -> Result<(Mesh, MeshReport)> {
+    use ply_rs::ply::Property;
+    let mut bytes = Vec::new();
+    reader
+        .read_to_end(&mut bytes)
+        .map_err(|e| bad(path, format!("cannot read PLY: {e}")))?;
+    check_ply_header(&bytes, path)?;
     let parser = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new();
     let ply = parser
-        .read_ply(&mut reader)
+        .read_ply(&mut std::io::Cursor::new(&bytes))
         .map_err(|e| bad(path, format!("cannot read PLY: {e}")))?;
     let scalar = |p: Option<&Property>| -> Option<f32> {
         Some(match p? {

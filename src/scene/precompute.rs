@@ -232,6 +232,15 @@ pub fn read_cache(path: &Path, key: u64) -> Result<Option<Latents>> {
             });
         }
     };
+    parse_cache(&b, path, key).map(Some)
+}
+
+/// A cache file's bytes (what [`read_cache`] reads; `path` names it in
+/// errors): every length is checked before it is used, and so are the
+/// pixel indices (inside the image, strictly increasing), so a file that
+/// passes is safe to scatter into its image. What the fuzz target `cache`
+/// feeds.
+pub fn parse_cache(b: &[u8], path: &Path, key: u64) -> Result<Latents> {
     let bad = |why: &str| Error::BadFile {
         path: path.to_path_buf(),
         why: why.to_string(),
@@ -255,8 +264,18 @@ pub fn read_cache(path: &Path, key: u64) -> Result<Option<Latents>> {
         1 => Target::Tpi,
         _ => return Err(bad("unknown target")),
     };
-    let values = count * target.kinds().len() * latent;
-    let want = 40 + 4 * count + 2 * values + 8;
+    let want = count
+        .checked_mul(target.kinds().len())
+        .and_then(|v| v.checked_mul(latent))
+        .and_then(|values| {
+            4usize
+                .checked_mul(count)?
+                .checked_add(values.checked_mul(2)?)?
+                .checked_add(48)
+        });
+    let Some(want) = want else {
+        return Err(bad("the header's sizes overflow: corrupt"));
+    };
     if b.len() != want {
         return Err(bad(&format!(
             "{} bytes where the header announces {want}: truncated or corrupt",
@@ -272,15 +291,21 @@ pub fn read_cache(path: &Path, key: u64) -> Result<Option<Latents>> {
         return Err(bad("written for another key"));
     }
     let index: Vec<u32> = bytemuck::pod_collect_to_vec(&b[40..40 + 4 * count]);
+    let pixels = width as u64 * height as u64;
+    if index.iter().any(|&i| i as u64 >= pixels) || index.windows(2).any(|w| w[0] >= w[1]) {
+        return Err(bad(
+            "pixel indices outside the image or not increasing: corrupt",
+        ));
+    }
     let data: Vec<f16> = bytemuck::pod_collect_to_vec(&b[40 + 4 * count..want - 8]);
-    Ok(Some(Latents {
+    Ok(Latents {
         width,
         height,
         target,
         index,
         latent,
         data,
-    }))
+    })
 }
 
 fn device_bytes(ctx: &Context) -> u64 {

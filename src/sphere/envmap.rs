@@ -41,14 +41,34 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
-    match std::fs::metadata(path) {
-        Err(e) => return Err(bad(path, format!("cannot read it: {e}"))),
-        Ok(m) if m.len() == 0 => return Err(bad(path, "the file is empty")),
-        Ok(_) => {}
+    if ext != "hdr" && ext != "exr" {
+        return Err(bad(
+            path,
+            "unknown environment map format: use a Radiance .hdr or an OpenEXR .exr file",
+        ));
     }
-    let mut eq = match ext.as_str() {
+    let bytes = std::fs::read(path).map_err(|e| bad(path, format!("cannot read it: {e}")))?;
+    load_equirect_bytes(&bytes, &ext, path)
+}
+
+/// [`load_equirect`] of a file's bytes: `ext` "hdr" or "exr", `path` names
+/// it in errors. What the fuzz target `envmap` feeds.
+pub fn load_equirect_bytes(bytes: &[u8], ext: &str, path: &Path) -> Result<(Equirect, LoadReport)> {
+    if bytes.is_empty() {
+        return Err(bad(path, "the file is empty"));
+    }
+    let mut eq = match ext {
         "hdr" => {
-            let img = image::open(path)
+            let mut reader = image::ImageReader::with_format(
+                std::io::Cursor::new(bytes),
+                image::ImageFormat::Hdr,
+            );
+            // The decoder allocates what the header announces: cap it.
+            let mut limits = image::Limits::default();
+            limits.max_alloc = Some(3 * 4 * MAX_TEXELS as u64);
+            reader.limits(limits);
+            let img = reader
+                .decode()
                 .map_err(|e| bad(path, format!("not a readable Radiance .hdr file: {e}")))?;
             let img = img.to_rgb32f();
             Equirect {
@@ -57,7 +77,7 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
                 rgb: img.pixels().map(|p| [p[0], p[1], p[2]]).collect(),
             }
         }
-        "exr" => load_exr(path)?,
+        "exr" => load_exr(bytes, path)?,
         _ => {
             return Err(bad(
                 path,
@@ -94,7 +114,10 @@ pub fn load_equirect(path: &Path) -> Result<(Equirect, LoadReport)> {
     Ok((eq, report))
 }
 
-fn load_exr(path: &Path) -> Result<Equirect> {
+/// The largest environment map nbf reads (16k × 8k texels; 1.5 GiB as fp32).
+pub const MAX_TEXELS: usize = 16384 * 8192;
+
+fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
     use exr::prelude::*;
     let convert = |path: &Path| {
         format!(
@@ -103,23 +126,43 @@ fn load_exr(path: &Path) -> Result<Equirect> {
             path.with_extension("hdr").display()
         )
     };
-    let dwa = exr::meta::MetaData::read_from_file(path, false)
-        .map(|m| {
-            m.headers.iter().any(|h| {
-                matches!(
-                    h.compression,
-                    exr::compression::Compression::DWAA(_) | exr::compression::Compression::DWAB(_)
-                )
-            })
-        })
+    let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
         .map_err(|e| bad(path, format!("not a readable OpenEXR file: {e}")))?;
-    let img = read_first_rgba_layer_from_file(
-        path,
-        |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
-        |(w, px): &mut (usize, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
-            px[pos.y() * *w + pos.x()] = [r, g, b];
-        },
-    )
+    let dwa = meta.headers.iter().any(|h| {
+        matches!(
+            h.compression,
+            exr::compression::Compression::DWAA(_) | exr::compression::Compression::DWAB(_)
+        )
+    });
+    // The decoder allocates what the header announces: refuse sizes no
+    // environment map has before it does (a 16-byte header can ask for
+    // terabytes).
+    if let Some(h) = meta
+        .headers
+        .iter()
+        .find(|h| h.layer_size.area() > MAX_TEXELS)
+    {
+        return Err(bad(
+            path,
+            format!(
+                "a {}x{} layer: more than the {MAX_TEXELS} texels nbf reads from an environment map",
+                h.layer_size.width(),
+                h.layer_size.height()
+            ),
+        ));
+    }
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .rgba_channels(
+            |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
+            |(w, px): &mut (usize, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                px[pos.y() * *w + pos.x()] = [r, g, b];
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .from_buffered(std::io::Cursor::new(bytes))
     .map_err(|e| {
         let short = e.to_string().contains("missing bytes");
         if short && !dwa {

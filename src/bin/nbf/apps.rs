@@ -351,7 +351,7 @@ pub fn render(
             (lc.sh.clone(), lc.sg.clone())
         };
         let lhaar = if a.rotate != 0.0 {
-            Some(nbf::basis::haar::project(&lit))
+            Some(lc.project_haar(&lit))
         } else {
             lc.haar.clone()
         };
@@ -360,15 +360,23 @@ pub fn render(
             tl.elapsed().as_secs_f64() * 1e3
         );
         let f = match a.method.as_str() {
-            "sh" => methods::sh_frame(&ctx, &v, lsh.as_ref().expect("sh"), methods::SH_DEGREE, p)?,
+            "sh" => methods::sh_frame(
+                &ctx,
+                &v,
+                lsh.as_ref().expect("sh"),
+                lc.scale,
+                methods::SH_DEGREE,
+                p,
+            )?,
             "wavelet" => methods::wavelet_frame(
                 &ctx,
                 &v,
                 lhaar.as_ref().expect("haar"),
+                lc.scale,
                 methods::HAAR_DETAILS,
                 p,
             )?,
-            _ => methods::sg_frame(&ctx, &v, &lsg[0], 0, p)?,
+            _ => methods::sg_frame(&ctx, &v, &lsg[0], lc.scale, 0, p)?,
         };
         println!(
             "  frame ({}, {}): {:.3} ms {}",
@@ -432,6 +440,7 @@ fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFrame 
         rgb: f.rgb.clone(),
         ms: f.times.light_term + f.times.per_pixel,
         device: true,
+        saturated: 0,
     }
 }
 
@@ -493,15 +502,23 @@ pub fn compare(
     let lc = LightCoefficients::new(&light, &b, fit);
     let frames = vec![
         neural_method(&nf, &models, p),
-        methods::sh_frame(&ctx, &v, lc.sh.as_ref().expect("sh"), methods::SH_DEGREE, p)?,
+        methods::sh_frame(
+            &ctx,
+            &v,
+            lc.sh.as_ref().expect("sh"),
+            lc.scale,
+            methods::SH_DEGREE,
+            p,
+        )?,
         methods::wavelet_frame(
             &ctx,
             &v,
             lc.haar.as_ref().expect("haar"),
+            lc.scale,
             methods::HAAR_DETAILS,
             p,
         )?,
-        methods::sg_frame(&ctx, &v, &lc.sg[0], 0, p)?,
+        methods::sg_frame(&ctx, &v, &lc.sg[0], lc.scale, 0, p)?,
     ];
     let gt = cmp::frame_image(&v, &v.gt[0]);
     let e = output::auto_exposure(&gt);
@@ -755,6 +772,7 @@ pub fn bench(
                     rgb,
                     ms: t.light_term + t.per_pixel,
                     device: true,
+                    saturated: net.take_saturated(&ctx)?,
                 });
             }
             let (lsh, lsg) = if *deg != 0.0 {
@@ -764,19 +782,19 @@ pub fn bench(
             };
             if let Some(lsh) = &lsh {
                 for &l in &b.sh_degrees {
-                    frames.push(methods::sh_frame(&ctx, &v, lsh, l, p)?);
+                    frames.push(methods::sh_frame(&ctx, &v, lsh, lc.scale, l, p)?);
                 }
             }
             let lhaar = if *deg != 0.0 {
-                nbf::basis::haar::project(rotated)
+                lc.project_haar(rotated)
             } else {
                 lc.haar.clone().expect("haar budgets")
             };
             for &k in &b.haar_details {
-                frames.push(methods::wavelet_frame(&ctx, &v, &lhaar, k, p)?);
+                frames.push(methods::wavelet_frame(&ctx, &v, &lhaar, lc.scale, k, p)?);
             }
             for (j, l) in lsg.iter().enumerate() {
-                frames.push(methods::sg_frame(&ctx, &v, l, j, p)?);
+                frames.push(methods::sg_frame(&ctx, &v, l, lc.scale, j, p)?);
             }
             for f in frames {
                 let s = cmp::score(&cmp::frame_image(&v, &f.rgb), &gt, e);
@@ -1036,18 +1054,19 @@ pub fn animate(
             let f = match m {
                 "sh" => {
                     let l = lc.rotated_sh(&rot).expect("sh budget");
-                    methods::sh_frame(&ctx, &v, &l, methods::SH_DEGREE, p)?
+                    methods::sh_frame(&ctx, &v, &l, lc.scale, methods::SH_DEGREE, p)?
                 }
                 // The wavelets cannot rotate their coefficients: the
                 // rotated map is projected and truncated again per frame.
                 "wavelet" => methods::wavelet_frame(
                     &ctx,
                     &v,
-                    &nbf::basis::haar::project(&rotated[k]),
+                    &lc.project_haar(&rotated[k]),
+                    lc.scale,
                     methods::HAAR_DETAILS,
                     p,
                 )?,
-                _ => methods::sg_frame(&ctx, &v, &lc.rotated_sg(&rot)[0], 0, p)?,
+                _ => methods::sg_frame(&ctx, &v, &lc.rotated_sg(&rot)[0], lc.scale, 0, p)?,
             };
             fr.push(f.rgb);
             ms.push(f.ms);
@@ -1153,6 +1172,169 @@ pub fn animate(
             .join(","),
         fig.display(),
         csv_path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+/// `nbf stress`.
+pub struct StressArgs {
+    pub scene: String,
+    pub env: String,
+    pub res: String,
+    pub out: PathBuf,
+    pub common: CommonArgs,
+}
+
+pub fn stress(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: StressArgs,
+) -> anyhow::Result<()> {
+    use nbf::render::stress::{self as st, StressLight};
+    let t0 = Instant::now();
+    let (w, h) = parse_res(&a.res)?;
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = a.common.models()?;
+    let n = models.spec.encoder.map_size;
+    let light = load_light(&a.env, n)?;
+    create_dir(&a.out)?;
+    println!(
+        "nbf stress: {} under {}, {w}x{h}, {}, on {} ({p:?})",
+        scene.name,
+        a.env,
+        app_name(app).to_uppercase(),
+        ctx.caps().device_name
+    );
+    let mut md = String::new();
+    // Lights: the light scaled over 12 decades (one ground truth, scaled),
+    // and two of extreme range (their own ground truths).
+    let ext = [
+        (
+            "texels 1e-8 .. 1e6 (1-texel sun)",
+            st::extreme_light(&light, 1e-8, 1e6),
+        ),
+        (
+            "texels 1e-8 .. 1e2 (1-texel sun)",
+            st::extreme_light(&light, 1e-8, 1e2),
+        ),
+    ];
+    let mut gt_lights = vec![&light];
+    gt_lights.extend(ext.iter().map(|e| &e.1));
+    let b = Budgets::equal_storage();
+    let v = methods::trace_view_coefficients(
+        &ctx,
+        &scene,
+        (w, h),
+        app,
+        &gt_lights,
+        &b,
+        SgFit::default(),
+        64,
+    )?;
+    let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+    if nv.lat.index != v.index {
+        anyhow::bail!("the precompute and the tracing pass saw different pixels");
+    }
+    let mut lights: Vec<StressLight> = [1e-6f64, 1e-3, 1.0, 1e3, 1e6]
+        .iter()
+        .map(|&s| StressLight {
+            label: format!("light x {s:e}"),
+            map: SphericalMap {
+                n,
+                rgb: light.rgb.iter().map(|t| t.map(|x| x * s as f32)).collect(),
+            },
+            gt: 0,
+            gt_scale: s,
+        })
+        .collect();
+    for (i, (label, m)) in ext.iter().enumerate() {
+        lights.push(StressLight {
+            label: label.to_string(),
+            map: m.clone(),
+            gt: i + 1,
+            gt_scale: 1.0,
+        });
+    }
+    let mut precisions = vec![p];
+    if p != Precision::F32 {
+        precisions.push(Precision::F32);
+    }
+    md += &format!(
+        "## Dynamic range ({} pixels; relative L1 vs GT, non-finite outputs, fp16 saturations)\n\n| light | precision | neural | sh | wavelet | sg | non-finite | saturated |\n|---|---|---|---|---|---|---|---|\n",
+        v.pixels()
+    );
+    for &q in &precisions {
+        let rows = st::lights(&ctx, &models, &nv.lat, &v, &lights, q)?;
+        for l in &lights {
+            let r: Vec<&st::LightRow> = rows.iter().filter(|r| r.light == l.label).collect();
+            let get = |m: &str| {
+                r.iter()
+                    .find(|x| x.method == m)
+                    .map_or("-".into(), |x| format!("{:.4}", x.rel_l1))
+            };
+            md += &format!(
+                "| {} | {q:?} | {} | {} | {} | {} | {} | {} |\n",
+                l.label,
+                get("neural"),
+                get("sh"),
+                get("wavelet"),
+                get("sg"),
+                r.iter().map(|x| x.non_finite).sum::<usize>(),
+                r.iter().map(|x| x.saturated).sum::<u32>()
+            );
+        }
+    }
+    // Refused inputs.
+    md += "\n## Refused lights\n\n";
+    let mut nan = light.clone();
+    nan.rgb[5][1] = f32::NAN;
+    for (what, m) in [
+        ("all-zero light", SphericalMap::zeros(n)),
+        ("a NaN texel", nan),
+    ] {
+        let e = shading::check_light(&m, n, what).err();
+        md += &format!(
+            "- {what}: {}\n",
+            e.map_or("ACCEPTED (a bug)".to_string(), |e| format!("refused: {e}"))
+        );
+    }
+    // Special transport maps.
+    let sp = st::special(&ctx, &models, &light, p)?;
+    md += &format!(
+        "\n## Special transport maps (DPI under {}; neural on the device in {p:?}, the bases on the CPU)\n\n| map | GT (lum) | neural | sh | wavelet | sg |\n|---|---|---|---|---|---|\n",
+        a.env
+    );
+    let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+    for r in &sp {
+        md += &format!(
+            "| {} | {:.4} | {} |\n",
+            r.name,
+            lum(r.gt),
+            r.methods
+                .iter()
+                .map(|(_, c)| format!("{:.4}", lum(*c)))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
+    }
+    // Rotation chains.
+    let drift = st::rotation_drift(&ctx, &models, &light, 3.6, &[1, 10, 100])?;
+    md += "\n## Rotation chains (k steps of 3.6 deg about a tilted axis vs one rotation by 3.6k deg)\n\n| k | neural chain vs E(rotated map) | neural once vs E(rotated map) | SH chain vs once (L2) | wavelet: map resampled k times vs once (L2) |\n|---|---|---|---|---|\n";
+    for d in &drift {
+        md += &format!(
+            "| {} | {:.4} | {:.4} | {:.2e} | {:.4} |\n",
+            d.steps, d.neural_chain, d.neural_once, d.sh_chain, d.wavelet_chain
+        );
+    }
+    println!("\n{md}");
+    let path = a.out.join("stress.md");
+    write_text(&path, &md)?;
+    println!(
+        "wrote {} in {:.1} s",
+        path.display(),
         t0.elapsed().as_secs_f64()
     );
     check_validation(&ctx)

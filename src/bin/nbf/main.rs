@@ -135,6 +135,23 @@ enum Command {
         #[command(flatten)]
         common: apps::CommonArgs,
     },
+    /// Numerical stress: every method across 12 decades of light scale and on lights with
+    /// texels from 1e-8 to 1e6 (a one-texel sun), in fp16 storage and fp32 (relative L1,
+    /// non-finite outputs, fp16 saturations); refused lights; special transport maps (fully
+    /// occluded, fully open, grazing, a one-texel opening); rotation chains (100 small
+    /// rotations vs one). Prints the report and writes DIR/stress.md.
+    Stress {
+        #[arg(long, default_value = "builtin:teapot")]
+        scene: String,
+        #[arg(long, default_value = "builtin:sky")]
+        env: String,
+        #[arg(long, default_value = "24x24")]
+        res: String,
+        #[arg(long, default_value = "out/stress")]
+        out: std::path::PathBuf,
+        #[command(flatten)]
+        common: apps::CommonArgs,
+    },
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
     /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
@@ -443,6 +460,23 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 degrees,
                 res,
                 methods,
+                out,
+                common,
+            },
+        ),
+        Command::Stress {
+            scene,
+            env,
+            res,
+            out,
+            common,
+        } => apps::stress(
+            &opts,
+            requested,
+            apps::StressArgs {
+                scene,
+                env,
+                res,
                 out,
                 common,
             },

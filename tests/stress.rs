@@ -1,0 +1,177 @@
+//! Numerical stress (issue 8; `nbf stress` prints the same figures): every
+//! method across twelve decades of light scale and on lights whose texels
+//! span 1e-8 … 1e6, in fp16 storage and fp32; special transport maps; and
+//! long chains of small latent rotations.
+mod common;
+
+use nbf::kernels::Precision;
+use nbf::nn::models::Models;
+use nbf::render::methods::{Budgets, SgFit, trace_view_coefficients};
+use nbf::render::shading::builtin_sky;
+use nbf::render::stress::{self, StressLight};
+use nbf::scene::Scene;
+use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
+use nbf::sphere::octahedral::SphericalMap;
+
+fn scaled(m: &SphericalMap, s: f32) -> SphericalMap {
+    SphericalMap {
+        n: m.n,
+        rgb: m.rgb.iter().map(|v| v.map(|x| x * s)).collect(),
+    }
+}
+
+#[test]
+fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let n = m.spec.encoder.map_size;
+    let light = builtin_sky(n);
+    let ext = stress::extreme_light(&light, 1e-8, 1e6);
+    let scene = Scene::open("builtin:sphere").unwrap();
+    let v = trace_view_coefficients(
+        &ctx,
+        &scene,
+        (9, 8),
+        Target::Dpi,
+        &[&light, &ext],
+        &Budgets::equal_storage(),
+        SgFit::default(),
+        16,
+    )
+    .unwrap();
+    let mut lights: Vec<StressLight> = [1e-6f32, 1.0, 1e6]
+        .iter()
+        .map(|&s| StressLight {
+            label: format!("x{s:e}"),
+            map: scaled(&light, s),
+            gt: 0,
+            gt_scale: s as f64,
+        })
+        .collect();
+    lights.push(StressLight {
+        label: "1e-8..1e6".into(),
+        map: ext.clone(),
+        gt: 1,
+        gt_scale: 1.0,
+    });
+    for p in [Precision::F16Storage, Precision::F32] {
+        if Precision::select(ctx.caps(), Some(p)).is_err() {
+            continue;
+        }
+        let enc =
+            nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, &m.encoder, p).unwrap();
+        let o = PrecomputeOptions {
+            width: 9,
+            height: 8,
+            target: Target::Dpi,
+            batch: 16,
+            quiet: true,
+        };
+        let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
+        let rows = stress::lights(&ctx, &m, &lat, &v, &lights, p).unwrap();
+        for r in &rows {
+            println!(
+                "{p:?} {} {}: rel L1 {:.4}, saturated {}",
+                r.light, r.method, r.rel_l1, r.saturated
+            );
+            // fp16 paths clamp and count; nothing non-finite reaches a frame.
+            assert_eq!(r.non_finite, 0, "{p:?} {} {}", r.light, r.method);
+            // Every method works on the light normalised to mean 1, so no
+            // light scale reaches the fp16 range.
+            assert_eq!(r.saturated, 0, "{p:?} {} {}", r.light, r.method);
+            assert!(r.rel_l1.is_finite());
+        }
+        let err = |light: &str, method: &str| {
+            rows.iter()
+                .find(|r| r.light == light && r.method == method)
+                .unwrap()
+                .rel_l1
+        };
+        for method in ["neural", "sh", "wavelet", "sg"] {
+            let base = err("x1e0", method);
+            for l in ["x1e-6", "x1e6"] {
+                // Linear in the light: the error does not depend on its scale.
+                // The scaled maps differ from the base by fp32 rounding of
+                // the texels only (1e-7 relative); SG's nonlinear fit
+                // (Adam from a greedy start) turns that into another local
+                // optimum (measured up to 18 %), the linear methods do not.
+                let tol = if method == "sg" { 0.3 } else { 1e-3 };
+                assert!(
+                    (err(l, method) - base).abs() <= tol * base.max(1e-3) + 1e-5,
+                    "{p:?} {method} {l}: {} vs {base}",
+                    err(l, method)
+                );
+            }
+        }
+        // The extreme light: SH degree 7 still tracks it (measured 0.07 on
+        // the teapot; a one-texel sun is in every basis' band limit once
+        // it shades diffuse transport).
+        assert!(err("1e-8..1e6", "sh") < 0.3, "{}", err("1e-8..1e6", "sh"));
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn special_transport_maps() {
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let light = builtin_sky(m.spec.encoder.map_size);
+    let rows = stress::special(
+        &ctx,
+        &m,
+        &light,
+        Precision::select(ctx.caps(), None).unwrap(),
+    )
+    .unwrap();
+    let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+    let open = rows.iter().find(|r| r.name == "fully open").unwrap();
+    let open_lum = lum(open.gt);
+    assert!(open_lum > 0.1);
+    for r in &rows {
+        for (method, c) in &r.methods {
+            println!("{} {method}: {:.4} (GT {:.4})", r.name, lum(*c), lum(r.gt));
+            assert!(c.iter().all(|x| x.is_finite()), "{} {method}", r.name);
+        }
+        let get = |m: &str| lum(r.methods.iter().find(|x| x.0 == m).unwrap().1);
+        if r.name == "fully occluded" {
+            assert_eq!(lum(r.gt), 0.0);
+            // The linear bases give exactly 0 for a zero map.
+            for m in ["sh", "wavelet", "sg"] {
+                assert!(get(m).abs() < 1e-9, "{m}: {}", get(m));
+            }
+            // The network has biases: it gives a small constant (measured
+            // 1.7 % of the open hemisphere's value).
+            assert!(get("neural").abs() < 0.05 * open_lum, "{}", get("neural"));
+        }
+        if r.name == "fully open" {
+            // Smooth: SH degree 7 is within 2 % (measured 0.9 %).
+            assert!((get("sh") - open_lum).abs() < 0.02 * open_lum);
+        }
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn rotation_chains_drift_boundedly() {
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let light = builtin_sky(m.spec.encoder.map_size);
+    let d = stress::rotation_drift(&ctx, &m, &light, 3.6, &[1, 10, 100]).unwrap();
+    for r in &d {
+        println!("{r:?}");
+        assert!(r.neural_chain.is_finite() && r.neural_once.is_finite());
+        // SH rotations are exact: 100 of them only add rounding (measured 3e-6).
+        assert!(r.sh_chain < 1e-4, "{}", r.sh_chain);
+    }
+    let (one, hundred) = (&d[0], &d[2]);
+    // One rotation by the net is as good at any angle (measured 0.38–0.40 of
+    // the latent's L1), and 100 chained ones grow the error but stay bounded
+    // (measured 1.35): the net's output is a plausible latent, not noise.
+    assert!(hundred.neural_once < 0.6, "{}", hundred.neural_once);
+    assert!(hundred.neural_chain < 3.0, "{}", hundred.neural_chain);
+    assert!(hundred.neural_chain >= one.neural_chain * 0.9);
+    // Resampling the map for every step blurs it: the wavelets' drift grows
+    // with the chain (measured 0.60 at 10, 0.96 at 100).
+    assert!(d[2].wavelet_chain > d[1].wavelet_chain && d[1].wavelet_chain > one.wavelet_chain);
+    common::assert_clean(&ctx);
+}
