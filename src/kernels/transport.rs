@@ -94,6 +94,14 @@ pub struct TransportMaps {
 }
 
 impl TransportMaps {
+    /// The most pixels whose `n`×`n` maps fit one storage-buffer binding
+    /// (maxStorageBufferRange; at least 1): the batch the precompute and the
+    /// tracing passes clamp theirs to.
+    pub fn max_batch(ctx: &Context, n: usize, p: Precision) -> usize {
+        let map_bytes = (n * n) as u64 * Rows::bytes_for(1, 3, p);
+        (ctx.limits().max_storage_buffer_range / map_bytes.max(1)).max(1) as usize
+    }
+
     pub fn new(ctx: &Context, precision: Precision) -> Result<TransportMaps> {
         Ok(TransportMaps {
             precision,

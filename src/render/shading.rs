@@ -336,7 +336,7 @@ pub fn trace_view(
     let tracer = crate::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
     let g = GBuffer::trace(ctx, &tracer, &bvh, scene, width, height)?;
     let kernel = TransportMaps::new(ctx, Precision::F32)?;
-    let batch = batch.max(1);
+    let batch = batch.clamp(1, TransportMaps::max_batch(ctx, n, Precision::F32));
     let kinds = target.kinds();
     let maps: Vec<Rows> = kinds
         .iter()

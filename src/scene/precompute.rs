@@ -357,10 +357,7 @@ pub fn precompute(
     let latent = encoder.spec.output_width();
     let kinds = opts.target.kinds();
     let mut data: Vec<f16> = Vec::with_capacity(g.pixels.len() * kinds.len() * latent);
-    // A batch's maps must fit one storage-buffer binding.
-    let map_bytes = (n * n) as u64 * Rows::bytes_for(1, 3, p);
-    let max_batch = (ctx.limits().max_storage_buffer_range / map_bytes).max(1) as usize;
-    let batch = opts.batch.min(max_batch);
+    let batch = opts.batch.min(TransportMaps::max_batch(ctx, n, p));
     // Texel directions once, to count the rays a pixel traces.
     let dirs: Vec<glam::Vec3> = (0..n * n)
         .map(|t| {

@@ -582,6 +582,12 @@ impl Context {
     pub fn validation(&self) -> &ValidationLog {
         &self.shared.validation
     }
+    /// The validation log, kept past the context's end: what the layer
+    /// reports while the device is destroyed (objects never destroyed, i.e.
+    /// leaks) lands here after the last `Context` handle is dropped.
+    pub fn validation_log(&self) -> std::sync::Arc<ValidationLog> {
+        self.shared.validation.clone()
+    }
     pub fn device(&self) -> &ash::Device {
         &self.shared.device
     }

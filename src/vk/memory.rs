@@ -114,8 +114,12 @@ impl Context {
             )
             .sharing_mode(vk::SharingMode::EXCLUSIVE);
         // SAFETY: valid create info.
-        let raw =
-            unsafe { sh.device.create_buffer(&bci, None) }.map_err(Error::vk("vkCreateBuffer"))?;
+        let raw = unsafe { sh.device.create_buffer(&bci, None) }.map_err(|e| {
+            Error::arg(
+                &format!("buffer {name:?}"),
+                format!("vkCreateBuffer of {size} bytes failed: {e}"),
+            )
+        })?;
         // SAFETY: raw is a live buffer.
         let req = unsafe { sh.device.get_buffer_memory_requirements(raw) };
         let alloc = sh
