@@ -464,3 +464,30 @@ fn animate_writes_frames_and_the_stability_figure() {
         "{err}"
     );
 }
+
+#[test]
+fn no_fp16_runs_the_fp32_variants() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nbf(&[
+        "--validation",
+        "--no-fp16",
+        "render",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "8x6",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("(F32)"), "{stdout}");
+    let bad = nbf(&["--no-fp16", "--precision", "f16s", "render", "--quiet"]);
+    assert!(!bad.status.success());
+}

@@ -30,6 +30,10 @@ struct Cli {
     /// Enable the Khronos validation layer.
     #[arg(long, global = true)]
     validation: bool,
+    /// Do not enable 16-bit storage or fp16 arithmetic: behave as a device without them
+    /// (the fp32 kernel variants).
+    #[arg(long, global = true)]
+    no_fp16: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -356,6 +360,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     let opts = ContextOptions {
         device: cli.device.clone(),
         validation: cli.validation,
+        no_fp16: cli.no_fp16,
         ..Default::default()
     };
     let default = Command::Render {
