@@ -120,7 +120,9 @@ pub fn chart(series: &[Series], axes: &Axes) -> Result<RgbImage> {
     let grey = Rgb([160, 160, 160]);
     draw_text(&mut img, left, 12, axes.title, 1, white);
     let fmt = |v: f64| {
-        if v.abs() >= 100.0 {
+        if v != 0.0 && v.abs() < 1e-3 {
+            format!("{v:.1e}")
+        } else if v.abs() >= 100.0 {
             format!("{v:.0}")
         } else if v.abs() >= 1.0 {
             format!("{v:.2}")
