@@ -94,6 +94,57 @@ impl CommonArgs {
     }
 }
 
+/// What every application command sets up first.
+struct Setup {
+    w: u32,
+    h: u32,
+    ctx: Context,
+    p: Precision,
+    models: Models,
+    /// The encoder's map resolution (lights are loaded at it).
+    n: usize,
+}
+
+impl CommonArgs {
+    /// `res` parsed (at least `min`×`min` pixels: 11 where DSSIM's window
+    /// scores the frames), the device and its precision, the weights, and
+    /// the output folder created.
+    fn setup(
+        &self,
+        opts: &ContextOptions,
+        requested: Option<Precision>,
+        res: &str,
+        min: u32,
+        out: &Path,
+    ) -> anyhow::Result<Setup> {
+        let (w, h) = parse_res(res)?;
+        if w < min || h < min {
+            anyhow::bail!("--res {res}: DSSIM's 11x11 window needs at least {min}x{min} pixels");
+        }
+        let ctx = Context::new(opts)?;
+        let p = Precision::select(ctx.caps(), requested)?;
+        let models = self.models()?;
+        let n = models.spec.encoder.map_size;
+        create_dir(out)?;
+        Ok(Setup {
+            w,
+            h,
+            ctx,
+            p,
+            models,
+            n,
+        })
+    }
+}
+
+/// The precompute and a tracing pass must see the same valid pixels.
+fn same_pixels(a: &[u32], b: &[u32]) -> anyhow::Result<()> {
+    if a != b {
+        anyhow::bail!("the precompute and the tracing pass saw different pixels");
+    }
+    Ok(())
+}
+
 pub fn app_name(t: Target) -> &'static str {
     match t {
         Target::Dpi => "dpi",
@@ -287,16 +338,18 @@ pub fn render(
     a: RenderArgs,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
     let (scene, app) = a.common.scene(&a.scene)?;
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = a.common.models()?;
-    let n = models.spec.encoder.map_size;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 1, &a.out)?;
     let light = load_light(&a.env, n)?;
     let rot = light_rotation(a.rotate);
     let r6 = light_r6(a.rotate);
-    create_dir(&a.out)?;
     println!(
         "nbf render: {} ({} triangles) under {}{}, {w}x{h}, {}, {} on {} ({:?})",
         scene.name,
@@ -461,20 +514,16 @@ pub fn compare(
     a: CompareArgs,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
-    if w < 11 || h < 11 {
-        anyhow::bail!(
-            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
-            a.res
-        );
-    }
     let (scene, app) = a.common.scene(&a.scene)?;
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = a.common.models()?;
-    let n = models.spec.encoder.map_size;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
-    create_dir(&a.out)?;
     let an = app_name(app);
     println!(
         "nbf compare: {} under {}, {w}x{h}, {}, 64 numbers per channel, on {} ({p:?})",
@@ -496,9 +545,7 @@ pub fn compare(
         v.pixels(),
         tc.elapsed().as_secs_f64()
     );
-    if v.index != nv.lat.index {
-        anyhow::bail!("the precompute and the tracing pass saw different pixels");
-    }
+    same_pixels(&v.index, &nv.lat.index)?;
     let lc = LightCoefficients::new(&light, &b, fit);
     let frames = vec![
         neural_method(&nf, &models, p),
@@ -647,27 +694,23 @@ pub fn bench(
     use nbf::render::bench::{self as bn, BenchRow};
     use nbf::render::plot;
     let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
-    if w < 11 || h < 11 {
-        anyhow::bail!(
-            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
-            a.res
-        );
-    }
     if a.scales.is_empty() || a.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         anyhow::bail!("--scales: positive storage multipliers, e.g. 1,2,4,8,16,40");
     }
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = a.common.models()?;
-    let n = models.spec.encoder.map_size;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
     let lights: Vec<(String, SphericalMap)> = a
         .envs
         .iter()
         .map(|e| Ok((e.clone(), load_light(e, n)?)))
         .collect::<anyhow::Result<_>>()?;
     let rotations = a.rotations.max(1);
-    create_dir(&a.out)?;
     let mut precisions = vec![p];
     if p != Precision::F32 {
         precisions.push(Precision::F32);
@@ -732,9 +775,7 @@ pub fn bench(
             b.haar_details.iter().max().unwrap_or(&0),
             tc.elapsed().as_secs_f64()
         );
-        if v.index != nv.lat.index {
-            anyhow::bail!("the precompute and the tracing pass saw different pixels");
-        }
+        same_pixels(&v.index, &nv.lat.index)?;
         let mut nets: Vec<shading::NeuralShading> = precisions
             .iter()
             .map(|&q| shading::NeuralShading::new(&ctx, &models, &nv.lat, q))
@@ -959,13 +1000,6 @@ pub fn animate(
     use nbf::render::bench::stability;
     use nbf::render::plot;
     let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
-    if w < 11 || h < 11 {
-        anyhow::bail!(
-            "--res {}: DSSIM's 11x11 window needs at least 11x11 pixels",
-            a.res
-        );
-    }
     if a.frames < 2 {
         anyhow::bail!(
             "--frames {}: an animation needs at least 2 frames",
@@ -978,12 +1012,15 @@ pub fn animate(
         }
     }
     let (scene, app) = a.common.scene(&a.scene)?;
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = a.common.models()?;
-    let n = models.spec.encoder.map_size;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
-    create_dir(&a.out)?;
     let f_n = a.frames;
     let degs: Vec<f32> = (0..f_n)
         .map(|f| a.degrees * f as f32 / f_n as f32)
@@ -1026,9 +1063,7 @@ pub fn animate(
     if want("neural") {
         let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
         print_precompute(&nv);
-        if nv.lat.index != v.index {
-            anyhow::bail!("the precompute and the tracing pass saw different pixels");
-        }
+        same_pixels(&v.index, &nv.lat.index)?;
         let mut r = shading::NeuralShading::new(&ctx, &models, &nv.lat, p)?;
         r.set_light(&ctx, &light)?;
         let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
@@ -1193,14 +1228,16 @@ pub fn stress(
 ) -> anyhow::Result<()> {
     use nbf::render::stress::{self as st, StressLight};
     let t0 = Instant::now();
-    let (w, h) = parse_res(&a.res)?;
     let (scene, app) = a.common.scene(&a.scene)?;
-    let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
-    let models = a.common.models()?;
-    let n = models.spec.encoder.map_size;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 1, &a.out)?;
     let light = load_light(&a.env, n)?;
-    create_dir(&a.out)?;
     println!(
         "nbf stress: {} under {}, {w}x{h}, {}, on {} ({p:?})",
         scene.name,
@@ -1235,9 +1272,7 @@ pub fn stress(
         64,
     )?;
     let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
-    if nv.lat.index != v.index {
-        anyhow::bail!("the precompute and the tracing pass saw different pixels");
-    }
+    same_pixels(&v.index, &nv.lat.index)?;
     let mut lights: Vec<StressLight> = [1e-6f64, 1e-3, 1.0, 1e3, 1e6]
         .iter()
         .map(|&s| StressLight {
