@@ -806,6 +806,13 @@ pub fn bench(
                 net.frame(&ctx, r6)?;
                 net.forget_rotation();
                 let (rgb, t) = net.frame(&ctx, r6)?;
+                println!(
+                    "    neural {:?}: rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms (device)",
+                    net.precision(),
+                    t.rotation,
+                    t.light_term,
+                    t.per_pixel
+                );
                 frames.push(MethodFrame {
                     method: "neural",
                     config: format!("{:?}", net.precision()),
@@ -1068,7 +1075,7 @@ pub fn animate(
         r.set_light(&ctx, &light)?;
         let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
         r.frame(&ctx, r6(1.0))?; // warm-up: pipelines compile on first use
-        let (mut fr, mut ms) = (Vec::new(), Vec::new());
+        let (mut fr, mut ms, mut stages) = (Vec::new(), Vec::new(), Vec::new());
         for &d in &degs {
             // The rotation net every frame, frame 0 (identity) included: the
             // light moves every frame, and skipping the net at 0° would make
@@ -1076,7 +1083,19 @@ pub fn animate(
             let (rgb, t) = r.frame(&ctx, r6(d))?;
             fr.push(rgb);
             ms.push(t.rotation + t.light_term + t.per_pixel);
+            stages.push([t.rotation, t.light_term, t.per_pixel]);
         }
+        let med = |k: usize| {
+            let mut v: Vec<f64> = stages.iter().map(|s| s[k]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        println!(
+            "  neural per frame, median (device): rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms",
+            med(0),
+            med(1),
+            med(2)
+        );
         runs.push(("neural".into(), fr, ms));
     }
     for m in ["sh", "wavelet", "sg"] {
