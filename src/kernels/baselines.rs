@@ -194,6 +194,8 @@ fn flatten_sh(kernel: &str, pixels: &[[Vec<f64>; 3]], c: usize) -> Result<Vec<f3
 // ---------------------------------------------------------------- SH DPI
 
 /// SH double product per pixel: `rgb[c] = Σ_k T[c][k] L[c][k]`.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct ShDpi {
     l_max: usize,
     c: usize,
@@ -302,6 +304,8 @@ impl ShDpi {
 
 /// SH triple product per pixel: `rgb[c] = Σ_ijk G_ijk L[c][i] V[c][j] B[c][k]`
 /// through the light's product matrix, computed once per frame.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct ShTpi {
     c: usize,
     precision: Precision,
@@ -480,6 +484,8 @@ pub struct HaarTransport {
 }
 
 /// Haar-wavelet sparse double product per pixel.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct HaarDpi {
     pairs8: usize,
     n_map: usize,
@@ -709,6 +715,8 @@ pub fn oct_decode(e: [f64; 2]) -> [f64; 3] {
 }
 
 /// Spherical-Gaussian double product per pixel (closed form per lobe pair).
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct SgDpi {
     /// Transport lobes per channel, rounded up to even.
     j2: usize,

@@ -60,6 +60,8 @@ pub fn desc(q: Query) -> KernelDesc {
 
 /// The scene's BVH on the device; rebuilt and re-uploaded only when the
 /// geometry changes.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct BvhTracer {
     nodes: Buffer,
     tris: Buffer,

@@ -100,6 +100,8 @@ fn act_code(a: Activation) -> u32 {
 }
 
 /// One convolution layer with its weights on the device, for H × W inputs.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Conv2d {
     pub shape: ConvShape,
     pub precision: Precision,

@@ -119,6 +119,8 @@ struct Push {
 }
 
 /// A dense layer with its weights on the device.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Dense {
     pub shape: DenseShape,
     pub precision: Precision,

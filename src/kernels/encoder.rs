@@ -7,6 +7,10 @@ use crate::kernels::{Precision, Rows};
 use crate::nn::{ConvNetSpec, ConvWeights};
 use crate::vk::{Context, Recorder};
 
+/// A convolutional encoder (or, recorded from latents, decoder) chain
+/// with its weights on the device.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Encoder {
     pub spec: ConvNetSpec,
     pub precision: Precision,

@@ -77,6 +77,8 @@ pub enum Items<'a> {
 }
 
 /// A list of row indices on the device (e.g. the hit pixels of a G-buffer).
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct IndexList {
     pub buffer: Buffer,
     pub len: usize,
@@ -107,6 +109,8 @@ fn slope(a: Activation) -> f32 {
 }
 
 /// An MLP with its weights on the device.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct FusedMlp {
     pub spec: MlpSpec,
     pub precision: Precision,

@@ -9,6 +9,8 @@ use crate::nn::{MlpSpec, MlpWeights};
 use crate::vk::{Context, Recorder};
 
 /// Rotated latents of several lights, kept on the device.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct LightRotator {
     net: FusedMlp,
     latent: usize,

@@ -10,6 +10,10 @@ use crate::vk::{Buffer, Context};
 /// Row padding in elements.
 pub const ROW_ALIGN: usize = 8;
 
+/// Rows of activations in a device buffer (row-major, rows padded to
+/// [`ROW_ALIGN`] with zeros, fp16 or fp32).
+///
+/// Threads: `Send + Sync`; writes take `&self` and are the caller's to order.
 pub struct Rows {
     pub buffer: Buffer,
     pub n: usize,

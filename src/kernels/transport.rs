@@ -88,6 +88,8 @@ impl PixelRecord {
 }
 
 /// The map kernel (all three kinds).
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct TransportMaps {
     precision: Precision,
     saturated: SaturationCounter,

@@ -114,6 +114,9 @@ fn ms(p: &Profile) -> f64 {
 /// The neural renderer of one view (DPI or TPI, as its precompute):
 /// device buffers for the light, its latent, the pixels' latents and their
 /// RGB, allocated once.
+///
+/// Threads: `Send + Sync`; `set_light` and `frame` take `&mut self` (one
+/// light state per renderer), `record_shading` takes `&self`.
 pub struct NeuralShading {
     target: Target,
     n: usize,
