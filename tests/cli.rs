@@ -1,6 +1,17 @@
 //! The `nbf` binary: the main job, `nbf info`, and clear errors.
 use std::process::Command;
 
+/// The stdout of a run that must have succeeded (else both streams in the failure).
+fn succeeded(out: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
 fn nbf(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_nbf"))
         .args(args)
@@ -11,12 +22,7 @@ fn nbf(args: &[&str]) -> std::process::Output {
 #[test]
 fn main_job_runs_and_checks_itself() {
     let out = nbf(&["--validation", "run", "--size", "48"]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     assert!(stdout.contains("per-stage GPU time"), "{stdout}");
     assert!(stdout.contains("background untouched: true"), "{stdout}");
     assert!(stdout.contains("check vs scalar reference"), "{stdout}");
@@ -89,12 +95,7 @@ fn compare_bases_writes_grid_and_metrics() {
         "--n",
         "32",
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     for m in ["sh", "wavelet", "sg"] {
         assert!(stdout.contains(&format!("  {m}")), "{stdout}");
     }
@@ -149,12 +150,7 @@ fn precompute_writes_then_reuses_the_cache() {
         "--quiet",
     ];
     let first = nbf(&args);
-    let stdout = String::from_utf8_lossy(&first.stdout);
-    assert!(
-        first.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
+    let stdout = succeeded(&first);
     assert!(
         stdout.contains("valid pixels") && stdout.contains("wrote"),
         "{stdout}"
@@ -196,12 +192,7 @@ fn render_writes_neural_and_ground_truth() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     for s in [
         "encode light",
         "rotation net",
@@ -240,12 +231,7 @@ fn compare_writes_the_grid_and_metrics() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(&out);
     let csv = std::fs::read_to_string(out_dir.join("metrics.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(
@@ -289,12 +275,7 @@ fn compare_picks_tpi_for_glossy_materials() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     assert!(stdout.contains("TPI"), "{stdout}");
     let csv = std::fs::read_to_string(out_dir.join("metrics.csv")).unwrap();
     let rows: Vec<Vec<&str>> = csv
@@ -378,12 +359,7 @@ fn bench_sweeps_storage_and_writes_the_pareto_plot() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(&out);
     let csv = std::fs::read_to_string(out_dir.join("bench.csv")).unwrap();
     let mut lines = csv.lines();
     assert!(
@@ -439,12 +415,7 @@ fn animate_writes_frames_and_the_stability_figure() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     for m in ["neural", "sh", "wavelet", "sg", "gt"] {
         for k in 0..4 {
             assert!(
@@ -481,12 +452,7 @@ fn no_fp16_runs_the_fp32_variants() {
         "--out",
         dir.path().to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = succeeded(&out);
     assert!(stdout.contains("(F32)"), "{stdout}");
     let bad = nbf(&["--no-fp16", "--precision", "f16s", "render", "--quiet"]);
     assert!(!bad.status.success());

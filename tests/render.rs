@@ -14,6 +14,23 @@ use nbf::scene::Scene;
 use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
 
+/// The light as the renderer normalises it: its mean (over texels and
+/// channels) and the map divided by it, as the encoder's input rows.
+fn normalised(light: &SphericalMap) -> (f64, Vec<f32>) {
+    let scale = light
+        .rgb
+        .iter()
+        .map(|v| (v[0] + v[1] + v[2]) as f64 / 3.0)
+        .sum::<f64>()
+        / light.rgb.len() as f64;
+    let flat = light
+        .rgb
+        .iter()
+        .flat_map(|v| v.map(|x| x * (1.0 / scale) as f32))
+        .collect();
+    (scale, flat)
+}
+
 #[test]
 fn neural_frame_matches_the_scalar_chain() {
     let ctx = common::ctx();
@@ -21,17 +38,7 @@ fn neural_frame_matches_the_scalar_chain() {
     let spec = &m.spec;
     let scene = Scene::open("builtin:sphere").unwrap();
     let light = builtin_sky(spec.encoder.map_size);
-    let scale = light
-        .rgb
-        .iter()
-        .map(|v| (v[0] + v[1] + v[2]) as f64 / 3.0)
-        .sum::<f64>()
-        / light.rgb.len() as f64;
-    let flat: Vec<f32> = light
-        .rgb
-        .iter()
-        .flat_map(|v| v.map(|x| x * (1.0 / scale) as f32))
-        .collect();
+    let (scale, flat) = normalised(&light);
     // The light path runs in fp32 in every precision.
     let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
     let rot = nbf::sphere::rotation::axis_angle([0.3, -0.2, 0.9], 0.7);
@@ -201,17 +208,7 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     assert_eq!(scene.app(), Target::Tpi, "a copper teapot is not diffuse");
     assert_eq!(Scene::open("builtin:teapot").unwrap().app(), Target::Dpi);
     let light = builtin_sky(spec.encoder.map_size);
-    let scale = light
-        .rgb
-        .iter()
-        .map(|v| (v[0] + v[1] + v[2]) as f64 / 3.0)
-        .sum::<f64>()
-        / light.rgb.len() as f64;
-    let flat: Vec<f32> = light
-        .rgb
-        .iter()
-        .flat_map(|v| v.map(|x| x * (1.0 / scale) as f32))
-        .collect();
+    let (scale, flat) = normalised(&light);
     let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
     let p = Precision::F32;
     let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();

@@ -85,6 +85,13 @@ pub fn write_rgb8_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
+/// A text file (CSV, a Markdown table), whole or not at all.
+pub fn write_text(path: &Path, text: &str) -> Result<()> {
+    atomically(path, |tmp| {
+        std::fs::write(tmp, text).map_err(|e| io(tmp, e))
+    })
+}
+
 /// Tonemapped (fixed `exposure`, clamp, sRGB) 8-bit PNG.
 pub fn write_png(path: &Path, img: &Image, exposure: f32) -> Result<()> {
     write_rgb8_png(path, &to_rgb8(img, exposure))

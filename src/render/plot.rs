@@ -4,8 +4,6 @@
 //! no font dependency); the axis values and the legend are drawn with the
 //! 8×8 font of [`crate::render::figure`].
 
-use std::path::Path;
-
 use image::{Rgb, RgbImage};
 use plotters::prelude::*;
 
@@ -22,8 +20,8 @@ pub struct Series {
 /// Colours the methods keep in every chart.
 pub fn method_color(method: &str) -> [u8; 3] {
     match method {
-        "neural" | "neural f16s" | "neural F16Storage" => [255, 140, 40],
-        "neural f32" | "neural F32" => [255, 210, 90],
+        "neural" | "neural F16Storage" | "neural F16Arith" => [255, 140, 40],
+        "neural F32" => [255, 210, 90],
         "sh" => [90, 170, 255],
         "wavelet" => [120, 230, 120],
         "sg" => [230, 110, 230],
@@ -197,9 +195,4 @@ pub fn hstack(images: &[RgbImage]) -> RgbImage {
         x += i.width();
     }
     out
-}
-
-/// Writes a chart (or a stack of them) as PNG, whole or not at all.
-pub fn write(path: &Path, img: &RgbImage) -> Result<()> {
-    super::output::write_rgb8_png(path, img)
 }

@@ -197,14 +197,6 @@ fn check_validation(ctx: &Context) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes `text` to `path` whole or not at all (temporary file, then rename).
-fn write_text(path: &Path, text: &str) -> anyhow::Result<()> {
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, text).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok(())
-}
-
 /// A view's latents (precompute, cached) and the neural renderer on them.
 pub struct NeuralView {
     pub lat: Latents,
@@ -322,13 +314,28 @@ fn print_neural_stages(f: &NeuralFrame, pixels: usize, rotated: bool, app: Targe
 }
 
 /// `nbf render`.
+#[derive(clap::Args)]
 pub struct RenderArgs {
+    /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
+    #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
+    /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+    #[arg(long, default_value = "builtin:sky")]
     pub env: String,
+    /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
+    /// with the DSSIM of neural against gt).
+    #[arg(long, default_value = "both", value_parser = ["neural", "sh", "wavelet", "sg", "gt", "both"])]
     pub method: String,
+    /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
+    /// (SH and SG rotate exactly, the wavelets and the ground truth rotate the map).
+    #[arg(long, default_value_t = 0.0)]
     pub rotate: f32,
+    #[arg(long, default_value = "128x128")]
     pub res: String,
-    pub out: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -500,11 +507,18 @@ fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFrame 
 pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame";
 
 /// `nbf compare`.
+#[derive(clap::Args)]
 pub struct CompareArgs {
+    #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
+    /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+    #[arg(long, default_value = "builtin:sky")]
     pub env: String,
+    #[arg(long, default_value = "128x128")]
     pub res: String,
-    pub out: PathBuf,
+    #[arg(long, default_value = "out/compare")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -620,7 +634,7 @@ pub fn compare(
     let hm = a.out.join("errors.png");
     output::write_rgb8_png(&hm, &hgrid)?;
     let mp = a.out.join("metrics.csv");
-    write_text(&mp, &csv)?;
+    output::write_text(&mp, &csv)?;
     println!(
         "\nwrote {}, {}, {} and the EXRs in {:.1} s",
         g.display(),
@@ -636,15 +650,31 @@ fn refs(v: &[(image::RgbImage, Vec<String>)]) -> Vec<(&image::RgbImage, Vec<Stri
 }
 
 /// `nbf bench`.
+#[derive(clap::Args)]
 pub struct BenchArgs {
+    /// Scenes (repeat the option for several).
+    #[arg(long = "scene", default_value = "builtin:teapot")]
     pub scenes: Vec<String>,
+    /// Lights (repeat for several): .exr/.hdr files or builtin:sky.
+    #[arg(long = "env", default_value = "builtin:sky")]
     pub envs: Vec<String>,
+    /// Each light also rotated about z by 360/K degree steps (K in all; 1: unrotated only).
+    #[arg(long, default_value_t = 2)]
     pub rotations: usize,
+    #[arg(long, default_value = "64x64")]
     pub res: String,
-    pub out: PathBuf,
+    #[arg(long, default_value = "out/bench")]
+    pub out: std::path::PathBuf,
+    /// Storage multipliers of 64 numbers per channel.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,40")]
     pub scales: Vec<f64>,
+    /// Largest SG lobe count (the per-pixel fits grow with it).
+    #[arg(long, default_value_t = 64)]
     pub sg_max: usize,
+    /// Largest SH degree for TPI (the Gaunt product grows as (L+1)^4 per pixel).
+    #[arg(long, default_value_t = 15)]
     pub tpi_sh_max: usize,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -871,7 +901,7 @@ pub fn bench(
         csv.push('\n');
     }
     let csv_path = a.out.join("bench.csv");
-    write_text(&csv_path, &csv)?;
+    output::write_text(&csv_path, &csv)?;
     let sum = bn::summarize(&rows);
     let neural_ref = sum
         .iter()
@@ -921,7 +951,7 @@ pub fn bench(
         };
     }
     println!("\n{table}");
-    write_text(&a.out.join("bench.md"), &table)?;
+    output::write_text(&a.out.join("bench.md"), &table)?;
     let mut series: Vec<plot::Series> = Vec::new();
     let mut storage_series: Vec<plot::Series> = Vec::new();
     for (m, label) in [
@@ -976,7 +1006,7 @@ pub fn bench(
         },
     )?;
     let png = a.out.join("pareto.png");
-    plot::write(&png, &plot::hstack(&[c1, c2]))?;
+    output::write_rgb8_png(&png, &plot::hstack(&[c1, c2]))?;
     println!(
         "wrote {}, {}, {} in {:.1} s",
         csv_path.display(),
@@ -988,14 +1018,25 @@ pub fn bench(
 }
 
 /// `nbf animate`.
+#[derive(clap::Args)]
 pub struct AnimateArgs {
+    #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
+    #[arg(long, default_value = "builtin:sky")]
     pub env: String,
+    #[arg(long, default_value_t = 24)]
     pub frames: usize,
+    /// The total rotation over the animation (the last frame stops one step short).
+    #[arg(long, default_value_t = 360.0)]
     pub degrees: f32,
+    #[arg(long, default_value = "64x64")]
     pub res: String,
+    /// Methods besides the ground truth.
+    #[arg(long, value_delimiter = ',', default_value = "neural,sh,wavelet,sg")]
     pub methods: Vec<String>,
-    pub out: PathBuf,
+    #[arg(long, default_value = "out/animate")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -1210,9 +1251,9 @@ pub fn animate(
         },
     )?;
     let fig = a.out.join("stability.png");
-    plot::write(&fig, &chart)?;
+    output::write_rgb8_png(&fig, &chart)?;
     let csv_path = a.out.join("stability.csv");
-    write_text(&csv_path, &csv)?;
+    output::write_text(&csv_path, &csv)?;
     println!(
         "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
         f_n * runs.len()
@@ -1232,11 +1273,17 @@ pub fn animate(
 }
 
 /// `nbf stress`.
+#[derive(clap::Args)]
 pub struct StressArgs {
+    #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
+    #[arg(long, default_value = "builtin:sky")]
     pub env: String,
+    #[arg(long, default_value = "24x24")]
     pub res: String,
-    pub out: PathBuf,
+    #[arg(long, default_value = "out/stress")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -1385,7 +1432,7 @@ pub fn stress(
     }
     println!("\n{md}");
     let path = a.out.join("stress.md");
-    write_text(&path, &md)?;
+    output::write_text(&path, &md)?;
     println!(
         "wrote {} in {:.1} s",
         path.display(),

@@ -46,116 +46,27 @@ enum Command {
     /// shading with shadows) or TPI (glossy relighting from the fixed view) by the neural
     /// method on the device, a classical basis, or the brute-force ground truth over the
     /// same maps; writes linear EXR and tonemapped PNG and prints the per-stage times.
-    Render {
-        /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
-        #[arg(long, default_value = "builtin:teapot")]
-        scene: String,
-        /// An equirectangular .exr/.hdr environment map, or builtin:sky.
-        #[arg(long, default_value = "builtin:sky")]
-        env: String,
-        /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
-        /// with the DSSIM of neural against gt).
-        #[arg(long, default_value = "both", value_parser = ["neural", "sh", "wavelet", "sg", "gt", "both"])]
-        method: String,
-        /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
-        /// (SH and SG rotate exactly, the wavelets and the ground truth rotate the map).
-        #[arg(long, default_value_t = 0.0)]
-        rotate: f32,
-        #[arg(long, default_value = "128x128")]
-        res: String,
-        /// Output folder.
-        #[arg(long, default_value = "out")]
-        out: std::path::PathBuf,
-        #[command(flatten)]
-        common: apps::CommonArgs,
-    },
+    Render(apps::RenderArgs),
     /// One scene, one light, every method at equal storage (64 numbers per channel): a PNG
     /// grid GT | neural | SH | wavelet | SG with DSSIM and per-frame time under each, error
     /// heat maps, and DIR/metrics.csv (method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame).
-    Compare {
-        #[arg(long, default_value = "builtin:teapot")]
-        scene: String,
-        /// An equirectangular .exr/.hdr environment map, or builtin:sky.
-        #[arg(long, default_value = "builtin:sky")]
-        env: String,
-        #[arg(long, default_value = "128x128")]
-        res: String,
-        #[arg(long, default_value = "out/compare")]
-        out: std::path::PathBuf,
-        #[command(flatten)]
-        common: apps::CommonArgs,
-    },
+    Compare(apps::CompareArgs),
     /// Run time against error: every method at storage budgets from 1x to 40x the neural
     /// latent's 64 numbers per channel (SH degree, wavelet details, SG lobes; neural in its
     /// precisions), over scenes x lights x rotations, scored against the ground truth;
     /// writes DIR/bench.csv, DIR/bench.md (the table, and the storage each basis needs to
     /// match neural) and DIR/pareto.png (time vs error, storage vs error).
-    Bench {
-        /// Scenes (repeat the option for several).
-        #[arg(long, default_value = "builtin:teapot")]
-        scene: Vec<String>,
-        /// Lights (repeat for several): .exr/.hdr files or builtin:sky.
-        #[arg(long, default_value = "builtin:sky")]
-        env: Vec<String>,
-        /// Each light also rotated about z by 360/K degree steps (K in all; 1: unrotated only).
-        #[arg(long, default_value_t = 2)]
-        rotations: usize,
-        #[arg(long, default_value = "64x64")]
-        res: String,
-        #[arg(long, default_value = "out/bench")]
-        out: std::path::PathBuf,
-        /// Storage multipliers of 64 numbers per channel.
-        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,40")]
-        scales: Vec<f64>,
-        /// Largest SG lobe count (the per-pixel fits grow with it).
-        #[arg(long, default_value_t = 64)]
-        sg_max: usize,
-        /// Largest SH degree for TPI (the Gaunt product grows as (L+1)^4 per pixel).
-        #[arg(long, default_value_t = 15)]
-        tpi_sh_max: usize,
-        #[command(flatten)]
-        common: apps::CommonArgs,
-    },
+    Bench(apps::BenchArgs),
     /// The light rotating about z over F frames: every method's frames (PNG per frame),
     /// DIR/stability.png (mean frame-to-frame change per method against the ground
     /// truth's), DIR/stability.csv, and the temporal error table.
-    Animate {
-        #[arg(long, default_value = "builtin:teapot")]
-        scene: String,
-        #[arg(long, default_value = "builtin:sky")]
-        env: String,
-        #[arg(long, default_value_t = 24)]
-        frames: usize,
-        /// The total rotation over the animation (the last frame stops one step short).
-        #[arg(long, default_value_t = 360.0)]
-        degrees: f32,
-        #[arg(long, default_value = "64x64")]
-        res: String,
-        /// Methods besides the ground truth.
-        #[arg(long, value_delimiter = ',', default_value = "neural,sh,wavelet,sg")]
-        methods: Vec<String>,
-        #[arg(long, default_value = "out/animate")]
-        out: std::path::PathBuf,
-        #[command(flatten)]
-        common: apps::CommonArgs,
-    },
+    Animate(apps::AnimateArgs),
     /// Numerical stress: every method across 12 decades of light scale and on lights with
     /// texels from 1e-8 to 1e6 (a one-texel sun), in fp16 storage and fp32 (relative L1,
     /// non-finite outputs, fp16 saturations); refused lights; special transport maps (fully
     /// occluded, fully open, grazing, a one-texel opening); rotation chains (100 small
     /// rotations vs one). Prints the report and writes DIR/stress.md.
-    Stress {
-        #[arg(long, default_value = "builtin:teapot")]
-        scene: String,
-        #[arg(long, default_value = "builtin:sky")]
-        env: String,
-        #[arg(long, default_value = "24x24")]
-        res: String,
-        #[arg(long, default_value = "out/stress")]
-        out: std::path::PathBuf,
-        #[command(flatten)]
-        common: apps::CommonArgs,
-    },
+    Stress(apps::StressArgs),
     /// Reconstructs an environment map with SH (degree 7), Haar wavelets (scaling + 31 largest)
     /// and 16 spherical Gaussians per channel, all at 64 stored numbers per channel, and writes
     /// a PNG grid (GT | SH | wavelet | SG, octahedral maps) and metrics.csv; prints DSSIM.
@@ -363,129 +274,20 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         no_fp16: cli.no_fp16,
         ..Default::default()
     };
-    let default = Command::Render {
-        scene: "builtin:teapot".into(),
-        env: "builtin:sky".into(),
-        method: "both".into(),
-        rotate: 0.0,
-        res: "128x128".into(),
-        out: "out".into(),
-        common: apps::CommonArgs {
-            material: None,
-            camera: None,
-            up: "z".into(),
-            app: "auto".into(),
-            weights: None,
-            cache: None,
-            no_cache: false,
-            quiet: false,
-        },
+    // No subcommand: `nbf render` with its own defaults (one source for them).
+    let command = match cli.command {
+        Some(c) => c,
+        None => Cli::parse_from(["nbf", "render"])
+            .command
+            .expect("render parses"),
     };
-    match cli.command.unwrap_or(default) {
+    match command {
         Command::Info => info(&opts, requested),
-        Command::Compare {
-            scene,
-            env,
-            res,
-            out,
-            common,
-        } => apps::compare(
-            &opts,
-            requested,
-            apps::CompareArgs {
-                scene,
-                env,
-                res,
-                out,
-                common,
-            },
-        ),
-        Command::Render {
-            scene,
-            env,
-            method,
-            rotate,
-            res,
-            out,
-            common,
-        } => apps::render(
-            &opts,
-            requested,
-            apps::RenderArgs {
-                scene,
-                env,
-                method,
-                rotate,
-                res,
-                out,
-                common,
-            },
-        ),
-        Command::Bench {
-            scene,
-            env,
-            rotations,
-            res,
-            out,
-            scales,
-            sg_max,
-            tpi_sh_max,
-            common,
-        } => apps::bench(
-            &opts,
-            requested,
-            apps::BenchArgs {
-                scenes: scene,
-                envs: env,
-                rotations,
-                res,
-                out,
-                scales,
-                sg_max,
-                tpi_sh_max,
-                common,
-            },
-        ),
-        Command::Animate {
-            scene,
-            env,
-            frames,
-            degrees,
-            res,
-            methods,
-            out,
-            common,
-        } => apps::animate(
-            &opts,
-            requested,
-            apps::AnimateArgs {
-                scene,
-                env,
-                frames,
-                degrees,
-                res,
-                methods,
-                out,
-                common,
-            },
-        ),
-        Command::Stress {
-            scene,
-            env,
-            res,
-            out,
-            common,
-        } => apps::stress(
-            &opts,
-            requested,
-            apps::StressArgs {
-                scene,
-                env,
-                res,
-                out,
-                common,
-            },
-        ),
+        Command::Compare(args) => apps::compare(&opts, requested, args),
+        Command::Render(args) => apps::render(&opts, requested, args),
+        Command::Bench(args) => apps::bench(&opts, requested, args),
+        Command::Animate(args) => apps::animate(&opts, requested, args),
+        Command::Stress(args) => apps::stress(&opts, requested, args),
         Command::Run { size } => run(&opts, requested, size),
         Command::CompareBases { env, out, n } => compare_bases(&env, &out, n),
         Command::Precompute {

@@ -100,13 +100,7 @@ pub fn plot(points: &[LogPoint], path: &Path) -> Result<()> {
             image::Rgb([c.0, c.1, c.2]),
         );
     }
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| bad(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })
+    crate::render::output::write_rgb8_png(path, &img)
 }
 
 /// Reads the `curve.csv` that `nbf train` appends to (step,loss,l_ed,l_dpi,val_dpi);
