@@ -386,8 +386,18 @@ fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
     ply_from_reader(&mut std::io::BufReader::new(file), path)
 }
 
-/// ply-rs 0.1 panics (unwrap) on a header count beyond u64: refuse such a
-/// header before it parses it (found by the fuzz target `mesh_ply`).
+/// What ply-rs 0.1 cannot be trusted with, refused before it parses (found
+/// by the fuzz target `mesh_ply`):
+/// - a header count beyond u64 (ply-rs `unwrap()`s it: a panic);
+/// - more binary elements than the body can hold: ply-rs loops over the
+///   declared count, pushing one element per step, and stops only when a
+///   read fails; an element without properties reads nothing, so
+///   `element e 4000000000` alone took 4 GB before the first error. Every
+///   binary element needs at least the sum of its properties' scalar (or
+///   list-count) sizes, so the declared counts must fit the body's bytes.
+///
+/// The scan is tolerant: a line it does not understand is left to ply-rs's
+/// own error.
 fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
     let end = bytes
         .windows(10)
@@ -408,6 +418,72 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
         } else {
             run = 0;
             value = 0;
+        }
+    }
+    if end + 10 > bytes.len() {
+        return Ok(()); // no end_header: ply-rs reports it
+    }
+    // The body starts after end_header's line break.
+    let mut body = end + 10;
+    while body < bytes.len() && (bytes[body] == b'\r' || bytes[body] == b' ') {
+        body += 1;
+    }
+    if body < bytes.len() && bytes[body] == b'\n' {
+        body += 1;
+    }
+    let body_len = (bytes.len() - body) as u128;
+    let header = String::from_utf8_lossy(&bytes[..end]);
+    let scalar_size = |t: &str| -> Option<u128> {
+        Some(match t {
+            "char" | "int8" | "uchar" | "uint8" => 1,
+            "short" | "int16" | "ushort" | "uint16" => 2,
+            "int" | "int32" | "uint" | "uint32" | "float" | "float32" => 4,
+            "double" | "float64" => 8,
+            _ => return None,
+        })
+    };
+    let mut binary = false;
+    // (name, declared count, minimum bytes per element)
+    let mut elements: Vec<(String, u128, u128)> = Vec::new();
+    for line in header.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        match w.as_slice() {
+            ["format", f, ..] => binary = f.starts_with("binary"),
+            ["element", name, count] => {
+                if let Ok(n) = count.parse::<u128>() {
+                    elements.push((name.to_string(), n, 0));
+                }
+            }
+            ["property", "list", index, _, _] => {
+                if let (Some(e), Some(s)) = (elements.last_mut(), scalar_size(index)) {
+                    e.2 += s;
+                }
+            }
+            ["property", t, _] => {
+                if let (Some(e), Some(s)) = (elements.last_mut(), scalar_size(t)) {
+                    e.2 += s;
+                }
+            }
+            _ => {}
+        }
+    }
+    if !binary {
+        return Ok(()); // ASCII: one line per element, so the body bounds it
+    }
+    let mut need = 0u128;
+    for (name, count, min) in &elements {
+        // No properties: nothing read per element; allow one per body byte
+        // (what a file could plausibly mean) and no more.
+        let per = (*min).max(1);
+        need = need.saturating_add(count.saturating_mul(per));
+        if need > body_len {
+            return Err(bad(
+                path,
+                format!(
+                    "cannot read PLY: element `{name}` declares {count} elements of at least \
+                     {per} bytes, more than the {body_len}-byte binary body holds"
+                ),
+            ));
         }
     }
     Ok(())
@@ -580,5 +656,51 @@ mod tests {
         assert!(!r.normals_computed);
         // Stored normals are kept, normalised.
         assert!(m.normals.iter().all(|n| (*n - Vec3::Z).length() < 1e-6));
+    }
+
+    /// A binary little-endian triangle, with `extra` element lines inserted
+    /// before the vertices.
+    fn binary_ply(extra: &str) -> Vec<u8> {
+        let mut b = format!(
+            "ply\nformat binary_little_endian 1.0\n{extra}element vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        )
+        .into_bytes();
+        for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+            for c in v {
+                b.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        b.push(3);
+        for i in [0i32, 1, 2] {
+            b.extend_from_slice(&i.to_le_bytes());
+        }
+        b
+    }
+
+    #[test]
+    fn binary_ply_counts_must_fit_the_body() {
+        let path = Path::new("t.ply");
+        let (m, _) = Mesh::from_ply_bytes(&binary_ply(""), path).unwrap();
+        assert_eq!((m.positions.len(), m.triangles.len()), (3, 1));
+        // A few property-less elements are harmless (ply-rs reads nothing).
+        let (m, _) = Mesh::from_ply_bytes(&binary_ply("element marker 2\n"), path).unwrap();
+        assert_eq!(m.triangles.len(), 1);
+        // 4e9 of them made ply-rs push 4e9 empty elements (4 GB, fuzz found).
+        let e = Mesh::from_ply_bytes(&binary_ply("element marker 4000000000\n"), path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("t.ply") && e.contains("`marker`"), "{e}");
+        // A vertex count the body cannot hold (3 floats = 12 bytes each).
+        let mut b = binary_ply("");
+        let at = b
+            .windows(16)
+            .position(|w| w == b"element vertex 3")
+            .unwrap();
+        b.splice(at..at + 16, b"element vertex 9".iter().copied());
+        let e = Mesh::from_ply_bytes(&b, path).unwrap_err().to_string();
+        assert!(
+            e.contains("`vertex` declares 9 elements of at least 12 bytes"),
+            "{e}"
+        );
     }
 }
