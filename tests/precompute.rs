@@ -107,6 +107,10 @@ fn cache_is_reused_invalidated_and_never_half_read() {
     let (re, s3, _) =
         precompute_cached(&ctx, &scene, &enc, &weights, &o, Some(dir.path())).unwrap();
     assert!(!s3.from_cache);
+    // The library says why (the CLI warns with it); a first run has nothing.
+    let why = s3.cache_rejected.as_deref().unwrap_or_default();
+    assert!(why.contains("truncated"), "{why:?}");
+    assert!(s1.cache_rejected.is_none() && s2.cache_rejected.is_none());
     assert_eq!(re, first);
     assert_eq!(std::fs::read(&path).unwrap(), bytes, "rewritten whole");
     // One flipped byte fails the checksum.

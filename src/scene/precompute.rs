@@ -108,6 +108,13 @@ pub struct PrecomputeStats {
     pub peak_device_bytes: u64,
     /// The latents came from the cache file.
     pub from_cache: bool,
+    /// Map values beyond fp16's range that the tracing clamped (sharp
+    /// specular peaks in BRDF slices); 0 in fp32 storage.
+    pub saturated: u64,
+    /// Why an existing cache file was not used (corrupt, truncated, another
+    /// version): it was recomputed and rewritten. A library does not print;
+    /// the caller decides whether to warn.
+    pub cache_rejected: Option<String>,
 }
 
 /// FNV-1a, the cache keys' hash (stable across machines and runs).
@@ -416,12 +423,7 @@ pub fn precompute(
         done += count;
         progress(done, g.pixels.len(), stats.rays);
     }
-    let saturated = kernel.take_saturated(ctx)?;
-    if saturated > 0 {
-        eprintln!(
-            "warning: {saturated} map values beyond fp16's range were clamped (sharp specular peaks)"
-        );
-    }
+    stats.saturated = kernel.take_saturated(ctx)? as u64;
     stats.trace_and_encode = t1.elapsed();
     Ok((
         Latents {
@@ -449,6 +451,7 @@ pub fn precompute_cached(
 ) -> Result<(Latents, PrecomputeStats, Option<PathBuf>)> {
     let key = cache_key(scene, opts, encoder, weights);
     let path = cache_dir.map(|d| cache_path(d, key));
+    let mut rejected = None;
     if let Some(path) = &path {
         match read_cache(path, key) {
             Ok(Some(l)) => {
@@ -460,7 +463,7 @@ pub fn precompute_cached(
                 return Ok((l, stats, Some(path.clone())));
             }
             Ok(None) => {}
-            Err(e) => eprintln!("warning: {e}; recomputing"),
+            Err(e) => rejected = Some(e.to_string()),
         }
     }
     let bar =
@@ -485,7 +488,8 @@ pub fn precompute_cached(
         }
     });
     bar.finish_and_clear();
-    let (l, stats) = result?;
+    let (l, mut stats) = result?;
+    stats.cache_rejected = rejected;
     if let Some(path) = &path {
         write_cache(path, key, &l)?;
     }

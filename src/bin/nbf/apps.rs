@@ -232,6 +232,7 @@ pub fn neural_view(
         &popts,
         c.cache_dir().as_deref(),
     )?;
+    warn_precompute(&stats);
     Ok(NeuralView {
         lat,
         stats,
@@ -269,6 +270,20 @@ pub fn neural_frame(
         times,
         wall_ms: tf.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// The precompute's warnings (printed even with --quiet: they say that
+/// something was not as the user left it).
+pub fn warn_precompute(stats: &PrecomputeStats) {
+    if let Some(why) = &stats.cache_rejected {
+        eprintln!("warning: {why}; recomputing");
+    }
+    if stats.saturated > 0 {
+        eprintln!(
+            "warning: {} map values beyond fp16's range were clamped (sharp specular peaks)",
+            stats.saturated
+        );
+    }
 }
 
 fn print_precompute(v: &NeuralView) {

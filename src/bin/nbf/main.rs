@@ -785,6 +785,7 @@ fn precompute(
         &popts,
         cache_dir.as_deref(),
     )?;
+    apps::warn_precompute(&stats);
     let total = t0.elapsed().as_secs_f64();
     println!(
         "{}: {} triangles, {w}x{h}, {:?}, {}",
