@@ -389,12 +389,14 @@ fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
 /// What ply-rs 0.1 cannot be trusted with, refused before it parses (found
 /// by the fuzz target `mesh_ply`):
 /// - a header count beyond u64 (ply-rs `unwrap()`s it: a panic);
-/// - more binary elements than the body can hold: ply-rs loops over the
-///   declared count, pushing one element per step, and stops only when a
-///   read fails; an element without properties reads nothing, so
-///   `element e 4000000000` alone took 4 GB before the first error. Every
-///   binary element needs at least the sum of its properties' scalar (or
-///   list-count) sizes, so the declared counts must fit the body's bytes.
+/// - more elements than the body can hold: ply-rs loops over the declared
+///   count, pushing one element per step, and stops only when a read fails;
+///   an element without properties reads nothing (binary) or parses the
+///   empty string that `read_line` returns at the end of the file (ASCII),
+///   so `element e 4000000000` alone took 4 GB before the first error.
+///   A binary element needs at least the sum of its properties' scalar (or
+///   list-count) sizes, an ASCII element one line, so the declared counts
+///   must fit the body's bytes or lines.
 ///
 /// The scan is tolerant: a line it does not understand is left to ply-rs's
 /// own error.
@@ -468,7 +470,21 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
         }
     }
     if !binary {
-        return Ok(()); // ASCII: one line per element, so the body bounds it
+        let lines = bytes[body..].iter().filter(|&&b| b == b'\n').count() as u128 + 1;
+        let mut need = 0u128;
+        for (name, count, _) in &elements {
+            need = need.saturating_add(*count);
+            if need > lines {
+                return Err(bad(
+                    path,
+                    format!(
+                        "cannot read PLY: element `{name}` declares {count} elements, more than \
+                         the {lines} lines of the ASCII body hold (one line per element)"
+                    ),
+                ));
+            }
+        }
+        return Ok(());
     }
     let mut need = 0u128;
     for (name, count, min) in &elements {
@@ -702,5 +718,10 @@ mod tests {
             e.contains("`vertex` declares 9 elements of at least 12 bytes"),
             "{e}"
         );
+        // ASCII: one line per element; read_line's "" at the end of the file
+        // parses as a property-less element, so the count must fit the lines.
+        let ascii = b"ply\nformat ascii 1.0\nelement ver 88888888888922\nend_header\n\n0";
+        let e = Mesh::from_ply_bytes(ascii, path).unwrap_err().to_string();
+        assert!(e.contains("`ver` declares 88888888888922 elements"), "{e}");
     }
 }
