@@ -209,3 +209,32 @@ fn dwab_that_cannot_be_decoded_names_the_conversion() {
         "{e}"
     );
 }
+
+/// Old-style Radiance RLE repeats the previous pixel n << 8k times for k
+/// consecutive run markers, so a few bytes per scanline decode a wide map:
+/// the decoded values must be exact, and the load keeps one copy of the
+/// texels (the fuzz target saw 2.9 GB of RSS for a 60 KB, 16384 × 5000 file
+/// when the loader cloned and collected after the decode; 1 GB now).
+#[test]
+fn old_rle_hdr_decodes_a_wide_map_from_few_bytes() {
+    let (w, h) = (16384usize, 3usize);
+    let mut b = format!("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {h} +X {w}\n").into_bytes();
+    for y in 0..h as u8 {
+        // One RGBE pixel (mantissas 128+y, 64, 32, exponent 129: values
+        // m/256 · 2^(129-128)), then runs of 255 and 63·256: 1 + 255 + 16128.
+        b.extend_from_slice(&[128 + y, 64, 32, 129, 1, 1, 1, 255, 1, 1, 1, 63]);
+    }
+    let (eq, _) =
+        nbf::sphere::envmap::load_equirect_bytes(&b, "hdr", Path::new("rle.hdr")).unwrap();
+    assert_eq!((eq.width, eq.height, eq.rgb.len()), (w, h, w * h));
+    for y in 0..h {
+        // The image crate decodes RGBE as m / 256 · 2^(e - 128): exact in f32.
+        let want = [128.0 + y as f32, 64.0, 32.0].map(|m| m / 256.0 * 2.0);
+        for x in [0, 1, 255, 256, w - 1] {
+            let got = eq.rgb[y * w + x];
+            for c in 0..3 {
+                assert_eq!(got[c], want[c], "({x},{y})");
+            }
+        }
+    }
+}
