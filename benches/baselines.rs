@@ -1,5 +1,5 @@
 //! Per-pixel shading cost of every method on the same device, in one run:
-//! the baselines' kernels (SH DPI and TPI, wavelet sparse DPI, SG DPI) next
+//! the baselines' kernels (SH, wavelet and SG, DPI and TPI) next
 //! to the neural DPI and TPI networks (fused, first-layer split), and each
 //! kernel against its CPU version (one thread). Prints GPU times
 //! (timestamps, median of 5), ns per pixel and ratios.
@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nbf::basis::{haar, sg, sh};
-use nbf::kernels::baselines::{HaarDpi, SgDpi, ShDpi, ShTpi};
+use nbf::kernels::baselines::{HaarDpi, HaarTpi, SgDpi, SgTpi, ShDpi, ShTpi};
 use nbf::kernels::mlp::{FusedMlp, Items};
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
@@ -183,6 +183,26 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("haar_dpi", |b| b.iter(|| ctx.run(run).expect("run")));
 
+    // Haar TPI: the same light, visibility = the DPI's transport, a second
+    // sparse set as the BRDF (tripling theorem, binary searches).
+    let htk = HaarTpi::new(&ctx, 128, 31, p).expect("haar_tpi");
+    htk.set_light(&ctx, &hl).expect("light");
+    let hb: Vec<[haar::Sparse; 3]> = (0..n)
+        .map(|_| [0, 1, 2].map(|_| sparse(&mut rng, 128, 31)))
+        .collect();
+    let hv = htk.upload(&ctx, "v", &hp).expect("v");
+    let hbb = htk.upload(&ctx, "b", &hb).expect("b");
+    let run = |r: &mut Recorder<'_>| htk.record(r, &hv, &hbb, &y);
+    lines.push(Line {
+        method: "wavelet TPI (1+31)",
+        storage: 63,
+        gpu: gpu_ms(&ctx, &run),
+        cpu: cpu_ms(n, sub.min(1024), |i| {
+            [0, 1, 2].map(|c| haar::tpi(&hl[c], &hp[i][c], &hb[i][c]))
+        }),
+    });
+    g.bench_function("haar_tpi", |b| b.iter(|| ctx.run(run).expect("run")));
+
     // SG, 16 lobes per channel for light and transport.
     let sd = SgDpi::new(&ctx, 16, 16, p).expect("sg_dpi");
     let sl = [0, 1, 2].map(|ch| lobes(&mut rng, 16, ch));
@@ -199,6 +219,26 @@ fn bench(c: &mut Criterion) {
         cpu: cpu_ms(n, sub, |i| [0, 1, 2].map(|c| sg::dpi(&sl[c], &sp[i][c])[c])),
     });
     g.bench_function("sg_dpi", |b| b.iter(|| ctx.run(run).expect("run")));
+
+    // SG TPI: 16 lobes each for light, visibility and BRDF (4,096 lobe
+    // triples per channel).
+    let stk = SgTpi::new(&ctx, 16, 16, p).expect("sg_tpi");
+    stk.set_light(&ctx, &sl).expect("light");
+    let sb: Vec<[Vec<sg::Lobe>; 3]> = (0..n)
+        .map(|_| [0, 1, 2].map(|ch| lobes(&mut rng, 16, ch)))
+        .collect();
+    let sv = stk.upload_lobes(&ctx, "v", &sp).expect("v");
+    let sbb = stk.upload_lobes(&ctx, "b", &sb).expect("b");
+    let run = |r: &mut Recorder<'_>| stk.record(r, &sv, &sbb, &y);
+    lines.push(Line {
+        method: "SG TPI (16 lobes)",
+        storage: 64,
+        gpu: gpu_ms(&ctx, &run),
+        cpu: cpu_ms(n, sub.min(64), |i| {
+            [0, 1, 2].map(|c| sg::tpi(&sl[c], &sp[i][c], &sb[i][c])[c])
+        }),
+    });
+    g.bench_function("sg_tpi", |b| b.iter(|| ctx.run(run).expect("run")));
     g.finish();
 
     let net = NetSpec::default();

@@ -35,30 +35,13 @@ layout(push_constant) uniform P { uint n; } p;
 uint saturated = 0;
 #include "rgb_out.glsl"
 
-// Signed octahedral decode (Meyer et al. 2010), the inverse of the launcher's encode.
-vec3 oct_decode(vec2 e) {
-    vec3 d = vec3(e, 1.0 - abs(e.x) - abs(e.y));
-    if (d.z < 0.0) d.xy = (1.0 - abs(d.yx)) * mix(vec2(-1.0), vec2(1.0), greaterThanEqual(d.xy, vec2(0.0)));
-    return normalize(d);
-}
+#include "sg_lobe.glsl"
 
 // a_t * sum_l a_l K(t, l) for one transport lobe (the 2 pi applied by the
 // caller). In fp32 in every variant: u - s cancels (both near the sharpness,
 // up to thousands), which fp16 cannot resolve; only the sum over lobes is afp.
 afp lobe_dpi(uint c, vec4 lobe) {
-    const vec3 wt = lobe.z * oct_decode(lobe.xy);
-    float s = 0.0;
-    for (uint k = 0; k < JL; k++) {
-        const vec4 wl = l[2 * (c * JL + k)];
-        const float al = l[2 * (c * JL + k) + 1].x;
-        const float u = length(wt + wl.xyz);
-        const float sum = lobe.z + wl.w;
-        // (e^u - e^-u)/u -> 2 + u^2/3 as u -> 0, where the difference cancels.
-        const float kk = u < 1e-3 ? exp(-sum) * (2.0 + u * u / 3.0)
-                                  : (exp(u - sum) - exp(-u - sum)) / u;
-        s += al * kk;
-    }
-    return afp(lobe.w * s);
+    return afp(lobe.w * light_sum(c, lobe.z * oct_decode(lobe.xy), lobe.z));
 }
 
 void main() {

@@ -17,7 +17,9 @@ kernels=(
   "sh_dpi f16s f32 f16a"
   "sh_tpi f16s f32 f16a"
   "haar_dpi f16s f32 f16a"
+  "haar_tpi f16s f32 f16a"
   "sg_dpi f16s f32 f16a"
+  "sg_tpi f16s f32 f16a"
   "bvh_trace closest any"
   "transport_map f16s f32 f16a"
 )

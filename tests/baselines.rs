@@ -1,4 +1,4 @@
-//! The baselines' per-pixel kernels (SH DPI/TPI, wavelet sparse DPI, SG DPI)
+//! The baselines' per-pixel kernels (SH, wavelet and SG, DPI and TPI)
 //! against their CPU versions, on odd shapes, in every precision variant.
 //!
 //! Tolerance, for every kernel: |got − ref| ≤ L·u·Σ|terms| + u_out·|ref|,
@@ -10,7 +10,7 @@
 mod common;
 
 use nbf::basis::{haar, sg};
-use nbf::kernels::baselines::{HaarDpi, RefRgb, SgDpi, ShDpi, ShTpi};
+use nbf::kernels::baselines::{HaarDpi, HaarTpi, RefRgb, SgDpi, SgTpi, ShDpi, ShTpi};
 use nbf::kernels::{Precision, Rows};
 
 const N_PIXELS: usize = 1003; // not a multiple of the workgroup size
@@ -213,6 +213,91 @@ fn haar_dpi_refuses_bad_transport() {
     common::assert_clean(&ctx);
 }
 
+/// k details, about half of them among the 63 of levels 0–2 (the 8×8
+/// corner of the coefficient array: every type of every coarse square), so
+/// that the light, the visibility and the BRDF share indices and squares
+/// and every case of the tripling theorem occurs.
+fn sparse_coarse(rng: &mut common::Rng, n_map: usize, k: usize) -> haar::Sparse {
+    let n2 = (n_map * n_map) as u64;
+    let mut idx: Vec<u32> = Vec::new();
+    while idx.len() < k {
+        let i = if rng.next_u64().is_multiple_of(2) {
+            let (r, c) = (rng.next_u64() % 8, rng.next_u64() % 8);
+            (r * n_map as u64 + c) as u32
+        } else {
+            (rng.next_u64() % n2) as u32
+        };
+        if i != 0 && !idx.contains(&i) {
+            idx.push(i);
+        }
+    }
+    idx.sort_unstable();
+    haar::Sparse {
+        n: n_map,
+        scaling: 1.0 + rng.sym() as f64 * 0.5,
+        details: idx.into_iter().map(|i| (i, rng.sym() as f64)).collect(),
+    }
+}
+
+#[test]
+fn haar_tpi_matches_cpu() {
+    let ctx = common::ctx();
+    for p in Precision::ALL {
+        for (n_map, k) in [(32, 13), (128, 31)] {
+            let kern = HaarTpi::new(&ctx, n_map, k, p).unwrap();
+            let mut rng = common::Rng::new(70 + n_map as u64);
+            let light = [0, 1, 2].map(|_| sparse_coarse(&mut rng, n_map, 3 * k));
+            let n = 301;
+            let vis: Vec<[haar::Sparse; 3]> = (0..n)
+                .map(|i| [0, 1, 2].map(|_| sparse_coarse(&mut rng, n_map, k - (i % 4))))
+                .collect();
+            let brdf: Vec<[haar::Sparse; 3]> = (0..n)
+                .map(|i| [0, 1, 2].map(|_| sparse_coarse(&mut rng, n_map, k - (i % 3))))
+                .collect();
+            kern.set_light(&ctx, &light).unwrap();
+            let v = kern.upload(&ctx, "v", &vis).unwrap();
+            let b = kern.upload(&ctx, "b", &brdf).unwrap();
+            let y = Rows::new(&ctx, "y", n, 3, p).unwrap();
+            ctx.run(|rec| kern.record(rec, &v, &b, &y)).unwrap();
+            let (_, u_out) = units(p);
+            // fp32 in every variant: a chain of about 5 roundings per kept
+            // detail (the terms of the two loops), 3 per coarser level in a
+            // square value, and the light's square values rounded to fp32.
+            let levels = n_map.trailing_zeros() as usize;
+            let chain = (5 * (k + 1) + 3 * levels + 4) as f64;
+            check(
+                kern.name(),
+                &y.read(&ctx).unwrap(),
+                &kern.reference(&light, &vis, &brdf).unwrap(),
+                chain * 2f64.powi(-24),
+                u_out,
+            );
+            assert_eq!(kern.take_saturated(&ctx).unwrap(), 0);
+        }
+    }
+    // Transport of the double product (padding 0) is refused, and so are
+    // maps beyond 128 (their indices reach the padding's 0xffff).
+    let kern = HaarTpi::new(&ctx, 32, 4, Precision::F32).unwrap();
+    let dpi = HaarDpi::new(&ctx, 32, 4, Precision::F32).unwrap();
+    let mut rng = common::Rng::new(9);
+    let px = [0, 1, 2].map(|_| sparse_coarse(&mut rng, 32, 4));
+    let t = dpi
+        .upload_transport(&ctx, "t", std::slice::from_ref(&px))
+        .unwrap();
+    let v = kern.upload(&ctx, "v", &[px]).unwrap();
+    let y = Rows::new(&ctx, "y", 1, 3, Precision::F32).unwrap();
+    let Err(e) = ctx.run(|rec| kern.record(rec, &v, &t, &y)) else {
+        panic!("DPI transport taken by the TPI kernel");
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains("haar_tpi") && e.contains("another wavelet kernel"),
+        "{e}"
+    );
+    assert!(HaarTpi::new(&ctx, 256, 4, Precision::F32).is_err());
+    common::assert_clean(&ctx);
+}
+
 fn lobes(rng: &mut common::Rng, j: usize, ch: usize) -> Vec<sg::Lobe> {
     (0..j)
         .map(|_| {
@@ -264,6 +349,59 @@ fn sg_dpi_matches_cpu() {
                 rel_terms,
                 u_out,
             );
+        }
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn sg_tpi_matches_cpu() {
+    let ctx = common::ctx();
+    for p in Precision::ALL {
+        for (j, jl) in [(5, 3), (16, 16)] {
+            let k = SgTpi::new(&ctx, j, jl, p).unwrap();
+            let mut rng = common::Rng::new(40 + j as u64);
+            let light = [0, 1, 2].map(|ch| lobes(&mut rng, jl, ch));
+            let n = 301;
+            // Pixels with fewer lobes than the kernel's (padding is skipped).
+            let vis: Vec<[Vec<sg::Lobe>; 3]> = (0..n)
+                .map(|i| [0, 1, 2].map(|ch| lobes(&mut rng, j - i % 2, ch)))
+                .collect();
+            let mut brdf: Vec<[Vec<sg::Lobe>; 3]> = (0..n)
+                .map(|i| [0, 1, 2].map(|ch| lobes(&mut rng, j - (i / 2) % 2, ch)))
+                .collect();
+            // A BRDF lobe that cancels a visibility lobe and a light lobe
+            // (their λμ sum to 0): the kernel's series branch.
+            let (lv, ll) = (vis[7][0][0], light[0][0]);
+            let w: Vec<f64> = (0..3)
+                .map(|d| -(lv.sharpness * lv.axis[d] + ll.sharpness * ll.axis[d]))
+                .collect();
+            let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+            brdf[7][0][0] = sg::Lobe {
+                axis: [w[0] / norm, w[1] / norm, w[2] / norm],
+                sharpness: norm,
+                amplitude: [0.7, 0.0, 0.0],
+            };
+            k.set_light(&ctx, &light).unwrap();
+            let v = k.upload_lobes(&ctx, "v", &vis).unwrap();
+            let b = k.upload_lobes(&ctx, "b", &brdf).unwrap();
+            let y = Rows::new(&ctx, "y", n, 3, p).unwrap();
+            ctx.run(|rec| k.record(rec, &v, &b, &y)).unwrap();
+            let (_, u_out) = units(p);
+            let u32 = 2f64.powi(-24);
+            // fp32 in every variant: exp(|u| − S) with S up to 3·200 carries
+            // an absolute error of ~8·600 ulps in its exponent (as sg_dpi's
+            // 8·400); the sums over the light's lobes, then over the J² lobe
+            // pairs, add a chain of JL + J² + 2 roundings.
+            let rel_terms = 8.0 * 600.0 * u32 + (jl + j * j + 2) as f64 * u32;
+            check(
+                k.name(),
+                &y.read(&ctx).unwrap(),
+                &k.reference(&light, &vis, &brdf),
+                rel_terms,
+                u_out,
+            );
+            assert_eq!(k.take_saturated(&ctx).unwrap(), 0);
         }
     }
     common::assert_clean(&ctx);
@@ -346,6 +484,29 @@ fn baselines_split_beyond_limits() {
         &y.read(&ctx).unwrap(),
         &k.reference(&light, &pixels),
         20.0 * u,
+        u_out,
+    );
+
+    // Two per-pixel inputs split together (a 16x16 light: 256 + 85 texels).
+    let kern = HaarTpi::new(&ctx, 16, 13, p).unwrap();
+    let light = [0, 1, 2].map(|_| sparse_coarse(&mut rng, 16, 20));
+    let vis: Vec<[haar::Sparse; 3]> = (0..N_PIXELS)
+        .map(|_| [0, 1, 2].map(|_| sparse_coarse(&mut rng, 16, 13)))
+        .collect();
+    let brdf: Vec<[haar::Sparse; 3]> = (0..N_PIXELS)
+        .map(|_| [0, 1, 2].map(|_| sparse_coarse(&mut rng, 16, 13)))
+        .collect();
+    kern.set_light(&ctx, &light).unwrap();
+    let v = kern.upload(&ctx, "v", &vis).unwrap();
+    let b = kern.upload(&ctx, "b", &brdf).unwrap();
+    let y = Rows::new(&ctx, "y", N_PIXELS, 3, p).unwrap();
+    let prof = ctx.run(|rec| kern.record(rec, &v, &b, &y)).unwrap();
+    assert!(prof.dispatches.len() > 5);
+    check(
+        kern.name(),
+        &y.read(&ctx).unwrap(),
+        &kern.reference(&light, &vis, &brdf).unwrap(),
+        (5 * 14 + 12 + 4) as f64 * 2f64.powi(-24),
         u_out,
     );
     common::assert_clean(&ctx);

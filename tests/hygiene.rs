@@ -157,6 +157,8 @@ fn thread_safety_is_what_the_docs_say() {
     send_sync::<nbf::kernels::baselines::ShDpi>();
     send_sync::<nbf::kernels::baselines::HaarDpi>();
     send_sync::<nbf::kernels::baselines::SgDpi>();
+    send_sync::<nbf::kernels::baselines::HaarTpi>();
+    send_sync::<nbf::kernels::baselines::SgTpi>();
     send_sync::<nbf::kernels::bvh::BvhTracer>();
     send_sync::<NeuralShading>();
 }

@@ -205,24 +205,35 @@ fn sign(kind: u32, level: u32, x: u32, y: u32, coarse: u32) -> f64 {
 /// the scaling function (1) or a coarser wavelet whose square contains theirs
 /// (±2^l', the sign of the quadrant).
 pub fn tpi(f: &Sparse, g: &Sparse, h: &Sparse) -> f64 {
+    tripling(f, g, h, |t| t)
+}
+
+/// The sum of the magnitudes of [`tpi`]'s terms (what its rounding errors
+/// scale with; the device kernel's tolerance).
+pub fn tpi_magnitude(f: &Sparse, g: &Sparse, h: &Sparse) -> f64 {
+    tripling(f, g, h, f64::abs)
+}
+
+/// [`tpi`]'s sum with every term passed through `m` (identity or |·|).
+fn tripling(f: &Sparse, g: &Sparse, h: &Sparse, m: fn(f64) -> f64) -> f64 {
     use std::collections::HashMap;
     let n = f.n;
     let maps: [HashMap<u32, f64>; 3] = [f, g, h].map(|s| s.details.iter().copied().collect());
     let scal = [f.scaling, g.scaling, h.scaling];
     let get = |which: usize, p: Place| maps[which].get(&index_of(p, n)).copied().unwrap_or(0.0);
-    let mut total = scal[0] * scal[1] * scal[2];
+    let mut total = m(scal[0] * scal[1] * scal[2]);
     // Three distinct types on one square: every term has F's type first.
     for (&i, &fv) in &maps[0] {
         let p = place(i, n);
         let others: Vec<u32> = (0..3).filter(|&k| k != p.kind).collect();
         let w = (1u64 << p.level) as f64;
         for (b, c) in [(others[0], others[1]), (others[1], others[0])] {
-            total += w * fv * get(1, Place { kind: b, ..p }) * get(2, Place { kind: c, ..p });
+            total += m(w * fv * get(1, Place { kind: b, ..p }) * get(2, Place { kind: c, ..p }));
         }
     }
     // Two identical wavelets times the third function's value over their square.
     let parent_sum = |which: usize, p: Place| {
-        let mut s = scal[which];
+        let mut s = m(scal[which]);
         for coarse in 0..p.level {
             let shift = p.level - coarse;
             for kind in 0..3 {
@@ -236,7 +247,7 @@ pub fn tpi(f: &Sparse, g: &Sparse, h: &Sparse) -> f64 {
                     },
                 );
                 if v != 0.0 {
-                    s += v * (1u64 << coarse) as f64 * sign(kind, p.level, p.x, p.y, coarse);
+                    s += m(v * (1u64 << coarse) as f64 * sign(kind, p.level, p.x, p.y, coarse));
                 }
             }
         }
@@ -245,11 +256,55 @@ pub fn tpi(f: &Sparse, g: &Sparse, h: &Sparse) -> f64 {
     for (a, b, c) in [(0usize, 1usize, 2usize), (1, 2, 0), (2, 0, 1)] {
         for (&i, &av) in &maps[a] {
             if let Some(&bv) = maps[b].get(&i) {
-                total += av * bv * parent_sum(c, place(i, n));
+                total += m(av * bv) * parent_sum(c, place(i, n));
             }
         }
     }
     total / (4.0 * std::f64::consts::PI).sqrt()
+}
+
+/// The tripling theorem's "value over a square" of `s`, for every square:
+/// for square (x, y) of level l, the scaling coefficient plus the details of
+/// the coarser levels whose squares contain it, each times ±2^l' (the sign
+/// of the quadrant). Divided by sqrt(4π) it is the value, over that square,
+/// of `s` reconstructed from its levels above l. Levels 0 .. log2 n − 1, each
+/// 2^l × 2^l squares row-major, level l from (4^l − 1)/3 on: (n² − 1)/3 values.
+/// The Haar TPI kernel reads the light's (the same for every pixel) from it.
+pub fn square_values(s: &Sparse) -> Vec<f64> {
+    let n = s.n;
+    if n < 2 {
+        return Vec::new();
+    }
+    let mut dense = vec![0f64; n * n];
+    for &(i, v) in &s.details {
+        dense[i as usize] = v;
+    }
+    let base = |l: u32| ((1usize << (2 * l)) - 1) / 3;
+    let mut out = vec![0f64; (n * n - 1) / 3];
+    out[0] = s.scaling;
+    for l in 1..n.trailing_zeros() {
+        let side = 1u32 << l;
+        for y in 0..side {
+            for x in 0..side {
+                let (px, py) = (x >> 1, y >> 1);
+                let mut v = out[base(l - 1) + (py * (side / 2) + px) as usize];
+                for kind in 0..3 {
+                    let c = dense[index_of(
+                        Place {
+                            level: l - 1,
+                            x: px,
+                            y: py,
+                            kind,
+                        },
+                        n,
+                    ) as usize];
+                    v += c * (1u64 << (l - 1)) as f64 * sign(kind, l, x, y, l - 1);
+                }
+                out[base(l) + (y * side + x) as usize] = v;
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -301,6 +356,44 @@ mod tests {
             .zip(&rc)
             .map(|((x, y), z)| x * y * z * dw)
             .sum()
+    }
+
+    #[test]
+    fn square_values_are_the_coarse_reconstruction() {
+        let n = 16;
+        let c = project(&map(n, 4));
+        let s = truncate(&c[0], n, 40);
+        let sq = square_values(&s);
+        assert_eq!(sq.len(), (n * n - 1) / 3);
+        let norm = (4.0 * std::f64::consts::PI).sqrt();
+        for l in 0..n.trailing_zeros() {
+            // s without its details of level l and finer.
+            let coarse = Sparse {
+                details: s
+                    .details
+                    .iter()
+                    .copied()
+                    .filter(|&(i, _)| place(i, n).level < l)
+                    .collect(),
+                ..s.clone()
+            };
+            let texels = reconstruct(&coarse);
+            let side = 1usize << l;
+            let cell = n / side;
+            for y in 0..side {
+                for x in 0..side {
+                    let want = sq[((1 << (2 * l)) - 1) / 3 + y * side + x] / norm;
+                    // Every texel of the square has that value.
+                    for (ty, tx) in [(0, 0), (cell - 1, cell - 1), (cell / 2, 0)] {
+                        let got = texels[(y * cell + ty) * n + x * cell + tx];
+                        assert!(
+                            (got - want).abs() < 1e-9,
+                            "level {l} ({x},{y}): {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

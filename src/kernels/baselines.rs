@@ -1,8 +1,10 @@
 //! The classical bases' per-pixel work on the device, so that run-time
 //! comparisons with the neural basis happen on the same device: SH double and
 //! triple products (`glsl/sh_dpi.comp`, `glsl/sh_tpi.comp`), the Haar-wavelet
-//! sparse double product (`glsl/haar_dpi.comp`) and the spherical-Gaussian
-//! double product (`glsl/sg_dpi.comp`). Each launcher sits next to its scalar
+//! sparse double product and tripling-theorem triple product
+//! (`glsl/haar_dpi.comp`, `glsl/haar_tpi.comp`) and the spherical-Gaussian
+//! double and triple products (`glsl/sg_dpi.comp`, `glsl/sg_tpi.comp`).
+//! Each launcher sits next to its scalar
 //! reference, which runs the CPU implementation of [`crate::basis`] on exactly
 //! the values the kernel reads (rounded to the storage type).
 //!
@@ -24,7 +26,9 @@ const PUSH_SIZE: u32 = 4;
 static SH_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sh_dpi");
 static SH_TPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sh_tpi");
 static HAAR_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("haar_dpi");
+static HAAR_TPI: [(Precision, &str, &[u8]); 3] = spv_variants!("haar_tpi");
 static SG_DPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sg_dpi");
+static SG_TPI: [(Precision, &str, &[u8]); 3] = spv_variants!("sg_tpi");
 
 use Binding::{Storage, TexelRgba32Uint as Texel};
 /// t, y, saturation counter, light.
@@ -33,16 +37,23 @@ const SH_DPI_BINDINGS: &[Binding] = &[Texel, Storage, Storage, Storage];
 const SH_TPI_BINDINGS: &[Binding] = &[Texel, Texel, Storage, Storage, Storage];
 /// values, indices, y, saturation counter, light coefficients.
 const HAAR_DPI_BINDINGS: &[Binding] = &[Texel, Texel, Storage, Storage, Texel];
+/// v values, v indices, b values, b indices, y, saturation counter, light
+/// coefficients and square values.
+const HAAR_TPI_BINDINGS: &[Binding] = &[Texel, Texel, Texel, Texel, Storage, Storage, Texel];
 /// t, y, saturation counter, light lobes.
 const SG_DPI_BINDINGS: &[Binding] = &[Texel, Storage, Storage, Storage];
+/// v, b, y, saturation counter, light lobes.
+const SG_TPI_BINDINGS: &[Binding] = &[Texel, Texel, Storage, Storage, Storage];
 
 /// Every baseline module of precision `p` (for `nbf info` and the interface tests).
-pub fn descs(p: Precision) -> [KernelDesc; 4] {
+pub fn descs(p: Precision) -> [KernelDesc; 6] {
     [
         variant_desc(&SH_DPI, p, SH_DPI_BINDINGS, PUSH_SIZE),
         variant_desc(&SH_TPI, p, SH_TPI_BINDINGS, PUSH_SIZE),
         variant_desc(&HAAR_DPI, p, HAAR_DPI_BINDINGS, PUSH_SIZE),
+        variant_desc(&HAAR_TPI, p, HAAR_TPI_BINDINGS, PUSH_SIZE),
         variant_desc(&SG_DPI, p, SG_DPI_BINDINGS, PUSH_SIZE),
+        variant_desc(&SG_TPI, p, SG_TPI_BINDINGS, PUSH_SIZE),
     ]
 }
 
@@ -481,6 +492,104 @@ pub struct HaarTransport {
     pub pairs8: usize,
     /// The octahedral resolution the indices refer to.
     pub n_map: usize,
+    /// The index of the padding slots: 0 for the double product (a pair
+    /// (0, 0) adds nothing), 0xffff for the triple product (the sorted search
+    /// ends there).
+    pub pad: u16,
+}
+
+/// Checks one sparse channel against a kernel's map resolution and slots.
+fn check_sparse(
+    kernel: &str,
+    what: &str,
+    s: &haar::Sparse,
+    n_map: usize,
+    pairs8: usize,
+) -> Result<()> {
+    if s.n != n_map {
+        return Err(Error::arg(
+            kernel,
+            format!(
+                "{what}: coefficients of a {0}x{0} map, the kernel was made for {n_map}x{n_map}",
+                s.n
+            ),
+        ));
+    }
+    if s.details.len() + 1 > pairs8 {
+        return Err(Error::arg(
+            kernel,
+            format!(
+                "{what}: {} details, the kernel keeps at most {}",
+                s.details.len(),
+                pairs8 - 1
+            ),
+        ));
+    }
+    let n2 = (n_map * n_map) as u32;
+    if let Some(&(i, _)) = s.details.iter().find(|&&(i, _)| i == 0 || i >= n2) {
+        return Err(Error::arg(
+            kernel,
+            format!("{what}: detail index {i} outside 1..{n2}"),
+        ));
+    }
+    check_increasing(kernel, what, s)?;
+    if !s.scaling.is_finite() || s.details.iter().any(|d| !d.1.is_finite()) {
+        return Err(not_finite(kernel, &format!("{what}: a coefficient")));
+    }
+    Ok(())
+}
+
+/// Per-pixel kept coefficients as a [`HaarTransport`]: per channel the
+/// scaling coefficient (index 0), the details in index order, then `pad`.
+#[allow(clippy::too_many_arguments)]
+fn haar_upload(
+    ctx: &Context,
+    kernel: &str,
+    name: &str,
+    pixels: &[[haar::Sparse; 3]],
+    n_map: usize,
+    pairs8: usize,
+    pad: u16,
+    precision: Precision,
+) -> Result<HaarTransport> {
+    let n = pixels.len();
+    let p8 = pairs8;
+    let mut values = vec![0f32; n * 3 * p8];
+    let mut indices = vec![pad; n.max(1) * 3 * p8];
+    for (i, px) in pixels.iter().enumerate() {
+        for (ch, s) in px.iter().enumerate() {
+            check_sparse(
+                kernel,
+                &format!("{name} pixel {i} channel {ch}"),
+                s,
+                n_map,
+                p8,
+            )?;
+            let e0 = (i * 3 + ch) * p8;
+            values[e0] = s.scaling as f32;
+            indices[e0] = 0;
+            for (k, &(idx, v)) in s.details.iter().enumerate() {
+                values[e0 + 1 + k] = v as f32;
+                indices[e0 + 1 + k] = idx as u16;
+            }
+        }
+    }
+    Ok(HaarTransport {
+        values: rows_of(ctx, name, &values, n, 3 * p8, precision)?,
+        indices: ctx.buffer_from(&format!("{name}.indices"), &indices)?,
+        pairs8: p8,
+        n_map,
+        pad,
+    })
+}
+
+/// A sparse channel with its values rounded by `r`.
+fn haar_rounded(s: &haar::Sparse, r: impl Fn(f64) -> f64) -> haar::Sparse {
+    haar::Sparse {
+        n: s.n,
+        scaling: r(s.scaling),
+        details: s.details.iter().map(|&(i, v)| (i, r(v))).collect(),
+    }
 }
 
 /// Haar-wavelet sparse double product per pixel.
@@ -522,40 +631,6 @@ impl HaarDpi {
         self.desc().name
     }
 
-    fn check_map(&self, what: &str, s: &haar::Sparse) -> Result<()> {
-        if s.n != self.n_map {
-            return Err(Error::arg(
-                self.name(),
-                format!(
-                    "{what}: coefficients of a {0}x{0} map, the kernel was made for {1}x{1}",
-                    s.n, self.n_map
-                ),
-            ));
-        }
-        if s.details.len() + 1 > self.pairs8 {
-            return Err(Error::arg(
-                self.name(),
-                format!(
-                    "{what}: {} details, the kernel keeps at most {}",
-                    s.details.len(),
-                    self.pairs8 - 1
-                ),
-            ));
-        }
-        let n2 = (self.n_map * self.n_map) as u32;
-        if let Some(&(i, _)) = s.details.iter().find(|&&(i, _)| i == 0 || i >= n2) {
-            return Err(Error::arg(
-                self.name(),
-                format!("{what}: detail index {i} outside 1..{n2}"),
-            ));
-        }
-        check_increasing(self.name(), what, s)?;
-        if !s.scaling.is_finite() || s.details.iter().any(|d| !d.1.is_finite()) {
-            return Err(not_finite(self.name(), &format!("{what}: a coefficient")));
-        }
-        Ok(())
-    }
-
     /// The frame's light (its kept coefficients, any number of them) as the
     /// dense coefficient array the kernel gathers from.
     pub fn set_light(&self, ctx: &Context, light: &[haar::Sparse; 3]) -> Result<()> {
@@ -593,31 +668,20 @@ impl HaarDpi {
         name: &str,
         pixels: &[[haar::Sparse; 3]],
     ) -> Result<HaarTransport> {
-        let n = pixels.len();
-        let p8 = self.pairs8;
-        let mut values = vec![0f32; n * 3 * p8];
-        let mut indices = vec![0u16; n.max(1) * 3 * p8];
-        for (i, px) in pixels.iter().enumerate() {
-            for (ch, s) in px.iter().enumerate() {
-                self.check_map(&format!("{name} pixel {i} channel {ch}"), s)?;
-                let e0 = (i * 3 + ch) * p8;
-                values[e0] = s.scaling as f32;
-                for (k, &(idx, v)) in s.details.iter().enumerate() {
-                    values[e0 + 1 + k] = v as f32;
-                    indices[e0 + 1 + k] = idx as u16;
-                }
-            }
-        }
-        Ok(HaarTransport {
-            values: rows_of(ctx, name, &values, n, 3 * p8, self.precision)?,
-            indices: ctx.buffer_from(&format!("{name}.indices"), &indices)?,
-            pairs8: p8,
-            n_map: self.n_map,
-        })
+        haar_upload(
+            ctx,
+            self.name(),
+            name,
+            pixels,
+            self.n_map,
+            self.pairs8,
+            0,
+            self.precision,
+        )
     }
 
     pub fn record(&self, rec: &mut Recorder<'_>, t: &HaarTransport, y: &Rows) -> Result<()> {
-        if t.pairs8 != self.pairs8 || t.n_map != self.n_map {
+        if t.pairs8 != self.pairs8 || t.n_map != self.n_map || t.pad != 0 {
             return Err(Error::arg(
                 self.name(),
                 "transport uploaded for another wavelet kernel",
@@ -686,6 +750,193 @@ impl HaarDpi {
     }
 }
 
+// ---------------------------------------------------------------- Haar TPI
+
+/// Haar-wavelet triple product per pixel by the tripling theorem
+/// (`glsl/haar_tpi.comp`): the light dense, the pixel's visibility and BRDF
+/// coefficients sparse and searched.
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
+pub struct HaarTpi {
+    pairs8: usize,
+    n_map: usize,
+    precision: Precision,
+    k: PixelKernel,
+}
+
+impl HaarTpi {
+    /// `n_map`: the octahedral resolution (a power of two from 2 to 128, so
+    /// that every index is below the padding's 0xffff); `k`: details kept
+    /// per channel (pixels may keep fewer).
+    pub fn new(ctx: &Context, n_map: usize, k: usize, precision: Precision) -> Result<HaarTpi> {
+        if !n_map.is_power_of_two() || !(2..=128).contains(&n_map) {
+            return Err(Error::arg(
+                "haar_tpi",
+                format!("map resolution {n_map}: a power of two from 2 to 128"),
+            ));
+        }
+        let texels = n_map * n_map + (n_map * n_map - 1) / 3;
+        let me = HaarTpi {
+            pairs8: pad8(1 + k),
+            n_map,
+            precision,
+            k: PixelKernel::new(ctx, "haar_tpi.light", (texels * 16) as u64)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&HAAR_TPI, self.precision, HAAR_TPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![
+            (0, WORKGROUP_SIZE),
+            (1, self.pairs8 as u32),
+            (2, self.n_map as u32),
+        ]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+
+    /// The light as the kernel reads it: its coefficients rounded to fp32
+    /// (every variant reads them so).
+    fn light_f32(&self, light: &[haar::Sparse; 3]) -> Result<[haar::Sparse; 3]> {
+        let n2 = (self.n_map * self.n_map) as u32;
+        for (ch, s) in light.iter().enumerate() {
+            let what = format!("light channel {ch}");
+            if s.n != self.n_map {
+                return Err(Error::arg(
+                    self.name(),
+                    format!(
+                        "{what}: a {0}x{0} map, the kernel's is {1}x{1}",
+                        s.n, self.n_map
+                    ),
+                ));
+            }
+            check_increasing(self.name(), &what, s)?;
+            if let Some(&(i, _)) = s.details.iter().find(|&&(i, _)| i == 0 || i >= n2) {
+                return Err(Error::arg(
+                    self.name(),
+                    format!("{what}: detail index {i} outside 1..{n2}"),
+                ));
+            }
+            if !s.scaling.is_finite() || s.details.iter().any(|d| !d.1.is_finite()) {
+                return Err(not_finite(self.name(), &format!("{what}: a coefficient")));
+            }
+        }
+        Ok(light.clone().map(|s| haar_rounded(&s, |v| v as f32 as f64)))
+    }
+
+    /// The frame's light (its kept coefficients, any number of them): the
+    /// dense coefficients, then [`haar::square_values`] of each channel.
+    pub fn set_light(&self, ctx: &Context, light: &[haar::Sparse; 3]) -> Result<()> {
+        let light = self.light_f32(light)?;
+        let n2 = self.n_map * self.n_map;
+        let mut texels = vec![[0f32; 4]; n2 + (n2 - 1) / 3];
+        for (ch, s) in light.iter().enumerate() {
+            texels[0][ch] = s.scaling as f32;
+            for &(i, v) in &s.details {
+                texels[i as usize][ch] = v as f32;
+            }
+            for (t, v) in texels[n2..].iter_mut().zip(haar::square_values(s)) {
+                t[ch] = v as f32;
+            }
+        }
+        ctx.upload(&self.k.light, 0, &texels)
+    }
+
+    /// Per-pixel kept visibility (or BRDF) coefficients as the kernel's two
+    /// buffers (sorted, padded with index 0xffff).
+    pub fn upload(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[haar::Sparse; 3]],
+    ) -> Result<HaarTransport> {
+        haar_upload(
+            ctx,
+            self.name(),
+            name,
+            pixels,
+            self.n_map,
+            self.pairs8,
+            0xffff,
+            self.precision,
+        )
+    }
+
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        v: &HaarTransport,
+        b: &HaarTransport,
+        y: &Rows,
+    ) -> Result<()> {
+        for t in [v, b] {
+            if t.pairs8 != self.pairs8 || t.n_map != self.n_map || t.pad != 0xffff {
+                return Err(Error::arg(
+                    self.name(),
+                    "coefficients uploaded for another wavelet kernel",
+                ));
+            }
+            check_rows(self.name(), &t.values, 3 * self.pairs8, y, self.precision)?;
+        }
+        if v.values.n != b.values.n {
+            return Err(Error::arg(
+                self.name(),
+                format!(
+                    "{} visibility rows but {} BRDF rows",
+                    v.values.n, b.values.n
+                ),
+            ));
+        }
+        let idx_bytes = (3 * self.pairs8 * 2) as u64;
+        self.k.record(
+            rec,
+            &self.desc(),
+            &self.spec(),
+            &[
+                (&v.values.buffer, v.values.row_bytes(), Texel),
+                (&v.indices, idx_bytes, Texel),
+                (&b.values.buffer, b.values.row_bytes(), Texel),
+                (&b.indices, idx_bytes, Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            v.values.n,
+        )
+    }
+
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.k.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`haar::tpi`] per channel on the values the kernel
+    /// reads (the light in fp32, the pixels' in the storage type); `abs` is
+    /// [`haar::tpi_magnitude`], the sum of the terms' magnitudes.
+    pub fn reference(
+        &self,
+        light: &[haar::Sparse; 3],
+        vis: &[[haar::Sparse; 3]],
+        brdf: &[[haar::Sparse; 3]],
+    ) -> Result<Vec<RefRgb>> {
+        let l = self.light_f32(light)?;
+        let p = self.precision;
+        Ok(vis
+            .iter()
+            .zip(brdf)
+            .map(|(v, b)| {
+                let v = v.clone().map(|s| haar_rounded(&s, |x| store_round(p, x)));
+                let b = b.clone().map(|s| haar_rounded(&s, |x| store_round(p, x)));
+                RefRgb {
+                    rgb: [0, 1, 2].map(|c| haar::tpi(&l[c], &v[c], &b[c])),
+                    abs: [0, 1, 2].map(|c| haar::tpi_magnitude(&l[c], &v[c], &b[c])),
+                }
+            })
+            .collect())
+    }
+}
+
 // ---------------------------------------------------------------- SG DPI
 
 /// Signed octahedral encoding of a unit vector into [-1, 1]² (Meyer et al.
@@ -712,6 +963,139 @@ pub fn oct_decode(e: [f64; 2]) -> [f64; 3] {
     }
     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     d.map(|v| v / n)
+}
+
+fn check_lobe(kernel: &str, what: &str, l: &sg::Lobe, ch: usize) -> Result<()> {
+    let ok = l.axis.iter().all(|v| v.is_finite())
+        && l.sharpness.is_finite()
+        && l.sharpness >= 0.0
+        && l.amplitude[ch].is_finite()
+        && (l.axis[0].abs() + l.axis[1].abs() + l.axis[2].abs()) > 0.0;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::arg(
+            kernel,
+            format!(
+                "{what}: a lobe needs a non-zero finite axis, finite sharpness >= 0 and a finite amplitude"
+            ),
+        ))
+    }
+}
+
+/// The light's lobes as `sg_lobe.glsl` reads them: (λ μ, λ), (a, 0, 0, 0).
+fn sg_light_data(
+    kernel: &str,
+    light: &[Vec<sg::Lobe>; 3],
+    light_lobes: usize,
+) -> Result<Vec<[f32; 4]>> {
+    let mut data = vec![[0f32; 4]; 3 * light_lobes * 2];
+    for (ch, lobes) in light.iter().enumerate() {
+        if lobes.len() != light_lobes {
+            return Err(Error::arg(
+                kernel,
+                format!(
+                    "light channel {ch}: {} lobes, the kernel takes {light_lobes}",
+                    lobes.len(),
+                ),
+            ));
+        }
+        for (k, l) in lobes.iter().enumerate() {
+            check_lobe(kernel, &format!("light channel {ch} lobe {k}"), l, ch)?;
+            let n = (l.axis[0] * l.axis[0] + l.axis[1] * l.axis[1] + l.axis[2] * l.axis[2]).sqrt();
+            let w = l.axis.map(|a| (l.sharpness * a / n) as f32);
+            data[2 * (ch * light_lobes + k)] = [w[0], w[1], w[2], l.sharpness as f32];
+            data[2 * (ch * light_lobes + k) + 1] = [l.amplitude[ch] as f32, 0.0, 0.0, 0.0];
+        }
+    }
+    Ok(data)
+}
+
+/// Per-pixel lobes (`pixels[i][c]`: the lobes of channel c, their
+/// amplitude[c]) as rows of 3 × `j2` lobes of 4 stored numbers.
+fn sg_rows(
+    ctx: &Context,
+    kernel: &str,
+    name: &str,
+    pixels: &[[Vec<sg::Lobe>; 3]],
+    j2: usize,
+    precision: Precision,
+) -> Result<Rows> {
+    let w = 4 * j2;
+    let mut flat = vec![0f32; pixels.len() * 3 * w];
+    for (i, px) in pixels.iter().enumerate() {
+        for (ch, lobes) in px.iter().enumerate() {
+            if lobes.len() > j2 {
+                return Err(Error::arg(
+                    name,
+                    format!(
+                        "pixel {i} channel {ch}: {} lobes, the kernel takes at most {j2}",
+                        lobes.len(),
+                    ),
+                ));
+            }
+            for (k, l) in lobes.iter().enumerate() {
+                check_lobe(
+                    kernel,
+                    &format!("{name} pixel {i} channel {ch} lobe {k}"),
+                    l,
+                    ch,
+                )?;
+                let e = oct_encode(l.axis);
+                let o = (i * 3 + ch) * w + 4 * k;
+                flat[o..o + 4].copy_from_slice(&[
+                    e[0] as f32,
+                    e[1] as f32,
+                    l.sharpness as f32,
+                    l.amplitude[ch] as f32,
+                ]);
+            }
+        }
+    }
+    channel_rows(ctx, name, &flat, pixels.len(), w, precision)
+}
+
+/// The light's lobes as the kernels read them (fp32, unit axes).
+fn sg_ref_light(light: &[Vec<sg::Lobe>; 3]) -> [Vec<sg::Lobe>; 3] {
+    light.clone().map(|ls| {
+        ls.iter()
+            .map(|l| sg::Lobe {
+                axis: {
+                    let n = l.axis.iter().map(|a| a * a).sum::<f64>().sqrt();
+                    l.axis.map(|a| a / n)
+                },
+                sharpness: l.sharpness as f32 as f64,
+                amplitude: l.amplitude.map(|a| a as f32 as f64),
+            })
+            .collect()
+    })
+}
+
+/// A pixel's lobes as the kernels read them: stored values rounded, axes
+/// decoded from the rounded octahedral coordinates.
+fn sg_ref_stored(p: Precision, px: &[Vec<sg::Lobe>; 3]) -> [Vec<sg::Lobe>; 3] {
+    let r = |v: f64| store_round(p, v);
+    px.clone().map(|ls| {
+        ls.iter()
+            .map(|l| {
+                let e = oct_encode(l.axis).map(|v| r(v as f32 as f64));
+                sg::Lobe {
+                    axis: oct_decode(e),
+                    sharpness: r(l.sharpness),
+                    amplitude: l.amplitude.map(r),
+                }
+            })
+            .collect()
+    })
+}
+
+fn sg_abs_amp(ls: &[sg::Lobe]) -> Vec<sg::Lobe> {
+    ls.iter()
+        .map(|l| sg::Lobe {
+            amplitude: l.amplitude.map(f64::abs),
+            ..*l
+        })
+        .collect()
 }
 
 /// Spherical-Gaussian double product per pixel (closed form per lobe pair).
@@ -760,47 +1144,9 @@ impl SgDpi {
         self.desc().name
     }
 
-    fn check_lobe(&self, what: &str, l: &sg::Lobe, ch: usize) -> Result<()> {
-        let ok = l.axis.iter().all(|v| v.is_finite())
-            && l.sharpness.is_finite()
-            && l.sharpness >= 0.0
-            && l.amplitude[ch].is_finite()
-            && (l.axis[0].abs() + l.axis[1].abs() + l.axis[2].abs()) > 0.0;
-        if ok {
-            Ok(())
-        } else {
-            Err(Error::arg(
-                self.name(),
-                format!(
-                    "{what}: a lobe needs a non-zero finite axis, finite sharpness >= 0 and a finite amplitude"
-                ),
-            ))
-        }
-    }
-
     /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
     pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
-        let mut data = vec![[0f32; 4]; 3 * self.light_lobes * 2];
-        for (ch, lobes) in light.iter().enumerate() {
-            if lobes.len() != self.light_lobes {
-                return Err(Error::arg(
-                    self.name(),
-                    format!(
-                        "light channel {ch}: {} lobes, the kernel takes {}",
-                        lobes.len(),
-                        self.light_lobes
-                    ),
-                ));
-            }
-            for (k, l) in lobes.iter().enumerate() {
-                self.check_lobe(&format!("light channel {ch} lobe {k}"), l, ch)?;
-                let n =
-                    (l.axis[0] * l.axis[0] + l.axis[1] * l.axis[1] + l.axis[2] * l.axis[2]).sqrt();
-                let w = l.axis.map(|a| (l.sharpness * a / n) as f32);
-                data[2 * (ch * self.light_lobes + k)] = [w[0], w[1], w[2], l.sharpness as f32];
-                data[2 * (ch * self.light_lobes + k) + 1] = [l.amplitude[ch] as f32, 0.0, 0.0, 0.0];
-            }
-        }
+        let data = sg_light_data(self.name(), light, self.light_lobes)?;
         ctx.upload(&self.k.light, 0, &data)
     }
 
@@ -812,34 +1158,7 @@ impl SgDpi {
         name: &str,
         pixels: &[[Vec<sg::Lobe>; 3]],
     ) -> Result<Rows> {
-        let w = 4 * self.j2;
-        let mut flat = vec![0f32; pixels.len() * 3 * w];
-        for (i, px) in pixels.iter().enumerate() {
-            for (ch, lobes) in px.iter().enumerate() {
-                if lobes.len() > self.j2 {
-                    return Err(Error::arg(
-                        name,
-                        format!(
-                            "pixel {i} channel {ch}: {} lobes, the kernel takes at most {}",
-                            lobes.len(),
-                            self.j2
-                        ),
-                    ));
-                }
-                for (k, l) in lobes.iter().enumerate() {
-                    self.check_lobe(&format!("{name} pixel {i} channel {ch} lobe {k}"), l, ch)?;
-                    let e = oct_encode(l.axis);
-                    let o = (i * 3 + ch) * w + 4 * k;
-                    flat[o..o + 4].copy_from_slice(&[
-                        e[0] as f32,
-                        e[1] as f32,
-                        l.sharpness as f32,
-                        l.amplitude[ch] as f32,
-                    ]);
-                }
-            }
-        }
-        channel_rows(ctx, name, &flat, pixels.len(), w, self.precision)
+        sg_rows(ctx, self.name(), name, pixels, self.j2, self.precision)
     }
 
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
@@ -869,46 +1188,134 @@ impl SgDpi {
         light: &[Vec<sg::Lobe>; 3],
         pixels: &[[Vec<sg::Lobe>; 3]],
     ) -> Vec<RefRgb> {
-        let p = self.precision;
-        let r = |v: f64| store_round(p, v);
-        let abs_amp = |ls: &[sg::Lobe]| -> Vec<sg::Lobe> {
-            ls.iter()
-                .map(|l| sg::Lobe {
-                    amplitude: l.amplitude.map(f64::abs),
-                    ..*l
-                })
-                .collect()
-        };
-        let l: [Vec<sg::Lobe>; 3] = light.clone().map(|ls| {
-            ls.iter()
-                .map(|l| sg::Lobe {
-                    axis: {
-                        let n = l.axis.iter().map(|a| a * a).sum::<f64>().sqrt();
-                        l.axis.map(|a| a / n)
-                    },
-                    sharpness: l.sharpness as f32 as f64,
-                    amplitude: l.amplitude.map(|a| a as f32 as f64),
-                })
-                .collect()
-        });
+        let l = sg_ref_light(light);
         pixels
             .iter()
             .map(|px| {
-                let t: [Vec<sg::Lobe>; 3] = px.clone().map(|ls| {
-                    ls.iter()
-                        .map(|l| {
-                            let e = oct_encode(l.axis).map(|v| r(v as f32 as f64));
-                            sg::Lobe {
-                                axis: oct_decode(e),
-                                sharpness: r(l.sharpness),
-                                amplitude: l.amplitude.map(r),
-                            }
-                        })
-                        .collect()
-                });
+                let t = sg_ref_stored(self.precision, px);
                 RefRgb {
                     rgb: [0, 1, 2].map(|c| sg::dpi(&l[c], &t[c])[c]),
-                    abs: [0, 1, 2].map(|c| sg::dpi(&abs_amp(&l[c]), &abs_amp(&t[c]))[c]),
+                    abs: [0, 1, 2].map(|c| sg::dpi(&sg_abs_amp(&l[c]), &sg_abs_amp(&t[c]))[c]),
+                }
+            })
+            .collect()
+    }
+}
+
+// ---------------------------------------------------------------- SG TPI
+
+/// Spherical-Gaussian triple product per pixel (closed form per lobe
+/// triple; a visibility lobe times a BRDF lobe is one lobe).
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
+pub struct SgTpi {
+    /// Visibility and BRDF lobes per channel, rounded up to even.
+    j2: usize,
+    light_lobes: usize,
+    precision: Precision,
+    k: PixelKernel,
+}
+
+impl SgTpi {
+    /// `lobes`: visibility and BRDF lobes per channel (pixels may have
+    /// fewer); `light_lobes`: lobes per channel of the light.
+    pub fn new(
+        ctx: &Context,
+        lobes: usize,
+        light_lobes: usize,
+        precision: Precision,
+    ) -> Result<SgTpi> {
+        if light_lobes == 0 {
+            return Err(Error::arg("sg_tpi", "a light of 0 lobes"));
+        }
+        let me = SgTpi {
+            j2: lobes.max(1).div_ceil(2) * 2,
+            light_lobes,
+            precision,
+            k: PixelKernel::new(ctx, "sg_tpi.light", (3 * light_lobes * 32) as u64)?,
+        };
+        ctx.pipeline(&me.desc(), &me.spec())?;
+        Ok(me)
+    }
+    fn desc(&self) -> KernelDesc {
+        variant_desc(&SG_TPI, self.precision, SG_TPI_BINDINGS, PUSH_SIZE)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![
+            (0, WORKGROUP_SIZE),
+            (1, self.j2 as u32),
+            (2, self.light_lobes as u32),
+        ]
+    }
+    pub fn name(&self) -> &'static str {
+        self.desc().name
+    }
+
+    /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
+    pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
+        let data = sg_light_data(self.name(), light, self.light_lobes)?;
+        ctx.upload(&self.k.light, 0, &data)
+    }
+
+    /// Per-pixel visibility (or BRDF) lobes as the kernel's rows, as
+    /// [`SgDpi::upload_transport`].
+    pub fn upload_lobes(
+        &self,
+        ctx: &Context,
+        name: &str,
+        pixels: &[[Vec<sg::Lobe>; 3]],
+    ) -> Result<Rows> {
+        sg_rows(ctx, self.name(), name, pixels, self.j2, self.precision)
+    }
+
+    pub fn record(&self, rec: &mut Recorder<'_>, v: &Rows, b: &Rows, y: &Rows) -> Result<()> {
+        let cols = 3 * 4 * self.j2;
+        check_rows(self.name(), v, cols, y, self.precision)?;
+        check_rows(self.name(), b, cols, y, self.precision)?;
+        if v.n != b.n {
+            return Err(Error::arg(
+                self.name(),
+                format!("{} visibility rows but {} BRDF rows", v.n, b.n),
+            ));
+        }
+        self.k.record(
+            rec,
+            &self.desc(),
+            &self.spec(),
+            &[
+                (&v.buffer, v.row_bytes(), Texel),
+                (&b.buffer, b.row_bytes(), Texel),
+                (&y.buffer, y.row_bytes(), Storage),
+            ],
+            v.n,
+        )
+    }
+
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        self.k.saturated.take(ctx)
+    }
+
+    /// Scalar reference: [`sg::tpi`] per channel on the lobes the kernel
+    /// reads; `abs` the same sum over the amplitudes' magnitudes.
+    pub fn reference(
+        &self,
+        light: &[Vec<sg::Lobe>; 3],
+        vis: &[[Vec<sg::Lobe>; 3]],
+        brdf: &[[Vec<sg::Lobe>; 3]],
+    ) -> Vec<RefRgb> {
+        let l = sg_ref_light(light);
+        vis.iter()
+            .zip(brdf)
+            .map(|(v, b)| {
+                let (v, b) = (
+                    sg_ref_stored(self.precision, v),
+                    sg_ref_stored(self.precision, b),
+                );
+                RefRgb {
+                    rgb: [0, 1, 2].map(|c| sg::tpi(&l[c], &v[c], &b[c])[c]),
+                    abs: [0, 1, 2].map(|c| {
+                        sg::tpi(&sg_abs_amp(&l[c]), &sg_abs_amp(&v[c]), &sg_abs_amp(&b[c]))[c]
+                    }),
                 }
             })
             .collect()

@@ -9,18 +9,15 @@
 //! light, so no map is held beyond its batch: SH to the largest degree (a
 //! smaller degree is a prefix), the largest-magnitude Haar details to the
 //! largest count, sorted by magnitude (a smaller count is a prefix), and an
-//! SG fit per lobe count. Shading then runs per method and budget: on the
-//! device for DPI (SH, Haar, SG kernels of `kernels::baselines`) and for SH
-//! TPI; Haar and SG TPI have no device kernel and run on the CPU (rayon),
-//! which [`MethodFrame::device`] says.
-
-use std::time::Instant;
+//! SG fit per lobe count. Shading then runs per method and budget, every
+//! one on the device (the SH, Haar and SG double- and triple-product kernels
+//! of `kernels::baselines`), timed by timestamps.
 
 use rayon::prelude::*;
 
 use crate::basis::{haar, sg, sh};
 use crate::error::Result;
-use crate::kernels::baselines::{HaarDpi, SgDpi, ShDpi, ShTpi};
+use crate::kernels::baselines::{HaarDpi, HaarTpi, SgDpi, SgTpi, ShDpi, ShTpi};
 use crate::kernels::{Precision, Rows};
 use crate::scene::Scene;
 use crate::scene::precompute::Target;
@@ -328,20 +325,6 @@ fn timed(ctx: &Context, f: impl Fn(&mut crate::vk::Recorder<'_>) -> Result<()>) 
     Ok(ctx.run(&f)?.total_ns() * 1e-6)
 }
 
-/// CPU shading of every pixel (rayon), timed on its second run.
-fn cpu_timed(f: impl Fn(usize) -> [f64; 3] + Sync, n: usize) -> (PixelValues, f64) {
-    let run = || -> PixelValues {
-        (0..n)
-            .into_par_iter()
-            .map(|i| f(i).map(|x| x as f32))
-            .collect()
-    };
-    let _ = run();
-    let t = Instant::now();
-    let v = run();
-    (v, t.elapsed().as_secs_f64() * 1e3)
-}
-
 /// Scales a frame made under the normalised light back to the light's units.
 fn scaled(rgb: PixelValues, scale: f64) -> PixelValues {
     let s = scale as f32;
@@ -419,12 +402,18 @@ pub fn wavelet_frame(
             (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
         Target::Tpi => {
-            let vb: Vec<[haar::Sparse; 3]> = v.haar.iter().map(sparse).collect();
-            let (rgb, ms) = cpu_timed(
-                |i| [0, 1, 2].map(|ch| haar::tpi(&ls[ch], &vb[2 * i][ch], &vb[2 * i + 1][ch])),
-                px,
-            );
-            (rgb, ms, false, 0)
+            let kern = HaarTpi::new(ctx, n, k, p)?;
+            kern.set_light(ctx, &ls)?;
+            let (vis, brdf): (Vec<_>, Vec<_>) = v
+                .haar
+                .chunks_exact(2)
+                .map(|m| (sparse(&m[0]), sparse(&m[1])))
+                .unzip();
+            let vb = kern.upload(ctx, "compare.haar.v", &vis)?;
+            let bb = kern.upload(ctx, "compare.haar.b", &brdf)?;
+            let y = Rows::new(ctx, "compare.haar.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &vb, &bb, &y))?;
+            (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
     };
     Ok(MethodFrame {
@@ -460,14 +449,17 @@ pub fn sg_frame(
             (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
         Target::Tpi => {
-            let (rgb, ms) = cpu_timed(
-                |i| {
-                    [0, 1, 2]
-                        .map(|ch| sg::tpi(&light[ch], &pix[2 * i][ch], &pix[2 * i + 1][ch])[ch])
-                },
-                px,
-            );
-            (rgb, ms, false, 0)
+            let kern = SgTpi::new(ctx, j, light[0].len(), p)?;
+            kern.set_light(ctx, light)?;
+            let (vis, brdf): (Vec<_>, Vec<_>) = pix
+                .chunks_exact(2)
+                .map(|m| (m[0].clone(), m[1].clone()))
+                .unzip();
+            let vb = kern.upload_lobes(ctx, "compare.sg.v", &vis)?;
+            let bb = kern.upload_lobes(ctx, "compare.sg.b", &brdf)?;
+            let y = Rows::new(ctx, "compare.sg.rgb", px.max(1), 3, p)?;
+            let ms = timed(ctx, |rec| kern.record(rec, &vb, &bb, &y))?;
+            (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
     };
     Ok(MethodFrame {
@@ -495,11 +487,11 @@ mod tests {
             ]
         });
         let c = haar::project(&m);
-        for ch in 0..3 {
-            let kept = HaarChannel::of(&c[ch], 60);
+        for ch in &c {
+            let kept = HaarChannel::of(ch, 60);
             for k in [0, 1, 7, 31, 60] {
                 assert_eq!(kept.sparse(16, k).details.len(), k);
-                let want = haar::truncate(&c[ch], 16, k);
+                let want = haar::truncate(ch, 16, k);
                 let got = kept.sparse(16, k);
                 assert_eq!(
                     got.details.iter().map(|d| d.0).collect::<Vec<_>>(),

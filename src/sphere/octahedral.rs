@@ -111,7 +111,11 @@ impl SphericalMap {
     /// coarse texel is the union of its fine ones), so integrals are kept.
     /// `k` must divide `n`.
     pub fn downsample(&self, k: usize) -> SphericalMap {
-        assert!(k > 0 && self.n % k == 0, "downsample {} by {k}", self.n);
+        assert!(
+            k > 0 && self.n.is_multiple_of(k),
+            "downsample {} by {k}",
+            self.n
+        );
         let m = self.n / k;
         let mut out = SphericalMap::zeros(m);
         let w = 1.0 / (k * k) as f32;
