@@ -401,10 +401,32 @@ fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
 /// The scan is tolerant: a line it does not understand is left to ply-rs's
 /// own error.
 fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
-    let end = bytes
-        .windows(10)
-        .position(|w| w == b"end_header")
-        .unwrap_or(bytes.len().min(1 << 16));
+    // The header ends at the first *line* that is end_header (ply-rs reads
+    // lines; "end_header" inside a comment does not end it: the fuzz run
+    // found an overflowing count after such a comment). Without one, ply-rs
+    // reads every line as header: scan them all.
+    let mut end = bytes.len();
+    let mut body = bytes.len();
+    let mut at = 0;
+    // ply-rs's rule: "end_header", spaces or tabs, then at most one line break.
+    let ends_header = |line: &[u8]| {
+        line.strip_prefix(b"end_header").is_some_and(|rest| {
+            let k = rest
+                .iter()
+                .take_while(|&&b| b == b' ' || b == b'\t')
+                .count();
+            let rest = &rest[k..];
+            matches!(rest, b"" | b"\n" | b"\r" | b"\r\n")
+        })
+    };
+    for line in bytes.split_inclusive(|&b| b == b'\n') {
+        if ends_header(line) {
+            end = at;
+            body = at + line.len();
+            break;
+        }
+        at += line.len();
+    }
     let mut run = 0usize;
     let mut value = 0u128;
     for &b in &bytes[..end] {
@@ -422,16 +444,8 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
             value = 0;
         }
     }
-    if end + 10 > bytes.len() {
+    if end == bytes.len() {
         return Ok(()); // no end_header: ply-rs reports it
-    }
-    // The body starts after end_header's line break.
-    let mut body = end + 10;
-    while body < bytes.len() && (bytes[body] == b'\r' || bytes[body] == b' ') {
-        body += 1;
-    }
-    if body < bytes.len() && bytes[body] == b'\n' {
-        body += 1;
     }
     let body_len = (bytes.len() - body) as u128;
     let header = String::from_utf8_lossy(&bytes[..end]);
@@ -720,6 +734,15 @@ mod tests {
         );
         // ASCII: one line per element; read_line's "" at the end of the file
         // parses as a property-less element, so the count must fit the lines.
+        // "end_header" inside a comment does not end the header: the count
+        // after it is checked (ply-rs unwraps its overflow).
+        let e = Mesh::from_ply_bytes(
+            b"ply\nformat ascii 1.0\ncomment xend_header\nelement v 111111111111111111111114\nend_header\n",
+            path,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("beyond 64 bits"), "{e}");
         let ascii = b"ply\nformat ascii 1.0\nelement ver 88888888888922\nend_header\n\n0";
         let e = Mesh::from_ply_bytes(ascii, path).unwrap_err().to_string();
         assert!(e.contains("`ver` declares 88888888888922 elements"), "{e}");
