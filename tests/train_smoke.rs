@@ -303,6 +303,7 @@ fn latent_head_loss_falls() {
         &data,
         &val,
         &o,
+        nbf::nn::train::model::HeadLoss::Relative,
         |_| {},
     )
     .unwrap();
@@ -316,4 +317,31 @@ fn latent_head_loss_falls() {
     );
     // Stated factor: the loss falls at least 3x in 300 steps (measured: 7.2x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
+}
+
+/// The two head losses on values worked by hand: per channel,
+/// |x − y| / (|y| + 0.01); shared, |x − y| / (mean_c |y| + 0.01).
+#[test]
+fn head_losses_are_what_they_say() {
+    use candle_core::{Device, Tensor};
+    use nbf::nn::train::model::HeadLoss;
+    let x = Tensor::new(&[[1.0f32, 2.0, 3.0], [0.0, 0.0, 0.0]], &Device::Cpu).unwrap();
+    let y = Tensor::new(&[[1.0f32, 1.0, 4.0], [0.99, 0.0, 0.0]], &Device::Cpu).unwrap();
+    let v = |l: HeadLoss| l.of(&x, &y).unwrap().to_scalar::<f32>().unwrap() as f64;
+    // Row 1: 0, 1/1.01, 1/4.01; row 2: 0.99/1.0, 0, 0.
+    let rel = (1.0 / 1.01 + 1.0 / 4.01 + 0.99) / 6.0;
+    // Row 1: mean |y| = 2, so (0 + 1 + 1)/2.01; row 2: mean 0.33, 0.99/0.34.
+    let shared = (2.0 / 2.01 + 0.99 / 0.34) / 6.0;
+    assert!(
+        (v(HeadLoss::Relative) - rel).abs() < 1e-6,
+        "{}",
+        v(HeadLoss::Relative)
+    );
+    assert!(
+        (v(HeadLoss::Shared) - shared).abs() < 1e-6,
+        "{}",
+        v(HeadLoss::Shared)
+    );
+    assert_eq!(HeadLoss::parse("shared"), Some(HeadLoss::Shared));
+    assert_eq!(HeadLoss::parse("l2"), None);
 }

@@ -181,6 +181,11 @@ enum Command {
         /// added to DATA's.
         #[arg(long)]
         extra_lights: Option<std::path::PathBuf>,
+        /// With --encoder (dpi/tpi): the head's loss, relative (|x - y| / (|y| + 0.01) per
+        /// channel) or shared (one scale per sample, mean_c |y| + 0.01: no pull towards
+        /// low predictions on the channels the latents hold least).
+        #[arg(long, default_value = "relative")]
+        loss: String,
         #[arg(long)]
         quiet: bool,
     },
@@ -339,6 +344,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             pairs,
             mixes,
             extra_lights,
+            loss,
             quiet,
         } => {
             let t = TrainOptionsCli {
@@ -349,6 +355,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 every,
                 pairs,
                 mixes,
+                loss,
             };
             match (head.as_str(), &encoder) {
                 ("rotation", _) => {
@@ -839,6 +846,7 @@ struct TrainOptionsCli {
     every: usize,
     pairs: String,
     mixes: usize,
+    loss: String,
 }
 
 #[cfg(feature = "train")]
@@ -1518,20 +1526,23 @@ mod training {
         );
         let t1 = Instant::now();
         let mut first_step = None;
-        let (net, log, step) = train_head(name, head_spec, &init_w, &train, &vald, &o, |p| {
-            use std::io::Write;
-            let s0 = *first_step.get_or_insert(p.step);
-            let rate = (p.step - s0 + 1) as f64 / t1.elapsed().as_secs_f64().max(1e-9);
-            bar.set_position(p.step as u64);
-            bar.set_message(format!("rel. error {:.4} {rate:.1} steps/s", p.loss));
-            let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
-            if p.val_dpi.is_finite() {
-                bar.println(format!(
-                    "step {}: validation {name} relative error {:.4} ({rate:.1} steps/s)",
-                    p.step, p.val_dpi
-                ));
-            }
-        })?;
+        let loss = nbf::nn::train::model::HeadLoss::parse(&t.loss)
+            .ok_or_else(|| anyhow::anyhow!("--loss {:?}: use relative or shared", t.loss))?;
+        let (net, log, step) =
+            train_head(name, head_spec, &init_w, &train, &vald, &o, loss, |p| {
+                use std::io::Write;
+                let s0 = *first_step.get_or_insert(p.step);
+                let rate = (p.step - s0 + 1) as f64 / t1.elapsed().as_secs_f64().max(1e-9);
+                bar.set_position(p.step as u64);
+                bar.set_message(format!("rel. error {:.4} {rate:.1} steps/s", p.loss));
+                let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
+                if p.val_dpi.is_finite() {
+                    bar.println(format!(
+                        "step {}: validation {name} relative error {:.4} ({rate:.1} steps/s)",
+                        p.step, p.val_dpi
+                    ));
+                }
+            })?;
         bar.finish_and_clear();
         drop(csv);
         let points = nbf::nn::train::curve::read_csv(&curve)?;
@@ -1550,7 +1561,7 @@ mod training {
         std::fs::write(
             out.join(format!("{name}-manifest.json")),
             format!(
-                "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"seed\":{},\"final_loss\":{},\"val_rel_error\":{}}}\n",
+                "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"val_rel_error\":{}}}\n",
                 encoder.display(),
                 fnv(&std::fs::read(encoder)?),
                 init.map_or("he".into(), |p| p.display().to_string()),
@@ -1562,6 +1573,7 @@ mod training {
                 o.batch,
                 o.lr,
                 o.seed,
+                loss.name(),
                 json_num(last_loss),
                 json_num(val_last)
             ),

@@ -325,11 +325,21 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             .map(|g| sg.project(g))
             .collect();
         let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
+        // Per channel: Σ relative error, Σ prediction, Σ ground truth (neural, SH).
+        let mut per_channel = [[[0f64; 3]; 3]; 2];
         for a in 0..na {
             for b in 0..nb {
                 let gt = dpi(&d.lights[a], &d.transport[b]);
+                let shv = sh.dpi(&sh_l[a], &sh_t[b]);
+                for (m, x) in [&pred[a * nb + b], &shv].into_iter().enumerate() {
+                    for c in 0..3 {
+                        per_channel[m][c][0] += (x[c] - gt[c]).abs() / (gt[c].abs() + 0.01);
+                        per_channel[m][c][1] += x[c];
+                        per_channel[m][c][2] += gt[c];
+                    }
+                }
                 en.push(rel(&pred[a * nb + b], &gt));
-                esh.push(rel(&sh.dpi(&sh_l[a], &sh_t[b]), &gt));
+                esh.push(rel(&shv, &gt));
                 eh.push(rel(&haar.dpi(&haar_l[a], &haar_t[b]), &gt));
                 if a < sg_l.len() && b < sg_t.len() {
                     esg.push(rel(&sg.dpi(&sg_l[a], &sg_t[b]), &gt));
@@ -348,6 +358,30 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             ("SG, 16 lobes", &esg),
         ] {
             row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+        }
+        // Where the error sits by colour channel: a channel whose predictions
+        // sum to less than its targets is one the head under-predicts.
+        s.push_str(
+            "\nper channel: mean relative error, and Σ prediction / Σ target (1 = no bias)\n\n| method | R | G | B | R bias | G bias | B bias |\n|---|---|---|---|---|---|---|\n",
+        );
+        let pairs = (na * nb) as f64;
+        for (m, name) in ["neural DPI(z_l, z_t) (ours)", "SH, degree 7"]
+            .iter()
+            .enumerate()
+        {
+            let pc = &per_channel[m];
+            row(
+                &mut s,
+                name,
+                &[
+                    Some(pc[0][0] / pairs),
+                    Some(pc[1][0] / pairs),
+                    Some(pc[2][0] / pairs),
+                    Some(pc[0][1] / pc[0][2]),
+                    Some(pc[1][1] / pc[1][2]),
+                    Some(pc[2][1] / pc[2][2]),
+                ],
+            );
         }
     }
 

@@ -12,7 +12,7 @@
 use candle_core::{DType, Device, Result, Tensor};
 
 use super::data::Rng;
-use super::model::{TrainConvNet, TrainMlp, relative_l1};
+use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::trainer::{AdamW, LogPoint, TrainOptions, load_params, save_params};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
@@ -243,8 +243,11 @@ impl LatentData {
 }
 
 /// Trains the head `spec` from `init` (the joint stage's head, or seeded He
-/// weights when None) on random pairs of `data`, `o.batch` per step,
-/// validating on every pair of `val`; checkpoint `o.out/NAME-checkpoint.safetensors`.
+/// weights when None) on random pairs of `data`, `o.batch` per step, with
+/// `loss`, validating on every pair of `val` (always by the per-channel
+/// relative error, so that runs compare); checkpoint
+/// `o.out/NAME-checkpoint.safetensors`.
+#[allow(clippy::too_many_arguments)]
 pub fn train_head(
     name: &str,
     spec: &MlpSpec,
@@ -252,6 +255,7 @@ pub fn train_head(
     data: &LatentData,
     val: &LatentData,
     o: &TrainOptions,
+    loss_fn: HeadLoss,
     mut on_step: impl FnMut(&LogPoint),
 ) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
@@ -273,7 +277,7 @@ pub fn train_head(
             .map(|_| rng.below(data.n_pixels) as u32)
             .collect();
         let (x, y) = data.batch(&li, &pi)?;
-        let loss = relative_l1(&net.forward(&x)?, &y)?;
+        let loss = loss_fn.of(&net.forward(&x)?, &y)?;
         let grads = loss.backward()?;
         opt.update(&vars, &grads)?;
         let mut p = LogPoint {

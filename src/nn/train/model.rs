@@ -347,6 +347,49 @@ pub fn relative_l1(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     ((x - y)?.abs()? / (y.abs()? + 0.01)?)?.mean_all()
 }
 
+/// The relative L1 with one scale per sample shared by its channels:
+/// |x − y| / (mean_c |y| + 0.01). Against [`relative_l1`], a channel's own
+/// target no longer weighs its error: minimising Σ|x − y|/|y| under
+/// uncertainty pulls predictions low (a median weighted by 1/y), and the
+/// per-channel loss did so most on the channels the latents hold least
+/// (held-out DPI: Σ prediction / Σ target R 0.86, G 0.98, B 0.80).
+pub fn shared_relative_l1(x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    let scale = (y.abs()?.mean_keepdim(1)? + 0.01)?;
+    (x - y)?.abs()?.broadcast_div(&scale)?.mean_all()
+}
+
+/// The second stage's head loss.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HeadLoss {
+    /// [`relative_l1`], per channel (the joint stage's, and the default).
+    #[default]
+    Relative,
+    /// [`shared_relative_l1`], one scale per sample.
+    Shared,
+}
+
+impl HeadLoss {
+    pub fn of(self, x: &Tensor, y: &Tensor) -> Result<Tensor> {
+        match self {
+            HeadLoss::Relative => relative_l1(x, y),
+            HeadLoss::Shared => shared_relative_l1(x, y),
+        }
+    }
+    pub fn parse(s: &str) -> Option<HeadLoss> {
+        match s {
+            "relative" => Some(HeadLoss::Relative),
+            "shared" => Some(HeadLoss::Shared),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            HeadLoss::Relative => "relative",
+            HeadLoss::Shared => "shared",
+        }
+    }
+}
+
 /// Mean absolute error.
 pub fn l1(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     (x - y)?.abs()?.mean_all()
