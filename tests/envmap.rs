@@ -238,3 +238,21 @@ fn old_rle_hdr_decodes_a_wide_map_from_few_bytes() {
         }
     }
 }
+
+/// A 483-byte EXR of 8 × 4 pixels in tiles of 64 × 167772224 (the envmap
+/// fuzz target's): the exr crate sized its block buffer by the tile and
+/// filled 1.9 GB before finding the data missing; now refused from the
+/// header. (The file's first byte is the fuzz target's format pick.)
+#[test]
+fn exr_tiles_beyond_the_cap_are_refused_before_decoding() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/envmap/exr-tiles-64x167772224");
+    let b = std::fs::read(&p).unwrap();
+    let e = nbf::sphere::envmap::load_equirect_bytes(&b[1..], "exr", &p)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("exr-tiles") && e.contains("tiles of 64x167772224"),
+        "{e}"
+    );
+}

@@ -124,6 +124,10 @@ pub fn load_equirect_bytes(bytes: &[u8], ext: &str, path: &Path) -> Result<(Equi
 /// The largest environment map nbf reads (16k × 8k texels; 1.5 GiB as fp32).
 pub const MAX_TEXELS: usize = 16384 * 8192;
 
+/// The largest OpenEXR tile nbf reads (bytes, all channels): 4096 × 4096
+/// RGBA fp32; the tiles of real maps are 32–256 texels on a side.
+pub const MAX_TILE_BYTES: usize = 4096 * 4096 * 16;
+
 fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
     use exr::prelude::*;
     let convert = |path: &Path| {
@@ -157,6 +161,37 @@ fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
                 h.layer_size.height()
             ),
         ));
+    }
+    // The exr crate also sizes its block buffers by the header: a 483-byte
+    // file with 8x4 pixels in tiles of 64x167772224 made it fill 1.9 GB
+    // before finding the data missing (the fuzz target). A layer may hold at
+    // most a 16k x 8k RGBA fp32 map's bytes, a tile at most 256 MiB.
+    for h in meta.headers.iter() {
+        let bpp = h.channels.bytes_per_pixel.max(1);
+        let layer = h.layer_size.area().saturating_mul(bpp);
+        if layer > MAX_TEXELS * 16 {
+            return Err(bad(
+                path,
+                format!(
+                    "a {}x{} layer of {bpp} bytes per pixel: more than the {} bytes nbf reads from an environment map",
+                    h.layer_size.width(),
+                    h.layer_size.height(),
+                    MAX_TEXELS * 16
+                ),
+            ));
+        }
+        if let exr::meta::BlockDescription::Tiles(t) = &h.blocks {
+            if t.tile_size.area().saturating_mul(bpp) > MAX_TILE_BYTES {
+                return Err(bad(
+                    path,
+                    format!(
+                        "tiles of {}x{} pixels ({bpp} bytes each): more than the {MAX_TILE_BYTES} bytes per tile nbf reads",
+                        t.tile_size.width(),
+                        t.tile_size.height()
+                    ),
+                ));
+            }
+        }
     }
     let img = read()
         .no_deep_data()
