@@ -69,15 +69,29 @@ float value_at(uint which, uint e) {
 #endif
 }
 
-// The value of detail `target` in the list from slot `base` (0 when not kept).
-float find(uint which, uint base, uint target) {
-    uint lo = 1u, hi = P8;
-    while (lo < hi) {
-        const uint mid = (lo + hi) >> 1;
-        if (index_at(which, base + mid) < target) lo = mid + 1u;
-        else hi = mid;
+// The value of detail `target` (>= 1) in the list from slot `base` (0 when
+// not kept): a binary search in 11 unrolled steps (P8 <= 2048, checked by the
+// launcher) for the last slot whose index is below the target (slot 0's is
+// 0; the padding's 0xffff is above every target).
+//
+// Why unrolled, and square_value's loops too: llvmpipe (lavapipe) ends every
+// loop of an invocation silently once the invocation has run 65,535 loop
+// iterations in all (Mesa gallivm's LP_MAX_TGSI_LOOP_ITERATIONS); searching
+// in loops made 255 kept details run past it (wrong, partly zero frames).
+// What still loops here is two passes over the kept details per channel.
+// (Written out, not as [[unroll]] loops: the hint alone left llvmpipe
+// counting their iterations.)
+#define FIND_STEP(step)                                                          \
+    {                                                                            \
+        const uint next = pos + (1u << (step));                                  \
+        if (next < P8 && index_at(which, base + next) < target) pos = next;      \
     }
-    return lo < P8 && index_at(which, base + lo) == target ? value_at(which, base + lo) : 0.0;
+float find(uint which, uint base, uint target) {
+    uint pos = 0u;
+    FIND_STEP(10) FIND_STEP(9) FIND_STEP(8) FIND_STEP(7) FIND_STEP(6) FIND_STEP(5)
+    FIND_STEP(4) FIND_STEP(3) FIND_STEP(2) FIND_STEP(1) FIND_STEP(0)
+    const uint at = pos + 1u;
+    return at < P8 && index_at(which, base + at) == target ? value_at(which, base + at) : 0.0;
 }
 
 // A detail's place: level (2^level squares per side), square (x, y), type
@@ -118,15 +132,19 @@ float light_square(Place q, uint c) {
 
 // A pixel list's value over the square of q: its scaling s0 plus its kept
 // coarser details whose squares contain q's, ±2^coarse.
+// Written out over the at most 6 coarser levels of a 128 x 128 map (NMAP <=
+// 128) and the 3 types.
+#define SQUARE_TERM(coarse, kind)                                                          \
+    {                                                                                      \
+        const uint shift = q.level - (coarse);                                             \
+        const float v = find(which, base, index_of(coarse, q.x >> shift, q.y >> shift, kind)); \
+        if (v != 0.0) s += v * float(1u << (coarse)) * quadrant_sign(kind, q.level, q.x, q.y, coarse); \
+    }
+#define SQUARE_LEVEL(coarse) \
+    if ((coarse) < q.level) { SQUARE_TERM(coarse, 0u) SQUARE_TERM(coarse, 1u) SQUARE_TERM(coarse, 2u) }
 float square_value(uint which, uint base, float s0, Place q) {
     float s = s0;
-    for (uint coarse = 0u; coarse < q.level; coarse++) {
-        const uint shift = q.level - coarse;
-        for (uint kind = 0u; kind < 3u; kind++) {
-            const float v = find(which, base, index_of(coarse, q.x >> shift, q.y >> shift, kind));
-            if (v != 0.0) s += v * float(1u << coarse) * quadrant_sign(kind, q.level, q.x, q.y, coarse);
-        }
-    }
+    SQUARE_LEVEL(0u) SQUARE_LEVEL(1u) SQUARE_LEVEL(2u) SQUARE_LEVEL(3u) SQUARE_LEVEL(4u) SQUARE_LEVEL(5u)
     return s;
 }
 
@@ -149,11 +167,11 @@ void main() {
             // The three types on q's square: B takes one of the two others,
             // the light the last.
             const float w = float(1u << q.level);
-            for (uint kb = 0u; kb < 3u; kb++) {
-                if (kb == q.kind) continue;
-                const float bk = find(BRDF, base, index_of(q.level, q.x, q.y, kb));
-                if (bk != 0.0) total += w * vj * bk * light_coeff(index_of(q.level, q.x, q.y, 3u - q.kind - kb), c);
-            }
+            const uint kb0 = q.kind == 0u ? 1u : 0u, kb1 = q.kind == 2u ? 1u : 2u;
+            const float bk0 = find(BRDF, base, index_of(q.level, q.x, q.y, kb0));
+            if (bk0 != 0.0) total += w * vj * bk0 * light_coeff(index_of(q.level, q.x, q.y, kb1), c);
+            const float bk1 = find(BRDF, base, index_of(q.level, q.x, q.y, kb1));
+            if (bk1 != 0.0) total += w * vj * bk1 * light_coeff(index_of(q.level, q.x, q.y, kb0), c);
             // The light and V equal: times B's value over the square.
             const float lv = light_coeff(iv, c);
             if (lv != 0.0) total += lv * vj * square_value(BRDF, base, b0, q);

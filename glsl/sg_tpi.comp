@@ -37,6 +37,33 @@ uint saturated = 0;
 #include "rgb_out.glsl"
 #include "sg_lobe.glsl"
 
+// light_sum unrolled over at most 64 light lobes (JL <= 64, checked by the
+// launcher). llvmpipe (lavapipe) ends every loop of an invocation silently
+// once the invocation has run 65,535 loop iterations in all (Mesa gallivm's
+// LP_MAX_TGSI_LOOP_ITERATIONS): with the light's lobes in a loop, J² JL
+// iterations per channel passed it at 64 lobes (wrong, partly zero frames);
+// unrolled, 3 (J² + 2J) remain.
+// (Written out by macros, not as an [[unroll]] loop: the hint alone left
+// llvmpipe counting its iterations.)
+#define LIGHT_TERM(k)                                                              \
+    if ((k) < JL) {                                                                \
+        const vec4 wl = l[2 * (c * JL + (k))];                                     \
+        const float al = l[2 * (c * JL + (k)) + 1].x;                              \
+        const float u = length(w + wl.xyz);                                        \
+        const float sum = s + wl.w;                                                \
+        const float kk = u < 1e-3 ? exp(-sum) * (2.0 + u * u / 3.0)                \
+                                  : (exp(u - sum) - exp(-u - sum)) / u;            \
+        acc += al * kk;                                                            \
+    }
+#define LIGHT_TERMS8(k) LIGHT_TERM(k) LIGHT_TERM(k + 1u) LIGHT_TERM(k + 2u) LIGHT_TERM(k + 3u) \
+    LIGHT_TERM(k + 4u) LIGHT_TERM(k + 5u) LIGHT_TERM(k + 6u) LIGHT_TERM(k + 7u)
+float light_sum_unrolled(uint c, vec3 w, float s) {
+    float acc = 0.0;
+    LIGHT_TERMS8(0u) LIGHT_TERMS8(8u) LIGHT_TERMS8(16u) LIGHT_TERMS8(24u)
+    LIGHT_TERMS8(32u) LIGHT_TERMS8(40u) LIGHT_TERMS8(48u) LIGHT_TERMS8(56u)
+    return acc;
+}
+
 // Lobe e of a record: two lobes per fp16 texel, one per fp32 texel.
 #if SFP_PER_UVEC4 == 8
 #define LOBE(t, e) vec4(((e) & 1u) == 0u ? sfp_lo(texelFetch(t, int((e) / 2))) : sfp_hi(texelFetch(t, int((e) / 2))))
@@ -66,7 +93,7 @@ void main() {
             const vec3 wv = lv.z * oct_decode(lv.xy);
             for (uint k = 0; k < J2; k++) {
                 if (ab[k] == 0.0) continue;
-                s += lv.w * ab[k] * light_sum(c, wv + wb[k], lv.z + sb[k]);
+                s += lv.w * ab[k] * light_sum_unrolled(c, wv + wb[k], lv.z + sb[k]);
             }
         }
         rgb[c] = afp(6.283185307179586 * s);

@@ -243,11 +243,12 @@ fn sparse_coarse(rng: &mut common::Rng, n_map: usize, k: usize) -> haar::Sparse 
 fn haar_tpi_matches_cpu() {
     let ctx = common::ctx();
     for p in Precision::ALL {
-        for (n_map, k) in [(32, 13), (128, 31)] {
+        // 255 details: past llvmpipe's 65,535 loop iterations per
+        // invocation had the searches stayed loops (the kernel writes them out).
+        for (n_map, k, n) in [(32, 13, 301), (128, 31, 301), (128, 255, 61)] {
             let kern = HaarTpi::new(&ctx, n_map, k, p).unwrap();
             let mut rng = common::Rng::new(70 + n_map as u64);
             let light = [0, 1, 2].map(|_| sparse_coarse(&mut rng, n_map, 3 * k));
-            let n = 301;
             let vis: Vec<[haar::Sparse; 3]> = (0..n)
                 .map(|i| [0, 1, 2].map(|_| sparse_coarse(&mut rng, n_map, k - (i % 4))))
                 .collect();
@@ -358,11 +359,12 @@ fn sg_dpi_matches_cpu() {
 fn sg_tpi_matches_cpu() {
     let ctx = common::ctx();
     for p in Precision::ALL {
-        for (j, jl) in [(5, 3), (16, 16)] {
+        // 64 lobes: past llvmpipe's 65,535 loop iterations per invocation
+        // had the light's lobes stayed a loop (the kernel writes them out).
+        for (j, jl, n) in [(5, 3, 301), (16, 16, 301), (64, 64, 37)] {
             let k = SgTpi::new(&ctx, j, jl, p).unwrap();
             let mut rng = common::Rng::new(40 + j as u64);
             let light = [0, 1, 2].map(|ch| lobes(&mut rng, jl, ch));
-            let n = 301;
             // Pixels with fewer lobes than the kernel's (padding is skipped).
             let vis: Vec<[Vec<sg::Lobe>; 3]> = (0..n)
                 .map(|i| [0, 1, 2].map(|ch| lobes(&mut rng, j - i % 2, ch)))
@@ -403,6 +405,35 @@ fn sg_tpi_matches_cpu() {
             );
             assert_eq!(k.take_saturated(&ctx).unwrap(), 0);
         }
+    }
+    common::assert_clean(&ctx);
+}
+
+/// Shapes whose loops would pass llvmpipe's 65,535 iterations per
+/// invocation (which it ends silently: a wrong frame) are refused there, with
+/// the limit named; the TPI kernels' own caps hold on every device.
+#[test]
+fn loop_heavy_shapes_are_refused_where_the_driver_would_cut_them() {
+    let ctx = common::ctx();
+    let p = Precision::F16Storage;
+    assert!(ShTpi::new(&ctx, 15, p).is_ok());
+    let big = ShTpi::new(&ctx, 21, p);
+    if ctx.caps().loop_iteration_limit().is_some() {
+        let e = big
+            .err()
+            .expect("degree 21 refused on llvmpipe")
+            .to_string();
+        assert!(e.contains("sh_tpi") && e.contains("65535"), "{e}");
+    } else {
+        assert!(big.is_ok());
+    }
+    assert!(HaarTpi::new(&ctx, 128, 2047, p).is_ok());
+    let e = HaarTpi::new(&ctx, 128, 2048, p).err().unwrap().to_string();
+    assert!(e.contains("at most 2047"), "{e}");
+    assert!(SgTpi::new(&ctx, 128, 64, p).is_ok());
+    for (j, jl) in [(129, 16), (16, 65), (16, 0)] {
+        let e = SgTpi::new(&ctx, j, jl, p).err().unwrap().to_string();
+        assert!(e.contains("sg_tpi"), "{e}");
     }
     common::assert_clean(&ctx);
 }

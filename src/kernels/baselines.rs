@@ -75,6 +75,22 @@ fn store_round(p: Precision, v: f64) -> f64 {
     p.round(v as f32) as f64
 }
 
+/// Refuses a kernel shape whose invocations would run more loop iterations
+/// than the device allows (llvmpipe ends them silently past its limit: the
+/// frame would be wrong, not slow).
+fn check_loop_iterations(ctx: &Context, kernel: &str, shape: &str, iterations: u64) -> Result<()> {
+    match ctx.caps().loop_iteration_limit() {
+        Some(limit) if iterations > limit => Err(Error::Limit {
+            what: format!(
+                "kernel {kernel}: {shape} runs {iterations} loop iterations per invocation, which"
+            ),
+            limit_name: "of llvmpipe's loop iterations per invocation (Mesa's LP_MAX_TGSI_LOOP_ITERATIONS; loops past it end silently)",
+            limit,
+        }),
+        _ => Ok(()),
+    }
+}
+
 fn not_finite(kernel: &str, what: &str) -> Error {
     Error::arg(kernel, format!("{what} is not finite"))
 }
@@ -330,6 +346,16 @@ impl ShTpi {
     pub fn new(ctx: &Context, l_max: usize, precision: Precision) -> Result<ShTpi> {
         let c = sh::count(l_max);
         let c8 = pad8(c);
+        // sh_tpi.comp per channel: two passes over the B and V words, and per
+        // V coefficient a row dot over the B words (the j loop is unrolled).
+        let words = (c8 / precision.storage_per_uvec4()) as u64;
+        let per = precision.storage_per_uvec4() as u64;
+        check_loop_iterations(
+            ctx,
+            "sh_tpi",
+            &format!("degree {l_max} in {precision:?}"),
+            3 * (2 * words + words * per * words),
+        )?;
         let me = ShTpi {
             c,
             precision,
@@ -773,6 +799,14 @@ impl HaarTpi {
             return Err(Error::arg(
                 "haar_tpi",
                 format!("map resolution {n_map}: a power of two from 2 to 128"),
+            ));
+        }
+        // The kernel's search runs 11 fixed steps (2048 slots), and its two
+        // passes over the details are its only loops: 6 (k + 1) iterations.
+        if pad8(1 + k) > 2048 {
+            return Err(Error::arg(
+                "haar_tpi",
+                format!("{k} details: the kernel keeps at most 2047"),
             ));
         }
         let texels = n_map * n_map + (n_map * n_map - 1) / 3;
@@ -1225,8 +1259,15 @@ impl SgTpi {
         light_lobes: usize,
         precision: Precision,
     ) -> Result<SgTpi> {
-        if light_lobes == 0 {
-            return Err(Error::arg("sg_tpi", "a light of 0 lobes"));
+        // The light's lobes are written out (64 at most); the lobe pairs loop:
+        // 3 (J² + 2J) iterations, within llvmpipe's 65,535 up to 128 lobes.
+        if light_lobes == 0 || light_lobes > 64 || lobes > 128 {
+            return Err(Error::arg(
+                "sg_tpi",
+                format!(
+                    "{lobes} lobes with a light of {light_lobes}: the kernel takes 1 to 64 light lobes and at most 128 per map"
+                ),
+            ));
         }
         let me = SgTpi {
             j2: lobes.max(1).div_ceil(2) * 2,

@@ -113,6 +113,14 @@ impl Precision {
         }
     }
 
+    /// Stored values per 16-byte word (the shaders' SFP_PER_UVEC4).
+    pub fn storage_per_uvec4(self) -> usize {
+        match self {
+            Precision::F32 => 4,
+            _ => 8,
+        }
+    }
+
     /// Rounds a value the way storage in this precision does (the scalar
     /// references see exactly the values the kernels read).
     /// Values beyond fp16's range are clamped to ±65504, as [`Rows::write`]

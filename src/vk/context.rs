@@ -89,7 +89,21 @@ impl Capabilities {
     pub fn is_cpu(&self) -> bool {
         self.device_type == vk::PhysicalDeviceType::CPU
     }
+
+    /// The most loop iterations one shader invocation may run, where the
+    /// driver has such a limit: llvmpipe (lavapipe) counts the iterations of
+    /// every loop of an invocation together and ends them all, silently, at
+    /// 65,535 (Mesa gallivm's LP_MAX_TGSI_LOOP_ITERATIONS). Kernels whose
+    /// loop count grows with their shape check it (`kernels::baselines`).
+    pub fn loop_iteration_limit(&self) -> Option<u64> {
+        self.device_name
+            .contains("llvmpipe")
+            .then_some(LLVMPIPE_LOOP_ITERATIONS)
+    }
 }
+
+/// Mesa gallivm's LP_MAX_TGSI_LOOP_ITERATIONS.
+pub const LLVMPIPE_LOOP_ITERATIONS: u64 = 65535;
 
 /// A device the caller already owns, for [`Context::from_raw`].
 pub struct RawDevice {
