@@ -180,17 +180,17 @@ fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
                 ),
             ));
         }
-        if let exr::meta::BlockDescription::Tiles(t) = &h.blocks {
-            if t.tile_size.area().saturating_mul(bpp) > MAX_TILE_BYTES {
-                return Err(bad(
-                    path,
-                    format!(
-                        "tiles of {}x{} pixels ({bpp} bytes each): more than the {MAX_TILE_BYTES} bytes per tile nbf reads",
-                        t.tile_size.width(),
-                        t.tile_size.height()
-                    ),
-                ));
-            }
+        if let exr::meta::BlockDescription::Tiles(t) = &h.blocks
+            && t.tile_size.area().saturating_mul(bpp) > MAX_TILE_BYTES
+        {
+            return Err(bad(
+                path,
+                format!(
+                    "tiles of {}x{} pixels ({bpp} bytes each): more than the {MAX_TILE_BYTES} bytes per tile nbf reads",
+                    t.tile_size.width(),
+                    t.tile_size.height()
+                ),
+            ));
         }
     }
     let img = read()
