@@ -81,8 +81,10 @@ float value_at(uint which, uint e) {
 // What still loops here is two passes over the kept details per channel.
 // (Written out, not as [[unroll]] loops: the hint alone left llvmpipe
 // counting their iterations.)
+// Steps of 2^step >= P8 can never land inside the list: with P8 a
+// specialization constant the driver drops them (5 steps for 31 details).
 #define FIND_STEP(step)                                                          \
-    {                                                                            \
+    if ((1u << (step)) < P8) {                                                   \
         const uint next = pos + (1u << (step));                                  \
         if (next < P8 && index_at(which, base + next) < target) pos = next;      \
     }
