@@ -1132,16 +1132,65 @@ fn sg_abs_amp(ls: &[sg::Lobe]) -> Vec<sg::Lobe> {
         .collect()
 }
 
-/// Spherical-Gaussian double product per pixel (closed form per lobe pair).
-///
-/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
-pub struct SgDpi {
-    /// Transport lobes per channel, rounded up to even.
+/// What the SG launchers share: the lobe counts, the light and the pipeline.
+struct SgShape {
+    /// Lobes per map and channel, rounded up to even.
     j2: usize,
     light_lobes: usize,
     precision: Precision,
     k: PixelKernel,
+    desc: KernelDesc,
 }
+
+impl SgShape {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        ctx: &Context,
+        table: &'static [(Precision, &'static str, &'static [u8])],
+        bindings: &'static [Binding],
+        light_name: &str,
+        lobes: usize,
+        light_lobes: usize,
+        precision: Precision,
+    ) -> Result<SgShape> {
+        let me = SgShape {
+            j2: lobes.max(1).div_ceil(2) * 2,
+            light_lobes,
+            precision,
+            k: PixelKernel::new(ctx, light_name, (3 * light_lobes * 32) as u64)?,
+            desc: variant_desc(table, precision, bindings, PUSH_SIZE),
+        };
+        ctx.pipeline(&me.desc, &me.spec())?;
+        Ok(me)
+    }
+    fn spec(&self) -> Vec<(u32, u32)> {
+        vec![
+            (0, WORKGROUP_SIZE),
+            (1, self.j2 as u32),
+            (2, self.light_lobes as u32),
+        ]
+    }
+    fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
+        let data = sg_light_data(self.desc.name, light, self.light_lobes)?;
+        ctx.upload(&self.k.light, 0, &data)
+    }
+    fn rows(&self, ctx: &Context, name: &str, pixels: &[[Vec<sg::Lobe>; 3]]) -> Result<Rows> {
+        sg_rows(ctx, self.desc.name, name, pixels, self.j2, self.precision)
+    }
+    fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        per_row: &[(&Buffer, u64, Binding)],
+        n: usize,
+    ) -> Result<()> {
+        self.k.record(rec, &self.desc, &self.spec(), per_row, n)
+    }
+}
+
+/// Spherical-Gaussian double product per pixel (closed form per lobe pair).
+///
+/// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
+pub struct SgDpi(SgShape);
 
 impl SgDpi {
     /// `lobes`: transport lobes per channel (pixels may have fewer);
@@ -1155,33 +1204,24 @@ impl SgDpi {
         if light_lobes == 0 {
             return Err(Error::arg("sg_dpi", "a light of 0 lobes"));
         }
-        let me = SgDpi {
-            j2: lobes.max(1).div_ceil(2) * 2,
+        let s = SgShape::new(
+            ctx,
+            &SG_DPI,
+            SG_DPI_BINDINGS,
+            "sg_dpi.light",
+            lobes,
             light_lobes,
             precision,
-            k: PixelKernel::new(ctx, "sg_dpi.light", (3 * light_lobes * 32) as u64)?,
-        };
-        ctx.pipeline(&me.desc(), &me.spec())?;
-        Ok(me)
-    }
-    fn desc(&self) -> KernelDesc {
-        variant_desc(&SG_DPI, self.precision, SG_DPI_BINDINGS, PUSH_SIZE)
-    }
-    fn spec(&self) -> Vec<(u32, u32)> {
-        vec![
-            (0, WORKGROUP_SIZE),
-            (1, self.j2 as u32),
-            (2, self.light_lobes as u32),
-        ]
+        )?;
+        Ok(SgDpi(s))
     }
     pub fn name(&self) -> &'static str {
-        self.desc().name
+        self.0.desc.name
     }
 
     /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
     pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
-        let data = sg_light_data(self.name(), light, self.light_lobes)?;
-        ctx.upload(&self.k.light, 0, &data)
+        self.0.set_light(ctx, light)
     }
 
     /// Per-pixel transport lobes (`pixels[i][c]`: the lobes of channel c,
@@ -1192,15 +1232,13 @@ impl SgDpi {
         name: &str,
         pixels: &[[Vec<sg::Lobe>; 3]],
     ) -> Result<Rows> {
-        sg_rows(ctx, self.name(), name, pixels, self.j2, self.precision)
+        self.0.rows(ctx, name, pixels)
     }
 
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
-        check_rows(self.name(), t, 3 * 4 * self.j2, y, self.precision)?;
-        self.k.record(
+        check_rows(self.name(), t, 3 * 4 * self.0.j2, y, self.0.precision)?;
+        self.0.record(
             rec,
-            &self.desc(),
-            &self.spec(),
             &[
                 (&t.buffer, t.row_bytes(), Texel),
                 (&y.buffer, y.row_bytes(), Storage),
@@ -1210,7 +1248,7 @@ impl SgDpi {
     }
 
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.k.saturated.take(ctx)
+        self.0.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`sg::dpi`] per channel on the lobes the kernel
@@ -1226,7 +1264,7 @@ impl SgDpi {
         pixels
             .iter()
             .map(|px| {
-                let t = sg_ref_stored(self.precision, px);
+                let t = sg_ref_stored(self.0.precision, px);
                 RefRgb {
                     rgb: [0, 1, 2].map(|c| sg::dpi(&l[c], &t[c])[c]),
                     abs: [0, 1, 2].map(|c| sg::dpi(&sg_abs_amp(&l[c]), &sg_abs_amp(&t[c]))[c]),
@@ -1242,13 +1280,7 @@ impl SgDpi {
 /// triple; a visibility lobe times a BRDF lobe is one lobe).
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
-pub struct SgTpi {
-    /// Visibility and BRDF lobes per channel, rounded up to even.
-    j2: usize,
-    light_lobes: usize,
-    precision: Precision,
-    k: PixelKernel,
-}
+pub struct SgTpi(SgShape);
 
 impl SgTpi {
     /// `lobes`: visibility and BRDF lobes per channel (pixels may have
@@ -1269,33 +1301,24 @@ impl SgTpi {
                 ),
             ));
         }
-        let me = SgTpi {
-            j2: lobes.max(1).div_ceil(2) * 2,
+        let s = SgShape::new(
+            ctx,
+            &SG_TPI,
+            SG_TPI_BINDINGS,
+            "sg_tpi.light",
+            lobes,
             light_lobes,
             precision,
-            k: PixelKernel::new(ctx, "sg_tpi.light", (3 * light_lobes * 32) as u64)?,
-        };
-        ctx.pipeline(&me.desc(), &me.spec())?;
-        Ok(me)
-    }
-    fn desc(&self) -> KernelDesc {
-        variant_desc(&SG_TPI, self.precision, SG_TPI_BINDINGS, PUSH_SIZE)
-    }
-    fn spec(&self) -> Vec<(u32, u32)> {
-        vec![
-            (0, WORKGROUP_SIZE),
-            (1, self.j2 as u32),
-            (2, self.light_lobes as u32),
-        ]
+        )?;
+        Ok(SgTpi(s))
     }
     pub fn name(&self) -> &'static str {
-        self.desc().name
+        self.0.desc.name
     }
 
     /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
     pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
-        let data = sg_light_data(self.name(), light, self.light_lobes)?;
-        ctx.upload(&self.k.light, 0, &data)
+        self.0.set_light(ctx, light)
     }
 
     /// Per-pixel visibility (or BRDF) lobes as the kernel's rows, as
@@ -1306,23 +1329,21 @@ impl SgTpi {
         name: &str,
         pixels: &[[Vec<sg::Lobe>; 3]],
     ) -> Result<Rows> {
-        sg_rows(ctx, self.name(), name, pixels, self.j2, self.precision)
+        self.0.rows(ctx, name, pixels)
     }
 
     pub fn record(&self, rec: &mut Recorder<'_>, v: &Rows, b: &Rows, y: &Rows) -> Result<()> {
-        let cols = 3 * 4 * self.j2;
-        check_rows(self.name(), v, cols, y, self.precision)?;
-        check_rows(self.name(), b, cols, y, self.precision)?;
+        let cols = 3 * 4 * self.0.j2;
+        check_rows(self.name(), v, cols, y, self.0.precision)?;
+        check_rows(self.name(), b, cols, y, self.0.precision)?;
         if v.n != b.n {
             return Err(Error::arg(
                 self.name(),
                 format!("{} visibility rows but {} BRDF rows", v.n, b.n),
             ));
         }
-        self.k.record(
+        self.0.record(
             rec,
-            &self.desc(),
-            &self.spec(),
             &[
                 (&v.buffer, v.row_bytes(), Texel),
                 (&b.buffer, b.row_bytes(), Texel),
@@ -1333,7 +1354,7 @@ impl SgTpi {
     }
 
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        self.k.saturated.take(ctx)
+        self.0.k.saturated.take(ctx)
     }
 
     /// Scalar reference: [`sg::tpi`] per channel on the lobes the kernel
@@ -1349,8 +1370,8 @@ impl SgTpi {
             .zip(brdf)
             .map(|(v, b)| {
                 let (v, b) = (
-                    sg_ref_stored(self.precision, v),
-                    sg_ref_stored(self.precision, b),
+                    sg_ref_stored(self.0.precision, v),
+                    sg_ref_stored(self.0.precision, b),
                 );
                 RefRgb {
                     rgb: [0, 1, 2].map(|c| sg::tpi(&l[c], &v[c], &b[c])[c]),
