@@ -738,34 +738,15 @@ impl HaarDpi {
         pixels: &[[haar::Sparse; 3]],
     ) -> Vec<RefRgb> {
         let p = self.precision;
-        let l = light.clone().map(|s| haar::Sparse {
-            scaling: light_round(p, s.scaling),
-            details: s
-                .details
-                .iter()
-                .map(|&(i, v)| (i, light_round(p, v)))
-                .collect(),
-            ..s
-        });
+        let l = light
+            .clone()
+            .map(|s| haar_rounded(&s, |v| light_round(p, v)));
         pixels
             .iter()
             .map(|px| {
-                let t = px.clone().map(|s| haar::Sparse {
-                    scaling: store_round(p, s.scaling),
-                    details: s
-                        .details
-                        .iter()
-                        .map(|&(i, v)| (i, store_round(p, v)))
-                        .collect(),
-                    ..s
-                });
+                let t = px.clone().map(|s| haar_rounded(&s, |v| store_round(p, v)));
                 let abs = |a: &haar::Sparse, b: &haar::Sparse| {
-                    let abs_of = |s: &haar::Sparse| haar::Sparse {
-                        n: s.n,
-                        scaling: s.scaling.abs(),
-                        details: s.details.iter().map(|&(i, v)| (i, v.abs())).collect(),
-                    };
-                    haar::dpi(&abs_of(a), &abs_of(b))
+                    haar::dpi(&haar_rounded(a, f64::abs), &haar_rounded(b, f64::abs))
                 };
                 RefRgb {
                     rgb: [0, 1, 2].map(|c| haar::dpi(&l[c], &t[c])),
