@@ -386,8 +386,9 @@ mod tests {
                     // Every texel of the square has that value.
                     for (ty, tx) in [(0, 0), (cell - 1, cell - 1), (cell / 2, 0)] {
                         let got = texels[(y * cell + ty) * n + x * cell + tx];
+                        // reconstruct scales by the f32 texel solid angle: 1e-6.
                         assert!(
-                            (got - want).abs() < 1e-9,
+                            (got - want).abs() < 1e-6 * want.abs().max(1.0),
                             "level {l} ({x},{y}): {got} vs {want}"
                         );
                     }
