@@ -817,28 +817,10 @@ impl HaarTpi {
     /// The light as the kernel reads it: its coefficients rounded to fp32
     /// (every variant reads them so).
     fn light_f32(&self, light: &[haar::Sparse; 3]) -> Result<[haar::Sparse; 3]> {
-        let n2 = (self.n_map * self.n_map) as u32;
         for (ch, s) in light.iter().enumerate() {
+            // The pixels' checks, without their slot limit (the light is dense).
             let what = format!("light channel {ch}");
-            if s.n != self.n_map {
-                return Err(Error::arg(
-                    self.name(),
-                    format!(
-                        "{what}: a {0}x{0} map, the kernel's is {1}x{1}",
-                        s.n, self.n_map
-                    ),
-                ));
-            }
-            check_increasing(self.name(), &what, s)?;
-            if let Some(&(i, _)) = s.details.iter().find(|&&(i, _)| i == 0 || i >= n2) {
-                return Err(Error::arg(
-                    self.name(),
-                    format!("{what}: detail index {i} outside 1..{n2}"),
-                ));
-            }
-            if !s.scaling.is_finite() || s.details.iter().any(|d| !d.1.is_finite()) {
-                return Err(not_finite(self.name(), &format!("{what}: a coefficient")));
-            }
+            check_sparse(self.name(), &what, s, self.n_map, usize::MAX)?;
         }
         Ok(light.clone().map(|s| haar_rounded(&s, |v| v as f32 as f64)))
     }
