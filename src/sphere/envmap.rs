@@ -71,9 +71,9 @@ pub fn load_equirect_bytes(bytes: &[u8], ext: &str, path: &Path) -> Result<(Equi
                 .decode()
                 .map_err(|e| bad(path, format!("not a readable Radiance .hdr file: {e}")))?;
             // The decoded image is the one copy: a 16k × 8k map is 1.5 GiB,
-            // and old-style RLE lets a 64 KB file decode to most of that
-            // (the fuzz target measured 1.9 GB of RSS with a clone and a
-            // collect after the decode; now nothing is copied).
+            // and old-style RLE lets a 60 KB file decode 82 M texels (2.9 GB
+            // of RSS with a clone and a collect after the decode, 0.99 GB
+            // now: nothing is copied).
             let img = img.into_rgb32f();
             let (width, height) = (img.width() as usize, img.height() as usize);
             let raw: Vec<f32> = img.into_raw();
