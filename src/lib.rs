@@ -5,7 +5,10 @@
 //! - [`vk`]: the runtime (device, buffers, pipelines, recording, profiling).
 //! - [`kernels`]: one module per kernel family: the typed launcher and the
 //!   scalar reference side by side.
+//! - [`bake`]: a scene's own fine-tuned shading net, the paper's per-scene
+//!   regime (the training itself needs the feature `train`).
 
+pub mod bake;
 pub mod basis;
 pub mod error;
 pub mod kernels;

@@ -236,13 +236,18 @@ fn compare_writes_the_grid_and_metrics() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame")
+        Some(
+            "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame,weights,rotate_deg,mean_r,mean_g,mean_b"
+        )
     );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let methods: Vec<&str> = rows.iter().map(|r| r[0]).collect();
     assert_eq!(methods, ["gt", "neural", "sh", "wavelet", "sg"]);
     for r in &rows[1..] {
-        assert_eq!(r.len(), 7);
+        assert_eq!(r.len(), 12);
+        assert_eq!((r[7], r[8]), ("shipped", "0"), "{r:?}");
+        let mean: f64 = r[9].parse().unwrap();
+        assert!(mean.is_finite(), "{r:?}");
         assert_eq!(r[1], "dpi", "builtin:box is diffuse: auto picks DPI");
         let dssim: f64 = r[3].parse().unwrap();
         let ms: f64 = r[6].parse().unwrap();

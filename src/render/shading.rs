@@ -248,18 +248,8 @@ impl NeuralShading {
         r6: Option<[f32; 6]>,
     ) -> Result<(Vec<[f32; 3]>, FrameTimes)> {
         let mut t = FrameTimes::default();
-        if let Some(r) = r6
-            && self.last_r6 != Some(r)
-        {
-            let mut x = self.z_host.clone();
-            x.extend_from_slice(&r);
-            self.rot_in.write(ctx, &x)?;
-            let p = ctx.run(|rec| {
-                self.rotation
-                    .record(rec, &self.rot_in, &self.z_rot, Items::All)
-            })?;
-            t.rotation = ms(&p);
-            self.last_r6 = Some(r);
+        if let Some(r) = r6 {
+            t.rotation = self.rotate_light(ctx, r)?;
         }
         if self.pixels > 0 {
             let rotated = r6.is_some();
@@ -268,6 +258,39 @@ impl NeuralShading {
             t.per_pixel = p.dispatches.iter().skip(1).map(|d| d.ns).sum::<f64>() * 1e-6;
         }
         Ok((self.read_rgb(ctx)?, t))
+    }
+
+    /// Runs the rotation net on the light's latent when `r6` differs from
+    /// the last rotation; returns its device ms (0 when it did not run).
+    fn rotate_light(&mut self, ctx: &Context, r: [f32; 6]) -> Result<f64> {
+        if self.last_r6 == Some(r) {
+            return Ok(0.0);
+        }
+        let mut x = self.z_host.clone();
+        x.extend_from_slice(&r);
+        self.rot_in.write(ctx, &x)?;
+        let p = ctx.run(|rec| {
+            self.rotation
+                .record(rec, &self.rot_in, &self.z_rot, Items::All)
+        })?;
+        self.last_r6 = Some(r);
+        Ok(ms(&p))
+    }
+
+    /// The light latent the shading net takes for the current light rotated
+    /// by `r6`: E(light) unrotated, else the rotation net's R(E(light), r6),
+    /// computed by the same kernels and precision as a frame. A scene bake
+    /// trains the shading net on exactly these inputs.
+    pub fn light_latent(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<Vec<f32>> {
+        match r6 {
+            None => Ok(self.z_host.clone()),
+            Some(r) => {
+                self.rotate_light(ctx, r)?;
+                let mut z = self.z_rot.read(ctx)?;
+                z.truncate(self.latent);
+                Ok(z)
+            }
+        }
     }
 
     /// Records the per-frame shading — the light term, then the per-pixel

@@ -125,6 +125,29 @@ fn fnv(h: &mut u64, bytes: &[u8]) {
     }
 }
 
+fn hash_scene(h: &mut u64, scene: &Scene) {
+    fnv(h, &geometry_key(&scene.mesh).to_le_bytes());
+    for m in &scene.mesh.materials {
+        for v in m
+            .base_color
+            .iter()
+            .chain(&[m.roughness, m.metallic, m.specular])
+        {
+            fnv(h, &v.to_bits().to_le_bytes());
+        }
+    }
+}
+
+/// The identity of a scene's geometry and materials (not its camera): the
+/// same scene gives the same key on every machine and run. A baked weights
+/// folder records it, so that it is not used on another scene by mistake.
+pub fn scene_key(scene: &Scene) -> u64 {
+    let mut h = 0xcbf29ce484222325u64;
+    fnv(&mut h, b"nbf-scene-v1");
+    hash_scene(&mut h, scene);
+    h
+}
+
 /// The cache key of a precompute.
 pub fn cache_key(
     scene: &Scene,
@@ -134,16 +157,7 @@ pub fn cache_key(
 ) -> u64 {
     let mut h = 0xcbf29ce484222325u64;
     fnv(&mut h, b"nbf-latents-v1");
-    fnv(&mut h, &geometry_key(&scene.mesh).to_le_bytes());
-    for m in &scene.mesh.materials {
-        for v in m
-            .base_color
-            .iter()
-            .chain(&[m.roughness, m.metallic, m.specular])
-        {
-            fnv(&mut h, &v.to_bits().to_le_bytes());
-        }
-    }
+    hash_scene(&mut h, scene);
     let c = &scene.camera;
     for v in c
         .eye

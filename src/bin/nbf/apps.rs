@@ -48,7 +48,7 @@ pub struct CommonArgs {
 }
 
 impl CommonArgs {
-    fn cache_dir(&self) -> Option<PathBuf> {
+    pub fn cache_dir(&self) -> Option<PathBuf> {
         (!self.no_cache).then(|| {
             self.cache
                 .clone()
@@ -56,7 +56,7 @@ impl CommonArgs {
         })
     }
 
-    fn models(&self) -> anyhow::Result<Models> {
+    pub fn models(&self) -> anyhow::Result<Models> {
         Ok(match &self.weights {
             Some(d) => Models::load(d)?,
             None => Models::shipped()?,
@@ -64,7 +64,7 @@ impl CommonArgs {
     }
 
     /// Opens the scene, applies --material, warns about repairs, picks the application.
-    fn scene(&self, spec: &str) -> anyhow::Result<(Scene, Target)> {
+    pub fn scene(&self, spec: &str) -> anyhow::Result<(Scene, Target)> {
         let up = if self.up == "y" {
             nbf::scene::Up::Y
         } else {
@@ -90,6 +90,10 @@ impl CommonArgs {
             "tpi" => Target::Tpi,
             _ => scene.app(),
         };
+        // A baked folder fits its own scene and application only.
+        if let Some(dir) = &self.weights {
+            nbf::bake::check_baked_for(dir, &scene, app)?;
+        }
         Ok((scene, app))
     }
 }
@@ -519,7 +523,16 @@ fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFrame 
     }
 }
 
-pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame";
+pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame,weights,rotate_deg,mean_r,mean_g,mean_b";
+
+/// A CSV field: quoted when it holds a comma, a quote or a line break.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
 
 /// `nbf compare`.
 #[derive(clap::Args)]
@@ -533,6 +546,11 @@ pub struct CompareArgs {
     pub res: String,
     #[arg(long, default_value = "out/compare")]
     pub out: std::path::PathBuf,
+    /// Light rotation about the up (z) axis in degrees, each method by its own rule: the
+    /// rotation net in latent space (neural), exact coefficient rotation (SH, SG), the map
+    /// rotated and re-projected (wavelet) or rotated (ground truth).
+    #[arg(long, default_value_t = 0.0)]
+    pub rotate: f32,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -554,34 +572,63 @@ pub fn compare(
     } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
     let an = app_name(app);
+    let weights = a
+        .common
+        .weights
+        .as_ref()
+        .map_or("shipped".to_string(), |d| d.display().to_string());
     println!(
-        "nbf compare: {} under {}, {w}x{h}, {}, 64 numbers per channel, on {} ({p:?})",
+        "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?})",
         scene.name,
         a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
         an.to_uppercase(),
         ctx.caps().device_name
     );
+    let rot = light_rotation(a.rotate);
+    let r6 = light_r6(a.rotate);
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
     let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
     print_precompute(&nv);
-    let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, None)?;
-    print_neural_stages(&nf, nv.lat.index.len(), false, app);
+    let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, r6)?;
+    print_neural_stages(&nf, nv.lat.index.len(), r6.is_some(), app);
     let b = Budgets::equal_storage();
     let fit = SgFit::default();
     let tc = Instant::now();
-    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&light], &b, fit, 64)?;
+    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&lit], &b, fit, 64)?;
     println!(
         "  traced {} pixels' maps once for GT, SH, wavelet and SG ({:.1} s)",
         v.pixels(),
         tc.elapsed().as_secs_f64()
     );
     same_pixels(&v.index, &nv.lat.index)?;
+    // The light projected once, unrotated; SH and SG rotate their
+    // coefficients exactly, the wavelets re-project the rotated map.
     let lc = LightCoefficients::new(&light, &b, fit);
+    let (lsh, lsg) = if a.rotate != 0.0 {
+        (lc.rotated_sh(&rot), lc.rotated_sg(&rot))
+    } else {
+        (lc.sh.clone(), lc.sg.clone())
+    };
+    let lhaar = if a.rotate != 0.0 {
+        Some(lc.project_haar(&lit))
+    } else {
+        lc.haar.clone()
+    };
     let frames = vec![
         neural_method(&nf, &models, p),
         methods::sh_frame(
             &ctx,
             &v,
-            lc.sh.as_ref().expect("sh"),
+            lsh.as_ref().expect("sh"),
             lc.scale,
             methods::SH_DEGREE,
             p,
@@ -589,17 +636,35 @@ pub fn compare(
         methods::wavelet_frame(
             &ctx,
             &v,
-            lc.haar.as_ref().expect("haar"),
+            lhaar.as_ref().expect("haar"),
             lc.scale,
             methods::HAAR_DETAILS,
             p,
         )?,
-        methods::sg_frame(&ctx, &v, &lc.sg[0], lc.scale, 0, p)?,
+        methods::sg_frame(&ctx, &v, &lsg[0], lc.scale, 0, p)?,
     ];
     let gt = cmp::frame_image(&v, &v.gt[0]);
     let e = output::auto_exposure(&gt);
+    let mean = |img: &Image| {
+        let mut m = [0f64; 3];
+        for &i in &v.index {
+            for c in 0..3 {
+                m[c] += img.rgb[i as usize][c] as f64;
+            }
+        }
+        m.map(|x| x / v.index.len().max(1) as f64)
+    };
+    let g_mean = mean(&gt);
+    let wq = csv_field(&weights);
     let mut csv = format!("{CSV_HEADER}\n");
-    csv += &format!("gt,{an},{},0,0,inf,\n", n * n);
+    csv += &format!(
+        "gt,{an},{},0,0,inf,,{wq},{},{:.6},{:.6},{:.6}\n",
+        n * n,
+        a.rotate,
+        g_mean[0],
+        g_mean[1],
+        g_mean[2]
+    );
     let mut tonemap_ms = 0.0;
     let mut tonemap = |img: &Image| {
         let t = Instant::now();
@@ -612,19 +677,23 @@ pub fn compare(
         vec!["ground truth".to_string(), format!("{n}x{n} map")],
     )];
     let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
-    println!("\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame | mean R, G, B (GT {:.4}, {:.4}, {:.4}) |",
+        g_mean[0], g_mean[1], g_mean[2]
+    );
+    println!("|---|---|---|---|---|---|---|");
     for f in &frames {
         let img = cmp::frame_image(&v, &f.rgb);
         let s = cmp::score(&img, &gt, e);
+        let m = mean(&img);
         let on = if f.device { "" } else { " (CPU)" };
         println!(
-            "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} |",
-            f.method, f.config, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+            "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} | {:.4}, {:.4}, {:.4} |",
+            f.method, f.config, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, m[0], m[1], m[2]
         );
         csv += &format!(
-            "{},{an},{},{},{},{},{}\n",
-            f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms
+            "{},{an},{},{},{},{},{},{wq},{},{:.6},{:.6},{:.6}\n",
+            f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, a.rotate, m[0], m[1], m[2]
         );
         output::write_exr(&a.out.join(format!("{}.exr", f.method)), &img)?;
         panels.push((

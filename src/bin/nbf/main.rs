@@ -8,6 +8,7 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 
 mod apps;
+mod bake;
 use nbf::kernels::dense::{Activation, Dense, DenseShape};
 use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
 use nbf::kernels::{Precision, Rows};
@@ -189,35 +190,12 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Continues a training run on one scene's own geometry, materials and view (the paper's
-    /// hybrid strategy; needs --features train): copies RUN's checkpoint into OUT, traces
-    /// the scene's per-pixel maps (90 % to train, 10 % to validate) and trains STEPS more.
-    Finetune {
-        #[arg(long)]
-        scene: String,
-        /// The training run to start from (its checkpoint.safetensors).
-        #[arg(long)]
-        run: std::path::PathBuf,
-        /// Training data with the light shards (nbf dataset).
-        #[arg(long)]
-        data: std::path::PathBuf,
-        #[arg(long)]
-        out: std::path::PathBuf,
-        /// Further steps.
-        #[arg(long, default_value_t = 1000)]
-        steps: usize,
-        /// Pixels of the scene to trace maps for.
-        #[arg(long, default_value_t = 512)]
-        pixels: usize,
-        #[arg(long, default_value = "dpi")]
-        head: String,
-        #[arg(long, default_value_t = 8)]
-        batch: usize,
-        #[arg(long, default_value_t = 2e-4)]
-        lr: f64,
-        #[arg(long)]
-        quiet: bool,
-    },
+    /// Bakes the scene's own shading net (the paper's per-scene regime; needs --features
+    /// train): from the shipped (or --weights) networks, the DPI or TPI head fine-tuned on a
+    /// sample of the view's pixels under the given lights rotated about the up axis, within a
+    /// time budget; writes a weights folder for --weights (with bake.json: the view, lights,
+    /// steps, time and the error on held-out pixels and rotations). Rerunning resumes.
+    Bake(bake::BakeArgs),
     /// Evaluates trained weights (RUN/*.safetensors from nbf train) on held-out data against
     /// SH, Haar and SG at equal storage; prints the table and writes RUN/eval.md
     /// (needs --features train).
@@ -376,20 +354,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             }
         }
         #[cfg(feature = "train")]
-        Command::Finetune {
-            scene,
-            run,
-            data,
-            out,
-            steps,
-            pixels,
-            head,
-            batch,
-            lr,
-            quiet,
-        } => training::finetune(
-            &opts, &scene, &run, &data, &out, steps, pixels, &head, batch, lr, quiet,
-        ),
+        Command::Bake(args) => bake::bake(&opts, requested, args),
         #[cfg(feature = "train")]
         Command::Eval {
             run,
@@ -411,7 +376,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         #[cfg(not(feature = "train"))]
         Command::Dataset { .. }
         | Command::Train { .. }
-        | Command::Finetune { .. }
+        | Command::Bake(_)
         | Command::Eval { .. } => Err(anyhow::anyhow!(
             "this nbf was built without training: cargo run --release --features train -- ..."
         )),
@@ -961,86 +926,6 @@ mod training {
         );
         run_training(
             &spec, head, name, head_spec, data, &lights, &pp, &vl, &vp, &o, quiet,
-        )
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn finetune(
-        opts: &ContextOptions,
-        scene: &str,
-        run: &Path,
-        data: &Path,
-        out: &Path,
-        steps: usize,
-        pixels: usize,
-        head: &str,
-        batch: usize,
-        lr: f64,
-        quiet: bool,
-    ) -> anyhow::Result<()> {
-        use nbf::kernels::transport::MapKind;
-        let spec = NetSpec::default();
-        let (head, kinds, name, head_spec) = match head {
-            "dpi" => (Head::Dpi, &[MapKind::Transport][..], "dpi", &spec.dpi),
-            "tpi" => (
-                Head::Tpi,
-                &[MapKind::Visibility, MapKind::Brdf][..],
-                "tpi",
-                &spec.tpi,
-            ),
-            _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
-        };
-        let scene = nbf::scene::Scene::open(scene)?;
-        std::fs::create_dir_all(out)?;
-        let ckpt = out.join("checkpoint.safetensors");
-        if !ckpt.exists() {
-            std::fs::copy(run.join("checkpoint.safetensors"), &ckpt).map_err(|e| {
-                anyhow::anyhow!("{}: {e}", run.join("checkpoint.safetensors").display())
-            })?;
-        }
-        let start = nbf::nn::train::trainer::checkpoint_step(&ckpt)?;
-        let ctx = Context::new(opts)?;
-        let mut rng = nbf::nn::train::data::Rng::new(start as u64 ^ 0xF1E7);
-        let maps = nbf::nn::train::data::scene_maps(
-            &ctx,
-            &scene,
-            &mut rng,
-            pixels.max(10),
-            spec.encoder.map_size,
-            kinds,
-        )?;
-        let split = maps[0].len() * 9 / 10;
-        let pp: Vec<&[_]> = maps.iter().map(|m| &m[..split]).collect();
-        let vp: Vec<&[_]> = maps.iter().map(|m| &m[split..]).collect();
-        let lights = load_kind(data, "light")?;
-        let vl: Vec<_> = lights.iter().take(vp[0].len()).cloned().collect();
-        println!(
-            "finetuning {name} from step {start} on {} ({} pixels, {} held out), {} lights",
-            scene.name,
-            split,
-            maps[0].len() - split,
-            lights.len()
-        );
-        run_training(
-            &spec,
-            head,
-            name,
-            head_spec,
-            Path::new(&scene.name),
-            &lights,
-            &pp,
-            &vl,
-            &vp,
-            &TrainOptions {
-                steps: start + steps,
-                batch,
-                lr,
-                seed: start as u64,
-                every: 100,
-                out: out.to_path_buf(),
-                pairs: nbf::nn::train::trainer::Pairs::All,
-            },
-            quiet,
         )
     }
 

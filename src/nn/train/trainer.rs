@@ -489,7 +489,24 @@ pub fn rotation_error(enc: &TrainConvNet, net: &TrainMlp, lights: &[SphericalMap
 
 /// A checkpoint of a bare set of parameters with their Adam state.
 pub(crate) fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64) -> Result<()> {
+    save_params_extra(path, vars, opt, rng_state, &[])
+}
+
+/// [`save_params`] with `extra` numbers of the caller's (e.g. seconds spent).
+pub(crate) fn save_params_extra(
+    path: &Path,
+    vars: &[Var],
+    opt: &AdamW,
+    rng_state: u64,
+    extra: &[f64],
+) -> Result<()> {
     let mut t: HashMap<String, Tensor> = HashMap::new();
+    if !extra.is_empty() {
+        t.insert(
+            "extra".into(),
+            Tensor::from_slice(extra, extra.len(), &Device::Cpu)?,
+        );
+    }
     for (i, v) in vars.iter().enumerate() {
         t.insert(format!("param.{i:03}"), v.as_tensor().clone());
         t.insert(format!("adam_m.{i:03}"), opt.m[i].clone());
@@ -510,7 +527,20 @@ pub(crate) fn save_params(path: &Path, vars: &[Var], opt: &AdamW, rng_state: u64
 }
 
 pub(crate) fn load_params(path: &Path, vars: &[Var], opt: &mut AdamW) -> Result<u64> {
+    Ok(load_params_extra(path, vars, opt)?.0)
+}
+
+/// [`load_params`], also returning the numbers [`save_params_extra`] stored.
+pub(crate) fn load_params_extra(
+    path: &Path,
+    vars: &[Var],
+    opt: &mut AdamW,
+) -> Result<(u64, Vec<f64>)> {
     let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+    let extra: Vec<f64> = match t.get("extra") {
+        Some(e) => e.to_vec1()?,
+        None => Vec::new(),
+    };
     let get = |k: &str| {
         t.get(k)
             .cloned()
@@ -531,6 +561,13 @@ pub(crate) fn load_params(path: &Path, vars: &[Var], opt: &mut AdamW) -> Result<
         opt.v[i] = get(&format!("adam_v.{i:03}"))?;
     }
     let s: Vec<u32> = get("state")?.to_vec1()?;
+    if s.len() != 3 {
+        candle_core::bail!(
+            "{}: the state tensor has {} values, not 3",
+            path.display(),
+            s.len()
+        );
+    }
     opt.step = s[0] as usize;
-    Ok(((s[1] as u64) << 32) | s[2] as u64)
+    Ok((((s[1] as u64) << 32) | s[2] as u64, extra))
 }

@@ -1,0 +1,961 @@
+//! The bake itself (feature `train`: the head trains with candle).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+
+use super::{MANIFEST, STATE, app_name, check_baked_for};
+use crate::error::{Error, Result};
+use crate::kernels::Precision;
+use crate::kernels::encoder::Encoder;
+use crate::nn::models::Models;
+use crate::nn::train::TrainMlp;
+use crate::nn::train::data::Rng;
+use crate::nn::train::model::relative_l1;
+use crate::nn::train::trainer::{AdamW, load_params_extra, save_params_extra};
+use crate::nn::{MlpWeights, WeightsDtype};
+use crate::render::shading::{self, NeuralShading};
+use crate::scene::Scene;
+use crate::scene::precompute::{self, Latents, PrecomputeOptions, PrecomputeStats, Target};
+use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
+use crate::vk::Context;
+
+/// One light of a bake: its name (the `--env` it came from) and its map at
+/// the encoder's resolution, in its own units (the bake normalises it by
+/// the rule a frame uses).
+#[derive(Clone, Debug)]
+pub struct BakeLight {
+    pub name: String,
+    pub map: SphericalMap,
+}
+
+/// What to bake and how.
+#[derive(Clone, Debug)]
+pub struct BakeOptions {
+    pub app: Target,
+    pub width: u32,
+    pub height: u32,
+    /// Share of the valid pixels the head trains on (the rest are held out).
+    pub train_fraction: f64,
+    /// Training angles per light about the up axis (0° is one of them).
+    pub rotations: usize,
+    /// Held-out angles per light (validation only).
+    pub held_out_rotations: usize,
+    /// Wall-clock budget of the bake in seconds beyond the latent
+    /// precompute: the targets' tracing and the training.
+    pub budget_s: f64,
+    /// Stop after this many steps even within the budget (tests, sweeps).
+    pub max_steps: Option<usize>,
+    /// Pairs per step.
+    pub batch: usize,
+    /// Starting learning rate (cosine decay to a tenth over the budget).
+    pub lr: f64,
+    pub seed: u64,
+    /// The precision of the per-pixel latents: the render's.
+    pub precision: Precision,
+    /// The latent cache (None: no cache).
+    pub cache_dir: Option<PathBuf>,
+    /// Where the weights, the manifest and the state go.
+    pub out: PathBuf,
+    /// No precompute progress bar.
+    pub quiet: bool,
+    /// The starting weights' name in the manifest ("shipped" or a folder).
+    pub base: String,
+}
+
+impl BakeOptions {
+    /// The defaults for `app` into `out`: 128×128, 30 % of the pixels, 24
+    /// training and 8 held-out angles, 1024 pairs per step, lr 3e-4, and a
+    /// budget of 2.5 minutes for DPI and 4.5 for TPI (the TPI head is wider
+    /// per pixel and its targets trace two maps).
+    pub fn new(app: Target, out: &Path) -> BakeOptions {
+        BakeOptions {
+            app,
+            width: 128,
+            height: 128,
+            train_fraction: 0.3,
+            rotations: 24,
+            held_out_rotations: 8,
+            budget_s: match app {
+                Target::Dpi => 150.0,
+                Target::Tpi => 270.0,
+            },
+            max_steps: None,
+            batch: 1024,
+            lr: 3e-4,
+            seed: 1,
+            precision: Precision::F16Storage,
+            cache_dir: None,
+            out: out.to_path_buf(),
+            quiet: false,
+            base: "shipped".into(),
+        }
+    }
+}
+
+/// What a bake reports while it runs.
+#[derive(Clone, Debug)]
+pub enum Progress {
+    /// Tracing the view's maps for the targets: pixels done of all.
+    Targets { done: usize, all: usize },
+    /// One training step: seconds spent of the budget (targets included).
+    Step {
+        step: usize,
+        max_steps: Option<usize>,
+        spent_s: f64,
+        budget_s: f64,
+        loss: f32,
+        /// Relative error on held-out pixels (NaN when not measured now).
+        val: f32,
+    },
+    /// The state on disk was picked up.
+    Resumed { step: usize, spent_s: f64 },
+}
+
+/// Mean relative error |x − y| / (|y| + 0.01) and the per-channel ratio
+/// Σ prediction / Σ target of one validation set.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SetError {
+    pub rel: f32,
+    pub ratio: [f32; 3],
+}
+
+/// The errors of a head on the bake's three pair sets.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BakeErrors {
+    /// Training pixels × training angles.
+    pub train: SetError,
+    /// Held-out pixels × training angles.
+    pub held_out_pixels: SetError,
+    /// Held-out pixels × held-out angles.
+    pub held_out_rotations: SetError,
+}
+
+/// What a bake did.
+#[derive(Clone, Debug)]
+pub struct BakeReport {
+    pub out: PathBuf,
+    pub head: &'static str,
+    pub valid_pixels: usize,
+    pub train_pixels: usize,
+    pub steps: usize,
+    /// Seconds spent on the targets and on training (all runs of a resumed bake).
+    pub targets_s: f64,
+    pub train_s: f64,
+    pub before: BakeErrors,
+    pub after: BakeErrors,
+    pub precompute: PrecomputeStats,
+    /// The state was resumed (an earlier run had stopped).
+    pub resumed: bool,
+}
+
+fn fnv(h: &mut u64, bytes: &[u8]) {
+    for &b in bytes {
+        *h ^= b as u64;
+        *h = h.wrapping_mul(0x100000001b3);
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn candle(what: &Path) -> impl FnOnce(candle_core::Error) -> Error + '_ {
+    move |e| Error::BadFile {
+        path: what.to_path_buf(),
+        why: e.to_string(),
+    }
+}
+
+/// The angles of a bake: per light, `rotations` training angles (0°, then
+/// one at a random place in each of the other equal sectors) and
+/// `held_out` angles uniformly at random, in degrees.
+pub fn bake_angles(rotations: usize, held_out: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = Rng::new(seed ^ 0xA9_61E5);
+    let r = rotations.max(1);
+    let train: Vec<f32> = (0..r)
+        .map(|k| {
+            if k == 0 {
+                0.0
+            } else {
+                (k as f32 + rng.f()) * 360.0 / r as f32
+            }
+        })
+        .collect();
+    let held = (0..held_out).map(|_| rng.f() * 360.0).collect();
+    (train, held)
+}
+
+/// The seeded training sample: `fraction` of `count` pixels, without
+/// replacement, in increasing order; the rest are held out.
+pub fn split_pixels(count: usize, fraction: f64, seed: u64) -> (Vec<u32>, Vec<u32>) {
+    let mut idx: Vec<u32> = (0..count as u32).collect();
+    let mut rng = Rng::new(seed ^ 0x5A_3B1E);
+    for i in (1..idx.len()).rev() {
+        idx.swap(i, rng.below(i + 1));
+    }
+    let k = ((count as f64 * fraction).round() as usize).clamp(1.min(count), count);
+    let (mut a, mut b) = (idx[..k].to_vec(), idx[k..].to_vec());
+    a.sort_unstable();
+    b.sort_unstable();
+    (a, b)
+}
+
+/// The bake's data: light latents per (light, angle) row, the latents of
+/// every valid pixel, and the target of every (row, pixel) pair.
+struct BakeData {
+    /// (rows, latent): per light, its training angles then its held-out ones.
+    light_z: Tensor,
+    /// (pixels, per-pixel width).
+    pixel_z: Tensor,
+    /// (rows · pixels, 3), normalised light units.
+    targets: Tensor,
+    pixels: usize,
+    train_rows: Vec<u32>,
+    held_rows: Vec<u32>,
+    train_pixels: Vec<u32>,
+    held_pixels: Vec<u32>,
+}
+
+impl BakeData {
+    fn batch(&self, rows: &[u32], px: &[u32]) -> candle_core::Result<(Tensor, Tensor)> {
+        let dev = self.light_z.device();
+        let r = Tensor::from_slice(rows, rows.len(), dev)?;
+        let p = Tensor::from_slice(px, px.len(), dev)?;
+        let flat: Vec<u32> = rows
+            .iter()
+            .zip(px)
+            .map(|(&r, &p)| r * self.pixels as u32 + p)
+            .collect();
+        let f = Tensor::from_vec(flat, rows.len(), dev)?;
+        let x = Tensor::cat(
+            &[
+                self.light_z.index_select(&r, 0)?,
+                self.pixel_z.index_select(&p, 0)?,
+            ],
+            1,
+        )?;
+        Ok((x, self.targets.index_select(&f, 0)?))
+    }
+
+    /// The error of `net` on every pair of `rows` × `px` (up to `limit`
+    /// pairs, a fixed seeded sample beyond that).
+    fn error(
+        &self,
+        net: &TrainMlp,
+        rows: &[u32],
+        px: &[u32],
+        limit: usize,
+    ) -> candle_core::Result<SetError> {
+        let mut pairs: Vec<(u32, u32)> = rows
+            .iter()
+            .flat_map(|&r| px.iter().map(move |&p| (r, p)))
+            .collect();
+        if pairs.len() > limit {
+            let mut rng = Rng::new(0xE7A1);
+            for i in (1..pairs.len()).rev() {
+                pairs.swap(i, rng.below(i + 1));
+            }
+            pairs.truncate(limit);
+        }
+        if pairs.is_empty() {
+            return Ok(SetError {
+                rel: f32::NAN,
+                ratio: [f32::NAN; 3],
+            });
+        }
+        let (mut sum, mut pred, mut truth) = (0f64, [0f64; 3], [0f64; 3]);
+        for chunk in pairs.chunks(8192) {
+            let r: Vec<u32> = chunk.iter().map(|p| p.0).collect();
+            let q: Vec<u32> = chunk.iter().map(|p| p.1).collect();
+            let (x, y) = self.batch(&r, &q)?;
+            let out = net.forward(&x)?;
+            sum += relative_l1(&out, &y)?
+                .to_dtype(DType::F64)?
+                .to_scalar::<f64>()?
+                * chunk.len() as f64;
+            let ps: Vec<f32> = out.sum(0)?.to_vec1()?;
+            let ts: Vec<f32> = y.sum(0)?.to_vec1()?;
+            for c in 0..3 {
+                pred[c] += ps[c] as f64;
+                truth[c] += ts[c] as f64;
+            }
+        }
+        Ok(SetError {
+            rel: (sum / pairs.len() as f64) as f32,
+            ratio: [0, 1, 2].map(|c| (pred[c] / truth[c].max(1e-30)) as f32),
+        })
+    }
+
+    fn errors(&self, net: &TrainMlp, limit: usize) -> candle_core::Result<BakeErrors> {
+        Ok(BakeErrors {
+            train: self.error(net, &self.train_rows, &self.train_pixels, limit)?,
+            held_out_pixels: self.error(net, &self.train_rows, &self.held_pixels, limit)?,
+            held_out_rotations: self.error(net, &self.held_rows, &self.held_pixels, limit)?,
+        })
+    }
+
+    fn save(&self, path: &Path, fingerprint: u64, targets_s: f64) -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let u = |v: &[u32]| Tensor::from_slice(v, v.len(), &dev);
+        let mut t: HashMap<String, Tensor> = HashMap::new();
+        t.insert("light_z".into(), self.light_z.clone());
+        t.insert("pixel_z".into(), self.pixel_z.clone());
+        t.insert("targets".into(), self.targets.clone());
+        t.insert("train_rows".into(), u(&self.train_rows)?);
+        t.insert("held_rows".into(), u(&self.held_rows)?);
+        t.insert("train_pixels".into(), u(&self.train_pixels)?);
+        t.insert("held_pixels".into(), u(&self.held_pixels)?);
+        t.insert(
+            "fingerprint".into(),
+            u(&[(fingerprint >> 32) as u32, fingerprint as u32])?,
+        );
+        t.insert(
+            "targets_s".into(),
+            Tensor::from_slice(&[targets_s], 1, &dev)?,
+        );
+        let tmp = path.with_extension("tmp");
+        candle_core::safetensors::save(&t, &tmp)?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+
+    /// The data of `path` when it was made for `fingerprint` (None otherwise).
+    fn load(path: &Path, fingerprint: u64) -> candle_core::Result<Option<(BakeData, f64)>> {
+        if !path.exists() {
+            return Ok(None);
+        }
+        let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+        let get = |k: &str| {
+            t.get(k)
+                .cloned()
+                .ok_or_else(|| candle_core::Error::Msg(format!("no tensor {k}")))
+        };
+        let fp: Vec<u32> = get("fingerprint")?.to_vec1()?;
+        if fp.len() != 2 || ((fp[0] as u64) << 32 | fp[1] as u64) != fingerprint {
+            return Ok(None);
+        }
+        let pixel_z = get("pixel_z")?;
+        let pixels = pixel_z.dim(0)?;
+        let d = BakeData {
+            light_z: get("light_z")?,
+            targets: get("targets")?,
+            pixel_z,
+            pixels,
+            train_rows: get("train_rows")?.to_vec1()?,
+            held_rows: get("held_rows")?.to_vec1()?,
+            train_pixels: get("train_pixels")?.to_vec1()?,
+            held_pixels: get("held_pixels")?.to_vec1()?,
+        };
+        let rows = d.light_z.dim(0)?;
+        let ok = d.targets.dims() == [rows * pixels, 3]
+            && d.train_rows
+                .iter()
+                .chain(&d.held_rows)
+                .all(|&r| (r as usize) < rows)
+            && d.train_pixels
+                .iter()
+                .chain(&d.held_pixels)
+                .all(|&p| (p as usize) < pixels)
+            && !d.train_rows.is_empty()
+            && !d.train_pixels.is_empty();
+        if !ok {
+            candle_core::bail!("inconsistent sizes");
+        }
+        let ts: Vec<f64> = get("targets_s")?.to_vec1()?;
+        Ok(Some((d, ts.first().copied().unwrap_or(0.0))))
+    }
+}
+
+/// The identity of a bake's arguments: a rerun with the same one resumes.
+/// The budget and the step limit are not part of it (a rerun with more
+/// minutes trains on).
+fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOptions) -> u64 {
+    let mut h = 0xcbf29ce484222325u64;
+    fnv(&mut h, b"nbf-bake-v1");
+    fnv(&mut h, &precompute::scene_key(scene).to_le_bytes());
+    let c = &scene.camera;
+    for v in c
+        .eye
+        .to_array()
+        .iter()
+        .chain(&c.target.to_array())
+        .chain(&[c.fov_y])
+    {
+        fnv(&mut h, &v.to_bits().to_le_bytes());
+    }
+    fnv(
+        &mut h,
+        format!(
+            "{:?}{}x{}{}{}{}{}{}{}{:?}",
+            o.app,
+            o.width,
+            o.height,
+            o.train_fraction,
+            o.rotations,
+            o.held_out_rotations,
+            o.batch,
+            o.lr,
+            o.seed,
+            o.precision
+        )
+        .as_bytes(),
+    );
+    for l in lights {
+        fnv(&mut h, l.name.as_bytes());
+        fnv(&mut h, bytemuck::cast_slice(&l.map.rgb));
+    }
+    let head = match o.app {
+        Target::Dpi => &models.dpi,
+        Target::Tpi => &models.tpi,
+    };
+    for w in [&models.encoder, &models.decoder] {
+        for (a, b) in &w.layers {
+            fnv(&mut h, bytemuck::cast_slice(a));
+            fnv(&mut h, bytemuck::cast_slice(b));
+        }
+    }
+    for w in [head, &models.rotation] {
+        for (a, b) in &w.layers {
+            fnv(&mut h, bytemuck::cast_slice(a));
+            fnv(&mut h, bytemuck::cast_slice(b));
+        }
+    }
+    h
+}
+
+/// Checks that `out` can take a bake of `scene`: missing, empty, or holding
+/// a bake of the same scene and application (its own earlier run).
+fn check_out(out: &Path, scene: &Scene, app: Target) -> Result<()> {
+    match std::fs::read_dir(out) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(source) => Err(Error::Io {
+            path: out.to_path_buf(),
+            source,
+        }),
+        Ok(mut entries) => {
+            if entries.next().is_none() {
+                return Ok(());
+            }
+            if out.join(STATE).is_dir() || out.join(MANIFEST).exists() {
+                return check_baked_for(out, scene, app);
+            }
+            Err(Error::BadFile {
+                path: out.to_path_buf(),
+                why: "the folder is not empty and holds no bake: nbf bake writes weights into a new or empty folder (or resumes its own)".into(),
+            })
+        }
+    }
+}
+
+/// Bakes the DPI or TPI head of `models` for `scene` under `lights`
+/// (see the module's documentation); writes the weights folder `o.out`.
+pub fn bake(
+    ctx: &Context,
+    scene: &Scene,
+    models: &Models,
+    lights: &[BakeLight],
+    o: &BakeOptions,
+    mut progress: impl FnMut(&Progress),
+) -> Result<BakeReport> {
+    if lights.is_empty() {
+        return Err(Error::arg(
+            "bake",
+            "no light to bake for (give one or more)",
+        ));
+    }
+    let n = models.spec.encoder.map_size;
+    let mut scales = Vec::new();
+    for l in lights {
+        scales.push(shading::check_light(&l.map, n, &l.name)?);
+    }
+    if o.width == 0 || o.height == 0 || !(o.train_fraction > 0.0 && o.train_fraction < 1.0) {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "a {}x{} view and a training share of {} (it must lie in (0, 1): the rest is held out)",
+                o.width, o.height, o.train_fraction
+            ),
+        ));
+    }
+    check_out(&o.out, scene, o.app)?;
+    let state = o.out.join(STATE);
+    std::fs::create_dir_all(&state).map_err(io(&state))?;
+    let fp = fingerprint(scene, models, lights, o);
+    let data_path = state.join("data.safetensors");
+    let ckpt = state.join("checkpoint.safetensors");
+    if let Some(prev) = read_state_fingerprint(&state)?
+        && prev != fp
+    {
+        return Err(Error::BadFile {
+            path: state.clone(),
+            why: "an unfinished bake with other arguments (scene, view, lights, options or starting weights) is here: rerun it with its own arguments, or bake into another folder".into(),
+        });
+    }
+    write_atomic(
+        &state.join("fingerprint"),
+        format!("{fp:016x}\n").as_bytes(),
+    )?;
+
+    // The view's latents (cached): the render's own per-pixel inputs.
+    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, o.precision)?;
+    let popts = PrecomputeOptions {
+        width: o.width,
+        height: o.height,
+        target: o.app,
+        batch: 64,
+        quiet: o.quiet,
+    };
+    let (lat, pstats, _) = precompute::precompute_cached(
+        ctx,
+        scene,
+        &encoder,
+        &models.encoder,
+        &popts,
+        o.cache_dir.as_deref(),
+    )?;
+    drop(encoder);
+    if lat.index.len() < 2 {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "the {}x{} view of {} has {} valid pixels: nothing to train and hold out",
+                o.width,
+                o.height,
+                scene.name,
+                lat.index.len()
+            ),
+        ));
+    }
+    let (data, targets_s) = match BakeData::load(&data_path, fp) {
+        Ok(Some(d)) => d,
+        // Missing, of other arguments, or unreadable (cut by a kill before
+        // the rename cannot happen; anything else): made again.
+        _ => {
+            let t = Instant::now();
+            let d = make_data(ctx, scene, models, lights, &scales, &lat, o, &mut progress)?;
+            let s = t.elapsed().as_secs_f64();
+            d.save(&data_path, fp, s).map_err(candle(&data_path))?;
+            (d, s)
+        }
+    };
+
+    let (head_name, head_spec, head_w) = match o.app {
+        Target::Dpi => ("dpi", &models.spec.dpi, &models.dpi),
+        Target::Tpi => ("tpi", &models.spec.tpi, &models.tpi),
+    };
+    let dev = Device::Cpu;
+    let base = TrainMlp::from_weights(head_spec, head_w, &dev).map_err(candle(&o.out))?;
+    // Errors of the starting head on fixed pair samples (the same samples
+    // after training): 2^17 pairs per set bound the time of a check.
+    let limit = 1 << 17;
+    let before = data.errors(&base, limit).map_err(candle(&o.out))?;
+    let net = TrainMlp::from_weights(head_spec, head_w, &dev).map_err(candle(&o.out))?;
+    let vars = net.vars();
+    let mut opt = AdamW::new(&vars, o.lr).map_err(candle(&ckpt))?;
+    let mut rng = Rng::new(o.seed ^ 0xBA4E);
+    let mut train_s = 0.0;
+    let mut resumed = false;
+    if ckpt.exists() {
+        let (state, extra) = load_params_extra(&ckpt, &vars, &mut opt).map_err(candle(&ckpt))?;
+        rng = Rng::from_state(state);
+        train_s = extra.first().copied().unwrap_or(0.0);
+        resumed = true;
+        progress(&Progress::Resumed {
+            step: opt.step,
+            spent_s: targets_s + train_s,
+        });
+    }
+    let val_small = 1 << 13;
+    let t0 = Instant::now();
+    let start_s = train_s;
+    let mut last_save = Instant::now();
+    let budget_train = (o.budget_s - targets_s).max(0.0);
+    loop {
+        let spent = start_s + t0.elapsed().as_secs_f64();
+        if spent >= budget_train || o.max_steps.is_some_and(|m| opt.step >= m) {
+            break;
+        }
+        // Cosine decay over the budget (or the step limit when it binds first).
+        let frac = match o.max_steps {
+            Some(m) => (opt.step as f64 / m.max(1) as f64).max(spent / budget_train.max(1e-9)),
+            None => spent / budget_train.max(1e-9),
+        }
+        .min(1.0);
+        opt.lr = o.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
+        let rows: Vec<u32> = (0..o.batch)
+            .map(|_| data.train_rows[rng.below(data.train_rows.len())])
+            .collect();
+        let px: Vec<u32> = (0..o.batch)
+            .map(|_| data.train_pixels[rng.below(data.train_pixels.len())])
+            .collect();
+        let mut step = || -> candle_core::Result<f32> {
+            let (x, y) = data.batch(&rows, &px)?;
+            let loss = relative_l1(&net.forward(&x)?, &y)?;
+            let grads = loss.backward()?;
+            opt.update(&vars, &grads)?;
+            loss.to_scalar::<f32>()
+        };
+        let loss = step().map_err(candle(&o.out))?;
+        let mut val = f32::NAN;
+        if last_save.elapsed().as_secs_f64() > 10.0 {
+            val = data
+                .error(&net, &data.train_rows, &data.held_pixels, val_small)
+                .map_err(candle(&o.out))?
+                .rel;
+            let s = start_s + t0.elapsed().as_secs_f64();
+            save_params_extra(&ckpt, &vars, &opt, rng.state(), &[s]).map_err(candle(&ckpt))?;
+            last_save = Instant::now();
+        }
+        progress(&Progress::Step {
+            step: opt.step,
+            max_steps: o.max_steps,
+            spent_s: targets_s + start_s + t0.elapsed().as_secs_f64(),
+            budget_s: o.budget_s,
+            loss,
+            val,
+        });
+    }
+    train_s = start_s + t0.elapsed().as_secs_f64();
+    save_params_extra(&ckpt, &vars, &opt, rng.state(), &[train_s]).map_err(candle(&ckpt))?;
+    let after = data.errors(&net, limit).map_err(candle(&o.out))?;
+
+    // The folder: every network (Models::load opens it), the baked head
+    // replacing the starting one; the manifest last.
+    let baked = net.export().map_err(candle(&o.out))?;
+    write_models(&o.out, models, o.app, &baked)?;
+    let report = BakeReport {
+        out: o.out.clone(),
+        head: head_name,
+        valid_pixels: lat.index.len(),
+        train_pixels: data.train_pixels.len(),
+        steps: opt.step,
+        targets_s,
+        train_s,
+        before,
+        after,
+        precompute: pstats,
+        resumed,
+    };
+    let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let manifest = manifest_json(
+        scene,
+        lights,
+        &scales,
+        o,
+        &report,
+        &train_angles,
+        &held_angles,
+    );
+    write_atomic(&o.out.join(MANIFEST), manifest.as_bytes())?;
+    Ok(report)
+}
+
+fn read_state_fingerprint(state: &Path) -> Result<Option<u64>> {
+    let p = state.join("fingerprint");
+    match std::fs::read_to_string(&p) {
+        Ok(t) => Ok(u64::from_str_radix(t.trim(), 16).ok()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(Error::Io { path: p, source }),
+    }
+}
+
+/// Writes `bytes` to a temporary name beside `path`, then renames it.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    let r = std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, path));
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r.map_err(io(path))
+}
+
+/// All five networks into `dir`, `baked` in place of `app`'s head.
+fn write_models(dir: &Path, m: &Models, app: Target, baked: &MlpWeights) -> Result<()> {
+    let s = &m.spec;
+    let f16 = WeightsDtype::F16;
+    m.encoder
+        .save(&dir.join("encoder.safetensors"), "encoder", &s.encoder, f16)?;
+    m.decoder
+        .save(&dir.join("decoder.safetensors"), "decoder", &s.decoder, f16)?;
+    let (dpi, tpi) = match app {
+        Target::Dpi => (baked, &m.tpi),
+        Target::Tpi => (&m.dpi, baked),
+    };
+    dpi.save(&dir.join("dpi.safetensors"), "dpi", &s.dpi, f16)?;
+    tpi.save(&dir.join("tpi.safetensors"), "tpi", &s.tpi, f16)?;
+    m.rotation.save(
+        &dir.join("rotation.safetensors"),
+        "rotation",
+        &s.rotation,
+        f16,
+    )?;
+    Ok(())
+}
+
+/// Builds the bake's data: light latents per angle (the frame's own
+/// kernels), the view's targets under every rotated light, the pixel split.
+#[allow(clippy::too_many_arguments)]
+fn make_data(
+    ctx: &Context,
+    scene: &Scene,
+    models: &Models,
+    lights: &[BakeLight],
+    scales: &[f64],
+    lat: &Latents,
+    o: &BakeOptions,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<BakeData> {
+    let n = models.spec.encoder.map_size;
+    let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let per_light = train_angles.len() + held_angles.len();
+    // Light latents as a frame computes them (fp32 light path).
+    let mut r = NeuralShading::new(ctx, models, lat, Precision::F32)?;
+    let mut light_z = Vec::new();
+    let mut rotated: Vec<SphericalMap> = Vec::new();
+    let (mut train_rows, mut held_rows) = (Vec::new(), Vec::new());
+    for (li, (l, &scale)) in lights.iter().zip(scales).enumerate() {
+        r.set_light(ctx, &l.map)?;
+        for (ai, &deg) in train_angles.iter().chain(&held_angles).enumerate() {
+            let row = (li * per_light + ai) as u32;
+            if ai < train_angles.len() {
+                train_rows.push(row);
+            } else {
+                held_rows.push(row);
+            }
+            let rot = crate::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
+            let r6 = (deg != 0.0).then(|| crate::sphere::rotation::to_r6(&rot));
+            light_z.extend(r.light_latent(ctx, r6)?);
+            // The ground truth rotates the map as a rendered frame's does.
+            let mut m = if deg != 0.0 {
+                l.map.rotated(&rot, 2)
+            } else {
+                l.map.clone()
+            };
+            let inv = (1.0 / scale) as f32;
+            m.rgb.iter_mut().flatten().for_each(|v| *v *= inv);
+            rotated.push(m);
+        }
+    }
+    drop(r);
+    let rows = rotated.len();
+    let targets = view_targets(ctx, scene, o, n, &rotated, lat, progress)?;
+    let pixels = lat.index.len();
+    let width = lat.maps_per_pixel() * lat.latent;
+    let pz: Vec<f32> = lat.data.iter().map(|v| v.to_f32()).collect();
+    let (train_pixels, held_pixels) = split_pixels(pixels, o.train_fraction, o.seed);
+    let dev = Device::Cpu;
+    let t = |e: candle_core::Error| Error::arg("bake", e.to_string());
+    Ok(BakeData {
+        light_z: Tensor::from_vec(light_z, (rows, models.spec.latent), &dev).map_err(t)?,
+        pixel_z: Tensor::from_vec(pz, (pixels, width), &dev).map_err(t)?,
+        targets: Tensor::from_vec(targets, (rows * pixels, 3), &dev).map_err(t)?,
+        pixels,
+        train_rows,
+        held_rows,
+        train_pixels,
+        held_pixels,
+    })
+}
+
+/// Every valid pixel's product with every light of `lights`, as
+/// (light, pixel, channel) rows: the maps traced in batches (one tracing
+/// pass), each batch reduced by one fp32 matrix product per channel
+/// (sums of N² non-negative terms: relative error ~1e-6, far below the
+/// loss's 0.01 floor).
+fn view_targets(
+    ctx: &Context,
+    scene: &Scene,
+    o: &BakeOptions,
+    n: usize,
+    lights: &[SphericalMap],
+    lat: &Latents,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<Vec<f32>> {
+    let texels = n * n;
+    let k = lights.len();
+    let pixels = lat.index.len();
+    let dw = texel_solid_angle(n);
+    // Per channel, the lights as a (k, texels) matrix.
+    let lmat: Vec<Vec<f32>> = (0..3)
+        .map(|c| {
+            lights
+                .iter()
+                .flat_map(|l| l.rgb.iter().map(move |t| t[c]))
+                .collect()
+        })
+        .collect();
+    let mut out = vec![0f32; k * pixels * 3];
+    let per = o.app.kinds().len();
+    let mut done = 0;
+    let index = shading::trace_view(
+        ctx,
+        scene,
+        o.width,
+        o.height,
+        n,
+        o.app,
+        64,
+        |first, maps| {
+            let b = maps.len() / per;
+            let mut pm = vec![0f32; b * texels];
+            let mut c_out = vec![0f32; k * b];
+            for c in 0..3 {
+                for (i, m) in maps.chunks(per).enumerate() {
+                    let row = &mut pm[i * texels..(i + 1) * texels];
+                    for (t, v) in row.iter_mut().enumerate() {
+                        *v = m.iter().map(|x| x.rgb[t][c]).product();
+                    }
+                }
+                // c_out (k × b) = L (k × texels) · P^T (texels × b).
+                unsafe {
+                    matrixmultiply::sgemm(
+                        k,
+                        texels,
+                        b,
+                        dw,
+                        lmat[c].as_ptr(),
+                        texels as isize,
+                        1,
+                        pm.as_ptr(),
+                        1,
+                        texels as isize,
+                        0.0,
+                        c_out.as_mut_ptr(),
+                        b as isize,
+                        1,
+                    );
+                }
+                for li in 0..k {
+                    for i in 0..b {
+                        out[(li * pixels + first + i) * 3 + c] = c_out[li * b + i];
+                    }
+                }
+            }
+            done += b;
+            progress(&Progress::Targets { done, all: pixels });
+            Ok(())
+        },
+    )?;
+    if index != lat.index {
+        return Err(Error::arg(
+            "bake",
+            "the precompute and the tracing pass saw different pixels",
+        ));
+    }
+    Ok(out)
+}
+
+fn json_num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        "null".into()
+    }
+}
+
+fn json_text(s: &str) -> String {
+    s.chars()
+        .flat_map(|c| match c {
+            '"' => vec!['\\', '"'],
+            '\\' => vec!['\\', '\\'],
+            c if (c as u32) < 0x20 => format!("\\u{:04x}", c as u32).chars().collect(),
+            c => vec![c],
+        })
+        .collect()
+}
+
+fn set_json(e: &SetError) -> String {
+    format!(
+        "{{\"rel_error\":{},\"ratio_rgb\":[{},{},{}]}}",
+        json_num(e.rel as f64),
+        json_num(e.ratio[0] as f64),
+        json_num(e.ratio[1] as f64),
+        json_num(e.ratio[2] as f64)
+    )
+}
+
+fn errors_json(e: &BakeErrors) -> String {
+    format!(
+        "{{\"train\":{},\"held_out_pixels\":{},\"held_out_rotations\":{}}}",
+        set_json(&e.train),
+        set_json(&e.held_out_pixels),
+        set_json(&e.held_out_rotations)
+    )
+}
+
+fn manifest_json(
+    scene: &Scene,
+    lights: &[BakeLight],
+    scales: &[f64],
+    o: &BakeOptions,
+    r: &BakeReport,
+    train_angles: &[f32],
+    held_angles: &[f32],
+) -> String {
+    let c = &scene.camera;
+    let lights_json: Vec<String> = lights
+        .iter()
+        .zip(scales)
+        .map(|(l, s)| {
+            format!(
+                "{{\"name\":\"{}\",\"scale\":{}}}",
+                json_text(&l.name),
+                json_num(*s)
+            )
+        })
+        .collect();
+    let angles = |a: &[f32]| {
+        a.iter()
+            .map(|x| format!("{x:.3}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    format!(
+        concat!(
+            "{{\"scene\":\"{}\",\"scene_key\":\"{:016x}\",\"app\":\"{}\",\"trained\":\"{} head (encoder, decoder and rotation net as given)\",",
+            "\"base_weights\":\"{}\",",
+            "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
+            "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
+            "\"valid_pixels\":{},\"train_pixels\":{},\"train_fraction\":{},",
+            "\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"precision\":\"{:?}\",",
+            "\"budget_s\":{},\"targets_s\":{:.1},\"train_s\":{:.1},",
+            "\"before\":{},\"after\":{}}}\n"
+        ),
+        json_text(&scene.name),
+        precompute::scene_key(scene),
+        app_name(o.app),
+        r.head,
+        json_text(&o.base),
+        o.width,
+        o.height,
+        c.eye.x,
+        c.eye.y,
+        c.eye.z,
+        c.target.x,
+        c.target.y,
+        c.target.z,
+        c.fov_y,
+        lights_json.join(","),
+        angles(train_angles),
+        angles(held_angles),
+        r.valid_pixels,
+        r.train_pixels,
+        o.train_fraction,
+        r.steps,
+        o.batch,
+        o.lr,
+        o.seed,
+        o.precision,
+        json_num(o.budget_s),
+        r.targets_s,
+        r.train_s,
+        errors_json(&r.before),
+        errors_json(&r.after)
+    )
+}
