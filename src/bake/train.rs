@@ -243,6 +243,30 @@ impl BakeData {
         Ok((x, self.targets.index_select(&f, 0)?))
     }
 
+    /// A training batch for [`TrainMlp::forward_split`]: `picks` index the
+    /// training angles, `px` the pixels; returns the picks as a tensor, the
+    /// pixels' latents and the targets.
+    fn train_batch(
+        &self,
+        picks: &[u32],
+        px: &[u32],
+    ) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+        let dev = self.light_z.device();
+        let pick = Tensor::from_slice(picks, picks.len(), dev)?;
+        let p = Tensor::from_slice(px, px.len(), dev)?;
+        let flat: Vec<u32> = picks
+            .iter()
+            .zip(px)
+            .map(|(&k, &p)| self.train_rows[k as usize] * self.pixels as u32 + p)
+            .collect();
+        let f = Tensor::from_vec(flat, picks.len(), dev)?;
+        Ok((
+            pick,
+            self.pixel_z.index_select(&p, 0)?,
+            self.targets.index_select(&f, 0)?,
+        ))
+    }
+
     /// The error of `net` on every pair of `rows` × `px` (up to `limit`
     /// pairs, a fixed seeded sample beyond that).
     fn error(
@@ -571,6 +595,13 @@ pub fn bake(
             spent_s: targets_s + train_s,
         });
     }
+    // The training angles' light latents: the first layer's light term is
+    // computed once per angle and step, not once per pair.
+    let train_z = {
+        let r = &data.train_rows;
+        let t = Tensor::from_slice(r, r.len(), &dev).map_err(candle(&o.out))?;
+        data.light_z.index_select(&t, 0).map_err(candle(&o.out))?
+    };
     let val_small = 1 << 13;
     let t0 = Instant::now();
     let start_s = train_s;
@@ -588,15 +619,15 @@ pub fn bake(
         }
         .min(1.0);
         opt.lr = o.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
-        let rows: Vec<u32> = (0..o.batch)
-            .map(|_| data.train_rows[rng.below(data.train_rows.len())])
+        let picks: Vec<u32> = (0..o.batch)
+            .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();
         let px: Vec<u32> = (0..o.batch)
             .map(|_| data.train_pixels[rng.below(data.train_pixels.len())])
             .collect();
         let mut step = || -> candle_core::Result<f32> {
-            let (x, y) = data.batch(&rows, &px)?;
-            let loss = relative_l1(&net.forward(&x)?, &y)?;
+            let (pick, rest, y) = data.train_batch(&picks, &px)?;
+            let loss = relative_l1(&net.forward_split(&train_z, &pick, &rest)?, &y)?;
             let grads = loss.backward()?;
             opt.update(&vars, &grads)?;
             loss.to_scalar::<f32>()

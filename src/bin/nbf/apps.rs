@@ -194,7 +194,7 @@ fn create_dir(d: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(d).map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))
 }
 
-fn check_validation(ctx: &Context) -> anyhow::Result<()> {
+pub fn check_validation(ctx: &Context) -> anyhow::Result<()> {
     if ctx.validation().errors() + ctx.validation().warnings() > 0 {
         anyhow::bail!("the validation layer reported problems (see above)");
     }

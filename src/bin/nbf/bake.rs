@@ -11,7 +11,7 @@ use nbf::vk::{Context, ContextOptions};
 
 use crate::apps::CommonArgs;
 #[cfg(feature = "train")]
-use crate::apps::{app_name, load_light, parse_res, warn_precompute};
+use crate::apps::{app_name, check_validation, load_light, parse_res, warn_precompute};
 
 /// `nbf bake`.
 #[derive(clap::Args)]
@@ -207,5 +207,5 @@ pub fn bake(
         t0.elapsed().as_secs_f64(),
         r.out.display()
     );
-    Ok(())
+    check_validation(&ctx)
 }

@@ -432,39 +432,6 @@ pub fn view_maps(
     Ok((g.index, lists.pop().unwrap_or_default()))
 }
 
-/// One scene's own per-pixel maps (its geometry, materials and camera): the
-/// data `nbf finetune` continues training on (the paper's hybrid strategy).
-/// `count` pixels drawn uniformly from the valid ones of a 64×64 G-buffer.
-pub fn scene_maps(
-    ctx: &Context,
-    scene: &Scene,
-    rng: &mut Rng,
-    count: usize,
-    n: usize,
-    kinds: &[MapKind],
-) -> Result<Vec<Vec<SphericalMap>>> {
-    let bvh = SceneBvh::build(&scene.mesh);
-    let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
-    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, 64, 64)?;
-    if g.pixels.is_empty() {
-        return Err(Error::arg(
-            "finetune",
-            format!("{}: no pixel of the view sees geometry", scene.name),
-        ));
-    }
-    let kernel = TransportMaps::new(ctx, Precision::F32)?;
-    let mut lists: Vec<Vec<SphericalMap>> =
-        kinds.iter().map(|_| Vec::with_capacity(count)).collect();
-    while lists[0].len() < count {
-        let take = (count - lists[0].len()).min(16);
-        let px: Vec<_> = (0..take)
-            .map(|_| g.pixels[rng.below(g.pixels.len())])
-            .collect();
-        trace_maps(ctx, &kernel, &tracer, &px, n, kinds, &mut lists)?;
-    }
-    Ok(lists)
-}
-
 /// One shard: maps of one kind, stored as a safetensors tensor "maps"
 /// (count × N × N × 3; fp32 for lights, fp16 for transport).
 pub fn write_shard(path: &Path, maps: &[SphericalMap], f16: bool) -> Result<u64> {

@@ -69,6 +69,32 @@ impl TrainMlp {
         Ok(v)
     }
 
+    /// The forward pass with the first layer split as the kernels split it:
+    /// the first input segment (the light latent) comes as a few distinct
+    /// rows `first` (u × inputs[0]) that `pick` (n row indices into them)
+    /// selects, the other segments as `rest` (n × the remaining width).
+    /// W_L·z_L is computed once per distinct row instead of once per
+    /// sample — the same values as [`TrainMlp::forward`] on the
+    /// concatenation, a fifth less work for DPI when u ≪ n.
+    pub fn forward_split(&self, first: &Tensor, pick: &Tensor, rest: &Tensor) -> Result<Tensor> {
+        let shapes = self.spec.layers();
+        let k0 = self.spec.inputs[0];
+        let (w0, b0) = &self.layers[0];
+        let w = w0.as_tensor();
+        let wl = w.narrow(1, 0, k0)?;
+        let wr = w.narrow(1, k0, w.dim(1)? - k0)?;
+        let light = first.matmul(&wl.t()?)?.index_select(pick, 0)?;
+        let mut v = (rest.matmul(&wr.t()?)? + light)?.broadcast_add(b0.as_tensor())?;
+        v = activate(&v, shapes[0].act)?;
+        for (s, (w, b)) in shapes.iter().zip(&self.layers).skip(1) {
+            v = v
+                .matmul(&w.as_tensor().t()?)?
+                .broadcast_add(b.as_tensor())?;
+            v = activate(&v, s.act)?;
+        }
+        Ok(v)
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         self.layers
             .iter()

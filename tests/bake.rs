@@ -1,0 +1,416 @@
+//! Scene bake (feature `train`): a seeded bake of a tiny view lowers its
+//! held-out error by a stated factor, the baked folder opens with
+//! `--weights` and refuses other scenes and applications, bad input is an
+//! error that writes nothing, and interrupted bakes resume.
+#![cfg(feature = "train")]
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use nbf::bake::{BakeLight, BakeOptions, MANIFEST, STATE, bake, baked_for};
+use nbf::kernels::Precision;
+use nbf::nn::models::Models;
+use nbf::render::shading::builtin_sky;
+use nbf::scene::Scene;
+use nbf::scene::precompute::Target;
+
+fn nbf(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_nbf"))
+        .args(args)
+        .output()
+        .expect("run nbf")
+}
+
+fn ok(out: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(!stderr.contains("[vulkan validation]"), "{stderr}");
+    stdout
+}
+
+fn failed(out: &std::process::Output) -> String {
+    assert!(
+        !out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A tiny bake: the sphere at 20x20 under the built-in sky, 4 training and
+/// 2 held-out angles.
+fn tiny(out: &Path, steps: usize) -> BakeOptions {
+    let mut o = BakeOptions::new(Target::Dpi, out);
+    o.width = 20;
+    o.height = 20;
+    o.rotations = 4;
+    o.held_out_rotations = 2;
+    o.batch = 256;
+    o.lr = 1e-3;
+    o.max_steps = Some(steps);
+    o.budget_s = 600.0;
+    o.precision = Precision::F32;
+    o.quiet = true;
+    o
+}
+
+#[test]
+fn seeded_bake_lowers_held_out_error_and_resumes() {
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let scene = Scene::open("builtin:sphere").unwrap();
+    let n = models.spec.encoder.map_size;
+    let lights = [BakeLight {
+        name: "builtin:sky".into(),
+        map: builtin_sky(n),
+    }];
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 150), |_| {}).unwrap();
+    common::assert_clean(&ctx);
+    assert_eq!(r.steps, 150);
+    assert!(!r.resumed);
+    // 30 % of the valid pixels, without replacement; the rest held out.
+    assert_eq!(
+        r.train_pixels,
+        (r.valid_pixels as f64 * 0.3).round() as usize
+    );
+    // The shipped head errs by ~0.3 on this view (its colour cast under
+    // the sky); 150 steps on 30 % of the pixels and 4 angles must bring the
+    // pixels and the angles it never saw down by 3x at least (measured: see
+    // the printed values on failure).
+    let (b, a) = (r.before, r.after);
+    println!("before {b:?}\nafter {a:?}");
+    assert!(
+        a.held_out_pixels.rel * 3.0 < b.held_out_pixels.rel,
+        "held-out pixels {} -> {}",
+        b.held_out_pixels.rel,
+        a.held_out_pixels.rel
+    );
+    assert!(
+        a.held_out_rotations.rel * 3.0 < b.held_out_rotations.rel,
+        "held-out rotations {} -> {}",
+        b.held_out_rotations.rel,
+        a.held_out_rotations.rel
+    );
+    // The folder opens as weights: the DPI head baked, the rest unchanged.
+    let baked = Models::load(&out).unwrap();
+    assert_ne!(baked.dpi.layers, models.dpi.layers);
+    assert_eq!(baked.tpi.layers, models.tpi.layers);
+    assert_eq!(baked.rotation.layers, models.rotation.layers);
+    assert_eq!(baked.encoder.layers, models.encoder.layers);
+    let bf = baked_for(&out).unwrap().expect("a manifest");
+    assert_eq!((bf.scene.as_str(), bf.app), ("builtin:sphere", Target::Dpi));
+    let manifest = std::fs::read_to_string(out.join(MANIFEST)).unwrap();
+    for key in [
+        "\"view\"",
+        "\"lights\"",
+        "\"steps\":150",
+        "\"train_s\"",
+        "\"held_out_rotations\"",
+        "\"held_out_pixels\"",
+    ] {
+        assert!(manifest.contains(key), "{key} in {manifest}");
+    }
+
+    // Killed while writing: the weights and the manifest are gone, a
+    // temporary file of the interrupted write is left. The rerun with the
+    // same arguments and a later step limit resumes at step 150.
+    for f in [MANIFEST, "dpi.safetensors"] {
+        std::fs::remove_file(out.join(f)).unwrap();
+    }
+    std::fs::write(out.join("dpi.tmp12345"), b"half a file").unwrap();
+    let mut steps = Vec::new();
+    let r2 = bake(&ctx, &scene, &models, &lights, &tiny(&out, 200), |p| {
+        if let nbf::bake::Progress::Step { step, .. } = p {
+            steps.push(*step);
+        }
+    })
+    .unwrap();
+    assert!(r2.resumed);
+    assert_eq!((steps.first(), r2.steps), (Some(&151), 200));
+    assert!(out.join(MANIFEST).exists());
+    Models::load(&out).unwrap();
+    // The same folder under other arguments (another light) is refused.
+    let other = [BakeLight {
+        name: "other".into(),
+        map: nbf::sphere::octahedral::SphericalMap::from_fn(n, 1, |d| [1.0 + d[2], 1.0, 1.0]),
+    }];
+    let e = bake(&ctx, &scene, &models, &other, &tiny(&out, 200), |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(STATE) && e.contains("other arguments"), "{e}");
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn baked_folder_round_trips_and_refuses_other_scenes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let o = out.to_str().unwrap();
+    let cache = dir.path().join("cache");
+    let c = cache.to_str().unwrap();
+    let stdout = ok(&nbf(&[
+        "--validation",
+        "bake",
+        "--scene",
+        "builtin:sphere",
+        "--env",
+        "builtin:sky",
+        "--res",
+        "16x16",
+        "--steps",
+        "30",
+        "--rotations",
+        "3",
+        "--held-out-rotations",
+        "1",
+        "--batch",
+        "128",
+        "--cache",
+        c,
+        "--quiet",
+        "--out",
+        o,
+    ]));
+    assert!(stdout.contains("relative error after"), "{stdout}");
+    // render, compare (rotated) and stress take the folder.
+    let r = dir.path().join("r");
+    ok(&nbf(&[
+        "--validation",
+        "render",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "16x16",
+        "--rotate",
+        "30",
+        "--weights",
+        o,
+        "--cache",
+        c,
+        "--quiet",
+        "--out",
+        r.to_str().unwrap(),
+    ]));
+    assert!(r.join("render-neural.exr").exists());
+    let cmp = dir.path().join("cmp");
+    ok(&nbf(&[
+        "--validation",
+        "compare",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "16x16",
+        "--rotate",
+        "70",
+        "--weights",
+        o,
+        "--cache",
+        c,
+        "--quiet",
+        "--out",
+        cmp.to_str().unwrap(),
+    ]));
+    let csv = std::fs::read_to_string(cmp.join("metrics.csv")).unwrap();
+    let neural = csv.lines().find(|l| l.starts_with("neural,")).unwrap();
+    let f: Vec<&str> = neural.split(',').collect();
+    assert_eq!((f[7], f[8]), (o, "70"), "{neural}");
+    // Another scene, or the other application, is refused by name.
+    for args in [
+        &["render", "--scene", "builtin:box"][..],
+        &["render", "--scene", "builtin:sphere", "--app", "tpi"][..],
+    ] {
+        let mut a = args.to_vec();
+        a.extend(["--res", "16x16", "--weights", o, "--quiet", "--out"]);
+        let x = dir.path().join("x");
+        a.push(x.to_str().unwrap());
+        let e = failed(&nbf(&a));
+        assert!(
+            e.contains(MANIFEST) && e.contains("baked for builtin:sphere"),
+            "{e}"
+        );
+        assert!(!x.join("render-neural.exr").exists());
+    }
+    // A bake into that folder for another scene is refused too.
+    let e = failed(&nbf(&[
+        "bake",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--res",
+        "16x16",
+        "--steps",
+        "1",
+        "--quiet",
+        "--out",
+        o,
+    ]));
+    assert!(e.contains("baked for builtin:sphere"), "{e}");
+}
+
+#[test]
+fn bad_bake_input_is_an_error_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let o = out.to_str().unwrap();
+    let base = [
+        "bake",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "16x16",
+        "--steps",
+        "1",
+    ];
+    // No light.
+    let mut a = base.to_vec();
+    a.extend(["--out", o]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains("--env"), "{e}");
+    // An unreadable light names its file.
+    let mut a = base.to_vec();
+    a.extend(["--env", "/no/such/light.exr", "--out", o]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains("/no/such/light.exr"), "{e}");
+    assert!(!out.exists(), "nothing written for a bad light");
+    // An output that cannot be a folder (below a file) is named.
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let bad_out = file.join("baked");
+    let mut a = base.to_vec();
+    a.extend(["--env", "builtin:sky", "--out", bad_out.to_str().unwrap()]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains(bad_out.to_str().unwrap()), "{e}");
+    // A folder that holds something else is not overwritten.
+    let other = dir.path().join("mine");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), b"keep me").unwrap();
+    let mut a = base.to_vec();
+    a.extend(["--env", "builtin:sky", "--out", other.to_str().unwrap()]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains("not empty"), "{e}");
+    assert_eq!(std::fs::read_dir(&other).unwrap().count(), 1);
+    // A weights folder that is no bake manifest's: a clear error.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join(MANIFEST), b"{\"junk\":1}").unwrap();
+    let e = failed(&nbf(&[
+        "render",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "16x16",
+        "--weights",
+        o,
+        "--quiet",
+        "--out",
+        o,
+    ]));
+    assert!(
+        e.contains(MANIFEST) && e.contains("not a bake manifest"),
+        "{e}"
+    );
+}
+
+#[test]
+fn killed_bake_leaves_no_weights_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let o = out.to_str().unwrap();
+    let args = [
+        "bake",
+        "--scene",
+        "builtin:sphere",
+        "--env",
+        "builtin:sky",
+        "--res",
+        "16x16",
+        "--rotations",
+        "3",
+        "--held-out-rotations",
+        "1",
+        "--batch",
+        "64",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        o,
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_nbf"))
+        .args(args)
+        .args(["--minutes", "10"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The training checkpoints every 10 s: wait for the first, then kill.
+    let ckpt = out.join(STATE).join("checkpoint.safetensors");
+    let t0 = std::time::Instant::now();
+    while !ckpt.exists() {
+        assert!(
+            t0.elapsed().as_secs() < 120,
+            "no checkpoint after 2 minutes"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "the bake ended early");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    for f in [MANIFEST, "dpi.safetensors", "encoder.safetensors"] {
+        assert!(!out.join(f).exists(), "{f} written by a killed bake");
+    }
+    // The rerun resumes past the checkpoint and finishes (a step limit
+    // below the checkpoint's step ends it at once).
+    let mut a = args.to_vec();
+    a.extend(["--steps", "1"]);
+    let stdout = ok(&nbf(&a));
+    assert!(stdout.contains("(resumed)"), "{stdout}");
+    Models::load(&out).unwrap();
+    assert!(baked_for(&out).unwrap().is_some());
+}
+
+#[test]
+fn split_first_layer_equals_the_concatenated_forward() {
+    use candle_core::{Device, Tensor};
+    let spec = nbf::nn::NetSpec::default();
+    let dev = Device::Cpu;
+    let w = nbf::nn::MlpWeights::random(&spec.dpi, 3);
+    let net = nbf::nn::train::TrainMlp::from_weights(&spec.dpi, &w, &dev).unwrap();
+    let l = spec.latent;
+    let mut rng = nbf::nn::train::data::Rng::new(9);
+    let first: Vec<f32> = (0..5 * l).map(|_| rng.range(-1.0, 1.0)).collect();
+    let rest: Vec<f32> = (0..37 * l).map(|_| rng.range(-1.0, 1.0)).collect();
+    let pick: Vec<u32> = (0..37).map(|_| rng.below(5) as u32).collect();
+    let mut cat = Vec::new();
+    for (i, &k) in pick.iter().enumerate() {
+        cat.extend_from_slice(&first[k as usize * l..(k as usize + 1) * l]);
+        cat.extend_from_slice(&rest[i * l..(i + 1) * l]);
+    }
+    let a: Vec<f32> = net
+        .forward(&Tensor::from_vec(cat, (37, 2 * l), &dev).unwrap())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let b: Vec<f32> = net
+        .forward_split(
+            &Tensor::from_vec(first, (5, l), &dev).unwrap(),
+            &Tensor::from_vec(pick, 37, &dev).unwrap(),
+            &Tensor::from_vec(rest, (37, l), &dev).unwrap(),
+        )
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    // The same sums in another association: W·[zL; zT] = WL·zL + WT·zT.
+    // fp32 over 384 terms of |w·x| ≲ 0.1 and 3 more layers: 1e-4 absolute
+    // on outputs of order 1 is ~100 ulps of headroom.
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() <= 1e-4 * (1.0 + x.abs()), "{x} vs {y}");
+    }
+}
