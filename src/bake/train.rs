@@ -67,7 +67,7 @@ pub struct BakeOptions {
 
 impl BakeOptions {
     /// The defaults for `app` into `out`: 128×128, 30 % of the pixels, 24
-    /// training and 8 held-out angles, 1024 pairs per step, lr 3e-4, and a
+    /// training and 8 held-out angles, 1024 pairs per step, lr 1e-3, and a
     /// budget of 2.5 minutes for DPI and 4.5 for TPI (the TPI head is wider
     /// per pixel and its targets trace two maps).
     pub fn new(app: Target, out: &Path) -> BakeOptions {
@@ -84,7 +84,7 @@ impl BakeOptions {
             },
             max_steps: None,
             batch: 1024,
-            lr: 3e-4,
+            lr: 1e-3,
             seed: 1,
             precision: Precision::F16Storage,
             cache_dir: None,

@@ -45,7 +45,8 @@ pub struct BakeArgs {
     /// Pairs (light angle, pixel) per step.
     #[arg(long, default_value_t = 1024)]
     pub batch: usize,
-    #[arg(long, default_value_t = 3e-4)]
+    /// Starting learning rate (cosine decay to a tenth).
+    #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
