@@ -18,7 +18,7 @@ use crate::nn::train::trainer::{AdamW, load_params_extra, save_params_extra};
 use crate::nn::{MlpWeights, WeightsDtype};
 use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
-use crate::scene::precompute::{self, Latents, PrecomputeOptions, PrecomputeStats, Target};
+use crate::scene::precompute::{self, Latents, PrecomputeOptions, PrecomputeStats, Target, fnv};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 use crate::vk::Context;
 
@@ -149,13 +149,6 @@ pub struct BakeReport {
     pub precompute: PrecomputeStats,
     /// The state was resumed (an earlier run had stopped).
     pub resumed: bool,
-}
-
-fn fnv(h: &mut u64, bytes: &[u8]) {
-    for &b in bytes {
-        *h ^= b as u64;
-        *h = h.wrapping_mul(0x100000001b3);
-    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -403,16 +396,7 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
     let mut h = 0xcbf29ce484222325u64;
     fnv(&mut h, b"nbf-bake-v1");
     fnv(&mut h, &precompute::scene_key(scene).to_le_bytes());
-    let c = &scene.camera;
-    for v in c
-        .eye
-        .to_array()
-        .iter()
-        .chain(&c.target.to_array())
-        .chain(&[c.fov_y])
-    {
-        fnv(&mut h, &v.to_bits().to_le_bytes());
-    }
+    precompute::hash_camera(&mut h, &scene.camera);
     fnv(
         &mut h,
         format!(

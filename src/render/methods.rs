@@ -247,6 +247,7 @@ fn to64(c: &[Vec<f32>; 3], k: usize) -> [Vec<f64>; 3] {
 /// normalised to mean 1 as the neural path is: the products are linear in
 /// the light, so each frame is scaled back by `scale`, and the fp16 paths
 /// never see a light's absolute range (a light × 1e6 would saturate them).
+#[derive(Clone, Debug)]
 pub struct LightCoefficients {
     /// The light's mean (what it was divided by).
     pub scale: f64,
@@ -302,6 +303,24 @@ impl LightCoefficients {
             let rot = sh::Rotation::new(&mat64(r), *l);
             (*l, c.clone().map(|ch| rot.apply(&ch)))
         })
+    }
+
+    /// The coefficients of the light rotated by `r`, each basis by its own
+    /// rule: SH and SG rotate exactly, the wavelets re-project `rotated_map`
+    /// (the light's map rotated by `r`). None: unrotated, a copy.
+    pub fn rotated(
+        &self,
+        r: Option<(&crate::sphere::rotation::Mat3, &SphericalMap)>,
+    ) -> LightCoefficients {
+        match r {
+            None => self.clone(),
+            Some((r, map)) => LightCoefficients {
+                scale: self.scale,
+                sh: self.rotated_sh(r),
+                haar: self.haar.as_ref().map(|_| self.project_haar(map)),
+                sg: self.rotated_sg(r),
+            },
+        }
     }
 
     /// The SG lobes rotated by `r` (exact).

@@ -118,10 +118,23 @@ pub struct PrecomputeStats {
 }
 
 /// FNV-1a, the cache keys' hash (stable across machines and runs).
-fn fnv(h: &mut u64, bytes: &[u8]) {
+pub(crate) fn fnv(h: &mut u64, bytes: &[u8]) {
     for &b in bytes {
         *h ^= b as u64;
         *h = h.wrapping_mul(0x100000001b3);
+    }
+}
+
+/// Adds a camera (eye, target, field of view) to an FNV-1a hash.
+pub(crate) fn hash_camera(h: &mut u64, c: &crate::scene::camera::Camera) {
+    for v in c
+        .eye
+        .to_array()
+        .iter()
+        .chain(&c.target.to_array())
+        .chain(&[c.fov_y])
+    {
+        fnv(h, &v.to_bits().to_le_bytes());
     }
 }
 
@@ -158,16 +171,7 @@ pub fn cache_key(
     let mut h = 0xcbf29ce484222325u64;
     fnv(&mut h, b"nbf-latents-v1");
     hash_scene(&mut h, scene);
-    let c = &scene.camera;
-    for v in c
-        .eye
-        .to_array()
-        .iter()
-        .chain(&c.target.to_array())
-        .chain(&[c.fov_y])
-    {
-        fnv(&mut h, &v.to_bits().to_le_bytes());
-    }
+    hash_camera(&mut h, &scene.camera);
     for v in [opts.width, opts.height, opts.target.code()] {
         fnv(&mut h, &v.to_le_bytes());
     }

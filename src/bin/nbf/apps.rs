@@ -424,16 +424,8 @@ pub fn render(
         // The light projected once (SH and SG rotate exactly; the
         // wavelets re-project the rotated map).
         let lc = LightCoefficients::new(&light, &b, fit);
-        let (lsh, lsg) = if a.rotate != 0.0 {
-            (lc.rotated_sh(&rot), lc.rotated_sg(&rot))
-        } else {
-            (lc.sh.clone(), lc.sg.clone())
-        };
-        let lhaar = if a.rotate != 0.0 {
-            Some(lc.project_haar(&lit))
-        } else {
-            lc.haar.clone()
-        };
+        let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+        let (lsh, lsg, lhaar) = (lr.sh, lr.sg, lr.haar);
         println!(
             "  light projection (once per light, CPU) {:.1} ms",
             tl.elapsed().as_secs_f64() * 1e3
@@ -613,16 +605,8 @@ pub fn compare(
     // The light projected once, unrotated; SH and SG rotate their
     // coefficients exactly, the wavelets re-project the rotated map.
     let lc = LightCoefficients::new(&light, &b, fit);
-    let (lsh, lsg) = if a.rotate != 0.0 {
-        (lc.rotated_sh(&rot), lc.rotated_sg(&rot))
-    } else {
-        (lc.sh.clone(), lc.sg.clone())
-    };
-    let lhaar = if a.rotate != 0.0 {
-        Some(lc.project_haar(&lit))
-    } else {
-        lc.haar.clone()
-    };
+    let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+    let (lsh, lsg, lhaar) = (lr.sh, lr.sg, lr.haar);
     let frames = vec![
         neural_method(&nf, &models, p),
         methods::sh_frame(
@@ -648,8 +632,8 @@ pub fn compare(
     let mean = |img: &Image| {
         let mut m = [0f64; 3];
         for &i in &v.index {
-            for c in 0..3 {
-                m[c] += img.rgb[i as usize][c] as f64;
+            for (acc, &x) in m.iter_mut().zip(&img.rgb[i as usize]) {
+                *acc += x as f64;
             }
         }
         m.map(|x| x / v.index.len().max(1) as f64)
