@@ -468,8 +468,17 @@ fn no_fp16_runs_the_fp32_variants() {
 fn bake_without_the_train_feature_says_how_to_build_it() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
-    let r = nbf(&["bake", "--env", "builtin:sky", "--out", out.to_str().unwrap()]);
+    let r = nbf(&[
+        "bake",
+        "--env",
+        "builtin:sky",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let err = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success() && err.contains("--features train"), "{err}");
+    assert!(
+        !r.status.success() && err.contains("--features train"),
+        "{err}"
+    );
     assert!(!out.exists());
 }
