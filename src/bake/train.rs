@@ -13,8 +13,8 @@ use crate::kernels::encoder::Encoder;
 use crate::nn::models::Models;
 use crate::nn::train::TrainMlp;
 use crate::nn::train::data::Rng;
+use crate::nn::train::dense::{DenseInput, DenseLoss, DenseTrainer};
 use crate::nn::train::model::relative_l1;
-use crate::nn::train::trainer::{AdamW, load_params_extra, save_params_extra};
 use crate::nn::{MlpWeights, WeightsDtype};
 use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
@@ -234,30 +234,6 @@ impl BakeData {
             1,
         )?;
         Ok((x, self.targets.index_select(&f, 0)?))
-    }
-
-    /// A training batch for [`TrainMlp::forward_split`]: `picks` index the
-    /// training angles, `px` the pixels; returns the picks as a tensor, the
-    /// pixels' latents and the targets.
-    fn train_batch(
-        &self,
-        picks: &[u32],
-        px: &[u32],
-    ) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
-        let dev = self.light_z.device();
-        let pick = Tensor::from_slice(picks, picks.len(), dev)?;
-        let p = Tensor::from_slice(px, px.len(), dev)?;
-        let flat: Vec<u32> = picks
-            .iter()
-            .zip(px)
-            .map(|(&k, &p)| self.train_rows[k as usize] * self.pixels as u32 + p)
-            .collect();
-        let f = Tensor::from_vec(flat, picks.len(), dev)?;
-        Ok((
-            pick,
-            self.pixel_z.index_select(&p, 0)?,
-            self.targets.index_select(&f, 0)?,
-        ))
     }
 
     /// The error of `net` on every pair of `rows` × `px` (up to `limit`
@@ -563,72 +539,88 @@ pub fn bake(
     // after training): 2^17 pairs per set bound the time of a check.
     let limit = 1 << 17;
     let before = data.errors(&base, limit).map_err(candle(&o.out))?;
-    let net = TrainMlp::from_weights(head_spec, head_w, &dev).map_err(candle(&o.out))?;
-    let vars = net.vars();
-    let mut opt = AdamW::new(&vars, o.lr).map_err(candle(&ckpt))?;
+    let mut net = DenseTrainer::from_weights(head_spec, head_w, o.lr)?;
     let mut rng = Rng::new(o.seed ^ 0xBA4E);
     let mut train_s = 0.0;
     let mut resumed = false;
     if ckpt.exists() {
-        let (state, extra) = load_params_extra(&ckpt, &vars, &mut opt).map_err(candle(&ckpt))?;
+        let (state, extra) = net.load(&ckpt).map_err(candle(&ckpt))?;
         rng = Rng::from_state(state);
         train_s = extra.first().copied().unwrap_or(0.0);
         resumed = true;
         progress(&Progress::Resumed {
-            step: opt.step,
+            step: net.step,
             spent_s: targets_s + train_s,
         });
     }
-    // The training angles' light latents: the first layer's light term is
-    // computed once per angle and step, not once per pair.
-    let train_z = {
+    // The step reads plain rows: the training angles' light latents (the
+    // first layer's light term is computed once per angle and step, not
+    // once per pair), every pixel's latents and every pair's target.
+    let flat = |t: &Tensor| -> candle_core::Result<Vec<f32>> { t.flatten_all()?.to_vec1() };
+    let (train_z, pixel_z, targets) = (|| -> candle_core::Result<_> {
         let r = &data.train_rows;
-        let t = Tensor::from_slice(r, r.len(), &dev).map_err(candle(&o.out))?;
-        data.light_z.index_select(&t, 0).map_err(candle(&o.out))?
-    };
+        let rows = Tensor::from_slice(r, r.len(), &dev)?;
+        Ok((
+            flat(&data.light_z.index_select(&rows, 0)?)?,
+            flat(&data.pixel_z)?,
+            flat(&data.targets)?,
+        ))
+    })()
+    .map_err(candle(&o.out))?;
+    let width = head_spec.input_width() - head_spec.inputs[0];
+    let (mut rest, mut y) = (vec![0f32; o.batch * width], vec![0f32; o.batch * 3]);
     let val_small = 1 << 13;
     let t0 = Instant::now();
     let start_s = train_s;
     let mut last_save = Instant::now();
     let budget_train = (o.budget_s - targets_s).max(0.0);
+    let as_candle = |net: &DenseTrainer| {
+        TrainMlp::from_weights(head_spec, &net.export(), &dev).map_err(candle(&o.out))
+    };
     loop {
         let spent = start_s + t0.elapsed().as_secs_f64();
-        if spent >= budget_train || o.max_steps.is_some_and(|m| opt.step >= m) {
+        if spent >= budget_train || o.max_steps.is_some_and(|m| net.step >= m) {
             break;
         }
         // Cosine decay over the budget (or the step limit when it binds first).
         let frac = match o.max_steps {
-            Some(m) => (opt.step as f64 / m.max(1) as f64).max(spent / budget_train.max(1e-9)),
+            Some(m) => (net.step as f64 / m.max(1) as f64).max(spent / budget_train.max(1e-9)),
             None => spent / budget_train.max(1e-9),
         }
         .min(1.0);
-        opt.lr = o.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
+        net.lr = o.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
         let picks: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();
-        let px: Vec<u32> = (0..o.batch)
-            .map(|_| data.train_pixels[rng.below(data.train_pixels.len())])
-            .collect();
-        let mut step = || -> candle_core::Result<f32> {
-            let (pick, rest, y) = data.train_batch(&picks, &px)?;
-            let loss = relative_l1(&net.forward_split(&train_z, &pick, &rest)?, &y)?;
-            let grads = loss.backward()?;
-            opt.update(&vars, &grads)?;
-            loss.to_scalar::<f32>()
+        for (k, &pick) in picks.iter().enumerate() {
+            let p = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+            rest[k * width..][..width].copy_from_slice(&pixel_z[p * width..][..width]);
+            let pair = data.train_rows[pick as usize] as usize * data.pixels + p;
+            y[k * 3..][..3].copy_from_slice(&targets[pair * 3..][..3]);
+        }
+        let x = DenseInput::Split {
+            first: &train_z,
+            pick: &picks,
+            rest: &rest,
         };
-        let loss = step().map_err(candle(&o.out))?;
+        let loss = net.train_step(x, &y, DenseLoss::Relative)?;
         let mut val = f32::NAN;
         if last_save.elapsed().as_secs_f64() > 10.0 {
             val = data
-                .error(&net, &data.train_rows, &data.held_pixels, val_small)
+                .error(
+                    &as_candle(&net)?,
+                    &data.train_rows,
+                    &data.held_pixels,
+                    val_small,
+                )
                 .map_err(candle(&o.out))?
                 .rel;
             let s = start_s + t0.elapsed().as_secs_f64();
-            save_params_extra(&ckpt, &vars, &opt, rng.state(), &[s]).map_err(candle(&ckpt))?;
+            net.save(&ckpt, rng.state(), &[s]).map_err(candle(&ckpt))?;
             last_save = Instant::now();
         }
         progress(&Progress::Step {
-            step: opt.step,
+            step: net.step,
             max_steps: o.max_steps,
             spent_s: targets_s + start_s + t0.elapsed().as_secs_f64(),
             budget_s: o.budget_s,
@@ -637,7 +629,10 @@ pub fn bake(
         });
     }
     train_s = start_s + t0.elapsed().as_secs_f64();
-    save_params_extra(&ckpt, &vars, &opt, rng.state(), &[train_s]).map_err(candle(&ckpt))?;
+    net.save(&ckpt, rng.state(), &[train_s])
+        .map_err(candle(&ckpt))?;
+    let steps = net.step;
+    let net = as_candle(&net)?;
     let after = data.errors(&net, limit).map_err(candle(&o.out))?;
 
     // The folder: every network (Models::load opens it), the baked head
@@ -649,7 +644,7 @@ pub fn bake(
         head: head_name,
         valid_pixels: lat.index.len(),
         train_pixels: data.train_pixels.len(),
-        steps: opt.step,
+        steps,
         targets_s,
         train_s,
         before,

@@ -5,6 +5,7 @@
 
 pub mod curve;
 pub mod data;
+pub mod dense;
 pub mod eval;
 pub mod latent;
 pub mod model;

@@ -1,0 +1,665 @@
+//! An MLP trained on the CPU without a tensor graph: forward, backward and
+//! AdamW over flat buffers that live as long as the trainer.
+//!
+//! The heads' steps are small matrix products (a 1024-row batch through
+//! 256-wide layers is about one GFLOP forward and backward). Through candle
+//! most of a step went to what surrounds the products — a fresh buffer per
+//! op, zeroing it, one pass per elementwise op, the graph walk — and the
+//! products themselves were about a sixth of it. Here every product is one
+//! `gemm` call (the crate candle uses, with its AVX-512 kernels) writing
+//! into a buffer kept from the last step, bias and activation are fused in
+//! one pass over the result, and the activation's derivative is read from
+//! the stored outputs (a LeakyReLU with a positive slope keeps the sign).
+//!
+//! The numbers are those of [`super::TrainMlp`] with candle's autograd and
+//! [`super::trainer::AdamW`] up to summation order (a test compares the
+//! gradients and a step), and checkpoints use the same file layout as
+//! [`super::trainer::save_params_extra`].
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+use crate::kernels::dense::{Activation, DenseShape};
+use crate::nn::{MlpSpec, MlpWeights};
+
+/// The loss the trainer differentiates (mean over every output value).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DenseLoss {
+    /// |x − y| (the rotation net's latent L1).
+    L1,
+    /// |x − y| / (|y| + 0.01) (the paper's DPI/TPI loss).
+    Relative,
+    /// |x − y| / (mean_c |y| + 0.01): one scale per row shared by its channels.
+    SharedRelative,
+}
+
+/// The rows a step reads.
+#[derive(Clone, Copy, Debug)]
+pub enum DenseInput<'a> {
+    /// n × input_width, row-major.
+    Rows(&'a [f32]),
+    /// The first-layer split: the first input segment as `u` distinct rows
+    /// (`first`, u × inputs[0]) selected per row by `pick`, the remaining
+    /// segments as `rest` (n × (input_width − inputs[0])). W·z for the
+    /// first segment is computed once per distinct row.
+    Split {
+        first: &'a [f32],
+        pick: &'a [u32],
+        rest: &'a [f32],
+    },
+}
+
+/// An [`MlpSpec`]'s parameters, their gradients and AdamW moments, and the
+/// activations of the last batch.
+pub struct DenseTrainer {
+    spec: MlpSpec,
+    shapes: Vec<DenseShape>,
+    /// Per layer: m × k row-major (as [`MlpWeights`]), then the m biases.
+    params: Vec<(Vec<f32>, Vec<f32>)>,
+    grads: Vec<(Vec<f32>, Vec<f32>)>,
+    adam_m: Vec<(Vec<f32>, Vec<f32>)>,
+    adam_v: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Outputs of every layer for the last batch (n × m each).
+    acts: Vec<Vec<f32>>,
+    /// The gradient flowing back into a layer's output, two buffers in turn.
+    delta: [Vec<f32>; 2],
+    /// The first layer's term of the split's distinct rows (u × m0), and
+    /// the per-distinct-row sums of its gradient.
+    light_term: Vec<f32>,
+    light_grad: Vec<f32>,
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+    pub step: usize,
+    parallelism: Parallelism,
+}
+
+fn invalid(spec: &MlpSpec, why: String) -> crate::Error {
+    crate::Error::InvalidArgument {
+        kernel: format!("{} trainer", spec.name),
+        why,
+    }
+}
+
+fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
+    p.iter()
+        .map(|(w, b)| (vec![0.0; w.len()], vec![0.0; b.len()]))
+        .collect()
+}
+
+fn act_value(a: Activation, v: f32) -> f32 {
+    match a {
+        Activation::None => v,
+        Activation::Relu => v.max(0.0),
+        Activation::LeakyRelu(s) => {
+            if v >= 0.0 {
+                v
+            } else {
+                s * v
+            }
+        }
+    }
+}
+
+/// d act / d pre-activation from the activation's output `y` (ReLU: 0 where
+/// the output is 0; LeakyReLU with slope s > 0: s where the output is
+/// negative).
+fn act_slope(a: Activation, y: f32) -> f32 {
+    match a {
+        Activation::None => 1.0,
+        Activation::Relu => {
+            if y > 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        }
+        Activation::LeakyRelu(s) => {
+            if y >= 0.0 {
+                1.0
+            } else {
+                s
+            }
+        }
+    }
+}
+
+/// dst (m × n) := (accumulate ? dst : 0) + lhs (m × k) · rhs (k × n), each
+/// matrix given by a pointer and its (row, column) strides.
+///
+/// # Safety
+/// Every index the strides reach for these extents must lie inside the
+/// buffer behind its pointer, and `dst` must not overlap the others.
+#[allow(clippy::too_many_arguments)]
+unsafe fn product(
+    (m, n, k): (usize, usize, usize),
+    dst: (*mut f32, isize, isize),
+    lhs: (*const f32, isize, isize),
+    rhs: (*const f32, isize, isize),
+    accumulate: bool,
+    par: Parallelism,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the caller's contract; gemm reads `dst` only when asked to
+    // accumulate.
+    unsafe {
+        gemm::gemm(
+            m, n, k, dst.0, dst.2, dst.1, accumulate, lhs.0, lhs.2, lhs.1, rhs.0, rhs.2, rhs.1,
+            1.0, 1.0, false, false, false, par,
+        )
+    }
+}
+
+impl DenseTrainer {
+    /// The trainer at `w`'s parameters, AdamW moments zero, step 0.
+    pub fn from_weights(spec: &MlpSpec, w: &MlpWeights, lr: f64) -> crate::Result<DenseTrainer> {
+        let shapes = spec.layers();
+        let bad = || {
+            invalid(
+                spec,
+                format!("weights do not match the layers {:?}", spec.widths()),
+            )
+        };
+        if shapes.len() != w.layers.len() {
+            return Err(bad());
+        }
+        for (s, (wl, bl)) in shapes.iter().zip(&w.layers) {
+            if wl.len() != s.m * s.k || bl.len() != s.m {
+                return Err(bad());
+            }
+        }
+        let params = w.layers.clone();
+        Ok(DenseTrainer {
+            spec: spec.clone(),
+            grads: zeros_like(&params),
+            adam_m: zeros_like(&params),
+            adam_v: zeros_like(&params),
+            acts: vec![Vec::new(); shapes.len()],
+            delta: [Vec::new(), Vec::new()],
+            light_term: Vec::new(),
+            light_grad: Vec::new(),
+            shapes,
+            params,
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-5,
+            step: 0,
+            parallelism: Parallelism::Rayon(0),
+        })
+    }
+
+    pub fn spec(&self) -> &MlpSpec {
+        &self.spec
+    }
+
+    /// One thread for every product (tests comparing against a
+    /// single-threaded reference; small batches).
+    pub fn single_threaded(mut self) -> Self {
+        self.parallelism = Parallelism::None;
+        self
+    }
+
+    pub fn export(&self) -> MlpWeights {
+        MlpWeights {
+            layers: self.params.clone(),
+        }
+    }
+
+    /// Gradients of the last [`DenseTrainer::backward`], per layer (w, b).
+    pub fn gradients(&self) -> &[(Vec<f32>, Vec<f32>)] {
+        &self.grads
+    }
+
+    fn check_input(&self, x: &DenseInput) -> crate::Result<usize> {
+        let k = self.spec.input_width();
+        let k0 = self.spec.inputs[0];
+        let bad = |what: String| invalid(&self.spec, what);
+        match x {
+            DenseInput::Rows(v) => {
+                if v.len() % k != 0 {
+                    return Err(bad(format!("{} inputs are not rows of {k}", v.len())));
+                }
+                Ok(v.len() / k)
+            }
+            DenseInput::Split { first, pick, rest } => {
+                let u = first.len() / k0.max(1);
+                if first.len() != u * k0 {
+                    return Err(bad(format!(
+                        "{} first-segment values, not rows of {k0}",
+                        first.len()
+                    )));
+                }
+                if rest.len() != pick.len() * (k - k0) {
+                    return Err(bad(format!(
+                        "{} remaining inputs for {} rows of {}",
+                        rest.len(),
+                        pick.len(),
+                        k - k0
+                    )));
+                }
+                if let Some(&p) = pick.iter().find(|&&p| p as usize >= u) {
+                    return Err(bad(format!("pick {p} past the {u} distinct rows")));
+                }
+                Ok(pick.len())
+            }
+        }
+    }
+
+    /// The network's outputs for `x` (n × output), kept for a backward.
+    pub fn forward(&mut self, x: DenseInput) -> crate::Result<&[f32]> {
+        let n = self.check_input(&x)?;
+        let par = self.parallelism;
+        let k_in = self.spec.input_width();
+        let k0 = self.spec.inputs[0];
+        for (i, s) in self.shapes.iter().enumerate() {
+            let (m, k) = (s.m, s.k);
+            let (before, rest) = self.acts.split_at_mut(i);
+            let out = &mut rest[0];
+            out.resize(n * m, 0.0);
+            let (w, b) = &self.params[i];
+            let dst = (out.as_mut_ptr(), m as isize, 1);
+            // W^T as a k × m matrix: element (kk, j) is w[j·k + kk].
+            let wt = |col0: usize| (w[col0..].as_ptr(), 1isize, k as isize);
+            match (i, &x) {
+                (0, DenseInput::Rows(v)) => unsafe {
+                    // SAFETY: v is n × k_in (checked), out n × m, w m × k.
+                    product(
+                        (n, m, k),
+                        dst,
+                        (v.as_ptr(), k_in as isize, 1),
+                        wt(0),
+                        false,
+                        par,
+                    );
+                },
+                (0, DenseInput::Split { first, pick, rest }) => {
+                    let kr = k_in - k0;
+                    let u = first.len() / k0.max(1);
+                    self.light_term.resize(u * m, 0.0);
+                    unsafe {
+                        // SAFETY: rest is n × kr and first u × k0 (checked);
+                        // the columns k0.. and ..k0 of w are inside it.
+                        product(
+                            (n, m, kr),
+                            dst,
+                            (rest.as_ptr(), kr as isize, 1),
+                            wt(k0),
+                            false,
+                            par,
+                        );
+                        product(
+                            (u, m, k0),
+                            (self.light_term.as_mut_ptr(), m as isize, 1),
+                            (first.as_ptr(), k0 as isize, 1),
+                            wt(0),
+                            false,
+                            Parallelism::None,
+                        );
+                    }
+                    let lt = &self.light_term;
+                    out.par_chunks_mut(m)
+                        .zip(pick.par_iter())
+                        .for_each(|(row, &p)| {
+                            let l = &lt[p as usize * m..][..m];
+                            for (o, &t) in row.iter_mut().zip(l) {
+                                *o += t;
+                            }
+                        });
+                }
+                _ => unsafe {
+                    let a = &before[i - 1];
+                    // SAFETY: the previous layer's output is n × k.
+                    product(
+                        (n, m, k),
+                        dst,
+                        (a.as_ptr(), k as isize, 1),
+                        wt(0),
+                        false,
+                        par,
+                    );
+                },
+            }
+            let act = s.act;
+            out.par_chunks_mut(m).for_each(|row| {
+                for (o, &bb) in row.iter_mut().zip(b.iter()) {
+                    *o = act_value(act, *o + bb);
+                }
+            });
+        }
+        Ok(self.acts.last().map(|v| &v[..]).unwrap_or(&[]))
+    }
+
+    /// The loss of the last forward's outputs against `target` (n × output)
+    /// and every parameter's gradient; `x` must be the forward's input.
+    pub fn backward(
+        &mut self,
+        x: DenseInput,
+        target: &[f32],
+        loss: DenseLoss,
+    ) -> crate::Result<f32> {
+        let n = self.check_input(&x)?;
+        let c = self.spec.output;
+        let last = self.shapes.len() - 1;
+        if self.acts[last].len() != n * c || target.len() != n * c {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "backward for {} targets after a forward of {} rows",
+                    target.len(),
+                    self.acts[last].len() / c.max(1)
+                ),
+            ));
+        }
+        let par = self.parallelism;
+        let k_in = self.spec.input_width();
+        let k0 = self.spec.inputs[0];
+        let count = (n * c) as f32;
+
+        // The loss and its gradient at the output, times the output
+        // activation's slope.
+        let out_act = self.shapes[last].act;
+        let [d_cur, d_next] = &mut self.delta;
+        d_cur.resize(n * c, 0.0);
+        let y = &self.acts[last];
+        let total: f64 = d_cur
+            .par_chunks_mut(c)
+            .zip(y.par_chunks(c))
+            .zip(target.par_chunks(c))
+            .map(|((d, yr), tr)| {
+                let shared = match loss {
+                    DenseLoss::SharedRelative => {
+                        1.0 / (tr.iter().map(|v| v.abs()).sum::<f32>() / c as f32 + 0.01)
+                    }
+                    _ => 0.0,
+                };
+                let mut s = 0f64;
+                for ((dv, &o), &t) in d.iter_mut().zip(yr).zip(tr) {
+                    let scale = match loss {
+                        DenseLoss::L1 => 1.0,
+                        DenseLoss::Relative => 1.0 / (t.abs() + 0.01),
+                        DenseLoss::SharedRelative => shared,
+                    };
+                    let e = o - t;
+                    s += (e.abs() * scale) as f64;
+                    let sign = if e > 0.0 {
+                        1.0
+                    } else if e < 0.0 {
+                        -1.0
+                    } else {
+                        0.0
+                    };
+                    *dv = sign * scale / count * act_slope(out_act, o);
+                }
+                s
+            })
+            .sum();
+
+        for i in (0..=last).rev() {
+            let s = self.shapes[i];
+            let (m, k) = (s.m, s.k);
+            let (gw, gb) = &mut self.grads[i];
+            // Bias: the column sums of δ.
+            gb.iter_mut().for_each(|v| *v = 0.0);
+            for row in d_cur.chunks(m) {
+                for (g, &d) in gb.iter_mut().zip(row) {
+                    *g += d;
+                }
+            }
+            // δ^T as an m × n matrix: element (j, r) is δ[r·m + j].
+            let dt = (d_cur.as_ptr(), 1isize, m as isize);
+            let mut gdst = |col0: usize| (gw[col0..].as_mut_ptr(), k as isize, 1isize);
+            match (i, &x) {
+                (0, DenseInput::Rows(v)) => unsafe {
+                    // SAFETY: v is n × k_in, δ n × m, gw m × k.
+                    product(
+                        (m, k, n),
+                        gdst(0),
+                        dt,
+                        (v.as_ptr(), k_in as isize, 1),
+                        false,
+                        par,
+                    );
+                },
+                (0, DenseInput::Split { first, pick, rest }) => {
+                    let kr = k_in - k0;
+                    let u = first.len() / k0.max(1);
+                    unsafe {
+                        // SAFETY: rest n × kr into the columns k0.. of gw.
+                        product(
+                            (m, kr, n),
+                            gdst(k0),
+                            dt,
+                            (rest.as_ptr(), kr as isize, 1),
+                            false,
+                            par,
+                        );
+                    }
+                    // The first segment: δ summed per distinct row, then
+                    // (u × m)^T · first (u × k0).
+                    self.light_grad.clear();
+                    self.light_grad.resize(u * m, 0.0);
+                    for (row, &p) in d_cur.chunks(m).zip(pick.iter()) {
+                        let g = &mut self.light_grad[p as usize * m..][..m];
+                        for (gv, &d) in g.iter_mut().zip(row) {
+                            *gv += d;
+                        }
+                    }
+                    unsafe {
+                        // SAFETY: light_grad u × m, first u × k0, into the
+                        // columns ..k0 of gw.
+                        product(
+                            (m, k0, u),
+                            gdst(0),
+                            (self.light_grad.as_ptr(), 1, m as isize),
+                            (first.as_ptr(), k0 as isize, 1),
+                            false,
+                            Parallelism::None,
+                        );
+                    }
+                }
+                _ => {
+                    let a = &self.acts[i - 1];
+                    unsafe {
+                        // SAFETY: the previous output is n × k.
+                        product(
+                            (m, k, n),
+                            gdst(0),
+                            dt,
+                            (a.as_ptr(), k as isize, 1),
+                            false,
+                            par,
+                        );
+                    }
+                    // δ for the previous layer: (δ · W) ⊙ act'(its output).
+                    d_next.resize(n * k, 0.0);
+                    let w = &self.params[i].0;
+                    unsafe {
+                        // SAFETY: δ n × m, w m × k, d_next n × k.
+                        product(
+                            (n, k, m),
+                            (d_next.as_mut_ptr(), k as isize, 1),
+                            (d_cur.as_ptr(), m as isize, 1),
+                            (w.as_ptr(), k as isize, 1),
+                            false,
+                            par,
+                        );
+                    }
+                    let act = self.shapes[i - 1].act;
+                    d_next
+                        .par_chunks_mut(k)
+                        .zip(a.par_chunks(k))
+                        .for_each(|(d, av)| {
+                            for (dv, &y) in d.iter_mut().zip(av) {
+                                *dv *= act_slope(act, y);
+                            }
+                        });
+                    std::mem::swap(d_cur, d_next);
+                }
+            }
+        }
+        Ok((total / count as f64) as f32)
+    }
+
+    /// One AdamW update from the last backward's gradients (the same rule
+    /// as [`super::trainer::AdamW`]).
+    pub fn update(&mut self) {
+        self.step += 1;
+        let t = self.step as i32;
+        let c1 = (1.0 - self.beta1.powi(t)) as f32;
+        let c2 = (1.0 - self.beta2.powi(t)) as f32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let (lr, eps) = (self.lr as f32, self.eps as f32);
+        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let layers = self
+            .params
+            .iter_mut()
+            .zip(&self.grads)
+            .zip(self.adam_m.iter_mut().zip(self.adam_v.iter_mut()));
+        for ((p, g), (m, v)) in layers {
+            let parts = [
+                (&mut p.0, &g.0, &mut m.0, &mut v.0),
+                (&mut p.1, &g.1, &mut m.1, &mut v.1),
+            ];
+            for (p, g, m, v) in parts {
+                p.par_chunks_mut(4096)
+                    .zip(g.par_chunks(4096))
+                    .zip(m.par_chunks_mut(4096))
+                    .zip(v.par_chunks_mut(4096))
+                    .for_each(|(((p, g), m), v)| {
+                        for i in 0..p.len() {
+                            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                            let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+                            p[i] = p[i] * decay - upd * lr;
+                        }
+                    });
+            }
+        }
+    }
+
+    /// forward, backward and update: the step's loss (before the update).
+    pub fn train_step(
+        &mut self,
+        x: DenseInput,
+        target: &[f32],
+        loss: DenseLoss,
+    ) -> crate::Result<f32> {
+        self.forward(x)?;
+        let l = self.backward(x, target, loss)?;
+        self.update();
+        Ok(l)
+    }
+
+    /// Parameters, AdamW moments, the step, `rng_state` and `extra` into
+    /// `path` (through a temporary file and a rename), in the layout of
+    /// [`super::trainer::save_params_extra`].
+    pub fn save(&self, path: &Path, rng_state: u64, extra: &[f64]) -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let mut t: HashMap<String, Tensor> = HashMap::new();
+        if !extra.is_empty() {
+            t.insert(
+                "extra".into(),
+                Tensor::from_slice(extra, extra.len(), &dev)?,
+            );
+        }
+        let mut i = 0;
+        for (l, s) in self.shapes.iter().enumerate() {
+            for (part, shape) in [(0, vec![s.m, s.k]), (1, vec![s.m])] {
+                let pick = |v: &Vec<(Vec<f32>, Vec<f32>)>| -> candle_core::Result<Tensor> {
+                    let data = if part == 0 { &v[l].0 } else { &v[l].1 };
+                    Tensor::from_slice(data, shape.as_slice(), &dev)
+                };
+                t.insert(format!("param.{i:03}"), pick(&self.params)?);
+                t.insert(format!("adam_m.{i:03}"), pick(&self.adam_m)?);
+                t.insert(format!("adam_v.{i:03}"), pick(&self.adam_v)?);
+                i += 1;
+            }
+        }
+        t.insert(
+            "state".into(),
+            Tensor::from_vec(
+                vec![self.step as u32, (rng_state >> 32) as u32, rng_state as u32],
+                3,
+                &dev,
+            )?,
+        );
+        let tmp = path.with_extension("tmp");
+        candle_core::safetensors::save(&t, &tmp)?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+
+    /// What [`DenseTrainer::save`] wrote: parameters, moments and step set,
+    /// the RNG state and the extra numbers returned.
+    pub fn load(&mut self, path: &Path) -> candle_core::Result<(u64, Vec<f64>)> {
+        let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+        let extra: Vec<f64> = match t.get("extra") {
+            Some(e) => e.to_vec1()?,
+            None => Vec::new(),
+        };
+        let get = |k: &str, len: usize| -> candle_core::Result<Vec<f32>> {
+            let v: Vec<f32> = t
+                .get(k)
+                .ok_or_else(|| {
+                    candle_core::Error::Msg(format!("{}: no tensor {k}", path.display()))
+                })?
+                .flatten_all()?
+                .to_vec1()?;
+            if v.len() != len {
+                candle_core::bail!(
+                    "{}: {k} has {} values, the model {len}",
+                    path.display(),
+                    v.len()
+                );
+            }
+            Ok(v)
+        };
+        let mut i = 0;
+        for l in 0..self.shapes.len() {
+            for part in 0..2 {
+                let len = if part == 0 {
+                    self.params[l].0.len()
+                } else {
+                    self.params[l].1.len()
+                };
+                let p = get(&format!("param.{i:03}"), len)?;
+                let m = get(&format!("adam_m.{i:03}"), len)?;
+                let v = get(&format!("adam_v.{i:03}"), len)?;
+                let slot = |x: &mut Vec<(Vec<f32>, Vec<f32>)>, val: Vec<f32>| {
+                    if part == 0 {
+                        x[l].0 = val
+                    } else {
+                        x[l].1 = val
+                    }
+                };
+                slot(&mut self.params, p);
+                slot(&mut self.adam_m, m);
+                slot(&mut self.adam_v, v);
+                i += 1;
+            }
+        }
+        let s: Vec<u32> = t
+            .get("state")
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no state", path.display())))?
+            .to_vec1()?;
+        if s.len() != 3 {
+            candle_core::bail!(
+                "{}: the state tensor has {} values, not 3",
+                path.display(),
+                s.len()
+            );
+        }
+        self.step = s[0] as usize;
+        Ok((((s[1] as u64) << 32) | s[2] as u64, extra))
+    }
+}
