@@ -67,6 +67,8 @@ pub struct DenseTrainer {
     acts: Vec<Vec<f32>>,
     /// The gradient flowing back into a layer's output, two buffers in turn.
     delta: [Vec<f32>; 2],
+    /// The loss's gradient at the output (n × output).
+    out_grad: Vec<f32>,
     /// The first layer's term of the split's distinct rows (u × m0), and
     /// the per-distinct-row sums of its gradient.
     light_term: Vec<f32>,
@@ -91,6 +93,54 @@ fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
     p.iter()
         .map(|(w, b)| (vec![0.0; w.len()], vec![0.0; b.len()]))
         .collect()
+}
+
+/// `loss` of `out` against `target` (rows of `c`), its mean over every
+/// value; `d_out` gets the loss's gradient with respect to `out`.
+pub fn loss_gradient(
+    loss: DenseLoss,
+    out: &[f32],
+    target: &[f32],
+    c: usize,
+    d_out: &mut [f32],
+) -> f32 {
+    let count = out.len().max(1) as f32;
+    let total: f64 = d_out
+        .par_chunks_mut(c)
+        .zip(out.par_chunks(c))
+        .zip(target.par_chunks(c))
+        .map(|((d, yr), tr)| {
+            let shared = match loss {
+                DenseLoss::SharedRelative => {
+                    1.0 / (tr.iter().map(|v| v.abs()).sum::<f32>() / c as f32 + 0.01)
+                }
+                _ => 0.0,
+            };
+            let mut s = 0f64;
+            for ((dv, &o), &t) in d.iter_mut().zip(yr).zip(tr) {
+                let scale = match loss {
+                    DenseLoss::L1 => 1.0,
+                    DenseLoss::Relative => 1.0 / (t.abs() + 0.01),
+                    DenseLoss::SharedRelative => shared,
+                };
+                let e = o - t;
+                s += (e.abs() * scale) as f64;
+                *dv = sign(e) * scale / count;
+            }
+            s
+        })
+        .sum();
+    (total / count as f64) as f32
+}
+
+fn sign(e: f32) -> f32 {
+    if e > 0.0 {
+        1.0
+    } else if e < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
 }
 
 fn act_value(a: Activation, v: f32) -> f32 {
@@ -184,6 +234,7 @@ impl DenseTrainer {
             adam_v: zeros_like(&params),
             acts: vec![Vec::new(); shapes.len()],
             delta: [Vec::new(), Vec::new()],
+            out_grad: Vec::new(),
             light_term: Vec::new(),
             light_grad: Vec::new(),
             shapes,
@@ -341,12 +392,7 @@ impl DenseTrainer {
 
     /// The loss of the last forward's outputs against `target` (n × output)
     /// and every parameter's gradient; `x` must be the forward's input.
-    pub fn backward(
-        &mut self,
-        x: DenseInput,
-        target: &[f32],
-        loss: DenseLoss,
-    ) -> crate::Result<f32> {
+    pub fn backward(&mut self, x: DenseInput, target: &[f32], loss: DenseLoss) -> crate::Result<f32> {
         let n = self.check_input(&x)?;
         let c = self.spec.output;
         let last = self.shapes.len() - 1;
@@ -360,49 +406,47 @@ impl DenseTrainer {
                 ),
             ));
         }
+        // The loss and its gradient at the output, into a buffer kept
+        // between steps.
+        let mut d_out = std::mem::take(&mut self.out_grad);
+        d_out.resize(n * c, 0.0);
+        let total = loss_gradient(loss, &self.acts[last], target, c, &mut d_out);
+        self.backward_from(x, &d_out)?;
+        self.out_grad = d_out;
+        Ok(total)
+    }
+
+    /// Every parameter's gradient for a loss whose gradient with respect to
+    /// the last forward's outputs is `d_out` (n × output): for losses the
+    /// caller composes (e.g. on differences of rows).
+    pub fn backward_from(&mut self, x: DenseInput, d_out: &[f32]) -> crate::Result<()> {
+        let n = self.check_input(&x)?;
+        let c = self.spec.output;
+        let last = self.shapes.len() - 1;
+        if self.acts[last].len() != n * c || d_out.len() != n * c {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "an output gradient of {} values after a forward of {} rows",
+                    d_out.len(),
+                    self.acts[last].len() / c.max(1)
+                ),
+            ));
+        }
         let par = self.parallelism;
         let k_in = self.spec.input_width();
         let k0 = self.spec.inputs[0];
-        let count = (n * c) as f32;
-
-        // The loss and its gradient at the output, times the output
+        // δ at the output: the incoming gradient times the output
         // activation's slope.
         let out_act = self.shapes[last].act;
         let [d_cur, d_next] = &mut self.delta;
-        d_cur.resize(n * c, 0.0);
-        let y = &self.acts[last];
-        let total: f64 = d_cur
-            .par_chunks_mut(c)
-            .zip(y.par_chunks(c))
-            .zip(target.par_chunks(c))
-            .map(|((d, yr), tr)| {
-                let shared = match loss {
-                    DenseLoss::SharedRelative => {
-                        1.0 / (tr.iter().map(|v| v.abs()).sum::<f32>() / c as f32 + 0.01)
-                    }
-                    _ => 0.0,
-                };
-                let mut s = 0f64;
-                for ((dv, &o), &t) in d.iter_mut().zip(yr).zip(tr) {
-                    let scale = match loss {
-                        DenseLoss::L1 => 1.0,
-                        DenseLoss::Relative => 1.0 / (t.abs() + 0.01),
-                        DenseLoss::SharedRelative => shared,
-                    };
-                    let e = o - t;
-                    s += (e.abs() * scale) as f64;
-                    let sign = if e > 0.0 {
-                        1.0
-                    } else if e < 0.0 {
-                        -1.0
-                    } else {
-                        0.0
-                    };
-                    *dv = sign * scale / count * act_slope(out_act, o);
-                }
-                s
-            })
-            .sum();
+        d_cur.clear();
+        d_cur.extend(
+            d_out
+                .iter()
+                .zip(&self.acts[last])
+                .map(|(&d, &o)| d * act_slope(out_act, o)),
+        );
 
         for i in (0..=last).rev() {
             let s = self.shapes[i];
@@ -507,7 +551,7 @@ impl DenseTrainer {
                 }
             }
         }
-        Ok((total / count as f64) as f32)
+        Ok(())
     }
 
     /// One AdamW update from the last backward's gradients (the same rule
