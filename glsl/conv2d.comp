@@ -11,7 +11,7 @@
 // does S*S times the useful work, acceptable for the decoder (reconstruction
 // and training only, never in shading).
 //
-// Same register blocking as dense.comp, for the same reasons (DESIGN.md §5):
+// Same register blocking as dense.comp, for the same reasons (docs/architecture.md):
 // an invocation owns R output pixels x MT output channels; per kernel tap it
 // gathers each pixel's input texel (8 channels per fetch, channels-last) and
 // reads the weights at lane-uniform texels, each word reused for R pixels.
@@ -25,7 +25,7 @@
 //   w  [blocks][K*K][cs_in][MT] texel buffer: block j = output channels
 //      j*MT..j*MT+MT, W[co][ci][ky][kx] at ((ky*K + kx)*cs_in + ci)*MT + co%MT
 //   b  [blocks*MT] bias
-// Octahedral wrap (DESIGN.md §2) on the texel grid of a square map:
+// Octahedral wrap (docs/architecture.md, "The sphere") on the texel grid of a square map:
 //   (-1-i, j) -> (i, N-1-j), (N+i, j) -> (N-1-i, N-1-j), same for rows.
 #extension GL_GOOGLE_include_directive : require
 #extension GL_EXT_samplerless_texture_functions : require

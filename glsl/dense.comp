@@ -1,7 +1,7 @@
 #version 450
 // Dense layer y = act(W x + b) over a batch of N rows.
 //
-// Why this shape (measured on lavapipe, DESIGN.md §5): inside a loop every
+// Why this shape (measured on lavapipe, docs/architecture.md): inside a loop every
 // buffer load, lane-uniform or not, costs about as much as a gather (60-80
 // cycles per uvec4 for 8 lanes), while ALU work, and even spilled registers,
 // are cheap. So each invocation owns R rows x MT outputs (128 accumulators,

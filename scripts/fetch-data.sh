@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fetches the real data of DESIGN.md §8 into data/ (git-ignored), pinned and
+# Fetches the real data (docs/architecture.md, "Real data") into data/ (git-ignored), pinned and
 # SHA-256 checked; idempotent. Needs apt (Debian 12) and npm.
 #   data/envmaps/*.exr   CC0 HDRIs (Greg Zaal / HDRI Haven) from blender-data 3.4.1, 1024x512,
 #                        DWAB-compressed (the exr crate 1.74 decodes them)

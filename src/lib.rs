@@ -2,11 +2,19 @@
 //! hand-written Vulkan compute kernels, each checked against a scalar Rust
 //! reference.
 //!
-//! - [`vk`]: the runtime (device, buffers, pipelines, recording, profiling).
-//! - [`kernels`]: one module per kernel family: the typed launcher and the
-//!   scalar reference side by side.
-//! - [`bake`]: a scene's own fine-tuned shading net, the paper's per-scene
-//!   regime (the training itself needs the feature `train`).
+//! Layers, lowest first (docs/architecture.md has them with one frame's
+//! data flow and the kernel conventions):
+//! - [`vk`] (the runtime: device, buffers, pipelines, recording,
+//!   profiling), [`sphere`] (the octahedral map, environment maps,
+//!   rotation), [`basis`] (SH, Haar wavelets, spherical Gaussians),
+//!   [`metrics`], and the network shapes of [`nn`];
+//! - [`kernels`]: one module per kernel family, the typed launcher and the
+//!   scalar reference side by side;
+//! - [`scene`]: meshes, camera and materials, and the precompute that
+//!   traces and encodes a view's per-pixel maps;
+//! - [`render`]: frames per method, comparisons, benches, stress;
+//! - training (`nn::train`, feature `train`) and [`bake`], a scene's own
+//!   fine-tuned shading net (the paper's per-scene regime).
 
 pub mod bake;
 pub mod basis;

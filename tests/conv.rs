@@ -9,7 +9,7 @@ use nbf::kernels::{Precision, Rows};
 
 #[test]
 fn wrap_matches_the_continuous_formula() {
-    // DESIGN.md §2 on [0,1]²: u<0 → (−u, 1−v); u>1 → (2−u, 1−v); v<0 → (1−u, −v); v>1 → (1−u, 2−v),
+    // The wrap of docs/architecture.md ("The sphere") on [0,1]²: u<0 → (−u, 1−v); u>1 → (2−u, 1−v); v<0 → (1−u, −v); v>1 → (1−u, 2−v),
     // applied to texel centres of an n×n map, for every texel within 2 of the border.
     let n = 9i64;
     let wrap_uv = |mut u: f64, mut v: f64| {

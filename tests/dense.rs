@@ -102,7 +102,7 @@ fn check(ctx: &Context, p: Precision, c: &Case, specialized: bool) -> Dense {
 
 fn cases() -> Vec<Case> {
     vec![
-        // The odd shapes: N not a multiple of the 512-row tile, K=144, M=200.
+        // Odd shapes: N not a multiple of the 512-row tile, K=144, M=200.
         Case {
             n: 1003,
             shape: DenseShape {

@@ -1,4 +1,4 @@
-//! Resource hygiene, device limits and concurrency (issue 8): contexts
+//! Resource hygiene, device limits and concurrency: contexts
 //! created and dropped 100 times running every kernel family leak nothing
 //! (the validation layer reports undestroyed objects when the device is
 //! destroyed) and the process does not grow; the whole render path under

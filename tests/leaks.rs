@@ -1,4 +1,4 @@
-//! Resource hygiene (issue 8), alone in its test binary so that the
+//! Resource hygiene, alone in its test binary so that the
 //! process's resident memory is this test's: contexts created and dropped
 //! 100 times leak no Vulkan object and do not grow the process.
 mod common;

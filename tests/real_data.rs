@@ -1,4 +1,4 @@
-//! The real environment maps of DESIGN.md §8 (CC0 HDRIs shipped in Debian's
+//! The real environment maps of scripts/fetch-data.sh (CC0 HDRIs shipped in Debian's
 //! blender-data), fetched by scripts/fetch-data.sh into data/ (CI runs it
 //! first). Without data/ these tests say so and pass, except in CI.
 use std::path::PathBuf;

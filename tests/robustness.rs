@@ -1,4 +1,4 @@
-//! Bad input never takes the caller down (issue 8): every broken file —
+//! Bad input never takes the caller down: every broken file —
 //! weights, environment maps, meshes, latent caches — through the CLI gets
 //! an error that names the file and the problem; nothing panics; no output
 //! file is left half-written. (The library-level cases are in

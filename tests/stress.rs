@@ -1,4 +1,4 @@
-//! Numerical stress (issue 8; `nbf stress` prints the same figures): every
+//! Numerical stress (`nbf stress` prints the same figures): every
 //! method across twelve decades of light scale and on lights whose texels
 //! span 1e-8 … 1e6, in fp16 storage and fp32; special transport maps; and
 //! long chains of small latent rotations.

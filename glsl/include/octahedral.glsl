@@ -1,5 +1,5 @@
 // Clarberg's equal-area octahedral mapping, square [0,1]^2 -> unit sphere
-// (DESIGN.md section 2; the same arithmetic as sphere::octahedral::square_to_sphere).
+// (docs/architecture.md, "The sphere"; the same arithmetic as sphere::octahedral::square_to_sphere).
 vec3 square_to_sphere(vec2 p) {
     const float u = 2.0 * p.x - 1.0, v = 2.0 * p.y - 1.0;
     const float up = abs(u), vp = abs(v);

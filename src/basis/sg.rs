@@ -1,7 +1,8 @@
 //! Spherical Gaussians G(v) = a·exp(λ(μ·v − 1)) (isotropic lobes, RGB
 //! amplitude): closed-form integrals, double and triple product integrals of
-//! mixtures, and rotation (DESIGN.md §6). Storage per lobe: axis 2 (as a
-//! direction), sharpness 1, amplitude 1 per channel.
+//! mixtures, and rotation (docs/architecture.md, "Baselines at equal
+//! storage"). Storage per lobe: axis 2 (as a direction), sharpness 1,
+//! amplitude 1 per channel.
 
 #![allow(clippy::needless_range_loop)] // per-channel math reads clearer indexed
 
@@ -35,7 +36,7 @@ impl Lobe {
 }
 
 /// Stored numbers per channel of a J-lobe fit, each channel with its own
-/// lobes (axis 2, sharpness 1, amplitude 1; DESIGN.md §6): 4J, so J = 16
+/// lobes (axis 2, sharpness 1, amplitude 1): 4J, so J = 16
 /// gives the 64 of the equal-storage comparison.
 pub fn storage_floats(lobes: usize) -> usize {
     4 * lobes

@@ -531,7 +531,7 @@ mod tests {
         };
         let (f, g, h) = (coeffs(1), coeffs(5), coeffs(11));
         // Direct quadrature of the product of the three reconstructions:
-        // degree 21 in cos θ and φ, exact with 11 GL nodes and 22 φ samples (DESIGN §6).
+        // degree 21 in cos θ and φ, exact with 11 GL nodes and 22 φ samples.
         let q = quadrature(11, 22);
         let direct: f64 = q
             .iter()

@@ -428,7 +428,8 @@ fn with_io(spec: &[(u32, u32)], latent_out: bool, latent_in: bool) -> Vec<(u32, 
     s
 }
 
-/// The octahedral wrap of texel (iy, ix) on an n × n map (DESIGN.md §2).
+/// The octahedral wrap of texel (iy, ix) on an n × n map (docs/architecture.md,
+/// "The sphere").
 pub fn wrap_texel(mut iy: i64, mut ix: i64, n: i64) -> (i64, i64) {
     for _ in 0..2 {
         if ix < 0 {

@@ -42,7 +42,8 @@ impl SaturationCounter {
     }
 }
 
-/// Storage and arithmetic precision of a kernel variant (DESIGN.md §4).
+/// Storage and arithmetic precision of a kernel variant (docs/architecture.md,
+/// "Kernel conventions").
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Precision {
     /// fp16 storage, fp32 arithmetic (`*_f16s.spv`): the default where the

@@ -1,4 +1,4 @@
-//! Image metrics (DESIGN.md §7): tonemapping to sRGB, SSIM as Wang et al.
+//! Image metrics (docs/architecture.md, "Metrics"): tonemapping to sRGB, SSIM as Wang et al.
 //! (Gaussian window 11, σ = 1.5, k1 = 0.01, k2 = 0.03, data range 1, mean
 //! over channels), DSSIM = (1 − SSIM)/2, relative L1 and PSNR on linear HDR.
 

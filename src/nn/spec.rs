@@ -123,7 +123,7 @@ pub(crate) fn random_layers(
         .collect()
 }
 
-/// The networks of nbf (DESIGN.md §3). Latents are 3×8×8 = 192 floats.
+/// The networks of nbf (docs/architecture.md, "Networks"). Latents are 3×8×8 = 192 floats.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NetSpec {
     pub latent: usize,

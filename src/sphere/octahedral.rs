@@ -10,7 +10,7 @@ use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 use crate::error::{Error, Result};
 
-/// Square → sphere (DESIGN.md §2).
+/// Square → sphere (docs/architecture.md, "The sphere").
 pub fn square_to_sphere(p: [f32; 2]) -> [f32; 3] {
     let u = 2.0 * p[0] - 1.0;
     let v = 2.0 * p[1] - 1.0;
@@ -25,7 +25,7 @@ pub fn square_to_sphere(p: [f32; 2]) -> [f32; 3] {
     [c.copysign(u) * k, s.copysign(v) * k, z]
 }
 
-/// Sphere → square (DESIGN.md §2); `d` need not be normalised.
+/// Sphere → square (docs/architecture.md, "The sphere"); `d` need not be normalised.
 pub fn sphere_to_square(d: [f32; 3]) -> [f32; 2] {
     let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     let (x, y, z) = (d[0] / l, d[1] / l, d[2] / l);
@@ -83,7 +83,7 @@ pub struct SphericalMap {
 }
 
 impl SphericalMap {
-    /// The default resolution (DESIGN.md: 3×128×128).
+    /// The default resolution (3×128×128).
     pub const DEFAULT_N: usize = 128;
 
     pub fn zeros(n: usize) -> SphericalMap {
@@ -396,7 +396,7 @@ mod tests {
         // A disc of 0.5° radius (smaller than a 128² texel, 1.6° wide) with
         // radiance L: its integral is L·2π(1−cos θ). 32×32 samples per texel
         // (0.05° apart) resolve its edge; the error is the samples straddling
-        // the rim, a few per mille, well inside the 1 % of issue 4.
+        // the rim, a few per mille, well inside 1 %.
         let theta = 0.5f32.to_radians();
         let l = 1e5f32;
         let sun = [0.3f32, 0.4, (1.0f32 - 0.25).sqrt()];

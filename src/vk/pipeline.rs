@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 
 /// The Rust side of one kernel variant: what its launcher binds and pushes.
 /// Bindings are 0..n-1 in set 0, in the order inputs, outputs, weights,
-/// biases (DESIGN.md §4).
+/// biases (docs/architecture.md, "Kernel conventions").
 #[derive(Clone, Copy, Debug)]
 pub struct KernelDesc {
     /// Kernel variant name, e.g. `dense_f16s` (also the profile label).
@@ -34,7 +34,8 @@ pub enum Binding {
     Uniform,
     /// `usamplerBuffer` over a `R32G32B32A32_UINT` view: one fetch returns a
     /// uvec4 (8 halves). On lavapipe a texel fetch is a plain gather, about 2x
-    /// cheaper than an SSBO load at a lane-varying address (DESIGN.md §5).
+    /// cheaper than an SSBO load at a lane-varying address (docs/architecture.md,
+    /// "Why the kernels are shaped for lavapipe").
     TexelRgba32Uint,
 }
 

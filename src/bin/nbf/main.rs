@@ -1,6 +1,6 @@
 //! The `nbf` command line.
 //!
-//! `nbf` with no subcommand runs the main job; `nbf info` describes the device.
+//! `nbf` with no subcommand runs the main job (`nbf render`); `nbf info` describes the device.
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -223,8 +223,9 @@ enum Command {
         #[arg(long)]
         ship: Option<std::path::PathBuf>,
     },
-    /// The main job (the default): one DPI frame with the fused MLP over the valid pixels,
-    /// light term once per frame, checked against the scalar reference, with per-stage GPU times.
+    /// A kernel check: one synthetic DPI frame with the fused MLP over the valid pixels, light
+    /// term once per frame, checked against the scalar reference, with per-stage GPU times
+    /// (the default command is `render`).
     Run {
         /// Frame width and height in pixels (rows = width * height).
         #[arg(long, default_value_t = 256)]
@@ -489,10 +490,9 @@ fn run(opts: &ContextOptions, requested: Option<Precision>, size: usize) -> anyh
         p
     );
     println!(
-        "main job: one DPI frame ({size}x{size}): the fused MLP {:?} over the pixels inside a disc,\n\
-         light term once per frame (first-layer split), seeded He-initialised weights, synthetic latents.\n\
-         (Trained weights, the embedded default scene and rendering arrive with the training and\n\
-         application issues; this run exercises the kernel path they will use.)",
+        "kernel check: one DPI frame ({size}x{size}): the fused MLP {:?} over the pixels inside a disc,\n\
+         light term once per frame (first-layer split), seeded He-initialised weights, synthetic latents:\n\
+         the kernel path of a frame without a scene (`nbf render` shades one).",
         spec.widths()
     );
     let round = |v: Vec<f32>| v.into_iter().map(|x| p.round(x)).collect::<Vec<_>>();

@@ -1,7 +1,7 @@
 //! Training data (`nbf dataset`): spherical functions as N×N octahedral maps,
 //! written as safetensors shards with a manifest.
 //!
-//! - Lights: the real HDRIs of DESIGN.md §8 under random rotations and
+//! - Lights: the real HDRIs of scripts/fetch-data.sh under random rotations and
 //!   exposures (two held out for validation), and procedural lights reaching
 //!   all frequencies: a sun disc of 0.5°–10° over a sky gradient, rectangular
 //!   and spot lights, several small lights. Every light is stored normalised

@@ -122,7 +122,7 @@ impl TrainMlp {
 /// trainable parameters.
 ///
 /// Every layer is a gather and a matrix product, channels last throughout
-/// (stock candle's conv backward is slow on the CPU, DESIGN.md §3): a
+/// (stock candle's conv backward is far slower on the CPU): a
 /// convolution gathers each output's K×K patch (the octahedral wrap or the
 /// zero padding folded into the gather index; a zero row appended for zero
 /// padding) and multiplies by W as a (K²·Cin) × Cout matrix; a transposed
