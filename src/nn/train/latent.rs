@@ -13,7 +13,8 @@ use candle_core::{DType, Device, Result, Tensor};
 
 use super::data::Rng;
 use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
-use super::trainer::{AdamW, LogPoint, TrainOptions, load_params, save_params};
+use super::dense::{DenseInput, DenseLoss, DenseTrainer};
+use super::trainer::{LogPoint, TrainOptions};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 
@@ -259,40 +260,72 @@ pub fn train_head(
     mut on_step: impl FnMut(&LogPoint),
 ) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
-    let net = TrainMlp::from_weights(spec, init, &dev)?;
-    let vars = net.vars();
-    let mut opt = AdamW::new(&vars, o.lr)?;
+    let err = |e: crate::Error| candle_core::Error::Msg(e.to_string());
+    let mut net = DenseTrainer::from_weights(spec, init, o.lr).map_err(err)?;
     std::fs::create_dir_all(&o.out)?;
     let ckpt = o.out.join(format!("{name}-checkpoint.safetensors"));
     let mut rng = Rng::new(o.seed);
     if ckpt.exists() {
-        rng = Rng::from_state(load_params(&ckpt, &vars, &mut opt)?);
+        rng = Rng::from_state(net.load(&ckpt)?.0);
     }
+    let dense_loss = match loss_fn {
+        HeadLoss::Relative => DenseLoss::Relative,
+        HeadLoss::Shared => DenseLoss::SharedRelative,
+    };
+    let as_candle = |net: &DenseTrainer| TrainMlp::from_weights(spec, &net.export(), &dev);
+    // Plain rows for the step: the latents of every light and pixel kind,
+    // gathered per batch into buffers kept between steps.
+    let lights: Vec<f32> = data.lights.flatten_all()?.to_vec1()?;
+    let kinds: Vec<Vec<f32>> = data
+        .pixels
+        .iter()
+        .map(|t| t.flatten_all()?.to_vec1())
+        .collect::<Result<_>>()?;
+    let lw = data.lights.dim(1)?;
+    let kw: Vec<usize> = data.pixels.iter().map(|t| t.dim(1)).collect::<Result<_>>()?;
+    let width = lw + kw.iter().sum::<usize>();
+    let mut x = vec![0f32; o.batch * width];
     let mut log = Vec::new();
-    while opt.step < o.steps {
+    while net.step < o.steps {
         let li: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.n_lights) as u32)
             .collect();
         let pi: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.n_pixels) as u32)
             .collect();
-        let (x, y) = data.batch(&li, &pi)?;
-        let loss = loss_fn.of(&net.forward(&x)?, &y)?;
-        let grads = loss.backward()?;
-        opt.update(&vars, &grads)?;
+        for (k, (&l, &p)) in li.iter().zip(&pi).enumerate() {
+            let row = &mut x[k * width..][..width];
+            row[..lw].copy_from_slice(&lights[l as usize * lw..][..lw]);
+            let mut at = lw;
+            for (v, &w) in kinds.iter().zip(&kw) {
+                row[at..at + w].copy_from_slice(&v[p as usize * w..][..w]);
+                at += w;
+            }
+        }
+        let rows: Vec<u32> = li
+            .iter()
+            .zip(&pi)
+            .map(|(&l, &p)| l * data.n_pixels as u32 + p)
+            .collect();
+        let rt = Tensor::from_vec(rows, o.batch, &dev)?;
+        let y: Vec<f32> = data.targets.index_select(&rt, 0)?.flatten_all()?.to_vec1()?;
+        let loss = net
+            .train_step(DenseInput::Rows(&x), &y, dense_loss)
+            .map_err(err)?;
         let mut p = LogPoint {
-            step: opt.step,
-            loss: loss.to_scalar()?,
+            step: net.step,
+            loss,
             l_ed: f32::NAN,
-            l_dpi: loss.to_scalar()?,
+            l_dpi: loss,
             val_dpi: f32::NAN,
         };
-        if opt.step % o.every == 0 || opt.step == o.steps {
-            p.val_dpi = val.error(&net)?;
-            save_params(&ckpt, &vars, &opt, rng.state())?;
+        if net.step % o.every == 0 || net.step == o.steps {
+            p.val_dpi = val.error(&as_candle(&net)?)?;
+            net.save(&ckpt, rng.state(), &[])?;
         }
         on_step(&p);
         log.push(p);
     }
-    Ok((net, log, opt.step))
+    let steps = net.step;
+    Ok((as_candle(&net)?, log, steps))
 }
