@@ -392,7 +392,12 @@ impl DenseTrainer {
 
     /// The loss of the last forward's outputs against `target` (n × output)
     /// and every parameter's gradient; `x` must be the forward's input.
-    pub fn backward(&mut self, x: DenseInput, target: &[f32], loss: DenseLoss) -> crate::Result<f32> {
+    pub fn backward(
+        &mut self,
+        x: DenseInput,
+        target: &[f32],
+        loss: DenseLoss,
+    ) -> crate::Result<f32> {
         let n = self.check_input(&x)?;
         let c = self.spec.output;
         let last = self.shapes.len() - 1;

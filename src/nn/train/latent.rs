@@ -12,8 +12,8 @@
 use candle_core::{DType, Device, Result, Tensor};
 
 use super::data::Rng;
-use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::dense::{DenseInput, DenseLoss, DenseTrainer};
+use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::trainer::{LogPoint, TrainOptions};
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
@@ -282,7 +282,11 @@ pub fn train_head(
         .map(|t| t.flatten_all()?.to_vec1())
         .collect::<Result<_>>()?;
     let lw = data.lights.dim(1)?;
-    let kw: Vec<usize> = data.pixels.iter().map(|t| t.dim(1)).collect::<Result<_>>()?;
+    let kw: Vec<usize> = data
+        .pixels
+        .iter()
+        .map(|t| t.dim(1))
+        .collect::<Result<_>>()?;
     let width = lw + kw.iter().sum::<usize>();
     let mut x = vec![0f32; o.batch * width];
     let mut log = Vec::new();
@@ -308,7 +312,11 @@ pub fn train_head(
             .map(|(&l, &p)| l * data.n_pixels as u32 + p)
             .collect();
         let rt = Tensor::from_vec(rows, o.batch, &dev)?;
-        let y: Vec<f32> = data.targets.index_select(&rt, 0)?.flatten_all()?.to_vec1()?;
+        let y: Vec<f32> = data
+            .targets
+            .index_select(&rt, 0)?
+            .flatten_all()?
+            .to_vec1()?;
         let loss = net
             .train_step(DenseInput::Rows(&x), &y, dense_loss)
             .map_err(err)?;
