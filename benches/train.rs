@@ -1,11 +1,13 @@
 //! Training steps on the CPU (feature `train`), all in one run: each MLP
 //! head at the shapes its stage trains with, through candle's autograd and
 //! through the graph-free `DenseTrainer`, and the joint stage (encoder,
-//! decoder and DPI head through candle). Prints steps/s, the median time of
-//! forward, backward and update per step, and the ratios.
+//! decoder and DPI head) through candle and through the graph-free
+//! `JointTrainer`. Prints steps/s, the median time of forward, backward and
+//! update per step, and the ratios.
 //!
 //! Run: `cargo bench --features train --bench train` (NBF_BENCH_STEPS sets
-//! the timed steps per row, default 20; the joint stage times a quarter).
+//! the timed steps per row, default 20; the candle joint stage times a
+//! quarter).
 
 use std::time::Instant;
 
@@ -13,6 +15,7 @@ use candle_core::{Device, Tensor};
 use nbf::nn::train::TrainMlp;
 use nbf::nn::train::data::{Rng, procedural_lights};
 use nbf::nn::train::dense::{DenseInput, DenseLoss, DenseTrainer};
+use nbf::nn::train::joint::JointTrainer;
 use nbf::nn::train::model::{l1, relative_l1};
 use nbf::nn::train::trainer::{AdamW, Head, Pairs, ProductModel, losses, make_batch};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
@@ -187,6 +190,32 @@ fn joint(steps: usize) -> Split {
     })
 }
 
+fn joint_dense(steps: usize) -> Split {
+    let dev = Device::Cpu;
+    let spec = NetSpec::default();
+    let m = ProductModel::new(&spec, Head::Dpi, 1, &dev).unwrap();
+    let mut t = JointTrainer::from_model(&m, 1e-4).unwrap();
+    let mut rng = Rng::new(2);
+    let n = spec.encoder.map_size;
+    let lights = procedural_lights(&mut rng, 16, n);
+    let transports = procedural_lights(&mut rng, 16, n);
+    let per_pixel: [&[_]; 1] = [&transports];
+    timed(steps, || {
+        let t0 = Instant::now();
+        let li: Vec<usize> = (0..8).map(|_| rng.below(16)).collect();
+        let pi: Vec<usize> = (0..8).map(|_| rng.below(16)).collect();
+        let b = make_batch(&lights, &per_pixel, &li, &pi, Pairs::All, &dev).unwrap();
+        t.forward(&b).unwrap();
+        let f = ms(t0);
+        let t0 = Instant::now();
+        t.backward().unwrap();
+        let bw = ms(t0);
+        let t0 = Instant::now();
+        t.update();
+        (f, bw, ms(t0))
+    })
+}
+
 fn row(name: &str, path: &str, s: Split) {
     println!(
         "{name:<28} {path:<8} {:>9.1} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
@@ -249,9 +278,9 @@ fn main() {
         row(c.name, "dense", b);
         println!("{:<28} dense / candle: {:.2}x steps/s", "", a.step / b.step);
     }
-    row(
-        "joint E+D+dpi (8x8 pairs)",
-        "candle",
-        joint((steps / 4).max(3)),
-    );
+    let a = joint((steps / 4).max(3));
+    let b = joint_dense(steps);
+    row("joint E+D+dpi (8x8 pairs)", "candle", a);
+    row("joint E+D+dpi (8x8 pairs)", "dense", b);
+    println!("{:<28} dense / candle: {:.2}x steps/s", "", a.step / b.step);
 }

@@ -143,7 +143,7 @@ fn sign(e: f32) -> f32 {
     }
 }
 
-fn act_value(a: Activation, v: f32) -> f32 {
+pub(crate) fn act_value(a: Activation, v: f32) -> f32 {
     match a {
         Activation::None => v,
         Activation::Relu => v.max(0.0),
@@ -160,7 +160,7 @@ fn act_value(a: Activation, v: f32) -> f32 {
 /// d act / d pre-activation from the activation's output `y` (ReLU: 0 where
 /// the output is 0; LeakyReLU with slope s > 0: s where the output is
 /// negative).
-fn act_slope(a: Activation, y: f32) -> f32 {
+pub(crate) fn act_slope(a: Activation, y: f32) -> f32 {
     match a {
         Activation::None => 1.0,
         Activation::Relu => {
@@ -187,7 +187,7 @@ fn act_slope(a: Activation, y: f32) -> f32 {
 /// Every index the strides reach for these extents must lie inside the
 /// buffer behind its pointer, and `dst` must not overlap the others.
 #[allow(clippy::too_many_arguments)]
-unsafe fn product(
+pub(crate) unsafe fn product(
     (m, n, k): (usize, usize, usize),
     dst: (*mut f32, isize, isize),
     lhs: (*const f32, isize, isize),
@@ -206,6 +206,59 @@ unsafe fn product(
             1.0, 1.0, false, false, false, par,
         )
     }
+}
+
+/// One AdamW step's constants (bias corrections at `step`, decay factor).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AdamCoeffs {
+    c1: f32,
+    c2: f32,
+    b1: f32,
+    b2: f32,
+    lr: f32,
+    eps: f32,
+    decay: f32,
+}
+
+impl AdamCoeffs {
+    pub(crate) fn at(step: usize, lr: f64, (beta1, beta2): (f64, f64), eps: f64, wd: f64) -> Self {
+        let t = step as i32;
+        AdamCoeffs {
+            c1: (1.0 - beta1.powi(t)) as f32,
+            c2: (1.0 - beta2.powi(t)) as f32,
+            b1: beta1 as f32,
+            b2: beta2 as f32,
+            lr: lr as f32,
+            eps: eps as f32,
+            decay: (1.0 - lr * wd) as f32,
+        }
+    }
+}
+
+/// AdamW on one flat parameter buffer `p` with gradient `g` and moments
+/// `m`, `v` (the rule of [`super::trainer::AdamW`]).
+pub(crate) fn adamw(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: AdamCoeffs) {
+    let AdamCoeffs {
+        c1,
+        c2,
+        b1,
+        b2,
+        lr,
+        eps,
+        decay,
+    } = c;
+    p.par_chunks_mut(4096)
+        .zip(g.par_chunks(4096))
+        .zip(m.par_chunks_mut(4096))
+        .zip(v.par_chunks_mut(4096))
+        .for_each(|(((p, g), m), v)| {
+            for i in 0..p.len() {
+                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+                p[i] = p[i] * decay - upd * lr;
+            }
+        });
 }
 
 impl DenseTrainer {
@@ -264,6 +317,44 @@ impl DenseTrainer {
         MlpWeights {
             layers: self.params.clone(),
         }
+    }
+
+    /// Parameters and AdamW moments per layer (w, b): for checkpoints that
+    /// hold this network beside others.
+    #[allow(clippy::type_complexity)]
+    pub fn state(
+        &self,
+    ) -> (
+        &[(Vec<f32>, Vec<f32>)],
+        &[(Vec<f32>, Vec<f32>)],
+        &[(Vec<f32>, Vec<f32>)],
+    ) {
+        (&self.params, &self.adam_m, &self.adam_v)
+    }
+
+    /// Sets parameters and moments (a checkpoint's), checking every length.
+    pub fn set_state(
+        &mut self,
+        params: Vec<(Vec<f32>, Vec<f32>)>,
+        m: Vec<(Vec<f32>, Vec<f32>)>,
+        v: Vec<(Vec<f32>, Vec<f32>)>,
+    ) -> crate::Result<()> {
+        let same = |x: &[(Vec<f32>, Vec<f32>)]| {
+            x.len() == self.params.len()
+                && x.iter()
+                    .zip(&self.params)
+                    .all(|(a, b)| a.0.len() == b.0.len() && a.1.len() == b.1.len())
+        };
+        if !(same(&params) && same(&m) && same(&v)) {
+            return Err(invalid(
+                &self.spec,
+                "a state of other shapes than the network's".into(),
+            ));
+        }
+        self.params = params;
+        self.adam_m = m;
+        self.adam_v = v;
+        Ok(())
     }
 
     /// Gradients of the last [`DenseTrainer::backward`], per layer (w, b).
@@ -563,37 +654,103 @@ impl DenseTrainer {
     /// as [`super::trainer::AdamW`]).
     pub fn update(&mut self) {
         self.step += 1;
-        let t = self.step as i32;
-        let c1 = (1.0 - self.beta1.powi(t)) as f32;
-        let c2 = (1.0 - self.beta2.powi(t)) as f32;
-        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let (lr, eps) = (self.lr as f32, self.eps as f32);
-        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let c = AdamCoeffs::at(
+            self.step,
+            self.lr,
+            (self.beta1, self.beta2),
+            self.eps,
+            self.weight_decay,
+        );
         let layers = self
             .params
             .iter_mut()
             .zip(&self.grads)
             .zip(self.adam_m.iter_mut().zip(self.adam_v.iter_mut()));
         for ((p, g), (m, v)) in layers {
-            let parts = [
-                (&mut p.0, &g.0, &mut m.0, &mut v.0),
-                (&mut p.1, &g.1, &mut m.1, &mut v.1),
-            ];
-            for (p, g, m, v) in parts {
-                p.par_chunks_mut(4096)
-                    .zip(g.par_chunks(4096))
-                    .zip(m.par_chunks_mut(4096))
-                    .zip(v.par_chunks_mut(4096))
-                    .for_each(|(((p, g), m), v)| {
-                        for i in 0..p.len() {
-                            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                            let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
-                            p[i] = p[i] * decay - upd * lr;
-                        }
-                    });
+            adamw(&mut p.0, &g.0, &mut m.0, &mut v.0, c);
+            adamw(&mut p.1, &g.1, &mut m.1, &mut v.1, c);
+        }
+    }
+
+    /// The gradient of the last backward's loss with respect to the input
+    /// rows `x` (the forward's): for `Rows`, `d_rest` gets n × input_width
+    /// and `d_first` is emptied; for `Split`, `d_first` gets one row per
+    /// distinct first-segment row (u × inputs[0]) and `d_rest` n × the
+    /// remaining width. For a network feeding this one (the encoder under
+    /// the joint stage's head).
+    pub fn input_gradient(
+        &self,
+        x: DenseInput,
+        d_first: &mut Vec<f32>,
+        d_rest: &mut Vec<f32>,
+    ) -> crate::Result<()> {
+        let n = self.check_input(&x)?;
+        let s = self.shapes[0];
+        let (m, k) = (s.m, s.k);
+        let delta = &self.delta[0];
+        if delta.len() != n * m {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "an input gradient for {n} rows after a backward of {}",
+                    delta.len() / m.max(1)
+                ),
+            ));
+        }
+        let w = &self.params[0].0;
+        let par = self.parallelism;
+        let k0 = self.spec.inputs[0];
+        match x {
+            DenseInput::Rows(_) => {
+                d_first.clear();
+                d_rest.resize(n * k, 0.0);
+                unsafe {
+                    // SAFETY: δ n × m, w m × k, d_rest n × k.
+                    product(
+                        (n, k, m),
+                        (d_rest.as_mut_ptr(), k as isize, 1),
+                        (delta.as_ptr(), m as isize, 1),
+                        (w.as_ptr(), k as isize, 1),
+                        false,
+                        par,
+                    );
+                }
+            }
+            DenseInput::Split { first, .. } => {
+                let u = first.len() / k0.max(1);
+                let kr = k - k0;
+                d_rest.resize(n * kr, 0.0);
+                d_first.resize(u * k0, 0.0);
+                if self.light_grad.len() != u * m {
+                    return Err(invalid(
+                        &self.spec,
+                        "an input gradient of a split input after a backward of rows".into(),
+                    ));
+                }
+                unsafe {
+                    // SAFETY: δ n × m and the columns k0.. of w (m × k) into
+                    // d_rest n × kr; the per-distinct-row sums of δ (u × m)
+                    // and the columns ..k0 of w into d_first u × k0.
+                    product(
+                        (n, kr, m),
+                        (d_rest.as_mut_ptr(), kr as isize, 1),
+                        (delta.as_ptr(), m as isize, 1),
+                        (w[k0..].as_ptr(), k as isize, 1),
+                        false,
+                        par,
+                    );
+                    product(
+                        (u, k0, m),
+                        (d_first.as_mut_ptr(), k0 as isize, 1),
+                        (self.light_grad.as_ptr(), m as isize, 1),
+                        (w.as_ptr(), k as isize, 1),
+                        false,
+                        Parallelism::None,
+                    );
+                }
             }
         }
+        Ok(())
     }
 
     /// forward, backward and update: the step's loss (before the update).

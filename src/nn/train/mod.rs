@@ -6,7 +6,9 @@
 pub mod curve;
 pub mod data;
 pub mod dense;
+pub mod dense_conv;
 pub mod eval;
+pub mod joint;
 pub mod latent;
 pub mod model;
 pub mod trainer;

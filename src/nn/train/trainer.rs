@@ -325,39 +325,41 @@ pub fn train_product(
             lights.len()
         );
     }
-    let m = ProductModel::new(spec, head, o.seed, &dev)?;
-    let vars = m.vars();
-    let mut opt = AdamW::new(&vars, o.lr)?;
+    // The step runs graph-free (`joint::JointTrainer`: the same numbers as
+    // `losses` and `AdamW`, several times faster); the candle model is
+    // what validation and the caller read.
+    let init = ProductModel::new(spec, head, o.seed, &dev)?;
+    let err = |e: crate::Error| candle_core::Error::Msg(e.to_string());
+    let mut t = super::joint::JointTrainer::from_model(&init, o.lr).map_err(err)?;
     std::fs::create_dir_all(&o.out)?;
     let ckpt = o.out.join("checkpoint.safetensors");
     let mut rng = Rng::new(o.seed);
     if ckpt.exists() {
-        let state = load_checkpoint(&ckpt, &m, &mut opt)?;
-        rng = Rng::from_state(state);
+        rng = Rng::from_state(t.load(&ckpt)?);
     }
     let mut log = Vec::new();
-    while opt.step < o.steps {
+    while t.step() < o.steps {
         let li: Vec<usize> = (0..o.batch).map(|_| rng.below(lights.len())).collect();
         let pi: Vec<usize> = (0..o.batch).map(|_| rng.below(pixels)).collect();
         let b = make_batch(lights, per_pixel, &li, &pi, o.pairs, &dev)?;
-        let (loss, l_ed, l_dpi) = losses(&m, &b)?;
-        let grads = loss.backward()?;
-        opt.update(&vars, &grads)?;
+        let l = t.train_step(&b).map_err(err)?;
+        let step = t.step();
         let mut p = LogPoint {
-            step: opt.step,
-            loss: loss.to_scalar()?,
-            l_ed: l_ed.to_scalar()?,
-            l_dpi: l_dpi.to_scalar()?,
+            step,
+            loss: l.total,
+            l_ed: l.l_ed,
+            l_dpi: l.l_head,
             val_dpi: f32::NAN,
         };
-        if opt.step % o.every == 0 || opt.step == o.steps {
-            p.val_dpi = validate(&m, val.0, val.1, &dev)?;
-            save_checkpoint(&ckpt, &m, &opt, rng.state())?;
+        if step % o.every == 0 || step == o.steps {
+            p.val_dpi = validate(&t.to_model().map_err(err)?, val.0, val.1, &dev)?;
+            t.save(&ckpt, rng.state())?;
         }
         on_step(&p);
         log.push(p);
     }
-    Ok((m, log, opt.step))
+    let step = t.step();
+    Ok((t.to_model().map_err(err)?, log, step))
 }
 
 /// A small NetSpec on `map`×`map` maps (three stride-2 layers of `ch`

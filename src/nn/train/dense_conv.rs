@@ -1,0 +1,673 @@
+//! The encoder and the decoder trained on the CPU without a tensor graph,
+//! the convolutional counterpart of [`super::dense::DenseTrainer`].
+//!
+//! A convolution gathers each output texel's K×K patch into a row (the
+//! octahedral wrap or the zero padding folded into a fixed index, as
+//! [`super::TrainConvNet`] does) and multiplies the patch rows by the
+//! weights as one (K²·Cin) × Cout matrix; its backward multiplies by the
+//! transpose and scatter-adds the patch gradients back onto the input
+//! texels. A transposed convolution is the adjoint of that: every input
+//! texel's row times a Cin × (K²·Cout) matrix gives its contribution to
+//! each of its K² output texels, scatter-added into the output (taps that
+//! fall outside the map are dropped: zero padding); its backward gathers.
+//! Every product is one `gemm` call into a buffer kept between steps, bias
+//! and activation are fused into one pass, and the activation's derivative
+//! is read from the stored outputs. The scatters run one map per thread,
+//! so no two threads write the same texel.
+//!
+//! Parameters are kept in PyTorch's layouts (conv [co][ci][ky][kx],
+//! transposed [ci][co][ky][kx]) so that export, checkpoints and
+//! [`crate::nn::ConvWeights`] need no conversion; the matrices the products
+//! read are rebuilt from them at each forward (about 10⁵ values).
+
+use rayon::prelude::*;
+
+use super::dense::{AdamCoeffs, act_slope, act_value, adamw, product};
+use crate::kernels::conv::{ConvShape, Padding, wrap_texel};
+use crate::nn::{ConvNetSpec, ConvWeights};
+use gemm::Parallelism;
+
+/// Marks a transposed convolution's tap that lands outside the output.
+const OUTSIDE: u32 = u32::MAX;
+
+/// One layer's fixed geometry.
+struct LayerPlan {
+    shape: ConvShape,
+    /// Input and output map sizes (square).
+    h: usize,
+    out: usize,
+    /// Conv: per output texel and tap (out² × K²), the input texel read.
+    /// Transposed: per input texel and tap (h² × K²), the output texel
+    /// written, or [`OUTSIDE`].
+    index: Vec<u32>,
+}
+
+impl LayerPlan {
+    fn new(l: &ConvShape, h: usize) -> LayerPlan {
+        let (k, s, p) = (l.kernel as i64, l.stride as i64, l.pad as i64);
+        let hi = h as i64;
+        let mut index = Vec::new();
+        let out;
+        if !l.transposed {
+            out = l.out_size(h, h).map_or(0, |o| o.0);
+            for oy in 0..out as i64 {
+                for ox in 0..out as i64 {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let (iy, ix) = (oy * s - p + ky, ox * s - p + kx);
+                            let inside = iy >= 0 && ix >= 0 && iy < hi && ix < hi;
+                            index.push(match l.padding {
+                                Padding::Wrap => {
+                                    let (wy, wx) = wrap_texel(iy, ix, hi);
+                                    (wy * hi + wx) as u32
+                                }
+                                Padding::Zero if inside => (iy * hi + ix) as u32,
+                                Padding::Zero => OUTSIDE,
+                            });
+                        }
+                    }
+                }
+            }
+        } else {
+            // PyTorch's ConvTranspose2d: input texel i with tap k adds to
+            // output texel i·s − p + k.
+            out = ((hi - 1) * s - 2 * p + k).max(0) as usize;
+            let oi = out as i64;
+            for iy in 0..hi {
+                for ix in 0..hi {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let (oy, ox) = (iy * s - p + ky, ix * s - p + kx);
+                            let ok = oy >= 0 && ox >= 0 && oy < oi && ox < oi;
+                            index.push(if ok { (oy * oi + ox) as u32 } else { OUTSIDE });
+                        }
+                    }
+                }
+            }
+        }
+        LayerPlan {
+            shape: *l,
+            h,
+            out,
+            index,
+        }
+    }
+
+    fn taps(&self) -> usize {
+        self.shape.kernel * self.shape.kernel
+    }
+}
+
+/// μ-law compression of a non-negative map value (negative values clamp
+/// to 0), as the encoder's first layer reads its input.
+fn mu_law(v: f32, mu: f32) -> f32 {
+    (v.max(0.0) * mu).ln_1p() / mu.ln_1p()
+}
+
+/// A [`ConvNetSpec`]'s parameters, gradients, AdamW moments and the last
+/// batch's activations.
+pub struct DenseConvNet {
+    spec: ConvNetSpec,
+    plans: Vec<LayerPlan>,
+    params: Vec<(Vec<f32>, Vec<f32>)>,
+    grads: Vec<(Vec<f32>, Vec<f32>)>,
+    adam_m: Vec<(Vec<f32>, Vec<f32>)>,
+    adam_v: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Per layer, the weights as the product reads them: conv (K²·Cin) ×
+    /// Cout, rows (ky, kx, ci); transposed Cin × (K²·Cout), columns
+    /// (ky, kx, co). And their gradients in the same layout.
+    mats: Vec<Vec<f32>>,
+    mat_grads: Vec<Vec<f32>>,
+    /// The first layer's input as it read it (μ-law applied): B × h² × Cin.
+    input: Vec<f32>,
+    /// Conv layers: the gathered patches (B·out² × K²·Cin); transposed
+    /// layers: unused.
+    patches: Vec<Vec<f32>>,
+    /// Every layer's output after its activation (B × out² × Cout).
+    acts: Vec<Vec<f32>>,
+    /// Scratch: per-tap rows of a transposed layer (B·h² × K²·Cout) or of a
+    /// conv's patch gradient (B·out² × K²·Cin).
+    cols: Vec<f32>,
+    /// The gradient at a layer's output, two buffers in turn; after a
+    /// backward with the input's gradient, `delta[0]` holds it.
+    delta: [Vec<f32>; 2],
+    /// Whether `delta[0]` holds the input's gradient.
+    has_input_grad: bool,
+    batch: usize,
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+    pub step: usize,
+    parallelism: Parallelism,
+}
+
+fn invalid(spec: &ConvNetSpec, why: String) -> crate::Error {
+    crate::Error::InvalidArgument {
+        kernel: format!("{} trainer", spec.name),
+        why,
+    }
+}
+
+fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
+    p.iter()
+        .map(|(w, b)| (vec![0.0; w.len()], vec![0.0; b.len()]))
+        .collect()
+}
+
+impl DenseConvNet {
+    /// The trainer at `w`'s parameters, AdamW moments zero, step 0.
+    pub fn from_weights(spec: &ConvNetSpec, w: &ConvWeights, lr: f64) -> crate::Result<Self> {
+        if spec.layers.len() != w.layers.len() || spec.layers.is_empty() {
+            return Err(invalid(
+                spec,
+                format!(
+                    "{} weight layers for {} layers",
+                    w.layers.len(),
+                    spec.layers.len()
+                ),
+            ));
+        }
+        let sizes = spec.sizes();
+        let mut plans = Vec::new();
+        for (i, (l, (wl, bl))) in spec.layers.iter().zip(&w.layers).enumerate() {
+            let n = l.cout * l.cin * l.kernel * l.kernel;
+            if wl.len() != n || bl.len() != l.cout {
+                return Err(invalid(
+                    spec,
+                    format!(
+                        "layer {i}: {} weights / {} biases for {:?}",
+                        wl.len(),
+                        bl.len(),
+                        l
+                    ),
+                ));
+            }
+            let plan = LayerPlan::new(l, sizes[i]);
+            if plan.out == 0 {
+                return Err(invalid(spec, format!("layer {i}: an empty output")));
+            }
+            plans.push(plan);
+        }
+        let params = w.layers.clone();
+        let layers = params.len();
+        Ok(DenseConvNet {
+            spec: spec.clone(),
+            grads: zeros_like(&params),
+            adam_m: zeros_like(&params),
+            adam_v: zeros_like(&params),
+            mats: params.iter().map(|(w, _)| vec![0.0; w.len()]).collect(),
+            mat_grads: params.iter().map(|(w, _)| vec![0.0; w.len()]).collect(),
+            input: Vec::new(),
+            patches: vec![Vec::new(); layers],
+            acts: vec![Vec::new(); layers],
+            cols: Vec::new(),
+            delta: [Vec::new(), Vec::new()],
+            has_input_grad: false,
+            batch: 0,
+            plans,
+            params,
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-5,
+            step: 0,
+            parallelism: Parallelism::Rayon(0),
+        })
+    }
+
+    pub fn spec(&self) -> &ConvNetSpec {
+        &self.spec
+    }
+
+    /// One thread for every product (tests against a single-threaded
+    /// reference).
+    pub fn single_threaded(mut self) -> Self {
+        self.parallelism = Parallelism::None;
+        self
+    }
+
+    pub fn export(&self) -> ConvWeights {
+        ConvWeights {
+            layers: self.params.clone(),
+        }
+    }
+
+    /// Parameters, and the AdamW moments, per layer (w, b): for checkpoints.
+    pub fn params(&self) -> &[(Vec<f32>, Vec<f32>)] {
+        &self.params
+    }
+    #[allow(clippy::type_complexity)]
+    pub fn moments(&self) -> (&[(Vec<f32>, Vec<f32>)], &[(Vec<f32>, Vec<f32>)]) {
+        (&self.adam_m, &self.adam_v)
+    }
+    /// Sets parameters and moments (a checkpoint's), checking every length.
+    pub fn set_state(
+        &mut self,
+        params: Vec<(Vec<f32>, Vec<f32>)>,
+        m: Vec<(Vec<f32>, Vec<f32>)>,
+        v: Vec<(Vec<f32>, Vec<f32>)>,
+    ) -> crate::Result<()> {
+        let same = |x: &[(Vec<f32>, Vec<f32>)]| {
+            x.len() == self.params.len()
+                && x.iter()
+                    .zip(&self.params)
+                    .all(|(a, b)| a.0.len() == b.0.len() && a.1.len() == b.1.len())
+        };
+        if !(same(&params) && same(&m) && same(&v)) {
+            return Err(invalid(
+                &self.spec,
+                "a state of other shapes than the network's".into(),
+            ));
+        }
+        self.params = params;
+        self.adam_m = m;
+        self.adam_v = v;
+        Ok(())
+    }
+
+    /// Gradients of the last backward, per layer (w, b), PyTorch layout.
+    pub fn gradients(&self) -> &[(Vec<f32>, Vec<f32>)] {
+        &self.grads
+    }
+
+    /// Values per map at the input (h² × Cin) and at the output.
+    pub fn input_width(&self) -> usize {
+        let p = &self.plans[0];
+        p.h * p.h * p.shape.cin
+    }
+    pub fn output_width(&self) -> usize {
+        let p = self.plans.last().expect("non-empty");
+        p.out * p.out * p.shape.cout
+    }
+
+    /// Rebuilds the product matrices from the parameters.
+    fn build_mats(&mut self) {
+        for ((plan, (w, _)), mat) in self.plans.iter().zip(&self.params).zip(&mut self.mats) {
+            let l = &plan.shape;
+            let (ci_n, co_n, kk) = (l.cin, l.cout, l.kernel);
+            for ci in 0..ci_n {
+                for co in 0..co_n {
+                    for ky in 0..kk {
+                        for kx in 0..kk {
+                            let t = ky * kk + kx;
+                            if l.transposed {
+                                let src = ((ci * co_n + co) * kk + ky) * kk + kx;
+                                mat[ci * (kk * kk * co_n) + t * co_n + co] = w[src];
+                            } else {
+                                let src = ((co * ci_n + ci) * kk + ky) * kk + kx;
+                                mat[(t * ci_n + ci) * co_n + co] = w[src];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The inverse of `build_mats` for the weight gradients.
+    fn unpack_grads(&mut self) {
+        for ((plan, (gw, _)), mg) in self.plans.iter().zip(&mut self.grads).zip(&self.mat_grads) {
+            let l = &plan.shape;
+            let (ci_n, co_n, kk) = (l.cin, l.cout, l.kernel);
+            for ci in 0..ci_n {
+                for co in 0..co_n {
+                    for ky in 0..kk {
+                        for kx in 0..kk {
+                            let t = ky * kk + kx;
+                            if l.transposed {
+                                let dst = ((ci * co_n + co) * kk + ky) * kk + kx;
+                                gw[dst] = mg[ci * (kk * kk * co_n) + t * co_n + co];
+                            } else {
+                                let dst = ((co * ci_n + ci) * kk + ky) * kk + kx;
+                                gw[dst] = mg[(t * ci_n + ci) * co_n + co];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The network's outputs for `x` (B maps of h² × Cin texels, channels
+    /// last), B × out² × Cout, kept for a backward.
+    pub fn forward(&mut self, x: &[f32]) -> crate::Result<&[f32]> {
+        let w_in = self.input_width();
+        if x.is_empty() || !x.len().is_multiple_of(w_in) {
+            return Err(invalid(
+                &self.spec,
+                format!("{} input values are not maps of {w_in}", x.len()),
+            ));
+        }
+        let bsz = x.len() / w_in;
+        self.batch = bsz;
+        self.has_input_grad = false;
+        self.build_mats();
+        let par = self.parallelism;
+        self.input.clear();
+        match self.plans[0].shape.mu_law {
+            Some(mu) => self.input.extend(x.iter().map(|&v| mu_law(v, mu))),
+            None => self.input.extend_from_slice(x),
+        }
+        for i in 0..self.plans.len() {
+            let plan = &self.plans[i];
+            let l = plan.shape;
+            let (h, out, taps) = (plan.h, plan.out, plan.taps());
+            let (before, after) = self.acts.split_at_mut(i);
+            let x_in: &[f32] = if i == 0 { &self.input } else { &before[i - 1] };
+            let y = &mut after[0];
+            y.resize(bsz * out * out * l.cout, 0.0);
+            let mat = &self.mats[i];
+            if !l.transposed {
+                let kc = taps * l.cin;
+                let rows = bsz * out * out;
+                let patches = &mut self.patches[i];
+                patches.resize(rows * kc, 0.0);
+                let index = &plan.index;
+                let (cin, hh) = (l.cin, h * h);
+                patches
+                    .par_chunks_mut(out * out * kc)
+                    .enumerate()
+                    .for_each(|(b, pm)| {
+                        let xm = &x_in[b * hh * cin..][..hh * cin];
+                        for (row, idx) in pm.chunks_mut(kc).zip(index.chunks(taps)) {
+                            for (dst, &t) in row.chunks_mut(cin).zip(idx) {
+                                if t == OUTSIDE {
+                                    dst.fill(0.0);
+                                } else {
+                                    let t = t as usize;
+                                    dst.copy_from_slice(&xm[t * cin..][..cin]);
+                                }
+                            }
+                        }
+                    });
+                unsafe {
+                    // SAFETY: patches rows × kc, mat kc × cout, y rows × cout.
+                    product(
+                        (rows, l.cout, kc),
+                        (y.as_mut_ptr(), l.cout as isize, 1),
+                        (patches.as_ptr(), kc as isize, 1),
+                        (mat.as_ptr(), l.cout as isize, 1),
+                        false,
+                        par,
+                    );
+                }
+            } else {
+                let kc = taps * l.cout;
+                let rows = bsz * h * h;
+                self.cols.resize(rows * kc, 0.0);
+                unsafe {
+                    // SAFETY: x_in rows × cin, mat cin × kc, cols rows × kc.
+                    product(
+                        (rows, kc, l.cin),
+                        (self.cols.as_mut_ptr(), kc as isize, 1),
+                        (x_in.as_ptr(), l.cin as isize, 1),
+                        (mat.as_ptr(), kc as isize, 1),
+                        false,
+                        par,
+                    );
+                }
+                let (cols, index, cout) = (&self.cols, &plan.index, l.cout);
+                y.par_chunks_mut(out * out * cout)
+                    .enumerate()
+                    .for_each(|(b, ym)| {
+                        ym.fill(0.0);
+                        let cm = &cols[b * h * h * kc..][..h * h * kc];
+                        for (row, idx) in cm.chunks(kc).zip(index.chunks(taps)) {
+                            for (src, &t) in row.chunks(cout).zip(idx) {
+                                if t != OUTSIDE {
+                                    let d = &mut ym[t as usize * cout..][..cout];
+                                    for (dv, &sv) in d.iter_mut().zip(src) {
+                                        *dv += sv;
+                                    }
+                                }
+                            }
+                        }
+                    });
+            }
+            let (bias, act, cout) = (&self.params[i].1, l.act, l.cout);
+            y.par_chunks_mut(cout * 256).for_each(|chunk| {
+                for row in chunk.chunks_mut(cout) {
+                    for (v, &bb) in row.iter_mut().zip(bias) {
+                        *v = act_value(act, *v + bb);
+                    }
+                }
+            });
+        }
+        Ok(self.acts.last().map(|v| &v[..]).unwrap_or(&[]))
+    }
+
+    /// Every parameter's gradient for a loss whose gradient with respect to
+    /// the last forward's outputs is `d_out`; with `input_grad`, the
+    /// gradient with respect to the forward's input `x` too (through the
+    /// μ-law where the first layer applies it), read with
+    /// [`DenseConvNet::input_gradient`].
+    pub fn backward_from(&mut self, d_out: &[f32], input_grad: bool) -> crate::Result<()> {
+        let last = self.plans.len() - 1;
+        if self.acts[last].is_empty() || d_out.len() != self.acts[last].len() {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "an output gradient of {} values after a forward of {}",
+                    d_out.len(),
+                    self.acts[last].len()
+                ),
+            ));
+        }
+        let par = self.parallelism;
+        let bsz = self.batch;
+        self.has_input_grad = input_grad;
+        let [d_cur, d_next] = &mut self.delta;
+        let out_act = self.plans[last].shape.act;
+        d_cur.clear();
+        d_cur.extend(
+            d_out
+                .iter()
+                .zip(&self.acts[last])
+                .map(|(&d, &y)| d * act_slope(out_act, y)),
+        );
+        for i in (0..=last).rev() {
+            let plan = &self.plans[i];
+            let l = plan.shape;
+            let (h, out, taps) = (plan.h, plan.out, plan.taps());
+            let x_in: &[f32] = if i == 0 {
+                &self.input
+            } else {
+                &self.acts[i - 1]
+            };
+            // Bias: the column sums of δ.
+            let cout = l.cout;
+            let gb = d_cur
+                .par_chunks(cout * 1024)
+                .map(|c| {
+                    let mut s = vec![0f32; cout];
+                    for row in c.chunks(cout) {
+                        for (sv, &d) in s.iter_mut().zip(row) {
+                            *sv += d;
+                        }
+                    }
+                    s
+                })
+                .reduce(
+                    || vec![0f32; cout],
+                    |mut a, b| {
+                        a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                        a
+                    },
+                );
+            self.grads[i].1.copy_from_slice(&gb);
+            let need_dx = i > 0 || input_grad;
+            let mg = &mut self.mat_grads[i];
+            let mat = &self.mats[i];
+            if !l.transposed {
+                let kc = taps * l.cin;
+                let rows = bsz * out * out;
+                let patches = &self.patches[i];
+                unsafe {
+                    // SAFETY: patches^T kc × rows, δ rows × cout, mg kc × cout.
+                    product(
+                        (kc, cout, rows),
+                        (mg.as_mut_ptr(), cout as isize, 1),
+                        (patches.as_ptr(), 1, kc as isize),
+                        (d_cur.as_ptr(), cout as isize, 1),
+                        false,
+                        par,
+                    );
+                }
+                if need_dx {
+                    // The patches' gradient, then scatter-added per map.
+                    self.cols.resize(rows * kc, 0.0);
+                    unsafe {
+                        // SAFETY: δ rows × cout, mat^T cout × kc, cols rows × kc.
+                        product(
+                            (rows, kc, cout),
+                            (self.cols.as_mut_ptr(), kc as isize, 1),
+                            (d_cur.as_ptr(), cout as isize, 1),
+                            (mat.as_ptr(), 1, cout as isize),
+                            false,
+                            par,
+                        );
+                    }
+                    let (cin, hh) = (l.cin, h * h);
+                    d_next.resize(bsz * hh * cin, 0.0);
+                    let (cols, index) = (&self.cols, &plan.index);
+                    d_next
+                        .par_chunks_mut(hh * cin)
+                        .enumerate()
+                        .for_each(|(b, dm)| {
+                            dm.fill(0.0);
+                            let cm = &cols[b * out * out * kc..][..out * out * kc];
+                            for (row, idx) in cm.chunks(kc).zip(index.chunks(taps)) {
+                                for (src, &t) in row.chunks(cin).zip(idx) {
+                                    if t != OUTSIDE {
+                                        let d = &mut dm[t as usize * cin..][..cin];
+                                        for (dv, &sv) in d.iter_mut().zip(src) {
+                                            *dv += sv;
+                                        }
+                                    }
+                                }
+                            }
+                        });
+                }
+            } else {
+                let kc = taps * cout;
+                let rows = bsz * h * h;
+                // The per-tap rows' gradient: δ gathered at each tap's
+                // output texel.
+                self.cols.resize(rows * kc, 0.0);
+                let index = &plan.index;
+                let d_ref: &[f32] = d_cur;
+                self.cols
+                    .par_chunks_mut(h * h * kc)
+                    .enumerate()
+                    .for_each(|(b, cm)| {
+                        let dm = &d_ref[b * out * out * cout..][..out * out * cout];
+                        for (row, idx) in cm.chunks_mut(kc).zip(index.chunks(taps)) {
+                            for (dst, &t) in row.chunks_mut(cout).zip(idx) {
+                                if t == OUTSIDE {
+                                    dst.fill(0.0);
+                                } else {
+                                    dst.copy_from_slice(&dm[t as usize * cout..][..cout]);
+                                }
+                            }
+                        }
+                    });
+                unsafe {
+                    // SAFETY: x_in^T cin × rows, cols rows × kc, mg cin × kc.
+                    product(
+                        (l.cin, kc, rows),
+                        (mg.as_mut_ptr(), kc as isize, 1),
+                        (x_in.as_ptr(), 1, l.cin as isize),
+                        (self.cols.as_ptr(), kc as isize, 1),
+                        false,
+                        par,
+                    );
+                }
+                if need_dx {
+                    d_next.resize(rows * l.cin, 0.0);
+                    unsafe {
+                        // SAFETY: cols rows × kc, mat^T kc × cin, d_next rows × cin.
+                        product(
+                            (rows, l.cin, kc),
+                            (d_next.as_mut_ptr(), l.cin as isize, 1),
+                            (self.cols.as_ptr(), kc as isize, 1),
+                            (mat.as_ptr(), 1, kc as isize),
+                            false,
+                            par,
+                        );
+                    }
+                }
+            }
+            if need_dx {
+                if i > 0 {
+                    let act = self.plans[i - 1].shape.act;
+                    d_next
+                        .par_chunks_mut(4096)
+                        .zip(x_in.par_chunks(4096))
+                        .for_each(|(d, y)| {
+                            for (dv, &yv) in d.iter_mut().zip(y) {
+                                *dv *= act_slope(act, yv);
+                            }
+                        });
+                } else if let Some(mu) = l.mu_law {
+                    // d/dv ln(1 + μv)/ln(1 + μ) = μ / ((1 + μv) ln(1 + μ)),
+                    // written with the compressed value c: 1 + μv = (1 + μ)^c.
+                    let k = mu / mu.ln_1p();
+                    let lm = mu.ln_1p();
+                    d_next
+                        .par_chunks_mut(4096)
+                        .zip(x_in.par_chunks(4096))
+                        .for_each(|(d, c)| {
+                            for (dv, &cv) in d.iter_mut().zip(c) {
+                                // v ≤ 0 was clamped: no gradient there.
+                                *dv = if cv > 0.0 {
+                                    *dv * k / (cv * lm).exp()
+                                } else {
+                                    0.0
+                                };
+                            }
+                        });
+                }
+                std::mem::swap(d_cur, d_next);
+            }
+        }
+        self.unpack_grads();
+        Ok(())
+    }
+
+    /// The gradient with respect to the last forward's input (B × h² ×
+    /// Cin), after a [`DenseConvNet::backward_from`] asked for it.
+    pub fn input_gradient(&self) -> crate::Result<&[f32]> {
+        let d = &self.delta[0];
+        if !self.has_input_grad || d.len() != self.batch * self.input_width() {
+            return Err(invalid(
+                &self.spec,
+                "no input gradient: the last backward did not compute it".into(),
+            ));
+        }
+        Ok(d)
+    }
+
+    /// One AdamW update from the last backward's gradients.
+    pub fn update(&mut self) {
+        self.step += 1;
+        let c = AdamCoeffs::at(
+            self.step,
+            self.lr,
+            (self.beta1, self.beta2),
+            self.eps,
+            self.weight_decay,
+        );
+        let layers = self
+            .params
+            .iter_mut()
+            .zip(&self.grads)
+            .zip(self.adam_m.iter_mut().zip(self.adam_v.iter_mut()));
+        for ((p, g), (m, v)) in layers {
+            adamw(&mut p.0, &g.0, &mut m.0, &mut v.0, c);
+            adamw(&mut p.1, &g.1, &mut m.1, &mut v.1, c);
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! The graph-free joint stage (encoder, decoder, head; feature `train`)
+//! against the candle graph of the same stage and its AdamW: the same
+//! losses, the same gradient of every parameter, the same parameters after
+//! steps, for DPI and TPI heads on a small odd-channel spec; its checkpoint
+//! resumes in the candle layout.
+#![cfg(feature = "train")]
+
+use candle_core::Device;
+use nbf::nn::train::data::Rng;
+use nbf::nn::train::joint::JointTrainer;
+use nbf::nn::train::trainer::{
+    AdamW, Head, Pairs, ProductModel, load_checkpoint, losses, make_batch, small_spec,
+};
+use nbf::sphere::octahedral::SphericalMap;
+
+/// Largest |a − b| over the largest |b| (a scale-free distance).
+fn rel_dist(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let d = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    let s = b.iter().map(|y| y.abs()).fold(0f32, f32::max).max(1e-30);
+    d / s
+}
+
+/// Random non-negative maps with a few bright texels (lights) or values in
+/// [0, 1] (per-pixel maps).
+fn maps(rng: &mut Rng, k: usize, n: usize, bright: bool) -> Vec<SphericalMap> {
+    (0..k)
+        .map(|_| {
+            let mut m = SphericalMap::zeros(n);
+            for t in m.rgb.iter_mut() {
+                for v in t.iter_mut() {
+                    *v = rng.range(0.0, 1.0);
+                    if bright && rng.range(0.0, 1.0) < 0.02 {
+                        *v *= 40.0;
+                    }
+                }
+            }
+            m
+        })
+        .collect()
+}
+
+// f32 on both sides; only the summation order differs (gemm's blocking and
+// our per-map scatters against candle's gather/scatter and matmul). The
+// weight gradients of the first conv layer sum over every texel of every
+// map (thousands of sign-mixed terms), so the slack is 1e-3 of the largest
+// entry, far below a real error (a wrong tap, a transposed kernel or a
+// missing gradient path moves entries by O(1) of the largest).
+const TOL: f32 = 1e-3;
+
+fn check(head: Head, batch: usize, pairs: Pairs, seed: u64) {
+    let dev = Device::Cpu;
+    let mut spec = small_spec(16, 5);
+    // Odd channel counts in the hidden conv layers as well.
+    spec.encoder.layers[1].cout = 7;
+    spec.encoder.layers[2].cin = 7;
+    spec.decoder.layers[0].cout = 7;
+    spec.decoder.layers[1].cin = 7;
+    let mut rng = Rng::new(seed);
+    let lights = maps(&mut rng, 6, 16, true);
+    let pp: Vec<Vec<SphericalMap>> = (0..head.per_pixel())
+        .map(|_| maps(&mut rng, 5, 16, false))
+        .collect();
+    let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, head, seed, &dev).unwrap();
+    let vars = model.vars();
+    let mut opt = AdamW::new(&vars, 2e-3).unwrap();
+    let mut ours = JointTrainer::from_model(&model, 2e-3).unwrap();
+    for step in 0..3 {
+        let li: Vec<usize> = (0..batch).map(|_| rng.below(lights.len())).collect();
+        let pi: Vec<usize> = (0..batch).map(|_| rng.below(5)).collect();
+        let b = make_batch(&lights, &pp_refs, &li, &pi, pairs, &dev).unwrap();
+        let (total, l_ed, l_head) = losses(&model, &b).unwrap();
+        let grads = total.backward().unwrap();
+        let got = ours.forward(&b).unwrap();
+        ours.backward().unwrap();
+        let want = [
+            total.to_scalar::<f32>().unwrap(),
+            l_ed.to_scalar::<f32>().unwrap(),
+            l_head.to_scalar::<f32>().unwrap(),
+        ];
+        for (g, w) in [got.total, got.l_ed, got.l_head].iter().zip(want) {
+            assert!(
+                (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
+                "{head:?} step {step}: loss {g} vs candle {w}"
+            );
+        }
+        // Candle's parameter order: encoder, decoder, head; w then b.
+        let ours_grads: Vec<&[f32]> = ours
+            .encoder
+            .gradients()
+            .iter()
+            .chain(ours.decoder.gradients())
+            .chain(ours.net.gradients())
+            .flat_map(|(w, b)| [&w[..], &b[..]])
+            .collect();
+        assert_eq!(ours_grads.len(), vars.len());
+        for (i, (v, g)) in vars.iter().zip(&ours_grads).enumerate() {
+            let want: Vec<f32> = grads
+                .get(v.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let d = rel_dist(g, &want);
+            assert!(
+                d <= TOL,
+                "{head:?} step {step}: parameter {i}: gradient off by {d}"
+            );
+        }
+        opt.update(&vars, &grads).unwrap();
+        ours.update();
+    }
+    // After the steps, the same parameters.
+    let after = ours.to_model().unwrap();
+    for (i, (a, b)) in after.vars().iter().zip(&vars).enumerate() {
+        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let d = rel_dist(&a, &b);
+        assert!(d <= TOL, "{head:?}: parameter {i} after 3 steps off by {d}");
+    }
+}
+
+#[test]
+fn joint_dpi_matches_candle() {
+    check(Head::Dpi, 3, Pairs::All, 11);
+}
+
+#[test]
+fn joint_tpi_matches_candle() {
+    check(Head::Tpi, 3, Pairs::All, 12);
+}
+
+#[test]
+fn joint_diagonal_pairs_match_candle() {
+    check(Head::Dpi, 4, Pairs::Diagonal, 13);
+}
+
+#[test]
+fn joint_checkpoint_resumes_in_the_candle_layout() {
+    let dev = Device::Cpu;
+    let spec = small_spec(16, 4);
+    let mut rng = Rng::new(5);
+    let lights = maps(&mut rng, 4, 16, true);
+    let pp = [maps(&mut rng, 4, 16, false)];
+    let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, Head::Dpi, 3, &dev).unwrap();
+    let mut ours = JointTrainer::from_model(&model, 1e-3).unwrap();
+    for _ in 0..2 {
+        let b = make_batch(&lights, &pp_refs, &[0, 1], &[2, 3], Pairs::All, &dev).unwrap();
+        ours.train_step(&b).unwrap();
+    }
+    let dir = std::env::temp_dir().join(format!("nbf-joint-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("checkpoint.safetensors");
+    ours.save(&path, 0xDEAD_BEEF_0123).unwrap();
+    // The candle stage reads it: the same parameters, step and RNG state.
+    let fresh = ProductModel::new(&spec, Head::Dpi, 99, &dev).unwrap();
+    let mut opt = AdamW::new(&fresh.vars(), 1e-3).unwrap();
+    let state = load_checkpoint(&path, &fresh, &mut opt).unwrap();
+    assert_eq!(state, 0xDEAD_BEEF_0123);
+    assert_eq!(opt.step, 2);
+    let exported = ours.to_model().unwrap();
+    for (a, b) in fresh.vars().iter().zip(exported.vars()) {
+        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(a, b);
+    }
+    // And the dense stage reads it back with the moments: the next step is
+    // the one the saving trainer takes.
+    let mut back = JointTrainer::from_model(&fresh, 1e-3).unwrap();
+    assert_eq!(back.load(&path).unwrap(), 0xDEAD_BEEF_0123);
+    assert_eq!(back.step(), 2);
+    let b = make_batch(&lights, &pp_refs, &[3, 0], &[1, 1], Pairs::All, &dev).unwrap();
+    let l1 = ours.train_step(&b).unwrap();
+    let l2 = back.train_step(&b).unwrap();
+    assert_eq!(l1, l2);
+    let (p1, p2) = (ours.encoder.export(), back.encoder.export());
+    assert_eq!(p1.layers, p2.layers);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
