@@ -7,7 +7,7 @@
 //!
 //! Run: `cargo bench --features train --bench train` (NBF_BENCH_STEPS sets
 //! the timed steps per row, default 20; the candle joint stage times a
-//! quarter).
+//! quarter; NBF_BENCH_ONLY=joint runs the rows whose name holds it).
 
 use std::time::Instant;
 
@@ -271,12 +271,17 @@ fn main() {
         "{:<28} {:<8} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "stage (batch)", "path", "steps/s", "step ms", "fwd ms", "bwd ms", "upd ms"
     );
-    for c in &cases {
+    // NBF_BENCH_ONLY=joint (a part of a stage's name) runs only those rows.
+    let only = std::env::var("NBF_BENCH_ONLY").unwrap_or_default();
+    for c in cases.iter().filter(|c| c.name.contains(only.as_str())) {
         let a = candle_head(c, steps);
         let b = dense_head(c, steps);
         row(c.name, "candle", a);
         row(c.name, "dense", b);
         println!("{:<28} dense / candle: {:.2}x steps/s", "", a.step / b.step);
+    }
+    if !"joint E+D+dpi".contains(only.as_str()) {
+        return;
     }
     let a = joint((steps / 4).max(3));
     let b = joint_dense(steps);

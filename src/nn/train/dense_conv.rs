@@ -104,6 +104,19 @@ fn mu_law(v: f32, mu: f32) -> f32 {
     (v.max(0.0) * mu).ln_1p() / mu.ln_1p()
 }
 
+/// `dst.copy_from_slice(src)` without a library call for the few-channel
+/// rows (3 values) that the first and last layers move per tap.
+#[inline(always)]
+fn copy_small(dst: &mut [f32], src: &[f32]) {
+    if dst.len() <= 8 {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = s;
+        }
+    } else {
+        dst.copy_from_slice(src);
+    }
+}
+
 /// A [`ConvNetSpec`]'s parameters, gradients, AdamW moments and the last
 /// batch's activations.
 pub struct DenseConvNet {
@@ -273,6 +286,12 @@ impl DenseConvNet {
         &self.grads
     }
 
+    /// The last forward's input as the first layer read it (after the
+    /// μ-law where the spec applies it).
+    pub fn layer_input(&self) -> &[f32] {
+        &self.input
+    }
+
     /// Values per map at the input (h² × Cin) and at the output.
     pub fn input_width(&self) -> usize {
         let p = &self.plans[0];
@@ -346,10 +365,18 @@ impl DenseConvNet {
         self.has_input_grad = false;
         self.build_mats();
         let par = self.parallelism;
-        self.input.clear();
+        self.input.resize(x.len(), 0.0);
         match self.plans[0].shape.mu_law {
-            Some(mu) => self.input.extend(x.iter().map(|&v| mu_law(v, mu))),
-            None => self.input.extend_from_slice(x),
+            Some(mu) => self
+                .input
+                .par_chunks_mut(4096)
+                .zip(x.par_chunks(4096))
+                .for_each(|(d, s)| {
+                    for (dv, &v) in d.iter_mut().zip(s) {
+                        *dv = mu_law(v, mu);
+                    }
+                }),
+            None => self.input.copy_from_slice(x),
         }
         for i in 0..self.plans.len() {
             let plan = &self.plans[i];
@@ -377,8 +404,7 @@ impl DenseConvNet {
                                 if t == OUTSIDE {
                                     dst.fill(0.0);
                                 } else {
-                                    let t = t as usize;
-                                    dst.copy_from_slice(&xm[t * cin..][..cin]);
+                                    copy_small(dst, &xm[t as usize * cin..][..cin]);
                                 }
                             }
                         }
@@ -569,7 +595,7 @@ impl DenseConvNet {
                                 if t == OUTSIDE {
                                     dst.fill(0.0);
                                 } else {
-                                    dst.copy_from_slice(&dm[t as usize * cout..][..cout]);
+                                    copy_small(dst, &dm[t as usize * cout..][..cout]);
                                 }
                             }
                         }

@@ -16,6 +16,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
+use rayon::prelude::*;
 
 use super::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient};
 use super::dense_conv::DenseConvNet;
@@ -173,22 +174,38 @@ impl JointTrainer {
                 "the decoder's maps are not the encoder's size",
             ));
         }
-        // L_ED: L1 in the μ-law domain, its gradient weighted by 0.05.
-        let mu = self.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
+        // L_ED: L1 in the μ-law domain (the encoder's compressed input is
+        // the target), its gradient weighted by 0.05.
+        if self.spec.encoder.layers[0].mu_law.is_none() {
+            return Err(crate::Error::arg(
+                "joint trainer",
+                "the encoder's first layer applies no μ-law: L_ED has no target domain",
+            ));
+        }
+        let tmaps = self.encoder.layer_input();
         let count = rec.len() as f32;
         self.d_rec.resize(rec.len(), 0.0);
-        let mut l_ed = 0f64;
-        for ((d, &r), &m) in self.d_rec.iter_mut().zip(rec).zip(&self.maps) {
-            let e = r - (m.max(0.0) * mu).ln_1p() / mu.ln_1p();
-            l_ed += e.abs() as f64;
-            *d = if e > 0.0 {
-                0.05 / count
-            } else if e < 0.0 {
-                -0.05 / count
-            } else {
-                0.0
-            };
-        }
+        let l_ed: f64 = self
+            .d_rec
+            .par_chunks_mut(4096)
+            .zip(rec.par_chunks(4096))
+            .zip(tmaps.par_chunks(4096))
+            .map(|((d, r), t)| {
+                let mut s = 0f64;
+                for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
+                    let e = rv - tv;
+                    s += e.abs() as f64;
+                    *dv = if e > 0.0 {
+                        0.05 / count
+                    } else if e < 0.0 {
+                        -0.05 / count
+                    } else {
+                        0.0
+                    };
+                }
+                s
+            })
+            .sum();
         let l_ed = (l_ed / count as f64) as f32;
 
         // The head on the pairs: the lights' latents once each, the pixels'
