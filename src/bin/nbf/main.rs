@@ -131,6 +131,11 @@ enum Command {
         /// Folder of the real HDRIs (scripts/fetch-data.sh).
         #[arg(long, default_value = "data/envmaps")]
         envmaps: std::path::PathBuf,
+        /// The lights' colours: full (saturated colours and dark channels
+        /// too, coloured casts on the real HDRIs) or soft (every channel at
+        /// least half of the largest).
+        #[arg(long, default_value = "full", value_parser = ["full", "soft"])]
+        palette: String,
     },
     /// Trains (needs --features train): the encoder, decoder and DPI (or TPI) head jointly;
     /// with --encoder, a head alone in that encoder's fixed latent space (the second stage);
@@ -304,8 +309,9 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             n,
             validation,
             envmaps,
+            palette,
         } => training::dataset(
-            &opts, &out, lights, transport, seed, n, validation, &envmaps,
+            &opts, &out, lights, transport, seed, n, validation, &envmaps, &palette,
         ),
         #[cfg(feature = "train")]
         Command::Train {
@@ -857,7 +863,10 @@ mod training {
         n: usize,
         validation: bool,
         envmaps: &Path,
+        palette: &str,
     ) -> anyhow::Result<()> {
+        let palette = nbf::nn::train::data::Palette::parse(palette)
+            .ok_or_else(|| anyhow::anyhow!("--palette {palette}: not full or soft"))?;
         let ctx = Context::new(opts)?;
         let bunny_path = Path::new("data/meshes/bunny.obj");
         let bunny = if bunny_path.exists() {
@@ -875,6 +884,7 @@ mod training {
             validation,
             envmaps: envmaps.exists().then(|| envmaps.to_path_buf()),
             bunny,
+            palette,
         };
         if o.envmaps.is_none() {
             eprintln!(

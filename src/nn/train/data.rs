@@ -148,11 +148,88 @@ fn color(rng: &mut Rng, sat: f32) -> [f32; 3] {
     base.map(|c| 1.0 - sat + sat * c)
 }
 
-/// A procedural light of one of four families (chosen by `rng`).
+/// How the colours of procedural lights (and of tints) are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Palette {
+    /// Every channel at least half of the largest (`1 − s + s·U`, s ≤ 0.5):
+    /// the regression set's lights, and datasets made before `Full`.
+    Soft,
+    /// Saturated colours as well: a quarter near-neutral, then every
+    /// saturation up to pure primaries and secondaries, channels at zero
+    /// included (DPI is linear per channel, so a network that never sees a
+    /// dark channel does not learn to keep it dark).
+    #[default]
+    Full,
+}
+
+impl Palette {
+    pub fn name(self) -> &'static str {
+        match self {
+            Palette::Soft => "soft",
+            Palette::Full => "full",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Palette> {
+        match s {
+            "soft" => Some(Palette::Soft),
+            "full" => Some(Palette::Full),
+            _ => None,
+        }
+    }
+}
+
+/// A colour of `palette`; `sat` is the `Soft` palette's saturation. The
+/// largest channel of a `Full` colour is 1.
+pub fn palette_color(rng: &mut Rng, palette: Palette, sat: f32) -> [f32; 3] {
+    match palette {
+        Palette::Soft => color(rng, sat),
+        Palette::Full => {
+            let u = rng.f();
+            let mut c = if u < 0.25 {
+                color(rng, sat)
+            } else if u < 0.6 {
+                // Any saturation: 1 − s + s·U with s uniform in [0, 1].
+                let s = rng.f();
+                color(rng, s)
+            } else if u < 0.8 {
+                // One channel dark (at most a tenth, often zero).
+                let mut c = [1.0, rng.f(), 0.1 * rng.f() * rng.below(2) as f32];
+                permute(rng, &mut c);
+                c
+            } else {
+                // One channel alone (the others at most a tenth, often zero).
+                let k = 0.1 * rng.below(2) as f32;
+                let mut c = [1.0, k * rng.f(), k * rng.f()];
+                permute(rng, &mut c);
+                c
+            };
+            let m = c.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+            c.iter_mut().for_each(|v| *v /= m);
+            c
+        }
+    }
+}
+
+fn permute(rng: &mut Rng, c: &mut [f32; 3]) {
+    for i in (1..3).rev() {
+        c.swap(i, rng.below(i + 1));
+    }
+}
+
+/// A procedural light of one of four families (chosen by `rng`), colours
+/// of the `Soft` palette.
 pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
+    procedural_light_in(rng, n, Palette::Soft)
+}
+
+/// A procedural light of one of four families (chosen by `rng`), colours of
+/// `palette`. With `Full`, a sun lies on its sky's up side, and a fifth of
+/// the lights are tinted as a whole by one more colour of the palette (a
+/// coloured environment, not only coloured sources in it).
+pub fn procedural_light_in(rng: &mut Rng, n: usize, palette: Palette) -> SphericalMap {
     let kind = rng.below(4);
     let up = rng.direction();
-    let sky = color(rng, 0.4);
+    let sky = palette_color(rng, palette, 0.4);
     let sky_level = rng.range(0.02, 1.0);
     let horizon = rng.range(0.0, 1.0);
     // Sky gradient around a random "up".
@@ -161,13 +238,23 @@ pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
         let g = sky_level * (horizon + (1.0 - horizon) * h.max(0.0)) + 0.02 * sky_level;
         sky.map(|c| c * g)
     });
+    let color = |rng: &mut Rng, sat: f32| palette_color(rng, palette, sat);
+    let sun_direction = |rng: &mut Rng| {
+        let d = rng.direction();
+        if palette == Palette::Full && d.dot(up) < 0.0 {
+            d - 2.0 * d.dot(up) * up
+        } else {
+            d
+        }
+    };
     match kind {
         0 => {
             // Sun: 0.5°–10°, carrying 1–50x the sky's energy.
             let r = rng.range(0.5, 10.0).to_radians();
             let e = rng.range(1.0, 50.0) * 4.0 * std::f32::consts::PI * sky_level;
             let l = e / (std::f32::consts::TAU * (1.0 - r.cos()));
-            add_disc(&mut m, rng.direction(), r, color(rng, 0.3).map(|c| c * l));
+            let dir = sun_direction(rng);
+            add_disc(&mut m, dir, r, color(rng, 0.3).map(|c| c * l));
         }
         1 => {
             // Rectangular area light: a box in (u, v) around a direction.
@@ -226,6 +313,12 @@ pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
             }
         }
     }
+    if palette == Palette::Full && rng.below(5) == 0 {
+        let t = palette_color(rng, Palette::Full, 0.4);
+        m.rgb
+            .iter_mut()
+            .for_each(|v| *v = [v[0] * t[0], v[1] * t[1], v[2] * t[2]]);
+    }
     m
 }
 
@@ -242,11 +335,27 @@ pub fn procedural_lights(rng: &mut Rng, count: usize, n: usize) -> Vec<Spherical
 
 /// A real HDRI under a random rotation and exposure (2^±2).
 pub fn real_light(rng: &mut Rng, eq: &Equirect, n: usize) -> SphericalMap {
+    real_light_in(rng, eq, n, Palette::Soft)
+}
+
+/// [`real_light`], and with the `Full` palette a colour cast on half of
+/// them (white balance, tinted glass: any colour of the palette, the
+/// cast applied before the normalisation so that it stays).
+pub fn real_light_in(rng: &mut Rng, eq: &Equirect, n: usize, palette: Palette) -> SphericalMap {
     let m = eq.to_octahedral(n, 2).rotated(&rng.rotation(), 2);
     let e = 2f32.powf(rng.range(-2.0, 2.0));
+    let tint = if palette == Palette::Full && rng.below(2) == 0 {
+        palette_color(rng, palette, 0.3)
+    } else {
+        [1.0; 3]
+    };
     SphericalMap {
         n,
-        rgb: m.rgb.iter().map(|t| t.map(|v| v * e)).collect(),
+        rgb: m
+            .rgb
+            .iter()
+            .map(|t| [0, 1, 2].map(|c| t[c] * e * tint[c]))
+            .collect(),
     }
 }
 
@@ -533,6 +642,8 @@ pub struct DatasetOptions {
     /// Folder of the real HDRIs (data/envmaps), if present.
     pub envmaps: Option<PathBuf>,
     pub bunny: Option<Mesh>,
+    /// The lights' colours.
+    pub palette: Palette,
 }
 
 /// The real HDRIs held out for validation.
@@ -578,9 +689,9 @@ pub fn write_dataset(
             .map(|_| {
                 let mut m = if !real.is_empty() && rng.below(2) == 0 {
                     let i = rng.below(real.len());
-                    real_light(&mut rng, &real[i], o.n)
+                    real_light_in(&mut rng, &real[i], o.n, o.palette)
                 } else {
-                    procedural_light(&mut rng, o.n)
+                    procedural_light_in(&mut rng, o.n, o.palette)
                 };
                 normalize_light(&mut m);
                 m
@@ -623,9 +734,10 @@ pub fn write_dataset(
         progress("per-pixel maps", done, o.transports);
     }
     let manifest = format!(
-        "{{\"n\":{},\"seed\":{},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
+        "{{\"n\":{},\"seed\":{},\"palette\":\"{}\",\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
         o.n,
         o.seed,
+        o.palette.name(),
         o.validation,
         real.len(),
         HELD_OUT,
@@ -737,6 +849,44 @@ mod tests {
                     assert!((d - if i == j { 1.0 } else { 0.0 }).abs() < 1e-5);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_full_palette_reaches_dark_channels_and_soft_does_not() {
+        let ratio = |c: [f32; 3]| {
+            let mx = c.iter().fold(0f32, |a, &b| a.max(b));
+            c.iter().fold(f32::MAX, |a, &b| a.min(b)) / mx
+        };
+        let mut rng = Rng::new(9);
+        let full: Vec<f32> = (0..2000)
+            .map(|_| ratio(palette_color(&mut rng, Palette::Full, 0.4)))
+            .collect();
+        let soft: Vec<f32> = (0..2000)
+            .map(|_| ratio(palette_color(&mut rng, Palette::Soft, 0.4)))
+            .collect();
+        let share = |v: &[f32], below: f32| {
+            v.iter().filter(|&&r| r < below).count() as f32 / v.len() as f32
+        };
+        // A fifth of the full palette has a channel at zero, two fifths one
+        // below a tenth of the largest; the soft one never goes below 0.6.
+        assert!(share(&full, 1e-6) > 0.15, "{}", share(&full, 1e-6));
+        assert!(share(&full, 0.1) > 0.35, "{}", share(&full, 0.1));
+        assert!(share(&soft, 0.59) == 0.0);
+        // Every channel is in turn the dark one.
+        let mut dark = [0; 3];
+        for _ in 0..600 {
+            let c = palette_color(&mut rng, Palette::Full, 0.4);
+            for k in (0..3).filter(|&k| c[k] < 1e-6) {
+                dark[k] += 1;
+            }
+        }
+        assert!(dark.iter().all(|&d| d > 40), "{dark:?}");
+        // Full lights stay finite and non-negative, and keep a sky.
+        for _ in 0..6 {
+            let m = procedural_light_in(&mut rng, 32, Palette::Full);
+            assert!(m.rgb.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+            assert!(m.rgb.iter().flatten().any(|&v| v > 0.0));
         }
     }
 }

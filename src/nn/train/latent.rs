@@ -39,7 +39,7 @@ pub struct Mixture {
     pub lights: [usize; 3],
     /// Convex weights (sum 1).
     pub weights: [f32; 3],
-    /// Per-channel tint in [0.5, 1.5], normalised to mean 1.
+    /// Per-channel tint (channels may be zero), normalised to mean 1.
     pub tint: [f32; 3],
 }
 
@@ -49,7 +49,10 @@ impl Mixture {
         let mut weights = [0; 3].map(|_| rng.f() + 1e-3);
         let sum: f32 = weights.iter().sum();
         weights.iter_mut().for_each(|x| *x /= sum);
-        let mut tint = [0; 3].map(|_| 0.5 + rng.f());
+        // Any colour of the full palette, dark channels included (DPI is
+        // linear per channel: a tint that zeroes a channel zeroes its
+        // target), scaled to mean 1.
+        let mut tint = super::data::palette_color(rng, super::data::Palette::Full, 0.5);
         let m = (tint[0] + tint[1] + tint[2]) / 3.0;
         tint.iter_mut().for_each(|x| *x /= m);
         Mixture {
