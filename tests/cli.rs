@@ -482,3 +482,44 @@ fn bake_without_the_train_feature_says_how_to_build_it() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn uniform_lights_are_parsed_and_bad_ones_refused() {
+    for (env, why) in [
+        ("builtin:uniform:1,2", "three"),
+        ("builtin:uniform:0,0,0", "not all zero"),
+        ("builtin:uniform:1,-1,0", "non-negative"),
+        ("builtin:uniform:a,b,c", "three numbers"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let r = nbf(&[
+            "render",
+            "--env",
+            env,
+            "--res",
+            "8x8",
+            "--quiet",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains(why), "{env}: {err}");
+        assert!(
+            std::fs::read_dir(dir.path()).unwrap().next().is_none(),
+            "{env}: wrote files"
+        );
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let r = nbf(&[
+        "render",
+        "--env",
+        "builtin:uniform:0,1,0",
+        "--res",
+        "8x8",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    succeeded(&r);
+}

@@ -119,6 +119,107 @@ pub fn lights(
     Ok(rows)
 }
 
+/// The neural frame's per-channel mean under one uniform coloured light,
+/// against the ground truth's.
+#[derive(Clone, Debug)]
+pub struct ColourRow {
+    pub colour: [f32; 3],
+    /// Means over the valid pixels, per channel.
+    pub neural: [f64; 3],
+    pub gt: [f64; 3],
+}
+
+impl ColourRow {
+    /// The largest |neural − GT| / GT over the channels whose light is at
+    /// least a tenth of the brightest channel's.
+    pub fn worst_lit_error(&self) -> f64 {
+        (0..3)
+            .filter(|&c| self.colour[c] >= 0.1)
+            .map(|c| (self.neural[c] - self.gt[c]).abs() / self.gt[c].abs().max(1e-30))
+            .fold(0.0, f64::max)
+    }
+    /// The largest |neural − GT| of a channel whose light is below a tenth
+    /// of the brightest channel's (zero included), over the largest
+    /// ground-truth channel (0 when every channel is lit).
+    pub fn dark_leak(&self) -> f64 {
+        let top = self.gt.iter().fold(0f64, |a, &b| a.max(b.abs())).max(1e-30);
+        (0..3)
+            .filter(|&c| self.colour[c] < 0.1)
+            .map(|c| (self.neural[c] - self.gt[c]).abs() / top)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The colours the colour check shades with: the pure primaries, two
+/// mixtures, white, then `random` seeded saturated colours (one channel
+/// often zero).
+pub fn check_colours(random: usize, seed: u64) -> Vec<[f32; 3]> {
+    let mut v = vec![
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.2, 0.4, 1.0],
+        [1.0, 0.6, 0.2],
+        [1.0, 1.0, 1.0],
+    ];
+    let mut s = seed ^ 0x5EED_C010_0000_0001;
+    let mut next = move || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 40) as f32) / (1u64 << 24) as f32
+    };
+    for _ in 0..random {
+        let mut c = [next(), next(), next()];
+        // Saturate: the smallest channel to zero half the time, else to a
+        // tenth of itself.
+        let k = (0..3)
+            .min_by(|&a, &b| c[a].total_cmp(&c[b]))
+            .expect("three");
+        c[k] = if next() < 0.5 { 0.0 } else { 0.1 * c[k] };
+        let m = c.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+        v.push(c.map(|x| x / m));
+    }
+    v
+}
+
+/// The neural frame under uniform lights of each of `colours` against the
+/// ground truth, which `v.gt[white]` holds for a uniform white light of
+/// radiance 1 (DPI is linear per channel: the coloured light's truth is
+/// that frame's channels times the colour).
+pub fn colours(
+    ctx: &Context,
+    models: &Models,
+    lat: &Latents,
+    v: &ViewCoefficients,
+    white: usize,
+    colours: &[[f32; 3]],
+    p: Precision,
+) -> Result<Vec<ColourRow>> {
+    let n = models.spec.encoder.map_size;
+    let gt = &v.gt[white];
+    let count = gt.len().max(1) as f64;
+    let mut net = NeuralShading::new(ctx, models, lat, p)?;
+    let mut rows = Vec::new();
+    for &c in colours {
+        net.set_light(ctx, &SphericalMap::from_fn(n, 1, |_| c))?;
+        let (rgb, _) = net.frame(ctx, None)?;
+        let mut row = ColourRow {
+            colour: c,
+            neural: [0.0; 3],
+            gt: [0.0; 3],
+        };
+        for (x, y) in rgb.iter().zip(gt) {
+            for k in 0..3 {
+                row.neural[k] += x[k] as f64 / count;
+                row.gt[k] += y[k] as f64 * c[k] as f64 / count;
+            }
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
 /// `base` dimmed to `floor` everywhere with one texel (the brightest of
 /// `base`'s) raised to `peak`: texels from `floor` to `peak`.
 pub fn extreme_light(base: &SphericalMap, floor: f32, peak: f32) -> SphericalMap {

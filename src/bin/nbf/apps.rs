@@ -168,6 +168,24 @@ pub fn load_light(env: &str, n: usize) -> anyhow::Result<SphericalMap> {
     if env == "builtin:sky" {
         return Ok(shading::builtin_sky(n));
     }
+    if let Some(rgb) = env.strip_prefix("builtin:uniform:") {
+        let v: Vec<f32> = rgb
+            .split(',')
+            .map(|x| x.trim().parse::<f32>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| {
+                anyhow::anyhow!("--env {env}: expected builtin:uniform:R,G,B (three numbers)")
+            })?;
+        if v.len() != 3
+            || v.iter().any(|x| !x.is_finite() || *x < 0.0)
+            || v.iter().all(|&x| x == 0.0)
+        {
+            anyhow::bail!(
+                "--env {env}: expected three finite non-negative radiances, not all zero"
+            );
+        }
+        return Ok(SphericalMap::from_fn(n, 1, |_| [v[0], v[1], v[2]]));
+    }
     let path = Path::new(env);
     let (eq, report) = nbf::sphere::envmap::load_equirect(path)?;
     if report.negative_clamped > 0 {
@@ -338,7 +356,8 @@ pub struct RenderArgs {
     /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
     #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
-    /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+    /// An equirectangular .exr/.hdr environment map, builtin:sky, or
+    /// builtin:uniform:R,G,B (the same radiance from every direction).
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
@@ -531,7 +550,8 @@ fn csv_field(s: &str) -> String {
 pub struct CompareArgs {
     #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
-    /// An equirectangular .exr/.hdr environment map, or builtin:sky.
+    /// An equirectangular .exr/.hdr environment map, builtin:sky, or
+    /// builtin:uniform:R,G,B (the same radiance from every direction).
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     #[arg(long, default_value = "128x128")]
@@ -1392,8 +1412,10 @@ pub fn stress(
             st::extreme_light(&light, 1e-8, 1e2),
         ),
     ];
+    let white = SphericalMap::from_fn(n, 1, |_| [1.0; 3]);
     let mut gt_lights = vec![&light];
     gt_lights.extend(ext.iter().map(|e| &e.1));
+    gt_lights.push(&white);
     let b = Budgets::equal_storage();
     let v = methods::trace_view_coefficients(
         &ctx,
@@ -1453,6 +1475,26 @@ pub fn stress(
                 get("sg"),
                 r.iter().map(|x| x.non_finite).sum::<usize>(),
                 r.iter().map(|x| x.saturated).sum::<u32>()
+            );
+        }
+    }
+    // Colour: uniform lights of saturated colours (DPI is linear per
+    // channel: a channel the light lacks must stay dark).
+    if app == Target::Dpi {
+        let cols = st::check_colours(6, 1);
+        let rows = st::colours(&ctx, &models, &nv.lat, &v, gt_lights.len() - 1, &cols, p)?;
+        md += "\n## Colour (uniform lights; per-channel mean of the frame, neural vs GT)\n\n| light R, G, B | neural R, G, B | GT R, G, B | worst lit channel: relative error | dark channels: error / brightest GT |\n|---|---|---|---|---|\n";
+        for r in &rows {
+            let f = |v: [f64; 3]| format!("{:.3}, {:.3}, {:.3}", v[0], v[1], v[2]);
+            md += &format!(
+                "| {:.2}, {:.2}, {:.2} | {} | {} | {:.3} | {:.3} |\n",
+                r.colour[0],
+                r.colour[1],
+                r.colour[2],
+                f(r.neural),
+                f(r.gt),
+                r.worst_lit_error(),
+                r.dark_leak()
             );
         }
     }
