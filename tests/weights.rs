@@ -202,3 +202,54 @@ fn conv_weights_round_trip_and_name_bad_tensors() {
         );
     }
 }
+
+#[test]
+fn fp32_masters_load_beside_the_fp16_weights() {
+    use nbf::nn::models::Models;
+    let dir = tempfile::tempdir().unwrap();
+    // No fp32/: no masters (not an error).
+    assert!(Models::load_masters(dir.path()).unwrap().is_none());
+    let m = Models::shipped().unwrap();
+    let s = &m.spec;
+    let fp32 = dir.path().join("fp32");
+    std::fs::create_dir_all(&fp32).unwrap();
+    // Masters that differ from the fp16 weights below fp16's resolution.
+    let nudge = |v: &[f32]| -> Vec<f32> { v.iter().map(|x| x + 1e-6).collect() };
+    let mut enc = m.encoder.clone();
+    enc.layers[0].0 = nudge(&enc.layers[0].0);
+    enc.save(
+        &fp32.join("encoder.safetensors"),
+        "encoder",
+        &s.encoder,
+        WeightsDtype::F32,
+    )
+    .unwrap();
+    m.decoder
+        .save(
+            &fp32.join("decoder.safetensors"),
+            "decoder",
+            &s.decoder,
+            WeightsDtype::F32,
+        )
+        .unwrap();
+    for (w, name, spec) in [
+        (&m.dpi, "dpi", &s.dpi),
+        (&m.tpi, "tpi", &s.tpi),
+        (&m.rotation, "rotation", &s.rotation),
+    ] {
+        w.save(
+            &fp32.join(format!("{name}.safetensors")),
+            name,
+            spec,
+            WeightsDtype::F32,
+        )
+        .unwrap();
+    }
+    let back = Models::load_masters(dir.path()).unwrap().expect("masters");
+    assert_eq!(back.encoder.layers[0].0, enc.layers[0].0);
+    assert_eq!(back.dpi.layers, m.dpi.layers);
+    // A master missing is an error naming it.
+    std::fs::remove_file(fp32.join("tpi.safetensors")).unwrap();
+    let e = Models::load_masters(dir.path()).expect_err("tpi missing");
+    assert!(e.to_string().contains("tpi.safetensors"), "{e}");
+}

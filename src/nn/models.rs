@@ -4,7 +4,8 @@
 //! rotation networks trained in E's fixed latent space (the second stage;
 //! `scripts/train-models.sh` reproduces them, `models/manifest.json` holds the
 //! steps, losses and validation metrics). A user passes their own with
-//! [`Models::load`].
+//! [`Models::load`]. Their fp32 masters (`models/fp32/`, not embedded) are
+//! read by [`Models::load_masters`].
 
 use std::path::Path;
 
@@ -93,6 +94,18 @@ impl Models {
             )?,
             spec,
         })
+    }
+
+    /// The fp32 masters of a weights folder (`DIR/fp32/`, as `nbf train`
+    /// and `nbf eval --ship` write them beside the fp16 files): the
+    /// starting point for fine-tuning without a training checkpoint. None
+    /// when the folder has no fp32/.
+    pub fn load_masters(dir: &Path) -> Result<Option<Models>> {
+        let masters = dir.join("fp32");
+        if !masters.is_dir() {
+            return Ok(None);
+        }
+        Models::load(&masters).map(Some)
     }
 
     /// A number from the manifest (`"key":value`), if present.

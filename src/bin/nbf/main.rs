@@ -1000,24 +1000,33 @@ mod training {
         drop(csv);
         let points = nbf::nn::train::curve::read_csv(&curve)?;
         nbf::nn::train::curve::plot(&points, &out.join("curve.png"))?;
-        m.encoder.export()?.save(
-            &out.join("encoder.safetensors"),
-            "encoder",
-            &spec.encoder,
-            WeightsDtype::F16,
-        )?;
-        m.decoder.export()?.save(
-            &out.join("decoder.safetensors"),
-            "decoder",
-            &spec.decoder,
-            WeightsDtype::F16,
-        )?;
-        m.net.export()?.save(
-            &out.join(format!("{name}.safetensors")),
-            name,
-            head_spec,
-            WeightsDtype::F16,
-        )?;
+        // The fp16 weights the kernels read, and fp32 masters in fp32/ (to
+        // fine-tune from without the checkpoint).
+        std::fs::create_dir_all(out.join("fp32"))?;
+        let (enc, dec, net) = (m.encoder.export()?, m.decoder.export()?, m.net.export()?);
+        for (dir, dtype) in [
+            (out.to_path_buf(), WeightsDtype::F16),
+            (out.join("fp32"), WeightsDtype::F32),
+        ] {
+            enc.save(
+                &dir.join("encoder.safetensors"),
+                "encoder",
+                &spec.encoder,
+                dtype,
+            )?;
+            dec.save(
+                &dir.join("decoder.safetensors"),
+                "decoder",
+                &spec.decoder,
+                dtype,
+            )?;
+            net.save(
+                &dir.join(format!("{name}.safetensors")),
+                name,
+                head_spec,
+                dtype,
+            )?;
+        }
         // The last logged losses (of this run, or from curve.csv when the
         // checkpoint was already at `steps`), and the validation error now.
         let last = log
@@ -1202,11 +1211,23 @@ mod training {
                 }
             }
             let mut heads_json = Vec::new();
+            std::fs::create_dir_all(dir.join("fp32"))?;
             for (src, name) in &files {
                 let dst = dir.join(format!("{name}.safetensors"));
                 let tmp = dst.with_extension("tmp");
                 std::fs::copy(src, &tmp).map_err(|e| anyhow::anyhow!("{}: {e}", src.display()))?;
                 std::fs::rename(&tmp, &dst)?;
+                // The fp32 master beside it, when the stage wrote one.
+                let master = src
+                    .with_file_name("fp32")
+                    .join(format!("{name}.safetensors"));
+                if master.exists() {
+                    let dst = dir.join("fp32").join(format!("{name}.safetensors"));
+                    let tmp = dst.with_extension("tmp");
+                    std::fs::copy(&master, &tmp)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", master.display()))?;
+                    std::fs::rename(&tmp, &dst)?;
+                }
                 // The second stage's manifest, when the file came from one.
                 let hm = src.with_file_name(format!("{name}-manifest.json"));
                 if let Ok(j) = std::fs::read_to_string(&hm) {
@@ -1287,12 +1308,19 @@ mod training {
                 }
             })?;
         bar.finish_and_clear();
-        net.export()?.save(
-            &out.join("rotation.safetensors"),
-            "rotation",
-            &spec.rotation,
-            WeightsDtype::F16,
-        )?;
+        std::fs::create_dir_all(out.join("fp32"))?;
+        let w = net.export()?;
+        for (dir, dtype) in [
+            (out.to_path_buf(), WeightsDtype::F16),
+            (out.join("fp32"), WeightsDtype::F32),
+        ] {
+            w.save(
+                &dir.join("rotation.safetensors"),
+                "rotation",
+                &spec.rotation,
+                dtype,
+            )?;
+        }
         let val = log
             .iter()
             .rev()
@@ -1442,12 +1470,19 @@ mod training {
         drop(csv);
         let points = nbf::nn::train::curve::read_csv(&curve)?;
         nbf::nn::train::curve::plot(&points, &out.join(format!("{name}-curve.png")))?;
-        net.export()?.save(
-            &out.join(format!("{name}.safetensors")),
-            name,
-            head_spec,
-            WeightsDtype::F16,
-        )?;
+        std::fs::create_dir_all(out.join("fp32"))?;
+        let w = net.export()?;
+        for (dir, dtype) in [
+            (out.to_path_buf(), WeightsDtype::F16),
+            (out.join("fp32"), WeightsDtype::F32),
+        ] {
+            w.save(
+                &dir.join(format!("{name}.safetensors")),
+                name,
+                head_spec,
+                dtype,
+            )?;
+        }
         let val_last = match log.last() {
             Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
             _ => vald.error(&net)?,
