@@ -1217,16 +1217,19 @@ mod training {
                 let tmp = dst.with_extension("tmp");
                 std::fs::copy(src, &tmp).map_err(|e| anyhow::anyhow!("{}: {e}", src.display()))?;
                 std::fs::rename(&tmp, &dst)?;
-                // The fp32 master beside it, when the stage wrote one.
+                // The fp32 master beside it, when the stage wrote one; else
+                // from the stage's checkpoint (fp32 parameters).
                 let master = src
                     .with_file_name("fp32")
                     .join(format!("{name}.safetensors"));
+                let dst = dir.join("fp32").join(format!("{name}.safetensors"));
                 if master.exists() {
-                    let dst = dir.join("fp32").join(format!("{name}.safetensors"));
                     let tmp = dst.with_extension("tmp");
                     std::fs::copy(&master, &tmp)
                         .map_err(|e| anyhow::anyhow!("{}: {e}", master.display()))?;
                     std::fs::rename(&tmp, &dst)?;
+                } else {
+                    master_from_checkpoint(&spec, src, name, &dst)?;
                 }
                 // The second stage's manifest, when the file came from one.
                 let hm = src.with_file_name(format!("{name}-manifest.json"));
@@ -1258,6 +1261,58 @@ mod training {
                 files.iter().map(|f| f.1).collect::<Vec<_>>().join(", "),
                 dir.display()
             );
+        }
+        Ok(())
+    }
+
+    /// Writes the fp32 master of network `name` to `dst` from the
+    /// checkpoint of the stage that wrote `src` (NAME-checkpoint.safetensors
+    /// beside it for a second-stage head, else the joint stage's
+    /// checkpoint.safetensors); nothing when there is none.
+    fn master_from_checkpoint(
+        spec: &NetSpec,
+        src: &Path,
+        name: &str,
+        dst: &Path,
+    ) -> anyhow::Result<()> {
+        use nbf::nn::train::dense::DenseTrainer;
+        use nbf::nn::train::joint::JointTrainer;
+        use nbf::nn::{ConvWeights, MlpWeights};
+        let dir = src.parent().unwrap_or(Path::new("."));
+        let f32 = WeightsDtype::F32;
+        let mlp_spec = match name {
+            "dpi" => Some(&spec.dpi),
+            "tpi" => Some(&spec.tpi),
+            "rotation" => Some(&spec.rotation),
+            _ => None,
+        };
+        let own = dir.join(format!("{name}-checkpoint.safetensors"));
+        if let (Some(ms), true) = (mlp_spec, own.exists()) {
+            let mut t = DenseTrainer::from_weights(ms, &MlpWeights::random(ms, 0), 0.0)?;
+            t.load(&own)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", own.display()))?;
+            t.export().save(dst, name, ms, f32)?;
+            return Ok(());
+        }
+        let joint = dir.join("checkpoint.safetensors");
+        if !joint.exists() {
+            return Ok(());
+        }
+        let mut t = JointTrainer::from_weights(
+            spec,
+            Head::Dpi,
+            &ConvWeights::random(&spec.encoder, 0),
+            &ConvWeights::random(&spec.decoder, 0),
+            &MlpWeights::random(&spec.dpi, 0),
+            0.0,
+        )?;
+        t.load(&joint)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", joint.display()))?;
+        match name {
+            "encoder" => t.encoder.export().save(dst, name, &spec.encoder, f32)?,
+            "decoder" => t.decoder.export().save(dst, name, &spec.decoder, f32)?,
+            "dpi" => t.net.export().save(dst, name, &spec.dpi, f32)?,
+            _ => {}
         }
         Ok(())
     }
