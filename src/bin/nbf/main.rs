@@ -238,7 +238,26 @@ enum Command {
     },
 }
 
+/// The training stages free and reallocate buffers of several MiB every
+/// step (batches, candle's tensors); glibc hands each back to the kernel
+/// (mmap above its threshold, trimming above another) and the next step
+/// faults the pages in again, zeroed by the kernel. Higher thresholds keep
+/// them in the heap.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_buffers() {
+    // SAFETY: mallopt only sets allocator parameters; called before any
+    // thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_buffers() {}
+
 fn main() -> ExitCode {
+    keep_freed_buffers();
     let cli = Cli::parse();
     match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,

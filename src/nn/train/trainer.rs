@@ -298,6 +298,33 @@ pub fn validate(
     Ok(sum / count as f32)
 }
 
+/// [`validate`] through the graph-free stage (its forward only: the same
+/// numbers up to summation order, without building the candle model).
+fn validate_dense(
+    t: &mut super::joint::JointTrainer,
+    lights: &[SphericalMap],
+    per_pixel: &[&[SphericalMap]],
+    dev: &Device,
+) -> Result<f32> {
+    let k = per_pixel
+        .iter()
+        .map(|l| l.len())
+        .fold(lights.len(), usize::min);
+    if k == 0 {
+        return Ok(f32::NAN);
+    }
+    let mut sum = 0.0;
+    for c0 in (0..k).step_by(16) {
+        let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
+        let b = make_batch(lights, per_pixel, &idx, &idx, Pairs::Diagonal, dev)?;
+        let l = t
+            .forward(&b)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        sum += l.l_head * idx.len() as f32;
+    }
+    Ok(sum / k as f32)
+}
+
 /// Trains (resuming from `out/checkpoint.safetensors` when it exists) up to
 /// step `o.steps`; `on_step` sees every logged point (progress bar, curves).
 /// Returns the model, the points of this run and the step reached (a
@@ -352,7 +379,7 @@ pub fn train_product(
             val_dpi: f32::NAN,
         };
         if step % o.every == 0 || step == o.steps {
-            p.val_dpi = validate(&t.to_model().map_err(err)?, val.0, val.1, &dev)?;
+            p.val_dpi = validate_dense(&mut t, val.0, val.1, &dev)?;
             t.save(&ckpt, rng.state())?;
         }
         on_step(&p);
