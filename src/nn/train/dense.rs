@@ -89,7 +89,15 @@ fn invalid(spec: &MlpSpec, why: String) -> crate::Error {
     }
 }
 
-fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
+/// Whether two per-layer (w, b) sets have the same lengths layer by layer.
+pub(crate) fn same_shapes(x: &[(Vec<f32>, Vec<f32>)], y: &[(Vec<f32>, Vec<f32>)]) -> bool {
+    x.len() == y.len()
+        && x.iter()
+            .zip(y)
+            .all(|(a, b)| a.0.len() == b.0.len() && a.1.len() == b.1.len())
+}
+
+pub(crate) fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
     p.iter()
         .map(|(w, b)| (vec![0.0; w.len()], vec![0.0; b.len()]))
         .collect()
@@ -339,12 +347,7 @@ impl DenseTrainer {
         m: Vec<(Vec<f32>, Vec<f32>)>,
         v: Vec<(Vec<f32>, Vec<f32>)>,
     ) -> crate::Result<()> {
-        let same = |x: &[(Vec<f32>, Vec<f32>)]| {
-            x.len() == self.params.len()
-                && x.iter()
-                    .zip(&self.params)
-                    .all(|(a, b)| a.0.len() == b.0.len() && a.1.len() == b.1.len())
-        };
+        let same = |x: &[(Vec<f32>, Vec<f32>)]| same_shapes(x, &self.params);
         if !(same(&params) && same(&m) && same(&v)) {
             return Err(invalid(
                 &self.spec,

@@ -22,7 +22,7 @@
 
 use rayon::prelude::*;
 
-use super::dense::{AdamCoeffs, act_slope, act_value, adamw, product};
+use super::dense::{AdamCoeffs, act_slope, act_value, adamw, product, same_shapes, zeros_like};
 use crate::kernels::conv::{ConvShape, Padding, wrap_texel};
 use crate::nn::{ConvNetSpec, ConvWeights};
 use gemm::Parallelism;
@@ -163,12 +163,6 @@ fn invalid(spec: &ConvNetSpec, why: String) -> crate::Error {
     }
 }
 
-fn zeros_like(p: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Vec<f32>, Vec<f32>)> {
-    p.iter()
-        .map(|(w, b)| (vec![0.0; w.len()], vec![0.0; b.len()]))
-        .collect()
-}
-
 impl DenseConvNet {
     /// The trainer at `w`'s parameters, AdamW moments zero, step 0.
     pub fn from_weights(spec: &ConvNetSpec, w: &ConvWeights, lr: f64) -> crate::Result<Self> {
@@ -263,12 +257,7 @@ impl DenseConvNet {
         m: Vec<(Vec<f32>, Vec<f32>)>,
         v: Vec<(Vec<f32>, Vec<f32>)>,
     ) -> crate::Result<()> {
-        let same = |x: &[(Vec<f32>, Vec<f32>)]| {
-            x.len() == self.params.len()
-                && x.iter()
-                    .zip(&self.params)
-                    .all(|(a, b)| a.0.len() == b.0.len() && a.1.len() == b.1.len())
-        };
+        let same = |x: &[(Vec<f32>, Vec<f32>)]| same_shapes(x, &self.params);
         if !(same(&params) && same(&m) && same(&v)) {
             return Err(invalid(
                 &self.spec,
