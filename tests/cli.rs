@@ -484,12 +484,15 @@ fn bake_without_the_train_feature_says_how_to_build_it() {
 }
 
 #[test]
-fn uniform_lights_are_parsed_and_bad_ones_refused() {
+fn builtin_lights_are_parsed_and_bad_ones_refused() {
     for (env, why) in [
         ("builtin:uniform:1,2", "three"),
-        ("builtin:uniform:0,0,0", "not all zero"),
+        ("builtin:uniform:0,0,0", "black"),
         ("builtin:uniform:1,-1,0", "non-negative"),
         ("builtin:uniform:a,b,c", "three numbers"),
+        ("builtin:split:1,0,0", "builtin:split:R,G,B:R,G,B"),
+        ("builtin:split:0,0,0:0,0,0", "black"),
+        ("builtin:split:0,1,0:1,-1,0", "non-negative"),
     ] {
         let dir = tempfile::tempdir().unwrap();
         let r = nbf(&[
@@ -509,17 +512,19 @@ fn uniform_lights_are_parsed_and_bad_ones_refused() {
             "{env}: wrote files"
         );
     }
-    let dir = tempfile::tempdir().unwrap();
-    let r = nbf(&[
-        "render",
-        "--env",
-        "builtin:uniform:0,1,0",
-        "--res",
-        "8x8",
-        "--no-cache",
-        "--quiet",
-        "--out",
-        dir.path().to_str().unwrap(),
-    ]);
-    succeeded(&r);
+    for env in ["builtin:uniform:0,1,0", "builtin:split:0,1,0:1,0,0"] {
+        let dir = tempfile::tempdir().unwrap();
+        let r = nbf(&[
+            "render",
+            "--env",
+            env,
+            "--res",
+            "8x8",
+            "--no-cache",
+            "--quiet",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ]);
+        succeeded(&r);
+    }
 }

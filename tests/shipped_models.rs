@@ -53,14 +53,14 @@ fn shipped_tpi_and_rotation_keep_their_regression_error() {
         decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
         net: TrainMlp::from_weights(&m.spec.tpi, &m.tpi, &dev).unwrap(),
     };
-    let [l, v, b] = regression_tpi_set(&ctx, n).unwrap();
+    let [l, v, b] = regression_tpi_set(&ctx, n, m.light_norm).unwrap();
     let err = validate(&model, &l, &[&v[..], &b[..]], &dev).unwrap() as f64;
     let want = Models::manifest_value("regression_tpi_rel_error").unwrap();
     assert!(
         (err - want).abs() < 1e-3,
         "regression-set TPI error {err} vs the manifest's {want}"
     );
-    let (lights, _) = regression_set(&ctx, n).unwrap();
+    let (lights, _) = regression_set(&ctx, n, m.light_norm).unwrap();
     let rot = TrainMlp::from_weights(&m.spec.rotation, &m.rotation, &dev).unwrap();
     let err = rotation_error(&encoder, &rot, &lights).unwrap() as f64;
     let want = Models::manifest_value("regression_rotation_latent_l1").unwrap();
@@ -91,7 +91,7 @@ fn shipped_weights_keep_their_regression_error() {
         net: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),
     };
     let n = m.spec.encoder.map_size;
-    let (lights, transports) = regression_set(&ctx, n).unwrap();
+    let (lights, transports) = regression_set(&ctx, n, m.light_norm).unwrap();
     let err = validate(&model, &lights, &[&transports[..]], &dev).unwrap() as f64;
     let want = Models::manifest_value("regression_dpi_rel_error").unwrap();
     // Same data, same weights, same code: only float summation order may

@@ -5,6 +5,7 @@
 #![cfg(feature = "train")]
 mod common;
 
+use nbf::nn::LightNorm;
 use nbf::nn::train::data::{Rng, procedural_lights, transport_maps};
 use nbf::nn::train::trainer::{Head, Pairs, TrainOptions, small_spec, train_product};
 
@@ -212,7 +213,7 @@ fn latent_tables_match_the_quadrature() {
     // fp32 sums of 32² positive terms against fp64: 1e-4 relative is ~100x
     // the accumulated rounding and far below any error the loss could see.
     let close = |a: f32, b: f64| ((a as f64) - b).abs() <= 1e-4 * b.abs() + 1e-7;
-    let d = LatentData::new(&enc, &lights, &[&px[..]], 4, 9, &dev).unwrap();
+    let d = LatentData::new(&enc, &lights, &[&px[..]], 4, 9, LightNorm::Mean, &dev).unwrap();
     assert_eq!((d.n_lights, d.n_pixels, d.mixes.len()), (11, 5, 4));
     let t: Vec<Vec<f32>> = d.targets.to_vec2().unwrap();
     for l in 0..7 {
@@ -251,7 +252,16 @@ fn latent_tables_match_the_quadrature() {
             }
         }
     }
-    let d = LatentData::new(&enc, &lights, &[&px[..], &px2[..]], 0, 9, &dev).unwrap();
+    let d = LatentData::new(
+        &enc,
+        &lights,
+        &[&px[..], &px2[..]],
+        0,
+        9,
+        LightNorm::Mean,
+        &dev,
+    )
+    .unwrap();
     let t: Vec<Vec<f32>> = d.targets.to_vec2().unwrap();
     for l in 0..7 {
         for p in 0..5 {
@@ -284,8 +294,26 @@ fn latent_head_loss_falls() {
     let enc =
         TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
             .unwrap();
-    let data = LatentData::new(&enc, &lights, &[&transports[..]], 16, 3, &dev).unwrap();
-    let val = LatentData::new(&enc, &lights[..8], &[&transports[..8]], 0, 3, &dev).unwrap();
+    let data = LatentData::new(
+        &enc,
+        &lights,
+        &[&transports[..]],
+        16,
+        3,
+        LightNorm::Mean,
+        &dev,
+    )
+    .unwrap();
+    let val = LatentData::new(
+        &enc,
+        &lights[..8],
+        &[&transports[..8]],
+        0,
+        3,
+        LightNorm::Mean,
+        &dev,
+    )
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let o = TrainOptions {
         steps: 300,

@@ -253,3 +253,67 @@ fn fp32_masters_load_beside_the_fp16_weights() {
     let e = Models::load_masters(dir.path()).expect_err("tpi missing");
     assert!(e.to_string().contains("tpi.safetensors"), "{e}");
 }
+
+/// An encoder's file records the light normalisation it was trained on;
+/// `Models::load` reads it back, a file without it is the mean rule, and an
+/// unknown rule is an error naming the file.
+#[test]
+fn encoder_files_record_their_light_normalisation() {
+    use nbf::nn::LightNorm;
+    use nbf::nn::models::Models;
+    let m = Models::shipped().unwrap();
+    let s = &m.spec;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    m.decoder
+        .save(
+            &d.join("decoder.safetensors"),
+            "decoder",
+            &s.decoder,
+            WeightsDtype::F16,
+        )
+        .unwrap();
+    for (w, name, spec) in [
+        (&m.dpi, "dpi", &s.dpi),
+        (&m.tpi, "tpi", &s.tpi),
+        (&m.rotation, "rotation", &s.rotation),
+    ] {
+        w.save(
+            &d.join(format!("{name}.safetensors")),
+            name,
+            spec,
+            WeightsDtype::F16,
+        )
+        .unwrap();
+    }
+    let enc = d.join("encoder.safetensors");
+    for norm in [LightNorm::PerChannel, LightNorm::Mean] {
+        m.encoder
+            .save_encoder(&enc, &s.encoder, WeightsDtype::F16, norm)
+            .unwrap();
+        let back = Models::load(d).unwrap();
+        assert_eq!(back.light_norm, norm);
+        assert_eq!(back.encoder.layers, m.encoder.layers);
+    }
+    // No metadata: the mean rule (files written before the rule was recorded).
+    m.encoder
+        .save(&enc, "encoder", &s.encoder, WeightsDtype::F16)
+        .unwrap();
+    assert_eq!(Models::load(d).unwrap().light_norm, LightNorm::Mean);
+    // An unknown rule.
+    m.encoder
+        .save_with_metadata(
+            &enc,
+            "encoder",
+            &s.encoder,
+            WeightsDtype::F16,
+            &[(LightNorm::METADATA_KEY, "luminance")],
+        )
+        .unwrap();
+    let e = Models::load(d).expect_err("unknown rule");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("encoder.safetensors") && msg.contains("luminance"),
+        "{msg}"
+    );
+}

@@ -522,7 +522,7 @@ pub fn bake(
         // the rename cannot happen; anything else): made again.
         _ => {
             let t = Instant::now();
-            let d = make_data(ctx, scene, models, lights, &scales, &lat, o, &mut progress)?;
+            let d = make_data(ctx, scene, models, lights, &lat, o, &mut progress)?;
             let s = t.elapsed().as_secs_f64();
             d.save(&data_path, fp, s).map_err(candle(&data_path))?;
             (d, s)
@@ -689,8 +689,12 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 fn write_models(dir: &Path, m: &Models, app: Target, baked: &MlpWeights) -> Result<()> {
     let s = &m.spec;
     let f16 = WeightsDtype::F16;
-    m.encoder
-        .save(&dir.join("encoder.safetensors"), "encoder", &s.encoder, f16)?;
+    m.encoder.save_encoder(
+        &dir.join("encoder.safetensors"),
+        &s.encoder,
+        f16,
+        m.light_norm,
+    )?;
     m.decoder
         .save(&dir.join("decoder.safetensors"), "decoder", &s.decoder, f16)?;
     let (dpi, tpi) = match app {
@@ -716,7 +720,6 @@ fn make_data(
     scene: &Scene,
     models: &Models,
     lights: &[BakeLight],
-    scales: &[f64],
     lat: &Latents,
     o: &BakeOptions,
     progress: &mut impl FnMut(&Progress),
@@ -729,8 +732,10 @@ fn make_data(
     let mut light_z = Vec::new();
     let mut rotated: Vec<SphericalMap> = Vec::new();
     let (mut train_rows, mut held_rows) = (Vec::new(), Vec::new());
-    for (li, (l, &scale)) in lights.iter().zip(scales).enumerate() {
+    for (li, l) in lights.iter().enumerate() {
         r.set_light(ctx, &l.map)?;
+        let mut normalized = l.map.clone();
+        models.light_norm.normalize(&mut normalized);
         for (ai, &deg) in train_angles.iter().chain(&held_angles).enumerate() {
             let row = (li * per_light + ai) as u32;
             if ai < train_angles.len() {
@@ -741,14 +746,15 @@ fn make_data(
             let rot = crate::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
             let r6 = (deg != 0.0).then(|| crate::sphere::rotation::to_r6(&rot));
             light_z.extend(r.light_latent(ctx, r6)?);
-            // The ground truth rotates the map as a rendered frame's does.
-            let mut m = if deg != 0.0 {
-                l.map.rotated(&rot, 2)
+            // The ground truth rotates the map as a rendered frame's does, in
+            // the units the renderer scales its output from: the unrotated
+            // light normalised by the weights' rule (per-channel factors and
+            // fills commute with the rotation).
+            let m = if deg != 0.0 {
+                normalized.rotated(&rot, 2)
             } else {
-                l.map.clone()
+                normalized.clone()
             };
-            let inv = (1.0 / scale) as f32;
-            m.rgb.iter_mut().flatten().for_each(|v| *v *= inv);
             rotated.push(m);
         }
     }

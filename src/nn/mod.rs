@@ -10,5 +10,5 @@ mod spec;
 pub mod train;
 mod weights;
 
-pub use spec::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights, NetSpec};
-pub use weights::WeightsDtype;
+pub use spec::{ConvNetSpec, ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec};
+pub use weights::{WeightsDtype, encoder_light_norm, metadata_value};

@@ -10,7 +10,7 @@
 use std::path::Path;
 
 use crate::error::Result;
-use crate::nn::{ConvWeights, MlpWeights, NetSpec};
+use crate::nn::{ConvWeights, LightNorm, MlpWeights, NetSpec};
 
 static ENCODER: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -45,6 +45,9 @@ pub struct Models {
     pub dpi: MlpWeights,
     pub tpi: MlpWeights,
     pub rotation: MlpWeights,
+    /// How lights are scaled before this encoder sees them (recorded in the
+    /// encoder file's metadata).
+    pub light_norm: LightNorm,
 }
 
 impl Models {
@@ -52,13 +55,10 @@ impl Models {
     pub fn shipped() -> Result<Models> {
         let spec = NetSpec::default();
         let p = Path::new("models (embedded)");
+        let enc_path = p.join("encoder.safetensors");
         Ok(Models {
-            encoder: ConvWeights::from_bytes(
-                ENCODER,
-                &p.join("encoder.safetensors"),
-                "encoder",
-                &spec.encoder,
-            )?,
+            encoder: ConvWeights::from_bytes(ENCODER, &enc_path, "encoder", &spec.encoder)?,
+            light_norm: crate::nn::encoder_light_norm(ENCODER, &enc_path)?,
             decoder: ConvWeights::from_bytes(
                 DECODER,
                 &p.join("decoder.safetensors"),
@@ -82,8 +82,11 @@ impl Models {
     /// tpi.safetensors, rotation.safetensors.
     pub fn load(dir: &Path) -> Result<Models> {
         let spec = NetSpec::default();
+        let enc_path = dir.join("encoder.safetensors");
+        let enc_bytes = super::weights::read_bytes(&enc_path)?;
         Ok(Models {
-            encoder: ConvWeights::load(&dir.join("encoder.safetensors"), "encoder", &spec.encoder)?,
+            encoder: ConvWeights::from_bytes(&enc_bytes, &enc_path, "encoder", &spec.encoder)?,
+            light_norm: crate::nn::encoder_light_norm(&enc_bytes, &enc_path)?,
             decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
             dpi: MlpWeights::load(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?,
             tpi: MlpWeights::load(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?,

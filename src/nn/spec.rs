@@ -301,3 +301,138 @@ impl ConvWeights {
         }
     }
 }
+
+/// How a light map is scaled before the encoder sees it; the shading is
+/// scaled back by the factors divided out. An encoder is trained on one rule
+/// and records it (metadata of its weights file, see [`LightNorm::METADATA_KEY`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum LightNorm {
+    /// One factor: the mean over texels and channels (the map keeps its colour).
+    #[default]
+    Mean,
+    /// One factor per channel: every channel scaled to mean 1, so the networks
+    /// only ever see a colour-balanced light. The DPI and TPI are linear in the
+    /// light channel by channel, so scaling each output channel back is exact:
+    /// a uniform light of any colour shades as white does, and a channel the
+    /// light lacks shades to exactly zero. A channel darker than
+    /// [`LightNorm::DARK`] of the brightest is dropped (factor 0) and filled,
+    /// texel by texel, with the mean of the kept channels, so the encoder's
+    /// input stays in the range it was trained on.
+    PerChannel,
+}
+
+impl LightNorm {
+    /// The safetensors metadata key of an encoder's file that names its rule.
+    pub const METADATA_KEY: &'static str = "light_normalization";
+    /// Relative channel mean below which [`LightNorm::PerChannel`] drops a
+    /// channel: its true shading is at most this fraction of the brightest
+    /// channel's, below fp16's resolution of the output.
+    pub const DARK: f64 = 1e-6;
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LightNorm::Mean => "mean",
+            LightNorm::PerChannel => "per-channel",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<LightNorm> {
+        match s {
+            "mean" => Some(LightNorm::Mean),
+            "per-channel" => Some(LightNorm::PerChannel),
+            _ => None,
+        }
+    }
+
+    /// Scales `m` in place by the rule; returns the factor divided out of
+    /// each channel (0 for a dropped channel), all 0 for a black map (left as is).
+    pub fn normalize(self, m: &mut crate::sphere::octahedral::SphericalMap) -> [f64; 3] {
+        let texels = m.rgb.len().max(1) as f64;
+        let mut mean = [0.0f64; 3];
+        for v in &m.rgb {
+            for c in 0..3 {
+                mean[c] += v[c] as f64;
+            }
+        }
+        mean.iter_mut().for_each(|x| *x /= texels);
+        let grey = (mean[0] + mean[1] + mean[2]) / 3.0;
+        let brightest = mean[0].max(mean[1]).max(mean[2]);
+        if !(brightest > 0.0 && brightest.is_finite()) {
+            return [0.0; 3];
+        }
+        match self {
+            LightNorm::Mean => {
+                let inv = (1.0 / grey) as f32;
+                m.rgb.iter_mut().flatten().for_each(|x| *x *= inv);
+                [grey; 3]
+            }
+            LightNorm::PerChannel => {
+                let kept = mean.map(|x| x > Self::DARK * brightest);
+                let inv = [0, 1, 2].map(|c| if kept[c] { (1.0 / mean[c]) as f32 } else { 0.0 });
+                let n_kept = kept.iter().filter(|&&k| k).count() as f32;
+                for v in m.rgb.iter_mut() {
+                    let mut fill = 0.0;
+                    for c in 0..3 {
+                        v[c] *= inv[c];
+                        fill += v[c];
+                    }
+                    let fill = fill / n_kept;
+                    for c in 0..3 {
+                        if !kept[c] {
+                            v[c] = fill;
+                        }
+                    }
+                }
+                [0, 1, 2].map(|c| if kept[c] { mean[c] } else { 0.0 })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod light_norm_tests {
+    use super::LightNorm;
+    use crate::sphere::octahedral::SphericalMap;
+
+    #[test]
+    fn per_channel_balances_and_drops_dark_channels() {
+        // Green above, red below, no blue.
+        let mut m = SphericalMap::from_fn(8, 1, |d| {
+            if d[2] > 0.0 {
+                [0.0, 3.0, 0.0]
+            } else {
+                [0.5, 0.0, 0.0]
+            }
+        });
+        let orig = m.clone();
+        let s = LightNorm::PerChannel.normalize(&mut m);
+        assert_eq!(s[2], 0.0);
+        assert!(s[0] > 0.0 && s[1] > 0.0);
+        let texels = m.rgb.len() as f64;
+        for c in 0..3 {
+            let mean: f64 = m.rgb.iter().map(|v| v[c] as f64).sum::<f64>() / texels;
+            assert!((mean - 1.0).abs() < 1e-5, "channel {c} mean {mean}");
+        }
+        // Scaling back the kept channels restores the map.
+        for (a, b) in m.rgb.iter().zip(&orig.rgb) {
+            for c in 0..2 {
+                assert!((a[c] as f64 * s[c] - b[c] as f64).abs() < 1e-5);
+            }
+            assert!((a[2] - (a[0] + a[1]) / 2.0).abs() < 1e-6);
+        }
+        // The mean rule keeps the colour and divides one factor out.
+        let mut g = orig.clone();
+        let s = LightNorm::Mean.normalize(&mut g);
+        assert!(s[0] == s[1] && s[1] == s[2] && s[0] > 0.0);
+        assert!((g.rgb[0][1] as f64 * s[1] - orig.rgb[0][1] as f64).abs() < 1e-5);
+        // Black maps are left alone.
+        let mut z = SphericalMap::zeros(4);
+        assert_eq!(LightNorm::PerChannel.normalize(&mut z), [0.0; 3]);
+        assert_eq!(LightNorm::parse("per-channel"), Some(LightNorm::PerChannel));
+        assert_eq!(
+            LightNorm::parse(LightNorm::Mean.as_str()),
+            Some(LightNorm::Mean)
+        );
+        assert_eq!(LightNorm::parse("grey"), None);
+    }
+}

@@ -99,14 +99,72 @@ impl ConvWeights {
         spec: &ConvNetSpec,
         dtype: WeightsDtype,
     ) -> Result<()> {
+        self.save_with_metadata(path, prefix, spec, dtype, &[])
+    }
+
+    /// As [`ConvWeights::save`], with `(key, value)` pairs in the file's
+    /// safetensors metadata (an encoder's [`crate::nn::LightNorm`]).
+    pub fn save_with_metadata(
+        &self,
+        path: &Path,
+        prefix: &str,
+        spec: &ConvNetSpec,
+        dtype: WeightsDtype,
+        metadata: &[(&str, &str)],
+    ) -> Result<()> {
         let mut tensors = Vec::new();
         for (i, (l, (w, b))) in spec.layers.iter().zip(&self.layers).enumerate() {
             let (wn, bn) = tensor_names(prefix, i);
             tensors.push((wn, conv_weight_shape(l), encode(w, dtype)));
             tensors.push((bn, vec![l.cout], encode(b, dtype)));
         }
-        save_tensors(path, dtype, &tensors)
+        save_tensors_with(path, dtype, &tensors, metadata)
     }
+}
+
+impl ConvWeights {
+    /// Writes an encoder (tensors under `encoder`) with the light
+    /// normalisation it was trained on in the file's metadata.
+    pub fn save_encoder(
+        &self,
+        path: &Path,
+        spec: &ConvNetSpec,
+        dtype: WeightsDtype,
+        norm: crate::nn::LightNorm,
+    ) -> Result<()> {
+        let meta = [(crate::nn::LightNorm::METADATA_KEY, norm.as_str())];
+        self.save_with_metadata(path, "encoder", spec, dtype, &meta)
+    }
+}
+
+/// The value of `key` in a safetensors file's metadata; None when the file
+/// has no such entry (or no readable header: the tensor reader reports that).
+pub fn metadata_value(bytes: &[u8], key: &str) -> Option<String> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).ok()?;
+    meta.metadata().as_ref()?.get(key).cloned()
+}
+
+/// The light normalisation an encoder's file records (the mean rule when it
+/// records none: files written before the rule was recorded used it); an
+/// unknown name is an error naming the file.
+pub fn encoder_light_norm(bytes: &[u8], path: &Path) -> Result<crate::nn::LightNorm> {
+    use crate::nn::LightNorm;
+    match metadata_value(bytes, LightNorm::METADATA_KEY) {
+        None => Ok(LightNorm::Mean),
+        Some(v) => LightNorm::parse(&v).ok_or_else(|| Error::Weights {
+            path: path.to_path_buf(),
+            tensor: String::new(),
+            why: format!(
+                "metadata {} = {v:?} is not a known light normalisation (mean, per-channel)",
+                LightNorm::METADATA_KEY
+            ),
+        }),
+    }
+}
+
+/// Reads a whole file (errors name it).
+pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    read_file(path)
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {
@@ -162,6 +220,15 @@ fn save_tensors(
     dtype: WeightsDtype,
     tensors: &[(String, Vec<usize>, Vec<u8>)],
 ) -> Result<()> {
+    save_tensors_with(path, dtype, tensors, &[])
+}
+
+fn save_tensors_with(
+    path: &Path,
+    dtype: WeightsDtype,
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    metadata: &[(&str, &str)],
+) -> Result<()> {
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
         .iter()
         .map(|(n, s, data)| {
@@ -174,7 +241,13 @@ fn save_tensors(
                 })
         })
         .collect::<Result<_>>()?;
-    let bytes = safetensors::serialize(views, None).map_err(|e| Error::Weights {
+    let info = (!metadata.is_empty()).then(|| {
+        metadata
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    });
+    let bytes = safetensors::serialize(views, info).map_err(|e| Error::Weights {
         path: path.to_path_buf(),
         tensor: String::new(),
         why: e.to_string(),

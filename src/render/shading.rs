@@ -136,7 +136,9 @@ pub struct NeuralShading {
     z_t: Rows,
     rgb: Rows,
     pixels: usize,
-    scale: f64,
+    light_norm: crate::nn::LightNorm,
+    /// The factors divided out of the current light, per channel.
+    scale: [f64; 3],
 }
 
 impl NeuralShading {
@@ -203,7 +205,8 @@ impl NeuralShading {
             net,
             encoder,
             pixels,
-            scale: 1.0,
+            light_norm: models.light_norm,
+            scale: [1.0; 3],
         })
     }
 
@@ -218,9 +221,10 @@ impl NeuralShading {
 
     /// Encodes a new light (once per light change); returns the device ms.
     pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
-        let scale = check_light(light, self.n, "render light")?;
-        let inv = (1.0 / scale) as f32;
-        let flat: Vec<f32> = light.rgb.iter().flat_map(|v| v.map(|x| x * inv)).collect();
+        check_light(light, self.n, "render light")?;
+        let mut m = light.clone();
+        let scale = self.light_norm.normalize(&mut m);
+        let flat: Vec<f32> = m.rgb.iter().flatten().copied().collect();
         self.light_map.write(ctx, &flat)?;
         let prof = ctx.run(|rec| {
             self.encoder
@@ -322,17 +326,23 @@ impl NeuralShading {
             + self.net.take_saturated(ctx)?)
     }
 
-    /// The current light's scale (the mean it was normalised by).
-    pub fn light_scale(&self) -> f64 {
+    /// The factors the current light was divided by, per channel (see
+    /// [`crate::nn::LightNorm`]; 0 for a channel the light lacks).
+    pub fn light_scale(&self) -> [f64; 3] {
         self.scale
+    }
+
+    /// How this renderer scales lights before encoding them (the weights').
+    pub fn light_norm(&self) -> crate::nn::LightNorm {
+        self.light_norm
     }
 
     /// The last shading's RGB per valid pixel, scaled back to the light's units.
     pub fn read_rgb(&self, ctx: &Context) -> Result<PixelValues> {
         let v = self.rgb.read(ctx)?;
-        let s = self.scale as f32;
+        let s = self.scale.map(|x| x as f32);
         Ok((0..self.pixels)
-            .map(|i| [v[3 * i] * s, v[3 * i + 1] * s, v[3 * i + 2] * s])
+            .map(|i| [v[3 * i] * s[0], v[3 * i + 1] * s[1], v[3 * i + 2] * s[2]])
             .collect())
     }
 }

@@ -421,13 +421,13 @@ pub fn rotation_drift(
     let scratch = enc.scratch(ctx, 1)?;
     let map_rows = Rows::new(ctx, "drift.map", n * n, 3, f32p)?;
     let z = Rows::new(ctx, "drift.z", 1, spec.latent, f32p)?;
-    let scale = crate::render::shading::check_light(light, n, "drift light")?;
+    crate::render::shading::check_light(light, n, "drift light")?;
+    // The encoder sees the light normalised by the weights' rule; rotations
+    // apply to the normalised map (they commute with its per-channel factors).
+    let mut normalized = light.clone();
+    models.light_norm.normalize(&mut normalized);
     let encode = |m: &SphericalMap| -> Result<Vec<f32>> {
-        let flat: Vec<f32> = m
-            .rgb
-            .iter()
-            .flat_map(|v| v.map(|x| x / scale as f32))
-            .collect();
+        let flat: Vec<f32> = m.rgb.iter().flatten().copied().collect();
         map_rows.write(ctx, &flat)?;
         ctx.run(|rec| enc.record(rec, &map_rows, &scratch, &z))?;
         let mut v = z.read(ctx)?;
@@ -447,14 +447,14 @@ pub fn rotation_drift(
         Ok(out)
     };
     let axis = [0.3f32, -0.2, 0.93];
-    let z0 = encode(light)?;
+    let z0 = encode(&normalized)?;
     let sh0 = sh::project(light, methods::SH_DEGREE);
     let k = methods::HAAR_DETAILS;
     let mut rows = Vec::new();
     for &count in counts {
         let step = axis_angle(axis, step_deg.to_radians());
         let total = axis_angle(axis, (step_deg * count as f32).to_radians());
-        let want = encode(&light.rotated(&total, 2))?;
+        let want = encode(&normalized.rotated(&total, 2))?;
         let mut zc = z0.clone();
         for _ in 0..count {
             zc = rotate(&zc, to_r6(&step))?;

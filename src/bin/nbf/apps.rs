@@ -36,6 +36,11 @@ pub struct CommonArgs {
     /// A folder of trained weights instead of the shipped ones.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// How the neural method scales a light before encoding it: mean (one factor),
+    /// per-channel (each channel to mean 1, each output channel scaled back), or
+    /// weights (what the encoder's file records).
+    #[arg(long, default_value = "weights", value_parser = ["weights", "mean", "per-channel"])]
+    pub light_norm: String,
     /// Latent cache folder (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -57,10 +62,14 @@ impl CommonArgs {
     }
 
     pub fn models(&self) -> anyhow::Result<Models> {
-        Ok(match &self.weights {
+        let mut m = match &self.weights {
             Some(d) => Models::load(d)?,
             None => Models::shipped()?,
-        })
+        };
+        if let Some(n) = nbf::nn::LightNorm::parse(&self.light_norm) {
+            m.light_norm = n;
+        }
+        Ok(m)
     }
 
     /// Opens the scene, applies --material, warns about repairs, picks the application.
@@ -168,23 +177,39 @@ pub fn load_light(env: &str, n: usize) -> anyhow::Result<SphericalMap> {
     if env == "builtin:sky" {
         return Ok(shading::builtin_sky(n));
     }
-    if let Some(rgb) = env.strip_prefix("builtin:uniform:") {
-        let v: Vec<f32> = rgb
+    // Three finite non-negative radiances "R,G,B".
+    let rgb = |text: &str, form: &str| -> anyhow::Result<[f32; 3]> {
+        let v: Vec<f32> = text
             .split(',')
             .map(|x| x.trim().parse::<f32>())
             .collect::<Result<_, _>>()
-            .map_err(|_| {
-                anyhow::anyhow!("--env {env}: expected builtin:uniform:R,G,B (three numbers)")
-            })?;
-        if v.len() != 3
-            || v.iter().any(|x| !x.is_finite() || *x < 0.0)
-            || v.iter().all(|&x| x == 0.0)
-        {
-            anyhow::bail!(
-                "--env {env}: expected three finite non-negative radiances, not all zero"
-            );
+            .map_err(|_| anyhow::anyhow!("--env {env}: expected {form} (R,G,B: three numbers)"))?;
+        if v.len() != 3 || v.iter().any(|x| !x.is_finite() || *x < 0.0) {
+            anyhow::bail!("--env {env}: expected {form} with three finite non-negative radiances");
         }
-        return Ok(SphericalMap::from_fn(n, 1, |_| [v[0], v[1], v[2]]));
+        Ok([v[0], v[1], v[2]])
+    };
+    if let Some(text) = env.strip_prefix("builtin:uniform:") {
+        let c = rgb(text, "builtin:uniform:R,G,B")?;
+        if c.iter().all(|&x| x == 0.0) {
+            anyhow::bail!("--env {env}: the light is black (all three radiances zero)");
+        }
+        return Ok(SphericalMap::from_fn(n, 1, |_| c));
+    }
+    if let Some(text) = env.strip_prefix("builtin:split:") {
+        // One colour above the horizon (z > 0), another below: a light whose
+        // colour varies across the sphere, not only its level.
+        let form = "builtin:split:R,G,B:R,G,B (above the horizon, then below)";
+        let (up, down) = text
+            .split_once(':')
+            .ok_or_else(|| anyhow::anyhow!("--env {env}: expected {form}"))?;
+        let (up, down) = (rgb(up, form)?, rgb(down, form)?);
+        if up.iter().chain(&down).all(|&x| x == 0.0) {
+            anyhow::bail!("--env {env}: the light is black (every radiance zero)");
+        }
+        return Ok(SphericalMap::from_fn(n, 4, |d| {
+            if d[2] > 0.0 { up } else { down }
+        }));
     }
     let path = Path::new(env);
     let (eq, report) = nbf::sphere::envmap::load_equirect(path)?;
@@ -356,8 +381,9 @@ pub struct RenderArgs {
     /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
     #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
-    /// An equirectangular .exr/.hdr environment map, builtin:sky, or
-    /// builtin:uniform:R,G,B (the same radiance from every direction).
+    /// An equirectangular .exr/.hdr environment map, builtin:sky,
+    /// builtin:uniform:R,G,B (the same radiance from every direction), or
+    /// builtin:split:R,G,B:R,G,B (one radiance above the horizon, one below).
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
@@ -550,8 +576,9 @@ fn csv_field(s: &str) -> String {
 pub struct CompareArgs {
     #[arg(long, default_value = "builtin:teapot")]
     pub scene: String,
-    /// An equirectangular .exr/.hdr environment map, builtin:sky, or
-    /// builtin:uniform:R,G,B (the same radiance from every direction).
+    /// An equirectangular .exr/.hdr environment map, builtin:sky,
+    /// builtin:uniform:R,G,B (the same radiance from every direction), or
+    /// builtin:split:R,G,B:R,G,B (one radiance above the horizon, one below).
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     #[arg(long, default_value = "128x128")]

@@ -192,6 +192,11 @@ enum Command {
         /// low predictions on the channels the latents hold least).
         #[arg(long, default_value = "relative")]
         loss: String,
+        /// How lights are scaled before the encoder sees them: per-channel (each channel
+        /// to mean 1; the joint stage's default) or mean (one factor). The joint stage
+        /// records it in its encoder's file; with --encoder it is the encoder's rule.
+        #[arg(long, value_parser = ["mean", "per-channel"])]
+        light_norm: Option<String>,
         #[arg(long)]
         quiet: bool,
     },
@@ -349,6 +354,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             mixes,
             extra_lights,
             loss,
+            light_norm,
             quiet,
         } => {
             let t = TrainOptionsCli {
@@ -360,6 +366,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 pairs,
                 mixes,
                 loss,
+                light_norm: light_norm.as_deref().and_then(nbf::nn::LightNorm::parse),
             };
             match (head.as_str(), &encoder) {
                 ("rotation", _) => {
@@ -837,10 +844,28 @@ struct TrainOptionsCli {
     pairs: String,
     mixes: usize,
     loss: String,
+    light_norm: Option<nbf::nn::LightNorm>,
 }
 
 #[cfg(feature = "train")]
 impl TrainOptionsCli {
+    /// The light rule of a stage on a fixed encoder: the encoder file's, and
+    /// an error when --light-norm names another.
+    fn encoder_light_norm(&self, encoder: &std::path::Path) -> anyhow::Result<nbf::nn::LightNorm> {
+        let bytes =
+            std::fs::read(encoder).map_err(|e| anyhow::anyhow!("{}: {e}", encoder.display()))?;
+        let norm = nbf::nn::encoder_light_norm(&bytes, encoder)?;
+        if let Some(asked) = self.light_norm.filter(|&a| a != norm) {
+            anyhow::bail!(
+                "--light-norm {}: {} was trained on the {} rule",
+                asked.as_str(),
+                encoder.display(),
+                norm.as_str()
+            );
+        }
+        Ok(norm)
+    }
+
     fn options(
         &self,
         out: &std::path::Path,
@@ -867,7 +892,7 @@ mod training {
     use std::path::Path;
     use std::time::Instant;
 
-    use nbf::nn::train::data::{DatasetOptions, load_kind, write_dataset};
+    use nbf::nn::train::data::{DatasetOptions, apply_light_norm, load_kind, write_dataset};
     use nbf::nn::train::trainer::{Head, TrainOptions, train_product};
     use nbf::nn::{NetSpec, WeightsDtype};
     use nbf::vk::{Context, ContextOptions};
@@ -938,8 +963,11 @@ mod training {
             "tpi" => (Head::Tpi, &["visibility", "brdf"][..], "tpi", &spec.tpi),
             _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
         };
-        let (lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
-        let (vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
+        let norm = t.light_norm.unwrap_or(nbf::nn::LightNorm::PerChannel);
+        let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
+        let (mut vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
+        apply_light_norm(&mut lights, norm);
+        apply_light_norm(&mut vl, norm);
         let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
         let vp: Vec<&[_]> = vpp.iter().map(|v| &v[..]).collect();
         println!(
@@ -954,7 +982,7 @@ mod training {
             o.pairs
         );
         run_training(
-            &spec, head, name, head_spec, data, &lights, &pp, &vl, &vp, &o, quiet,
+            &spec, head, name, head_spec, data, &lights, &pp, &vl, &vp, &o, norm, quiet,
         )
     }
 
@@ -972,6 +1000,7 @@ mod training {
         vl: &[nbf::sphere::octahedral::SphericalMap],
         vp: &[&[nbf::sphere::octahedral::SphericalMap]],
         o: &TrainOptions,
+        norm: nbf::nn::LightNorm,
         quiet: bool,
     ) -> anyhow::Result<()> {
         let (out, steps, batch, lr, seed) = (&o.out, o.steps, o.batch, o.lr, o.seed);
@@ -1027,12 +1056,7 @@ mod training {
             (out.to_path_buf(), WeightsDtype::F16),
             (out.join("fp32"), WeightsDtype::F32),
         ] {
-            enc.save(
-                &dir.join("encoder.safetensors"),
-                "encoder",
-                &spec.encoder,
-                dtype,
-            )?;
+            enc.save_encoder(&dir.join("encoder.safetensors"), &spec.encoder, dtype, norm)?;
             dec.save(
                 &dir.join("decoder.safetensors"),
                 "decoder",
@@ -1062,8 +1086,9 @@ mod training {
             _ => nbf::nn::train::trainer::validate(&m, vl, vp, &candle_core::Device::Cpu)?,
         };
         let manifest = format!(
-            "{{\"netspec\":\"{:016x}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
+            "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{batch},\"lr\":{lr},\"seed\":{seed},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
             fnv(format!("{spec:?}").as_bytes()),
+            norm.as_str(),
             data.display(),
             last.step,
             json_num(last.loss),
@@ -1142,7 +1167,14 @@ mod training {
         };
         let tpi = load_head("tpi", &spec.tpi)?;
         let rotation = load_head("rotation", &spec.rotation)?;
-        let vl = load_kind(val, "light")?;
+        let enc_path = run.join("encoder.safetensors");
+        let norm = nbf::nn::encoder_light_norm(
+            &std::fs::read(&enc_path)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", enc_path.display()))?,
+            &enc_path,
+        )?;
+        let mut vl = load_kind(val, "light")?;
+        apply_light_norm(&mut vl, norm);
         let vt = load_kind(val, "transport")?;
         let vv = load_kind(val, "visibility")?;
         let vb = load_kind(val, "brdf")?;
@@ -1197,13 +1229,13 @@ mod training {
         println!("(evaluated in {:.0} s)", t0.elapsed().as_secs_f64());
         std::fs::write(run.join("eval.md"), &t)?;
         if let Some(dir) = ship {
-            let (rl, rt) = nbf::nn::train::data::regression_set(&ctx, spec.encoder.map_size)?;
+            let (rl, rt) = nbf::nn::train::data::regression_set(&ctx, spec.encoder.map_size, norm)?;
             let reg = nbf::nn::train::trainer::validate(&m, &rl, &[&rt[..]], &dev)?;
             // The TPI and rotation guards, when those heads ship.
             let mut extra = String::new();
             if let Some(net) = &tpi {
                 let [tl, tv, tb] =
-                    nbf::nn::train::data::regression_tpi_set(&ctx, spec.encoder.map_size)?;
+                    nbf::nn::train::data::regression_tpi_set(&ctx, spec.encoder.map_size, norm)?;
                 let mt = ProductModel {
                     spec: spec.clone(),
                     head: Head::Tpi,
@@ -1328,7 +1360,12 @@ mod training {
         t.load(&joint)
             .map_err(|e| anyhow::anyhow!("{}: {e}", joint.display()))?;
         match name {
-            "encoder" => t.encoder.export().save(dst, name, &spec.encoder, f32)?,
+            "encoder" => {
+                let norm = nbf::nn::encoder_light_norm(&std::fs::read(src)?, src)?;
+                t.encoder
+                    .export()
+                    .save_encoder(dst, &spec.encoder, f32, norm)?
+            }
             "decoder" => t.decoder.export().save(dst, name, &spec.decoder, f32)?,
             "dpi" => t.net.export().save(dst, name, &spec.dpi, f32)?,
             _ => {}
@@ -1358,7 +1395,10 @@ mod training {
             anyhow::anyhow!("--head rotation needs --encoder RUN/encoder.safetensors")
         })?;
         let enc = nbf::nn::ConvWeights::load(enc_path, "encoder", &spec.encoder)?;
-        let (lights, vl) = (load_kind(data, "light")?, load_kind(val, "light")?);
+        let norm = t.encoder_light_norm(enc_path)?;
+        let (mut lights, mut vl) = (load_kind(data, "light")?, load_kind(val, "light")?);
+        apply_light_norm(&mut lights, norm);
+        apply_light_norm(&mut vl, norm);
         println!(
             "training rotation on {} lights (encoder {})",
             lights.len(),
@@ -1487,10 +1527,14 @@ mod training {
             None => nbf::nn::MlpWeights::random(head_spec, o.seed),
         };
         let t0 = Instant::now();
+        let norm = t.encoder_light_norm(encoder)?;
         let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> anyhow::Result<LatentData> {
-            let (lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
+            let (mut lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
+            apply_light_norm(&mut lights, norm);
             let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
-            Ok(LatentData::new(&enc, &lights, &refs, mixes, o.seed, &dev)?)
+            Ok(LatentData::new(
+                &enc, &lights, &refs, mixes, o.seed, norm, &dev,
+            )?)
         };
         let train = load(data, extra_lights, t.mixes)?;
         let vald = load(val, None, 0)?;

@@ -23,6 +23,7 @@ use crate::error::{Error, Result};
 use crate::kernels::Precision;
 use crate::kernels::bvh::BvhTracer;
 use crate::kernels::transport::{MapKind, TransportMaps};
+use crate::nn::LightNorm;
 use crate::scene::bvh::SceneBvh;
 use crate::scene::gbuffer::GBuffer;
 use crate::scene::{Camera, Material, Mesh, MeshReport, Scene, builtin};
@@ -775,21 +776,44 @@ pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
     Ok(out)
 }
 
+/// Brings lights as datasets store them (mean 1, see [`normalize_light`]) to
+/// the rule an encoder is trained on: nothing for [`LightNorm::Mean`], every
+/// channel to mean 1 for [`LightNorm::PerChannel`] (the rule is scale-free,
+/// so the stored scaling does not matter).
+pub fn apply_light_norm(lights: &mut [SphericalMap], norm: LightNorm) {
+    if norm == LightNorm::PerChannel {
+        lights.iter_mut().for_each(|m| {
+            norm.normalize(m);
+        });
+    }
+}
+
 /// The fixed small set the shipped weights' manifest records its error on
 /// (the CI regression guard): 16 seeded procedural lights and 16 transport
-/// maps of the validation geometry, at `n`.
-pub fn regression_set(ctx: &Context, n: usize) -> Result<(Vec<SphericalMap>, Vec<SphericalMap>)> {
+/// maps of the validation geometry, at `n`; the lights under `norm` (the
+/// weights' rule).
+pub fn regression_set(
+    ctx: &Context,
+    n: usize,
+    norm: LightNorm,
+) -> Result<(Vec<SphericalMap>, Vec<SphericalMap>)> {
     let mut rng = Rng::new(20261213);
-    let lights = procedural_lights(&mut rng, 16, n);
+    let mut lights = procedural_lights(&mut rng, 16, n);
+    apply_light_norm(&mut lights, norm);
     let transports = transport_maps(ctx, &mut rng, 16, n, None, true)?;
     Ok((lights, transports))
 }
 
 /// The TPI regression set: 16 seeded procedural lights and the visibility
 /// maps and BRDF slices of 16 pixels of the validation geometry.
-pub fn regression_tpi_set(ctx: &Context, n: usize) -> Result<[Vec<SphericalMap>; 3]> {
+pub fn regression_tpi_set(
+    ctx: &Context,
+    n: usize,
+    norm: LightNorm,
+) -> Result<[Vec<SphericalMap>; 3]> {
     let mut rng = Rng::new(20261214);
-    let lights = procedural_lights(&mut rng, 16, n);
+    let mut lights = procedural_lights(&mut rng, 16, n);
+    apply_light_norm(&mut lights, norm);
     let mut px = pixel_maps(
         ctx,
         &mut rng,

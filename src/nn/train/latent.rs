@@ -15,7 +15,7 @@ use super::data::Rng;
 use super::dense::{DenseInput, DenseLoss, DenseTrainer};
 use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::trainer::{LogPoint, TrainOptions};
-use crate::nn::{MlpSpec, MlpWeights};
+use crate::nn::{LightNorm, MlpSpec, MlpWeights};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 
 /// Latents of the lights and of each per-pixel kind, and the table of every
@@ -44,7 +44,10 @@ pub struct Mixture {
 }
 
 impl Mixture {
-    fn draw(rng: &mut Rng, n: usize) -> Mixture {
+    /// Under [`LightNorm::PerChannel`] the tint is 1: the lights already have
+    /// every channel at mean 1, so their convex combination does too, and a
+    /// tint would be divided out again by the normalisation.
+    fn draw(rng: &mut Rng, n: usize, norm: LightNorm) -> Mixture {
         let lights = [0; 3].map(|_| rng.below(n));
         let mut weights = [0; 3].map(|_| rng.f() + 1e-3);
         let sum: f32 = weights.iter().sum();
@@ -55,6 +58,9 @@ impl Mixture {
         let mut tint = super::data::palette_color(rng, super::data::Palette::Full, 0.5);
         let m = (tint[0] + tint[1] + tint[2]) / 3.0;
         tint.iter_mut().for_each(|x| *x /= m);
+        if norm == LightNorm::PerChannel {
+            tint = [1.0; 3];
+        }
         Mixture {
             lights,
             weights,
@@ -135,11 +141,12 @@ impl LatentData {
         per_pixel: &[&[SphericalMap]],
         mixes: usize,
         seed: u64,
+        norm: LightNorm,
         dev: &Device,
     ) -> Result<LatentData> {
         let mut d = Self::plain(enc, lights, per_pixel, dev)?;
         if mixes > 0 {
-            d.add_mixes(enc, lights, mixes, seed)?;
+            d.add_mixes(enc, lights, mixes, seed, norm)?;
         }
         Ok(d)
     }
@@ -148,13 +155,15 @@ impl LatentData {
     /// in the light, so a tinted convex combination L' = c ⊙ Σ w_i L_i of
     /// three lights has the targets c ⊙ Σ w_i y_i, a row combination of the
     /// table. Only L' is encoded (its latent is not linear in the lights).
-    /// The tint c (per channel, mean 1) and the weights are seeded.
+    /// The tint c (per channel, mean 1) and the weights are seeded; `norm`:
+    /// how `lights` were normalised (see [`Mixture`]'s tint).
     pub fn add_mixes(
         &mut self,
         enc: &TrainConvNet,
         lights: &[SphericalMap],
         count: usize,
         seed: u64,
+        norm: LightNorm,
     ) -> Result<()> {
         let dev = self.lights.device().clone();
         let mut rng = Rng::new(seed ^ 0x11C7_5EED);
@@ -164,7 +173,9 @@ impl LatentData {
         let mut done = 0;
         while done < count {
             let k = (count - done).min(16);
-            let mix: Vec<Mixture> = (0..k).map(|_| Mixture::draw(&mut rng, base)).collect();
+            let mix: Vec<Mixture> = (0..k)
+                .map(|_| Mixture::draw(&mut rng, base, norm))
+                .collect();
             let maps: Vec<SphericalMap> = mix.iter().map(|x| x.map(lights)).collect();
             zs.push(encode_all(enc, &maps, &dev)?);
             for x in &mix {
