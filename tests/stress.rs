@@ -175,3 +175,62 @@ fn rotation_chains_drift_boundedly() {
     assert!(d[2].wavelet_chain > d[1].wavelet_chain && d[1].wavelet_chain > one.wavelet_chain);
     common::assert_clean(&ctx);
 }
+
+/// Uniform lights of any colour — the primaries, two mixtures, white and
+/// seeded saturated colours — keep their colour through the shipped
+/// networks: every channel lit by at least a tenth of the brightest within
+/// 5 % of the ground truth's frame mean, and a channel the light lacks
+/// exactly zero. Under the per-channel light rule the networks see every
+/// such light as white, and a zero channel is scaled back by exactly 0; the
+/// 5 % is the white light's own error (measured 2.9 % on the teapot at
+/// 48x48) with room for fp16 storage and lavapipe's rounding.
+#[test]
+fn uniform_lights_keep_their_colour() {
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    assert_eq!(m.light_norm, nbf::nn::LightNorm::PerChannel);
+    let n = m.spec.encoder.map_size;
+    let scene = Scene::open("builtin:teapot").unwrap();
+    let white = SphericalMap::from_fn(n, 1, |_| [1.0; 3]);
+    let (w, h) = (13, 11);
+    let v = trace_view_coefficients(
+        &ctx,
+        &scene,
+        (w, h),
+        Target::Dpi,
+        &[&white],
+        &Budgets::equal_storage(),
+        SgFit::default(),
+        16,
+    )
+    .unwrap();
+    let p = Precision::select(ctx.caps(), None).unwrap();
+    let enc = nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, &m.encoder, p).unwrap();
+    let o = PrecomputeOptions {
+        width: w,
+        height: h,
+        target: Target::Dpi,
+        batch: 16,
+        quiet: true,
+    };
+    let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
+    let rows = stress::colours(&ctx, &m, &lat, &v, 0, &stress::check_colours(6, 1), p).unwrap();
+    for r in &rows {
+        println!(
+            "light {:?}: neural {:?} GT {:?} (lit {:.4}, dark {:.4})",
+            r.colour,
+            r.neural,
+            r.gt,
+            r.worst_lit_error(),
+            r.dark_leak()
+        );
+        assert!(r.worst_lit_error() <= 0.05, "{:?}", r.colour);
+        for c in 0..3 {
+            if r.colour[c] == 0.0 {
+                assert_eq!(r.neural[c], 0.0, "{:?} channel {c}", r.colour);
+            }
+        }
+        assert!(r.dark_leak() <= 0.01, "{:?}: {}", r.colour, r.dark_leak());
+    }
+    common::assert_clean(&ctx);
+}
