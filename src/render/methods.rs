@@ -260,17 +260,15 @@ pub struct LightCoefficients {
 
 impl LightCoefficients {
     pub fn new(light: &SphericalMap, budgets: &Budgets, fit: SgFit) -> LightCoefficients {
-        let scale = super::shading::light_scale(light);
-        let scale = if scale.is_finite() && scale > 0.0 {
-            scale
-        } else {
-            1.0
+        // The bases are linear in the light: the mean rule only keeps fp16
+        // storage in range (a black light, refused by the renderer, stays
+        // as it is with scale 1).
+        let mut normalized = light.clone();
+        let scale = match crate::nn::LightNorm::Mean.normalize(&mut normalized)[0] {
+            s if s > 0.0 => s,
+            _ => 1.0,
         };
-        let inv = (1.0 / scale) as f32;
-        let light = &SphericalMap {
-            n: light.n,
-            rgb: light.rgb.iter().map(|v| v.map(|x| x * inv)).collect(),
-        };
+        let light = &normalized;
         let sh_max = budgets.sh_degrees.iter().copied().max();
         let fitted = if fit.light_n < light.n {
             light.downsample(light.n / fit.light_n.max(1))

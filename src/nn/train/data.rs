@@ -83,12 +83,11 @@ impl Rng {
     }
 }
 
-/// Scales a map to mean 1 over texels and channels; returns the factor divided out.
+/// Scales a map to mean 1 over texels and channels (the stored form of a
+/// dataset's lights: [`LightNorm::Mean`], the renderer's rule); returns the
+/// factor divided out (0 for a black map, left as it is).
 pub fn normalize_light(m: &mut SphericalMap) -> f32 {
-    let mean = m.rgb.iter().flatten().map(|&v| v as f64).sum::<f64>() / (3 * m.rgb.len()) as f64;
-    let s = mean.max(1e-12) as f32;
-    m.rgb.iter_mut().flatten().for_each(|v| *v /= s);
-    s
+    LightNorm::Mean.normalize(m)[0] as f32
 }
 
 /// Adds a disc light of angular radius `radius` (radians) and radiance `l`
@@ -852,6 +851,33 @@ mod tests {
                     e[c],
                     k * exact
                 );
+            }
+        }
+    }
+
+    /// Training stores lights under the mean rule and brings them to the
+    /// encoder's rule on load; the renderer applies the rule to the raw
+    /// light. Both must hand the encoder the same map.
+    #[test]
+    fn training_and_rendering_normalise_lights_identically() {
+        let mut rng = Rng::new(11);
+        for _ in 0..6 {
+            let raw = procedural_light_in(&mut rng, 16, Palette::Full);
+            let raw = SphericalMap {
+                n: raw.n,
+                rgb: raw.rgb.iter().map(|v| v.map(|x| 37.0 * x)).collect(),
+            };
+            for norm in [LightNorm::Mean, LightNorm::PerChannel] {
+                let mut stored = vec![raw.clone()];
+                normalize_light(&mut stored[0]);
+                apply_light_norm(&mut stored, norm);
+                let mut shaded = raw.clone();
+                norm.normalize(&mut shaded);
+                for (a, b) in stored[0].rgb.iter().zip(&shaded.rgb) {
+                    for c in 0..3 {
+                        assert!((a[c] - b[c]).abs() <= 1e-5 * (1.0 + b[c].abs()), "{norm:?}");
+                    }
+                }
             }
         }
     }
