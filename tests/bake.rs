@@ -107,6 +107,7 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     assert_eq!(baked.tpi.layers, models.tpi.layers);
     assert_eq!(baked.rotation.layers, models.rotation.layers);
     assert_eq!(baked.encoder.layers, models.encoder.layers);
+    assert_eq!(baked.light_norm, models.light_norm);
     let bf = baked_for(&out).unwrap().expect("a manifest");
     assert_eq!((bf.scene.as_str(), bf.app), ("builtin:sphere", Target::Dpi));
     let manifest = std::fs::read_to_string(out.join(MANIFEST)).unwrap();
