@@ -14,19 +14,23 @@ use nbf::scene::Scene;
 use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
 
-/// The light as the renderer normalises it: its mean (over texels and
-/// channels) and the map divided by it, as the encoder's input rows.
-fn normalised(light: &SphericalMap) -> (f64, Vec<f32>) {
-    let scale = light
-        .rgb
-        .iter()
-        .map(|v| (v[0] + v[1] + v[2]) as f64 / 3.0)
-        .sum::<f64>()
-        / light.rgb.len() as f64;
+/// The light as the renderer normalises it under the weights' rule, written
+/// out independently of `LightNorm`: the factor divided out of each channel
+/// (mean: one mean over texels and channels; per-channel: each channel's own
+/// mean, every channel of these test lights lit) and the map divided by it,
+/// as the encoder's input rows.
+fn normalised(light: &SphericalMap, norm: nbf::nn::LightNorm) -> ([f64; 3], Vec<f32>) {
+    let texels = light.rgb.len() as f64;
+    let channel_mean = |c: usize| light.rgb.iter().map(|v| v[c] as f64).sum::<f64>() / texels;
+    let means = [channel_mean(0), channel_mean(1), channel_mean(2)];
+    let scale = match norm {
+        nbf::nn::LightNorm::Mean => [(means[0] + means[1] + means[2]) / 3.0; 3],
+        nbf::nn::LightNorm::PerChannel => means,
+    };
     let flat = light
         .rgb
         .iter()
-        .flat_map(|v| v.map(|x| x * (1.0 / scale) as f32))
+        .flat_map(|v| [0, 1, 2].map(|c| v[c] * (1.0 / scale[c]) as f32))
         .collect();
     (scale, flat)
 }
@@ -38,7 +42,7 @@ fn neural_frame_matches_the_scalar_chain() {
     let spec = &m.spec;
     let scene = Scene::open("builtin:sphere").unwrap();
     let light = builtin_sky(spec.encoder.map_size);
-    let (scale, flat) = normalised(&light);
+    let (scale, flat) = normalised(&light, m.light_norm);
     // The light path runs in fp32 in every precision.
     let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
     let rot = nbf::sphere::rotation::axis_angle([0.3, -0.2, 0.9], 0.7);
@@ -79,7 +83,7 @@ fn neural_frame_matches_the_scalar_chain() {
                 x.extend(lat.get(i, 0).iter().map(|v| v.to_f32()));
                 let want = reference::mlp(&spec.dpi, &m.dpi, &x, 1, |v| p.round(v));
                 for c in 0..3 {
-                    let w = want[c] as f64 * scale;
+                    let w = want[c] as f64 * scale[c];
                     // fp32: only the summation order differs (measured 1e-6
                     // relative); fp16 storage: the kernel also rounds the split's
                     // c = W_L z_L + b to fp16 where the reference rounds only the
@@ -88,7 +92,7 @@ fn neural_frame_matches_the_scalar_chain() {
                     let tol = match p {
                         Precision::F32 => 1e-5,
                         _ => 2e-3,
-                    } * w.abs().max(0.05 * scale);
+                    } * w.abs().max(0.05 * scale[c]);
                     let e = (g[c] as f64 - w).abs();
                     worst = worst.max(e / tol);
                     assert!(e <= tol, "{p:?} pixel {i} channel {c}: {} vs {w}", g[c]);
@@ -208,7 +212,7 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     assert_eq!(scene.app(), Target::Tpi, "a copper teapot is not diffuse");
     assert_eq!(Scene::open("builtin:teapot").unwrap().app(), Target::Dpi);
     let light = builtin_sky(spec.encoder.map_size);
-    let (scale, flat) = normalised(&light);
+    let (scale, flat) = normalised(&light, m.light_norm);
     let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
     let p = Precision::F32;
     let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();
@@ -232,9 +236,9 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
         }
         let want = reference::mlp(&spec.tpi, &m.tpi, &x, 1, |v| v);
         for c in 0..3 {
-            let w = want[c] as f64 * scale;
+            let w = want[c] as f64 * scale[c];
             // fp32 throughout: only the summation order differs (as DPI).
-            let tol = 1e-5 * w.abs().max(0.05 * scale);
+            let tol = 1e-5 * w.abs().max(0.05 * scale[c]);
             assert!(
                 (g[c] as f64 - w).abs() <= tol,
                 "pixel {i} channel {c}: {} vs {w}",
