@@ -11,7 +11,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
-D=${NBF_TRAIN_DIR:-data/t2}
+D=${NBF_TRAIN_DIR:-data/t3}
 JOINT_STEPS=${JOINT_STEPS:?set JOINT_STEPS (the shipped value is in models/manifest.json, run.steps)}
 HEAD_STEPS=${HEAD_STEPS:-8000}
 ROT_STEPS=${ROT_STEPS:-2000}
