@@ -169,7 +169,7 @@ fn rotation_chains_drift_boundedly() {
     // the unrotated light's latent by the whole rotation. Ten chained ones
     // grow the error but stay bounded (measured 0.74). Chaining further is
     // not stable with the shipped rotation net: 100 steps measured 1.9e3
-    // (docs/results.md), so only the first ten are held to a bound here.
+    // (docs/training.md), so only the first ten are held to a bound here.
     for r in &d {
         assert!(r.neural_once < 0.6, "{} steps: {}", r.steps, r.neural_once);
     }
