@@ -495,16 +495,7 @@ fn builtin_lights_are_parsed_and_bad_ones_refused() {
         ("builtin:split:0,1,0:1,-1,0", "non-negative"),
     ] {
         let dir = tempfile::tempdir().unwrap();
-        let r = nbf(&[
-            "render",
-            "--env",
-            env,
-            "--res",
-            "8x8",
-            "--quiet",
-            "--out",
-            dir.path().to_str().unwrap(),
-        ]);
+        let r = render_8x8(env, dir.path());
         let err = String::from_utf8_lossy(&r.stderr);
         assert!(!r.status.success() && err.contains(why), "{env}: {err}");
         assert!(
@@ -514,17 +505,21 @@ fn builtin_lights_are_parsed_and_bad_ones_refused() {
     }
     for env in ["builtin:uniform:0,1,0", "builtin:split:0,1,0:1,0,0"] {
         let dir = tempfile::tempdir().unwrap();
-        let r = nbf(&[
-            "render",
-            "--env",
-            env,
-            "--res",
-            "8x8",
-            "--no-cache",
-            "--quiet",
-            "--out",
-            dir.path().to_str().unwrap(),
-        ]);
-        succeeded(&r);
+        succeeded(&render_8x8(env, dir.path()));
     }
+}
+
+/// `nbf render --env ENV` at 8x8 into `out`, without the latent cache.
+fn render_8x8(env: &str, out: &std::path::Path) -> std::process::Output {
+    nbf(&[
+        "render",
+        "--env",
+        env,
+        "--res",
+        "8x8",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ])
 }

@@ -224,27 +224,7 @@ fn fp32_masters_load_beside_the_fp16_weights() {
         WeightsDtype::F32,
     )
     .unwrap();
-    m.decoder
-        .save(
-            &fp32.join("decoder.safetensors"),
-            "decoder",
-            &s.decoder,
-            WeightsDtype::F32,
-        )
-        .unwrap();
-    for (w, name, spec) in [
-        (&m.dpi, "dpi", &s.dpi),
-        (&m.tpi, "tpi", &s.tpi),
-        (&m.rotation, "rotation", &s.rotation),
-    ] {
-        w.save(
-            &fp32.join(format!("{name}.safetensors")),
-            name,
-            spec,
-            WeightsDtype::F32,
-        )
-        .unwrap();
-    }
+    save_all_but_the_encoder(&m, &fp32, WeightsDtype::F32);
     let back = Models::load_masters(dir.path()).unwrap().expect("masters");
     assert_eq!(back.encoder.layers[0].0, enc.layers[0].0);
     assert_eq!(back.dpi.layers, m.dpi.layers);
@@ -265,27 +245,7 @@ fn encoder_files_record_their_light_normalisation() {
     let s = &m.spec;
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    m.decoder
-        .save(
-            &d.join("decoder.safetensors"),
-            "decoder",
-            &s.decoder,
-            WeightsDtype::F16,
-        )
-        .unwrap();
-    for (w, name, spec) in [
-        (&m.dpi, "dpi", &s.dpi),
-        (&m.tpi, "tpi", &s.tpi),
-        (&m.rotation, "rotation", &s.rotation),
-    ] {
-        w.save(
-            &d.join(format!("{name}.safetensors")),
-            name,
-            spec,
-            WeightsDtype::F16,
-        )
-        .unwrap();
-    }
+    save_all_but_the_encoder(&m, d, WeightsDtype::F16);
     let enc = d.join("encoder.safetensors");
     for norm in [LightNorm::PerChannel, LightNorm::Mean] {
         m.encoder
@@ -316,4 +276,29 @@ fn encoder_files_record_their_light_normalisation() {
         msg.contains("encoder.safetensors") && msg.contains("luminance"),
         "{msg}"
     );
+}
+
+/// The decoder, DPI, TPI and rotation weights of `m` into `dir`.
+fn save_all_but_the_encoder(
+    m: &nbf::nn::models::Models,
+    dir: &std::path::Path,
+    dtype: WeightsDtype,
+) {
+    let s = &m.spec;
+    m.decoder
+        .save(
+            &dir.join("decoder.safetensors"),
+            "decoder",
+            &s.decoder,
+            dtype,
+        )
+        .unwrap();
+    for (w, name, spec) in [
+        (&m.dpi, "dpi", &s.dpi),
+        (&m.tpi, "tpi", &s.tpi),
+        (&m.rotation, "rotation", &s.rotation),
+    ] {
+        w.save(&dir.join(format!("{name}.safetensors")), name, spec, dtype)
+            .unwrap();
+    }
 }
