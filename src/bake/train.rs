@@ -394,6 +394,9 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
         fnv(&mut h, l.name.as_bytes());
         fnv(&mut h, bytemuck::cast_slice(&l.map.rgb));
     }
+    // The targets are in the units of the light rule: another rule is
+    // another bake.
+    fnv(&mut h, models.light_norm.as_str().as_bytes());
     let head = match o.app {
         Target::Dpi => &models.dpi,
         Target::Tpi => &models.tpi,
