@@ -82,11 +82,11 @@ impl Models {
     /// tpi.safetensors, rotation.safetensors.
     pub fn load(dir: &Path) -> Result<Models> {
         let spec = NetSpec::default();
-        let enc_path = dir.join("encoder.safetensors");
-        let enc_bytes = super::weights::read_bytes(&enc_path)?;
+        let (encoder, light_norm) =
+            ConvWeights::load_encoder(&dir.join("encoder.safetensors"), &spec.encoder)?;
         Ok(Models {
-            encoder: ConvWeights::from_bytes(&enc_bytes, &enc_path, "encoder", &spec.encoder)?,
-            light_norm: crate::nn::encoder_light_norm(&enc_bytes, &enc_path)?,
+            encoder,
+            light_norm,
             decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
             dpi: MlpWeights::load(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?,
             tpi: MlpWeights::load(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?,

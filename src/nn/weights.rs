@@ -162,9 +162,19 @@ pub fn encoder_light_norm(bytes: &[u8], path: &Path) -> Result<crate::nn::LightN
     }
 }
 
-/// Reads a whole file (errors name it).
-pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    read_file(path)
+impl ConvWeights {
+    /// Loads an encoder (tensors under `encoder`) and the light
+    /// normalisation its file records, reading the file once.
+    pub fn load_encoder(
+        path: &Path,
+        spec: &ConvNetSpec,
+    ) -> Result<(ConvWeights, crate::nn::LightNorm)> {
+        let bytes = read_file(path)?;
+        Ok((
+            Self::from_bytes(&bytes, path, "encoder", spec)?,
+            encoder_light_norm(&bytes, path)?,
+        ))
+    }
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {

@@ -849,12 +849,13 @@ struct TrainOptionsCli {
 
 #[cfg(feature = "train")]
 impl TrainOptionsCli {
-    /// The light rule of a stage on a fixed encoder: the encoder file's, and
-    /// an error when --light-norm names another.
-    fn encoder_light_norm(&self, encoder: &std::path::Path) -> anyhow::Result<nbf::nn::LightNorm> {
-        let bytes =
-            std::fs::read(encoder).map_err(|e| anyhow::anyhow!("{}: {e}", encoder.display()))?;
-        let norm = nbf::nn::encoder_light_norm(&bytes, encoder)?;
+    /// The light rule of a stage on a fixed encoder: the encoder file's
+    /// (`norm`), and an error when --light-norm names another.
+    fn check_light_norm(
+        &self,
+        norm: nbf::nn::LightNorm,
+        encoder: &std::path::Path,
+    ) -> anyhow::Result<nbf::nn::LightNorm> {
         if let Some(asked) = self.light_norm.filter(|&a| a != norm) {
             anyhow::bail!(
                 "--light-norm {}: {} was trained on the {} rule",
@@ -1136,14 +1137,12 @@ mod training {
         let t0 = Instant::now();
         let dpi_file = head_file(run, heads, "dpi")
             .ok_or_else(|| anyhow::anyhow!("{}: no dpi.safetensors", run.display()))?;
+        let (encoder, norm) =
+            ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
         let m = ProductModel {
             spec: spec.clone(),
             head: Head::Dpi,
-            encoder: TrainConvNet::from_weights(
-                &spec.encoder,
-                &ConvWeights::load(&run.join("encoder.safetensors"), "encoder", &spec.encoder)?,
-                &dev,
-            )?,
+            encoder: TrainConvNet::from_weights(&spec.encoder, &encoder, &dev)?,
             decoder: TrainConvNet::from_weights(
                 &spec.decoder,
                 &ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
@@ -1167,12 +1166,6 @@ mod training {
         };
         let tpi = load_head("tpi", &spec.tpi)?;
         let rotation = load_head("rotation", &spec.rotation)?;
-        let enc_path = run.join("encoder.safetensors");
-        let norm = nbf::nn::encoder_light_norm(
-            &std::fs::read(&enc_path)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", enc_path.display()))?,
-            &enc_path,
-        )?;
         let mut vl = load_kind(val, "light")?;
         apply_light_norm(&mut vl, norm);
         let vt = load_kind(val, "transport")?;
@@ -1394,8 +1387,8 @@ mod training {
         let enc_path = encoder.ok_or_else(|| {
             anyhow::anyhow!("--head rotation needs --encoder RUN/encoder.safetensors")
         })?;
-        let enc = nbf::nn::ConvWeights::load(enc_path, "encoder", &spec.encoder)?;
-        let norm = t.encoder_light_norm(enc_path)?;
+        let (enc, norm) = nbf::nn::ConvWeights::load_encoder(enc_path, &spec.encoder)?;
+        let norm = t.check_light_norm(norm, enc_path)?;
         let (mut lights, mut vl) = (load_kind(data, "light")?, load_kind(val, "light")?);
         apply_light_norm(&mut lights, norm);
         apply_light_norm(&mut vl, norm);
@@ -1520,14 +1513,14 @@ mod training {
             _ => anyhow::bail!("--head {head:?}: use dpi, tpi or rotation"),
         };
         let dev = candle_core::Device::Cpu;
-        let enc_w = nbf::nn::ConvWeights::load(encoder, "encoder", &spec.encoder)?;
+        let (enc_w, norm) = nbf::nn::ConvWeights::load_encoder(encoder, &spec.encoder)?;
+        let norm = t.check_light_norm(norm, encoder)?;
         let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev)?;
         let init_w = match init {
             Some(p) => nbf::nn::MlpWeights::load(p, name, head_spec)?,
             None => nbf::nn::MlpWeights::random(head_spec, o.seed),
         };
         let t0 = Instant::now();
-        let norm = t.encoder_light_norm(encoder)?;
         let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> anyhow::Result<LatentData> {
             let (mut lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
             apply_light_norm(&mut lights, norm);
