@@ -262,6 +262,67 @@ fn compare_writes_the_grid_and_metrics() {
 }
 
 #[test]
+fn compare_reads_its_traced_view_back_from_the_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let run = |out: &str| {
+        let out_dir = dir.path().join(out);
+        let o = nbf(&[
+            "--validation",
+            "compare",
+            "--scene",
+            "builtin:box",
+            "--res",
+            "13x11",
+            "--rotate",
+            "30",
+            "--quiet",
+            "--cache",
+            cache.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        let stdout = succeeded(&o);
+        assert!(!String::from_utf8_lossy(&o.stderr).contains("[vulkan validation]"));
+        // Every column but the per-frame time (noise).
+        let csv = std::fs::read_to_string(out_dir.join("metrics.csv")).unwrap();
+        let rows: Vec<String> = csv
+            .lines()
+            .map(|l| {
+                let mut f: Vec<&str> = l.split(',').collect();
+                f.remove(6);
+                f.join(",")
+            })
+            .collect();
+        (stdout, rows)
+    };
+    let (first, rows) = run("a");
+    assert!(!first.contains("read from the cache"), "{first}");
+    let views: Vec<_> = std::fs::read_dir(&cache)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "nbfview"))
+        .collect();
+    assert_eq!(views.len(), 1, "{views:?}");
+    let (second, again) = run("b");
+    assert!(second.contains("traced view read from the cache"), "{second}");
+    assert_eq!(rows, again, "the cached view scores as the traced one");
+    // A damaged file is named, not trusted, and replaced by a fresh trace.
+    let mut b = std::fs::read(&views[0]).unwrap();
+    let mid = b.len() / 2;
+    b[mid] ^= 0xff;
+    std::fs::write(&views[0], &b).unwrap();
+    let (third, rows3) = run("c");
+    assert!(
+        third.contains("view cache not used") && third.contains("checksum"),
+        "{third}"
+    );
+    assert_eq!(rows, rows3);
+    let (fourth, _) = run("d");
+    assert!(fourth.contains("traced view read from the cache"), "{fourth}");
+}
+
+#[test]
 fn compare_picks_tpi_for_glossy_materials() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("cmp");

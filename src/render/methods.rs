@@ -123,6 +123,7 @@ impl HaarChannel {
 }
 
 /// What the tracing pass keeps per valid pixel.
+#[derive(Debug)]
 pub struct ViewCoefficients {
     pub width: u32,
     pub height: u32,

@@ -11,3 +11,4 @@ pub mod output;
 pub mod plot;
 pub mod shading;
 pub mod stress;
+pub mod view_cache;

@@ -41,7 +41,7 @@ impl Target {
             Target::Tpi => &[MapKind::Visibility, MapKind::Brdf],
         }
     }
-    fn code(self) -> u32 {
+    pub(crate) fn code(self) -> u32 {
         match self {
             Target::Dpi => 0,
             Target::Tpi => 1,
@@ -138,7 +138,7 @@ pub(crate) fn hash_camera(h: &mut u64, c: &crate::scene::camera::Camera) {
     }
 }
 
-fn hash_scene(h: &mut u64, scene: &Scene) {
+pub(crate) fn hash_scene(h: &mut u64, scene: &Scene) {
     fnv(h, &geometry_key(&scene.mesh).to_le_bytes());
     for m in &scene.mesh.materials {
         for v in m

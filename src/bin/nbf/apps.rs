@@ -41,10 +41,11 @@ pub struct CommonArgs {
     /// weights (what the encoder's file records).
     #[arg(long, default_value = "weights", value_parser = ["weights", "mean", "per-channel"])]
     pub light_norm: String,
-    /// Latent cache folder (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
+    /// Cache folder of latents and traced views (default: $NBF_CACHE_DIR, else
+    /// $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
     #[arg(long)]
     pub cache: Option<PathBuf>,
-    /// Recompute the latents and do not write the cache.
+    /// Recompute the latents and trace the view again; write no cache.
     #[arg(long)]
     pub no_cache: bool,
     /// No progress bars.
@@ -148,6 +149,40 @@ impl CommonArgs {
             n,
         })
     }
+}
+
+/// A view's tracing pass (ground truth and basis coefficients) through the
+/// view cache of `--cache` (none under `--no-cache`), saying when it was
+/// read back or why a cached file was not used.
+#[allow(clippy::too_many_arguments)]
+fn traced_view(
+    ctx: &nbf::vk::Context,
+    scene: &nbf::scene::Scene,
+    wh: (u32, u32),
+    app: nbf::scene::precompute::Target,
+    lights: &[&SphericalMap],
+    b: &Budgets,
+    fit: SgFit,
+    common: &CommonArgs,
+) -> anyhow::Result<methods::ViewCoefficients> {
+    let (v, used) = nbf::render::view_cache::trace_view_coefficients_cached(
+        ctx,
+        scene,
+        wh,
+        app,
+        lights,
+        b,
+        fit,
+        64,
+        common.cache_dir().as_deref(),
+    )?;
+    if let Some(why) = &used.rejected {
+        println!("  view cache not used ({why}); traced again");
+    }
+    if let Some(p) = &used.read {
+        println!("  traced view read from the cache ({})", p.display());
+    }
+    Ok(v)
 }
 
 /// The precompute and a tracing pass must see the same valid pixels.
@@ -459,7 +494,7 @@ pub fn render(
         b.sg_lobes.retain(|_| a.method == "sg");
         let fit = SgFit::default();
         let tc = Instant::now();
-        let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&lit], &b, fit, 64)?;
+        let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
         println!(
             "  precompute: {} valid pixels, maps traced and projected ({:.2} s)",
             v.pixels(),
@@ -642,7 +677,7 @@ pub fn compare(
     let b = Budgets::equal_storage();
     let fit = SgFit::default();
     let tc = Instant::now();
-    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &[&lit], &b, fit, 64)?;
+    let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
     println!(
         "  traced {} pixels' maps once for GT, SH, wavelet and SG ({:.1} s)",
         v.pixels(),
@@ -911,7 +946,7 @@ pub fn bench(
         }
         let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
         let tc = Instant::now();
-        let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &refs, &b, fit, 64)?;
+        let v = traced_view(&ctx, &scene, (w, h), app, &refs, &b, fit, &a.common)?;
         println!(
             "  traced {} pixels once: GT under {} lights, SH to degree {}, {} wavelet details, SG fits ({:.1} s)",
             v.pixels(),
@@ -1214,7 +1249,7 @@ pub fn animate(
         .collect();
     let refs: Vec<&SphericalMap> = rotated.iter().collect();
     let tc = Instant::now();
-    let v = methods::trace_view_coefficients(&ctx, &scene, (w, h), app, &refs, &b, fit, 64)?;
+    let v = traced_view(&ctx, &scene, (w, h), app, &refs, &b, fit, &a.common)?;
     println!(
         "  traced {} pixels once: GT under {f_n} rotations and the classical coefficients ({:.1} s)",
         v.pixels(),
@@ -1444,7 +1479,7 @@ pub fn stress(
     gt_lights.extend(ext.iter().map(|e| &e.1));
     gt_lights.push(&white);
     let b = Budgets::equal_storage();
-    let v = methods::trace_view_coefficients(
+    let v = traced_view(
         &ctx,
         &scene,
         (w, h),
@@ -1452,7 +1487,7 @@ pub fn stress(
         &gt_lights,
         &b,
         SgFit::default(),
-        64,
+        &a.common,
     )?;
     let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
     same_pixels(&v.index, &nv.lat.index)?;
