@@ -40,14 +40,10 @@ fn cpu_ms(n: usize, sub: usize, f: impl Fn(usize) -> [f64; 3]) -> f64 {
     t0.elapsed().as_secs_f64() * 1e3 * n as f64 / sub as f64
 }
 
-struct Rng(u64);
+struct Rng(nbf::hash::Lcg);
 impl Rng {
     fn sym(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 40) as f64 / (1u64 << 24) as f64 * 2.0 - 1.0
+        self.0.unit() * 2.0 - 1.0
     }
 }
 
@@ -106,7 +102,7 @@ fn neural(ctx: &Context, spec: &MlpSpec, n: usize, p: Precision) -> f64 {
     let weights = MlpWeights::random(spec, 7);
     let net = FusedMlp::new(ctx, spec, &weights, p, true).expect("net");
     let lw = spec.inputs[0];
-    let mut rng = Rng(5);
+    let mut rng = Rng(nbf::hash::Lcg(5));
     let per: Vec<f32> = (0..n * (spec.input_width() - lw))
         .map(|_| rng.sym() as f32 * 0.5)
         .collect();
@@ -128,7 +124,7 @@ fn bench(c: &mut Criterion) {
         .and_then(|s| s.parse().ok())
         .unwrap_or(65536);
     let sub = n.min(2048);
-    let mut rng = Rng(1);
+    let mut rng = Rng(nbf::hash::Lcg(1));
     let y = Rows::new(&ctx, "y", n, 3, p).expect("y");
     let mut lines = Vec::new();
     let mut g = c.benchmark_group(format!("baselines_{n}"));

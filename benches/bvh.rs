@@ -22,13 +22,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn rays(mesh: &Mesh, n: usize) -> Vec<TraceRay> {
     let (lo, hi) = mesh.bounds();
     let (c, r) = (0.5 * (lo + hi), 0.5 * (hi - lo).length());
-    let mut s = 1u64;
-    let mut u = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut s = nbf::hash::Lcg(1);
+    let mut u = || s.unit() as f32;
     (0..n)
         .map(|_| {
             let d = Vec3::new(u() - 0.5, u() - 0.5, u() - 0.5).normalize_or(Vec3::Z);

@@ -7,8 +7,9 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nbf::kernels::encoder::Encoder;
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{ConvWeights, NetSpec, reference};
+use nbf::nn::{ConvWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions};
 
 fn bench(c: &mut Criterion) {

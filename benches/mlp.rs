@@ -10,8 +10,9 @@ use std::time::Instant;
 use criterion::{Criterion, criterion_group, criterion_main};
 use nbf::kernels::dense::Dense;
 use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpSpec, MlpWeights, NetSpec, reference};
+use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions, Profile};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -69,14 +70,9 @@ fn cpu_sgemm_mlp(spec: &MlpSpec, w: &MlpWeights, x: &[f32], n: usize) -> Vec<f32
 }
 
 fn seeded(len: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed;
+    let mut s = nbf::hash::Lcg(seed);
     (0..len)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * 0.5
-        })
+        .map(|_| (s.unit() as f32 * 2.0 - 1.0) * 0.5)
         .collect()
 }
 

@@ -12,13 +12,13 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use nbf::nn::train::TrainMlp;
-use nbf::nn::train::data::{Rng, procedural_lights};
-use nbf::nn::train::dense::{DenseInput, DenseLoss, DenseTrainer};
-use nbf::nn::train::joint::JointTrainer;
-use nbf::nn::train::model::{l1, relative_l1};
-use nbf::nn::train::trainer::{AdamW, Head, Pairs, ProductModel, losses, make_batch};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
+use nbf::train::TrainMlp;
+use nbf::train::data::{Rng, procedural_lights};
+use nbf::train::dense::{DenseInput, DenseLoss, DenseTrainer};
+use nbf::train::joint::JointTrainer;
+use nbf::train::model::{l1, relative_l1};
+use nbf::train::trainer::{AdamW, Head, Pairs, ProductModel, losses, make_batch};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

@@ -16,9 +16,9 @@ use ash::vk;
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::Models;
+use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::shading::{NeuralShading, builtin_sky, to_image};
 use nbf::scene::Scene;
-use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::vk::{Context, ContextOptions, RawDevice};
 
 static MESSAGES: AtomicU32 = AtomicU32::new(0);
@@ -130,7 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let opts = PrecomputeOptions {
                 width: w,
                 height: h,
-                target: Target::Dpi,
+                target: App::Dpi,
                 batch: 64,
                 quiet: true,
             };

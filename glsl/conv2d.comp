@@ -31,6 +31,7 @@
 #extension GL_EXT_samplerless_texture_functions : require
 #extension GL_EXT_control_flow_attributes : require
 #include "precision.glsl"
+#include "activation.glsl"
 #if SFP_PER_UVEC4 == 8
 #extension GL_EXT_shader_16bit_storage : require
 #endif
@@ -38,9 +39,6 @@
 #define R 8
 #define MT 16
 #define WPT (MT / SFP_PER_UVEC4) // weight words per (tap, input channel)
-#define ACT_NONE 1
-#define ACT_RELU 2
-#define ACT_LEAKY 3
 
 layout(local_size_x_id = 0) in;
 layout(constant_id = 1) const uint CIN = 8;
@@ -79,12 +77,6 @@ layout(push_constant) uniform P {
     float slope;
     float mu;
 } p;
-
-afpvec4 activate(afpvec4 v) {
-    if (ACT == ACT_RELU) return max(v, afpvec4(0));
-    if (ACT == ACT_LEAKY) return mix(v * afp(p.slope), v, greaterThanEqual(v, afpvec4(0)));
-    return v;
-}
 
 // Input texel index of (map, iy, ix) (element index with LATENT_IN), or -1
 // for a tap that reads nothing (zero padding, or no input for a transposed tap).
@@ -210,7 +202,7 @@ void main() {
         const uint i = base + r * WG;
         if (i >= p.n) continue;
         afpvec4 o[MT / 4];
-        [[unroll]] for (uint q = 0; q < MT / 4; q++) o[q] = sfp_saturate(activate(acc[r][q] + bias[q]), saturated);
+        [[unroll]] for (uint q = 0; q < MT / 4; q++) o[q] = sfp_saturate(activate(acc[r][q] + bias[q], ACT, p.slope), saturated);
         if (LATENT != 0) {
             const uint e0 = map[r] * p.ls + (uint(oy[r]) * p.wo + uint(ox[r])) * COUT;
             [[unroll]] for (uint q = 0; q < MT / 4; q++)

@@ -28,12 +28,10 @@
 #extension GL_EXT_samplerless_texture_functions : require
 #extension GL_EXT_control_flow_attributes : require
 #include "precision.glsl"
+#include "activation.glsl"
 
 #define MT 16 // outputs per invocation (a multiple of 8)
 #define R 8   // rows per invocation
-#define ACT_NONE 1
-#define ACT_RELU 2
-#define ACT_LEAKY 3
 #define WPK (MT / SFP_PER_UVEC4) // weight words per k
 
 layout(local_size_x_id = 0) in;
@@ -66,12 +64,6 @@ layout(push_constant) uniform P {
     uint block0; // first output block of this dispatch
     uint wbs;    // words per weight block
 } p;
-
-afpvec4 activate(afpvec4 v, uint act) {
-    if (act == ACT_RELU) return max(v, afpvec4(0));
-    if (act == ACT_LEAKY) return mix(v * afp(p.slope), v, greaterThanEqual(v, afpvec4(0)));
-    return v;
-}
 
 void main() {
     const uint K = psc(K_SC, k);
@@ -137,7 +129,7 @@ void main() {
         if (row < p.n) {
             afpvec4 o[MT / 4];
             [[unroll]] for (uint q = 0; q < MT / 4; q++) {
-                o[q] = activate(acc[r][q] + bias[q], ACT);
+                o[q] = activate(acc[r][q] + bias[q], ACT, p.slope);
                 // Only columns < M count: padding columns are act(0) = 0 anyway.
                 o[q] = sfp_saturate(o[q], saturated);
             }

@@ -28,12 +28,10 @@
 #extension GL_EXT_samplerless_texture_functions : require
 #extension GL_EXT_control_flow_attributes : require
 #include "precision.glsl"
+#include "activation.glsl"
 
 #define MT 16 // outputs per block
 #define WPK (MT / SFP_PER_UVEC4)
-#define ACT_NONE 1
-#define ACT_RELU 2
-#define ACT_LEAKY 3
 
 layout(local_size_x_id = 0) in;
 // Shapes are specialization constants only: they size the private arrays.
@@ -94,12 +92,6 @@ uint boff(uint l) {
     uint o = 0;
     for (uint j = 1; j < l; j++) o += mp(j);
     return o;
-}
-
-afpvec4 activate(afpvec4 v, uint act) {
-    if (act == ACT_RELU) return max(v, afpvec4(0));
-    if (act == ACT_LEAKY) return mix(v * afp(p.slope), v, greaterThanEqual(v, afpvec4(0)));
-    return v;
 }
 
 // Hidden activations, in the storage format (8 halves or 4 floats per word):
@@ -166,7 +158,7 @@ afpvec4 bias4(uint l, uint m) {
         [[unroll]] for (uint r = 0; r < R; r++) {                                        \
             afpvec4 o[MT / 4];                                                           \
             [[unroll]] for (uint q = 0; q < MT / 4; q++)                                 \
-                o[q] = sfp_saturate(activate(acc[r][q] + bq[q], act), saturated);        \
+                o[q] = sfp_saturate(activate(acc[r][q] + bq[q], act, p.slope), saturated);        \
             if (last) {                                                                  \
                 if (rowy[r] != ~0u) store_out(rowy[r], (blk) * MT, o);                   \
             } else {                                                                     \

@@ -65,6 +65,9 @@ pub enum Error {
     /// A file's contents are unusable (format, values); `why` says what to do.
     #[error("{path}: {why}")]
     BadFile { path: PathBuf, why: String },
+    /// A light named by a `builtin:` form that does not parse or is black.
+    #[error("light {spec}: {why}")]
+    BadLight { spec: String, why: String },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {

@@ -11,9 +11,9 @@ use std::process::Command;
 use nbf::bake::{BakeLight, BakeOptions, MANIFEST, STATE, bake, baked_for};
 use nbf::kernels::Precision;
 use nbf::nn::models::Models;
+use nbf::precompute::App;
 use nbf::render::shading::builtin_sky;
 use nbf::scene::Scene;
-use nbf::scene::precompute::Target;
 
 fn nbf(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_nbf"))
@@ -43,7 +43,7 @@ fn failed(out: &std::process::Output) -> String {
 /// 2 held-out angles (with 4 training angles, 90° apart, the held-out
 /// angles do not improve: the head learns the angles, not the rotation).
 fn tiny(out: &Path, steps: usize) -> BakeOptions {
-    let mut o = BakeOptions::new(Target::Dpi, out);
+    let mut o = BakeOptions::new(App::Dpi, out);
     o.width = 20;
     o.height = 20;
     o.rotations = 8;
@@ -109,7 +109,7 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     assert_eq!(baked.encoder.layers, models.encoder.layers);
     assert_eq!(baked.light_norm, models.light_norm);
     let bf = baked_for(&out).unwrap().expect("a manifest");
-    assert_eq!((bf.scene.as_str(), bf.app), ("builtin:sphere", Target::Dpi));
+    assert_eq!((bf.scene.as_str(), bf.app), ("builtin:sphere", App::Dpi));
     let manifest = std::fs::read_to_string(out.join(MANIFEST)).unwrap();
     for key in [
         "\"view\"",
@@ -385,9 +385,9 @@ fn split_first_layer_equals_the_concatenated_forward() {
     let spec = nbf::nn::NetSpec::default();
     let dev = Device::Cpu;
     let w = nbf::nn::MlpWeights::random(&spec.dpi, 3);
-    let net = nbf::nn::train::TrainMlp::from_weights(&spec.dpi, &w, &dev).unwrap();
+    let net = nbf::train::TrainMlp::from_weights(&spec.dpi, &w, &dev).unwrap();
     let l = spec.latent;
-    let mut rng = nbf::nn::train::data::Rng::new(9);
+    let mut rng = nbf::train::data::Rng::new(9);
     let first: Vec<f32> = (0..5 * l).map(|_| rng.range(-1.0, 1.0)).collect();
     let rest: Vec<f32> = (0..37 * l).map(|_| rng.range(-1.0, 1.0)).collect();
     let pick: Vec<u32> = (0..37).map(|_| rng.below(5) as u32).collect();

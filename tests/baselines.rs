@@ -15,14 +15,9 @@ use nbf::kernels::{Precision, Rows};
 
 const N_PIXELS: usize = 1003; // not a multiple of the workgroup size
 
+/// (arithmetic, storage) unit roundoffs.
 fn units(p: Precision) -> (f64, f64) {
-    let u16 = 2f64.powi(-11);
-    let u32 = 2f64.powi(-24);
-    match p {
-        Precision::F32 => (u32, u32),
-        Precision::F16Storage => (u32, u16),
-        Precision::F16Arith => (u16, u16),
-    }
+    (p.unit_roundoff(), p.storage_roundoff())
 }
 
 fn check(kernel: &str, got: &[f32], want: &[RefRgb], rel_terms: f64, rel_out: f64) {

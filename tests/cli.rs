@@ -20,8 +20,8 @@ fn nbf(args: &[&str]) -> std::process::Output {
 }
 
 #[test]
-fn main_job_runs_and_checks_itself() {
-    let out = nbf(&["--validation", "run", "--size", "48"]);
+fn self_check_matches_the_scalar_reference() {
+    let out = nbf(&["--validation", "self-check", "--size", "48"]);
     let stdout = succeeded(&out);
     assert!(stdout.contains("per-stage GPU time"), "{stdout}");
     assert!(stdout.contains("background untouched: true"), "{stdout}");
@@ -65,7 +65,7 @@ fn unknown_device_and_precision_are_clear_errors() {
 fn no_vulkan_driver_names_the_package() {
     // Point the loader at no driver at all: the error must say what to install.
     let out = Command::new(env!("CARGO_BIN_EXE_nbf"))
-        .arg("run")
+        .arg("self-check")
         .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
         .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
         .output()
@@ -305,7 +305,10 @@ fn compare_reads_its_traced_view_back_from_the_cache() {
         .collect();
     assert_eq!(views.len(), 1, "{views:?}");
     let (second, again) = run("b");
-    assert!(second.contains("traced view read from the cache"), "{second}");
+    assert!(
+        second.contains("traced view read from the cache"),
+        "{second}"
+    );
     assert_eq!(rows, again, "the cached view scores as the traced one");
     // A damaged file is named, not trusted, and replaced by a fresh trace.
     let mut b = std::fs::read(&views[0]).unwrap();
@@ -319,7 +322,10 @@ fn compare_reads_its_traced_view_back_from_the_cache() {
     );
     assert_eq!(rows, rows3);
     let (fourth, _) = run("d");
-    assert!(fourth.contains("traced view read from the cache"), "{fourth}");
+    assert!(
+        fourth.contains("traced view read from the cache"),
+        "{fourth}"
+    );
 }
 
 #[test]

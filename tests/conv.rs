@@ -263,7 +263,8 @@ impl RecordErr for Conv2d {
 #[test]
 fn encoder_matches_reference_chain() {
     use nbf::kernels::encoder::Encoder;
-    use nbf::nn::{ConvWeights, NetSpec, reference};
+    use nbf::kernels::reference;
+    use nbf::nn::{ConvWeights, NetSpec};
     let ctx = common::ctx();
     let spec = NetSpec::default().encoder;
     assert_eq!(spec.sizes(), vec![128, 64, 32, 16, 8]);
@@ -391,7 +392,8 @@ fn transposed_conv_matches_reference() {
 #[test]
 fn decoder_matches_reference_chain() {
     use nbf::kernels::encoder::Decoder;
-    use nbf::nn::{ConvWeights, NetSpec, reference};
+    use nbf::kernels::reference;
+    use nbf::nn::{ConvWeights, NetSpec};
     let ctx = common::ctx();
     let spec = NetSpec::default().decoder;
     assert_eq!(spec.sizes(), vec![8, 16, 32, 64, 128]);

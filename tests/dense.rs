@@ -7,13 +7,6 @@ use nbf::kernels::{Precision, Rows};
 use nbf::vk::{Context, ContextOptions, LimitsOverride};
 
 /// Unit roundoff of the arithmetic type.
-fn unit_roundoff(p: Precision) -> f64 {
-    match p {
-        Precision::F16Arith => 2f64.powi(-11),
-        _ => 2f64.powi(-24),
-    }
-}
-
 struct Case {
     n: usize,
     shape: DenseShape,
@@ -56,7 +49,7 @@ fn check(ctx: &Context, p: Precision, c: &Case, specialized: bool) -> Dense {
     let got = yr.read(ctx).unwrap();
     let want = dense::reference(&x, c.n, c.shape, &w, &b);
     let scale = dense::abs_scale(&x, c.n, c.shape, &w, &b);
-    let u = unit_roundoff(p);
+    let u = p.unit_roundoff();
     let (mut sum_err, mut sum_s) = (0f64, 0f64);
     for i in 0..c.n * m {
         let (g, r, s) = (got[i] as f64, want[i] as f64, scale[i] as f64);

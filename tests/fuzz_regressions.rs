@@ -53,7 +53,7 @@ fn other_readers_regressions() {
         let _ = nbf::nn::ConvWeights::from_bytes(&b, Path::new(&name), "encoder", &spec.encoder);
     }
     for (name, b) in inputs("cache") {
-        let _ = nbf::scene::precompute::parse_cache(&b, Path::new(&name), 0);
+        let _ = nbf::precompute::parse_cache(&b, Path::new(&name), 0);
     }
     for (name, b) in inputs("envmap") {
         if let Some((&pick, rest)) = b.split_first() {

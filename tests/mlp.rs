@@ -4,16 +4,10 @@ mod common;
 use common::Rng;
 use nbf::kernels::dense::Activation;
 use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpSpec, MlpWeights, NetSpec, reference};
+use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
 use nbf::vk::Context;
-
-fn unit_roundoff(p: Precision) -> f64 {
-    match p {
-        Precision::F16Arith => 2f64.powi(-11),
-        _ => 2f64.powi(-24),
-    }
-}
 
 /// Tolerance per output, with S the reference chain run on |x|, |W|, |b|
 /// (`mlp_abs_scale`): each of L layers adds at most γ_{K+2} relative error
@@ -28,7 +22,7 @@ fn unit_roundoff(p: Precision) -> f64 {
 fn tolerance(spec: &MlpSpec, p: Precision, s: f64, want: f64) -> f64 {
     let layers = spec.layers();
     let ks: f64 = layers.iter().map(|l| l.k as f64 + 3.0).sum();
-    let mut t = ks * unit_roundoff(p) * s;
+    let mut t = ks * p.unit_roundoff() * s;
     if p != Precision::F32 {
         t += (layers.len() - 1) as f64 * 2f64.powi(-10) * s;
         t += want.abs() * 2f64.powi(-11) + 2f64.powi(-25);

@@ -5,15 +5,16 @@ mod common;
 
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
+use nbf::kernels::reference;
 use nbf::kernels::transport::reference_map;
-use nbf::nn::{ConvWeights, NetSpec, reference};
+use nbf::nn::{ConvWeights, NetSpec};
+use nbf::precompute::{
+    App, PrecomputeOptions, cache_key, cache_path, precompute, precompute_cached, read_cache,
+};
 use nbf::scene::Scene;
 use nbf::scene::bvh::SceneBvh;
-use nbf::scene::precompute::{
-    PrecomputeOptions, Target, cache_key, cache_path, precompute, precompute_cached, read_cache,
-};
 
-fn opts(target: Target, batch: usize) -> PrecomputeOptions {
+fn opts(target: App, batch: usize) -> PrecomputeOptions {
     PrecomputeOptions {
         width: 9,
         height: 7,
@@ -31,7 +32,7 @@ fn latents_match_the_cpu_chain_for_any_batch_size() {
     let p = Precision::F32;
     let weights = ConvWeights::random(&spec.encoder, 3);
     let enc = Encoder::new(&ctx, &spec.encoder, &weights, p).unwrap();
-    for target in [Target::Dpi, Target::Tpi] {
+    for target in [App::Dpi, App::Tpi] {
         let (a, sa) = precompute(&ctx, &scene, &enc, &opts(target, 64), |_, _, _| {}).unwrap();
         let (b, sb) = precompute(&ctx, &scene, &enc, &opts(target, 5), |_, _, _| {}).unwrap();
         assert!(a.index.len() > 10, "{} valid pixels", a.index.len());
@@ -44,7 +45,7 @@ fn latents_match_the_cpu_chain_for_any_batch_size() {
         // reference encoder. Tolerance as tests/conv.rs for fp32 (1e-4 of the
         // latents' RMS) plus the fp16 store of the latents (2^-11 relative).
         let bvh = SceneBvh::build(&scene.mesh);
-        let g = nbf::scene::gbuffer::GBuffer::trace(
+        let g = nbf::precompute::gbuffer::GBuffer::trace(
             &ctx,
             &nbf::kernels::bvh::BvhTracer::from_bvh(&ctx, &bvh).unwrap(),
             &bvh,
@@ -81,7 +82,7 @@ fn cache_is_reused_invalidated_and_never_half_read() {
     let spec = NetSpec::default();
     let weights = ConvWeights::random(&spec.encoder, 4);
     let enc = Encoder::new(&ctx, &spec.encoder, &weights, Precision::F16Storage).unwrap();
-    let o = opts(Target::Dpi, 16);
+    let o = opts(App::Dpi, 16);
     let (first, s1, path) =
         precompute_cached(&ctx, &scene, &enc, &weights, &o, Some(dir.path())).unwrap();
     let path = path.unwrap();

@@ -7,11 +7,11 @@ mod common;
 
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
+use nbf::kernels::reference;
 use nbf::nn::models::Models;
-use nbf::nn::reference;
+use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::shading::{NeuralShading, builtin_sky, check_light, ground_truth};
 use nbf::scene::Scene;
-use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
 
 /// The light as the renderer normalises it under the weights' rule, written
@@ -59,7 +59,7 @@ fn neural_frame_matches_the_scalar_chain() {
         let o = PrecomputeOptions {
             width: 9,
             height: 7,
-            target: Target::Dpi,
+            target: App::Dpi,
             batch: 5,
             quiet: true,
         };
@@ -114,14 +114,13 @@ fn neural_frame_matches_the_scalar_chain() {
 fn ground_truth_is_the_quadrature_of_the_transport_maps() {
     use nbf::kernels::bvh::BvhTracer;
     use nbf::kernels::transport::{MapKind, reference_map};
+    use nbf::precompute::gbuffer::GBuffer;
     use nbf::scene::bvh::SceneBvh;
-    use nbf::scene::gbuffer::GBuffer;
     let ctx = common::ctx();
     let scene = Scene::open("builtin:sphere").unwrap();
     let n = 32;
     let light = builtin_sky(n);
-    let (index, vals) =
-        ground_truth(&ctx, &scene, 7, 5, Target::Dpi, &[&light, &light], 3).unwrap();
+    let (index, vals) = ground_truth(&ctx, &scene, 7, 5, App::Dpi, &[&light, &light], 3).unwrap();
     let bvh = SceneBvh::build(&scene.mesh);
     let tracer = BvhTracer::from_bvh(&ctx, &bvh).unwrap();
     let g = GBuffer::trace(&ctx, &tracer, &bvh, &scene, 7, 5).unwrap();
@@ -209,8 +208,8 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     let m = Models::shipped().unwrap();
     let spec = &m.spec;
     let scene = Scene::open("builtin:glossy").unwrap();
-    assert_eq!(scene.app(), Target::Tpi, "a copper teapot is not diffuse");
-    assert_eq!(Scene::open("builtin:teapot").unwrap().app(), Target::Dpi);
+    assert_eq!(scene.app(), App::Tpi, "a copper teapot is not diffuse");
+    assert_eq!(Scene::open("builtin:teapot").unwrap().app(), App::Dpi);
     let light = builtin_sky(spec.encoder.map_size);
     let (scale, flat) = normalised(&light, m.light_norm);
     let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
@@ -219,14 +218,14 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     let o = PrecomputeOptions {
         width: 7,
         height: 6,
-        target: Target::Tpi,
+        target: App::Tpi,
         batch: 4,
         quiet: true,
     };
     let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
     assert!(lat.index.len() > 8);
     let mut r = NeuralShading::new(&ctx, &m, &lat, p).unwrap();
-    assert_eq!(r.target(), Target::Tpi);
+    assert_eq!(r.target(), App::Tpi);
     r.set_light(&ctx, &light).unwrap();
     let (got, _) = r.frame(&ctx, None).unwrap();
     for (i, g) in got.iter().enumerate() {
@@ -248,20 +247,20 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     }
     // The target of the latents picks the net.
     let o_dpi = PrecomputeOptions {
-        target: Target::Dpi,
+        target: App::Dpi,
         ..o.clone()
     };
     let (lat_dpi, _) = precompute(&ctx, &scene, &enc, &o_dpi, |_, _, _| {}).unwrap();
     let d = NeuralShading::new(&ctx, &m, &lat_dpi, p).unwrap();
-    assert_eq!(d.target(), Target::Dpi);
+    assert_eq!(d.target(), App::Dpi);
     // TPI ground truth = ∫ L·V·B of CPU-traced visibility and BRDF maps.
     use nbf::kernels::bvh::BvhTracer;
     use nbf::kernels::transport::{MapKind, reference_map};
+    use nbf::precompute::gbuffer::GBuffer;
     use nbf::scene::bvh::SceneBvh;
-    use nbf::scene::gbuffer::GBuffer;
     let n = 32;
     let small = builtin_sky(n);
-    let (index, vals) = ground_truth(&ctx, &scene, 7, 6, Target::Tpi, &[&small], 3).unwrap();
+    let (index, vals) = ground_truth(&ctx, &scene, 7, 6, App::Tpi, &[&small], 3).unwrap();
     let bvh = SceneBvh::build(&scene.mesh);
     let tracer = BvhTracer::from_bvh(&ctx, &bvh).unwrap();
     let g = GBuffer::trace(&ctx, &tracer, &bvh, &scene, 7, 6).unwrap();
@@ -310,10 +309,7 @@ fn classical_frames_equal_their_scalar_bases() {
         light_steps: 50,
     };
     let lc = LightCoefficients::new(&light, &b, fit);
-    for (name, app) in [
-        ("builtin:sphere", Target::Dpi),
-        ("builtin:glossy", Target::Tpi),
-    ] {
+    for (name, app) in [("builtin:sphere", App::Dpi), ("builtin:glossy", App::Tpi)] {
         let scene = Scene::open(name).unwrap();
         let v = trace_view_coefficients(&ctx, &scene, (6, 5), app, &[&light], &b, fit, 4).unwrap();
         assert!(v.pixels() > 3, "{name}");

@@ -66,15 +66,8 @@ fn models_copy(dir: &Path) -> PathBuf {
 }
 
 fn junk(n: usize, seed: u64) -> Vec<u8> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 56) as u8
-        })
-        .collect()
+    let mut s = nbf::hash::Lcg(seed);
+    (0..n).map(|_| (s.next_u64() >> 56) as u8).collect()
 }
 
 #[test]

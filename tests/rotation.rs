@@ -2,8 +2,9 @@
 mod common;
 
 use nbf::kernels::Precision;
+use nbf::kernels::reference;
 use nbf::kernels::rotation::LightRotator;
-use nbf::nn::{MlpWeights, NetSpec, reference};
+use nbf::nn::{MlpWeights, NetSpec};
 use nbf::sphere::rotation::{axis_angle, to_r6};
 
 #[test]

@@ -38,9 +38,9 @@ fn shipped_weights_load_and_are_finite() {
 #[test]
 fn shipped_tpi_and_rotation_keep_their_regression_error() {
     use candle_core::Device;
-    use nbf::nn::train::data::{regression_set, regression_tpi_set};
-    use nbf::nn::train::trainer::{Head, ProductModel, rotation_error, validate};
-    use nbf::nn::train::{TrainConvNet, TrainMlp};
+    use nbf::train::data::{regression_set, regression_tpi_set};
+    use nbf::train::trainer::{Head, ProductModel, rotation_error, validate};
+    use nbf::train::{TrainConvNet, TrainMlp};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
     let dev = Device::Cpu;
@@ -78,8 +78,8 @@ fn shipped_weights_keep_their_regression_error() {
     use nbf::kernels::encoder::Encoder;
     use nbf::kernels::mlp::{FusedMlp, Items};
     use nbf::kernels::{Precision, Rows};
-    use nbf::nn::train::trainer::{Head, ProductModel, validate};
-    use nbf::nn::train::{TrainConvNet, TrainMlp, data::regression_set};
+    use nbf::train::trainer::{Head, ProductModel, validate};
+    use nbf::train::{TrainConvNet, TrainMlp, data::regression_set};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
     let dev = Device::Cpu;
@@ -135,7 +135,7 @@ fn shipped_weights_keep_their_regression_error() {
     ctx.run(|rec| net.record(rec, &xin, &y, Items::All))
         .unwrap();
     let got = y.read(&ctx).unwrap();
-    let want = nbf::nn::train::eval::neural_dpi(&model, &lights, &transports).unwrap();
+    let want = nbf::train::eval::neural_dpi(&model, &lights, &transports).unwrap();
     for i in 0..k {
         for c in 0..3 {
             let (g, w) = (got[3 * i + c] as f64, want[i][c]);

@@ -7,8 +7,9 @@ mod common;
 use common::Rng;
 use nbf::kernels::dense::{self, Activation, Dense, DenseShape};
 use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpSpec, MlpWeights, reference};
+use nbf::nn::{MlpSpec, MlpWeights};
 
 /// Magnitudes log-uniform in [1e-6, 1e5], random signs.
 fn high_dynamic_range(rng: &mut Rng, n: usize) -> Vec<f32> {

@@ -6,11 +6,11 @@ mod common;
 
 use nbf::kernels::Precision;
 use nbf::nn::models::Models;
+use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::methods::{Budgets, SgFit, trace_view_coefficients};
 use nbf::render::shading::builtin_sky;
 use nbf::render::stress::{self, StressLight};
 use nbf::scene::Scene;
-use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
 
 fn scaled(m: &SphericalMap, s: f32) -> SphericalMap {
@@ -32,7 +32,7 @@ fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
         &ctx,
         &scene,
         (9, 8),
-        Target::Dpi,
+        App::Dpi,
         &[&light, &ext],
         &Budgets::equal_storage(),
         SgFit::default(),
@@ -63,7 +63,7 @@ fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
         let o = PrecomputeOptions {
             width: 9,
             height: 8,
-            target: Target::Dpi,
+            target: App::Dpi,
             batch: 16,
             quiet: true,
         };
@@ -203,7 +203,7 @@ fn uniform_lights_keep_their_colour() {
         &ctx,
         &scene,
         (w, h),
-        Target::Dpi,
+        App::Dpi,
         &[&white],
         &Budgets::equal_storage(),
         SgFit::default(),
@@ -215,7 +215,7 @@ fn uniform_lights_keep_their_colour() {
     let o = PrecomputeOptions {
         width: w,
         height: h,
-        target: Target::Dpi,
+        target: App::Dpi,
         batch: 16,
         quiet: true,
     };

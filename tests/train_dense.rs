@@ -6,12 +6,12 @@
 
 use candle_core::{Device, Tensor};
 use nbf::kernels::dense::Activation;
-use nbf::nn::train::TrainMlp;
-use nbf::nn::train::data::Rng;
-use nbf::nn::train::dense::{DenseInput, DenseLoss, DenseTrainer};
-use nbf::nn::train::model::{l1, relative_l1, shared_relative_l1};
-use nbf::nn::train::trainer::AdamW;
 use nbf::nn::{MlpSpec, MlpWeights};
+use nbf::train::TrainMlp;
+use nbf::train::data::Rng;
+use nbf::train::dense::{DenseInput, DenseLoss, DenseTrainer};
+use nbf::train::model::{l1, relative_l1, shared_relative_l1};
+use nbf::train::trainer::AdamW;
 
 fn spec(inputs: Vec<usize>, hidden: Vec<usize>, output: usize) -> MlpSpec {
     MlpSpec {

@@ -6,12 +6,12 @@
 #![cfg(feature = "train")]
 
 use candle_core::Device;
-use nbf::nn::train::data::Rng;
-use nbf::nn::train::joint::JointTrainer;
-use nbf::nn::train::trainer::{
+use nbf::sphere::octahedral::SphericalMap;
+use nbf::train::data::Rng;
+use nbf::train::joint::JointTrainer;
+use nbf::train::trainer::{
     AdamW, Head, Pairs, ProductModel, load_checkpoint, losses, make_batch, small_spec,
 };
-use nbf::sphere::octahedral::SphericalMap;
 
 /// Largest |a − b| over the largest |b| (a scale-free distance).
 fn rel_dist(a: &[f32], b: &[f32]) -> f32 {

@@ -10,9 +10,10 @@ use candle_core::{Device, Tensor};
 use nbf::kernels::conv::{ConvInput, ConvOutput};
 use nbf::kernels::encoder::Encoder;
 use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::train::{TrainConvNet, TrainMlp};
-use nbf::nn::{ConvWeights, MlpWeights, NetSpec, reference};
+use nbf::nn::{ConvWeights, MlpWeights, NetSpec};
+use nbf::train::{TrainConvNet, TrainMlp};
 
 fn close(what: &str, got: &[f32], want: &[f32]) {
     assert_eq!(got.len(), want.len(), "{what}");

@@ -6,8 +6,8 @@
 mod common;
 
 use nbf::nn::LightNorm;
-use nbf::nn::train::data::{Rng, procedural_lights, transport_maps};
-use nbf::nn::train::trainer::{Head, Pairs, TrainOptions, small_spec, train_product};
+use nbf::train::data::{Rng, procedural_lights, transport_maps};
+use nbf::train::trainer::{Head, Pairs, TrainOptions, small_spec, train_product};
 
 #[test]
 fn loss_falls_and_resume_is_exact() {
@@ -38,7 +38,7 @@ fn loss_falls_and_resume_is_exact() {
         |_| {},
     )
     .unwrap();
-    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
         s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
     };
     let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
@@ -53,7 +53,7 @@ fn loss_falls_and_resume_is_exact() {
 
     // The training curve plots.
     let png = dir.path().join("curve.png");
-    nbf::nn::train::curve::plot(&log, &png).unwrap();
+    nbf::train::curve::plot(&log, &png).unwrap();
     let img = image::open(&png).unwrap().to_rgb8();
     assert_eq!(img.dimensions(), (800, 480));
     assert!(
@@ -62,7 +62,7 @@ fn loss_falls_and_resume_is_exact() {
     );
 
     // The evaluation table runs on the trained model (small held-out set).
-    let table = nbf::nn::train::eval::table(&model, &lights[..4], &transports[..4], 2).unwrap();
+    let table = nbf::train::eval::table(&model, &lights[..4], &transports[..4], 2).unwrap();
     println!("{table}");
     for row in [
         "neural D(E(f)) (ours)",
@@ -110,7 +110,7 @@ fn loss_falls_and_resume_is_exact() {
 #[test]
 fn tpi_loss_falls() {
     use nbf::kernels::transport::MapKind;
-    use nbf::nn::train::data::pixel_maps;
+    use nbf::train::data::pixel_maps;
     let ctx = common::ctx();
     let n = 32;
     let mut rng = Rng::new(12);
@@ -147,7 +147,7 @@ fn tpi_loss_falls() {
         |_| {},
     )
     .unwrap();
-    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
         s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
     };
     let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
@@ -159,7 +159,7 @@ fn tpi_loss_falls() {
 #[test]
 fn rotation_loss_falls() {
     use nbf::nn::ConvWeights;
-    use nbf::nn::train::trainer::train_rotation;
+    use nbf::train::trainer::train_rotation;
     let n = 32;
     let mut rng = Rng::new(13);
     let lights = procedural_lights(&mut rng, 24, n);
@@ -177,7 +177,7 @@ fn rotation_loss_falls() {
         pairs: Pairs::All,
     };
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
-    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
         s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
     };
     let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
@@ -196,9 +196,9 @@ fn rotation_loss_falls() {
 #[test]
 fn latent_tables_match_the_quadrature() {
     use nbf::nn::ConvWeights;
-    use nbf::nn::train::TrainConvNet;
-    use nbf::nn::train::latent::{LatentData, encode_all};
     use nbf::sphere::octahedral::{dpi, tpi};
+    use nbf::train::TrainConvNet;
+    use nbf::train::latent::{LatentData, encode_all};
     let n = 32;
     let mut rng = Rng::new(21);
     let lights = procedural_lights(&mut rng, 7, n);
@@ -280,9 +280,9 @@ fn latent_tables_match_the_quadrature() {
 
 #[test]
 fn latent_head_loss_falls() {
-    use nbf::nn::train::TrainConvNet;
-    use nbf::nn::train::latent::{LatentData, train_head};
     use nbf::nn::{ConvWeights, MlpWeights};
+    use nbf::train::TrainConvNet;
+    use nbf::train::latent::{LatentData, train_head};
     let ctx = common::ctx();
     let n = 32;
     let mut rng = Rng::new(22);
@@ -331,11 +331,11 @@ fn latent_head_loss_falls() {
         &data,
         &val,
         &o,
-        nbf::nn::train::model::HeadLoss::Relative,
+        nbf::train::model::HeadLoss::Relative,
         |_| {},
     )
     .unwrap();
-    let mean = |s: &[nbf::nn::train::trainer::LogPoint]| {
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
         s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
     };
     let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
@@ -352,7 +352,7 @@ fn latent_head_loss_falls() {
 #[test]
 fn head_losses_are_what_they_say() {
     use candle_core::{Device, Tensor};
-    use nbf::nn::train::model::HeadLoss;
+    use nbf::train::model::HeadLoss;
     let x = Tensor::new(&[[1.0f32, 2.0, 3.0], [0.0, 0.0, 0.0]], &Device::Cpu).unwrap();
     let y = Tensor::new(&[[1.0f32, 1.0, 4.0], [0.99, 0.0, 0.0]], &Device::Cpu).unwrap();
     let v = |l: HeadLoss| l.of(&x, &y).unwrap().to_scalar::<f32>().unwrap() as f64;

@@ -8,8 +8,8 @@ use nbf::kernels::transport::{
     FLAG_NOTHING_ABOVE, MapKind, PixelRecord, TransportMaps, reference_map,
 };
 use nbf::kernels::{Precision, Rows};
+use nbf::precompute::gbuffer::GBuffer;
 use nbf::scene::bvh::SceneBvh;
-use nbf::scene::gbuffer::GBuffer;
 use nbf::scene::{Scene, builtin};
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::Context;

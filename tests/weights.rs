@@ -6,8 +6,9 @@ use std::path::Path;
 
 use nbf::Error;
 use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpWeights, NetSpec, WeightsDtype, reference};
+use nbf::nn::{MlpWeights, NetSpec, WeightsDtype};
 
 type RawTensor = (String, safetensors::Dtype, Vec<usize>, Vec<u8>);
 

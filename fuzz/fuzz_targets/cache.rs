@@ -3,7 +3,7 @@
 //! bytes (when they are long enough) to reach the checks behind it.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use nbf::scene::precompute::parse_cache;
+use nbf::precompute::parse_cache;
 
 fuzz_target!(|data: &[u8]| {
     let p = std::path::Path::new("fuzz.nbflat");
@@ -12,11 +12,7 @@ fuzz_target!(|data: &[u8]| {
         let mut b = data.to_vec();
         b[..8].copy_from_slice(b"NBFLAT\x00\x01");
         let n = b.len();
-        let mut h = 0xcbf29ce484222325u64;
-        for &x in &b[..n - 8] {
-            h ^= x as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        }
+        let h = nbf::hash::fnv1a_of(&b[..n - 8]);
         b[n - 8..].copy_from_slice(&h.to_le_bytes());
         let key = u64::from_le_bytes(b[8..16].try_into().unwrap());
         if let Ok(l) = parse_cache(&b, p, key) {

@@ -32,8 +32,8 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::precompute::{self, App};
 use crate::scene::Scene;
-use crate::scene::precompute::{self, Target};
 
 #[cfg(feature = "train")]
 mod train;
@@ -50,7 +50,7 @@ pub const STATE: &str = ".bake";
 pub struct BakedFor {
     pub scene: String,
     pub scene_key: u64,
-    pub app: Target,
+    pub app: App,
 }
 
 /// Reads `DIR/bake.json` when there is one (None: not a baked folder).
@@ -70,7 +70,7 @@ pub fn baked_for(dir: &Path) -> Result<Option<BakedFor>> {
         .and_then(|k| u64::from_str_radix(&k, 16).ok())
         .ok_or_else(|| bad("no scene_key"))?;
     let app = json_str(&text, "app")
-        .and_then(|a| Target::parse(&a))
+        .and_then(|a| App::parse(&a))
         .ok_or_else(|| bad("no app"))?;
     Ok(Some(BakedFor {
         scene,
@@ -82,7 +82,7 @@ pub fn baked_for(dir: &Path) -> Result<Option<BakedFor>> {
 /// Refuses a baked folder for a scene or application it was not baked for
 /// (a bake fits one scene's pixels and lights; elsewhere it is simply worse
 /// than the shipped networks, so its use there is a mistake worth naming).
-pub fn check_baked_for(dir: &Path, scene: &Scene, app: Target) -> Result<()> {
+pub fn check_baked_for(dir: &Path, scene: &Scene, app: App) -> Result<()> {
     if let Some(b) = baked_for(dir)?
         && (b.scene_key != precompute::scene_key(scene) || b.app != app)
     {
@@ -100,10 +100,10 @@ pub fn check_baked_for(dir: &Path, scene: &Scene, app: Target) -> Result<()> {
     Ok(())
 }
 
-fn app_name(t: Target) -> &'static str {
+fn app_name(t: App) -> &'static str {
     match t {
-        Target::Dpi => "dpi",
-        Target::Tpi => "tpi",
+        App::Dpi => "dpi",
+        App::Tpi => "tpi",
     }
 }
 

@@ -11,15 +11,15 @@ use crate::error::{Error, Result};
 use crate::kernels::Precision;
 use crate::kernels::encoder::Encoder;
 use crate::nn::models::Models;
-use crate::nn::train::TrainMlp;
-use crate::nn::train::data::Rng;
-use crate::nn::train::dense::{DenseInput, DenseLoss, DenseTrainer};
-use crate::nn::train::model::relative_l1;
 use crate::nn::{MlpWeights, WeightsDtype};
+use crate::precompute::{self, App, Latents, PrecomputeOptions, PrecomputeStats, fnv};
 use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
-use crate::scene::precompute::{self, Latents, PrecomputeOptions, PrecomputeStats, Target, fnv};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
+use crate::train::TrainMlp;
+use crate::train::data::Rng;
+use crate::train::dense::{DenseInput, DenseLoss, DenseTrainer};
+use crate::train::model::relative_l1;
 use crate::vk::Context;
 
 /// One light of a bake: its name (the `--env` it came from) and its map at
@@ -34,7 +34,7 @@ pub struct BakeLight {
 /// What to bake and how.
 #[derive(Clone, Debug)]
 pub struct BakeOptions {
-    pub app: Target,
+    pub app: App,
     pub width: u32,
     pub height: u32,
     /// Share of the valid pixels the head trains on (the rest are held out).
@@ -70,7 +70,7 @@ impl BakeOptions {
     /// training and 8 held-out angles, 1024 pairs per step, lr 1e-3, and a
     /// budget of 2.5 minutes for DPI and 4.5 for TPI (the TPI head is wider
     /// per pixel and its targets trace two maps).
-    pub fn new(app: Target, out: &Path) -> BakeOptions {
+    pub fn new(app: App, out: &Path) -> BakeOptions {
         BakeOptions {
             app,
             width: 128,
@@ -79,8 +79,8 @@ impl BakeOptions {
             rotations: 24,
             held_out_rotations: 8,
             budget_s: match app {
-                Target::Dpi => 150.0,
-                Target::Tpi => 270.0,
+                App::Dpi => 150.0,
+                App::Tpi => 270.0,
             },
             max_steps: None,
             batch: 1024,
@@ -369,7 +369,7 @@ impl BakeData {
 /// The budget and the step limit are not part of it (a rerun with more
 /// minutes trains on).
 fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOptions) -> u64 {
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-bake-v1");
     fnv(&mut h, &precompute::scene_key(scene).to_le_bytes());
     precompute::hash_camera(&mut h, &scene.camera);
@@ -398,8 +398,8 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
     // another bake.
     fnv(&mut h, models.light_norm.as_str().as_bytes());
     let head = match o.app {
-        Target::Dpi => &models.dpi,
-        Target::Tpi => &models.tpi,
+        App::Dpi => &models.dpi,
+        App::Tpi => &models.tpi,
     };
     for w in [&models.encoder, &models.decoder] {
         for (a, b) in &w.layers {
@@ -418,7 +418,7 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
 
 /// Checks that `out` can take a bake of `scene`: missing, empty, or holding
 /// a bake of the same scene and application (its own earlier run).
-fn check_out(out: &Path, scene: &Scene, app: Target) -> Result<()> {
+fn check_out(out: &Path, scene: &Scene, app: App) -> Result<()> {
     match std::fs::read_dir(out) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
         Err(source) => Err(Error::Io {
@@ -533,8 +533,8 @@ pub fn bake(
     };
 
     let (head_name, head_spec, head_w) = match o.app {
-        Target::Dpi => ("dpi", &models.spec.dpi, &models.dpi),
-        Target::Tpi => ("tpi", &models.spec.tpi, &models.tpi),
+        App::Dpi => ("dpi", &models.spec.dpi, &models.dpi),
+        App::Tpi => ("tpi", &models.spec.tpi, &models.tpi),
     };
     let dev = Device::Cpu;
     let base = TrainMlp::from_weights(head_spec, head_w, &dev).map_err(candle(&o.out))?;
@@ -689,7 +689,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// All five networks into `dir`, `baked` in place of `app`'s head.
-fn write_models(dir: &Path, m: &Models, app: Target, baked: &MlpWeights) -> Result<()> {
+fn write_models(dir: &Path, m: &Models, app: App, baked: &MlpWeights) -> Result<()> {
     let s = &m.spec;
     let f16 = WeightsDtype::F16;
     m.encoder.save_encoder(
@@ -701,8 +701,8 @@ fn write_models(dir: &Path, m: &Models, app: Target, baked: &MlpWeights) -> Resu
     m.decoder
         .save(&dir.join("decoder.safetensors"), "decoder", &s.decoder, f16)?;
     let (dpi, tpi) = match app {
-        Target::Dpi => (baked, &m.tpi),
-        Target::Tpi => (&m.dpi, baked),
+        App::Dpi => (baked, &m.tpi),
+        App::Tpi => (&m.dpi, baked),
     };
     dpi.save(&dir.join("dpi.safetensors"), "dpi", &s.dpi, f16)?;
     tpi.save(&dir.join("tpi.safetensors"), "tpi", &s.tpi, f16)?;

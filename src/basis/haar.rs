@@ -430,13 +430,8 @@ mod tests {
             );
         }
         // Rough coefficients at every level: random values for all N² entries.
-        let mut r = 1u64;
-        let mut rnd = move || {
-            r = r
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((r >> 40) as f64 / (1u64 << 24) as f64) - 0.5
-        };
+        let mut r = crate::hash::Lcg(1);
+        let mut rnd = move || r.unit() - 0.5;
         let rand_sparse = |rnd: &mut dyn FnMut() -> f64| Sparse {
             n,
             scaling: rnd(),

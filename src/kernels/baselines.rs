@@ -376,7 +376,7 @@ impl ShTpi {
         self.desc().name
     }
 
-    /// The frame's light: builds M[c][j][k] = Σ_i G_ijk L[c][i] from the
+    /// The frame's light: builds `M[c][j][k] = Σ_i G_ijk L[c][i]` from the
     /// sparse Gaunt table (every distinct ordering of each stored entry) and
     /// uploads it. Call it when earlier work reading the light has completed.
     pub fn set_light(&mut self, ctx: &Context, light: &[Vec<f64>; 3]) -> Result<()> {
@@ -1182,13 +1182,13 @@ impl SgDpi {
         self.0.desc.name
     }
 
-    /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
+    /// The frame's light: `light[c]` the lobes of channel c (their `amplitude[c]`).
     pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
         self.0.set_light(ctx, light)
     }
 
     /// Per-pixel transport lobes (`pixels[i][c]`: the lobes of channel c,
-    /// their amplitude[c]) as the kernel's rows: 4 stored numbers per lobe.
+    /// their `amplitude[c]`) as the kernel's rows: 4 stored numbers per lobe.
     pub fn upload_transport(
         &self,
         ctx: &Context,
@@ -1279,7 +1279,7 @@ impl SgTpi {
         self.0.desc.name
     }
 
-    /// The frame's light: `light[c]` the lobes of channel c (their amplitude[c]).
+    /// The frame's light: `light[c]` the lobes of channel c (their `amplitude[c]`).
     pub fn set_light(&self, ctx: &Context, light: &[Vec<sg::Lobe>; 3]) -> Result<()> {
         self.0.set_light(ctx, light)
     }

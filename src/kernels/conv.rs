@@ -8,10 +8,11 @@
 //! C channels of one texel, padded to 8 with zeros.
 
 use crate::error::{Error, Result};
-use crate::kernels::dense::Activation;
 use crate::kernels::{
     Precision, Rows, SaturationCounter, buffer_in, check_finite, spv_variants, variant_desc,
 };
+pub use crate::nn::{Activation, ConvShape, Padding};
+pub use crate::sphere::octahedral::wrap_texel;
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Recorder};
 
 const R: usize = 8;
@@ -35,45 +36,6 @@ pub fn desc(p: Precision) -> KernelDesc {
     variant_desc(&VARIANTS, p, BINDINGS, PUSH_SIZE)
 }
 
-/// Border handling.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Padding {
-    /// The equal-area octahedral map's border wrap (square maps only).
-    Wrap,
-    Zero,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ConvShape {
-    pub cin: usize,
-    pub cout: usize,
-    pub kernel: usize,
-    pub stride: usize,
-    pub pad: usize,
-    pub padding: Padding,
-    pub act: Activation,
-    /// μ for the input compression T(x) = ln(1+μx)/ln(1+μ), or None.
-    pub mu_law: Option<f32>,
-    /// A transposed convolution (PyTorch ConvTranspose2d: outputs outside
-    /// the map are cropped; only [`Padding::Zero`]).
-    pub transposed: bool,
-}
-
-impl ConvShape {
-    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
-        let f = |n: usize| {
-            if self.transposed {
-                ((n.checked_sub(1)?) * self.stride + self.kernel).checked_sub(2 * self.pad)
-            } else {
-                (n + 2 * self.pad)
-                    .checked_sub(self.kernel)
-                    .map(|v| v / self.stride + 1)
-            }
-        };
-        Some((f(h)?, f(w)?)).filter(|&(a, b)| a > 0 && b > 0)
-    }
-}
-
 /// What a convolution reads.
 pub enum ConvInput<'a> {
     /// Maps (channels-last rows, batch × H × W rows of Cin).
@@ -89,14 +51,6 @@ pub enum ConvOutput<'a> {
     Maps(&'a Rows),
     /// One row per map of Ho·Wo·Cout values in (y, x, c) order: latents.
     Latent(&'a Rows),
-}
-
-fn act_code(a: Activation) -> u32 {
-    match a {
-        Activation::None => 1,
-        Activation::Relu => 2,
-        Activation::LeakyRelu(_) => 3,
-    }
 }
 
 /// One convolution layer with its weights on the device, for H × W inputs.
@@ -208,7 +162,7 @@ impl Conv2d {
             (4, shape.stride as u32),
             (5, shape.pad as u32),
             (6, (shape.padding == Padding::Wrap) as u32),
-            (7, act_code(shape.act)),
+            (7, shape.act.code()),
             (8, shape.mu_law.is_some() as u32),
             (10, shape.transposed as u32),
         ];
@@ -426,28 +380,6 @@ fn with_io(spec: &[(u32, u32)], latent_out: bool, latent_in: bool) -> Vec<(u32, 
     let mut s = spec.to_vec();
     s.extend([(9, latent_out as u32), (11, latent_in as u32)]);
     s
-}
-
-/// The octahedral wrap of texel (iy, ix) on an n × n map (docs/architecture.md,
-/// "The sphere").
-pub fn wrap_texel(mut iy: i64, mut ix: i64, n: i64) -> (i64, i64) {
-    for _ in 0..2 {
-        if ix < 0 {
-            ix = -1 - ix;
-            iy = n - 1 - iy;
-        } else if ix >= n {
-            ix = 2 * n - 1 - ix;
-            iy = n - 1 - iy;
-        }
-        if iy < 0 {
-            iy = -1 - iy;
-            ix = n - 1 - ix;
-        } else if iy >= n {
-            iy = 2 * n - 1 - iy;
-            ix = n - 1 - ix;
-        }
-    }
-    (iy, ix)
 }
 
 /// Scalar reference: `x` is maps × H × W × Cin (channels last, unpadded),

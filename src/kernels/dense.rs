@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::kernels::{
     Precision, Rows, SaturationCounter, buffer_in, check_finite, spv_variants, variant_desc,
 };
+pub use crate::nn::{Activation, DenseShape};
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
 /// MT in dense.comp: outputs per invocation, and the width of one weight block.
@@ -56,52 +57,6 @@ pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
         WeightBinding::Storage => (&VARIANTS_WSSBO, X_Y_W_B_SSBO),
     };
     variant_desc(table, p, bindings, PUSH_SIZE)
-}
-
-/// Activation after the affine map.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Activation {
-    None,
-    Relu,
-    /// LeakyReLU with this negative slope.
-    LeakyRelu(f32),
-}
-
-impl Activation {
-    fn code(self) -> u32 {
-        match self {
-            Activation::None => 1,
-            Activation::Relu => 2,
-            Activation::LeakyRelu(_) => 3,
-        }
-    }
-    fn slope(self) -> f32 {
-        match self {
-            Activation::LeakyRelu(s) => s,
-            _ => 0.0,
-        }
-    }
-    pub fn apply(self, v: f32) -> f32 {
-        match self {
-            Activation::None => v,
-            Activation::Relu => v.max(0.0),
-            Activation::LeakyRelu(s) => {
-                if v >= 0.0 {
-                    v
-                } else {
-                    v * s
-                }
-            }
-        }
-    }
-}
-
-/// Shape of one dense layer.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DenseShape {
-    pub k: usize,
-    pub m: usize,
-    pub act: Activation,
 }
 
 #[repr(C)]
@@ -405,7 +360,7 @@ pub fn reference(x: &[f32], n: usize, shape: DenseShape, w: &[f32], b: &[f32]) -
     y
 }
 
-/// Σ_k |w[i][k] x[r][k]| + |b[i]| per output: the scale of each output's
+/// `Σ_k |w[i][k] x[r][k]| + |b[i]|` per output: the scale of each output's
 /// rounding error, from which the tests derive their tolerances.
 pub fn abs_scale(x: &[f32], n: usize, shape: DenseShape, w: &[f32], b: &[f32]) -> Vec<f32> {
     let DenseShape { k, m, .. } = shape;

@@ -4,7 +4,7 @@
 //! `c = W_L z_L + b0` is computed once per frame by a one-row [`Dense`]
 //! dispatch (fp32) and the per-pixel kernel takes only the other segments.
 //!
-//! The scalar reference is [`crate::nn::reference::mlp`].
+//! The scalar reference is [`crate::kernels::reference::mlp`].
 
 use std::sync::Arc;
 
@@ -90,21 +90,6 @@ impl IndexList {
             buffer: ctx.buffer_from("row-indices", indices)?,
             len: indices.len(),
         })
-    }
-}
-
-fn act_code(a: Activation) -> u32 {
-    match a {
-        Activation::None => 1,
-        Activation::Relu => 2,
-        Activation::LeakyRelu(_) => 3,
-    }
-}
-
-fn slope(a: Activation) -> f32 {
-    match a {
-        Activation::LeakyRelu(s) => s,
-        _ => 0.0,
     }
 }
 
@@ -219,8 +204,8 @@ impl FusedMlp {
         for i in 0..=MAX_LAYERS {
             spec_consts.push((2 + i as u32, widths.get(i).copied().unwrap_or(8) as u32));
         }
-        spec_consts.push((8, act_code(spec.hidden_act)));
-        spec_consts.push((9, act_code(spec.output_act)));
+        spec_consts.push((8, spec.hidden_act.code()));
+        spec_consts.push((9, spec.output_act.code()));
         spec_consts.push((10, hmax as u32));
         let lim = *ctx.limits();
         let weight_binding = if weights_buf.size() <= lim.max_texel_buffer_elements * 16 {
@@ -250,7 +235,7 @@ impl FusedMlp {
         if spec.hidden_act != spec.output_act
             && matches!(spec.hidden_act, Activation::LeakyRelu(_))
             && matches!(spec.output_act, Activation::LeakyRelu(_))
-            && slope(spec.hidden_act) != slope(spec.output_act)
+            && spec.hidden_act.slope() != spec.output_act.slope()
         {
             return Err(Error::arg(
                 name,
@@ -258,9 +243,9 @@ impl FusedMlp {
             ));
         }
         let slope = if matches!(spec.hidden_act, Activation::LeakyRelu(_)) {
-            slope(spec.hidden_act)
+            spec.hidden_act.slope()
         } else {
-            slope(spec.output_act)
+            spec.output_act.slope()
         };
         Ok(FusedMlp {
             spec: spec.clone(),

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod dense;
 pub mod encoder;
 pub mod mlp;
+pub mod reference;
 pub mod rotation;
 mod rows;
 pub mod transport;
@@ -58,6 +59,24 @@ pub enum Precision {
 
 impl Precision {
     pub const ALL: [Precision; 3] = [Precision::F16Storage, Precision::F16Arith, Precision::F32];
+
+    /// The unit roundoff u of the arithmetic (2⁻¹¹ for fp16, 2⁻²⁴ for fp32):
+    /// the tests' error bounds are multiples of it.
+    pub fn unit_roundoff(self) -> f64 {
+        match self {
+            Precision::F16Arith => 2f64.powi(-11),
+            Precision::F16Storage | Precision::F32 => 2f64.powi(-24),
+        }
+    }
+
+    /// The unit roundoff of the storage type (what rounding a stored value
+    /// costs): 2⁻¹¹ for fp16 storage, 2⁻²⁴ for fp32.
+    pub fn storage_roundoff(self) -> f64 {
+        match self {
+            Precision::F32 => 2f64.powi(-24),
+            Precision::F16Storage | Precision::F16Arith => 2f64.powi(-11),
+        }
+    }
 
     /// Suffix of the SPIR-V file.
     pub fn suffix(self) -> &'static str {

@@ -23,7 +23,7 @@ pub struct LightRotator {
 }
 
 impl LightRotator {
-    /// `latents`: the unrotated light latents, one per light (spec.inputs[0] wide).
+    /// `latents`: the unrotated light latents, one per light (`spec.inputs[0]` wide).
     pub fn new(
         ctx: &Context,
         spec: &MlpSpec,

@@ -11,14 +11,14 @@ use crate::vk::{Buffer, Context};
 pub const ROW_ALIGN: usize = 8;
 
 /// Rows of activations in a device buffer (row-major, rows padded to
-/// [`ROW_ALIGN`] with zeros, fp16 or fp32).
+/// `ROW_ALIGN` (8) with zeros, fp16 or fp32).
 ///
 /// Threads: `Send + Sync`; writes take `&self` and are the caller's to order.
 pub struct Rows {
     pub buffer: Buffer,
     pub n: usize,
     pub cols: usize,
-    /// Row stride in elements (cols rounded up to [`ROW_ALIGN`]).
+    /// Row stride in elements (cols rounded up to `ROW_ALIGN` (8)).
     pub stride: usize,
     pub precision: Precision,
 }

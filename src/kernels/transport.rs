@@ -30,24 +30,14 @@ pub fn desc(p: Precision) -> KernelDesc {
     variant_desc(&VARIANTS, p, BINDINGS, PUSH_SIZE)
 }
 
-/// Which function of ω a map holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MapKind {
-    /// T(ω) = V(ω)·max(0, n·ω)·albedo/π (RGB): what DPI integrates against the light.
-    Transport,
-    /// V(ω) in all three channels (TPI's visibility).
-    Visibility,
-    /// f_r(ω, ω_o)·max(0, n·ω) of the principled BRDF subset (TPI's BRDF slice).
-    Brdf,
-}
+pub use crate::scene::MapKind;
 
-impl MapKind {
-    fn mode(self) -> u32 {
-        match self {
-            MapKind::Transport => 0,
-            MapKind::Visibility => 1,
-            MapKind::Brdf => 2,
-        }
+/// The kernel's map-mode specialization constant.
+fn mode(kind: MapKind) -> u32 {
+    match kind {
+        MapKind::Transport => 0,
+        MapKind::Visibility => 1,
+        MapKind::Brdf => 2,
     }
 }
 
@@ -168,7 +158,7 @@ impl TransportMaps {
         let spec = vec![
             (0, crate::kernels::ITEMS_PER_WORKGROUP),
             (1, stack),
-            (2, kind.mode()),
+            (2, mode(kind)),
         ];
         let pipe = rec.context().pipeline(&desc(self.precision), &spec)?;
         let push = [n as u32, count as u32];

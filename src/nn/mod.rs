@@ -4,11 +4,11 @@
 //! reference, the weights loader and training all read their shapes from it.
 
 pub mod models;
-pub mod reference;
 mod spec;
-#[cfg(feature = "train")]
-pub mod train;
 mod weights;
 
-pub use spec::{ConvNetSpec, ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec};
+pub use spec::{
+    Activation, ConvNetSpec, ConvShape, ConvWeights, DenseShape, LightNorm, MlpSpec, MlpWeights,
+    NetSpec, Padding,
+};
 pub use weights::{WeightsDtype, encoder_light_norm, metadata_value};

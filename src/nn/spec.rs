@@ -1,6 +1,92 @@
 use crate::error::{Error, Result};
-use crate::kernels::conv::{ConvShape, Padding};
-use crate::kernels::dense::{Activation, DenseShape};
+
+/// Activation after the affine map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activation {
+    None,
+    Relu,
+    /// LeakyReLU with this negative slope.
+    LeakyRelu(f32),
+}
+
+impl Activation {
+    /// The code the kernels' activation specialization constant carries
+    /// (glsl/activation.glsl).
+    pub fn code(self) -> u32 {
+        match self {
+            Activation::None => 1,
+            Activation::Relu => 2,
+            Activation::LeakyRelu(_) => 3,
+        }
+    }
+    /// The negative slope (0 unless leaky).
+    pub fn slope(self) -> f32 {
+        match self {
+            Activation::LeakyRelu(s) => s,
+            _ => 0.0,
+        }
+    }
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            Activation::None => v,
+            Activation::Relu => v.max(0.0),
+            Activation::LeakyRelu(s) => {
+                if v >= 0.0 {
+                    v
+                } else {
+                    v * s
+                }
+            }
+        }
+    }
+}
+
+/// Shape of one dense layer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DenseShape {
+    pub k: usize,
+    pub m: usize,
+    pub act: Activation,
+}
+
+/// Border handling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Padding {
+    /// The equal-area octahedral map's border wrap (square maps only).
+    Wrap,
+    Zero,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConvShape {
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub padding: Padding,
+    pub act: Activation,
+    /// μ for the input compression T(x) = ln(1+μx)/ln(1+μ), or None.
+    pub mu_law: Option<f32>,
+    /// A transposed convolution (PyTorch ConvTranspose2d: outputs outside
+    /// the map are cropped; only [`Padding::Zero`]).
+    pub transposed: bool,
+}
+
+impl ConvShape {
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let f = |n: usize| {
+            if self.transposed {
+                ((n.checked_sub(1)?) * self.stride + self.kernel).checked_sub(2 * self.pad)
+            } else {
+                (n + 2 * self.pad)
+                    .checked_sub(self.kernel)
+                    .map(|v| v / self.stride + 1)
+            }
+        };
+        Some((f(h)?, f(w)?)).filter(|&(a, b)| a > 0 && b > 0)
+    }
+}
 
 /// An MLP: inputs (concatenated segments, e.g. [light latent, transport
 /// latent] for DPI), hidden layers, output.
@@ -273,7 +359,7 @@ impl MlpWeights {
 }
 
 /// Weights of a convolutional network, per layer: `w` in PyTorch's Conv2d
-/// layout [cout][cin][k][k], `b` [cout].
+/// layout `[cout][cin][k][k]`, `b` `[cout]`.
 #[derive(Clone, Debug)]
 pub struct ConvWeights {
     pub layers: Vec<(Vec<f32>, Vec<f32>)>,

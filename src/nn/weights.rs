@@ -217,7 +217,7 @@ fn read_layers(
         .collect()
 }
 
-fn conv_weight_shape(l: &crate::kernels::conv::ConvShape) -> Vec<usize> {
+fn conv_weight_shape(l: &crate::nn::ConvShape) -> Vec<usize> {
     if l.transposed {
         vec![l.cin, l.cout, l.kernel, l.kernel]
     } else {

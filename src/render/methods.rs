@@ -19,8 +19,8 @@ use crate::basis::{haar, sg, sh};
 use crate::error::Result;
 use crate::kernels::baselines::{HaarDpi, HaarTpi, SgDpi, SgTpi, ShDpi, ShTpi};
 use crate::kernels::{Precision, Rows};
+use crate::precompute::App;
 use crate::scene::Scene;
-use crate::scene::precompute::Target;
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
 
@@ -47,6 +47,143 @@ impl Budgets {
             sh_degrees: vec![SH_DEGREE],
             haar_details: vec![HAAR_DETAILS],
             sg_lobes: vec![SG_LOBES],
+        }
+    }
+}
+
+/// A classical basis at one storage budget, and how it shades a view: what
+/// every command that runs the bases (`render`, `compare`, `bench`,
+/// `animate`, `stress`) dispatches on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Basis {
+    /// Spherical harmonics to this degree ((L+1)² numbers per channel).
+    Sh { degree: usize },
+    /// Haar wavelets: the scaling coefficient and this many largest details.
+    Wavelet { details: usize },
+    /// This many spherical Gaussian lobes.
+    Sg { lobes: usize },
+}
+
+impl Basis {
+    /// Each basis at the neural latent's 64 numbers per channel.
+    pub const EQUAL_STORAGE: [Basis; 3] = [
+        Basis::Sh { degree: SH_DEGREE },
+        Basis::Wavelet {
+            details: HAAR_DETAILS,
+        },
+        Basis::Sg { lobes: SG_LOBES },
+    ];
+
+    /// `sh`, `wavelet` or `sg`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Basis::Sh { .. } => "sh",
+            Basis::Wavelet { .. } => "wavelet",
+            Basis::Sg { .. } => "sg",
+        }
+    }
+
+    /// A basis by its name, at equal storage.
+    pub fn at_equal_storage(name: &str) -> Option<Basis> {
+        Basis::EQUAL_STORAGE.into_iter().find(|b| b.name() == name)
+    }
+
+    /// How a rotated light reaches this basis.
+    pub fn rotation_rule(self) -> &'static str {
+        match self {
+            Basis::Sh { .. } => "coefficients rotated exactly (per band)",
+            Basis::Wavelet { .. } => "the map rotated and projected again",
+            Basis::Sg { .. } => "lobe axes rotated exactly",
+        }
+    }
+
+    /// The budgets a tracing pass prepares for this basis alone.
+    pub fn budgets(self) -> Budgets {
+        let mut b = Budgets {
+            sh_degrees: vec![],
+            haar_details: vec![],
+            sg_lobes: vec![],
+        };
+        match self {
+            Basis::Sh { degree } => b.sh_degrees.push(degree),
+            Basis::Wavelet { details } => b.haar_details.push(details),
+            Basis::Sg { lobes } => b.sg_lobes.push(lobes),
+        }
+        b
+    }
+
+    /// This basis's frame of `view` under `light` (its coefficients, already
+    /// rotated by [`LightCoefficients::rotated`] where the light turns).
+    /// The view and the light must have been prepared for this budget.
+    pub fn frame(
+        self,
+        ctx: &Context,
+        view: &ViewCoefficients,
+        light: &LightCoefficients,
+        p: Precision,
+    ) -> Result<MethodFrame> {
+        let missing = |what: &str| {
+            crate::error::Error::arg(
+                "basis",
+                format!("{what}: the view or the light was not prepared for it"),
+            )
+        };
+        match self {
+            Basis::Sh { degree } => {
+                let l = light.sh.as_ref().ok_or_else(|| missing("SH"))?;
+                sh_frame(ctx, view, l, light.scale, degree, p)
+            }
+            Basis::Wavelet { details } => {
+                let l = light.haar.as_ref().ok_or_else(|| missing("wavelets"))?;
+                wavelet_frame(ctx, view, l, light.scale, details, p)
+            }
+            Basis::Sg { lobes } => {
+                let i = view
+                    .budgets
+                    .sg_lobes
+                    .iter()
+                    .position(|&j| j == lobes)
+                    .filter(|&i| i < light.sg.len())
+                    .ok_or_else(|| missing(&format!("SG with {lobes} lobes")))?;
+                sg_frame(ctx, view, &light.sg[i], light.scale, i, p)
+            }
+        }
+    }
+}
+
+/// A method a command can run: the neural one, a classical basis, or the
+/// ground truth (quadrature over the traced maps).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    Neural,
+    Basis(Basis),
+    GroundTruth,
+}
+
+impl Method {
+    /// `neural`, `sh`, `wavelet`, `sg` (at equal storage) or `gt`.
+    pub fn parse(s: &str) -> Option<Method> {
+        match s {
+            "neural" => Some(Method::Neural),
+            "gt" => Some(Method::GroundTruth),
+            _ => Basis::at_equal_storage(s).map(Method::Basis),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Neural => "neural",
+            Method::Basis(b) => b.name(),
+            Method::GroundTruth => "gt",
+        }
+    }
+
+    /// How a rotated light reaches this method.
+    pub fn rotation_rule(self) -> &'static str {
+        match self {
+            Method::Neural => "the rotation net maps the light's latent",
+            Method::Basis(b) => b.rotation_rule(),
+            Method::GroundTruth => "the map rotated",
         }
     }
 }
@@ -127,7 +264,7 @@ impl HaarChannel {
 pub struct ViewCoefficients {
     pub width: u32,
     pub height: u32,
-    pub app: Target,
+    pub app: App,
     /// Octahedral resolution of the traced maps.
     pub n: usize,
     pub index: Vec<u32>,
@@ -159,7 +296,7 @@ pub fn trace_view_coefficients(
     ctx: &Context,
     scene: &Scene,
     (width, height): (u32, u32),
-    app: Target,
+    app: App,
     lights: &[&SphericalMap],
     budgets: &Budgets,
     fit: SgFit,
@@ -363,7 +500,7 @@ pub fn sh_frame(
     let l = [0, 1, 2].map(|ch| light.1[ch][..k].to_vec());
     let px = v.pixels();
     let (rgb, ms, saturated) = match v.app {
-        Target::Dpi => {
+        App::Dpi => {
             let kern = ShDpi::new(ctx, degree, p)?;
             kern.set_light(ctx, &l)?;
             let t: Vec<[Vec<f64>; 3]> = v.sh.iter().map(|c| to64(c, k)).collect();
@@ -372,7 +509,7 @@ pub fn sh_frame(
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
             (read_rgb(ctx, &y, px)?, ms, kern.take_saturated(ctx)?)
         }
-        Target::Tpi => {
+        App::Tpi => {
             let mut kern = ShTpi::new(ctx, degree, p)?;
             kern.set_light(ctx, &l)?;
             let vis: Vec<[Vec<f64>; 3]> = v.sh.iter().step_by(2).map(|c| to64(c, k)).collect();
@@ -410,7 +547,7 @@ pub fn wavelet_frame(
     let px = v.pixels();
     let sparse = |c: &[HaarChannel; 3]| [0, 1, 2].map(|ch| c[ch].sparse(n, k));
     let (rgb, ms, device, saturated) = match v.app {
-        Target::Dpi => {
+        App::Dpi => {
             let kern = HaarDpi::new(ctx, n, k, p)?;
             kern.set_light(ctx, &ls)?;
             let t: Vec<[haar::Sparse; 3]> = v.haar.iter().map(sparse).collect();
@@ -419,7 +556,7 @@ pub fn wavelet_frame(
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
             (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
-        Target::Tpi => {
+        App::Tpi => {
             let kern = HaarTpi::new(ctx, n, k, p)?;
             kern.set_light(ctx, &ls)?;
             let (vis, brdf): (Vec<_>, Vec<_>) = v
@@ -458,7 +595,7 @@ pub fn sg_frame(
     let px = v.pixels();
     let pix = &v.sg[which];
     let (rgb, ms, device, saturated) = match v.app {
-        Target::Dpi => {
+        App::Dpi => {
             let kern = SgDpi::new(ctx, j, light[0].len(), p)?;
             kern.set_light(ctx, light)?;
             let t = kern.upload_transport(ctx, "compare.sg", pix)?;
@@ -466,7 +603,7 @@ pub fn sg_frame(
             let ms = timed(ctx, |rec| kern.record(rec, &t, &y))?;
             (read_rgb(ctx, &y, px)?, ms, true, kern.take_saturated(ctx)?)
         }
-        Target::Tpi => {
+        App::Tpi => {
             let kern = SgTpi::new(ctx, j, light[0].len(), p)?;
             kern.set_light(ctx, light)?;
             let (vis, brdf): (Vec<_>, Vec<_>) = pix
@@ -521,6 +658,34 @@ mod tests {
                     assert!((a.1 - b.1).abs() <= 1e-6 * b.1.abs().max(1e-6));
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod method_tests {
+    use super::*;
+
+    #[test]
+    fn methods_parse_by_their_names() {
+        for m in ["neural", "sh", "wavelet", "sg", "gt"] {
+            assert_eq!(Method::parse(m).map(Method::name), Some(m));
+        }
+        assert_eq!(Method::parse("both"), None);
+        assert_eq!(
+            Method::parse("sh"),
+            Some(Method::Basis(Basis::Sh { degree: SH_DEGREE }))
+        );
+        // Each equal-storage basis prepares only its own budget.
+        for b in Basis::EQUAL_STORAGE {
+            let bu = b.budgets();
+            let counts = [
+                bu.sh_degrees.len(),
+                bu.haar_details.len(),
+                bu.sg_lobes.len(),
+            ];
+            assert_eq!(counts.iter().sum::<usize>(), 1, "{b:?}");
+            assert!(!b.rotation_rule().is_empty());
         }
     }
 }

@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod compare;
 pub mod figure;
+pub mod light;
 pub mod methods;
 pub mod output;
 pub mod plot;

@@ -21,10 +21,10 @@ use crate::kernels::mlp::{FusedMlp, Items};
 use crate::kernels::transport::TransportMaps;
 use crate::kernels::{Precision, Rows};
 use crate::nn::models::Models;
+use crate::precompute::gbuffer::GBuffer;
+use crate::precompute::{App, Latents};
 use crate::scene::Scene;
 use crate::scene::bvh::SceneBvh;
-use crate::scene::gbuffer::GBuffer;
-use crate::scene::precompute::{Latents, Target};
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::{Context, Profile};
 
@@ -118,7 +118,7 @@ fn ms(p: &Profile) -> f64 {
 /// Threads: `Send + Sync`; `set_light` and `frame` take `&mut self` (one
 /// light state per renderer), `record_shading` takes `&self`.
 pub struct NeuralShading {
-    target: Target,
+    target: App,
     n: usize,
     latent: usize,
     precision: Precision,
@@ -143,8 +143,8 @@ pub struct NeuralShading {
 
 impl NeuralShading {
     /// `latents`: the precompute of the view; its target picks the
-    /// application (`Target::Dpi`: the DPI net on transport latents,
-    /// `Target::Tpi`: the TPI net on visibility + BRDF latents).
+    /// application (`App::Dpi`: the DPI net on transport latents,
+    /// `App::Tpi`: the TPI net on visibility + BRDF latents).
     pub fn new(
         ctx: &Context,
         models: &Models,
@@ -153,8 +153,8 @@ impl NeuralShading {
     ) -> Result<NeuralShading> {
         let spec = &models.spec;
         let (net_spec, net_weights) = match latents.target {
-            Target::Dpi => (&spec.dpi, &models.dpi),
-            Target::Tpi => (&spec.tpi, &models.tpi),
+            App::Dpi => (&spec.dpi, &models.dpi),
+            App::Tpi => (&spec.tpi, &models.tpi),
         };
         let per_pixel = latents.maps_per_pixel() * latents.latent;
         if latents.latent != spec.latent || net_spec.input_width() != spec.latent + per_pixel {
@@ -215,7 +215,7 @@ impl NeuralShading {
     }
 
     /// The application: DPI or TPI.
-    pub fn target(&self) -> Target {
+    pub fn target(&self) -> App {
         self.target
     }
 
@@ -364,7 +364,7 @@ pub fn trace_view(
     width: u32,
     height: u32,
     n: usize,
-    target: Target,
+    target: App,
     batch: usize,
     mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
 ) -> Result<Vec<u32>> {
@@ -412,7 +412,7 @@ pub fn ground_truth(
     scene: &Scene,
     width: u32,
     height: u32,
-    target: Target,
+    target: App,
     lights: &[&SphericalMap],
     batch: usize,
 ) -> Result<(Vec<u32>, Vec<PixelValues>)> {

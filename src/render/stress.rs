@@ -12,7 +12,7 @@ use crate::kernels::encoder::Encoder;
 use crate::kernels::mlp::{FusedMlp, Items};
 use crate::kernels::{Precision, Rows};
 use crate::nn::models::Models;
-use crate::scene::precompute::{Latents, Target};
+use crate::precompute::{App, Latents};
 use crate::sphere::octahedral::{self, SphericalMap};
 use crate::sphere::rotation::{axis_angle, to_r6};
 use crate::vk::Context;
@@ -86,26 +86,8 @@ pub fn lights(
             saturated: net.take_saturated(ctx)?,
         });
         let lc = LightCoefficients::new(&l.map, &b, fit);
-        let frames = [
-            methods::sh_frame(
-                ctx,
-                v,
-                lc.sh.as_ref().expect("sh"),
-                lc.scale,
-                methods::SH_DEGREE,
-                p,
-            )?,
-            methods::wavelet_frame(
-                ctx,
-                v,
-                lc.haar.as_ref().expect("haar"),
-                lc.scale,
-                methods::HAAR_DETAILS,
-                p,
-            )?,
-            methods::sg_frame(ctx, v, &lc.sg[0], lc.scale, 0, p)?,
-        ];
-        for f in frames {
+        for basis in methods::Basis::EQUAL_STORAGE {
+            let f = basis.frame(ctx, v, &lc, p)?;
             let (e, bad) = rel_l1(&f.rgb, gt, l.gt_scale);
             rows.push(LightRow {
                 light: l.label.clone(),
@@ -162,13 +144,8 @@ pub fn check_colours(random: usize, seed: u64) -> Vec<[f32; 3]> {
         [1.0, 0.6, 0.2],
         [1.0, 1.0, 1.0],
     ];
-    let mut s = seed ^ 0x5EED_C010_0000_0001;
-    let mut next = move || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 40) as f32) / (1u64 << 24) as f32
-    };
+    let mut s = crate::hash::Lcg(seed ^ 0x5EED_C010_0000_0001);
+    let mut next = move || s.unit() as f32;
     for _ in 0..random {
         let mut c = [next(), next(), next()];
         // Saturate: the smallest channel to zero half the time, else to a
@@ -333,7 +310,7 @@ pub fn special(
     let lat = Latents {
         width: k as u32,
         height: 1,
-        target: Target::Dpi,
+        target: App::Dpi,
         index: (0..k as u32).collect(),
         latent: spec.latent,
         data,

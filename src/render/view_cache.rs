@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 
 use crate::basis::sg;
 use crate::error::{Error, Result};
+use crate::precompute::{App, fnv, hash_camera, hash_scene};
 use crate::scene::Scene;
-use crate::scene::precompute::{Target, fnv, hash_camera, hash_scene};
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
 
@@ -30,12 +30,12 @@ const MAGIC: &[u8; 8] = b"NBFVIEW\x01";
 pub fn view_key(
     scene: &Scene,
     (width, height): (u32, u32),
-    app: Target,
+    app: App,
     lights: &[&SphericalMap],
     budgets: &Budgets,
     fit: SgFit,
 ) -> u64 {
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-view-v1");
     hash_scene(&mut h, scene);
     hash_camera(&mut h, &scene.camera);
@@ -46,7 +46,11 @@ pub fn view_key(
         fnv(&mut h, &(l.n as u64).to_le_bytes());
         fnv(&mut h, bytemuck::cast_slice(&l.rgb));
     }
-    for list in [&budgets.sh_degrees, &budgets.haar_details, &budgets.sg_lobes] {
+    for list in [
+        &budgets.sh_degrees,
+        &budgets.haar_details,
+        &budgets.sg_lobes,
+    ] {
         fnv(&mut h, &(list.len() as u64).to_le_bytes());
         for &v in list {
             fnv(&mut h, &(v as u64).to_le_bytes());
@@ -80,7 +84,12 @@ pub fn encode_view(key: u64, v: &ViewCoefficients) -> Vec<u8> {
     let mut b = Vec::new();
     b.extend_from_slice(MAGIC);
     b.extend_from_slice(&key.to_le_bytes());
-    for x in [v.width as usize, v.height as usize, v.app.code() as usize, v.n] {
+    for x in [
+        v.width as usize,
+        v.height as usize,
+        v.app.code() as usize,
+        v.n,
+    ] {
         put_u32(&mut b, x);
     }
     put_u32(&mut b, v.index.len());
@@ -134,7 +143,7 @@ pub fn encode_view(key: u64, v: &ViewCoefficients) -> Vec<u8> {
             }
         }
     }
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, &b);
     b.extend_from_slice(&h.to_le_bytes());
     b
@@ -165,13 +174,19 @@ impl Reader<'_> {
         Ok(s)
     }
     fn u32(&mut self) -> Result<u32> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
     fn f32(&mut self) -> Result<f32> {
-        Ok(f32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(f32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
     fn f64(&mut self) -> Result<f64> {
-        Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(f64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
     /// A count of items of at least `item_bytes` each: refused when the
     /// bytes left cannot hold them, so a corrupt count allocates nothing.
@@ -201,7 +216,7 @@ pub fn parse_view(b: &[u8], path: &Path, key: u64) -> Result<ViewCoefficients> {
         ));
     }
     let body = b.len() - 8;
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, &b[..body]);
     if h.to_le_bytes() != b[body..] {
         return Err(bad("checksum mismatch: truncated or corrupt view cache"));
@@ -216,8 +231,8 @@ pub fn parse_view(b: &[u8], path: &Path, key: u64) -> Result<ViewCoefficients> {
     };
     let (width, height) = (r.u32()?, r.u32()?);
     let app = match r.u32()? {
-        0 => Target::Dpi,
-        1 => Target::Tpi,
+        0 => App::Dpi,
+        1 => App::Tpi,
         _ => return Err(r.bad("unknown application")),
     };
     let n = r.u32()? as usize;
@@ -245,7 +260,11 @@ pub fn parse_view(b: &[u8], path: &Path, key: u64) -> Result<ViewCoefficients> {
                 .collect::<Result<Vec<_>>>()?,
         );
     }
-    let sh_len = budgets.sh_degrees.iter().max().map_or(0, |&l| (l + 1) * (l + 1));
+    let sh_len = budgets
+        .sh_degrees
+        .iter()
+        .max()
+        .map_or(0, |&l| (l + 1) * (l + 1));
     let sh_maps = r.count(12)?;
     if sh_maps != if sh_len > 0 { maps } else { 0 } {
         return Err(r.bad("SH coefficients for another pixel count"));
@@ -354,7 +373,7 @@ pub fn trace_view_coefficients_cached(
     ctx: &Context,
     scene: &Scene,
     (width, height): (u32, u32),
-    app: Target,
+    app: App,
     lights: &[&SphericalMap],
     budgets: &Budgets,
     fit: SgFit,
@@ -371,14 +390,25 @@ pub fn trace_view_coefficients_cached(
                     used.read = Some(path.clone());
                     return Ok((v, used));
                 }
-                Ok(_) => used.rejected = Some(format!("{}: another request's view", path.display())),
+                Ok(_) => {
+                    used.rejected = Some(format!("{}: another request's view", path.display()))
+                }
                 Err(e) => used.rejected = Some(e.to_string()),
             },
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => used.rejected = Some(format!("{}: {e}", path.display())),
         }
     }
-    let v = trace_view_coefficients(ctx, scene, (width, height), app, lights, budgets, fit, batch)?;
+    let v = trace_view_coefficients(
+        ctx,
+        scene,
+        (width, height),
+        app,
+        lights,
+        budgets,
+        fit,
+        batch,
+    )?;
     if let Some(path) = &path {
         write_atomic(path, &encode_view(key, &v))?;
         used.written = Some(path.clone());
@@ -411,7 +441,7 @@ mod tests {
         ViewCoefficients {
             width: 4,
             height: 2,
-            app: Target::Dpi,
+            app: App::Dpi,
             n: 8,
             gt: vec![
                 (0..3).map(|i| [f(i), f(i + 1), f(i + 2)]).collect(),
@@ -453,7 +483,10 @@ mod tests {
     }
 
     fn same(a: &ViewCoefficients, b: &ViewCoefficients) {
-        assert_eq!((a.width, a.height, a.app, a.n), (b.width, b.height, b.app, b.n));
+        assert_eq!(
+            (a.width, a.height, a.app, a.n),
+            (b.width, b.height, b.app, b.n)
+        );
         assert_eq!(a.index, b.index);
         assert_eq!(a.budgets, b.budgets);
         let bits = |g: &Vec<Vec<[f32; 3]>>| -> Vec<u32> {
@@ -486,7 +519,7 @@ mod tests {
 
     fn with_checksum(mut b: Vec<u8>) -> Vec<u8> {
         let body = b.len() - 8;
-        let mut h = 0xcbf29ce484222325u64;
+        let mut h = crate::hash::FNV_OFFSET;
         fnv(&mut h, &b[..body]);
         b[body..].copy_from_slice(&h.to_le_bytes());
         b
@@ -513,7 +546,10 @@ mod tests {
             if len >= 24 && len < b.len() - 8 {
                 let mut t = b[..len].to_vec();
                 t.extend_from_slice(&[0; 8]);
-                assert!(parse_view(&with_checksum(t), p, 42).is_err(), "cut at {len}");
+                assert!(
+                    parse_view(&with_checksum(t), p, 42).is_err(),
+                    "cut at {len}"
+                );
             }
         }
         // Every single byte of the body changed, checksum fixed: an error
@@ -524,7 +560,12 @@ mod tests {
             if let Ok(v) = parse_view(&with_checksum(t), p, 42) {
                 assert!(v.index.iter().all(|&i| i < v.width * v.height));
                 let nn = (v.n * v.n) as u32;
-                assert!(v.haar.iter().flatten().all(|c| c.details.iter().all(|d| d.0 > 0 && d.0 < nn)));
+                assert!(
+                    v.haar
+                        .iter()
+                        .flatten()
+                        .all(|c| c.details.iter().all(|d| d.0 > 0 && d.0 < nn))
+                );
             }
         }
         // A changed byte without a fixed checksum is caught by the checksum.

@@ -132,13 +132,8 @@ pub struct SceneBvh {
 /// the same key on every machine and run (used to skip rebuilds and, on
 /// disk, as part of cache keys).
 pub fn geometry_key(mesh: &Mesh) -> u64 {
-    let mut h: u64 = 0xcbf29ce484222325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        }
-    };
+    let mut h = crate::hash::FNV_OFFSET;
+    let mut eat = |bytes: &[u8]| crate::hash::fnv1a(&mut h, bytes);
     eat(bytemuck::cast_slice(&mesh.positions));
     eat(bytemuck::cast_slice(&mesh.triangles));
     eat(bytemuck::cast_slice(&mesh.material_ids));

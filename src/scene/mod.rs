@@ -5,15 +5,68 @@ pub mod brdf;
 pub mod builtin;
 pub mod bvh;
 pub mod camera;
-pub mod gbuffer;
 pub mod mesh;
-pub mod precompute;
 
 pub use bvh::SceneBvh;
 pub use camera::Camera;
 pub use mesh::{Material, Mesh, MeshReport};
 
 use crate::error::{Error, Result};
+
+/// Which function of ω a per-pixel map holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MapKind {
+    /// T(ω) = V(ω)·max(0, n·ω)·albedo/π (RGB): what DPI integrates against the light.
+    Transport,
+    /// V(ω) in all three channels (TPI's visibility).
+    Visibility,
+    /// f_r(ω, ω_o)·max(0, n·ω) of the principled BRDF subset (TPI's BRDF slice).
+    Brdf,
+}
+
+/// The application a view is shaded by: what its pixels' maps are, which
+/// network shades them, and what the latents of a precompute are for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum App {
+    /// Diffuse shading with all-frequency shadows: one map per pixel (the
+    /// transport), the double product integral.
+    Dpi,
+    /// Glossy relighting from a fixed view: two maps per pixel (visibility,
+    /// then the BRDF slice), the triple product integral.
+    Tpi,
+}
+
+impl App {
+    /// The maps of one pixel, in the order the latents and networks take them.
+    pub fn kinds(self) -> &'static [MapKind] {
+        match self {
+            App::Dpi => &[MapKind::Transport],
+            App::Tpi => &[MapKind::Visibility, MapKind::Brdf],
+        }
+    }
+    /// The code cache files store.
+    pub(crate) fn code(self) -> u32 {
+        match self {
+            App::Dpi => 0,
+            App::Tpi => 1,
+        }
+    }
+    /// `dpi` or `tpi` (any case).
+    pub fn parse(s: &str) -> Option<App> {
+        match s.to_ascii_lowercase().as_str() {
+            "dpi" => Some(App::Dpi),
+            "tpi" => Some(App::Tpi),
+            _ => None,
+        }
+    }
+    /// `dpi` or `tpi`.
+    pub fn name(self) -> &'static str {
+        match self {
+            App::Dpi => "dpi",
+            App::Tpi => "tpi",
+        }
+    }
+}
 
 /// The up axis of a mesh file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,17 +145,13 @@ impl Scene {
     /// The application the scene needs: DPI when every triangle's material
     /// is diffuse (the cosine-weighted transport is all there is to shade),
     /// TPI (visibility × BRDF slice, fixed view) otherwise.
-    pub fn app(&self) -> precompute::Target {
+    pub fn app(&self) -> App {
         let glossy = self
             .mesh
             .material_ids
             .iter()
             .any(|&m| !self.mesh.materials[m as usize].is_diffuse());
-        if glossy {
-            precompute::Target::Tpi
-        } else {
-            precompute::Target::Dpi
-        }
+        if glossy { App::Tpi } else { App::Dpi }
     }
 
     /// Gives every triangle but the ground plane's (the first two, in every
@@ -142,6 +191,6 @@ mod tests {
         assert!((height(&y) - 3.0).abs() < 1e-6, "turned: 3 tall");
         let n = y.mesh.normals[4];
         assert!((n - glam::Vec3::new(0.0, -1.0, 0.0)).length() < 1e-6, "{n}");
-        assert_eq!(y.app(), precompute::Target::Dpi, "no .mtl: diffuse");
+        assert_eq!(y.app(), App::Dpi, "no .mtl: diffuse");
     }
 }

@@ -2,9 +2,9 @@
 //! `EqualAreaSquareToSphere` / `EqualAreaSphereToSquare`, its border wrap,
 //! and `SphericalMap`, an N×N map of RGB values over the sphere.
 //!
-//! Convention: p ∈ [0,1]², texel (ix, iy) of an N×N map covers
+//! Convention: p ∈ \[0,1\]², texel (ix, iy) of an N×N map covers
 //! [ix/N, (ix+1)/N) × [iy/N, (iy+1)/N) and is stored at index iy·N + ix.
-//! Every texel covers the same solid angle 4π/N² (|det J| = 4π on [0,1]²).
+//! Every texel covers the same solid angle 4π/N² (|det J| = 4π on \[0,1\]²).
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
@@ -93,7 +93,7 @@ impl SphericalMap {
         }
     }
 
-    /// Texel centre in [0,1]².
+    /// Texel centre in \[0,1\]².
     pub fn texel_center(&self, ix: usize, iy: usize) -> [f32; 2] {
         [
             (ix as f32 + 0.5) / self.n as f32,
@@ -271,6 +271,28 @@ impl SphericalMap {
     }
 }
 
+/// The octahedral wrap of texel (iy, ix) on an n × n map: the texel a
+/// neighbour past the border wraps to (docs/architecture.md, "The sphere").
+pub fn wrap_texel(mut iy: i64, mut ix: i64, n: i64) -> (i64, i64) {
+    for _ in 0..2 {
+        if ix < 0 {
+            ix = -1 - ix;
+            iy = n - 1 - iy;
+        } else if ix >= n {
+            ix = 2 * n - 1 - ix;
+            iy = n - 1 - iy;
+        }
+        if iy < 0 {
+            iy = -1 - iy;
+            ix = n - 1 - ix;
+        } else if iy >= n {
+            iy = 2 * n - 1 - iy;
+            ix = n - 1 - ix;
+        }
+    }
+    (iy, ix)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -386,7 +408,7 @@ mod tests {
             for ix in -1..=n {
                 let w = wrap([(ix as f32 + 0.5) / n as f32, (iy as f32 + 0.5) / n as f32]);
                 let want = ((w[1] * n as f32) as i64, (w[0] * n as f32) as i64);
-                assert_eq!(crate::kernels::conv::wrap_texel(iy, ix, n), want);
+                assert_eq!(wrap_texel(iy, ix, n), want);
             }
         }
     }

@@ -6,12 +6,12 @@ use nbf::kernels::conv::{ConvInput, ConvOutput};
 use nbf::kernels::encoder::{Decoder, Encoder};
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
+use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::methods::{
     Budgets, LightCoefficients, SgFit, sg_frame, sh_frame, trace_view_coefficients, wavelet_frame,
 };
 use nbf::render::shading::{NeuralShading, builtin_sky};
 use nbf::scene::Scene;
-use nbf::scene::precompute::{PrecomputeOptions, Target, precompute};
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::Context;
 
@@ -29,7 +29,7 @@ pub fn every_kernel(
     let scene = Scene::open("builtin:glossy").unwrap();
     let enc = Encoder::new(ctx, &m.spec.encoder, &m.encoder, p).unwrap();
     let mut frames = Vec::new();
-    for target in [Target::Dpi, Target::Tpi] {
+    for target in [App::Dpi, App::Tpi] {
         let o = PrecomputeOptions {
             width: 4,
             height: 3,
@@ -72,10 +72,10 @@ pub fn every_kernel(
     };
     let small = builtin_sky(32);
     let lc = LightCoefficients::new(&small, &b, fit);
-    for app in [Target::Dpi, Target::Tpi] {
+    for app in [App::Dpi, App::Tpi] {
         let v = trace_view_coefficients(ctx, &scene, (3, 3), app, &[&small], &b, fit, 4).unwrap();
         let f = sh_frame(ctx, &v, lc.sh.as_ref().unwrap(), lc.scale, 3, p).unwrap();
-        if app == Target::Dpi {
+        if app == App::Dpi {
             frames.push(f.rgb);
             wavelet_frame(ctx, &v, lc.haar.as_ref().unwrap(), lc.scale, 8, p).unwrap();
             sg_frame(ctx, &v, &lc.sg[0], lc.scale, 0, p).unwrap();

@@ -1,7 +1,7 @@
 //! Scalar CPU references, independent of any kernel's tiling.
 
-use super::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights};
 use crate::kernels::{conv, dense};
+use crate::nn::{ConvNetSpec, ConvWeights, MlpSpec, MlpWeights};
 
 /// The MLP's forward pass on `n` rows of `x` (n × input width), each layer by
 /// [`dense::reference`]; `round` is applied to every hidden activation (the

@@ -24,8 +24,8 @@ use crate::kernels::Precision;
 use crate::kernels::bvh::BvhTracer;
 use crate::kernels::transport::{MapKind, TransportMaps};
 use crate::nn::LightNorm;
+use crate::precompute::gbuffer::GBuffer;
 use crate::scene::bvh::SceneBvh;
-use crate::scene::gbuffer::GBuffer;
 use crate::scene::{Camera, Material, Mesh, MeshReport, Scene, builtin};
 use crate::sphere::envmap::Equirect;
 use crate::sphere::octahedral::SphericalMap;
@@ -46,11 +46,10 @@ impl Rng {
         Rng(s)
     }
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^ (z >> 31)
+        let mut s = crate::hash::SplitMix64(self.0);
+        let v = s.next_u64();
+        self.0 = s.0;
+        v
     }
     /// Uniform in [0, 1).
     pub fn f(&mut self) -> f32 {
@@ -566,11 +565,7 @@ pub fn write_shard(path: &Path, maps: &[SphericalMap], f16: bool) -> Result<u64>
         .map_err(|e| bad(path, e.to_string()))?;
     let data =
         safetensors::serialize([("maps", view)], None).map_err(|e| bad(path, e.to_string()))?;
-    let mut h = 0xcbf29ce484222325u64;
-    for &b in &data {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x100000001b3);
-    }
+    let h = crate::hash::fnv1a_of(&data);
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, &data).map_err(|e| Error::Io {
         path: tmp.clone(),
@@ -743,11 +738,7 @@ pub fn write_dataset(
         HELD_OUT,
         entries.join(",\n  ")
     );
-    let mut h = 0xcbf29ce484222325u64;
-    for &b in manifest.as_bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x100000001b3);
-    }
+    let h = crate::hash::fnv1a_of(manifest.as_bytes());
     let p = o.dir.join("manifest.json");
     std::fs::write(&p, &manifest).map_err(|e| Error::Io { path: p, source: e })?;
     Ok(format!("{h:016x}"))

@@ -2,7 +2,7 @@
 //! from the same specs as the kernels.
 //!
 //! Layouts match the kernels': MLP weights m × k (PyTorch `Linear`); conv
-//! weights [cout][cin][k][k], transposed conv [cin][cout][k][k] (PyTorch);
+//! weights `[cout][cin][k][k]`, transposed conv `[cin][cout][k][k]` (PyTorch);
 //! maps NHWC (channels last) at the interface, latents in (y, x, c) order.
 //! Octahedral wrap padding is folded into the convolutions' patch gather,
 //! through the same `wrap_texel` the kernels use.
@@ -71,7 +71,7 @@ impl TrainMlp {
 
     /// The forward pass with the first layer split as the kernels split it:
     /// the first input segment (the light latent) comes as a few distinct
-    /// rows `first` (u × inputs[0]) that `pick` (n row indices into them)
+    /// rows `first` (u × `inputs[0]`) that `pick` (n row indices into them)
     /// selects, the other segments as `rest` (n × the remaining width).
     /// W_L·z_L is computed once per distinct row instead of once per
     /// sample — the same values as [`TrainMlp::forward`] on the

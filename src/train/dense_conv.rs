@@ -15,8 +15,8 @@
 //! is read from the stored outputs. The scatters run one map per thread,
 //! so no two threads write the same texel.
 //!
-//! Parameters are kept in PyTorch's layouts (conv [co][ci][ky][kx],
-//! transposed [ci][co][ky][kx]) so that export, checkpoints and
+//! Parameters are kept in PyTorch's layouts (conv `[co][ci][ky][kx]`,
+//! transposed `[ci][co][ky][kx]`) so that export, checkpoints and
 //! [`crate::nn::ConvWeights`] need no conversion; the matrices the products
 //! read are rebuilt from them at each forward (about 10⁵ values).
 

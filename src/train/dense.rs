@@ -14,7 +14,7 @@
 //! The numbers are those of [`super::TrainMlp`] with candle's autograd and
 //! [`super::trainer::AdamW`] up to summation order (a test compares the
 //! gradients and a step), and checkpoints use the same file layout as
-//! [`super::trainer::save_params_extra`].
+//! `trainer::save_params_extra`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -43,8 +43,8 @@ pub enum DenseInput<'a> {
     /// n × input_width, row-major.
     Rows(&'a [f32]),
     /// The first-layer split: the first input segment as `u` distinct rows
-    /// (`first`, u × inputs[0]) selected per row by `pick`, the remaining
-    /// segments as `rest` (n × (input_width − inputs[0])). W·z for the
+    /// (`first`, u × `inputs[0]`) selected per row by `pick`, the remaining
+    /// segments as `rest` (n × (input_width − `inputs[0]`)). W·z for the
     /// first segment is computed once per distinct row.
     Split {
         first: &'a [f32],
@@ -678,7 +678,7 @@ impl DenseTrainer {
     /// The gradient of the last backward's loss with respect to the input
     /// rows `x` (the forward's): for `Rows`, `d_rest` gets n × input_width
     /// and `d_first` is emptied; for `Split`, `d_first` gets one row per
-    /// distinct first-segment row (u × inputs[0]) and `d_rest` n × the
+    /// distinct first-segment row (u × `inputs[0]`) and `d_rest` n × the
     /// remaining width. For a network feeding this one (the encoder under
     /// the joint stage's head).
     pub fn input_gradient(
@@ -771,7 +771,7 @@ impl DenseTrainer {
 
     /// Parameters, AdamW moments, the step, `rng_state` and `extra` into
     /// `path` (through a temporary file and a rename), in the layout of
-    /// [`super::trainer::save_params_extra`].
+    /// `trainer::save_params_extra`.
     pub fn save(&self, path: &Path, rng_state: u64, extra: &[f64]) -> candle_core::Result<()> {
         let dev = Device::Cpu;
         let mut t: HashMap<String, Tensor> = HashMap::new();

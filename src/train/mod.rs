@@ -1,6 +1,6 @@
 //! Training on the CPU with candle (feature `train`): the networks of
 //! [`crate::nn::NetSpec`] as candle graphs whose parameters export to (and
-//! import from) the same [`MlpWeights`] / [`ConvWeights`] the kernels and the
+//! import from) the same [`MlpWeights`](crate::nn::MlpWeights) / [`ConvWeights`](crate::nn::ConvWeights) the kernels and the
 //! scalar reference read, so a trained model runs unchanged on the device.
 
 pub mod curve;

@@ -36,7 +36,7 @@ pub fn reconstruct(m: &ProductModel, maps: &[SphericalMap]) -> Result<Vec<Spheri
     decode(m, &latents(m, maps)?)
 }
 
-/// The DPI network's predictions for pairs (lights[k], transports[k]).
+/// The DPI network's predictions for pairs (`lights[k]`, `transports[k]`).
 pub fn neural_dpi(
     m: &ProductModel,
     lights: &[SphericalMap],

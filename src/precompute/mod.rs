@@ -14,53 +14,26 @@ use std::time::{Duration, Instant};
 
 use half::f16;
 
-use super::Scene;
-use super::bvh::{SceneBvh, geometry_key};
-use super::gbuffer::GBuffer;
 use crate::error::{Error, Result};
 use crate::kernels::bvh::BvhTracer;
 use crate::kernels::encoder::Encoder;
 use crate::kernels::transport::{FLAG_NOTHING_ABOVE, MapKind, TransportMaps};
 use crate::kernels::{Precision, Rows};
 use crate::nn::ConvWeights;
+use crate::scene::Scene;
+use crate::scene::bvh::{SceneBvh, geometry_key};
 use crate::vk::Context;
+use gbuffer::GBuffer;
 
-/// What the latents are for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Target {
-    /// One latent per pixel: the transport map (diffuse shading, DPI).
-    Dpi,
-    /// Two latents per pixel: visibility, then the BRDF slice (glossy, TPI).
-    Tpi,
-}
+pub use crate::scene::App;
 
-impl Target {
-    pub fn kinds(self) -> &'static [MapKind] {
-        match self {
-            Target::Dpi => &[MapKind::Transport],
-            Target::Tpi => &[MapKind::Visibility, MapKind::Brdf],
-        }
-    }
-    pub(crate) fn code(self) -> u32 {
-        match self {
-            Target::Dpi => 0,
-            Target::Tpi => 1,
-        }
-    }
-    pub fn parse(s: &str) -> Option<Target> {
-        match s.to_ascii_lowercase().as_str() {
-            "dpi" => Some(Target::Dpi),
-            "tpi" => Some(Target::Tpi),
-            _ => None,
-        }
-    }
-}
+pub mod gbuffer;
 
 #[derive(Clone, Debug)]
 pub struct PrecomputeOptions {
     pub width: u32,
     pub height: u32,
-    pub target: Target,
+    pub target: App,
     /// Pixels traced and encoded per batch (bounds device memory).
     pub batch: usize,
     /// No progress bar.
@@ -72,7 +45,7 @@ pub struct PrecomputeOptions {
 pub struct Latents {
     pub width: u32,
     pub height: u32,
-    pub target: Target,
+    pub target: App,
     /// Raster index of each valid pixel.
     pub index: Vec<u32>,
     /// Values per latent.
@@ -118,12 +91,7 @@ pub struct PrecomputeStats {
 }
 
 /// FNV-1a, the cache keys' hash (stable across machines and runs).
-pub(crate) fn fnv(h: &mut u64, bytes: &[u8]) {
-    for &b in bytes {
-        *h ^= b as u64;
-        *h = h.wrapping_mul(0x100000001b3);
-    }
-}
+pub(crate) use crate::hash::fnv1a as fnv;
 
 /// Adds a camera (eye, target, field of view) to an FNV-1a hash.
 pub(crate) fn hash_camera(h: &mut u64, c: &crate::scene::camera::Camera) {
@@ -155,7 +123,7 @@ pub(crate) fn hash_scene(h: &mut u64, scene: &Scene) {
 /// same scene gives the same key on every machine and run. A baked weights
 /// folder records it, so that it is not used on another scene by mistake.
 pub fn scene_key(scene: &Scene) -> u64 {
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-scene-v1");
     hash_scene(&mut h, scene);
     h
@@ -168,7 +136,7 @@ pub fn cache_key(
     encoder: &Encoder,
     weights: &ConvWeights,
 ) -> u64 {
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-latents-v1");
     hash_scene(&mut h, scene);
     hash_camera(&mut h, &scene.camera);
@@ -225,7 +193,7 @@ pub fn write_cache(path: &Path, key: u64, l: &Latents) -> Result<()> {
     }
     b.extend_from_slice(bytemuck::cast_slice(&l.index));
     b.extend_from_slice(bytemuck::cast_slice(&l.data));
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, &b);
     b.extend_from_slice(&h.to_le_bytes());
     let io = |e| Error::Io {
@@ -285,8 +253,8 @@ pub fn parse_cache(b: &[u8], path: &Path, key: u64) -> Result<Latents> {
         u32_at(32) as usize,
     );
     let target = match target {
-        0 => Target::Dpi,
-        1 => Target::Tpi,
+        0 => App::Dpi,
+        1 => App::Tpi,
         _ => return Err(bad("unknown target")),
     };
     let want = count
@@ -307,7 +275,7 @@ pub fn parse_cache(b: &[u8], path: &Path, key: u64) -> Result<Latents> {
             b.len()
         )));
     }
-    let mut h = 0xcbf29ce484222325u64;
+    let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, &b[..want - 8]);
     if h.to_le_bytes() != b[want - 8..] {
         return Err(bad("checksum mismatch: corrupt"));

@@ -33,7 +33,7 @@ pub struct LatentData {
     pub mixes: Vec<Mixture>,
 }
 
-/// One augmented light: tint ⊙ Σ weights[j] · lights[lights[j]].
+/// One augmented light: `tint ⊙ Σ weights[j] · lights[lights[j]]`.
 #[derive(Clone, Debug)]
 pub struct Mixture {
     pub lights: [usize; 3],
@@ -223,7 +223,7 @@ impl LatentData {
         })
     }
 
-    /// The head's input rows and the targets of pairs (li[k], pi[k]).
+    /// The head's input rows and the targets of pairs (`li[k]`, `pi[k]`).
     pub fn batch(&self, li: &[u32], pi: &[u32]) -> Result<(Tensor, Tensor)> {
         let dev = self.lights.device();
         let rows: Vec<u32> = li

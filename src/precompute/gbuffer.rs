@@ -4,11 +4,11 @@
 
 use glam::Vec3;
 
-use super::Scene;
-use super::bvh::{SceneBvh, TraceRay};
 use crate::error::Result;
 use crate::kernels::bvh::{BvhTracer, Query};
 use crate::kernels::transport::{FLAG_NOTHING_ABOVE, PixelRecord};
+use crate::scene::Scene;
+use crate::scene::bvh::{SceneBvh, TraceRay};
 use crate::vk::Context;
 
 /// Valid pixels of a w×h image, in raster order.

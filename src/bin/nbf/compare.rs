@@ -1,0 +1,183 @@
+//! `nbf compare`: every method at equal storage on one view and light.
+
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::metrics::Image;
+use nbf::render::methods::{Basis, Budgets, LightCoefficients, SgFit};
+use nbf::render::{compare as cmp, figure, output};
+use nbf::vk::ContextOptions;
+
+use crate::apps::*;
+
+/// `nbf compare`.
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    #[arg(long, default_value = "builtin:teapot")]
+    pub scene: String,
+    /// An equirectangular .exr/.hdr environment map, builtin:sky,
+    /// builtin:uniform:R,G,B (the same radiance from every direction), or
+    /// builtin:split:R,G,B:R,G,B (one radiance above the horizon, one below).
+    #[arg(long, default_value = "builtin:sky")]
+    pub env: String,
+    #[arg(long, default_value = "128x128")]
+    pub res: String,
+    #[arg(long, default_value = "out/compare")]
+    pub out: std::path::PathBuf,
+    /// Light rotation about the up (z) axis in degrees, each method by its own rule: the
+    /// rotation net in latent space (neural), exact coefficient rotation (SH, SG), the map
+    /// rotated and re-projected (wavelet) or rotated (ground truth).
+    #[arg(long, default_value_t = 0.0)]
+    pub rotate: f32,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+pub fn compare(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: CompareArgs,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
+    let light = load_light(&a.env, n)?;
+    let an = app_name(app);
+    let weights = a
+        .common
+        .weights
+        .as_ref()
+        .map_or("shipped".to_string(), |d| d.display().to_string());
+    println!(
+        "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?})",
+        scene.name,
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        an.to_uppercase(),
+        ctx.caps().device_name
+    );
+    let rot = light_rotation(a.rotate);
+    let r6 = light_r6(a.rotate);
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
+    let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+    print_precompute(&nv);
+    let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, r6)?;
+    print_neural_stages(&nf, nv.lat.index.len(), r6.is_some(), app);
+    let b = Budgets::equal_storage();
+    let fit = SgFit::default();
+    let tc = Instant::now();
+    let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
+    println!(
+        "  traced {} pixels' maps once for GT, SH, wavelet and SG ({:.1} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    same_pixels(&v.index, &nv.lat.index)?;
+    // The light projected once, unrotated; SH and SG rotate their
+    // coefficients exactly, the wavelets re-project the rotated map.
+    let lc = LightCoefficients::new(&light, &b, fit);
+    let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+    let mut frames = vec![neural_method(&nf, &models, p)];
+    for basis in Basis::EQUAL_STORAGE {
+        frames.push(basis.frame(&ctx, &v, &lr, p)?);
+    }
+    let gt = cmp::frame_image(&v, &v.gt[0]);
+    let e = output::auto_exposure(&gt);
+    let mean = |img: &Image| {
+        let mut m = [0f64; 3];
+        for &i in &v.index {
+            for (acc, &x) in m.iter_mut().zip(&img.rgb[i as usize]) {
+                *acc += x as f64;
+            }
+        }
+        m.map(|x| x / v.index.len().max(1) as f64)
+    };
+    let g_mean = mean(&gt);
+    let wq = csv_field(&weights);
+    let mut csv = format!("{CSV_HEADER}\n");
+    csv += &format!(
+        "gt,{an},{},0,0,inf,,{wq},{},{:.6},{:.6},{:.6}\n",
+        n * n,
+        a.rotate,
+        g_mean[0],
+        g_mean[1],
+        g_mean[2]
+    );
+    let mut tonemap_ms = 0.0;
+    let mut tonemap = |img: &Image| {
+        let t = Instant::now();
+        let out = output::to_rgb8(img, e);
+        tonemap_ms += t.elapsed().as_secs_f64() * 1e3;
+        out
+    };
+    let mut panels = vec![(
+        tonemap(&gt),
+        vec!["ground truth".to_string(), format!("{n}x{n} map")],
+    )];
+    let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
+    println!(
+        "\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame | mean R, G, B (GT {:.4}, {:.4}, {:.4}) |",
+        g_mean[0], g_mean[1], g_mean[2]
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for f in &frames {
+        let img = cmp::frame_image(&v, &f.rgb);
+        let s = cmp::score(&img, &gt, e);
+        let m = mean(&img);
+        let on = if f.device { "" } else { " (CPU)" };
+        println!(
+            "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} | {:.4}, {:.4}, {:.4} |",
+            f.method, f.config, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, m[0], m[1], m[2]
+        );
+        csv += &format!(
+            "{},{an},{},{},{},{},{},{wq},{},{:.6},{:.6},{:.6}\n",
+            f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, a.rotate, m[0], m[1], m[2]
+        );
+        output::write_exr(&a.out.join(format!("{}.exr", f.method)), &img)?;
+        panels.push((
+            tonemap(&img),
+            vec![
+                f.method.to_string(),
+                format!("DSSIM {:.4}", s.dssim),
+                format!("{:.2} ms{on}", f.ms),
+            ],
+        ));
+        heat.push((cmp::error_map(&img, &gt), vec![f.method.to_string()]));
+    }
+    output::write_exr(&a.out.join("gt.exr"), &gt)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.2} ms for {} frames",
+        frames.len() + 1
+    );
+    let grid = figure::panel_row(&refs(&panels), 256);
+    let hgrid = figure::panel_row(&refs(&heat), 256);
+    let g = a.out.join("compare.png");
+    output::write_rgb8_png(&g, &grid)?;
+    let hm = a.out.join("errors.png");
+    output::write_rgb8_png(&hm, &hgrid)?;
+    let mp = a.out.join("metrics.csv");
+    output::write_text(&mp, &csv)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        g.display(),
+        hm.display(),
+        mp.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}

@@ -1,0 +1,161 @@
+//! `nbf render`: one frame by one method (or the neural frame and the
+//! ground truth side by side), with the per-stage times.
+
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::metrics::Image;
+use nbf::render::methods::{LightCoefficients, Method, SgFit};
+use nbf::render::{compare as cmp, output, shading};
+use nbf::vk::ContextOptions;
+
+use crate::apps::*;
+
+/// `nbf render`.
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
+    #[arg(long, default_value = "builtin:teapot")]
+    pub scene: String,
+    /// An equirectangular .exr/.hdr environment map, builtin:sky,
+    /// builtin:uniform:R,G,B (the same radiance from every direction), or
+    /// builtin:split:R,G,B:R,G,B (one radiance above the horizon, one below).
+    #[arg(long, default_value = "builtin:sky")]
+    pub env: String,
+    /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
+    /// with the DSSIM of neural against gt).
+    #[arg(long, default_value = "both", value_parser = ["neural", "sh", "wavelet", "sg", "gt", "both"])]
+    pub method: String,
+    /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
+    /// (SH and SG rotate exactly, the wavelets and the ground truth rotate the map).
+    #[arg(long, default_value_t = 0.0)]
+    pub rotate: f32,
+    #[arg(long, default_value = "128x128")]
+    pub res: String,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+pub fn render(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: RenderArgs,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, &a.res, 1, &a.out)?;
+    let light = load_light(&a.env, n)?;
+    let rot = light_rotation(a.rotate);
+    let r6 = light_r6(a.rotate);
+    println!(
+        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, {}, {} on {} ({:?})",
+        scene.name,
+        scene.mesh.triangles.len(),
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        app_name(app).to_uppercase(),
+        a.method,
+        ctx.caps().device_name,
+        p
+    );
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
+    let mut images: Vec<(String, Image)> = Vec::new();
+    if a.method == "neural" || a.method == "both" {
+        let v = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+        print_precompute(&v);
+        let f = neural_frame(&ctx, p, &models, &v.lat, &light, r6)?;
+        print_neural_stages(&f, v.lat.index.len(), r6.is_some(), app);
+        images.push((
+            "neural".into(),
+            shading::to_image(w, h, &v.lat.index, &f.rgb),
+        ));
+    }
+    if let Some(Method::Basis(basis)) = Method::parse(&a.method) {
+        let b = basis.budgets();
+        let fit = SgFit::default();
+        let tc = Instant::now();
+        let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
+        println!(
+            "  precompute: {} valid pixels, maps traced and projected ({:.2} s)",
+            v.pixels(),
+            tc.elapsed().as_secs_f64()
+        );
+        let tl = Instant::now();
+        // The light projected once (SH and SG rotate exactly; the
+        // wavelets re-project the rotated map).
+        let lc = LightCoefficients::new(&light, &b, fit);
+        let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+        println!(
+            "  light projection (once per light, CPU) {:.1} ms",
+            tl.elapsed().as_secs_f64() * 1e3
+        );
+        let f = basis.frame(&ctx, &v, &lr, p)?;
+        println!(
+            "  frame ({}, {}): {:.3} ms {}",
+            f.method,
+            f.config,
+            f.ms,
+            if f.device {
+                "device (timestamps)"
+            } else {
+                "CPU (wall clock; no device kernel)"
+            }
+        );
+        images.push((a.method.clone(), cmp::frame_image(&v, &f.rgb)));
+    }
+    if a.method == "gt" || a.method == "both" {
+        let tg = Instant::now();
+        let (index, mut vals) = shading::ground_truth(&ctx, &scene, w, h, app, &[&lit], 64)?;
+        println!(
+            "  ground truth: {} pixels x {} texels quadrature ({:.2} s)",
+            index.len(),
+            n * n,
+            tg.elapsed().as_secs_f64()
+        );
+        images.push((
+            "gt".into(),
+            shading::to_image(w, h, &index, &vals.remove(0)),
+        ));
+    }
+    // One exposure for every image (the ground truth's when there is one).
+    let e = output::auto_exposure(&images.last().expect("a method ran").1);
+    let mut tonemap_ms = 0.0;
+    for (name, img) in &images {
+        let exr = a.out.join(format!("render-{name}.exr"));
+        let png = a.out.join(format!("render-{name}.png"));
+        output::write_exr(&exr, img)?;
+        let tt = Instant::now();
+        let rgb8 = output::to_rgb8(img, e);
+        tonemap_ms += tt.elapsed().as_secs_f64() * 1e3;
+        output::write_rgb8_png(&png, &rgb8)?;
+        println!("  wrote {} and {}", exr.display(), png.display());
+    }
+    println!("  tonemap (CPU) {tonemap_ms:.2} ms");
+    if let [(_, nimg), (_, gimg)] = &images[..] {
+        let s = cmp::score(nimg, gimg, e);
+        println!(
+            "  neural vs ground truth: DSSIM {:.4}, relative L1 {:.4}, PSNR {:.2} dB",
+            s.dssim, s.rel_l1, s.psnr
+        );
+    }
+    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+    check_validation(&ctx)
+}

@@ -1,0 +1,243 @@
+//! The training commands' arguments (`nbf dataset`, `nbf train`, `nbf eval`)
+//! and their dispatch; the stages' code is in training.rs (feature `train`).
+
+#[cfg(feature = "train")]
+use crate::training;
+#[cfg(feature = "train")]
+pub use crate::training::TrainOptionsCli;
+use nbf::vk::ContextOptions;
+
+/// What a training command says in a build without the feature.
+#[cfg(not(feature = "train"))]
+pub fn without_training() -> anyhow::Error {
+    anyhow::anyhow!(
+        "this nbf was built without training: cargo run --release --features train -- ..."
+    )
+}
+
+#[derive(clap::Args)]
+/// Arguments of `nbf dataset`.
+pub struct DatasetArgs {
+    /// Output folder.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    #[arg(long, default_value_t = 512)]
+    pub lights: usize,
+    #[arg(long, default_value_t = 1024)]
+    pub transport: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Map resolution.
+    #[arg(long, default_value_t = 128)]
+    pub n: usize,
+    /// The validation split: held-out HDRIs, the teapot's geometry.
+    #[arg(long)]
+    pub validation: bool,
+    /// Folder of the real HDRIs (scripts/fetch-data.sh).
+    #[arg(long, default_value = "data/envmaps")]
+    pub envmaps: std::path::PathBuf,
+    /// The lights' colours: full (saturated colours and dark channels
+    /// too, coloured casts on the real HDRIs) or soft (every channel at
+    /// least half of the largest).
+    #[arg(long, default_value = "full", value_parser = ["full", "soft"])]
+    pub palette: String,
+}
+
+#[derive(clap::Args)]
+/// Arguments of `nbf train`.
+pub struct TrainArgs {
+    /// Training data folder (nbf dataset).
+    #[arg(long)]
+    pub data: std::path::PathBuf,
+    /// Validation data folder (nbf dataset --validation).
+    #[arg(long)]
+    pub val: std::path::PathBuf,
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    #[arg(long, default_value_t = 20000)]
+    pub steps: usize,
+    /// Light/transport pairs per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Steps between checkpoints and validation.
+    #[arg(long, default_value_t = 100)]
+    pub every: usize,
+    /// dpi (with transport maps), tpi (with visibility and BRDF slices), or rotation
+    /// (the rotation net in the latent space of --encoder, which stays fixed).
+    #[arg(long, default_value = "dpi")]
+    pub head: String,
+    /// A trained encoder (RUN/encoder.safetensors) that stays fixed: the rotation net
+    /// works in its latent space; with dpi/tpi only the head trains, on latents and
+    /// targets computed once (the fast second stage).
+    #[arg(long)]
+    pub encoder: Option<std::path::PathBuf>,
+    /// With --encoder: the head's starting weights (e.g. the joint run's dpi.safetensors);
+    /// seeded He initialisation without.
+    #[arg(long)]
+    pub init: Option<std::path::PathBuf>,
+    /// Joint stage: which light/pixel pairs of a batch are samples: all (batch² per
+    /// step) or diagonal (batch per step, as runs before it existed).
+    #[arg(long, default_value = "all")]
+    pub pairs: String,
+    /// With --encoder: extra training lights made as tinted mixtures of three (targets
+    /// by linearity, no quadrature), against overfitting to the training lights.
+    #[arg(long, default_value_t = 0)]
+    pub mixes: usize,
+    /// With --encoder: a folder of more training lights (nbf dataset --transport 0)
+    /// added to DATA's.
+    #[arg(long)]
+    pub extra_lights: Option<std::path::PathBuf>,
+    /// With --encoder (dpi/tpi): the head's loss, relative (|x - y| / (|y| + 0.01) per
+    /// channel) or shared (one scale per sample, mean_c |y| + 0.01: no pull towards
+    /// low predictions on the channels the latents hold least).
+    #[arg(long, default_value = "relative")]
+    pub loss: String,
+    /// How lights are scaled before the encoder sees them: per-channel (each channel
+    /// to mean 1; the joint stage's default) or mean (one factor). The joint stage
+    /// records it in its encoder's file; with --encoder it is the encoder's rule.
+    #[arg(long, value_parser = ["mean", "per-channel"])]
+    pub light_norm: Option<String>,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(clap::Args)]
+/// Arguments of `nbf eval`.
+pub struct EvalArgs {
+    /// The training output folder.
+    #[arg(long)]
+    pub run: std::path::PathBuf,
+    /// Validation data folder (nbf dataset --validation).
+    #[arg(long)]
+    pub val: std::path::PathBuf,
+    /// Maps the (slow) SG fit runs on.
+    #[arg(long, default_value_t = 8)]
+    pub sg_maps: usize,
+    /// A folder of second-stage heads (dpi/tpi/rotation.safetensors from nbf train
+    /// --encoder RUN/encoder.safetensors --out DIR) used instead of RUN's.
+    #[arg(long)]
+    pub heads: Option<std::path::PathBuf>,
+    /// The held-out scene of the shaded-view section, and its view size.
+    #[arg(long, default_value = "builtin:teapot")]
+    pub view_scene: String,
+    #[arg(long, default_value_t = 48)]
+    pub view_size: u32,
+    /// Also copy the weights to this folder (e.g. models/) with a manifest holding the
+    /// run's manifest, this table and the error on the fixed regression set.
+    #[arg(long)]
+    pub ship: Option<std::path::PathBuf>,
+}
+
+/// `nbf dataset`.
+#[cfg(feature = "train")]
+pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
+    let DatasetArgs {
+        out,
+        lights,
+        transport,
+        seed,
+        n,
+        validation,
+        envmaps,
+        palette,
+    } = a;
+    training::dataset(
+        opts, &out, lights, transport, seed, n, validation, &envmaps, &palette,
+    )
+}
+
+/// `nbf train`: the joint stage, a head in a fixed latent space, or the rotation net.
+#[cfg(feature = "train")]
+pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let TrainArgs {
+        data,
+        val,
+        out,
+        steps,
+        batch,
+        lr,
+        seed,
+        every,
+        head,
+        encoder,
+        init,
+        pairs,
+        mixes,
+        extra_lights,
+        loss,
+        light_norm,
+        quiet,
+    } = a;
+    {
+        let t = TrainOptionsCli {
+            steps,
+            batch,
+            lr,
+            seed,
+            every,
+            pairs,
+            mixes,
+            loss,
+            light_norm: light_norm.as_deref().and_then(nbf::nn::LightNorm::parse),
+        };
+        match (head.as_str(), &encoder) {
+            ("rotation", _) => {
+                training::train_rotation_cli(&data, &val, &out, encoder.as_deref(), t, quiet)
+            }
+            (_, Some(enc)) => training::train_latent(
+                &data,
+                extra_lights.as_deref(),
+                &val,
+                &out,
+                enc,
+                init.as_deref(),
+                &head,
+                t,
+                quiet,
+            ),
+            _ => training::train(&data, &val, &out, &head, t, quiet),
+        }
+    }
+}
+
+/// `nbf eval`.
+#[cfg(feature = "train")]
+pub fn eval(opts: &ContextOptions, a: EvalArgs) -> anyhow::Result<()> {
+    let EvalArgs {
+        run,
+        val,
+        sg_maps,
+        heads,
+        view_scene,
+        view_size,
+        ship,
+    } = a;
+    training::eval(
+        opts,
+        &run,
+        &val,
+        sg_maps,
+        heads.as_deref(),
+        (&view_scene, view_size),
+        ship.as_deref(),
+    )
+}
+
+#[cfg(not(feature = "train"))]
+pub fn dataset(_: &ContextOptions, _: DatasetArgs) -> anyhow::Result<()> {
+    Err(without_training())
+}
+
+#[cfg(not(feature = "train"))]
+pub fn train(_: TrainArgs) -> anyhow::Result<()> {
+    Err(without_training())
+}
+
+#[cfg(not(feature = "train"))]
+pub fn eval(_: &ContextOptions, _: EvalArgs) -> anyhow::Result<()> {
+    Err(without_training())
+}
