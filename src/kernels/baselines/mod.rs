@@ -5,8 +5,9 @@
 //! (`glsl/haar_dpi.comp`, `glsl/haar_tpi.comp`) and the spherical-Gaussian
 //! double and triple products (`glsl/sg_dpi.comp`, `glsl/sg_tpi.comp`).
 //! One file per basis (`spherical_harmonics`, `wavelets`, `gaussians`), each
-//! launcher next to its scalar reference, which runs the CPU implementation of [`crate::basis`] on exactly
-//! the values the kernel reads (rounded to the storage type).
+//! launcher next to its scalar reference, which runs the CPU implementation
+//! of [`crate::basis`] on exactly the values the kernel reads (rounded to the
+//! storage type).
 //!
 //! Per frame a launcher takes the light (`set_light`); per pixel it reads a
 //! transport (or visibility and BRDF) record uploaded by its
