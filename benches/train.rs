@@ -18,7 +18,7 @@ use nbf::train::data::{Rng, procedural_lights};
 use nbf::train::dense::{DenseInput, DenseLoss, DenseTrainer};
 use nbf::train::joint::JointTrainer;
 use nbf::train::model::{l1, relative_l1};
-use nbf::train::trainer::{AdamW, Head, Pairs, ProductModel, losses, make_batch};
+use nbf::train::trainer::{AdamW, App, Pairs, ProductModel, losses, make_batch};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -162,7 +162,7 @@ fn dense_head(c: &Case, steps: usize) -> Split {
 fn joint(steps: usize) -> Split {
     let dev = Device::Cpu;
     let spec = NetSpec::default();
-    let m = ProductModel::new(&spec, Head::Dpi, 1, &dev).unwrap();
+    let m = ProductModel::new(&spec, App::Dpi, 1, &dev).unwrap();
     let vars = m.vars();
     let mut opt = AdamW::new(&vars, 1e-4).unwrap();
     let mut rng = Rng::new(2);
@@ -193,7 +193,7 @@ fn joint(steps: usize) -> Split {
 fn joint_dense(steps: usize) -> Split {
     let dev = Device::Cpu;
     let spec = NetSpec::default();
-    let m = ProductModel::new(&spec, Head::Dpi, 1, &dev).unwrap();
+    let m = ProductModel::new(&spec, App::Dpi, 1, &dev).unwrap();
     let mut t = JointTrainer::from_model(&m, 1e-4).unwrap();
     let mut rng = Rng::new(2);
     let n = spec.encoder.map_size;

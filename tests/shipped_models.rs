@@ -39,7 +39,7 @@ fn shipped_weights_load_and_are_finite() {
 fn shipped_tpi_and_rotation_keep_their_regression_error() {
     use candle_core::Device;
     use nbf::train::data::{regression_set, regression_tpi_set};
-    use nbf::train::trainer::{Head, ProductModel, rotation_error, validate};
+    use nbf::train::trainer::{App, ProductModel, rotation_error, validate};
     use nbf::train::{TrainConvNet, TrainMlp};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
@@ -48,7 +48,7 @@ fn shipped_tpi_and_rotation_keep_their_regression_error() {
     let encoder = TrainConvNet::from_weights(&m.spec.encoder, &m.encoder, &dev).unwrap();
     let model = ProductModel {
         spec: m.spec.clone(),
-        head: Head::Tpi,
+        head: App::Tpi,
         encoder: encoder.clone(),
         decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
         net: TrainMlp::from_weights(&m.spec.tpi, &m.tpi, &dev).unwrap(),
@@ -78,14 +78,14 @@ fn shipped_weights_keep_their_regression_error() {
     use nbf::kernels::encoder::Encoder;
     use nbf::kernels::mlp::{FusedMlp, Items};
     use nbf::kernels::{Precision, Rows};
-    use nbf::train::trainer::{Head, ProductModel, validate};
+    use nbf::train::trainer::{App, ProductModel, validate};
     use nbf::train::{TrainConvNet, TrainMlp, data::regression_set};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
     let dev = Device::Cpu;
     let model = ProductModel {
         spec: m.spec.clone(),
-        head: Head::Dpi,
+        head: App::Dpi,
         encoder: TrainConvNet::from_weights(&m.spec.encoder, &m.encoder, &dev).unwrap(),
         decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
         net: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),

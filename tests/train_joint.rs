@@ -10,7 +10,7 @@ use nbf::sphere::octahedral::SphericalMap;
 use nbf::train::data::Rng;
 use nbf::train::joint::JointTrainer;
 use nbf::train::trainer::{
-    AdamW, Head, Pairs, ProductModel, load_checkpoint, losses, make_batch, small_spec,
+    AdamW, App, Pairs, ProductModel, load_checkpoint, losses, make_batch, small_spec,
 };
 
 /// Largest |a − b| over the largest |b| (a scale-free distance).
@@ -52,7 +52,7 @@ fn maps(rng: &mut Rng, k: usize, n: usize, bright: bool) -> Vec<SphericalMap> {
 // missing gradient path moves entries by O(1) of the largest).
 const TOL: f32 = 1e-3;
 
-fn check(head: Head, batch: usize, pairs: Pairs, seed: u64) {
+fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
     let dev = Device::Cpu;
     let mut spec = small_spec(16, 5);
     // Odd channel counts in the hidden conv layers as well.
@@ -62,7 +62,7 @@ fn check(head: Head, batch: usize, pairs: Pairs, seed: u64) {
     spec.decoder.layers[1].cin = 7;
     let mut rng = Rng::new(seed);
     let lights = maps(&mut rng, 6, 16, true);
-    let pp: Vec<Vec<SphericalMap>> = (0..head.per_pixel())
+    let pp: Vec<Vec<SphericalMap>> = (0..head.kinds().len())
         .map(|_| maps(&mut rng, 5, 16, false))
         .collect();
     let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
@@ -128,17 +128,17 @@ fn check(head: Head, batch: usize, pairs: Pairs, seed: u64) {
 
 #[test]
 fn joint_dpi_matches_candle() {
-    check(Head::Dpi, 3, Pairs::All, 11);
+    check(App::Dpi, 3, Pairs::All, 11);
 }
 
 #[test]
 fn joint_tpi_matches_candle() {
-    check(Head::Tpi, 3, Pairs::All, 12);
+    check(App::Tpi, 3, Pairs::All, 12);
 }
 
 #[test]
 fn joint_diagonal_pairs_match_candle() {
-    check(Head::Dpi, 4, Pairs::Diagonal, 13);
+    check(App::Dpi, 4, Pairs::Diagonal, 13);
 }
 
 #[test]
@@ -149,7 +149,7 @@ fn joint_checkpoint_resumes_in_the_candle_layout() {
     let lights = maps(&mut rng, 4, 16, true);
     let pp = [maps(&mut rng, 4, 16, false)];
     let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
-    let model = ProductModel::new(&spec, Head::Dpi, 3, &dev).unwrap();
+    let model = ProductModel::new(&spec, App::Dpi, 3, &dev).unwrap();
     let mut ours = JointTrainer::from_model(&model, 1e-3).unwrap();
     for _ in 0..2 {
         let b = make_batch(&lights, &pp_refs, &[0, 1], &[2, 3], Pairs::All, &dev).unwrap();
@@ -160,7 +160,7 @@ fn joint_checkpoint_resumes_in_the_candle_layout() {
     let path = dir.join("checkpoint.safetensors");
     ours.save(&path, 0xDEAD_BEEF_0123).unwrap();
     // The candle stage reads it: the same parameters, step and RNG state.
-    let fresh = ProductModel::new(&spec, Head::Dpi, 99, &dev).unwrap();
+    let fresh = ProductModel::new(&spec, App::Dpi, 99, &dev).unwrap();
     let mut opt = AdamW::new(&fresh.vars(), 1e-3).unwrap();
     let state = load_checkpoint(&path, &fresh, &mut opt).unwrap();
     assert_eq!(state, 0xDEAD_BEEF_0123);

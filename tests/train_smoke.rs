@@ -7,7 +7,7 @@ mod common;
 
 use nbf::nn::LightNorm;
 use nbf::train::data::{Rng, procedural_lights, transport_maps};
-use nbf::train::trainer::{Head, Pairs, TrainOptions, small_spec, train_product};
+use nbf::train::trainer::{App, Pairs, TrainOptions, small_spec, train_product};
 
 #[test]
 fn loss_falls_and_resume_is_exact() {
@@ -31,7 +31,7 @@ fn loss_falls_and_resume_is_exact() {
     let t0 = std::time::Instant::now();
     let (model, log, _) = train_product(
         &spec,
-        Head::Dpi,
+        App::Dpi,
         (&lights, &[&transports[..]]),
         (&lights[..8], &[&transports[..8]]),
         &o,
@@ -82,7 +82,7 @@ fn loss_falls_and_resume_is_exact() {
     };
     train_product(
         &spec,
-        Head::Dpi,
+        App::Dpi,
         (&lights, &[&transports[..]]),
         (&lights[..8], &[&transports[..8]]),
         &o2,
@@ -92,7 +92,7 @@ fn loss_falls_and_resume_is_exact() {
     let o3 = TrainOptions { steps: 300, ..o2 };
     let (_, rest, step) = train_product(
         &spec,
-        Head::Dpi,
+        App::Dpi,
         (&lights, &[&transports[..]]),
         (&lights[..8], &[&transports[..8]]),
         &o3,
@@ -140,7 +140,7 @@ fn tpi_loss_falls() {
     let vp = [&px[0][..8], &px[1][..8]];
     let (_, log, _) = train_product(
         &small_spec(n, 8),
-        Head::Tpi,
+        App::Tpi,
         (&lights, &pp),
         (&lights[..8], &vp),
         &o,

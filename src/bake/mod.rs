@@ -91,20 +91,13 @@ pub fn check_baked_for(dir: &Path, scene: &Scene, app: App) -> Result<()> {
             why: format!(
                 "these weights were baked for {} ({}), not for {} ({}): bake this scene with nbf bake, or use the shipped weights",
                 b.scene,
-                app_name(b.app),
+                b.app.name(),
                 scene.name,
-                app_name(app)
+                app.name()
             ),
         });
     }
     Ok(())
-}
-
-fn app_name(t: App) -> &'static str {
-    match t {
-        App::Dpi => "dpi",
-        App::Tpi => "tpi",
-    }
 }
 
 /// `"key":"value"` of a flat JSON text.

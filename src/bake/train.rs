@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 
-use super::{MANIFEST, STATE, app_name, check_baked_for};
+use super::{MANIFEST, STATE, check_baked_for};
 use crate::error::{Error, Result};
 use crate::kernels::Precision;
 use crate::kernels::encoder::Encoder;
@@ -948,7 +948,7 @@ fn manifest_json(
         ),
         json_text(&scene.name),
         precompute::scene_key(scene),
-        app_name(o.app),
+        o.app.name(),
         r.head,
         json_text(&o.base),
         o.width,

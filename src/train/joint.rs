@@ -20,14 +20,14 @@ use rayon::prelude::*;
 
 use super::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient};
 use super::dense_conv::DenseConvNet;
-use super::trainer::{Batch, Head, ProductModel};
+use super::trainer::{App, Batch, ProductModel};
 use super::{TrainConvNet, TrainMlp};
 use crate::nn::{ConvWeights, MlpWeights, NetSpec};
 
 /// The three networks of the joint stage and the buffers of a step.
 pub struct JointTrainer {
     pub spec: NetSpec,
-    pub head: Head,
+    pub head: App,
     pub encoder: DenseConvNet,
     pub decoder: DenseConvNet,
     pub net: DenseTrainer,
@@ -70,15 +70,15 @@ impl JointTrainer {
     /// The stage at these weights, AdamW moments zero, step 0.
     pub fn from_weights(
         spec: &NetSpec,
-        head: Head,
+        head: App,
         encoder: &ConvWeights,
         decoder: &ConvWeights,
         net: &MlpWeights,
         lr: f64,
     ) -> crate::Result<JointTrainer> {
         let hs = match head {
-            Head::Dpi => &spec.dpi,
-            Head::Tpi => &spec.tpi,
+            App::Dpi => &spec.dpi,
+            App::Tpi => &spec.tpi,
         };
         Ok(JointTrainer {
             spec: spec.clone(),
@@ -118,8 +118,8 @@ impl JointTrainer {
     pub fn to_model(&self) -> crate::Result<ProductModel> {
         let dev = Device::Cpu;
         let hs = match self.head {
-            Head::Dpi => &self.spec.dpi,
-            Head::Tpi => &self.spec.tpi,
+            App::Dpi => &self.spec.dpi,
+            App::Tpi => &self.spec.tpi,
         };
         Ok(ProductModel {
             spec: self.spec.clone(),
@@ -146,7 +146,7 @@ impl JointTrainer {
     /// the outputs kept for [`JointTrainer::backward`].
     pub fn forward(&mut self, b: &Batch) -> crate::Result<JointLosses> {
         let groups = b.groups.len();
-        if groups != 1 + self.head.per_pixel() {
+        if groups != 1 + self.head.kinds().len() {
             return Err(crate::Error::arg(
                 "joint trainer",
                 format!("a batch of {groups} map groups for a {:?} head", self.head),
@@ -210,7 +210,7 @@ impl JointTrainer {
 
         // The head on the pairs: the lights' latents once each, the pixels'
         // latents per pair.
-        let per = self.head.per_pixel();
+        let per = self.head.kinds().len();
         self.offsets = sizes
             .iter()
             .scan(0, |s, &k| {
@@ -246,7 +246,7 @@ impl JointTrainer {
     /// Every parameter's gradient for the last forward's losses.
     pub fn backward(&mut self) -> crate::Result<()> {
         let lat = self.spec.latent;
-        let per = self.head.per_pixel();
+        let per = self.head.kinds().len();
         let x = DenseInput::Split {
             first: &self.z[..self.light_rows * lat],
             pick: &self.pick,

@@ -66,29 +66,14 @@ impl AdamW {
     }
 }
 
-/// Which product the head network learns.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Head {
-    /// ∫ L·T dω from (z_light, z_transport).
-    Dpi,
-    /// ∫ L·V·B dω from (z_light, z_visibility, z_brdf).
-    Tpi,
-}
-
-impl Head {
-    /// Per-pixel maps per sample (transport; or visibility and BRDF slice).
-    pub fn per_pixel(self) -> usize {
-        match self {
-            Head::Dpi => 1,
-            Head::Tpi => 2,
-        }
-    }
-}
+/// Which product the head network learns: the application's (one type
+/// for the renderer, the precompute and training).
+pub use crate::scene::App;
 
 /// The networks trained together: E, D and the DPI or TPI head.
 pub struct ProductModel {
     pub spec: NetSpec,
-    pub head: Head,
+    pub head: App,
     pub encoder: TrainConvNet,
     pub decoder: TrainConvNet,
     pub net: TrainMlp,
@@ -96,10 +81,10 @@ pub struct ProductModel {
 
 impl ProductModel {
     /// Seeded He initialisation (the same as the kernels' tests).
-    pub fn new(spec: &NetSpec, head: Head, seed: u64, dev: &Device) -> Result<ProductModel> {
+    pub fn new(spec: &NetSpec, head: App, seed: u64, dev: &Device) -> Result<ProductModel> {
         let hs = match head {
-            Head::Dpi => &spec.dpi,
-            Head::Tpi => &spec.tpi,
+            App::Dpi => &spec.dpi,
+            App::Tpi => &spec.tpi,
         };
         Ok(ProductModel {
             spec: spec.clone(),
@@ -331,7 +316,7 @@ fn validate_dense(
 /// checkpoint already at or past `o.steps` just loads).
 pub fn train_product(
     spec: &NetSpec,
-    head: Head,
+    head: App,
     train: (&[SphericalMap], &[&[SphericalMap]]),
     val: (&[SphericalMap], &[&[SphericalMap]]),
     o: &TrainOptions,
@@ -340,10 +325,10 @@ pub fn train_product(
     let dev = Device::Cpu;
     let (lights, per_pixel) = train;
     let pixels = per_pixel.first().map_or(0, |l| l.len());
-    if per_pixel.len() != head.per_pixel() || per_pixel.iter().any(|l| l.len() != pixels) {
+    if per_pixel.len() != head.kinds().len() || per_pixel.iter().any(|l| l.len() != pixels) {
         candle_core::bail!(
             "{head:?} takes {} aligned per-pixel map lists",
-            head.per_pixel()
+            head.kinds().len()
         );
     }
     if lights.is_empty() || pixels == 0 {

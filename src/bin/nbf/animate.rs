@@ -72,7 +72,7 @@ pub fn animate(
         scene.name,
         a.env,
         a.degrees,
-        app_name(app).to_uppercase(),
+        app.name().to_uppercase(),
         ctx.caps().device_name
     );
     let want = |m: &str| a.methods.iter().any(|x| x == m);

@@ -194,10 +194,6 @@ pub(crate) fn same_pixels(a: &[u32], b: &[u32]) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn app_name(t: App) -> &'static str {
-    t.name()
-}
-
 pub fn parse_res(res: &str) -> anyhow::Result<(u32, u32)> {
     res.split_once(['x', 'X'])
         .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
@@ -359,7 +355,7 @@ pub(crate) fn print_neural_stages(f: &NeuralFrame, pixels: usize, rotated: bool,
     );
     println!(
         "    per-pixel MLP ({}, {pixels} px) {:9.3} ms ({:.0} ns/pixel)",
-        app_name(app).to_uppercase(),
+        app.name().to_uppercase(),
         t.per_pixel,
         t.per_pixel * 1e6 / pixels.max(1) as f64
     );

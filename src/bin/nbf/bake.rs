@@ -11,7 +11,7 @@ use nbf::vk::{Context, ContextOptions};
 
 use crate::apps::CommonArgs;
 #[cfg(feature = "train")]
-use crate::apps::{app_name, check_validation, load_light, parse_res, warn_precompute};
+use crate::apps::{check_validation, load_light, parse_res, warn_precompute};
 
 /// `nbf bake`.
 #[derive(clap::Args)]
@@ -122,7 +122,7 @@ pub fn bake(
         "nbf bake: {} under {} at {w}x{h}, {} head, {} of the pixels x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
         scene.name,
         a.envs.join(", "),
-        app_name(app).to_uppercase(),
+        app.name().to_uppercase(),
         a.fraction,
         a.rotations,
         a.held_out_rotations,

@@ -118,14 +118,14 @@ pub fn bench(
         anyhow::bail!(
             "bench one application at a time: {} is {}, {} is {} (pass --app dpi or --app tpi)",
             scenes[0].0.name,
-            app_name(scenes[0].1).to_uppercase(),
+            scenes[0].1.name().to_uppercase(),
             s.name,
-            app_name(*t).to_uppercase()
+            t.name().to_uppercase()
         );
     }
     let mut rows: Vec<BenchRow> = Vec::new();
     for (scene, app) in scenes {
-        let an = app_name(app);
+        let an = app.name();
         let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
         println!(
             "\n{} ({}): SH degrees {:?}, wavelet details {:?}, SG lobes {:?}",

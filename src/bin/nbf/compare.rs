@@ -49,7 +49,7 @@ pub fn compare(
         n,
     } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
-    let an = app_name(app);
+    let an = app.name();
     let weights = a
         .common
         .weights

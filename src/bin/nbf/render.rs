@@ -67,7 +67,7 @@ pub fn render(
         } else {
             String::new()
         },
-        app_name(app).to_uppercase(),
+        app.name().to_uppercase(),
         a.method,
         ctx.caps().device_name,
         p

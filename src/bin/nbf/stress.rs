@@ -47,7 +47,7 @@ pub fn stress(
         "nbf stress: {} under {}, {w}x{h}, {}, on {} ({p:?})",
         scene.name,
         a.env,
-        app_name(app).to_uppercase(),
+        app.name().to_uppercase(),
         ctx.caps().device_name
     );
     let mut md = String::new();

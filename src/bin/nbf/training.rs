@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use nbf::nn::{NetSpec, WeightsDtype};
 use nbf::train::data::{DatasetOptions, apply_light_norm, load_kind, write_dataset};
-use nbf::train::trainer::{Head, TrainOptions, train_product};
+use nbf::train::trainer::{App, TrainOptions, train_product};
 use nbf::vk::{Context, ContextOptions};
 
 #[allow(clippy::too_many_arguments)]
@@ -71,8 +71,8 @@ pub fn train(
     let o = t.options(out)?;
     let spec = NetSpec::default();
     let (head, kinds, name, head_spec) = match head {
-        "dpi" => (Head::Dpi, &["transport"][..], "dpi", &spec.dpi),
-        "tpi" => (Head::Tpi, &["visibility", "brdf"][..], "tpi", &spec.tpi),
+        "dpi" => (App::Dpi, &["transport"][..], "dpi", &spec.dpi),
+        "tpi" => (App::Tpi, &["visibility", "brdf"][..], "tpi", &spec.tpi),
         _ => anyhow::bail!("--head {head:?}: use dpi or tpi"),
     };
     let norm = t.light_norm.unwrap_or(nbf::nn::LightNorm::PerChannel);
@@ -103,7 +103,7 @@ pub fn train(
 #[allow(clippy::too_many_arguments)]
 fn run_training(
     spec: &NetSpec,
-    head: Head,
+    head: App,
     name: &str,
     head_spec: &nbf::nn::MlpSpec,
     data: &Path,
@@ -241,7 +241,7 @@ pub fn eval(
     use nbf::nn::{ConvWeights, MlpWeights};
     use nbf::train::{
         TrainConvNet, TrainMlp, eval,
-        trainer::{Head, ProductModel},
+        trainer::{App, ProductModel},
     };
     let spec = NetSpec::default();
     let dev = candle_core::Device::Cpu;
@@ -252,7 +252,7 @@ pub fn eval(
         ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
     let m = ProductModel {
         spec: spec.clone(),
-        head: Head::Dpi,
+        head: App::Dpi,
         encoder: TrainConvNet::from_weights(&spec.encoder, &encoder, &dev)?,
         decoder: TrainConvNet::from_weights(
             &spec.decoder,
@@ -342,7 +342,7 @@ pub fn eval(
                 nbf::train::data::regression_tpi_set(&ctx, spec.encoder.map_size, norm)?;
             let mt = ProductModel {
                 spec: spec.clone(),
-                head: Head::Tpi,
+                head: App::Tpi,
                 encoder: m.encoder.clone(),
                 decoder: m.decoder.clone(),
                 net: net.clone(),
@@ -455,7 +455,7 @@ fn master_from_checkpoint(
     }
     let mut t = JointTrainer::from_weights(
         spec,
-        Head::Dpi,
+        App::Dpi,
         &ConvWeights::random(&spec.encoder, 0),
         &ConvWeights::random(&spec.decoder, 0),
         &MlpWeights::random(&spec.dpi, 0),
