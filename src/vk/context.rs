@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use ash::vk;
 use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
 
-use super::pipeline::{Pipeline, PipelineKey};
+use super::kernel::{Pipeline, PipelineKey};
 use super::validation::{self, ValidationLog};
 use crate::error::{Error, Result};
 
@@ -164,7 +164,11 @@ impl Drop for Shared {
         // every object that used it holds an Arc<Shared>, so none is alive.
         unsafe {
             let _ = self.device.device_wait_idle();
-            super::pipeline::save_cache(self);
+            super::kernel::save_cache(
+                &self.device,
+                self.pipeline_cache,
+                self.cache_path.as_deref(),
+            );
             if let Ok(mut p) = self.pipelines.lock() {
                 for (_, pipe) in p.drain() {
                     pipe.destroy(&self.device);
@@ -580,7 +584,11 @@ impl Context {
         let pool = unsafe { shared.device.create_command_pool(&pci, None) }
             .map_err(Error::vk("vkCreateCommandPool"))?;
         *shared.cmd_pool.get_mut().expect("fresh mutex") = pool;
-        super::pipeline::create_cache(&mut shared, opts.pipeline_cache_dir.as_deref())?;
+        (shared.pipeline_cache, shared.cache_path) = super::kernel::create_cache(
+            &shared.device,
+            &shared.caps.pipeline_cache_uuid,
+            opts.pipeline_cache_dir.as_deref(),
+        )?;
         Ok(Context {
             shared: Arc::new(shared),
         })

@@ -25,8 +25,8 @@ use std::sync::Arc;
 use ash::vk;
 
 use super::context::{Context, Shared};
+use super::kernel::{Binding, Pipeline};
 use super::memory::BufferRange;
-use super::pipeline::{Binding, Pipeline};
 use crate::error::{Error, Result};
 
 const QUERIES_PER_POOL: u32 = 512;
