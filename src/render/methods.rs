@@ -41,6 +41,17 @@ pub const HAAR_DETAILS: usize = 31;
 pub const SG_LOBES: usize = 16;
 
 impl Budgets {
+    /// Every basis at every budget, SH first, then the wavelets and SG.
+    pub fn bases(&self) -> Vec<Basis> {
+        let sh = self.sh_degrees.iter().map(|&degree| Basis::Sh { degree });
+        let haar = self
+            .haar_details
+            .iter()
+            .map(|&details| Basis::Wavelet { details });
+        let sg = self.sg_lobes.iter().map(|&lobes| Basis::Sg { lobes });
+        sh.chain(haar).chain(sg).collect()
+    }
+
     /// One budget per basis, at the neural latent's 64 numbers per channel.
     pub fn equal_storage() -> Budgets {
         Budgets {

@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use nbf::kernels::Precision;
 use nbf::precompute::App;
-use nbf::render::methods::{self, Budgets, LightCoefficients, MethodFrame, SgFit};
+use nbf::render::methods::{Budgets, LightCoefficients, MethodFrame, SgFit};
 use nbf::render::{compare as cmp, output, shading};
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::ContextOptions;
@@ -209,26 +209,10 @@ pub fn bench(
                     saturated: net.take_saturated(&ctx)?,
                 });
             }
-            let (lsh, lsg) = if *deg != 0.0 {
-                (lc.rotated_sh(&rot), lc.rotated_sg(&rot))
-            } else {
-                (lc.sh.clone(), lc.sg.clone())
-            };
-            if let Some(lsh) = &lsh {
-                for &l in &b.sh_degrees {
-                    frames.push(methods::sh_frame(&ctx, &v, lsh, lc.scale, l, p)?);
-                }
-            }
-            let lhaar = if *deg != 0.0 {
-                lc.project_haar(rotated)
-            } else {
-                lc.haar.clone().expect("haar budgets")
-            };
-            for &k in &b.haar_details {
-                frames.push(methods::wavelet_frame(&ctx, &v, &lhaar, lc.scale, k, p)?);
-            }
-            for (j, l) in lsg.iter().enumerate() {
-                frames.push(methods::sg_frame(&ctx, &v, l, lc.scale, j, p)?);
+            // Each basis rotates the light by its own rule.
+            let lr = lc.rotated((*deg != 0.0).then_some((&rot, rotated)));
+            for basis in b.bases() {
+                frames.push(basis.frame(&ctx, &v, &lr, p)?);
             }
             for f in frames {
                 let s = cmp::score(&cmp::frame_image(&v, &f.rgb), &gt, e);
