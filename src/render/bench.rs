@@ -2,6 +2,18 @@
 //! summary per method and budget, and the storage a classical basis needs to
 //! match a target error.
 
+use std::time::Instant;
+
+use crate::error::Result;
+use crate::kernels::Precision;
+use crate::nn::models::Models;
+use crate::precompute::{App, Latents};
+use crate::render::compare::{frame_image, score};
+use crate::render::methods::{Budgets, LightCoefficients, MethodFrame, SgFit, ViewCoefficients};
+use crate::render::shading::NeuralShading;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::Context;
+
 /// One frame of the sweep: a method at a budget, for one scene and light.
 #[derive(Clone, Debug)]
 pub struct BenchRow {
@@ -19,6 +31,125 @@ pub struct BenchRow {
     pub ms: f64,
     /// Timed on the device (else on the CPU).
     pub device: bool,
+}
+
+/// One traced view of a sweep: its latents (for the neural method) and its
+/// tracing pass (ground truth under every light variant, the bases'
+/// coefficients for `budgets`).
+pub struct SweepView<'a> {
+    pub scene: &'a str,
+    pub app: App,
+    pub latents: &'a Latents,
+    pub traced: &'a ViewCoefficients,
+    pub budgets: &'a Budgets,
+}
+
+/// Scores every method on one view: for each light variant (an index into
+/// `lights`, a rotation about z in degrees, and that light rotated, whose
+/// ground truth is `view.traced.gt` in the same order), the neural method in
+/// each of `precisions` (a warm-up frame, then the timed one) and every
+/// basis at every budget (each rotating the light by its own rule, in
+/// precision `p`), each frame scored against the ground truth. `log` gets
+/// one line per light and per variant.
+#[allow(clippy::too_many_arguments)]
+pub fn sweep_view(
+    ctx: &Context,
+    models: &Models,
+    precisions: &[Precision],
+    p: Precision,
+    view: &SweepView<'_>,
+    lights: &[(String, SphericalMap)],
+    variants: &[(usize, f32, SphericalMap)],
+    fit: SgFit,
+    mut log: impl FnMut(String),
+) -> Result<Vec<BenchRow>> {
+    let v = view.traced;
+    if v.gt.len() != variants.len() {
+        return Err(crate::error::Error::arg(
+            "bench",
+            format!(
+                "{} ground truths for {} light variants",
+                v.gt.len(),
+                variants.len()
+            ),
+        ));
+    }
+    let mut rows = Vec::new();
+    let mut nets: Vec<NeuralShading> = precisions
+        .iter()
+        .map(|&q| NeuralShading::new(ctx, models, view.latents, q))
+        .collect::<Result<_>>()?;
+    let mut lc_cache: Option<(usize, LightCoefficients)> = None;
+    for (vi, (li, deg, rotated)) in variants.iter().enumerate() {
+        let (lname, light) = &lights[*li];
+        if lc_cache.as_ref().is_none_or(|c| c.0 != *li) {
+            let tl = Instant::now();
+            lc_cache = Some((*li, LightCoefficients::new(light, view.budgets, fit)));
+            for net in nets.iter_mut() {
+                net.set_light(ctx, light)?;
+            }
+            log(format!(
+                "  {lname}: light projected and encoded ({:.1} s)",
+                tl.elapsed().as_secs_f64()
+            ));
+        }
+        let lc = &lc_cache.as_ref().expect("set above").1;
+        let rot = crate::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
+        let r6 = (*deg != 0.0).then(|| crate::sphere::rotation::to_r6(&rot));
+        let gt = frame_image(v, &v.gt[vi]);
+        let e = crate::render::output::auto_exposure(&gt);
+        let mut frames: Vec<MethodFrame> = Vec::new();
+        for net in nets.iter_mut() {
+            // Warm-up (pipelines compile on first use), then the timed frame.
+            net.forget_rotation();
+            net.frame(ctx, r6)?;
+            net.forget_rotation();
+            let (rgb, t) = net.frame(ctx, r6)?;
+            log(format!(
+                "    neural {:?}: rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms (device)",
+                net.precision(),
+                t.rotation,
+                t.light_term,
+                t.per_pixel
+            ));
+            frames.push(MethodFrame {
+                method: "neural",
+                config: format!("{:?}", net.precision()),
+                storage_floats: models.spec.latent / 3,
+                rgb,
+                ms: t.light_term + t.per_pixel,
+                device: true,
+                saturated: net.take_saturated(ctx)?,
+            });
+        }
+        // Each basis rotates the light by its own rule.
+        let lr = lc.rotated((*deg != 0.0).then_some((&rot, rotated)));
+        for basis in view.budgets.bases() {
+            frames.push(basis.frame(ctx, v, &lr, p)?);
+        }
+        for f in frames {
+            let s = score(&frame_image(v, &f.rgb), &gt, e);
+            rows.push(BenchRow {
+                method: f.method,
+                config: f.config,
+                app: view.app.name(),
+                storage_floats: f.storage_floats,
+                scene: view.scene.to_string(),
+                light: lname.clone(),
+                rotation_deg: *deg,
+                dssim: s.dssim,
+                rel_l1: s.rel_l1,
+                psnr: s.psnr,
+                ms: f.ms,
+                device: f.device,
+            });
+        }
+        log(format!(
+            "    rotated {deg:5.1}°: {} frames scored",
+            rows.len()
+        ));
+    }
+    Ok(rows)
 }
 
 pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame,config,scene,light,rotation_deg,timed_on";

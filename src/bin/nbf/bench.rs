@@ -4,8 +4,8 @@ use std::time::Instant;
 
 use nbf::kernels::Precision;
 use nbf::precompute::App;
-use nbf::render::methods::{Budgets, LightCoefficients, MethodFrame, SgFit};
-use nbf::render::{compare as cmp, output, shading};
+use nbf::render::methods::{Budgets, SgFit};
+use nbf::render::output;
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::ContextOptions;
 
@@ -162,77 +162,24 @@ pub fn bench(
             tc.elapsed().as_secs_f64()
         );
         same_pixels(&v.index, &nv.lat.index)?;
-        let mut nets: Vec<shading::NeuralShading> = precisions
-            .iter()
-            .map(|&q| shading::NeuralShading::new(&ctx, &models, &nv.lat, q))
-            .collect::<nbf::error::Result<_>>()?;
-        let mut lc_cache: Option<(usize, LightCoefficients)> = None;
-        for (vi, (li, deg, rotated)) in variants.iter().enumerate() {
-            let (lname, light) = &lights[*li];
-            if lc_cache.as_ref().is_none_or(|c| c.0 != *li) {
-                let tl = Instant::now();
-                lc_cache = Some((*li, LightCoefficients::new(light, &b, fit)));
-                for net in nets.iter_mut() {
-                    net.set_light(&ctx, light)?;
-                }
-                println!(
-                    "  {lname}: light projected and encoded ({:.1} s)",
-                    tl.elapsed().as_secs_f64()
-                );
-            }
-            let lc = &lc_cache.as_ref().expect("set above").1;
-            let rot = light_rotation(*deg);
-            let r6 = light_r6(*deg);
-            let gt = cmp::frame_image(&v, &v.gt[vi]);
-            let e = output::auto_exposure(&gt);
-            let mut frames: Vec<MethodFrame> = Vec::new();
-            for net in nets.iter_mut() {
-                // Warm-up (pipelines compile on first use), then the timed frame.
-                net.forget_rotation();
-                net.frame(&ctx, r6)?;
-                net.forget_rotation();
-                let (rgb, t) = net.frame(&ctx, r6)?;
-                println!(
-                    "    neural {:?}: rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms (device)",
-                    net.precision(),
-                    t.rotation,
-                    t.light_term,
-                    t.per_pixel
-                );
-                frames.push(MethodFrame {
-                    method: "neural",
-                    config: format!("{:?}", net.precision()),
-                    storage_floats: models.spec.latent / 3,
-                    rgb,
-                    ms: t.light_term + t.per_pixel,
-                    device: true,
-                    saturated: net.take_saturated(&ctx)?,
-                });
-            }
-            // Each basis rotates the light by its own rule.
-            let lr = lc.rotated((*deg != 0.0).then_some((&rot, rotated)));
-            for basis in b.bases() {
-                frames.push(basis.frame(&ctx, &v, &lr, p)?);
-            }
-            for f in frames {
-                let s = cmp::score(&cmp::frame_image(&v, &f.rgb), &gt, e);
-                rows.push(BenchRow {
-                    method: f.method,
-                    config: f.config,
-                    app: an,
-                    storage_floats: f.storage_floats,
-                    scene: scene.name.clone(),
-                    light: lname.clone(),
-                    rotation_deg: *deg,
-                    dssim: s.dssim,
-                    rel_l1: s.rel_l1,
-                    psnr: s.psnr,
-                    ms: f.ms,
-                    device: f.device,
-                });
-            }
-            println!("    rotated {deg:5.1}°: {} frames scored", rows.len());
-        }
+        let view = bn::SweepView {
+            scene: &scene.name,
+            app,
+            latents: &nv.lat,
+            traced: &v,
+            budgets: &b,
+        };
+        rows.extend(bn::sweep_view(
+            &ctx,
+            &models,
+            &precisions,
+            p,
+            &view,
+            &lights,
+            &variants,
+            fit,
+            |line| println!("{line}"),
+        )?);
     }
     // CSV, table, Pareto plot.
     let mut csv = format!("{}\n", bn::CSV_HEADER);
