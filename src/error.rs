@@ -68,6 +68,9 @@ pub enum Error {
     /// A light named by a `builtin:` form that does not parse or is black.
     #[error("light {spec}: {why}")]
     BadLight { spec: String, why: String },
+    /// A training stage failed inside the tensor library.
+    #[error("training ({stage}): {why}")]
+    Training { stage: String, why: String },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {

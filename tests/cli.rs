@@ -58,7 +58,11 @@ fn unknown_device_and_precision_are_clear_errors() {
     );
     let out = nbf(&["--precision", "f8", "info"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown precision"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("'f8'") && err.contains("f16s") && err.contains("f32"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -11,6 +11,7 @@ pub mod eval;
 pub mod joint;
 pub mod latent;
 pub mod model;
+pub mod stages;
 pub mod trainer;
 
 pub use model::{TrainConvNet, TrainMlp};

@@ -10,6 +10,7 @@ use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::ContextOptions;
 
 use crate::apps::*;
+use crate::choices::*;
 
 /// `nbf animate`.
 #[derive(clap::Args)]
@@ -24,10 +25,15 @@ pub struct AnimateArgs {
     #[arg(long, default_value_t = 360.0)]
     pub degrees: f32,
     #[arg(long, default_value = "64x64")]
-    pub res: String,
+    pub res: Res,
     /// Methods besides the ground truth.
-    #[arg(long, value_delimiter = ',', default_value = "neural,sh,wavelet,sg")]
-    pub methods: Vec<String>,
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "neural,sh,wavelet,sg"
+    )]
+    pub methods: Vec<MethodChoice>,
     #[arg(long, default_value = "out/animate")]
     pub out: std::path::PathBuf,
     #[command(flatten)]
@@ -48,11 +54,6 @@ pub fn animate(
             a.frames
         );
     }
-    for m in &a.methods {
-        if !matches!(Method::parse(m), Some(Method::Neural | Method::Basis(_))) {
-            anyhow::bail!("--methods: {m:?} is not one of neural, sh, wavelet, sg");
-        }
-    }
     let (scene, app) = a.common.scene(&a.scene)?;
     let Setup {
         w,
@@ -61,7 +62,7 @@ pub fn animate(
         p,
         models,
         n,
-    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
     let f_n = a.frames;
     let degs: Vec<f32> = (0..f_n)
@@ -75,7 +76,7 @@ pub fn animate(
         app.name().to_uppercase(),
         ctx.caps().device_name
     );
-    let want = |m: &str| a.methods.iter().any(|x| x == m);
+    let want = |m: &str| a.methods.iter().any(|&x| Method::from(x).name() == m);
     let mut b = Budgets::equal_storage();
     b.sh_degrees.retain(|_| want("sh"));
     b.haar_details.retain(|_| want("wavelet"));

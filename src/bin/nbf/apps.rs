@@ -16,6 +16,8 @@ use nbf::scene::Scene;
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::{Context, ContextOptions};
 
+use crate::choices::{AppChoice, LightNormChoice, Res, UpChoice};
+
 /// Options every application command shares.
 #[derive(clap::Args, Clone, Debug)]
 pub struct CommonArgs {
@@ -24,24 +26,24 @@ pub struct CommonArgs {
     #[arg(long)]
     pub material: Option<String>,
     /// The up axis of a mesh file: z (as nbf's scenes) or y (as most OBJ/PLY exporters).
-    #[arg(long, default_value = "z", value_parser = ["y", "z"])]
-    pub up: String,
+    #[arg(long, value_enum, default_value_t = UpChoice::Z)]
+    pub up: UpChoice,
     /// The camera: eye=x:y:z, target=x:y:z, fov=degrees (any of them, comma-separated);
     /// default: the scene's framing of its objects.
     #[arg(long)]
     pub camera: Option<String>,
     /// dpi (diffuse shading with shadows), tpi (glossy relighting from the fixed view), or
     /// auto (dpi when every material is diffuse).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "dpi", "tpi"])]
-    pub app: String,
+    #[arg(long, value_enum, default_value_t = AppChoice::Auto)]
+    pub app: AppChoice,
     /// A folder of trained weights instead of the shipped ones.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// How the neural method scales a light before encoding it: mean (one factor),
     /// per-channel (each channel to mean 1, each output channel scaled back), or
     /// weights (what the encoder's file records).
-    #[arg(long, default_value = "weights", value_parser = ["weights", "mean", "per-channel"])]
-    pub light_norm: String,
+    #[arg(long, value_enum, default_value_t = LightNormChoice::Weights)]
+    pub light_norm: LightNormChoice,
     /// Cache folder of latents and traced views (default: $NBF_CACHE_DIR, else
     /// $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
     #[arg(long)]
@@ -68,7 +70,7 @@ impl CommonArgs {
             Some(d) => Models::load(d)?,
             None => Models::shipped()?,
         };
-        if let Some(n) = nbf::nn::LightNorm::parse(&self.light_norm) {
+        if let Some(n) = self.light_norm.rule() {
             m.light_norm = n;
         }
         Ok(m)
@@ -76,12 +78,7 @@ impl CommonArgs {
 
     /// Opens the scene, applies --material, warns about repairs, picks the application.
     pub fn scene(&self, spec: &str) -> anyhow::Result<(Scene, App)> {
-        let up = if self.up == "y" {
-            nbf::scene::Up::Y
-        } else {
-            nbf::scene::Up::Z
-        };
-        let mut scene = Scene::open_up(spec, up)?;
+        let mut scene = Scene::open_up(spec, self.up.into())?;
         if let Some(warn) = scene.report.warning(Path::new(&scene.name)) {
             eprintln!("warning: {warn}");
         }
@@ -96,11 +93,7 @@ impl CommonArgs {
                 .with_spec(c)
                 .map_err(|e| anyhow::anyhow!("--camera {c:?}: {e}"))?;
         }
-        let app = match self.app.as_str() {
-            "dpi" => App::Dpi,
-            "tpi" => App::Tpi,
-            _ => scene.app(),
-        };
+        let app = self.app.resolve(&scene);
         // A baked folder fits its own scene and application only.
         if let Some(dir) = &self.weights {
             nbf::bake::check_baked_for(dir, &scene, app)?;
@@ -128,11 +121,11 @@ impl CommonArgs {
         &self,
         opts: &ContextOptions,
         requested: Option<Precision>,
-        res: &str,
+        res: Res,
         min: u32,
         out: &Path,
     ) -> anyhow::Result<Setup> {
-        let (w, h) = parse_res(res)?;
+        let Res { w, h } = res;
         if w < min || h < min {
             anyhow::bail!("--res {res}: DSSIM's 11x11 window needs at least {min}x{min} pixels");
         }
@@ -192,13 +185,6 @@ pub(crate) fn same_pixels(a: &[u32], b: &[u32]) -> anyhow::Result<()> {
         anyhow::bail!("the precompute and the tracing pass saw different pixels");
     }
     Ok(())
-}
-
-pub fn parse_res(res: &str) -> anyhow::Result<(u32, u32)> {
-    res.split_once(['x', 'X'])
-        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
-        .filter(|&(a, b)| a > 0 && b > 0)
-        .ok_or_else(|| anyhow::anyhow!("--res {res:?}: expected WxH, e.g. 128x128"))
 }
 
 /// The light map of `--env` at the encoder's resolution (a file's clamped

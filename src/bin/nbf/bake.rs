@@ -11,7 +11,8 @@ use nbf::vk::{Context, ContextOptions};
 
 use crate::apps::CommonArgs;
 #[cfg(feature = "train")]
-use crate::apps::{check_validation, load_light, parse_res, warn_precompute};
+use crate::apps::{check_validation, load_light, warn_precompute};
+use crate::choices::Res;
 
 /// `nbf bake`.
 #[derive(clap::Args)]
@@ -25,7 +26,7 @@ pub struct BakeArgs {
     pub envs: Vec<String>,
     /// The view's resolution WxH (the pixels the bake samples from).
     #[arg(long, default_value = "128x128")]
-    pub res: String,
+    pub res: Res,
     /// Wall-clock budget in minutes beyond the latent precompute (targets and training);
     /// default 2.5 for DPI, 4.5 for TPI.
     #[arg(long)]
@@ -79,7 +80,7 @@ pub fn bake(
     let t0 = std::time::Instant::now();
     // The starting weights are given by --weights; the output folder is not them.
     let (scene, app) = a.common.scene(&a.scene)?;
-    let (w, h) = parse_res(&a.res)?;
+    let Res { w, h } = a.res;
     let ctx = Context::new(opts)?;
     let p = Precision::select(ctx.caps(), requested)?;
     let models = a.common.models()?;

@@ -10,6 +10,7 @@ use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::ContextOptions;
 
 use crate::apps::*;
+use crate::choices::*;
 
 /// `nbf bench`.
 #[derive(clap::Args)]
@@ -24,7 +25,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 2)]
     pub rotations: usize,
     #[arg(long, default_value = "64x64")]
-    pub res: String,
+    pub res: Res,
     #[arg(long, default_value = "out/bench")]
     pub out: std::path::PathBuf,
     /// Storage multipliers of 64 numbers per channel.
@@ -90,7 +91,7 @@ pub fn bench(
         p,
         models,
         n,
-    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
     let lights: Vec<(String, SphericalMap)> = a
         .envs
         .iter()

@@ -9,6 +9,7 @@ use nbf::render::{compare as cmp, figure, output};
 use nbf::vk::ContextOptions;
 
 use crate::apps::*;
+use crate::choices::*;
 
 /// `nbf compare`.
 #[derive(clap::Args)]
@@ -21,7 +22,7 @@ pub struct CompareArgs {
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     #[arg(long, default_value = "128x128")]
-    pub res: String,
+    pub res: Res,
     #[arg(long, default_value = "out/compare")]
     pub out: std::path::PathBuf,
     /// Light rotation about the up (z) axis in degrees, each method by its own rule: the
@@ -47,7 +48,7 @@ pub fn compare(
         p,
         models,
         n,
-    } = a.common.setup(opts, requested, &a.res, 11, &a.out)?;
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
     let light = load_light(&a.env, n)?;
     let an = app.name();
     let weights = a

@@ -13,6 +13,7 @@ mod apps;
 mod bake;
 mod bases;
 mod bench;
+mod choices;
 mod compare;
 mod info;
 mod precompute;
@@ -36,9 +37,10 @@ struct Cli {
     /// Device index (see `nbf info`) or name substring; default: NBF_DEVICE, else the best.
     #[arg(long, global = true)]
     device: Option<String>,
-    /// Kernel precision: f16s (fp16 storage, fp32 math), f16a (fp16 math) or f32.
-    #[arg(long, global = true)]
-    precision: Option<String>,
+    /// Kernel precision (default: NBF_PRECISION, else f16s where the device has 16-bit
+    /// storage, else f32).
+    #[arg(long, global = true, value_enum)]
+    precision: Option<choices::PrecisionChoice>,
     /// Enable the Khronos validation layer.
     #[arg(long, global = true)]
     validation: bool,
@@ -142,13 +144,7 @@ fn main() -> ExitCode {
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
-    let requested = match cli.precision.as_deref() {
-        None => None,
-        Some(s) => Some(
-            Precision::parse(s)
-                .ok_or_else(|| anyhow::anyhow!("unknown precision {s:?}: use f16s, f16a or f32"))?,
-        ),
-    };
+    let requested = cli.precision.map(Precision::from);
     let opts = ContextOptions {
         device: cli.device.clone(),
         validation: cli.validation,

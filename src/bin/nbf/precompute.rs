@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 use crate::apps;
+use crate::choices::{AppName, Res};
 
 use nbf::kernels::Precision;
 use nbf::vk::{Context, ContextOptions};
@@ -14,10 +15,10 @@ pub struct PrecomputeArgs {
     pub scene: String,
     /// Image resolution WxH.
     #[arg(long, default_value = "128x128")]
-    pub res: String,
+    pub res: Res,
     /// dpi (transport) or tpi (visibility + BRDF slice).
-    #[arg(long, default_value = "dpi")]
-    pub target: String,
+    #[arg(long, value_enum, default_value_t = AppName::Dpi)]
+    pub target: AppName,
     /// Cache folder (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else ~/.cache/nbf).
     #[arg(long)]
     pub cache: Option<std::path::PathBuf>,
@@ -41,9 +42,12 @@ pub fn command(
     requested: Option<Precision>,
     a: PrecomputeArgs,
 ) -> anyhow::Result<()> {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::precompute::{App, PrecomputeOptions, default_cache_dir, precompute_cached};
+    use nbf::scene::Scene;
     let PrecomputeArgs {
         scene,
-        res,
+        res: Res { w, h },
         target,
         cache,
         no_cache,
@@ -51,52 +55,16 @@ pub fn command(
         quiet,
         weights,
     } = a;
-    precompute(
-        opts,
-        requested,
-        &scene,
-        &res,
-        &target,
-        cache,
-        no_cache,
-        batch,
-        quiet,
-        weights.as_deref(),
-    )
-}
-
-#[allow(clippy::too_many_arguments)]
-fn precompute(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    scene: &str,
-    res: &str,
-    target: &str,
-    cache: Option<std::path::PathBuf>,
-    no_cache: bool,
-    batch: usize,
-    quiet: bool,
-    weights_dir: Option<&std::path::Path>,
-) -> anyhow::Result<()> {
-    use nbf::kernels::encoder::Encoder;
-    use nbf::precompute::{App, PrecomputeOptions, default_cache_dir, precompute_cached};
-    use nbf::scene::Scene;
-    let (w, h) = res
-        .split_once(['x', 'X'])
-        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
-        .filter(|&(a, b)| a > 0 && b > 0)
-        .ok_or_else(|| anyhow::anyhow!("--res {res:?}: expected WxH, e.g. 128x128"))?;
-    let target =
-        App::parse(target).ok_or_else(|| anyhow::anyhow!("--target {target:?}: use dpi or tpi"))?;
+    let target = App::from(target);
     let t0 = Instant::now();
-    let scene = Scene::open(scene)?;
+    let scene = Scene::open(&scene)?;
     if let Some(warn) = scene.report.warning(std::path::Path::new(&scene.name)) {
         eprintln!("warning: {warn}");
     }
     let ctx = Context::new(opts)?;
     let p = Precision::select(ctx.caps(), requested)?;
     // The shipped encoder (models/), or the user's (--weights DIR).
-    let models = match weights_dir {
+    let models = match &weights {
         Some(d) => nbf::nn::models::Models::load(d)?,
         None => nbf::nn::models::Models::shipped()?,
     };

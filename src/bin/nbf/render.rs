@@ -10,6 +10,7 @@ use nbf::render::{compare as cmp, output, shading};
 use nbf::vk::ContextOptions;
 
 use crate::apps::*;
+use crate::choices::*;
 
 /// `nbf render`.
 #[derive(clap::Args)]
@@ -24,14 +25,14 @@ pub struct RenderArgs {
     pub env: String,
     /// neural, sh, wavelet, sg (at 64 numbers per channel), gt, or both (neural and gt,
     /// with the DSSIM of neural against gt).
-    #[arg(long, default_value = "both", value_parser = ["neural", "sh", "wavelet", "sg", "gt", "both"])]
-    pub method: String,
+    #[arg(long, value_enum, default_value_t = RenderMethod::Both)]
+    pub method: RenderMethod,
     /// Light rotation about the up (z) axis in degrees: the rotation net in latent space
     /// (SH and SG rotate exactly, the wavelets and the ground truth rotate the map).
     #[arg(long, default_value_t = 0.0)]
     pub rotate: f32,
     #[arg(long, default_value = "128x128")]
-    pub res: String,
+    pub res: Res,
     /// Output folder.
     #[arg(long, default_value = "out")]
     pub out: std::path::PathBuf,
@@ -53,7 +54,7 @@ pub fn render(
         p,
         models,
         n,
-    } = a.common.setup(opts, requested, &a.res, 1, &a.out)?;
+    } = a.common.setup(opts, requested, a.res, 1, &a.out)?;
     let light = load_light(&a.env, n)?;
     let rot = light_rotation(a.rotate);
     let r6 = light_r6(a.rotate);
@@ -68,7 +69,7 @@ pub fn render(
             String::new()
         },
         app.name().to_uppercase(),
-        a.method,
+        a.method.name(),
         ctx.caps().device_name,
         p
     );
@@ -77,8 +78,9 @@ pub fn render(
     } else {
         light.clone()
     };
+    let methods = a.method.methods();
     let mut images: Vec<(String, Image)> = Vec::new();
-    if a.method == "neural" || a.method == "both" {
+    if methods.contains(&Method::Neural) {
         let v = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
         print_precompute(&v);
         let f = neural_frame(&ctx, p, &models, &v.lat, &light, r6)?;
@@ -88,7 +90,7 @@ pub fn render(
             shading::to_image(w, h, &v.lat.index, &f.rgb),
         ));
     }
-    if let Some(Method::Basis(basis)) = Method::parse(&a.method) {
+    if let Some(&Method::Basis(basis)) = methods.iter().find(|m| matches!(m, Method::Basis(_))) {
         let b = basis.budgets();
         let fit = SgFit::default();
         let tc = Instant::now();
@@ -119,9 +121,9 @@ pub fn render(
                 "CPU (wall clock; no device kernel)"
             }
         );
-        images.push((a.method.clone(), cmp::frame_image(&v, &f.rgb)));
+        images.push((basis.name().into(), cmp::frame_image(&v, &f.rgb)));
     }
-    if a.method == "gt" || a.method == "both" {
+    if methods.contains(&Method::GroundTruth) {
         let tg = Instant::now();
         let (index, mut vals) = shading::ground_truth(&ctx, &scene, w, h, app, &[&lit], 64)?;
         println!(

@@ -10,6 +10,7 @@ use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::ContextOptions;
 
 use crate::apps::*;
+use crate::choices::*;
 
 /// `nbf stress`.
 #[derive(clap::Args)]
@@ -19,7 +20,7 @@ pub struct StressArgs {
     #[arg(long, default_value = "builtin:sky")]
     pub env: String,
     #[arg(long, default_value = "24x24")]
-    pub res: String,
+    pub res: Res,
     #[arg(long, default_value = "out/stress")]
     pub out: std::path::PathBuf,
     #[command(flatten)]
@@ -41,7 +42,7 @@ pub fn stress(
         p,
         models,
         n,
-    } = a.common.setup(opts, requested, &a.res, 1, &a.out)?;
+    } = a.common.setup(opts, requested, a.res, 1, &a.out)?;
     let light = load_light(&a.env, n)?;
     println!(
         "nbf stress: {} under {}, {w}x{h}, {}, on {} ({p:?})",

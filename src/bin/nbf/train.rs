@@ -7,6 +7,8 @@ use crate::training;
 pub use crate::training::TrainOptionsCli;
 use nbf::vk::ContextOptions;
 
+use crate::choices::{HeadChoice, LightNormRule, LossChoice, PairsChoice, PaletteChoice};
+
 /// What a training command says in a build without the feature.
 #[cfg(not(feature = "train"))]
 pub fn without_training() -> anyhow::Error {
@@ -39,8 +41,8 @@ pub struct DatasetArgs {
     /// The lights' colours: full (saturated colours and dark channels
     /// too, coloured casts on the real HDRIs) or soft (every channel at
     /// least half of the largest).
-    #[arg(long, default_value = "full", value_parser = ["full", "soft"])]
-    pub palette: String,
+    #[arg(long, value_enum, default_value_t = PaletteChoice::Full)]
+    pub palette: PaletteChoice,
 }
 
 #[derive(clap::Args)]
@@ -68,8 +70,8 @@ pub struct TrainArgs {
     pub every: usize,
     /// dpi (with transport maps), tpi (with visibility and BRDF slices), or rotation
     /// (the rotation net in the latent space of --encoder, which stays fixed).
-    #[arg(long, default_value = "dpi")]
-    pub head: String,
+    #[arg(long, value_enum, default_value_t = HeadChoice::Dpi)]
+    pub head: HeadChoice,
     /// A trained encoder (RUN/encoder.safetensors) that stays fixed: the rotation net
     /// works in its latent space; with dpi/tpi only the head trains, on latents and
     /// targets computed once (the fast second stage).
@@ -81,8 +83,8 @@ pub struct TrainArgs {
     pub init: Option<std::path::PathBuf>,
     /// Joint stage: which light/pixel pairs of a batch are samples: all (batch² per
     /// step) or diagonal (batch per step, as runs before it existed).
-    #[arg(long, default_value = "all")]
-    pub pairs: String,
+    #[arg(long, value_enum, default_value_t = PairsChoice::All)]
+    pub pairs: PairsChoice,
     /// With --encoder: extra training lights made as tinted mixtures of three (targets
     /// by linearity, no quadrature), against overfitting to the training lights.
     #[arg(long, default_value_t = 0)]
@@ -94,13 +96,13 @@ pub struct TrainArgs {
     /// With --encoder (dpi/tpi): the head's loss, relative (|x - y| / (|y| + 0.01) per
     /// channel) or shared (one scale per sample, mean_c |y| + 0.01: no pull towards
     /// low predictions on the channels the latents hold least).
-    #[arg(long, default_value = "relative")]
-    pub loss: String,
+    #[arg(long, value_enum, default_value_t = LossChoice::Relative)]
+    pub loss: LossChoice,
     /// How lights are scaled before the encoder sees them: per-channel (each channel
     /// to mean 1; the joint stage's default) or mean (one factor). The joint stage
     /// records it in its encoder's file; with --encoder it is the encoder's rule.
-    #[arg(long, value_parser = ["mean", "per-channel"])]
-    pub light_norm: Option<String>,
+    #[arg(long, value_enum)]
+    pub light_norm: Option<LightNormRule>,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -146,7 +148,15 @@ pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
         palette,
     } = a;
     training::dataset(
-        opts, &out, lights, transport, seed, n, validation, &envmaps, &palette,
+        opts,
+        &out,
+        lights,
+        transport,
+        seed,
+        n,
+        validation,
+        &envmaps,
+        palette.into(),
     )
 }
 
@@ -182,24 +192,36 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             pairs,
             mixes,
             loss,
-            light_norm: light_norm.as_deref().and_then(nbf::nn::LightNorm::parse),
+            light_norm: light_norm.map(nbf::nn::LightNorm::from),
         };
-        match (head.as_str(), &encoder) {
-            ("rotation", _) => {
-                training::train_rotation_cli(&data, &val, &out, encoder.as_deref(), t, quiet)
+        use nbf::train::trainer::App;
+        let app = match head {
+            HeadChoice::Rotation => {
+                return training::train_rotation_cli(
+                    &data,
+                    &val,
+                    &out,
+                    encoder.as_deref(),
+                    t,
+                    quiet,
+                );
             }
-            (_, Some(enc)) => training::train_latent(
+            HeadChoice::Dpi => App::Dpi,
+            HeadChoice::Tpi => App::Tpi,
+        };
+        match &encoder {
+            Some(enc) => training::train_latent(
                 &data,
                 extra_lights.as_deref(),
                 &val,
                 &out,
                 enc,
                 init.as_deref(),
-                &head,
+                app,
                 t,
                 quiet,
             ),
-            _ => training::train(&data, &val, &out, &head, t, quiet),
+            None => training::train(&data, &val, &out, app, t, quiet),
         }
     }
 }

@@ -1,0 +1,743 @@
+//! The training stages as whole jobs, as `nbf train` and `nbf eval` run
+//! them: each reads its data folders, trains (resuming from the output
+//! folder's checkpoint), and writes what it made — the fp16 weights the
+//! kernels read, fp32 masters in `fp32/` (to fine-tune from without the
+//! checkpoint), the training curve (csv and png) and a manifest. Progress
+//! goes to a callback; the caller shows it and prints the report.
+//!
+//! - [`joint_stage`]: encoder, decoder and the DPI (or TPI) head together;
+//! - [`head_stage`]: a head alone in a fixed encoder's latent space;
+//! - [`rotation_stage`]: the rotation net in a fixed encoder's latent space;
+//! - [`evaluate_run`] and [`ship`]: the held-out comparison of a run, and
+//!   its weights copied (with masters and a manifest) to a models folder.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::Device;
+
+use super::data::{apply_light_norm, load_kind};
+use super::latent::{LatentData, train_head};
+use super::model::HeadLoss;
+use super::trainer::{
+    App, LogPoint, ProductModel, TrainOptions, rotation_error, train_product, train_rotation,
+    validate,
+};
+use super::{TrainConvNet, TrainMlp, eval};
+use crate::error::{Error, Result};
+use crate::hash::fnv1a_of;
+use crate::nn::{ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec, WeightsDtype};
+use crate::scene::MapKind;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::Context;
+
+/// A candle error of a stage, named by what the stage was doing.
+fn tr(stage: &str) -> impl FnOnce(candle_core::Error) -> Error + '_ {
+    move |e| Error::Training {
+        stage: stage.to_string(),
+        why: e.to_string(),
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// A JSON number, or null for NaN/Inf (which JSON cannot hold).
+fn json_num(v: f32) -> String {
+    if v.is_finite() {
+        v.to_string()
+    } else {
+        "null".into()
+    }
+}
+
+/// The per-pixel map kinds of an application's training data.
+pub fn per_pixel_kinds(app: App) -> &'static [&'static str] {
+    match app {
+        App::Dpi => &["transport"],
+        App::Tpi => &["visibility", "brdf"],
+    }
+}
+
+/// The network spec of an application's head.
+fn head_spec(spec: &NetSpec, app: App) -> &MlpSpec {
+    match app {
+        App::Dpi => &spec.dpi,
+        App::Tpi => &spec.tpi,
+    }
+}
+
+/// The light maps of `dir` (and of `extra`) and its per-pixel maps of
+/// `kinds`, refused when a kind is missing or a map is not `n`×`n`.
+#[allow(clippy::type_complexity)]
+pub fn load_maps(
+    dir: &Path,
+    extra: Option<&Path>,
+    kinds: &[&str],
+    n: usize,
+) -> Result<(Vec<SphericalMap>, Vec<Vec<SphericalMap>>)> {
+    let bad = |d: &Path, why: String| Error::BadFile {
+        path: d.to_path_buf(),
+        why,
+    };
+    let mut lights = load_kind(dir, "light")?;
+    if let Some(e) = extra {
+        let more = load_kind(e, "light")?;
+        if more.is_empty() {
+            return Err(bad(e, "no light shards".into()));
+        }
+        lights.extend(more);
+    }
+    let pp: Vec<_> = kinds
+        .iter()
+        .map(|k| load_kind(dir, k))
+        .collect::<Result<_>>()?;
+    for (what, m) in std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&pp)) {
+        if m.is_empty() {
+            return Err(bad(dir, format!("no {what} shards")));
+        }
+        if let Some(x) = m.iter().find(|x| x.n != n) {
+            return Err(bad(
+                dir,
+                format!("{what} maps of {0}x{0}, the networks take {n}x{n}", x.n),
+            ));
+        }
+    }
+    Ok((lights, pp))
+}
+
+/// The light rule of a stage on a fixed encoder: the encoder file's
+/// (`norm`), and an error when the caller asked for another.
+pub fn check_light_norm(
+    asked: Option<LightNorm>,
+    norm: LightNorm,
+    encoder: &Path,
+) -> Result<LightNorm> {
+    if let Some(asked) = asked.filter(|&a| a != norm) {
+        return Err(Error::BadFile {
+            path: encoder.to_path_buf(),
+            why: format!(
+                "trained on the {} light rule, not the {} rule asked for",
+                norm.as_str(),
+                asked.as_str()
+            ),
+        });
+    }
+    Ok(norm)
+}
+
+/// A training curve file: `curve` (created with its header when new) open
+/// for appending.
+fn open_curve(curve: &Path) -> Result<std::fs::File> {
+    if !curve.exists() {
+        std::fs::write(curve, "step,loss,l_ed,l_dpi,val_dpi\n").map_err(io(curve))?;
+    }
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(curve)
+        .map_err(io(curve))
+}
+
+/// Writes `w` as OUT/FILE (fp16) and OUT/fp32/FILE (fp32).
+fn save_fp16_and_master(
+    out: &Path,
+    file: &str,
+    mut save: impl FnMut(&Path, WeightsDtype) -> Result<()>,
+) -> Result<()> {
+    let masters = out.join("fp32");
+    std::fs::create_dir_all(&masters).map_err(io(&masters))?;
+    save(&out.join(file), WeightsDtype::F16)?;
+    save(&masters.join(file), WeightsDtype::F32)
+}
+
+/// A stage's data folders (`nbf dataset` output).
+#[derive(Clone, Copy, Debug)]
+pub struct Folders<'a> {
+    /// Training data.
+    pub data: &'a Path,
+    /// Validation data (`nbf dataset --validation`).
+    pub val: &'a Path,
+}
+
+/// What a stage reached.
+#[derive(Clone, Debug)]
+pub struct StageReport {
+    /// The step the weights are from.
+    pub step: usize,
+    /// The last logged training loss (NaN when none was logged).
+    pub loss: f32,
+    /// The validation error of the written weights (the stage's own
+    /// measure: the relative error of a head, the latent L1 of the rotation net).
+    pub val: f32,
+    /// Wall-clock seconds of the stage.
+    pub seconds: f64,
+}
+
+/// What [`joint_stage`] and [`head_stage`] tell before they train.
+#[derive(Clone, Debug)]
+pub struct StageData {
+    pub lights: usize,
+    pub pixels: usize,
+    /// Samples the validation runs on.
+    pub validation: usize,
+    /// Seconds spent loading (and for a head stage, encoding) the data.
+    pub load_s: f64,
+}
+
+/// The joint stage: encoder, decoder and `app`'s head trained together on
+/// DATA (validated on VAL) into `o.out`: the weights, `fp32/` masters,
+/// `curve.csv`/`curve.png` and `manifest.json`.
+pub fn joint_stage(
+    spec: &NetSpec,
+    app: App,
+    Folders { data, val }: Folders,
+    o: &TrainOptions,
+    norm: LightNorm,
+    on_data: impl FnOnce(&StageData),
+    mut on_step: impl FnMut(&LogPoint),
+) -> Result<StageReport> {
+    let t0 = Instant::now();
+    let name = app.name();
+    let kinds = per_pixel_kinds(app);
+    let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
+    let (mut vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
+    apply_light_norm(&mut lights, norm);
+    apply_light_norm(&mut vl, norm);
+    let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
+    let vp: Vec<&[_]> = vpp.iter().map(|v| &v[..]).collect();
+    on_data(&StageData {
+        lights: lights.len(),
+        pixels: pp[0].len(),
+        validation: vp.iter().map(|v| v.len()).fold(vl.len(), usize::min),
+        load_s: t0.elapsed().as_secs_f64(),
+    });
+    let out = &o.out;
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let curve = out.join("curve.csv");
+    let mut csv = open_curve(&curve)?;
+    let (m, log, step) = train_product(spec, app, (&lights, &pp), (&vl, &vp), o, |p| {
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{}",
+            p.step, p.loss, p.l_ed, p.l_dpi, p.val_dpi
+        );
+        on_step(p);
+    })
+    .map_err(tr("joint stage"))?;
+    drop(csv);
+    let points = super::curve::read_csv(&curve)?;
+    super::curve::plot(&points, &out.join("curve.png"))?;
+    let export = tr("exporting the joint stage's weights");
+    let (enc, dec, net) = (
+        m.encoder.export().map_err(export)?,
+        m.decoder.export().map_err(tr("exporting the decoder"))?,
+        m.net.export().map_err(tr("exporting the head"))?,
+    );
+    save_fp16_and_master(out, "encoder.safetensors", |p, d| {
+        enc.save_encoder(p, &spec.encoder, d, norm)
+    })?;
+    save_fp16_and_master(out, "decoder.safetensors", |p, d| {
+        dec.save(p, "decoder", &spec.decoder, d)
+    })?;
+    save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
+        net.save(p, name, head_spec(spec, app), d)
+    })?;
+    // The last logged losses (of this run, or from curve.csv when the
+    // checkpoint was already at `steps`), and the validation error now.
+    let last = log
+        .last()
+        .copied()
+        .or_else(|| points.iter().rev().find(|p| p.step == step).copied())
+        .unwrap_or(LogPoint {
+            step,
+            ..Default::default()
+        });
+    // Validated at the last step already (every checkpoint step is): reuse it.
+    let val_last = match log.last() {
+        Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
+        _ => validate(&m, &vl, &vp, &Device::Cpu).map_err(tr("validation"))?,
+    };
+    let manifest = format!(
+        "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
+        fnv1a_of(format!("{spec:?}").as_bytes()),
+        norm.as_str(),
+        data.display(),
+        last.step,
+        o.batch,
+        o.lr,
+        o.seed,
+        json_num(last.loss),
+        json_num(last.l_ed),
+        json_num(last.l_dpi),
+        json_num(val_last)
+    );
+    let mp = out.join("manifest.json");
+    std::fs::write(&mp, manifest).map_err(io(&mp))?;
+    Ok(StageReport {
+        step: last.step,
+        loss: last.loss,
+        val: val_last,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// A head stage's inputs beyond the options.
+#[derive(Clone, Debug)]
+pub struct HeadStage<'a> {
+    pub app: App,
+    /// Training data (lights and per-pixel maps).
+    pub data: &'a Path,
+    /// A folder of more training lights added to DATA's.
+    pub extra_lights: Option<&'a Path>,
+    /// Validation data.
+    pub val: &'a Path,
+    /// The fixed encoder whose latent space the head works in.
+    pub encoder: &'a Path,
+    /// The head's starting weights (None: seeded He initialisation).
+    pub init: Option<&'a Path>,
+    /// Tinted mixtures of three training lights added as lights.
+    pub mixes: usize,
+    pub loss: HeadLoss,
+    /// The light rule asked for (None: the encoder's).
+    pub light_norm: Option<LightNorm>,
+}
+
+/// The second stage: `s.app`'s head alone on the fixed encoder's latents
+/// (see [`crate::train::latent`]); writes OUT/NAME.safetensors (and its
+/// master), OUT/NAME-manifest.json and OUT/NAME-curve.{csv,png}.
+pub fn head_stage(
+    spec: &NetSpec,
+    s: &HeadStage,
+    o: &TrainOptions,
+    on_data: impl FnOnce(&StageData),
+    mut on_step: impl FnMut(&LogPoint),
+) -> Result<StageReport> {
+    let name = s.app.name();
+    let hs = head_spec(spec, s.app);
+    let kinds = per_pixel_kinds(s.app);
+    let dev = Device::Cpu;
+    let (enc_w, norm) = ConvWeights::load_encoder(s.encoder, &spec.encoder)?;
+    let norm = check_light_norm(s.light_norm, norm, s.encoder)?;
+    let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev)
+        .map_err(tr("loading the encoder"))?;
+    let init_w = match s.init {
+        Some(p) => MlpWeights::load(p, name, hs)?,
+        None => MlpWeights::random(hs, o.seed),
+    };
+    let t0 = Instant::now();
+    let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> Result<LatentData> {
+        let (mut lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
+        apply_light_norm(&mut lights, norm);
+        let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
+        LatentData::new(&enc, &lights, &refs, mixes, o.seed, norm, &dev)
+            .map_err(tr("encoding the data"))
+    };
+    let train = load(s.data, s.extra_lights, s.mixes)?;
+    let vald = load(s.val, None, 0)?;
+    on_data(&StageData {
+        lights: train.n_lights,
+        pixels: train.n_pixels,
+        validation: vald.n_lights * vald.n_pixels,
+        load_s: t0.elapsed().as_secs_f64(),
+    });
+    let out = &o.out;
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let curve = out.join(format!("{name}-curve.csv"));
+    let mut csv = open_curve(&curve)?;
+    let t1 = Instant::now();
+    let (net, log, step) = train_head(name, hs, &init_w, &train, &vald, o, s.loss, |p| {
+        let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
+        on_step(p);
+    })
+    .map_err(tr("head stage"))?;
+    drop(csv);
+    let points = super::curve::read_csv(&curve)?;
+    super::curve::plot(&points, &out.join(format!("{name}-curve.png")))?;
+    let w = net.export().map_err(tr("exporting the head"))?;
+    save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
+        w.save(p, name, hs, d)
+    })?;
+    let val_last = match log.last() {
+        Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
+        _ => vald.error(&net).map_err(tr("validation"))?,
+    };
+    let last_loss = log.last().map_or(f32::NAN, |p| p.loss);
+    let encoder_bytes = std::fs::read(s.encoder).map_err(io(s.encoder))?;
+    let mp = out.join(format!("{name}-manifest.json"));
+    std::fs::write(
+        &mp,
+        format!(
+            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"val_rel_error\":{}}}\n",
+            s.encoder.display(),
+            fnv1a_of(&encoder_bytes),
+            s.init.map_or("he".into(), |p| p.display().to_string()),
+            s.data.display(),
+            s.extra_lights
+                .map_or(String::new(), |p| p.display().to_string()),
+            train.n_lights - train.mixes.len(),
+            train.mixes.len(),
+            train.n_pixels,
+            o.batch,
+            o.lr,
+            o.seed,
+            s.loss.name(),
+            json_num(last_loss),
+            json_num(val_last)
+        ),
+    )
+    .map_err(io(&mp))?;
+    Ok(StageReport {
+        step,
+        loss: last_loss,
+        val: val_last,
+        seconds: t1.elapsed().as_secs_f64(),
+    })
+}
+
+/// The rotation net in the latent space of the fixed `encoder`, trained on
+/// DATA's lights (validated on VAL's) into OUT/rotation.safetensors (and
+/// its master) with OUT/rotation-manifest.json.
+pub fn rotation_stage(
+    spec: &NetSpec,
+    Folders { data, val }: Folders,
+    encoder: &Path,
+    light_norm: Option<LightNorm>,
+    o: &TrainOptions,
+    on_data: impl FnOnce(usize),
+    on_step: impl FnMut(&LogPoint),
+) -> Result<StageReport> {
+    let t0 = Instant::now();
+    let (enc, norm) = ConvWeights::load_encoder(encoder, &spec.encoder)?;
+    let norm = check_light_norm(light_norm, norm, encoder)?;
+    let (mut lights, mut vl) = (load_kind(data, "light")?, load_kind(val, "light")?);
+    apply_light_norm(&mut lights, norm);
+    apply_light_norm(&mut vl, norm);
+    on_data(lights.len());
+    let (net, log, step) =
+        train_rotation(spec, &enc, &lights, &vl, o, on_step).map_err(tr("rotation stage"))?;
+    let out = &o.out;
+    let w = net.export().map_err(tr("exporting the rotation net"))?;
+    save_fp16_and_master(out, "rotation.safetensors", |p, d| {
+        w.save(p, "rotation", &spec.rotation, d)
+    })?;
+    let val = log
+        .iter()
+        .rev()
+        .find(|p| p.val_dpi.is_finite())
+        .map_or(f32::NAN, |p| p.val_dpi);
+    let mp = out.join("rotation-manifest.json");
+    std::fs::write(
+        &mp,
+        format!(
+            "{{\"encoder\":\"{}\",\"steps\":{step},\"val_latent_l1\":{}}}\n",
+            encoder.display(),
+            json_num(val)
+        ),
+    )
+    .map_err(io(&mp))?;
+    Ok(StageReport {
+        step,
+        loss: log.last().map_or(f32::NAN, |p| p.loss),
+        val,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The weights file of `name`: from the heads folder when it has one, else RUN's.
+pub fn head_file(run: &Path, heads: Option<&Path>, name: &str) -> Option<PathBuf> {
+    let f = format!("{name}.safetensors");
+    heads
+        .map(|h| h.join(&f))
+        .filter(|p| p.exists())
+        .or_else(|| Some(run.join(&f)).filter(|p| p.exists()))
+}
+
+/// A training run's networks, loaded for evaluation.
+pub struct RunModels {
+    /// Encoder, decoder and the DPI head.
+    pub dpi: ProductModel,
+    pub dpi_file: PathBuf,
+    pub tpi: Option<TrainMlp>,
+    pub rotation: Option<TrainMlp>,
+    pub light_norm: LightNorm,
+}
+
+/// Loads RUN's encoder and decoder and the DPI, TPI and rotation heads
+/// (from HEADS where it has them, else RUN's; the TPI and rotation heads
+/// when there are any).
+pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunModels> {
+    let dev = Device::Cpu;
+    let dpi_file = head_file(run, heads, "dpi").ok_or_else(|| Error::BadFile {
+        path: run.to_path_buf(),
+        why: "no dpi.safetensors".into(),
+    })?;
+    let (encoder, norm) =
+        ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
+    let load = tr("loading the run's networks");
+    let dpi = ProductModel {
+        spec: spec.clone(),
+        head: App::Dpi,
+        encoder: TrainConvNet::from_weights(&spec.encoder, &encoder, &dev).map_err(load)?,
+        decoder: TrainConvNet::from_weights(
+            &spec.decoder,
+            &ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
+            &dev,
+        )
+        .map_err(tr("loading the decoder"))?,
+        net: TrainMlp::from_weights(
+            &spec.dpi,
+            &MlpWeights::load(&dpi_file, "dpi", &spec.dpi)?,
+            &dev,
+        )
+        .map_err(tr("loading the DPI head"))?,
+    };
+    let load_head = |name: &str, hs: &MlpSpec| -> Result<Option<TrainMlp>> {
+        match head_file(run, heads, name) {
+            Some(p) => Ok(Some(
+                TrainMlp::from_weights(hs, &MlpWeights::load(&p, name, hs)?, &dev)
+                    .map_err(tr("loading a head"))?,
+            )),
+            None => Ok(None),
+        }
+    };
+    Ok(RunModels {
+        tpi: load_head("tpi", &spec.tpi)?,
+        rotation: load_head("rotation", &spec.rotation)?,
+        dpi,
+        dpi_file,
+        light_norm: norm,
+    })
+}
+
+/// The held-out comparison of a run (see [`eval::evaluate`]): VAL's lights
+/// and per-pixel maps, and the view of `view_scene` at `view_size`², each
+/// method at equal storage. Returns the report's text (markdown).
+pub fn evaluate_run(
+    ctx: &Context,
+    m: &RunModels,
+    run: &Path,
+    val: &Path,
+    view_scene: &str,
+    view_size: u32,
+    sg_maps: usize,
+) -> Result<String> {
+    let spec = &m.dpi.spec;
+    let mut vl = load_kind(val, "light")?;
+    apply_light_norm(&mut vl, m.light_norm);
+    let vt = load_kind(val, "transport")?;
+    let vv = load_kind(val, "visibility")?;
+    let vb = load_kind(val, "brdf")?;
+    let scene = crate::scene::Scene::open(view_scene)?;
+    let (index, transport) = super::data::view_maps(
+        ctx,
+        &scene,
+        view_size,
+        view_size,
+        spec.encoder.map_size,
+        MapKind::Transport,
+    )?;
+    let sv = eval::ShadedView {
+        width: view_size as usize,
+        height: view_size as usize,
+        index,
+        transport,
+    };
+    let mut t = format!(
+        "weights: {} (encoder, decoder), {} (DPI){}{}; held-out data {}; shaded view {} at {}x{}\n\n",
+        run.display(),
+        m.dpi_file.display(),
+        m.tpi.as_ref().map_or(String::new(), |_| ", TPI".into()),
+        m.rotation
+            .as_ref()
+            .map_or(String::new(), |_| ", rotation".into()),
+        val.display(),
+        scene.name,
+        view_size,
+        view_size
+    );
+    t += &eval::evaluate(
+        &m.dpi,
+        eval::Heads {
+            tpi: m.tpi.as_ref(),
+            rotation: m.rotation.as_ref(),
+        },
+        &eval::HeldOut {
+            lights: &vl,
+            transport: &vt,
+            visibility: &vv,
+            brdf: &vb,
+            view: Some(&sv),
+        },
+        &eval::EvalOptions {
+            sg_maps,
+            ..Default::default()
+        },
+    )
+    .map_err(tr("evaluation"))?;
+    Ok(t)
+}
+
+/// What [`ship`] copied.
+#[derive(Clone, Debug)]
+pub struct ShipReport {
+    /// The networks shipped (encoder, decoder, dpi, and tpi/rotation when present).
+    pub networks: Vec<&'static str>,
+    /// The DPI head's error on the fixed regression set.
+    pub regression_dpi: f32,
+}
+
+/// Copies a run's weights (the heads from HEADS where it has them) to DIR
+/// with their fp32 masters and a manifest holding the run's manifest, the
+/// heads' manifests, the evaluation `table` and the errors on the fixed
+/// regression sets (the guards a later change is checked against). Every
+/// file is written to a temporary name and renamed.
+pub fn ship(
+    ctx: &Context,
+    m: &RunModels,
+    run: &Path,
+    heads: Option<&Path>,
+    dir: &Path,
+    table: &str,
+) -> Result<ShipReport> {
+    let spec = &m.dpi.spec;
+    let dev = Device::Cpu;
+    let norm = m.light_norm;
+    let (rl, rt) = super::data::regression_set(ctx, spec.encoder.map_size, norm)?;
+    let reg = validate(&m.dpi, &rl, &[&rt[..]], &dev).map_err(tr("regression set"))?;
+    // The TPI and rotation guards, when those heads ship.
+    let mut extra = String::new();
+    if let Some(net) = &m.tpi {
+        let [tl, tv, tb] = super::data::regression_tpi_set(ctx, spec.encoder.map_size, norm)?;
+        let mt = ProductModel {
+            spec: spec.clone(),
+            head: App::Tpi,
+            encoder: m.dpi.encoder.clone(),
+            decoder: m.dpi.decoder.clone(),
+            net: net.clone(),
+        };
+        let e = validate(&mt, &tl, &[&tv[..], &tb[..]], &dev).map_err(tr("TPI regression set"))?;
+        extra += &format!(",\"regression_tpi_rel_error\":{e}");
+    }
+    if let Some(net) = &m.rotation {
+        let e = rotation_error(&m.dpi.encoder, net, &rl).map_err(tr("rotation regression set"))?;
+        extra += &format!(",\"regression_rotation_latent_l1\":{e}");
+    }
+    std::fs::create_dir_all(dir.join("fp32")).map_err(io(dir))?;
+    let mut files = vec![
+        (run.join("encoder.safetensors"), "encoder"),
+        (run.join("decoder.safetensors"), "decoder"),
+        (m.dpi_file.clone(), "dpi"),
+    ];
+    for name in ["tpi", "rotation"] {
+        if let Some(p) = head_file(run, heads, name) {
+            files.push((p, name));
+        }
+    }
+    let copy = |src: &Path, dst: &Path| -> Result<()> {
+        let tmp = dst.with_extension("tmp");
+        std::fs::copy(src, &tmp).map_err(io(src))?;
+        std::fs::rename(&tmp, dst).map_err(io(dst))
+    };
+    let mut heads_json = Vec::new();
+    for (src, name) in &files {
+        copy(src, &dir.join(format!("{name}.safetensors")))?;
+        // The fp32 master beside it, when the stage wrote one; else from
+        // the stage's checkpoint (fp32 parameters).
+        let master = src
+            .with_file_name("fp32")
+            .join(format!("{name}.safetensors"));
+        let dst = dir.join("fp32").join(format!("{name}.safetensors"));
+        if master.exists() {
+            copy(&master, &dst)?;
+        } else {
+            master_from_checkpoint(spec, src, name, &dst)?;
+        }
+        // The second stage's manifest, when the file came from one.
+        let hm = src.with_file_name(format!("{name}-manifest.json"));
+        if let Ok(j) = std::fs::read_to_string(&hm) {
+            heads_json.push(format!("\"{name}\":{}", j.trim()));
+        }
+    }
+    let rm = run.join("manifest.json");
+    let run_manifest = std::fs::read_to_string(&rm).map_err(io(&rm))?;
+    // The training data's manifest, named by the run's manifest ("data":"DIR").
+    let data_dir = run_manifest
+        .split("\"data\":\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .unwrap_or("");
+    let dm = Path::new(data_dir).join("manifest.json");
+    let data_manifest = std::fs::read(&dm).map_err(io(&dm))?;
+    let manifest = format!(
+        "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{:?}}}\n",
+        run_manifest.trim(),
+        heads_json.join(","),
+        fnv1a_of(&data_manifest),
+        table
+    );
+    let mp = dir.join("manifest.json");
+    let tmp = mp.with_extension("tmp");
+    std::fs::write(&tmp, manifest).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, &mp).map_err(io(&mp))?;
+    Ok(ShipReport {
+        networks: files.iter().map(|f| f.1).collect(),
+        regression_dpi: reg,
+    })
+}
+
+/// Writes the fp32 master of network `name` to `dst` from the checkpoint
+/// of the stage that wrote `src` (NAME-checkpoint.safetensors beside it for
+/// a second-stage head, else the joint stage's checkpoint.safetensors);
+/// nothing when there is none.
+pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path) -> Result<()> {
+    use super::dense::DenseTrainer;
+    use super::joint::JointTrainer;
+    let dir = src.parent().unwrap_or(Path::new("."));
+    let f32 = WeightsDtype::F32;
+    let mlp_spec = match name {
+        "dpi" => Some(&spec.dpi),
+        "tpi" => Some(&spec.tpi),
+        "rotation" => Some(&spec.rotation),
+        _ => None,
+    };
+    let bad = |p: &Path, e: candle_core::Error| Error::BadFile {
+        path: p.to_path_buf(),
+        why: e.to_string(),
+    };
+    let own = dir.join(format!("{name}-checkpoint.safetensors"));
+    if let (Some(ms), true) = (mlp_spec, own.exists()) {
+        let mut t = DenseTrainer::from_weights(ms, &MlpWeights::random(ms, 0), 0.0)?;
+        t.load(&own).map_err(|e| bad(&own, e))?;
+        return t.export().save(dst, name, ms, f32);
+    }
+    let joint = dir.join("checkpoint.safetensors");
+    if !joint.exists() {
+        return Ok(());
+    }
+    let mut t = JointTrainer::from_weights(
+        spec,
+        App::Dpi,
+        &ConvWeights::random(&spec.encoder, 0),
+        &ConvWeights::random(&spec.decoder, 0),
+        &MlpWeights::random(&spec.dpi, 0),
+        0.0,
+    )?;
+    t.load(&joint).map_err(|e| bad(&joint, e))?;
+    match name {
+        "encoder" => {
+            let bytes = std::fs::read(src).map_err(io(src))?;
+            let norm = crate::nn::encoder_light_norm(&bytes, src)?;
+            t.encoder
+                .export()
+                .save_encoder(dst, &spec.encoder, f32, norm)
+        }
+        "decoder" => t.decoder.export().save(dst, name, &spec.decoder, f32),
+        "dpi" => t.net.export().save(dst, name, &spec.dpi, f32),
+        _ => Ok(()),
+    }
+}
