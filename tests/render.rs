@@ -291,8 +291,8 @@ fn classical_frames_equal_their_scalar_bases() {
     // largest is the prefix the tracing pass promises.
     use nbf::basis::{haar, sg, sh};
     use nbf::render::methods::{
-        Budgets, LightCoefficients, SgFit, sg_frame, sh_frame, trace_view_coefficients,
-        wavelet_frame,
+        Budgets, LightCoefficients, SgFit, ViewRequest, sg_frame, sh_frame,
+        trace_view_coefficients, wavelet_frame,
     };
     let ctx = common::ctx();
     let n = 32;
@@ -311,7 +311,15 @@ fn classical_frames_equal_their_scalar_bases() {
     let lc = LightCoefficients::new(&light, &b, fit);
     for (name, app) in [("builtin:sphere", App::Dpi), ("builtin:glossy", App::Tpi)] {
         let scene = Scene::open(name).unwrap();
-        let v = trace_view_coefficients(&ctx, &scene, (6, 5), app, &[&light], &b, fit, 4).unwrap();
+        let req = ViewRequest {
+            scene: &scene,
+            size: (6, 5),
+            app,
+            lights: &[&light],
+            budgets: &b,
+            fit,
+        };
+        let v = trace_view_coefficients(&ctx, &req, 4).unwrap();
         assert!(v.pixels() > 3, "{name}");
         let k = v.maps_per_pixel();
         let check = |got: &[[f32; 3]], want: &dyn Fn(usize) -> [f64; 3], what: &str, tol: f64| {

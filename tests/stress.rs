@@ -7,7 +7,7 @@ mod common;
 use nbf::kernels::Precision;
 use nbf::nn::models::Models;
 use nbf::precompute::{App, PrecomputeOptions, precompute};
-use nbf::render::methods::{Budgets, SgFit, trace_view_coefficients};
+use nbf::render::methods::{Budgets, SgFit, ViewRequest, trace_view_coefficients};
 use nbf::render::shading::builtin_sky;
 use nbf::render::stress::{self, StressLight};
 use nbf::scene::Scene;
@@ -30,12 +30,14 @@ fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
     let scene = Scene::open("builtin:sphere").unwrap();
     let v = trace_view_coefficients(
         &ctx,
-        &scene,
-        (9, 8),
-        App::Dpi,
-        &[&light, &ext],
-        &Budgets::equal_storage(),
-        SgFit::default(),
+        &ViewRequest {
+            scene: &scene,
+            size: (9, 8),
+            app: App::Dpi,
+            lights: &[&light, &ext],
+            budgets: &Budgets::equal_storage(),
+            fit: SgFit::default(),
+        },
         16,
     )
     .unwrap();
@@ -201,12 +203,14 @@ fn uniform_lights_keep_their_colour() {
     let (w, h) = (13, 11);
     let v = trace_view_coefficients(
         &ctx,
-        &scene,
-        (w, h),
-        App::Dpi,
-        &[&white],
-        &Budgets::equal_storage(),
-        SgFit::default(),
+        &ViewRequest {
+            scene: &scene,
+            size: (w, h),
+            app: App::Dpi,
+            lights: &[&white],
+            budgets: &Budgets::equal_storage(),
+            fit: SgFit::default(),
+        },
         16,
     )
     .unwrap();

@@ -300,19 +300,37 @@ impl ViewCoefficients {
     }
 }
 
-/// Traces the view once (batches of `batch` pixels) and keeps the ground
-/// truth under every light and each pixel's coefficients for `budgets`.
-#[allow(clippy::too_many_arguments)]
+/// What a tracing pass is asked for: the view (scene, camera, size), the
+/// application, the lights whose ground truth it keeps, and what each
+/// pixel's maps are reduced to for the bases (budgets and the SG fit).
+/// It is also the traced view's cache key (`render::view_cache`).
+#[derive(Clone, Copy, Debug)]
+pub struct ViewRequest<'a> {
+    pub scene: &'a Scene,
+    /// Width, height.
+    pub size: (u32, u32),
+    pub app: App,
+    pub lights: &'a [&'a SphericalMap],
+    pub budgets: &'a Budgets,
+    pub fit: SgFit,
+}
+
+/// Traces the view of `req` once (batches of `batch` pixels) and keeps the
+/// ground truth under every light and each pixel's coefficients for the
+/// budgets.
 pub fn trace_view_coefficients(
     ctx: &Context,
-    scene: &Scene,
-    (width, height): (u32, u32),
-    app: App,
-    lights: &[&SphericalMap],
-    budgets: &Budgets,
-    fit: SgFit,
+    req: &ViewRequest,
     batch: usize,
 ) -> Result<ViewCoefficients> {
+    let ViewRequest {
+        scene,
+        size: (width, height),
+        app,
+        lights,
+        budgets,
+        fit,
+    } = *req;
     let n = lights.first().map_or(128, |l| l.n);
     for l in lights {
         check_light(l, n, "compare light")?;

@@ -17,24 +17,24 @@ use std::path::{Path, PathBuf};
 use crate::basis::sg;
 use crate::error::{Error, Result};
 use crate::precompute::{App, fnv, hash_camera, hash_scene};
-use crate::scene::Scene;
-use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
 
-use super::methods::{Budgets, HaarChannel, SgFit, ViewCoefficients, trace_view_coefficients};
+use super::methods::{
+    Budgets, HaarChannel, ViewCoefficients, ViewRequest, trace_view_coefficients,
+};
 
 const MAGIC: &[u8; 8] = b"NBFVIEW\x01";
 
 /// The cache key of a traced view.
-#[allow(clippy::too_many_arguments)]
-pub fn view_key(
-    scene: &Scene,
-    (width, height): (u32, u32),
-    app: App,
-    lights: &[&SphericalMap],
-    budgets: &Budgets,
-    fit: SgFit,
-) -> u64 {
+pub fn view_key(req: &ViewRequest) -> u64 {
+    let ViewRequest {
+        scene,
+        size: (width, height),
+        app,
+        lights,
+        budgets,
+        fit,
+    } = *req;
     let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-view-v1");
     hash_scene(&mut h, scene);
@@ -368,19 +368,14 @@ pub struct ViewCacheUse {
 /// [`trace_view_coefficients`] through a cache in `cache_dir` (None: no
 /// cache). A file read back must match the request's pixels count and
 /// budgets as well as its key.
-#[allow(clippy::too_many_arguments)]
 pub fn trace_view_coefficients_cached(
     ctx: &Context,
-    scene: &Scene,
-    (width, height): (u32, u32),
-    app: App,
-    lights: &[&SphericalMap],
-    budgets: &Budgets,
-    fit: SgFit,
+    req: &ViewRequest,
     batch: usize,
     cache_dir: Option<&Path>,
 ) -> Result<(ViewCoefficients, ViewCacheUse)> {
-    let key = view_key(scene, (width, height), app, lights, budgets, fit);
+    let (lights, budgets) = (req.lights, req.budgets);
+    let key = view_key(req);
     let path = cache_dir.map(|d| view_cache_path(d, key));
     let mut used = ViewCacheUse::default();
     if let Some(path) = &path {
@@ -399,16 +394,7 @@ pub fn trace_view_coefficients_cached(
             Err(e) => used.rejected = Some(format!("{}: {e}", path.display())),
         }
     }
-    let v = trace_view_coefficients(
-        ctx,
-        scene,
-        (width, height),
-        app,
-        lights,
-        budgets,
-        fit,
-        batch,
-    )?;
+    let v = trace_view_coefficients(ctx, req, batch)?;
     if let Some(path) = &path {
         write_atomic(path, &encode_view(key, &v))?;
         used.written = Some(path.clone());

@@ -8,7 +8,8 @@ use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
 use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::methods::{
-    Budgets, LightCoefficients, SgFit, sg_frame, sh_frame, trace_view_coefficients, wavelet_frame,
+    Budgets, LightCoefficients, SgFit, ViewRequest, sg_frame, sh_frame, trace_view_coefficients,
+    wavelet_frame,
 };
 use nbf::render::shading::{NeuralShading, builtin_sky};
 use nbf::scene::Scene;
@@ -73,7 +74,15 @@ pub fn every_kernel(
     let small = builtin_sky(32);
     let lc = LightCoefficients::new(&small, &b, fit);
     for app in [App::Dpi, App::Tpi] {
-        let v = trace_view_coefficients(ctx, &scene, (3, 3), app, &[&small], &b, fit, 4).unwrap();
+        let req = ViewRequest {
+            scene: &scene,
+            size: (3, 3),
+            app,
+            lights: &[&small],
+            budgets: &b,
+            fit,
+        };
+        let v = trace_view_coefficients(ctx, &req, 4).unwrap();
         let f = sh_frame(ctx, &v, lc.sh.as_ref().unwrap(), lc.scale, 3, p).unwrap();
         if app == App::Dpi {
             frames.push(f.rgb);

@@ -159,14 +159,17 @@ pub(crate) fn traced_view(
     fit: SgFit,
     common: &CommonArgs,
 ) -> anyhow::Result<methods::ViewCoefficients> {
-    let (v, used) = nbf::render::view_cache::trace_view_coefficients_cached(
-        ctx,
+    let req = methods::ViewRequest {
         scene,
-        wh,
+        size: wh,
         app,
         lights,
-        b,
+        budgets: b,
         fit,
+    };
+    let (v, used) = nbf::render::view_cache::trace_view_coefficients_cached(
+        ctx,
+        &req,
         64,
         common.cache_dir().as_deref(),
     )?;
