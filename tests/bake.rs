@@ -41,11 +41,13 @@ fn failed(out: &std::process::Output) -> String {
 
 /// A tiny bake: the sphere at 20x20 under the built-in sky, 8 training and
 /// 2 held-out angles (with 4 training angles, 90° apart, the held-out
-/// angles do not improve: the head learns the angles, not the rotation).
+/// angles do not improve: the head learns the angles, not the rotation),
+/// 60 of the held-out pixels traced and validated on.
 fn tiny(out: &Path, steps: usize) -> BakeOptions {
     let mut o = BakeOptions::new(App::Dpi, out);
     o.width = 20;
     o.height = 20;
+    o.held_out_sample = 60;
     o.rotations = 8;
     o.held_out_rotations = 2;
     o.batch = 256;
@@ -73,11 +75,14 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     common::assert_clean(&ctx);
     assert_eq!(r.steps, 300);
     assert!(!r.resumed);
-    // 30 % of the valid pixels, without replacement; the rest held out.
+    // 30 % of the valid pixels, without replacement; the rest held out,
+    // 60 of them traced for validation.
     assert_eq!(
         r.train_pixels,
         (r.valid_pixels as f64 * 0.3).round() as usize
     );
+    assert!(r.valid_pixels - r.train_pixels > 60, "{}", r.valid_pixels);
+    assert_eq!(r.held_out_pixels, 60);
     // The shipped head errs by ~0.3 on this view (its colour cast under
     // the sky). 300 steps on 30 % of the pixels and 8 angles must bring the
     // pixels it never saw down 3x and the angles it never saw (between the

@@ -39,6 +39,10 @@ pub struct BakeOptions {
     pub height: u32,
     /// Share of the valid pixels the head trains on (the rest are held out).
     pub train_fraction: f64,
+    /// Held-out pixels the bake traces targets for, a seeded sample of the
+    /// rest (validation only: the tracing pass is most of a bake's fixed
+    /// cost, and a few thousand pixels measure the held-out error well).
+    pub held_out_sample: usize,
     /// Training angles per light about the up axis (0° is one of them).
     pub rotations: usize,
     /// Held-out angles per light (validation only).
@@ -66,8 +70,8 @@ pub struct BakeOptions {
 }
 
 impl BakeOptions {
-    /// The defaults for `app` into `out`: 128×128, 30 % of the pixels, 24
-    /// training and 8 held-out angles, 1024 pairs per step, lr 1e-3, and a
+    /// The defaults for `app` into `out`: 128×128, 30 % of the pixels (2,048
+    /// of the rest held out for validation), 24 training and 8 held-out angles, 1024 pairs per step, lr 1e-3, and a
     /// budget of 2.5 minutes for DPI and 4.5 for TPI (the TPI head is wider
     /// per pixel and its targets trace two maps).
     pub fn new(app: App, out: &Path) -> BakeOptions {
@@ -76,6 +80,7 @@ impl BakeOptions {
             width: 128,
             height: 128,
             train_fraction: 0.3,
+            held_out_sample: 2048,
             rotations: 24,
             held_out_rotations: 8,
             budget_s: match app {
@@ -140,6 +145,8 @@ pub struct BakeReport {
     pub head: &'static str,
     pub valid_pixels: usize,
     pub train_pixels: usize,
+    /// The held-out pixels validated on (a sample of the rest).
+    pub held_out_pixels: usize,
     pub steps: usize,
     /// Seconds spent on the targets and on training (all runs of a resumed bake).
     pub targets_s: f64,
@@ -370,17 +377,18 @@ impl BakeData {
 /// minutes trains on).
 fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOptions) -> u64 {
     let mut h = crate::hash::FNV_OFFSET;
-    fnv(&mut h, b"nbf-bake-v1");
+    fnv(&mut h, b"nbf-bake-v2");
     fnv(&mut h, &precompute::scene_key(scene).to_le_bytes());
     precompute::hash_camera(&mut h, &scene.camera);
     fnv(
         &mut h,
         format!(
-            "{:?}{}x{}{}{}{}{}{}{}{:?}",
+            "{:?}{}x{}{}/{}{}{}{}{}{}{:?}",
             o.app,
             o.width,
             o.height,
             o.train_fraction,
+            o.held_out_sample,
             o.rotations,
             o.held_out_rotations,
             o.batch,
@@ -647,6 +655,7 @@ pub fn bake(
         head: head_name,
         valid_pixels: lat.index.len(),
         train_pixels: data.train_pixels.len(),
+        held_out_pixels: data.held_pixels.len(),
         steps,
         targets_s,
         train_s,
@@ -763,11 +772,26 @@ fn make_data(
     }
     drop(r);
     let rows = rotated.len();
-    let targets = view_targets(ctx, scene, o, n, &rotated, lat, progress)?;
-    let pixels = lat.index.len();
+    // The pixels traced: the training sample and a sample of the rest, in
+    // the valid-pixel order; the data's pixels are positions in this list.
+    let (train_all, held_all) = split_pixels(lat.index.len(), o.train_fraction, o.seed);
+    let held_sample = sample_sorted(&held_all, o.held_out_sample.max(1), o.seed ^ 0x4E1D);
+    let mut traced: Vec<u32> = train_all.iter().chain(&held_sample).copied().collect();
+    traced.sort_unstable();
+    let position = |list: &[u32]| -> Vec<u32> {
+        list.iter()
+            .map(|p| traced.binary_search(p).expect("traced holds it") as u32)
+            .collect()
+    };
+    let (train_pixels, held_pixels) = (position(&train_all), position(&held_sample));
+    let targets = view_targets(ctx, scene, o, n, &rotated, lat, &traced, progress)?;
+    let pixels = traced.len();
     let width = lat.maps_per_pixel() * lat.latent;
-    let pz: Vec<f32> = lat.data.iter().map(|v| v.to_f32()).collect();
-    let (train_pixels, held_pixels) = split_pixels(pixels, o.train_fraction, o.seed);
+    let pz: Vec<f32> = traced
+        .iter()
+        .flat_map(|&p| &lat.data[p as usize * width..(p as usize + 1) * width])
+        .map(|v| v.to_f32())
+        .collect();
     let dev = Device::Cpu;
     let t = |e: candle_core::Error| Error::arg("bake", e.to_string());
     Ok(BakeData {
@@ -782,11 +806,29 @@ fn make_data(
     })
 }
 
-/// Every valid pixel's product with every light of `lights`, as
-/// (light, pixel, channel) rows: the maps traced in batches (one tracing
-/// pass), each batch reduced by one fp32 matrix product per channel
-/// (sums of N² non-negative terms: relative error ~1e-6, far below the
-/// loss's 0.01 floor).
+/// `count` of `list` drawn without replacement (seeded), in `list`'s order;
+/// all of it when it holds no more.
+fn sample_sorted(list: &[u32], count: usize, seed: u64) -> Vec<u32> {
+    if list.len() <= count {
+        return list.to_vec();
+    }
+    let mut idx = list.to_vec();
+    let mut rng = Rng::new(seed);
+    for i in 0..count {
+        let j = i + rng.below(idx.len() - i);
+        idx.swap(i, j);
+    }
+    idx.truncate(count);
+    idx.sort_unstable();
+    idx
+}
+
+/// The product of each pixel of `traced` (positions in the valid-pixel
+/// order) with every light of `lights`, as (light, traced pixel, channel)
+/// rows: the maps traced in batches (one tracing pass), each batch reduced
+/// by one fp32 matrix product per channel (sums of N² non-negative terms:
+/// relative error ~1e-6, far below the loss's 0.01 floor).
+#[allow(clippy::too_many_arguments)]
 fn view_targets(
     ctx: &Context,
     scene: &Scene,
@@ -794,11 +836,12 @@ fn view_targets(
     n: usize,
     lights: &[SphericalMap],
     lat: &Latents,
+    traced: &[u32],
     progress: &mut impl FnMut(&Progress),
 ) -> Result<Vec<f32>> {
     let texels = n * n;
     let k = lights.len();
-    let pixels = lat.index.len();
+    let pixels = traced.len();
     let dw = texel_solid_angle(n);
     // Per channel, the lights as a (k, texels) matrix.
     let lmat: Vec<Vec<f32>> = (0..3)
@@ -812,7 +855,7 @@ fn view_targets(
     let mut out = vec![0f32; k * pixels * 3];
     let per = o.app.kinds().len();
     let mut done = 0;
-    let index = shading::trace_view(
+    let index = shading::trace_view_subset(
         ctx,
         scene,
         o.width,
@@ -820,6 +863,7 @@ fn view_targets(
         n,
         o.app,
         64,
+        Some(traced),
         |first, maps| {
             let b = maps.len() / per;
             let mut pm = vec![0f32; b * texels];
@@ -941,7 +985,7 @@ fn manifest_json(
             "\"base_weights\":\"{}\",",
             "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
             "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
-            "\"valid_pixels\":{},\"train_pixels\":{},\"train_fraction\":{},",
+            "\"valid_pixels\":{},\"train_pixels\":{},\"held_out_pixels\":{},\"train_fraction\":{},",
             "\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"precision\":\"{:?}\",",
             "\"budget_s\":{},\"targets_s\":{:.1},\"train_s\":{:.1},",
             "\"before\":{},\"after\":{}}}\n"
@@ -965,6 +1009,7 @@ fn manifest_json(
         angles(held_angles),
         r.valid_pixels,
         r.train_pixels,
+        r.held_out_pixels,
         o.train_fraction,
         r.steps,
         o.batch,

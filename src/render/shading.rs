@@ -366,6 +366,25 @@ pub fn trace_view(
     n: usize,
     target: App,
     batch: usize,
+    each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+) -> Result<Vec<u32>> {
+    trace_view_subset(ctx, scene, width, height, n, target, batch, None, each)
+}
+
+/// [`trace_view`] for some of the valid pixels only: `subset` lists
+/// positions in the valid-pixel order (each below the count of valid
+/// pixels), and `each` gets positions in `subset`. None traces them all.
+/// Returns every valid pixel's image index, traced or not.
+#[allow(clippy::too_many_arguments)]
+pub fn trace_view_subset(
+    ctx: &Context,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+    n: usize,
+    target: App,
+    batch: usize,
+    subset: Option<&[u32]>,
     mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
 ) -> Result<Vec<u32>> {
     let bvh = SceneBvh::build(&scene.mesh);
@@ -378,7 +397,24 @@ pub fn trace_view(
         .iter()
         .map(|_| Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32))
         .collect::<Result<_>>()?;
-    for (b, chunk) in g.pixels.chunks(batch).enumerate() {
+    let chosen: Vec<_>;
+    let pixels = match subset {
+        None => &g.pixels[..],
+        Some(list) => {
+            if let Some(&bad) = list.iter().find(|&&i| i as usize >= g.pixels.len()) {
+                return Err(Error::arg(
+                    "trace_view",
+                    format!(
+                        "pixel {bad} of a subset, the view has {} valid pixels",
+                        g.pixels.len()
+                    ),
+                ));
+            }
+            chosen = list.iter().map(|&i| g.pixels[i as usize]).collect();
+            &chosen[..]
+        }
+    };
+    for (b, chunk) in pixels.chunks(batch).enumerate() {
         let buf = TransportMaps::upload_pixels(ctx, "view.pixels", chunk)?;
         ctx.run(|rec| {
             for (&kind, m) in kinds.iter().zip(&maps) {

@@ -37,6 +37,10 @@ pub struct BakeArgs {
     /// Share of the valid pixels trained on (the rest are held out).
     #[arg(long, default_value_t = 0.3)]
     pub fraction: f64,
+    /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
+    /// targets for the training pixels and these only).
+    #[arg(long, default_value_t = 2048)]
+    pub held_out_pixels: usize,
     /// Training angles per light about the up axis (0 degrees is one).
     #[arg(long, default_value_t = 24)]
     pub rotations: usize,
@@ -106,6 +110,7 @@ pub fn bake(
     }
     o.max_steps = a.steps;
     o.train_fraction = a.fraction;
+    o.held_out_sample = a.held_out_pixels;
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
     o.batch = a.batch.max(1);
@@ -192,9 +197,10 @@ pub fn bake(
     let r = report?;
     warn_precompute(&r.precompute);
     println!(
-        "  {} valid pixels, {} trained on; {} steps; targets {:.1} s, training {:.1} s{}",
+        "  {} valid pixels, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
         r.valid_pixels,
         r.train_pixels,
+        r.held_out_pixels,
         r.steps,
         r.targets_s,
         r.train_s,
