@@ -170,7 +170,7 @@ fn precompute_writes_then_reuses_the_cache() {
     for (bad, what) in [
         (["--scene", "builtin:nope"], "built-in scenes are"),
         (["--res", "12"], "expected WxH"),
-        (["--target", "xyz"], "dpi or tpi"),
+        (["--target", "xyz"], "possible values: dpi, tpi"),
     ] {
         let out = nbf(&[&["precompute", "--quiet"][..], &bad[..]].concat());
         let err = String::from_utf8_lossy(&out.stderr);
