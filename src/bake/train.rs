@@ -855,7 +855,7 @@ fn view_targets(
     let mut out = vec![0f32; k * pixels * 3];
     let per = o.app.kinds().len();
     let mut done = 0;
-    let index = shading::trace_view_subset(
+    let index = shading::trace_view(
         ctx,
         scene,
         o.width,

@@ -342,7 +342,7 @@ pub fn trace_view_coefficients(
     let (mut shc, mut hc) = (Vec::new(), Vec::new());
     let mut sgc: Vec<Vec<[Vec<sg::Lobe>; 3]>> = vec![Vec::new(); budgets.sg_lobes.len()];
     let kinds = app.kinds().len();
-    let index = trace_view(ctx, scene, width, height, n, app, batch, |_, maps| {
+    let index = trace_view(ctx, scene, width, height, n, app, batch, None, |_, maps| {
         for (li, l) in lights.iter().enumerate() {
             let v: Vec<[f32; 3]> = maps.par_chunks(kinds).map(|m| product(l, m)).collect();
             gt[li].extend(v);

@@ -351,32 +351,15 @@ impl NeuralShading {
 pub type PixelValues = Vec<[f32; 3]>;
 
 /// Traces the maps `target` needs (DPI: transport; TPI: visibility, BRDF
-/// slice) of every valid pixel of a `width`×`height` view (the same
+/// slice) of the valid pixels of a `width`×`height` view (the same
 /// G-buffer as the precompute: the same pixels, in order) at `n`×`n`,
 /// `batch` pixels at a time, and hands each batch to `each` (its first
-/// pixel's position in the valid list, and per pixel its maps, one after
-/// another): the maps are never all held at once. Returns the raster index
-/// of the valid pixels.
+/// pixel's position among those traced, and per pixel its maps, one after
+/// another): the maps are never all held at once. `subset` lists the
+/// positions in the valid-pixel order to trace (None: all of them).
+/// Returns the raster index of every valid pixel, traced or not.
 #[allow(clippy::too_many_arguments)]
 pub fn trace_view(
-    ctx: &Context,
-    scene: &Scene,
-    width: u32,
-    height: u32,
-    n: usize,
-    target: App,
-    batch: usize,
-    each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
-) -> Result<Vec<u32>> {
-    trace_view_subset(ctx, scene, width, height, n, target, batch, None, each)
-}
-
-/// [`trace_view`] for some of the valid pixels only: `subset` lists
-/// positions in the valid-pixel order (each below the count of valid
-/// pixels), and `each` gets positions in `subset`. None traces them all.
-/// Returns every valid pixel's image index, traced or not.
-#[allow(clippy::too_many_arguments)]
-pub fn trace_view_subset(
     ctx: &Context,
     scene: &Scene,
     width: u32,
@@ -457,12 +440,22 @@ pub fn ground_truth(
         check_light(l, n, "ground-truth light")?;
     }
     let mut out: Vec<PixelValues> = vec![Vec::new(); lights.len()];
-    let index = trace_view(ctx, scene, width, height, n, target, batch, |_, maps| {
-        for (li, l) in lights.iter().enumerate() {
-            out[li].extend(maps.chunks(target.kinds().len()).map(|m| product(l, m)));
-        }
-        Ok(())
-    })?;
+    let index = trace_view(
+        ctx,
+        scene,
+        width,
+        height,
+        n,
+        target,
+        batch,
+        None,
+        |_, maps| {
+            for (li, l) in lights.iter().enumerate() {
+                out[li].extend(maps.chunks(target.kinds().len()).map(|m| product(l, m)));
+            }
+            Ok(())
+        },
+    )?;
     Ok((index, out))
 }
 

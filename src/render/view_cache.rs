@@ -27,19 +27,13 @@ const MAGIC: &[u8; 8] = b"NBFVIEW\x01";
 
 /// The cache key of a traced view.
 pub fn view_key(req: &ViewRequest) -> u64 {
-    let ViewRequest {
-        scene,
-        size: (width, height),
-        app,
-        lights,
-        budgets,
-        fit,
-    } = *req;
+    let (scene, (width, height), lights, budgets, fit) =
+        (req.scene, req.size, req.lights, req.budgets, req.fit);
     let mut h = crate::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-view-v1");
     hash_scene(&mut h, scene);
     hash_camera(&mut h, &scene.camera);
-    for v in [width, height, app.code(), lights.len() as u32] {
+    for v in [width, height, req.app.code(), lights.len() as u32] {
         fnv(&mut h, &v.to_le_bytes());
     }
     for l in lights {
