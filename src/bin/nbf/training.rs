@@ -129,10 +129,10 @@ pub fn train(
         &o,
         norm,
         |d: &StageData| {
-            bar.println(format!(
+            println!(
                 "training {name}: {} lights x {} pixels ({kinds}), validating on {} samples; {} steps of {} x {} maps ({:?} pairs)",
                 d.lights, d.pixels, d.validation, o.steps, o.batch, o.batch, o.pairs
-            ))
+            )
         },
         head_progress(&bar, "DPI", true),
     )?;
@@ -204,10 +204,10 @@ pub fn train_rotation_cli(
         t.light_norm,
         &o,
         |lights| {
-            bar.println(format!(
+            println!(
                 "training rotation on {lights} lights (encoder {})",
                 enc_path.display()
-            ))
+            )
         },
         |p| {
             bar.set_position(p.step as u64);
@@ -264,14 +264,14 @@ pub fn train_latent(
         &s,
         &o,
         |d: &StageData| {
-            bar.println(format!(
+            println!(
                 "training {name} on the latents of {} (fixed): {} lights x {} pixels ({kinds}), validating on all {} pairs; encoded in {:.0} s",
                 encoder.display(),
                 d.lights,
                 d.pixels,
                 d.validation,
                 d.load_s
-            ))
+            )
         },
         head_progress(&bar, name, false),
     )?;
