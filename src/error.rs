@@ -84,6 +84,13 @@ impl Error {
     pub(crate) fn vk(call: &'static str) -> impl FnOnce(vk::Result) -> Error {
         move |result| Error::Vk { call, result }
     }
+    /// Maps an I/O error on `path` (`.map_err(Error::io(path))`).
+    pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+        move |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
     pub(crate) fn arg(kernel: &str, why: impl Into<String>) -> Error {
         Error::InvalidArgument {
             kernel: kernel.to_string(),

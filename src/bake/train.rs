@@ -16,10 +16,10 @@ use crate::precompute::{self, App, Latents, PrecomputeOptions, PrecomputeStats, 
 use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
-use crate::train::TrainMlp;
 use crate::train::data::Rng;
 use crate::train::dense::{DenseInput, DenseLoss, DenseTrainer};
 use crate::train::model::relative_l1;
+use crate::train::{TrainMlp, json_num};
 use crate::vk::Context;
 
 /// One light of a bake: its name (the `--env` it came from) and its map at
@@ -156,13 +156,6 @@ pub struct BakeReport {
     pub precompute: PrecomputeStats,
     /// The state was resumed (an earlier run had stopped).
     pub resumed: bool,
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
 }
 
 fn candle(what: &Path) -> impl FnOnce(candle_core::Error) -> Error + '_ {
@@ -480,7 +473,7 @@ pub fn bake(
     }
     check_out(&o.out, scene, o.app)?;
     let state = o.out.join(STATE);
-    std::fs::create_dir_all(&state).map_err(io(&state))?;
+    std::fs::create_dir_all(&state).map_err(Error::io(&state))?;
     let fp = fingerprint(scene, models, lights, o);
     let data_path = state.join("data.safetensors");
     let ckpt = state.join("checkpoint.safetensors");
@@ -694,7 +687,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if r.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
-    r.map_err(io(path))
+    r.map_err(Error::io(path))
 }
 
 /// All five networks into `dir`, `baked` in place of `app`'s head.
@@ -912,14 +905,6 @@ fn view_targets(
         ));
     }
     Ok(out)
-}
-
-fn json_num(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v}")
-    } else {
-        "null".into()
-    }
 }
 
 fn json_text(s: &str) -> String {

@@ -178,10 +178,7 @@ impl ConvWeights {
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    std::fs::read(path).map_err(Error::io(path))
 }
 
 /// Reads `{prefix}.layers.{i}.weight` / `.bias` for each (weight shape, bias length).

@@ -284,10 +284,7 @@ impl Mesh {
 }
 
 fn load_obj(path: &Path) -> Result<(Mesh, MeshReport)> {
-    let file = std::fs::File::open(path).map_err(|e| Error::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
+    let file = std::fs::File::open(path).map_err(Error::io(path))?;
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     // The .mtl next to the .obj, as tobj::load_obj would find it.
     obj_from_reader(&mut std::io::BufReader::new(file), path, move |m| {
@@ -379,10 +376,7 @@ fn obj_from_reader(
 }
 
 fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
-    let file = std::fs::File::open(path).map_err(|e| Error::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
+    let file = std::fs::File::open(path).map_err(Error::io(path))?;
     ply_from_reader(&mut std::io::BufReader::new(file), path)
 }
 

@@ -15,3 +15,14 @@ pub mod stages;
 pub mod trainer;
 
 pub use model::{TrainConvNet, TrainMlp};
+
+/// A number for the JSON manifests, or null for NaN/Inf (which JSON cannot
+/// hold); printed as the value's own type prints it (an f32 keeps its short
+/// form).
+pub(crate) fn json_num<T: Copy + Into<f64> + std::fmt::Display>(v: T) -> String {
+    if v.into().is_finite() {
+        v.to_string()
+    } else {
+        "null".into()
+    }
+}

@@ -18,6 +18,7 @@ use std::time::Instant;
 use candle_core::Device;
 
 use super::data::{apply_light_norm, load_kind};
+use super::json_num;
 use super::latent::{LatentData, train_head};
 use super::model::HeadLoss;
 use super::trainer::{
@@ -37,22 +38,6 @@ fn tr(stage: &str) -> impl FnOnce(candle_core::Error) -> Error + '_ {
     move |e| Error::Training {
         stage: stage.to_string(),
         why: e.to_string(),
-    }
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-/// A JSON number, or null for NaN/Inf (which JSON cannot hold).
-fn json_num(v: f32) -> String {
-    if v.is_finite() {
-        v.to_string()
-    } else {
-        "null".into()
     }
 }
 
@@ -135,12 +120,12 @@ pub fn check_light_norm(
 /// for appending.
 fn open_curve(curve: &Path) -> Result<std::fs::File> {
     if !curve.exists() {
-        std::fs::write(curve, "step,loss,l_ed,l_dpi,val_dpi\n").map_err(io(curve))?;
+        std::fs::write(curve, "step,loss,l_ed,l_dpi,val_dpi\n").map_err(Error::io(curve))?;
     }
     std::fs::OpenOptions::new()
         .append(true)
         .open(curve)
-        .map_err(io(curve))
+        .map_err(Error::io(curve))
 }
 
 /// Writes `w` as OUT/FILE (fp16) and OUT/fp32/FILE (fp32).
@@ -150,7 +135,7 @@ fn save_fp16_and_master(
     mut save: impl FnMut(&Path, WeightsDtype) -> Result<()>,
 ) -> Result<()> {
     let masters = out.join("fp32");
-    std::fs::create_dir_all(&masters).map_err(io(&masters))?;
+    std::fs::create_dir_all(&masters).map_err(Error::io(&masters))?;
     save(&out.join(file), WeightsDtype::F16)?;
     save(&masters.join(file), WeightsDtype::F32)
 }
@@ -217,7 +202,7 @@ pub fn joint_stage(
         load_s: t0.elapsed().as_secs_f64(),
     });
     let out = &o.out;
-    std::fs::create_dir_all(out).map_err(io(out))?;
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let curve = out.join("curve.csv");
     let mut csv = open_curve(&curve)?;
     let (m, log, step) = train_product(spec, app, (&lights, &pp), (&vl, &vp), o, |p| {
@@ -277,7 +262,7 @@ pub fn joint_stage(
         json_num(val_last)
     );
     let mp = out.join("manifest.json");
-    std::fs::write(&mp, manifest).map_err(io(&mp))?;
+    std::fs::write(&mp, manifest).map_err(Error::io(&mp))?;
     Ok(StageReport {
         step: last.step,
         loss: last.loss,
@@ -346,7 +331,7 @@ pub fn head_stage(
         load_s: t0.elapsed().as_secs_f64(),
     });
     let out = &o.out;
-    std::fs::create_dir_all(out).map_err(io(out))?;
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let curve = out.join(format!("{name}-curve.csv"));
     let mut csv = open_curve(&curve)?;
     let t1 = Instant::now();
@@ -367,7 +352,7 @@ pub fn head_stage(
         _ => vald.error(&net).map_err(tr("validation"))?,
     };
     let last_loss = log.last().map_or(f32::NAN, |p| p.loss);
-    let encoder_bytes = std::fs::read(s.encoder).map_err(io(s.encoder))?;
+    let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
     let mp = out.join(format!("{name}-manifest.json"));
     std::fs::write(
         &mp,
@@ -390,7 +375,7 @@ pub fn head_stage(
             json_num(val_last)
         ),
     )
-    .map_err(io(&mp))?;
+    .map_err(Error::io(&mp))?;
     Ok(StageReport {
         step,
         loss: last_loss,
@@ -439,7 +424,7 @@ pub fn rotation_stage(
             json_num(val)
         ),
     )
-    .map_err(io(&mp))?;
+    .map_err(Error::io(&mp))?;
     Ok(StageReport {
         step,
         loss: log.last().map_or(f32::NAN, |p| p.loss),
@@ -627,7 +612,7 @@ pub fn ship(
         let e = rotation_error(&m.dpi.encoder, net, &rl).map_err(tr("rotation regression set"))?;
         extra += &format!(",\"regression_rotation_latent_l1\":{e}");
     }
-    std::fs::create_dir_all(dir.join("fp32")).map_err(io(dir))?;
+    std::fs::create_dir_all(dir.join("fp32")).map_err(Error::io(dir))?;
     let mut files = vec![
         (run.join("encoder.safetensors"), "encoder"),
         (run.join("decoder.safetensors"), "decoder"),
@@ -640,8 +625,8 @@ pub fn ship(
     }
     let copy = |src: &Path, dst: &Path| -> Result<()> {
         let tmp = dst.with_extension("tmp");
-        std::fs::copy(src, &tmp).map_err(io(src))?;
-        std::fs::rename(&tmp, dst).map_err(io(dst))
+        std::fs::copy(src, &tmp).map_err(Error::io(src))?;
+        std::fs::rename(&tmp, dst).map_err(Error::io(dst))
     };
     let mut heads_json = Vec::new();
     for (src, name) in &files {
@@ -664,7 +649,7 @@ pub fn ship(
         }
     }
     let rm = run.join("manifest.json");
-    let run_manifest = std::fs::read_to_string(&rm).map_err(io(&rm))?;
+    let run_manifest = std::fs::read_to_string(&rm).map_err(Error::io(&rm))?;
     // The training data's manifest, named by the run's manifest ("data":"DIR").
     let data_dir = run_manifest
         .split("\"data\":\"")
@@ -672,7 +657,7 @@ pub fn ship(
         .and_then(|r| r.split('"').next())
         .unwrap_or("");
     let dm = Path::new(data_dir).join("manifest.json");
-    let data_manifest = std::fs::read(&dm).map_err(io(&dm))?;
+    let data_manifest = std::fs::read(&dm).map_err(Error::io(&dm))?;
     let manifest = format!(
         "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{:?}}}\n",
         run_manifest.trim(),
@@ -682,8 +667,8 @@ pub fn ship(
     );
     let mp = dir.join("manifest.json");
     let tmp = mp.with_extension("tmp");
-    std::fs::write(&tmp, manifest).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, &mp).map_err(io(&mp))?;
+    std::fs::write(&tmp, manifest).map_err(Error::io(&tmp))?;
+    std::fs::rename(&tmp, &mp).map_err(Error::io(&mp))?;
     Ok(ShipReport {
         networks: files.iter().map(|f| f.1).collect(),
         regression_dpi: reg,
@@ -730,7 +715,7 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
     t.load(&joint).map_err(|e| bad(&joint, e))?;
     match name {
         "encoder" => {
-            let bytes = std::fs::read(src).map_err(io(src))?;
+            let bytes = std::fs::read(src).map_err(Error::io(src))?;
             let norm = crate::nn::encoder_light_norm(&bytes, src)?;
             t.encoder
                 .export()
