@@ -71,9 +71,10 @@ pub struct BakeOptions {
 
 impl BakeOptions {
     /// The defaults for `app` into `out`: 128×128, 30 % of the pixels (2,048
-    /// of the rest held out for validation), 24 training and 8 held-out angles, 1024 pairs per step, lr 1e-3, and a
-    /// budget of 2.5 minutes for DPI and 4.5 for TPI (the TPI head is wider
-    /// per pixel and its targets trace two maps).
+    /// of the rest held out for validation), 24 training and 8 held-out angles, 1024 pairs per step, lr 3e-3, and a
+    /// budget of 2.8 minutes for DPI and 4.8 for TPI (the TPI head is wider
+    /// per pixel and its targets trace two maps; with the final errors and
+    /// the writing, the teapot bakes in under 3 and 5 minutes).
     pub fn new(app: App, out: &Path) -> BakeOptions {
         BakeOptions {
             app,
@@ -84,12 +85,12 @@ impl BakeOptions {
             rotations: 24,
             held_out_rotations: 8,
             budget_s: match app {
-                App::Dpi => 150.0,
-                App::Tpi => 270.0,
+                App::Dpi => 168.0,
+                App::Tpi => 288.0,
             },
             max_steps: None,
             batch: 1024,
-            lr: 1e-3,
+            lr: 3e-3,
             seed: 1,
             precision: Precision::F16Storage,
             cache_dir: None,

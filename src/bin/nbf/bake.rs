@@ -28,7 +28,7 @@ pub struct BakeArgs {
     #[arg(long, default_value = "128x128")]
     pub res: Res,
     /// Wall-clock budget in minutes beyond the latent precompute (targets and training);
-    /// default 2.5 for DPI, 4.5 for TPI.
+    /// default 2.8 for DPI, 4.8 for TPI.
     #[arg(long)]
     pub minutes: Option<f64>,
     /// Stop after this many training steps even within the budget.
@@ -51,7 +51,7 @@ pub struct BakeArgs {
     #[arg(long, default_value_t = 1024)]
     pub batch: usize,
     /// Starting learning rate (cosine decay to a tenth).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 3e-3)]
     pub lr: f64,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
