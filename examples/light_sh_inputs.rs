@@ -52,18 +52,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = Path::new(&args[0]);
     let steps: usize = args[1].parse()?;
     let mixes: usize = args[2].parse()?;
-    let bands: Vec<usize> = args[3..].iter().map(|a| a.parse()).collect::<Result<_, _>>()?;
+    let bands: Vec<usize> = args[3..]
+        .iter()
+        .map(|a| a.parse())
+        .collect::<Result<_, _>>()?;
     let spec = NetSpec::default();
     let dev = Device::Cpu;
     let (enc_w, norm) =
         ConvWeights::load_encoder(Path::new("models/fp32/encoder.safetensors"), &spec.encoder)?;
     let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev)?;
-    let load = |d: &str, extra: Option<&Path>, mixes: usize| -> Result<_, Box<dyn std::error::Error>> {
-        let (mut lights, pp) = load_maps(&dir.join(d), extra, &["transport"], spec.encoder.map_size)?;
-        apply_light_norm(&mut lights, norm);
-        let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
-        Ok((LatentData::new(&enc, &lights, &refs, mixes, 1, norm, &dev)?, lights))
-    };
+    let load =
+        |d: &str, extra: Option<&Path>, mixes: usize| -> Result<_, Box<dyn std::error::Error>> {
+            let (mut lights, pp) =
+                load_maps(&dir.join(d), extra, &["transport"], spec.encoder.map_size)?;
+            apply_light_norm(&mut lights, norm);
+            let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
+            Ok((
+                LatentData::new(&enc, &lights, &refs, mixes, 1, norm, &dev)?,
+                lights,
+            ))
+        };
     let t0 = std::time::Instant::now();
     let extra = dir.join("lights");
     let (train, train_lights) = load("train", Some(&extra), mixes)?;
@@ -97,12 +105,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let _ = std::fs::remove_dir_all(&o.out);
         let (_, log, _) = train_head("dpi", hs, init, train, val, &o, HeadLoss::Relative, |_| {})?;
         let _ = std::fs::remove_dir_all(&o.out);
-        Ok(log.iter().rev().find(|p| p.val_dpi.is_finite()).map_or(f32::NAN, |p| p.val_dpi))
+        Ok(log
+            .iter()
+            .rev()
+            .find(|p| p.val_dpi.is_finite())
+            .map_or(f32::NAN, |p| p.val_dpi))
     };
-    let before = val.error(&nbf::train::TrainMlp::from_weights(&spec.dpi, &shipped, &dev)?)?;
+    let before = val.error(&nbf::train::TrainMlp::from_weights(
+        &spec.dpi, &shipped, &dev,
+    )?)?;
     println!("shipped head: held-out relative error {before:.4}");
     let t = std::time::Instant::now();
-    let base = run(&spec.dpi, &shipped, &train, &val, "light-sh-inputs-0".into())?;
+    let base = run(
+        &spec.dpi,
+        &shipped,
+        &train,
+        &val,
+        "light-sh-inputs-0".into(),
+    )?;
     println!(
         "latent only, {steps} more steps: {base:.4} ({:.0} s)",
         t.elapsed().as_secs_f64()
