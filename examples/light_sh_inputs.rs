@@ -31,14 +31,15 @@ use nbf::train::stages::load_maps;
 use nbf::train::trainer::{Pairs, TrainOptions};
 
 /// Bands 1..=l_max of each channel, scaled by Y₀₀ (so that a mean-1 map's
-/// band 0 would be 1).
+/// band 0 would be 1), through the batched projection the bases use.
 fn sh_inputs(maps: &[SphericalMap], l_max: usize) -> Vec<Vec<f32>> {
-    let s = 1.0 / (4.0 * std::f64::consts::PI).sqrt();
-    maps.iter()
-        .map(|m| {
-            sh::project(m, l_max)
-                .iter()
-                .flat_map(|ch| ch[1..].iter().map(|x| (x * s) as f32).collect::<Vec<_>>())
+    let s = (1.0 / (4.0 * std::f64::consts::PI).sqrt()) as f32;
+    sh::Projector::new(l_max, maps[0].n)
+        .project(maps)
+        .iter()
+        .map(|c| {
+            c.iter()
+                .flat_map(|ch| ch[1..].iter().map(|x| x * s))
                 .collect()
         })
         .collect()
