@@ -391,18 +391,22 @@ fn split_first_layer_equals_the_concatenated_forward() {
     let dev = Device::Cpu;
     let w = nbf::nn::MlpWeights::random(&spec.dpi, 3);
     let net = nbf::train::TrainMlp::from_weights(&spec.dpi, &w, &dev).unwrap();
-    let l = spec.latent;
+    // The light row is the latent and the light features; the rest, the transport latent.
+    let (l0, l1) = (
+        spec.dpi.inputs[0],
+        spec.dpi.input_width() - spec.dpi.inputs[0],
+    );
     let mut rng = nbf::train::data::Rng::new(9);
-    let first: Vec<f32> = (0..5 * l).map(|_| rng.range(-1.0, 1.0)).collect();
-    let rest: Vec<f32> = (0..37 * l).map(|_| rng.range(-1.0, 1.0)).collect();
+    let first: Vec<f32> = (0..5 * l0).map(|_| rng.range(-1.0, 1.0)).collect();
+    let rest: Vec<f32> = (0..37 * l1).map(|_| rng.range(-1.0, 1.0)).collect();
     let pick: Vec<u32> = (0..37).map(|_| rng.below(5) as u32).collect();
     let mut cat = Vec::new();
     for (i, &k) in pick.iter().enumerate() {
-        cat.extend_from_slice(&first[k as usize * l..(k as usize + 1) * l]);
-        cat.extend_from_slice(&rest[i * l..(i + 1) * l]);
+        cat.extend_from_slice(&first[k as usize * l0..(k as usize + 1) * l0]);
+        cat.extend_from_slice(&rest[i * l1..(i + 1) * l1]);
     }
     let a: Vec<f32> = net
-        .forward(&Tensor::from_vec(cat, (37, 2 * l), &dev).unwrap())
+        .forward(&Tensor::from_vec(cat, (37, l0 + l1), &dev).unwrap())
         .unwrap()
         .flatten_all()
         .unwrap()
@@ -410,9 +414,9 @@ fn split_first_layer_equals_the_concatenated_forward() {
         .unwrap();
     let b: Vec<f32> = net
         .forward_split(
-            &Tensor::from_vec(first, (5, l), &dev).unwrap(),
+            &Tensor::from_vec(first, (5, l0), &dev).unwrap(),
             &Tensor::from_vec(pick, 37, &dev).unwrap(),
-            &Tensor::from_vec(rest, (37, l), &dev).unwrap(),
+            &Tensor::from_vec(rest, (37, l1), &dev).unwrap(),
         )
         .unwrap()
         .flatten_all()
@@ -420,7 +424,7 @@ fn split_first_layer_equals_the_concatenated_forward() {
         .to_vec1()
         .unwrap();
     // The same sums in another association: W·[zL; zT] = WL·zL + WT·zT.
-    // fp32 over 384 terms of |w·x| ≲ 0.1 and 3 more layers: 1e-4 absolute
+    // fp32 over 456 terms of |w·x| ≲ 0.1 and 3 more layers: 1e-4 absolute
     // on outputs of order 1 is ~100 ulps of headroom.
     for (x, y) in a.iter().zip(&b) {
         assert!((x - y).abs() <= 1e-4 * (1.0 + x.abs()), "{x} vs {y}");

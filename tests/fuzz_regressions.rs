@@ -50,6 +50,7 @@ fn other_readers_regressions() {
     let spec = nbf::nn::NetSpec::default();
     for (name, b) in inputs("weights") {
         let _ = nbf::nn::MlpWeights::from_bytes(&b, Path::new(&name), "dpi", &spec.dpi);
+        let _ = nbf::nn::MlpWeights::head_from_bytes(&b, Path::new(&name), "dpi", &spec.dpi);
         let _ = nbf::nn::ConvWeights::from_bytes(&b, Path::new(&name), "encoder", &spec.encoder);
     }
     for (name, b) in inputs("cache") {

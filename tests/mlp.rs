@@ -110,6 +110,7 @@ fn odd_spec() -> MlpSpec {
     MlpSpec {
         name: "odd",
         inputs: vec![13, 35],
+        light_sh: 0,
         hidden: vec![200, 48],
         output: 13,
         hidden_act: Activation::LeakyRelu(0.05),

@@ -1,13 +1,14 @@
 //! The DPI renderer (`render::shading`): a neural frame equals the scalar chain
 //! (reference encoder on the normalised light, reference rotation net,
-//! reference DPI net on the precomputed latents, scaled back); the ground
-//! truth equals the quadrature of CPU-traced transport maps; bad lights are
-//! refused; frames are written whole or not at all.
+//! light features, reference DPI net on the precomputed latents, scaled
+//! back); the ground truth equals the quadrature of CPU-traced transport
+//! maps; bad lights are refused; frames are written whole or not at all.
 mod common;
 
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::kernels::reference;
+use nbf::nn::light_features::LightFeatures;
 use nbf::nn::models::Models;
 use nbf::precompute::{App, PrecomputeOptions, precompute};
 use nbf::render::shading::{NeuralShading, builtin_sky, check_light, ground_truth};
@@ -35,6 +36,15 @@ fn normalised(light: &SphericalMap, norm: nbf::nn::LightNorm) -> ([f64; 3], Vec<
     (scale, flat)
 }
 
+/// The `n`×`n` map of interleaved RGB rows.
+fn map_of(flat: &[f32], n: usize) -> SphericalMap {
+    let mut m = SphericalMap::zeros(n);
+    for (t, c) in m.rgb.iter_mut().zip(flat.chunks_exact(3)) {
+        *t = [c[0], c[1], c[2]];
+    }
+    m
+}
+
 #[test]
 fn neural_frame_matches_the_scalar_chain() {
     let ctx = common::ctx();
@@ -49,7 +59,17 @@ fn neural_frame_matches_the_scalar_chain() {
     let r6 = nbf::sphere::rotation::to_r6(&rot);
     let mut x = z_l.clone();
     x.extend_from_slice(&r6);
-    let z_r = reference::mlp(&spec.rotation, &m.rotation, &x, 1, |v| v);
+    let mut z_r = reference::mlp(&spec.rotation, &m.rotation, &x, 1, |v| v);
+    // The head's light rows: the latent, then its light features (SH of the
+    // normalised light; rotated exactly for the rotated light).
+    let features = LightFeatures::new(&spec.dpi, spec.encoder.map_size);
+    let f = features
+        .of(&[map_of(&flat, spec.encoder.map_size)])
+        .remove(0);
+    let mut z_l = z_l;
+    z_l.extend_from_slice(&f);
+    z_r.extend(features.rotate(&f, &rot));
+    assert_eq!(z_l.len(), spec.dpi.inputs[0]);
     for p in [Precision::F32, Precision::F16Storage] {
         if Precision::select(ctx.caps(), Some(p)).is_err() {
             continue;
@@ -212,7 +232,14 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     assert_eq!(Scene::open("builtin:teapot").unwrap().app(), App::Dpi);
     let light = builtin_sky(spec.encoder.map_size);
     let (scale, flat) = normalised(&light, m.light_norm);
-    let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
+    let mut z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
+    let features = LightFeatures::new(&spec.tpi, spec.encoder.map_size);
+    z_l.extend(
+        features
+            .of(&[map_of(&flat, spec.encoder.map_size)])
+            .remove(0),
+    );
+    assert_eq!(z_l.len(), spec.tpi.inputs[0]);
     let p = Precision::F32;
     let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();
     let o = PrecomputeOptions {

@@ -120,17 +120,20 @@ fn shipped_weights_keep_their_regression_error() {
     ctx.run(|rec| enc.record(rec, &xr, &scratch, &z)).unwrap();
     let zv = z.read(&ctx).unwrap();
     let lw = m.spec.latent;
+    // The head's light rows: latent, then the light features it reads.
+    let f = nbf::nn::light_features::LightFeatures::new(&m.spec.dpi, n).of(&lights);
     let x: Vec<f32> = (0..k)
         .flat_map(|i| {
             zv[i * lw..(i + 1) * lw]
                 .iter()
+                .chain(&f[i])
                 .chain(&zv[(k + i) * lw..(k + i + 1) * lw])
                 .copied()
                 .collect::<Vec<_>>()
         })
         .collect();
     let net = FusedMlp::new(&ctx, &m.spec.dpi, &m.dpi, Precision::F32, false).unwrap();
-    let xin = Rows::upload(&ctx, "x", &x, k, 2 * lw, Precision::F32).unwrap();
+    let xin = Rows::upload(&ctx, "x", &x, k, m.spec.dpi.input_width(), Precision::F32).unwrap();
     let y = Rows::new(&ctx, "y", k, 3, Precision::F32).unwrap();
     ctx.run(|rec| net.record(rec, &xin, &y, Items::All))
         .unwrap();

@@ -25,6 +25,7 @@ fn spec() -> MlpSpec {
     MlpSpec {
         name: "stress",
         inputs: vec![16, 40],
+        light_sh: 0,
         hidden: vec![64, 64],
         output: 7,
         hidden_act: Activation::LeakyRelu(0.01),

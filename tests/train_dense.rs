@@ -17,6 +17,7 @@ fn spec(inputs: Vec<usize>, hidden: Vec<usize>, output: usize) -> MlpSpec {
     MlpSpec {
         name: "odd",
         inputs,
+        light_sh: 0,
         hidden,
         output,
         hidden_act: Activation::LeakyRelu(0.01),

@@ -213,8 +213,11 @@ fn latent_tables_match_the_quadrature() {
     // fp32 sums of 32² positive terms against fp64: 1e-4 relative is ~100x
     // the accumulated rounding and far below any error the loss could see.
     let close = |a: f32, b: f64| ((a as f64) - b).abs() <= 1e-4 * b.abs() + 1e-7;
-    let d = LatentData::new(&enc, &lights, &[&px[..]], 4, 9, LightNorm::Mean, &dev).unwrap();
+    // Light rows with the features of SH bands 1-2 (24 numbers) after the latent.
+    let d = LatentData::new(&enc, &lights, &[&px[..]], 4, 9, LightNorm::Mean, 2, &dev).unwrap();
     assert_eq!((d.n_lights, d.n_pixels, d.mixes.len()), (11, 5, 4));
+    let features = nbf::nn::light_features::LightFeatures::with_degree(2, n);
+    assert_eq!(d.lights.dim(1).unwrap(), spec.latent + features.width());
     let t: Vec<Vec<f32>> = d.targets.to_vec2().unwrap();
     for l in 0..7 {
         for p in 0..5 {
@@ -232,11 +235,24 @@ fn latent_tables_match_the_quadrature() {
     let mixed: Vec<_> = d.mixes.iter().map(|m| m.map(&lights)).collect();
     let z_mix: Vec<Vec<f32>> = encode_all(&enc, &mixed, &dev).unwrap().to_vec2().unwrap();
     let z_all: Vec<Vec<f32>> = d.lights.to_vec2().unwrap();
+    let f_mix = features.of(&mixed);
+    let f_plain = features.of(&lights);
+    for (l, f) in f_plain.iter().enumerate() {
+        assert_eq!(&z_all[l][spec.latent..], &f[..], "light {l} features");
+    }
     for (k, m) in mixed.iter().enumerate() {
         for (a, b) in z_mix[k].iter().zip(&z_all[7 + k]) {
             assert!(
                 (a - b).abs() <= 1e-5 * (1.0 + a.abs()),
                 "mixture {k} latent"
+            );
+        }
+        // The features of the mixed map itself (a projection of the same
+        // fp32 values: equal up to summation order).
+        for (a, b) in f_mix[k].iter().zip(&z_all[7 + k][spec.latent..]) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + a.abs()),
+                "mixture {k} features"
             );
         }
         for p in 0..5 {
@@ -259,6 +275,7 @@ fn latent_tables_match_the_quadrature() {
         0,
         9,
         LightNorm::Mean,
+        0,
         &dev,
     )
     .unwrap();
@@ -301,6 +318,7 @@ fn latent_head_loss_falls() {
         16,
         3,
         LightNorm::Mean,
+        2,
         &dev,
     )
     .unwrap();
@@ -311,6 +329,7 @@ fn latent_head_loss_falls() {
         0,
         3,
         LightNorm::Mean,
+        2,
         &dev,
     )
     .unwrap();
@@ -324,10 +343,12 @@ fn latent_head_loss_falls() {
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
     };
+    // A head reading light features (bands 1-2) beside the latent.
+    let hs = spec.dpi.with_light_sh(2);
     let (_, log, _) = train_head(
         "dpi",
-        &spec.dpi,
-        &MlpWeights::random(&spec.dpi, 8),
+        &hs,
+        &MlpWeights::random(&hs, 8),
         &data,
         &val,
         &o,

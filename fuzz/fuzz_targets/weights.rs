@@ -9,6 +9,7 @@ fuzz_target!(|data: &[u8]| {
     let spec = NetSpec::default();
     let p = Path::new("fuzz.safetensors");
     let _ = MlpWeights::from_bytes(data, p, "dpi", &spec.dpi);
+    let _ = MlpWeights::head_from_bytes(data, p, "dpi", &spec.dpi);
     let _ = MlpWeights::from_bytes(data, p, "rotation", &spec.rotation);
     let _ = ConvWeights::from_bytes(data, p, "encoder", &spec.encoder);
     let _ = ConvWeights::from_bytes(data, p, "decoder", &spec.decoder);

@@ -733,7 +733,8 @@ fn make_data(
     let n = models.spec.encoder.map_size;
     let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
     let per_light = train_angles.len() + held_angles.len();
-    // Light latents as a frame computes them (fp32 light path).
+    // Light rows (latents, then any light features) as a frame computes
+    // them (fp32 light path).
     let mut r = NeuralShading::new(ctx, models, lat, Precision::F32)?;
     let mut light_z = Vec::new();
     let mut rotated: Vec<SphericalMap> = Vec::new();
@@ -751,7 +752,7 @@ fn make_data(
             }
             let rot = crate::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
             let r6 = (deg != 0.0).then(|| crate::sphere::rotation::to_r6(&rot));
-            light_z.extend(r.light_latent(ctx, r6)?);
+            light_z.extend(r.light_input(ctx, r6)?);
             // The ground truth rotates the map as a rendered frame's does, in
             // the units the renderer scales its output from: the unrotated
             // light normalised by the weights' rule (per-channel factors and
@@ -788,8 +789,12 @@ fn make_data(
         .collect();
     let dev = Device::Cpu;
     let t = |e: candle_core::Error| Error::arg("bake", e.to_string());
+    let light_width = match lat.target {
+        App::Dpi => models.spec.dpi.inputs[0],
+        App::Tpi => models.spec.tpi.inputs[0],
+    };
     Ok(BakeData {
-        light_z: Tensor::from_vec(light_z, (rows, models.spec.latent), &dev).map_err(t)?,
+        light_z: Tensor::from_vec(light_z, (rows, light_width), &dev).map_err(t)?,
         pixel_z: Tensor::from_vec(pz, (pixels, width), &dev).map_err(t)?,
         targets: Tensor::from_vec(targets, (rows * pixels, 3), &dev).map_err(t)?,
         pixels,

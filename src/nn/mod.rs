@@ -3,12 +3,13 @@
 //! One [`NetSpec`] describes every network; the kernels, the scalar
 //! reference, the weights loader and training all read their shapes from it.
 
+pub mod light_features;
 pub mod models;
 mod spec;
 mod weights;
 
 pub use spec::{
-    Activation, ConvNetSpec, ConvShape, ConvWeights, DenseShape, LightNorm, MlpSpec, MlpWeights,
-    NetSpec, Padding,
+    Activation, ConvNetSpec, ConvShape, ConvWeights, DenseShape, LIGHT_SH, LightNorm, MlpSpec,
+    MlpWeights, NetSpec, Padding,
 };
-pub use weights::{WeightsDtype, encoder_light_norm, metadata_value};
+pub use weights::{WeightsDtype, encoder_light_norm, head_light_sh, metadata_value};

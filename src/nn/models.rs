@@ -36,7 +36,8 @@ static ROTATION: &[u8] = include_bytes!(concat!(
 pub static MANIFEST: &str =
     include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/models/manifest.json"));
 
-/// A set of trained weights for [`NetSpec::default`].
+/// A set of trained weights for [`NetSpec::default`] (the heads with the
+/// light features their files record).
 #[derive(Clone, Debug)]
 pub struct Models {
     pub spec: NetSpec,
@@ -53,10 +54,18 @@ pub struct Models {
 impl Models {
     /// The weights shipped in `models/`.
     pub fn shipped() -> Result<Models> {
-        let spec = NetSpec::default();
+        let mut spec = NetSpec::default();
         let p = Path::new("models (embedded)");
         let enc_path = p.join("encoder.safetensors");
+        let (dpi, dpi_spec) =
+            MlpWeights::head_from_bytes(DPI, &p.join("dpi.safetensors"), "dpi", &spec.dpi)?;
+        let (tpi, tpi_spec) =
+            MlpWeights::head_from_bytes(TPI, &p.join("tpi.safetensors"), "tpi", &spec.tpi)?;
+        spec.dpi = dpi_spec;
+        spec.tpi = tpi_spec;
         Ok(Models {
+            dpi,
+            tpi,
             encoder: ConvWeights::from_bytes(ENCODER, &enc_path, "encoder", &spec.encoder)?,
             light_norm: crate::nn::encoder_light_norm(ENCODER, &enc_path)?,
             decoder: ConvWeights::from_bytes(
@@ -65,8 +74,6 @@ impl Models {
                 "decoder",
                 &spec.decoder,
             )?,
-            dpi: MlpWeights::from_bytes(DPI, &p.join("dpi.safetensors"), "dpi", &spec.dpi)?,
-            tpi: MlpWeights::from_bytes(TPI, &p.join("tpi.safetensors"), "tpi", &spec.tpi)?,
             rotation: MlpWeights::from_bytes(
                 ROTATION,
                 &p.join("rotation.safetensors"),
@@ -80,16 +87,24 @@ impl Models {
     /// Weights from a folder laid out as `models/` (what `nbf train` writes):
     /// encoder.safetensors, decoder.safetensors, dpi.safetensors,
     /// tpi.safetensors, rotation.safetensors.
+    /// The heads' light features are what their files record (see
+    /// [`crate::nn::head_light_sh`]), so folders of either kind load.
     pub fn load(dir: &Path) -> Result<Models> {
-        let spec = NetSpec::default();
+        let mut spec = NetSpec::default();
         let (encoder, light_norm) =
             ConvWeights::load_encoder(&dir.join("encoder.safetensors"), &spec.encoder)?;
+        let (dpi, dpi_spec) =
+            MlpWeights::load_head(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?;
+        let (tpi, tpi_spec) =
+            MlpWeights::load_head(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?;
+        spec.dpi = dpi_spec;
+        spec.tpi = tpi_spec;
         Ok(Models {
             encoder,
             light_norm,
             decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
-            dpi: MlpWeights::load(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?,
-            tpi: MlpWeights::load(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?,
+            dpi,
+            tpi,
             rotation: MlpWeights::load(
                 &dir.join("rotation.safetensors"),
                 "rotation",

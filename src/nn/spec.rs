@@ -94,8 +94,14 @@ impl ConvShape {
 pub struct MlpSpec {
     pub name: &'static str,
     /// Widths of the concatenated input segments; segment 0 is the one the
-    /// first-layer split precomputes once per frame (the light latent).
+    /// first-layer split precomputes once per frame (the light latent, then
+    /// the light features of [`MlpSpec::light_sh`]).
     pub inputs: Vec<usize>,
+    /// A shading head's light features: the normalised light's SH bands
+    /// 1..=`light_sh` per channel after the light latent in segment 0
+    /// ([`crate::nn::light_features`]); 0 for none (and for nets that are
+    /// not shading heads).
+    pub light_sh: usize,
     pub hidden: Vec<usize>,
     pub output: usize,
     pub hidden_act: Activation,
@@ -103,6 +109,25 @@ pub struct MlpSpec {
 }
 
 impl MlpSpec {
+    /// The safetensors metadata key of a head's file that records its
+    /// [`MlpSpec::light_sh`] (absent: 0).
+    pub const LIGHT_SH_KEY: &'static str = "light_sh";
+
+    /// This head with light features of degree `l` (segment 0 widened or
+    /// narrowed accordingly).
+    pub fn with_light_sh(&self, l: usize) -> MlpSpec {
+        let mut s = self.clone();
+        let width = super::light_features::count;
+        s.inputs[0] = s.inputs[0] - width(self.light_sh) + width(l);
+        s.light_sh = l;
+        s
+    }
+
+    /// Width of the light latent in segment 0 (without the light features).
+    pub fn light_latent_width(&self) -> usize {
+        self.with_light_sh(0).inputs[0]
+    }
+
     pub fn input_width(&self) -> usize {
         self.inputs.iter().sum()
     }
@@ -224,9 +249,26 @@ pub struct NetSpec {
     pub rotation: MlpSpec,
 }
 
+/// The shipped heads' light-feature degree ([`MlpSpec::light_sh`]): SH
+/// bands 1–4, 72 numbers beside the 192 of the light latent (measured in
+/// docs/training.md against bands 1–2 and none).
+pub const LIGHT_SH: usize = 4;
+
+impl NetSpec {
+    /// These networks with both shading heads reading light features of
+    /// degree `l` (0: none, as the joint stage trains them).
+    pub fn with_light_sh(&self, l: usize) -> NetSpec {
+        let mut s = self.clone();
+        s.dpi = s.dpi.with_light_sh(l);
+        s.tpi = s.tpi.with_light_sh(l);
+        s
+    }
+}
+
 impl Default for NetSpec {
     fn default() -> NetSpec {
         let latent = 3 * 8 * 8;
+        let light = super::light_features::count(LIGHT_SH);
         let leaky = Activation::LeakyRelu(0.01);
         let conv = |cin, cout, act, mu_law| ConvShape {
             cin,
@@ -268,7 +310,8 @@ impl Default for NetSpec {
             },
             dpi: MlpSpec {
                 name: "dpi",
-                inputs: vec![latent, latent],
+                inputs: vec![latent + light, latent],
+                light_sh: LIGHT_SH,
                 hidden: vec![256, 256, 256],
                 output: 3,
                 hidden_act: leaky,
@@ -276,7 +319,8 @@ impl Default for NetSpec {
             },
             tpi: MlpSpec {
                 name: "tpi",
-                inputs: vec![latent, latent, latent],
+                inputs: vec![latent + light, latent, latent],
+                light_sh: LIGHT_SH,
                 hidden: vec![256, 256, 256],
                 output: 3,
                 hidden_act: leaky,
@@ -285,6 +329,7 @@ impl Default for NetSpec {
             rotation: MlpSpec {
                 name: "rotation",
                 inputs: vec![latent, 6],
+                light_sh: 0,
                 hidden: vec![512, 512],
                 output: latent,
                 hidden_act: leaky,
@@ -301,6 +346,42 @@ pub struct MlpWeights {
 }
 
 impl MlpWeights {
+    /// These weights of head `from` as weights of `to`, the same head with
+    /// light features where `from` has none: zero columns for the features
+    /// after the light latent, so the head computes exactly what it did
+    /// until training moves them.
+    pub fn with_light_features(&self, from: &MlpSpec, to: &MlpSpec) -> Result<MlpWeights> {
+        self.check(from)?;
+        if from == to {
+            return Ok(self.clone());
+        }
+        if from.light_sh != 0 || *from != to.with_light_sh(0) {
+            return Err(Error::arg(
+                to.name,
+                format!(
+                    "cannot start a head with light features of degree {} from one with degree {}",
+                    to.light_sh, from.light_sh
+                ),
+            ));
+        }
+        let (k_from, k_to) = (from.input_width(), to.input_width());
+        let latent = from.inputs[0];
+        let mut layers = self.layers.clone();
+        let (w, _) = &mut layers[0];
+        let widened: Vec<f32> = w
+            .chunks_exact(k_from)
+            .flat_map(|row| {
+                row[..latent]
+                    .iter()
+                    .copied()
+                    .chain(std::iter::repeat_n(0.0, k_to - k_from))
+                    .chain(row[latent..].iter().copied())
+            })
+            .collect();
+        *w = widened;
+        Ok(MlpWeights { layers })
+    }
+
     /// Seeded He-uniform weights (U(±sqrt(6/k))) and small biases: the scale
     /// of a freshly initialised network, for tests until trained weights exist.
     pub fn random(spec: &MlpSpec, seed: u64) -> MlpWeights {
@@ -520,5 +601,37 @@ mod light_norm_tests {
             Some(LightNorm::Mean)
         );
         assert_eq!(LightNorm::parse("grey"), None);
+    }
+}
+
+#[cfg(test)]
+mod light_feature_spec_tests {
+    use super::{MlpWeights, NetSpec};
+
+    /// A head without light features, widened: the feature columns are zero
+    /// and the others unchanged, so the first layer computes W·[z, f, t] =
+    /// W_old·[z, t] for any features f; a head cannot narrow or change degree.
+    #[test]
+    fn widening_a_head_keeps_its_outputs() {
+        let spec = NetSpec::default();
+        let (from, to) = (spec.dpi.with_light_sh(0), spec.dpi.with_light_sh(2));
+        assert_eq!(to.inputs[0], from.inputs[0] + 24);
+        assert_eq!(to.light_latent_width(), spec.latent);
+        let w = MlpWeights::random(&from, 5);
+        let wide = w.with_light_features(&from, &to).unwrap();
+        wide.check(&to).unwrap();
+        let (k0, k1) = (from.input_width(), to.input_width());
+        let l = spec.latent;
+        for (row, wrow) in w.layers[0].0.chunks(k0).zip(wide.layers[0].0.chunks(k1)) {
+            assert_eq!(&wrow[..l], &row[..l]);
+            assert!(wrow[l..l + 24].iter().all(|&v| v == 0.0));
+            assert_eq!(&wrow[l + 24..], &row[l..]);
+        }
+        assert_eq!(w.layers[1..].len(), wide.layers[1..].len());
+        assert!(wide.with_light_features(&to, &from).is_err());
+        assert!(
+            wide.with_light_features(&to, &spec.dpi.with_light_sh(3))
+                .is_err()
+        );
     }
 }

@@ -65,7 +65,49 @@ impl MlpWeights {
             tensors.push((wn, vec![shape.m, shape.k], encode(w, dtype)));
             tensors.push((bn, vec![shape.m], encode(b, dtype)));
         }
-        save_tensors(path, dtype, &tensors)
+        // A head with light features records their degree, so that a loader
+        // builds the matching spec (see [`head_light_sh`]).
+        let l = spec.light_sh.to_string();
+        let meta = [(MlpSpec::LIGHT_SH_KEY, l.as_str())];
+        let meta: &[(&str, &str)] = if spec.light_sh > 0 { &meta } else { &[] };
+        save_tensors_with(path, dtype, &tensors, meta)
+    }
+
+    /// Loads a shading head whose spec is `base` with the light-feature
+    /// degree its file records (see [`head_light_sh`]); returns the spec too.
+    pub fn load_head(path: &Path, prefix: &str, base: &MlpSpec) -> Result<(MlpWeights, MlpSpec)> {
+        Self::head_from_bytes(&read_file(path)?, path, prefix, base)
+    }
+
+    /// As [`MlpWeights::load_head`], from the file's bytes.
+    pub fn head_from_bytes(
+        bytes: &[u8],
+        path: &Path,
+        prefix: &str,
+        base: &MlpSpec,
+    ) -> Result<(MlpWeights, MlpSpec)> {
+        let spec = base.with_light_sh(head_light_sh(bytes, path)?);
+        Ok((Self::from_bytes(bytes, path, prefix, &spec)?, spec))
+    }
+}
+
+/// The light-feature degree a head's file records in its metadata
+/// ([`MlpSpec::LIGHT_SH_KEY`]; 0 when absent).
+pub fn head_light_sh(bytes: &[u8], path: &Path) -> Result<usize> {
+    match metadata_value(bytes, MlpSpec::LIGHT_SH_KEY) {
+        None => Ok(0),
+        Some(v) => v
+            .parse::<usize>()
+            .ok()
+            .filter(|&l| l <= 16)
+            .ok_or_else(|| Error::Weights {
+                path: path.to_path_buf(),
+                tensor: String::new(),
+                why: format!(
+                    "metadata {} = {v:?} is not a light-feature degree (0..=16)",
+                    MlpSpec::LIGHT_SH_KEY
+                ),
+            }),
     }
 }
 
@@ -220,14 +262,6 @@ fn conv_weight_shape(l: &crate::nn::ConvShape) -> Vec<usize> {
     } else {
         vec![l.cout, l.cin, l.kernel, l.kernel]
     }
-}
-
-fn save_tensors(
-    path: &Path,
-    dtype: WeightsDtype,
-    tensors: &[(String, Vec<usize>, Vec<u8>)],
-) -> Result<()> {
-    save_tensors_with(path, dtype, tensors, &[])
 }
 
 fn save_tensors_with(

@@ -20,6 +20,7 @@ use crate::kernels::encoder::{Encoder, EncoderScratch};
 use crate::kernels::mlp::{FusedMlp, Items};
 use crate::kernels::transport::TransportMaps;
 use crate::kernels::{Precision, Rows};
+use crate::nn::light_features::LightFeatures;
 use crate::nn::models::Models;
 use crate::precompute::gbuffer::GBuffer;
 use crate::precompute::{App, Latents};
@@ -132,6 +133,12 @@ pub struct NeuralShading {
     /// Host copy of the unrotated light latent (the rotation net's input).
     z_host: Vec<f32>,
     last_r6: Option<[f32; 6]>,
+    /// The head's light features (none when its spec has none), those of
+    /// the current light, and the head's light rows — latent then features,
+    /// unrotated and rotated — when it has features.
+    features: LightFeatures,
+    f_host: Vec<f32>,
+    light_rows: Option<[Rows; 2]>,
     net: FusedMlp,
     z_t: Rows,
     rgb: Rows,
@@ -157,13 +164,16 @@ impl NeuralShading {
             App::Tpi => (&spec.tpi, &models.tpi),
         };
         let per_pixel = latents.maps_per_pixel() * latents.latent;
-        if latents.latent != spec.latent || net_spec.input_width() != spec.latent + per_pixel {
+        if latents.latent != spec.latent
+            || net_spec.light_latent_width() != spec.latent
+            || net_spec.input_width() != net_spec.inputs[0] + per_pixel
+        {
             return Err(Error::arg(
                 "render",
                 format!(
                     "the {} net takes {} values per pixel after the light's {}; the precompute has {} latents of {}",
                     net_spec.name,
-                    net_spec.input_width().saturating_sub(spec.latent),
+                    net_spec.input_width().saturating_sub(net_spec.inputs[0]),
                     spec.latent,
                     latents.maps_per_pixel(),
                     latents.latent
@@ -180,7 +190,17 @@ impl NeuralShading {
         let scratch = encoder.scratch(ctx, 1)?;
         let net = FusedMlp::new(ctx, net_spec, net_weights, precision, true)?;
         let zt: Vec<f32> = latents.data.iter().map(|v| v.to_f32()).collect();
+        let features = LightFeatures::new(net_spec, n);
+        let light_rows = if features.width() > 0 {
+            let row = |name| Rows::new(ctx, name, 1, net_spec.inputs[0], f32p);
+            Some([row("render.light_row")?, row("render.light_row_rotated")?])
+        } else {
+            None
+        };
         Ok(NeuralShading {
+            features,
+            f_host: Vec::new(),
+            light_rows,
             target: latents.target,
             n,
             latent: spec.latent,
@@ -232,6 +252,10 @@ impl NeuralShading {
         })?;
         self.z_host = self.z_light.read(ctx)?;
         self.z_host.truncate(self.latent);
+        self.f_host = self.features.of(std::slice::from_ref(&m)).remove(0);
+        if let Some([row, _]) = &self.light_rows {
+            row.write(ctx, &[&self.z_host[..], &self.f_host].concat())?;
+        }
         self.scale = scale;
         self.last_r6 = None;
         Ok(ms(&prof))
@@ -277,21 +301,29 @@ impl NeuralShading {
             self.rotation
                 .record(rec, &self.rot_in, &self.z_rot, Items::All)
         })?;
+        if let Some([_, row]) = &self.light_rows {
+            let mut z = self.z_rot.read(ctx)?;
+            z.truncate(self.latent);
+            z.extend(self.features.rotate(&self.f_host, &rotation_of(&r)?));
+            row.write(ctx, &z)?;
+        }
         self.last_r6 = Some(r);
         Ok(ms(&p))
     }
 
-    /// The light latent the shading net takes for the current light rotated
+    /// The light row the shading net takes for the current light rotated
     /// by `r6`: E(light) unrotated, else the rotation net's R(E(light), r6),
-    /// computed by the same kernels and precision as a frame. A scene bake
+    /// computed by the same kernels and precision as a frame, then the
+    /// light features (rotated exactly) when the net has them. A scene bake
     /// trains the shading net on exactly these inputs.
-    pub fn light_latent(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<Vec<f32>> {
+    pub fn light_input(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<Vec<f32>> {
         match r6 {
-            None => Ok(self.z_host.clone()),
+            None => Ok([&self.z_host[..], &self.f_host].concat()),
             Some(r) => {
                 self.rotate_light(ctx, r)?;
                 let mut z = self.z_rot.read(ctx)?;
                 z.truncate(self.latent);
+                z.extend(self.features.rotate(&self.f_host, &rotation_of(&r)?));
                 Ok(z)
             }
         }
@@ -303,10 +335,12 @@ impl NeuralShading {
     /// last rotation [`NeuralShading::frame`] computed. Read the result with
     /// [`NeuralShading::read_rgb`] once the work has completed.
     pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>, rotated: bool) -> Result<()> {
-        let zl = if rotated && self.last_r6.is_some() {
-            &self.z_rot
-        } else {
-            &self.z_light
+        let rotated = rotated && self.last_r6.is_some();
+        let zl = match (&self.light_rows, rotated) {
+            (Some([_, row]), true) => row,
+            (Some([row, _]), false) => row,
+            (None, true) => &self.z_rot,
+            (None, false) => &self.z_light,
         };
         self.net.record_light(rec, zl)?;
         self.net.record(rec, &self.z_t, &self.rgb, Items::All)
@@ -345,6 +379,16 @@ impl NeuralShading {
             .map(|i| [v[3 * i] * s[0], v[3 * i + 1] * s[1], v[3 * i + 2] * s[2]])
             .collect())
     }
+}
+
+/// The rotation a 6D code encodes, or an error naming it.
+fn rotation_of(r: &[f32; 6]) -> Result<crate::sphere::rotation::Mat3> {
+    crate::sphere::rotation::from_r6(r).ok_or_else(|| {
+        Error::arg(
+            "render",
+            format!("{r:?} encodes no rotation (6D code of two parallel or zero columns)"),
+        )
+    })
 }
 
 /// RGB per valid pixel of a view.

@@ -53,10 +53,8 @@ pub fn neural_dpi(
             .collect();
         let x = Tensor::from_vec(flat, (2 * l.len(), n, n, 3), &dev)?;
         let z = m.encoder.encode(&x)?;
-        let zz = Tensor::cat(
-            &[&z.narrow(0, 0, l.len())?, &z.narrow(0, l.len(), l.len())?],
-            1,
-        )?;
+        let zl = super::latent::with_light_features(&z.narrow(0, 0, l.len())?, l, &m.net.spec)?;
+        let zz = Tensor::cat(&[&zl, &z.narrow(0, l.len(), l.len())?], 1)?;
         let p: Vec<f32> = m.net.forward(&zz)?.flatten_all()?.to_vec1()?;
         out.extend(
             p.chunks_exact(3)
@@ -315,7 +313,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     let nb = d.transport.len();
     if na > 0 && nb > 0 {
         let zt = latents(m, d.transport)?;
-        let pred = predict(&m.net, &pair_rows(&zl, &[&zt], na, nb)?)?;
+        let zr = super::latent::with_light_features(&zl, d.lights, &m.net.spec)?;
+        let pred = predict(&m.net, &pair_rows(&zr, &[&zt], na, nb)?)?;
         let sh_t: Vec<_> = d.transport.iter().map(|g| sh.project(g)).collect();
         let haar_t: Vec<_> = d.transport.iter().map(|g| haar.project(g)).collect();
         let sg_t: Vec<_> = d
@@ -390,7 +389,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         let nl = o.view_lights.min(d.lights.len());
         let np = v.transport.len();
         let zt = latents(m, &v.transport)?;
-        let pred = predict(&m.net, &pair_rows(&zl, &[&zt], nl, np)?)?;
+        let zr = super::latent::with_light_features(&zl, d.lights, &m.net.spec)?;
+        let pred = predict(&m.net, &pair_rows(&zr, &[&zt], nl, np)?)?;
         let sh_t: Vec<_> = v.transport.iter().map(|g| sh.project(g)).collect();
         let haar_t: Vec<_> = v.transport.iter().map(|g| haar.project(g)).collect();
         let image = |vals: &dyn Fn(usize) -> [f64; 3]| {
@@ -443,7 +443,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     if let (Some(tpi_net), true) = (heads.tpi, na > 0 && nb > 0) {
         let zv = latents(m, &d.visibility[..nb])?;
         let zb = latents(m, &d.brdf[..nb])?;
-        let pred = predict(tpi_net, &pair_rows(&zl, &[&zv, &zb], na, nb)?)?;
+        let zr = super::latent::with_light_features(&zl, d.lights, &tpi_net.spec)?;
+        let pred = predict(tpi_net, &pair_rows(&zr, &[&zv, &zb], na, nb)?)?;
         let sh_v: Vec<_> = d.visibility[..nb].iter().map(|g| sh.project(g)).collect();
         let sh_b: Vec<_> = d.brdf[..nb].iter().map(|g| sh.project(g)).collect();
         let haar_v: Vec<_> = d.visibility[..nb].iter().map(|g| haar.project(g)).collect();

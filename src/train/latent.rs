@@ -15,13 +15,14 @@ use super::data::Rng;
 use super::dense::{DenseInput, DenseLoss, DenseTrainer};
 use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::trainer::{LogPoint, TrainOptions};
+use crate::nn::light_features::LightFeatures;
 use crate::nn::{LightNorm, MlpSpec, MlpWeights};
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 
 /// Latents of the lights and of each per-pixel kind, and the table of every
 /// pair's target.
 pub struct LatentData {
-    /// (lights, latent).
+    /// (lights, latent + light features): the head's light rows.
     pub lights: Tensor,
     /// Per kind (transport; or visibility, BRDF): (pixels, latent).
     pub pixels: Vec<Tensor>,
@@ -97,6 +98,37 @@ pub fn encode_all(enc: &TrainConvNet, maps: &[SphericalMap], dev: &Device) -> Re
     Tensor::cat(&out, 0)
 }
 
+/// The head's light rows of `maps`: E(map), then the light features.
+pub fn light_rows(
+    enc: &TrainConvNet,
+    maps: &[SphericalMap],
+    features: &LightFeatures,
+    dev: &Device,
+) -> Result<Tensor> {
+    let z = encode_all(enc, maps, dev)?;
+    if features.width() == 0 {
+        return Ok(z);
+    }
+    let f: Vec<f32> = features.of(maps).concat();
+    let f = Tensor::from_vec(f, (maps.len(), features.width()), dev)?;
+    Tensor::cat(&[z, f], 1)
+}
+
+/// `z` (maps × latent, the latents of `maps`) followed by the light
+/// features `spec` takes, when it takes any.
+pub fn with_light_features(z: &Tensor, maps: &[SphericalMap], spec: &MlpSpec) -> Result<Tensor> {
+    if spec.light_sh == 0 || maps.is_empty() {
+        return Ok(z.clone());
+    }
+    let features = LightFeatures::new(spec, maps[0].n);
+    let f = Tensor::from_vec(
+        features.of(maps).concat(),
+        (maps.len(), features.width()),
+        z.device(),
+    )?;
+    Tensor::cat(&[z, &f], 1)
+}
+
 /// Channel `c` of the maps as a (maps, texels) matrix.
 fn channel(maps: &[SphericalMap], c: usize, dev: &Device) -> Result<Tensor> {
     let texels = maps[0].rgb.len();
@@ -134,7 +166,10 @@ pub fn product_table(
 
 impl LatentData {
     /// Latents and targets of `lights` × `per_pixel`, plus `mixes` extra
-    /// lights made from them (see [`LatentData::add_mixes`]).
+    /// lights made from them (see [`LatentData::add_mixes`]); each light row
+    /// carries the light features of degree `light_sh` after its latent
+    /// (see [`crate::nn::light_features`]; `lights` are normalised already).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         enc: &TrainConvNet,
         lights: &[SphericalMap],
@@ -142,11 +177,13 @@ impl LatentData {
         mixes: usize,
         seed: u64,
         norm: LightNorm,
+        light_sh: usize,
         dev: &Device,
     ) -> Result<LatentData> {
-        let mut d = Self::plain(enc, lights, per_pixel, dev)?;
+        let features = LightFeatures::with_degree(light_sh, lights.first().map_or(1, |m| m.n));
+        let mut d = Self::plain(enc, lights, per_pixel, &features, dev)?;
         if mixes > 0 {
-            d.add_mixes(enc, lights, mixes, seed, norm)?;
+            d.add_mixes(enc, lights, mixes, seed, norm, &features)?;
         }
         Ok(d)
     }
@@ -164,6 +201,7 @@ impl LatentData {
         count: usize,
         seed: u64,
         norm: LightNorm,
+        features: &LightFeatures,
     ) -> Result<()> {
         let dev = self.lights.device().clone();
         let mut rng = Rng::new(seed ^ 0x11C7_5EED);
@@ -177,7 +215,7 @@ impl LatentData {
                 .map(|_| Mixture::draw(&mut rng, base, norm))
                 .collect();
             let maps: Vec<SphericalMap> = mix.iter().map(|x| x.map(lights)).collect();
-            zs.push(encode_all(enc, &maps, &dev)?);
+            zs.push(light_rows(enc, &maps, features, &dev)?);
             for x in &mix {
                 let mut t = Tensor::zeros((self.n_pixels, 3), DType::F32, &dev)?;
                 for (&i, &w) in x.lights.iter().zip(&x.weights) {
@@ -200,6 +238,7 @@ impl LatentData {
         enc: &TrainConvNet,
         lights: &[SphericalMap],
         per_pixel: &[&[SphericalMap]],
+        features: &LightFeatures,
         dev: &Device,
     ) -> Result<LatentData> {
         let n_pixels = per_pixel.first().map_or(0, |l| l.len());
@@ -211,7 +250,7 @@ impl LatentData {
             );
         }
         Ok(LatentData {
-            lights: encode_all(enc, lights, dev)?,
+            lights: light_rows(enc, lights, features, dev)?,
             pixels: per_pixel
                 .iter()
                 .map(|l| encode_all(enc, l, dev))

@@ -187,6 +187,9 @@ pub fn joint_stage(
     mut on_step: impl FnMut(&LogPoint),
 ) -> Result<StageReport> {
     let t0 = Instant::now();
+    // The joint stage trains its head on latents alone (the second stage
+    // adds any light features, starting their columns at zero).
+    let spec = &spec.with_light_sh(0);
     let name = app.name();
     let kinds = per_pixel_kinds(app);
     let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
@@ -311,7 +314,12 @@ pub fn head_stage(
     let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev)
         .map_err(tr("loading the encoder"))?;
     let init_w = match s.init {
-        Some(p) => MlpWeights::load(p, name, hs)?,
+        // A joint stage's head (no light features) starts a head with them
+        // at zero feature columns.
+        Some(p) => {
+            let (w, from) = MlpWeights::load_head(p, name, &hs.with_light_sh(0))?;
+            w.with_light_features(&from, hs)?
+        }
         None => MlpWeights::random(hs, o.seed),
     };
     let t0 = Instant::now();
@@ -319,7 +327,7 @@ pub fn head_stage(
         let (mut lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
         apply_light_norm(&mut lights, norm);
         let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
-        LatentData::new(&enc, &lights, &refs, mixes, o.seed, norm, &dev)
+        LatentData::new(&enc, &lights, &refs, mixes, o.seed, norm, hs.light_sh, &dev)
             .map_err(tr("encoding the data"))
     };
     let train = load(s.data, s.extra_lights, s.mixes)?;
@@ -457,6 +465,17 @@ pub struct RunModels {
 /// when there are any).
 pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunModels> {
     let dev = Device::Cpu;
+    // Each head's light features are what its file records.
+    let mut spec = spec.with_light_sh(0);
+    let recorded = |name: &str| -> Result<usize> {
+        match head_file(run, heads, name) {
+            Some(p) => crate::nn::head_light_sh(&std::fs::read(&p).map_err(Error::io(&p))?, &p),
+            None => Ok(0),
+        }
+    };
+    spec.dpi = spec.dpi.with_light_sh(recorded("dpi")?);
+    spec.tpi = spec.tpi.with_light_sh(recorded("tpi")?);
+    let spec = &spec;
     let dpi_file = head_file(run, heads, "dpi").ok_or_else(|| Error::BadFile {
         path: run.to_path_buf(),
         why: "no dpi.safetensors".into(),
@@ -704,6 +723,7 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
     if !joint.exists() {
         return Ok(());
     }
+    let spec = &spec.with_light_sh(0);
     let mut t = JointTrainer::from_weights(
         spec,
         App::Dpi,

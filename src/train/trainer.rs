@@ -206,6 +206,28 @@ pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
         zs.push(z.narrow(0, start, k)?.index_select(idx, 0)?);
         start += k;
     }
+    if m.net.spec.light_sh > 0 {
+        // A second-stage head with light features (validation only: the
+        // joint stage trains heads without them) reads them after the
+        // light latent, computed from the batch's light maps.
+        let lights = &b.groups[0];
+        let (k, n) = (lights.dim(0)?, lights.dim(1)?);
+        let flat: Vec<f32> = lights.flatten_all()?.to_vec1()?;
+        let maps: Vec<SphericalMap> = flat
+            .chunks_exact(n * n * 3)
+            .map(|v| {
+                let mut m = SphericalMap::zeros(n);
+                for (t, c) in m.rgb.iter_mut().zip(v.chunks_exact(3)) {
+                    *t = [c[0], c[1], c[2]];
+                }
+                m
+            })
+            .collect();
+        debug_assert_eq!(maps.len(), k);
+        let zl = z.narrow(0, 0, k)?;
+        let rows = super::latent::with_light_features(&zl, &maps, &m.net.spec)?;
+        zs[0] = rows.index_select(&b.pairs.0, 0)?;
+    }
     let pred = m.net.forward(&Tensor::cat(&zs, 1)?)?;
     let l_dpi = relative_l1(&pred, &b.target)?;
     let total = ((&l_ed * 0.05)? + &l_dpi)?;
@@ -378,7 +400,7 @@ pub fn train_product(
 /// channels: latent 3×(map/8)²) for smoke tests and quick experiments; the
 /// same architecture family as [`NetSpec::default`].
 pub fn small_spec(map: usize, ch: usize) -> NetSpec {
-    let mut s = NetSpec::default();
+    let mut s = NetSpec::default().with_light_sh(0);
     let last = s.encoder.layers.len() - 1;
     s.encoder.map_size = map;
     s.encoder.layers.remove(1);

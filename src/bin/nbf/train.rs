@@ -103,6 +103,11 @@ pub struct TrainArgs {
     /// records it in its encoder's file; with --encoder it is the encoder's rule.
     #[arg(long, value_enum)]
     pub light_norm: Option<LightNormRule>,
+    /// With --encoder (dpi/tpi): the head reads the light's exact SH bands 1..=L per
+    /// channel beside its latent (0: the latent alone); the shipped heads' degree
+    /// without it. A --init head without them starts with zero weights on them.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=16))]
+    pub light_sh: Option<u8>,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -180,6 +185,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         extra_lights,
         loss,
         light_norm,
+        light_sh,
         quiet,
     } = a;
     {
@@ -193,6 +199,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             mixes,
             loss,
             light_norm: light_norm.map(nbf::nn::LightNorm::from),
+            light_sh: light_sh.map(usize::from),
         };
         use nbf::train::trainer::App;
         let app = match head {

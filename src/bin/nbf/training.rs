@@ -244,7 +244,9 @@ pub fn train_latent(
     quiet: bool,
 ) -> anyhow::Result<()> {
     let o = t.options(out);
-    let spec = NetSpec::default();
+    let spec = t
+        .light_sh
+        .map_or_else(NetSpec::default, |l| NetSpec::default().with_light_sh(l));
     let name = app.name();
     let kinds = stages::per_pixel_kinds(app).join(" + ");
     let bar = step_bar(o.steps, quiet)?;
@@ -297,6 +299,8 @@ pub struct TrainOptionsCli {
     pub mixes: usize,
     pub loss: LossChoice,
     pub light_norm: Option<LightNorm>,
+    /// A head's light-feature degree (None: the shipped heads').
+    pub light_sh: Option<usize>,
 }
 
 impl TrainOptionsCli {
