@@ -158,14 +158,19 @@ fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
         .collect();
     assert_eq!(names.len(), 1, "no temporary file left: {names:?}");
     let loaded = MlpWeights::load(&path, "dpi", &spec).unwrap();
+    // The file records the head's light features, so a loader that starts
+    // from the head without them gets the spec back.
+    let (_, recorded) = MlpWeights::load_head(&path, "dpi", &spec.with_light_sh(0)).unwrap();
+    assert_eq!(recorded, spec);
     let net = FusedMlp::new(&ctx, &spec, &loaded, p, false).unwrap();
     let n = 70;
+    let k = spec.input_width();
     let x: Vec<f32> = common::Rng::new(4)
-        .vec(n * 384, 1.0)
+        .vec(n * k, 1.0)
         .into_iter()
         .map(|v| p.round(v))
         .collect();
-    let xr = Rows::upload(&ctx, "x", &x, n, 384, p).unwrap();
+    let xr = Rows::upload(&ctx, "x", &x, n, k, p).unwrap();
     let yr = Rows::new(&ctx, "y", n, 3, p).unwrap();
     ctx.run(|r| net.record(r, &xr, &yr, Items::All)).unwrap();
     let want = reference::mlp(&spec, &loaded, &x, n, |v| p.round(v));
