@@ -83,21 +83,27 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     );
     assert!(r.valid_pixels - r.train_pixels > 60, "{}", r.valid_pixels);
     assert_eq!(r.held_out_pixels, 60);
-    // The shipped head errs by ~0.3 on this view (its colour cast under
-    // the sky). 300 steps on 30 % of the pixels and 8 angles must bring the
-    // pixels it never saw down 3x and the angles it never saw (between the
-    // trained ones, 45° apart) 2x (measured 0.316 -> 0.075 and
-    // 0.311 -> 0.124; the values print on failure).
+    // The shipped head errs by ~0.1 on this view. 300 steps on 30 % of the
+    // pixels and 8 angles must bring the training pixels down 5x, the
+    // pixels it never saw 2x and the angles it never saw (between the
+    // trained ones, 45° apart) 1.5x (measured 0.106 -> 0.012, 0.104 -> 0.036
+    // and 0.127 -> 0.071; the values print on failure).
     let (b, a) = (r.before, r.after);
     println!("before {b:?}\nafter {a:?}");
     assert!(
-        a.held_out_pixels.rel * 3.0 < b.held_out_pixels.rel,
+        a.train.rel * 5.0 < b.train.rel,
+        "training pixels {} -> {}",
+        b.train.rel,
+        a.train.rel
+    );
+    assert!(
+        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
         "held-out pixels {} -> {}",
         b.held_out_pixels.rel,
         a.held_out_pixels.rel
     );
     assert!(
-        a.held_out_rotations.rel * 2.0 < b.held_out_rotations.rel,
+        a.held_out_rotations.rel * 1.5 < b.held_out_rotations.rel,
         "held-out rotations {} -> {}",
         b.held_out_rotations.rel,
         a.held_out_rotations.rel
