@@ -36,15 +36,6 @@ fn normalised(light: &SphericalMap, norm: nbf::nn::LightNorm) -> ([f64; 3], Vec<
     (scale, flat)
 }
 
-/// The `n`×`n` map of interleaved RGB rows.
-fn map_of(flat: &[f32], n: usize) -> SphericalMap {
-    let mut m = SphericalMap::zeros(n);
-    for (t, c) in m.rgb.iter_mut().zip(flat.chunks_exact(3)) {
-        *t = [c[0], c[1], c[2]];
-    }
-    m
-}
-
 #[test]
 fn neural_frame_matches_the_scalar_chain() {
     let ctx = common::ctx();
@@ -64,7 +55,7 @@ fn neural_frame_matches_the_scalar_chain() {
     // normalised light; rotated exactly for the rotated light).
     let features = LightFeatures::new(&spec.dpi, spec.encoder.map_size);
     let f = features
-        .of(&[map_of(&flat, spec.encoder.map_size)])
+        .of(&[SphericalMap::from_rows(spec.encoder.map_size, &flat).remove(0)])
         .remove(0);
     let mut z_l = z_l;
     z_l.extend_from_slice(&f);
@@ -236,7 +227,7 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     let features = LightFeatures::new(&spec.tpi, spec.encoder.map_size);
     z_l.extend(
         features
-            .of(&[map_of(&flat, spec.encoder.map_size)])
+            .of(&[SphericalMap::from_rows(spec.encoder.map_size, &flat).remove(0)])
             .remove(0),
     );
     assert_eq!(z_l.len(), spec.tpi.inputs[0]);

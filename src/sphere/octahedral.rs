@@ -216,6 +216,17 @@ impl SphericalMap {
     pub fn to_rows(&self) -> Vec<f32> {
         self.rgb.iter().flatten().copied().collect()
     }
+
+    /// The `n`×`n` maps of consecutive channels-last rows (the inverse of
+    /// [`SphericalMap::to_rows`], map after map); a partial last map is dropped.
+    pub fn from_rows(n: usize, rows: &[f32]) -> Vec<SphericalMap> {
+        rows.chunks_exact(n * n * 3)
+            .map(|c| SphericalMap {
+                n,
+                rgb: c.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            })
+            .collect()
+    }
 }
 
 /// Ground truth by the equal-area quadrature: ∫ f g dω per channel.

@@ -615,14 +615,7 @@ pub fn read_shard(path: &Path) -> Result<Vec<SphericalMap>> {
     if let Some(i) = vals.iter().position(|v| !v.is_finite()) {
         return Err(bad(path, format!("value {i} is not finite")));
     }
-    let n = s[1];
-    Ok(vals
-        .chunks_exact(n * n * 3)
-        .map(|c| SphericalMap {
-            n,
-            rgb: c.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
-        })
-        .collect())
+    Ok(SphericalMap::from_rows(s[1], &vals))
 }
 
 /// What `nbf dataset` writes: `light-*.safetensors`, `transport-*.safetensors`

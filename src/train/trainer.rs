@@ -212,18 +212,7 @@ pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
         // light latent, computed from the batch's light maps.
         let lights = &b.groups[0];
         let (k, n) = (lights.dim(0)?, lights.dim(1)?);
-        let flat: Vec<f32> = lights.flatten_all()?.to_vec1()?;
-        let maps: Vec<SphericalMap> = flat
-            .chunks_exact(n * n * 3)
-            .map(|v| {
-                let mut m = SphericalMap::zeros(n);
-                for (t, c) in m.rgb.iter_mut().zip(v.chunks_exact(3)) {
-                    *t = [c[0], c[1], c[2]];
-                }
-                m
-            })
-            .collect();
-        debug_assert_eq!(maps.len(), k);
+        let maps = SphericalMap::from_rows(n, &lights.flatten_all()?.to_vec1::<f32>()?);
         let zl = z.narrow(0, 0, k)?;
         let rows = super::latent::with_light_features(&zl, &maps, &m.net.spec)?;
         zs[0] = rows.index_select(&b.pairs.0, 0)?;
