@@ -353,6 +353,7 @@ fn latent_head_loss_falls() {
         &val,
         &o,
         nbf::train::model::HeadLoss::Relative,
+        0.5,
         |_| {},
     )
     .unwrap();

@@ -298,8 +298,9 @@ impl LatentData {
 
 /// Trains the head `spec` from `init` (the joint stage's head, or seeded He
 /// weights when None) on random pairs of `data`, `o.batch` per step, with
-/// `loss`, validating on every pair of `val` (always by the per-channel
-/// relative error, so that runs compare); checkpoint
+/// `loss` and the learning rate of [`super::trainer::lr_at`] (`lr_decay`:
+/// the annealed fraction of the steps), validating on every pair of `val`
+/// (always by the per-channel relative error, so that runs compare); checkpoint
 /// `o.out/NAME-checkpoint.safetensors`.
 #[allow(clippy::too_many_arguments)]
 pub fn train_head(
@@ -310,6 +311,7 @@ pub fn train_head(
     val: &LatentData,
     o: &TrainOptions,
     loss_fn: HeadLoss,
+    lr_decay: f64,
     mut on_step: impl FnMut(&LogPoint),
 ) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
@@ -370,6 +372,7 @@ pub fn train_head(
             .index_select(&rt, 0)?
             .flatten_all()?
             .to_vec1()?;
+        net.lr = super::trainer::lr_at(o.lr, net.step, o.steps, lr_decay);
         let loss = net
             .train_step(DenseInput::Rows(&x), &y, dense_loss)
             .map_err(err)?;

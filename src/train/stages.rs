@@ -293,6 +293,9 @@ pub struct HeadStage<'a> {
     pub loss: HeadLoss,
     /// The light rule asked for (None: the encoder's).
     pub light_norm: Option<LightNorm>,
+    /// The last fraction of the steps over which the learning rate anneals
+    /// to zero ([`crate::train::trainer::lr_at`]; 0: constant).
+    pub lr_decay: f64,
 }
 
 /// The second stage: `s.app`'s head alone on the fixed encoder's latents
@@ -343,7 +346,7 @@ pub fn head_stage(
     let curve = out.join(format!("{name}-curve.csv"));
     let mut csv = open_curve(&curve)?;
     let t1 = Instant::now();
-    let (net, log, step) = train_head(name, hs, &init_w, &train, &vald, o, s.loss, |p| {
+    let (net, log, step) = train_head(name, hs, &init_w, &train, &vald, o, s.loss, s.lr_decay, |p| {
         let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
         on_step(p);
     })
@@ -365,7 +368,7 @@ pub fn head_stage(
     std::fs::write(
         &mp,
         format!(
-            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"val_rel_error\":{}}}\n",
+            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"val_rel_error\":{}}}\n",
             s.encoder.display(),
             fnv1a_of(&encoder_bytes),
             s.init.map_or("he".into(), |p| p.display().to_string()),
@@ -377,6 +380,7 @@ pub fn head_stage(
             train.n_pixels,
             o.batch,
             o.lr,
+            s.lr_decay,
             o.seed,
             s.loss.name(),
             json_num(last_loss),

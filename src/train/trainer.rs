@@ -236,6 +236,22 @@ pub struct TrainOptions {
     pub pairs: Pairs,
 }
 
+/// The learning rate of step `step` (0-based) of `steps`: `lr` until the
+/// last `decay` fraction of the steps, then a half cosine down to zero at
+/// the last step. A constant rate leaves the head stage's error still
+/// falling when it stops; annealing it lets the weights settle into the
+/// minimum the noise of a constant rate keeps them around. A function of
+/// the step alone, so a resumed run follows the same schedule.
+pub fn lr_at(lr: f64, step: usize, steps: usize, decay: f64) -> f64 {
+    let start = steps as f64 * (1.0 - decay.clamp(0.0, 1.0));
+    let s = step as f64;
+    if decay <= 0.0 || s < start || steps == 0 {
+        return lr;
+    }
+    let t = ((s - start) / (steps as f64 - start).max(1.0)).min(1.0);
+    lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+}
+
 /// One logged point of the training curve.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LogPoint {
@@ -595,4 +611,26 @@ pub(crate) fn load_params_extra(
     }
     opt.step = s[0] as usize;
     Ok((((s[1] as u64) << 32) | s[2] as u64, extra))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lr_at;
+
+    /// Constant before the annealed tail, then monotone down to zero at the
+    /// last step, continuous where the tail starts; no decay is constant.
+    #[test]
+    fn lr_schedule_anneals_the_tail_only() {
+        let (lr, steps) = (3e-4, 1000);
+        assert_eq!(lr_at(lr, 0, steps, 0.0), lr);
+        assert_eq!(lr_at(lr, 999, steps, 0.0), lr);
+        assert_eq!(lr_at(lr, 699, steps, 0.3), lr);
+        assert!((lr_at(lr, 700, steps, 0.3) - lr).abs() < 1e-12);
+        assert!((lr_at(lr, 850, steps, 0.3) - lr * 0.5).abs() < 1e-12);
+        assert!(lr_at(lr, 1000, steps, 0.3).abs() < 1e-12);
+        let tail: Vec<f64> = (700..=1000).map(|s| lr_at(lr, s, steps, 0.3)).collect();
+        assert!(tail.windows(2).all(|w| w[1] <= w[0]));
+        // The whole run annealed.
+        assert!((lr_at(lr, 500, steps, 1.0) - lr * 0.5).abs() < 1e-12);
+    }
 }

@@ -63,6 +63,11 @@ pub struct TrainArgs {
     pub batch: usize,
     #[arg(long, default_value_t = 5e-4)]
     pub lr: f64,
+    /// With --encoder (dpi/tpi): the last fraction of the steps over which the
+    /// learning rate anneals to zero on a half cosine (0: constant). A function of
+    /// the step, so a resumed run with the same arguments follows it.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
+    pub lr_decay: f64,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Steps between checkpoints and validation.
@@ -175,6 +180,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         steps,
         batch,
         lr,
+        lr_decay,
         seed,
         every,
         head,
@@ -200,6 +206,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             loss,
             light_norm: light_norm.map(nbf::nn::LightNorm::from),
             light_sh: light_sh.map(usize::from),
+            lr_decay,
         };
         use nbf::train::trainer::App;
         let app = match head {
@@ -269,4 +276,12 @@ pub fn train(_: TrainArgs) -> anyhow::Result<()> {
 #[cfg(not(feature = "train"))]
 pub fn eval(_: &ContextOptions, _: EvalArgs) -> anyhow::Result<()> {
     Err(without_training())
+}
+
+/// A number in [0, 1].
+fn parse_fraction(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        _ => Err(format!("{s:?} is not a fraction in [0, 1]")),
+    }
 }

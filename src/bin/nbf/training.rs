@@ -260,6 +260,7 @@ pub fn train_latent(
         mixes: t.mixes,
         loss: t.loss.into(),
         light_norm: t.light_norm,
+        lr_decay: t.lr_decay,
     };
     let r = stages::head_stage(
         &spec,
@@ -301,6 +302,8 @@ pub struct TrainOptionsCli {
     pub light_norm: Option<LightNorm>,
     /// A head's light-feature degree (None: the shipped heads').
     pub light_sh: Option<usize>,
+    /// The annealed fraction of a head's steps.
+    pub lr_decay: f64,
 }
 
 impl TrainOptionsCli {
