@@ -14,7 +14,7 @@ cd "$root"
 D=${NBF_TRAIN_DIR:-data/t3}
 JOINT_STEPS=${JOINT_STEPS:?set JOINT_STEPS (the shipped value is in models/manifest.json, run.steps)}
 DPI_STEPS=${DPI_STEPS:-24000}
-TPI_STEPS=${TPI_STEPS:-8000}
+TPI_STEPS=${TPI_STEPS:-24000}
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -26,9 +26,9 @@ nbf=target/release/nbf
 $nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 100 --quiet
 enc="$D/run/encoder.safetensors"
 $nbf train --head dpi --encoder "$enc" --init "$D/run/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads" --steps "$DPI_STEPS" --batch 512 --lr 3e-4 --every 500 --mixes 8192 --quiet
+  --out "$D/heads" --steps "$DPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
 $nbf train --head tpi --encoder "$enc" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads" --steps "$TPI_STEPS" --batch 512 --lr 3e-4 --every 500 --mixes 8192 --quiet
+  --out "$D/heads" --steps "$TPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
   --out "$D/heads" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
 $nbf eval --run "$D/run" --heads "$D/heads" --val "$D/val" --sg-maps 8 --ship "$SHIP"

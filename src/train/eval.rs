@@ -250,6 +250,15 @@ pub fn decode(m: &ProductModel, z: &Tensor) -> Result<Vec<SphericalMap>> {
 /// storage: 64 numbers per channel (SH degree 7 = 64, Haar scaling + 31
 /// details with their indices = 63, SG 16 lobes × 4 = 64, ours 3×8×8 = 192
 /// for 3 channels).
+/// A table's name for a neural head: which light inputs it reads.
+fn neural_label(app: &str, pixel: &str, spec: &crate::nn::MlpSpec) -> String {
+    let light = match spec.light_sh {
+        0 => "z_l".to_string(),
+        l => format!("z_l + SH 1–{l}"),
+    };
+    format!("neural {app}({light}, {pixel}) (ours)")
+}
+
 pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) -> Result<String> {
     let sh = ShBasis::new(7);
     let haar = HaarBasis { k: 31 };
@@ -309,6 +318,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     }
 
     // DPI on pairs.
+    let dpi_label = neural_label("DPI", "z_t", &m.net.spec);
     let na = o.dpi_lights.min(d.lights.len());
     let nb = d.transport.len();
     if na > 0 && nb > 0 {
@@ -351,7 +361,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             sg_t.len()
         ));
         for (name, v) in [
-            ("neural DPI(z_l, z_t) (ours)", &en),
+            (dpi_label.as_str(), &en),
             ("SH, degree 7", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
@@ -364,7 +374,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             "\nper channel: mean relative error, and Σ prediction / Σ target (1 = no bias)\n\n| method | R | G | B | R bias | G bias | B bias |\n|---|---|---|---|---|---|---|\n",
         );
         let pairs = (na * nb) as f64;
-        for (m, name) in ["neural DPI(z_l, z_t) (ours)", "SH, degree 7"]
+        for (m, name) in [dpi_label.as_str(), "SH, degree 7"]
             .iter()
             .enumerate()
         {
@@ -443,6 +453,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     if let (Some(tpi_net), true) = (heads.tpi, na > 0 && nb > 0) {
         let zv = latents(m, &d.visibility[..nb])?;
         let zb = latents(m, &d.brdf[..nb])?;
+        let tpi_label = neural_label("TPI", "z_v, z_b", &tpi_net.spec);
         let zr = super::latent::with_light_features(&zl, d.lights, &tpi_net.spec)?;
         let pred = predict(tpi_net, &pair_rows(&zr, &[&zv, &zb], na, nb)?)?;
         let sh_v: Vec<_> = d.visibility[..nb].iter().map(|g| sh.project(g)).collect();
@@ -471,7 +482,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             esh.len()
         ));
         for (name, v) in [
-            ("neural TPI(z_l, z_v, z_b) (ours)", &en),
+            (tpi_label.as_str(), &en),
             ("SH, degree 7 (Gaunt)", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
