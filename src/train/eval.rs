@@ -374,10 +374,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             "\nper channel: mean relative error, and Σ prediction / Σ target (1 = no bias)\n\n| method | R | G | B | R bias | G bias | B bias |\n|---|---|---|---|---|---|---|\n",
         );
         let pairs = (na * nb) as f64;
-        for (m, name) in [dpi_label.as_str(), "SH, degree 7"]
-            .iter()
-            .enumerate()
-        {
+        for (m, name) in [dpi_label.as_str(), "SH, degree 7"].iter().enumerate() {
             let pc = &per_channel[m];
             row(
                 &mut s,

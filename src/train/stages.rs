@@ -346,10 +346,20 @@ pub fn head_stage(
     let curve = out.join(format!("{name}-curve.csv"));
     let mut csv = open_curve(&curve)?;
     let t1 = Instant::now();
-    let (net, log, step) = train_head(name, hs, &init_w, &train, &vald, o, s.loss, s.lr_decay, |p| {
-        let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
-        on_step(p);
-    })
+    let (net, log, step) = train_head(
+        name,
+        hs,
+        &init_w,
+        &train,
+        &vald,
+        o,
+        s.loss,
+        s.lr_decay,
+        |p| {
+            let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
+            on_step(p);
+        },
+    )
     .map_err(tr("head stage"))?;
     drop(csv);
     let points = super::curve::read_csv(&curve)?;
