@@ -244,12 +244,6 @@ pub fn decode(m: &ProductModel, z: &Tensor) -> Result<Vec<SphericalMap>> {
     Ok(out)
 }
 
-/// The evaluation (markdown): reconstruction DSSIM; DPI relative error on
-/// every pair of the first `dpi_lights` lights with every transport map, and
-/// DSSIM of shaded views; TPI relative error; rotation DSSIM. All at equal
-/// storage: 64 numbers per channel (SH degree 7 = 64, Haar scaling + 31
-/// details with their indices = 63, SG 16 lobes × 4 = 64, ours 3×8×8 = 192
-/// for 3 channels).
 /// A table's name for a neural head: which light inputs it reads.
 fn neural_label(app: &str, pixel: &str, spec: &crate::nn::MlpSpec) -> String {
     let light = match spec.light_sh {
@@ -259,6 +253,12 @@ fn neural_label(app: &str, pixel: &str, spec: &crate::nn::MlpSpec) -> String {
     format!("neural {app}({light}, {pixel}) (ours)")
 }
 
+/// The evaluation (markdown): reconstruction DSSIM; DPI relative error on
+/// every pair of the first `dpi_lights` lights with every transport map, and
+/// DSSIM of shaded views; TPI relative error; rotation DSSIM. All at equal
+/// storage: 64 numbers per channel (SH degree 7 = 64, Haar scaling + 31
+/// details with their indices = 63, SG 16 lobes × 4 = 64, ours 3×8×8 = 192
+/// for 3 channels).
 pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) -> Result<String> {
     let sh = ShBasis::new(7);
     let haar = HaarBasis { k: 31 };
