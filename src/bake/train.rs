@@ -593,7 +593,7 @@ pub fn bake(
             None => spent / budget_train.max(1e-9),
         }
         .min(1.0);
-        net.lr = o.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
+        net.lr = crate::train::trainer::cosine_lr(o.lr, frac, 0.1);
         let picks: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();

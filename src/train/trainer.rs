@@ -236,6 +236,12 @@ pub struct TrainOptions {
     pub pairs: Pairs,
 }
 
+/// A half cosine from `lr` at `frac` 0 down to `floor`·`lr` at 1 (the
+/// head stage's annealed tail, the bake's whole budget).
+pub fn cosine_lr(lr: f64, frac: f64, floor: f64) -> f64 {
+    lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()))
+}
+
 /// The learning rate of step `step` (0-based) of `steps`: `lr` until the
 /// last `decay` fraction of the steps, then a half cosine down to zero at
 /// the last step. A constant rate leaves the head stage's error still
@@ -248,8 +254,11 @@ pub fn lr_at(lr: f64, step: usize, steps: usize, decay: f64) -> f64 {
     if decay <= 0.0 || s < start || steps == 0 {
         return lr;
     }
-    let t = ((s - start) / (steps as f64 - start).max(1.0)).min(1.0);
-    lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+    cosine_lr(
+        lr,
+        ((s - start) / (steps as f64 - start).max(1.0)).min(1.0),
+        0.0,
+    )
 }
 
 /// One logged point of the training curve.
