@@ -9,10 +9,13 @@ mkdir -p "$out"
 command -v glslangValidator >/dev/null || { echo "glslangValidator not found: apt-get install glslang-tools" >&2; exit 1; }
 # One line per kernel: the source, then its variants. A variant is a name
 # suffix; each dash-separated part of it defines a macro NBF_<PART>, e.g.
-# dense_f16s_wssbo.spv is dense.comp with -DNBF_F16S -DNBF_W_SSBO... (see below).
+# dense_f16s_wssbo.spv is dense.comp with -DNBF_F16S -DNBF_W_SSBO... (see below);
+# mlp_tiled_f16s_coopmat.spv is mlp_tiled.comp with -DNBF_F16S -DNBF_COOPMAT
+# (GL_NV_cooperative_matrix, which glslang 12 knows).
 kernels=(
   "dense f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
   "mlp_fused f16s f32 f16a f16s-wssbo f32-wssbo f16a-wssbo"
+  "mlp_tiled f16s f32 f16a f16s-coopmat f16s-cmemu"
   "conv2d f16s f32 f16a"
   "sh_dpi f16s f32 f16a"
   "sh_tpi f16s f32 f16a"

@@ -3,7 +3,7 @@ mod common;
 
 use common::Rng;
 use nbf::kernels::dense::Activation;
-use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
+use nbf::kernels::mlp::{FusedMlp, IndexList, Items, MlpVariant};
 use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
@@ -31,6 +31,20 @@ fn tolerance(spec: &MlpSpec, p: Precision, s: f64, want: f64) -> f64 {
 }
 
 fn check_case(ctx: &Context, spec: &MlpSpec, p: Precision, n: usize, split: bool, seed: u64) {
+    check_variant(ctx, spec, p, n, split, seed, None);
+}
+
+/// One case on the given kernel shape (`None`: the context's), which must
+/// be the one that runs.
+fn check_variant(
+    ctx: &Context,
+    spec: &MlpSpec,
+    p: Precision,
+    n: usize,
+    split: bool,
+    seed: u64,
+    variant: Option<MlpVariant>,
+) {
     let round = |v: f32| p.round(v);
     let weights = MlpWeights::random(spec, seed).rounded(round);
     let mut rng = Rng::new(seed + 1);
@@ -39,7 +53,20 @@ fn check_case(ctx: &Context, spec: &MlpSpec, p: Precision, n: usize, split: bool
         .into_iter()
         .map(round)
         .collect();
-    let net = FusedMlp::new(ctx, spec, &weights, p, split).unwrap();
+    let net = match variant {
+        None => FusedMlp::new(ctx, spec, &weights, p, split).unwrap(),
+        Some(v) => {
+            let net = FusedMlp::with_variant(ctx, spec, &weights, p, split, v).unwrap();
+            assert_eq!(
+                net.variant(),
+                v,
+                "{} fell back from {}",
+                spec.name,
+                v.name()
+            );
+            net
+        }
+    };
     let yr = Rows::new(ctx, "y", n, spec.output, p).unwrap();
     yr.write(ctx, &vec![777.0; n * spec.output]).unwrap();
     if split {
@@ -154,6 +181,112 @@ fn fused_mlp_default_networks() {
     common::assert_clean(&ctx);
 }
 
+/// The workgroup-tiled kernel (every precision) and the cooperative-matrix
+/// kernel with emulated matrix operations (fp16 in, fp32 accumulation; the
+/// same tolerance holds, its sums being at least as exact as the fp32
+/// arithmetic of the fp16-storage case) on the same odd shapes: tiles
+/// partly past the last row, widths off every block size, one row.
+#[test]
+fn tiled_mlp_variants_match_reference() {
+    let ctx = common::ctx();
+    let net = NetSpec::default();
+    let cases = [
+        (MlpVariant::Workgroup, Precision::ALL.to_vec()),
+        (
+            MlpVariant::CoopMatrixEmulated,
+            vec![Precision::F16Storage, Precision::F16Arith],
+        ),
+    ];
+    for (v, precisions) in cases {
+        for p in precisions {
+            check_variant(&ctx, &odd_spec(), p, 1003, false, 21, Some(v));
+            check_variant(&ctx, &odd_spec(), p, 1003, true, 22, Some(v));
+            check_variant(&ctx, &odd_spec(), p, 1, false, 23, Some(v));
+            check_variant(&ctx, &odd_spec(), p, 37, true, 24, Some(v));
+            let relu = MlpSpec {
+                hidden_act: Activation::Relu,
+                output_act: Activation::Relu,
+                hidden: vec![16],
+                ..odd_spec()
+            };
+            check_variant(&ctx, &relu, p, 9, false, 25, Some(v));
+        }
+        check_variant(
+            &ctx,
+            &net.dpi,
+            Precision::F16Storage,
+            517,
+            true,
+            26,
+            Some(v),
+        );
+        check_variant(
+            &ctx,
+            &net.tpi,
+            Precision::F16Storage,
+            300,
+            true,
+            27,
+            Some(v),
+        );
+    }
+    // The rotation net (512 wide): the workgroup kernel with a one-light tile.
+    check_variant(
+        &ctx,
+        &net.rotation,
+        Precision::F16Storage,
+        1,
+        false,
+        28,
+        Some(MlpVariant::Workgroup),
+    );
+    check_variant(
+        &ctx,
+        &net.rotation,
+        Precision::F32,
+        300,
+        false,
+        29,
+        Some(MlpVariant::Workgroup),
+    );
+    common::assert_clean(&ctx);
+}
+
+/// A matrix variant asked for at fp32, or for a network whose tile does not
+/// fit the device's shared memory, runs on the next shape and says so.
+#[test]
+fn tiled_mlp_falls_back_and_refuses_what_the_device_lacks() {
+    let ctx = common::ctx();
+    let net = NetSpec::default();
+    let w = MlpWeights::random(&net.dpi, 1);
+    let m = FusedMlp::with_variant(
+        &ctx,
+        &net.dpi,
+        &w,
+        Precision::F32,
+        true,
+        MlpVariant::CoopMatrixEmulated,
+    )
+    .unwrap();
+    assert_eq!(m.variant(), MlpVariant::Workgroup);
+    check_variant(&ctx, &net.dpi, Precision::F32, 70, true, 30, None);
+    // lavapipe has no VK_NV_cooperative_matrix: a clear refusal, not a crash.
+    if ctx.caps().cooperative_matrix.is_empty() {
+        let e = FusedMlp::with_variant(
+            &ctx,
+            &net.dpi,
+            &w,
+            Precision::F16Storage,
+            true,
+            MlpVariant::CoopMatrix,
+        )
+        .err()
+        .expect("coopmat without the extension");
+        assert!(e.to_string().contains("cooperative_matrix"), "{e}");
+    }
+    common::assert_clean(&ctx);
+}
+
 #[test]
 fn indexed_rows_only_touch_listed_rows() {
     let ctx = common::ctx();
@@ -171,25 +304,34 @@ fn indexed_rows_only_touch_listed_rows() {
     let mut list: Vec<u32> = (0..n as u32).filter(|i| i % 3 == 1).collect();
     list.reverse();
     list.swap(3, 100);
-    let net = FusedMlp::new(&ctx, &spec, &weights, p, false).unwrap();
     let xr = Rows::upload(&ctx, "x", &x, n, 48, p).unwrap();
-    let yr = Rows::new(&ctx, "y", n, 13, p).unwrap();
-    yr.write(&ctx, &vec![777.0; n * 13]).unwrap();
     let idx = IndexList::upload(&ctx, &list).unwrap();
-    ctx.run(|rec| net.record(rec, &xr, &yr, Items::Indexed(&idx)))
-        .unwrap();
-    let got = yr.read(&ctx).unwrap();
     let want = reference::mlp(&spec, &weights, &x, n, |v| v);
-    for r in 0..n {
-        for o in 0..13 {
-            let (g, w) = (got[r * 13 + o], want[r * 13 + o]);
-            if r % 3 == 1 {
-                assert!(
-                    (g - w).abs() <= 2e-3 * w.abs().max(1.0),
-                    "row {r} out {o}: {g} vs {w}"
-                );
-            } else {
-                assert_eq!(g, 777.0, "background row {r} was touched");
+    let variants = [
+        MlpVariant::Invocation,
+        MlpVariant::Workgroup,
+        MlpVariant::CoopMatrixEmulated,
+    ];
+    for v in variants {
+        let net = FusedMlp::with_variant(&ctx, &spec, &weights, p, false, v).unwrap();
+        assert_eq!(net.variant(), v);
+        let yr = Rows::new(&ctx, "y", n, 13, p).unwrap();
+        yr.write(&ctx, &vec![777.0; n * 13]).unwrap();
+        ctx.run(|rec| net.record(rec, &xr, &yr, Items::Indexed(&idx)))
+            .unwrap();
+        let got = yr.read(&ctx).unwrap();
+        for r in 0..n {
+            for o in 0..13 {
+                let (g, w) = (got[r * 13 + o], want[r * 13 + o]);
+                if r % 3 == 1 {
+                    assert!(
+                        (g - w).abs() <= 2e-3 * w.abs().max(1.0),
+                        "{}: row {r} out {o}: {g} vs {w}",
+                        v.name()
+                    );
+                } else {
+                    assert_eq!(g, 777.0, "{}: background row {r} was touched", v.name());
+                }
             }
         }
     }

@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding};
 use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants, variant_desc};
 use crate::nn::{MlpSpec, MlpWeights};
+pub use crate::vk::MlpVariant;
 use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
 
 /// MT in mlp_fused.comp.
@@ -49,6 +50,143 @@ const BINDINGS_SSBO: &[Binding] = &[
 
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("mlp_fused");
 static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("mlp_fused", "_wssbo");
+static TILED: [(Precision, &str, &[u8]); 3] = spv_variants!("mlp_tiled");
+static TILED_COOPMAT: (&str, &[u8]) = (
+    "mlp_tiled_f16s_coopmat",
+    include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/spv/mlp_tiled_f16s_coopmat.spv"
+    )),
+);
+static TILED_CMEMU: (&str, &[u8]) = (
+    "mlp_tiled_f16s_cmemu",
+    include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/spv/mlp_tiled_f16s_cmemu.spv"
+    )),
+);
+/// x (texel), idx, c, y, saturation counter, w, b: the tiled kernel reads
+/// its weights cooperatively, so an SSBO serves (coalesced on a GPU).
+const BINDINGS_TILED: &[Binding] = BINDINGS_SSBO;
+/// Workgroup size of the tiled kernel on GPUs (4 subgroups of 32) and where
+/// fewer invocations are allowed or the device is a CPU.
+const TILED_WG: u32 = 128;
+const TILED_WG_SMALL: u32 = 64;
+/// Tile heights the tiled launcher tries, largest first; the matrix
+/// variants need multiples of 16.
+const TILE_ROWS: [u32; 7] = [64, 32, 16, 8, 4, 2, 1];
+/// Weight-slice depths (inputs per staged slice) the workgroup variant tries.
+const SLICES: [u32; 3] = [32, 16, 8];
+/// Most rows an invocation of the workgroup variant keeps in registers
+/// (16 accumulators each); more tiles than invocations loop instead.
+const MAX_RT: u32 = 8;
+
+/// The tiled kernel's module for a variant and precision (`None`: the
+/// variant is not the tiled kernel, or the precision has no module).
+pub fn tiled_desc(v: MlpVariant, p: Precision) -> Option<KernelDesc> {
+    let matrix = |(name, spv): (&'static str, &'static [u8])| KernelDesc {
+        name,
+        spv,
+        bindings: BINDINGS_TILED,
+        push_size: PUSH_SIZE,
+    };
+    match v {
+        MlpVariant::Invocation => None,
+        MlpVariant::Workgroup => Some(variant_desc(&TILED, p, BINDINGS_TILED, PUSH_SIZE)),
+        // The matrix kernels take fp16 in and accumulate in fp32 for both fp16 precisions.
+        MlpVariant::CoopMatrix => (p != Precision::F32).then(|| matrix(TILED_COOPMAT)),
+        MlpVariant::CoopMatrixEmulated => (p != Precision::F32).then(|| matrix(TILED_CMEMU)),
+    }
+}
+
+/// Every module of the tiled kernel (for `all_modules`).
+pub fn tiled_modules() -> Vec<KernelDesc> {
+    let mut v: Vec<KernelDesc> = Precision::ALL
+        .iter()
+        .filter_map(|&p| tiled_desc(MlpVariant::Workgroup, p))
+        .collect();
+    v.extend(tiled_desc(MlpVariant::CoopMatrix, Precision::F16Storage));
+    v.extend(tiled_desc(
+        MlpVariant::CoopMatrixEmulated,
+        Precision::F16Storage,
+    ));
+    v
+}
+
+/// How the tiled kernel is shaped for one network on one device.
+#[derive(Clone, Copy, Debug)]
+struct TiledShape {
+    wg: u32,
+    /// Widest activation row in shared memory (a multiple of 16).
+    amax: u32,
+    /// Widest layer output, padded to 16.
+    mpmax: u32,
+    /// Weight-slice depth (workgroup variant).
+    ks: u32,
+    /// Tallest tile that fits the device's shared memory.
+    tr_max: u32,
+    matrix: bool,
+}
+
+impl TiledShape {
+    /// The shape for `widths` (per-row input, hidden..., output), or `None`
+    /// when not even the smallest tile fits in `shared_bytes`.
+    fn fit(widths: &[usize], esz: u32, matrix: bool, shared_bytes: u32, wg: u32) -> Option<Self> {
+        let nl = widths.len() - 1;
+        let r16 = |w: usize| w.next_multiple_of(16) as u32;
+        let amax = (0..nl).map(|l| r16(widths[l])).max().unwrap_or(16);
+        let mpmax = (0..nl).map(|l| r16(widths[l + 1])).max().unwrap_or(16);
+        let candidates = TILE_ROWS
+            .iter()
+            .copied()
+            .filter(|&tr| !matrix || tr % 16 == 0);
+        for tr in candidates {
+            if matrix {
+                // Two activation buffers (rows padded by 8 halves) + a 16 x 16 fp32 scratch per 32 invocations.
+                let bytes = 2 * tr * (amax + 8) * 2 + (wg / 32) * 256 * 4;
+                if bytes <= shared_bytes {
+                    return Some(TiledShape {
+                        wg,
+                        amax,
+                        mpmax,
+                        ks: 0,
+                        tr_max: tr,
+                        matrix,
+                    });
+                }
+            } else {
+                for ks in SLICES {
+                    let bytes = 2 * tr * amax * esz + ks * mpmax * esz;
+                    if bytes <= shared_bytes {
+                        return Some(TiledShape {
+                            wg,
+                            amax,
+                            mpmax,
+                            ks,
+                            tr_max: tr,
+                            matrix,
+                        });
+                    }
+                }
+            }
+        }
+        None
+    }
+
+    /// (tile rows, rows per invocation) for a dispatch of `items` rows: no
+    /// taller than the items need (one light takes the smallest tile).
+    fn tile_for(&self, items: usize) -> (u32, u32) {
+        let floor = if self.matrix { 16 } else { 1 };
+        let need = (items.max(1) as u32).next_power_of_two().max(floor);
+        let tr = self.tr_max.min(need);
+        let blocks = self.mpmax / 16;
+        let rt = (tr * blocks)
+            .div_ceil(self.wg)
+            .next_power_of_two()
+            .clamp(1, MAX_RT.min(tr));
+        (tr, rt)
+    }
+}
 
 pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
     let (table, bindings) = match wb {
@@ -111,6 +249,9 @@ pub struct FusedMlp {
     saturated: SaturationCounter,
     slope: f32,
     weight_binding: WeightBinding,
+    variant: MlpVariant,
+    /// The tiled kernel's shape (`None` for the per-invocation kernel).
+    tiled: Option<TiledShape>,
 }
 
 impl FusedMlp {
@@ -118,6 +259,9 @@ impl FusedMlp {
     /// (the light latent) is taken out of the per-row kernel: call
     /// [`FusedMlp::record_light`] once per frame before [`FusedMlp::record`],
     /// and give `record` rows of the remaining segments only.
+    ///
+    /// The kernel shape is the context's choice (`Capabilities::mlp_variant`);
+    /// see [`FusedMlp::with_variant`].
     pub fn new(
         ctx: &Context,
         spec: &MlpSpec,
@@ -125,7 +269,30 @@ impl FusedMlp {
         precision: Precision,
         split_first_layer: bool,
     ) -> Result<FusedMlp> {
+        let v = ctx.caps().mlp_variant;
+        Self::with_variant(ctx, spec, weights, precision, split_first_layer, v)
+    }
+
+    /// [`FusedMlp::new`] with the kernel shape given. A variant the device
+    /// cannot run is an error; one that cannot take this network here (the
+    /// matrix kernels at fp32, a tile that does not fit the device's shared
+    /// memory) falls back to the next: coopmat → workgroup → invocation.
+    /// [`FusedMlp::variant`] says which one runs.
+    pub fn with_variant(
+        ctx: &Context,
+        spec: &MlpSpec,
+        weights: &MlpWeights,
+        precision: Precision,
+        split_first_layer: bool,
+        variant: MlpVariant,
+    ) -> Result<FusedMlp> {
         weights.check(spec)?;
+        if let Some(why) = variant.unsupported_reason(ctx.caps()) {
+            return Err(Error::Unsupported {
+                device: ctx.caps().device_name.clone(),
+                why: format!("the {} MLP variant: {why}", variant.name()),
+            });
+        }
         let name = desc(precision, WeightBinding::Texel).name;
         let full = spec.widths();
         let nl = full.len() - 1;
@@ -171,19 +338,62 @@ impl FusedMlp {
             None
         };
         let c = Rows::upload(ctx, "mlp.c", b0, 1, m0, Precision::F32)?;
-        // Blocked weights, layer after layer; biases of layers 1.. padded to blocks.
+        // Which kernel takes this network: the variant asked for, or the next
+        // one where the network does not fit it.
+        let caps = ctx.caps();
+        let wg = if caps.is_cpu() || caps.limits.max_workgroup_invocations < TILED_WG {
+            TILED_WG_SMALL
+        } else {
+            TILED_WG
+        };
+        let shared = caps.limits.max_shared_memory;
+        let esz = if precision == Precision::F32 { 4 } else { 2 };
+        let fit_matrix = || {
+            (precision != Precision::F32)
+                .then(|| TiledShape::fit(&widths, 2, true, shared, wg))
+                .flatten()
+        };
+        let fit_workgroup = || TiledShape::fit(&widths, esz, false, shared, wg);
+        let (variant, tiled) = match variant {
+            MlpVariant::CoopMatrix | MlpVariant::CoopMatrixEmulated => match fit_matrix() {
+                Some(t) => (variant, Some(t)),
+                None => match fit_workgroup() {
+                    Some(t) => (MlpVariant::Workgroup, Some(t)),
+                    None => (MlpVariant::Invocation, None),
+                },
+            },
+            MlpVariant::Workgroup => match fit_workgroup() {
+                Some(t) => (variant, Some(t)),
+                None => (MlpVariant::Invocation, None),
+            },
+            MlpVariant::Invocation => (variant, None),
+        };
+        let matrix = tiled.is_some_and(|t| t.matrix);
+        // Weights layer after layer: blocks of 16 outputs x K8 inputs (the
+        // per-invocation and workgroup kernels), or W^T [K16][MP] row-major
+        // in fp16 (the matrix kernels); biases of layers 1.. padded to blocks.
         let mut wt: Vec<f32> = Vec::new();
         let mut bt: Vec<f32> = Vec::new();
         for (l, (w, b)) in layers.iter().enumerate() {
             let (k, m) = (widths[l], widths[l + 1]);
-            let k8 = k.next_multiple_of(8);
             let mp = m.next_multiple_of(BLOCK);
             let start = wt.len();
-            wt.resize(start + k8 * mp, 0.0);
-            for mi in 0..m {
-                let (blk, col) = (mi / BLOCK, mi % BLOCK);
-                for ki in 0..k {
-                    wt[start + blk * k8 * BLOCK + ki * BLOCK + col] = w[mi * k + ki];
+            if matrix {
+                let k16 = k.next_multiple_of(16);
+                wt.resize(start + k16 * mp, 0.0);
+                for mi in 0..m {
+                    for ki in 0..k {
+                        wt[start + ki * mp + mi] = w[mi * k + ki];
+                    }
+                }
+            } else {
+                let k8 = k.next_multiple_of(8);
+                wt.resize(start + k8 * mp, 0.0);
+                for mi in 0..m {
+                    let (blk, col) = (mi / BLOCK, mi % BLOCK);
+                    for ki in 0..k {
+                        wt[start + blk * k8 * BLOCK + ki * BLOCK + col] = w[mi * k + ki];
+                    }
                 }
             }
             if l > 0 {
@@ -193,8 +403,13 @@ impl FusedMlp {
             }
         }
         bt.resize(bt.len().max(8), 0.0);
-        let weights_buf = buffer_in(ctx, "mlp.w", &wt, precision)?;
-        let biases = buffer_in(ctx, "mlp.b", &bt, precision)?;
+        let stored = if matrix {
+            Precision::F16Storage
+        } else {
+            precision
+        };
+        let weights_buf = buffer_in(ctx, "mlp.w", &wt, stored)?;
+        let biases = buffer_in(ctx, "mlp.b", &bt, stored)?;
         let hmax = widths[1..nl]
             .iter()
             .map(|w| w.next_multiple_of(BLOCK))
@@ -208,30 +423,46 @@ impl FusedMlp {
         spec_consts.push((9, spec.output_act.code()));
         spec_consts.push((10, hmax as u32));
         let lim = *ctx.limits();
-        let weight_binding = if weights_buf.size() <= lim.max_texel_buffer_elements * 16 {
-            WeightBinding::Texel
-        } else if weights_buf.size() <= lim.max_storage_buffer_range {
-            WeightBinding::Storage
-        } else {
-            return Err(Error::Limit {
-                what: format!(
-                    "the weights of {} ({} bytes)",
-                    spec.name,
-                    weights_buf.size()
-                ),
-                limit_name: "maxStorageBufferRange",
-                limit: lim.max_storage_buffer_range,
-            });
-        };
+        let weight_binding =
+            if tiled.is_none() && weights_buf.size() <= lim.max_texel_buffer_elements * 16 {
+                WeightBinding::Texel
+            } else if weights_buf.size() <= lim.max_storage_buffer_range {
+                WeightBinding::Storage
+            } else {
+                return Err(Error::Limit {
+                    what: format!(
+                        "the weights of {} ({} bytes)",
+                        spec.name,
+                        weights_buf.size()
+                    ),
+                    limit_name: "maxStorageBufferRange",
+                    limit: lim.max_storage_buffer_range,
+                });
+            };
         // The large-batch pipeline now, so that interface errors surface here.
-        pipeline_for(
-            ctx,
-            precision,
-            weight_binding,
-            &spec_consts,
-            CONFIGS[0],
-            false,
-        )?;
+        match tiled {
+            None => {
+                pipeline_for(
+                    ctx,
+                    precision,
+                    weight_binding,
+                    &spec_consts,
+                    CONFIGS[0],
+                    false,
+                )?;
+            }
+            Some(t) => {
+                tiled_pipeline(
+                    ctx,
+                    variant,
+                    precision,
+                    &spec_consts,
+                    &t,
+                    t.tile_for(usize::MAX),
+                    false,
+                )?;
+            }
+        }
         if spec.hidden_act != spec.output_act
             && matches!(spec.hidden_act, Activation::LeakyRelu(_))
             && matches!(spec.output_act, Activation::LeakyRelu(_))
@@ -260,7 +491,14 @@ impl FusedMlp {
             saturated: SaturationCounter::new(ctx)?,
             slope,
             weight_binding,
+            variant,
+            tiled,
         })
+    }
+
+    /// The kernel shape that runs this network.
+    pub fn variant(&self) -> MlpVariant {
+        self.variant
     }
 
     /// Values saturated on store (hidden or output) since the last call,
@@ -284,7 +522,10 @@ impl FusedMlp {
     }
 
     pub fn name(&self) -> &'static str {
-        desc(self.precision, self.weight_binding).name
+        match tiled_desc(self.variant, self.precision) {
+            Some(d) => d.name,
+            None => desc(self.precision, self.weight_binding).name,
+        }
     }
 
     /// The pipeline for `items` work items: the largest kernel shape that
@@ -295,6 +536,19 @@ impl FusedMlp {
         items: usize,
         indexed: bool,
     ) -> Result<(Arc<Pipeline>, usize)> {
+        if let Some(t) = &self.tiled {
+            let tile = t.tile_for(items);
+            let p = tiled_pipeline(
+                ctx,
+                self.variant,
+                self.precision,
+                &self.spec_consts,
+                t,
+                tile,
+                indexed,
+            )?;
+            return Ok((p, tile.0 as usize));
+        }
         let cfg = CONFIGS
             .iter()
             .copied()
@@ -433,4 +687,27 @@ fn pipeline_for(
     let mut spec = shape.to_vec();
     spec.extend([(0, wg), (11, indexed as u32), (12, rows)]);
     ctx.pipeline(&desc(p, wb), &spec)
+}
+
+fn tiled_pipeline(
+    ctx: &Context,
+    v: MlpVariant,
+    p: Precision,
+    shape: &[(u32, u32)],
+    t: &TiledShape,
+    (tr, rt): (u32, u32),
+    indexed: bool,
+) -> Result<Arc<Pipeline>> {
+    let desc = tiled_desc(v, p).expect("a tiled variant");
+    let mut spec = shape.to_vec();
+    spec.extend([
+        (0, t.wg),
+        (11, indexed as u32),
+        (12, tr),
+        (13, t.amax),
+        (14, rt),
+        (15, t.ks.max(8)),
+        (16, t.mpmax),
+    ]);
+    ctx.pipeline(&desc, &spec)
 }

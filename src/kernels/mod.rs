@@ -271,6 +271,7 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
             .chain(baselines::descs(p))
             .chain([transport::desc(p)])
         })
+        .chain(mlp::tiled_modules())
         .chain([bvh::desc(bvh::Query::Closest), bvh::desc(bvh::Query::Any)])
         .collect()
 }

@@ -33,6 +33,169 @@ pub struct ContextOptions {
     pub force_staging: bool,
     /// Pretend the device has smaller limits, so splitting can be tested cheaply.
     pub limits_override: LimitsOverride,
+    /// The fused-MLP kernel shape to use instead of the device's choice
+    /// ([`MlpVariant::for_device`]); `None` reads `NBF_MLP_VARIANT`.
+    pub mlp_variant: Option<MlpVariant>,
+}
+
+/// The shape of kernel that runs the MLPs (`kernels::mlp::FusedMlp`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MlpVariant {
+    /// `glsl/mlp_fused.comp`: every invocation carries its rows through all
+    /// layers in private arrays; the fastest shape on CPU devices (lavapipe).
+    Invocation,
+    /// `glsl/mlp_tiled.comp`: a workgroup per tile of rows, the activations
+    /// in shared memory (fp16 for the fp16 precisions), each layer's weights
+    /// staged through shared memory in slices that the whole tile reuses.
+    Workgroup,
+    /// `mlp_tiled.comp` with VK_NV_cooperative_matrix: 16 x 16 x 16 fp16
+    /// matrix products with fp32 accumulation, per subgroup.
+    CoopMatrix,
+    /// The cooperative-matrix kernel with its three matrix operations done
+    /// by plain arithmetic: runs anywhere with fp16 storage and arithmetic,
+    /// so that its tiling and layouts are checked where the extension is not.
+    CoopMatrixEmulated,
+}
+
+impl MlpVariant {
+    pub const ALL: [MlpVariant; 4] = [
+        MlpVariant::Invocation,
+        MlpVariant::Workgroup,
+        MlpVariant::CoopMatrix,
+        MlpVariant::CoopMatrixEmulated,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            MlpVariant::Invocation => "invocation",
+            MlpVariant::Workgroup => "workgroup",
+            MlpVariant::CoopMatrix => "coopmat",
+            MlpVariant::CoopMatrixEmulated => "coopmat-emu",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<MlpVariant> {
+        MlpVariant::ALL
+            .into_iter()
+            .find(|v| v.name().eq_ignore_ascii_case(s.trim()))
+    }
+
+    /// Why this device cannot run the variant at all (`None`: it can).
+    /// Whether a given network fits (shared memory, precision) is the
+    /// launcher's to decide; it falls back to the next shape when not.
+    pub fn unsupported_reason(self, caps: &Capabilities) -> Option<String> {
+        let fp16 = caps.storage_buffer_16bit && caps.shader_float16;
+        match self {
+            MlpVariant::Invocation => None,
+            MlpVariant::Workgroup => (caps.limits.max_workgroup_invocations < 64)
+                .then(|| "fewer than 64 invocations per workgroup".into()),
+            MlpVariant::CoopMatrixEmulated => {
+                (!fp16).then(|| "it needs storageBuffer16BitAccess and shaderFloat16".into())
+            }
+            MlpVariant::CoopMatrix => {
+                if !fp16 {
+                    Some("it needs storageBuffer16BitAccess and shaderFloat16".into())
+                } else if !caps.cooperative_matrix.iter().any(|s| s.is_f16_16x16x16()) {
+                    Some(if caps.cooperative_matrix.is_empty() {
+                        "the device has no VK_NV_cooperative_matrix".into()
+                    } else {
+                        "VK_NV_cooperative_matrix has no 16x16x16 fp16 x fp16 + fp32 subgroup shape"
+                            .into()
+                    })
+                } else if caps.subgroup_size < 32 {
+                    // The kernel keeps one accumulator scratch per 32 invocations.
+                    Some(format!(
+                        "subgroups of {} invocations (it needs 32 or more)",
+                        caps.subgroup_size
+                    ))
+                } else {
+                    None
+                }
+            }
+        }
+    }
+
+    /// The device's choice: CPU devices the per-invocation shape (shared
+    /// memory and barriers cost there what they save on a GPU), GPUs the
+    /// cooperative-matrix kernel where the extension has its shape, else the
+    /// workgroup-tiled one.
+    pub fn for_device(caps: &Capabilities) -> MlpVariant {
+        if caps.is_cpu() {
+            MlpVariant::Invocation
+        } else if MlpVariant::CoopMatrix.unsupported_reason(caps).is_none() {
+            MlpVariant::CoopMatrix
+        } else {
+            MlpVariant::Workgroup
+        }
+    }
+
+    /// `requested`, else `NBF_MLP_VARIANT`, else [`MlpVariant::for_device`];
+    /// an unknown name or a variant the device cannot run is an error.
+    pub fn select(caps: &Capabilities, requested: Option<MlpVariant>) -> Result<MlpVariant> {
+        let requested = match requested {
+            Some(v) => Some(v),
+            None => match std::env::var("NBF_MLP_VARIANT") {
+                Ok(s) if !s.trim().is_empty() => Some(MlpVariant::parse(&s).ok_or_else(|| {
+                    Error::arg(
+                        "NBF_MLP_VARIANT",
+                        format!(
+                            "unknown MLP variant {s:?}; one of: {}",
+                            MlpVariant::ALL.map(MlpVariant::name).join(", ")
+                        ),
+                    )
+                })?),
+                _ => None,
+            },
+        };
+        match requested {
+            None => Ok(MlpVariant::for_device(caps)),
+            Some(v) => match v.unsupported_reason(caps) {
+                None => Ok(v),
+                Some(why) => Err(Error::Unsupported {
+                    device: caps.device_name.clone(),
+                    why: format!("the {} MLP variant: {why}", v.name()),
+                }),
+            },
+        }
+    }
+}
+
+/// One matrix shape VK_NV_cooperative_matrix reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CoopMatrixShape {
+    pub m: u32,
+    pub n: u32,
+    pub k: u32,
+    /// Component types of A, B, C and D ("f16", "f32", or "other").
+    pub types: [&'static str; 4],
+    pub subgroup_scope: bool,
+}
+
+impl CoopMatrixShape {
+    /// The shape mlp_tiled.comp's coopmat variant is written for.
+    pub fn is_f16_16x16x16(&self) -> bool {
+        (self.m, self.n, self.k) == (16, 16, 16)
+            && self.types == ["f16", "f16", "f32", "f32"]
+            && self.subgroup_scope
+    }
+}
+
+impl std::fmt::Display for CoopMatrixShape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [a, b, c, d] = self.types;
+        write!(
+            f,
+            "{}x{}x{} {a} x {b} + {c} -> {d}{}",
+            self.m,
+            self.n,
+            self.k,
+            if self.subgroup_scope {
+                ""
+            } else {
+                " (not subgroup scope)"
+            }
+        )
+    }
 }
 
 /// Smaller-than-real limits for tests; `None` keeps the device's value.
@@ -83,6 +246,10 @@ pub struct Capabilities {
     pub unified_memory: bool,
     pub pipeline_cache_uuid: [u8; 16],
     pub limits: Limits,
+    /// Shapes of VK_NV_cooperative_matrix, where nbf enabled it (empty: none).
+    pub cooperative_matrix: Vec<CoopMatrixShape>,
+    /// The MLP kernel shape chosen for this device ([`MlpVariant::select`]).
+    pub mlp_variant: MlpVariant,
 }
 
 impl Capabilities {
@@ -445,11 +612,30 @@ impl Context {
         if push {
             dexts.push(ash::khr::push_descriptor::NAME.as_ptr());
         }
+        // Cooperative matrices: only with fp16 (the kernel's inputs), and only
+        // when the feature is there; the shapes decide whether the kernel runs.
+        // The kernel's GLSL (GL_KHR_memory_scope_semantics) puts the module
+        // in the Vulkan memory model: that feature too.
+        let coop = if s16
+            && f16
+            && f12.vulkan_memory_model == vk::TRUE
+            && has_ext(ash::nv::cooperative_matrix::NAME)
+        {
+            coop_matrix_shapes(&entry, &instance, pd)
+        } else {
+            Vec::new()
+        };
+        if !coop.is_empty() {
+            dexts.push(ash::nv::cooperative_matrix::NAME.as_ptr());
+        }
+        let mut ecoop =
+            vk::PhysicalDeviceCooperativeMatrixFeaturesNV::default().cooperative_matrix(true);
         let mut e11 =
             vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(s16);
         let mut e12 = vk::PhysicalDeviceVulkan12Features::default()
             .shader_float16(f16)
-            .shader_int8(i8);
+            .shader_int8(i8)
+            .vulkan_memory_model(!coop.is_empty());
         let prio = [1.0f32];
         let qci = [vk::DeviceQueueCreateInfo::default()
             .queue_family_index(family)
@@ -459,6 +645,11 @@ impl Context {
             .enabled_extension_names(&dexts)
             .push_next(&mut e11)
             .push_next(&mut e12);
+        let dci = if coop.is_empty() {
+            dci
+        } else {
+            dci.push_next(&mut ecoop)
+        };
         // SAFETY: valid create info for this physical device.
         let device = match unsafe { instance.create_device(pd, &dci, None) } {
             Ok(d) => d,
@@ -484,6 +675,7 @@ impl Context {
             f16,
             i8,
             push,
+            coop,
             owned: true,
             debug,
             log,
@@ -508,6 +700,8 @@ impl Context {
             f16: raw.shader_float16 && !opts.no_fp16,
             i8: raw.shader_int8,
             push: raw.push_descriptor && !opts.no_push_descriptor,
+            // Not known to be enabled on the caller's device.
+            coop: Vec::new(),
             owned: false,
             debug: None,
             log: Arc::new(ValidationLog::default()),
@@ -528,13 +722,17 @@ impl Context {
             f16,
             i8,
             push,
+            coop,
             owned,
             debug,
             log,
             opts,
         } = a;
         // From here on, Shared's Drop cleans up whatever was created.
-        let caps = query_caps(&instance, physical, queue_family, s16, f16, i8, push, &opts);
+        let mut caps = query_caps(&instance, physical, queue_family, s16, f16, i8, push, &opts);
+        caps.cooperative_matrix = coop;
+        let mlp_variant = MlpVariant::select(&caps, opts.mlp_variant);
+        caps.mlp_variant = *mlp_variant.as_ref().unwrap_or(&MlpVariant::Invocation);
         let push_desc = push.then(|| ash::khr::push_descriptor::Device::new(&instance, &device));
         let mut shared = Shared {
             entry,
@@ -589,6 +787,8 @@ impl Context {
             &shared.caps.pipeline_cache_uuid,
             opts.pipeline_cache_dir.as_deref(),
         )?;
+        // An unknown or unrunnable requested variant: an error (Shared's Drop cleans up).
+        mlp_variant?;
         Ok(Context {
             shared: Arc::new(shared),
         })
@@ -678,6 +878,7 @@ struct Assemble {
     f16: bool,
     i8: bool,
     push: bool,
+    coop: Vec<CoopMatrixShape>,
     owned: bool,
     debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
     log: Arc<ValidationLog>,
@@ -764,5 +965,55 @@ fn query_caps(
         unified_memory: unified,
         pipeline_cache_uuid: p.pipeline_cache_uuid,
         limits,
+        cooperative_matrix: Vec::new(),
+        mlp_variant: MlpVariant::Invocation,
     }
+}
+
+/// The shapes VK_NV_cooperative_matrix reports for `pd`.
+fn coop_matrix_shapes(
+    entry: &ash::Entry,
+    instance: &ash::Instance,
+    pd: vk::PhysicalDevice,
+) -> Vec<CoopMatrixShape> {
+    let mut feat = vk::PhysicalDeviceCooperativeMatrixFeaturesNV::default();
+    let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut feat);
+    // SAFETY: the extension is present on pd; valid chain.
+    unsafe { instance.get_physical_device_features2(pd, &mut f2) };
+    if feat.cooperative_matrix != vk::TRUE {
+        return Vec::new();
+    }
+    let ext = ash::nv::cooperative_matrix::Instance::new(entry, instance);
+    let get = ext
+        .fp()
+        .get_physical_device_cooperative_matrix_properties_nv;
+    let mut n = 0u32;
+    // SAFETY: count query, then a fill of exactly that many default structs.
+    let props = unsafe {
+        if get(pd, &mut n, std::ptr::null_mut()) != vk::Result::SUCCESS {
+            return Vec::new();
+        }
+        let mut v = vec![vk::CooperativeMatrixPropertiesNV::default(); n as usize];
+        let r = get(pd, &mut n, v.as_mut_ptr());
+        if r != vk::Result::SUCCESS && r != vk::Result::INCOMPLETE {
+            return Vec::new();
+        }
+        v.truncate(n as usize);
+        v
+    };
+    let ty = |t: vk::ComponentTypeNV| match t {
+        vk::ComponentTypeNV::FLOAT16 => "f16",
+        vk::ComponentTypeNV::FLOAT32 => "f32",
+        _ => "other",
+    };
+    props
+        .iter()
+        .map(|p| CoopMatrixShape {
+            m: p.m_size,
+            n: p.n_size,
+            k: p.k_size,
+            types: [ty(p.a_type), ty(p.b_type), ty(p.c_type), ty(p.d_type)],
+            subgroup_scope: p.scope == vk::ScopeNV::SUBGROUP,
+        })
+        .collect()
 }

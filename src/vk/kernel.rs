@@ -168,7 +168,15 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
 ///   (a valid array size), true for booleans, null otherwise;
 /// - texel buffers (`Dim Buffer` images, capabilities SampledBuffer and
 ///   ImageBuffer) become 1D images, which reflection maps back to
-///   [`Binding::TexelRgba32Uint`] (only `utextureBuffer` is accepted there).
+///   [`Binding::TexelRgba32Uint`] (only `utextureBuffer` is accepted there);
+/// - cooperative matrices (SPV_NV_cooperative_matrix, which naga does not
+///   know): the extension and its capability are dropped, matrix types
+///   become 4-vectors of their component type, matrix loads and products
+///   undefined values of that type, matrix stores nothing, and matrix
+///   constants null; the Vulkan memory model they need becomes GLSL450,
+///   without its capability and the memory operands of loads and stores.
+///   Only function bodies change: the bindings, their types and the push
+///   constants are the module's own.
 fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     const OP_CAPABILITY: u32 = 17;
     const OP_TYPE_BOOL: u32 = 20;
@@ -184,6 +192,23 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     const OP_SPEC_CONSTANT: u32 = 50;
     const OP_SPEC_CONSTANT_COMPOSITE: u32 = 51;
     const OP_SPEC_CONSTANT_OP: u32 = 52;
+    const OP_UNDEF: u32 = 1;
+    const OP_MEMORY_MODEL: u32 = 14;
+    const OP_LOAD: u32 = 61;
+    const OP_STORE: u32 = 62;
+    const MEMORY_MODEL_GLSL450: u32 = 1;
+    const MEMORY_MODEL_VULKAN: u32 = 3;
+    const CAP_VULKAN_MEMORY_MODEL: u32 = 5345;
+    const OP_EXTENSION: u32 = 10;
+    const OP_TYPE_VECTOR: u32 = 23;
+    const OP_CONSTANT_COMPOSITE: u32 = 44;
+    const OP_COMPOSITE_CONSTRUCT: u32 = 80;
+    const CAP_COOP_MATRIX_NV: u32 = 5357;
+    const OP_TYPE_COOP_MATRIX_NV: u32 = 5358;
+    const OP_COOP_MATRIX_LOAD_NV: u32 = 5359;
+    const OP_COOP_MATRIX_STORE_NV: u32 = 5360;
+    const OP_COOP_MATRIX_MUL_ADD_NV: u32 = 5361;
+    const OP_COOP_MATRIX_LENGTH_NV: u32 = 5362;
     const DIM_1D: u32 = 0;
     const DIM_BUFFER: u32 = 5;
     const CAP_SAMPLED_1D: u32 = 43;
@@ -202,6 +227,13 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     }
     let mut int_width = std::collections::HashMap::new();
     let mut bools = std::collections::HashSet::new();
+    let mut matrices = std::collections::HashSet::new();
+    let ext_name = |w: &[u32]| -> Vec<u8> {
+        w.iter()
+            .flat_map(|x| x.to_le_bytes())
+            .take_while(|&b| b != 0)
+            .collect()
+    };
     let mut out = words[..5].to_vec();
     let mut i = 5;
     while i < words.len() {
@@ -222,6 +254,32 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
         }
         if op == OP_DECORATE && count >= 3 && words[i + 2] == DECORATION_SPEC_ID {
             // Dropped with the specialization: the constants are plain now.
+        } else if (op == OP_EXTENSION
+            && ext_name(&words[i + 1..i + count]) == b"SPV_NV_cooperative_matrix")
+            || (op == OP_CAPABILITY
+                && count == 2
+                && matches!(words[i + 1], CAP_COOP_MATRIX_NV | CAP_VULKAN_MEMORY_MODEL))
+            || op == OP_COOP_MATRIX_STORE_NV
+        {
+            // Cooperative matrices: dropped (see above).
+        } else if op == OP_TYPE_COOP_MATRIX_NV && count >= 3 {
+            matrices.insert(words[i + 1]);
+            out.extend_from_slice(&[(4 << 16) | OP_TYPE_VECTOR, words[i + 1], words[i + 2], 4]);
+        } else if matches!(
+            op,
+            OP_COOP_MATRIX_LOAD_NV | OP_COOP_MATRIX_MUL_ADD_NV | OP_COOP_MATRIX_LENGTH_NV
+        ) && count >= 3
+            || (op == OP_COMPOSITE_CONSTRUCT && count >= 3 && matrices.contains(&words[i + 1]))
+        {
+            out.extend_from_slice(&[(3 << 16) | OP_UNDEF, words[i + 1], words[i + 2]]);
+        } else if op == OP_MEMORY_MODEL && count == 3 && words[i + 2] == MEMORY_MODEL_VULKAN {
+            out.extend_from_slice(&[words[i], words[i + 1], MEMORY_MODEL_GLSL450]);
+        } else if (op == OP_LOAD && count > 4) || (op == OP_STORE && count > 3) {
+            let keep = if op == OP_LOAD { 4 } else { 3 };
+            out.push(((keep as u32) << 16) | op);
+            out.extend_from_slice(&words[i + 1..i + keep]);
+        } else if op == OP_CONSTANT_COMPOSITE && count >= 3 && matrices.contains(&words[i + 1]) {
+            out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, words[i + 1], words[i + 2]]);
         } else if op == OP_SPEC_CONSTANT_OP && count >= 4 {
             let (ty, id) = (words[i + 1], words[i + 2]);
             match int_width.get(&ty) {
@@ -248,7 +306,7 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
         if op == OP_TYPE_IMAGE && count >= 4 && out[at + 3] == DIM_BUFFER {
             out[at + 3] = DIM_1D;
         }
-        if op == OP_CAPABILITY && count == 2 {
+        if op == OP_CAPABILITY && count == 2 && out.len() > at {
             match out[at + 1] {
                 CAP_SAMPLED_BUFFER => out[at + 1] = CAP_SAMPLED_1D,
                 CAP_IMAGE_BUFFER => out[at + 1] = CAP_IMAGE_1D,
