@@ -1,7 +1,10 @@
 //! MLP networks on the device: the fused kernel against the same layers
 //! dispatched one by one, with and without the first-layer split, and
 //! against the CPU (scalar reference and matrixmultiply sgemm per layer),
-//! all in one run. Prints GPU times (timestamps, median of 5) and ratios.
+//! all in one run; then every MLP kernel shape the device can run
+//! (per-invocation, workgroup-tiled, cooperative matrix, emulated
+//! cooperative matrix) side by side. Prints GPU times (timestamps, median
+//! of 5) and ratios.
 //!
 //! Run: `cargo bench --bench mlp`
 
@@ -9,7 +12,7 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nbf::kernels::dense::Dense;
-use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::mlp::{FusedMlp, Items, MlpVariant};
 use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
@@ -180,6 +183,7 @@ fn bench_pixels(c: &mut Criterion, ctx: &Context, spec: &MlpSpec, n: usize, rep:
         t_ref / t_split,
         t_sgemm / t_split
     ));
+    variant_lines(ctx, spec, &weights, p, &zl, &xt, &x, n, rep);
     let mut g = c.benchmark_group(format!("{}_{n}", spec.name));
     g.sample_size(10);
     g.bench_function("fused_split", |b| {
@@ -190,6 +194,81 @@ fn bench_pixels(c: &mut Criterion, ctx: &Context, spec: &MlpSpec, n: usize, rep:
         b.iter(|| ctx.run(run_layers).expect("run"))
     });
     g.finish();
+}
+
+/// Every MLP kernel shape the device can run on the same rows (first-layer
+/// split, as the renderer runs it), side by side: time, ratio to the
+/// device's choice, and the largest error against the scalar reference on
+/// the first rows (the figure that checks a kernel on a device the tests
+/// never see).
+#[allow(clippy::too_many_arguments)]
+fn variant_lines(
+    ctx: &Context,
+    spec: &MlpSpec,
+    weights: &MlpWeights,
+    p: Precision,
+    zl: &Rows,
+    xt: &Rows,
+    x: &[f32],
+    n: usize,
+    rep: &mut Report,
+) {
+    let sub = n.min(256);
+    let (win, lw) = (spec.input_width(), spec.inputs[0]);
+    // The split runs every row with row 0's light segment (z_light).
+    let mut xs = x[..sub * win].to_vec();
+    for r in 1..sub {
+        xs.copy_within(0..lw, r * win);
+    }
+    let want = reference::mlp(spec, weights, &xs, sub, |v| p.round(v));
+    let y = Rows::new(ctx, "y-variant", n, spec.output, p).expect("y");
+    let chosen = ctx.caps().mlp_variant;
+    let mut rows: Vec<(String, f64, f64)> = Vec::new();
+    let mut t_chosen = None;
+    for v in MlpVariant::ALL {
+        if let Some(why) = v.unsupported_reason(ctx.caps()) {
+            rep.line(format!(
+                "  variant {:<12} not on this device: {why}",
+                v.name()
+            ));
+            continue;
+        }
+        let net = FusedMlp::with_variant(ctx, spec, weights, p, true, v).expect("variant");
+        if net.variant() != v {
+            rep.line(format!(
+                "  variant {:<12} does not take this network here: runs as {}",
+                v.name(),
+                net.variant().name()
+            ));
+            continue;
+        }
+        let run = |r: &mut nbf::vk::Recorder<'_>| {
+            net.record_light(r, zl)?;
+            net.record(r, xt, &y, Items::All)
+        };
+        let (t, _) = gpu_ms(ctx, &run);
+        let got = y.read(ctx).expect("read");
+        let err = want
+            .iter()
+            .zip(&got)
+            .map(|(w, g)| ((w - g).abs() / w.abs().max(1.0)) as f64)
+            .fold(0.0, f64::max);
+        if v == chosen {
+            t_chosen = Some(t);
+        }
+        rows.push((format!("{} ({})", v.name(), net.name()), t, err));
+    }
+    let base = t_chosen.unwrap_or(rows.first().map_or(1.0, |r| r.1));
+    let gflop = 2.0 * spec.macs() as f64 * n as f64 * 1e-9;
+    for (name, t, err) in rows {
+        rep.line(format!(
+            "  variant {name:<34} {t:9.2} ms GPU  {:8.2} ns/row  {:6.1} GFLOP/s  {:5.2}x of {}  max rel err {err:.1e}",
+            t * 1e6 / n as f64,
+            gflop / t * 1e3,
+            base / t,
+            chosen.name()
+        ));
+    }
 }
 
 fn bench_rotation(c: &mut Criterion, ctx: &Context, spec: &MlpSpec, rep: &mut Report) {

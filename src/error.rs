@@ -66,6 +66,9 @@ pub enum Error {
     #[error("{path}: {why}")]
     BadFile { path: PathBuf, why: String },
     /// A light named by a `builtin:` form that does not parse or is black.
+    #[error("environment variable {name}: {why}")]
+    BadEnv { name: &'static str, why: String },
+
     #[error("light {spec}: {why}")]
     BadLight { spec: String, why: String },
     /// A training stage failed inside the tensor library.

@@ -135,15 +135,15 @@ impl MlpVariant {
         let requested = match requested {
             Some(v) => Some(v),
             None => match std::env::var("NBF_MLP_VARIANT") {
-                Ok(s) if !s.trim().is_empty() => Some(MlpVariant::parse(&s).ok_or_else(|| {
-                    Error::arg(
-                        "NBF_MLP_VARIANT",
-                        format!(
+                Ok(s) if !s.trim().is_empty() => {
+                    Some(MlpVariant::parse(&s).ok_or_else(|| Error::BadEnv {
+                        name: "NBF_MLP_VARIANT",
+                        why: format!(
                             "unknown MLP variant {s:?}; one of: {}",
                             MlpVariant::ALL.map(MlpVariant::name).join(", ")
                         ),
-                    )
-                })?),
+                    })?)
+                }
                 _ => None,
             },
         };

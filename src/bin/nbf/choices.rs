@@ -5,10 +5,35 @@
 use clap::ValueEnum;
 
 use nbf::kernels::Precision;
+use nbf::kernels::mlp::MlpVariant;
 use nbf::nn::LightNorm;
 use nbf::precompute::App;
 use nbf::render::methods::{Basis, Method};
 use nbf::scene::{Scene, Up};
+
+/// `--mlp-variant`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MlpVariantChoice {
+    /// Rows per invocation in private arrays (the CPU shape).
+    Invocation,
+    /// A workgroup per row tile, activations and weight slices in shared memory.
+    Workgroup,
+    /// The workgroup tile with VK_NV_cooperative_matrix products.
+    Coopmat,
+    /// The coopmat kernel with its matrix operations in plain arithmetic.
+    CoopmatEmu,
+}
+
+impl From<MlpVariantChoice> for MlpVariant {
+    fn from(v: MlpVariantChoice) -> MlpVariant {
+        match v {
+            MlpVariantChoice::Invocation => MlpVariant::Invocation,
+            MlpVariantChoice::Workgroup => MlpVariant::Workgroup,
+            MlpVariantChoice::Coopmat => MlpVariant::CoopMatrix,
+            MlpVariantChoice::CoopmatEmu => MlpVariant::CoopMatrixEmulated,
+        }
+    }
+}
 
 /// `--precision`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

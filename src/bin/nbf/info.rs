@@ -3,6 +3,8 @@
 
 use nbf::kernels::Precision;
 use nbf::kernels::dense::{Activation, Dense, DenseShape};
+use nbf::kernels::mlp::{FusedMlp, MlpVariant};
+use nbf::nn::{MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions};
 
 pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Result<()> {
@@ -77,6 +79,39 @@ pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Resu
             "  dense {k:>3} -> {m}  ({what}): {} (weights in a {:?} buffer)",
             layer.name(),
             layer.weight_binding()
+        );
+    }
+    let coop = if c.cooperative_matrix.is_empty() {
+        "none".to_string()
+    } else {
+        c.cooperative_matrix
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!("  VK_NV_cooperative_matrix:  {coop}");
+    println!(
+        "  MLP kernel:                {} (chosen for this device: {})",
+        c.mlp_variant.name(),
+        MlpVariant::for_device(c).name()
+    );
+    for v in MlpVariant::ALL {
+        if let Some(why) = v.unsupported_reason(c) {
+            println!("    {:<12} not available: {why}", v.name());
+        }
+    }
+    let net = NetSpec::default();
+    // DPI and TPI with the first-layer split, as the renderer runs them.
+    for (spec, split) in [(&net.dpi, true), (&net.tpi, true), (&net.rotation, false)] {
+        let w = MlpWeights::random(spec, 1);
+        let m = FusedMlp::new(&ctx, spec, &w, p, split)?;
+        println!(
+            "  MLP {:<9} {:?}: {} ({})",
+            spec.name,
+            spec.widths(),
+            m.name(),
+            m.variant().name()
         );
     }
     if ctx.validation().errors() + ctx.validation().warnings() > 0 {

@@ -48,6 +48,11 @@ struct Cli {
     /// (the fp32 kernel variants).
     #[arg(long, global = true)]
     no_fp16: bool,
+    /// The MLP kernel shape (default: NBF_MLP_VARIANT, else the device's choice: invocation
+    /// on CPU devices, coopmat on GPUs with VK_NV_cooperative_matrix, else workgroup;
+    /// `nbf info` prints it).
+    #[arg(long, global = true, value_enum)]
+    mlp_variant: Option<choices::MlpVariantChoice>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -149,6 +154,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         device: cli.device.clone(),
         validation: cli.validation,
         no_fp16: cli.no_fp16,
+        mlp_variant: cli.mlp_variant.map(Into::into),
         ..Default::default()
     };
     // No subcommand: `nbf render` with its own defaults (one source for them).
