@@ -7,7 +7,7 @@ use nbf::kernels::mlp::{FusedMlp, IndexList, Items, MlpVariant};
 use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
-use nbf::vk::Context;
+use nbf::vk::{Context, ContextOptions, LimitsOverride};
 
 /// Tolerance per output, with S the reference chain run on |x|, |W|, |b|
 /// (`mlp_abs_scale`): each of L layers adds at most γ_{K+2} relative error
@@ -289,7 +289,43 @@ fn tiled_mlp_falls_back_and_refuses_what_the_device_lacks() {
 
 #[test]
 fn indexed_rows_only_touch_listed_rows() {
-    let ctx = common::ctx();
+    indexed_case(&common::ctx());
+}
+
+/// With at most 2 workgroups per dispatch, every kernel shape splits its
+/// rows (all rows, and indexed rows at aligned index offsets) into several
+/// dispatches and still computes each row once: 2,500 rows are 3 dispatches
+/// of the invocation kernel (512 rows per workgroup) and dozens of the tiled
+/// ones (at most 64 rows per workgroup), the 233 indexed rows several of the
+/// tiled ones.
+#[test]
+fn mlp_splits_work_beyond_the_workgroup_count_limit() {
+    let ctx = common::ctx_with(ContextOptions {
+        limits_override: LimitsOverride {
+            max_workgroup_count: Some([2, 65535, 65535]),
+            ..Default::default()
+        },
+        ..Default::default()
+    });
+    for v in [
+        MlpVariant::Invocation,
+        MlpVariant::Workgroup,
+        MlpVariant::CoopMatrixEmulated,
+    ] {
+        check_variant(
+            &ctx,
+            &odd_spec(),
+            Precision::F16Storage,
+            1003,
+            true,
+            40,
+            Some(v),
+        );
+    }
+    indexed_case(&ctx);
+}
+
+fn indexed_case(ctx: &Context) {
     let spec = odd_spec();
     let p = Precision::F16Storage;
     let weights = MlpWeights::random(&spec, 9).rounded(|v| p.round(v));
@@ -304,8 +340,8 @@ fn indexed_rows_only_touch_listed_rows() {
     let mut list: Vec<u32> = (0..n as u32).filter(|i| i % 3 == 1).collect();
     list.reverse();
     list.swap(3, 100);
-    let xr = Rows::upload(&ctx, "x", &x, n, 48, p).unwrap();
-    let idx = IndexList::upload(&ctx, &list).unwrap();
+    let xr = Rows::upload(ctx, "x", &x, n, 48, p).unwrap();
+    let idx = IndexList::upload(ctx, &list).unwrap();
     let want = reference::mlp(&spec, &weights, &x, n, |v| v);
     let variants = [
         MlpVariant::Invocation,
@@ -313,13 +349,13 @@ fn indexed_rows_only_touch_listed_rows() {
         MlpVariant::CoopMatrixEmulated,
     ];
     for v in variants {
-        let net = FusedMlp::with_variant(&ctx, &spec, &weights, p, false, v).unwrap();
+        let net = FusedMlp::with_variant(ctx, &spec, &weights, p, false, v).unwrap();
         assert_eq!(net.variant(), v);
-        let yr = Rows::new(&ctx, "y", n, 13, p).unwrap();
-        yr.write(&ctx, &vec![777.0; n * 13]).unwrap();
+        let yr = Rows::new(ctx, "y", n, 13, p).unwrap();
+        yr.write(ctx, &vec![777.0; n * 13]).unwrap();
         ctx.run(|rec| net.record(rec, &xr, &yr, Items::Indexed(&idx)))
             .unwrap();
-        let got = yr.read(&ctx).unwrap();
+        let got = yr.read(ctx).unwrap();
         for r in 0..n {
             for o in 0..13 {
                 let (g, w) = (got[r * 13 + o], want[r * 13 + o]);
@@ -335,5 +371,5 @@ fn indexed_rows_only_touch_listed_rows() {
             }
         }
     }
-    common::assert_clean(&ctx);
+    common::assert_clean(ctx);
 }

@@ -611,36 +611,57 @@ impl FusedMlp {
             ys: y.stride as u32,
             slope: self.slope,
         };
+        // Rows one dispatch may take: maxComputeWorkGroupCount.x workgroups
+        // of the largest shape (smaller dispatches use smaller shapes).
+        let (_, rows_per_group) = self.pipeline(ctx, usize::MAX, false)?;
+        let max_items = lim.max_workgroup_count[0] as usize * rows_per_group;
         match items {
             Items::Indexed(list) => {
                 if list.len == 0 {
                     return Ok(());
                 }
-                // Indices may point anywhere: x and y are bound whole.
-                let bufs = [
-                    x.buffer.range(0, x.n as u64 * x.row_bytes())?,
-                    list.buffer.range(0, list.len as u64 * 4)?,
-                    self.c.buffer.whole(),
-                    y.buffer.range(0, y.n as u64 * y.row_bytes())?,
-                    self.saturated.binding(),
-                    self.weights.whole(),
-                    self.biases.whole(),
-                ];
-                let (pipe, rows_per_group) = self.pipeline(ctx, list.len, true)?;
-                let groups = list.len.div_ceil(rows_per_group) as u32;
-                rec.dispatch(
-                    &pipe,
-                    name,
-                    &bufs,
-                    bytemuck::bytes_of(&push(list.len)),
-                    [groups, 1, 1],
-                )
+                // Index sub-ranges start at multiples of the offset alignment.
+                let align = (lim.min_storage_buffer_offset_alignment as usize / 4).max(1);
+                let per_dispatch = (max_items / align * align).max(align);
+                let mut i0 = 0;
+                while i0 < list.len {
+                    let n = per_dispatch.min(list.len - i0);
+                    if i0 > 0 {
+                        rec.compute_barrier();
+                    }
+                    // Indices may point anywhere: x and y are bound whole.
+                    let bufs = [
+                        x.buffer.range(0, x.n as u64 * x.row_bytes())?,
+                        list.buffer.range(i0 as u64 * 4, n as u64 * 4)?,
+                        self.c.buffer.whole(),
+                        y.buffer.range(0, y.n as u64 * y.row_bytes())?,
+                        self.saturated.binding(),
+                        self.weights.whole(),
+                        self.biases.whole(),
+                    ];
+                    let (pipe, rows_per_group) = self.pipeline(ctx, n, true)?;
+                    let groups = n.div_ceil(rows_per_group) as u32;
+                    rec.dispatch(
+                        &pipe,
+                        name,
+                        &bufs,
+                        bytemuck::bytes_of(&push(n)),
+                        [groups, 1, 1],
+                    )?;
+                    i0 += n;
+                }
+                Ok(())
             }
             Items::All => {
                 if x.n == 0 {
                     return Ok(());
                 }
-                let chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
+                let mut chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
+                if chunk > max_items {
+                    // Fewer rows per dispatch, at offsets both bindings allow.
+                    let align = row_align(&lim, x, y);
+                    chunk = (max_items / align * align).max(align);
+                }
                 let mut r0 = 0;
                 while r0 < x.n {
                     let n = chunk.min(x.n - r0);
@@ -710,4 +731,22 @@ fn tiled_pipeline(
         (16, t.mpmax),
     ]);
     ctx.pipeline(&desc, &spec)
+}
+
+/// Rows whose byte offsets in x and y are both valid binding offsets.
+fn row_align(lim: &crate::vk::Limits, x: &Rows, y: &Rows) -> usize {
+    let one = |row_bytes: u64, align: u64| {
+        let g = gcd(row_bytes, align.max(1));
+        (align.max(1) / g) as usize
+    };
+    let a = one(x.row_bytes(), lim.min_texel_buffer_offset_alignment);
+    let b = one(y.row_bytes(), lim.min_storage_buffer_offset_alignment);
+    a / gcd(a as u64, b as u64) as usize * b
+}
+
+fn gcd(mut a: u64, mut b: u64) -> u64 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
 }

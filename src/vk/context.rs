@@ -980,7 +980,14 @@ fn coop_matrix_shapes(
     let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut feat);
     // SAFETY: the extension is present on pd; valid chain.
     unsafe { instance.get_physical_device_features2(pd, &mut f2) };
-    if feat.cooperative_matrix != vk::TRUE {
+    let mut props = vk::PhysicalDeviceCooperativeMatrixPropertiesNV::default();
+    let mut p2 = vk::PhysicalDeviceProperties2::default().push_next(&mut props);
+    // SAFETY: as above.
+    unsafe { instance.get_physical_device_properties2(pd, &mut p2) };
+    let compute = props
+        .cooperative_matrix_supported_stages
+        .contains(vk::ShaderStageFlags::COMPUTE);
+    if feat.cooperative_matrix != vk::TRUE || !compute {
         return Vec::new();
     }
     let ext = ash::nv::cooperative_matrix::Instance::new(entry, instance);
