@@ -300,6 +300,27 @@ fn bench_rotation(c: &mut Criterion, ctx: &Context, spec: &MlpSpec, rep: &mut Re
         g.bench_function(format!("{lights}_lights"), |b| {
             b.iter(|| ctx.run(run).expect("run"))
         });
+        // Every kernel shape the device can run, for these lights.
+        for v in MlpVariant::ALL {
+            if v.unsupported_reason(ctx.caps()).is_some() {
+                continue;
+            }
+            let other = FusedMlp::with_variant(ctx, spec, &weights, p, false, v).expect("variant");
+            let run = |r: &mut nbf::vk::Recorder<'_>| other.record(r, &xr, &y, Items::All);
+            let (tv, _) = gpu_ms(ctx, &run);
+            rep.line(format!(
+                "    variant {:<12} {tv:8.3} ms GPU  {:5.2}x of {} ({}{})",
+                v.name(),
+                t / tv,
+                net.variant().name(),
+                other.name(),
+                if other.variant() == v {
+                    String::new()
+                } else {
+                    format!(", runs as {}", other.variant().name())
+                }
+            ));
+        }
     }
     g.finish();
 }

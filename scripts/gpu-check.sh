@@ -87,8 +87,10 @@ run() {
   # One precompute (trace + encode) for the renders of the three MLP shapes.
   export NBF_CACHE_DIR=${NBF_CACHE_DIR:-/tmp/nbf-cache}
   step info 30 "$out/info.txt" "$bin/nbf" info
-  step bench-mlp 120 "$out/bench-mlp.txt" env NBF_BENCH_ROWS="$rows" \
-    "$bin/mlp-bench" --bench --warm-up-time 1 --measurement-time 2
+  # The bench prints its report lines as it goes on stderr: keep them with it.
+  step bench-mlp 120 "$out/bench-mlp.txt" bash -c \
+    'NBF_BENCH_ROWS=$1 exec "$0" --bench --warm-up-time 1 --measurement-time 2 2>&1' \
+    "$bin/mlp-bench" "$rows"
   # Frames at >= 250k valid pixels: the neural path alone (the baselines'
   # per-pixel fits run on the CPU and would take minutes), once per MLP shape.
   : >"$out/render.txt"

@@ -103,11 +103,12 @@ pub fn bench(
         precisions.push(Precision::F32);
     }
     println!(
-        "nbf bench: {} scene(s) x {} light(s) x {rotations} rotation(s), {w}x{h}, storage x{:?} of 64 per channel, on {} ({p:?})",
+        "nbf bench: {} scene(s) x {} light(s) x {rotations} rotation(s), {w}x{h}, storage x{:?} of 64 per channel, on {} ({p:?}, MLP kernel {})",
         a.scenes.len(),
         lights.len(),
         a.scales,
-        ctx.caps().device_name
+        ctx.caps().device_name,
+        ctx.caps().mlp_variant.name()
     );
     let fit = SgFit::default();
     // One application per sweep: its table and plot compare like with like.

@@ -57,7 +57,7 @@ pub fn compare(
         .as_ref()
         .map_or("shipped".to_string(), |d| d.display().to_string());
     println!(
-        "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?})",
+        "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?}, MLP kernel {})",
         scene.name,
         a.env,
         if a.rotate != 0.0 {
@@ -66,7 +66,8 @@ pub fn compare(
             String::new()
         },
         an.to_uppercase(),
-        ctx.caps().device_name
+        ctx.caps().device_name,
+        ctx.caps().mlp_variant.name()
     );
     let rot = light_rotation(a.rotate);
     let r6 = light_r6(a.rotate);

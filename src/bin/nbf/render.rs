@@ -59,7 +59,7 @@ pub fn render(
     let rot = light_rotation(a.rotate);
     let r6 = light_r6(a.rotate);
     println!(
-        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, {}, {} on {} ({:?})",
+        "nbf render: {} ({} triangles) under {}{}, {w}x{h}, {}, {} on {} ({:?}, MLP kernel {})",
         scene.name,
         scene.mesh.triangles.len(),
         a.env,
@@ -71,7 +71,8 @@ pub fn render(
         app.name().to_uppercase(),
         a.method.name(),
         ctx.caps().device_name,
-        p
+        p,
+        ctx.caps().mlp_variant.name()
     );
     let lit = if a.rotate != 0.0 {
         light.rotated(&rot, 2)
