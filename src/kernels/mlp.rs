@@ -565,6 +565,14 @@ impl FusedMlp {
         Ok((p, (cfg.0 * cfg.1) as usize))
     }
 
+    /// Rows per workgroup of the largest kernel shape this network uses.
+    fn max_rows_per_group(&self) -> usize {
+        match &self.tiled {
+            Some(t) => t.tr_max as usize,
+            None => (CONFIGS[0].0 * CONFIGS[0].1) as usize,
+        }
+    }
+
     /// Whether the first layer is split (the light term is per frame).
     pub fn is_split(&self) -> bool {
         self.light.is_some()
@@ -613,8 +621,19 @@ impl FusedMlp {
         };
         // Rows one dispatch may take: maxComputeWorkGroupCount.x workgroups
         // of the largest shape (smaller dispatches use smaller shapes).
-        let (_, rows_per_group) = self.pipeline(ctx, usize::MAX, false)?;
-        let max_items = lim.max_workgroup_count[0] as usize * rows_per_group;
+        let max_items = lim.max_workgroup_count[0] as usize * self.max_rows_per_group();
+        let dispatch =
+            |rec: &mut Recorder<'_>, bufs: &[crate::vk::BufferRange], n: usize, indexed: bool| {
+                let (pipe, rows_per_group) = self.pipeline(rec.context(), n, indexed)?;
+                let groups = n.div_ceil(rows_per_group) as u32;
+                rec.dispatch(
+                    &pipe,
+                    name,
+                    bufs,
+                    bytemuck::bytes_of(&push(n)),
+                    [groups, 1, 1],
+                )
+            };
         match items {
             Items::Indexed(list) => {
                 if list.len == 0 {
@@ -639,15 +658,7 @@ impl FusedMlp {
                         self.weights.whole(),
                         self.biases.whole(),
                     ];
-                    let (pipe, rows_per_group) = self.pipeline(ctx, n, true)?;
-                    let groups = n.div_ceil(rows_per_group) as u32;
-                    rec.dispatch(
-                        &pipe,
-                        name,
-                        &bufs,
-                        bytemuck::bytes_of(&push(n)),
-                        [groups, 1, 1],
-                    )?;
+                    dispatch(rec, &bufs, n, true)?;
                     i0 += n;
                 }
                 Ok(())
@@ -680,15 +691,7 @@ impl FusedMlp {
                         self.weights.whole(),
                         self.biases.whole(),
                     ];
-                    let (pipe, rows_per_group) = self.pipeline(ctx, n, false)?;
-                    let groups = n.div_ceil(rows_per_group) as u32;
-                    rec.dispatch(
-                        &pipe,
-                        name,
-                        &bufs,
-                        bytemuck::bytes_of(&push(n)),
-                        [groups, 1, 1],
-                    )?;
+                    dispatch(rec, &bufs, n, false)?;
                     r0 += n;
                 }
                 Ok(())
