@@ -529,7 +529,7 @@ fn no_fp16_runs_the_fp32_variants() {
         dir.path().to_str().unwrap(),
     ]);
     let stdout = succeeded(&out);
-    assert!(stdout.contains("(F32)"), "{stdout}");
+    assert!(stdout.contains("(F32, MLP kernel"), "{stdout}");
     let bad = nbf(&["--no-fp16", "--precision", "f16s", "render", "--quiet"]);
     assert!(!bad.status.success());
 }
