@@ -236,7 +236,7 @@ impl Dense {
             return Ok(());
         }
         let lim = *rec.context().limits();
-        let chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
+        let chunk = Rows::texel_to_storage_chunk(&lim, x, y, usize::MAX)?;
         let rows_per_group = (WORKGROUP_SIZE * ROWS_PER_INVOCATION) as usize;
         let block_bytes = self.block_words * 16;
         let mut r0 = 0;

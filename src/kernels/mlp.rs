@@ -177,8 +177,8 @@ impl TiledShape {
     /// taller than the items need (one light takes the smallest tile).
     fn tile_for(&self, items: usize) -> (u32, u32) {
         let floor = if self.matrix { 16 } else { 1 };
-        let need = (items.max(1) as u32).next_power_of_two().max(floor);
-        let tr = self.tr_max.min(need);
+        let need = items.clamp(1, self.tr_max as usize).next_power_of_two() as u32;
+        let tr = self.tr_max.min(need.max(floor));
         let blocks = self.mpmax / 16;
         let rt = (tr * blocks)
             .div_ceil(self.wg)
@@ -354,19 +354,19 @@ impl FusedMlp {
                 .flatten()
         };
         let fit_workgroup = || TiledShape::fit(&widths, esz, false, shared, wg);
-        let (variant, tiled) = match variant {
-            MlpVariant::CoopMatrix | MlpVariant::CoopMatrixEmulated => match fit_matrix() {
-                Some(t) => (variant, Some(t)),
-                None => match fit_workgroup() {
-                    Some(t) => (MlpVariant::Workgroup, Some(t)),
-                    None => (MlpVariant::Invocation, None),
-                },
-            },
-            MlpVariant::Workgroup => match fit_workgroup() {
-                Some(t) => (variant, Some(t)),
+        let matrix_fit = matches!(
+            variant,
+            MlpVariant::CoopMatrix | MlpVariant::CoopMatrixEmulated
+        )
+        .then(fit_matrix)
+        .flatten();
+        let (variant, tiled) = match (matrix_fit, variant) {
+            (Some(t), v) => (v, Some(t)),
+            (None, MlpVariant::Invocation) => (MlpVariant::Invocation, None),
+            (None, _) => match fit_workgroup() {
+                Some(t) => (MlpVariant::Workgroup, Some(t)),
                 None => (MlpVariant::Invocation, None),
             },
-            MlpVariant::Invocation => (variant, None),
         };
         let matrix = tiled.is_some_and(|t| t.matrix);
         // Weights layer after layer: blocks of 16 outputs x K8 inputs (the
@@ -439,30 +439,6 @@ impl FusedMlp {
                     limit: lim.max_storage_buffer_range,
                 });
             };
-        // The large-batch pipeline now, so that interface errors surface here.
-        match tiled {
-            None => {
-                pipeline_for(
-                    ctx,
-                    precision,
-                    weight_binding,
-                    &spec_consts,
-                    CONFIGS[0],
-                    false,
-                )?;
-            }
-            Some(t) => {
-                tiled_pipeline(
-                    ctx,
-                    variant,
-                    precision,
-                    &spec_consts,
-                    &t,
-                    t.tile_for(usize::MAX),
-                    false,
-                )?;
-            }
-        }
         if spec.hidden_act != spec.output_act
             && matches!(spec.hidden_act, Activation::LeakyRelu(_))
             && matches!(spec.output_act, Activation::LeakyRelu(_))
@@ -478,7 +454,7 @@ impl FusedMlp {
         } else {
             spec.output_act.slope()
         };
-        Ok(FusedMlp {
+        let net = FusedMlp {
             spec: spec.clone(),
             precision,
             widths,
@@ -493,7 +469,10 @@ impl FusedMlp {
             weight_binding,
             variant,
             tiled,
-        })
+        };
+        // The large-batch pipeline now, so that interface errors surface here.
+        net.pipeline(ctx, usize::MAX, false)?;
+        Ok(net)
     }
 
     /// The kernel shape that runs this network.
@@ -667,12 +646,7 @@ impl FusedMlp {
                 if x.n == 0 {
                     return Ok(());
                 }
-                let mut chunk = Rows::texel_to_storage_chunk(&lim, x, y)?;
-                if chunk > max_items {
-                    // Fewer rows per dispatch, at offsets both bindings allow.
-                    let align = row_align(&lim, x, y);
-                    chunk = (max_items / align * align).max(align);
-                }
+                let chunk = Rows::texel_to_storage_chunk(&lim, x, y, max_items)?;
                 let mut r0 = 0;
                 while r0 < x.n {
                     let n = chunk.min(x.n - r0);
@@ -734,22 +708,4 @@ fn tiled_pipeline(
         (16, t.mpmax),
     ]);
     ctx.pipeline(&desc, &spec)
-}
-
-/// Rows whose byte offsets in x and y are both valid binding offsets.
-fn row_align(lim: &crate::vk::Limits, x: &Rows, y: &Rows) -> usize {
-    let one = |row_bytes: u64, align: u64| {
-        let g = gcd(row_bytes, align.max(1));
-        (align.max(1) / g) as usize
-    };
-    let a = one(x.row_bytes(), lim.min_texel_buffer_offset_alignment);
-    let b = one(y.row_bytes(), lim.min_storage_buffer_offset_alignment);
-    a / gcd(a as u64, b as u64) as usize * b
-}
-
-fn gcd(mut a: u64, mut b: u64) -> u64 {
-    while b != 0 {
-        (a, b) = (b, a % b);
-    }
-    a
 }

@@ -198,11 +198,13 @@ impl Rows {
     }
 
     /// Rows per dispatch when `x` is bound as a texel buffer and `y` as a
-    /// storage buffer (see [`crate::kernels::dense::chunk_rows`]).
+    /// storage buffer, and at most `max_rows` (see
+    /// [`crate::kernels::dense::chunk_rows`]).
     pub(crate) fn texel_to_storage_chunk(
         lim: &crate::vk::Limits,
         x: &Rows,
         y: &Rows,
+        max_rows: usize,
     ) -> Result<usize> {
         crate::kernels::dense::chunk_rows(
             &[
@@ -216,6 +218,8 @@ impl Rows {
                     lim.max_storage_buffer_range,
                     lim.min_storage_buffer_offset_alignment,
                 ),
+                // The row cap, as a binding of one byte per row with no alignment.
+                (1, max_rows as u64, 1),
             ],
             x.n,
         )
