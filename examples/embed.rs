@@ -126,7 +126,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let models = Models::shipped()?;
             let scene = Scene::open("builtin:sphere")?;
             let (w, h) = (64u32, 48u32);
-            let encoder = Encoder::new(&ctx, &models.spec.encoder, &models.encoder, p)?;
+            let encoder = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
             let opts = PrecomputeOptions {
                 width: w,
                 height: h,

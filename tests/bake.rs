@@ -59,6 +59,13 @@ fn tiny(out: &Path, steps: usize) -> BakeOptions {
     o
 }
 
+/// [`tiny`] training the head alone.
+fn head_only(out: &Path, steps: usize) -> BakeOptions {
+    let mut o = tiny(out, steps);
+    o.encoder_tail = false;
+    o
+}
+
 #[test]
 fn seeded_bake_lowers_held_out_error_and_resumes() {
     let ctx = common::ctx();
@@ -71,7 +78,15 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     }];
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
-    let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 300), |_| {}).unwrap();
+    let r = bake(
+        &ctx,
+        &scene,
+        &models,
+        &lights,
+        &head_only(&out, 300),
+        |_| {},
+    )
+    .unwrap();
     common::assert_clean(&ctx);
     assert_eq!(r.steps, 300);
     assert!(!r.resumed);
@@ -86,8 +101,8 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     // The shipped head errs by ~0.1 on this view. 300 steps on 30 % of the
     // pixels and 8 angles must bring the training pixels down 5x, the
     // pixels it never saw 2x and the angles it never saw (between the
-    // trained ones, 45° apart) 1.5x (measured 0.106 -> 0.012, 0.104 -> 0.036
-    // and 0.127 -> 0.071; the values print on failure).
+    // trained ones, 45° apart) 1.5x (measured 0.102 -> 0.013, 0.099 -> 0.036
+    // and 0.129 -> 0.072; the values print on failure).
     let (b, a) = (r.before, r.after);
     println!("before {b:?}\nafter {a:?}");
     assert!(
@@ -112,8 +127,10 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     for c in 0..3 {
         assert!((a.held_out_rotations.ratio[c] - 1.0).abs() < 0.1, "{a:?}");
     }
-    // The folder opens as weights: the DPI head baked, the rest unchanged.
+    // The folder opens as weights: the DPI head baked, the rest unchanged
+    // (no pixel encoder of its own).
     let baked = Models::load(&out).unwrap();
+    assert!(baked.pixel_encoder.is_none());
     assert_ne!(baked.dpi.layers, models.dpi.layers);
     assert_eq!(baked.tpi.layers, models.tpi.layers);
     assert_eq!(baked.rotation.layers, models.rotation.layers);
@@ -141,7 +158,7 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     }
     std::fs::write(out.join("dpi.tmp12345"), b"half a file").unwrap();
     let mut steps = Vec::new();
-    let r2 = bake(&ctx, &scene, &models, &lights, &tiny(&out, 350), |p| {
+    let r2 = bake(&ctx, &scene, &models, &lights, &head_only(&out, 350), |p| {
         if let nbf::bake::Progress::Step { step, .. } = p {
             steps.push(*step);
         }
@@ -156,9 +173,80 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
         name: "other".into(),
         map: nbf::sphere::octahedral::SphericalMap::from_fn(n, 1, |d| [1.0 + d[2], 1.0, 1.0]),
     }];
-    let e = bake(&ctx, &scene, &models, &other, &tiny(&out, 350), |_| {})
+    let e = bake(&ctx, &scene, &models, &other, &head_only(&out, 350), |_| {})
         .unwrap_err()
         .to_string();
+    assert!(e.contains(STATE) && e.contains("other arguments"), "{e}");
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn encoder_tail_bake_writes_the_pixel_encoder_and_resumes() {
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let scene = Scene::open("builtin:sphere").unwrap();
+    let n = models.spec.encoder.map_size;
+    let lights = [BakeLight {
+        name: "builtin:sky".into(),
+        map: builtin_sky(n),
+    }];
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let with_tail = |steps| tiny(&out, steps);
+    assert!(with_tail(1).encoder_tail, "the encoder tail is the default");
+    let r = bake(&ctx, &scene, &models, &lights, &with_tail(300), |_| {}).unwrap();
+    common::assert_clean(&ctx);
+    assert_eq!(r.steps, 300);
+    // The same factors as the head-only bake of this view (the tail adds
+    // freedom, it must not cost the head its fit): measured 0.102 -> 0.010,
+    // 0.099 -> 0.036 and 0.129 -> 0.067.
+    let (b, a) = (r.before, r.after);
+    println!("before {b:?}\nafter {a:?}");
+    assert!(a.train.rel * 5.0 < b.train.rel, "{b:?} -> {a:?}");
+    assert!(
+        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
+        "{b:?} -> {a:?}"
+    );
+    assert!(
+        a.held_out_rotations.rel * 1.5 < b.held_out_rotations.rel,
+        "{b:?} -> {a:?}"
+    );
+    // The folder carries the pixels' own encoder: its front as shipped,
+    // its last layer trained; the lights' encoder is the shipped one (the
+    // rotation net works in its latent space).
+    let baked = Models::load(&out).unwrap();
+    assert_eq!(baked.encoder.layers, models.encoder.layers);
+    let pe = baked
+        .pixel_encoder
+        .as_ref()
+        .expect("a pixel encoder in the baked folder");
+    let k = pe.layers.len();
+    assert_eq!(k, models.encoder.layers.len());
+    assert_eq!(pe.layers[..k - 1], models.encoder.layers[..k - 1]);
+    assert_ne!(pe.layers[k - 1], models.encoder.layers[k - 1]);
+    // Resumed with a later step limit: the head and the tail go on from
+    // step 300 together, and the fit holds.
+    let mut steps = Vec::new();
+    let r2 = bake(&ctx, &scene, &models, &lights, &with_tail(350), |p| {
+        if let nbf::bake::Progress::Step { step, .. } = p {
+            steps.push(*step);
+        }
+    })
+    .unwrap();
+    assert!(r2.resumed);
+    assert_eq!((steps.first(), r2.steps), (Some(&301), 350));
+    assert!(r2.after.train.rel * 5.0 < b.train.rel, "{:?}", r2.after);
+    // A head-only bake into the tail's folder is another bake: refused.
+    let e = bake(
+        &ctx,
+        &scene,
+        &models,
+        &lights,
+        &head_only(&out, 350),
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains(STATE) && e.contains("other arguments"), "{e}");
     common::assert_clean(&ctx);
 }
@@ -214,6 +302,41 @@ fn baked_folder_round_trips_and_refuses_other_scenes() {
         r.to_str().unwrap(),
     ]));
     assert!(r.join("render-neural.exr").exists());
+    // The pixels' latents are the baked pixel encoder's: the same folder
+    // without it renders another frame.
+    assert!(out.join("encoder-pixels.safetensors").exists());
+    let plain = dir.path().join("plain");
+    std::fs::create_dir(&plain).unwrap();
+    for e in std::fs::read_dir(&out).unwrap() {
+        let e = e.unwrap();
+        let name = e.file_name();
+        if e.file_type().unwrap().is_file() && name != "encoder-pixels.safetensors" {
+            std::fs::copy(e.path(), plain.join(&name)).unwrap();
+        }
+    }
+    let r2 = dir.path().join("r2");
+    ok(&nbf(&[
+        "--validation",
+        "render",
+        "--scene",
+        "builtin:sphere",
+        "--res",
+        "16x16",
+        "--rotate",
+        "30",
+        "--weights",
+        plain.to_str().unwrap(),
+        "--cache",
+        c,
+        "--quiet",
+        "--out",
+        r2.to_str().unwrap(),
+    ]));
+    let frame = |d: &Path| {
+        let (img, _) = nbf::sphere::envmap::load_equirect(&d.join("render-neural.exr")).unwrap();
+        img.rgb
+    };
+    assert_ne!(frame(&r), frame(&r2), "the pixel encoder changed nothing");
     let cmp = dir.path().join("cmp");
     ok(&nbf(&[
         "--validation",
@@ -377,7 +500,12 @@ fn killed_bake_leaves_no_weights_and_resumes() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    for f in [MANIFEST, "dpi.safetensors", "encoder.safetensors"] {
+    for f in [
+        MANIFEST,
+        "dpi.safetensors",
+        "encoder.safetensors",
+        "encoder-pixels.safetensors",
+    ] {
         assert!(!out.join(f).exists(), "{f} written by a killed bake");
     }
     // The rerun resumes past the checkpoint and finishes (a step limit

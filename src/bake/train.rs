@@ -6,12 +6,13 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 
+use super::tail::EncoderTail;
 use super::{MANIFEST, STATE, check_baked_for};
 use crate::error::{Error, Result};
 use crate::kernels::Precision;
 use crate::kernels::encoder::Encoder;
-use crate::nn::models::Models;
-use crate::nn::{MlpWeights, WeightsDtype};
+use crate::nn::models::{Models, PIXEL_ENCODER_FILE};
+use crate::nn::{ConvWeights, MlpWeights, WeightsDtype};
 use crate::precompute::{self, App, Latents, PrecomputeOptions, PrecomputeStats, fnv};
 use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
@@ -30,6 +31,9 @@ pub struct BakeLight {
     pub name: String,
     pub map: SphericalMap,
 }
+
+/// Batch rows per distinct pixel in a step that trains the encoder tail.
+const TAIL_ROWS_PER_PIXEL: usize = 8;
 
 /// What to bake and how.
 #[derive(Clone, Debug)]
@@ -67,6 +71,11 @@ pub struct BakeOptions {
     pub quiet: bool,
     /// The starting weights' name in the manifest ("shipped" or a folder).
     pub base: String,
+    /// Also fine-tune the last layer of the pixels' encoder (the lights
+    /// keep theirs): the folder gets its own pixel encoder. On by default:
+    /// at an equal budget it lowers the held-out error of every bake
+    /// measured (docs/training.md, "Scene bake").
+    pub encoder_tail: bool,
 }
 
 impl BakeOptions {
@@ -97,6 +106,7 @@ impl BakeOptions {
             out: out.to_path_buf(),
             quiet: false,
             base: "shipped".into(),
+            encoder_tail: true,
         }
     }
 }
@@ -286,6 +296,14 @@ impl BakeData {
         })
     }
 
+    /// Replaces every traced pixel's latents (an encoder tail's, as it trains).
+    fn set_pixel_latents(&mut self, z: Vec<f32>) -> Result<()> {
+        let width = self.pixel_z.dim(1).map_err(candle(Path::new("bake")))?;
+        self.pixel_z = Tensor::from_vec(z, (self.pixels, width), &Device::Cpu)
+            .map_err(candle(Path::new("bake")))?;
+        Ok(())
+    }
+
     fn errors(&self, net: &TrainMlp, limit: usize) -> candle_core::Result<BakeErrors> {
         Ok(BakeErrors {
             train: self.error(net, &self.train_rows, &self.train_pixels, limit)?,
@@ -377,7 +395,7 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
     fnv(
         &mut h,
         format!(
-            "{:?}{}x{}{}/{}{}{}{}{}{}{:?}",
+            "{:?}{}x{}{}/{}{}{}{}{}{}{:?}{}",
             o.app,
             o.width,
             o.height,
@@ -388,7 +406,8 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
             o.batch,
             o.lr,
             o.seed,
-            o.precision
+            o.precision,
+            if o.encoder_tail { "/tail" } else { "" }
         )
         .as_bytes(),
     );
@@ -403,7 +422,7 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
         App::Dpi => &models.dpi,
         App::Tpi => &models.tpi,
     };
-    for w in [&models.encoder, &models.decoder] {
+    for w in [&models.encoder, models.pixel_encoder(), &models.decoder] {
         for (a, b) in &w.layers {
             fnv(&mut h, bytemuck::cast_slice(a));
             fnv(&mut h, bytemuck::cast_slice(b));
@@ -478,6 +497,7 @@ pub fn bake(
     let fp = fingerprint(scene, models, lights, o);
     let data_path = state.join("data.safetensors");
     let ckpt = state.join("checkpoint.safetensors");
+    let tail_ckpt = state.join("encoder-tail.safetensors");
     if let Some(prev) = read_state_fingerprint(&state)?
         && prev != fp
     {
@@ -492,7 +512,12 @@ pub fn bake(
     )?;
 
     // The view's latents (cached): the render's own per-pixel inputs.
-    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, o.precision)?;
+    let encoder = Encoder::new(
+        ctx,
+        &models.spec.encoder,
+        models.pixel_encoder(),
+        o.precision,
+    )?;
     let popts = PrecomputeOptions {
         width: o.width,
         height: o.height,
@@ -504,7 +529,7 @@ pub fn bake(
         ctx,
         scene,
         &encoder,
-        &models.encoder,
+        models.pixel_encoder(),
         &popts,
         o.cache_dir.as_deref(),
     )?;
@@ -521,13 +546,29 @@ pub fn bake(
             ),
         ));
     }
-    let (data, targets_s) = match BakeData::load(&data_path, fp) {
-        Ok(Some(d)) => d,
+    let mut tail = None;
+    let loaded = if o.encoder_tail {
+        // The tail's features are not kept on disk: traced again.
+        None
+    } else {
+        BakeData::load(&data_path, fp).ok().flatten()
+    };
+    let (mut data, targets_s) = match loaded {
+        Some(d) => d,
         // Missing, of other arguments, or unreadable (cut by a kill before
         // the rename cannot happen; anything else): made again.
         _ => {
             let t = Instant::now();
-            let d = make_data(ctx, scene, models, lights, &lat, o, &mut progress)?;
+            let d = make_data(
+                ctx,
+                scene,
+                models,
+                lights,
+                &lat,
+                o,
+                &mut tail,
+                &mut progress,
+            )?;
             let s = t.elapsed().as_secs_f64();
             d.save(&data_path, fp, s).map_err(candle(&data_path))?;
             (d, s)
@@ -548,15 +589,30 @@ pub fn bake(
     let mut rng = Rng::new(o.seed ^ 0xBA4E);
     let mut train_s = 0.0;
     let mut resumed = false;
-    if ckpt.exists() {
+    if ckpt.exists() && (tail.is_none() || tail_ckpt.exists()) {
         let (state, extra) = net.load(&ckpt).map_err(candle(&ckpt))?;
-        rng = Rng::from_state(state);
-        train_s = extra.first().copied().unwrap_or(0.0);
-        resumed = true;
-        progress(&Progress::Resumed {
-            step: net.step,
-            spent_s: targets_s + train_s,
-        });
+        let tail_step = match tail.as_mut() {
+            Some(t) => {
+                t.load(&tail_ckpt).map_err(candle(&tail_ckpt))?;
+                Some(t.tail.step)
+            }
+            None => None,
+        };
+        if tail_step.is_some_and(|s| s != net.step) {
+            // A head and a tail of different steps: start over.
+            net = DenseTrainer::from_weights(head_spec, head_w, o.lr)?;
+            if let Some(t) = tail.as_mut() {
+                t.restart(models.pixel_encoder(), o.lr)?;
+            }
+        } else {
+            rng = Rng::from_state(state);
+            train_s = extra.first().copied().unwrap_or(0.0);
+            resumed = true;
+            progress(&Progress::Resumed {
+                step: net.step,
+                spent_s: targets_s + train_s,
+            });
+        }
     }
     // The step reads plain rows: the training angles' light latents (the
     // first layer's light term is computed once per angle and step, not
@@ -574,6 +630,10 @@ pub fn bake(
     .map_err(candle(&o.out))?;
     let width = head_spec.input_width() - head_spec.inputs[0];
     let (mut rest, mut y) = (vec![0f32; o.batch * width], vec![0f32; o.batch * 3]);
+    let (mut d_first, mut d_rest) = (Vec::new(), Vec::new());
+    let distinct = o.batch.div_ceil(TAIL_ROWS_PER_PIXEL);
+    let mut pix = vec![0usize; distinct];
+    let mut d_pix = vec![0f32; distinct * width];
     let val_small = 1 << 13;
     let t0 = Instant::now();
     let start_s = train_s;
@@ -597,20 +657,68 @@ pub fn bake(
         let picks: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();
+        // With a tail, each drawn pixel serves TAIL_ROWS_PER_PIXEL rows (at
+        // independent angles): the tail's product and its feature copy are
+        // per distinct pixel, and dominate the step otherwise.
+        if tail.is_some() {
+            for q in pix.iter_mut() {
+                *q = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+            }
+        }
         for (k, &pick) in picks.iter().enumerate() {
-            let p = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
-            rest[k * width..][..width].copy_from_slice(&pixel_z[p * width..][..width]);
+            let p = if tail.is_some() {
+                pix[k % pix.len()]
+            } else {
+                let p = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+                rest[k * width..][..width].copy_from_slice(&pixel_z[p * width..][..width]);
+                p
+            };
             let pair = data.train_rows[pick as usize] as usize * data.pixels + p;
             y[k * 3..][..3].copy_from_slice(&targets[pair * 3..][..3]);
         }
-        let x = DenseInput::Split {
-            first: &train_z,
-            pick: &picks,
-            rest: &rest,
+        let loss = match tail.as_mut() {
+            None => net.train_step(
+                DenseInput::Split {
+                    first: &train_z,
+                    pick: &picks,
+                    rest: &rest,
+                },
+                &y,
+                DenseLoss::Relative,
+            )?,
+            Some(t) => {
+                // The pixels' latents through the tail, the head's step, and
+                // the latents' gradient back into the tail.
+                let z = t.forward(pix.iter().copied())?;
+                for (k, r) in rest.chunks_exact_mut(width).enumerate() {
+                    r.copy_from_slice(&z[(k % pix.len()) * width..][..width]);
+                }
+                let x = DenseInput::Split {
+                    first: &train_z,
+                    pick: &picks,
+                    rest: &rest,
+                };
+                net.forward(x)?;
+                let l = net.backward(x, &y, DenseLoss::Relative)?;
+                net.input_gradient(x, &mut d_first, &mut d_rest)?;
+                // Each distinct pixel's gradient: the sum over its rows.
+                d_pix.fill(0.0);
+                for (k, r) in d_rest.chunks_exact(width).enumerate() {
+                    let d = &mut d_pix[(k % pix.len()) * width..][..width];
+                    for (a, b) in d.iter_mut().zip(r) {
+                        *a += b;
+                    }
+                }
+                t.backward_update(&d_pix)?;
+                net.update();
+                l
+            }
         };
-        let loss = net.train_step(x, &y, DenseLoss::Relative)?;
         let mut val = f32::NAN;
         if last_save.elapsed().as_secs_f64() > 10.0 {
+            if let Some(t) = tail.as_mut() {
+                data.set_pixel_latents(t.all_latents()?)?;
+            }
             val = data
                 .error(
                     &as_candle(&net)?,
@@ -621,6 +729,12 @@ pub fn bake(
                 .map_err(candle(&o.out))?
                 .rel;
             let s = start_s + t0.elapsed().as_secs_f64();
+            // Two files, each renamed into place: a kill between the two
+            // renames leaves their steps unequal, which the resume refuses
+            // (it starts over rather than pair a head with another step's tail).
+            if let Some(t) = tail.as_ref() {
+                t.save(&tail_ckpt).map_err(candle(&tail_ckpt))?;
+            }
             net.save(&ckpt, rng.state(), &[s]).map_err(candle(&ckpt))?;
             last_save = Instant::now();
         }
@@ -634,16 +748,26 @@ pub fn bake(
         });
     }
     train_s = start_s + t0.elapsed().as_secs_f64();
+    if let Some(t) = tail.as_ref() {
+        t.save(&tail_ckpt).map_err(candle(&tail_ckpt))?;
+    }
     net.save(&ckpt, rng.state(), &[train_s])
         .map_err(candle(&ckpt))?;
     let steps = net.step;
     let net = as_candle(&net)?;
+    let pixel_encoder = match tail.as_mut() {
+        Some(t) => {
+            data.set_pixel_latents(t.all_latents()?)?;
+            Some(t.weights())
+        }
+        None => models.pixel_encoder.clone(),
+    };
     let after = data.errors(&net, limit).map_err(candle(&o.out))?;
 
     // The folder: every network (Models::load opens it), the baked head
     // replacing the starting one; the manifest last.
     let baked = net.export().map_err(candle(&o.out))?;
-    write_models(&o.out, models, o.app, &baked)?;
+    write_models(&o.out, models, o.app, &baked, pixel_encoder.as_ref())?;
     let report = BakeReport {
         out: o.out.clone(),
         head: head_name,
@@ -692,9 +816,18 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// All five networks into `dir`, `baked` in place of `app`'s head.
-fn write_models(dir: &Path, m: &Models, app: App, baked: &MlpWeights) -> Result<()> {
+fn write_models(
+    dir: &Path,
+    m: &Models,
+    app: App,
+    baked: &MlpWeights,
+    pixel_encoder: Option<&ConvWeights>,
+) -> Result<()> {
     let s = &m.spec;
     let f16 = WeightsDtype::F16;
+    if let Some(e) = pixel_encoder {
+        e.save(&dir.join(PIXEL_ENCODER_FILE), "encoder", &s.encoder, f16)?;
+    }
     m.encoder.save_encoder(
         &dir.join("encoder.safetensors"),
         &s.encoder,
@@ -728,6 +861,7 @@ fn make_data(
     lights: &[BakeLight],
     lat: &Latents,
     o: &BakeOptions,
+    tail: &mut Option<EncoderTail>,
     progress: &mut impl FnMut(&Progress),
 ) -> Result<BakeData> {
     let n = models.spec.encoder.map_size;
@@ -779,7 +913,29 @@ fn make_data(
             .collect()
     };
     let (train_pixels, held_pixels) = (position(&train_all), position(&held_sample));
-    let targets = view_targets(ctx, scene, o, n, &rotated, lat, &traced, progress)?;
+    if o.encoder_tail {
+        *tail = Some(EncoderTail::new(
+            &models.spec.encoder,
+            models.pixel_encoder(),
+            traced.len(),
+            lat.maps_per_pixel(),
+            o.lr,
+        )?);
+    }
+    let targets = view_targets(
+        ctx,
+        scene,
+        o,
+        n,
+        &rotated,
+        lat,
+        &traced,
+        |first, maps| match tail.as_mut() {
+            Some(t) => t.push_maps(first, maps),
+            None => Ok(()),
+        },
+        progress,
+    )?;
     let pixels = traced.len();
     let width = lat.maps_per_pixel() * lat.latent;
     let pz: Vec<f32> = traced
@@ -836,6 +992,7 @@ fn view_targets(
     lights: &[SphericalMap],
     lat: &Latents,
     traced: &[u32],
+    mut on_maps: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
     progress: &mut impl FnMut(&Progress),
 ) -> Result<Vec<f32>> {
     let texels = n * n;
@@ -864,6 +1021,7 @@ fn view_targets(
         64,
         Some(traced),
         |first, maps| {
+            on_maps(first, maps)?;
             let b = maps.len() / per;
             let mut pm = vec![0f32; b * texels];
             let mut c_out = vec![0f32; k * b];

@@ -32,6 +32,10 @@ static ROTATION: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/models/rotation.safetensors"
 ));
+/// The file of a folder's per-pixel encoder, where it has its own
+/// ([`Models::pixel_encoder`]).
+pub const PIXEL_ENCODER_FILE: &str = "encoder-pixels.safetensors";
+
 /// The manifest shipped with the weights (JSON).
 pub static MANIFEST: &str =
     include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/models/manifest.json"));
@@ -46,6 +50,11 @@ pub struct Models {
     pub dpi: MlpWeights,
     pub tpi: MlpWeights,
     pub rotation: MlpWeights,
+    /// The encoder of the per-pixel maps where it differs from `encoder`
+    /// (a scene bake that fine-tuned it for its view: the lights keep
+    /// `encoder`, whose latent space the rotation net works in). None: the
+    /// pixels' maps go through `encoder` too.
+    pub pixel_encoder: Option<ConvWeights>,
     /// How lights are scaled before this encoder sees them (recorded in the
     /// encoder file's metadata).
     pub light_norm: LightNorm,
@@ -80,13 +89,15 @@ impl Models {
                 "rotation",
                 &spec.rotation,
             )?,
+            pixel_encoder: None,
             spec,
         })
     }
 
     /// Weights from a folder laid out as `models/` (what `nbf train` writes):
     /// encoder.safetensors, decoder.safetensors, dpi.safetensors,
-    /// tpi.safetensors, rotation.safetensors.
+    /// tpi.safetensors, rotation.safetensors, and where a bake wrote one,
+    /// the pixels' own encoder (`PIXEL_ENCODER_FILE`).
     /// The heads' light features are what their files record (see
     /// [`crate::nn::head_light_sh`]), so folders of either kind load.
     pub fn load(dir: &Path) -> Result<Models> {
@@ -110,8 +121,19 @@ impl Models {
                 "rotation",
                 &spec.rotation,
             )?,
+            pixel_encoder: {
+                let p = dir.join(PIXEL_ENCODER_FILE);
+                p.exists()
+                    .then(|| ConvWeights::load(&p, "encoder", &spec.encoder))
+                    .transpose()?
+            },
             spec,
         })
+    }
+
+    /// The encoder of the per-pixel maps (the precompute's).
+    pub fn pixel_encoder(&self) -> &ConvWeights {
+        self.pixel_encoder.as_ref().unwrap_or(&self.encoder)
     }
 
     /// The fp32 masters of a weights folder (`DIR/fp32/`, as `nbf train`

@@ -292,7 +292,8 @@ pub fn special(
     let n = spec.encoder.map_size;
     let maps = special_maps(n);
     let k = maps.len();
-    let enc = Encoder::new(ctx, &spec.encoder, &models.encoder, p)?;
+    // Transport maps: the pixels' encoder.
+    let enc = Encoder::new(ctx, &spec.encoder, models.pixel_encoder(), p)?;
     let scratch = enc.scratch(ctx, k)?;
     let flat: Vec<f32> = maps.iter().flat_map(|m| m.map.to_rows()).collect();
     let rows = Rows::upload(ctx, "stress.maps", &flat, k * n * n, 3, p)?;

@@ -242,7 +242,7 @@ pub fn neural_view(
     c: &CommonArgs,
 ) -> anyhow::Result<NeuralView> {
     use nbf::kernels::encoder::Encoder;
-    let encoder = Encoder::new(ctx, &models.spec.encoder, &models.encoder, p)?;
+    let encoder = Encoder::new(ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
     let popts = PrecomputeOptions {
         width: w,
         height: h,
@@ -255,7 +255,7 @@ pub fn neural_view(
         ctx,
         scene,
         &encoder,
-        &models.encoder,
+        models.pixel_encoder(),
         &popts,
         c.cache_dir().as_deref(),
     )?;

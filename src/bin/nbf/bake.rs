@@ -55,6 +55,11 @@ pub struct BakeArgs {
     pub lr: f64,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Train the head alone: the pixels keep the starting encoder (by
+    /// default the last layer of the pixels' encoder trains beside the head,
+    /// the lights keep theirs, and the folder gets its own pixel encoder)
+    #[arg(long)]
+    pub head_only: bool,
     /// The baked weights folder (new, empty, or this bake's own to resume).
     #[arg(long)]
     pub out: PathBuf,
@@ -116,6 +121,7 @@ pub fn bake(
     o.batch = a.batch.max(1);
     o.lr = a.lr;
     o.seed = a.seed;
+    o.encoder_tail = !a.head_only;
     o.precision = p;
     o.cache_dir = a.common.cache_dir();
     o.quiet = a.common.quiet;

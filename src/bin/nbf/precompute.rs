@@ -63,13 +63,14 @@ pub fn command(
     }
     let ctx = Context::new(opts)?;
     let p = Precision::select(ctx.caps(), requested)?;
-    // The shipped encoder (models/), or the user's (--weights DIR).
+    // The shipped encoder (models/), or the user's (--weights DIR; a baked
+    // folder's own pixel encoder where it has one).
     let models = match &weights {
         Some(d) => nbf::nn::models::Models::load(d)?,
         None => nbf::nn::models::Models::shipped()?,
     };
     let spec = models.spec.clone();
-    let weights = models.encoder.clone();
+    let weights = models.pixel_encoder().clone();
     let encoder = Encoder::new(&ctx, &spec.encoder, &weights, p)?;
     let cache_dir = (!no_cache).then(|| cache.unwrap_or_else(default_cache_dir));
     let popts = PrecomputeOptions {
