@@ -8,7 +8,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use nbf::bake::{BakeLight, BakeOptions, MANIFEST, STATE, bake, baked_for};
+use nbf::bake::{BakeErrors, BakeLight, BakeOptions, MANIFEST, STATE, bake, baked_for};
 use nbf::kernels::Precision;
 use nbf::nn::models::Models;
 use nbf::precompute::App;
@@ -66,16 +66,41 @@ fn head_only(out: &Path, steps: usize) -> BakeOptions {
     o
 }
 
-#[test]
-fn seeded_bake_lowers_held_out_error_and_resumes() {
-    let ctx = common::ctx();
+/// The tiny bakes' view: the sphere under the built-in sky.
+fn sphere_under_sky() -> (nbf::vk::Context, Models, Scene, [BakeLight; 1]) {
     let models = Models::shipped().unwrap();
-    let scene = Scene::open("builtin:sphere").unwrap();
     let n = models.spec.encoder.map_size;
     let lights = [BakeLight {
         name: "builtin:sky".into(),
         map: builtin_sky(n),
     }];
+    let scene = Scene::open("builtin:sphere").unwrap();
+    (common::ctx(), models, scene, lights)
+}
+
+/// 300 tiny-bake steps bring the training pixels down 5x, the pixels the
+/// bake never saw 2x and the angles it never saw (between the trained
+/// ones, 45° apart) 1.5x; the values print on failure.
+fn assert_fitted(b: &BakeErrors, a: &BakeErrors) {
+    println!("before {b:?}\nafter {a:?}");
+    assert!(
+        a.train.rel * 5.0 < b.train.rel,
+        "training pixels {b:?} -> {a:?}"
+    );
+    assert!(
+        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
+        "held-out pixels {b:?} -> {a:?}"
+    );
+    assert!(
+        a.held_out_rotations.rel * 1.5 < b.held_out_rotations.rel,
+        "held-out rotations {b:?} -> {a:?}"
+    );
+}
+
+#[test]
+fn seeded_bake_lowers_held_out_error_and_resumes() {
+    let (ctx, models, scene, lights) = sphere_under_sky();
+    let n = models.spec.encoder.map_size;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
     let r = bake(
@@ -98,31 +123,11 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
     );
     assert!(r.valid_pixels - r.train_pixels > 60, "{}", r.valid_pixels);
     assert_eq!(r.held_out_pixels, 60);
-    // The shipped head errs by ~0.1 on this view. 300 steps on 30 % of the
-    // pixels and 8 angles must bring the training pixels down 5x, the
-    // pixels it never saw 2x and the angles it never saw (between the
-    // trained ones, 45° apart) 1.5x (measured 0.102 -> 0.013, 0.099 -> 0.036
-    // and 0.129 -> 0.072; the values print on failure).
+    // The shipped head errs by ~0.1 on this view; 300 steps on 30 % of the
+    // pixels and 8 angles (measured 0.102 -> 0.013, 0.099 -> 0.036 and
+    // 0.129 -> 0.072).
     let (b, a) = (r.before, r.after);
-    println!("before {b:?}\nafter {a:?}");
-    assert!(
-        a.train.rel * 5.0 < b.train.rel,
-        "training pixels {} -> {}",
-        b.train.rel,
-        a.train.rel
-    );
-    assert!(
-        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
-        "held-out pixels {} -> {}",
-        b.held_out_pixels.rel,
-        a.held_out_pixels.rel
-    );
-    assert!(
-        a.held_out_rotations.rel * 1.5 < b.held_out_rotations.rel,
-        "held-out rotations {} -> {}",
-        b.held_out_rotations.rel,
-        a.held_out_rotations.rel
-    );
+    assert_fitted(&b, &a);
     // The baked head keeps the light's colour on held-out pairs.
     for c in 0..3 {
         assert!((a.held_out_rotations.ratio[c] - 1.0).abs() < 0.1, "{a:?}");
@@ -182,14 +187,7 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
 
 #[test]
 fn encoder_tail_bake_writes_the_pixel_encoder_and_resumes() {
-    let ctx = common::ctx();
-    let models = Models::shipped().unwrap();
-    let scene = Scene::open("builtin:sphere").unwrap();
-    let n = models.spec.encoder.map_size;
-    let lights = [BakeLight {
-        name: "builtin:sky".into(),
-        map: builtin_sky(n),
-    }];
+    let (ctx, models, scene, lights) = sphere_under_sky();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
     let with_tail = |steps| tiny(&out, steps);
@@ -201,16 +199,7 @@ fn encoder_tail_bake_writes_the_pixel_encoder_and_resumes() {
     // freedom, it must not cost the head its fit): measured 0.102 -> 0.010,
     // 0.099 -> 0.036 and 0.129 -> 0.067.
     let (b, a) = (r.before, r.after);
-    println!("before {b:?}\nafter {a:?}");
-    assert!(a.train.rel * 5.0 < b.train.rel, "{b:?} -> {a:?}");
-    assert!(
-        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
-        "{b:?} -> {a:?}"
-    );
-    assert!(
-        a.held_out_rotations.rel * 1.5 < b.held_out_rotations.rel,
-        "{b:?} -> {a:?}"
-    );
+    assert_fitted(&b, &a);
     // The folder carries the pixels' own encoder: its front as shipped,
     // its last layer trained; the lights' encoder is the shipped one (the
     // rotation net works in its latent space).
