@@ -272,25 +272,30 @@ fn baked_folder_round_trips_and_refuses_other_scenes() {
     ]));
     assert!(stdout.contains("relative error after"), "{stdout}");
     // render, compare (rotated) and stress take the folder.
-    let r = dir.path().join("r");
-    ok(&nbf(&[
-        "--validation",
-        "render",
-        "--scene",
-        "builtin:sphere",
-        "--res",
-        "16x16",
-        "--rotate",
-        "30",
-        "--weights",
-        o,
-        "--cache",
-        c,
-        "--quiet",
-        "--out",
-        r.to_str().unwrap(),
-    ]));
-    assert!(r.join("render-neural.exr").exists());
+    // A render of the sphere at 30° with the weights in `w`, into `to`.
+    let render = |w: &Path, to: &str| {
+        let r = dir.path().join(to);
+        ok(&nbf(&[
+            "--validation",
+            "render",
+            "--scene",
+            "builtin:sphere",
+            "--res",
+            "16x16",
+            "--rotate",
+            "30",
+            "--weights",
+            w.to_str().unwrap(),
+            "--cache",
+            c,
+            "--quiet",
+            "--out",
+            r.to_str().unwrap(),
+        ]));
+        let (img, _) = nbf::sphere::envmap::load_equirect(&r.join("render-neural.exr")).unwrap();
+        img.rgb
+    };
+    let baked_frame = render(&out, "r");
     // The pixels' latents are the baked pixel encoder's: the same folder
     // without it renders another frame.
     assert!(out.join("encoder-pixels.safetensors").exists());
@@ -303,29 +308,11 @@ fn baked_folder_round_trips_and_refuses_other_scenes() {
             std::fs::copy(e.path(), plain.join(&name)).unwrap();
         }
     }
-    let r2 = dir.path().join("r2");
-    ok(&nbf(&[
-        "--validation",
-        "render",
-        "--scene",
-        "builtin:sphere",
-        "--res",
-        "16x16",
-        "--rotate",
-        "30",
-        "--weights",
-        plain.to_str().unwrap(),
-        "--cache",
-        c,
-        "--quiet",
-        "--out",
-        r2.to_str().unwrap(),
-    ]));
-    let frame = |d: &Path| {
-        let (img, _) = nbf::sphere::envmap::load_equirect(&d.join("render-neural.exr")).unwrap();
-        img.rgb
-    };
-    assert_ne!(frame(&r), frame(&r2), "the pixel encoder changed nothing");
+    assert_ne!(
+        baked_frame,
+        render(&plain, "r2"),
+        "the pixel encoder changed nothing"
+    );
     let cmp = dir.path().join("cmp");
     ok(&nbf(&[
         "--validation",
