@@ -10,7 +10,7 @@ use std::process::Command;
 
 use nbf::bake::{BakeErrors, BakeLight, BakeOptions, MANIFEST, STATE, bake, baked_for};
 use nbf::kernels::Precision;
-use nbf::nn::models::Models;
+use nbf::nn::models::{Models, PIXEL_ENCODER_FILE};
 use nbf::precompute::App;
 use nbf::render::shading::builtin_sky;
 use nbf::scene::Scene;
@@ -298,13 +298,13 @@ fn baked_folder_round_trips_and_refuses_other_scenes() {
     let baked_frame = render(&out, "r");
     // The pixels' latents are the baked pixel encoder's: the same folder
     // without it renders another frame.
-    assert!(out.join("encoder-pixels.safetensors").exists());
+    assert!(out.join(PIXEL_ENCODER_FILE).exists());
     let plain = dir.path().join("plain");
     std::fs::create_dir(&plain).unwrap();
     for e in std::fs::read_dir(&out).unwrap() {
         let e = e.unwrap();
         let name = e.file_name();
-        if e.file_type().unwrap().is_file() && name != "encoder-pixels.safetensors" {
+        if e.file_type().unwrap().is_file() && name != PIXEL_ENCODER_FILE {
             std::fs::copy(e.path(), plain.join(&name)).unwrap();
         }
     }
@@ -480,7 +480,7 @@ fn killed_bake_leaves_no_weights_and_resumes() {
         MANIFEST,
         "dpi.safetensors",
         "encoder.safetensors",
-        "encoder-pixels.safetensors",
+        PIXEL_ENCODER_FILE,
     ] {
         assert!(!out.join(f).exists(), "{f} written by a killed bake");
     }
