@@ -184,3 +184,70 @@ fn joint_checkpoint_resumes_in_the_candle_layout() {
     assert_eq!(p1.layers, p2.layers);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The gathered one-layer path (maps read in place, as the bake's encoder
+/// tail runs) against the patch-and-gemm path on the same maps copied into
+/// one batch: the same outputs and gradients, for wrapped and zero-padded
+/// odd shapes, maps repeated and out of order.
+#[test]
+fn gathered_conv_matches_the_patch_path() {
+    use nbf::nn::{Activation, ConvNetSpec, ConvShape, ConvWeights, Padding};
+    use nbf::train::dense_conv::DenseConvNet;
+    let mut rng = Rng::new(17);
+    for (padding, kernel, stride, pad, act) in [
+        (Padding::Wrap, 4, 2, 1, Activation::None),
+        (Padding::Zero, 3, 2, 1, Activation::LeakyRelu(0.1)),
+        (Padding::Wrap, 3, 1, 1, Activation::Relu),
+    ] {
+        let (h, cin, cout) = (10, 5, 3);
+        let shape = ConvShape {
+            cin,
+            cout,
+            kernel,
+            stride,
+            pad,
+            padding,
+            act,
+            mu_law: None,
+            transposed: false,
+        };
+        let spec = ConvNetSpec {
+            name: "odd tail",
+            map_size: h,
+            layers: vec![shape],
+        };
+        let w = ConvWeights {
+            layers: vec![(
+                (0..cout * cin * kernel * kernel)
+                    .map(|_| rng.range(-0.5, 0.5))
+                    .collect(),
+                (0..cout).map(|_| rng.range(-0.2, 0.2)).collect(),
+            )],
+        };
+        let mut patch = DenseConvNet::from_weights(&spec, &w, 1e-3).unwrap();
+        let mut gathered = DenseConvNet::from_weights(&spec, &w, 1e-3).unwrap();
+        let wi = patch.input_width();
+        let source: Vec<f32> = (0..7 * wi).map(|_| rng.range(-1.0, 1.0)).collect();
+        let picks = [5usize, 0, 3, 3, 6, 1];
+        let batch: Vec<f32> = picks
+            .iter()
+            .flat_map(|&m| source[m * wi..(m + 1) * wi].iter().copied())
+            .collect();
+        let y_ref = patch.forward(&batch).unwrap().to_vec();
+        let y = gathered.forward_gathered(&source, &picks).unwrap().to_vec();
+        // fp32 sums of 5·K² terms in another order: a few ulps of the
+        // largest output, far below any indexing error (a whole term).
+        assert!(rel_dist(&y, &y_ref) < 1e-5, "{padding:?} forward");
+        let d: Vec<f32> = (0..y.len()).map(|_| rng.range(-1.0, 1.0)).collect();
+        patch.backward_from(&d, false).unwrap();
+        gathered.backward_gathered(&source, &d).unwrap();
+        for ((gw, gb), (rw, rb)) in gathered.gradients().iter().zip(patch.gradients()) {
+            // Sums over 6 maps × out² texels in another order.
+            assert!(rel_dist(gw, rw) < 1e-5, "{padding:?} weight gradient");
+            assert!(rel_dist(gb, rb) < 1e-5, "{padding:?} bias gradient");
+        }
+        // A patch backward after a gathered forward would read stale input.
+        assert!(gathered.backward_from(&d, false).is_err());
+        assert!(gathered.forward_gathered(&source, &[7]).is_err());
+    }
+}

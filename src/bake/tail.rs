@@ -32,8 +32,8 @@ pub(super) struct EncoderTail {
     width: usize,
     /// Maps per pixel.
     per: usize,
-    /// The batch's features, kept between steps.
-    batch: Vec<f32>,
+    /// The batch's maps (offsets into `features`), kept between steps.
+    maps: Vec<usize>,
 }
 
 impl EncoderTail {
@@ -85,7 +85,7 @@ impl EncoderTail {
             features: vec![0.0; pixels * per * width],
             width,
             per,
-            batch: Vec::new(),
+            maps: Vec::new(),
         })
     }
 
@@ -114,29 +114,28 @@ impl EncoderTail {
     pub fn all_latents(&mut self) -> Result<Vec<f32>> {
         let pixels = self.features.len() / (self.per * self.width).max(1);
         let mut out = Vec::with_capacity(pixels * self.pixel_width());
-        let chunk = 1024 * self.per * self.width;
-        for c in self.features.chunks(chunk) {
-            out.extend_from_slice(self.tail.forward(c)?);
+        let maps: Vec<usize> = (0..pixels * self.per).collect();
+        for c in maps.chunks(4096) {
+            out.extend_from_slice(self.tail.forward_gathered(&self.features, c)?);
         }
         Ok(out)
     }
 
     /// The tail's forward on the features of `pixels` (traced positions):
     /// their latents, one row of `pixel_width` each, kept for a backward.
+    /// The features are read in place (the gathered path: the last layer's
+    /// 64 → 3 product is too skinny for a patch gather and `gemm`).
     pub fn forward(&mut self, pixels: impl Iterator<Item = usize>) -> Result<&[f32]> {
-        let pw = self.per * self.width;
-        self.batch.clear();
-        for p in pixels {
-            self.batch
-                .extend_from_slice(&self.features[p * pw..(p + 1) * pw]);
-        }
-        self.tail.forward(&self.batch)
+        let per = self.per;
+        self.maps.clear();
+        self.maps.extend(pixels.flat_map(|p| p * per..(p + 1) * per));
+        self.tail.forward_gathered(&self.features, &self.maps)
     }
 
     /// Backward from the latents' gradient (rows of `pixel_width`) and one
     /// AdamW update of the tail.
     pub fn backward_update(&mut self, d_latents: &[f32]) -> Result<()> {
-        self.tail.backward_from(d_latents, false)?;
+        self.tail.backward_gathered(&self.features, d_latents)?;
         self.tail.update();
         Ok(())
     }

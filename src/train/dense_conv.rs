@@ -147,6 +147,8 @@ pub struct DenseConvNet {
     /// Whether `delta[0]` holds the input's gradient.
     has_input_grad: bool,
     batch: usize,
+    /// The maps of the last gathered forward (offsets into its source).
+    gathered: Vec<usize>,
     pub lr: f64,
     pub beta1: f64,
     pub beta2: f64,
@@ -213,6 +215,7 @@ impl DenseConvNet {
             delta: [Vec::new(), Vec::new()],
             has_input_grad: false,
             batch: 0,
+            gathered: Vec::new(),
             plans,
             params,
             lr,
@@ -351,6 +354,7 @@ impl DenseConvNet {
         }
         let bsz = x.len() / w_in;
         self.batch = bsz;
+        self.gathered.clear();
         self.has_input_grad = false;
         self.build_mats();
         let par = self.parallelism;
@@ -461,6 +465,12 @@ impl DenseConvNet {
     /// [`DenseConvNet::input_gradient`].
     pub fn backward_from(&mut self, d_out: &[f32], input_grad: bool) -> crate::Result<()> {
         let last = self.plans.len() - 1;
+        if !self.gathered.is_empty() {
+            return Err(invalid(
+                &self.spec,
+                "a backward after a gathered forward: use backward_gathered".into(),
+            ));
+        }
         if self.acts[last].is_empty() || d_out.len() != self.acts[last].len() {
             return Err(invalid(
                 &self.spec,
@@ -663,6 +673,158 @@ impl DenseConvNet {
             ));
         }
         Ok(d)
+    }
+
+    /// Whether the gathered path ([`DenseConvNet::forward_gathered`])
+    /// applies: one plain convolution reading its input as it is.
+    fn gatherable(&self) -> bool {
+        self.plans.len() == 1 && !self.plans[0].shape.transposed && self.plans[0].shape.mu_law.is_none()
+    }
+
+    /// The forward of a one-layer convolution on maps read in place:
+    /// `maps[j]` is the map at offset `maps[j]·input_width` of `source`.
+    /// The outputs (maps.len() × out² × Cout) are kept with the map list for
+    /// [`DenseConvNet::backward_gathered`].
+    ///
+    /// A layer with few output channels on wide inputs (the encoder's last,
+    /// 64 → 3) is a skinny product that the patch gather and `gemm` serve
+    /// badly (one patch row per output texel, three columns); here each
+    /// tap's input channels stay contiguous in the map and every output
+    /// channel accumulates them lane by lane, so nothing is copied.
+    pub fn forward_gathered(&mut self, source: &[f32], maps: &[usize]) -> crate::Result<&[f32]> {
+        if !self.gatherable() {
+            return Err(invalid(
+                &self.spec,
+                "the gathered forward takes one plain convolution".into(),
+            ));
+        }
+        let w_in = self.input_width();
+        if maps.is_empty() || maps.iter().any(|&m| (m + 1) * w_in > source.len()) {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "{} maps gathered from {} values ({} a map)",
+                    maps.len(),
+                    source.len(),
+                    w_in
+                ),
+            ));
+        }
+        self.build_mats();
+        let plan = &self.plans[0];
+        let l = plan.shape;
+        let (taps, cin, cout, out2) = (plan.taps(), l.cin, l.cout, plan.out * plan.out);
+        // The weights per output channel, (tap, ci) contiguous.
+        let mat = &self.mats[0];
+        let mut wt = vec![0f32; cout * taps * cin];
+        for r in 0..taps * cin {
+            for co in 0..cout {
+                wt[co * taps * cin + r] = mat[r * cout + co];
+            }
+        }
+        let (bias, act, index) = (&self.params[0].1, l.act, &plan.index);
+        let y = &mut self.acts[0];
+        y.resize(maps.len() * out2 * cout, 0.0);
+        y.par_chunks_mut(out2 * cout)
+            .zip(maps.par_iter())
+            .for_each(|(ym, &m)| {
+                let xm = &source[m * w_in..][..w_in];
+                let mut acc = vec![0f32; cout * cin];
+                for (yo, idx) in ym.chunks_mut(cout).zip(index.chunks(taps)) {
+                    acc.fill(0.0);
+                    for (t, &texel) in idx.iter().enumerate() {
+                        if texel == OUTSIDE {
+                            continue;
+                        }
+                        let x = &xm[texel as usize * cin..][..cin];
+                        for (a, w) in acc.chunks_mut(cin).zip(wt.chunks(taps * cin)) {
+                            let w = &w[t * cin..][..cin];
+                            for ((av, &wv), &xv) in a.iter_mut().zip(w).zip(x) {
+                                *av += wv * xv;
+                            }
+                        }
+                    }
+                    for ((v, a), &b) in yo.iter_mut().zip(acc.chunks(cin)).zip(bias) {
+                        *v = act_value(act, a.iter().sum::<f32>() + b);
+                    }
+                }
+            });
+        self.batch = maps.len();
+        self.has_input_grad = false;
+        self.gathered.clear();
+        self.gathered.extend_from_slice(maps);
+        Ok(&self.acts[0])
+    }
+
+    /// Every parameter's gradient after a [`DenseConvNet::forward_gathered`]
+    /// on the same `source`, for a loss whose gradient at its outputs is
+    /// `d_out` (no input gradient: the source is frozen features).
+    pub fn backward_gathered(&mut self, source: &[f32], d_out: &[f32]) -> crate::Result<()> {
+        let w_in = self.input_width();
+        if !self.gatherable()
+            || self.gathered.is_empty()
+            || d_out.len() != self.acts[0].len()
+            || self.gathered.iter().any(|&m| (m + 1) * w_in > source.len())
+        {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "a gathered backward of {} values after a forward of {}",
+                    d_out.len(),
+                    self.acts[0].len()
+                ),
+            ));
+        }
+        let plan = &self.plans[0];
+        let l = plan.shape;
+        let (taps, cin, cout, out2) = (plan.taps(), l.cin, l.cout, plan.out * plan.out);
+        let (act, index, acts) = (l.act, &plan.index, &self.acts[0]);
+        // Per map: δ at the outputs, then the weights' gradient as
+        // (co, tap, ci) rows, each tap's channels scaled by δ lane by lane.
+        let zero = || (vec![0f32; cout * taps * cin], vec![0f32; cout]);
+        let (gw, gb) = self
+            .gathered
+            .par_iter()
+            .enumerate()
+            .fold(zero, |(mut gw, mut gb), (j, &m)| {
+                let xm = &source[m * w_in..][..w_in];
+                let dm = &d_out[j * out2 * cout..][..out2 * cout];
+                let ym = &acts[j * out2 * cout..][..out2 * cout];
+                let mut d = vec![0f32; cout];
+                for (o, idx) in index.chunks(taps).enumerate() {
+                    for co in 0..cout {
+                        d[co] = dm[o * cout + co] * act_slope(act, ym[o * cout + co]);
+                        gb[co] += d[co];
+                    }
+                    for (t, &texel) in idx.iter().enumerate() {
+                        if texel == OUTSIDE {
+                            continue;
+                        }
+                        let x = &xm[texel as usize * cin..][..cin];
+                        for (g, &dv) in gw.chunks_mut(taps * cin).zip(&d) {
+                            let g = &mut g[t * cin..][..cin];
+                            for (gv, &xv) in g.iter_mut().zip(x) {
+                                *gv += dv * xv;
+                            }
+                        }
+                    }
+                }
+                (gw, gb)
+            })
+            .reduce(zero, |(mut aw, mut ab), (bw, bb)| {
+                aw.iter_mut().zip(&bw).for_each(|(a, b)| *a += b);
+                ab.iter_mut().zip(&bb).for_each(|(a, b)| *a += b);
+                (aw, ab)
+            });
+        let mg = &mut self.mat_grads[0];
+        for r in 0..taps * cin {
+            for co in 0..cout {
+                mg[r * cout + co] = gw[co * taps * cin + r];
+            }
+        }
+        self.grads[0].1.copy_from_slice(&gb);
+        self.unpack_grads();
+        Ok(())
     }
 
     /// One AdamW update from the last backward's gradients.
