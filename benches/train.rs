@@ -2,7 +2,8 @@
 //! head at the shapes its stage trains with, through candle's autograd and
 //! through the graph-free `DenseTrainer`, and the joint stage (encoder,
 //! decoder and DPI head) through candle and through the graph-free
-//! `JointTrainer`. Prints steps/s, the median time of forward, backward and
+//! `JointTrainer`, and the bake's encoder tail (the encoder's last layer)
+//! through the patch path and the gathered path. Prints steps/s, the median time of forward, backward and
 //! update per step, and the ratios.
 //!
 //! Run: `cargo bench --features train --bench train` (NBF_BENCH_STEPS sets
@@ -216,6 +217,62 @@ fn joint_dense(steps: usize) -> Split {
     })
 }
 
+/// The encoder's last layer as the bake's encoder tail trains it: 128 maps
+/// of the front's features drawn from a pool, through the patch gather and
+/// `gemm` (the batch copied out first, as a caller of `forward` must) or
+/// through the gathered path that reads them in place.
+fn encoder_tail(steps: usize, gathered: bool) -> Split {
+    use nbf::nn::{ConvNetSpec, ConvWeights};
+    use nbf::train::dense_conv::DenseConvNet;
+    let spec = NetSpec::default();
+    let last = spec.encoder.layers.len() - 1;
+    let tail = ConvNetSpec {
+        name: "encoder tail",
+        map_size: spec.encoder.sizes()[last],
+        layers: spec.encoder.layers[last..].to_vec(),
+    };
+    let l = tail.layers[0];
+    let mut rng = Rng::new(3);
+    let w = ConvWeights {
+        layers: vec![(
+            (0..l.cout * l.cin * l.kernel * l.kernel)
+                .map(|_| rng.range(-0.05, 0.05))
+                .collect(),
+            vec![0.0; l.cout],
+        )],
+    };
+    let mut net = DenseConvNet::from_weights(&tail, &w, 1e-3).unwrap();
+    let wi = net.input_width();
+    let pool = 1024;
+    let features: Vec<f32> = (0..pool * wi).map(|_| rng.range(0.0, 1.0)).collect();
+    let mut batch = Vec::new();
+    timed(steps, || {
+        let maps: Vec<usize> = (0..128).map(|_| rng.below(pool)).collect();
+        let t0 = Instant::now();
+        let n = if gathered {
+            net.forward_gathered(&features, &maps).unwrap().len()
+        } else {
+            batch.clear();
+            for &m in &maps {
+                batch.extend_from_slice(&features[m * wi..(m + 1) * wi]);
+            }
+            net.forward(&batch).unwrap().len()
+        };
+        let f = ms(t0);
+        let d = vec![1e-3f32; n];
+        let t0 = Instant::now();
+        if gathered {
+            net.backward_gathered(&features, &d).unwrap();
+        } else {
+            net.backward_from(&d, false).unwrap();
+        }
+        let bw = ms(t0);
+        let t0 = Instant::now();
+        net.update();
+        (f, bw, ms(t0))
+    })
+}
+
 fn row(name: &str, path: &str, s: Split) {
     println!(
         "{name:<28} {path:<8} {:>9.1} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
@@ -279,6 +336,13 @@ fn main() {
         row(c.name, "candle", a);
         row(c.name, "dense", b);
         println!("{:<28} dense / candle: {:.2}x steps/s", "", a.step / b.step);
+    }
+    if "encoder tail (128 maps)".contains(only.as_str()) {
+        let a = encoder_tail(steps, false);
+        let b = encoder_tail(steps, true);
+        row("encoder tail (128 maps)", "patch", a);
+        row("encoder tail (128 maps)", "gathered", b);
+        println!("{:<28} gathered / patch: {:.2}x steps/s", "", a.step / b.step);
     }
     if !"joint E+D+dpi".contains(only.as_str()) {
         return;

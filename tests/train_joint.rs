@@ -199,7 +199,7 @@ fn gathered_conv_matches_the_patch_path() {
         (Padding::Zero, 3, 2, 1, Activation::LeakyRelu(0.1)),
         (Padding::Wrap, 3, 1, 1, Activation::Relu),
     ] {
-        let (h, cin, cout) = (10, 5, 3);
+        let (h, cin, cout) = (10, 21, 3);
         let shape = ConvShape {
             cin,
             cout,
@@ -235,7 +235,7 @@ fn gathered_conv_matches_the_patch_path() {
             .collect();
         let y_ref = patch.forward(&batch).unwrap().to_vec();
         let y = gathered.forward_gathered(&source, &picks).unwrap().to_vec();
-        // fp32 sums of 5·K² terms in another order: a few ulps of the
+        // fp32 sums of 21·K² terms in another order: a few ulps of the
         // largest output, far below any indexing error (a whole term).
         assert!(rel_dist(&y, &y_ref) < 1e-5, "{padding:?} forward");
         let d: Vec<f32> = (0..y.len()).map(|_| rng.range(-1.0, 1.0)).collect();

@@ -117,6 +117,123 @@ fn copy_small(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// Lanes per accumulator of the gathered path: one AVX-512 register.
+const LANES: usize = 16;
+
+/// One map's part of a gathered convolution: the input texel of each output
+/// texel's taps, and the channel counts.
+#[derive(Clone, Copy)]
+struct Gather<'a> {
+    index: &'a [u32],
+    taps: usize,
+    cin: usize,
+    cout: usize,
+}
+
+/// One map's outputs `ym` (out² × Cout, before the activation) from its
+/// input `xm` (h² × Cin) and the weights `wt` laid out (co, tap, ci). Each
+/// output channel accumulates 16 input channels in a register across all
+/// taps, so the loop body is loads and multiply-adds only.
+#[inline(always)]
+fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
+    let Gather { index, taps, cin, cout } = g;
+    let full = cin - cin % LANES;
+    for (yo, idx) in ym.chunks_exact_mut(cout).zip(index.chunks_exact(taps)) {
+        for (co, y) in yo.iter_mut().enumerate() {
+            let w = &wt[co * taps * cin..][..taps * cin];
+            let mut acc = [0f32; LANES];
+            let mut rest = 0f32;
+            for (t, &texel) in idx.iter().enumerate() {
+                if texel == OUTSIDE {
+                    continue;
+                }
+                let x = &xm[texel as usize * cin..][..cin];
+                let wtap = &w[t * cin..][..cin];
+                for c0 in (0..full).step_by(LANES) {
+                    let (xs, ws) = (&x[c0..c0 + LANES], &wtap[c0..c0 + LANES]);
+                    for l in 0..LANES {
+                        acc[l] += ws[l] * xs[l];
+                    }
+                }
+                for c in full..cin {
+                    rest += wtap[c] * x[c];
+                }
+            }
+            *y = acc.iter().sum::<f32>() + rest;
+        }
+    }
+}
+
+/// One map's weight gradient, added into `gw` (co, tap, ci), from its input
+/// `xm` and the gradient `d` at its outputs' pre-activations (out² ×
+/// Cout). Per tap and block of 16 input channels, every output channel's
+/// sum over the output texels stays in a register.
+#[inline(always)]
+fn gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]) {
+    let Gather { index, taps, cin, cout } = g;
+    let full = cin - cin % LANES;
+    let out2 = index.len() / taps;
+    for t in 0..taps {
+        for c0 in (0..full).step_by(LANES) {
+            for co in 0..cout {
+                let mut acc = [0f32; LANES];
+                for o in 0..out2 {
+                    let texel = index[o * taps + t];
+                    if texel == OUTSIDE {
+                        continue;
+                    }
+                    let xs = &xm[texel as usize * cin + c0..][..LANES];
+                    let dv = d[o * cout + co];
+                    for l in 0..LANES {
+                        acc[l] += dv * xs[l];
+                    }
+                }
+                let gs = &mut gw[(co * taps + t) * cin + c0..][..LANES];
+                for l in 0..LANES {
+                    gs[l] += acc[l];
+                }
+            }
+        }
+        for c in full..cin {
+            for co in 0..cout {
+                let mut acc = 0f32;
+                for o in 0..out2 {
+                    let texel = index[o * taps + t];
+                    if texel != OUTSIDE {
+                        acc += d[o * cout + co] * xm[texel as usize * cin + c];
+                    }
+                }
+                gw[(co * taps + t) * cin + c] += acc;
+            }
+        }
+    }
+}
+
+/// `$name` calls `$body` compiled for AVX-512 where the CPU has it, as
+/// built elsewhere: the crate targets baseline x86-64, whose 4-lane loops
+/// leave the gathered path at a fraction of its speed. `$body` is
+/// `inline(always)`, so its loops take the wrapper's target features.
+macro_rules! wide_lanes {
+    ($name:ident => $body:ident ($($arg:ident: $ty:ty),*)) => {
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn wide($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the feature was detected on this CPU.
+                    return unsafe { wide($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+wide_lanes!(gathered_forward => gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]));
+wide_lanes!(gathered_backward => gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]));
+
 /// A [`ConvNetSpec`]'s parameters, gradients, AdamW moments and the last
 /// batch's activations.
 pub struct DenseConvNet {
@@ -722,30 +839,22 @@ impl DenseConvNet {
                 wt[co * taps * cin + r] = mat[r * cout + co];
             }
         }
-        let (bias, act, index) = (&self.params[0].1, l.act, &plan.index);
+        let g = Gather {
+            index: &plan.index,
+            taps,
+            cin,
+            cout,
+        };
+        let (bias, act) = (&self.params[0].1, l.act);
         let y = &mut self.acts[0];
         y.resize(maps.len() * out2 * cout, 0.0);
         y.par_chunks_mut(out2 * cout)
             .zip(maps.par_iter())
             .for_each(|(ym, &m)| {
-                let xm = &source[m * w_in..][..w_in];
-                let mut acc = vec![0f32; cout * cin];
-                for (yo, idx) in ym.chunks_mut(cout).zip(index.chunks(taps)) {
-                    acc.fill(0.0);
-                    for (t, &texel) in idx.iter().enumerate() {
-                        if texel == OUTSIDE {
-                            continue;
-                        }
-                        let x = &xm[texel as usize * cin..][..cin];
-                        for (a, w) in acc.chunks_mut(cin).zip(wt.chunks(taps * cin)) {
-                            let w = &w[t * cin..][..cin];
-                            for ((av, &wv), &xv) in a.iter_mut().zip(w).zip(x) {
-                                *av += wv * xv;
-                            }
-                        }
-                    }
-                    for ((v, a), &b) in yo.iter_mut().zip(acc.chunks(cin)).zip(bias) {
-                        *v = act_value(act, a.iter().sum::<f32>() + b);
+                gathered_forward(g, &wt, &source[m * w_in..][..w_in], ym);
+                for row in ym.chunks_exact_mut(cout) {
+                    for (v, &b) in row.iter_mut().zip(bias) {
+                        *v = act_value(act, *v + b);
                     }
                 }
             });
@@ -778,43 +887,35 @@ impl DenseConvNet {
         let plan = &self.plans[0];
         let l = plan.shape;
         let (taps, cin, cout, out2) = (plan.taps(), l.cin, l.cout, plan.out * plan.out);
-        let (act, index, acts) = (l.act, &plan.index, &self.acts[0]);
-        // Per map: δ at the outputs, then the weights' gradient as
-        // (co, tap, ci) rows, each tap's channels scaled by δ lane by lane.
-        let zero = || (vec![0f32; cout * taps * cin], vec![0f32; cout]);
-        let (gw, gb) = self
+        let g = Gather {
+            index: &plan.index,
+            taps,
+            cin,
+            cout,
+        };
+        let (act, acts) = (l.act, &self.acts[0]);
+        // Per map: δ at the pre-activations, the bias's share, and the
+        // weights' gradient as (co, tap, ci) rows; one sum per thread.
+        let zero = || (vec![0f32; cout * taps * cin], vec![0f32; cout], Vec::new());
+        let (gw, gb, _) = self
             .gathered
             .par_iter()
             .enumerate()
-            .fold(zero, |(mut gw, mut gb), (j, &m)| {
-                let xm = &source[m * w_in..][..w_in];
+            .fold(zero, |(mut gw, mut gb, mut d), (j, &m)| {
                 let dm = &d_out[j * out2 * cout..][..out2 * cout];
                 let ym = &acts[j * out2 * cout..][..out2 * cout];
-                let mut d = vec![0f32; cout];
-                for (o, idx) in index.chunks(taps).enumerate() {
-                    for co in 0..cout {
-                        d[co] = dm[o * cout + co] * act_slope(act, ym[o * cout + co]);
-                        gb[co] += d[co];
-                    }
-                    for (t, &texel) in idx.iter().enumerate() {
-                        if texel == OUTSIDE {
-                            continue;
-                        }
-                        let x = &xm[texel as usize * cin..][..cin];
-                        for (g, &dv) in gw.chunks_mut(taps * cin).zip(&d) {
-                            let g = &mut g[t * cin..][..cin];
-                            for (gv, &xv) in g.iter_mut().zip(x) {
-                                *gv += dv * xv;
-                            }
-                        }
-                    }
+                d.clear();
+                d.extend(dm.iter().zip(ym).map(|(&dv, &y)| dv * act_slope(act, y)));
+                for row in d.chunks_exact(cout) {
+                    gb.iter_mut().zip(row).for_each(|(b, &v)| *b += v);
                 }
-                (gw, gb)
+                gathered_backward(g, &source[m * w_in..][..w_in], &d, &mut gw);
+                (gw, gb, d)
             })
-            .reduce(zero, |(mut aw, mut ab), (bw, bb)| {
+            .reduce(zero, |(mut aw, mut ab, d), (bw, bb, _)| {
                 aw.iter_mut().zip(&bw).for_each(|(a, b)| *a += b);
                 ab.iter_mut().zip(&bb).for_each(|(a, b)| *a += b);
-                (aw, ab)
+                (aw, ab, d)
             });
         let mg = &mut self.mat_grads[0];
         for r in 0..taps * cin {
