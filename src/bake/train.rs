@@ -33,7 +33,7 @@ pub struct BakeLight {
 }
 
 /// Batch rows per distinct pixel in a step that trains the encoder tail.
-const TAIL_ROWS_PER_PIXEL: usize = 8;
+const TAIL_ROWS_PER_PIXEL: usize = 4;
 
 /// What to bake and how.
 #[derive(Clone, Debug)]
@@ -754,7 +754,6 @@ pub fn bake(
     net.save(&ckpt, rng.state(), &[train_s])
         .map_err(candle(&ckpt))?;
     let steps = net.step;
-    let net = as_candle(&net)?;
     let pixel_encoder = match tail.as_mut() {
         Some(t) => {
             data.set_pixel_latents(t.all_latents()?)?;
@@ -762,11 +761,30 @@ pub fn bake(
         }
         None => models.pixel_encoder.clone(),
     };
+    // The relative loss is a median-like one: its optimum can leave a
+    // channel's sum a few percent off (the TPI bake of the copper teapot
+    // ended 4 % low in red on its own training pairs). One gain per output
+    // channel, the ratio of sums on the training pairs, folded into the
+    // head's last layer (the output is linear in it), removes that bias
+    // without touching anything held out.
+    let mut baked = net.export();
+    let fit = data
+        .error(&as_candle(&net)?, &data.train_rows, &data.train_pixels, limit)
+        .map_err(candle(&o.out))?;
+    if let Some((w, b)) = baked.layers.last_mut() {
+        let k = w.len() / b.len().max(1);
+        for (c, r) in fit.ratio.iter().enumerate().take(b.len()) {
+            if r.is_finite() && *r > 0.0 {
+                w[c * k..(c + 1) * k].iter_mut().for_each(|v| *v /= r);
+                b[c] /= r;
+            }
+        }
+    }
+    let net = TrainMlp::from_weights(head_spec, &baked, &dev).map_err(candle(&o.out))?;
     let after = data.errors(&net, limit).map_err(candle(&o.out))?;
 
     // The folder: every network (Models::load opens it), the baked head
     // replacing the starting one; the manifest last.
-    let baked = net.export().map_err(candle(&o.out))?;
     write_models(&o.out, models, o.app, &baked, pixel_encoder.as_ref())?;
     let report = BakeReport {
         out: o.out.clone(),
@@ -1130,7 +1148,7 @@ fn manifest_json(
     };
     format!(
         concat!(
-            "{{\"scene\":\"{}\",\"scene_key\":\"{:016x}\",\"app\":\"{}\",\"trained\":\"{} head (encoder, decoder and rotation net as given)\",",
+            "{{\"scene\":\"{}\",\"scene_key\":\"{:016x}\",\"app\":\"{}\",\"trained\":\"{}\",",
             "\"base_weights\":\"{}\",",
             "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
             "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
@@ -1142,7 +1160,11 @@ fn manifest_json(
         json_text(&scene.name),
         precompute::scene_key(scene),
         o.app.name(),
-        r.head,
+        if o.encoder_tail {
+            format!("{} head and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)", r.head)
+        } else {
+            format!("{} head (encoder, decoder and rotation net as given)", r.head)
+        },
         json_text(&o.base),
         o.width,
         o.height,
