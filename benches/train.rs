@@ -342,7 +342,11 @@ fn main() {
         let b = encoder_tail(steps, true);
         row("encoder tail (128 maps)", "patch", a);
         row("encoder tail (128 maps)", "gathered", b);
-        println!("{:<28} gathered / patch: {:.2}x steps/s", "", a.step / b.step);
+        println!(
+            "{:<28} gathered / patch: {:.2}x steps/s",
+            "",
+            a.step / b.step
+        );
     }
     if !"joint E+D+dpi".contains(only.as_str()) {
         return;

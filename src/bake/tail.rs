@@ -128,7 +128,8 @@ impl EncoderTail {
     pub fn forward(&mut self, pixels: impl Iterator<Item = usize>) -> Result<&[f32]> {
         let per = self.per;
         self.maps.clear();
-        self.maps.extend(pixels.flat_map(|p| p * per..(p + 1) * per));
+        self.maps
+            .extend(pixels.flat_map(|p| p * per..(p + 1) * per));
         self.tail.forward_gathered(&self.features, &self.maps)
     }
 

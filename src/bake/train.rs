@@ -769,7 +769,12 @@ pub fn bake(
     // without touching anything held out.
     let mut baked = net.export();
     let fit = data
-        .error(&as_candle(&net)?, &data.train_rows, &data.train_pixels, limit)
+        .error(
+            &as_candle(&net)?,
+            &data.train_rows,
+            &data.train_pixels,
+            limit,
+        )
         .map_err(candle(&o.out))?;
     if let Some((w, b)) = baked.layers.last_mut() {
         let k = w.len() / b.len().max(1);
@@ -1161,9 +1166,15 @@ fn manifest_json(
         precompute::scene_key(scene),
         o.app.name(),
         if o.encoder_tail {
-            format!("{} head and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)", r.head)
+            format!(
+                "{} head and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)",
+                r.head
+            )
         } else {
-            format!("{} head (encoder, decoder and rotation net as given)", r.head)
+            format!(
+                "{} head (encoder, decoder and rotation net as given)",
+                r.head
+            )
         },
         json_text(&o.base),
         o.width,

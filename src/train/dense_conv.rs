@@ -136,7 +136,12 @@ struct Gather<'a> {
 /// taps, so the loop body is loads and multiply-adds only.
 #[inline(always)]
 fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
-    let Gather { index, taps, cin, cout } = g;
+    let Gather {
+        index,
+        taps,
+        cin,
+        cout,
+    } = g;
     let full = cin - cin % LANES;
     for (yo, idx) in ym.chunks_exact_mut(cout).zip(index.chunks_exact(taps)) {
         for (co, y) in yo.iter_mut().enumerate() {
@@ -170,7 +175,12 @@ fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
 /// sum over the output texels stays in a register.
 #[inline(always)]
 fn gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]) {
-    let Gather { index, taps, cin, cout } = g;
+    let Gather {
+        index,
+        taps,
+        cin,
+        cout,
+    } = g;
     let full = cin - cin % LANES;
     let out2 = index.len() / taps;
     for t in 0..taps {
@@ -795,7 +805,9 @@ impl DenseConvNet {
     /// Whether the gathered path ([`DenseConvNet::forward_gathered`])
     /// applies: one plain convolution reading its input as it is.
     fn gatherable(&self) -> bool {
-        self.plans.len() == 1 && !self.plans[0].shape.transposed && self.plans[0].shape.mu_law.is_none()
+        self.plans.len() == 1
+            && !self.plans[0].shape.transposed
+            && self.plans[0].shape.mu_law.is_none()
     }
 
     /// The forward of a one-layer convolution on maps read in place:
