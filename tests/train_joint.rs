@@ -199,18 +199,13 @@ fn gathered_conv_matches_the_patch_path() {
         (Padding::Zero, 3, 2, 1, Activation::LeakyRelu(0.1)),
         (Padding::Wrap, 3, 1, 1, Activation::Relu),
     ] {
-        let (h, cin, cout) = (10, 21, 3);
-        let shape = ConvShape {
-            cin,
-            cout,
-            kernel,
-            stride,
-            pad,
-            padding,
-            act,
-            mu_law: None,
-            transposed: false,
-        };
+        let (h, cin) = (10, 21);
+        let cout = 3;
+        // The encoder's last layer (plain, no μ-law, 3 outputs), reshaped.
+        let last = *nbf::nn::NetSpec::default().encoder.layers.last().unwrap();
+        let mut shape: ConvShape = last;
+        (shape.cin, shape.cout, shape.kernel, shape.stride) = (cin, cout, kernel, stride);
+        (shape.pad, shape.padding, shape.act) = (pad, padding, act);
         let spec = ConvNetSpec {
             name: "odd tail",
             map_size: h,

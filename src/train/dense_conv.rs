@@ -136,12 +136,7 @@ struct Gather<'a> {
 /// taps, so the loop body is loads and multiply-adds only.
 #[inline(always)]
 fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
-    let Gather {
-        index,
-        taps,
-        cin,
-        cout,
-    } = g;
+    let (index, taps, cin, cout) = (g.index, g.taps, g.cin, g.cout);
     let full = cin - cin % LANES;
     for (yo, idx) in ym.chunks_exact_mut(cout).zip(index.chunks_exact(taps)) {
         for (co, y) in yo.iter_mut().enumerate() {
@@ -175,12 +170,7 @@ fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
 /// sum over the output texels stays in a register.
 #[inline(always)]
 fn gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]) {
-    let Gather {
-        index,
-        taps,
-        cin,
-        cout,
-    } = g;
+    let (index, taps, cin, cout) = (g.index, g.taps, g.cin, g.cout);
     let full = cin - cin % LANES;
     let out2 = index.len() / taps;
     for t in 0..taps {
