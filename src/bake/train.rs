@@ -1165,17 +1165,15 @@ fn manifest_json(
         json_text(&scene.name),
         precompute::scene_key(scene),
         o.app.name(),
-        if o.encoder_tail {
-            format!(
-                "{} head and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)",
-                r.head
-            )
-        } else {
-            format!(
-                "{} head (encoder, decoder and rotation net as given)",
-                r.head
-            )
-        },
+        format!(
+            "{} head{}",
+            r.head,
+            if o.encoder_tail {
+                " and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)"
+            } else {
+                " (encoder, decoder and rotation net as given)"
+            }
+        ),
         json_text(&o.base),
         o.width,
         o.height,

@@ -209,6 +209,20 @@ fn gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]) {
     }
 }
 
+/// `[outer][a][b]` values as `[outer][b][a]`: the parameters' (co, ci,
+/// tap) layout as the gathered path's (co, tap, ci), and its gradient back.
+fn swap_inner(v: &[f32], outer: usize, a: usize, b: usize) -> Vec<f32> {
+    let mut out = vec![0f32; v.len()];
+    for o in 0..outer {
+        for i in 0..a {
+            for j in 0..b {
+                out[(o * b + j) * a + i] = v[(o * a + i) * b + j];
+            }
+        }
+    }
+    out
+}
+
 /// `$name` calls `$body` compiled for AVX-512 where the CPU has it, as
 /// built elsewhere: the crate targets baseline x86-64, whose 4-lane loops
 /// leave the gathered path at a fraction of its speed. `$body` is
@@ -829,18 +843,11 @@ impl DenseConvNet {
                 ),
             ));
         }
-        self.build_mats();
         let plan = &self.plans[0];
         let l = plan.shape;
         let (taps, cin, cout, out2) = (plan.taps(), l.cin, l.cout, plan.out * plan.out);
         // The weights per output channel, (tap, ci) contiguous.
-        let mat = &self.mats[0];
-        let mut wt = vec![0f32; cout * taps * cin];
-        for r in 0..taps * cin {
-            for co in 0..cout {
-                wt[co * taps * cin + r] = mat[r * cout + co];
-            }
-        }
+        let wt = swap_inner(&self.params[0].0, cout, cin, taps);
         let g = Gather {
             index: &plan.index,
             taps,
@@ -872,8 +879,9 @@ impl DenseConvNet {
     /// `d_out` (no input gradient: the source is frozen features).
     pub fn backward_gathered(&mut self, source: &[f32], d_out: &[f32]) -> crate::Result<()> {
         let w_in = self.input_width();
-        if !self.gatherable()
-            || self.gathered.is_empty()
+        // A non-empty map list means a gathered forward ran: one plain
+        // convolution.
+        if self.gathered.is_empty()
             || d_out.len() != self.acts[0].len()
             || self.gathered.iter().any(|&m| (m + 1) * w_in > source.len())
         {
@@ -919,14 +927,7 @@ impl DenseConvNet {
                 ab.iter_mut().zip(&bb).for_each(|(a, b)| *a += b);
                 (aw, ab, d)
             });
-        let mg = &mut self.mat_grads[0];
-        for r in 0..taps * cin {
-            for co in 0..cout {
-                mg[r * cout + co] = gw[co * taps * cin + r];
-            }
-        }
-        self.grads[0].1.copy_from_slice(&gb);
-        self.unpack_grads();
+        self.grads[0] = (swap_inner(&gw, cout, taps, cin), gb);
         Ok(())
     }
 
