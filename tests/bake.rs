@@ -394,6 +394,12 @@ fn bad_bake_input_is_an_error_and_writes_nothing() {
     let e = failed(&nbf(&a));
     assert!(e.contains("/no/such/light.exr"), "{e}");
     assert!(!out.exists(), "nothing written for a bad light");
+    // A covering share outside [0, 1] is named.
+    let mut a = base.to_vec();
+    a.extend(["--env", "builtin:sky", "--cover", "1.5", "--out", o]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains("covering share of 1.5"), "{e}");
+    assert!(!out.exists(), "nothing written for a bad share");
     // An output that cannot be a folder (below a file) is named.
     let file = dir.path().join("a-file");
     std::fs::write(&file, b"x").unwrap();
@@ -538,5 +544,68 @@ fn split_first_layer_equals_the_concatenated_forward() {
     // on outputs of order 1 is ~100 ulps of headroom.
     for (x, y) in a.iter().zip(&b) {
         assert!((x - y).abs() <= 1e-4 * (1.0 + x.abs()), "{x} vs {y}");
+    }
+}
+
+/// The covering split: the share asked for, disjoint and complete, seeded,
+/// and every left-out pixel nearer a chosen one than under the random split
+/// (on a clustered set whose rare cluster a random third can miss).
+#[test]
+fn covering_split_reaches_the_rare_pixels() {
+    use nbf::bake::{split_pixels, split_pixels_covering};
+    // 600 points in 7-D: 590 around the origin, 10 in a far cluster.
+    let (count, width) = (600usize, 7usize);
+    let mut rng = nbf::train::data::Rng::new(4);
+    let z: Vec<f32> = (0..count)
+        .flat_map(|p| {
+            let off = if p % 60 == 17 { 8.0 } else { 0.0 };
+            (0..width)
+                .map(|_| off + rng.range(-1.0, 1.0))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let far = |chosen: &[u32], left: &[u32]| -> f32 {
+        left.iter()
+            .map(|&p| {
+                chosen
+                    .iter()
+                    .map(|&c| {
+                        (0..width)
+                            .map(|d| {
+                                (z[p as usize * width + d] - z[c as usize * width + d]).powi(2)
+                            })
+                            .sum::<f32>()
+                    })
+                    .fold(f32::INFINITY, f32::min)
+            })
+            .fold(0.0, f32::max)
+    };
+    for seed in [1u64, 2, 3] {
+        let (a, b, random) = split_pixels_covering(&z, width, 0.05, 0.5, seed);
+        assert_eq!(a.len(), 30, "5 % of 600");
+        assert_eq!(random.len(), 15, "half of them at random");
+        assert!(random.iter().all(|p| a.binary_search(p).is_ok()));
+        let mut all: Vec<u32> = a.iter().chain(&b).copied().collect();
+        all.sort_unstable();
+        assert_eq!(
+            all,
+            (0..count as u32).collect::<Vec<_>>(),
+            "disjoint and complete"
+        );
+        assert!(a.windows(2).all(|w| w[0] < w[1]) && b.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(
+            (a.clone(), b.clone(), random),
+            split_pixels_covering(&z, width, 0.05, 0.5, seed),
+            "seeded"
+        );
+        let (ra, rb) = split_pixels(count, 0.05, seed);
+        let (cover, random) = (far(&a, &b), far(&ra, &rb));
+        println!("seed {seed}: farthest left-out pixel {cover} (covering) vs {random} (random)");
+        assert!(cover < random, "seed {seed}: {cover} vs {random}");
+        // Nothing covered: the random split itself.
+        assert_eq!(
+            split_pixels_covering(&z, width, 0.05, 0.0, seed),
+            (ra.clone(), rb, ra)
+        );
     }
 }

@@ -43,6 +43,10 @@ pub struct BakeOptions {
     pub height: u32,
     /// Share of the valid pixels the head trains on (the rest are held out).
     pub train_fraction: f64,
+    /// Share of those training pixels chosen to cover the pixels' latent
+    /// space (k-centre on the starting encoder's latents) rather than at
+    /// random: [`split_pixels_covering`].
+    pub cover: f64,
     /// Held-out pixels the bake traces targets for, a seeded sample of the
     /// rest (validation only: the tracing pass is most of a bake's fixed
     /// cost, and a few thousand pixels measure the held-out error well).
@@ -90,6 +94,7 @@ impl BakeOptions {
             width: 128,
             height: 128,
             train_fraction: 0.3,
+            cover: 0.3,
             held_out_sample: 2048,
             rotations: 24,
             held_out_rotations: 8,
@@ -210,6 +215,85 @@ pub fn split_pixels(count: usize, fraction: f64, seed: u64) -> (Vec<u32>, Vec<u3
     (a, b)
 }
 
+/// The training sample with part of it chosen to cover the pixels' latent
+/// space: a random `fraction × (1 − cover)` of the pixels first, then,
+/// greedily, the pixel farthest (L2 in latent space) from every pixel
+/// chosen so far until `fraction` is reached (k-centre). `latents` holds
+/// `width` values per pixel. Returns the training pixels, the rest, and
+/// the training pixels drawn at random (a fair sample of the view, unlike
+/// the covering ones), each in increasing order.
+///
+/// A random third of a view can miss whole kinds of pixel (a crease, a
+/// silhouette, a patch lit through a gap), which the head then shades from
+/// what it learnt elsewhere; the covering picks reach them. All-covering
+/// over-samples such outliers and thins the common pixels, hence a share.
+/// The pixels left are nearer the trained ones than a random split's, so
+/// the held-out error it reports reads lower than the frame's.
+pub fn split_pixels_covering(
+    latents: &[f32],
+    width: usize,
+    fraction: f64,
+    cover: f64,
+    seed: u64,
+) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    let count = latents.len() / width.max(1);
+    let k = ((count as f64 * fraction).round() as usize).clamp(1.min(count), count);
+    let random = ((k as f64 * (1.0 - cover)).round() as usize).clamp(1.min(k), k);
+    let (start, _) = split_pixels(count, random as f64 / count.max(1) as f64, seed);
+    let mut chosen = vec![false; count];
+    let mut dist = vec![f32::INFINITY; count];
+    // Squared distances to the nearest chosen pixel, relaxed by each new
+    // one; 16 partial sums a pixel so that the loop vectorises.
+    let relax = |dist: &mut [f32], c: usize| {
+        use rayon::prelude::*;
+        let zc = &latents[c * width..][..width];
+        dist.par_chunks_mut(256)
+            .enumerate()
+            .for_each(|(chunk, ds)| {
+                for (i, d) in ds.iter_mut().enumerate() {
+                    let p = chunk * 256 + i;
+                    let zp = &latents[p * width..][..width];
+                    let mut acc = [0f32; 16];
+                    let (a16, a_rest) = zp.split_at(width / 16 * 16);
+                    let (b16, b_rest) = zc.split_at(width / 16 * 16);
+                    for (a, b) in a16.chunks_exact(16).zip(b16.chunks_exact(16)) {
+                        for l in 0..16 {
+                            let e = a[l] - b[l];
+                            acc[l] += e * e;
+                        }
+                    }
+                    let mut e: f32 = acc.iter().sum();
+                    for (a, b) in a_rest.iter().zip(b_rest) {
+                        e += (a - b) * (a - b);
+                    }
+                    if e < *d {
+                        *d = e;
+                    }
+                }
+            });
+    };
+    let mut n = 0;
+    for &p in &start {
+        if !chosen[p as usize] {
+            chosen[p as usize] = true;
+            relax(&mut dist, p as usize);
+            n += 1;
+        }
+    }
+    while n < k {
+        let far = (0..count)
+            .filter(|&p| !chosen[p])
+            .max_by(|&a, &b| dist[a].total_cmp(&dist[b]))
+            .expect("fewer chosen than pixels");
+        chosen[far] = true;
+        relax(&mut dist, far);
+        n += 1;
+    }
+    let a = (0..count as u32).filter(|&p| chosen[p as usize]).collect();
+    let b = (0..count as u32).filter(|&p| !chosen[p as usize]).collect();
+    (a, b, start)
+}
+
 /// The bake's data: light latents per (light, angle) row, the latents of
 /// every valid pixel, and the target of every (row, pixel) pair.
 struct BakeData {
@@ -223,6 +307,10 @@ struct BakeData {
     train_rows: Vec<u32>,
     held_rows: Vec<u32>,
     train_pixels: Vec<u32>,
+    /// The training pixels drawn at random (all of them without a
+    /// covering share): a fair sample of the view, which the channel gains
+    /// are fitted on.
+    gain_pixels: Vec<u32>,
     held_pixels: Vec<u32>,
 }
 
@@ -322,6 +410,7 @@ impl BakeData {
         t.insert("train_rows".into(), u(&self.train_rows)?);
         t.insert("held_rows".into(), u(&self.held_rows)?);
         t.insert("train_pixels".into(), u(&self.train_pixels)?);
+        t.insert("gain_pixels".into(), u(&self.gain_pixels)?);
         t.insert("held_pixels".into(), u(&self.held_pixels)?);
         t.insert(
             "fingerprint".into(),
@@ -362,6 +451,7 @@ impl BakeData {
             train_rows: get("train_rows")?.to_vec1()?,
             held_rows: get("held_rows")?.to_vec1()?,
             train_pixels: get("train_pixels")?.to_vec1()?,
+            gain_pixels: get("gain_pixels")?.to_vec1()?,
             held_pixels: get("held_pixels")?.to_vec1()?,
         };
         let rows = d.light_z.dim(0)?;
@@ -372,10 +462,12 @@ impl BakeData {
                 .all(|&r| (r as usize) < rows)
             && d.train_pixels
                 .iter()
+                .chain(&d.gain_pixels)
                 .chain(&d.held_pixels)
                 .all(|&p| (p as usize) < pixels)
             && !d.train_rows.is_empty()
-            && !d.train_pixels.is_empty();
+            && !d.train_pixels.is_empty()
+            && !d.gain_pixels.is_empty();
         if !ok {
             candle_core::bail!("inconsistent sizes");
         }
@@ -395,11 +487,12 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
     fnv(
         &mut h,
         format!(
-            "{:?}{}x{}{}/{}{}{}{}{}{}{:?}{}",
+            "{:?}{}x{}{}/{}/{}{}{}{}{}{}{:?}{}",
             o.app,
             o.width,
             o.height,
             o.train_fraction,
+            o.cover,
             o.held_out_sample,
             o.rotations,
             o.held_out_rotations,
@@ -488,6 +581,15 @@ pub fn bake(
             format!(
                 "a {}x{} view and a training share of {} (it must lie in (0, 1): the rest is held out)",
                 o.width, o.height, o.train_fraction
+            ),
+        ));
+    }
+    if !(0.0..=1.0).contains(&o.cover) {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "a covering share of {} (the share of the training pixels chosen to cover the latent space must lie in [0, 1])",
+                o.cover
             ),
         ));
     }
@@ -766,13 +868,15 @@ pub fn bake(
     // ended 4 % low in red on its own training pairs). One gain per output
     // channel, the ratio of sums on the training pairs, folded into the
     // head's last layer (the output is linear in it), removes that bias
-    // without touching anything held out.
+    // without touching anything held out. The sums run over the randomly
+    // drawn training pixels only: the covering ones over-represent rare
+    // pixels, and gains fitted on them left a TPI frame 2 % high in red.
     let mut baked = net.export();
     let fit = data
         .error(
             &as_candle(&net)?,
             &data.train_rows,
-            &data.train_pixels,
+            &data.gain_pixels,
             limit,
         )
         .map_err(candle(&o.out))?;
@@ -926,7 +1030,14 @@ fn make_data(
     let rows = rotated.len();
     // The pixels traced: the training sample and a sample of the rest, in
     // the valid-pixel order; the data's pixels are positions in this list.
-    let (train_all, held_all) = split_pixels(lat.index.len(), o.train_fraction, o.seed);
+    let (train_all, held_all, random_all) = if o.cover > 0.0 {
+        let w = lat.maps_per_pixel() * lat.latent;
+        let z: Vec<f32> = lat.data.iter().map(|v| v.to_f32()).collect();
+        split_pixels_covering(&z, w, o.train_fraction, o.cover, o.seed)
+    } else {
+        let (a, b) = split_pixels(lat.index.len(), o.train_fraction, o.seed);
+        (a.clone(), b, a)
+    };
     let held_sample = sample_sorted(&held_all, o.held_out_sample.max(1), o.seed ^ 0x4E1D);
     let mut traced: Vec<u32> = train_all.iter().chain(&held_sample).copied().collect();
     traced.sort_unstable();
@@ -936,6 +1047,7 @@ fn make_data(
             .collect()
     };
     let (train_pixels, held_pixels) = (position(&train_all), position(&held_sample));
+    let gain_pixels = position(&random_all);
     if o.encoder_tail {
         *tail = Some(EncoderTail::new(
             &models.spec.encoder,
@@ -980,6 +1092,7 @@ fn make_data(
         train_rows,
         held_rows,
         train_pixels,
+        gain_pixels,
         held_pixels,
     })
 }
@@ -1157,7 +1270,7 @@ fn manifest_json(
             "\"base_weights\":\"{}\",",
             "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
             "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
-            "\"valid_pixels\":{},\"train_pixels\":{},\"held_out_pixels\":{},\"train_fraction\":{},",
+            "\"valid_pixels\":{},\"train_pixels\":{},\"held_out_pixels\":{},\"train_fraction\":{},\"cover\":{},",
             "\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"precision\":\"{:?}\",",
             "\"budget_s\":{},\"targets_s\":{:.1},\"train_s\":{:.1},",
             "\"before\":{},\"after\":{}}}\n"
@@ -1191,6 +1304,7 @@ fn manifest_json(
         r.train_pixels,
         r.held_out_pixels,
         o.train_fraction,
+        o.cover,
         r.steps,
         o.batch,
         o.lr,

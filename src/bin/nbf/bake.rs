@@ -37,6 +37,11 @@ pub struct BakeArgs {
     /// Share of the valid pixels trained on (the rest are held out).
     #[arg(long, default_value_t = 0.3)]
     pub fraction: f64,
+    /// Share of the training pixels chosen to cover the pixels' latent space
+    /// (each the pixel farthest from those chosen so far) instead of at random:
+    /// rare pixels (creases, silhouettes) get trained on.
+    #[arg(long, default_value_t = 0.3)]
+    pub cover: f64,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
     /// targets for the training pixels and these only).
     #[arg(long, default_value_t = 2048)]
@@ -115,6 +120,7 @@ pub fn bake(
     }
     o.max_steps = a.steps;
     o.train_fraction = a.fraction;
+    o.cover = a.cover;
     o.held_out_sample = a.held_out_pixels;
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
