@@ -14,10 +14,13 @@
 //! 3. the targets ∫ L_α·T (DPI) or ∫ L_α·V·B (TPI) of every valid pixel under
 //!    every rotated light come from one tracing pass over the view's maps
 //!    (one matrix product per channel and batch; no map outlives its batch);
-//! 4. the DPI or TPI head alone trains (AdamW from the starting weights, the
-//!    per-channel relative L1 of training) on random pairs of training
-//!    pixels (a seeded sample, `train_fraction` of the valid pixels, without
-//!    replacement) × training rotations, within a wall-clock budget;
+//! 4. the DPI or TPI head trains, by default beside the last layer of the
+//!    pixels' encoder (AdamW from the starting weights, the per-channel
+//!    relative L1 of training), on random pairs of training pixels (a
+//!    seeded sample, `train_fraction` of the valid pixels without
+//!    replacement, a `cover` share of it chosen to cover the latent space)
+//!    × training rotations, within a wall-clock budget; one gain per output
+//!    channel, fitted on the randomly drawn training pixels, ends it;
 //! 5. the folder gets all five networks (the baked head, the others as they
 //!    were), so `Models::load` opens it, and `bake.json`: the scene, view,
 //!    lights, angles, steps, wall time and the error before and after on
