@@ -11,8 +11,8 @@
 //!    is what a frame computes — E(L) unrotated, the rotation net's
 //!    R(E(L), α) otherwise, by the same kernels — so the head learns to read
 //!    the rotation net's outputs, errors included;
-//! 3. the targets ∫ L_α·T (DPI) or ∫ L_α·V·B (TPI) of every valid pixel under
-//!    every rotated light come from one tracing pass over the view's maps
+//! 3. the targets ∫ L_α·T (DPI) or ∫ L_α·V·B (TPI) of the training pixels and
+//!    a sample of the others under every rotated light come from one tracing pass over the view's maps
 //!    (one matrix product per channel and batch; no map outlives its batch);
 //! 4. the DPI or TPI head trains, by default beside the last layer of the
 //!    pixels' encoder (AdamW from the starting weights, the per-channel
