@@ -203,12 +203,21 @@ pub fn bake_angles(rotations: usize, held_out: usize, seed: u64) -> (Vec<f32>, V
 /// The seeded training sample: `fraction` of `count` pixels, without
 /// replacement, in increasing order; the rest are held out.
 pub fn split_pixels(count: usize, fraction: f64, seed: u64) -> (Vec<u32>, Vec<u32>) {
+    split_count(count, sample_size(count, fraction), seed)
+}
+
+/// `fraction` of `count`, at least one (when there is one).
+fn sample_size(count: usize, fraction: f64) -> usize {
+    ((count as f64 * fraction).round() as usize).clamp(1.min(count), count)
+}
+
+/// [`split_pixels`] by the training sample's size `k`.
+fn split_count(count: usize, k: usize, seed: u64) -> (Vec<u32>, Vec<u32>) {
     let mut idx: Vec<u32> = (0..count as u32).collect();
     let mut rng = Rng::new(seed ^ 0x5A_3B1E);
     for i in (1..idx.len()).rev() {
         idx.swap(i, rng.below(i + 1));
     }
-    let k = ((count as f64 * fraction).round() as usize).clamp(1.min(count), count);
     let (mut a, mut b) = (idx[..k].to_vec(), idx[k..].to_vec());
     a.sort_unstable();
     b.sort_unstable();
@@ -237,9 +246,8 @@ pub fn split_pixels_covering(
     seed: u64,
 ) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
     let count = latents.len() / width.max(1);
-    let k = ((count as f64 * fraction).round() as usize).clamp(1.min(count), count);
-    let random = ((k as f64 * (1.0 - cover)).round() as usize).clamp(1.min(k), k);
-    let (start, _) = split_pixels(count, random as f64 / count.max(1) as f64, seed);
+    let k = sample_size(count, fraction);
+    let (start, _) = split_count(count, sample_size(k, 1.0 - cover), seed);
     let mut chosen = vec![false; count];
     let mut dist = vec![f32::INFINITY; count];
     // Squared distances to the nearest chosen pixel, relaxed by each new
@@ -272,22 +280,17 @@ pub fn split_pixels_covering(
                 }
             });
     };
-    let mut n = 0;
     for &p in &start {
-        if !chosen[p as usize] {
-            chosen[p as usize] = true;
-            relax(&mut dist, p as usize);
-            n += 1;
-        }
+        chosen[p as usize] = true;
+        relax(&mut dist, p as usize);
     }
-    while n < k {
+    for _ in start.len()..k {
         let far = (0..count)
             .filter(|&p| !chosen[p])
             .max_by(|&a, &b| dist[a].total_cmp(&dist[b]))
             .expect("fewer chosen than pixels");
         chosen[far] = true;
         relax(&mut dist, far);
-        n += 1;
     }
     let a = (0..count as u32).filter(|&p| chosen[p as usize]).collect();
     let b = (0..count as u32).filter(|&p| !chosen[p as usize]).collect();
