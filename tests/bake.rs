@@ -50,6 +50,10 @@ fn tiny(out: &Path, steps: usize) -> BakeOptions {
     o.held_out_sample = 60;
     o.rotations = 8;
     o.held_out_rotations = 2;
+    // The factors asserted below are the relative loss's: the neighbour
+    // term, which trades some of the fit for an error that varies less from
+    // pixel to pixel, has its own test.
+    o.smooth = 0.0;
     o.batch = 256;
     o.lr = 1e-3;
     o.max_steps = Some(steps);
@@ -400,6 +404,12 @@ fn bad_bake_input_is_an_error_and_writes_nothing() {
     let e = failed(&nbf(&a));
     assert!(e.contains("covering share of 1.5"), "{e}");
     assert!(!out.exists(), "nothing written for a bad share");
+    // So is a negative neighbour-term weight.
+    let mut a = base.to_vec();
+    a.extend(["--env", "builtin:sky", "--smooth=-2", "--out", o]);
+    let e = failed(&nbf(&a));
+    assert!(e.contains("neighbour-term weight of -2"), "{e}");
+    assert!(!out.exists(), "nothing written for a bad weight");
     // An output that cannot be a folder (below a file) is named.
     let file = dir.path().join("a-file");
     std::fs::write(&file, b"x").unwrap();
@@ -608,4 +618,71 @@ fn covering_split_reaches_the_rare_pixels() {
             (ra.clone(), rb, ra)
         );
     }
+}
+
+/// The neighbour term's candidates: exactly the other members within the
+/// window, clipped at the view's edges (no wrap to the next row).
+#[test]
+fn neighbour_lists_are_the_members_in_the_window() {
+    use nbf::bake::neighbour_lists;
+    let width = 7u32;
+    // Raster indices of 12 traced pixels of a 7-wide view; members are
+    // positions into this list.
+    let raster: Vec<u32> = vec![0, 6, 7, 8, 13, 15, 20, 24, 30, 34, 40, 41];
+    let members: Vec<u32> = vec![0, 1, 2, 3, 4, 6, 8, 9, 11];
+    for radius in [1usize, 2] {
+        let got = neighbour_lists(&raster, &members, width, radius);
+        assert_eq!(got.len(), members.len());
+        for (m, list) in members.iter().zip(&got) {
+            let q = raster[*m as usize] as i64;
+            let (x, y) = (q % 7, q / 7);
+            let mut want: Vec<u32> = members
+                .iter()
+                .copied()
+                .filter(|&o| {
+                    let r = raster[o as usize] as i64;
+                    let (ox, oy) = (r % 7, r / 7);
+                    o != *m && (ox - x).abs() <= radius as i64 && (oy - y).abs() <= radius as i64
+                })
+                .collect();
+            let mut list = list.clone();
+            want.sort_unstable();
+            list.sort_unstable();
+            assert_eq!(list, want, "member {m} (x {x}, y {y}), radius {radius}");
+        }
+    }
+    // Pixel 6 (x 6) and pixel 7 (x 0 of the next row) are adjacent in
+    // raster order only: not neighbours.
+    let got = neighbour_lists(&raster, &members, width, 1);
+    assert!(!got[1].contains(&2), "{:?}", got[1]);
+    assert!(got[1].contains(&4), "{:?}", got[1]);
+}
+
+/// The neighbour term in a tiny bake: it changes what the head learns (the
+/// weights differ from the same seeded bake without it), the bake still
+/// fits (measured 0.100 -> 0.020 on the training pixels and 0.104 -> 0.048
+/// on held-out ones, the window scaled to the 20-pixel view: 1 pixel), and
+/// the manifest records it.
+#[test]
+fn neighbour_term_bake_fits_and_is_recorded() {
+    let (ctx, models, scene, lights) = sphere_under_sky();
+    let dir = tempfile::tempdir().unwrap();
+    let (with, without) = (dir.path().join("with"), dir.path().join("without"));
+    let mut o = head_only(&with, 300);
+    o.smooth = 10.0;
+    o.smooth_radius = 1;
+    let r = bake(&ctx, &scene, &models, &lights, &o, |_| {}).unwrap();
+    let (b, a) = (r.before, r.after);
+    println!("before {b:?}\nafter {a:?}");
+    assert!(a.train.rel * 3.0 < b.train.rel, "{b:?} -> {a:?}");
+    assert!(a.held_out_pixels.rel * 1.5 < b.held_out_pixels.rel, "{b:?} -> {a:?}");
+    bake(&ctx, &scene, &models, &lights, &head_only(&without, 300), |_| {}).unwrap();
+    common::assert_clean(&ctx);
+    let (m1, m0) = (Models::load(&with).unwrap(), Models::load(&without).unwrap());
+    assert_ne!(m1.dpi.layers, m0.dpi.layers);
+    let manifest = std::fs::read_to_string(with.join(MANIFEST)).unwrap();
+    assert!(
+        manifest.contains("\"smooth\":10,") && manifest.contains("\"smooth_radius\":1,"),
+        "{manifest}"
+    );
 }

@@ -273,3 +273,57 @@ fn checkpoint_round_trip_continues_exactly() {
     let mut c = DenseTrainer::from_weights(&other, &MlpWeights::random(&other, 1), 1e-3).unwrap();
     assert!(c.load(&p).is_err());
 }
+
+/// The neighbour term of a scene bake against its definition computed
+/// directly, and its gradient against central differences of that
+/// definition: at step 1e-3 on values kept 0.05 away from every kink of the
+/// |·| (errors of pairs ≥ 0.05 apart), the term is linear over the step, so
+/// f32 rounding of sums of a few terms (~1e-6) bounds the difference.
+#[test]
+fn pair_loss_gradient_is_the_terms_derivative() {
+    use nbf::train::dense::pair_loss_gradient;
+    let mut rng = Rng::new(7);
+    let (n, c) = (9, 3);
+    let target = values(&mut rng, n * c, 1.0);
+    let mut out = values(&mut rng, n * c, 1.0);
+    let pairs = [(0, 5), (2, 3), (7, 1), (4, 8), (6, 0)];
+    // Away from the kinks: each pair's error difference at least 0.05 off 0
+    // (a row in two pairs can be moved back, so until none is near).
+    let near = |o: &[f32]| {
+        pairs.iter().flat_map(|&(a, b)| (0..c).map(move |ch| (a * c + ch, b * c + ch))).find(|&(i, j)| {
+            ((o[i] - target[i]) - (o[j] - target[j])).abs() < 0.05
+        })
+    };
+    for _ in 0..100 {
+        match near(&out) {
+            Some((i, _)) => out[i] += 0.1,
+            None => break,
+        }
+    }
+    assert!(near(&out).is_none());
+    let weight = 2.5;
+    let direct = |o: &[f32]| -> f64 {
+        let mut s = 0f64;
+        for &(a, b) in &pairs {
+            for ch in 0..c {
+                let (i, j) = (a * c + ch, b * c + ch);
+                let e = (o[i] - target[i]) - (o[j] - target[j]);
+                s += (weight * e.abs() / (0.5 * (target[i].abs() + target[j].abs()) + 0.01)) as f64;
+            }
+        }
+        s / o.len() as f64
+    };
+    let mut d = vec![0.5f32; n * c];
+    let term = pair_loss_gradient(&out, &target, c, &pairs, weight, &mut d);
+    assert!((term as f64 - direct(&out)).abs() < 1e-5, "{term} vs {}", direct(&out));
+    let h = 1e-3f32;
+    for i in 0..n * c {
+        let (mut up, mut dn) = (out.clone(), out.clone());
+        up[i] += h;
+        dn[i] -= h;
+        let fd = (direct(&up) - direct(&dn)) / (2.0 * h as f64);
+        // The gradient is added to what d held (0.5).
+        let g = d[i] as f64 - 0.5;
+        assert!((g - fd).abs() < 1e-3, "value {i}: {g} vs {fd}");
+    }
+}

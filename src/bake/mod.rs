@@ -19,8 +19,11 @@
 //!    relative L1 of training), on random pairs of training pixels (a
 //!    seeded sample, `train_fraction` of the valid pixels without
 //!    replacement, a `cover` share of it chosen to cover the latent space)
-//!    × training rotations, within a wall-clock budget; one gain per output
-//!    channel, fitted on the randomly drawn training pixels, ends it;
+//!    × training rotations, within a wall-clock budget, half of each
+//!    step's pixels paired with a training pixel near it in the view whose
+//!    error the loss pulls its own towards (SSIM punishes speckle); one
+//!    gain per output channel, fitted on the randomly drawn training
+//!    pixels, ends it;
 //! 5. the folder gets all five networks (the baked head, the others as they
 //!    were), so `Models::load` opens it, and `bake.json`: the scene, view,
 //!    lights, angles, steps, wall time and the error before and after on

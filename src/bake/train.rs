@@ -18,7 +18,7 @@ use crate::render::shading::{self, NeuralShading};
 use crate::scene::Scene;
 use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 use crate::train::data::Rng;
-use crate::train::dense::{DenseInput, DenseLoss, DenseTrainer};
+use crate::train::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient, pair_loss_gradient};
 use crate::train::model::relative_l1;
 use crate::train::{TrainMlp, json_num};
 use crate::vk::Context;
@@ -47,6 +47,14 @@ pub struct BakeOptions {
     /// space (k-centre on the starting encoder's latents) rather than at
     /// random: [`split_pixels_covering`].
     pub cover: f64,
+    /// Weight of the neighbour term of the loss: pairs of training pixels
+    /// within `smooth_radius` of each other in the view, at one angle,
+    /// whose errors are pulled together ([`pair_loss_gradient`]). SSIM,
+    /// which the frame is scored by, punishes an error that changes from
+    /// pixel to pixel far more than a smooth one of the same size. 0: off.
+    pub smooth: f64,
+    /// The neighbours' window half-width in pixels.
+    pub smooth_radius: usize,
     /// Held-out pixels the bake traces targets for, a seeded sample of the
     /// rest (validation only: the tracing pass is most of a bake's fixed
     /// cost, and a few thousand pixels measure the held-out error well).
@@ -95,6 +103,8 @@ impl BakeOptions {
             height: 128,
             train_fraction: 0.3,
             cover: 0.3,
+            smooth: 10.0,
+            smooth_radius: 3,
             held_out_sample: 2048,
             rotations: 24,
             held_out_rotations: 8,
@@ -315,6 +325,8 @@ struct BakeData {
     /// are fitted on.
     gain_pixels: Vec<u32>,
     held_pixels: Vec<u32>,
+    /// Each pixel's raster index (y · width + x) in the view.
+    raster: Vec<u32>,
 }
 
 impl BakeData {
@@ -414,6 +426,7 @@ impl BakeData {
         t.insert("held_rows".into(), u(&self.held_rows)?);
         t.insert("train_pixels".into(), u(&self.train_pixels)?);
         t.insert("gain_pixels".into(), u(&self.gain_pixels)?);
+        t.insert("raster".into(), u(&self.raster)?);
         t.insert("held_pixels".into(), u(&self.held_pixels)?);
         t.insert(
             "fingerprint".into(),
@@ -456,6 +469,7 @@ impl BakeData {
             train_pixels: get("train_pixels")?.to_vec1()?,
             gain_pixels: get("gain_pixels")?.to_vec1()?,
             held_pixels: get("held_pixels")?.to_vec1()?,
+            raster: get("raster")?.to_vec1()?,
         };
         let rows = d.light_z.dim(0)?;
         let ok = d.targets.dims() == [rows * pixels, 3]
@@ -470,7 +484,8 @@ impl BakeData {
                 .all(|&p| (p as usize) < pixels)
             && !d.train_rows.is_empty()
             && !d.train_pixels.is_empty()
-            && !d.gain_pixels.is_empty();
+            && !d.gain_pixels.is_empty()
+            && d.raster.len() == pixels;
         if !ok {
             candle_core::bail!("inconsistent sizes");
         }
@@ -490,12 +505,14 @@ fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOpt
     fnv(
         &mut h,
         format!(
-            "{:?}{}x{}{}/{}/{}{}{}{}{}{}{:?}{}",
+            "{:?}{}x{}{}/{}/{}/{}/{}{}{}{}{}{}{:?}{}",
             o.app,
             o.width,
             o.height,
             o.train_fraction,
             o.cover,
+            o.smooth,
+            o.smooth_radius,
             o.held_out_sample,
             o.rotations,
             o.held_out_rotations,
@@ -593,6 +610,15 @@ pub fn bake(
             format!(
                 "a covering share of {} (the share of the training pixels chosen to cover the latent space must lie in [0, 1])",
                 o.cover
+            ),
+        ));
+    }
+    if !(o.smooth >= 0.0 && o.smooth.is_finite()) {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "a neighbour-term weight of {} (it must be a finite number ≥ 0; 0 turns it off)",
+                o.smooth
             ),
         ));
     }
@@ -736,9 +762,28 @@ pub fn bake(
     let width = head_spec.input_width() - head_spec.inputs[0];
     let (mut rest, mut y) = (vec![0f32; o.batch * width], vec![0f32; o.batch * 3]);
     let (mut d_first, mut d_rest) = (Vec::new(), Vec::new());
-    let distinct = o.batch.div_ceil(TAIL_ROWS_PER_PIXEL);
+    // With a tail, each drawn pixel serves TAIL_ROWS_PER_PIXEL rows (at
+    // independent angles): the tail's product and its feature copy are per
+    // distinct pixel, and dominate the step otherwise. Row k reads pixel
+    // k mod `distinct`.
+    let distinct = if tail.is_some() {
+        o.batch.div_ceil(TAIL_ROWS_PER_PIXEL)
+    } else {
+        o.batch
+    };
     let mut pix = vec![0usize; distinct];
     let mut d_pix = vec![0f32; distinct * width];
+    // The neighbour term: the first half of the distinct pixels drawn at
+    // random, the second half each a training pixel near its partner in the
+    // view (pixel j and j + half), read at the same angles.
+    let neighbours = if o.smooth > 0.0 {
+        neighbour_lists(&data.raster, &data.train_pixels, o.width, o.smooth_radius)
+    } else {
+        Vec::new()
+    };
+    let half = if neighbours.is_empty() { 0 } else { distinct / 2 };
+    let mut paired = vec![false; half];
+    let mut d_out: Vec<f32> = Vec::new();
     let val_small = 1 << 13;
     let t0 = Instant::now();
     let start_s = train_s;
@@ -759,66 +804,74 @@ pub fn bake(
         }
         .min(1.0);
         net.lr = crate::train::trainer::cosine_lr(o.lr, frac, 0.1);
-        let picks: Vec<u32> = (0..o.batch)
+        let mut picks: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();
-        // With a tail, each drawn pixel serves TAIL_ROWS_PER_PIXEL rows (at
-        // independent angles): the tail's product and its feature copy are
-        // per distinct pixel, and dominate the step otherwise.
-        if tail.is_some() {
-            for q in pix.iter_mut() {
-                *q = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+        paired.fill(false);
+        for j in 0..distinct - half {
+            let i = rng.below(data.train_pixels.len());
+            pix[j] = data.train_pixels[i] as usize;
+            if j < half {
+                let nb = &neighbours[i];
+                if nb.is_empty() {
+                    pix[half + j] = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+                } else {
+                    pix[half + j] = nb[rng.below(nb.len())] as usize;
+                    paired[j] = true;
+                }
             }
         }
+        // Partners' rows at the same angles; the row pairs the term reads.
+        let row_pairs: Vec<(usize, usize)> = (0..o.batch)
+            .filter(|&k| {
+                let j = k % distinct;
+                j < half && k + half < o.batch && paired[j]
+            })
+            .map(|k| (k, k + half))
+            .collect();
+        for &(k, k2) in &row_pairs {
+            picks[k2] = picks[k];
+        }
         for (k, &pick) in picks.iter().enumerate() {
-            let p = if tail.is_some() {
-                pix[k % pix.len()]
-            } else {
-                let p = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+            let p = pix[k % distinct];
+            if tail.is_none() {
                 rest[k * width..][..width].copy_from_slice(&pixel_z[p * width..][..width]);
-                p
-            };
+            }
             let pair = data.train_rows[pick as usize] as usize * data.pixels + p;
             y[k * 3..][..3].copy_from_slice(&targets[pair * 3..][..3]);
         }
-        let loss = match tail.as_mut() {
-            None => net.train_step(
-                DenseInput::Split {
-                    first: &train_z,
-                    pick: &picks,
-                    rest: &rest,
-                },
-                &y,
-                DenseLoss::Relative,
-            )?,
-            Some(t) => {
-                // The pixels' latents through the tail, the head's step, and
-                // the latents' gradient back into the tail.
-                let z = t.forward(pix.iter().copied())?;
-                for (k, r) in rest.chunks_exact_mut(width).enumerate() {
-                    r.copy_from_slice(&z[(k % pix.len()) * width..][..width]);
-                }
-                let x = DenseInput::Split {
-                    first: &train_z,
-                    pick: &picks,
-                    rest: &rest,
-                };
-                net.forward(x)?;
-                let l = net.backward(x, &y, DenseLoss::Relative)?;
-                net.input_gradient(x, &mut d_first, &mut d_rest)?;
-                // Each distinct pixel's gradient: the sum over its rows.
-                d_pix.fill(0.0);
-                for (k, r) in d_rest.chunks_exact(width).enumerate() {
-                    let d = &mut d_pix[(k % pix.len()) * width..][..width];
-                    for (a, b) in d.iter_mut().zip(r) {
-                        *a += b;
-                    }
-                }
-                t.backward_update(&d_pix)?;
-                net.update();
-                l
+        if let Some(t) = tail.as_mut() {
+            // The pixels' latents through the tail.
+            let z = t.forward(pix.iter().copied())?;
+            for (k, r) in rest.chunks_exact_mut(width).enumerate() {
+                r.copy_from_slice(&z[(k % distinct) * width..][..width]);
             }
+        }
+        let x = DenseInput::Split {
+            first: &train_z,
+            pick: &picks,
+            rest: &rest,
         };
+        // The head's step: the relative loss, plus the neighbour term.
+        let out = net.forward(x)?;
+        d_out.resize(out.len(), 0.0);
+        let mut loss = loss_gradient(DenseLoss::Relative, out, &y, 3, &mut d_out);
+        loss += pair_loss_gradient(out, &y, 3, &row_pairs, o.smooth as f32, &mut d_out);
+        net.backward_from(x, &d_out)?;
+        if let Some(t) = tail.as_mut() {
+            // The latents' gradient back into the tail: each distinct
+            // pixel's, the sum over its rows.
+            net.input_gradient(x, &mut d_first, &mut d_rest)?;
+            d_pix.fill(0.0);
+            for (k, r) in d_rest.chunks_exact(width).enumerate() {
+                let d = &mut d_pix[(k % distinct) * width..][..width];
+                for (a, b) in d.iter_mut().zip(r) {
+                    *a += b;
+                }
+            }
+            t.backward_update(&d_pix)?;
+        }
+        net.update();
         let mut val = f32::NAN;
         if last_save.elapsed().as_secs_f64() > 10.0 {
             if let Some(t) = tail.as_mut() {
@@ -1097,7 +1150,42 @@ fn make_data(
         train_pixels,
         gain_pixels,
         held_pixels,
+        raster: traced.iter().map(|&p| lat.index[p as usize]).collect(),
     })
+}
+
+/// For each of `members` (positions into `raster`, each pixel's raster
+/// index y · width + x in a view `width` wide), the other members within
+/// `radius` pixels of it in x and in y: the neighbour term's candidates.
+pub fn neighbour_lists(raster: &[u32], members: &[u32], width: u32, radius: usize) -> Vec<Vec<u32>> {
+    let w = width.max(1) as i64;
+    let r = radius as i64;
+    let at: HashMap<u32, u32> = members
+        .iter()
+        .filter_map(|&p| Some((*raster.get(p as usize)?, p)))
+        .collect();
+    members
+        .iter()
+        .map(|&p| {
+            let Some(&q) = raster.get(p as usize) else {
+                return Vec::new();
+            };
+            let (x, y) = (q as i64 % w, q as i64 / w);
+            let mut v = Vec::new();
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if (dx, dy) == (0, 0) || nx < 0 || nx >= w || ny < 0 {
+                        continue;
+                    }
+                    if let Some(&m) = at.get(&((ny * w + nx) as u32)) {
+                        v.push(m);
+                    }
+                }
+            }
+            v
+        })
+        .collect()
 }
 
 /// `count` of `list` drawn without replacement (seeded), in `list`'s order;
@@ -1274,6 +1362,7 @@ fn manifest_json(
             "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
             "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
             "\"valid_pixels\":{},\"train_pixels\":{},\"held_out_pixels\":{},\"train_fraction\":{},\"cover\":{},",
+            "\"smooth\":{},\"smooth_radius\":{},",
             "\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"precision\":\"{:?}\",",
             "\"budget_s\":{},\"targets_s\":{:.1},\"train_s\":{:.1},",
             "\"before\":{},\"after\":{}}}\n"
@@ -1308,6 +1397,8 @@ fn manifest_json(
         r.held_out_pixels,
         o.train_fraction,
         o.cover,
+        o.smooth,
+        o.smooth_radius,
         r.steps,
         o.batch,
         o.lr,

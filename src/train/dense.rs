@@ -141,6 +141,35 @@ pub fn loss_gradient(
     (total / count as f64) as f32
 }
 
+/// The neighbour term of a scene bake: for each pair of rows (a, b) of
+/// `out` against `target` (rows of `c`), `weight` × |(x_a − y_a) − (x_b − y_b)|
+/// / (½(|y_a| + |y_b|) + 0.01) per channel, summed over the pairs and divided
+/// by `out.len()` (the scale of [`loss_gradient`]'s mean, so the weight is
+/// relative to it). Its gradient is added to `d_out`; returns the term.
+pub fn pair_loss_gradient(
+    out: &[f32],
+    target: &[f32],
+    c: usize,
+    pairs: &[(usize, usize)],
+    weight: f32,
+    d_out: &mut [f32],
+) -> f32 {
+    let count = out.len().max(1) as f32;
+    let mut total = 0f64;
+    for &(a, b) in pairs {
+        for ch in 0..c {
+            let (i, j) = (a * c + ch, b * c + ch);
+            let e = (out[i] - target[i]) - (out[j] - target[j]);
+            let scale = weight / (0.5 * (target[i].abs() + target[j].abs()) + 0.01);
+            total += (e.abs() * scale) as f64;
+            let g = sign(e) * scale / count;
+            d_out[i] += g;
+            d_out[j] -= g;
+        }
+    }
+    (total / count as f64) as f32
+}
+
 fn sign(e: f32) -> f32 {
     if e > 0.0 {
         1.0

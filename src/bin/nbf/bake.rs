@@ -42,6 +42,11 @@ pub struct BakeArgs {
     /// rare pixels (creases, silhouettes) get trained on.
     #[arg(long, default_value_t = 0.3)]
     pub cover: f64,
+    /// Weight of the neighbour term: the errors of training pixels near each other
+    /// in the view (within 3 pixels, at one angle) pulled together, against the
+    /// speckle SSIM punishes; 0 turns it off.
+    #[arg(long, default_value_t = 10.0)]
+    pub smooth: f64,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
     /// targets for the training pixels and these only).
     #[arg(long, default_value_t = 2048)]
@@ -121,6 +126,7 @@ pub fn bake(
     o.max_steps = a.steps;
     o.train_fraction = a.fraction;
     o.cover = a.cover;
+    o.smooth = a.smooth;
     o.held_out_sample = a.held_out_pixels;
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
