@@ -675,10 +675,24 @@ fn neighbour_term_bake_fits_and_is_recorded() {
     let (b, a) = (r.before, r.after);
     println!("before {b:?}\nafter {a:?}");
     assert!(a.train.rel * 3.0 < b.train.rel, "{b:?} -> {a:?}");
-    assert!(a.held_out_pixels.rel * 1.5 < b.held_out_pixels.rel, "{b:?} -> {a:?}");
-    bake(&ctx, &scene, &models, &lights, &head_only(&without, 300), |_| {}).unwrap();
+    assert!(
+        a.held_out_pixels.rel * 1.5 < b.held_out_pixels.rel,
+        "{b:?} -> {a:?}"
+    );
+    bake(
+        &ctx,
+        &scene,
+        &models,
+        &lights,
+        &head_only(&without, 300),
+        |_| {},
+    )
+    .unwrap();
     common::assert_clean(&ctx);
-    let (m1, m0) = (Models::load(&with).unwrap(), Models::load(&without).unwrap());
+    let (m1, m0) = (
+        Models::load(&with).unwrap(),
+        Models::load(&without).unwrap(),
+    );
     assert_ne!(m1.dpi.layers, m0.dpi.layers);
     let manifest = std::fs::read_to_string(with.join(MANIFEST)).unwrap();
     assert!(

@@ -290,9 +290,10 @@ fn pair_loss_gradient_is_the_terms_derivative() {
     // Away from the kinks: each pair's error difference at least 0.05 off 0
     // (a row in two pairs can be moved back, so until none is near).
     let near = |o: &[f32]| {
-        pairs.iter().flat_map(|&(a, b)| (0..c).map(move |ch| (a * c + ch, b * c + ch))).find(|&(i, j)| {
-            ((o[i] - target[i]) - (o[j] - target[j])).abs() < 0.05
-        })
+        pairs
+            .iter()
+            .flat_map(|&(a, b)| (0..c).map(move |ch| (a * c + ch, b * c + ch)))
+            .find(|&(i, j)| ((o[i] - target[i]) - (o[j] - target[j])).abs() < 0.05)
     };
     for _ in 0..100 {
         match near(&out) {
@@ -315,7 +316,11 @@ fn pair_loss_gradient_is_the_terms_derivative() {
     };
     let mut d = vec![0.5f32; n * c];
     let term = pair_loss_gradient(&out, &target, c, &pairs, weight, &mut d);
-    assert!((term as f64 - direct(&out)).abs() < 1e-5, "{term} vs {}", direct(&out));
+    assert!(
+        (term as f64 - direct(&out)).abs() < 1e-5,
+        "{term} vs {}",
+        direct(&out)
+    );
     let h = 1e-3f32;
     for i in 0..n * c {
         let (mut up, mut dn) = (out.clone(), out.clone());

@@ -781,7 +781,11 @@ pub fn bake(
     } else {
         Vec::new()
     };
-    let half = if neighbours.is_empty() { 0 } else { distinct / 2 };
+    let half = if neighbours.is_empty() {
+        0
+    } else {
+        distinct / 2
+    };
     let mut paired = vec![false; half];
     let mut d_out: Vec<f32> = Vec::new();
     let val_small = 1 << 13;
@@ -1157,7 +1161,12 @@ fn make_data(
 /// For each of `members` (positions into `raster`, each pixel's raster
 /// index y · width + x in a view `width` wide), the other members within
 /// `radius` pixels of it in x and in y: the neighbour term's candidates.
-pub fn neighbour_lists(raster: &[u32], members: &[u32], width: u32, radius: usize) -> Vec<Vec<u32>> {
+pub fn neighbour_lists(
+    raster: &[u32],
+    members: &[u32],
+    width: u32,
+    radius: usize,
+) -> Vec<Vec<u32>> {
     let w = width.max(1) as i64;
     let r = radius as i64;
     let at: HashMap<u32, u32> = members
