@@ -43,10 +43,13 @@ pub struct BakeArgs {
     #[arg(long, default_value_t = 0.3)]
     pub cover: f64,
     /// Weight of the neighbour term: the errors of training pixels near each other
-    /// in the view (within 3 pixels, at one angle) pulled together, against the
-    /// speckle SSIM punishes; 0 turns it off.
+    /// in the view (within --smooth-radius pixels, at one angle) pulled together,
+    /// against the speckle SSIM punishes; 0 turns it off.
     #[arg(long, default_value_t = 10.0)]
     pub smooth: f64,
+    /// The neighbour term's window half-width in pixels of the view.
+    #[arg(long, default_value_t = 3)]
+    pub smooth_radius: usize,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
     /// targets for the training pixels and these only).
     #[arg(long, default_value_t = 2048)]
@@ -127,6 +130,7 @@ pub fn bake(
     o.train_fraction = a.fraction;
     o.cover = a.cover;
     o.smooth = a.smooth;
+    o.smooth_radius = a.smooth_radius;
     o.held_out_sample = a.held_out_pixels;
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
