@@ -812,18 +812,20 @@ pub fn bake(
             .map(|_| rng.below(data.train_rows.len()) as u32)
             .collect();
         paired.fill(false);
-        for j in 0..distinct - half {
+        for j in 0..half {
             let i = rng.below(data.train_pixels.len());
             pix[j] = data.train_pixels[i] as usize;
-            if j < half {
-                let nb = &neighbours[i];
-                if nb.is_empty() {
-                    pix[half + j] = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
-                } else {
-                    pix[half + j] = nb[rng.below(nb.len())] as usize;
-                    paired[j] = true;
-                }
+            let nb = &neighbours[i];
+            if nb.is_empty() {
+                pix[half + j] = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
+            } else {
+                pix[half + j] = nb[rng.below(nb.len())] as usize;
+                paired[j] = true;
             }
+        }
+        // Without the term, and the odd one out of an odd count: at random.
+        for q in pix.iter_mut().skip(2 * half) {
+            *q = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
         }
         // Partners' rows at the same angles; the row pairs the term reads.
         let row_pairs: Vec<(usize, usize)> = (0..o.batch)
