@@ -787,6 +787,7 @@ pub fn bake(
         distinct / 2
     };
     let mut paired = vec![false; half];
+    let mut row_pairs: Vec<(usize, usize)> = Vec::new();
     let mut d_out: Vec<f32> = Vec::new();
     let val_small = 1 << 13;
     let t0 = Instant::now();
@@ -828,13 +829,15 @@ pub fn bake(
             *q = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
         }
         // Partners' rows at the same angles; the row pairs the term reads.
-        let row_pairs: Vec<(usize, usize)> = (0..o.batch)
-            .filter(|&k| {
-                let j = k % distinct;
-                j < half && k + half < o.batch && paired[j]
-            })
-            .map(|k| (k, k + half))
-            .collect();
+        row_pairs.clear();
+        row_pairs.extend(
+            (0..o.batch)
+                .filter(|&k| {
+                    let j = k % distinct;
+                    j < half && k + half < o.batch && paired[j]
+                })
+                .map(|k| (k, k + half)),
+        );
         for &(k, k2) in &row_pairs {
             picks[k2] = picks[k];
         }
