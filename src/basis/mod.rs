@@ -136,7 +136,7 @@ impl Basis for SgBasis {
         "sg"
     }
     fn project(&self, map: &SphericalMap) -> Self::Coeffs {
-        [0, 1, 2].map(|ch| sg::fit(map, ch, self.lobes, self.steps))
+        sg::fit_channels(map, self.lobes, self.steps)
     }
     fn reconstruct(&self, c: &Self::Coeffs, n: usize) -> SphericalMap {
         map_from(n, |d| [0, 1, 2].map(|ch| sg::eval(&c[ch], d)[ch]))

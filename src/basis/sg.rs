@@ -166,15 +166,21 @@ pub fn fit(
     let amp_scale = f.iter().fold(0f64, |a, &b| a.max(b.abs())).max(1e-12);
     for step in 1..=steps {
         let mut grad = vec![[0f64; 5]; j];
-        let (mut g, mut e) = (vec![0f64; j], vec![0f64; j]);
+        let (mut g, mut e, mut cs) = (vec![0f64; j], vec![0f64; j], vec![0f64; j]);
+        // Each lobe's |u|, axis and λ once per step (not per texel).
+        let lobes: Vec<(f64, [f64; 3], f64)> = p
+            .iter()
+            .map(|q| {
+                let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+                (un, [q[0] / un, q[1] / un, q[2] / un], q[3].exp())
+            })
+            .collect();
         // Lobe values per texel, residuals, gradients.
         for (t, d) in dirs.iter().enumerate() {
             let mut sum = 0.0;
-            for (k, q) in p.iter().enumerate() {
-                let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-                let mu = [q[0] / un, q[1] / un, q[2] / un];
-                let lam = q[3].exp();
-                e[k] = (lam * (dot(mu, *d) - 1.0)).exp();
+            for (k, (q, &(_, mu, lam))) in p.iter().zip(&lobes).enumerate() {
+                cs[k] = dot(mu, *d);
+                e[k] = (lam * (cs[k] - 1.0)).exp();
                 g[k] = q[4] * e[k];
                 sum += g[k];
             }
@@ -182,11 +188,8 @@ pub fn fit(
             if r == 0.0 {
                 continue;
             }
-            for (k, q) in p.iter().enumerate() {
-                let un = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-                let mu = [q[0] / un, q[1] / un, q[2] / un];
-                let lam = q[3].exp();
-                let c = dot(mu, *d);
+            for (k, &(un, mu, lam)) in lobes.iter().enumerate() {
+                let c = cs[k];
                 grad[k][4] += r * e[k];
                 grad[k][3] += r * g[k] * lam * (c - 1.0);
                 // d/du of μ·d = (d − (μ·d) μ)/|u|
@@ -218,6 +221,20 @@ pub fn fit(
             }
         })
         .collect()
+}
+
+/// [`fit`] of each of the three channels, the channels on rayon's threads
+/// (each fit is sequential, so the lobes do not depend on the threads).
+pub fn fit_channels(
+    map: &crate::sphere::octahedral::SphericalMap,
+    j: usize,
+    steps: usize,
+) -> [Vec<Lobe>; 3] {
+    let (r, (g, b)) = rayon::join(
+        || fit(map, 0, j, steps),
+        || rayon::join(|| fit(map, 1, j, steps), || fit(map, 2, j, steps)),
+    );
+    [r, g, b]
 }
 
 /// A cheaper fit for many maps (the per-pixel maps of a view, thousands of

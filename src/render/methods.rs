@@ -449,7 +449,7 @@ impl LightCoefficients {
             sg: budgets
                 .sg_lobes
                 .par_iter()
-                .map(|&j| [0, 1, 2].map(|ch| sg::fit(&fitted, ch, j, fit.light_steps)))
+                .map(|&j| sg::fit_channels(&fitted, j, fit.light_steps))
                 .collect(),
         }
     }

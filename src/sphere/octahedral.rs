@@ -133,28 +133,14 @@ impl SphericalMap {
 
     /// Projects `f` by averaging `s`×`s` stratified samples per texel, so a
     /// feature smaller than a texel keeps its energy.
-    pub fn from_fn(n: usize, s: usize, f: impl Fn([f32; 3]) -> [f32; 3]) -> SphericalMap {
+    /// Rows run on rayon's threads; a texel's value does not depend on them.
+    pub fn from_fn(n: usize, s: usize, f: impl Fn([f32; 3]) -> [f32; 3] + Sync) -> SphericalMap {
+        use rayon::prelude::*;
         let mut m = SphericalMap::zeros(n);
-        let s = s.max(1);
-        let w = 1.0 / (s * s) as f32;
-        for iy in 0..n {
-            for ix in 0..n {
-                let mut acc = [0f32; 3];
-                for sy in 0..s {
-                    for sx in 0..s {
-                        let p = [
-                            (ix as f32 + (sx as f32 + 0.5) / s as f32) / n as f32,
-                            (iy as f32 + (sy as f32 + 0.5) / s as f32) / n as f32,
-                        ];
-                        let v = f(square_to_sphere(p));
-                        for c in 0..3 {
-                            acc[c] += v[c] * w;
-                        }
-                    }
-                }
-                m.rgb[iy * n + ix] = acc;
-            }
-        }
+        m.rgb
+            .par_chunks_mut(n.max(1))
+            .enumerate()
+            .for_each(|(iy, row)| texel_row(n, s, iy, row, &f));
         m
     }
 
@@ -177,6 +163,30 @@ impl SphericalMap {
         let (fx, fy) = (p[0] * n - 0.5, p[1] * n - 0.5);
         let (x0, y0) = (fx.floor(), fy.floor());
         let (tx, ty) = (fx - x0, fy - y0);
+        let mut out = [0f32; 3];
+        // Away from the border the four texels are the plain neighbours (the
+        // wrap below is then the identity and picks the same ones).
+        let last = n - 2.0;
+        if x0 >= 0.0 && y0 >= 0.0 && x0 <= last && y0 <= last {
+            let i = y0 as usize * self.n + x0 as usize;
+            let (a, b) = (self.rgb[i], self.rgb[i + 1]);
+            let (c, d) = (self.rgb[i + self.n], self.rgb[i + self.n + 1]);
+            let (wx0, wy0) = (1.0 - tx, 1.0 - ty);
+            for ch in 0..3 {
+                // The wrapping loop's products and order of sums, so both
+                // paths agree bit for bit.
+                out[ch] =
+                    0.0 + a[ch] * wx0 * wy0 + b[ch] * tx * wy0 + c[ch] * wx0 * ty + d[ch] * tx * ty;
+            }
+            return out;
+        }
+        self.lookup_wrapped(x0, y0, tx, ty)
+    }
+
+    /// The bilinear sum of [`SphericalMap::lookup`] with every neighbour
+    /// through the border wrap.
+    fn lookup_wrapped(&self, x0: f32, y0: f32, tx: f32, ty: f32) -> [f32; 3] {
+        let n = self.n as f32;
         let mut out = [0f32; 3];
         for (dy, wy) in [(0.0, 1.0 - ty), (1.0, ty)] {
             for (dx, wx) in [(0.0, 1.0 - tx), (1.0, tx)] {
@@ -226,6 +236,35 @@ impl SphericalMap {
                 rgb: c.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
             })
             .collect()
+    }
+}
+
+/// Row `iy` of [`SphericalMap::from_fn`]: each texel the mean of `s`×`s`
+/// stratified samples of `f`.
+fn texel_row(
+    n: usize,
+    s: usize,
+    iy: usize,
+    row: &mut [[f32; 3]],
+    f: impl Fn([f32; 3]) -> [f32; 3],
+) {
+    let s = s.max(1);
+    let w = 1.0 / (s * s) as f32;
+    for (ix, texel) in row.iter_mut().enumerate() {
+        let mut acc = [0f32; 3];
+        for sy in 0..s {
+            for sx in 0..s {
+                let p = [
+                    (ix as f32 + (sx as f32 + 0.5) / s as f32) / n as f32,
+                    (iy as f32 + (sy as f32 + 0.5) / s as f32) / n as f32,
+                ];
+                let v = f(square_to_sphere(p));
+                for c in 0..3 {
+                    acc[c] += v[c] * w;
+                }
+            }
+        }
+        *texel = acc;
     }
 }
 
@@ -478,6 +517,46 @@ mod tests {
         assert!((rot.integral()[0] - m.integral()[0]).abs() < 1e-3 * m.integral()[0]);
         let back = rot.rotated(&rt, 2);
         assert!(m.relative_l2(&back) < 4e-3);
+    }
+
+    #[test]
+    fn interior_lookups_equal_the_wrapped_sum_bit_for_bit() {
+        // A map with no structure, so a wrong neighbour or weight shows.
+        let mut r = rng(9);
+        let mut m = SphericalMap::zeros(16);
+        m.rgb.iter_mut().flatten().for_each(|v| *v = r() * 3.0);
+        let (mut interior, mut border) = (0, 0);
+        for _ in 0..20_000 {
+            let d = square_to_sphere([r(), r()]);
+            let p = sphere_to_square(d);
+            let (fx, fy) = (p[0] * 16.0 - 0.5, p[1] * 16.0 - 0.5);
+            let (x0, y0) = (fx.floor(), fy.floor());
+            let want = m.lookup_wrapped(x0, y0, fx - x0, fy - y0);
+            assert_eq!(m.lookup(d), want, "{d:?}");
+            if x0 >= 0.0 && y0 >= 0.0 && x0 <= 14.0 && y0 <= 14.0 {
+                interior += 1;
+            } else {
+                border += 1;
+            }
+        }
+        assert!(interior > 10_000 && border > 1_000, "{interior} {border}");
+        // The threaded projection is the sequential one, texel for texel.
+        let rot = crate::sphere::rotation::axis_angle([0.3, -1.0, 0.5], 2.1);
+        let rt = [
+            [rot[0][0], rot[1][0], rot[2][0]],
+            [rot[0][1], rot[1][1], rot[2][1]],
+            [rot[0][2], rot[1][2], rot[2][2]],
+        ];
+        let want =
+            SphericalMap::from_fn(16, 2, |d| m.lookup(crate::sphere::rotation::apply(&rt, d)));
+        let mut seq = SphericalMap::zeros(16);
+        for (iy, row) in seq.rgb.chunks_mut(16).enumerate() {
+            texel_row(16, 2, iy, row, |d| {
+                m.lookup(crate::sphere::rotation::apply(&rt, d))
+            });
+        }
+        assert_eq!(m.rotated(&rot, 2), seq);
+        assert_eq!(want, seq);
     }
 
     #[test]

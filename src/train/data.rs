@@ -27,7 +27,6 @@ use crate::nn::LightNorm;
 use crate::precompute::gbuffer::GBuffer;
 use crate::scene::bvh::SceneBvh;
 use crate::scene::{Camera, Material, Mesh, MeshReport, Scene, builtin};
-use crate::sphere::envmap::Equirect;
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
 
@@ -332,16 +331,19 @@ pub fn procedural_lights(rng: &mut Rng, count: usize, n: usize) -> Vec<Spherical
         .collect()
 }
 
-/// A real HDRI under a random rotation and exposure (2^±2).
-pub fn real_light(rng: &mut Rng, eq: &Equirect, n: usize) -> SphericalMap {
-    real_light_in(rng, eq, n, Palette::Soft)
+/// A real HDRI under a random rotation and exposure (2^±2); `hdri` is its
+/// octahedral projection (`Equirect::to_octahedral(n, 2)`, made once per
+/// HDRI rather than once per light).
+pub fn real_light(rng: &mut Rng, hdri: &SphericalMap) -> SphericalMap {
+    real_light_in(rng, hdri, Palette::Soft)
 }
 
 /// [`real_light`], and with the `Full` palette a colour cast on half of
 /// them (white balance, tinted glass: any colour of the palette, the
 /// cast applied before the normalisation so that it stays).
-pub fn real_light_in(rng: &mut Rng, eq: &Equirect, n: usize, palette: Palette) -> SphericalMap {
-    let m = eq.to_octahedral(n, 2).rotated(&rng.rotation(), 2);
+pub fn real_light_in(rng: &mut Rng, hdri: &SphericalMap, palette: Palette) -> SphericalMap {
+    let n = hdri.n;
+    let m = hdri.rotated(&rng.rotation(), 2);
     let e = 2f32.powf(rng.range(-2.0, 2.0));
     let tint = if palette == Palette::Full && rng.below(2) == 0 {
         palette_color(rng, palette, 0.3)
@@ -664,7 +666,11 @@ pub fn write_dataset(
             }
             let p = d.join(format!("{name}.exr"));
             if p.exists() {
-                real.push(crate::sphere::envmap::load_equirect(&p)?.0);
+                real.push(
+                    crate::sphere::envmap::load_equirect(&p)?
+                        .0
+                        .to_octahedral(o.n, 2),
+                );
             }
         }
     }
@@ -677,7 +683,7 @@ pub fn write_dataset(
             .map(|_| {
                 let mut m = if !real.is_empty() && rng.below(2) == 0 {
                     let i = rng.below(real.len());
-                    real_light_in(&mut rng, &real[i], o.n, o.palette)
+                    real_light_in(&mut rng, &real[i], o.palette)
                 } else {
                     procedural_light_in(&mut rng, o.n, o.palette)
                 };

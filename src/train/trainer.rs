@@ -472,13 +472,21 @@ pub fn train_rotation(
     if ckpt.exists() {
         rng = Rng::from_state(load_params(&ckpt, &vars, &mut opt)?);
     }
-    let batch = |rng: &mut Rng, maps: &[&SphericalMap]| rotation_batch(&enc, rng, maps);
+    // E(f) of every training light once: a step then encodes only its
+    // rotated maps (the same numbers as encoding both each step).
+    let z_lights = super::latent::encode_all(&enc, lights, &dev)?;
     let mut log = Vec::new();
     while opt.step < o.steps {
-        let maps: Vec<&SphericalMap> = (0..o.batch)
-            .map(|_| &lights[rng.below(lights.len())])
+        let picks: Vec<u32> = (0..o.batch)
+            .map(|_| rng.below(lights.len()) as u32)
             .collect();
-        let (x, y) = batch(&mut rng, &maps)?;
+        let rots: Vec<_> = picks.iter().map(|_| rng.rotation()).collect();
+        let maps: Vec<&SphericalMap> = picks.iter().map(|&i| &lights[i as usize]).collect();
+        let z = z_lights.index_select(&Tensor::from_vec(picks, o.batch, &dev)?, 0)?;
+        let (x, y) = (
+            rotation_rows(&z, &rots)?,
+            rotated_latents(&enc, &maps, &rots)?,
+        );
         let loss = l1(&net.forward(&x)?, &y)?;
         let grads = loss.backward()?;
         opt.update(&vars, &grads)?;
@@ -508,23 +516,40 @@ pub fn rotation_batch(
     rng: &mut Rng,
     maps: &[&SphericalMap],
 ) -> Result<(Tensor, Tensor)> {
-    let dev = Device::Cpu;
     let rots: Vec<_> = maps.iter().map(|_| rng.rotation()).collect();
+    let z = enc.encode(&nhwc(maps, &Device::Cpu)?)?.detach();
+    Ok((
+        rotation_rows(&z, &rots)?,
+        rotated_latents(enc, maps, &rots)?,
+    ))
+}
+
+/// E(rotate(f, α)) of each map under its rotation, the maps resampled on
+/// rayon's threads (2×2 supersampled).
+fn rotated_latents(
+    enc: &TrainConvNet,
+    maps: &[&SphericalMap],
+    rots: &[crate::sphere::rotation::Mat3],
+) -> Result<Tensor> {
+    use rayon::prelude::*;
     let rotated: Vec<SphericalMap> = maps
-        .iter()
-        .zip(&rots)
+        .par_iter()
+        .zip(rots)
         .map(|(m, r)| m.rotated(r, 2))
         .collect();
-    let z = enc.encode(&nhwc(maps, &dev)?)?.detach();
-    let zr = enc
-        .encode(&nhwc(&rotated.iter().collect::<Vec<_>>(), &dev)?)?
-        .detach();
+    Ok(enc
+        .encode(&nhwc(&rotated.iter().collect::<Vec<_>>(), &Device::Cpu)?)?
+        .detach())
+}
+
+/// The rotation net's input rows: each latent followed by its rotation's 6D code.
+fn rotation_rows(z: &Tensor, rots: &[crate::sphere::rotation::Mat3]) -> Result<Tensor> {
     let r6: Vec<f32> = rots
         .iter()
         .flat_map(crate::sphere::rotation::to_r6)
         .collect();
-    let r6 = Tensor::from_vec(r6, (maps.len(), 6), &dev)?;
-    Ok((Tensor::cat(&[&z, &r6], 1)?, zr))
+    let r6 = Tensor::from_vec(r6, (rots.len(), 6), z.device())?;
+    Tensor::cat(&[z, &r6], 1)
 }
 
 /// Latent L1 of the rotation net on `lights` under fixed rotations (seed 1):
