@@ -345,7 +345,7 @@ fn latent_head_loss_falls() {
     };
     // A head reading light features (bands 1-2) beside the latent.
     let hs = spec.dpi.with_light_sh(2);
-    let (_, log, _) = train_head(
+    let (net, log, _) = train_head(
         "dpi",
         &hs,
         &MlpWeights::random(&hs, 8),
@@ -357,6 +357,26 @@ fn latent_head_loss_falls() {
         |_| {},
     )
     .unwrap();
+    // The channel gains: the ratio of sums per channel over every pair (the
+    // sample asked for exceeds the 40 x 24 pairs), which output c's row
+    // carries: scaling the outputs by (1/2, 1, 2) scales the ratios so, and
+    // dividing by the ratios brings each to 1 (f32 weights: 1e-5).
+    let ratio = |w: &MlpWeights| {
+        let net = nbf::train::TrainMlp::from_weights(&hs, w, &dev).unwrap();
+        data.channel_ratio(&net, 1 << 20, 1).unwrap()
+    };
+    let w = net.export().unwrap();
+    let r0 = ratio(&w);
+    let mut scaled = w.clone();
+    scaled.divide_outputs(&[2.0, 1.0, 0.5]);
+    let r1 = ratio(&scaled);
+    for (c, k) in [0.5, 1.0, 2.0].iter().enumerate() {
+        assert!((r1[c] / r0[c] - k).abs() < 1e-4, "{r0:?} {r1:?}");
+    }
+    scaled.divide_outputs(&r1);
+    let r2 = ratio(&scaled);
+    println!("channel ratios {r0:?}, scaled {r1:?}, gained {r2:?}");
+    assert!(r2.iter().all(|r| (r - 1.0).abs() < 1e-5), "{r2:?}");
     let mean = |s: &[nbf::train::trainer::LogPoint]| {
         s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
     };

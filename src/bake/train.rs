@@ -945,15 +945,7 @@ pub fn bake(
             limit,
         )
         .map_err(candle(&o.out))?;
-    if let Some((w, b)) = baked.layers.last_mut() {
-        let k = w.len() / b.len().max(1);
-        for (c, r) in fit.ratio.iter().enumerate().take(b.len()) {
-            if r.is_finite() && *r > 0.0 {
-                w[c * k..(c + 1) * k].iter_mut().for_each(|v| *v /= r);
-                b[c] /= r;
-            }
-        }
-    }
+    baked.divide_outputs(&fit.ratio.map(f64::from));
     let net = TrainMlp::from_weights(head_spec, &baked, &dev).map_err(candle(&o.out))?;
     let after = data.errors(&net, limit).map_err(candle(&o.out))?;
 

@@ -346,6 +346,24 @@ pub struct MlpWeights {
 }
 
 impl MlpWeights {
+    /// Divides output `c` of the last layer (its row of weights and its
+    /// bias) by `ratio[c]`: for a linear output layer, the network's output
+    /// c divided by it. A ratio that is not finite and positive leaves its
+    /// output as it was.
+    pub fn divide_outputs(&mut self, ratio: &[f64]) {
+        if let Some((w, b)) = self.layers.last_mut() {
+            let k = w.len() / b.len().max(1);
+            for (c, &r) in ratio.iter().enumerate().take(b.len()) {
+                if r.is_finite() && r > 0.0 {
+                    w[c * k..(c + 1) * k]
+                        .iter_mut()
+                        .for_each(|v| *v = (*v as f64 / r) as f32);
+                    b[c] = (b[c] as f64 / r) as f32;
+                }
+            }
+        }
+    }
+
     /// These weights of head `from` as weights of `to`, the same head with
     /// light features where `from` has none: zero columns for the features
     /// after the light latent, so the head computes exactly what it did

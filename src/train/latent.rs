@@ -296,6 +296,41 @@ impl LatentData {
     }
 }
 
+impl LatentData {
+    /// Σ prediction / Σ target of `net` per output channel over `pairs`
+    /// pairs drawn at random (seeded) from every light × pixel; all of them
+    /// when there are no more.
+    pub fn channel_ratio(&self, net: &TrainMlp, pairs: usize, seed: u64) -> Result<Vec<f64>> {
+        let total = self.n_lights * self.n_pixels;
+        let mut rng = Rng::new(seed);
+        let rows: Vec<usize> = if pairs >= total {
+            (0..total).collect()
+        } else {
+            (0..pairs).map(|_| rng.below(total)).collect()
+        };
+        let (mut pred, mut truth) = (vec![0f64; 3], vec![0f64; 3]);
+        for chunk in rows.chunks(4096) {
+            let li: Vec<u32> = chunk.iter().map(|r| (r / self.n_pixels) as u32).collect();
+            let pi: Vec<u32> = chunk.iter().map(|r| (r % self.n_pixels) as u32).collect();
+            let (x, y) = self.batch(&li, &pi)?;
+            let p: Vec<f32> = net.forward(&x)?.flatten_all()?.to_vec1()?;
+            let y: Vec<f32> = y.flatten_all()?.to_vec1()?;
+            let c = p.len() / chunk.len();
+            pred.resize(c, 0.0);
+            truth.resize(c, 0.0);
+            for (k, (a, b)) in p.iter().zip(&y).enumerate() {
+                pred[k % c] += *a as f64;
+                truth[k % c] += *b as f64;
+            }
+        }
+        Ok(pred
+            .iter()
+            .zip(&truth)
+            .map(|(p, t)| p / t.max(1e-30))
+            .collect())
+    }
+}
+
 /// Trains the head `spec` from `init` (the joint stage's head, or seeded He
 /// weights when None) on random pairs of `data`, `o.batch` per step, with
 /// `loss` and the learning rate of [`super::trainer::lr_at`] (`lr_decay`:

@@ -296,7 +296,16 @@ pub struct HeadStage<'a> {
     /// The last fraction of the steps over which the learning rate anneals
     /// to zero ([`crate::train::trainer::lr_at`]; 0: constant).
     pub lr_decay: f64,
+    /// Ends the stage with one gain per output channel: the ratio of the
+    /// head's sums to the targets' on training pairs, folded into its last
+    /// layer (see [`GAIN_PAIRS`]).
+    pub channel_gains: bool,
 }
+
+/// Training pairs the channel gains of [`HeadStage::channel_gains`] are
+/// fitted on: a seeded sample (a sum over 2¹⁸ pairs has a relative standard
+/// error far below the gains' size, about 1e-3 where they correct 2–4 %).
+pub const GAIN_PAIRS: usize = 1 << 18;
 
 /// The second stage: `s.app`'s head alone on the fixed encoder's latents
 /// (see [`crate::train::latent`]); writes OUT/NAME.safetensors (and its
@@ -364,12 +373,28 @@ pub fn head_stage(
     drop(csv);
     let points = super::curve::read_csv(&curve)?;
     super::curve::plot(&points, &out.join(format!("{name}-curve.png")))?;
-    let w = net.export().map_err(tr("exporting the head"))?;
+    let mut w = net.export().map_err(tr("exporting the head"))?;
+    // The relative loss is median-like: its optimum can leave a channel's
+    // sum a few percent under the targets' (a colour cast). A gain per
+    // channel on training pairs removes it; nothing held out is seen.
+    let gains = if s.channel_gains {
+        let r = train
+            .channel_ratio(&net, GAIN_PAIRS, o.seed ^ 0x6A1E)
+            .map_err(tr("fitting the channel gains"))?;
+        w.divide_outputs(&r);
+        Some(r)
+    } else {
+        None
+    };
+    let net = match gains {
+        Some(_) => TrainMlp::from_weights(hs, &w, &dev).map_err(tr("the gained head"))?,
+        None => net,
+    };
     save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
         w.save(p, name, hs, d)
     })?;
     let val_last = match log.last() {
-        Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
+        Some(p) if gains.is_none() && p.step == step && p.val_dpi.is_finite() => p.val_dpi,
         _ => vald.error(&net).map_err(tr("validation"))?,
     };
     let last_loss = log.last().map_or(f32::NAN, |p| p.loss);
@@ -378,7 +403,7 @@ pub fn head_stage(
     std::fs::write(
         &mp,
         format!(
-            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"val_rel_error\":{}}}\n",
+            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"val_rel_error\":{}}}\n",
             s.encoder.display(),
             fnv1a_of(&encoder_bytes),
             s.init.map_or("he".into(), |p| p.display().to_string()),
@@ -394,6 +419,10 @@ pub fn head_stage(
             o.seed,
             s.loss.name(),
             json_num(last_loss),
+            gains.as_ref().map_or("null".into(), |g| format!(
+                "[{}]",
+                g.iter().map(|&v| json_num(v)).collect::<Vec<_>>().join(",")
+            )),
             json_num(val_last)
         ),
     )

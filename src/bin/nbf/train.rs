@@ -68,6 +68,12 @@ pub struct TrainArgs {
     /// the step, so a resumed run with the same arguments follows it.
     #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
     pub lr_decay: f64,
+    /// With --encoder (dpi/tpi): end with one gain per output channel, the ratio of
+    /// the head's sums to the targets' on 2^18 training pairs, folded into its last
+    /// layer (removes the colour cast of the median-like relative loss). A finished
+    /// stage rerun with it fits the gains on its checkpoint's head.
+    #[arg(long)]
+    pub channel_gains: bool,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Steps between checkpoints and validation.
@@ -181,6 +187,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         batch,
         lr,
         lr_decay,
+        channel_gains,
         seed,
         every,
         head,
@@ -207,6 +214,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             light_norm: light_norm.map(nbf::nn::LightNorm::from),
             light_sh: light_sh.map(usize::from),
             lr_decay,
+            channel_gains,
         };
         use nbf::train::trainer::App;
         let app = match head {

@@ -261,6 +261,7 @@ pub fn train_latent(
         loss: t.loss.into(),
         light_norm: t.light_norm,
         lr_decay: t.lr_decay,
+        channel_gains: t.channel_gains,
     };
     let r = stages::head_stage(
         &spec,
@@ -304,6 +305,8 @@ pub struct TrainOptionsCli {
     pub light_sh: Option<usize>,
     /// The annealed fraction of a head's steps.
     pub lr_decay: f64,
+    /// A head's stage ends with per-channel gains.
+    pub channel_gains: bool,
 }
 
 impl TrainOptionsCli {
