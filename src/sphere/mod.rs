@@ -3,3 +3,4 @@
 pub mod envmap;
 pub mod octahedral;
 pub mod rotation;
+pub mod sky;

@@ -88,58 +88,7 @@ pub fn normalize_light(m: &mut SphericalMap) -> f32 {
     LightNorm::Mean.normalize(m)[0] as f32
 }
 
-/// Adds a disc light of angular radius `radius` (radians) and radiance `l`
-/// around `dir`, by supersampling the texels near it (16×16 per texel), then
-/// rescales so its energy is exactly 2π(1 − cos r)·l: a disc smaller than a
-/// texel keeps its energy.
-fn add_disc(m: &mut SphericalMap, dir: Vec3, radius: f32, l: [f32; 3]) {
-    let n = m.n;
-    let texel_angle = (4.0 * std::f32::consts::PI / (n * n) as f32).sqrt();
-    let cos_r = radius.cos();
-    let reach = (radius + 2.0 * texel_angle).min(std::f32::consts::PI).cos();
-    let mut cover = vec![0f32; n * n];
-    let s = 16;
-    for iy in 0..n {
-        for ix in 0..n {
-            if Vec3::from(m.texel_direction(ix, iy)).dot(dir) < reach {
-                continue;
-            }
-            let mut hit = 0;
-            for sy in 0..s {
-                for sx in 0..s {
-                    let p = [
-                        (ix as f32 + (sx as f32 + 0.5) / s as f32) / n as f32,
-                        (iy as f32 + (sy as f32 + 0.5) / s as f32) / n as f32,
-                    ];
-                    if Vec3::from(crate::sphere::octahedral::square_to_sphere(p)).dot(dir) >= cos_r
-                    {
-                        hit += 1;
-                    }
-                }
-            }
-            cover[iy * n + ix] = hit as f32 / (s * s) as f32;
-        }
-    }
-    let dw = crate::sphere::octahedral::texel_solid_angle(n);
-    let covered: f32 = cover.iter().sum::<f32>() * dw;
-    let exact = std::f32::consts::TAU * (1.0 - cos_r);
-    if covered <= 0.0 {
-        // Below the sampling: put the whole energy in the nearest texel.
-        let p = crate::sphere::octahedral::sphere_to_square(dir.to_array());
-        let (ix, iy) = (
-            ((p[0] * n as f32) as usize).min(n - 1),
-            ((p[1] * n as f32) as usize).min(n - 1),
-        );
-        cover[iy * n + ix] = exact / dw;
-    } else {
-        cover.iter_mut().for_each(|c| *c *= exact / covered);
-    }
-    for (t, c) in m.rgb.iter_mut().zip(&cover) {
-        for k in 0..3 {
-            t[k] += c * l[k];
-        }
-    }
-}
+use crate::sphere::sky::add_disc;
 
 fn color(rng: &mut Rng, sat: f32) -> [f32; 3] {
     let base = [rng.f(), rng.f(), rng.f()];
@@ -318,6 +267,29 @@ pub fn procedural_light_in(rng: &mut Rng, n: usize, palette: Palette) -> Spheric
             .for_each(|v| *v = [v[0] * t[0], v[1] * t[1], v[2] * t[2]]);
     }
     m
+}
+
+/// A clear daylight sky of the Preetham model ([`crate::sphere::sky`])
+/// around a random up axis: turbidity 2–6, the sun 2°–80° above the
+/// horizon at a random azimuth, drawn 0.5°–3° wide (its energy is the
+/// model's at any size), the ground's albedo 0.05–0.4 with a ±20 % tint per
+/// channel. Its colours are the atmosphere's (blue sky, a sun that reddens
+/// as it sets), not a palette's.
+pub fn physical_sky(rng: &mut Rng, n: usize) -> SphericalMap {
+    let up = rng.direction();
+    let h = up.any_orthonormal_vector();
+    let az = rng.range(0.0, std::f32::consts::TAU);
+    let h = (h * az.cos() + up.cross(h) * az.sin()).normalize();
+    let el = rng.range(2.0, 80.0).to_radians();
+    let albedo = rng.range(0.05, 0.4);
+    let sky = crate::sphere::sky::Sky {
+        turbidity: rng.range(2.0, 6.0),
+        up,
+        sun: (h * el.cos() + up * el.sin()).normalize(),
+        sun_radius: rng.range(0.5, 3.0).to_radians(),
+        ground_albedo: [0, 1, 2].map(|_| albedo * rng.range(0.8, 1.2)),
+    };
+    sky.map(n)
 }
 
 /// `count` procedural lights, each normalised to mean 1 (as stored in shards).
@@ -634,6 +606,9 @@ pub struct DatasetOptions {
     pub bunny: Option<Mesh>,
     /// The lights' colours.
     pub palette: Palette,
+    /// The share of the procedural lights drawn as [`physical_sky`]s (0:
+    /// none, and the data as without the option).
+    pub skies: f32,
 }
 
 /// The real HDRIs held out for validation.
@@ -684,6 +659,8 @@ pub fn write_dataset(
                 let mut m = if !real.is_empty() && rng.below(2) == 0 {
                     let i = rng.below(real.len());
                     real_light_in(&mut rng, &real[i], o.palette)
+                } else if o.skies > 0.0 && rng.f() < o.skies {
+                    physical_sky(&mut rng, o.n)
                 } else {
                     procedural_light_in(&mut rng, o.n, o.palette)
                 };
@@ -727,8 +704,14 @@ pub fn write_dataset(
         done += k;
         progress("per-pixel maps", done, o.transports);
     }
+    // Recorded only when used, so that data made without it keeps its hash.
+    let skies = if o.skies > 0.0 {
+        format!(",\"skies\":{}", o.skies)
+    } else {
+        String::new()
+    };
     let manifest = format!(
-        "{{\"n\":{},\"seed\":{},\"palette\":\"{}\",\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
+        "{{\"n\":{},\"seed\":{},\"palette\":\"{}\"{skies},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
         o.n,
         o.seed,
         o.palette.name(),

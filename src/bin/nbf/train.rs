@@ -43,6 +43,12 @@ pub struct DatasetArgs {
     /// least half of the largest).
     #[arg(long, value_enum, default_value_t = PaletteChoice::Full)]
     pub palette: PaletteChoice,
+    /// The share of the procedural lights that are physically based clear
+    /// skies (the Preetham model: random turbidity 2-6, sun elevation, sun
+    /// disc and ground albedo, the sun and the sky from one atmosphere); 0
+    /// leaves the data as without the option.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
+    pub skies: f64,
 }
 
 #[derive(clap::Args)]
@@ -162,6 +168,7 @@ pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
         validation,
         envmaps,
         palette,
+        skies,
     } = a;
     training::dataset(
         opts,
@@ -173,6 +180,7 @@ pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
         validation,
         &envmaps,
         palette.into(),
+        skies as f32,
     )
 }
 

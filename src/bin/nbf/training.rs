@@ -24,6 +24,7 @@ pub fn dataset(
     validation: bool,
     envmaps: &Path,
     palette: nbf::train::data::Palette,
+    skies: f32,
 ) -> anyhow::Result<()> {
     let ctx = Context::new(opts)?;
     let bunny_path = Path::new("data/meshes/bunny.obj");
@@ -43,6 +44,7 @@ pub fn dataset(
         envmaps: envmaps.exists().then(|| envmaps.to_path_buf()),
         bunny,
         palette,
+        skies,
     };
     if o.envmaps.is_none() {
         eprintln!(
