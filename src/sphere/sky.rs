@@ -131,18 +131,24 @@ impl Sky {
         xyy_to_rgb(at(&k[1], z[1]), at(&k[2], z[2]), at(&k[0], z[0]))
     }
 
-    /// The sky, its sun and the ground as an `n`×`n` map (each texel
-    /// averaged over 2×2 samples; the sun's disc supersampled to keep its
-    /// energy at any size).
-    pub fn map(&self, n: usize) -> SphericalMap {
-        let mut m = SphericalMap::from_fn(n, 2, |d| {
+    /// The sky alone (no sun disc, nothing below the horizon) as an
+    /// `n`×`n` map, each texel averaged over 2×2 samples.
+    pub fn sky_map(&self, n: usize) -> SphericalMap {
+        SphericalMap::from_fn(n, 2, |d| {
             let d = Vec3::from(d);
             if self.up.dot(d) >= 0.0 {
                 self.sky_radiance(d)
             } else {
                 [0.0; 3]
             }
-        });
+        })
+    }
+
+    /// The sky, its sun and the ground as an `n`×`n` map (each texel
+    /// averaged over 2×2 samples; the sun's disc supersampled to keep its
+    /// energy at any size).
+    pub fn map(&self, n: usize) -> SphericalMap {
+        let mut m = self.sky_map(n);
         let solid = std::f32::consts::TAU * (1.0 - self.sun_radius.cos());
         let tr = self.sun_transmittance();
         let sun_radiance = tr.map(|t| SOLAR_LUX * t / solid);
@@ -251,14 +257,7 @@ mod tests {
     fn sun_to_sky(t: f32, elev_deg: f32) -> f32 {
         let s = sky(elev_deg, t);
         let n = 64;
-        let m = SphericalMap::from_fn(n, 2, |d| {
-            let d = Vec3::from(d);
-            if d.z >= 0.0 {
-                s.sky_radiance(d)
-            } else {
-                [0.0; 3]
-            }
-        });
+        let m = s.sky_map(n);
         let dw = texel_solid_angle(n);
         let e_sky: f32 = (0..n * n)
             .map(|i| m.rgb[i][1] * Vec3::from(m.texel_direction(i % n, i / n)).z.max(0.0) * dw)
@@ -316,14 +315,7 @@ mod tests {
         // integral exceeds the sky alone by it (the ground adds more).
         let solid = std::f32::consts::TAU * (1.0 - s.sun_radius.cos());
         let tr = s.sun_transmittance();
-        let mut sky_only = SphericalMap::from_fn(n, 2, |d| {
-            let d = Vec3::from(d);
-            if d.z >= 0.0 {
-                s.sky_radiance(d)
-            } else {
-                [0.0; 3]
-            }
-        });
+        let mut sky_only = s.sky_map(n);
         let before = sky_only.integral();
         add_disc(
             &mut sky_only,

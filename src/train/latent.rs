@@ -308,16 +308,14 @@ impl LatentData {
         } else {
             (0..pairs).map(|_| rng.below(total)).collect()
         };
-        let (mut pred, mut truth) = (vec![0f64; 3], vec![0f64; 3]);
+        let c = self.targets.dim(1)?;
+        let (mut pred, mut truth) = (vec![0f64; c], vec![0f64; c]);
         for chunk in rows.chunks(4096) {
             let li: Vec<u32> = chunk.iter().map(|r| (r / self.n_pixels) as u32).collect();
             let pi: Vec<u32> = chunk.iter().map(|r| (r % self.n_pixels) as u32).collect();
             let (x, y) = self.batch(&li, &pi)?;
             let p: Vec<f32> = net.forward(&x)?.flatten_all()?.to_vec1()?;
             let y: Vec<f32> = y.flatten_all()?.to_vec1()?;
-            let c = p.len() / chunk.len();
-            pred.resize(c, 0.0);
-            truth.resize(c, 0.0);
             for (k, (a, b)) in p.iter().zip(&y).enumerate() {
                 pred[k % c] += *a as f64;
                 truth[k % c] += *b as f64;
