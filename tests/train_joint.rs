@@ -246,3 +246,48 @@ fn gathered_conv_matches_the_patch_path() {
         assert!(gathered.forward_gathered(&source, &[7]).is_err());
     }
 }
+
+/// The pooled energy term is wired into the stage: the other losses are
+/// unchanged, the total gains weight × the term, the head's gradients are
+/// untouched (the term reads the decoder's maps only) and the decoder's
+/// move. Its own gradient is checked against finite differences in the
+/// library's unit test.
+#[test]
+fn joint_energy_term_reaches_the_decoder_only() {
+    let dev = Device::Cpu;
+    let spec = small_spec(16, 5);
+    let mut rng = Rng::new(9);
+    let lights = maps(&mut rng, 4, 16, true);
+    let pp = [maps(&mut rng, 4, 16, false)];
+    let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, App::Dpi, 9, &dev).unwrap();
+    let b = make_batch(&lights, &pp_refs, &[0, 1, 2], &[1, 2, 3], Pairs::All, &dev).unwrap();
+    let run = |w: f32| {
+        let mut t = JointTrainer::from_model(&model, 1e-3).unwrap();
+        t.energy = w;
+        let l = t.forward(&b).unwrap();
+        t.backward().unwrap();
+        let flat = |g: &[(Vec<f32>, Vec<f32>)]| -> Vec<f32> {
+            g.iter()
+                .flat_map(|(w, b)| w.iter().chain(b))
+                .copied()
+                .collect()
+        };
+        (l, flat(t.net.gradients()), flat(t.decoder.gradients()))
+    };
+    let (off, head0, dec0) = run(0.0);
+    let (on, head1, dec1) = run(0.5);
+    assert_eq!(off.l_energy, 0.0);
+    assert!(on.l_energy > 0.0);
+    assert_eq!((off.l_ed, off.l_head), (on.l_ed, on.l_head));
+    let want = 0.05 * on.l_ed + 0.5 * on.l_energy + on.l_head;
+    assert!(
+        (on.total - want).abs() <= 1e-6 * want,
+        "{} vs {want}",
+        on.total
+    );
+    assert_eq!(head0, head1);
+    // A random decoder misses these maps' energy by O(1): its gradient
+    // moves by far more than rounding.
+    assert!(rel_dist(&dec1, &dec0) > 1e-2, "{}", rel_dist(&dec1, &dec0));
+}

@@ -27,6 +27,7 @@ fn loss_falls_and_resume_is_exact() {
         every: 100,
         out: dir.path().join("run"),
         pairs: Pairs::All,
+        energy: 0.0,
     };
     let t0 = std::time::Instant::now();
     let (model, log, _) = train_product(
@@ -135,6 +136,7 @@ fn tpi_loss_falls() {
         every: 200,
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
+        energy: 0.0,
     };
     let pp = [&px[0][..], &px[1][..]];
     let vp = [&px[0][..8], &px[1][..8]];
@@ -175,6 +177,7 @@ fn rotation_loss_falls() {
         every: 100,
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
+        energy: 0.0,
     };
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
     let mean = |s: &[nbf::train::trainer::LogPoint]| {
@@ -342,6 +345,7 @@ fn latent_head_loss_falls() {
         every: 100,
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
+        energy: 0.0,
     };
     // A head reading light features (bands 1-2) beside the latent.
     let hs = spec.dpi.with_light_sh(2);

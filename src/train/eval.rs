@@ -244,6 +244,85 @@ pub fn decode(m: &ProductModel, z: &Tensor) -> Result<Vec<SphericalMap>> {
     Ok(out)
 }
 
+/// The radius of [`sun_lights`]' suns, in degrees.
+pub const SUN_RADIUS_DEG: f32 = 2.5;
+/// The range of the share of the light that [`sun_lights`]' suns carry.
+pub const SUN_SHARE: (f32, f32) = (0.3, 0.8);
+/// How many maps the evaluation's sun table uses.
+pub const SUN_MAPS: usize = 32;
+
+/// A light of [`sun_lights`]: the map (mean 1), its sky alone at the same
+/// scale, and the sun's direction.
+pub struct SunLight {
+    pub map: SphericalMap,
+    pub sky: SphericalMap,
+    pub dir: glam::Vec3,
+}
+
+impl SunLight {
+    /// The share of the sun's energy that `approx` puts within `cap_deg`
+    /// of the sun's centre, beyond what the sky alone has there:
+    /// (∫cap approx − ∫cap sky) / (∫ map − ∫ sky). 1 keeps the sun's
+    /// energy where it is; a representation that spreads or drops it
+    /// scores lower (a spread one can still keep the map's total).
+    pub fn kept(&self, approx: &SphericalMap, cap_deg: f32) -> f64 {
+        let cos = cap_deg.to_radians().cos();
+        let in_cap = |m: &SphericalMap| -> f64 {
+            let mut s = 0f64;
+            for iy in 0..m.n {
+                for ix in 0..m.n {
+                    if glam::Vec3::from(m.texel_direction(ix, iy)).dot(self.dir) >= cos {
+                        s += m.rgb[iy * m.n + ix].iter().map(|&v| v as f64).sum::<f64>();
+                    }
+                }
+            }
+            s
+        };
+        let total = |m: &SphericalMap| -> f64 { m.rgb.iter().flatten().map(|&v| v as f64).sum() };
+        let sun = total(&self.map) - total(&self.sky);
+        (in_cap(approx) - in_cap(&self.sky)) / sun
+    }
+}
+
+/// Seeded lights with a small sun: a grey sky gradient about a random up
+/// (from 0.02 below the horizon to 1 at the zenith), a [`SUN_RADIUS_DEG`]
+/// disc 10°–80° above that horizon carrying a share in [`SUN_SHARE`] of the
+/// light, scaled to mean 1. The latent has an 8×8 grid per channel, each
+/// cell about 30° across, so whether such a sun survives is a question of
+/// what the representation's losses charge for, not of its resolution.
+pub fn sun_lights(n: usize, count: usize, seed: u64) -> Vec<SunLight> {
+    use super::data::Rng;
+    use glam::Vec3;
+    let mut rng = Rng::new(seed);
+    (0..count)
+        .map(|_| {
+            let up = rng.direction();
+            let mut sky = SphericalMap::from_fn(n, 1, |d| {
+                let h = Vec3::from(d).dot(up);
+                [0.02 + 0.98 * h.max(0.0); 3]
+            });
+            let side = up.any_orthonormal_vector();
+            let az = rng.range(0.0, std::f32::consts::TAU);
+            let el = rng.range(10.0, 80.0).to_radians();
+            let across = (side * az.cos() + up.cross(side) * az.sin()).normalize();
+            let dir = (up * el.sin() + across * el.cos()).normalize();
+            let share = rng.range(SUN_SHARE.0, SUN_SHARE.1);
+            let sky_energy: f64 = sky.integral()[0];
+            let r = SUN_RADIUS_DEG.to_radians();
+            let sun_energy = sky_energy as f32 * share / (1.0 - share);
+            let l = sun_energy / (std::f32::consts::TAU * (1.0 - r.cos()));
+            let mut map = sky.clone();
+            crate::sphere::sky::add_disc(&mut map, dir, r, [l; 3]);
+            let k = crate::nn::LightNorm::Mean.normalize(&mut map)[0];
+            if k > 0.0 {
+                let inv = (1.0 / k) as f32;
+                sky.rgb.iter_mut().flatten().for_each(|v| *v *= inv);
+            }
+            SunLight { map, sky, dir }
+        })
+        .collect()
+}
+
 /// A table's name for a neural head: which light inputs it reads.
 fn neural_label(app: &str, pixel: &str, spec: &crate::nn::MlpSpec) -> String {
     let light = match spec.light_sh {
@@ -315,6 +394,40 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         ("SG, 16 lobes", &d_sg),
     ] {
         row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
+    }
+
+    // Small suns through the representation.
+    let suns = sun_lights(m.spec.encoder.map_size, SUN_MAPS, 7);
+    let full: Vec<SphericalMap> = suns.iter().map(|s| s.map.clone()).collect();
+    let dec = decode(m, &latents(m, &full)?)?;
+    let kept = |approx: &dyn Fn(usize) -> SphericalMap, cap: f32| -> Vec<f64> {
+        suns.iter()
+            .enumerate()
+            .map(|(i, s)| s.kept(&approx(i), cap))
+            .collect()
+    };
+    s.push_str(&format!(
+        "\n## A {SUN_RADIUS_DEG}° sun through the representation ({SUN_MAPS} maps: grey sky gradient + a sun of {:.0}–{:.0} % of the light)\n\nshare of the sun's energy within 10° / 20° of it: (∫cap f̃ − ∫cap sky) / ∫sun\n\n| method (64 numbers/channel) | 10° mean | 10° min | 20° mean | 20° min |\n|---|---|---|---|---|\n",
+        100.0 * SUN_SHARE.0,
+        100.0 * SUN_SHARE.1
+    ));
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let sh_of = |i: usize| sh.reconstruct(&sh.project(&suns[i].map), suns[i].map.n);
+    let haar_of = |i: usize| haar.reconstruct(&haar.project(&suns[i].map), suns[i].map.n);
+    for (name, f) in [
+        (
+            "neural D(E(f)) (ours)",
+            &(|i: usize| dec[i].clone()) as &dyn Fn(usize) -> SphericalMap,
+        ),
+        ("SH, degree 7", &sh_of),
+        ("Haar, scaling + 31", &haar_of),
+    ] {
+        let (a, b) = (kept(f, 10.0), kept(f, 20.0));
+        row(
+            &mut s,
+            name,
+            &[Some(mean(&a)), Some(min(&a)), Some(mean(&b)), Some(min(&b))],
+        );
     }
 
     // DPI on pairs.
@@ -562,4 +675,30 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         }
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{SUN_SHARE, sun_lights};
+
+    /// The measure's two ends: the light itself keeps all of its sun (the
+    /// disc lies well inside a 10° cap), its sky alone none; the maps have
+    /// mean 1 and their suns the share drawn.
+    #[test]
+    fn a_sun_light_keeps_its_own_sun_and_its_sky_none() {
+        for s in sun_lights(64, 4, 3) {
+            let mean = s.map.rgb.iter().flatten().map(|&v| v as f64).sum::<f64>()
+                / (3 * s.map.rgb.len()) as f64;
+            assert!((mean - 1.0).abs() < 1e-4, "{mean}");
+            // Summed in f64 from f32 texels: rounding far below 1e-4.
+            assert!((s.kept(&s.map, 10.0) - 1.0).abs() < 1e-4);
+            assert!(s.kept(&s.sky, 10.0).abs() < 1e-9);
+            let sky: f64 = s.sky.rgb.iter().flatten().map(|&v| v as f64).sum();
+            let share = 1.0 - sky / (3 * s.map.rgb.len()) as f64;
+            assert!(
+                (SUN_SHARE.0 as f64 - 1e-3..=SUN_SHARE.1 as f64 + 1e-3).contains(&share),
+                "{share}"
+            );
+        }
+    }
 }

@@ -31,6 +31,9 @@ pub struct JointTrainer {
     pub encoder: DenseConvNet,
     pub decoder: DenseConvNet,
     pub net: DenseTrainer,
+    /// Weight of the pooled linear-energy term of the representation loss
+    /// ([`pooled_energy`]; 0: off, the candle graph's loss).
+    pub energy: f32,
     maps: Vec<f32>,
     d_rec: Vec<f32>,
     z: Vec<f32>,
@@ -54,6 +57,8 @@ pub struct JointLosses {
     pub total: f32,
     pub l_ed: f32,
     pub l_head: f32,
+    /// The pooled linear-energy term before its weight (0 when off).
+    pub l_energy: f32,
 }
 
 fn flat(t: &Tensor) -> crate::Result<Vec<f32>> {
@@ -86,6 +91,7 @@ impl JointTrainer {
             encoder: DenseConvNet::from_weights(&spec.encoder, encoder, lr)?,
             decoder: DenseConvNet::from_weights(&spec.decoder, decoder, lr)?,
             net: DenseTrainer::from_weights(hs, net, lr)?,
+            energy: 0.0,
             maps: Vec::new(),
             d_rec: Vec::new(),
             z: Vec::new(),
@@ -207,6 +213,21 @@ impl JointTrainer {
             })
             .sum();
         let l_ed = (l_ed / count as f64) as f32;
+        let l_energy = if self.energy > 0.0 {
+            let n = self.spec.encoder.map_size;
+            let mu = self.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
+            pooled_energy(
+                rec,
+                &self.maps,
+                n,
+                ENERGY_POOL.min(n),
+                mu,
+                self.energy,
+                &mut self.d_rec,
+            )
+        } else {
+            0.0
+        };
 
         // The head on the pairs: the lights' latents once each, the pixels'
         // latents per pair.
@@ -237,9 +258,10 @@ impl JointTrainer {
         self.d_out.resize(out.len(), 0.0);
         let l_head = loss_gradient(DenseLoss::Relative, out, &self.target, c, &mut self.d_out);
         Ok(JointLosses {
-            total: 0.05 * l_ed + l_head,
+            total: 0.05 * l_ed + self.energy * l_energy + l_head,
             l_ed,
             l_head,
+            l_energy,
         })
     }
 
@@ -420,6 +442,97 @@ impl JointTrainer {
     }
 }
 
+/// The side, in texels, of the cells [`pooled_energy`] compares: 8 of a
+/// 128×128 map is a 16×16 grid of equal-area cells about 14° across, so a
+/// small sun's energy has to land in its own cell, not merely somewhere.
+pub const ENERGY_POOL: usize = 8;
+
+/// The pooled linear-energy term of the representation loss: the mean,
+/// over maps, channels and `pool`×`pool` cells of the `n`×`n` maps
+/// (channels last), of |mean of μ⁻¹(rec) − mean of max(map, 0)| in the
+/// cell; `weight` times its gradient is added to `d_rec`. Returns the term
+/// before the weight.
+///
+/// The μ-law L1 of L_ED compresses a sun of a few bright texels to a few
+/// slightly larger numbers, so dropping it costs that loss almost nothing;
+/// in linear units the same texels hold much of the light, and what
+/// shading integrates is the energy per region, which this term charges
+/// directly (the cells' average, not each texel: where inside its cell
+/// the energy lies the μ-law term still sees).
+pub fn pooled_energy(
+    rec: &[f32],
+    maps: &[f32],
+    n: usize,
+    pool: usize,
+    mu: f32,
+    weight: f32,
+    d_rec: &mut [f32],
+) -> f32 {
+    let per_map = n * n * 3;
+    let cells = n / pool;
+    if per_map == 0 || cells == 0 || rec.len() != maps.len() || rec.len() != d_rec.len() {
+        return 0.0;
+    }
+    let count = (rec.len() / per_map) * 3 * cells * cells;
+    let ln = mu.ln_1p();
+    // μ⁻¹(y) = ((1 + μ)^y − 1) / μ, continued below 0 (a smooth pull up
+    // where the decoder undershoots) and capped above so that a wild
+    // output cannot overflow (e^(20·ln 17) ≈ 4e24 is far past any light).
+    let inv = |y: f32| ((y.min(20.0) * ln).exp() - 1.0) / mu;
+    let slope = |y: f32| {
+        if y < 20.0 {
+            ln * (y * ln).exp() / mu
+        } else {
+            0.0
+        }
+    };
+    let scale = weight / (count as f32 * (pool * pool) as f32);
+    let sum: f64 = d_rec
+        .par_chunks_mut(per_map)
+        .zip(rec.par_chunks(per_map))
+        .zip(maps.par_chunks(per_map))
+        .map(|((d, r), t)| {
+            let mut s = 0f64;
+            for cy in 0..cells {
+                for cx in 0..cells {
+                    let texels = || {
+                        (cy * pool..(cy + 1) * pool).flat_map(move |y| {
+                            (cx * pool..(cx + 1) * pool).map(move |x| (y * n + x) * 3)
+                        })
+                    };
+                    let (mut p, mut q) = ([0f32; 3], [0f32; 3]);
+                    for i in texels() {
+                        for c in 0..3 {
+                            p[c] += inv(r[i + c]);
+                            q[c] += t[i + c].max(0.0);
+                        }
+                    }
+                    let area = (pool * pool) as f32;
+                    let mut sign = [0f32; 3];
+                    for c in 0..3 {
+                        let e = (p[c] - q[c]) / area;
+                        s += e.abs() as f64;
+                        sign[c] = if e > 0.0 {
+                            scale
+                        } else if e < 0.0 {
+                            -scale
+                        } else {
+                            0.0
+                        };
+                    }
+                    for i in texels() {
+                        for c in 0..3 {
+                            d[i + c] += sign[c] * slope(r[i + c]);
+                        }
+                    }
+                }
+            }
+            s
+        })
+        .sum();
+    (sum / count as f64) as f32
+}
+
 type Layers = [(Vec<f32>, Vec<f32>)];
 
 /// Per parameter (w, then b, per layer): the values and both moments.
@@ -438,4 +551,63 @@ fn flat_parts<'a>(
 
 fn flat_u32(t: &Tensor) -> crate::Result<Vec<u32>> {
     t.to_vec1().map_err(candle)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pooled_energy;
+
+    fn mu_law(v: f32, mu: f32) -> f32 {
+        (v.max(0.0) * mu).ln_1p() / mu.ln_1p()
+    }
+
+    /// Two 4×4 maps in 2×2 cells: the term is 0 where the decoder returns
+    /// the μ-law of the map, and its gradient is the loss's slope.
+    #[test]
+    fn pooled_energy_is_zero_at_the_target_and_its_gradient_is_the_slope() {
+        let (n, pool, mu) = (4, 2, 16.0);
+        let len = 2 * n * n * 3;
+        // A fixed pseudo-random pattern: maps in [0, 6), decoder outputs
+        // offset from their μ-law by up to ±0.3.
+        let mut x = 0x9e37_79b9u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            (x >> 8) as f32 / (1u32 << 24) as f32
+        };
+        let maps: Vec<f32> = (0..len).map(|_| 6.0 * next()).collect();
+        let exact: Vec<f32> = maps.iter().map(|&v| mu_law(v, mu)).collect();
+        let mut d = vec![0f32; len];
+        let l0 = pooled_energy(&exact, &maps, n, pool, mu, 1.0, &mut d);
+        // μ⁻¹(μ(v)) in f32: a few ulps of values up to 6.
+        assert!(l0 < 1e-5, "{l0}");
+
+        let rec: Vec<f32> = exact.iter().map(|&y| y + 0.6 * (next() - 0.5)).collect();
+        let mut d = vec![0f32; len];
+        let w = 0.5;
+        let l = pooled_energy(&rec, &maps, n, pool, mu, w, &mut d);
+        assert!(l > 0.01, "{l}");
+        let h = 1e-3;
+        let mut scratch = vec![0f32; len];
+        for i in (0..len).step_by(5) {
+            let mut up = rec.clone();
+            up[i] += h;
+            let mut dn = rec.clone();
+            dn[i] -= h;
+            let fd = w
+                * (pooled_energy(&up, &maps, n, pool, mu, 1.0, &mut scratch)
+                    - pooled_energy(&dn, &maps, n, pool, mu, 1.0, &mut scratch))
+                / (2.0 * h);
+            // Central differences of an f32 loss near 1 with h = 1e-3: a
+            // rounding error of about 1e-7 / 1e-3 relative to the slope,
+            // and no cell's error crosses 0 within h (checked by the sign
+            // agreeing), so 2 % is generous.
+            assert!(
+                (fd - d[i]).abs() <= 0.02 * d[i].abs().max(1e-4),
+                "texel {i}: analytic {} finite difference {fd}",
+                d[i]
+            );
+        }
+    }
 }

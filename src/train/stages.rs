@@ -264,6 +264,16 @@ pub fn joint_stage(
         json_num(last.l_dpi),
         json_num(val_last)
     );
+    // Recorded only where used, so that earlier runs' manifests read as before.
+    let manifest = if o.energy > 0.0 {
+        manifest.replacen(
+            ",\"final_loss\"",
+            &format!(",\"energy\":{},\"final_loss\"", o.energy),
+            1,
+        )
+    } else {
+        manifest
+    };
     let mp = out.join("manifest.json");
     std::fs::write(&mp, manifest).map_err(Error::io(&mp))?;
     Ok(StageReport {

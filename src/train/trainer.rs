@@ -234,6 +234,9 @@ pub struct TrainOptions {
     pub out: PathBuf,
     /// Samples per batch of `batch` lights and `batch` pixels.
     pub pairs: Pairs,
+    /// Joint stage: the weight of the pooled linear-energy term of the
+    /// representation loss ([`super::joint::pooled_energy`]; 0: off).
+    pub energy: f32,
 }
 
 /// A half cosine from `lr` at `frac` 0 down to `floor`·`lr` at 1 (the
@@ -379,6 +382,7 @@ pub fn train_product(
     let init = ProductModel::new(spec, head, o.seed, &dev)?;
     let err = |e: crate::Error| candle_core::Error::Msg(e.to_string());
     let mut t = super::joint::JointTrainer::from_model(&init, o.lr).map_err(err)?;
+    t.energy = o.energy;
     std::fs::create_dir_all(&o.out)?;
     let ckpt = o.out.join("checkpoint.safetensors");
     let mut rng = Rng::new(o.seed);

@@ -125,6 +125,11 @@ pub struct TrainArgs {
     /// without it. A --init head without them starts with zero weights on them.
     #[arg(long, value_parser = clap::value_parser!(u8).range(0..=16))]
     pub light_sh: Option<u8>,
+    /// Joint stage: weight of a representation-loss term on the decoded maps' energy
+    /// in linear units, per 8×8-texel cell and channel (L1 of the cells' means), beside
+    /// the μ-law L1 (which barely sees a small sun); 0 leaves the loss as it was.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
+    pub energy: f32,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -207,6 +212,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         loss,
         light_norm,
         light_sh,
+        energy,
         quiet,
     } = a;
     {
@@ -223,6 +229,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             light_sh: light_sh.map(usize::from),
             lr_decay,
             channel_gains,
+            energy,
         };
         use nbf::train::trainer::App;
         let app = match head {
@@ -292,6 +299,14 @@ pub fn train(_: TrainArgs) -> anyhow::Result<()> {
 #[cfg(not(feature = "train"))]
 pub fn eval(_: &ContextOptions, _: EvalArgs) -> anyhow::Result<()> {
     Err(without_training())
+}
+
+/// A finite weight ≥ 0.
+fn parse_weight(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a finite weight >= 0")),
+    }
 }
 
 /// A number in [0, 1].

@@ -309,6 +309,8 @@ pub struct TrainOptionsCli {
     pub lr_decay: f64,
     /// A head's stage ends with per-channel gains.
     pub channel_gains: bool,
+    /// The joint stage's pooled linear-energy weight.
+    pub energy: f32,
 }
 
 impl TrainOptionsCli {
@@ -321,6 +323,7 @@ impl TrainOptionsCli {
             every: self.every.max(1),
             out: out.to_path_buf(),
             pairs: self.pairs.into(),
+            energy: self.energy,
         }
     }
 }
