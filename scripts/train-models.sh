@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the shipped weights (models/) from a fresh clone: data, the joint
 # stage (encoder + decoder + DPI head), the second stage (DPI and TPI heads on
-# the fixed encoder's latents, rotation net in its latent space), the
+# the fixed encoder's latents, in two passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
 # docs/training.md.
@@ -15,6 +15,8 @@ D=${NBF_TRAIN_DIR:-data/t3}
 JOINT_STEPS=${JOINT_STEPS:?set JOINT_STEPS (the shipped value is in models/manifest.json, run.steps)}
 DPI_STEPS=${DPI_STEPS:-24000}
 TPI_STEPS=${TPI_STEPS:-24000}
+DPI_STEPS2=${DPI_STEPS2:-48000}
+TPI_STEPS2=${TPI_STEPS2:-48000}
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -29,6 +31,12 @@ $nbf train --head dpi --encoder "$enc" --init "$D/run/dpi.safetensors" --data "$
   --out "$D/heads" --steps "$DPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
 $nbf train --head tpi --encoder "$enc" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
   --out "$D/heads" --steps "$TPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
+# A second pass of each head from the first one's weights, its own
+# schedule again (the heads were still improving at the end of the first).
+$nbf train --head dpi --encoder "$enc" --init "$D/heads/fp32/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
+  --out "$D/heads2" --steps "$DPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
+$nbf train --head tpi --encoder "$enc" --init "$D/heads/fp32/tpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
+  --out "$D/heads2" --steps "$TPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
-  --out "$D/heads" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
-$nbf eval --run "$D/run" --heads "$D/heads" --val "$D/val" --sg-maps 8 --ship "$SHIP"
+  --out "$D/heads2" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
+$nbf eval --run "$D/run" --heads "$D/heads2" --val "$D/val" --sg-maps 8 --ship "$SHIP"

@@ -407,7 +407,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             .collect()
     };
     s.push_str(&format!(
-        "\n## A {SUN_RADIUS_DEG}° sun through the representation ({SUN_MAPS} maps: grey sky gradient + a sun of {:.0}–{:.0} % of the light)\n\nshare of the sun's energy within 10° / 20° of it: (∫cap f̃ − ∫cap sky) / ∫sun\n\n| method (64 numbers/channel) | 10° mean | 10° min | 20° mean | 20° min |\n|---|---|---|---|---|\n",
+        "\n## A {SUN_RADIUS_DEG}° sun through the representation ({SUN_MAPS} maps: grey sky gradient + a sun of {:.0}–{:.0} % of the light)\n\nshare of the sun's energy within 10° / 20° of it: (∫cap approximation − ∫cap sky) / ∫sun\n\n| method (64 numbers/channel) | 10° mean | 10° min | 20° mean | 20° min |\n|---|---|---|---|---|\n",
         100.0 * SUN_SHARE.0,
         100.0 * SUN_SHARE.1
     ));

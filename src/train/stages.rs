@@ -639,6 +639,28 @@ pub fn evaluate_run(
     Ok(t)
 }
 
+/// `s` as a JSON string literal: quotes, backslashes and control
+/// characters escaped, every other character as it is (Rust's `{:?}`
+/// writes `\u{..}` escapes that JSON readers reject, for combining marks
+/// among others).
+fn json_string(s: &str) -> String {
+    let mut o = String::with_capacity(s.len() + 2);
+    o.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => o.push_str("\\\""),
+            '\\' => o.push_str("\\\\"),
+            '\n' => o.push_str("\\n"),
+            '\t' => o.push_str("\\t"),
+            '\r' => o.push_str("\\r"),
+            c if (c as u32) < 0x20 => o.push_str(&format!("\\u{:04x}", c as u32)),
+            c => o.push(c),
+        }
+    }
+    o.push('"');
+    o
+}
+
 /// What [`ship`] copied.
 #[derive(Clone, Debug)]
 pub struct ShipReport {
@@ -731,11 +753,11 @@ pub fn ship(
     let dm = Path::new(data_dir).join("manifest.json");
     let data_manifest = std::fs::read(&dm).map_err(Error::io(&dm))?;
     let manifest = format!(
-        "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{:?}}}\n",
+        "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{}}}\n",
         run_manifest.trim(),
         heads_json.join(","),
         fnv1a_of(&data_manifest),
-        table
+        json_string(table)
     );
     let mp = dir.join("manifest.json");
     let tmp = mp.with_extension("tmp");
@@ -797,5 +819,20 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
         "decoder" => t.decoder.export().save(dst, name, &spec.decoder, f32),
         "dpi" => t.net.export().save(dst, name, &spec.dpi, f32),
         _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::json_string;
+
+    /// JSON's escapes for what needs one; every other character, combining
+    /// marks and non-Latin letters included, passes through unescaped.
+    #[test]
+    fn json_string_escapes_only_what_json_needs() {
+        assert_eq!(
+            json_string("a \"q\" \\ b\n\tc\u{1}f\u{303} ° −"),
+            "\"a \\\"q\\\" \\\\ b\\n\\tc\\u0001f\u{303} ° −\""
+        );
     }
 }
