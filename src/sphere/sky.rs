@@ -187,6 +187,15 @@ impl Sky {
     }
 }
 
+/// The unit direction `elevation` radians above the horizon of `up` (a
+/// unit vector), at `azimuth` radians from a fixed direction on that
+/// horizon.
+pub fn direction_above(up: Vec3, azimuth: f32, elevation: f32) -> Vec3 {
+    let h = up.any_orthonormal_vector();
+    let h = (h * azimuth.cos() + up.cross(h) * azimuth.sin()).normalize();
+    (h * elevation.cos() + up * elevation.sin()).normalize()
+}
+
 /// Adds a disc of angular radius `radius` (radians) and radiance `l` around
 /// unit `dir` to `m`: the texels near it supersampled 16×16, then rescaled
 /// so that the disc's energy is exactly 2π(1 − cos r)·l (a disc smaller than

@@ -277,15 +277,13 @@ pub fn procedural_light_in(rng: &mut Rng, n: usize, palette: Palette) -> Spheric
 /// as it sets), not a palette's.
 pub fn physical_sky(rng: &mut Rng, n: usize) -> SphericalMap {
     let up = rng.direction();
-    let h = up.any_orthonormal_vector();
     let az = rng.range(0.0, std::f32::consts::TAU);
-    let h = (h * az.cos() + up.cross(h) * az.sin()).normalize();
     let el = rng.range(2.0, 80.0).to_radians();
     let albedo = rng.range(0.05, 0.4);
     let sky = crate::sphere::sky::Sky {
         turbidity: rng.range(2.0, 6.0),
         up,
-        sun: (h * el.cos() + up * el.sin()).normalize(),
+        sun: crate::sphere::sky::direction_above(up, az, el),
         sun_radius: rng.range(0.5, 3.0).to_radians(),
         ground_albedo: [0, 1, 2].map(|_| albedo * rng.range(0.8, 1.2)),
     };

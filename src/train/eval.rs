@@ -301,11 +301,9 @@ pub fn sun_lights(n: usize, count: usize, seed: u64) -> Vec<SunLight> {
                 let h = Vec3::from(d).dot(up);
                 [0.02 + 0.98 * h.max(0.0); 3]
             });
-            let side = up.any_orthonormal_vector();
             let az = rng.range(0.0, std::f32::consts::TAU);
             let el = rng.range(10.0, 80.0).to_radians();
-            let across = (side * az.cos() + up.cross(side) * az.sin()).normalize();
-            let dir = (up * el.sin() + across * el.cos()).normalize();
+            let dir = crate::sphere::sky::direction_above(up, az, el);
             let share = rng.range(SUN_SHARE.0, SUN_SHARE.1);
             let sky_energy: f64 = sky.integral()[0];
             let r = SUN_RADIUS_DEG.to_radians();
