@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the shipped weights (models/) from a fresh clone: data, the joint
 # stage (encoder + decoder + DPI head), the second stage (DPI and TPI heads on
-# the fixed encoder's latents, in two passes; rotation net in its latent space), the
+# the fixed encoder's latents, in three passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
 # docs/training.md.
@@ -17,6 +17,8 @@ DPI_STEPS=${DPI_STEPS:-24000}
 TPI_STEPS=${TPI_STEPS:-24000}
 DPI_STEPS2=${DPI_STEPS2:-48000}
 TPI_STEPS2=${TPI_STEPS2:-48000}
+DPI_STEPS3=${DPI_STEPS3:-24000}
+TPI_STEPS3=${TPI_STEPS3:-24000}
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -24,6 +26,9 @@ cargo build --release --features train
 nbf=target/release/nbf
 [ -f "$D/train/manifest.json" ] || $nbf dataset --out "$D/train" --lights 1024 --transport 4096 --seed 1
 [ -f "$D/lights/manifest.json" ] || $nbf dataset --out "$D/lights" --lights 4096 --transport 0 --seed 3
+# The same stream as lights/ (its first 4,096 lights are those), five times
+# as long: the third pass's lights.
+[ -f "$D/lights-20k/manifest.json" ] || $nbf dataset --out "$D/lights-20k" --lights 20480 --transport 0 --seed 3
 [ -f "$D/val/manifest.json" ] || $nbf dataset --out "$D/val" --lights 128 --transport 128 --seed 2 --validation
 $nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 100 --quiet
 enc="$D/run/encoder.safetensors"
@@ -37,6 +42,12 @@ $nbf train --head dpi --encoder "$enc" --init "$D/heads/fp32/dpi.safetensors" --
   --out "$D/heads2" --steps "$DPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
 $nbf train --head tpi --encoder "$enc" --init "$D/heads/fp32/tpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
   --out "$D/heads2" --steps "$TPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
+# A third pass on five times the distinct lights (the heads overfit the
+# 5,120 lights of the first two: docs/training.md, "A third pass on more lights").
+$nbf train --head dpi --encoder "$enc" --init "$D/heads2/fp32/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights-20k" --val "$D/val" \
+  --out "$D/heads3" --steps "$DPI_STEPS3" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
+$nbf train --head tpi --encoder "$enc" --init "$D/heads2/fp32/tpi.safetensors" --data "$D/train" --extra-lights "$D/lights-20k" --val "$D/val" \
+  --out "$D/heads3" --steps "$TPI_STEPS3" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
-  --out "$D/heads2" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
-$nbf eval --run "$D/run" --heads "$D/heads2" --val "$D/val" --sg-maps 8 --ship "$SHIP"
+  --out "$D/heads3" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
+$nbf eval --run "$D/run" --heads "$D/heads3" --val "$D/val" --sg-maps 8 --ship "$SHIP"
