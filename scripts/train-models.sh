@@ -32,22 +32,25 @@ nbf=target/release/nbf
 [ -f "$D/val/manifest.json" ] || $nbf dataset --out "$D/val" --lights 128 --transport 128 --seed 2 --validation
 $nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 100 --quiet
 enc="$D/run/encoder.safetensors"
-$nbf train --head dpi --encoder "$enc" --init "$D/run/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads" --steps "$DPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
-$nbf train --head tpi --encoder "$enc" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads" --steps "$TPI_STEPS" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 500 --mixes 8192 --quiet
+# One pass of a head in the fixed latent space: head, extra lights, output
+# folder, steps, checkpoint interval, then further arguments (--init).  Every
+# pass anneals its last 30 % on the same rate.
+head_pass() {
+  local head=$1 extra=$2 out=$3 steps=$4 every=$5
+  shift 5
+  $nbf train --head "$head" --encoder "$enc" "$@" --data "$D/train" --extra-lights "$extra" --val "$D/val" \
+    --out "$out" --steps "$steps" --batch 512 --lr 3e-4 --lr-decay 0.3 --every "$every" --mixes 8192 --quiet
+}
+head_pass dpi "$D/lights" "$D/heads" "$DPI_STEPS" 500 --init "$D/run/dpi.safetensors"
+head_pass tpi "$D/lights" "$D/heads" "$TPI_STEPS" 500
 # A second pass of each head from the first one's weights, its own
 # schedule again (the heads were still improving at the end of the first).
-$nbf train --head dpi --encoder "$enc" --init "$D/heads/fp32/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads2" --steps "$DPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
-$nbf train --head tpi --encoder "$enc" --init "$D/heads/fp32/tpi.safetensors" --data "$D/train" --extra-lights "$D/lights" --val "$D/val" \
-  --out "$D/heads2" --steps "$TPI_STEPS2" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
+head_pass dpi "$D/lights" "$D/heads2" "$DPI_STEPS2" 2000 --init "$D/heads/fp32/dpi.safetensors"
+head_pass tpi "$D/lights" "$D/heads2" "$TPI_STEPS2" 2000 --init "$D/heads/fp32/tpi.safetensors"
 # A third pass on five times the distinct lights (the heads overfit the
 # 5,120 lights of the first two: docs/training.md, "A third pass on more lights").
-$nbf train --head dpi --encoder "$enc" --init "$D/heads2/fp32/dpi.safetensors" --data "$D/train" --extra-lights "$D/lights-20k" --val "$D/val" \
-  --out "$D/heads3" --steps "$DPI_STEPS3" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
-$nbf train --head tpi --encoder "$enc" --init "$D/heads2/fp32/tpi.safetensors" --data "$D/train" --extra-lights "$D/lights-20k" --val "$D/val" \
-  --out "$D/heads3" --steps "$TPI_STEPS3" --batch 512 --lr 3e-4 --lr-decay 0.3 --every 2000 --mixes 8192 --quiet
+head_pass dpi "$D/lights-20k" "$D/heads3" "$DPI_STEPS3" 2000 --init "$D/heads2/fp32/dpi.safetensors"
+head_pass tpi "$D/lights-20k" "$D/heads3" "$TPI_STEPS3" 2000 --init "$D/heads2/fp32/tpi.safetensors"
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
   --out "$D/heads3" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
 $nbf eval --run "$D/run" --heads "$D/heads3" --val "$D/val" --sg-maps 8 --ship "$SHIP"
