@@ -162,7 +162,8 @@ fn dense_head(c: &Case, steps: usize) -> Split {
 
 fn joint(steps: usize) -> Split {
     let dev = Device::Cpu;
-    let spec = NetSpec::default();
+    // The joint stage trains the head without light features (as `nbf train`).
+    let spec = NetSpec::default().with_light_sh(0);
     let m = ProductModel::new(&spec, App::Dpi, 1, &dev).unwrap();
     let vars = m.vars();
     let mut opt = AdamW::new(&vars, 1e-4).unwrap();
@@ -193,7 +194,8 @@ fn joint(steps: usize) -> Split {
 
 fn joint_dense(steps: usize) -> Split {
     let dev = Device::Cpu;
-    let spec = NetSpec::default();
+    // The joint stage trains the head without light features (as `nbf train`).
+    let spec = NetSpec::default().with_light_sh(0);
     let m = ProductModel::new(&spec, App::Dpi, 1, &dev).unwrap();
     let mut t = JointTrainer::from_model(&m, 1e-4).unwrap();
     let mut rng = Rng::new(2);

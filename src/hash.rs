@@ -20,6 +20,26 @@ pub fn fnv1a_of(bytes: &[u8]) -> u64 {
     h
 }
 
+/// FNV-1a's step on 8-byte little-endian words (the tail zero-padded, then
+/// the length): a checksum of large buffers several times faster than the
+/// byte-wise hash, for cache files of hundreds of megabytes. Not FNV-1a's
+/// value.
+pub fn fnv1a_words(bytes: &[u8]) -> u64 {
+    let mut h = FNV_OFFSET;
+    let mut words = bytes.chunks_exact(8);
+    for w in &mut words {
+        h ^= u64::from_le_bytes(w.try_into().expect("8 bytes"));
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    let mut tail = [0u8; 8];
+    tail[..words.remainder().len()].copy_from_slice(words.remainder());
+    for w in [u64::from_le_bytes(tail), bytes.len() as u64] {
+        h ^= w;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}
+
 /// SplitMix64 (Steele, Lea, Flood 2014): statistically good 64-bit numbers
 /// from any seed, one addition and three mixes per number.
 #[derive(Clone, Debug)]

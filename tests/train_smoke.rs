@@ -419,3 +419,77 @@ fn head_losses_are_what_they_say() {
     assert_eq!(HeadLoss::parse("shared"), Some(HeadLoss::Shared));
     assert_eq!(HeadLoss::parse("l2"), None);
 }
+
+/// The second stage's tables through the cache: shard by shard, the first
+/// build computes and writes every matrix, a second reads every one back,
+/// and both equal the uncached build to the bit (DPI and TPI, with
+/// mixtures). A shard list that does not add up to the maps is refused, and
+/// a changed shard (another hash) is computed again while the others are read.
+#[test]
+fn latent_tables_through_the_cache_equal_the_uncached_ones() {
+    use nbf::nn::ConvWeights;
+    use nbf::train::TrainConvNet;
+    use nbf::train::cache::MatrixCache;
+    use nbf::train::data::Shard;
+    use nbf::train::latent::{CacheKeys, LatentData};
+    let n = 32;
+    let mut rng = Rng::new(22);
+    let lights = procedural_lights(&mut rng, 7, n);
+    let vis = procedural_lights(&mut rng, 5, n);
+    let brdf = procedural_lights(&mut rng, 5, n);
+    let spec = small_spec(n, 8);
+    let dev = candle_core::Device::Cpu;
+    let enc =
+        TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
+            .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cache = MatrixCache::new(dir.path());
+    let shard = |len, hash| Shard { len, hash };
+    let light_shards = [shard(3, 11), shard(4, 12)];
+    let per_pixel = [
+        ("visibility", vec![shard(2, 21), shard(3, 22)]),
+        ("brdf", vec![shard(5, 31)]),
+    ];
+    let maps: [&[_]; 2] = [&vis, &brdf];
+    let keys = CacheKeys {
+        cache: &cache,
+        encoder: 5,
+        lights: &light_shards,
+        per_pixel: &per_pixel,
+    };
+    let rows = |d: &LatentData| -> (Vec<f32>, Vec<Vec<f32>>, Vec<f32>) {
+        (
+            d.lights.flatten_all().unwrap().to_vec1().unwrap(),
+            d.pixels
+                .iter()
+                .map(|p| p.flatten_all().unwrap().to_vec1().unwrap())
+                .collect(),
+            d.targets.flatten_all().unwrap().to_vec1().unwrap(),
+        )
+    };
+    let norm = LightNorm::PerChannel;
+    let plain = LatentData::new(&enc, &lights, &maps, 6, 9, norm, 2, &dev).unwrap();
+    let first = LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys).unwrap();
+    // Light rows 2 shards, pixel latents 3 shards, targets 2, mixtures 1.
+    assert_eq!(cache.counts(), (0, 8));
+    let second = LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys).unwrap();
+    assert_eq!(cache.counts(), (8, 8));
+    assert!(rows(&plain) == rows(&first), "first cached build differs");
+    assert!(rows(&plain) == rows(&second), "read-back build differs");
+    assert_eq!(plain.n_lights, second.n_lights);
+    // One light shard's bytes changed: its rows, its targets and the
+    // mixtures (drawn over every light) are computed again.
+    let changed = [shard(3, 11), shard(4, 13)];
+    let keys2 = CacheKeys {
+        lights: &changed,
+        ..keys
+    };
+    LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys2).unwrap();
+    assert_eq!(cache.counts(), (8 + 5, 8 + 3));
+    let short = [shard(3, 11), shard(3, 12)];
+    let bad = CacheKeys {
+        lights: &short,
+        ..keys2
+    };
+    assert!(LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &bad).is_err());
+}

@@ -44,6 +44,11 @@ impl LightFeatures {
         }
     }
 
+    /// The highest band (0: no features).
+    pub fn degree(&self) -> usize {
+        self.l_max
+    }
+
     /// Numbers per light.
     pub fn width(&self) -> usize {
         count(self.l_max)

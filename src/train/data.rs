@@ -559,10 +559,16 @@ fn bad(path: &Path, why: String) -> Error {
 
 /// Reads a shard written by [`write_shard`].
 pub fn read_shard(path: &Path) -> Result<Vec<SphericalMap>> {
+    Ok(read_shard_hashed(path)?.0)
+}
+
+/// [`read_shard`] and a hash of the file's bytes ([`crate::hash::fnv1a_words`]).
+pub fn read_shard_hashed(path: &Path) -> Result<(Vec<SphericalMap>, u64)> {
     let bytes = std::fs::read(path).map_err(|e| Error::Io {
         path: path.to_path_buf(),
         source: e,
     })?;
+    let hash = crate::hash::fnv1a_words(&bytes);
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| bad(path, format!("not a shard: {e}")))?;
     let t = st
@@ -587,7 +593,7 @@ pub fn read_shard(path: &Path) -> Result<Vec<SphericalMap>> {
     if let Some(i) = vals.iter().position(|v| !v.is_finite()) {
         return Err(bad(path, format!("value {i} is not finite")));
     }
-    Ok(SphericalMap::from_rows(s[1], &vals))
+    Ok((SphericalMap::from_rows(s[1], &vals), hash))
 }
 
 /// What `nbf dataset` writes: `light-*.safetensors`, `transport-*.safetensors`
@@ -724,8 +730,8 @@ pub fn write_dataset(
     Ok(format!("{h:016x}"))
 }
 
-/// Loads every shard of `kind` ("light" or "transport") in `dir`, in name order.
-pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
+/// The shard files of `kind` in `dir`, in name order.
+fn shard_files(dir: &Path, kind: &str) -> Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| Error::Io {
             path: dir.to_path_buf(),
@@ -739,11 +745,38 @@ pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
         })
         .collect();
     files.sort();
-    let mut out = Vec::new();
-    for f in files {
-        out.extend(read_shard(&f)?);
-    }
-    Ok(out)
+    Ok(files)
+}
+
+/// Loads every shard of `kind` ("light" or "transport") in `dir`, in name order.
+pub fn load_kind(dir: &Path, kind: &str) -> Result<Vec<SphericalMap>> {
+    Ok(load_kind_shards(dir, kind)?.0)
+}
+
+/// One shard file's place in a loaded list: how many maps it holds and a
+/// hash of its bytes (what cached latents and targets are keyed by).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub len: usize,
+    pub hash: u64,
+}
+
+/// [`load_kind`] with each shard's [`Shard`]; the files are read on every
+/// core.
+pub fn load_kind_shards(dir: &Path, kind: &str) -> Result<(Vec<SphericalMap>, Vec<Shard>)> {
+    use rayon::prelude::*;
+    let read: Vec<(Vec<SphericalMap>, u64)> = shard_files(dir, kind)?
+        .par_iter()
+        .map(|f| read_shard_hashed(f))
+        .collect::<Result<_>>()?;
+    let shards = read
+        .iter()
+        .map(|(m, h)| Shard {
+            len: m.len(),
+            hash: *h,
+        })
+        .collect();
+    Ok((read.into_iter().flat_map(|(m, _)| m).collect(), shards))
 }
 
 /// Brings lights as datasets store them (mean 1, see [`normalize_light`]) to

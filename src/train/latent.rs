@@ -11,7 +11,8 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 
-use super::data::Rng;
+use super::cache::{MatrixCache, key};
+use super::data::{Rng, Shard};
 use super::dense::{DenseInput, DenseLoss, DenseTrainer};
 use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
 use super::trainer::{LogPoint, TrainOptions};
@@ -130,13 +131,51 @@ pub fn with_light_features(z: &Tensor, maps: &[SphericalMap], spec: &MlpSpec) ->
 }
 
 /// Channel `c` of the maps as a (maps, texels) matrix.
-fn channel(maps: &[SphericalMap], c: usize, dev: &Device) -> Result<Tensor> {
-    let texels = maps[0].rgb.len();
-    let v: Vec<f32> = maps
-        .iter()
-        .flat_map(|m| m.rgb.iter().map(move |t| t[c]))
-        .collect();
-    Tensor::from_vec(v, (maps.len(), texels), dev)
+fn channel<'a>(
+    maps: impl ExactSizeIterator<Item = &'a SphericalMap> + Clone,
+    c: usize,
+    dev: &Device,
+) -> Result<Tensor> {
+    let count = maps.len();
+    let v: Vec<f32> = maps.flat_map(|m| m.rgb.iter().map(move |t| t[c])).collect();
+    let texels = v.len().checked_div(count).unwrap_or(0);
+    Tensor::from_vec(v, (count, texels), dev)
+}
+
+/// Per channel, the per-pixel side of the product table as a (pixels,
+/// texels) matrix: the maps of one list, or the texel-wise product of two
+/// (TPI's V·B).
+fn pixel_channels(per_pixel: &[&[SphericalMap]], dev: &Device) -> Result<Vec<Tensor>> {
+    (0..3)
+        .map(|c| {
+            let mut p = channel(per_pixel[0].iter(), c, dev)?;
+            for more in &per_pixel[1..] {
+                p = (p * channel(more.iter(), c, dev)?)?;
+            }
+            Ok(p)
+        })
+        .collect()
+}
+
+/// The targets of `lights` × the pixels of `pixels` (from
+/// [`pixel_channels`]), (lights · pixels, 3).
+fn light_products<'a>(
+    lights: impl ExactSizeIterator<Item = &'a SphericalMap> + Clone,
+    pixels: &[Tensor],
+    dev: &Device,
+) -> Result<Tensor> {
+    let Some(n) = lights.clone().next().map(|m| m.n) else {
+        return Tensor::zeros((0, 3), DType::F32, dev);
+    };
+    let dw = texel_solid_angle(n) as f64;
+    let mut cols = Vec::new();
+    for (c, p) in pixels.iter().enumerate() {
+        let l = channel(lights.clone(), c, dev)?;
+        // (lights, pixels) → flattened column.
+        let t = (l.matmul(&p.t()?)? * dw)?;
+        cols.push(t.flatten_all()?.unsqueeze(1)?);
+    }
+    Tensor::cat(&cols, 1)
 }
 
 /// The targets of every (light, pixel) pair, (lights · pixels, 3): the DPI
@@ -148,21 +187,106 @@ pub fn product_table(
     per_pixel: &[&[SphericalMap]],
     dev: &Device,
 ) -> Result<Tensor> {
-    let n = lights[0].n;
-    let dw = texel_solid_angle(n) as f64;
-    let mut cols = Vec::new();
-    for c in 0..3 {
-        let l = channel(lights, c, dev)?;
-        let mut p = channel(per_pixel[0], c, dev)?;
-        for more in &per_pixel[1..] {
-            p = (p * channel(more, c, dev)?)?;
-        }
-        // (lights, pixels) → flattened column.
-        let t = (l.matmul(&p.t()?)? * dw)?;
-        cols.push(t.flatten_all()?.unsqueeze(1)?);
-    }
-    Tensor::cat(&cols, 1)
+    light_products(lights.iter(), &pixel_channels(per_pixel, dev)?, dev)
 }
+
+/// What [`LatentData::cached`] keeps its latents and targets in, and the
+/// hashes of what they are computed from.
+pub struct CacheKeys<'a> {
+    pub cache: &'a MatrixCache,
+    /// Hash of the encoder file's bytes.
+    pub encoder: u64,
+    /// The lights' shards, in the lights' order.
+    pub lights: &'a [Shard],
+    /// Each per-pixel kind's name and shards, in the order of `per_pixel`.
+    pub per_pixel: &'a [(&'a str, Vec<Shard>)],
+}
+
+impl CacheKeys<'_> {
+    /// The key of a light shard's light rows (latent and features).
+    fn light_rows(&self, shard: u64, norm: LightNorm, light_sh: usize) -> u64 {
+        key(&[
+            b"light-rows",
+            &self.encoder.to_le_bytes(),
+            norm.as_str().as_bytes(),
+            &(light_sh as u64).to_le_bytes(),
+            &shard.to_le_bytes(),
+        ])
+    }
+
+    /// The key of a per-pixel shard's latents.
+    fn pixel_latents(&self, shard: u64) -> u64 {
+        key(&[
+            b"pixel-latents",
+            &self.encoder.to_le_bytes(),
+            &shard.to_le_bytes(),
+        ])
+    }
+
+    /// The key of a light shard's targets against every pixel (no encoder:
+    /// the targets are quadratures of the maps).
+    fn targets(&self, shard: u64, norm: LightNorm) -> u64 {
+        let mut parts: Vec<Vec<u8>> = vec![
+            b"targets".to_vec(),
+            norm.as_str().as_bytes().to_vec(),
+            shard.to_le_bytes().to_vec(),
+        ];
+        for (kind, shards) in self.per_pixel {
+            parts.push(kind.as_bytes().to_vec());
+            parts.push(shards.iter().flat_map(|s| s.hash.to_le_bytes()).collect());
+        }
+        key(&parts.iter().map(|p| &p[..]).collect::<Vec<_>>())
+    }
+
+    /// The key of the light rows of `count` mixtures of these lights drawn from `seed`.
+    fn mix_rows(&self, norm: LightNorm, light_sh: usize, count: usize, seed: u64) -> u64 {
+        let lights: Vec<u8> = self
+            .lights
+            .iter()
+            .flat_map(|s| s.hash.to_le_bytes())
+            .collect();
+        key(&[
+            b"mix-rows",
+            &self.encoder.to_le_bytes(),
+            norm.as_str().as_bytes(),
+            &(light_sh as u64).to_le_bytes(),
+            &(count as u64).to_le_bytes(),
+            &seed.to_le_bytes(),
+            &lights,
+        ])
+    }
+}
+
+/// Rows of `maps` (`cols` each) by `compute`: at once without a cache, else
+/// shard by shard through it (`key_of` a shard's hash).
+#[allow(clippy::too_many_arguments)]
+fn rows_by_shard(
+    cache: Option<(&MatrixCache, &[Shard])>,
+    what: &str,
+    key_of: impl Fn(u64) -> u64,
+    maps: &[SphericalMap],
+    cols: usize,
+    compute: impl Fn(&[SphericalMap]) -> Result<Tensor>,
+    dev: &Device,
+) -> Result<Tensor> {
+    let Some((cache, shards)) = cache else {
+        return compute(maps);
+    };
+    let mut all = Vec::with_capacity(maps.len() * cols);
+    let mut at = 0;
+    for s in shards {
+        let part = &maps[at..at + s.len];
+        all.extend(cache.get_or(what, key_of(s.hash), cols, || {
+            compute(part)?.flatten_all()?.to_vec1::<f32>()
+        })?);
+        at += s.len;
+    }
+    Tensor::from_vec(all, (maps.len(), cols), dev)
+}
+
+/// Lights whose targets are computed in one product per channel (bounds the
+/// light side's matrix to about 270 MB).
+const TARGET_CHUNK: usize = 4096;
 
 impl LatentData {
     /// Latents and targets of `lights` × `per_pixel`, plus `mixes` extra
@@ -180,10 +304,68 @@ impl LatentData {
         light_sh: usize,
         dev: &Device,
     ) -> Result<LatentData> {
+        Self::build(
+            enc, lights, per_pixel, mixes, seed, norm, light_sh, dev, None,
+        )
+    }
+
+    /// [`LatentData::new`] through a cache: every shard's latents and every
+    /// light shard's targets (and the mixtures' latents) are read from
+    /// `keys.cache` when a file of theirs is there and computed (then
+    /// written) when not. The same numbers as `new` up to the last bits of
+    /// the targets (their products are computed over other groups of lights).
+    #[allow(clippy::too_many_arguments)]
+    pub fn cached(
+        enc: &TrainConvNet,
+        lights: &[SphericalMap],
+        per_pixel: &[&[SphericalMap]],
+        mixes: usize,
+        seed: u64,
+        norm: LightNorm,
+        light_sh: usize,
+        dev: &Device,
+        keys: &CacheKeys,
+    ) -> Result<LatentData> {
+        let count = |s: &[Shard]| s.iter().map(|s| s.len).sum::<usize>();
+        if count(keys.lights) != lights.len()
+            || keys.per_pixel.len() != per_pixel.len()
+            || keys
+                .per_pixel
+                .iter()
+                .zip(per_pixel)
+                .any(|((_, s), m)| count(s) != m.len())
+        {
+            candle_core::bail!("the cache's shard lists do not add up to the maps");
+        }
+        Self::build(
+            enc,
+            lights,
+            per_pixel,
+            mixes,
+            seed,
+            norm,
+            light_sh,
+            dev,
+            Some(keys),
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        enc: &TrainConvNet,
+        lights: &[SphericalMap],
+        per_pixel: &[&[SphericalMap]],
+        mixes: usize,
+        seed: u64,
+        norm: LightNorm,
+        light_sh: usize,
+        dev: &Device,
+        keys: Option<&CacheKeys>,
+    ) -> Result<LatentData> {
         let features = LightFeatures::with_degree(light_sh, lights.first().map_or(1, |m| m.n));
-        let mut d = Self::plain(enc, lights, per_pixel, &features, dev)?;
+        let mut d = Self::plain(enc, lights, per_pixel, &features, norm, dev, keys)?;
         if mixes > 0 {
-            d.add_mixes(enc, lights, mixes, seed, norm, &features)?;
+            d.add_mixes(enc, lights, mixes, seed, norm, &features, keys)?;
         }
         Ok(d)
     }
@@ -194,6 +376,7 @@ impl LatentData {
     /// table. Only L' is encoded (its latent is not linear in the lights).
     /// The tint c (per channel, mean 1) and the weights are seeded; `norm`:
     /// how `lights` were normalised (see [`Mixture`]'s tint).
+    #[allow(clippy::too_many_arguments)]
     pub fn add_mixes(
         &mut self,
         enc: &TrainConvNet,
@@ -202,33 +385,48 @@ impl LatentData {
         seed: u64,
         norm: LightNorm,
         features: &LightFeatures,
+        keys: Option<&CacheKeys>,
     ) -> Result<()> {
         let dev = self.lights.device().clone();
         let mut rng = Rng::new(seed ^ 0x11C7_5EED);
         let base = self.n_lights;
-        let mut zs = vec![self.lights.clone()];
-        let mut ts = vec![self.targets.clone()];
-        let mut done = 0;
-        while done < count {
-            let k = (count - done).min(16);
-            let mix: Vec<Mixture> = (0..k)
-                .map(|_| Mixture::draw(&mut rng, base, norm))
-                .collect();
-            let maps: Vec<SphericalMap> = mix.iter().map(|x| x.map(lights)).collect();
-            zs.push(light_rows(enc, &maps, features, &dev)?);
-            for x in &mix {
-                let mut t = Tensor::zeros((self.n_pixels, 3), DType::F32, &dev)?;
-                for (&i, &w) in x.lights.iter().zip(&x.weights) {
-                    let r = self.targets.narrow(0, i * self.n_pixels, self.n_pixels)?;
-                    t = (t + (r * w as f64)?)?;
-                }
-                let tint = Tensor::from_vec(x.tint.to_vec(), (1, 3), &dev)?;
-                ts.push(t.broadcast_mul(&tint)?);
+        let mix: Vec<Mixture> = (0..count)
+            .map(|_| Mixture::draw(&mut rng, base, norm))
+            .collect();
+        // The mixed maps are made 16 at a time (bounds memory).
+        let encode = || -> Result<Tensor> {
+            let parts = mix
+                .chunks(16)
+                .map(|c| {
+                    let maps: Vec<SphericalMap> = c.iter().map(|x| x.map(lights)).collect();
+                    light_rows(enc, &maps, features, &dev)
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Tensor::cat(&parts, 0)
+        };
+        let rows = match keys {
+            None => encode()?,
+            Some(k) => {
+                let cols = self.lights.dim(1)?;
+                let key = k.mix_rows(norm, features.degree(), count, seed);
+                let v = k.cache.get_or("mix-rows", key, cols, || {
+                    encode()?.flatten_all()?.to_vec1::<f32>()
+                })?;
+                Tensor::from_vec(v, (count, cols), &dev)?
             }
-            self.mixes.extend(mix);
-            done += k;
+        };
+        let mut ts = vec![self.targets.clone()];
+        for x in &mix {
+            let mut t = Tensor::zeros((self.n_pixels, 3), DType::F32, &dev)?;
+            for (&i, &w) in x.lights.iter().zip(&x.weights) {
+                let r = self.targets.narrow(0, i * self.n_pixels, self.n_pixels)?;
+                t = (t + (r * w as f64)?)?;
+            }
+            let tint = Tensor::from_vec(x.tint.to_vec(), (1, 3), &dev)?;
+            ts.push(t.broadcast_mul(&tint)?);
         }
-        self.lights = Tensor::cat(&zs, 0)?;
+        self.mixes.extend(mix);
+        self.lights = Tensor::cat(&[self.lights.clone(), rows], 0)?;
         self.targets = Tensor::cat(&ts, 0)?;
         self.n_lights = base + count;
         Ok(())
@@ -239,7 +437,9 @@ impl LatentData {
         lights: &[SphericalMap],
         per_pixel: &[&[SphericalMap]],
         features: &LightFeatures,
+        norm: LightNorm,
         dev: &Device,
+        keys: Option<&CacheKeys>,
     ) -> Result<LatentData> {
         let n_pixels = per_pixel.first().map_or(0, |l| l.len());
         if lights.is_empty() || n_pixels == 0 || per_pixel.iter().any(|l| l.len() != n_pixels) {
@@ -249,17 +449,106 @@ impl LatentData {
                 per_pixel.iter().map(|l| l.len()).collect::<Vec<_>>()
             );
         }
+        let latent = enc.spec.output_width();
+        let light_sh = features.degree();
+        let light_cache = keys.map(|k| (k.cache, k.lights));
+        let light_rows = rows_by_shard(
+            light_cache,
+            "light-rows",
+            |h| keys.map_or(0, |k| k.light_rows(h, norm, light_sh)),
+            lights,
+            latent + features.width(),
+            |m| light_rows(enc, m, features, dev),
+            dev,
+        )?;
+        let pixels = per_pixel
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                rows_by_shard(
+                    keys.map(|k| (k.cache, &k.per_pixel[i].1[..])),
+                    "pixel-latents",
+                    |h| keys.map_or(0, |k| k.pixel_latents(h)),
+                    l,
+                    latent,
+                    |m| encode_all(enc, m, dev),
+                    dev,
+                )
+            })
+            .collect::<Result<_>>()?;
+        let targets = match keys {
+            None => product_table(lights, per_pixel, dev)?,
+            Some(k) => Self::cached_targets(k, lights, per_pixel, norm, dev)?,
+        };
         Ok(LatentData {
-            lights: light_rows(enc, lights, features, dev)?,
-            pixels: per_pixel
-                .iter()
-                .map(|l| encode_all(enc, l, dev))
-                .collect::<Result<_>>()?,
-            targets: product_table(lights, per_pixel, dev)?,
+            lights: light_rows,
+            pixels,
+            targets,
             n_lights: lights.len(),
             n_pixels,
             mixes: Vec::new(),
         })
+    }
+
+    /// The target table shard by shard through the cache: the shards found
+    /// are read, the others computed together (in products of up to
+    /// [`TARGET_CHUNK`] lights) and written.
+    fn cached_targets(
+        k: &CacheKeys,
+        lights: &[SphericalMap],
+        per_pixel: &[&[SphericalMap]],
+        norm: LightNorm,
+        dev: &Device,
+    ) -> Result<Tensor> {
+        let np = per_pixel[0].len();
+        let cols = 3;
+        let mut parts: Vec<Option<Vec<f32>>> = Vec::with_capacity(k.lights.len());
+        let mut missing = Vec::new();
+        let mut at = 0;
+        for (i, s) in k.lights.iter().enumerate() {
+            let key = k.targets(s.hash, norm);
+            let got = k.cache.read("targets", key, cols);
+            if got.is_none() {
+                missing.push((i, at, key));
+            }
+            parts.push(got);
+            at += s.len;
+        }
+        let hits = k.lights.len() - missing.len();
+        if !missing.is_empty() {
+            let px = pixel_channels(per_pixel, dev)?;
+            let mut start = 0;
+            while start < missing.len() {
+                // Shards while their lights fit the chunk (at least one).
+                let mut end = start + 1;
+                let mut n = k.lights[missing[start].0].len;
+                while end < missing.len() && n + k.lights[missing[end].0].len <= TARGET_CHUNK {
+                    n += k.lights[missing[end].0].len;
+                    end += 1;
+                }
+                let group = &missing[start..end];
+                let maps = group
+                    .iter()
+                    .flat_map(|&(i, at, _)| &lights[at..at + k.lights[i].len]);
+                let t: Vec<f32> = light_products(maps.collect::<Vec<_>>().into_iter(), &px, dev)?
+                    .flatten_all()?
+                    .to_vec1()?;
+                let mut off = 0;
+                for &(i, _, key) in group {
+                    let len = k.lights[i].len * np * cols;
+                    let v = t[off..off + len].to_vec();
+                    k.cache
+                        .write("targets", key, cols, &v)
+                        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                    parts[i] = Some(v);
+                    off += len;
+                }
+                start = end;
+            }
+        }
+        k.cache.count(hits, missing.len());
+        let all: Vec<f32> = parts.into_iter().flatten().flatten().collect();
+        Tensor::from_vec(all, (lights.len() * np, cols), dev)
     }
 
     /// The head's input rows and the targets of pairs (`li[k]`, `pi[k]`).

@@ -3,6 +3,7 @@
 //! import from) the same [`MlpWeights`](crate::nn::MlpWeights) / [`ConvWeights`](crate::nn::ConvWeights) the kernels and the
 //! scalar reference read, so a trained model runs unchanged on the device.
 
+pub mod cache;
 pub mod curve;
 pub mod data;
 pub mod dense;

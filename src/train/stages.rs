@@ -17,9 +17,10 @@ use std::time::Instant;
 
 use candle_core::Device;
 
-use super::data::{apply_light_norm, load_kind};
+use super::cache::MatrixCache;
+use super::data::{Shard, apply_light_norm, load_kind, load_kind_shards};
 use super::json_num;
-use super::latent::{LatentData, train_head};
+use super::latent::{CacheKeys, LatentData, train_head};
 use super::model::HeadLoss;
 use super::trainer::{
     App, LogPoint, ProductModel, TrainOptions, rotation_error, train_product, train_rotation,
@@ -66,23 +67,48 @@ pub fn load_maps(
     kinds: &[&str],
     n: usize,
 ) -> Result<(Vec<SphericalMap>, Vec<Vec<SphericalMap>>)> {
+    let m = load_shards(dir, extra, kinds, n)?;
+    Ok((m.lights, m.per_pixel))
+}
+
+/// Maps as [`load_maps`] reads them, with the shards they came from.
+pub struct LoadedMaps {
+    pub lights: Vec<SphericalMap>,
+    pub light_shards: Vec<Shard>,
+    /// Per kind of `kinds`.
+    pub per_pixel: Vec<Vec<SphericalMap>>,
+    pub pixel_shards: Vec<Vec<Shard>>,
+}
+
+/// [`load_maps`] with every map's shard.
+pub fn load_shards(
+    dir: &Path,
+    extra: Option<&Path>,
+    kinds: &[&str],
+    n: usize,
+) -> Result<LoadedMaps> {
     let bad = |d: &Path, why: String| Error::BadFile {
         path: d.to_path_buf(),
         why,
     };
-    let mut lights = load_kind(dir, "light")?;
+    let (mut lights, mut light_shards) = load_kind_shards(dir, "light")?;
     if let Some(e) = extra {
-        let more = load_kind(e, "light")?;
+        let (more, shards) = load_kind_shards(e, "light")?;
         if more.is_empty() {
             return Err(bad(e, "no light shards".into()));
         }
         lights.extend(more);
+        light_shards.extend(shards);
     }
-    let pp: Vec<_> = kinds
+    let (per_pixel, pixel_shards): (Vec<_>, Vec<_>) = kinds
         .iter()
-        .map(|k| load_kind(dir, k))
-        .collect::<Result<_>>()?;
-    for (what, m) in std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&pp)) {
+        .map(|k| load_kind_shards(dir, k))
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
+    for (what, m) in
+        std::iter::once(("light", &lights)).chain(kinds.iter().copied().zip(&per_pixel))
+    {
         if m.is_empty() {
             return Err(bad(dir, format!("no {what} shards")));
         }
@@ -93,7 +119,12 @@ pub fn load_maps(
             ));
         }
     }
-    Ok((lights, pp))
+    Ok(LoadedMaps {
+        lights,
+        light_shards,
+        per_pixel,
+        pixel_shards,
+    })
 }
 
 /// The light rule of a stage on a fixed encoder: the encoder file's
@@ -172,6 +203,9 @@ pub struct StageData {
     pub validation: usize,
     /// Seconds spent loading (and for a head stage, encoding) the data.
     pub load_s: f64,
+    /// A head stage's cached matrices (latents of a shard, targets of a
+    /// light shard): (read back, computed); None without a cache.
+    pub cached: Option<(usize, usize)>,
 }
 
 /// The joint stage: encoder, decoder and `app`'s head trained together on
@@ -203,6 +237,7 @@ pub fn joint_stage(
         pixels: pp[0].len(),
         validation: vp.iter().map(|v| v.len()).fold(vl.len(), usize::min),
         load_s: t0.elapsed().as_secs_f64(),
+        cached: None,
     });
     let out = &o.out;
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
@@ -310,6 +345,9 @@ pub struct HeadStage<'a> {
     /// head's sums to the targets' on training pairs, folded into its last
     /// layer (see [`GAIN_PAIRS`]).
     pub channel_gains: bool,
+    /// A folder for the latents and targets computed from the data
+    /// ([`MatrixCache`]; None: computed every time, nothing written).
+    pub cache: Option<&'a Path>,
 }
 
 /// Training pairs the channel gains of [`HeadStage::channel_gains`] are
@@ -345,12 +383,28 @@ pub fn head_stage(
         None => MlpWeights::random(hs, o.seed),
     };
     let t0 = Instant::now();
+    let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
+    let cache = s.cache.map(MatrixCache::new);
     let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> Result<LatentData> {
-        let (mut lights, pp) = load_maps(dir, extra, kinds, spec.encoder.map_size)?;
-        apply_light_norm(&mut lights, norm);
-        let refs: Vec<&[_]> = pp.iter().map(|v| &v[..]).collect();
-        LatentData::new(&enc, &lights, &refs, mixes, o.seed, norm, hs.light_sh, &dev)
-            .map_err(tr("encoding the data"))
+        let mut m = load_shards(dir, extra, kinds, spec.encoder.map_size)?;
+        apply_light_norm(&mut m.lights, norm);
+        let refs: Vec<&[_]> = m.per_pixel.iter().map(|v| &v[..]).collect();
+        let (lights, seed, sh) = (&m.lights, o.seed, hs.light_sh);
+        match &cache {
+            None => LatentData::new(&enc, lights, &refs, mixes, seed, norm, sh, &dev),
+            Some(cache) => {
+                let per_pixel: Vec<(&str, Vec<Shard>)> =
+                    kinds.iter().copied().zip(m.pixel_shards.clone()).collect();
+                let keys = CacheKeys {
+                    cache,
+                    encoder: crate::hash::fnv1a_words(&encoder_bytes),
+                    lights: &m.light_shards,
+                    per_pixel: &per_pixel,
+                };
+                LatentData::cached(&enc, lights, &refs, mixes, seed, norm, sh, &dev, &keys)
+            }
+        }
+        .map_err(tr("encoding the data"))
     };
     let train = load(s.data, s.extra_lights, s.mixes)?;
     let vald = load(s.val, None, 0)?;
@@ -359,6 +413,7 @@ pub fn head_stage(
         pixels: train.n_pixels,
         validation: vald.n_lights * vald.n_pixels,
         load_s: t0.elapsed().as_secs_f64(),
+        cached: cache.as_ref().map(MatrixCache::counts),
     });
     let out = &o.out;
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
@@ -408,7 +463,6 @@ pub fn head_stage(
         _ => vald.error(&net).map_err(tr("validation"))?,
     };
     let last_loss = log.last().map_or(f32::NAN, |p| p.loss);
-    let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
     let mp = out.join(format!("{name}-manifest.json"));
     std::fs::write(
         &mp,

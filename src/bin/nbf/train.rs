@@ -130,6 +130,15 @@ pub struct TrainArgs {
     /// the μ-law L1 (which barely sees a small sun); 0 leaves the loss as it was.
     #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub energy: f32,
+    /// With --encoder (dpi/tpi): folder of the latents and targets computed from the
+    /// data, per shard, so that a later pass (or the other head on the same lights)
+    /// reads them back (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else
+    /// ~/.cache/nbf; a 20,480-light pass writes about 1.2 GB).
+    #[arg(long)]
+    pub cache: Option<std::path::PathBuf>,
+    /// With --encoder: compute the latents and targets again; write no cache.
+    #[arg(long)]
+    pub no_cache: bool,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -213,8 +222,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         light_norm,
         light_sh,
         energy,
+        cache,
+        no_cache,
         quiet,
     } = a;
+    let cache = (!no_cache).then(|| cache.unwrap_or_else(nbf::precompute::default_cache_dir));
     {
         let t = TrainOptionsCli {
             steps,
@@ -254,6 +266,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 &out,
                 enc,
                 init.as_deref(),
+                cache.as_deref(),
                 app,
                 t,
                 quiet,

@@ -241,6 +241,7 @@ pub fn train_latent(
     out: &Path,
     encoder: &Path,
     init: Option<&Path>,
+    cache: Option<&Path>,
     app: App,
     t: TrainOptionsCli,
     quiet: bool,
@@ -264,6 +265,7 @@ pub fn train_latent(
         light_norm: t.light_norm,
         lr_decay: t.lr_decay,
         channel_gains: t.channel_gains,
+        cache,
     };
     let r = stages::head_stage(
         &spec,
@@ -277,7 +279,13 @@ pub fn train_latent(
                 d.pixels,
                 d.validation,
                 d.load_s
-            )
+            );
+            if let (Some((read, computed)), Some(dir)) = (d.cached, cache) {
+                println!(
+                    "  cache {}: {read} matrices read back, {computed} computed",
+                    dir.display()
+                );
+            }
         },
         head_progress(&bar, name, false),
     )?;
