@@ -8,6 +8,11 @@
 #
 #   bash scripts/train-models.sh            # the shipped run
 #   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
+#   NBF_BIN=path/to/nbf bash scripts/train-models.sh  # a binary built already
+#
+# The head passes keep their latents and targets in nbf's cache folder
+# ($NBF_CACHE_DIR, else ~/.cache/nbf; about 3 GB), so a pass reads back what
+# an earlier one computed from the same encoder and shards.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -22,8 +27,12 @@ TPI_STEPS3=${TPI_STEPS3:-24000}
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
-cargo build --release --features train
-nbf=target/release/nbf
+if [ -n "${NBF_BIN:-}" ]; then
+  nbf=$NBF_BIN
+else
+  cargo build --release --features train
+  nbf=target/release/nbf
+fi
 [ -f "$D/train/manifest.json" ] || $nbf dataset --out "$D/train" --lights 1024 --transport 4096 --seed 1
 [ -f "$D/lights/manifest.json" ] || $nbf dataset --out "$D/lights" --lights 4096 --transport 0 --seed 3
 # The same stream as lights/ (its first 4,096 lights are those), five times
