@@ -469,10 +469,11 @@ fn latent_tables_through_the_cache_equal_the_uncached_ones() {
     };
     let norm = LightNorm::PerChannel;
     let plain = LatentData::new(&enc, &lights, &maps, 6, 9, norm, 2, &dev).unwrap();
-    let first = LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys).unwrap();
+    let first = LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, Some(&keys)).unwrap();
     // Light rows 2 shards, pixel latents 3 shards, targets 2, mixtures 1.
     assert_eq!(cache.counts(), (0, 8));
-    let second = LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys).unwrap();
+    let second =
+        LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, Some(&keys)).unwrap();
     assert_eq!(cache.counts(), (8, 8));
     assert!(rows(&plain) == rows(&first), "first cached build differs");
     assert!(rows(&plain) == rows(&second), "read-back build differs");
@@ -484,12 +485,12 @@ fn latent_tables_through_the_cache_equal_the_uncached_ones() {
         lights: &changed,
         ..keys
     };
-    LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &keys2).unwrap();
+    LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, Some(&keys2)).unwrap();
     assert_eq!(cache.counts(), (8 + 5, 8 + 3));
     let short = [shard(3, 11), shard(3, 12)];
     let bad = CacheKeys {
         lights: &short,
         ..keys2
     };
-    assert!(LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, &bad).is_err());
+    assert!(LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, Some(&bad)).is_err());
 }

@@ -304,16 +304,18 @@ impl LatentData {
         light_sh: usize,
         dev: &Device,
     ) -> Result<LatentData> {
-        Self::build(
+        Self::cached(
             enc, lights, per_pixel, mixes, seed, norm, light_sh, dev, None,
         )
     }
 
-    /// [`LatentData::new`] through a cache: every shard's latents and every
-    /// light shard's targets (and the mixtures' latents) are read from
-    /// `keys.cache` when a file of theirs is there and computed (then
-    /// written) when not. The same numbers as `new` up to the last bits of
-    /// the targets (their products are computed over other groups of lights).
+    /// [`LatentData::new`] through a cache (when `keys` is Some): every
+    /// shard's latents and every light shard's targets (and the mixtures'
+    /// latents) are read from `keys.cache` when a file of theirs is there
+    /// and computed (then written) when not. The same numbers as `new`: the
+    /// light shards missing from the cache have their targets computed in
+    /// other groups than `new`'s one product, which gemm sums alike (bit for
+    /// bit in tests/train_smoke.rs and in a 13,312-light pass).
     #[allow(clippy::too_many_arguments)]
     pub fn cached(
         enc: &TrainConvNet,
@@ -324,44 +326,19 @@ impl LatentData {
         norm: LightNorm,
         light_sh: usize,
         dev: &Device,
-        keys: &CacheKeys,
+        keys: Option<&CacheKeys>,
     ) -> Result<LatentData> {
         let count = |s: &[Shard]| s.iter().map(|s| s.len).sum::<usize>();
-        if count(keys.lights) != lights.len()
-            || keys.per_pixel.len() != per_pixel.len()
-            || keys
-                .per_pixel
-                .iter()
-                .zip(per_pixel)
-                .any(|((_, s), m)| count(s) != m.len())
+        if let Some(k) = keys
+            && (count(k.lights) != lights.len()
+                || k.per_pixel.len() != per_pixel.len()
+                || k.per_pixel
+                    .iter()
+                    .zip(per_pixel)
+                    .any(|((_, s), m)| count(s) != m.len()))
         {
             candle_core::bail!("the cache's shard lists do not add up to the maps");
         }
-        Self::build(
-            enc,
-            lights,
-            per_pixel,
-            mixes,
-            seed,
-            norm,
-            light_sh,
-            dev,
-            Some(keys),
-        )
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn build(
-        enc: &TrainConvNet,
-        lights: &[SphericalMap],
-        per_pixel: &[&[SphericalMap]],
-        mixes: usize,
-        seed: u64,
-        norm: LightNorm,
-        light_sh: usize,
-        dev: &Device,
-        keys: Option<&CacheKeys>,
-    ) -> Result<LatentData> {
         let features = LightFeatures::with_degree(light_sh, lights.first().map_or(1, |m| m.n));
         let mut d = Self::plain(enc, lights, per_pixel, &features, norm, dev, keys)?;
         if mixes > 0 {

@@ -401,7 +401,17 @@ pub fn head_stage(
                     lights: &m.light_shards,
                     per_pixel: &per_pixel,
                 };
-                LatentData::cached(&enc, lights, &refs, mixes, seed, norm, sh, &dev, &keys)
+                LatentData::cached(
+                    &enc,
+                    lights,
+                    &refs,
+                    mixes,
+                    seed,
+                    norm,
+                    sh,
+                    &dev,
+                    Some(&keys),
+                )
             }
         }
         .map_err(tr("encoding the data"))
