@@ -384,6 +384,7 @@ pub fn head_stage(
     };
     let t0 = Instant::now();
     let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
+    let encoder_key = crate::hash::fnv1a_words(&encoder_bytes);
     let cache = s.cache.map(MatrixCache::new);
     let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> Result<LatentData> {
         let mut m = load_shards(dir, extra, kinds, spec.encoder.map_size)?;
@@ -397,7 +398,7 @@ pub fn head_stage(
                     kinds.iter().copied().zip(m.pixel_shards.clone()).collect();
                 let keys = CacheKeys {
                     cache,
-                    encoder: crate::hash::fnv1a_words(&encoder_bytes),
+                    encoder: encoder_key,
                     lights: &m.light_shards,
                     per_pixel: &per_pixel,
                 };
