@@ -1,16 +1,19 @@
 //! The graph-free joint stage (encoder, decoder, head; feature `train`)
 //! against the candle graph of the same stage and its AdamW: the same
 //! losses, the same gradient of every parameter, the same parameters after
-//! steps, for DPI and TPI heads on a small odd-channel spec; its checkpoint
-//! resumes in the candle layout.
+//! steps, for DPI and TPI heads on a small odd-channel spec and for the
+//! shared stage (both heads on one encoder); its checkpoint resumes in the
+//! candle layout.
 #![cfg(feature = "train")]
 
 use candle_core::Device;
+use nbf::nn::MlpWeights;
 use nbf::sphere::octahedral::SphericalMap;
+use nbf::train::TrainMlp;
 use nbf::train::data::Rng;
 use nbf::train::joint::JointTrainer;
 use nbf::train::trainer::{
-    AdamW, App, Pairs, ProductModel, load_checkpoint, losses, make_batch, small_spec,
+    AdamW, App, Pairs, ProductModel, load_checkpoint, losses, make_batch, shared_losses, small_spec,
 };
 
 /// Largest |a − b| over the largest |b| (a scale-free distance).
@@ -139,6 +142,169 @@ fn joint_tpi_matches_candle() {
 #[test]
 fn joint_diagonal_pairs_match_candle() {
     check(App::Dpi, 4, Pairs::Diagonal, 13);
+}
+
+/// The shared stage (a TPI head beside the DPI head, the encoder on
+/// transport, visibility and BRDF maps) against its candle graph
+/// ([`shared_losses`]): losses, every gradient, parameters after steps.
+#[test]
+fn shared_stage_matches_candle() {
+    let dev = Device::Cpu;
+    let mut spec = small_spec(16, 5);
+    spec.encoder.layers[1].cout = 7;
+    spec.encoder.layers[2].cin = 7;
+    spec.decoder.layers[0].cout = 7;
+    spec.decoder.layers[1].cin = 7;
+    let seed = 21;
+    let mut rng = Rng::new(seed);
+    let lights = maps(&mut rng, 6, 16, true);
+    let pp: Vec<Vec<SphericalMap>> = (0..3).map(|_| maps(&mut rng, 5, 16, false)).collect();
+    let pp_refs: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, App::Dpi, seed, &dev).unwrap();
+    let tpi_w = MlpWeights::random(&spec.tpi, seed + 3);
+    let tpi = TrainMlp::from_weights(&spec.tpi, &tpi_w, &dev).unwrap();
+    let mut vars = model.vars();
+    vars.extend(tpi.vars());
+    let mut opt = AdamW::new(&vars, 2e-3).unwrap();
+    let mut ours = JointTrainer::from_model(&model, 2e-3).unwrap();
+    ours.add_tpi_head(&tpi_w, 2e-3).unwrap();
+    // A DPI batch (one per-pixel list) is refused by the shared stage.
+    let dpi_only = make_batch(&lights, &pp_refs[..1], &[0], &[0], Pairs::All, &dev).unwrap();
+    assert!(ours.forward(&dpi_only).is_err());
+    for step in 0..3 {
+        let li: Vec<usize> = (0..3).map(|_| rng.below(lights.len())).collect();
+        let pi: Vec<usize> = (0..3).map(|_| rng.below(5)).collect();
+        let b = make_batch(&lights, &pp_refs, &li, &pi, Pairs::All, &dev).unwrap();
+        let (total, l_ed, l_dpi, l_tpi) = shared_losses(&model, &tpi, &b).unwrap();
+        let grads = total.backward().unwrap();
+        let got = ours.forward(&b).unwrap();
+        ours.backward().unwrap();
+        let want = [total, l_ed, l_dpi, l_tpi].map(|t| t.to_scalar::<f32>().unwrap());
+        for (g, w) in [got.total, got.l_ed, got.l_head, got.l_tpi]
+            .iter()
+            .zip(want)
+        {
+            assert!(
+                (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
+                "shared step {step}: loss {g} vs candle {w}"
+            );
+        }
+        assert!(got.l_tpi > 0.0);
+        let side = ours.tpi.as_ref().unwrap();
+        let ours_grads: Vec<&[f32]> = ours
+            .encoder
+            .gradients()
+            .iter()
+            .chain(ours.decoder.gradients())
+            .chain(ours.net.gradients())
+            .chain(side.net.gradients())
+            .flat_map(|(w, b)| [&w[..], &b[..]])
+            .collect();
+        assert_eq!(ours_grads.len(), vars.len());
+        for (i, (v, g)) in vars.iter().zip(&ours_grads).enumerate() {
+            let want: Vec<f32> = grads
+                .get(v.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let d = rel_dist(g, &want);
+            assert!(
+                d <= TOL,
+                "shared step {step}: parameter {i}: gradient off by {d}"
+            );
+        }
+        opt.update(&vars, &grads).unwrap();
+        ours.update();
+    }
+    let side = ours.tpi.as_ref().unwrap().net.export();
+    let want: Vec<f32> = tpi
+        .vars()
+        .iter()
+        .flat_map(|v| {
+            v.as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        })
+        .collect();
+    let got: Vec<f32> = side
+        .layers
+        .iter()
+        .flat_map(|(w, b)| w.iter().chain(b).copied())
+        .collect();
+    let d = rel_dist(&got, &want);
+    assert!(d <= TOL, "shared: the TPI head after 3 steps off by {d}");
+    let enc = ours.to_model().unwrap();
+    for (i, (a, b)) in enc.vars().iter().zip(&model.vars()).enumerate() {
+        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let d = rel_dist(&a, &b);
+        assert!(d <= TOL, "shared: parameter {i} after 3 steps off by {d}");
+    }
+}
+
+/// The shared stage's checkpoint: saved and loaded with the TPI head's
+/// parameters, moments and own step; a DPI stage's checkpoint loads into a
+/// shared trainer and leaves its TPI head as it was, at step 0.
+#[test]
+fn shared_checkpoint_resumes_and_continues_a_dpi_stage() {
+    let dev = Device::Cpu;
+    let spec = small_spec(16, 4);
+    let mut rng = Rng::new(8);
+    let lights = maps(&mut rng, 4, 16, true);
+    let pp: Vec<Vec<SphericalMap>> = (0..3).map(|_| maps(&mut rng, 4, 16, false)).collect();
+    let all: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, App::Dpi, 3, &dev).unwrap();
+    let tpi_w = MlpWeights::random(&spec.tpi, 6);
+    let dir = std::env::temp_dir().join(format!("nbf-shared-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+
+    // Two DPI steps, saved; loaded into a shared trainer.
+    let mut dpi = JointTrainer::from_model(&model, 1e-3).unwrap();
+    for _ in 0..2 {
+        let b = make_batch(&lights, &all[..1], &[0, 1], &[2, 3], Pairs::All, &dev).unwrap();
+        dpi.train_step(&b).unwrap();
+    }
+    let dpi_path = dir.join("dpi.safetensors");
+    dpi.save(&dpi_path, 77).unwrap();
+    let mut shared = JointTrainer::from_model(&model, 1e-3).unwrap();
+    shared.add_tpi_head(&tpi_w, 1e-3).unwrap();
+    assert_eq!(shared.load(&dpi_path).unwrap(), 77);
+    assert_eq!(shared.step(), 2);
+    assert_eq!(shared.tpi.as_ref().unwrap().net.step, 0);
+    assert_eq!(
+        shared.tpi.as_ref().unwrap().net.export().layers,
+        tpi_w.layers
+    );
+    assert_eq!(shared.encoder.export().layers, dpi.encoder.export().layers);
+
+    // A shared step, saved; a fresh shared trainer resumes bit for bit.
+    let b = make_batch(&lights, &all, &[1, 2], &[0, 3], Pairs::All, &dev).unwrap();
+    shared.train_step(&b).unwrap();
+    let path = dir.join("shared.safetensors");
+    shared.save(&path, 78).unwrap();
+    let mut back = JointTrainer::from_model(&model, 1e-3).unwrap();
+    back.add_tpi_head(&MlpWeights::random(&spec.tpi, 99), 1e-3)
+        .unwrap();
+    assert_eq!(back.load(&path).unwrap(), 78);
+    assert_eq!(back.step(), 3);
+    assert_eq!(back.tpi.as_ref().unwrap().net.step, 1);
+    let b = make_batch(&lights, &all, &[3, 0], &[1, 2], Pairs::All, &dev).unwrap();
+    let l1 = shared.train_step(&b).unwrap();
+    let l2 = back.train_step(&b).unwrap();
+    assert_eq!(l1, l2);
+    assert_eq!(
+        shared.tpi.as_ref().unwrap().net.export().layers,
+        back.tpi.as_ref().unwrap().net.export().layers
+    );
+    // A shared checkpoint does not load into a DPI-only trainer's state
+    // count by mistake: its fourth state number is refused there.
+    let mut plain = JointTrainer::from_model(&model, 1e-3).unwrap();
+    assert!(plain.load(&path).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -28,9 +28,10 @@ fn loss_falls_and_resume_is_exact() {
         out: dir.path().join("run"),
         pairs: Pairs::All,
         energy: 0.0,
+        with_tpi: false,
     };
     let t0 = std::time::Instant::now();
-    let (model, log, _) = train_product(
+    let (model, log, _, _) = train_product(
         &spec,
         App::Dpi,
         (&lights, &[&transports[..]]),
@@ -91,7 +92,7 @@ fn loss_falls_and_resume_is_exact() {
     )
     .unwrap();
     let o3 = TrainOptions { steps: 300, ..o2 };
-    let (_, rest, step) = train_product(
+    let (_, rest, step, _) = train_product(
         &spec,
         App::Dpi,
         (&lights, &[&transports[..]]),
@@ -137,10 +138,11 @@ fn tpi_loss_falls() {
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
         energy: 0.0,
+        with_tpi: false,
     };
     let pp = [&px[0][..], &px[1][..]];
     let vp = [&px[0][..8], &px[1][..8]];
-    let (_, log, _) = train_product(
+    let (_, log, _, _) = train_product(
         &small_spec(n, 8),
         App::Tpi,
         (&lights, &pp),
@@ -178,6 +180,7 @@ fn rotation_loss_falls() {
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
         energy: 0.0,
+        with_tpi: false,
     };
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
     let mean = |s: &[nbf::train::trainer::LogPoint]| {
@@ -346,6 +349,7 @@ fn latent_head_loss_falls() {
         out: dir.path().to_path_buf(),
         pairs: Pairs::All,
         energy: 0.0,
+        with_tpi: false,
     };
     // A head reading light features (bands 1-2) beside the latent.
     let hs = spec.dpi.with_light_sh(2);

@@ -121,6 +121,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<LogPoint>> {
                 l_ed: f[2].parse().unwrap_or(f32::NAN),
                 l_dpi: f[3].parse().unwrap_or(f32::NAN),
                 val_dpi: f[4].parse().unwrap_or(f32::NAN),
+                val_tpi: f32::NAN,
             })
         })
         .fold(Vec::<LogPoint>::new(), |mut v, p| {

@@ -1,6 +1,6 @@
 //! The joint stage (encoder, decoder and the DPI or TPI head, loss
-//! 0.05·L_ED + L_head as [`super::trainer`] states it) without a tensor
-//! graph: [`DenseConvNet`] for the encoder and the decoder,
+//! 0.05·L_ED + L_head as [`super::trainer`] states it; the shared stage a
+//! TPI head beside the DPI head, + L_TPI) without a tensor graph: [`DenseConvNet`] for the encoder and the decoder,
 //! [`DenseTrainer`] for the head, the latents' gradient summed from the
 //! decoder's and the head's.
 //!
@@ -24,7 +24,23 @@ use super::trainer::{App, Batch, ProductModel};
 use super::{TrainConvNet, TrainMlp};
 use crate::nn::{ConvWeights, MlpWeights, NetSpec};
 
-/// The three networks of the joint stage and the buffers of a step.
+/// The shared stage's TPI head beside the joint stage's DPI head: its
+/// trainer and the buffers of a step. It reads the batch's lights (group
+/// 0) and its pixels' visibility and BRDF maps (groups 2 and 3).
+pub struct SideHead {
+    pub net: DenseTrainer,
+    rest: Vec<f32>,
+    d_first: Vec<f32>,
+    d_rest: Vec<f32>,
+    target: Vec<f32>,
+    d_out: Vec<f32>,
+}
+
+/// The batch groups the side head reads per pixel.
+const SIDE_GROUPS: [usize; 2] = [2, 3];
+
+/// The three networks of the joint stage (four with the shared stage's
+/// TPI head) and the buffers of a step.
 pub struct JointTrainer {
     pub spec: NetSpec,
     pub head: App,
@@ -34,6 +50,9 @@ pub struct JointTrainer {
     /// Weight of the pooled linear-energy term of the representation loss
     /// ([`pooled_energy`]; 0: off, the candle graph's loss).
     pub energy: f32,
+    /// The shared stage's TPI head ([`JointTrainer::add_tpi_head`]): the
+    /// encoder then sees transport, visibility and BRDF maps.
+    pub tpi: Option<SideHead>,
     maps: Vec<f32>,
     d_rec: Vec<f32>,
     z: Vec<f32>,
@@ -59,6 +78,8 @@ pub struct JointLosses {
     pub l_head: f32,
     /// The pooled linear-energy term before its weight (0 when off).
     pub l_energy: f32,
+    /// The shared stage's L_TPI (0 without its TPI head).
+    pub l_tpi: f32,
 }
 
 fn flat(t: &Tensor) -> crate::Result<Vec<f32>> {
@@ -92,6 +113,7 @@ impl JointTrainer {
             decoder: DenseConvNet::from_weights(&spec.decoder, decoder, lr)?,
             net: DenseTrainer::from_weights(hs, net, lr)?,
             energy: 0.0,
+            tpi: None,
             maps: Vec::new(),
             d_rec: Vec::new(),
             z: Vec::new(),
@@ -138,6 +160,27 @@ impl JointTrainer {
         })
     }
 
+    /// Adds the shared stage's TPI head at these weights (AdamW moments
+    /// zero, its own step 0): batches then carry transport, visibility and
+    /// BRDF maps, and the loss is 0.05·L_ED + L_DPI + L_TPI.
+    pub fn add_tpi_head(&mut self, w: &MlpWeights, lr: f64) -> crate::Result<()> {
+        if self.head != App::Dpi {
+            return Err(crate::Error::arg(
+                "joint trainer",
+                "the shared stage's TPI head goes beside a DPI head",
+            ));
+        }
+        self.tpi = Some(SideHead {
+            net: DenseTrainer::from_weights(&self.spec.tpi, w, lr)?,
+            rest: Vec::new(),
+            d_first: Vec::new(),
+            d_rest: Vec::new(),
+            target: Vec::new(),
+            d_out: Vec::new(),
+        });
+        Ok(())
+    }
+
     pub fn step(&self) -> usize {
         self.net.step
     }
@@ -146,16 +189,33 @@ impl JointTrainer {
         self.encoder.lr = lr;
         self.decoder.lr = lr;
         self.net.lr = lr;
+        if let Some(h) = &mut self.tpi {
+            h.net.lr = lr;
+        }
+    }
+
+    /// The batch groups the main head reads per pixel.
+    fn main_groups(&self) -> std::ops::RangeInclusive<usize> {
+        1..=self.head.kinds().len()
     }
 
     /// The forward pass of one batch: the losses, and their gradients at
     /// the outputs kept for [`JointTrainer::backward`].
     pub fn forward(&mut self, b: &Batch) -> crate::Result<JointLosses> {
         let groups = b.groups.len();
-        if groups != 1 + self.head.kinds().len() {
+        let side = if self.tpi.is_some() { 2 } else { 0 };
+        if groups != 1 + self.head.kinds().len() + side || (side > 0) != b.tpi_target.is_some() {
             return Err(crate::Error::arg(
                 "joint trainer",
-                format!("a batch of {groups} map groups for a {:?} head", self.head),
+                format!(
+                    "a batch of {groups} map groups for a {:?} head{}",
+                    self.head,
+                    if side > 0 {
+                        " and the shared stage's TPI head"
+                    } else {
+                        ""
+                    }
+                ),
             ));
         }
         let mut sizes = Vec::new();
@@ -231,7 +291,6 @@ impl JointTrainer {
 
         // The head on the pairs: the lights' latents once each, the pixels'
         // latents per pair.
-        let per = self.head.kinds().len();
         self.offsets = sizes
             .iter()
             .scan(0, |s, &k| {
@@ -241,13 +300,15 @@ impl JointTrainer {
             })
             .collect();
         self.light_rows = sizes[0];
-        self.rest.clear();
-        for &p in &self.pixel_of_pair {
-            for g in 1..=per {
-                let row = self.offsets[g] + p as usize;
-                self.rest.extend_from_slice(&self.z[row * lat..][..lat]);
-            }
-        }
+        let main: Vec<usize> = self.main_groups().collect();
+        gather_rows(
+            &self.z,
+            lat,
+            &self.offsets,
+            &main,
+            &self.pixel_of_pair,
+            &mut self.rest,
+        );
         let x = DenseInput::Split {
             first: &self.z[..self.light_rows * lat],
             pick: &self.pick,
@@ -257,18 +318,40 @@ impl JointTrainer {
         let out = self.net.forward(x)?;
         self.d_out.resize(out.len(), 0.0);
         let l_head = loss_gradient(DenseLoss::Relative, out, &self.target, c, &mut self.d_out);
+        let l_tpi = match (&mut self.tpi, &b.tpi_target) {
+            (Some(h), Some(t)) => {
+                h.target = flat(t)?;
+                gather_rows(
+                    &self.z,
+                    lat,
+                    &self.offsets,
+                    &SIDE_GROUPS,
+                    &self.pixel_of_pair,
+                    &mut h.rest,
+                );
+                let x = DenseInput::Split {
+                    first: &self.z[..self.light_rows * lat],
+                    pick: &self.pick,
+                    rest: &h.rest,
+                };
+                let out = h.net.forward(x)?;
+                h.d_out.resize(out.len(), 0.0);
+                loss_gradient(DenseLoss::Relative, out, &h.target, c, &mut h.d_out)
+            }
+            _ => 0.0,
+        };
         Ok(JointLosses {
-            total: 0.05 * l_ed + self.energy * l_energy + l_head,
+            total: 0.05 * l_ed + self.energy * l_energy + l_head + l_tpi,
             l_ed,
             l_head,
             l_energy,
+            l_tpi,
         })
     }
 
     /// Every parameter's gradient for the last forward's losses.
     pub fn backward(&mut self) -> crate::Result<()> {
         let lat = self.spec.latent;
-        let per = self.head.kinds().len();
         let x = DenseInput::Split {
             first: &self.z[..self.light_rows * lat],
             pick: &self.pick,
@@ -278,32 +361,54 @@ impl JointTrainer {
         self.net
             .input_gradient(x, &mut self.d_first, &mut self.d_rest)?;
 
-        // The latents' gradient: the decoder's plus the head's.
+        // The latents' gradient: the decoder's plus the heads'.
         self.decoder.backward_from(&self.d_rec, true)?;
         self.d_z.clear();
         self.d_z.extend_from_slice(self.decoder.input_gradient()?);
         for (d, &g) in self.d_z.iter_mut().zip(&self.d_first) {
             *d += g;
         }
-        let w = per * lat;
-        for (k, &p) in self.pixel_of_pair.iter().enumerate() {
-            for g in 1..=per {
-                let row = self.offsets[g] + p as usize;
-                let src = &self.d_rest[k * w + (g - 1) * lat..][..lat];
-                for (d, &s) in self.d_z[row * lat..][..lat].iter_mut().zip(src) {
-                    *d += s;
-                }
+        let main: Vec<usize> = self.main_groups().collect();
+        scatter_rows(
+            &mut self.d_z,
+            lat,
+            &self.offsets,
+            &main,
+            &self.pixel_of_pair,
+            &self.d_rest,
+        );
+        if let Some(h) = &mut self.tpi {
+            let x = DenseInput::Split {
+                first: &self.z[..self.light_rows * lat],
+                pick: &self.pick,
+                rest: &h.rest,
+            };
+            h.net.backward_from(x, &h.d_out)?;
+            h.net.input_gradient(x, &mut h.d_first, &mut h.d_rest)?;
+            for (d, &g) in self.d_z.iter_mut().zip(&h.d_first) {
+                *d += g;
             }
+            scatter_rows(
+                &mut self.d_z,
+                lat,
+                &self.offsets,
+                &SIDE_GROUPS,
+                &self.pixel_of_pair,
+                &h.d_rest,
+            );
         }
         self.encoder.backward_from(&self.d_z, false)?;
         Ok(())
     }
 
-    /// One AdamW update of all three networks.
+    /// One AdamW update of every network.
     pub fn update(&mut self) {
         self.encoder.update();
         self.decoder.update();
         self.net.update();
+        if let Some(h) = &mut self.tpi {
+            h.net.update();
+        }
     }
 
     /// backward and update: the step's losses (before the update).
@@ -333,21 +438,30 @@ impl JointTrainer {
             v.push(vec![s.m, s.k]);
             v.push(vec![s.m]);
         }
+        if let Some(h) = &self.tpi {
+            for s in h.net.spec().layers() {
+                v.push(vec![s.m, s.k]);
+                v.push(vec![s.m]);
+            }
+        }
         v
     }
 
     /// Parameters, AdamW moments, the step and `rng_state` into `path` in
     /// the layout of [`super::trainer::save_checkpoint`] (through a
-    /// temporary file and a rename).
+    /// temporary file and a rename); the shared stage's TPI head after the
+    /// DPI head's parameters, its step a fourth number of the state.
     pub fn save(&self, path: &Path, rng_state: u64) -> candle_core::Result<()> {
         let dev = Device::Cpu;
         let mut t: HashMap<String, Tensor> = HashMap::new();
         let (em, ev) = self.encoder.moments();
         let (dm, dv) = self.decoder.moments();
         let (hp, hm, hv) = self.net.state();
+        let side = self.tpi.as_ref().map(|h| h.net.state());
         let parts = flat_parts(self.encoder.params(), em, ev)
             .chain(flat_parts(self.decoder.params(), dm, dv))
-            .chain(flat_parts(hp, hm, hv));
+            .chain(flat_parts(hp, hm, hv))
+            .chain(side.into_iter().flat_map(|(p, m, v)| flat_parts(p, m, v)));
         for (i, ((p, m, v), shape)) in parts.zip(self.shapes()).enumerate() {
             t.insert(
                 format!("param.{i:03}"),
@@ -363,14 +477,12 @@ impl JointTrainer {
             );
         }
         let step = self.step();
-        t.insert(
-            "state".into(),
-            Tensor::from_vec(
-                vec![step as u32, (rng_state >> 32) as u32, rng_state as u32],
-                3,
-                &dev,
-            )?,
-        );
+        let mut state = vec![step as u32, (rng_state >> 32) as u32, rng_state as u32];
+        if let Some(h) = &self.tpi {
+            state.push(h.net.step as u32);
+        }
+        let n = state.len();
+        t.insert("state".into(), Tensor::from_vec(state, n, &dev)?);
         let tmp = path.with_extension("tmp");
         candle_core::safetensors::save(&t, &tmp)?;
         std::fs::rename(&tmp, path)?;
@@ -378,10 +490,19 @@ impl JointTrainer {
     }
 
     /// What [`JointTrainer::save`] (or the candle stage) wrote: parameters,
-    /// moments and step set; the RNG state returned.
+    /// moments and step set; the RNG state returned. With the shared
+    /// stage's TPI head, a checkpoint without one (a DPI stage's) loads the
+    /// rest and leaves that head as it is, its step 0: the DPI stage goes on
+    /// as a shared one.
     pub fn load(&mut self, path: &Path) -> candle_core::Result<u64> {
         let t = candle_core::safetensors::load(path, &Device::Cpu)?;
-        let shapes = self.shapes();
+        let mut shapes = self.shapes();
+        let side_layers = self.tpi.as_ref().map_or(0, |h| h.net.spec().layers().len());
+        let base = shapes.len() - 2 * side_layers;
+        let has_side = t.contains_key(&format!("param.{base:03}"));
+        if side_layers > 0 && !has_side {
+            shapes.truncate(base);
+        }
         let get = |k: &str, shape: &[usize]| -> candle_core::Result<Vec<f32>> {
             let x = t.get(k).ok_or_else(|| {
                 candle_core::Error::Msg(format!("{}: no tensor {k}", path.display()))
@@ -408,9 +529,10 @@ impl JointTrainer {
             .get("state")
             .ok_or_else(|| candle_core::Error::Msg(format!("{}: no state", path.display())))?
             .to_vec1()?;
-        if s.len() != 3 {
+        let want = if side_layers > 0 && has_side { 4 } else { 3 };
+        if s.len() != want {
             candle_core::bail!(
-                "{}: the state tensor has {} values, not 3",
+                "{}: the state tensor has {} values, not {want}",
                 path.display(),
                 s.len()
             );
@@ -438,6 +560,15 @@ impl JointTrainer {
         self.encoder.step = step;
         self.decoder.step = step;
         self.net.step = step;
+        if let Some(h) = &mut self.tpi {
+            if has_side {
+                let (p, m, v) = take(side_layers);
+                h.net.set_state(p, m, v).map_err(msg)?;
+                h.net.step = s[3] as usize;
+            } else {
+                h.net.step = 0;
+            }
+        }
         Ok(((s[1] as u64) << 32) | s[2] as u64)
     }
 }
@@ -531,6 +662,47 @@ pub fn pooled_energy(
         })
         .sum();
     (sum / count as f64) as f32
+}
+
+/// `rest`: per pair, the latents of its pixel in each of `groups` (batch
+/// groups; `offsets` their first latent rows), one after the other.
+fn gather_rows(
+    z: &[f32],
+    lat: usize,
+    offsets: &[usize],
+    groups: &[usize],
+    pixel_of_pair: &[u32],
+    rest: &mut Vec<f32>,
+) {
+    rest.clear();
+    for &p in pixel_of_pair {
+        for &g in groups {
+            let row = offsets[g] + p as usize;
+            rest.extend_from_slice(&z[row * lat..][..lat]);
+        }
+    }
+}
+
+/// The transpose of [`gather_rows`]: each pair's gradient of its pixel
+/// latents added to those latents' rows of `d_z`.
+fn scatter_rows(
+    d_z: &mut [f32],
+    lat: usize,
+    offsets: &[usize],
+    groups: &[usize],
+    pixel_of_pair: &[u32],
+    d_rest: &[f32],
+) {
+    let w = groups.len() * lat;
+    for (k, &p) in pixel_of_pair.iter().enumerate() {
+        for (j, &g) in groups.iter().enumerate() {
+            let row = offsets[g] + p as usize;
+            let src = &d_rest[k * w + j * lat..][..lat];
+            for (d, &s) in d_z[row * lat..][..lat].iter_mut().zip(src) {
+                *d += s;
+            }
+        }
+    }
 }
 
 type Layers = [(Vec<f32>, Vec<f32>)];

@@ -681,6 +681,7 @@ pub fn train_head(
             l_ed: f32::NAN,
             l_dpi: loss,
             val_dpi: f32::NAN,
+            val_tpi: f32::NAN,
         };
         if net.step % o.every == 0 || net.step == o.steps {
             p.val_dpi = val.error(&as_candle(&net)?)?;

@@ -225,7 +225,11 @@ pub fn joint_stage(
     // adds any light features, starting their columns at zero).
     let spec = &spec.with_light_sh(0);
     let name = app.name();
-    let kinds = per_pixel_kinds(app);
+    let mut kinds = per_pixel_kinds(app).to_vec();
+    if o.with_tpi {
+        kinds.extend(per_pixel_kinds(App::Tpi));
+    }
+    let kinds = &kinds[..];
     let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
     let (mut vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
     apply_light_norm(&mut lights, norm);
@@ -243,7 +247,7 @@ pub fn joint_stage(
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let curve = out.join("curve.csv");
     let mut csv = open_curve(&curve)?;
-    let (m, log, step) = train_product(spec, app, (&lights, &pp), (&vl, &vp), o, |p| {
+    let (m, log, step, tpi) = train_product(spec, app, (&lights, &pp), (&vl, &vp), o, |p| {
         let _ = writeln!(
             csv,
             "{},{},{},{},{}",
@@ -270,6 +274,11 @@ pub fn joint_stage(
     save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
         net.save(p, name, head_spec(spec, app), d)
     })?;
+    if let Some(w) = &tpi {
+        save_fp16_and_master(out, "tpi.safetensors", |p, d| {
+            w.save(p, "tpi", &spec.tpi, d)
+        })?;
+    }
     // The last logged losses (of this run, or from curve.csv when the
     // checkpoint was already at `steps`), and the validation error now.
     let last = log
@@ -283,7 +292,8 @@ pub fn joint_stage(
     // Validated at the last step already (every checkpoint step is): reuse it.
     let val_last = match log.last() {
         Some(p) if p.step == step && p.val_dpi.is_finite() => p.val_dpi,
-        _ => validate(&m, &vl, &vp, &Device::Cpu).map_err(tr("validation"))?,
+        // The DPI head's error (the shared stage's first per-pixel list).
+        _ => validate(&m, &vl, &vp[..app.kinds().len()], &Device::Cpu).map_err(tr("validation"))?,
     };
     let manifest = format!(
         "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
@@ -308,6 +318,18 @@ pub fn joint_stage(
         )
     } else {
         manifest
+    };
+    let manifest = match log.last().map(|p| p.val_tpi).filter(|_| o.with_tpi) {
+        Some(v) => manifest.replacen(
+            "}\n",
+            &format!(
+                ",\"with_tpi\":true,\"val_tpi_rel_error\":{}}}\n",
+                json_num(v)
+            ),
+            1,
+        ),
+        None if o.with_tpi => manifest.replacen("}\n", ",\"with_tpi\":true}\n", 1),
+        None => manifest,
     };
     let mp = out.join("manifest.json");
     std::fs::write(&mp, manifest).map_err(Error::io(&mp))?;

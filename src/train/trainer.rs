@@ -118,6 +118,9 @@ pub struct Batch {
     /// Per sample: its light's and its pixel's row in `groups` (u32).
     pub pairs: (Tensor, Tensor),
     pub target: Tensor,
+    /// The shared stage's batch (four groups: lights, transport, visibility,
+    /// BRDF): the TPI targets of the same pairs, `target` being the DPI ones.
+    pub tpi_target: Option<Tensor>,
 }
 
 fn nhwc(maps: &[&SphericalMap], dev: &Device) -> Result<Tensor> {
@@ -141,7 +144,8 @@ pub enum Pairs {
 }
 
 /// The maps `lights[li[a]]` and the per-pixel maps `per_pixel[j][pi[b]]`
-/// (one list for DPI, visibility and BRDF for TPI, aligned by pixel); the
+/// (one list for DPI, visibility and BRDF for TPI, aligned by pixel; all
+/// three, transport first, for the shared stage: DPI and TPI targets); the
 /// samples (a, b) chosen by `pairs`, their targets by the 4π/N² quadrature
 /// of the uncompressed maps.
 pub fn make_batch(
@@ -163,17 +167,27 @@ pub fn make_batch(
             .flat_map(|a| (0..pi.len() as u32).map(move |b| (a, b)))
             .collect(),
     };
-    let target: Vec<f32> = samples
-        .iter()
-        .flat_map(|&(a, b)| {
-            let (a, b) = (a as usize, b as usize);
-            let v = match px.len() {
-                1 => crate::sphere::octahedral::dpi(l[a], px[0][b]),
-                _ => crate::sphere::octahedral::tpi(l[a], px[0][b], px[1][b]),
-            };
-            v.map(|x| x as f32)
-        })
-        .collect();
+    if !(1..=3).contains(&px.len()) {
+        candle_core::bail!(
+            "a batch takes 1 (DPI), 2 (TPI) or 3 (both) per-pixel map lists, not {}",
+            px.len()
+        );
+    }
+    // TPI's visibility and BRDF lists: the last two.
+    let (tv, tb) = if px.len() == 3 { (1, 2) } else { (0, 1) };
+    let targets = |f: &dyn Fn(usize, usize) -> [f64; 3]| -> Vec<f32> {
+        samples
+            .iter()
+            .flat_map(|&(a, b)| f(a as usize, b as usize).map(|x| x as f32))
+            .collect()
+    };
+    let dpi = |a: usize, b: usize| crate::sphere::octahedral::dpi(l[a], px[0][b]);
+    let tpi = |a: usize, b: usize| crate::sphere::octahedral::tpi(l[a], px[tv][b], px[tb][b]);
+    let (target, tpi_target) = match px.len() {
+        1 => (targets(&dpi), None),
+        2 => (targets(&tpi), None),
+        _ => (targets(&dpi), Some(targets(&tpi))),
+    };
     let mut groups = vec![nhwc(&l, dev)?];
     for g in &px {
         groups.push(nhwc(g, dev)?);
@@ -187,26 +201,79 @@ pub fn make_batch(
             Tensor::from_vec(sb, ns, dev)?,
         ),
         target: Tensor::from_vec(target, (ns, 3), dev)?,
+        tpi_target: tpi_target
+            .map(|t| Tensor::from_vec(t, (ns, 3), dev))
+            .transpose()?,
     })
 }
 
 /// The losses of one forward pass: (total, L_ED, L_DPI or L_TPI).
 pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
+    if b.tpi_target.is_some() {
+        candle_core::bail!("a shared stage's batch: shared_losses, not losses");
+    }
+    let (z, l_ed) = representation(m, b)?;
+    let groups: Vec<usize> = (1..b.groups.len()).collect();
+    let pred = head_prediction(&m.net, &z, b, &groups)?;
+    let l_dpi = relative_l1(&pred, &b.target)?;
+    let total = ((&l_ed * 0.05)? + &l_dpi)?;
+    Ok((total, l_ed, l_dpi))
+}
+
+/// The shared stage's losses (a batch of [`make_batch`]'s four groups; `m`
+/// the DPI model, `tpi` the TPI head on the same latents): (total, L_ED,
+/// L_DPI, L_TPI), total = 0.05·L_ED + L_DPI + L_TPI, L_ED over every map
+/// of the batch.
+pub fn shared_losses(
+    m: &ProductModel,
+    tpi: &TrainMlp,
+    b: &Batch,
+) -> Result<(Tensor, Tensor, Tensor, Tensor)> {
+    let Some(tpi_target) = &b.tpi_target else {
+        candle_core::bail!("shared_losses takes a batch with TPI targets (four map groups)");
+    };
+    if b.groups.len() != 4 || m.head != App::Dpi {
+        candle_core::bail!("the shared stage is a DPI model and four map groups");
+    }
+    let (z, l_ed) = representation(m, b)?;
+    let l_dpi = relative_l1(&head_prediction(&m.net, &z, b, &[1])?, &b.target)?;
+    let l_tpi = relative_l1(&head_prediction(tpi, &z, b, &[2, 3])?, tpi_target)?;
+    let total = (((&l_ed * 0.05)? + &l_dpi)? + &l_tpi)?;
+    Ok((total, l_ed, l_dpi, l_tpi))
+}
+
+/// Every map of the batch encoded (the latents, in the groups' order) and
+/// L_ED: the L1 of the decoded maps in the μ-law domain.
+fn representation(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor)> {
     let maps = Tensor::cat(&b.groups, 0)?;
     let mu = m.spec.encoder.layers[0].mu_law.unwrap_or(16.0) as f64;
     let tmaps = (((maps.relu()? * mu)? + 1.0)?.log()? / (1.0 + mu).ln())?;
     let z = m.encoder.encode(&maps)?;
     let rec = m.decoder.decode(&z)?;
     let l_ed = l1(&rec, &tmaps)?;
+    Ok((z, l_ed))
+}
+
+/// A head's predictions for the batch's pairs: its input the light's latent
+/// (and light features where it reads them), then the latents of the
+/// per-pixel `groups` (indices into the batch's groups, after the lights).
+fn head_prediction(net: &TrainMlp, z: &Tensor, b: &Batch, groups: &[usize]) -> Result<Tensor> {
+    let mut starts = Vec::with_capacity(b.groups.len());
     let mut start = 0;
-    let mut zs = Vec::new();
-    for (g, maps) in b.groups.iter().enumerate() {
-        let k = maps.dim(0)?;
-        let idx = if g == 0 { &b.pairs.0 } else { &b.pairs.1 };
-        zs.push(z.narrow(0, start, k)?.index_select(idx, 0)?);
-        start += k;
+    for maps in &b.groups {
+        starts.push(start);
+        start += maps.dim(0)?;
     }
-    if m.net.spec.light_sh > 0 {
+    let group = |g: usize| -> Result<Tensor> {
+        let idx = if g == 0 { &b.pairs.0 } else { &b.pairs.1 };
+        z.narrow(0, starts[g], b.groups[g].dim(0)?)?
+            .index_select(idx, 0)
+    };
+    let mut zs = vec![group(0)?];
+    for &g in groups {
+        zs.push(group(g)?);
+    }
+    if net.spec.light_sh > 0 {
         // A second-stage head with light features (validation only: the
         // joint stage trains heads without them) reads them after the
         // light latent, computed from the batch's light maps.
@@ -214,13 +281,10 @@ pub fn losses(m: &ProductModel, b: &Batch) -> Result<(Tensor, Tensor, Tensor)> {
         let (k, n) = (lights.dim(0)?, lights.dim(1)?);
         let maps = SphericalMap::from_rows(n, &lights.flatten_all()?.to_vec1::<f32>()?);
         let zl = z.narrow(0, 0, k)?;
-        let rows = super::latent::with_light_features(&zl, &maps, &m.net.spec)?;
+        let rows = super::latent::with_light_features(&zl, &maps, &net.spec)?;
         zs[0] = rows.index_select(&b.pairs.0, 0)?;
     }
-    let pred = m.net.forward(&Tensor::cat(&zs, 1)?)?;
-    let l_dpi = relative_l1(&pred, &b.target)?;
-    let total = ((&l_ed * 0.05)? + &l_dpi)?;
-    Ok((total, l_ed, l_dpi))
+    net.forward(&Tensor::cat(&zs, 1)?)
 }
 
 #[derive(Clone, Debug)]
@@ -237,6 +301,11 @@ pub struct TrainOptions {
     /// Joint stage: the weight of the pooled linear-energy term of the
     /// representation loss ([`super::joint::pooled_energy`]; 0: off).
     pub energy: f32,
+    /// Joint stage with a DPI head: a TPI head trains beside it on the
+    /// same batch's lights and its pixels' visibility and BRDF maps, so the
+    /// encoder sees all three per-pixel kinds (loss 0.05·L_ED + L_DPI +
+    /// L_TPI; the shared stage).
+    pub with_tpi: bool,
 }
 
 /// A half cosine from `lr` at `frac` 0 down to `floor`·`lr` at 1 (the
@@ -273,6 +342,9 @@ pub struct LogPoint {
     pub l_dpi: f32,
     /// Mean relative DPI error on the validation pairs (NaN when not measured).
     pub val_dpi: f32,
+    /// The shared stage's TPI error on them (NaN when not measured; not in
+    /// the curve's csv).
+    pub val_tpi: f32,
 }
 
 /// A checkpoint: parameters, Adam moments, step and RNG state, one file.
@@ -323,21 +395,22 @@ pub fn validate(
 }
 
 /// [`validate`] through the graph-free stage (its forward only: the same
-/// numbers up to summation order, without building the candle model).
+/// numbers up to summation order, without building the candle model); the
+/// shared stage's TPI error beside it (NaN without its TPI head).
 fn validate_dense(
     t: &mut super::joint::JointTrainer,
     lights: &[SphericalMap],
     per_pixel: &[&[SphericalMap]],
     dev: &Device,
-) -> Result<f32> {
+) -> Result<(f32, f32)> {
     let k = per_pixel
         .iter()
         .map(|l| l.len())
         .fold(lights.len(), usize::min);
     if k == 0 {
-        return Ok(f32::NAN);
+        return Ok((f32::NAN, f32::NAN));
     }
-    let mut sum = 0.0;
+    let (mut sum, mut sum_tpi) = (0.0, 0.0);
     for c0 in (0..k).step_by(16) {
         let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
         let b = make_batch(lights, per_pixel, &idx, &idx, Pairs::Diagonal, dev)?;
@@ -345,14 +418,25 @@ fn validate_dense(
             .forward(&b)
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         sum += l.l_head * idx.len() as f32;
+        sum_tpi += l.l_tpi * idx.len() as f32;
     }
-    Ok(sum / k as f32)
+    let tpi = if t.tpi.is_some() {
+        sum_tpi / k as f32
+    } else {
+        f32::NAN
+    };
+    Ok((sum / k as f32, tpi))
 }
 
 /// Trains (resuming from `out/checkpoint.safetensors` when it exists) up to
 /// step `o.steps`; `on_step` sees every logged point (progress bar, curves).
-/// Returns the model, the points of this run and the step reached (a
-/// checkpoint already at or past `o.steps` just loads).
+/// Returns the model, the points of this run, the step reached (a
+/// checkpoint already at or past `o.steps` just loads) and, with
+/// `o.with_tpi`, the shared stage's TPI head.
+///
+/// With `o.with_tpi` the per-pixel lists are transport, visibility and
+/// BRDF; a checkpoint of a DPI stage without a TPI head continues as a
+/// shared one, its TPI head starting from seeded He initialisation.
 pub fn train_product(
     spec: &NetSpec,
     head: App,
@@ -360,15 +444,16 @@ pub fn train_product(
     val: (&[SphericalMap], &[&[SphericalMap]]),
     o: &TrainOptions,
     mut on_step: impl FnMut(&LogPoint),
-) -> Result<(ProductModel, Vec<LogPoint>, usize)> {
+) -> Result<(ProductModel, Vec<LogPoint>, usize, Option<MlpWeights>)> {
     let dev = Device::Cpu;
     let (lights, per_pixel) = train;
     let pixels = per_pixel.first().map_or(0, |l| l.len());
-    if per_pixel.len() != head.kinds().len() || per_pixel.iter().any(|l| l.len() != pixels) {
-        candle_core::bail!(
-            "{head:?} takes {} aligned per-pixel map lists",
-            head.kinds().len()
-        );
+    if o.with_tpi && head != App::Dpi {
+        candle_core::bail!("the shared stage (a TPI head beside the joint head) needs a DPI head");
+    }
+    let lists = head.kinds().len() + if o.with_tpi { 2 } else { 0 };
+    if per_pixel.len() != lists || per_pixel.iter().any(|l| l.len() != pixels) {
+        candle_core::bail!("{head:?} takes {lists} aligned per-pixel map lists");
     }
     if lights.is_empty() || pixels == 0 {
         candle_core::bail!(
@@ -383,6 +468,10 @@ pub fn train_product(
     let err = |e: crate::Error| candle_core::Error::Msg(e.to_string());
     let mut t = super::joint::JointTrainer::from_model(&init, o.lr).map_err(err)?;
     t.energy = o.energy;
+    if o.with_tpi {
+        let w = MlpWeights::random(&spec.tpi, o.seed + 3);
+        t.add_tpi_head(&w, o.lr).map_err(err)?;
+    }
     std::fs::create_dir_all(&o.out)?;
     let ckpt = o.out.join("checkpoint.safetensors");
     let mut rng = Rng::new(o.seed);
@@ -402,16 +491,18 @@ pub fn train_product(
             l_ed: l.l_ed,
             l_dpi: l.l_head,
             val_dpi: f32::NAN,
+            val_tpi: f32::NAN,
         };
         if step % o.every == 0 || step == o.steps {
-            p.val_dpi = validate_dense(&mut t, val.0, val.1, &dev)?;
+            (p.val_dpi, p.val_tpi) = validate_dense(&mut t, val.0, val.1, &dev)?;
             t.save(&ckpt, rng.state())?;
         }
         on_step(&p);
         log.push(p);
     }
     let step = t.step();
-    Ok((t.to_model().map_err(err)?, log, step))
+    let tpi = t.tpi.as_ref().map(|h| h.net.export());
+    Ok((t.to_model().map_err(err)?, log, step, tpi))
 }
 
 /// A small NetSpec on `map`×`map` maps (three stride-2 layers of `ch`
@@ -500,6 +591,7 @@ pub fn train_rotation(
             l_ed: f32::NAN,
             l_dpi: f32::NAN,
             val_dpi: f32::NAN,
+            val_tpi: f32::NAN,
         };
         if opt.step % o.every == 0 || opt.step == o.steps {
             if !val.is_empty() {

@@ -130,6 +130,12 @@ pub struct TrainArgs {
     /// the μ-law L1 (which barely sees a small sun); 0 leaves the loss as it was.
     #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub energy: f32,
+    /// Joint stage (dpi): a TPI head trains beside the DPI head, so that the encoder
+    /// sees visibility and BRDF-slice maps too (loss 0.05·L_ED + L_DPI + L_TPI; writes
+    /// tpi.safetensors beside dpi.safetensors). A DPI stage's checkpoint in OUT goes
+    /// on as this shared stage, the TPI head from He initialisation
+    #[arg(long)]
+    pub with_tpi: bool,
     /// With --encoder (dpi/tpi): folder of the latents and targets computed from the
     /// data, per shard, so that a later pass (or the other head on the same lights)
     /// reads them back (default: $NBF_CACHE_DIR, else $XDG_CACHE_HOME/nbf, else
@@ -222,6 +228,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         light_norm,
         light_sh,
         energy,
+        with_tpi,
         cache,
         no_cache,
         quiet,
@@ -242,6 +249,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             lr_decay,
             channel_gains,
             energy,
+            with_tpi,
         };
         use nbf::train::trainer::App;
         let app = match head {

@@ -101,8 +101,13 @@ fn head_progress<'a>(
             bar.set_message(format!("rel. error {:.4} {rate:.1} steps/s", p.loss));
         }
         if p.val_dpi.is_finite() {
+            let tpi = if p.val_tpi.is_finite() {
+                format!(", TPI {:.4}", p.val_tpi)
+            } else {
+                String::new()
+            };
             bar.println(format!(
-                "step {}: validation {what} relative error {:.4} ({rate:.2} steps/s)",
+                "step {}: validation {what} relative error {:.4}{tpi} ({rate:.2} steps/s)",
                 p.step, p.val_dpi
             ));
         }
@@ -123,7 +128,12 @@ pub fn train(
     let norm = t.light_norm.unwrap_or(LightNorm::PerChannel);
     let bar = step_bar(o.steps, quiet)?;
     let name = app.name();
-    let kinds = stages::per_pixel_kinds(app).join(" + ");
+    let mut kinds = stages::per_pixel_kinds(app).to_vec();
+    if o.with_tpi {
+        kinds.extend(stages::per_pixel_kinds(App::Tpi));
+    }
+    let kinds = kinds.join(" + ");
+    let name = if o.with_tpi { "dpi and tpi" } else { name };
     let r = stages::joint_stage(
         &spec,
         app,
@@ -251,7 +261,12 @@ pub fn train_latent(
         .light_sh
         .map_or_else(NetSpec::default, |l| NetSpec::default().with_light_sh(l));
     let name = app.name();
-    let kinds = stages::per_pixel_kinds(app).join(" + ");
+    let mut kinds = stages::per_pixel_kinds(app).to_vec();
+    if o.with_tpi {
+        kinds.extend(stages::per_pixel_kinds(App::Tpi));
+    }
+    let kinds = kinds.join(" + ");
+    let name = if o.with_tpi { "dpi and tpi" } else { name };
     let bar = step_bar(o.steps, quiet)?;
     let s = HeadStage {
         app,
@@ -319,6 +334,8 @@ pub struct TrainOptionsCli {
     pub channel_gains: bool,
     /// The joint stage's pooled linear-energy weight.
     pub energy: f32,
+    /// The joint stage trains a TPI head beside its DPI head.
+    pub with_tpi: bool,
 }
 
 impl TrainOptionsCli {
@@ -332,6 +349,7 @@ impl TrainOptionsCli {
             out: out.to_path_buf(),
             pairs: self.pairs.into(),
             energy: self.energy,
+            with_tpi: self.with_tpi,
         }
     }
 }
