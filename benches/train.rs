@@ -2,7 +2,8 @@
 //! head at the shapes its stage trains with, through candle's autograd and
 //! through the graph-free `DenseTrainer`, and the joint stage (encoder,
 //! decoder and DPI head) through candle and through the graph-free
-//! `JointTrainer`, and the bake's encoder tail (the encoder's last layer)
+//! `JointTrainer` (and the shared stage, a TPI head beside, graph-free),
+//! and the bake's encoder tail (the encoder's last layer)
 //! through the patch path and the gathered path. Prints steps/s, the median time of forward, backward and
 //! update per step, and the ratios.
 //!
@@ -192,17 +193,26 @@ fn joint(steps: usize) -> Split {
     })
 }
 
-fn joint_dense(steps: usize) -> Split {
+/// The graph-free joint stage; `shared`: with the TPI head beside the DPI
+/// head (`nbf train --with-tpi`), 8 lights and 8 pixels' three maps a step.
+fn joint_dense(steps: usize, shared: bool) -> Split {
     let dev = Device::Cpu;
     // The joint stage trains the head without light features (as `nbf train`).
     let spec = NetSpec::default().with_light_sh(0);
     let m = ProductModel::new(&spec, App::Dpi, 1, &dev).unwrap();
     let mut t = JointTrainer::from_model(&m, 1e-4).unwrap();
+    if shared {
+        t.add_tpi_head(&MlpWeights::random(&spec.tpi, 4), 1e-4)
+            .unwrap();
+    }
     let mut rng = Rng::new(2);
     let n = spec.encoder.map_size;
     let lights = procedural_lights(&mut rng, 16, n);
-    let transports = procedural_lights(&mut rng, 16, n);
-    let per_pixel: [&[_]; 1] = [&transports];
+    let kinds = if shared { 3 } else { 1 };
+    let maps: Vec<_> = (0..kinds)
+        .map(|_| procedural_lights(&mut rng, 16, n))
+        .collect();
+    let per_pixel: Vec<&[_]> = maps.iter().map(|v| &v[..]).collect();
     timed(steps, || {
         let t0 = Instant::now();
         let li: Vec<usize> = (0..8).map(|_| rng.below(16)).collect();
@@ -354,8 +364,15 @@ fn main() {
         return;
     }
     let a = joint((steps / 4).max(3));
-    let b = joint_dense(steps);
+    let b = joint_dense(steps, false);
     row("joint E+D+dpi (8x8 pairs)", "candle", a);
     row("joint E+D+dpi (8x8 pairs)", "dense", b);
     println!("{:<28} dense / candle: {:.2}x steps/s", "", a.step / b.step);
+    let c = joint_dense(steps, true);
+    row("shared E+D+dpi+tpi (8x8)", "dense", c);
+    println!(
+        "{:<28} shared / joint: {:.2}x step time",
+        "",
+        c.step / b.step
+    );
 }
