@@ -1,14 +1,18 @@
 #!/usr/bin/env bash
-# Reproduces the shipped weights (models/) from a fresh clone: data, the joint
+# Trains the shipped networks (models/) from a fresh clone: data, the joint
 # stage (encoder + decoder + DPI head), the second stage (DPI and TPI heads on
-# the fixed encoder's latents, in three passes; rotation net in its latent space), the
+# the fixed encoder's latents, in two passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
-# docs/training.md.
+# docs/training.md.  The weights in models/ were trained with a third pass
+# (HEAD_PASSES=3: the second pass on the 4,096 extra lights, a third on the
+# 20,480), about 11 minutes longer for 0.5 % (DPI) and 2 % (TPI) less
+# validation error.
 #
-#   bash scripts/train-models.sh            # the shipped run
+#   JOINT_STEPS=5600 bash scripts/train-models.sh   # the recipe (the shipped run's joint steps)
 #   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
 #   NBF_BIN=path/to/nbf bash scripts/train-models.sh  # a binary built already
+#   HEAD_PASSES=3 bash scripts/train-models.sh   # the shipped weights' head schedule
 #
 # The head passes keep their latents and targets in nbf's cache folder
 # ($NBF_CACHE_DIR, else ~/.cache/nbf; about 3 GB), so a pass reads back what
@@ -24,6 +28,8 @@ DPI_STEPS2=${DPI_STEPS2:-48000}
 TPI_STEPS2=${TPI_STEPS2:-48000}
 DPI_STEPS3=${DPI_STEPS3:-24000}
 TPI_STEPS3=${TPI_STEPS3:-24000}
+HEAD_PASSES=${HEAD_PASSES:-2}
+case $HEAD_PASSES in 2|3) ;; *) echo "HEAD_PASSES must be 2 or 3, not $HEAD_PASSES" >&2; exit 2 ;; esac
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -36,10 +42,10 @@ fi
 [ -f "$D/train/manifest.json" ] || $nbf dataset --out "$D/train" --lights 1024 --transport 4096 --seed 1
 [ -f "$D/lights/manifest.json" ] || $nbf dataset --out "$D/lights" --lights 4096 --transport 0 --seed 3
 # The same stream as lights/ (its first 4,096 lights are those), five times
-# as long: the third pass's lights.
+# as long: the second pass's lights.
 [ -f "$D/lights-20k/manifest.json" ] || $nbf dataset --out "$D/lights-20k" --lights 20480 --transport 0 --seed 3
 [ -f "$D/val/manifest.json" ] || $nbf dataset --out "$D/val" --lights 128 --transport 128 --seed 2 --validation
-$nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 100 --quiet
+$nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 500 --quiet
 enc="$D/run/encoder.safetensors"
 # One pass of a head in the fixed latent space: head, extra lights, output
 # folder, steps, checkpoint interval, then further arguments (--init).  Every
@@ -53,13 +59,22 @@ head_pass() {
 head_pass dpi "$D/lights" "$D/heads" "$DPI_STEPS" 500 --init "$D/run/dpi.safetensors"
 head_pass tpi "$D/lights" "$D/heads" "$TPI_STEPS" 500
 # A second pass of each head from the first one's weights, its own
-# schedule again (the heads were still improving at the end of the first).
-head_pass dpi "$D/lights" "$D/heads2" "$DPI_STEPS2" 2000 --init "$D/heads/fp32/dpi.safetensors"
-head_pass tpi "$D/lights" "$D/heads2" "$TPI_STEPS2" 2000 --init "$D/heads/fp32/tpi.safetensors"
-# A third pass on five times the distinct lights (the heads overfit the
-# 5,120 lights of the first two: docs/training.md, "A third pass on more lights").
-head_pass dpi "$D/lights-20k" "$D/heads3" "$DPI_STEPS3" 2000 --init "$D/heads2/fp32/dpi.safetensors"
-head_pass tpi "$D/lights-20k" "$D/heads3" "$TPI_STEPS3" 2000 --init "$D/heads2/fp32/tpi.safetensors"
+# schedule again (the heads were still improving at the end of the first),
+# on five times the distinct lights (on the first pass's 5,120 they begin
+# to learn the lights: docs/training.md, "A second pass on more lights").
+if [ "$HEAD_PASSES" = 2 ]; then
+  head_pass dpi "$D/lights-20k" "$D/heads2" "$DPI_STEPS2" 2000 --init "$D/heads/fp32/dpi.safetensors"
+  head_pass tpi "$D/lights-20k" "$D/heads2" "$TPI_STEPS2" 2000 --init "$D/heads/fp32/tpi.safetensors"
+  last="$D/heads2"
+else
+  # The shipped weights' schedule: the second pass on the first's lights, a
+  # third on the long stream ("A third pass on more lights").
+  head_pass dpi "$D/lights" "$D/heads2-5k" "$DPI_STEPS2" 2000 --init "$D/heads/fp32/dpi.safetensors"
+  head_pass tpi "$D/lights" "$D/heads2-5k" "$TPI_STEPS2" 2000 --init "$D/heads/fp32/tpi.safetensors"
+  head_pass dpi "$D/lights-20k" "$D/heads3" "$DPI_STEPS3" 2000 --init "$D/heads2-5k/fp32/dpi.safetensors"
+  head_pass tpi "$D/lights-20k" "$D/heads3" "$TPI_STEPS3" 2000 --init "$D/heads2-5k/fp32/tpi.safetensors"
+  last="$D/heads3"
+fi
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
-  --out "$D/heads3" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
-$nbf eval --run "$D/run" --heads "$D/heads3" --val "$D/val" --sg-maps 8 --ship "$SHIP"
+  --out "$last" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
+$nbf eval --run "$D/run" --heads "$last" --val "$D/val" --sg-maps 8 --ship "$SHIP"
