@@ -55,6 +55,38 @@ fn maps(rng: &mut Rng, k: usize, n: usize, bright: bool) -> Vec<SphericalMap> {
 // missing gradient path moves entries by O(1) of the largest).
 const TOL: f32 = 1e-3;
 
+/// Every parameter's gradient (`ours`, in `vars`' order) against candle's.
+fn assert_gradients(
+    vars: &[candle_core::Var],
+    grads: &candle_core::backprop::GradStore,
+    ours: &[&[f32]],
+    what: &str,
+) {
+    assert_eq!(ours.len(), vars.len());
+    for (i, (v, g)) in vars.iter().zip(ours).enumerate() {
+        let want: Vec<f32> = grads
+            .get(v.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let d = rel_dist(g, &want);
+        assert!(d <= TOL, "{what}: parameter {i}: gradient off by {d}");
+    }
+}
+
+/// The same parameters, to `TOL`.
+fn assert_same_params(a: &[candle_core::Var], b: &[candle_core::Var], what: &str) {
+    assert_eq!(a.len(), b.len());
+    for (i, (a, b)) in a.iter().zip(b).enumerate() {
+        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let d = rel_dist(&a, &b);
+        assert!(d <= TOL, "{what}: parameter {i} off by {d}");
+    }
+}
+
 fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
     let dev = Device::Cpu;
     let mut spec = small_spec(16, 5);
@@ -101,32 +133,13 @@ fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
             .chain(ours.net.gradients())
             .flat_map(|(w, b)| [&w[..], &b[..]])
             .collect();
-        assert_eq!(ours_grads.len(), vars.len());
-        for (i, (v, g)) in vars.iter().zip(&ours_grads).enumerate() {
-            let want: Vec<f32> = grads
-                .get(v.as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            let d = rel_dist(g, &want);
-            assert!(
-                d <= TOL,
-                "{head:?} step {step}: parameter {i}: gradient off by {d}"
-            );
-        }
+        assert_gradients(&vars, &grads, &ours_grads, &format!("{head:?} step {step}"));
         opt.update(&vars, &grads).unwrap();
         ours.update();
     }
     // After the steps, the same parameters.
     let after = ours.to_model().unwrap();
-    for (i, (a, b)) in after.vars().iter().zip(&vars).enumerate() {
-        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-        let d = rel_dist(&a, &b);
-        assert!(d <= TOL, "{head:?}: parameter {i} after 3 steps off by {d}");
-    }
+    assert_same_params(&after.vars(), &vars, &format!("{head:?} after 3 steps"));
 }
 
 #[test]
@@ -200,50 +213,20 @@ fn shared_stage_matches_candle() {
             .chain(side.net.gradients())
             .flat_map(|(w, b)| [&w[..], &b[..]])
             .collect();
-        assert_eq!(ours_grads.len(), vars.len());
-        for (i, (v, g)) in vars.iter().zip(&ours_grads).enumerate() {
-            let want: Vec<f32> = grads
-                .get(v.as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            let d = rel_dist(g, &want);
-            assert!(
-                d <= TOL,
-                "shared step {step}: parameter {i}: gradient off by {d}"
-            );
-        }
+        assert_gradients(&vars, &grads, &ours_grads, &format!("shared step {step}"));
         opt.update(&vars, &grads).unwrap();
         ours.update();
     }
+    // After the steps, the same parameters: encoder, decoder, DPI head, then
+    // the TPI head.
+    let mut after = ours.to_model().unwrap().vars();
     let side = ours.tpi.as_ref().unwrap().net.export();
-    let want: Vec<f32> = tpi
-        .vars()
-        .iter()
-        .flat_map(|v| {
-            v.as_tensor()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
-        })
-        .collect();
-    let got: Vec<f32> = side
-        .layers
-        .iter()
-        .flat_map(|(w, b)| w.iter().chain(b).copied())
-        .collect();
-    let d = rel_dist(&got, &want);
-    assert!(d <= TOL, "shared: the TPI head after 3 steps off by {d}");
-    let enc = ours.to_model().unwrap();
-    for (i, (a, b)) in enc.vars().iter().zip(&model.vars()).enumerate() {
-        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-        let d = rel_dist(&a, &b);
-        assert!(d <= TOL, "shared: parameter {i} after 3 steps off by {d}");
-    }
+    after.extend(
+        TrainMlp::from_weights(&spec.tpi, &side, &dev)
+            .unwrap()
+            .vars(),
+    );
+    assert_same_params(&after, &vars, "shared after 3 steps");
 }
 
 /// The shared stage's checkpoint: saved and loaded with the TPI head's

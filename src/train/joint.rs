@@ -29,11 +29,96 @@ use crate::nn::{ConvWeights, MlpWeights, NetSpec};
 /// 0) and its pixels' visibility and BRDF maps (groups 2 and 3).
 pub struct SideHead {
     pub net: DenseTrainer,
+    bufs: HeadBuffers,
+}
+
+/// A head's buffers of a step: per pair its pixel latents, their gradient
+/// and that of the light rows, the targets and the loss's gradient at the
+/// output.
+#[derive(Default)]
+struct HeadBuffers {
     rest: Vec<f32>,
     d_first: Vec<f32>,
     d_rest: Vec<f32>,
     target: Vec<f32>,
     d_out: Vec<f32>,
+}
+
+/// Where a batch's latents are: every map's latent (`z`, `lat` each), the
+/// first `light_rows` the lights', each group's first row, and per pair its
+/// light (`pick`) and its pixel.
+struct PairLayout<'a> {
+    z: &'a [f32],
+    lat: usize,
+    light_rows: usize,
+    offsets: &'a [usize],
+    pick: &'a [u32],
+    pixel_of_pair: &'a [u32],
+}
+
+impl HeadBuffers {
+    /// `net` on the pairs, reading the pixel latents of `groups`: the loss
+    /// (relative), its gradient kept.
+    fn forward(
+        &mut self,
+        net: &mut DenseTrainer,
+        at: &PairLayout,
+        groups: &[usize],
+    ) -> crate::Result<f32> {
+        gather_rows(
+            at.z,
+            at.lat,
+            at.offsets,
+            groups,
+            at.pixel_of_pair,
+            &mut self.rest,
+        );
+        let x = DenseInput::Split {
+            first: &at.z[..at.light_rows * at.lat],
+            pick: at.pick,
+            rest: &self.rest,
+        };
+        let c = net.spec().output;
+        let out = net.forward(x)?;
+        self.d_out.resize(out.len(), 0.0);
+        Ok(loss_gradient(
+            DenseLoss::Relative,
+            out,
+            &self.target,
+            c,
+            &mut self.d_out,
+        ))
+    }
+
+    /// `net`'s parameter gradients for the last forward, and its input
+    /// gradient added to the latents' (`d_z`, laid out as `at.z`).
+    fn backward(
+        &mut self,
+        net: &mut DenseTrainer,
+        at: &PairLayout,
+        groups: &[usize],
+        d_z: &mut [f32],
+    ) -> crate::Result<()> {
+        let x = DenseInput::Split {
+            first: &at.z[..at.light_rows * at.lat],
+            pick: at.pick,
+            rest: &self.rest,
+        };
+        net.backward_from(x, &self.d_out)?;
+        net.input_gradient(x, &mut self.d_first, &mut self.d_rest)?;
+        for (d, &g) in d_z.iter_mut().zip(&self.d_first) {
+            *d += g;
+        }
+        scatter_rows(
+            d_z,
+            at.lat,
+            at.offsets,
+            groups,
+            at.pixel_of_pair,
+            &self.d_rest,
+        );
+        Ok(())
+    }
 }
 
 /// The batch groups the side head reads per pixel.
@@ -58,11 +143,8 @@ pub struct JointTrainer {
     z: Vec<f32>,
     d_z: Vec<f32>,
     pick: Vec<u32>,
-    rest: Vec<f32>,
-    d_first: Vec<f32>,
-    d_rest: Vec<f32>,
-    target: Vec<f32>,
-    d_out: Vec<f32>,
+    /// The main head's buffers.
+    bufs: HeadBuffers,
     /// The last forward's pixel of each pair and first latent row of each
     /// map group.
     pixel_of_pair: Vec<u32>,
@@ -119,11 +201,7 @@ impl JointTrainer {
             z: Vec::new(),
             d_z: Vec::new(),
             pick: Vec::new(),
-            rest: Vec::new(),
-            d_first: Vec::new(),
-            d_rest: Vec::new(),
-            target: Vec::new(),
-            d_out: Vec::new(),
+            bufs: HeadBuffers::default(),
             pixel_of_pair: Vec::new(),
             offsets: Vec::new(),
             light_rows: 0,
@@ -172,11 +250,7 @@ impl JointTrainer {
         }
         self.tpi = Some(SideHead {
             net: DenseTrainer::from_weights(&self.spec.tpi, w, lr)?,
-            rest: Vec::new(),
-            d_first: Vec::new(),
-            d_rest: Vec::new(),
-            target: Vec::new(),
-            d_out: Vec::new(),
+            bufs: HeadBuffers::default(),
         });
         Ok(())
     }
@@ -226,7 +300,7 @@ impl JointTrainer {
         }
         self.pick = flat_u32(&b.pairs.0)?;
         self.pixel_of_pair = flat_u32(&b.pairs.1)?;
-        self.target = flat(&b.target)?;
+        self.bufs.target = flat(&b.target)?;
         let lat = self.spec.latent;
 
         // Encode every map; decode every latent.
@@ -301,42 +375,19 @@ impl JointTrainer {
             .collect();
         self.light_rows = sizes[0];
         let main: Vec<usize> = self.main_groups().collect();
-        gather_rows(
-            &self.z,
+        let at = PairLayout {
+            z: &self.z,
             lat,
-            &self.offsets,
-            &main,
-            &self.pixel_of_pair,
-            &mut self.rest,
-        );
-        let x = DenseInput::Split {
-            first: &self.z[..self.light_rows * lat],
+            light_rows: self.light_rows,
+            offsets: &self.offsets,
             pick: &self.pick,
-            rest: &self.rest,
+            pixel_of_pair: &self.pixel_of_pair,
         };
-        let c = self.net.spec().output;
-        let out = self.net.forward(x)?;
-        self.d_out.resize(out.len(), 0.0);
-        let l_head = loss_gradient(DenseLoss::Relative, out, &self.target, c, &mut self.d_out);
+        let l_head = self.bufs.forward(&mut self.net, &at, &main)?;
         let l_tpi = match (&mut self.tpi, &b.tpi_target) {
             (Some(h), Some(t)) => {
-                h.target = flat(t)?;
-                gather_rows(
-                    &self.z,
-                    lat,
-                    &self.offsets,
-                    &SIDE_GROUPS,
-                    &self.pixel_of_pair,
-                    &mut h.rest,
-                );
-                let x = DenseInput::Split {
-                    first: &self.z[..self.light_rows * lat],
-                    pick: &self.pick,
-                    rest: &h.rest,
-                };
-                let out = h.net.forward(x)?;
-                h.d_out.resize(out.len(), 0.0);
-                loss_gradient(DenseLoss::Relative, out, &h.target, c, &mut h.d_out)
+                h.bufs.target = flat(t)?;
+                h.bufs.forward(&mut h.net, &at, &SIDE_GROUPS)?
             }
             _ => 0.0,
         };
@@ -351,51 +402,24 @@ impl JointTrainer {
 
     /// Every parameter's gradient for the last forward's losses.
     pub fn backward(&mut self) -> crate::Result<()> {
-        let lat = self.spec.latent;
-        let x = DenseInput::Split {
-            first: &self.z[..self.light_rows * lat],
-            pick: &self.pick,
-            rest: &self.rest,
-        };
-        self.net.backward_from(x, &self.d_out)?;
-        self.net
-            .input_gradient(x, &mut self.d_first, &mut self.d_rest)?;
-
         // The latents' gradient: the decoder's plus the heads'.
         self.decoder.backward_from(&self.d_rec, true)?;
         self.d_z.clear();
         self.d_z.extend_from_slice(self.decoder.input_gradient()?);
-        for (d, &g) in self.d_z.iter_mut().zip(&self.d_first) {
-            *d += g;
-        }
         let main: Vec<usize> = self.main_groups().collect();
-        scatter_rows(
-            &mut self.d_z,
-            lat,
-            &self.offsets,
-            &main,
-            &self.pixel_of_pair,
-            &self.d_rest,
-        );
+        let at = PairLayout {
+            z: &self.z,
+            lat: self.spec.latent,
+            light_rows: self.light_rows,
+            offsets: &self.offsets,
+            pick: &self.pick,
+            pixel_of_pair: &self.pixel_of_pair,
+        };
+        self.bufs
+            .backward(&mut self.net, &at, &main, &mut self.d_z)?;
         if let Some(h) = &mut self.tpi {
-            let x = DenseInput::Split {
-                first: &self.z[..self.light_rows * lat],
-                pick: &self.pick,
-                rest: &h.rest,
-            };
-            h.net.backward_from(x, &h.d_out)?;
-            h.net.input_gradient(x, &mut h.d_first, &mut h.d_rest)?;
-            for (d, &g) in self.d_z.iter_mut().zip(&h.d_first) {
-                *d += g;
-            }
-            scatter_rows(
-                &mut self.d_z,
-                lat,
-                &self.offsets,
-                &SIDE_GROUPS,
-                &self.pixel_of_pair,
-                &h.d_rest,
-            );
+            h.bufs
+                .backward(&mut h.net, &at, &SIDE_GROUPS, &mut self.d_z)?;
         }
         self.encoder.backward_from(&self.d_z, false)?;
         Ok(())
