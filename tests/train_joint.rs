@@ -55,6 +55,29 @@ fn maps(rng: &mut Rng, k: usize, n: usize, bright: bool) -> Vec<SphericalMap> {
 // missing gradient path moves entries by O(1) of the largest).
 const TOL: f32 = 1e-3;
 
+/// The losses against candle's: f32 sums in another order, 1e-4 relative.
+fn assert_losses(got: &[f32], want: &[f32], what: &str) {
+    for (g, w) in got.iter().zip(want) {
+        assert!(
+            (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
+            "{what}: loss {g} vs candle {w}"
+        );
+    }
+}
+
+/// The trainer's gradients in candle's parameter order: encoder, decoder,
+/// head (then the shared stage's TPI head); w then b per layer.
+fn trainer_gradients(t: &JointTrainer) -> Vec<&[f32]> {
+    t.encoder
+        .gradients()
+        .iter()
+        .chain(t.decoder.gradients())
+        .chain(t.net.gradients())
+        .chain(t.tpi.iter().flat_map(|h| h.net.gradients()))
+        .flat_map(|(w, b)| [&w[..], &b[..]])
+        .collect()
+}
+
 /// Every parameter's gradient (`ours`, in `vars`' order) against candle's.
 fn assert_gradients(
     vars: &[candle_core::Var],
@@ -118,22 +141,9 @@ fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
             l_ed.to_scalar::<f32>().unwrap(),
             l_head.to_scalar::<f32>().unwrap(),
         ];
-        for (g, w) in [got.total, got.l_ed, got.l_head].iter().zip(want) {
-            assert!(
-                (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
-                "{head:?} step {step}: loss {g} vs candle {w}"
-            );
-        }
-        // Candle's parameter order: encoder, decoder, head; w then b.
-        let ours_grads: Vec<&[f32]> = ours
-            .encoder
-            .gradients()
-            .iter()
-            .chain(ours.decoder.gradients())
-            .chain(ours.net.gradients())
-            .flat_map(|(w, b)| [&w[..], &b[..]])
-            .collect();
-        assert_gradients(&vars, &grads, &ours_grads, &format!("{head:?} step {step}"));
+        let what = format!("{head:?} step {step}");
+        assert_losses(&[got.total, got.l_ed, got.l_head], &want, &what);
+        assert_gradients(&vars, &grads, &trainer_gradients(&ours), &what);
         opt.update(&vars, &grads).unwrap();
         ours.update();
     }
@@ -193,27 +203,10 @@ fn shared_stage_matches_candle() {
         let got = ours.forward(&b).unwrap();
         ours.backward().unwrap();
         let want = [total, l_ed, l_dpi, l_tpi].map(|t| t.to_scalar::<f32>().unwrap());
-        for (g, w) in [got.total, got.l_ed, got.l_head, got.l_tpi]
-            .iter()
-            .zip(want)
-        {
-            assert!(
-                (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
-                "shared step {step}: loss {g} vs candle {w}"
-            );
-        }
+        let what = format!("shared step {step}");
+        assert_losses(&[got.total, got.l_ed, got.l_head, got.l_tpi], &want, &what);
         assert!(got.l_tpi > 0.0);
-        let side = ours.tpi.as_ref().unwrap();
-        let ours_grads: Vec<&[f32]> = ours
-            .encoder
-            .gradients()
-            .iter()
-            .chain(ours.decoder.gradients())
-            .chain(ours.net.gradients())
-            .chain(side.net.gradients())
-            .flat_map(|(w, b)| [&w[..], &b[..]])
-            .collect();
-        assert_gradients(&vars, &grads, &ours_grads, &format!("shared step {step}"));
+        assert_gradients(&vars, &grads, &trainer_gradients(&ours), &what);
         opt.update(&vars, &grads).unwrap();
         ours.update();
     }
