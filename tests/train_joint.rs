@@ -110,14 +110,20 @@ fn assert_same_params(a: &[candle_core::Var], b: &[candle_core::Var], what: &str
     }
 }
 
-fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
-    let dev = Device::Cpu;
+/// The small spec on 16×16 maps with odd channel counts in the hidden conv
+/// layers as well (5 and 7).
+fn odd_spec() -> nbf::nn::NetSpec {
     let mut spec = small_spec(16, 5);
-    // Odd channel counts in the hidden conv layers as well.
     spec.encoder.layers[1].cout = 7;
     spec.encoder.layers[2].cin = 7;
     spec.decoder.layers[0].cout = 7;
     spec.decoder.layers[1].cin = 7;
+    spec
+}
+
+fn check(head: App, batch: usize, pairs: Pairs, seed: u64) {
+    let dev = Device::Cpu;
+    let spec = odd_spec();
     let mut rng = Rng::new(seed);
     let lights = maps(&mut rng, 6, 16, true);
     let pp: Vec<Vec<SphericalMap>> = (0..head.kinds().len())
@@ -173,11 +179,7 @@ fn joint_diagonal_pairs_match_candle() {
 #[test]
 fn shared_stage_matches_candle() {
     let dev = Device::Cpu;
-    let mut spec = small_spec(16, 5);
-    spec.encoder.layers[1].cout = 7;
-    spec.encoder.layers[2].cin = 7;
-    spec.decoder.layers[0].cout = 7;
-    spec.decoder.layers[1].cin = 7;
+    let spec = odd_spec();
     let seed = 21;
     let mut rng = Rng::new(seed);
     let lights = maps(&mut rng, 6, 16, true);
