@@ -252,6 +252,12 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             with_tpi,
         };
         use nbf::train::trainer::App;
+        if with_tpi && (encoder.is_some() || head != HeadChoice::Dpi) {
+            anyhow::bail!(
+                "--with-tpi trains a TPI head beside the joint stage's DPI head: \
+                 use it without --encoder and with --head dpi"
+            );
+        }
         let app = match head {
             HeadChoice::Rotation => {
                 return training::train_rotation_cli(

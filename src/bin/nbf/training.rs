@@ -261,12 +261,7 @@ pub fn train_latent(
         .light_sh
         .map_or_else(NetSpec::default, |l| NetSpec::default().with_light_sh(l));
     let name = app.name();
-    let mut kinds = stages::per_pixel_kinds(app).to_vec();
-    if o.with_tpi {
-        kinds.extend(stages::per_pixel_kinds(App::Tpi));
-    }
-    let kinds = kinds.join(" + ");
-    let name = if o.with_tpi { "dpi and tpi" } else { name };
+    let kinds = stages::per_pixel_kinds(app).join(" + ");
     let bar = step_bar(o.steps, quiet)?;
     let s = HeadStage {
         app,
