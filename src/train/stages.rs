@@ -50,6 +50,16 @@ pub fn per_pixel_kinds(app: App) -> &'static [&'static str] {
     }
 }
 
+/// The per-pixel map kinds the joint stage loads: the application's, and
+/// with the shared stage's TPI head beside a DPI head the TPI kinds after.
+pub fn joint_kinds(app: App, with_tpi: bool) -> Vec<&'static str> {
+    let mut kinds = per_pixel_kinds(app).to_vec();
+    if with_tpi {
+        kinds.extend(per_pixel_kinds(App::Tpi));
+    }
+    kinds
+}
+
 /// The network spec of an application's head.
 fn head_spec(spec: &NetSpec, app: App) -> &MlpSpec {
     match app {
@@ -225,11 +235,7 @@ pub fn joint_stage(
     // adds any light features, starting their columns at zero).
     let spec = &spec.with_light_sh(0);
     let name = app.name();
-    let mut kinds = per_pixel_kinds(app).to_vec();
-    if o.with_tpi {
-        kinds.extend(per_pixel_kinds(App::Tpi));
-    }
-    let kinds = &kinds[..];
+    let kinds = &joint_kinds(app, o.with_tpi)[..];
     let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
     let (mut vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
     apply_light_norm(&mut lights, norm);

@@ -128,11 +128,7 @@ pub fn train(
     let norm = t.light_norm.unwrap_or(LightNorm::PerChannel);
     let bar = step_bar(o.steps, quiet)?;
     let name = app.name();
-    let mut kinds = stages::per_pixel_kinds(app).to_vec();
-    if o.with_tpi {
-        kinds.extend(stages::per_pixel_kinds(App::Tpi));
-    }
-    let kinds = kinds.join(" + ");
+    let kinds = stages::joint_kinds(app, o.with_tpi).join(" + ");
     let name = if o.with_tpi { "dpi and tpi" } else { name };
     let r = stages::joint_stage(
         &spec,
