@@ -435,3 +435,50 @@ fn joint_energy_term_reaches_the_decoder_only() {
     // moves by far more than rounding.
     assert!(rel_dist(&dec1, &dec0) > 1e-2, "{}", rel_dist(&dec1, &dec0));
 }
+
+/// The stage's arithmetic does not depend on how rayon splits the work:
+/// every reduction sums fixed chunks in a fixed order, so the same batches
+/// give the same bits on one thread and on several (and therefore on reruns
+/// of a recipe, whatever else shares the machine).
+#[test]
+fn joint_steps_are_the_same_bits_on_any_thread_count() {
+    let dev = Device::Cpu;
+    let spec = small_spec(32, 6);
+    let mut rng = Rng::new(21);
+    let lights = maps(&mut rng, 12, 32, true);
+    let pp: Vec<Vec<SphericalMap>> = (0..3).map(|_| maps(&mut rng, 12, 32, false)).collect();
+    let all: Vec<&[SphericalMap]> = pp.iter().map(|v| &v[..]).collect();
+    let model = ProductModel::new(&spec, App::Dpi, 5, &dev).unwrap();
+    let tpi_w = MlpWeights::random(&spec.tpi, 6);
+    let li: Vec<usize> = (0..24).map(|i| (i * 5) % 12).collect();
+    let pi: Vec<usize> = (0..24).map(|i| (i * 7 + 3) % 12).collect();
+    let batch = make_batch(&lights, &all, &li, &pi, Pairs::All, &dev).unwrap();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut t = JointTrainer::from_model(&model, 1e-3).unwrap();
+            t.add_tpi_head(&tpi_w, 1e-3).unwrap();
+            t.energy = 0.1;
+            let losses: Vec<_> = (0..3).map(|_| t.train_step(&batch).unwrap()).collect();
+            (
+                losses,
+                t.encoder.export().layers,
+                t.decoder.export().layers,
+                t.net.export().layers,
+                t.tpi.as_ref().unwrap().net.export().layers,
+            )
+        })
+    };
+    let one = run(1);
+    for threads in [2, 5] {
+        let many = run(threads);
+        assert_eq!(one.0, many.0, "losses on {threads} threads");
+        assert!(one.1 == many.1, "encoder on {threads} threads");
+        assert!(one.2 == many.2, "decoder on {threads} threads");
+        assert!(one.3 == many.3, "DPI head on {threads} threads");
+        assert!(one.4 == many.4, "TPI head on {threads} threads");
+    }
+}

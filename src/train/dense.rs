@@ -137,6 +137,8 @@ pub fn loss_gradient(
             }
             s
         })
+        .collect::<Vec<f64>>()
+        .iter()
         .sum();
     (total / count as f64) as f32
 }

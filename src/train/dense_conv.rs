@@ -117,6 +117,12 @@ fn copy_small(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// Maps per partial sum of the gathered backward's weight gradient: the
+/// groups are fixed (not one per thread) so that the sum's order, and its
+/// bits, do not depend on the thread count; eight maps keep the partials'
+/// memory (one weight-sized vector each) small next to the maps'.
+const MAPS_PER_PARTIAL: usize = 8;
+
 /// Lanes per accumulator of the gathered path: one AVX-512 register.
 const LANES: usize = 16;
 
@@ -635,7 +641,9 @@ impl DenseConvNet {
             };
             // Bias: the column sums of δ.
             let cout = l.cout;
-            let gb = d_cur
+            // Fixed chunks, summed in order: the same bits on any number
+            // of threads.
+            let partials: Vec<Vec<f32>> = d_cur
                 .par_chunks(cout * 1024)
                 .map(|c| {
                     let mut s = vec![0f32; cout];
@@ -646,13 +654,11 @@ impl DenseConvNet {
                     }
                     s
                 })
-                .reduce(
-                    || vec![0f32; cout],
-                    |mut a, b| {
-                        a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                        a
-                    },
-                );
+                .collect();
+            let mut gb = vec![0f32; cout];
+            for p in &partials {
+                gb.iter_mut().zip(p).for_each(|(x, y)| *x += y);
+            }
             self.grads[i].1.copy_from_slice(&gb);
             let need_dx = i > 0 || input_grad;
             let mg = &mut self.mat_grads[i];
@@ -905,28 +911,35 @@ impl DenseConvNet {
         };
         let (act, acts) = (l.act, &self.acts[0]);
         // Per map: δ at the pre-activations, the bias's share, and the
-        // weights' gradient as (co, tap, ci) rows; one sum per thread.
-        let zero = || (vec![0f32; cout * taps * cin], vec![0f32; cout], Vec::new());
-        let (gw, gb, _) = self
+        // weights' gradient as (co, tap, ci) rows; one sum per fixed group
+        // of maps, then the groups' sums in order, so that the bits do not
+        // depend on how the work was split between threads.
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = self
             .gathered
-            .par_iter()
+            .par_chunks(MAPS_PER_PARTIAL)
             .enumerate()
-            .fold(zero, |(mut gw, mut gb, mut d), (j, &m)| {
-                let dm = &d_out[j * out2 * cout..][..out2 * cout];
-                let ym = &acts[j * out2 * cout..][..out2 * cout];
-                d.clear();
-                d.extend(dm.iter().zip(ym).map(|(&dv, &y)| dv * act_slope(act, y)));
-                for row in d.chunks_exact(cout) {
-                    gb.iter_mut().zip(row).for_each(|(b, &v)| *b += v);
+            .map(|(gi, group)| {
+                let (mut gw, mut gb) = (vec![0f32; cout * taps * cin], vec![0f32; cout]);
+                let mut d = Vec::with_capacity(out2 * cout);
+                for (k, &m) in group.iter().enumerate() {
+                    let j = gi * MAPS_PER_PARTIAL + k;
+                    let dm = &d_out[j * out2 * cout..][..out2 * cout];
+                    let ym = &acts[j * out2 * cout..][..out2 * cout];
+                    d.clear();
+                    d.extend(dm.iter().zip(ym).map(|(&dv, &y)| dv * act_slope(act, y)));
+                    for row in d.chunks_exact(cout) {
+                        gb.iter_mut().zip(row).for_each(|(b, &v)| *b += v);
+                    }
+                    gathered_backward(g, &source[m * w_in..][..w_in], &d, &mut gw);
                 }
-                gathered_backward(g, &source[m * w_in..][..w_in], &d, &mut gw);
-                (gw, gb, d)
+                (gw, gb)
             })
-            .reduce(zero, |(mut aw, mut ab, d), (bw, bb, _)| {
-                aw.iter_mut().zip(&bw).for_each(|(a, b)| *a += b);
-                ab.iter_mut().zip(&bb).for_each(|(a, b)| *a += b);
-                (aw, ab, d)
-            });
+            .collect();
+        let (mut gw, mut gb) = (vec![0f32; cout * taps * cin], vec![0f32; cout]);
+        for (pw, pb) in &partials {
+            gw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
+            gb.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
+        }
         self.grads[0] = (swap_inner(&gw, cout, taps, cin), gb);
         Ok(())
     }

@@ -345,7 +345,9 @@ impl JointTrainer {
                 }
                 s
             })
-            .sum();
+            .collect::<Vec<f64>>()
+            .iter()
+            .sum(); // in order: the same bits on any thread count
         let l_ed = (l_ed / count as f64) as f32;
         let l_energy = if self.energy > 0.0 {
             let n = self.spec.encoder.map_size;
@@ -684,6 +686,8 @@ pub fn pooled_energy(
             }
             s
         })
+        .collect::<Vec<f64>>()
+        .iter()
         .sum();
     (sum / count as f64) as f32
 }
