@@ -113,33 +113,32 @@ pub fn loss_gradient(
     d_out: &mut [f32],
 ) -> f32 {
     let count = out.len().max(1) as f32;
-    let total: f64 = d_out
-        .par_chunks_mut(c)
-        .zip(out.par_chunks(c))
-        .zip(target.par_chunks(c))
-        .map(|((d, yr), tr)| {
-            let shared = match loss {
-                DenseLoss::SharedRelative => {
-                    1.0 / (tr.iter().map(|v| v.abs()).sum::<f32>() / c as f32 + 0.01)
-                }
-                _ => 0.0,
-            };
-            let mut s = 0f64;
-            for ((dv, &o), &t) in d.iter_mut().zip(yr).zip(tr) {
-                let scale = match loss {
-                    DenseLoss::L1 => 1.0,
-                    DenseLoss::Relative => 1.0 / (t.abs() + 0.01),
-                    DenseLoss::SharedRelative => shared,
+    let total = ordered_sum(
+        d_out
+            .par_chunks_mut(c)
+            .zip(out.par_chunks(c))
+            .zip(target.par_chunks(c))
+            .map(|((d, yr), tr)| {
+                let shared = match loss {
+                    DenseLoss::SharedRelative => {
+                        1.0 / (tr.iter().map(|v| v.abs()).sum::<f32>() / c as f32 + 0.01)
+                    }
+                    _ => 0.0,
                 };
-                let e = o - t;
-                s += (e.abs() * scale) as f64;
-                *dv = sign(e) * scale / count;
-            }
-            s
-        })
-        .collect::<Vec<f64>>()
-        .iter()
-        .sum();
+                let mut s = 0f64;
+                for ((dv, &o), &t) in d.iter_mut().zip(yr).zip(tr) {
+                    let scale = match loss {
+                        DenseLoss::L1 => 1.0,
+                        DenseLoss::Relative => 1.0 / (t.abs() + 0.01),
+                        DenseLoss::SharedRelative => shared,
+                    };
+                    let e = o - t;
+                    s += (e.abs() * scale) as f64;
+                    *dv = sign(e) * scale / count;
+                }
+                s
+            }),
+    );
     (total / count as f64) as f32
 }
 
@@ -244,6 +243,22 @@ pub(crate) unsafe fn product(
             m, n, k, dst.0, dst.2, dst.1, accumulate, lhs.0, lhs.2, lhs.1, rhs.0, rhs.2, rhs.1,
             1.0, 1.0, false, false, false, par,
         )
+    }
+}
+
+/// The sum of a parallel iterator's values in index order. Rayon's own
+/// `sum` and `reduce` combine partial results in an order set by work
+/// stealing, so a float sum would round differently with the thread count
+/// and the machine's load; collecting first keeps the trainers' results the
+/// same bits on every run.
+pub(crate) fn ordered_sum<I: IndexedParallelIterator<Item = f64>>(it: I) -> f64 {
+    it.collect::<Vec<f64>>().iter().sum()
+}
+
+/// Adds `parts` into `dst` one after the other (see [`ordered_sum`]).
+pub(crate) fn add_in_order<'a>(dst: &mut [f32], parts: impl IntoIterator<Item = &'a [f32]>) {
+    for p in parts {
+        dst.iter_mut().zip(p).for_each(|(a, b)| *a += b);
     }
 }
 

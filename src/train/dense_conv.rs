@@ -22,7 +22,9 @@
 
 use rayon::prelude::*;
 
-use super::dense::{AdamCoeffs, act_slope, act_value, adamw, product, same_shapes, zeros_like};
+use super::dense::{
+    AdamCoeffs, act_slope, act_value, adamw, add_in_order, product, same_shapes, zeros_like,
+};
 use crate::kernels::conv::{ConvShape, Padding, wrap_texel};
 use crate::nn::{ConvNetSpec, ConvWeights};
 use gemm::Parallelism;
@@ -641,8 +643,7 @@ impl DenseConvNet {
             };
             // Bias: the column sums of δ.
             let cout = l.cout;
-            // Fixed chunks, summed in order: the same bits on any number
-            // of threads.
+            // Fixed chunks, added in order (the same bits on any thread count).
             let partials: Vec<Vec<f32>> = d_cur
                 .par_chunks(cout * 1024)
                 .map(|c| {
@@ -656,9 +657,7 @@ impl DenseConvNet {
                 })
                 .collect();
             let mut gb = vec![0f32; cout];
-            for p in &partials {
-                gb.iter_mut().zip(p).for_each(|(x, y)| *x += y);
-            }
+            add_in_order(&mut gb, partials.iter().map(|p| &p[..]));
             self.grads[i].1.copy_from_slice(&gb);
             let need_dx = i > 0 || input_grad;
             let mg = &mut self.mat_grads[i];
@@ -936,10 +935,8 @@ impl DenseConvNet {
             })
             .collect();
         let (mut gw, mut gb) = (vec![0f32; cout * taps * cin], vec![0f32; cout]);
-        for (pw, pb) in &partials {
-            gw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
-            gb.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
-        }
+        add_in_order(&mut gw, partials.iter().map(|p| &p.0[..]));
+        add_in_order(&mut gb, partials.iter().map(|p| &p.1[..]));
         self.grads[0] = (swap_inner(&gw, cout, taps, cin), gb);
         Ok(())
     }

@@ -18,7 +18,7 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 
-use super::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient};
+use super::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient, ordered_sum};
 use super::dense_conv::DenseConvNet;
 use super::trainer::{App, Batch, ProductModel};
 use super::{TrainConvNet, TrainMlp};
@@ -325,29 +325,27 @@ impl JointTrainer {
         let tmaps = self.encoder.layer_input();
         let count = rec.len() as f32;
         self.d_rec.resize(rec.len(), 0.0);
-        let l_ed: f64 = self
-            .d_rec
-            .par_chunks_mut(4096)
-            .zip(rec.par_chunks(4096))
-            .zip(tmaps.par_chunks(4096))
-            .map(|((d, r), t)| {
-                let mut s = 0f64;
-                for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
-                    let e = rv - tv;
-                    s += e.abs() as f64;
-                    *dv = if e > 0.0 {
-                        0.05 / count
-                    } else if e < 0.0 {
-                        -0.05 / count
-                    } else {
-                        0.0
-                    };
-                }
-                s
-            })
-            .collect::<Vec<f64>>()
-            .iter()
-            .sum(); // in order: the same bits on any thread count
+        let l_ed = ordered_sum(
+            self.d_rec
+                .par_chunks_mut(4096)
+                .zip(rec.par_chunks(4096))
+                .zip(tmaps.par_chunks(4096))
+                .map(|((d, r), t)| {
+                    let mut s = 0f64;
+                    for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
+                        let e = rv - tv;
+                        s += e.abs() as f64;
+                        *dv = if e > 0.0 {
+                            0.05 / count
+                        } else if e < 0.0 {
+                            -0.05 / count
+                        } else {
+                            0.0
+                        };
+                    }
+                    s
+                }),
+        );
         let l_ed = (l_ed / count as f64) as f32;
         let l_energy = if self.energy > 0.0 {
             let n = self.spec.encoder.map_size;
@@ -644,51 +642,50 @@ pub fn pooled_energy(
         }
     };
     let scale = weight / (count as f32 * (pool * pool) as f32);
-    let sum: f64 = d_rec
-        .par_chunks_mut(per_map)
-        .zip(rec.par_chunks(per_map))
-        .zip(maps.par_chunks(per_map))
-        .map(|((d, r), t)| {
-            let mut s = 0f64;
-            for cy in 0..cells {
-                for cx in 0..cells {
-                    let texels = || {
-                        (cy * pool..(cy + 1) * pool).flat_map(move |y| {
-                            (cx * pool..(cx + 1) * pool).map(move |x| (y * n + x) * 3)
-                        })
-                    };
-                    let (mut p, mut q) = ([0f32; 3], [0f32; 3]);
-                    for i in texels() {
-                        for c in 0..3 {
-                            p[c] += inv(r[i + c]);
-                            q[c] += t[i + c].max(0.0);
-                        }
-                    }
-                    let area = (pool * pool) as f32;
-                    let mut sign = [0f32; 3];
-                    for c in 0..3 {
-                        let e = (p[c] - q[c]) / area;
-                        s += e.abs() as f64;
-                        sign[c] = if e > 0.0 {
-                            scale
-                        } else if e < 0.0 {
-                            -scale
-                        } else {
-                            0.0
+    let sum = ordered_sum(
+        d_rec
+            .par_chunks_mut(per_map)
+            .zip(rec.par_chunks(per_map))
+            .zip(maps.par_chunks(per_map))
+            .map(|((d, r), t)| {
+                let mut s = 0f64;
+                for cy in 0..cells {
+                    for cx in 0..cells {
+                        let texels = || {
+                            (cy * pool..(cy + 1) * pool).flat_map(move |y| {
+                                (cx * pool..(cx + 1) * pool).map(move |x| (y * n + x) * 3)
+                            })
                         };
-                    }
-                    for i in texels() {
+                        let (mut p, mut q) = ([0f32; 3], [0f32; 3]);
+                        for i in texels() {
+                            for c in 0..3 {
+                                p[c] += inv(r[i + c]);
+                                q[c] += t[i + c].max(0.0);
+                            }
+                        }
+                        let area = (pool * pool) as f32;
+                        let mut sign = [0f32; 3];
                         for c in 0..3 {
-                            d[i + c] += sign[c] * slope(r[i + c]);
+                            let e = (p[c] - q[c]) / area;
+                            s += e.abs() as f64;
+                            sign[c] = if e > 0.0 {
+                                scale
+                            } else if e < 0.0 {
+                                -scale
+                            } else {
+                                0.0
+                            };
+                        }
+                        for i in texels() {
+                            for c in 0..3 {
+                                d[i + c] += sign[c] * slope(r[i + c]);
+                            }
                         }
                     }
                 }
-            }
-            s
-        })
-        .collect::<Vec<f64>>()
-        .iter()
-        .sum();
+                s
+            }),
+    );
     (sum / count as f64) as f32
 }
 
