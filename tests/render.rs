@@ -417,3 +417,76 @@ fn classical_frames_equal_their_scalar_bases() {
     }
     common::assert_clean(&ctx);
 }
+
+#[test]
+fn compare_light_scores_each_method_against_its_own_light() {
+    // `nbf compare` and `nbf eval`'s shaded views score their frames through
+    // render::compare::compare_light. The view is traced under two lights;
+    // scored against the second (uniform white), the SH frame is exact up to
+    // fp16 storage (a constant light is SH band 0, whose product with the
+    // transport's band 0 is the quadrature itself: 1e-2 leaves room for the
+    // fp16 rows, while the sky's ground truth in its place would miss by
+    // tens of percent), and the neural frame keeps each channel's mean
+    // within 5 % (the uniform-light bar of `nbf stress`).
+    use nbf::render::compare::{compare_light, frame_mean};
+    use nbf::render::methods::{Budgets, SgFit, ViewRequest, trace_view_coefficients};
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let n = models.spec.encoder.map_size;
+    let p = Precision::select(ctx.caps(), None).unwrap();
+    let scene = Scene::open("builtin:sphere").unwrap();
+    let sky = builtin_sky(n);
+    let white = SphericalMap {
+        n,
+        rgb: vec![[1.0; 3]; n * n],
+    };
+    let (w, h) = (12, 11);
+    let fit = SgFit::default();
+    let budgets = Budgets::equal_storage();
+    let view = trace_view_coefficients(
+        &ctx,
+        &ViewRequest {
+            scene: &scene,
+            size: (w, h),
+            app: App::Dpi,
+            lights: &[&sky, &white],
+            budgets: &budgets,
+            fit,
+        },
+        32,
+    )
+    .unwrap();
+    let encoder = Encoder::new(&ctx, &models.spec.encoder, &models.encoder, p).unwrap();
+    let popts = PrecomputeOptions {
+        width: w,
+        height: h,
+        target: App::Dpi,
+        batch: 32,
+        quiet: true,
+    };
+    let (lat, _) = precompute(&ctx, &scene, &encoder, &popts, |_, _, _| {}).unwrap();
+    let c = compare_light(&ctx, p, &models, &lat, &view, 1, &white, None, fit).unwrap();
+    let names: Vec<&str> = c.frames.iter().map(|f| f.frame.method).collect();
+    assert_eq!(names, ["neural", "sh", "wavelet", "sg"]);
+    assert!(c.gt_mean.iter().all(|&g| g > 0.1), "{:?}", c.gt_mean);
+    assert_eq!(c.gt_mean, frame_mean(&view.index, &c.gt));
+    let sh = &c.frames[1];
+    assert!(
+        sh.scores.rel_l1 < 1e-2,
+        "SH under a uniform light: {:?}",
+        sh.scores
+    );
+    for (ch, (m, g)) in c.frames[0].mean.iter().zip(&c.gt_mean).enumerate() {
+        assert!(
+            (m / g - 1.0).abs() < 0.05,
+            "neural channel {ch}: {m} against {g}"
+        );
+    }
+    // A light the view was not traced under, and another view's pixels.
+    assert!(compare_light(&ctx, p, &models, &lat, &view, 2, &white, None, fit).is_err());
+    let mut other = lat.clone();
+    other.index.pop();
+    other.data.truncate(other.index.len() * other.latent);
+    assert!(compare_light(&ctx, p, &models, &other, &view, 1, &white, None, fit).is_err());
+    common::assert_clean(&ctx);
+}

@@ -491,27 +491,6 @@ fn trace_maps(
     Ok(())
 }
 
-/// A `w`×`h` view of `scene` from its camera: the raster index of every
-/// valid pixel and its `kind` map (the shaded views of `nbf eval`).
-pub fn view_maps(
-    ctx: &Context,
-    scene: &Scene,
-    w: u32,
-    h: u32,
-    n: usize,
-    kind: MapKind,
-) -> Result<(Vec<u32>, Vec<SphericalMap>)> {
-    let bvh = SceneBvh::build(&scene.mesh);
-    let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
-    let g = GBuffer::trace(ctx, &tracer, &bvh, scene, w, h)?;
-    let kernel = TransportMaps::new(ctx, Precision::F32)?;
-    let mut lists = vec![Vec::with_capacity(g.pixels.len())];
-    for chunk in g.pixels.chunks(64) {
-        trace_maps(ctx, &kernel, &tracer, chunk, n, &[kind], &mut lists)?;
-    }
-    Ok((g.index, lists.pop().unwrap_or_default()))
-}
-
 /// One shard: maps of one kind, stored as a safetensors tensor "maps"
 /// (count × N × N × 3; fp32 for lights, fp16 for transport).
 pub fn write_shard(path: &Path, maps: &[SphericalMap], f16: bool) -> Result<u64> {

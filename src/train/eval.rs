@@ -104,13 +104,39 @@ pub struct Heads<'a> {
     pub rotation: Option<&'a TrainMlp>,
 }
 
-/// A shaded view of a held-out scene: per valid pixel (raster index) its
-/// transport map. DPI images are shaded from it under held-out lights.
-pub struct ShadedView {
-    pub width: usize,
-    pub height: usize,
-    pub index: Vec<u32>,
-    pub transport: Vec<SphericalMap>,
+/// The shaded view of a held-out scene under held-out lights, each frame
+/// made and scored by [`crate::render::compare::compare_light`], the code
+/// of `nbf compare`: the neural frame from the precompute's fp16 latents
+/// through the device kernels, the bases from the traced view, the ground
+/// truth by quadrature of the traced maps.
+pub struct ViewComparison {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: usize,
+    /// Per light.
+    pub lights: Vec<crate::render::compare::LightComparison>,
+    /// Per light, the share of its energy in its brightest 1 % of texels
+    /// ([`bright_share`]): how far it is from what SH holds.
+    pub bright_share: Vec<f64>,
+}
+
+/// The share of `m`'s energy (the channels' sum, texels of equal solid
+/// angle) in its brightest `fraction` of texels: 0.01 for a uniform light,
+/// near 1 for one whose energy is a small sun.
+pub fn bright_share(m: &SphericalMap, fraction: f64) -> f64 {
+    let mut e: Vec<f64> = m
+        .rgb
+        .iter()
+        .map(|v| v.iter().map(|&x| x.max(0.0) as f64).sum())
+        .collect();
+    let total: f64 = e.iter().sum();
+    e.sort_by(|a, b| b.total_cmp(a));
+    let k = ((e.len() as f64 * fraction).ceil() as usize).clamp(1, e.len().max(1));
+    if total > 0.0 {
+        e[..k].iter().sum::<f64>() / total
+    } else {
+        0.0
+    }
 }
 
 /// Held-out data (`nbf dataset --validation`): lights, and per pixel its
@@ -120,7 +146,7 @@ pub struct HeldOut<'a> {
     pub transport: &'a [SphericalMap],
     pub visibility: &'a [SphericalMap],
     pub brdf: &'a [SphericalMap],
-    pub view: Option<&'a ShadedView>,
+    pub view: Option<&'a ViewComparison>,
 }
 
 /// How much of the held-out data each (slow) method runs on.
@@ -502,56 +528,46 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         }
     }
 
-    // Shaded views.
-    if let Some(v) = d.view {
-        let nl = o.view_lights.min(d.lights.len());
-        let np = v.transport.len();
-        let zt = latents(m, &v.transport)?;
-        let zr = super::latent::with_light_features(&zl, d.lights, &m.net.spec)?;
-        let pred = predict(&m.net, &pair_rows(&zr, &[&zt], nl, np)?)?;
-        let sh_t: Vec<_> = v.transport.iter().map(|g| sh.project(g)).collect();
-        let haar_t: Vec<_> = v.transport.iter().map(|g| haar.project(g)).collect();
-        let image = |vals: &dyn Fn(usize) -> [f64; 3]| {
-            let mut img = Image {
-                width: v.width,
-                height: v.height,
-                rgb: vec![[0.0; 3]; v.width * v.height],
-            };
-            for (k, &i) in v.index.iter().enumerate() {
-                img.rgb[i as usize] = vals(k).map(|x| x.max(0.0) as f32);
-            }
-            img
-        };
-        let (mut dn, mut dsh, mut dh) = (vec![], vec![], vec![]);
-        for a in 0..nl {
-            let gt_vals: Vec<[f64; 3]> = v.transport.iter().map(|t| dpi(&d.lights[a], t)).collect();
-            let gt = image(&|k| gt_vals[k]);
-            let e = crate::render::output::auto_exposure(&gt);
-            let score = |img: Image| {
-                metrics::dssim(&metrics::tonemap(&img, e), &metrics::tonemap(&gt, e))
-                    .unwrap_or(f64::NAN)
-            };
-            dn.push(score(image(&|k| pred[a * np + k])));
-            dsh.push(score(image(&|k| sh.dpi(&sh_l[a], &sh_t[k]))));
-            dh.push(score(image(&|k| haar.dpi(&haar_l[a], &haar_t[k]))));
-        }
+    // Shaded views: the frames of `nbf compare`.
+    if let Some(v) = d.view.filter(|v| !v.lights.is_empty()) {
         s.push_str(&format!(
-            "\n## DPI shaded view of held-out geometry ({}x{}, {np} shaded pixels, {nl} held-out lights)\n\n| method | image DSSIM mean | max |\n|---|---|---|\n",
-            v.width, v.height
+            "\n## DPI shaded view of held-out geometry ({}x{}, {} shaded pixels, {} held-out lights; the frames of `nbf compare`)\n\n| method | image DSSIM mean | max | relative L1 mean |\n|---|---|---|---|\n",
+            v.width,
+            v.height,
+            v.pixels,
+            v.lights.len()
         ));
-        for (name, x) in [
-            ("neural (ours)", &dn),
-            ("SH, degree 7", &dsh),
-            ("Haar, scaling + 31", &dh),
-        ] {
+        for k in 0..v.lights[0].frames.len() {
+            let f = &v.lights[0].frames[k].frame;
+            let name = if f.method == "neural" {
+                format!("neural ({}, ours)", f.config)
+            } else {
+                format!("{} ({})", f.method, f.config)
+            };
+            let at = |g: &dyn Fn(&crate::render::compare::Scores) -> f64| -> Vec<f64> {
+                v.lights.iter().map(|l| g(&l.frames[k].scores)).collect()
+            };
+            let dssim = at(&|x| x.dssim);
             row(
                 &mut s,
-                name,
+                &name,
                 &[
-                    Some(mean(x)),
-                    Some(x.iter().copied().fold(f64::NAN, f64::max)),
+                    Some(mean(&dssim)),
+                    Some(dssim.iter().copied().fold(f64::NAN, f64::max)),
+                    Some(mean(&at(&|x| x.rel_l1))),
                 ],
             );
+        }
+        s.push_str("\nper light: image DSSIM, and the share of the light's energy in its brightest 1 % of texels\n\n| light | brightest 1 % | ");
+        let names: Vec<&str> = v.lights[0].frames.iter().map(|f| f.frame.method).collect();
+        s.push_str(&names.join(" | "));
+        s.push_str(" |\n|---|---|");
+        s.push_str(&"---|".repeat(names.len()));
+        s.push('\n');
+        for (i, l) in v.lights.iter().enumerate() {
+            let mut cells = vec![v.bright_share.get(i).copied()];
+            cells.extend(l.frames.iter().map(|f| Some(f.scores.dssim)));
+            row(&mut s, &i.to_string(), &cells);
         }
     }
 
@@ -677,7 +693,25 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
 
 #[cfg(test)]
 mod tests {
-    use super::{SUN_SHARE, sun_lights};
+    use super::{SUN_SHARE, bright_share, sun_lights};
+    use crate::sphere::octahedral::SphericalMap;
+
+    /// A uniform light has 1 % of its energy in 1 % of its texels (164 of
+    /// 16,384 here: 1.0010 %), a light of one lit texel all of it, a black
+    /// one none.
+    #[test]
+    fn bright_share_runs_from_uniform_to_one_texel() {
+        let n = 128;
+        let mut m = SphericalMap {
+            n,
+            rgb: vec![[1.0; 3]; n * n],
+        };
+        assert!((bright_share(&m, 0.01) - 164.0 / 16384.0).abs() < 1e-12);
+        m.rgb.iter_mut().for_each(|v| *v = [0.0; 3]);
+        assert_eq!(bright_share(&m, 0.01), 0.0);
+        m.rgb[77] = [0.0, 5.0, 0.0];
+        assert_eq!(bright_share(&m, 0.01), 1.0);
+    }
 
     /// The measure's two ends: the light itself keeps all of its sun (the
     /// disc lies well inside a 10° cap), its sky alone none; the maps have

@@ -30,7 +30,6 @@ use super::{TrainConvNet, TrainMlp, eval};
 use crate::error::{Error, Result};
 use crate::hash::fnv1a_of;
 use crate::nn::{ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec, WeightsDtype};
-use crate::scene::MapKind;
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
 
@@ -664,39 +663,133 @@ pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunM
     })
 }
 
+/// A run's networks as the renderer takes them: the fp16 files of RUN
+/// (the heads from HEADS where it has them), what a user who renders with
+/// `--weights` gets. A run without a TPI head or a rotation net takes the
+/// shipped ones in their place: the DPI views shade unrotated lights, so
+/// they run neither.
+fn view_models(
+    run: &Path,
+    heads: Option<&Path>,
+    dpi_file: &Path,
+) -> Result<crate::nn::models::Models> {
+    let shipped = crate::nn::models::Models::shipped()?;
+    let mut spec = NetSpec::default();
+    let (encoder, light_norm) =
+        ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
+    let (dpi, dpi_spec) = MlpWeights::load_head(dpi_file, "dpi", &spec.dpi)?;
+    spec.dpi = dpi_spec;
+    let (tpi, tpi_spec) = match head_file(run, heads, "tpi") {
+        Some(p) => MlpWeights::load_head(&p, "tpi", &spec.tpi)?,
+        None => (shipped.tpi, shipped.spec.tpi.clone()),
+    };
+    spec.tpi = tpi_spec;
+    let rotation = match head_file(run, heads, "rotation") {
+        Some(p) => MlpWeights::load(&p, "rotation", &spec.rotation)?,
+        None => shipped.rotation,
+    };
+    Ok(crate::nn::models::Models {
+        decoder: ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
+        encoder,
+        light_norm,
+        dpi,
+        tpi,
+        rotation,
+        pixel_encoder: None,
+        spec,
+    })
+}
+
+/// The DPI frames of `scene`'s view at `size`² under each of `lights`, made
+/// and scored as `nbf compare` makes them (the device's precision, the
+/// equal-storage budgets, the default SG fit); one tracing pass for every
+/// light, no cache.
+pub fn view_comparison(
+    ctx: &Context,
+    models: &crate::nn::models::Models,
+    scene: &crate::scene::Scene,
+    size: u32,
+    lights: &[&SphericalMap],
+) -> Result<eval::ViewComparison> {
+    use crate::precompute::{App, PrecomputeOptions};
+    use crate::render::methods::{Budgets, SgFit, ViewRequest, trace_view_coefficients};
+    let p = crate::kernels::Precision::select(ctx.caps(), None)?;
+    let encoder = crate::kernels::encoder::Encoder::new(
+        ctx,
+        &models.spec.encoder,
+        models.pixel_encoder(),
+        p,
+    )?;
+    let popts = PrecomputeOptions {
+        width: size,
+        height: size,
+        target: App::Dpi,
+        batch: 64,
+        quiet: true,
+    };
+    let (lat, _) = crate::precompute::precompute(ctx, scene, &encoder, &popts, |_, _, _| {})?;
+    let fit = SgFit::default();
+    let budgets = Budgets::equal_storage();
+    let view = trace_view_coefficients(
+        ctx,
+        &ViewRequest {
+            scene,
+            size: (size, size),
+            app: App::Dpi,
+            lights,
+            budgets: &budgets,
+            fit,
+        },
+        64,
+    )?;
+    let view_lights = lights;
+    let lights = lights
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            crate::render::compare::compare_light(ctx, p, models, &lat, &view, i, l, None, fit)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(eval::ViewComparison {
+        width: size,
+        height: size,
+        pixels: view.pixels(),
+        bright_share: view_lights
+            .iter()
+            .map(|l| eval::bright_share(l, 0.01))
+            .collect(),
+        lights,
+    })
+}
+
 /// The held-out comparison of a run (see [`eval::evaluate`]): VAL's lights
 /// and per-pixel maps, and the view of `view_scene` at `view_size`², each
 /// method at equal storage. Returns the report's text (markdown).
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_run(
     ctx: &Context,
     m: &RunModels,
     run: &Path,
+    heads: Option<&Path>,
     val: &Path,
     view_scene: &str,
     view_size: u32,
     sg_maps: usize,
 ) -> Result<String> {
-    let spec = &m.dpi.spec;
-    let mut vl = load_kind(val, "light")?;
+    let raw_lights = load_kind(val, "light")?;
+    let mut vl = raw_lights.clone();
     apply_light_norm(&mut vl, m.light_norm);
     let vt = load_kind(val, "transport")?;
     let vv = load_kind(val, "visibility")?;
     let vb = load_kind(val, "brdf")?;
     let scene = crate::scene::Scene::open(view_scene)?;
-    let (index, transport) = super::data::view_maps(
-        ctx,
-        &scene,
-        view_size,
-        view_size,
-        spec.encoder.map_size,
-        MapKind::Transport,
-    )?;
-    let sv = eval::ShadedView {
-        width: view_size as usize,
-        height: view_size as usize,
-        index,
-        transport,
+    let opts = eval::EvalOptions {
+        sg_maps,
+        ..Default::default()
     };
+    let models = view_models(run, heads, &m.dpi_file)?;
+    let view_lights: Vec<&SphericalMap> = raw_lights.iter().take(opts.view_lights).collect();
+    let sv = view_comparison(ctx, &models, &scene, view_size, &view_lights)?;
     let mut t = format!(
         "weights: {} (encoder, decoder), {} (DPI){}{}; held-out data {}; shaded view {} at {}x{}\n\n",
         run.display(),
@@ -723,10 +816,7 @@ pub fn evaluate_run(
             brdf: &vb,
             view: Some(&sv),
         },
-        &eval::EvalOptions {
-            sg_maps,
-            ..Default::default()
-        },
+        &opts,
     )
     .map_err(tr("evaluation"))?;
     Ok(t)

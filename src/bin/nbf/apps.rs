@@ -10,8 +10,8 @@ use std::time::Instant;
 use nbf::kernels::Precision;
 use nbf::nn::models::Models;
 use nbf::precompute::{App, Latents, PrecomputeOptions, PrecomputeStats};
-use nbf::render::methods::{self, Budgets, MethodFrame, SgFit};
-use nbf::render::shading;
+pub use nbf::render::compare::{NeuralFrame, neural_frame};
+use nbf::render::methods::{self, Budgets, SgFit};
 use nbf::scene::Scene;
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::{Context, ContextOptions};
@@ -267,38 +267,6 @@ pub fn neural_view(
     })
 }
 
-/// One timed neural frame: the light encoded, a warm-up frame (lavapipe
-/// compiles pipelines on first use), then the timed frame (the rotation
-/// net rerun for it when `r6` is some).
-pub struct NeuralFrame {
-    pub encode_ms: f64,
-    pub rgb: shading::PixelValues,
-    pub times: shading::FrameTimes,
-    pub wall_ms: f64,
-}
-
-pub fn neural_frame(
-    ctx: &Context,
-    p: Precision,
-    models: &Models,
-    lat: &Latents,
-    light: &SphericalMap,
-    r6: Option<[f32; 6]>,
-) -> anyhow::Result<NeuralFrame> {
-    let mut r = shading::NeuralShading::new(ctx, models, lat, p)?;
-    let encode_ms = r.set_light(ctx, light)?;
-    r.frame(ctx, r6)?;
-    r.forget_rotation();
-    let tf = Instant::now();
-    let (rgb, times) = r.frame(ctx, r6)?;
-    Ok(NeuralFrame {
-        encode_ms,
-        rgb,
-        times,
-        wall_ms: tf.elapsed().as_secs_f64() * 1e3,
-    })
-}
-
 /// The precompute's warnings (printed even with --quiet: they say that
 /// something was not as the user left it).
 pub fn warn_precompute(stats: &PrecomputeStats) {
@@ -353,20 +321,6 @@ pub(crate) fn print_neural_stages(f: &NeuralFrame, pixels: usize, rotated: bool,
         t.rotation + t.light_term + t.per_pixel,
         f.wall_ms
     );
-}
-
-/// The neural frame of a view as a [`MethodFrame`] (its time: light term +
-/// per-pixel MLP, what a frame costs under an unrotated light).
-pub(crate) fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFrame {
-    MethodFrame {
-        method: "neural",
-        config: format!("{p:?}"),
-        storage_floats: models.spec.latent / 3,
-        rgb: f.rgb.clone(),
-        ms: f.times.light_term + f.times.per_pixel,
-        device: true,
-        saturated: 0,
-    }
 }
 
 pub const CSV_HEADER: &str = "method,app,storage_floats,dssim,rel_l1,psnr,ms_per_frame,weights,rotate_deg,mean_r,mean_g,mean_b";

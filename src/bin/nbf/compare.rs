@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use nbf::kernels::Precision;
 use nbf::metrics::Image;
-use nbf::render::methods::{Basis, Budgets, LightCoefficients, SgFit};
+use nbf::render::methods::{Budgets, SgFit};
 use nbf::render::{compare as cmp, figure, output};
 use nbf::vk::ContextOptions;
 
@@ -70,16 +70,17 @@ pub fn compare(
         ctx.caps().mlp_variant.name()
     );
     let rot = light_rotation(a.rotate);
-    let r6 = light_r6(a.rotate);
     let lit = if a.rotate != 0.0 {
         light.rotated(&rot, 2)
     } else {
         light.clone()
     };
+    let turn = (a.rotate != 0.0).then_some(cmp::Turn {
+        rotation: &rot,
+        rotated: &lit,
+    });
     let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
     print_precompute(&nv);
-    let nf = neural_frame(&ctx, p, &models, &nv.lat, &light, r6)?;
-    print_neural_stages(&nf, nv.lat.index.len(), r6.is_some(), app);
     let b = Budgets::equal_storage();
     let fit = SgFit::default();
     let tc = Instant::now();
@@ -90,26 +91,9 @@ pub fn compare(
         tc.elapsed().as_secs_f64()
     );
     same_pixels(&v.index, &nv.lat.index)?;
-    // The light projected once, unrotated; SH and SG rotate their
-    // coefficients exactly, the wavelets re-project the rotated map.
-    let lc = LightCoefficients::new(&light, &b, fit);
-    let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
-    let mut frames = vec![neural_method(&nf, &models, p)];
-    for basis in Basis::EQUAL_STORAGE {
-        frames.push(basis.frame(&ctx, &v, &lr, p)?);
-    }
-    let gt = cmp::frame_image(&v, &v.gt[0]);
-    let e = output::auto_exposure(&gt);
-    let mean = |img: &Image| {
-        let mut m = [0f64; 3];
-        for &i in &v.index {
-            for (acc, &x) in m.iter_mut().zip(&img.rgb[i as usize]) {
-                *acc += x as f64;
-            }
-        }
-        m.map(|x| x / v.index.len().max(1) as f64)
-    };
-    let g_mean = mean(&gt);
+    let c = cmp::compare_light(&ctx, p, &models, &nv.lat, &v, 0, &light, turn, fit)?;
+    print_neural_stages(&c.neural, nv.lat.index.len(), turn.is_some(), app);
+    let (gt, e, g_mean) = (&c.gt, c.exposure, c.gt_mean);
     let wq = csv_field(&weights);
     let mut csv = format!("{CSV_HEADER}\n");
     csv += &format!(
@@ -128,19 +112,17 @@ pub fn compare(
         out
     };
     let mut panels = vec![(
-        tonemap(&gt),
+        tonemap(gt),
         vec!["ground truth".to_string(), format!("{n}x{n} map")],
     )];
-    let mut heat = vec![(cmp::error_map(&gt, &gt), vec!["|error| / mean".to_string()])];
+    let mut heat = vec![(cmp::error_map(gt, gt), vec!["|error| / mean".to_string()])];
     println!(
         "\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame | mean R, G, B (GT {:.4}, {:.4}, {:.4}) |",
         g_mean[0], g_mean[1], g_mean[2]
     );
     println!("|---|---|---|---|---|---|---|");
-    for f in &frames {
-        let img = cmp::frame_image(&v, &f.rgb);
-        let s = cmp::score(&img, &gt, e);
-        let m = mean(&img);
+    for sf in &c.frames {
+        let (f, img, s, m) = (&sf.frame, &sf.image, sf.scores, sf.mean);
         let on = if f.device { "" } else { " (CPU)" };
         println!(
             "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} | {:.4}, {:.4}, {:.4} |",
@@ -150,21 +132,21 @@ pub fn compare(
             "{},{an},{},{},{},{},{},{wq},{},{:.6},{:.6},{:.6}\n",
             f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, a.rotate, m[0], m[1], m[2]
         );
-        output::write_exr(&a.out.join(format!("{}.exr", f.method)), &img)?;
+        output::write_exr(&a.out.join(format!("{}.exr", f.method)), img)?;
         panels.push((
-            tonemap(&img),
+            tonemap(img),
             vec![
                 f.method.to_string(),
                 format!("DSSIM {:.4}", s.dssim),
                 format!("{:.2} ms{on}", f.ms),
             ],
         ));
-        heat.push((cmp::error_map(&img, &gt), vec![f.method.to_string()]));
+        heat.push((cmp::error_map(img, gt), vec![f.method.to_string()]));
     }
-    output::write_exr(&a.out.join("gt.exr"), &gt)?;
+    output::write_exr(&a.out.join("gt.exr"), gt)?;
     println!(
         "  tonemap (CPU) {tonemap_ms:.2} ms for {} frames",
-        frames.len() + 1
+        c.frames.len() + 1
     );
     let grid = figure::panel_row(&refs(&panels), 256);
     let hgrid = figure::panel_row(&refs(&heat), 256);

@@ -170,7 +170,7 @@ pub fn eval(
     let t0 = Instant::now();
     let m = stages::load_run(&spec, run, heads)?;
     let ctx = Context::new(opts)?;
-    let t = stages::evaluate_run(&ctx, &m, run, val, view.0, view.1, sg_maps)?;
+    let t = stages::evaluate_run(&ctx, &m, run, heads, val, view.0, view.1, sg_maps)?;
     print!("{t}");
     println!("(evaluated in {:.0} s)", t0.elapsed().as_secs_f64());
     std::fs::write(run.join("eval.md"), &t)?;
