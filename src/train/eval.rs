@@ -172,7 +172,7 @@ impl Default for EvalOptions {
             dpi_lights: 64,
             tpi_lights: 16,
             sh_tpi: 256,
-            view_lights: 4,
+            view_lights: 16,
             rotations: 16,
         }
     }
