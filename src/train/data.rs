@@ -173,6 +173,36 @@ pub fn procedural_light(rng: &mut Rng, n: usize) -> SphericalMap {
 /// `palette`. With `Full`, a sun lies on its sky's up side, and a fifth of
 /// the lights are tinted as a whole by one more colour of the palette (a
 /// coloured environment, not only coloured sources in it).
+/// A light of one to three lit texels: a point source each (uniform over
+/// the sphere: the map's texels have equal solid angle), the first the
+/// brightest, the others 5–100 % of its power, each in its own colour of
+/// the palette, over nothing (half of them) or over a uniform floor of at
+/// most 1e-3 of the mean. What no smooth basis holds and what a sun of less
+/// than a texel is; the DPI of each is one texel of the transport map.
+pub fn point_light(rng: &mut Rng, n: usize, palette: Palette) -> SphericalMap {
+    let texels = n * n;
+    let floor = if rng.below(2) == 0 {
+        0.0
+    } else {
+        rng.range(0.0, 1e-3)
+    };
+    let mut m = SphericalMap::zeros(n);
+    for j in 0..1 + rng.below(3) {
+        let power = if j == 0 { 1.0 } else { rng.range(0.05, 1.0) };
+        let c = palette_color(rng, palette, 0.3);
+        let t = &mut m.rgb[rng.below(texels)];
+        for k in 0..3 {
+            t[k] += c[k] * power * texels as f32;
+        }
+    }
+    // The floor relative to the points' mean over texels and channels.
+    let mean = m.rgb.iter().flatten().sum::<f32>() / (3 * texels) as f32;
+    for v in m.rgb.iter_mut().flatten() {
+        *v += floor * mean;
+    }
+    m
+}
+
 pub fn procedural_light_in(rng: &mut Rng, n: usize, palette: Palette) -> SphericalMap {
     let kind = rng.below(4);
     let up = rng.direction();
@@ -592,6 +622,9 @@ pub struct DatasetOptions {
     /// The share of the procedural lights drawn as [`physical_sky`]s (0:
     /// none, and the data as without the option).
     pub skies: f32,
+    /// The share of the other procedural lights drawn as [`point_light`]s
+    /// (0: none, and the data as without the option).
+    pub points: f32,
 }
 
 /// The real HDRIs held out for validation.
@@ -644,6 +677,8 @@ pub fn write_dataset(
                     real_light_in(&mut rng, &real[i], o.palette)
                 } else if o.skies > 0.0 && rng.f() < o.skies {
                     physical_sky(&mut rng, o.n)
+                } else if o.points > 0.0 && rng.f() < o.points {
+                    point_light(&mut rng, o.n, o.palette)
                 } else {
                     procedural_light_in(&mut rng, o.n, o.palette)
                 };
@@ -688,11 +723,14 @@ pub fn write_dataset(
         progress("per-pixel maps", done, o.transports);
     }
     // Recorded only when used, so that data made without it keeps its hash.
-    let skies = if o.skies > 0.0 {
+    let mut skies = if o.skies > 0.0 {
         format!(",\"skies\":{}", o.skies)
     } else {
         String::new()
     };
+    if o.points > 0.0 {
+        skies += &format!(",\"points\":{}", o.points);
+    }
     let manifest = format!(
         "{{\"n\":{},\"seed\":{},\"palette\":\"{}\"{skies},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
         o.n,
@@ -921,5 +959,34 @@ mod tests {
             assert!(m.rgb.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
             assert!(m.rgb.iter().flatten().any(|&v| v > 0.0));
         }
+    }
+
+    /// One to three texels carry the light; the rest is a floor of at most
+    /// 1e-3 of the mean (or nothing), and after the normalisation the
+    /// brightest texel holds at least a quarter of the energy.
+    #[test]
+    fn point_lights_are_one_to_three_texels() {
+        let mut rng = Rng::new(9);
+        let (mut bare, mut counts) = (0, [0; 4]);
+        for _ in 0..200 {
+            let mut m = point_light(&mut rng, 32, Palette::Full);
+            normalize_light(&mut m);
+            let sum = |v: &[f32; 3]| (v[0] + v[1] + v[2]) as f64;
+            let total: f64 = m.rgb.iter().map(sum).sum();
+            let mean = total / m.rgb.len() as f64;
+            let lit = m.rgb.iter().filter(|v| sum(v) > 0.01 * mean).count();
+            assert!((1..=3).contains(&lit), "{lit} lit texels");
+            counts[lit] += 1;
+            let floor = m.rgb.iter().map(sum).fold(f64::INFINITY, f64::min);
+            assert!(
+                floor <= 1e-3 * mean * 1.01,
+                "floor {floor} against mean {mean}"
+            );
+            bare += usize::from(floor == 0.0);
+            let peak = m.rgb.iter().map(sum).fold(0.0, f64::max);
+            assert!(peak >= 0.25 * total, "{peak} of {total}");
+        }
+        assert!(bare > 60 && bare < 140, "{bare} of 200 over nothing");
+        assert!(counts[1..].iter().all(|&c| c > 30), "{counts:?}");
     }
 }

@@ -67,12 +67,12 @@ fn head_spec(spec: &NetSpec, app: App) -> &MlpSpec {
     }
 }
 
-/// The light maps of `dir` (and of `extra`) and its per-pixel maps of
+/// The light maps of `dir` (and of each of `extra`) and its per-pixel maps of
 /// `kinds`, refused when a kind is missing or a map is not `n`×`n`.
 #[allow(clippy::type_complexity)]
 pub fn load_maps(
     dir: &Path,
-    extra: Option<&Path>,
+    extra: &[PathBuf],
     kinds: &[&str],
     n: usize,
 ) -> Result<(Vec<SphericalMap>, Vec<Vec<SphericalMap>>)> {
@@ -90,18 +90,13 @@ pub struct LoadedMaps {
 }
 
 /// [`load_maps`] with every map's shard.
-pub fn load_shards(
-    dir: &Path,
-    extra: Option<&Path>,
-    kinds: &[&str],
-    n: usize,
-) -> Result<LoadedMaps> {
+pub fn load_shards(dir: &Path, extra: &[PathBuf], kinds: &[&str], n: usize) -> Result<LoadedMaps> {
     let bad = |d: &Path, why: String| Error::BadFile {
         path: d.to_path_buf(),
         why,
     };
     let (mut lights, mut light_shards) = load_kind_shards(dir, "light")?;
-    if let Some(e) = extra {
+    for e in extra {
         let (more, shards) = load_kind_shards(e, "light")?;
         if more.is_empty() {
             return Err(bad(e, "no light shards".into()));
@@ -235,8 +230,8 @@ pub fn joint_stage(
     let spec = &spec.with_light_sh(0);
     let name = app.name();
     let kinds = &joint_kinds(app, o.with_tpi)[..];
-    let (mut lights, per_pixel) = load_maps(data, None, kinds, spec.encoder.map_size)?;
-    let (mut vl, vpp) = load_maps(val, None, kinds, spec.encoder.map_size)?;
+    let (mut lights, per_pixel) = load_maps(data, &[], kinds, spec.encoder.map_size)?;
+    let (mut vl, vpp) = load_maps(val, &[], kinds, spec.encoder.map_size)?;
     apply_light_norm(&mut lights, norm);
     apply_light_norm(&mut vl, norm);
     let pp: Vec<&[_]> = per_pixel.iter().map(|v| &v[..]).collect();
@@ -353,7 +348,7 @@ pub struct HeadStage<'a> {
     /// Training data (lights and per-pixel maps).
     pub data: &'a Path,
     /// A folder of more training lights added to DATA's.
-    pub extra_lights: Option<&'a Path>,
+    pub extra_lights: &'a [PathBuf],
     /// Validation data.
     pub val: &'a Path,
     /// The fixed encoder whose latent space the head works in.
@@ -413,7 +408,7 @@ pub fn head_stage(
     let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
     let encoder_key = crate::hash::fnv1a_words(&encoder_bytes);
     let cache = s.cache.map(MatrixCache::new);
-    let load = |dir: &Path, extra: Option<&Path>, mixes: usize| -> Result<LatentData> {
+    let load = |dir: &Path, extra: &[PathBuf], mixes: usize| -> Result<LatentData> {
         let mut m = load_shards(dir, extra, kinds, spec.encoder.map_size)?;
         apply_light_norm(&mut m.lights, norm);
         let refs: Vec<&[_]> = m.per_pixel.iter().map(|v| &v[..]).collect();
@@ -445,7 +440,7 @@ pub fn head_stage(
         .map_err(tr("encoding the data"))
     };
     let train = load(s.data, s.extra_lights, s.mixes)?;
-    let vald = load(s.val, None, 0)?;
+    let vald = load(s.val, &[], 0)?;
     on_data(&StageData {
         lights: train.n_lights,
         pixels: train.n_pixels,
@@ -511,7 +506,10 @@ pub fn head_stage(
             s.init.map_or("he".into(), |p| p.display().to_string()),
             s.data.display(),
             s.extra_lights
-                .map_or(String::new(), |p| p.display().to_string()),
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(","),
             train.n_lights - train.mixes.len(),
             train.mixes.len(),
             train.n_pixels,

@@ -49,6 +49,11 @@ pub struct DatasetArgs {
     /// leaves the data as without the option.
     #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
     pub skies: f64,
+    /// The share of the other procedural lights that are point lights: one
+    /// to three lit texels over nothing or a faint floor; 0 leaves the data
+    /// as without the option.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
+    pub points: f64,
 }
 
 #[derive(clap::Args)]
@@ -107,9 +112,9 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     pub mixes: usize,
     /// With --encoder: a folder of more training lights (nbf dataset --transport 0)
-    /// added to DATA's.
+    /// added to DATA's; repeat it for several.
     #[arg(long)]
-    pub extra_lights: Option<std::path::PathBuf>,
+    pub extra_lights: Vec<std::path::PathBuf>,
     /// With --encoder (dpi/tpi): the head's loss, relative (|x - y| / (|y| + 0.01) per
     /// channel) or shared (one scale per sample, mean_c |y| + 0.01: no pull towards
     /// low predictions on the channels the latents hold least).
@@ -189,6 +194,7 @@ pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
         envmaps,
         palette,
         skies,
+        points,
     } = a;
     training::dataset(
         opts,
@@ -201,6 +207,7 @@ pub fn dataset(opts: &ContextOptions, a: DatasetArgs) -> anyhow::Result<()> {
         &envmaps,
         palette.into(),
         skies as f32,
+        points as f32,
     )
 }
 
@@ -275,7 +282,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         match &encoder {
             Some(enc) => training::train_latent(
                 &data,
-                extra_lights.as_deref(),
+                &extra_lights,
                 &val,
                 &out,
                 enc,

@@ -25,6 +25,7 @@ pub fn dataset(
     envmaps: &Path,
     palette: nbf::train::data::Palette,
     skies: f32,
+    points: f32,
 ) -> anyhow::Result<()> {
     let ctx = Context::new(opts)?;
     let bunny_path = Path::new("data/meshes/bunny.obj");
@@ -45,6 +46,7 @@ pub fn dataset(
         bunny,
         palette,
         skies,
+        points,
     };
     if o.envmaps.is_none() {
         eprintln!(
@@ -242,7 +244,7 @@ pub fn train_rotation_cli(
 #[allow(clippy::too_many_arguments)]
 pub fn train_latent(
     data: &Path,
-    extra_lights: Option<&Path>,
+    extra_lights: &[std::path::PathBuf],
     val: &Path,
     out: &Path,
     encoder: &Path,
