@@ -622,8 +622,8 @@ pub struct DatasetOptions {
     /// The share of the procedural lights drawn as [`physical_sky`]s (0:
     /// none, and the data as without the option).
     pub skies: f32,
-    /// The share of the other procedural lights drawn as [`point_light`]s
-    /// (0: none, and the data as without the option).
+    /// The share of the lights drawn as [`point_light`]s, the real HDRIs'
+    /// share included (0: none, and the data as without the option).
     pub points: f32,
 }
 
@@ -672,13 +672,13 @@ pub fn write_dataset(
         let k = per_shard.min(o.lights - done);
         let maps: Vec<SphericalMap> = (0..k)
             .map(|_| {
-                let mut m = if !real.is_empty() && rng.below(2) == 0 {
+                let mut m = if o.points > 0.0 && rng.f() < o.points {
+                    point_light(&mut rng, o.n, o.palette)
+                } else if !real.is_empty() && rng.below(2) == 0 {
                     let i = rng.below(real.len());
                     real_light_in(&mut rng, &real[i], o.palette)
                 } else if o.skies > 0.0 && rng.f() < o.skies {
                     physical_sky(&mut rng, o.n)
-                } else if o.points > 0.0 && rng.f() < o.points {
-                    point_light(&mut rng, o.n, o.palette)
                 } else {
                     procedural_light_in(&mut rng, o.n, o.palette)
                 };

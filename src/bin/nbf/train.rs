@@ -49,9 +49,9 @@ pub struct DatasetArgs {
     /// leaves the data as without the option.
     #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
     pub skies: f64,
-    /// The share of the other procedural lights that are point lights: one
-    /// to three lit texels over nothing or a faint floor; 0 leaves the data
-    /// as without the option.
+    /// The share of the lights (real and procedural) that are point lights:
+    /// one to three lit texels over nothing or a faint floor; 0 leaves the
+    /// data as without the option.
     #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]
     pub points: f64,
 }
