@@ -133,3 +133,50 @@ fn candle_encoder_and_decoder_match_the_reference_and_the_kernels() {
     close("decoder kernel vs candle", &mo.read(&ctx).unwrap(), &out);
     common::assert_clean(&ctx);
 }
+
+#[test]
+fn a_run_that_cannot_be_shipped_leaves_the_folder_as_it_was() {
+    // `nbf eval --ship DIR` copies the weights and writes DIR's manifest
+    // from the run's and its training data's manifests. A run whose manifest
+    // names no data, or names data that is not there, is refused before the
+    // first file is copied: DIR keeps what it held.
+    use nbf::train::stages::{load_run, ship};
+    let ctx = common::ctx();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    for f in ["encoder", "decoder", "dpi"] {
+        let name = format!("{f}.safetensors");
+        std::fs::copy(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("models")
+                .join(&name),
+            run.join(&name),
+        )
+        .unwrap();
+    }
+    let m = load_run(&NetSpec::default(), &run, None).unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("kept.txt"), "before").unwrap();
+    let listing = |d: &std::path::Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    for manifest in [
+        "{\"steps\":10}".to_string(),
+        format!("{{\"data\":\"{}\"}}", dir.path().join("absent").display()),
+    ] {
+        std::fs::write(run.join("manifest.json"), &manifest).unwrap();
+        let e = ship(&ctx, &m, &run, None, &out, "table")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("manifest.json"), "{manifest}: {e}");
+        assert_eq!(listing(&out), ["kept.txt"], "{manifest}");
+    }
+    common::assert_clean(&ctx);
+}

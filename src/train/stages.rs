@@ -864,6 +864,21 @@ pub fn ship(
     dir: &Path,
     table: &str,
 ) -> Result<ShipReport> {
+    // Everything the manifest needs is read first, so a run that cannot
+    // be shipped leaves DIR as it was (and fails before the regression sets).
+    let rm = run.join("manifest.json");
+    let run_manifest = std::fs::read_to_string(&rm).map_err(Error::io(&rm))?;
+    // The training data's manifest, named by the run's manifest ("data":"DIR").
+    let data_dir = run_manifest
+        .split("\"data\":\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .ok_or_else(|| Error::BadFile {
+            path: rm.clone(),
+            why: "names no training data (\"data\":\"DIR\")".into(),
+        })?;
+    let dm = Path::new(data_dir).join("manifest.json");
+    let data_manifest = std::fs::read(&dm).map_err(Error::io(&dm))?;
     let spec = &m.dpi.spec;
     let dev = Device::Cpu;
     let norm = m.light_norm;
@@ -923,16 +938,6 @@ pub fn ship(
             heads_json.push(format!("\"{name}\":{}", j.trim()));
         }
     }
-    let rm = run.join("manifest.json");
-    let run_manifest = std::fs::read_to_string(&rm).map_err(Error::io(&rm))?;
-    // The training data's manifest, named by the run's manifest ("data":"DIR").
-    let data_dir = run_manifest
-        .split("\"data\":\"")
-        .nth(1)
-        .and_then(|r| r.split('"').next())
-        .unwrap_or("");
-    let dm = Path::new(data_dir).join("manifest.json");
-    let data_manifest = std::fs::read(&dm).map_err(Error::io(&dm))?;
     let manifest = format!(
         "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{}}}\n",
         run_manifest.trim(),
