@@ -4,15 +4,15 @@
 # the fixed encoder's latents, in two passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
-# docs/training.md.  The weights in models/ were trained with a third pass
-# (HEAD_PASSES=3: the second pass on the 4,096 extra lights, a third on the
-# 20,480), about 11 minutes longer for 0.5 % (DPI) and 2 % (TPI) less
-# validation error.
+# docs/training.md.  The weights in models/ were trained with four passes
+# (HEAD_PASSES=4: the second pass on the 4,096 extra lights, a third on the
+# 20,480, a fourth on those and 2,048 point lights); HEAD_PASSES=3 stops
+# after the third.
 #
 #   JOINT_STEPS=5600 bash scripts/train-models.sh   # the recipe (the shipped run's joint steps)
 #   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
 #   NBF_BIN=path/to/nbf bash scripts/train-models.sh  # a binary built already
-#   HEAD_PASSES=3 bash scripts/train-models.sh   # the shipped weights' head schedule
+#   HEAD_PASSES=4 bash scripts/train-models.sh   # the shipped weights' head schedule
 #
 # The head passes keep their latents and targets in nbf's cache folder
 # ($NBF_CACHE_DIR, else ~/.cache/nbf; about 3 GB), so a pass reads back what
@@ -28,8 +28,10 @@ DPI_STEPS2=${DPI_STEPS2:-48000}
 TPI_STEPS2=${TPI_STEPS2:-48000}
 DPI_STEPS3=${DPI_STEPS3:-24000}
 TPI_STEPS3=${TPI_STEPS3:-24000}
+DPI_STEPS4=${DPI_STEPS4:-24000}
+TPI_STEPS4=${TPI_STEPS4:-24000}
 HEAD_PASSES=${HEAD_PASSES:-2}
-case $HEAD_PASSES in 2|3) ;; *) echo "HEAD_PASSES must be 2 or 3, not $HEAD_PASSES" >&2; exit 2 ;; esac
+case $HEAD_PASSES in 2|3|4) ;; *) echo "HEAD_PASSES must be 2, 3 or 4, not $HEAD_PASSES" >&2; exit 2 ;; esac
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -44,6 +46,10 @@ fi
 # The same stream as lights/ (its first 4,096 lights are those), five times
 # as long: the second pass's lights.
 [ -f "$D/lights-20k/manifest.json" ] || $nbf dataset --out "$D/lights-20k" --lights 20480 --transport 0 --seed 3
+# Point lights (one to three lit texels), for the fourth pass.
+if [ "$HEAD_PASSES" = 4 ] && [ ! -f "$D/points/manifest.json" ]; then
+  $nbf dataset --out "$D/points" --lights 2048 --transport 0 --seed 5 --points 1
+fi
 [ -f "$D/val/manifest.json" ] || $nbf dataset --out "$D/val" --lights 128 --transport 128 --seed 2 --validation
 $nbf train --data "$D/train" --val "$D/val" --out "$D/run" --steps "$JOINT_STEPS" --batch 8 --lr 5e-4 --every 500 --quiet
 enc="$D/run/encoder.safetensors"
@@ -51,9 +57,12 @@ enc="$D/run/encoder.safetensors"
 # folder, steps, checkpoint interval, then further arguments (--init).  Every
 # pass anneals its last 30 % on the same rate.
 head_pass() {
-  local head=$1 extra=$2 out=$3 steps=$4 every=$5
+  local head=$1 extras=$2 out=$3 steps=$4 every=$5 x
+  local -a extra_args=() xs
+  IFS=: read -ra xs <<< "$extras"
+  for x in "${xs[@]}"; do extra_args+=(--extra-lights "$x"); done
   shift 5
-  $nbf train --head "$head" --encoder "$enc" "$@" --data "$D/train" --extra-lights "$extra" --val "$D/val" \
+  $nbf train --head "$head" --encoder "$enc" "$@" --data "$D/train" "${extra_args[@]}" --val "$D/val" \
     --out "$out" --steps "$steps" --batch 512 --lr 3e-4 --lr-decay 0.3 --every "$every" --mixes 8192 --quiet
 }
 head_pass dpi "$D/lights" "$D/heads" "$DPI_STEPS" 500 --init "$D/run/dpi.safetensors"
@@ -74,6 +83,13 @@ else
   head_pass dpi "$D/lights-20k" "$D/heads3" "$DPI_STEPS3" 2000 --init "$D/heads2-5k/fp32/dpi.safetensors"
   head_pass tpi "$D/lights-20k" "$D/heads3" "$TPI_STEPS3" 2000 --init "$D/heads2-5k/fp32/tpi.safetensors"
   last="$D/heads3"
+  if [ "$HEAD_PASSES" = 4 ]; then
+    # The shipped weights: a fourth pass on the long stream and 2,048 point
+    # lights (docs/training.md, "Point lights in a fourth pass").
+    head_pass dpi "$D/lights-20k:$D/points" "$D/heads4" "$DPI_STEPS4" 2000 --init "$D/heads3/fp32/dpi.safetensors"
+    head_pass tpi "$D/lights-20k:$D/points" "$D/heads4" "$TPI_STEPS4" 2000 --init "$D/heads3/fp32/tpi.safetensors"
+    last="$D/heads4"
+  fi
 fi
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
   --out "$last" --steps "$ROT_STEPS" --batch 16 --lr 5e-4 --every 100 --quiet
