@@ -101,32 +101,55 @@ impl Models {
     /// The heads' light features are what their files record (see
     /// [`crate::nn::head_light_sh`]), so folders of either kind load.
     pub fn load(dir: &Path) -> Result<Models> {
+        let mut m = Models::load_files(
+            &dir.join("encoder.safetensors"),
+            &dir.join("decoder.safetensors"),
+            &dir.join("dpi.safetensors"),
+            Some(&dir.join("tpi.safetensors")),
+            Some(&dir.join("rotation.safetensors")),
+        )?;
+        let p = dir.join(PIXEL_ENCODER_FILE);
+        m.pixel_encoder = p
+            .exists()
+            .then(|| ConvWeights::load(&p, "encoder", &m.spec.encoder))
+            .transpose()?;
+        Ok(m)
+    }
+
+    /// Weights from their files, as [`Models::load`] reads a folder's; a
+    /// TPI head or rotation net not given is the shipped one (a training
+    /// run without them still renders DPI, which runs neither unrotated).
+    pub fn load_files(
+        encoder: &Path,
+        decoder: &Path,
+        dpi: &Path,
+        tpi: Option<&Path>,
+        rotation: Option<&Path>,
+    ) -> Result<Models> {
         let mut spec = NetSpec::default();
-        let (encoder, light_norm) =
-            ConvWeights::load_encoder(&dir.join("encoder.safetensors"), &spec.encoder)?;
-        let (dpi, dpi_spec) =
-            MlpWeights::load_head(&dir.join("dpi.safetensors"), "dpi", &spec.dpi)?;
-        let (tpi, tpi_spec) =
-            MlpWeights::load_head(&dir.join("tpi.safetensors"), "tpi", &spec.tpi)?;
+        let (encoder, light_norm) = ConvWeights::load_encoder(encoder, &spec.encoder)?;
+        let (dpi, dpi_spec) = MlpWeights::load_head(dpi, "dpi", &spec.dpi)?;
+        let (tpi, tpi_spec) = match tpi {
+            Some(p) => MlpWeights::load_head(p, "tpi", &spec.tpi)?,
+            None => {
+                let s = Models::shipped()?;
+                (s.tpi, s.spec.tpi)
+            }
+        };
         spec.dpi = dpi_spec;
         spec.tpi = tpi_spec;
+        let rotation = match rotation {
+            Some(p) => MlpWeights::load(p, "rotation", &spec.rotation)?,
+            None => Models::shipped()?.rotation,
+        };
         Ok(Models {
             encoder,
             light_norm,
-            decoder: ConvWeights::load(&dir.join("decoder.safetensors"), "decoder", &spec.decoder)?,
+            decoder: ConvWeights::load(decoder, "decoder", &spec.decoder)?,
             dpi,
             tpi,
-            rotation: MlpWeights::load(
-                &dir.join("rotation.safetensors"),
-                "rotation",
-                &spec.rotation,
-            )?,
-            pixel_encoder: {
-                let p = dir.join(PIXEL_ENCODER_FILE);
-                p.exists()
-                    .then(|| ConvWeights::load(&p, "encoder", &spec.encoder))
-                    .transpose()?
-            },
+            rotation,
+            pixel_encoder: None,
             spec,
         })
     }

@@ -671,31 +671,13 @@ fn view_models(
     heads: Option<&Path>,
     dpi_file: &Path,
 ) -> Result<crate::nn::models::Models> {
-    let shipped = crate::nn::models::Models::shipped()?;
-    let mut spec = NetSpec::default();
-    let (encoder, light_norm) =
-        ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
-    let (dpi, dpi_spec) = MlpWeights::load_head(dpi_file, "dpi", &spec.dpi)?;
-    spec.dpi = dpi_spec;
-    let (tpi, tpi_spec) = match head_file(run, heads, "tpi") {
-        Some(p) => MlpWeights::load_head(&p, "tpi", &spec.tpi)?,
-        None => (shipped.tpi, shipped.spec.tpi.clone()),
-    };
-    spec.tpi = tpi_spec;
-    let rotation = match head_file(run, heads, "rotation") {
-        Some(p) => MlpWeights::load(&p, "rotation", &spec.rotation)?,
-        None => shipped.rotation,
-    };
-    Ok(crate::nn::models::Models {
-        decoder: ConvWeights::load(&run.join("decoder.safetensors"), "decoder", &spec.decoder)?,
-        encoder,
-        light_norm,
-        dpi,
-        tpi,
-        rotation,
-        pixel_encoder: None,
-        spec,
-    })
+    crate::nn::models::Models::load_files(
+        &run.join("encoder.safetensors"),
+        &run.join("decoder.safetensors"),
+        dpi_file,
+        head_file(run, heads, "tpi").as_deref(),
+        head_file(run, heads, "rotation").as_deref(),
+    )
 }
 
 /// The DPI frames of `scene`'s view at `size`² under each of `lights`, made
