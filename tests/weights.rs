@@ -8,7 +8,7 @@ use nbf::Error;
 use nbf::kernels::mlp::{FusedMlp, Items};
 use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpWeights, NetSpec, WeightsDtype};
+use nbf::nn::{MlpSpec, MlpWeights, NetSpec, WeightsDtype};
 
 type RawTensor = (String, safetensors::Dtype, Vec<usize>, Vec<u8>);
 
@@ -178,6 +178,86 @@ fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
         assert!((g - r).abs() <= 5e-3 * r.abs().max(0.5), "{g} vs {r}");
     }
     common::assert_clean(&ctx);
+}
+
+#[test]
+fn a_head_of_other_widths_loads_as_it_was_trained() {
+    let ctx = common::ctx();
+    let base = NetSpec::default().dpi;
+    let p = Precision::F16Storage;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dpi.safetensors");
+    // Odd widths and one layer more than the shipped head: nothing in the
+    // loader or the kernel may assume 256 or three layers.
+    let spec = base.with_hidden(&[200, 72, 136, 40]).unwrap();
+    let w = MlpWeights::random(&spec, 5);
+    w.save(&path, "dpi", &spec, WeightsDtype::F16).unwrap();
+    let (loaded, got) = MlpWeights::load_head(&path, "dpi", &base.with_light_sh(0)).unwrap();
+    assert_eq!(got, spec, "the widths come back from the file's shapes");
+    let net = FusedMlp::new(&ctx, &got, &loaded, p, false).unwrap();
+    let n = 37;
+    let k = got.input_width();
+    let x: Vec<f32> = common::Rng::new(6)
+        .vec(n * k, 1.0)
+        .into_iter()
+        .map(|v| p.round(v))
+        .collect();
+    let xr = Rows::upload(&ctx, "x", &x, n, k, p).unwrap();
+    let yr = Rows::new(&ctx, "y", n, 3, p).unwrap();
+    ctx.run(|r| net.record(r, &xr, &yr, Items::All)).unwrap();
+    let want = reference::mlp(&got, &loaded, &x, n, |v| p.round(v));
+    // fp16 activations between four layers: the same 5e-3 relative bound as
+    // the shipped shape's test above (each layer rounds once to 2^-11).
+    for (g, r) in yr.read(&ctx).unwrap().iter().zip(&want) {
+        assert!((g - r).abs() <= 5e-3 * r.abs().max(0.5), "{g} vs {r}");
+    }
+    common::assert_clean(&ctx);
+
+    // A layer wider than the kernels take is refused, naming the file.
+    let mut wide = base.clone();
+    wide.hidden = vec![MlpSpec::MAX_HIDDEN + 1, 16];
+    let bad = dir.path().join("wide.safetensors");
+    MlpWeights::random(&wide, 1)
+        .save(&bad, "dpi", &wide, WeightsDtype::F16)
+        .unwrap();
+    let e = MlpWeights::load_head(&bad, "dpi", &base).expect_err("must be refused");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("wide.safetensors") && msg.contains("hidden widths"),
+        "{msg}"
+    );
+    assert!(base.with_hidden(&[]).is_err() && base.with_hidden(&[64, 0]).is_err());
+}
+
+#[test]
+fn a_head_grown_wider_keeps_its_outputs() {
+    let base = NetSpec::default().dpi.with_hidden(&[40, 24, 8]).unwrap();
+    let small = MlpWeights::random(&base, 2);
+    let wide = base.with_hidden(&[72, 24, 33]).unwrap();
+    let grown = small.widened(&base, &wide, 9).unwrap();
+    grown.check(&wide).unwrap();
+    let n = 29;
+    let x = common::Rng::new(8).vec(n * base.input_width(), 1.0);
+    let before = reference::mlp(&base, &small, &x, n, |v| v);
+    let after = reference::mlp(&wide, &grown, &x, n, |v| v);
+    // The new units add exact zeros: only the summation order of the fp32
+    // dot products may differ, a few ulps of the largest term.
+    for (a, b) in before.iter().zip(&after) {
+        assert!((a - b).abs() <= 1e-5 * a.abs().max(1.0), "{a} vs {b}");
+    }
+    // The new units are live (their incoming weights are not zero), so
+    // training can grow them in.
+    let (w1, _) = &grown.layers[0];
+    let k = wide.input_width();
+    assert!(w1[40 * k..].iter().any(|&v| v != 0.0));
+    // Narrower, deeper or another output: refused, naming the widths.
+    for to in [
+        base.with_hidden(&[32, 24, 8]).unwrap(),
+        base.with_hidden(&[40, 24, 8, 8]).unwrap(),
+    ] {
+        let e = small.widened(&base, &to, 1).expect_err("must be refused");
+        assert!(e.to_string().contains("cannot grow"), "{e}");
+    }
 }
 
 #[test]

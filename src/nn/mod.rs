@@ -12,4 +12,4 @@ pub use spec::{
     Activation, ConvNetSpec, ConvShape, ConvWeights, DenseShape, LIGHT_SH, LightNorm, MlpSpec,
     MlpWeights, NetSpec, Padding,
 };
-pub use weights::{WeightsDtype, encoder_light_norm, head_light_sh, metadata_value};
+pub use weights::{WeightsDtype, encoder_light_norm, head_light_sh, head_spec, metadata_value};

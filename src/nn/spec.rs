@@ -123,6 +123,29 @@ impl MlpSpec {
         s
     }
 
+    /// The widest hidden layer a head's file may give ([`MlpSpec::with_hidden`]):
+    /// past it the tiled kernel's activation rows no longer fit a device's
+    /// shared memory on the smallest tile.
+    pub const MAX_HIDDEN: usize = 1024;
+
+    /// This MLP with hidden layers of `hidden` widths (inputs and output as
+    /// they are); refused when a width is 0 or over [`MlpSpec::MAX_HIDDEN`],
+    /// or when there is no hidden layer.
+    pub fn with_hidden(&self, hidden: &[usize]) -> Result<MlpSpec> {
+        if hidden.is_empty() || hidden.iter().any(|&w| w == 0 || w > Self::MAX_HIDDEN) {
+            return Err(Error::arg(
+                self.name,
+                format!(
+                    "hidden widths {hidden:?}: one layer or more, each 1..={}",
+                    Self::MAX_HIDDEN
+                ),
+            ));
+        }
+        let mut s = self.clone();
+        s.hidden = hidden.to_vec();
+        Ok(s)
+    }
+
     /// Width of the light latent in segment 0 (without the light features).
     pub fn light_latent_width(&self) -> usize {
         self.with_light_sh(0).inputs[0]
@@ -411,6 +434,46 @@ impl MlpWeights {
         MlpWeights {
             layers: random_layers(&shapes, seed),
         }
+    }
+
+    /// These weights of `from` grown to the wider hidden layers of `to`
+    /// (same inputs, output and depth; every layer as wide or wider), the
+    /// function unchanged: each new unit reads its inputs through seeded
+    /// He-uniform weights but feeds every old unit and the output through
+    /// zeros, so training starts from the smaller head's outputs and the new
+    /// units grow in through their outgoing weights' gradients.
+    pub fn widened(&self, from: &MlpSpec, to: &MlpSpec, seed: u64) -> Result<MlpWeights> {
+        self.check(from)?;
+        let grows = from.inputs == to.inputs
+            && from.output == to.output
+            && from.hidden.len() == to.hidden.len()
+            && from.hidden.iter().zip(&to.hidden).all(|(a, b)| a <= b);
+        if !grows {
+            return Err(Error::arg(
+                to.name,
+                format!(
+                    "cannot grow a head of hidden widths {:?} to {:?}: the same inputs, output and \
+                     number of layers, each layer as wide or wider",
+                    from.hidden, to.hidden
+                ),
+            ));
+        }
+        let mut out = MlpWeights::random(to, seed);
+        for ((old, new), (ls, lt)) in self
+            .layers
+            .iter()
+            .zip(&mut out.layers)
+            .zip(from.layers().iter().zip(to.layers()))
+        {
+            let ((ow, ob), (nw, nb)) = (old, new);
+            for i in 0..ls.m {
+                let row = &mut nw[i * lt.k..(i + 1) * lt.k];
+                row[..ls.k].copy_from_slice(&ow[i * ls.k..(i + 1) * ls.k]);
+                row[ls.k..].fill(0.0);
+                nb[i] = ob[i];
+            }
+        }
+        Ok(out)
     }
 
     /// Checks the shapes against `spec` and that every value is finite.

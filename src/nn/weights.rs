@@ -86,9 +86,39 @@ impl MlpWeights {
         prefix: &str,
         base: &MlpSpec,
     ) -> Result<(MlpWeights, MlpSpec)> {
-        let spec = base.with_light_sh(head_light_sh(bytes, path)?);
+        let spec = head_spec(bytes, path, prefix, base)?;
         Ok((Self::from_bytes(bytes, path, prefix, &spec)?, spec))
     }
+}
+
+/// The spec of the head a file holds: `base` with the light-feature degree
+/// the file records ([`head_light_sh`]) and the hidden widths of its layers'
+/// weights (`{prefix}.layers.{i}.weight`, [out, in]), so that a head trained
+/// wider or deeper than the shipped one loads as it was trained. The inputs
+/// and the output stay `base`'s: a file whose first or last layer does not
+/// fit them is refused when its weights are read.
+pub fn head_spec(bytes: &[u8], path: &Path, prefix: &str, base: &MlpSpec) -> Result<MlpSpec> {
+    let spec = base.with_light_sh(head_light_sh(bytes, path)?);
+    let Ok(st) = SafeTensors::deserialize(bytes) else {
+        // The weights' reader names what is wrong with the file.
+        return Ok(spec);
+    };
+    let mut outs = Vec::new();
+    while let Ok(t) = st.tensor(&tensor_names(prefix, outs.len()).0) {
+        match t.shape() {
+            [m, _] => outs.push(*m),
+            _ => return Ok(spec),
+        }
+    }
+    if outs.len() < 2 {
+        return Ok(spec);
+    }
+    spec.with_hidden(&outs[..outs.len() - 1])
+        .map_err(|e| Error::Weights {
+            path: path.to_path_buf(),
+            tensor: tensor_names(prefix, 0).0,
+            why: e.to_string(),
+        })
 }
 
 /// The light-feature degree a head's file records in its metadata

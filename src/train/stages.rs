@@ -377,6 +377,32 @@ pub struct HeadStage<'a> {
 /// error far below the gains' size, about 1e-3 where they correct 2–4 %).
 pub const GAIN_PAIRS: usize = 1 << 18;
 
+/// The spec a head stage trains: `base` with `app`'s head of `hidden` widths,
+/// or, without them, of the widths of the `init` head's file (a pass that
+/// goes on from a wider head keeps its shape), else `base`'s.
+pub fn head_stage_spec(
+    base: &NetSpec,
+    app: App,
+    hidden: Option<&[usize]>,
+    init: Option<&Path>,
+) -> Result<NetSpec> {
+    let mut spec = base.clone();
+    let hs = match app {
+        App::Dpi => &mut spec.dpi,
+        App::Tpi => &mut spec.tpi,
+    };
+    let widths = match (hidden, init) {
+        (Some(h), _) => h.to_vec(),
+        (None, Some(p)) => {
+            let bytes = std::fs::read(p).map_err(Error::io(p))?;
+            crate::nn::head_spec(&bytes, p, app.name(), hs)?.hidden
+        }
+        (None, None) => return Ok(spec),
+    };
+    *hs = hs.with_hidden(&widths)?;
+    Ok(spec)
+}
+
 /// The second stage: `s.app`'s head alone on the fixed encoder's latents
 /// (see [`crate::train::latent`]); writes OUT/NAME.safetensors (and its
 /// master), OUT/NAME-manifest.json and OUT/NAME-curve.{csv,png}.
@@ -399,8 +425,18 @@ pub fn head_stage(
         // A joint stage's head (no light features) starts a head with them
         // at zero feature columns.
         Some(p) => {
+            // A narrower head grows to this stage's widths, its function kept.
             let (w, from) = MlpWeights::load_head(p, name, &hs.with_light_sh(0))?;
-            w.with_light_features(&from, hs)?
+            let same = hs.with_hidden(&from.hidden)?;
+            let w = w.with_light_features(&from, &same)?;
+            if same == *hs {
+                w
+            } else {
+                w.widened(&same, hs, o.seed).map_err(|e| Error::BadFile {
+                    path: p.to_path_buf(),
+                    why: e.to_string(),
+                })?
+            }
         }
         None => MlpWeights::random(hs, o.seed),
     };
@@ -500,10 +536,11 @@ pub fn head_stage(
     std::fs::write(
         &mp,
         format!(
-            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"val_rel_error\":{}}}\n",
+            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"hidden\":{:?},\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"val_rel_error\":{}}}\n",
             s.encoder.display(),
             fnv1a_of(&encoder_bytes),
             s.init.map_or("he".into(), |p| p.display().to_string()),
+            hs.hidden,
             s.data.display(),
             s.extra_lights
                 .iter()
@@ -608,16 +645,18 @@ pub struct RunModels {
 /// when there are any).
 pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunModels> {
     let dev = Device::Cpu;
-    // Each head's light features are what its file records.
+    // Each head's light features and hidden widths are what its file records.
     let mut spec = spec.with_light_sh(0);
-    let recorded = |name: &str| -> Result<usize> {
+    let recorded = |name: &str, base: &MlpSpec| -> Result<MlpSpec> {
         match head_file(run, heads, name) {
-            Some(p) => crate::nn::head_light_sh(&std::fs::read(&p).map_err(Error::io(&p))?, &p),
-            None => Ok(0),
+            Some(p) => {
+                crate::nn::head_spec(&std::fs::read(&p).map_err(Error::io(&p))?, &p, name, base)
+            }
+            None => Ok(base.clone()),
         }
     };
-    spec.dpi = spec.dpi.with_light_sh(recorded("dpi")?);
-    spec.tpi = spec.tpi.with_light_sh(recorded("tpi")?);
+    spec.dpi = recorded("dpi", &spec.dpi)?;
+    spec.tpi = recorded("tpi", &spec.tpi)?;
     let spec = &spec;
     let dpi_file = head_file(run, heads, "dpi").ok_or_else(|| Error::BadFile {
         path: run.to_path_buf(),
@@ -946,10 +985,15 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
     use super::joint::JointTrainer;
     let dir = src.parent().unwrap_or(Path::new("."));
     let f32 = WeightsDtype::F32;
+    // A head's master has the shape of its fp16 file.
+    let head = |base: &MlpSpec| -> Result<MlpSpec> {
+        let bytes = std::fs::read(src).map_err(Error::io(src))?;
+        crate::nn::head_spec(&bytes, src, name, base)
+    };
     let mlp_spec = match name {
-        "dpi" => Some(&spec.dpi),
-        "tpi" => Some(&spec.tpi),
-        "rotation" => Some(&spec.rotation),
+        "dpi" => Some(head(&spec.dpi)?),
+        "tpi" => Some(head(&spec.tpi)?),
+        "rotation" => Some(spec.rotation.clone()),
         _ => None,
     };
     let bad = |p: &Path, e: candle_core::Error| Error::BadFile {
@@ -957,7 +1001,7 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
         why: e.to_string(),
     };
     let own = dir.join(format!("{name}-checkpoint.safetensors"));
-    if let (Some(ms), true) = (mlp_spec, own.exists()) {
+    if let (Some(ms), true) = (&mlp_spec, own.exists()) {
         let mut t = DenseTrainer::from_weights(ms, &MlpWeights::random(ms, 0), 0.0)?;
         t.load(&own).map_err(|e| bad(&own, e))?;
         return t.export().save(dst, name, ms, f32);

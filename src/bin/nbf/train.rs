@@ -130,6 +130,12 @@ pub struct TrainArgs {
     /// without it. A --init head without them starts with zero weights on them.
     #[arg(long, value_parser = clap::value_parser!(u8).range(0..=16))]
     pub light_sh: Option<u8>,
+    /// With --encoder (dpi/tpi): the head's hidden widths, comma-separated (e.g.
+    /// 512,512,512); without it, those of the --init head, else the shipped heads'
+    /// (256,256,256). A narrower --init head grows to them with its outputs kept (new
+    /// units feed the rest through zeros). A loader reads them back from the shapes.
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Vec<usize>,
     /// Joint stage: weight of a representation-loss term on the decoded maps' energy
     /// in linear units, per 8×8-texel cell and channel (L1 of the cells' means), beside
     /// the μ-law L1 (which barely sees a small sun); 0 leaves the loss as it was.
@@ -234,6 +240,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         loss,
         light_norm,
         light_sh,
+        hidden,
         energy,
         with_tpi,
         cache,
@@ -253,6 +260,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             loss,
             light_norm: light_norm.map(nbf::nn::LightNorm::from),
             light_sh: light_sh.map(usize::from),
+            hidden: (!hidden.is_empty()).then_some(hidden),
             lr_decay,
             channel_gains,
             energy,
@@ -263,6 +271,11 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
             anyhow::bail!(
                 "--with-tpi trains a TPI head beside the joint stage's DPI head: \
                  use it without --encoder and with --head dpi"
+            );
+        }
+        if t.hidden.is_some() && (encoder.is_none() || head == HeadChoice::Rotation) {
+            anyhow::bail!(
+                "--hidden shapes a DPI or TPI head trained alone: use it with --encoder and --head dpi or tpi"
             );
         }
         let app = match head {

@@ -258,6 +258,7 @@ pub fn train_latent(
     let spec = t
         .light_sh
         .map_or_else(NetSpec::default, |l| NetSpec::default().with_light_sh(l));
+    let spec = stages::head_stage_spec(&spec, app, t.hidden.as_deref(), init)?;
     let name = app.name();
     let kinds = stages::per_pixel_kinds(app).join(" + ");
     let bar = step_bar(o.steps, quiet)?;
@@ -321,6 +322,8 @@ pub struct TrainOptionsCli {
     pub light_norm: Option<LightNorm>,
     /// A head's light-feature degree (None: the shipped heads').
     pub light_sh: Option<usize>,
+    /// A head's hidden widths (None: the --init head's, else the shipped heads').
+    pub hidden: Option<Vec<usize>>,
     /// The annealed fraction of a head's steps.
     pub lr_decay: f64,
     /// A head's stage ends with per-channel gains.
