@@ -29,6 +29,7 @@ fn loss_falls_and_resume_is_exact() {
         pairs: Pairs::All,
         energy: 0.0,
         with_tpi: false,
+        lr_decay: 0.0,
     };
     let t0 = std::time::Instant::now();
     let (model, log, _, _) = train_product(
@@ -107,6 +108,27 @@ fn loss_falls_and_resume_is_exact() {
         log[299].loss,
         "resumed run diverged"
     );
+
+    // An annealed joint stage: the same steps as the constant rate until its
+    // last half begins, other ones after (the rate falls towards zero).
+    let od = TrainOptions {
+        out: dir.path().join("annealed"),
+        steps: 100,
+        lr_decay: 0.5,
+        ..o.clone()
+    };
+    let (_, annealed, _, _) = train_product(
+        &spec,
+        App::Dpi,
+        (&lights, &[&transports[..]]),
+        (&lights[..8], &[&transports[..8]]),
+        &od,
+        |_| {},
+    )
+    .unwrap();
+    let losses = |s: &[nbf::train::trainer::LogPoint]| s.iter().map(|p| p.loss).collect::<Vec<_>>();
+    assert_eq!(losses(&annealed[..51]), losses(&log[..51]));
+    assert_ne!(losses(&annealed[51..100]), losses(&log[51..100]));
 }
 
 #[test]
@@ -139,6 +161,7 @@ fn tpi_loss_falls() {
         pairs: Pairs::All,
         energy: 0.0,
         with_tpi: false,
+        lr_decay: 0.0,
     };
     let pp = [&px[0][..], &px[1][..]];
     let vp = [&px[0][..8], &px[1][..8]];
@@ -181,6 +204,7 @@ fn rotation_loss_falls() {
         pairs: Pairs::All,
         energy: 0.0,
         with_tpi: false,
+        lr_decay: 0.0,
     };
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
     let mean = |s: &[nbf::train::trainer::LogPoint]| {
@@ -350,6 +374,7 @@ fn latent_head_loss_falls() {
         pairs: Pairs::All,
         energy: 0.0,
         with_tpi: false,
+        lr_decay: 0.0,
     };
     // A head reading light features (bands 1-2) beside the latent.
     let hs = spec.dpi.with_light_sh(2);

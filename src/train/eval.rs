@@ -470,6 +470,13 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             .take(o.sg_maps)
             .map(|g| sg.project(g))
             .collect();
+        // What the latents keep of the product, without a head: the
+        // integral of the decoded maps, and of the exact light with the
+        // decoded transport (the light side is exact at run time). Where
+        // these are far below the head's error, the head loses what the
+        // latents hold.
+        let dec_t = decode(m, &zt)?;
+        let (mut ed, mut ex) = (vec![], vec![]);
         let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
         // Per channel: Σ relative error, Σ prediction, Σ ground truth (neural, SH).
         let mut per_channel = [[[0f64; 3]; 3]; 2];
@@ -485,6 +492,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
                     }
                 }
                 en.push(rel(&pred[a * nb + b], &gt));
+                ed.push(rel(&dpi(&rec[a], &dec_t[b]), &gt));
+                ex.push(rel(&dpi(&d.lights[a], &dec_t[b]), &gt));
                 esh.push(rel(&shv, &gt));
                 eh.push(rel(&haar.dpi(&haar_l[a], &haar_t[b]), &gt));
                 if a < sg_l.len() && b < sg_t.len() {
@@ -502,6 +511,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             ("SH, degree 7", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
+            ("(no head) ∫ D(E(l)) · D(E(t))", &ed),
+            ("(no head) ∫ l · D(E(t)), the light exact", &ex),
         ] {
             row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
         }

@@ -310,6 +310,15 @@ pub fn joint_stage(
         json_num(val_last)
     );
     // Recorded only where used, so that earlier runs' manifests read as before.
+    let manifest = if o.lr_decay > 0.0 {
+        manifest.replacen(
+            ",\"seed\"",
+            &format!(",\"lr_decay\":{},\"seed\"", o.lr_decay),
+            1,
+        )
+    } else {
+        manifest
+    };
     let manifest = if o.energy > 0.0 {
         manifest.replacen(
             ",\"final_loss\"",
@@ -360,9 +369,6 @@ pub struct HeadStage<'a> {
     pub loss: HeadLoss,
     /// The light rule asked for (None: the encoder's).
     pub light_norm: Option<LightNorm>,
-    /// The last fraction of the steps over which the learning rate anneals
-    /// to zero ([`crate::train::trainer::lr_at`]; 0: constant).
-    pub lr_decay: f64,
     /// Ends the stage with one gain per output channel: the ratio of the
     /// head's sums to the targets' on training pairs, folded into its last
     /// layer (see [`GAIN_PAIRS`]).
@@ -497,7 +503,7 @@ pub fn head_stage(
         &vald,
         o,
         s.loss,
-        s.lr_decay,
+        o.lr_decay,
         |p| {
             let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
             on_step(p);
@@ -552,7 +558,7 @@ pub fn head_stage(
             train.n_pixels,
             o.batch,
             o.lr,
-            s.lr_decay,
+            o.lr_decay,
             o.seed,
             s.loss.name(),
             json_num(last_loss),

@@ -306,6 +306,9 @@ pub struct TrainOptions {
     /// encoder sees all three per-pixel kinds (loss 0.05·L_ED + L_DPI +
     /// L_TPI; the shared stage).
     pub with_tpi: bool,
+    /// The last fraction of the steps over which the learning rate anneals
+    /// to zero ([`lr_at`]; 0: constant): the joint stage and the head stages.
+    pub lr_decay: f64,
 }
 
 /// A half cosine from `lr` at `frac` 0 down to `floor`·`lr` at 1 (the
@@ -480,6 +483,7 @@ pub fn train_product(
     }
     let mut log = Vec::new();
     while t.step() < o.steps {
+        t.set_lr(lr_at(o.lr, t.step(), o.steps, o.lr_decay));
         let li: Vec<usize> = (0..o.batch).map(|_| rng.below(lights.len())).collect();
         let pi: Vec<usize> = (0..o.batch).map(|_| rng.below(pixels)).collect();
         let b = make_batch(lights, per_pixel, &li, &pi, o.pairs, &dev)?;

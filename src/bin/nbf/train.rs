@@ -74,7 +74,7 @@ pub struct TrainArgs {
     pub batch: usize,
     #[arg(long, default_value_t = 5e-4)]
     pub lr: f64,
-    /// With --encoder (dpi/tpi): the last fraction of the steps over which the
+    /// The joint stage and dpi/tpi heads: the last fraction of the steps over which the
     /// learning rate anneals to zero on a half cosine (0: constant). A function of
     /// the step, so a resumed run with the same arguments follows it.
     #[arg(long, default_value_t = 0.0, value_parser = parse_fraction)]

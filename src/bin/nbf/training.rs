@@ -272,7 +272,6 @@ pub fn train_latent(
         mixes: t.mixes,
         loss: t.loss.into(),
         light_norm: t.light_norm,
-        lr_decay: t.lr_decay,
         channel_gains: t.channel_gains,
         cache,
     };
@@ -346,6 +345,7 @@ impl TrainOptionsCli {
             pairs: self.pairs.into(),
             energy: self.energy,
             with_tpi: self.with_tpi,
+            lr_decay: self.lr_decay,
         }
     }
 }
