@@ -123,9 +123,11 @@ impl MlpSpec {
         s
     }
 
-    /// The widest hidden layer a head's file may give ([`MlpSpec::with_hidden`]):
-    /// past it the tiled kernel's activation rows no longer fit a device's
-    /// shared memory on the smallest tile.
+    /// The widest hidden layer a head's file may give ([`MlpSpec::with_hidden`]).
+    /// At this width the workgroup variant of the tiled kernel still fits
+    /// 48 KiB of shared memory on a one-row tile in fp32 (two activation
+    /// rows and an 8-deep weight slice: 40 KiB); wider layers would run on
+    /// the per-invocation variant only, and no head needs them.
     pub const MAX_HIDDEN: usize = 1024;
 
     /// This MLP with hidden layers of `hidden` widths (inputs and output as
