@@ -598,11 +598,15 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         let sgn = o.sg_maps.min(nb).min(sg_l.len());
         let sg_v: Vec<_> = d.visibility[..sgn].iter().map(|g| sg.project(g)).collect();
         let sg_b: Vec<_> = d.brdf[..sgn].iter().map(|g| sg.project(g)).collect();
+        // As for DPI: the exact light against the decoded visibility and BRDF.
+        let (dec_v, dec_b) = (decode(m, &zv)?, decode(m, &zb)?);
+        let mut ex = vec![];
         let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
         for a in 0..na {
             for b in 0..nb {
                 let gt = tpi(&d.lights[a], &d.visibility[b], &d.brdf[b]);
                 en.push(rel(&pred[a * nb + b], &gt));
+                ex.push(rel(&tpi(&d.lights[a], &dec_v[b], &dec_b[b]), &gt));
                 eh.push(rel(&haar.tpi(&haar_l[a], &haar_v[b], &haar_b[b]), &gt));
                 if a * nb + b < o.sh_tpi {
                     esh.push(rel(&sh.tpi(&sh_l[a], &sh_v[b], &sh_b[b]), &gt));
@@ -621,6 +625,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             ("SH, degree 7 (Gaunt)", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
+            ("(no head) ∫ l · D(E(v)) · D(E(b)), the light exact", &ex),
         ] {
             row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
         }
