@@ -73,6 +73,8 @@ fn loss_falls_and_resume_is_exact() {
         "SH, degree 7",
         "Haar, scaling + 31",
         "SG, 16 lobes",
+        "(no head) ∫ D(E(l)) · D(E(t))",
+        "(no head) ∫ l · D(E(t)), the light exact",
     ] {
         assert!(table.contains(row), "{table}");
     }
