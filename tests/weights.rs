@@ -147,7 +147,6 @@ fn broken_files_name_the_file_and_the_tensor() {
 fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
     let ctx = common::ctx();
     let spec = NetSpec::default().dpi;
-    let p = Precision::F16Storage;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("dpi.safetensors");
     let w = MlpWeights::random(&spec, 3);
@@ -162,29 +161,42 @@ fn save_is_atomic_and_loaded_weights_drive_the_kernel() {
     // from the head without them gets the spec back.
     let (_, recorded) = MlpWeights::load_head(&path, "dpi", &spec.with_light_sh(0)).unwrap();
     assert_eq!(recorded, spec);
-    let net = FusedMlp::new(&ctx, &spec, &loaded, p, false).unwrap();
-    let n = 70;
+    kernel_matches_reference(&ctx, &spec, &loaded, 70, 4);
+}
+
+/// The fused kernel (fp16 storage) on `n` seeded rows against the scalar
+/// reference with the same rounding. Tolerance: fp16 activations between
+/// the layers, each rounded once to 2^-11; 5e-3 relative (0.5 absolute
+/// floor) leaves room for four layers' accumulated rounding.
+fn kernel_matches_reference(
+    ctx: &nbf::vk::Context,
+    spec: &MlpSpec,
+    w: &MlpWeights,
+    n: usize,
+    seed: u64,
+) {
+    let p = Precision::F16Storage;
+    let net = FusedMlp::new(ctx, spec, w, p, false).unwrap();
     let k = spec.input_width();
-    let x: Vec<f32> = common::Rng::new(4)
+    let x: Vec<f32> = common::Rng::new(seed)
         .vec(n * k, 1.0)
         .into_iter()
         .map(|v| p.round(v))
         .collect();
-    let xr = Rows::upload(&ctx, "x", &x, n, k, p).unwrap();
-    let yr = Rows::new(&ctx, "y", n, 3, p).unwrap();
+    let xr = Rows::upload(ctx, "x", &x, n, k, p).unwrap();
+    let yr = Rows::new(ctx, "y", n, 3, p).unwrap();
     ctx.run(|r| net.record(r, &xr, &yr, Items::All)).unwrap();
-    let want = reference::mlp(&spec, &loaded, &x, n, |v| p.round(v));
-    for (g, r) in yr.read(&ctx).unwrap().iter().zip(&want) {
+    let want = reference::mlp(spec, w, &x, n, |v| p.round(v));
+    for (g, r) in yr.read(ctx).unwrap().iter().zip(&want) {
         assert!((g - r).abs() <= 5e-3 * r.abs().max(0.5), "{g} vs {r}");
     }
-    common::assert_clean(&ctx);
+    common::assert_clean(ctx);
 }
 
 #[test]
 fn a_head_of_other_widths_loads_as_it_was_trained() {
     let ctx = common::ctx();
     let base = NetSpec::default().dpi;
-    let p = Precision::F16Storage;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("dpi.safetensors");
     // Odd widths and one layer more than the shipped head: nothing in the
@@ -194,24 +206,7 @@ fn a_head_of_other_widths_loads_as_it_was_trained() {
     w.save(&path, "dpi", &spec, WeightsDtype::F16).unwrap();
     let (loaded, got) = MlpWeights::load_head(&path, "dpi", &base.with_light_sh(0)).unwrap();
     assert_eq!(got, spec, "the widths come back from the file's shapes");
-    let net = FusedMlp::new(&ctx, &got, &loaded, p, false).unwrap();
-    let n = 37;
-    let k = got.input_width();
-    let x: Vec<f32> = common::Rng::new(6)
-        .vec(n * k, 1.0)
-        .into_iter()
-        .map(|v| p.round(v))
-        .collect();
-    let xr = Rows::upload(&ctx, "x", &x, n, k, p).unwrap();
-    let yr = Rows::new(&ctx, "y", n, 3, p).unwrap();
-    ctx.run(|r| net.record(r, &xr, &yr, Items::All)).unwrap();
-    let want = reference::mlp(&got, &loaded, &x, n, |v| p.round(v));
-    // fp16 activations between four layers: the same 5e-3 relative bound as
-    // the shipped shape's test above (each layer rounds once to 2^-11).
-    for (g, r) in yr.read(&ctx).unwrap().iter().zip(&want) {
-        assert!((g - r).abs() <= 5e-3 * r.abs().max(0.5), "{g} vs {r}");
-    }
-    common::assert_clean(&ctx);
+    kernel_matches_reference(&ctx, &got, &loaded, 37, 6);
 
     // A layer wider than the kernels take is refused, naming the file.
     let mut wide = base.clone();
