@@ -309,25 +309,30 @@ pub fn joint_stage(
         json_num(last.l_dpi),
         json_num(val_last)
     );
-    // Recorded only where used, so that earlier runs' manifests read as before.
-    let manifest = if o.lr_decay > 0.0 {
-        manifest.replacen(
-            ",\"seed\"",
-            &format!(",\"lr_decay\":{},\"seed\"", o.lr_decay),
-            1,
-        )
-    } else {
-        manifest
+    // Recorded only where used, so that earlier runs' manifests read as
+    // before: `"key":value` put in front of the field `before`.
+    let insert = |m: String, used: bool, key: &str, value: String, before: &str| {
+        if used {
+            let at = format!(",\"{before}\"");
+            m.replacen(&at, &format!(",\"{key}\":{value}{at}"), 1)
+        } else {
+            m
+        }
     };
-    let manifest = if o.energy > 0.0 {
-        manifest.replacen(
-            ",\"final_loss\"",
-            &format!(",\"energy\":{},\"final_loss\"", o.energy),
-            1,
-        )
-    } else {
-        manifest
-    };
+    let manifest = insert(
+        manifest,
+        o.lr_decay > 0.0,
+        "lr_decay",
+        o.lr_decay.to_string(),
+        "seed",
+    );
+    let manifest = insert(
+        manifest,
+        o.energy > 0.0,
+        "energy",
+        o.energy.to_string(),
+        "final_loss",
+    );
     let manifest = match log.last().map(|p| p.val_tpi).filter(|_| o.with_tpi) {
         Some(v) => manifest.replacen(
             "}\n",
