@@ -295,43 +295,30 @@ pub fn joint_stage(
         // The DPI head's error (the shared stage's first per-pixel list).
         _ => validate(&m, &vl, &vp[..app.kinds().len()], &Device::Cpu).map_err(tr("validation"))?,
     };
+    // Fields only some runs use are written only then, so that earlier
+    // runs' manifests read as before.
+    let optional = |used: bool, key: &str, value: String| {
+        if used {
+            format!(",\"{key}\":{value}")
+        } else {
+            String::new()
+        }
+    };
     let manifest = format!(
-        "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
+        "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{},\"lr\":{}{},\"seed\":{}{},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
         fnv1a_of(format!("{spec:?}").as_bytes()),
         norm.as_str(),
         data.display(),
         last.step,
         o.batch,
         o.lr,
+        optional(o.lr_decay > 0.0, "lr_decay", o.lr_decay.to_string()),
         o.seed,
+        optional(o.energy > 0.0, "energy", o.energy.to_string()),
         json_num(last.loss),
         json_num(last.l_ed),
         json_num(last.l_dpi),
         json_num(val_last)
-    );
-    // Recorded only where used, so that earlier runs' manifests read as
-    // before: `"key":value` put in front of the field `before`.
-    let insert = |m: String, used: bool, key: &str, value: String, before: &str| {
-        if used {
-            let at = format!(",\"{before}\"");
-            m.replacen(&at, &format!(",\"{key}\":{value}{at}"), 1)
-        } else {
-            m
-        }
-    };
-    let manifest = insert(
-        manifest,
-        o.lr_decay > 0.0,
-        "lr_decay",
-        o.lr_decay.to_string(),
-        "seed",
-    );
-    let manifest = insert(
-        manifest,
-        o.energy > 0.0,
-        "energy",
-        o.energy.to_string(),
-        "final_loss",
     );
     let manifest = match log.last().map(|p| p.val_tpi).filter(|_| o.with_tpi) {
         Some(v) => manifest.replacen(
@@ -656,23 +643,22 @@ pub struct RunModels {
 /// when there are any).
 pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunModels> {
     let dev = Device::Cpu;
-    // Each head's light features and hidden widths are what its file records.
+    // Each head's light features and hidden widths are what its file
+    // records (`MlpWeights::load_head` reads them with the weights).
     let mut spec = spec.with_light_sh(0);
-    let recorded = |name: &str, base: &MlpSpec| -> Result<MlpSpec> {
-        match head_file(run, heads, name) {
-            Some(p) => {
-                crate::nn::head_spec(&std::fs::read(&p).map_err(Error::io(&p))?, &p, name, base)
-            }
-            None => Ok(base.clone()),
-        }
-    };
-    spec.dpi = recorded("dpi", &spec.dpi)?;
-    spec.tpi = recorded("tpi", &spec.tpi)?;
-    let spec = &spec;
     let dpi_file = head_file(run, heads, "dpi").ok_or_else(|| Error::BadFile {
         path: run.to_path_buf(),
         why: "no dpi.safetensors".into(),
     })?;
+    let (dpi_w, dpi_spec) = MlpWeights::load_head(&dpi_file, "dpi", &spec.dpi)?;
+    let tpi = head_file(run, heads, "tpi")
+        .map(|p| MlpWeights::load_head(&p, "tpi", &spec.tpi))
+        .transpose()?;
+    spec.dpi = dpi_spec;
+    if let Some((_, s)) = &tpi {
+        spec.tpi = s.clone();
+    }
+    let spec = &spec;
     let (encoder, norm) =
         ConvWeights::load_encoder(&run.join("encoder.safetensors"), &spec.encoder)?;
     let load = tr("loading the run's networks");
@@ -686,25 +672,21 @@ pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunM
             &dev,
         )
         .map_err(tr("loading the decoder"))?,
-        net: TrainMlp::from_weights(
-            &spec.dpi,
-            &MlpWeights::load(&dpi_file, "dpi", &spec.dpi)?,
-            &dev,
-        )
-        .map_err(tr("loading the DPI head"))?,
+        net: TrainMlp::from_weights(&spec.dpi, &dpi_w, &dev).map_err(tr("loading the DPI head"))?,
     };
-    let load_head = |name: &str, hs: &MlpSpec| -> Result<Option<TrainMlp>> {
-        match head_file(run, heads, name) {
-            Some(p) => Ok(Some(
-                TrainMlp::from_weights(hs, &MlpWeights::load(&p, name, hs)?, &dev)
-                    .map_err(tr("loading a head"))?,
-            )),
-            None => Ok(None),
-        }
+    let to_net = |hs: &MlpSpec, w: &MlpWeights| {
+        TrainMlp::from_weights(hs, w, &dev).map_err(tr("loading a head"))
+    };
+    let rotation = match head_file(run, heads, "rotation") {
+        Some(p) => Some(to_net(
+            &spec.rotation,
+            &MlpWeights::load(&p, "rotation", &spec.rotation)?,
+        )?),
+        None => None,
     };
     Ok(RunModels {
-        tpi: load_head("tpi", &spec.tpi)?,
-        rotation: load_head("rotation", &spec.rotation)?,
+        tpi: tpi.map(|(w, s)| to_net(&s, &w)).transpose()?,
+        rotation,
         dpi,
         dpi_file,
         light_norm: norm,
