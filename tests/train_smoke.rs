@@ -343,7 +343,7 @@ fn latent_head_loss_falls() {
     let enc =
         TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
             .unwrap();
-    let data = LatentData::new(
+    let mut data = LatentData::new(
         &enc,
         &lights,
         &[&transports[..]],
@@ -354,7 +354,7 @@ fn latent_head_loss_falls() {
         &dev,
     )
     .unwrap();
-    let val = LatentData::new(
+    let mut val = LatentData::new(
         &enc,
         &lights[..8],
         &[&transports[..8]],
@@ -384,11 +384,12 @@ fn latent_head_loss_falls() {
         "dpi",
         &hs,
         &MlpWeights::random(&hs, 8),
-        &data,
-        &val,
+        &mut data,
+        &mut val,
         &o,
         nbf::train::model::HeadLoss::Relative,
         0.5,
+        None,
         |_| {},
     )
     .unwrap();
@@ -524,4 +525,123 @@ fn latent_tables_through_the_cache_equal_the_uncached_ones() {
         ..keys2
     };
     assert!(LatentData::cached(&enc, &lights, &maps, 6, 9, norm, 2, &dev, Some(&bad)).is_err());
+}
+
+/// A head trained with the pixels' encoder tail beside it: the tail's
+/// latents start as the encoder's, the loss falls, the tail moves, the
+/// validation pixels end with the latents of the encoder the stage writes,
+/// and a run resumed from its checkpoint ends on the same bits.
+#[test]
+fn a_head_with_the_pixels_encoder_tail_trains_both_and_resumes_exactly() {
+    use nbf::nn::{ConvWeights, MlpWeights};
+    use nbf::train::TrainConvNet;
+    use nbf::train::latent::{LatentData, PixelTail, encode_all, train_head};
+    use nbf::train::tail::EncoderTail;
+    let ctx = common::ctx();
+    let n = 32;
+    let mut rng = Rng::new(31);
+    let lights = procedural_lights(&mut rng, 16, n);
+    let transports = transport_maps(&ctx, &mut rng, 20, n, None, false).unwrap();
+    common::assert_clean(&ctx);
+    let spec = small_spec(n, 8);
+    let dev = candle_core::Device::Cpu;
+    let enc_w = ConvWeights::random(&spec.encoder, 6);
+    let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev).unwrap();
+    let hs = spec.dpi.clone();
+    let (train_t, val_t) = (&transports[..16], &transports[16..]);
+    // Per run: the data, its tails on the same maps, and `steps` steps.
+    let run = |out: &std::path::Path, steps: usize| {
+        let mut data =
+            LatentData::new(&enc, &lights, &[train_t], 8, 3, LightNorm::Mean, 0, &dev).unwrap();
+        let mut val =
+            LatentData::new(&enc, &lights[..4], &[val_t], 0, 3, LightNorm::Mean, 0, &dev).unwrap();
+        let tail = |maps: &[nbf::sphere::octahedral::SphericalMap]| {
+            let mut t = EncoderTail::new(&spec.encoder, &enc_w, maps.len(), 1, 1e-3).unwrap();
+            t.push_maps(0, maps).unwrap();
+            t
+        };
+        let (mut tt, mut tv) = (tail(train_t), tail(val_t));
+        let before = data.pixels[0]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let z0 = tt.all_latents().unwrap();
+        data.set_pixel_latents(&z0).unwrap();
+        let o = TrainOptions {
+            steps,
+            batch: 64,
+            lr: 2e-3,
+            seed: 5,
+            every: 100,
+            out: out.to_path_buf(),
+            pairs: Pairs::All,
+            energy: 0.0,
+            with_tpi: false,
+            lr_decay: 0.0,
+        };
+        let (net, log, _) = train_head(
+            "dpi",
+            &hs,
+            &MlpWeights::random(&hs, 8),
+            &mut data,
+            &mut val,
+            &o,
+            nbf::train::model::HeadLoss::Relative,
+            0.0,
+            Some(PixelTail {
+                train: &mut tt,
+                val: &mut tv,
+                lr_scale: 0.5,
+            }),
+            |_| {},
+        )
+        .unwrap();
+        (net.export().unwrap(), tt.weights(), log, before, z0, val)
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (head, pixels, log, before, z0, val) = run(&dir.path().join("whole"), 300);
+    // The tail's latents before any step are the encoder's (the front and
+    // the last layer split, the column layout of set_pixel_latents): the
+    // same products summed in another order, 1e-5 of latents of order 1.
+    let worst = before
+        .iter()
+        .zip(&z0)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-5, "tail latents off the encoder's by {worst}");
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
+        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
+    };
+    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    println!("DPI head with the encoder tail, 300 steps: loss {first:.4} -> {last:.4}");
+    // Stated factor: the loss falls at least 2x in 300 steps.
+    assert!(last * 2.0 < first, "loss {first} -> {last}");
+    // Only the last layer trained, and it moved.
+    let k = enc_w.layers.len();
+    assert_eq!(pixels.layers[..k - 1], enc_w.layers[..k - 1]);
+    assert_ne!(pixels.layers[k - 1], enc_w.layers[k - 1]);
+    // The validation pixels' latents are those of the encoder written out
+    // (through the candle graph: 1e-5, as above).
+    let own = TrainConvNet::from_weights(&spec.encoder, &pixels, &dev).unwrap();
+    let want = encode_all(&own, val_t, &dev).unwrap();
+    let got = val.pixels[0].clone();
+    let diff = (got - want).unwrap().abs().unwrap().max_all().unwrap();
+    let diff = diff.to_scalar::<f32>().unwrap();
+    assert!(
+        diff < 1e-5,
+        "validation latents off the written encoder's by {diff}"
+    );
+    // Resumed at step 200 (the checkpoint of a run stopped there): the same
+    // head and tail to the bit.
+    let part = dir.path().join("part");
+    run(&part, 200);
+    let (head2, pixels2, ..) = run(&part, 300);
+    assert_eq!(head2.layers, head.layers, "resumed head diverged");
+    assert_eq!(pixels2.layers, pixels.layers, "resumed tail diverged");
+    // A head checkpoint without its tail's is refused, not paired with a
+    // fresh tail.
+    std::fs::remove_file(part.join("dpi-encoder-tail.safetensors")).unwrap();
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(&part, 400)));
+    assert!(r.is_err(), "a head checkpoint without its tail was resumed");
 }

@@ -42,8 +42,6 @@ use crate::precompute::{self, App};
 use crate::scene::Scene;
 
 #[cfg(feature = "train")]
-mod tail;
-#[cfg(feature = "train")]
 mod train;
 #[cfg(feature = "train")]
 pub use train::*;

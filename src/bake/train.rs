@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 
-use super::tail::EncoderTail;
 use super::{MANIFEST, STATE, check_baked_for};
 use crate::error::{Error, Result};
 use crate::kernels::Precision;
@@ -20,6 +19,7 @@ use crate::sphere::octahedral::{SphericalMap, texel_solid_angle};
 use crate::train::data::Rng;
 use crate::train::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient, pair_loss_gradient};
 use crate::train::model::relative_l1;
+use crate::train::tail::EncoderTail;
 use crate::train::{TrainMlp, json_num};
 use crate::vk::Context;
 

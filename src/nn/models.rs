@@ -35,6 +35,9 @@ static ROTATION: &[u8] = include_bytes!(concat!(
 /// The file of a folder's per-pixel encoder, where it has its own
 /// ([`Models::pixel_encoder`]).
 pub const PIXEL_ENCODER_FILE: &str = "encoder-pixels.safetensors";
+/// [`PIXEL_ENCODER_FILE`]'s name without its extension (a network's name in
+/// a models folder's manifest).
+pub const PIXEL_ENCODER_NAME: &str = "encoder-pixels";
 
 /// The manifest shipped with the weights (JSON).
 pub static MANIFEST: &str =

@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Result, Tensor};
 
-use super::model::TrainMlp;
+use super::model::{TrainConvNet, TrainMlp};
 use super::trainer::ProductModel;
 use crate::basis::{Basis, HaarBasis, SgBasis, ShBasis};
 use crate::metrics::{self, Image};
@@ -102,6 +102,8 @@ pub fn table(
 pub struct Heads<'a> {
     pub tpi: Option<&'a TrainMlp>,
     pub rotation: Option<&'a TrainMlp>,
+    /// The per-pixel maps' own encoder (None: the model's).
+    pub pixel_encoder: Option<&'a TrainConvNet>,
 }
 
 /// The shaded view of a held-out scene under held-out lights, each frame
@@ -181,6 +183,16 @@ impl Default for EvalOptions {
 /// E(maps) as (maps, latent).
 fn latents(m: &ProductModel, maps: &[SphericalMap]) -> Result<Tensor> {
     super::latent::encode_all(&m.encoder, maps, &Device::Cpu)
+}
+
+/// The per-pixel maps' latents: through `own` where the heads have a
+/// pixels' encoder, else the model's.
+fn pixel_latents(
+    m: &ProductModel,
+    own: Option<&TrainConvNet>,
+    maps: &[SphericalMap],
+) -> Result<Tensor> {
+    super::latent::encode_all(own.unwrap_or(&m.encoder), maps, &Device::Cpu)
 }
 
 /// The head's predictions on rows of concatenated latents, chunked.
@@ -347,6 +359,18 @@ pub fn sun_lights(n: usize, count: usize, seed: u64) -> Vec<SunLight> {
         .collect()
 }
 
+/// A row without a head: the decoded maps' integral. With a pixels' own
+/// encoder the pixel latents are its, which the decoder was not trained
+/// to read, and the label says so.
+fn no_head_label(what: &str, heads: Heads) -> String {
+    match heads.pixel_encoder {
+        None => format!("(no head) {what}"),
+        Some(_) => {
+            format!("(no head) {what}, the pixels' own encoder (the decoder not trained on it)")
+        }
+    }
+}
+
 /// A table's name for a neural head: which light inputs it reads.
 fn neural_label(app: &str, pixel: &str, spec: &crate::nn::MlpSpec) -> String {
     let light = match spec.light_sh {
@@ -459,7 +483,7 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     let na = o.dpi_lights.min(d.lights.len());
     let nb = d.transport.len();
     if na > 0 && nb > 0 {
-        let zt = latents(m, d.transport)?;
+        let zt = pixel_latents(m, heads.pixel_encoder, d.transport)?;
         let zr = super::latent::with_light_features(&zl, d.lights, &m.net.spec)?;
         let pred = predict(&m.net, &pair_rows(&zr, &[&zt], na, nb)?)?;
         let sh_t: Vec<_> = d.transport.iter().map(|g| sh.project(g)).collect();
@@ -506,13 +530,15 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             sg_l.len(),
             sg_t.len()
         ));
+        let no_head_both = no_head_label("∫ D(E(l)) · D(E(t))", heads);
+        let no_head_exact = no_head_label("∫ l · D(E(t)), the light exact", heads);
         for (name, v) in [
             (dpi_label.as_str(), &en),
             ("SH, degree 7", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
-            ("(no head) ∫ D(E(l)) · D(E(t))", &ed),
-            ("(no head) ∫ l · D(E(t)), the light exact", &ex),
+            (no_head_both.as_str(), &ed),
+            (no_head_exact.as_str(), &ex),
         ] {
             row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
         }
@@ -586,8 +612,8 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     let nb = d.visibility.len().min(d.brdf.len());
     let na = o.tpi_lights.min(d.lights.len());
     if let (Some(tpi_net), true) = (heads.tpi, na > 0 && nb > 0) {
-        let zv = latents(m, &d.visibility[..nb])?;
-        let zb = latents(m, &d.brdf[..nb])?;
+        let zv = pixel_latents(m, heads.pixel_encoder, &d.visibility[..nb])?;
+        let zb = pixel_latents(m, heads.pixel_encoder, &d.brdf[..nb])?;
         let tpi_label = neural_label("TPI", "z_v, z_b", &tpi_net.spec);
         let zr = super::latent::with_light_features(&zl, d.lights, &tpi_net.spec)?;
         let pred = predict(tpi_net, &pair_rows(&zr, &[&zv, &zb], na, nb)?)?;
@@ -620,12 +646,13 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
             "\n## TPI on held-out triples ({na} lights x {nb} visibility/BRDF pairs; SH on the first {}, SG on {sgn} x {sgn})\n\n| method | mean | median |\n|---|---|---|\n",
             esh.len()
         ));
+        let no_head_exact = no_head_label("∫ l · D(E(v)) · D(E(b)), the light exact", heads);
         for (name, v) in [
             (tpi_label.as_str(), &en),
             ("SH, degree 7 (Gaunt)", &esh),
             ("Haar, scaling + 31", &eh),
             ("SG, 16 lobes", &esg),
-            ("(no head) ∫ l · D(E(v)) · D(E(b)), the light exact", &ex),
+            (no_head_exact.as_str(), &ex),
         ] {
             row(&mut s, name, &[Some(mean(v)), Some(median(v))]);
         }

@@ -15,6 +15,7 @@ use super::cache::{MatrixCache, key};
 use super::data::{Rng, Shard};
 use super::dense::{DenseInput, DenseLoss, DenseTrainer};
 use super::model::{HeadLoss, TrainConvNet, TrainMlp, relative_l1};
+use super::tail::EncoderTail;
 use super::trainer::{LogPoint, TrainOptions};
 use crate::nn::light_features::LightFeatures;
 use crate::nn::{LightNorm, MlpSpec, MlpWeights};
@@ -528,6 +529,36 @@ impl LatentData {
         Tensor::from_vec(all, (lights.len() * np, cols), dev)
     }
 
+    /// Every pixel's latents replaced by `z` (pixels × the kinds' latents
+    /// side by side, in the kinds' order: what [`EncoderTail::all_latents`]
+    /// gives).
+    pub fn set_pixel_latents(&mut self, z: &[f32]) -> Result<()> {
+        let widths: Vec<usize> = self
+            .pixels
+            .iter()
+            .map(|t| t.dim(1))
+            .collect::<Result<_>>()?;
+        let w: usize = widths.iter().sum();
+        if z.len() != self.n_pixels * w {
+            candle_core::bail!(
+                "{} pixel latent values for {} pixels of {w}",
+                z.len(),
+                self.n_pixels
+            );
+        }
+        let dev = self.lights.device().clone();
+        let mut at = 0;
+        for (t, &kw) in self.pixels.iter_mut().zip(&widths) {
+            let v: Vec<f32> = z
+                .chunks_exact(w)
+                .flat_map(|r| r[at..at + kw].iter().copied())
+                .collect();
+            *t = Tensor::from_vec(v, (self.n_pixels, kw), &dev)?;
+            at += kw;
+        }
+        Ok(())
+    }
+
     /// The head's input rows and the targets of pairs (`li[k]`, `pi[k]`).
     pub fn batch(&self, li: &[u32], pi: &[u32]) -> Result<(Tensor, Tensor)> {
         let dev = self.lights.device();
@@ -606,11 +637,12 @@ pub fn train_head(
     name: &str,
     spec: &MlpSpec,
     init: &MlpWeights,
-    data: &LatentData,
-    val: &LatentData,
+    data: &mut LatentData,
+    val: &mut LatentData,
     o: &TrainOptions,
     loss_fn: HeadLoss,
     lr_decay: f64,
+    mut tail: Option<PixelTail>,
     mut on_step: impl FnMut(&LogPoint),
 ) -> Result<(TrainMlp, Vec<LogPoint>, usize)> {
     let dev = Device::Cpu;
@@ -618,9 +650,31 @@ pub fn train_head(
     let mut net = DenseTrainer::from_weights(spec, init, o.lr).map_err(err)?;
     std::fs::create_dir_all(&o.out)?;
     let ckpt = o.out.join(format!("{name}-checkpoint.safetensors"));
+    let tail_ckpt = o.out.join(format!("{name}-encoder-tail.safetensors"));
     let mut rng = Rng::new(o.seed);
     if ckpt.exists() {
         rng = Rng::from_state(net.load(&ckpt)?.0);
+        if let Some(t) = tail.as_mut() {
+            // The head and the tail resume together or not at all: a kill
+            // between their two renames leaves the steps unequal.
+            if !tail_ckpt.exists() {
+                candle_core::bail!(
+                    "{} has no encoder tail beside it ({}): remove it to start over",
+                    ckpt.display(),
+                    tail_ckpt.display()
+                );
+            }
+            t.train.load(&tail_ckpt)?;
+            if t.train.tail.step != net.step {
+                candle_core::bail!(
+                    "{} is at step {}, its encoder tail {} at {}: remove both to start over",
+                    ckpt.display(),
+                    net.step,
+                    tail_ckpt.display(),
+                    t.train.tail.step
+                );
+            }
+        }
     }
     let dense_loss = match loss_fn {
         HeadLoss::Relative => DenseLoss::Relative,
@@ -644,16 +698,40 @@ pub fn train_head(
     let width = lw + kw.iter().sum::<usize>();
     let mut x = vec![0f32; o.batch * width];
     let mut log = Vec::new();
+    // With a tail, each drawn pixel serves TAIL_ROWS_PER_PIXEL rows (each
+    // with its own light): the tail's cost is per distinct pixel. Row k
+    // reads pixel k mod `distinct`. Without one every row draws its own,
+    // the stream of a head alone.
+    let distinct = match tail {
+        Some(_) => o.batch.div_ceil(TAIL_ROWS_PER_PIXEL),
+        None => o.batch,
+    };
+    let pw = width - lw;
+    let (mut d_first, mut d_rest) = (Vec::new(), Vec::new());
+    let mut d_pix = vec![0f32; distinct * pw];
     while net.step < o.steps {
         let li: Vec<u32> = (0..o.batch)
             .map(|_| rng.below(data.n_lights) as u32)
             .collect();
-        let pi: Vec<u32> = (0..o.batch)
+        let drawn: Vec<u32> = (0..distinct)
             .map(|_| rng.below(data.n_pixels) as u32)
             .collect();
+        let pi: Vec<u32> = (0..o.batch).map(|k| drawn[k % distinct]).collect();
+        let z = match tail.as_mut() {
+            Some(t) => Some(
+                t.train
+                    .forward(drawn.iter().map(|&p| p as usize))
+                    .map_err(err)?,
+            ),
+            None => None,
+        };
         for (k, (&l, &p)) in li.iter().zip(&pi).enumerate() {
             let row = &mut x[k * width..][..width];
             row[..lw].copy_from_slice(&lights[l as usize * lw..][..lw]);
+            if let Some(z) = z {
+                row[lw..].copy_from_slice(&z[(k % distinct) * pw..][..pw]);
+                continue;
+            }
             let mut at = lw;
             for (v, &w) in kinds.iter().zip(&kw) {
                 row[at..at + w].copy_from_slice(&v[p as usize * w..][..w]);
@@ -672,9 +750,31 @@ pub fn train_head(
             .flatten_all()?
             .to_vec1()?;
         net.lr = super::trainer::lr_at(o.lr, net.step, o.steps, lr_decay);
-        let loss = net
-            .train_step(DenseInput::Rows(&x), &y, dense_loss)
-            .map_err(err)?;
+        let loss = match tail.as_mut() {
+            None => net
+                .train_step(DenseInput::Rows(&x), &y, dense_loss)
+                .map_err(err)?,
+            Some(t) => {
+                let xs = DenseInput::Rows(&x);
+                net.forward(xs).map_err(err)?;
+                let loss = net.backward(xs, &y, dense_loss).map_err(err)?;
+                // The pixel columns' gradient back into the tail: each
+                // distinct pixel's, the sum over its rows.
+                net.input_gradient(xs, &mut d_first, &mut d_rest)
+                    .map_err(err)?;
+                d_pix.fill(0.0);
+                for (k, r) in d_rest.chunks_exact(width).enumerate() {
+                    let d = &mut d_pix[(k % distinct) * pw..][..pw];
+                    for (a, b) in d.iter_mut().zip(&r[lw..]) {
+                        *a += b;
+                    }
+                }
+                t.train.tail.lr = net.lr * t.lr_scale;
+                t.train.backward_update(&d_pix).map_err(err)?;
+                net.update();
+                loss
+            }
+        };
         let mut p = LogPoint {
             step: net.step,
             loss,
@@ -684,6 +784,11 @@ pub fn train_head(
             val_tpi: f32::NAN,
         };
         if net.step % o.every == 0 || net.step == o.steps {
+            if let Some(t) = tail.as_mut() {
+                t.val.restart(&t.train.weights(), 0.0).map_err(err)?;
+                val.set_pixel_latents(&t.val.all_latents().map_err(err)?)?;
+                t.train.save(&tail_ckpt)?;
+            }
             p.val_dpi = val.error(&as_candle(&net)?)?;
             net.save(&ckpt, rng.state(), &[])?;
         }
@@ -691,5 +796,25 @@ pub fn train_head(
         log.push(p);
     }
     let steps = net.step;
+    if let Some(t) = tail.as_mut() {
+        // The training pixels' latents as trained (the channel gains read them).
+        let z = t.train.all_latents().map_err(err)?;
+        data.set_pixel_latents(&z)?;
+        t.val.restart(&t.train.weights(), 0.0).map_err(err)?;
+        val.set_pixel_latents(&t.val.all_latents().map_err(err)?)?;
+    }
     Ok((as_candle(&net)?, log, steps))
+}
+
+/// Batch rows per distinct pixel in a step that trains the encoder tail.
+pub const TAIL_ROWS_PER_PIXEL: usize = 4;
+
+/// The pixels' encoder tail trained beside a head ([`train_head`]): on the
+/// training pixels' features, and a copy on the validation pixels' that
+/// takes the trained weights before each validation. Its learning rate is
+/// the head's times `lr_scale`.
+pub struct PixelTail<'a> {
+    pub train: &'a mut EncoderTail,
+    pub val: &'a mut EncoderTail,
+    pub lr_scale: f64,
 }

@@ -13,6 +13,7 @@ pub mod joint;
 pub mod latent;
 pub mod model;
 pub mod stages;
+pub mod tail;
 pub mod trainer;
 
 pub use model::{TrainConvNet, TrainMlp};

@@ -20,15 +20,17 @@ use candle_core::Device;
 use super::cache::MatrixCache;
 use super::data::{Shard, apply_light_norm, load_kind, load_kind_shards};
 use super::json_num;
-use super::latent::{CacheKeys, LatentData, train_head};
+use super::latent::{CacheKeys, LatentData, PixelTail, train_head};
 use super::model::HeadLoss;
+use super::tail::EncoderTail;
 use super::trainer::{
     App, LogPoint, ProductModel, TrainOptions, rotation_error, train_product, train_rotation,
-    validate,
+    validate, validate_with,
 };
 use super::{TrainConvNet, TrainMlp, eval};
 use crate::error::{Error, Result};
 use crate::hash::fnv1a_of;
+use crate::nn::models::{PIXEL_ENCODER_FILE, PIXEL_ENCODER_NAME};
 use crate::nn::{ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec, WeightsDtype};
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::Context;
@@ -368,6 +370,14 @@ pub struct HeadStage<'a> {
     /// A folder for the latents and targets computed from the data
     /// ([`MatrixCache`]; None: computed every time, nothing written).
     pub cache: Option<&'a Path>,
+    /// The encoder of the per-pixel maps where it is not `encoder` (a
+    /// pixels' encoder an earlier stage trained; the lights keep
+    /// `encoder`, whose latent space the rotation net works in).
+    pub pixel_encoder: Option<&'a Path>,
+    /// Also train the last layer of the pixels' encoder beside the head, at
+    /// the head's learning rate times this factor: the stage then writes
+    /// its own pixels' encoder ([`PIXEL_ENCODER_FILE`]).
+    pub tail_lr_scale: Option<f64>,
 }
 
 /// Training pairs the channel gains of [`HeadStage::channel_gains`] are
@@ -442,12 +452,18 @@ pub fn head_stage(
     let encoder_bytes = std::fs::read(s.encoder).map_err(Error::io(s.encoder))?;
     let encoder_key = crate::hash::fnv1a_words(&encoder_bytes);
     let cache = s.cache.map(MatrixCache::new);
-    let load = |dir: &Path, extra: &[PathBuf], mixes: usize| -> Result<LatentData> {
+    // The data's latents and targets, and its per-pixel maps when the
+    // pixels have an encoder of their own (else dropped here).
+    let keep_maps = s.pixel_encoder.is_some() || s.tail_lr_scale.is_some();
+    let load = |dir: &Path,
+                extra: &[PathBuf],
+                mixes: usize|
+     -> Result<(LatentData, Vec<Vec<SphericalMap>>)> {
         let mut m = load_shards(dir, extra, kinds, spec.encoder.map_size)?;
         apply_light_norm(&mut m.lights, norm);
         let refs: Vec<&[_]> = m.per_pixel.iter().map(|v| &v[..]).collect();
         let (lights, seed, sh) = (&m.lights, o.seed, hs.light_sh);
-        match &cache {
+        let d = match &cache {
             None => LatentData::new(&enc, lights, &refs, mixes, seed, norm, sh, &dev),
             Some(cache) => {
                 let per_pixel: Vec<(&str, Vec<Shard>)> =
@@ -471,10 +487,37 @@ pub fn head_stage(
                 )
             }
         }
-        .map_err(tr("encoding the data"))
+        .map_err(tr("encoding the data"))?;
+        Ok((d, if keep_maps { m.per_pixel } else { Vec::new() }))
     };
-    let train = load(s.data, s.extra_lights, s.mixes)?;
-    let vald = load(s.val, &[], 0)?;
+    let (mut train, train_maps) = load(s.data, s.extra_lights, s.mixes)?;
+    let (mut vald, val_maps) = load(s.val, &[], 0)?;
+    // The pixels' own encoder: its front's features of every pixel's maps
+    // (the tail trains on them), and the pixel latents replaced by its own.
+    let pix_w = match s.pixel_encoder {
+        Some(p) => Some(ConvWeights::load(p, "encoder", &spec.encoder)?),
+        None => None,
+    };
+    let mut tails = match (&pix_w, s.tail_lr_scale) {
+        (None, None) => None,
+        (w, _) => {
+            let w = w.as_ref().unwrap_or(&enc_w);
+            let make = |d: &mut LatentData, maps: Vec<Vec<SphericalMap>>| -> Result<EncoderTail> {
+                let lr = o.lr * s.tail_lr_scale.unwrap_or(0.0);
+                let mut t = EncoderTail::new(&spec.encoder, w, d.n_pixels, maps.len(), lr)?;
+                for first in (0..d.n_pixels).step_by(16) {
+                    let chunk: Vec<SphericalMap> = (first..(first + 16).min(d.n_pixels))
+                        .flat_map(|p| maps.iter().map(move |k| k[p].clone()))
+                        .collect();
+                    t.push_maps(first, &chunk)?;
+                }
+                d.set_pixel_latents(&t.all_latents()?)
+                    .map_err(tr("the pixels' encoder"))?;
+                Ok(t)
+            };
+            Some((make(&mut train, train_maps)?, make(&mut vald, val_maps)?))
+        }
+    };
     on_data(&StageData {
         lights: train.n_lights,
         pixels: train.n_pixels,
@@ -487,15 +530,24 @@ pub fn head_stage(
     let curve = out.join(format!("{name}-curve.csv"));
     let mut csv = open_curve(&curve)?;
     let t1 = Instant::now();
+    let pixel_tail = match (&mut tails, s.tail_lr_scale) {
+        (Some((t, v)), Some(lr_scale)) => Some(PixelTail {
+            train: t,
+            val: v,
+            lr_scale,
+        }),
+        _ => None,
+    };
     let (net, log, step) = train_head(
         name,
         hs,
         &init_w,
-        &train,
-        &vald,
+        &mut train,
+        &mut vald,
         o,
         s.loss,
         o.lr_decay,
+        pixel_tail,
         |p| {
             let _ = writeln!(csv, "{},{},,{},{}", p.step, p.loss, p.l_dpi, p.val_dpi);
             on_step(p);
@@ -525,6 +577,16 @@ pub fn head_stage(
     save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
         w.save(p, name, hs, d)
     })?;
+    // The pixels' encoder the head reads: trained here, or the one given.
+    let pixels_w = match (&tails, s.tail_lr_scale) {
+        (Some((t, _)), Some(_)) => Some(t.weights()),
+        _ => pix_w,
+    };
+    if let Some(pw) = &pixels_w {
+        save_fp16_and_master(out, PIXEL_ENCODER_FILE, |p, d| {
+            pw.save(p, "encoder", &spec.encoder, d)
+        })?;
+    }
     let val_last = match log.last() {
         Some(p) if gains.is_none() && p.step == step && p.val_dpi.is_finite() => p.val_dpi,
         _ => vald.error(&net).map_err(tr("validation"))?,
@@ -534,7 +596,7 @@ pub fn head_stage(
     std::fs::write(
         &mp,
         format!(
-            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"hidden\":{:?},\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"val_rel_error\":{}}}\n",
+            "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"hidden\":{:?},\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"pixel_encoder\":{},\"tail_lr_scale\":{},\"val_rel_error\":{}}}\n",
             s.encoder.display(),
             fnv1a_of(&encoder_bytes),
             s.init.map_or("he".into(), |p| p.display().to_string()),
@@ -558,6 +620,9 @@ pub fn head_stage(
                 "[{}]",
                 g.iter().map(|&v| json_num(v)).collect::<Vec<_>>().join(",")
             )),
+            s.pixel_encoder
+                .map_or("null".into(), |p| json_string(&p.display().to_string())),
+            s.tail_lr_scale.map_or("null".into(), json_num),
             json_num(val_last)
         ),
     )
@@ -636,6 +701,17 @@ pub struct RunModels {
     pub tpi: Option<TrainMlp>,
     pub rotation: Option<TrainMlp>,
     pub light_norm: LightNorm,
+    /// The per-pixel maps' own encoder, where the heads were trained on one
+    /// (`PIXEL_ENCODER_FILE` in HEADS, else in RUN).
+    pub pixel_encoder: Option<(TrainConvNet, PathBuf)>,
+}
+
+/// The pixels' encoder file of a run's heads: HEADS's, else RUN's.
+pub fn pixel_encoder_file(run: &Path, heads: Option<&Path>) -> Option<PathBuf> {
+    heads
+        .map(|h| h.join(PIXEL_ENCODER_FILE))
+        .filter(|p| p.exists())
+        .or_else(|| Some(run.join(PIXEL_ENCODER_FILE)).filter(|p| p.exists()))
 }
 
 /// Loads RUN's encoder and decoder and the DPI, TPI and rotation heads
@@ -684,12 +760,22 @@ pub fn load_run(spec: &NetSpec, run: &Path, heads: Option<&Path>) -> Result<RunM
         )?),
         None => None,
     };
+    let pixel_encoder = match pixel_encoder_file(run, heads) {
+        Some(p) => {
+            let w = ConvWeights::load(&p, "encoder", &spec.encoder)?;
+            let net = TrainConvNet::from_weights(&spec.encoder, &w, &dev)
+                .map_err(tr("loading the pixels' encoder"))?;
+            Some((net, p))
+        }
+        None => None,
+    };
     Ok(RunModels {
         tpi: tpi.map(|(w, s)| to_net(&s, &w)).transpose()?,
         rotation,
         dpi,
         dpi_file,
         light_norm: norm,
+        pixel_encoder,
     })
 }
 
@@ -703,13 +789,17 @@ fn view_models(
     heads: Option<&Path>,
     dpi_file: &Path,
 ) -> Result<crate::nn::models::Models> {
-    crate::nn::models::Models::load_files(
+    let mut m = crate::nn::models::Models::load_files(
         &run.join("encoder.safetensors"),
         &run.join("decoder.safetensors"),
         dpi_file,
         head_file(run, heads, "tpi").as_deref(),
         head_file(run, heads, "rotation").as_deref(),
-    )
+    )?;
+    m.pixel_encoder = pixel_encoder_file(run, heads)
+        .map(|p| ConvWeights::load(&p, "encoder", &m.spec.encoder))
+        .transpose()?;
+    Ok(m)
 }
 
 /// The DPI frames of `scene`'s view at `size`² under each of `lights`, made
@@ -803,9 +893,15 @@ pub fn evaluate_run(
     let view_lights: Vec<&SphericalMap> = raw_lights.iter().take(opts.view_lights).collect();
     let sv = view_comparison(ctx, &models, &scene, view_size, &view_lights)?;
     let mut t = format!(
-        "weights: {} (encoder, decoder), {} (DPI){}{}; held-out data {}; shaded view {} at {}x{}\n\n",
+        "weights: {} (encoder, decoder), {} (DPI){}{}{}; held-out data {}; shaded view {} at {}x{}\n\n",
         run.display(),
         m.dpi_file.display(),
+        m.pixel_encoder
+            .as_ref()
+            .map_or(String::new(), |(_, p)| format!(
+                ", {} (the pixels' encoder)",
+                p.display()
+            )),
         m.tpi.as_ref().map_or(String::new(), |_| ", TPI".into()),
         m.rotation
             .as_ref()
@@ -820,6 +916,7 @@ pub fn evaluate_run(
         eval::Heads {
             tpi: m.tpi.as_ref(),
             rotation: m.rotation.as_ref(),
+            pixel_encoder: m.pixel_encoder.as_ref().map(|(e, _)| e),
         },
         &eval::HeldOut {
             lights: &vl,
@@ -897,7 +994,8 @@ pub fn ship(
     let dev = Device::Cpu;
     let norm = m.light_norm;
     let (rl, rt) = super::data::regression_set(ctx, spec.encoder.map_size, norm)?;
-    let reg = validate(&m.dpi, &rl, &[&rt[..]], &dev).map_err(tr("regression set"))?;
+    let pixels = m.pixel_encoder.as_ref().map(|(e, _)| e);
+    let reg = validate_with(&m.dpi, pixels, &rl, &[&rt[..]], &dev).map_err(tr("regression set"))?;
     // The TPI and rotation guards, when those heads ship.
     let mut extra = String::new();
     if let Some(net) = &m.tpi {
@@ -909,7 +1007,8 @@ pub fn ship(
             decoder: m.dpi.decoder.clone(),
             net: net.clone(),
         };
-        let e = validate(&mt, &tl, &[&tv[..], &tb[..]], &dev).map_err(tr("TPI regression set"))?;
+        let e = validate_with(&mt, pixels, &tl, &[&tv[..], &tb[..]], &dev)
+            .map_err(tr("TPI regression set"))?;
         extra += &format!(",\"regression_tpi_rel_error\":{e}");
     }
     if let Some(net) = &m.rotation {
@@ -926,6 +1025,9 @@ pub fn ship(
         if let Some(p) = head_file(run, heads, name) {
             files.push((p, name));
         }
+    }
+    if let Some((_, p)) = &m.pixel_encoder {
+        files.push((p.clone(), PIXEL_ENCODER_NAME));
     }
     let copy = |src: &Path, dst: &Path| -> Result<()> {
         let tmp = dst.with_extension("tmp");

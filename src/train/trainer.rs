@@ -378,6 +378,19 @@ pub fn validate(
     per_pixel: &[&[SphericalMap]],
     dev: &Device,
 ) -> Result<f32> {
+    validate_with(m, None, lights, per_pixel, dev)
+}
+
+/// [`validate`] with the per-pixel maps through `pixels`, their own
+/// encoder, where the heads were trained on one (None: `m`'s encoder, and
+/// the numbers of [`validate`]).
+pub fn validate_with(
+    m: &ProductModel,
+    pixels: Option<&TrainConvNet>,
+    lights: &[SphericalMap],
+    per_pixel: &[&[SphericalMap]],
+    dev: &Device,
+) -> Result<f32> {
     let k = per_pixel
         .iter()
         .map(|l| l.len())
@@ -390,7 +403,16 @@ pub fn validate(
     for c0 in (0..k).step_by(16) {
         let idx: Vec<usize> = (c0..(c0 + 16).min(k)).collect();
         let b = make_batch(lights, per_pixel, &idx, &idx, Pairs::Diagonal, dev)?;
-        let (_, _, l) = losses(m, &b)?;
+        let l = match pixels {
+            None => losses(m, &b)?.2,
+            Some(pe) => {
+                let zl = m.encoder.encode(&b.groups[0])?;
+                let zp = pe.encode(&Tensor::cat(&b.groups[1..], 0)?)?;
+                let z = Tensor::cat(&[zl, zp], 0)?;
+                let groups: Vec<usize> = (1..b.groups.len()).collect();
+                relative_l1(&head_prediction(&m.net, &z, &b, &groups)?, &b.target)?
+            }
+        };
         sum += l.to_scalar::<f32>()? * idx.len() as f32;
         count += idx.len();
     }

@@ -107,6 +107,16 @@ pub struct TrainArgs {
     /// step) or diagonal (batch per step, as runs before it existed).
     #[arg(long, value_enum, default_value_t = PairsChoice::All)]
     pub pairs: PairsChoice,
+    /// With --encoder (dpi/tpi): the encoder of the per-pixel maps, where it is not
+    /// --encoder (an earlier stage's encoder-pixels.safetensors); the lights keep
+    /// --encoder, whose latent space the rotation net works in.
+    #[arg(long)]
+    pub pixel_encoder: Option<std::path::PathBuf>,
+    /// With --encoder (dpi/tpi): also train the last layer of the pixels' encoder
+    /// beside the head, at the head's learning rate times this factor; the stage
+    /// writes it as encoder-pixels.safetensors (the lights keep --encoder).
+    #[arg(long, value_parser = parse_positive)]
+    pub tail: Option<f64>,
     /// With --encoder: extra training lights made as tinted mixtures of three (targets
     /// by linearity, no quadrature), against overfitting to the training lights.
     #[arg(long, default_value_t = 0)]
@@ -241,6 +251,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         light_norm,
         light_sh,
         hidden,
+        pixel_encoder,
+        tail,
         energy,
         with_tpi,
         cache,
@@ -278,6 +290,13 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 "--hidden shapes a DPI or TPI head trained alone: use it with --encoder and --head dpi or tpi"
             );
         }
+        if (pixel_encoder.is_some() || tail.is_some())
+            && (encoder.is_none() || head == HeadChoice::Rotation)
+        {
+            anyhow::bail!(
+                "--pixel-encoder and --tail are for a DPI or TPI head trained alone: use them with --encoder and --head dpi or tpi"
+            );
+        }
         let app = match head {
             HeadChoice::Rotation => {
                 return training::train_rotation_cli(
@@ -300,6 +319,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
                 &out,
                 enc,
                 init.as_deref(),
+                (pixel_encoder.as_deref(), tail),
                 cache.as_deref(),
                 app,
                 t,
@@ -353,6 +373,14 @@ fn parse_weight(s: &str) -> Result<f32, String> {
     match s.parse::<f32>() {
         Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
         _ => Err(format!("{s:?} is not a finite weight >= 0")),
+    }
+}
+
+/// A finite number > 0.
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a finite number > 0")),
     }
 }
 

@@ -249,6 +249,7 @@ pub fn train_latent(
     out: &Path,
     encoder: &Path,
     init: Option<&Path>,
+    (pixel_encoder, tail_lr_scale): (Option<&Path>, Option<f64>),
     cache: Option<&Path>,
     app: App,
     t: TrainOptionsCli,
@@ -274,6 +275,8 @@ pub fn train_latent(
         light_norm: t.light_norm,
         channel_gains: t.channel_gains,
         cache,
+        pixel_encoder,
+        tail_lr_scale,
     };
     let r = stages::head_stage(
         &spec,

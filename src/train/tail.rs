@@ -1,8 +1,9 @@
-//! The encoder's last layer fine-tuned for one view's pixel maps.
+//! The encoder's last layer fine-tuned for the per-pixel maps (a scene
+//! bake's view, or the second stage's training pixels).
 //!
 //! The frozen encoder compresses every map the same way, whatever shading
-//! will ask of it; a bake knows the lights its pixels will meet, so it can
-//! choose which 192 numbers a pixel keeps. Only the last layer trains: the
+//! will ask of it; trained beside a head on the product, the last layer
+//! chooses which 192 numbers a pixel keeps for the lights it meets. Only the last layer trains: the
 //! first three are run once per traced map (their outputs, 64 × 16 × 16
 //! features a map, kept for the training and the held-out pixels), and the
 //! last is a linear convolution on them, so a step costs one small product
@@ -22,7 +23,7 @@ use crate::train::dense_conv::DenseConvNet;
 
 /// The front (frozen, forward only) and the tail (trained) of an encoder,
 /// and the front's outputs for every traced map.
-pub(super) struct EncoderTail {
+pub struct EncoderTail {
     front: DenseConvNet,
     pub tail: DenseConvNet,
     /// Per traced pixel, its maps' features in the map order of
@@ -49,7 +50,7 @@ impl EncoderTail {
         let k = spec.layers.len();
         if k < 2 || w.layers.len() != k {
             return Err(Error::arg(
-                "bake",
+                "encoder tail",
                 "the encoder has no front and last layer to split",
             ));
         }
@@ -98,9 +99,10 @@ impl EncoderTail {
             .collect();
         let f = self.front.forward(&x)?;
         let at = first * self.per * self.width;
-        let dst = self.features.get_mut(at..at + f.len()).ok_or_else(|| {
-            Error::arg("bake", "more traced maps than pixels for the encoder tail")
-        })?;
+        let dst = self
+            .features
+            .get_mut(at..at + f.len())
+            .ok_or_else(|| Error::arg("encoder tail", "more traced maps than pixels"))?;
         dst.copy_from_slice(f);
         Ok(())
     }
