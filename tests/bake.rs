@@ -139,9 +139,9 @@ fn seeded_bake_lowers_held_out_error_and_resumes() {
         assert!((a.held_out_rotations.ratio[c] - 1.0).abs() < 0.1, "{a:?}");
     }
     // The folder opens as weights: the DPI head baked, the rest unchanged
-    // (no pixel encoder of its own).
+    // (the pixels' encoder as it started).
     let baked = Models::load(&out).unwrap();
-    assert!(baked.pixel_encoder.is_none());
+    assert_eq!(baked.pixel_encoder().layers, models.pixel_encoder().layers);
     assert_ne!(baked.dpi.layers, models.dpi.layers);
     assert_eq!(baked.tpi.layers, models.tpi.layers);
     assert_eq!(baked.rotation.layers, models.rotation.layers);
@@ -207,8 +207,9 @@ fn encoder_tail_bake_writes_the_pixel_encoder_and_resumes() {
     let (b, a) = (r.before, r.after);
     assert_fitted(&b, &a);
     // The folder carries the pixels' own encoder: its front as shipped,
-    // its last layer trained; the lights' encoder is the shipped one (the
-    // rotation net works in its latent space).
+    // its last layer trained on from the shipped pixels' encoder; the
+    // lights' encoder is the shipped one (the rotation net works in its
+    // latent space).
     let baked = Models::load(&out).unwrap();
     assert_eq!(baked.encoder.layers, models.encoder.layers);
     let pe = baked
@@ -216,9 +217,11 @@ fn encoder_tail_bake_writes_the_pixel_encoder_and_resumes() {
         .as_ref()
         .expect("a pixel encoder in the baked folder");
     let k = pe.layers.len();
-    assert_eq!(k, models.encoder.layers.len());
+    let start = models.pixel_encoder();
+    assert_eq!(k, start.layers.len());
     assert_eq!(pe.layers[..k - 1], models.encoder.layers[..k - 1]);
-    assert_ne!(pe.layers[k - 1], models.encoder.layers[k - 1]);
+    assert_eq!(pe.layers[..k - 1], start.layers[..k - 1]);
+    assert_ne!(pe.layers[k - 1], start.layers[k - 1]);
     // Resumed with a later step limit: the head and the tail go on from
     // step 300 together, and the fit holds.
     let mut steps = Vec::new();

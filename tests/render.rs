@@ -65,7 +65,7 @@ fn neural_frame_matches_the_scalar_chain() {
         if Precision::select(ctx.caps(), Some(p)).is_err() {
             continue;
         }
-        let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();
+        let enc = Encoder::new(&ctx, &spec.encoder, m.pixel_encoder(), p).unwrap();
         // An odd view: 9x7 pixels, batches of 5.
         let o = PrecomputeOptions {
             width: 9,
@@ -232,7 +232,7 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
     );
     assert_eq!(z_l.len(), spec.tpi.inputs[0]);
     let p = Precision::F32;
-    let enc = Encoder::new(&ctx, &spec.encoder, &m.encoder, p).unwrap();
+    let enc = Encoder::new(&ctx, &spec.encoder, m.pixel_encoder(), p).unwrap();
     let o = PrecomputeOptions {
         width: 7,
         height: 6,
@@ -456,7 +456,7 @@ fn compare_light_scores_each_method_against_its_own_light() {
         32,
     )
     .unwrap();
-    let encoder = Encoder::new(&ctx, &models.spec.encoder, &models.encoder, p).unwrap();
+    let encoder = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p).unwrap();
     let popts = PrecomputeOptions {
         width: w,
         height: h,

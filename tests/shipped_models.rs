@@ -16,6 +16,7 @@ fn shipped_weights_load_and_are_finite() {
         .chain(&m.dpi.layers)
         .chain(&m.tpi.layers)
         .chain(&m.rotation.layers)
+        .chain(m.pixel_encoder.iter().flat_map(|e| &e.layers))
     {
         assert!(w.iter().chain(b).all(|v| v.is_finite()));
     }
@@ -39,7 +40,7 @@ fn shipped_weights_load_and_are_finite() {
 fn shipped_tpi_and_rotation_keep_their_regression_error() {
     use candle_core::Device;
     use nbf::train::data::{regression_set, regression_tpi_set};
-    use nbf::train::trainer::{App, ProductModel, rotation_error, validate};
+    use nbf::train::trainer::{App, ProductModel, rotation_error, validate_with};
     use nbf::train::{TrainConvNet, TrainMlp};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
@@ -53,8 +54,13 @@ fn shipped_tpi_and_rotation_keep_their_regression_error() {
         decoder: TrainConvNet::from_weights(&m.spec.decoder, &m.decoder, &dev).unwrap(),
         net: TrainMlp::from_weights(&m.spec.tpi, &m.tpi, &dev).unwrap(),
     };
+    // The per-pixel maps through the shipped pixels' encoder, where there is one.
+    let pixels = m
+        .pixel_encoder
+        .as_ref()
+        .map(|w| TrainConvNet::from_weights(&m.spec.encoder, w, &dev).unwrap());
     let [l, v, b] = regression_tpi_set(&ctx, n, m.light_norm).unwrap();
-    let err = validate(&model, &l, &[&v[..], &b[..]], &dev).unwrap() as f64;
+    let err = validate_with(&model, pixels.as_ref(), &l, &[&v[..], &b[..]], &dev).unwrap() as f64;
     let want = Models::manifest_value("regression_tpi_rel_error").unwrap();
     assert!(
         (err - want).abs() < 1e-3,
@@ -78,7 +84,7 @@ fn shipped_weights_keep_their_regression_error() {
     use nbf::kernels::encoder::Encoder;
     use nbf::kernels::mlp::{FusedMlp, Items};
     use nbf::kernels::{Precision, Rows};
-    use nbf::train::trainer::{App, ProductModel, validate};
+    use nbf::train::trainer::{App, ProductModel, validate_with};
     use nbf::train::{TrainConvNet, TrainMlp, data::regression_set};
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
@@ -91,8 +97,13 @@ fn shipped_weights_keep_their_regression_error() {
         net: TrainMlp::from_weights(&m.spec.dpi, &m.dpi, &dev).unwrap(),
     };
     let n = m.spec.encoder.map_size;
+    let pixels = m
+        .pixel_encoder
+        .as_ref()
+        .map(|w| TrainConvNet::from_weights(&m.spec.encoder, w, &dev).unwrap());
     let (lights, transports) = regression_set(&ctx, n, m.light_norm).unwrap();
-    let err = validate(&model, &lights, &[&transports[..]], &dev).unwrap() as f64;
+    let err =
+        validate_with(&model, pixels.as_ref(), &lights, &[&transports[..]], &dev).unwrap() as f64;
     let want = Models::manifest_value("regression_dpi_rel_error").unwrap();
     // Same data, same weights, same code: only float summation order may
     // differ (thread counts): 1e-3 absolute on a relative error.
@@ -102,23 +113,25 @@ fn shipped_weights_keep_their_regression_error() {
     );
 
     // The kernels (fp32) predict what candle predicts on these pairs.
-    let pairs: Vec<_> = lights.iter().zip(&transports).collect();
-    let maps: Vec<f32> = pairs
-        .iter()
-        .flat_map(|(l, _)| l.rgb.iter().flatten().copied())
-        .chain(
-            pairs
-                .iter()
-                .flat_map(|(_, t)| t.rgb.iter().flatten().copied()),
-        )
-        .collect();
-    let k = pairs.len();
-    let enc = Encoder::new(&ctx, &m.spec.encoder, &m.encoder, Precision::F32).unwrap();
-    let scratch = enc.scratch(&ctx, 2 * k).unwrap();
-    let xr = Rows::upload(&ctx, "maps", &maps, 2 * k * n * n, 3, Precision::F32).unwrap();
-    let z = Rows::new(&ctx, "z", 2 * k, m.spec.latent, Precision::F32).unwrap();
-    ctx.run(|rec| enc.record(rec, &xr, &scratch, &z)).unwrap();
-    let zv = z.read(&ctx).unwrap();
+    // The lights through the encoder, the transports through the pixels'.
+    let k = lights.len().min(transports.len());
+    let encode = |w: &nbf::nn::ConvWeights, maps: &[nbf::sphere::octahedral::SphericalMap]| {
+        let x: Vec<f32> = maps[..k]
+            .iter()
+            .flat_map(|m| m.rgb.iter().flatten().copied())
+            .collect();
+        let enc = Encoder::new(&ctx, &m.spec.encoder, w, Precision::F32).unwrap();
+        let scratch = enc.scratch(&ctx, k).unwrap();
+        let xr = Rows::upload(&ctx, "maps", &x, k * n * n, 3, Precision::F32).unwrap();
+        let z = Rows::new(&ctx, "z", k, m.spec.latent, Precision::F32).unwrap();
+        ctx.run(|rec| enc.record(rec, &xr, &scratch, &z)).unwrap();
+        z.read(&ctx).unwrap()
+    };
+    let zv = [
+        encode(&m.encoder, &lights),
+        encode(m.pixel_encoder(), &transports),
+    ]
+    .concat();
     let lw = m.spec.latent;
     // The head's light rows: latent, then the light features it reads.
     let f = nbf::nn::light_features::LightFeatures::new(&m.spec.dpi, n).of(&lights);
@@ -138,7 +151,7 @@ fn shipped_weights_keep_their_regression_error() {
     ctx.run(|rec| net.record(rec, &xin, &y, Items::All))
         .unwrap();
     let got = y.read(&ctx).unwrap();
-    let want = nbf::train::eval::neural_dpi(&model, &lights, &transports).unwrap();
+    let want = nbf::train::eval::neural_dpi(&model, pixels.as_ref(), &lights, &transports).unwrap();
     for i in 0..k {
         for c in 0..3 {
             let (g, w) = (got[3 * i + c] as f64, want[i][c]);

@@ -60,8 +60,8 @@ fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
         if Precision::select(ctx.caps(), Some(p)).is_err() {
             continue;
         }
-        let enc =
-            nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, &m.encoder, p).unwrap();
+        let enc = nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, m.pixel_encoder(), p)
+            .unwrap();
         let o = PrecomputeOptions {
             width: 9,
             height: 8,
@@ -215,7 +215,8 @@ fn uniform_lights_keep_their_colour() {
     )
     .unwrap();
     let p = Precision::select(ctx.caps(), None).unwrap();
-    let enc = nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, &m.encoder, p).unwrap();
+    let enc =
+        nbf::kernels::encoder::Encoder::new(&ctx, &m.spec.encoder, m.pixel_encoder(), p).unwrap();
     let o = PrecomputeOptions {
         width: w,
         height: h,

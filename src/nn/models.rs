@@ -1,9 +1,10 @@
 //! The shipped default weights (`models/`, fp16 safetensors, embedded in the
 //! library so an engine needs no files): the encoder E and the decoder D
-//! (trained jointly with a DPI head by `nbf train`), and the DPI, TPI and
-//! rotation networks trained in E's fixed latent space (the second stage;
-//! `scripts/train-models.sh` reproduces them, `models/manifest.json` holds the
-//! steps, losses and validation metrics). A user passes their own with
+//! (trained jointly with a DPI head by `nbf train`), the DPI, TPI and
+//! rotation networks trained in E's fixed latent space, and the pixels'
+//! encoder (E with its last layer trained beside the DPI head), these four
+//! in the second stage (`scripts/train-models.sh` reproduces them,
+//! `models/manifest.json` holds the steps, losses and validation metrics). A user passes their own with
 //! [`Models::load`]. Their fp32 masters (`models/fp32/`, not embedded) are
 //! read by [`Models::load_masters`].
 
@@ -32,6 +33,10 @@ static ROTATION: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/models/rotation.safetensors"
 ));
+static PIXEL_ENCODER: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/encoder-pixels.safetensors"
+));
 /// The file of a folder's per-pixel encoder, where it has its own
 /// ([`Models::pixel_encoder`]).
 pub const PIXEL_ENCODER_FILE: &str = "encoder-pixels.safetensors";
@@ -48,13 +53,16 @@ pub static MANIFEST: &str =
 #[derive(Clone, Debug)]
 pub struct Models {
     pub spec: NetSpec,
+    /// The lights' encoder (the per-pixel maps go through
+    /// [`Models::pixel_encoder`]).
     pub encoder: ConvWeights,
     pub decoder: ConvWeights,
     pub dpi: MlpWeights,
     pub tpi: MlpWeights,
     pub rotation: MlpWeights,
     /// The encoder of the per-pixel maps where it differs from `encoder`
-    /// (a scene bake that fine-tuned it for its view: the lights keep
+    /// (its last layer trained beside the DPI head: the shipped weights'
+    /// on the training set, a scene bake's for its view; the lights keep
     /// `encoder`, whose latent space the rotation net works in). None: the
     /// pixels' maps go through `encoder` too.
     pub pixel_encoder: Option<ConvWeights>,
@@ -92,7 +100,12 @@ impl Models {
                 "rotation",
                 &spec.rotation,
             )?,
-            pixel_encoder: None,
+            pixel_encoder: Some(ConvWeights::from_bytes(
+                PIXEL_ENCODER,
+                &p.join(PIXEL_ENCODER_FILE),
+                "encoder",
+                &spec.encoder,
+            )?),
             spec,
         })
     }

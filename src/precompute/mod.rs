@@ -317,8 +317,11 @@ struct BatchBuffers {
 }
 
 /// Traces and encodes the latents of `scene` at `opts` (no cache; see
-/// [`precompute_cached`]). `progress` is called after every batch with
-/// (pixels done, pixels in all, rays so far).
+/// [`precompute_cached`]). `encoder` is the per-pixel maps' encoder, built
+/// from [`Models::pixel_encoder`](crate::nn::models::Models::pixel_encoder)
+/// (the shipped heads read its latents, not the lights' encoder's).
+/// `progress` is called after every batch with (pixels done, pixels in
+/// all, rays so far).
 pub fn precompute(
     ctx: &Context,
     scene: &Scene,

@@ -36,25 +36,30 @@ pub fn reconstruct(m: &ProductModel, maps: &[SphericalMap]) -> Result<Vec<Spheri
     decode(m, &latents(m, maps)?)
 }
 
-/// The DPI network's predictions for pairs (`lights[k]`, `transports[k]`).
+/// The DPI network's predictions for pairs (`lights[k]`, `transports[k]`),
+/// the transports through `pixels` where the head has a pixels' encoder
+/// (None: the model's encoder).
 pub fn neural_dpi(
     m: &ProductModel,
+    pixels: Option<&TrainConvNet>,
     lights: &[SphericalMap],
     transports: &[SphericalMap],
 ) -> Result<Vec<[f64; 3]>> {
     let n = m.spec.encoder.map_size;
     let dev = Device::Cpu;
     let mut out = Vec::new();
-    for (l, t) in lights.chunks(8).zip(transports.chunks(8)) {
-        let flat: Vec<f32> = l
+    let tensor = |maps: &[SphericalMap]| {
+        let flat: Vec<f32> = maps
             .iter()
-            .chain(t)
             .flat_map(|x| x.rgb.iter().flatten().copied())
             .collect();
-        let x = Tensor::from_vec(flat, (2 * l.len(), n, n, 3), &dev)?;
-        let z = m.encoder.encode(&x)?;
-        let zl = super::latent::with_light_features(&z.narrow(0, 0, l.len())?, l, &m.net.spec)?;
-        let zz = Tensor::cat(&[&zl, &z.narrow(0, l.len(), l.len())?], 1)?;
+        Tensor::from_vec(flat, (maps.len(), n, n, 3), &dev)
+    };
+    for (l, t) in lights.chunks(8).zip(transports.chunks(8)) {
+        let zl = m.encoder.encode(&tensor(l)?)?;
+        let zt = pixels.unwrap_or(&m.encoder).encode(&tensor(t)?)?;
+        let zl = super::latent::with_light_features(&zl, l, &m.net.spec)?;
+        let zz = Tensor::cat(&[&zl, &zt], 1)?;
         let p: Vec<f32> = m.net.forward(&zz)?.flatten_all()?.to_vec1()?;
         out.extend(
             p.chunks_exact(3)
@@ -359,14 +364,14 @@ pub fn sun_lights(n: usize, count: usize, seed: u64) -> Vec<SunLight> {
         .collect()
 }
 
-/// A row without a head: the decoded maps' integral. With a pixels' own
-/// encoder the pixel latents are its, which the decoder was not trained
-/// to read, and the label says so.
+/// A row without a head: the decoded maps' integral. The decoder reads the
+/// shared encoder's latents; where the heads read a pixels' encoder's
+/// instead, the label says so.
 fn no_head_label(what: &str, heads: Heads) -> String {
     match heads.pixel_encoder {
         None => format!("(no head) {what}"),
         Some(_) => {
-            format!("(no head) {what}, the pixels' own encoder (the decoder not trained on it)")
+            format!("(no head) {what}; E the shared encoder, not the heads' pixels' encoder")
         }
     }
 }
@@ -499,7 +504,12 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         // decoded transport (the light side is exact at run time). Where
         // these are far below the head's error, the head loses what the
         // latents hold.
-        let dec_t = decode(m, &zt)?;
+        // The decoder reads the shared encoder's latents (what it was
+        // trained on), also where the heads read a pixels' encoder's.
+        let dec_t = match heads.pixel_encoder {
+            None => decode(m, &zt)?,
+            Some(_) => decode(m, &latents(m, d.transport)?)?,
+        };
         let (mut ed, mut ex) = (vec![], vec![]);
         let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
         // Per channel: Σ relative error, Σ prediction, Σ ground truth (neural, SH).
@@ -625,7 +635,13 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
         let sg_v: Vec<_> = d.visibility[..sgn].iter().map(|g| sg.project(g)).collect();
         let sg_b: Vec<_> = d.brdf[..sgn].iter().map(|g| sg.project(g)).collect();
         // As for DPI: the exact light against the decoded visibility and BRDF.
-        let (dec_v, dec_b) = (decode(m, &zv)?, decode(m, &zb)?);
+        let (dec_v, dec_b) = match heads.pixel_encoder {
+            None => (decode(m, &zv)?, decode(m, &zb)?),
+            Some(_) => (
+                decode(m, &latents(m, &d.visibility[..nb])?)?,
+                decode(m, &latents(m, &d.brdf[..nb])?)?,
+            ),
+        };
         let mut ex = vec![];
         let (mut en, mut esh, mut eh, mut esg) = (vec![], vec![], vec![], vec![]);
         for a in 0..na {

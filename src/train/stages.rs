@@ -577,15 +577,36 @@ pub fn head_stage(
     save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
         w.save(p, name, hs, d)
     })?;
-    // The pixels' encoder the head reads: trained here, or the one given.
-    let pixels_w = match (&tails, s.tail_lr_scale) {
-        (Some((t, _)), Some(_)) => Some(t.weights()),
-        _ => pix_w,
-    };
-    if let Some(pw) = &pixels_w {
-        save_fp16_and_master(out, PIXEL_ENCODER_FILE, |p, d| {
-            pw.save(p, "encoder", &spec.encoder, d)
-        })?;
+    // The pixels' encoder the head reads beside it: trained here, or the
+    // one given (its fp32 master copied where it has one beside it, so a
+    // given fp16 file does not replace the trained master).
+    match (&tails, s.tail_lr_scale, s.pixel_encoder.zip(pix_w.as_ref())) {
+        (Some((t, _)), Some(_), _) => {
+            let pw = t.weights();
+            save_fp16_and_master(out, PIXEL_ENCODER_FILE, |p, d| {
+                pw.save(p, "encoder", &spec.encoder, d)
+            })?;
+        }
+        (_, None, Some((given, pw))) => {
+            let dst = out.join(PIXEL_ENCODER_FILE);
+            let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+                (Ok(a), Ok(b)) => a == b,
+                _ => false,
+            };
+            if !same(given, &dst) {
+                pw.save(&dst, "encoder", &spec.encoder, WeightsDtype::F16)?;
+                let masters = out.join("fp32");
+                std::fs::create_dir_all(&masters).map_err(Error::io(&masters))?;
+                let master = given.with_file_name("fp32").join(PIXEL_ENCODER_FILE);
+                let dst32 = masters.join(PIXEL_ENCODER_FILE);
+                if master.exists() {
+                    std::fs::copy(&master, &dst32).map_err(Error::io(&master))?;
+                } else {
+                    pw.save(&dst32, "encoder", &spec.encoder, WeightsDtype::F32)?;
+                }
+            }
+        }
+        _ => {}
     }
     let val_last = match log.last() {
         Some(p) if gains.is_none() && p.step == step && p.val_dpi.is_finite() => p.val_dpi,

@@ -28,7 +28,7 @@ pub fn every_kernel(
     p: Precision,
 ) -> Vec<Vec<[f32; 3]>> {
     let scene = Scene::open("builtin:glossy").unwrap();
-    let enc = Encoder::new(ctx, &m.spec.encoder, &m.encoder, p).unwrap();
+    let enc = Encoder::new(ctx, &m.spec.encoder, m.pixel_encoder(), p).unwrap();
     let mut frames = Vec::new();
     for target in [App::Dpi, App::Tpi] {
         let o = PrecomputeOptions {
