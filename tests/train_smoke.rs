@@ -9,6 +9,37 @@ use nbf::nn::LightNorm;
 use nbf::train::data::{Rng, procedural_lights, transport_maps};
 use nbf::train::trainer::{App, Pairs, TrainOptions, small_spec, train_product};
 
+/// The mean loss of a run's first and last 20 logged steps.
+fn first_and_last_losses(log: &[nbf::train::trainer::LogPoint]) -> (f32, f32) {
+    let mean = |s: &[nbf::train::trainer::LogPoint]| {
+        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
+    };
+    (mean(&log[..20]), mean(&log[log.len() - 20..]))
+}
+
+/// A smoke run's options: lr 2e-3, all pairs, no energy term, no TPI head
+/// beside, a constant rate.
+fn options(
+    steps: usize,
+    batch: usize,
+    seed: u64,
+    every: usize,
+    out: impl Into<std::path::PathBuf>,
+) -> TrainOptions {
+    TrainOptions {
+        steps,
+        batch,
+        lr: 2e-3,
+        seed,
+        every,
+        out: out.into(),
+        pairs: Pairs::All,
+        energy: 0.0,
+        with_tpi: false,
+        lr_decay: 0.0,
+    }
+}
+
 #[test]
 fn loss_falls_and_resume_is_exact() {
     let ctx = common::ctx();
@@ -19,18 +50,7 @@ fn loss_falls_and_resume_is_exact() {
     common::assert_clean(&ctx);
     let spec = small_spec(n, 8);
     let dir = tempfile::tempdir().unwrap();
-    let o = TrainOptions {
-        steps: 600,
-        batch: 8,
-        lr: 2e-3,
-        seed: 5,
-        every: 100,
-        out: dir.path().join("run"),
-        pairs: Pairs::All,
-        energy: 0.0,
-        with_tpi: false,
-        lr_decay: 0.0,
-    };
+    let o = options(600, 8, 5, 100, dir.path().join("run"));
     let t0 = std::time::Instant::now();
     let (model, log, _, _) = train_product(
         &spec,
@@ -41,10 +61,7 @@ fn loss_falls_and_resume_is_exact() {
         |_| {},
     )
     .unwrap();
-    let mean = |s: &[nbf::train::trainer::LogPoint]| {
-        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
-    };
-    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    let (first, last) = first_and_last_losses(&log);
     println!(
         "600 steps in {:.1} s: loss {first:.4} -> {last:.4}, validation DPI error {:.4} -> {:.4}",
         t0.elapsed().as_secs_f64(),
@@ -153,18 +170,7 @@ fn tpi_loss_falls() {
     .unwrap();
     common::assert_clean(&ctx);
     let dir = tempfile::tempdir().unwrap();
-    let o = TrainOptions {
-        steps: 400,
-        batch: 8,
-        lr: 2e-3,
-        seed: 6,
-        every: 200,
-        out: dir.path().to_path_buf(),
-        pairs: Pairs::All,
-        energy: 0.0,
-        with_tpi: false,
-        lr_decay: 0.0,
-    };
+    let o = options(400, 8, 6, 200, dir.path().to_path_buf());
     let pp = [&px[0][..], &px[1][..]];
     let vp = [&px[0][..8], &px[1][..8]];
     let (_, log, _, _) = train_product(
@@ -176,10 +182,7 @@ fn tpi_loss_falls() {
         |_| {},
     )
     .unwrap();
-    let mean = |s: &[nbf::train::trainer::LogPoint]| {
-        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
-    };
-    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    let (first, last) = first_and_last_losses(&log);
     println!("TPI 400 steps: loss {first:.4} -> {last:.4}");
     // Stated factor: the TPI loss falls at least 3x in 400 steps (measured: 6.6x).
     assert!(last * 3.0 < first, "loss {first} -> {last}");
@@ -196,23 +199,9 @@ fn rotation_loss_falls() {
     // A fixed (random) encoder: the rotation net learns in its latent space.
     let enc = ConvWeights::random(&spec.encoder, 3);
     let dir = tempfile::tempdir().unwrap();
-    let o = TrainOptions {
-        steps: 300,
-        batch: 8,
-        lr: 2e-3,
-        seed: 7,
-        every: 100,
-        out: dir.path().to_path_buf(),
-        pairs: Pairs::All,
-        energy: 0.0,
-        with_tpi: false,
-        lr_decay: 0.0,
-    };
+    let o = options(300, 8, 7, 100, dir.path().to_path_buf());
     let (_, log, _) = train_rotation(&spec, &enc, &lights, &lights[..8], &o, |_| {}).unwrap();
-    let mean = |s: &[nbf::train::trainer::LogPoint]| {
-        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
-    };
-    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    let (first, last) = first_and_last_losses(&log);
     println!(
         "rotation 300 steps: L1 {first:.4} -> {last:.4}, validation {:.4} -> {:.4}",
         log[99].val_dpi, log[299].val_dpi
@@ -366,18 +355,7 @@ fn latent_head_loss_falls() {
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let o = TrainOptions {
-        steps: 300,
-        batch: 64,
-        lr: 2e-3,
-        seed: 8,
-        every: 100,
-        out: dir.path().to_path_buf(),
-        pairs: Pairs::All,
-        energy: 0.0,
-        with_tpi: false,
-        lr_decay: 0.0,
-    };
+    let o = options(300, 64, 8, 100, dir.path().to_path_buf());
     // A head reading light features (bands 1-2) beside the latent.
     let hs = spec.dpi.with_light_sh(2);
     let (net, log, _) = train_head(
@@ -413,10 +391,7 @@ fn latent_head_loss_falls() {
     let r2 = ratio(&scaled);
     println!("channel ratios {r0:?}, scaled {r1:?}, gained {r2:?}");
     assert!(r2.iter().all(|r| (r - 1.0).abs() < 1e-5), "{r2:?}");
-    let mean = |s: &[nbf::train::trainer::LogPoint]| {
-        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
-    };
-    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    let (first, last) = first_and_last_losses(&log);
     println!(
         "latent DPI head 300 steps: loss {first:.4} -> {last:.4}, validation {:.4} -> {:.4}",
         log[99].val_dpi, log[299].val_dpi
@@ -568,18 +543,7 @@ fn a_head_with_the_pixels_encoder_tail_trains_both_and_resumes_exactly() {
             .unwrap();
         let z0 = tt.all_latents().unwrap();
         data.set_pixel_latents(&z0).unwrap();
-        let o = TrainOptions {
-            steps,
-            batch: 64,
-            lr: 2e-3,
-            seed: 5,
-            every: 100,
-            out: out.to_path_buf(),
-            pairs: Pairs::All,
-            energy: 0.0,
-            with_tpi: false,
-            lr_decay: 0.0,
-        };
+        let o = options(steps, 64, 5, 100, out);
         let (net, log, _) = train_head(
             "dpi",
             &hs,
@@ -610,10 +574,7 @@ fn a_head_with_the_pixels_encoder_tail_trains_both_and_resumes_exactly() {
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
     assert!(worst < 1e-5, "tail latents off the encoder's by {worst}");
-    let mean = |s: &[nbf::train::trainer::LogPoint]| {
-        s.iter().map(|p| p.loss).sum::<f32>() / s.len() as f32
-    };
-    let (first, last) = (mean(&log[..20]), mean(&log[log.len() - 20..]));
+    let (first, last) = first_and_last_losses(&log);
     println!("DPI head with the encoder tail, 300 steps: loss {first:.4} -> {last:.4}");
     // Stated factor: the loss falls at least 2x in 300 steps.
     assert!(last * 2.0 < first, "loss {first} -> {last}");
