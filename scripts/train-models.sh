@@ -4,16 +4,16 @@
 # the fixed encoder's latents, in two passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
-# docs/training.md.  The weights in models/ were trained with five passes
-# (HEAD_PASSES=5: the second pass on the 4,096 extra lights, a third on the
+# docs/training.md.  The weights in models/ were trained with six passes
+# (HEAD_PASSES=6: the second pass on the 4,096 extra lights, a third on the
 # 20,480, a fourth on those and 2,048 point lights, a fifth with the last
-# layer of the pixels' encoder training beside the DPI head);
-# HEAD_PASSES=3 and 4 stop after the third and the fourth.
+# layer of the pixels' encoder training beside the DPI head, a sixth the
+# fifth again from its weights); HEAD_PASSES=3, 4 and 5 stop earlier.
 #
 #   JOINT_STEPS=5600 bash scripts/train-models.sh   # the recipe (the shipped run's joint steps)
 #   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
 #   NBF_BIN=path/to/nbf bash scripts/train-models.sh  # a binary built already
-#   HEAD_PASSES=5 bash scripts/train-models.sh   # the shipped weights' head schedule
+#   HEAD_PASSES=6 bash scripts/train-models.sh   # the shipped weights' head schedule
 #
 # The head passes keep their latents and targets in nbf's cache folder
 # ($NBF_CACHE_DIR, else ~/.cache/nbf; about 3 GB), so a pass reads back what
@@ -34,7 +34,7 @@ TPI_STEPS4=${TPI_STEPS4:-24000}
 DPI_STEPS5=${DPI_STEPS5:-24000}
 TPI_STEPS5=${TPI_STEPS5:-24000}
 HEAD_PASSES=${HEAD_PASSES:-2}
-case $HEAD_PASSES in 2|3|4|5) ;; *) echo "HEAD_PASSES must be 2, 3, 4 or 5, not $HEAD_PASSES" >&2; exit 2 ;; esac
+case $HEAD_PASSES in 2|3|4|5|6) ;; *) echo "HEAD_PASSES must be 2 to 6, not $HEAD_PASSES" >&2; exit 2 ;; esac
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -93,15 +93,25 @@ else
     head_pass tpi "$D/lights-20k:$D/points" "$D/heads4" "$TPI_STEPS4" 2000 --init "$D/heads3/fp32/tpi.safetensors"
     last="$D/heads4"
   fi
-  if [ "$HEAD_PASSES" = 5 ]; then
-    # The shipped weights: a fifth pass of the DPI head with the last layer
+  if [ "$HEAD_PASSES" -ge 5 ]; then
+    # A fifth pass of the DPI head with the last layer
     # of the pixels' encoder training beside it (the lights keep the
     # encoder), then the TPI head's on that encoder's latents
-    # (docs/training.md, "The pixels' encoder tail in the second stage").
+    # (docs/training.md, "The pixels' encoder tail in a fifth pass").
     head_pass dpi "$D/lights-20k:$D/points" "$D/heads5" "$DPI_STEPS5" 1000 --init "$D/heads4/fp32/dpi.safetensors" --tail 1
     head_pass tpi "$D/lights-20k:$D/points" "$D/heads5" "$TPI_STEPS5" 2000 --init "$D/heads4/fp32/tpi.safetensors" \
       --pixel-encoder "$D/heads5/encoder-pixels.safetensors"
     last="$D/heads5"
+  fi
+  if [ "$HEAD_PASSES" = 6 ]; then
+    # The shipped weights: the fifth pass again from its own weights, the
+    # tail going on from its pixels' encoder ("The pixels' encoder tail in
+    # a fifth pass", its sixth-pass row).
+    head_pass dpi "$D/lights-20k:$D/points" "$D/heads6" "$DPI_STEPS5" 1000 --init "$D/heads5/fp32/dpi.safetensors" \
+      --pixel-encoder "$D/heads5/fp32/encoder-pixels.safetensors" --tail 1
+    head_pass tpi "$D/lights-20k:$D/points" "$D/heads6" "$TPI_STEPS5" 2000 --init "$D/heads5/fp32/tpi.safetensors" \
+      --pixel-encoder "$D/heads6/encoder-pixels.safetensors"
+    last="$D/heads6"
   fi
 fi
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
