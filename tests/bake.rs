@@ -83,10 +83,12 @@ fn sphere_under_sky() -> (nbf::vk::Context, Models, Scene, [BakeLight; 1]) {
 }
 
 /// 300 tiny-bake steps bring the training pixels down 5x, the pixels the
-/// bake never saw 2x and the angles it never saw (between the trained
-/// ones, 45° apart) 1.3x (the shipped heads start there at 0.098 and the
-/// seeded bake ends at 0.067, 1.45x: a better start leaves less to gain);
-/// the values print on failure.
+/// bake never saw 1.6x and the angles it never saw (between the trained
+/// ones, 45° apart) 1.3x. The shipped heads start at 0.064 on both held-out
+/// sets; the seeded bakes end at 0.033 on the pixels (1.9x) and 0.042–0.046
+/// on the angles (1.4–1.5x): the better the start, the less is left to
+/// gain, so the factors sit below what the bakes reach. The values print
+/// on failure.
 fn assert_fitted(b: &BakeErrors, a: &BakeErrors) {
     println!("before {b:?}\nafter {a:?}");
     assert!(
@@ -94,7 +96,7 @@ fn assert_fitted(b: &BakeErrors, a: &BakeErrors) {
         "training pixels {b:?} -> {a:?}"
     );
     assert!(
-        a.held_out_pixels.rel * 2.0 < b.held_out_pixels.rel,
+        a.held_out_pixels.rel * 1.6 < b.held_out_pixels.rel,
         "held-out pixels {b:?} -> {a:?}"
     );
     assert!(
