@@ -40,15 +40,29 @@ fn options(
     }
 }
 
-#[test]
-fn loss_falls_and_resume_is_exact() {
+/// `lights` procedural lights and `maps` traced transport maps at 32², from
+/// `seed`, and the small spec the smoke runs train on them.
+fn seeded_scene(
+    seed: u64,
+    lights: usize,
+    maps: usize,
+) -> (
+    Vec<nbf::sphere::octahedral::SphericalMap>,
+    Vec<nbf::sphere::octahedral::SphericalMap>,
+    nbf::nn::NetSpec,
+) {
     let ctx = common::ctx();
     let n = 32;
-    let mut rng = Rng::new(11);
-    let lights = procedural_lights(&mut rng, 24, n);
-    let transports = transport_maps(&ctx, &mut rng, 24, n, None, false).unwrap();
+    let mut rng = Rng::new(seed);
+    let l = procedural_lights(&mut rng, lights, n);
+    let t = transport_maps(&ctx, &mut rng, maps, n, None, false).unwrap();
     common::assert_clean(&ctx);
-    let spec = small_spec(n, 8);
+    (l, t, small_spec(n, 8))
+}
+
+#[test]
+fn loss_falls_and_resume_is_exact() {
+    let (lights, transports, spec) = seeded_scene(11, 24, 24);
     let dir = tempfile::tempdir().unwrap();
     let o = options(600, 8, 5, 100, dir.path().join("run"));
     let t0 = std::time::Instant::now();
@@ -321,13 +335,7 @@ fn latent_head_loss_falls() {
     use nbf::nn::{ConvWeights, MlpWeights};
     use nbf::train::TrainConvNet;
     use nbf::train::latent::{LatentData, train_head};
-    let ctx = common::ctx();
-    let n = 32;
-    let mut rng = Rng::new(22);
-    let lights = procedural_lights(&mut rng, 24, n);
-    let transports = transport_maps(&ctx, &mut rng, 24, n, None, false).unwrap();
-    common::assert_clean(&ctx);
-    let spec = small_spec(n, 8);
+    let (lights, transports, spec) = seeded_scene(22, 24, 24);
     let dev = candle_core::Device::Cpu;
     let enc =
         TrainConvNet::from_weights(&spec.encoder, &ConvWeights::random(&spec.encoder, 4), &dev)
@@ -512,13 +520,7 @@ fn a_head_with_the_pixels_encoder_tail_trains_both_and_resumes_exactly() {
     use nbf::train::TrainConvNet;
     use nbf::train::latent::{LatentData, PixelTail, encode_all, train_head};
     use nbf::train::tail::EncoderTail;
-    let ctx = common::ctx();
-    let n = 32;
-    let mut rng = Rng::new(31);
-    let lights = procedural_lights(&mut rng, 16, n);
-    let transports = transport_maps(&ctx, &mut rng, 20, n, None, false).unwrap();
-    common::assert_clean(&ctx);
-    let spec = small_spec(n, 8);
+    let (lights, transports, spec) = seeded_scene(31, 16, 20);
     let dev = candle_core::Device::Cpu;
     let enc_w = ConvWeights::random(&spec.encoder, 6);
     let enc = TrainConvNet::from_weights(&spec.encoder, &enc_w, &dev).unwrap();
