@@ -20,7 +20,7 @@ use candle_core::Device;
 use super::cache::MatrixCache;
 use super::data::{Shard, apply_light_norm, load_kind, load_kind_shards};
 use super::json_num;
-use super::latent::{CacheKeys, LatentData, PixelTail, train_head};
+use super::latent::{CacheKeys, LatentData, PixelTail, encode_all, train_head};
 use super::model::HeadLoss;
 use super::tail::EncoderTail;
 use super::trainer::{
@@ -492,18 +492,29 @@ pub fn head_stage(
     };
     let (mut train, train_maps) = load(s.data, s.extra_lights, s.mixes)?;
     let (mut vald, val_maps) = load(s.val, &[], 0)?;
-    // The pixels' own encoder: its front's features of every pixel's maps
-    // (the tail trains on them), and the pixel latents replaced by its own.
+    // The pixels' own encoder: its latents replace the pixels'. With a
+    // tail, its front's features of every pixel's maps are kept (the tail
+    // trains on them); without, the maps are encoded once, as the data's.
     let pix_w = match s.pixel_encoder {
         Some(p) => Some(ConvWeights::load(p, "encoder", &spec.encoder)?),
         None => None,
     };
     let mut tails = match (&pix_w, s.tail_lr_scale) {
         (None, None) => None,
-        (w, _) => {
+        (Some(w), None) => {
+            let net = TrainConvNet::from_weights(&spec.encoder, w, &dev)
+                .map_err(tr("the pixels' encoder"))?;
+            for (d, maps) in [(&mut train, train_maps), (&mut vald, val_maps)] {
+                for (z, kind) in d.pixels.iter_mut().zip(&maps) {
+                    *z = encode_all(&net, kind, &dev).map_err(tr("the pixels' encoder"))?;
+                }
+            }
+            None
+        }
+        (w, Some(lr_scale)) => {
             let w = w.as_ref().unwrap_or(&enc_w);
             let make = |d: &mut LatentData, maps: Vec<Vec<SphericalMap>>| -> Result<EncoderTail> {
-                let lr = o.lr * s.tail_lr_scale.unwrap_or(0.0);
+                let lr = o.lr * lr_scale;
                 let mut t = EncoderTail::new(&spec.encoder, w, d.n_pixels, maps.len(), lr)?;
                 for first in (0..d.n_pixels).step_by(16) {
                     let chunk: Vec<SphericalMap> = (first..(first + 16).min(d.n_pixels))
