@@ -61,7 +61,7 @@ fn sh_coeffs(rng: &mut common::Rng, c: usize) -> [Vec<f64>; 3] {
 
 #[test]
 fn sh_dpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         for l_max in [4, 7] {
             let k = ShDpi::new(&ctx, l_max, p).unwrap();
@@ -91,7 +91,7 @@ fn sh_dpi_matches_cpu() {
 
 #[test]
 fn sh_tpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         for l_max in [3, 7] {
             let mut k = ShTpi::new(&ctx, l_max, p).unwrap();
@@ -147,7 +147,7 @@ fn sparse(rng: &mut common::Rng, n_map: usize, k: usize) -> haar::Sparse {
 
 #[test]
 fn haar_dpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         for (n_map, k) in [(32, 13), (128, 31)] {
             let kern = HaarDpi::new(&ctx, n_map, k, p).unwrap();
@@ -178,7 +178,7 @@ fn haar_dpi_matches_cpu() {
 
 #[test]
 fn haar_dpi_refuses_bad_transport() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let kern = HaarDpi::new(&ctx, 32, 4, Precision::F32).unwrap();
     let mut rng = common::Rng::new(3);
     let ok = sparse(&mut rng, 32, 4);
@@ -236,7 +236,7 @@ fn sparse_coarse(rng: &mut common::Rng, n_map: usize, k: usize) -> haar::Sparse 
 
 #[test]
 fn haar_tpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         // 255 details: past llvmpipe's 65,535 loop iterations per
         // invocation had the searches stayed loops (the kernel writes them out).
@@ -313,7 +313,7 @@ fn lobes(rng: &mut common::Rng, j: usize, ch: usize) -> Vec<sg::Lobe> {
 
 #[test]
 fn sg_dpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         for (j, jl) in [(7, 5), (16, 16)] {
             let k = SgDpi::new(&ctx, j, jl, p).unwrap();
@@ -352,7 +352,7 @@ fn sg_dpi_matches_cpu() {
 
 #[test]
 fn sg_tpi_matches_cpu() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         // 64 lobes: past llvmpipe's 65,535 loop iterations per invocation
         // had the light's lobes stayed a loop (the kernel writes them out).
@@ -409,7 +409,7 @@ fn sg_tpi_matches_cpu() {
 /// the limit named; the TPI kernels' own caps hold on every device.
 #[test]
 fn loop_heavy_shapes_are_refused_where_the_driver_would_cut_them() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let p = Precision::F16Storage;
     assert!(ShTpi::new(&ctx, 15, p).is_ok());
     let big = ShTpi::new(&ctx, 21, p);
@@ -435,7 +435,7 @@ fn loop_heavy_shapes_are_refused_where_the_driver_would_cut_them() {
 
 #[test]
 fn empty_batches_record_nothing() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let p = Precision::F16Storage;
     let k = ShDpi::new(&ctx, 2, p).unwrap();
     k.set_light(&ctx, &[vec![1.0; 9], vec![0.0; 9], vec![0.5; 9]])
@@ -463,7 +463,7 @@ fn empty_batches_record_nothing() {
 #[test]
 fn baselines_split_beyond_limits() {
     use nbf::vk::{ContextOptions, LimitsOverride};
-    let ctx = common::ctx_with(ContextOptions {
+    let ctx = common::ctx_quick_compile_with(ContextOptions {
         limits_override: LimitsOverride {
             max_storage_buffer_range: Some(4096),
             // The 32x32 light's 1024 texels fit; 1003 pixels of 6 texels do not.

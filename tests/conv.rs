@@ -159,7 +159,7 @@ fn shape(
 
 #[test]
 fn conv_matches_reference() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let leaky = Activation::LeakyRelu(0.01);
     let cases = [
         // Encoder-like stride-2 layer on an odd square map: every border and corner wraps.
@@ -229,7 +229,7 @@ fn conv_matches_reference() {
 
 #[test]
 fn conv_rejects_bad_shapes() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let s = shape(3, 4, 4, 2, 1, Padding::Wrap, Activation::None);
     let p = Precision::F16Storage;
     assert!(
@@ -265,7 +265,7 @@ fn encoder_matches_reference_chain() {
     use nbf::kernels::encoder::Encoder;
     use nbf::kernels::reference;
     use nbf::nn::{ConvWeights, NetSpec};
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let spec = NetSpec::default().encoder;
     assert_eq!(spec.sizes(), vec![128, 64, 32, 16, 8]);
     assert_eq!(spec.output_width(), 192);
@@ -302,7 +302,7 @@ fn encoder_matches_reference_chain() {
 
 #[test]
 fn transposed_conv_matches_reference() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let leaky = Activation::LeakyRelu(0.01);
     let tr = |cin, cout, k, s, pad, act| ConvShape {
         transposed: true,
@@ -394,7 +394,7 @@ fn decoder_matches_reference_chain() {
     use nbf::kernels::encoder::Decoder;
     use nbf::kernels::reference;
     use nbf::nn::{ConvWeights, NetSpec};
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let spec = NetSpec::default().decoder;
     assert_eq!(spec.sizes(), vec![8, 16, 32, 64, 128]);
     for p in [Precision::F16Storage, Precision::F32] {
@@ -438,7 +438,7 @@ fn decoder_matches_reference_chain() {
 #[test]
 fn conv_splits_batches_beyond_limits() {
     use nbf::vk::{ContextOptions, LimitsOverride};
-    let ctx = common::ctx_with(ContextOptions {
+    let ctx = common::ctx_quick_compile_with(ContextOptions {
         limits_override: LimitsOverride {
             max_storage_buffer_range: Some(3 * 8 * 8 * 16 * 2), // 3 output maps of 8x8x16 fp16
             max_texel_buffer_elements: Some(5 * 16 * 16),       // 5 input maps of 16x16x8 fp16

@@ -147,7 +147,7 @@ fn cases() -> Vec<Case> {
 
 #[test]
 fn dense_matches_reference_all_variants() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         for c in cases() {
             let layer = check(&ctx, p, &c, true);
@@ -166,7 +166,7 @@ fn dense_matches_reference_all_variants() {
 /// for workgroup counts, and the storage-buffer weight variant.
 #[test]
 fn dense_splits_beyond_limits() {
-    let ctx = common::ctx_with(ContextOptions {
+    let ctx = common::ctx_quick_compile_with(ContextOptions {
         limits_override: LimitsOverride {
             max_storage_buffer_range: Some(4096),
             max_texel_buffer_elements: Some(300),
@@ -198,7 +198,7 @@ fn dense_splits_beyond_limits() {
             },
             seed: 8,
         };
-        let ctx2 = common::ctx_with(ContextOptions {
+        let ctx2 = common::ctx_quick_compile_with(ContextOptions {
             limits_override: LimitsOverride {
                 max_texel_buffer_elements: Some(300),
                 max_workgroup_count: Some([1, 1, 1]),
@@ -233,7 +233,7 @@ fn dense_splits_beyond_limits() {
 /// 8 fp16 outputs (152 MB) are written through several bound ranges.
 #[test]
 fn dense_output_beyond_max_storage_buffer_range() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let lim = *ctx.limits();
     let p = Precision::F16Storage;
     let (k, m) = (8, 8);
@@ -284,7 +284,7 @@ fn dense_output_beyond_max_storage_buffer_range() {
 
 #[test]
 fn dense_rejects_bad_arguments() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let p = Precision::F16Storage;
     let shape = DenseShape {
         k: 4,

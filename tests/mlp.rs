@@ -147,7 +147,7 @@ fn odd_spec() -> MlpSpec {
 
 #[test]
 fn fused_mlp_matches_reference() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let net = NetSpec::default();
     for p in Precision::ALL {
         check_case(&ctx, &odd_spec(), p, 1003, false, 1);
@@ -169,7 +169,7 @@ fn fused_mlp_matches_reference() {
 
 #[test]
 fn fused_mlp_default_networks() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let net = NetSpec::default();
     for spec in [&net.dpi, &net.tpi, &net.rotation] {
         check_case(&ctx, spec, Precision::F16Storage, 300, false, 5);
@@ -188,7 +188,7 @@ fn fused_mlp_default_networks() {
 /// partly past the last row, widths off every block size, one row.
 #[test]
 fn tiled_mlp_variants_match_reference() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let net = NetSpec::default();
     let cases = [
         (MlpVariant::Workgroup, Precision::ALL.to_vec()),
@@ -256,7 +256,7 @@ fn tiled_mlp_variants_match_reference() {
 /// fit the device's shared memory, runs on the next shape and says so.
 #[test]
 fn tiled_mlp_falls_back_and_refuses_what_the_device_lacks() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let net = NetSpec::default();
     let w = MlpWeights::random(&net.dpi, 1);
     let m = FusedMlp::with_variant(
@@ -289,7 +289,7 @@ fn tiled_mlp_falls_back_and_refuses_what_the_device_lacks() {
 
 #[test]
 fn indexed_rows_only_touch_listed_rows() {
-    indexed_case(&common::ctx());
+    indexed_case(&common::ctx_quick_compile());
 }
 
 /// With at most 2 workgroups per dispatch, every kernel shape splits its
@@ -300,7 +300,7 @@ fn indexed_rows_only_touch_listed_rows() {
 /// tiled ones.
 #[test]
 fn mlp_splits_work_beyond_the_workgroup_count_limit() {
-    let ctx = common::ctx_with(ContextOptions {
+    let ctx = common::ctx_quick_compile_with(ContextOptions {
         limits_override: LimitsOverride {
             max_workgroup_count: Some([2, 65535, 65535]),
             ..Default::default()

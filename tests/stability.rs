@@ -35,7 +35,7 @@ fn spec() -> MlpSpec {
 
 #[test]
 fn fp32_accumulation_within_tolerance_across_dynamic_range() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let spec = spec();
     let n = 333;
     let mut rng = Rng::new(1);
@@ -65,7 +65,7 @@ fn fp32_accumulation_within_tolerance_across_dynamic_range() {
 
 #[test]
 fn fp16_variants_saturate_and_report_instead_of_inf() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let spec = spec();
     let n = 333;
     let mut rng = Rng::new(3);
@@ -119,7 +119,7 @@ fn fp16_variants_saturate_and_report_instead_of_inf() {
 
 #[test]
 fn dense_saturates_in_fp16_arithmetic() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     let (n, k, m) = (100, 64, 24);
     let shape = DenseShape {
         k,
@@ -156,7 +156,7 @@ fn dense_saturates_in_fp16_arithmetic() {
 
 #[test]
 fn non_finite_inputs_are_refused() {
-    let ctx = common::ctx();
+    let ctx = common::ctx_quick_compile();
     for p in Precision::ALL {
         let mut x = vec![1.0f32; 3 * 5];
         x[7] = f32::NAN;

@@ -10,8 +10,46 @@ pub fn ctx() -> Context {
 }
 
 pub fn ctx_with(mut opts: ContextOptions) -> Context {
+    driver_environment(false);
     opts.validation = true;
     Context::new(&opts).unwrap_or_else(|e| panic!("cannot create a Vulkan context: {e}"))
+}
+
+/// [`ctx`] for a test binary whose time goes into compiling pipelines
+/// rather than running them: lavapipe is asked to skip LLVM's optimisation
+/// passes (`GALLIVM_PERF=nopt`), unless `GALLIVM_PERF` is set already. From
+/// a cold shader cache the kernel tests' binaries run 1.2–8 times as fast
+/// without the passes (the fused MLP's 612 s against 158 s), their
+/// dispatches being small. Either compile is a valid implementation of the
+/// same SPIR-V, and the tests' tolerances bound the rounding of any
+/// evaluation order Vulkan allows (contracted or not), so both must pass.
+/// Mesa reads the variable once, when the process first loads the driver:
+/// the first context a test binary creates decides for all of them, so a
+/// binary uses this for all of its contexts or for none.
+pub fn ctx_quick_compile() -> Context {
+    ctx_quick_compile_with(ContextOptions::default())
+}
+
+/// [`ctx_with`] under [`ctx_quick_compile`]'s setting.
+pub fn ctx_quick_compile_with(opts: ContextOptions) -> Context {
+    driver_environment(true);
+    ctx_with(opts)
+}
+
+/// Sets the driver's environment once per process, before its first
+/// context: with `quick`, [`ctx_quick_compile`]'s variable.
+fn driver_environment(quick: bool) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if quick && std::env::var_os("GALLIVM_PERF").is_none() {
+            // SAFETY: this runs before the process's first context (every
+            // test context is created through `ctx_with`, which waits on
+            // this `Once`), so no thread has loaded the Vulkan loader or the
+            // driver, the C code that reads the environment without std's
+            // lock; std's own readers take that lock.
+            unsafe { std::env::set_var("GALLIVM_PERF", "nopt") };
+        }
+    });
 }
 
 /// Fails the test on any validation error or warning.
