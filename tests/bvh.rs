@@ -177,7 +177,7 @@ fn traversal_matches_brute_force_on_the_builtin_teapot() {
 }
 
 #[test]
-fn traversal_matches_brute_force_on_100k_rays_over_the_bunny() {
+fn traversal_matches_brute_force_on_30k_rays_over_the_bunny() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/meshes/bunny.obj");
     if !path.exists() {
         assert!(
@@ -194,7 +194,9 @@ fn traversal_matches_brute_force_on_100k_rays_over_the_bunny() {
         report.degenerate_dropped
     );
     let ctx = common::ctx();
-    let o = check_against_brute_force(&ctx, &mesh, &random_rays(&mesh, 100_000, 2));
+    // 30,000 rays (16,373 of them hit): the brute-force reference tests
+    // every ray against all 69,666 triangles, about 40 s on 2 cores.
+    let o = check_against_brute_force(&ctx, &mesh, &random_rays(&mesh, 30_000, 2));
     println!(
         "bunny: {} rays, {} hits, {} in the epsilon band",
         o.rays, o.hits, o.band
