@@ -19,7 +19,7 @@ pub fn ctx_with(mut opts: ContextOptions) -> Context {
 /// rather than running them: lavapipe is asked to skip LLVM's optimisation
 /// passes (`GALLIVM_PERF=nopt`), unless `GALLIVM_PERF` is set already. From
 /// a cold shader cache the kernel tests' binaries run 1.2–8 times as fast
-/// without the passes (the fused MLP's 612 s against 158 s), their
+/// without the passes (the fused MLP's 612 s against 167 s), their
 /// dispatches being small. Either compile is a valid implementation of the
 /// same SPIR-V, and the tests' tolerances bound the rounding of any
 /// evaluation order Vulkan allows (contracted or not), so both must pass.
@@ -42,11 +42,12 @@ fn driver_environment(quick: bool) {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         if quick && std::env::var_os("GALLIVM_PERF").is_none() {
-            // SAFETY: this runs before the process's first context (every
-            // test context is created through `ctx_with`, which waits on
-            // this `Once`), so no thread has loaded the Vulkan loader or the
-            // driver, the C code that reads the environment without std's
-            // lock; std's own readers take that lock.
+            // SAFETY: only a binary whose contexts all come from
+            // `ctx_quick_compile*` gets here, and those wait on this `Once`
+            // inside `ctx_with` before `Context::new`: no thread of the
+            // process has loaded the Vulkan loader or the driver yet (the C
+            // code that reads the environment without std's lock), and
+            // std's own readers take that lock.
             unsafe { std::env::set_var("GALLIVM_PERF", "nopt") };
         }
     });
