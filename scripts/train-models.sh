@@ -4,16 +4,17 @@
 # the fixed encoder's latents, in two passes; rotation net in its latent space), the
 # evaluation table, and the copy into models/.  Every stage resumes from its
 # checkpoint when re-run.  Wall times on the 2-core CI-class machine are in
-# docs/training.md.  The weights in models/ were trained with six passes
-# (HEAD_PASSES=6: the second pass on the 4,096 extra lights, a third on the
+# docs/training.md.  The weights in models/ were trained with seven passes
+# (HEAD_PASSES=7: the second pass on the 4,096 extra lights, a third on the
 # 20,480, a fourth on those and 2,048 point lights, a fifth with the last
 # layer of the pixels' encoder training beside the DPI head, a sixth the
-# fifth again from its weights); HEAD_PASSES=3, 4 and 5 stop earlier.
+# fifth again from its weights, a seventh twice as long on a fresh seed);
+# HEAD_PASSES=3 to 6 stop earlier.
 #
 #   JOINT_STEPS=5600 bash scripts/train-models.sh   # the recipe (the shipped run's joint steps)
 #   JOINT_STEPS=20000 bash scripts/train-models.sh   # a longer joint stage
 #   NBF_BIN=path/to/nbf bash scripts/train-models.sh  # a binary built already
-#   HEAD_PASSES=6 bash scripts/train-models.sh   # the shipped weights' head schedule
+#   HEAD_PASSES=7 bash scripts/train-models.sh   # the shipped weights' head schedule
 #
 # The head passes keep their latents and targets in nbf's cache folder
 # ($NBF_CACHE_DIR, else ~/.cache/nbf; about 3 GB), so a pass reads back what
@@ -33,8 +34,10 @@ DPI_STEPS4=${DPI_STEPS4:-24000}
 TPI_STEPS4=${TPI_STEPS4:-24000}
 DPI_STEPS5=${DPI_STEPS5:-24000}
 TPI_STEPS5=${TPI_STEPS5:-24000}
+DPI_STEPS7=${DPI_STEPS7:-48000}
+TPI_STEPS7=${TPI_STEPS7:-48000}
 HEAD_PASSES=${HEAD_PASSES:-2}
-case $HEAD_PASSES in 2|3|4|5|6) ;; *) echo "HEAD_PASSES must be 2 to 6, not $HEAD_PASSES" >&2; exit 2 ;; esac
+case $HEAD_PASSES in 2|3|4|5|6|7) ;; *) echo "HEAD_PASSES must be 2 to 7, not $HEAD_PASSES" >&2; exit 2 ;; esac
 ROT_STEPS=${ROT_STEPS:-2000}
 SHIP=${SHIP:-models}
 bash scripts/fetch-data.sh
@@ -103,15 +106,25 @@ else
       --pixel-encoder "$D/heads5/encoder-pixels.safetensors"
     last="$D/heads5"
   fi
-  if [ "$HEAD_PASSES" = 6 ]; then
-    # The shipped weights: the fifth pass again from its own weights, the
-    # tail going on from its pixels' encoder ("The pixels' encoder tail in
-    # a fifth pass", its sixth-pass row).
+  if [ "$HEAD_PASSES" -ge 6 ]; then
+    # The fifth pass again from its own weights, the tail going on from
+    # its pixels' encoder ("The pixels' encoder tail in a fifth pass", its
+    # sixth-pass row).
     head_pass dpi "$D/lights-20k:$D/points" "$D/heads6" "$DPI_STEPS5" 1000 --init "$D/heads5/fp32/dpi.safetensors" \
       --pixel-encoder "$D/heads5/fp32/encoder-pixels.safetensors" --tail 1
     head_pass tpi "$D/lights-20k:$D/points" "$D/heads6" "$TPI_STEPS5" 2000 --init "$D/heads5/fp32/tpi.safetensors" \
       --pixel-encoder "$D/heads6/encoder-pixels.safetensors"
     last="$D/heads6"
+  fi
+  if [ "$HEAD_PASSES" = 7 ]; then
+    # The shipped weights: the sixth pass again, twice as long and on a
+    # fresh seed, so that its batches are not the sixth pass's (the same
+    # section, its seventh-pass row).
+    head_pass dpi "$D/lights-20k:$D/points" "$D/heads7" "$DPI_STEPS7" 2000 --init "$D/heads6/fp32/dpi.safetensors" \
+      --pixel-encoder "$D/heads6/fp32/encoder-pixels.safetensors" --tail 1 --seed 7
+    head_pass tpi "$D/lights-20k:$D/points" "$D/heads7" "$TPI_STEPS7" 2000 --init "$D/heads6/fp32/tpi.safetensors" \
+      --pixel-encoder "$D/heads7/encoder-pixels.safetensors" --seed 7
+    last="$D/heads7"
   fi
 fi
 $nbf train --head rotation --encoder "$enc" --data "$D/train" --val "$D/val" \
