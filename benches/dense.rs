@@ -6,7 +6,7 @@
 //! every CPU core, the bench also prints GFLOP/s per CPU-second (process CPU
 //! time from getrusage), which is the figure comparable with a one-thread sgemm.
 //!
-//! Run: `cargo bench --bench dense` (NBF_DEVICE picks the device).
+//! Run: `cargo bench --bench dense` (on the best device: a discrete GPU first).
 
 use std::time::Instant;
 

@@ -17,8 +17,9 @@ use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::Models;
 use nbf::precompute::{App, PrecomputeOptions, precompute};
-use nbf::render::shading::{NeuralShading, builtin_sky, to_image};
+use nbf::render::shading::{NeuralShading, to_image};
 use nbf::scene::Scene;
+use nbf::sphere::builtin_sky;
 use nbf::vk::{Context, ContextOptions, RawDevice};
 
 static MESSAGES: AtomicU32 = AtomicU32::new(0);
@@ -132,7 +133,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 height: h,
                 target: App::Dpi,
                 batch: 64,
-                quiet: true,
             };
             let (latents, _) = precompute(&ctx, &scene, &encoder, &opts, |_, _, _| {})?;
             drop(encoder);

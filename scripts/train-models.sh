@@ -44,7 +44,7 @@ bash scripts/fetch-data.sh
 if [ -n "${NBF_BIN:-}" ]; then
   nbf=$NBF_BIN
 else
-  cargo build --release --features train
+  cargo build --release
   nbf=target/release/nbf
 fi
 [ -f "$D/train/manifest.json" ] || $nbf dataset --out "$D/train" --lights 1024 --transport 4096 --seed 1

@@ -46,6 +46,7 @@ pub fn fnv1a_words(bytes: &[u8]) -> u64 {
 pub struct SplitMix64(pub u64);
 
 impl SplitMix64 {
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
         let mut z = self.0;
@@ -66,6 +67,7 @@ impl SplitMix64 {
 pub struct Lcg(pub u64);
 
 impl Lcg {
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self
             .0

@@ -213,8 +213,8 @@ fn dwab_that_cannot_be_decoded_names_the_conversion() {
 /// Old-style Radiance RLE repeats the previous pixel n << 8k times for k
 /// consecutive run markers, so a few bytes per scanline decode a wide map:
 /// the decoded values must be exact, and the load keeps one copy of the
-/// texels (the fuzz target saw 2.9 GB of RSS for a 60 KB, 16384 × 5000 file
-/// when the loader cloned and collected after the decode; 1 GB now).
+/// texels (a 60 KB file decodes 16384 × 5000 texels, so every copy costs
+/// about 1 GB).
 #[test]
 fn old_rle_hdr_decodes_a_wide_map_from_few_bytes() {
     let (w, h) = (16384usize, 3usize);
@@ -240,9 +240,9 @@ fn old_rle_hdr_decodes_a_wide_map_from_few_bytes() {
 }
 
 /// A 483-byte EXR of 8 × 4 pixels in tiles of 64 × 167772224 (the envmap
-/// fuzz target's): the exr crate sized its block buffer by the tile and
-/// filled 1.9 GB before finding the data missing; now refused from the
-/// header. (The file's first byte is the fuzz target's format pick.)
+/// fuzz target's): the exr crate sizes its block buffer by the tile and
+/// would fill 1.9 GB before finding the data missing, so the header is
+/// refused. (The file's first byte is the fuzz target's format pick.)
 #[test]
 fn exr_tiles_beyond_the_cap_are_refused_before_decoding() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))

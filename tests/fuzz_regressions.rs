@@ -1,7 +1,7 @@
 //! Every input a fuzz target (fuzz/) once crashed on, kept in
 //! fuzz/regressions/TARGET/, fed again to the same reader: it must answer
 //! with a value or an error, not a panic. (The fuzz runs themselves are in
-//! .ci/run: cargo fuzz on the committed seed corpus, 60 s per target.)
+//! .ci/run: cargo fuzz on the committed seed corpus.)
 use std::path::Path;
 
 fn inputs(target: &str) -> Vec<(String, Vec<u8>)> {

@@ -13,7 +13,8 @@ use kernels_once::every_kernel;
 use nbf::kernels::encoder::Encoder;
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
-use nbf::render::shading::{NeuralShading, builtin_sky};
+use nbf::render::shading::NeuralShading;
+use nbf::sphere::builtin_sky;
 use nbf::vk::{Context, ContextOptions, LimitsOverride};
 
 #[test]

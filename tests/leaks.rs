@@ -7,7 +7,7 @@ mod kernels_once;
 use kernels_once::every_kernel;
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
-use nbf::render::shading::builtin_sky;
+use nbf::sphere::builtin_sky;
 use nbf::vk::{Context, ContextOptions};
 
 fn rss_bytes() -> u64 {

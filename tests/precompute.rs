@@ -20,7 +20,6 @@ fn opts(target: App, batch: usize) -> PrecomputeOptions {
         height: 7,
         target,
         batch,
-        quiet: true,
     }
 }
 
@@ -83,12 +82,28 @@ fn cache_is_reused_invalidated_and_never_half_read() {
     let weights = ConvWeights::random(&spec.encoder, 4);
     let enc = Encoder::new(&ctx, &spec.encoder, &weights, Precision::F16Storage).unwrap();
     let o = opts(App::Dpi, 16);
-    let (first, s1, path) =
-        precompute_cached(&ctx, &scene, &enc, &weights, &o, Some(dir.path())).unwrap();
+    let (first, s1, path) = precompute_cached(
+        &ctx,
+        &scene,
+        &enc,
+        &weights,
+        &o,
+        Some(dir.path()),
+        |_, _, _| {},
+    )
+    .unwrap();
     let path = path.unwrap();
     assert!(!s1.from_cache && path.exists());
-    let (again, s2, _) =
-        precompute_cached(&ctx, &scene, &enc, &weights, &o, Some(dir.path())).unwrap();
+    let (again, s2, _) = precompute_cached(
+        &ctx,
+        &scene,
+        &enc,
+        &weights,
+        &o,
+        Some(dir.path()),
+        |_, _, _| {},
+    )
+    .unwrap();
     assert!(s2.from_cache, "the same arguments reuse the cache");
     assert_eq!(first, again);
     // Another key (resolution, weights) is another file.
@@ -105,8 +120,16 @@ fn cache_is_reused_invalidated_and_never_half_read() {
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let e = read_cache(&path, key).unwrap_err().to_string();
     assert!(e.contains("truncated"), "{e}");
-    let (re, s3, _) =
-        precompute_cached(&ctx, &scene, &enc, &weights, &o, Some(dir.path())).unwrap();
+    let (re, s3, _) = precompute_cached(
+        &ctx,
+        &scene,
+        &enc,
+        &weights,
+        &o,
+        Some(dir.path()),
+        |_, _, _| {},
+    )
+    .unwrap();
     assert!(!s3.from_cache);
     // The library says why (the CLI warns with it); a first run has nothing.
     let why = s3.cache_rejected.as_deref().unwrap_or_default();

@@ -11,8 +11,9 @@ use nbf::kernels::reference;
 use nbf::nn::light_features::LightFeatures;
 use nbf::nn::models::Models;
 use nbf::precompute::{App, PrecomputeOptions, precompute};
-use nbf::render::shading::{NeuralShading, builtin_sky, check_light, ground_truth};
+use nbf::render::shading::{NeuralShading, check_light, ground_truth};
 use nbf::scene::Scene;
+use nbf::sphere::builtin_sky;
 use nbf::sphere::octahedral::SphericalMap;
 
 /// The light as the renderer normalises it under the weights' rule, written
@@ -72,7 +73,6 @@ fn neural_frame_matches_the_scalar_chain() {
             height: 7,
             target: App::Dpi,
             batch: 5,
-            quiet: true,
         };
         let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
         assert!(
@@ -238,7 +238,6 @@ fn tpi_frame_matches_the_scalar_chain_and_its_ground_truth() {
         height: 6,
         target: App::Tpi,
         batch: 4,
-        quiet: true,
     };
     let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
     assert!(lat.index.len() > 8);
@@ -462,7 +461,6 @@ fn compare_light_scores_each_method_against_its_own_light() {
         height: h,
         target: App::Dpi,
         batch: 32,
-        quiet: true,
     };
     let (lat, _) = precompute(&ctx, &scene, &encoder, &popts, |_, _, _| {}).unwrap();
     let c = compare_light(&ctx, p, &models, &lat, &view, 1, &white, None, fit).unwrap();

@@ -68,7 +68,9 @@ pub fn inverse(v: &mut [f64], n: usize) {
 /// K largest details (value and index), i.e. 1 + 2K stored numbers.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sparse {
+    /// Map size N (the details index an N×N array).
     pub n: usize,
+    /// The scaling coefficient (the channel's mean times 4π).
     pub scaling: f64,
     /// (index into the N² coefficient array, value), sorted by index.
     pub details: Vec<(u32, f64)>,

@@ -12,8 +12,11 @@ use crate::sphere::rotation::Mat3;
 pub trait Basis {
     /// The stored representation of an RGB map.
     type Coeffs: Clone;
+    /// A short name for tables (`sh`, `haar`, `sg`).
     fn name(&self) -> &'static str;
+    /// The representation of an RGB map.
     fn project(&self, map: &SphericalMap) -> Self::Coeffs;
+    /// The map an N×N octahedral map holds back from `c`.
     fn reconstruct(&self, c: &Self::Coeffs, n: usize) -> SphericalMap;
     /// The representation of f(R⁻¹ω).
     fn rotate(&self, c: &Self::Coeffs, r: &Mat3) -> Self::Coeffs;
@@ -42,11 +45,13 @@ fn mat64(r: &Mat3) -> [[f64; 3]; 3] {
 
 /// Spherical harmonics of degrees 0..=l_max ((l_max+1)² per channel).
 pub struct ShBasis {
+    /// The highest band.
     pub l_max: usize,
     gaunt: std::sync::OnceLock<sh::Gaunt>,
 }
 
 impl ShBasis {
+    /// SH to degree `l_max`.
     pub fn new(l_max: usize) -> ShBasis {
         ShBasis {
             l_max,
@@ -86,6 +91,7 @@ impl Basis for ShBasis {
 
 /// Haar wavelets: scaling + the `k` largest details per channel.
 pub struct HaarBasis {
+    /// Details kept per channel besides the scaling coefficient.
     pub k: usize,
 }
 
@@ -126,7 +132,9 @@ impl Basis for HaarBasis {
 
 /// Spherical Gaussians: `lobes` fitted per channel.
 pub struct SgBasis {
+    /// Lobes per channel.
     pub lobes: usize,
+    /// Optimisation steps of the fit.
     pub steps: usize,
 }
 

@@ -8,12 +8,14 @@
 
 use std::f64::consts::PI;
 
+/// One spherical Gaussian lobe: amplitude · exp(λ(μ·ω − 1)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Lobe {
     /// Unit axis μ.
     pub axis: [f64; 3],
     /// Sharpness λ > 0.
     pub sharpness: f64,
+    /// RGB amplitude.
     pub amplitude: [f64; 3],
 }
 
@@ -22,6 +24,7 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 impl Lobe {
+    /// The lobe's value in direction `d`.
     pub fn eval(&self, d: [f64; 3]) -> [f64; 3] {
         let e = (self.sharpness * (dot(self.axis, d) - 1.0)).exp();
         self.amplitude.map(|a| a * e)
@@ -42,6 +45,7 @@ pub fn storage_floats(lobes: usize) -> usize {
     4 * lobes
 }
 
+/// The sum of `lobes` in direction `d`.
 pub fn eval(lobes: &[Lobe], d: [f64; 3]) -> [f64; 3] {
     let mut s = [0f64; 3];
     for l in lobes {

@@ -90,13 +90,16 @@ pub fn project(map: &SphericalMap, l_max: usize) -> [Vec<f64>; 3] {
 /// the maps' channels): for the high degrees of a storage sweep, where the
 /// per-texel evaluation of `project` would dominate.
 pub struct Projector {
+    /// The highest band.
     pub l_max: usize,
+    /// The map size it projects.
     pub n: usize,
     /// count(l_max) × N², row-major: dω · Y_i(texel).
     y: Vec<f32>,
 }
 
 impl Projector {
+    /// The basis of degrees ≤ `l_max` sampled at the texel centres of N×N maps.
     pub fn new(l_max: usize, n: usize) -> Projector {
         let k = count(l_max);
         let n2 = n * n;
@@ -218,6 +221,7 @@ pub struct Rotation {
 }
 
 impl Rotation {
+    /// The band matrices of the rotation `r` up to degree `l_max`.
     pub fn new(r: &[[f64; 3]; 3], l_max: usize) -> Rotation {
         let mut bands = vec![vec![1.0]];
         if l_max >= 1 {
@@ -328,12 +332,14 @@ fn w_term(bands: &[Vec<f64>], m: i64, n: i64, l: i64) -> f64 {
 /// uniform-φ quadrature that is exact for the degree-3·l_max products.
 #[derive(Clone, Debug)]
 pub struct Gaunt {
+    /// The highest band of the three factors.
     pub l_max: usize,
     /// (i, j, k, G) with i ≤ j ≤ k; symmetric in its indices.
     pub entries: Vec<(u16, u16, u16, f64)>,
 }
 
 impl Gaunt {
+    /// The coefficients for degrees ≤ `l_max`.
     pub fn new(l_max: usize) -> Gaunt {
         let k = count(l_max);
         let deg = 3 * l_max;

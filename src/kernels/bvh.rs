@@ -37,6 +37,7 @@ pub enum Query {
 }
 
 impl Query {
+    /// Bytes of one ray's result.
     pub fn result_bytes(self) -> u64 {
         match self {
             Query::Closest => 16,
@@ -45,6 +46,7 @@ impl Query {
     }
 }
 
+/// The kernel of query `q`.
 pub fn desc(q: Query) -> KernelDesc {
     let (name, spv) = match q {
         Query::Closest => ("bvh_trace_closest", CLOSEST),
@@ -76,6 +78,7 @@ impl BvhTracer {
         Self::from_bvh(ctx, &SceneBvh::build(mesh))
     }
 
+    /// Uploads a BVH built already (one per scene, shared by every pass).
     pub fn from_bvh(ctx: &Context, bvh: &SceneBvh) -> Result<BvhTracer> {
         let lim = ctx.limits();
         for (what, texels) in [
@@ -124,12 +127,15 @@ impl BvhTracer {
         (&self.nodes, &self.tris, self.stack)
     }
 
+    /// A hash of the BVH's contents (cache keys).
     pub fn key(&self) -> u64 {
         self.key
     }
+    /// Triangles in the BVH.
     pub fn triangles(&self) -> usize {
         self.triangles
     }
+    /// The longest root-to-leaf path (the kernel's stack size).
     pub fn stack_depth(&self) -> u32 {
         self.stack
     }

@@ -32,6 +32,7 @@ const BINDINGS: &[Binding] = &[
 ];
 static VARIANTS: [(Precision, &str, &[u8]); 3] = spv_variants!("conv2d");
 
+/// The kernel variant of precision `p`.
 pub fn desc(p: Precision) -> KernelDesc {
     variant_desc(&VARIANTS, p, BINDINGS, PUSH_SIZE)
 }
@@ -57,11 +58,17 @@ pub enum ConvOutput<'a> {
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Conv2d {
+    /// The layer's shape.
     pub shape: ConvShape,
+    /// Storage and arithmetic precision.
     pub precision: Precision,
+    /// Input height.
     pub h: usize,
+    /// Input width.
     pub w: usize,
+    /// Output height.
     pub ho: usize,
+    /// Output width.
     pub wo: usize,
     spec: Vec<(u32, u32)>,
     weights: Buffer,
@@ -83,6 +90,7 @@ struct Push {
 }
 
 impl Conv2d {
+    /// Uploads the layer's weights for H × W inputs.
     pub fn new(
         ctx: &Context,
         shape: ConvShape,
@@ -182,6 +190,7 @@ impl Conv2d {
         })
     }
 
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         desc(self.precision).name
     }

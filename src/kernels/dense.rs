@@ -47,10 +47,13 @@ static VARIANTS_WSSBO: [(Precision, &str, &[u8]); 3] = spv_variants!("dense", "_
 /// or, where the weights exceed maxTexelBufferElements, a storage buffer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightBinding {
+    /// A texel buffer.
     Texel,
+    /// A storage buffer.
     Storage,
 }
 
+/// The kernel variant of precision `p` reading its weights through `wb`.
 pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
     let (table, bindings) = match wb {
         WeightBinding::Texel => (&VARIANTS, X_Y_W_B_TEXEL),
@@ -77,7 +80,9 @@ struct Push {
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Dense {
+    /// The layer's shape.
     pub shape: DenseShape,
+    /// Storage and arithmetic precision.
     pub precision: Precision,
     pipeline: Arc<Pipeline>,
     weights: Buffer,

@@ -12,7 +12,9 @@ use crate::vk::{Context, Recorder};
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct Encoder {
+    /// The network's shape.
     pub spec: ConvNetSpec,
+    /// Storage and arithmetic precision.
     pub precision: Precision,
     layers: Vec<Conv2d>,
 }
@@ -24,6 +26,7 @@ pub struct EncoderScratch {
 }
 
 impl Encoder {
+    /// Uploads the encoder's weights.
     pub fn new(
         ctx: &Context,
         spec: &ConvNetSpec,
@@ -55,6 +58,7 @@ impl Encoder {
         })
     }
 
+    /// Intermediate buffers for `maps` maps at once.
     pub fn scratch(&self, ctx: &Context, maps: usize) -> Result<EncoderScratch> {
         let sizes = self.spec.sizes();
         let acts = self.spec.layers[..self.spec.layers.len() - 1]
@@ -147,6 +151,7 @@ impl Encoder {
         Ok(())
     }
 
+    /// The layers in order.
     pub fn layers(&self) -> &[Conv2d] {
         &self.layers
     }

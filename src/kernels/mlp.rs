@@ -188,6 +188,7 @@ impl TiledShape {
     }
 }
 
+/// The kernel variant of precision `p` reading its weights through `wb`.
 pub fn desc(p: Precision, wb: WeightBinding) -> KernelDesc {
     let (table, bindings) = match wb {
         WeightBinding::Texel => (&VARIANTS, BINDINGS_TEXEL),
@@ -218,11 +219,14 @@ pub enum Items<'a> {
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct IndexList {
+    /// The indices (u32).
     pub buffer: Buffer,
+    /// How many there are.
     pub len: usize,
 }
 
 impl IndexList {
+    /// Uploads `indices`.
     pub fn upload(ctx: &Context, indices: &[u32]) -> Result<IndexList> {
         Ok(IndexList {
             buffer: ctx.buffer_from("row-indices", indices)?,
@@ -235,7 +239,9 @@ impl IndexList {
 ///
 /// Threads: `Send + Sync`; recording takes `&self` (tests/hygiene.rs).
 pub struct FusedMlp {
+    /// The network's shape.
     pub spec: MlpSpec,
+    /// Storage and arithmetic precision.
     pub precision: Precision,
     /// Widths the kernel sees: [per-row input, hidden..., output].
     widths: Vec<usize>,
@@ -500,6 +506,7 @@ impl FusedMlp {
         self.widths[0]
     }
 
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         match tiled_desc(self.variant, self.precision) {
             Some(d) => d.name,

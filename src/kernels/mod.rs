@@ -27,6 +27,7 @@ pub struct SaturationCounter {
 }
 
 impl SaturationCounter {
+    /// A zeroed counter on the device.
     pub fn new(ctx: &crate::vk::Context) -> Result<SaturationCounter> {
         let buffer = ctx.create_buffer("saturation-counter", 16)?;
         ctx.upload(&buffer, 0, &[0u32; 4])?;
@@ -58,6 +59,7 @@ pub enum Precision {
 }
 
 impl Precision {
+    /// Every precision.
     pub const ALL: [Precision; 3] = [Precision::F16Storage, Precision::F16Arith, Precision::F32];
 
     /// The unit roundoff u of the arithmetic (2⁻¹¹ for fp16, 2⁻²⁴ for fp32):
@@ -95,6 +97,7 @@ impl Precision {
         }
     }
 
+    /// `f16s`, `f16a` or `f32` (and their long forms).
     pub fn parse(s: &str) -> Option<Precision> {
         match s.trim().to_ascii_lowercase().as_str() {
             "f16s" | "f16" | "fp16" | "f16-storage" => Some(Precision::F16Storage),
@@ -104,20 +107,15 @@ impl Precision {
         }
     }
 
-    /// The variant to use on a device: `requested` (or `NBF_PRECISION`) if
-    /// the device supports it, else fp16 storage where the device enabled
-    /// 16-bit storage, else fp32.
+    /// The variant to use on a device: `requested` if the device supports
+    /// it, else fp16 storage where the device enabled 16-bit storage, else
+    /// fp32.
     ///
     /// The f16s kernels read halves packed in 32-bit words, so they would run
     /// without `storageBuffer16BitAccess`; the rule still keys on it so that a
     /// device reported without 16-bit support gets the fp32 path for every
     /// kernel family alike.
     pub fn select(caps: &Capabilities, requested: Option<Precision>) -> Result<Precision> {
-        let requested = requested.or_else(|| {
-            std::env::var("NBF_PRECISION")
-                .ok()
-                .and_then(|s| Precision::parse(&s))
-        });
         match requested {
             Some(Precision::F16Arith) if !caps.shader_float16 => Err(Error::Unsupported {
                 device: caps.device_name.clone(),

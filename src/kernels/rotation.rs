@@ -107,6 +107,7 @@ impl LightRotator {
         &self.y
     }
 
+    /// The rotation network on the device.
     pub fn net(&self) -> &FusedMlp {
         &self.net
     }

@@ -15,19 +15,25 @@ pub const ROW_ALIGN: usize = 8;
 ///
 /// Threads: `Send + Sync`; writes take `&self` and are the caller's to order.
 pub struct Rows {
+    /// The device buffer.
     pub buffer: Buffer,
+    /// Rows.
     pub n: usize,
+    /// Values per row.
     pub cols: usize,
     /// Row stride in elements (cols rounded up to `ROW_ALIGN` (8)).
     pub stride: usize,
+    /// Storage type (fp16 or fp32).
     pub precision: Precision,
 }
 
 impl Rows {
+    /// The row stride for `cols` values.
     pub fn stride_for(cols: usize) -> usize {
         cols.div_ceil(ROW_ALIGN).max(1) * ROW_ALIGN
     }
 
+    /// Bytes of `n` rows of `cols` values.
     pub fn bytes_for(n: usize, cols: usize, precision: Precision) -> u64 {
         (n * Self::stride_for(cols) * precision.storage_bytes()) as u64
     }
@@ -129,6 +135,83 @@ impl Rows {
         }
     }
 
+    /// Uploads fp16 values (n × cols, row-major) as they are: fp16 storage
+    /// takes them without a conversion, fp32 storage widens them (exactly).
+    /// NaN and ±Inf are refused as by [`Rows::write`].
+    pub fn upload_f16(
+        ctx: &Context,
+        name: &str,
+        data: &[half::f16],
+        n: usize,
+        cols: usize,
+        precision: Precision,
+    ) -> Result<Rows> {
+        if data.len() != n * cols {
+            return Err(Error::arg(
+                name,
+                format!("{} values given for {n} rows of {cols}", data.len()),
+            ));
+        }
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::arg(
+                name,
+                format!(
+                    "value {} at row {} column {} is not finite",
+                    data[i],
+                    i / cols,
+                    i % cols
+                ),
+            ));
+        }
+        let rows = Rows::new(ctx, name, n, cols, precision)?;
+        let s = rows.stride;
+        match precision {
+            Precision::F32 => {
+                let mut v = vec![0f32; n * s];
+                for (r, src) in data.chunks_exact(cols.max(1)).enumerate() {
+                    for (d, x) in v[r * s..r * s + cols].iter_mut().zip(src) {
+                        *d = x.to_f32();
+                    }
+                }
+                ctx.upload(&rows.buffer, 0, &v)?;
+            }
+            _ => {
+                let mut v = vec![half::f16::ZERO; n * s];
+                for (r, src) in data.chunks_exact(cols.max(1)).enumerate() {
+                    v[r * s..r * s + cols].copy_from_slice(src);
+                }
+                ctx.upload(&rows.buffer, 0, &v)?;
+            }
+        }
+        Ok(rows)
+    }
+
+    /// Downloads as n × cols fp16 (padding dropped): fp16 storage as it
+    /// is, fp32 storage rounded to nearest (beyond ±65504: ±Inf).
+    pub fn read_f16(&self, ctx: &Context) -> Result<Vec<half::f16>> {
+        let s = self.stride;
+        let mut out = Vec::with_capacity(self.n * self.cols);
+        match self.precision {
+            Precision::F32 => {
+                let v: Vec<f32> = ctx.download(&self.buffer, 0, self.n * s)?;
+                for r in 0..self.n {
+                    out.extend(
+                        v[r * s..r * s + self.cols]
+                            .iter()
+                            .map(|&x| half::f16::from_f32(x)),
+                    );
+                }
+            }
+            _ => {
+                let v: Vec<half::f16> = ctx.download(&self.buffer, 0, self.n * s)?;
+                for r in 0..self.n {
+                    out.extend_from_slice(&v[r * s..r * s + self.cols]);
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Downloads as n × cols f32 (padding dropped).
     pub fn read(&self, ctx: &Context) -> Result<Vec<f32>> {
         let s = self.stride;
@@ -163,6 +246,7 @@ impl Rows {
         })
     }
 
+    /// Bytes per row.
     pub fn row_bytes(&self) -> u64 {
         (self.stride * self.precision.storage_bytes()) as u64
     }

@@ -26,6 +26,7 @@ const BINDINGS: &[Binding] = &[
     Binding::TexelRgba32Uint,
 ];
 
+/// The kernel variant of precision `p`.
 pub fn desc(p: Precision) -> KernelDesc {
     variant_desc(&VARIANTS, p, BINDINGS, PUSH_SIZE)
 }
@@ -45,6 +46,7 @@ fn mode(kind: MapKind) -> u32 {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PixelRecord {
+    /// World-space position.
     pub position: [f32; 3],
     /// Ray origin offset along `geo_normal` (scene-scale dependent).
     pub eps: f32,
@@ -54,19 +56,27 @@ pub struct PixelRecord {
     pub flags: u32,
     /// Unit geometric normal, on the side of `normal` and of the viewer.
     pub geo_normal: [f32; 3],
+    /// Padding (std430 layout).
     pub _pad0: f32,
+    /// Linear base colour.
     pub base_color: [f32; 3],
+    /// Perceptual roughness.
     pub roughness: f32,
     /// Unit direction towards the viewer.
     pub view: [f32; 3],
+    /// Metalness.
     pub metallic: f32,
+    /// Specular reflectance at normal incidence, scaled (Burley's `specular`).
     pub specular: f32,
+    /// Padding (std430 layout).
     pub _pad1: [f32; 3],
 }
 
+/// [`PixelRecord::flags`] bit: no geometry above the tangent plane.
 pub const FLAG_NOTHING_ABOVE: u32 = 1;
 
 impl PixelRecord {
+    /// The pixel's material.
     pub fn material(&self) -> Material {
         Material {
             base_color: self.base_color,
@@ -94,6 +104,7 @@ impl TransportMaps {
         (ctx.limits().max_storage_buffer_range / map_bytes.max(1)).max(1) as usize
     }
 
+    /// The transport, visibility and BRDF-slice kernels.
     pub fn new(ctx: &Context, precision: Precision) -> Result<TransportMaps> {
         Ok(TransportMaps {
             precision,
@@ -101,6 +112,7 @@ impl TransportMaps {
         })
     }
 
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         desc(self.precision).name
     }

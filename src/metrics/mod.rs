@@ -5,12 +5,16 @@
 /// An RGB image, row-major.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
+    /// Linear RGB, row-major.
     pub rgb: Vec<[f32; 3]>,
 }
 
 impl Image {
+    /// A black image.
     pub fn new(width: usize, height: usize) -> Image {
         Image {
             width,

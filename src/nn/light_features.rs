@@ -37,6 +37,7 @@ impl LightFeatures {
         Self::with_degree(spec.light_sh, n)
     }
 
+    /// SH bands 1..=`l_max` of N×N maps.
     pub fn with_degree(l_max: usize, n: usize) -> LightFeatures {
         LightFeatures {
             l_max,

@@ -52,13 +52,18 @@ pub static MANIFEST: &str =
 /// light features their files record).
 #[derive(Clone, Debug)]
 pub struct Models {
+    /// The networks' shapes (the heads' widths from their files).
     pub spec: NetSpec,
     /// The lights' encoder (the per-pixel maps go through
     /// [`Models::pixel_encoder`]).
     pub encoder: ConvWeights,
+    /// The decoder (reconstruction and training only).
     pub decoder: ConvWeights,
+    /// The DPI head.
     pub dpi: MlpWeights,
+    /// The TPI head.
     pub tpi: MlpWeights,
+    /// The rotation network.
     pub rotation: MlpWeights,
     /// The encoder of the per-pixel maps where it differs from `encoder`
     /// (its last layer trained beside the DPI head: the shipped weights'

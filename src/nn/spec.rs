@@ -3,7 +3,9 @@ use crate::error::{Error, Result};
 /// Activation after the affine map.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Activation {
+    /// The identity.
     None,
+    /// max(0, x).
     Relu,
     /// LeakyReLU with this negative slope.
     LeakyRelu(f32),
@@ -26,6 +28,7 @@ impl Activation {
             _ => 0.0,
         }
     }
+    /// The activation of `v`.
     pub fn apply(self, v: f32) -> f32 {
         match self {
             Activation::None => v,
@@ -44,8 +47,11 @@ impl Activation {
 /// Shape of one dense layer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DenseShape {
+    /// Inputs.
     pub k: usize,
+    /// Outputs.
     pub m: usize,
+    /// Activation after the affine map.
     pub act: Activation,
 }
 
@@ -54,17 +60,26 @@ pub struct DenseShape {
 pub enum Padding {
     /// The equal-area octahedral map's border wrap (square maps only).
     Wrap,
+    /// Zeros outside the map.
     Zero,
 }
 
+/// Shape of one convolution layer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ConvShape {
+    /// Input channels.
     pub cin: usize,
+    /// Output channels.
     pub cout: usize,
+    /// Kernel size (square).
     pub kernel: usize,
+    /// Stride.
     pub stride: usize,
+    /// Padding on each side.
     pub pad: usize,
+    /// How the border is padded.
     pub padding: Padding,
+    /// Activation after the affine map.
     pub act: Activation,
     /// μ for the input compression T(x) = ln(1+μx)/ln(1+μ), or None.
     pub mu_law: Option<f32>,
@@ -74,6 +89,7 @@ pub struct ConvShape {
 }
 
 impl ConvShape {
+    /// The output size of an h × w input, or None when it is empty.
     pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
         let f = |n: usize| {
             if self.transposed {
@@ -92,6 +108,7 @@ impl ConvShape {
 /// latent] for DPI), hidden layers, output.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MlpSpec {
+    /// The network's name (its tensors' prefix in a weights file).
     pub name: &'static str,
     /// Widths of the concatenated input segments; segment 0 is the one the
     /// first-layer split precomputes once per frame (the light latent, then
@@ -102,9 +119,13 @@ pub struct MlpSpec {
     /// ([`crate::nn::light_features`]); 0 for none (and for nets that are
     /// not shading heads).
     pub light_sh: usize,
+    /// Hidden layer widths.
     pub hidden: Vec<usize>,
+    /// Output width.
     pub output: usize,
+    /// Activation of the hidden layers.
     pub hidden_act: Activation,
+    /// Activation of the output layer.
     pub output_act: Activation,
 }
 
@@ -153,6 +174,7 @@ impl MlpSpec {
         self.with_light_sh(0).inputs[0]
     }
 
+    /// All inputs together.
     pub fn input_width(&self) -> usize {
         self.inputs.iter().sum()
     }
@@ -163,6 +185,7 @@ impl MlpSpec {
         v.push(self.output);
         v
     }
+    /// The dense layers in order.
     pub fn layers(&self) -> Vec<DenseShape> {
         let w = self.widths();
         let n = w.len() - 1;
@@ -187,9 +210,11 @@ impl MlpSpec {
 /// A convolutional network on square maps (the encoder).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConvNetSpec {
+    /// The network's name (its tensors' prefix in a weights file).
     pub name: &'static str,
     /// Input map size (square).
     pub map_size: usize,
+    /// The layers in order.
     pub layers: Vec<ConvShape>,
 }
 
@@ -262,6 +287,7 @@ pub(crate) fn random_layers(
 /// The networks of nbf (docs/architecture.md, "Networks"). Latents are 3×8×8 = 192 floats.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NetSpec {
+    /// Values per latent (3×8×8 = 192).
     pub latent: usize,
     /// E: 3×128×128 (μ-law compressed on load) -> 3×8×8, stride-2 4×4
     /// convolutions with octahedral wrap padding.
@@ -269,8 +295,11 @@ pub struct NetSpec {
     /// D: 3×8×8 latents -> 3×128×128 (in the μ-law domain), transposed 4×4
     /// stride-2 convolutions mirroring E (reconstruction and training only).
     pub decoder: ConvNetSpec,
+    /// The DPI head.
     pub dpi: MlpSpec,
+    /// The TPI head.
     pub tpi: MlpSpec,
+    /// The rotation network.
     pub rotation: MlpSpec,
 }
 
@@ -367,6 +396,7 @@ impl Default for NetSpec {
 /// Weights of an MLP, per layer: `w` is m × k row-major (PyTorch layout), `b` is m.
 #[derive(Clone, Debug)]
 pub struct MlpWeights {
+    /// (w, b) per layer.
     pub layers: Vec<(Vec<f32>, Vec<f32>)>,
 }
 
@@ -526,6 +556,7 @@ impl MlpWeights {
 /// layout `[cout][cin][k][k]`, `b` `[cout]`.
 #[derive(Clone, Debug)]
 pub struct ConvWeights {
+    /// (w, b) per layer.
     pub layers: Vec<(Vec<f32>, Vec<f32>)>,
 }
 
@@ -545,6 +576,7 @@ impl ConvWeights {
         }
     }
 
+    /// Every weight and bias through `f` (e.g. rounded to fp16).
     pub fn rounded(&self, f: impl Fn(f32) -> f32) -> ConvWeights {
         ConvWeights {
             layers: map_layers(&self.layers, f),
@@ -579,6 +611,7 @@ impl LightNorm {
     /// channel's, below fp16's resolution of the output.
     pub const DARK: f64 = 1e-6;
 
+    /// The rule's name in files and on the command line.
     pub fn as_str(self) -> &'static str {
         match self {
             LightNorm::Mean => "mean",
@@ -586,6 +619,7 @@ impl LightNorm {
         }
     }
 
+    /// A rule by its name.
     pub fn parse(s: &str) -> Option<LightNorm> {
         match s {
             "mean" => Some(LightNorm::Mean),

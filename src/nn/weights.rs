@@ -16,7 +16,9 @@ use crate::error::{Error, Result};
 /// Storage type for [`MlpWeights::save`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightsDtype {
+    /// fp16.
     F16,
+    /// fp32.
     F32,
 }
 
@@ -147,6 +149,7 @@ impl ConvWeights {
         Self::from_bytes(&read_file(path)?, path, prefix, spec)
     }
 
+    /// [`ConvWeights::load`] from the file's bytes (`path` names it in errors).
     pub fn from_bytes(
         bytes: &[u8],
         path: &Path,

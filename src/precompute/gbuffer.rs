@@ -13,7 +13,9 @@ use crate::vk::Context;
 
 /// Valid pixels of a w×h image, in raster order.
 pub struct GBuffer {
+    /// Image width.
     pub width: u32,
+    /// Image height.
     pub height: u32,
     /// Raster index (y·w + x) of each valid pixel.
     pub index: Vec<u32>,

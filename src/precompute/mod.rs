@@ -21,7 +21,7 @@ use crate::kernels::transport::{FLAG_NOTHING_ABOVE, MapKind, TransportMaps};
 use crate::kernels::{Precision, Rows};
 use crate::nn::ConvWeights;
 use crate::scene::Scene;
-use crate::scene::bvh::{SceneBvh, geometry_key};
+use crate::scene::bvh::geometry_key;
 use crate::vk::Context;
 use gbuffer::GBuffer;
 
@@ -29,22 +29,27 @@ pub use crate::scene::App;
 
 pub mod gbuffer;
 
+/// What to precompute.
 #[derive(Clone, Debug)]
 pub struct PrecomputeOptions {
+    /// Image width.
     pub width: u32,
+    /// Image height.
     pub height: u32,
+    /// The application (its maps per pixel).
     pub target: App,
     /// Pixels traced and encoded per batch (bounds device memory).
     pub batch: usize,
-    /// No progress bar.
-    pub quiet: bool,
 }
 
 /// The per-pixel latents of one image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Latents {
+    /// Image width.
     pub width: u32,
+    /// Image height.
     pub height: u32,
+    /// The application the latents are for.
     pub target: App,
     /// Raster index of each valid pixel.
     pub index: Vec<u32>,
@@ -55,6 +60,7 @@ pub struct Latents {
 }
 
 impl Latents {
+    /// Latents per pixel (DPI 1: transport; TPI 2: visibility, BRDF slice).
     pub fn maps_per_pixel(&self) -> usize {
         self.target.kinds().len()
     }
@@ -68,13 +74,17 @@ impl Latents {
 /// What a precompute did.
 #[derive(Clone, Debug, Default)]
 pub struct PrecomputeStats {
+    /// Pixels that see geometry.
     pub valid_pixels: usize,
     /// Valid pixels that traced nothing (no geometry above their tangent plane).
     pub skipped_pixels: usize,
     /// Shadow rays traced (texels above both horizons of pixels that trace).
     pub rays: u64,
+    /// Time of the primary rays.
     pub gbuffer: Duration,
+    /// Time of tracing and encoding.
     pub trace_and_encode: Duration,
+    /// Batches traced.
     pub batches: usize,
     /// Device memory held while the batches ran (gpu-allocator's live
     /// allocations, BVH and scene buffers included).
@@ -94,7 +104,7 @@ pub struct PrecomputeStats {
 pub(crate) use crate::hash::fnv1a as fnv;
 
 /// Adds a camera (eye, target, field of view) to an FNV-1a hash.
-pub(crate) fn hash_camera(h: &mut u64, c: &crate::scene::camera::Camera) {
+pub fn hash_camera(h: &mut u64, c: &crate::scene::camera::Camera) {
     for v in c
         .eye
         .to_array()
@@ -152,21 +162,6 @@ pub fn cache_key(
         fnv(&mut h, bytemuck::cast_slice(b));
     }
     h
-}
-
-/// The default cache folder: `$NBF_CACHE_DIR`, else `$XDG_CACHE_HOME/nbf`,
-/// else `~/.cache/nbf`, else `.nbf-cache` in the working directory.
-pub fn default_cache_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("NBF_CACHE_DIR") {
-        return PathBuf::from(d);
-    }
-    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
-        return PathBuf::from(d).join("nbf");
-    }
-    if let Some(h) = std::env::var_os("HOME") {
-        return PathBuf::from(h).join(".cache/nbf");
-    }
-    PathBuf::from(".nbf-cache")
 }
 
 const MAGIC: &[u8; 8] = b"NBFLAT\x00\x01";
@@ -339,7 +334,7 @@ pub fn precompute(
     }
     let mut stats = PrecomputeStats::default();
     let t0 = Instant::now();
-    let bvh = SceneBvh::build(&scene.mesh);
+    let bvh = scene.bvh();
     let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
     let g = GBuffer::trace(ctx, &tracer, &bvh, scene, opts.width, opts.height)?;
     stats.gbuffer = t0.elapsed();
@@ -387,16 +382,12 @@ pub fn precompute(
                 rec.compute_barrier();
                 encoder.record(rec, &b.maps, &b.scratch, &b.latents)
             })?;
-            batch_latents.push(b.latents.read(ctx)?);
+            batch_latents.push(b.latents.read_f16(ctx)?);
             stats.peak_device_bytes = stats.peak_device_bytes.max(device_bytes(ctx));
         }
         for i in 0..count {
             for l in &batch_latents {
-                data.extend(
-                    l[i * latent..(i + 1) * latent]
-                        .iter()
-                        .map(|&v| f16::from_f32(v)),
-                );
+                data.extend_from_slice(&l[i * latent..(i + 1) * latent]);
             }
         }
         if kinds.iter().any(|&k| k != MapKind::Brdf) {
@@ -427,9 +418,9 @@ pub fn precompute(
     ))
 }
 
-/// [`precompute`] through the cache in `cache_dir` (None: no cache). A
-/// progress bar (indicatif, with rays/s and ETA) appears once the work has
-/// run for a second, unless `opts.quiet`.
+/// [`precompute`] through the cache in `cache_dir` (None: no cache).
+/// `progress(done, pixels, rays)` is called after each batch of traced
+/// pixels (not when the cache has the latents), for the caller to draw.
 pub fn precompute_cached(
     ctx: &Context,
     scene: &Scene,
@@ -437,6 +428,7 @@ pub fn precompute_cached(
     weights: &ConvWeights,
     opts: &PrecomputeOptions,
     cache_dir: Option<&Path>,
+    progress: impl FnMut(usize, usize, u64),
 ) -> Result<(Latents, PrecomputeStats, Option<PathBuf>)> {
     let key = cache_key(scene, opts, encoder, weights);
     let path = cache_dir.map(|d| cache_path(d, key));
@@ -455,29 +447,7 @@ pub fn precompute_cached(
             Err(e) => rejected = Some(e.to_string()),
         }
     }
-    let bar =
-        indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::hidden());
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} precompute [{bar:30}] {pos}/{len} pixels  {msg}  ETA {eta}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    let start = Instant::now();
-    let mut shown = false;
-    let result = precompute(ctx, scene, encoder, opts, |done, all, rays| {
-        bar.set_length(all as u64);
-        bar.set_position(done.min(all) as u64);
-        let s = start.elapsed().as_secs_f64();
-        bar.set_message(format!("{:.2} Mrays/s", rays as f64 / s.max(1e-9) * 1e-6));
-        if !shown && !opts.quiet && start.elapsed() > Duration::from_secs(1) {
-            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
-            shown = true;
-        }
-    });
-    bar.finish_and_clear();
-    let (l, mut stats) = result?;
+    let (l, mut stats) = precompute(ctx, scene, encoder, opts, progress)?;
     stats.cache_rejected = rejected;
     if let Some(path) = &path {
         write_cache(path, key, &l)?;

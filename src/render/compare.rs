@@ -23,11 +23,15 @@ use super::shading::{FrameTimes, NeuralShading, PixelValues, to_image};
 /// (background black in both), tonemapped with the ground truth's exposure.
 #[derive(Clone, Copy, Debug)]
 pub struct Scores {
+    /// (1 − SSIM) / 2 of the tonemapped images.
     pub dssim: f64,
+    /// Σ|img − gt| / Σ|gt| over every channel (linear values).
     pub rel_l1: f64,
+    /// Peak signal-to-noise ratio in dB.
     pub psnr: f64,
 }
 
+/// The scores of `img` against `gt`, both tonemapped with `exposure`.
 pub fn score(img: &Image, gt: &Image, exposure: f32) -> Scores {
     Scores {
         dssim: metrics::dssim(
@@ -67,9 +71,13 @@ pub fn frame_image(v: &ViewCoefficients, rgb: &[[f32; 3]]) -> Image {
 /// compiles pipelines on first use), then the timed frame (the rotation
 /// net rerun for it when `r6` is some).
 pub struct NeuralFrame {
+    /// Encoding the light, ms.
     pub encode_ms: f64,
+    /// The frame's RGB per valid pixel.
     pub rgb: PixelValues,
+    /// The frame's stage times.
     pub times: FrameTimes,
+    /// Wall-clock time of the frame, readback included, ms.
     pub wall_ms: f64,
 }
 
@@ -117,14 +125,19 @@ pub fn neural_method(f: &NeuralFrame, models: &Models, p: Precision) -> MethodFr
 /// under it).
 #[derive(Clone, Copy)]
 pub struct Turn<'a> {
+    /// The rotation.
     pub rotation: &'a Mat3,
+    /// The rotated map.
     pub rotated: &'a SphericalMap,
 }
 
 /// One method's frame as an image, scored against the ground truth.
 pub struct ScoredFrame {
+    /// The method's frame.
     pub frame: MethodFrame,
+    /// The frame as an image.
     pub image: Image,
+    /// Its scores.
     pub scores: Scores,
     /// Mean of each channel over the valid pixels.
     pub mean: [f64; 3],
@@ -135,9 +148,11 @@ pub struct ScoredFrame {
 pub struct LightComparison {
     /// The neural frame's stage times.
     pub neural: NeuralFrame,
+    /// The ground truth's image.
     pub gt: Image,
     /// The ground truth's exposure: every frame is tonemapped with it.
     pub exposure: f32,
+    /// Mean of each channel of the ground truth over the valid pixels.
     pub gt_mean: [f64; 3],
     /// Neural first, then [`Basis::EQUAL_STORAGE`] in order.
     pub frames: Vec<ScoredFrame>,

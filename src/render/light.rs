@@ -11,6 +11,7 @@ use crate::sphere::octahedral::SphericalMap;
 
 /// A light opened from its name.
 pub struct Light {
+    /// The map.
     pub map: SphericalMap,
     /// Texel values below zero that the file held and were clamped to 0.
     pub negative_clamped: usize,
@@ -30,7 +31,7 @@ impl Light {
             why,
         };
         if spec == "builtin:sky" {
-            return builtin(super::shading::builtin_sky(n));
+            return builtin(crate::sphere::builtin_sky(n));
         }
         // Three finite non-negative radiances "R,G,B".
         let rgb = |text: &str, form: &str| -> Result<[f32; 3]> {

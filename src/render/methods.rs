@@ -29,15 +29,20 @@ use super::shading::{PixelValues, check_light, product, trace_view};
 /// The storage budgets a tracing pass prepares (per channel).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Budgets {
+    /// SH degrees.
     pub sh_degrees: Vec<usize>,
+    /// Wavelet detail counts.
     pub haar_details: Vec<usize>,
+    /// SG lobe counts.
     pub sg_lobes: Vec<usize>,
 }
 
 /// SH degree, wavelet details and SG lobes at the paper's equal storage:
 /// 64 numbers per channel (63 for the wavelets).
 pub const SH_DEGREE: usize = 7;
+/// Wavelet details at equal storage.
 pub const HAAR_DETAILS: usize = 31;
+/// SG lobes at equal storage.
 pub const SG_LOBES: usize = 16;
 
 impl Budgets {
@@ -68,11 +73,20 @@ impl Budgets {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Basis {
     /// Spherical harmonics to this degree ((L+1)² numbers per channel).
-    Sh { degree: usize },
+    Sh {
+        /// The highest band.
+        degree: usize,
+    },
     /// Haar wavelets: the scaling coefficient and this many largest details.
-    Wavelet { details: usize },
+    Wavelet {
+        /// Details kept besides the scaling coefficient.
+        details: usize,
+    },
     /// This many spherical Gaussian lobes.
-    Sg { lobes: usize },
+    Sg {
+        /// The lobe count.
+        lobes: usize,
+    },
 }
 
 impl Basis {
@@ -166,8 +180,11 @@ impl Basis {
 /// ground truth (quadrature over the traced maps).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Method {
+    /// The neural method.
     Neural,
+    /// A classical basis.
     Basis(Basis),
+    /// The ground truth.
     GroundTruth,
 }
 
@@ -181,6 +198,7 @@ impl Method {
         }
     }
 
+    /// The method's name (as [`Method::parse`] reads it).
     pub fn name(self) -> &'static str {
         match self {
             Method::Neural => "neural",
@@ -205,9 +223,11 @@ impl Method {
 pub struct SgFit {
     /// Coarse resolution the pixels' lobes are fitted at.
     pub pixel_n: usize,
+    /// Optimisation steps of the pixels' fit.
     pub pixel_steps: usize,
     /// Resolution and steps of the light's fit.
     pub light_n: usize,
+    /// Optimisation steps of the light's fit.
     pub light_steps: usize,
 }
 
@@ -226,7 +246,9 @@ impl Default for SgFit {
 /// coefficient and the details by decreasing magnitude.
 #[derive(Clone, Debug)]
 pub struct HaarChannel {
+    /// The scaling coefficient.
     pub scaling: f32,
+    /// (index, value) of the details, by decreasing magnitude.
     pub details: Vec<(u32, f32)>,
 }
 
@@ -273,14 +295,19 @@ impl HaarChannel {
 /// What the tracing pass keeps per valid pixel.
 #[derive(Debug)]
 pub struct ViewCoefficients {
+    /// Image width.
     pub width: u32,
+    /// Image height.
     pub height: u32,
+    /// The application.
     pub app: App,
     /// Octahedral resolution of the traced maps.
     pub n: usize,
+    /// Raster index of each valid pixel.
     pub index: Vec<u32>,
     /// Ground truth per light (the order of `lights`), per valid pixel.
     pub gt: Vec<PixelValues>,
+    /// The budgets the coefficients were reduced to.
     pub budgets: Budgets,
     /// Per pixel, its maps one after another (DPI: T; TPI: V, B): SH to the
     /// largest degree of `budgets`.
@@ -292,9 +319,11 @@ pub struct ViewCoefficients {
 }
 
 impl ViewCoefficients {
+    /// Maps per pixel (DPI 1, TPI 2).
     pub fn maps_per_pixel(&self) -> usize {
         self.app.kinds().len()
     }
+    /// Valid pixels.
     pub fn pixels(&self) -> usize {
         self.index.len()
     }
@@ -306,12 +335,17 @@ impl ViewCoefficients {
 /// It is also the traced view's cache key (`render::view_cache`).
 #[derive(Clone, Copy, Debug)]
 pub struct ViewRequest<'a> {
+    /// The scene (its camera is the view's).
     pub scene: &'a Scene,
     /// Width, height.
     pub size: (u32, u32),
+    /// The application.
     pub app: App,
+    /// The lights whose ground truth is kept.
     pub lights: &'a [&'a SphericalMap],
+    /// The storage budgets.
     pub budgets: &'a Budgets,
+    /// The SG fit's settings.
     pub fit: SgFit,
 }
 
@@ -390,7 +424,9 @@ pub struct MethodFrame {
     pub config: String,
     /// Numbers stored per pixel, map and channel.
     pub storage_floats: usize,
+    /// RGB per valid pixel.
     pub rgb: PixelValues,
+    /// The frame's time, ms.
     pub ms: f64,
     /// Timed on the device (timestamps) or on the CPU (wall clock).
     pub device: bool,
@@ -418,6 +454,7 @@ fn to64(c: &[Vec<f32>; 3], k: usize) -> [Vec<f64>; 3] {
 pub struct LightCoefficients {
     /// The light's mean (what it was divided by).
     pub scale: f64,
+    /// SH: the degree and the coefficients per channel.
     pub sh: Option<(usize, [Vec<f64>; 3])>,
     /// Dense Haar coefficients of each channel (truncated per budget).
     pub haar: Option<[Vec<f64>; 3]>,
@@ -426,6 +463,7 @@ pub struct LightCoefficients {
 }
 
 impl LightCoefficients {
+    /// The light's coefficients for every budget.
     pub fn new(light: &SphericalMap, budgets: &Budgets, fit: SgFit) -> LightCoefficients {
         // The bases are linear in the light: the mean rule only keeps fp16
         // storage in range (a black light, refused by the renderer, stays

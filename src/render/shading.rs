@@ -13,8 +13,6 @@
 //! brute-force 4π/N² quadrature over the same maps (traced again, in
 //! batches, never all held at once).
 
-use glam::Vec3;
-
 use crate::error::{Error, Result};
 use crate::kernels::encoder::{Encoder, EncoderScratch};
 use crate::kernels::mlp::{FusedMlp, Items};
@@ -25,41 +23,8 @@ use crate::nn::models::Models;
 use crate::precompute::gbuffer::GBuffer;
 use crate::precompute::{App, Latents};
 use crate::scene::Scene;
-use crate::scene::bvh::SceneBvh;
 use crate::sphere::octahedral::SphericalMap;
 use crate::vk::{Context, Profile};
-
-/// The built-in light: a sky gradient (z up) and a 2.5° sun at 35°
-/// elevation, which holds about half of the light — an all-frequency light
-/// (sharp shadows) that needs no file.
-pub fn builtin_sky(n: usize) -> SphericalMap {
-    let (el, az) = (35f32.to_radians(), 40f32.to_radians());
-    let sun = Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
-    let cos_r = 2.5f32.to_radians().cos();
-    // Sun radiance: ~the sky's power over the disc's ~6e-3 sr.
-    let sun_l = [900.0, 820.0, 700.0];
-    SphericalMap::from_fn(n, 4, |d| {
-        let d = Vec3::from(d);
-        let up = d.z;
-        let mut c = if up >= 0.0 {
-            let t = up.sqrt();
-            [
-                0.9 - 0.6 * t + 0.1,
-                0.95 - 0.45 * t + 0.1,
-                1.0 - 0.1 * t + 0.1,
-            ]
-        } else {
-            // Dim ground bounce below the horizon.
-            [0.12, 0.1, 0.08]
-        };
-        if d.dot(sun) >= cos_r {
-            for k in 0..3 {
-                c[k] += sun_l[k];
-            }
-        }
-        c
-    })
-}
 
 /// Mean over texels of the luminance-free channel mean (the light's scale).
 pub(crate) fn light_scale(m: &SphericalMap) -> f64 {
@@ -96,13 +61,18 @@ pub fn check_light(m: &SphericalMap, n: usize, what: &str) -> Result<f64> {
 /// Per-stage device times of one frame, ms (0 for a stage that was skipped).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct FrameTimes {
+    /// Encoding the light (0 unless it changed).
     pub encode_light: f64,
+    /// The rotation net (0 unless the light moved).
     pub rotation: f64,
+    /// The light term of the first layer.
     pub light_term: f64,
+    /// The fused MLP over the valid pixels.
     pub per_pixel: f64,
 }
 
 impl FrameTimes {
+    /// The sum of the stages.
     pub fn total(&self) -> f64 {
         self.encode_light + self.rotation + self.light_term + self.per_pixel
     }
@@ -189,7 +159,6 @@ impl NeuralShading {
         let encoder = Encoder::new(ctx, &spec.encoder, &models.encoder, f32p)?;
         let scratch = encoder.scratch(ctx, 1)?;
         let net = FusedMlp::new(ctx, net_spec, net_weights, precision, true)?;
-        let zt: Vec<f32> = latents.data.iter().map(|v| v.to_f32()).collect();
         let features = LightFeatures::new(net_spec, n);
         let light_rows = if features.width() > 0 {
             let row = |name| Rows::new(ctx, name, 1, net_spec.inputs[0], f32p);
@@ -213,10 +182,10 @@ impl NeuralShading {
             z_rot: Rows::new(ctx, "render.z_rot", 1, spec.latent, f32p)?,
             z_host: vec![0.0; spec.latent],
             last_r6: None,
-            z_t: Rows::upload(
+            z_t: Rows::upload_f16(
                 ctx,
                 "render.z_transport",
-                &zt,
+                &latents.data,
                 pixels.max(1),
                 per_pixel,
                 precision,
@@ -230,6 +199,7 @@ impl NeuralShading {
         })
     }
 
+    /// The kernels' precision.
     pub fn precision(&self) -> Precision {
         self.precision
     }
@@ -414,7 +384,7 @@ pub fn trace_view(
     subset: Option<&[u32]>,
     mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
 ) -> Result<Vec<u32>> {
-    let bvh = SceneBvh::build(&scene.mesh);
+    let bvh = scene.bvh();
     let tracer = crate::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
     let g = GBuffer::trace(ctx, &tracer, &bvh, scene, width, height)?;
     let kernel = TransportMaps::new(ctx, Precision::F32)?;

@@ -29,6 +29,7 @@ pub struct PreparedRay {
 }
 
 impl PreparedRay {
+    /// The ray from `org` along `dir`, set up for the watertight test.
     pub fn new(org: Vec3, dir: Vec3) -> PreparedRay {
         let a = dir.abs();
         let kz = if a.x >= a.y {
@@ -88,9 +89,13 @@ impl PreparedRay {
 /// A ray: origin, direction (need not be unit), and the open interval (tmin, tmax).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TraceRay {
+    /// Origin.
     pub org: Vec3,
+    /// Start of the interval.
     pub tmin: f32,
+    /// Direction.
     pub dir: Vec3,
+    /// End of the interval.
     pub tmax: f32,
 }
 
@@ -107,15 +112,21 @@ impl TraceRay {
 /// A closest hit: distance, original triangle index, barycentrics of v1, v2.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
+    /// Distance along the ray (in units of its direction).
     pub t: f32,
+    /// The mesh's triangle index.
     pub triangle: u32,
+    /// Barycentric coordinate of v1.
     pub u: f32,
+    /// Barycentric coordinate of v2.
     pub v: f32,
 }
 
+/// A scene's BVH in the GPU layout, built on the CPU with obvhs.
 pub struct SceneBvh {
     /// GPU layout (see the module docs).
     pub nodes: Vec<[u32; 8]>,
+    /// Triangles in leaf order (see the module docs).
     pub tris: Vec<[u32; 12]>,
     /// Nodes on the longest root-to-leaf path (sizes the kernel's stack).
     pub depth: usize,
@@ -141,6 +152,7 @@ pub fn geometry_key(mesh: &Mesh) -> u64 {
 }
 
 impl SceneBvh {
+    /// Builds the BVH of `mesh`.
     pub fn build(mesh: &Mesh) -> SceneBvh {
         let tris: Vec<obvhs::triangle::Triangle> = mesh
             .triangles

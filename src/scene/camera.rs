@@ -2,9 +2,12 @@
 
 use glam::Vec3;
 
+/// A pinhole camera looking from `eye` at `target`, z up.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
+    /// The eye.
     pub eye: Vec3,
+    /// The point looked at.
     pub target: Vec3,
     /// Vertical field of view in degrees.
     pub fov_y: f32,

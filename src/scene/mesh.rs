@@ -12,8 +12,11 @@ use crate::error::{Error, Result};
 /// Material of a triangle: the subset of Burley's principled BRDF nbf shades.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Material {
+    /// Linear base colour.
     pub base_color: [f32; 3],
+    /// Perceptual roughness.
     pub roughness: f32,
+    /// Metalness.
     pub metallic: f32,
     /// Specular reflectance at normal incidence, scaled so 0.5 = 4 % (Burley 2012).
     pub specular: f32,
@@ -101,11 +104,15 @@ impl Material {
 /// An indexed triangle mesh with per-vertex unit normals and per-triangle materials.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
+    /// Vertex positions.
     pub positions: Vec<Vec3>,
+    /// Vertex normals.
     pub normals: Vec<Vec3>,
+    /// Triangles (vertex indices).
     pub triangles: Vec<[u32; 3]>,
     /// Index into `materials`, one per triangle.
     pub material_ids: Vec<u32>,
+    /// The materials `material` indexes.
     pub materials: Vec<Material>,
 }
 
@@ -387,7 +394,7 @@ fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
 ///   count, pushing one element per step, and stops only when a read fails;
 ///   an element without properties reads nothing (binary) or parses the
 ///   empty string that `read_line` returns at the end of the file (ASCII),
-///   so `element e 4000000000` alone took 4 GB before the first error.
+///   so `element e 4000000000` alone would take 4 GB before the first error.
 ///   A binary element needs at least the sum of its properties' scalar (or
 ///   list-count) sizes, an ASCII element one line, so the declared counts
 ///   must fit the body's bytes or lines.
@@ -709,7 +716,7 @@ mod tests {
         // A few property-less elements are harmless (ply-rs reads nothing).
         let (m, _) = Mesh::from_ply_bytes(&binary_ply("element marker 2\n"), path).unwrap();
         assert_eq!(m.triangles.len(), 1);
-        // 4e9 of them made ply-rs push 4e9 empty elements (4 GB, fuzz found).
+        // 4e9 of them would make ply-rs push 4e9 empty elements (4 GB).
         let e = Mesh::from_ply_bytes(&binary_ply("element marker 4000000000\n"), path)
             .unwrap_err()
             .to_string();

@@ -71,18 +71,46 @@ impl App {
 /// The up axis of a mesh file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Up {
+    /// Y up (most OBJ and PLY exporters).
     Y,
+    /// Z up (nbf's own).
     Z,
 }
 
 /// A scene: its mesh and the camera it is seen from.
+///
+/// The scene keeps its BVH once built ([`Scene::bvh`]), so the passes that
+/// trace it (the G-buffer, the precompute, the ground truth, training data)
+/// share one.
 #[derive(Clone, Debug)]
 pub struct Scene {
     /// `builtin:NAME` or the mesh file's path.
     pub name: String,
+    /// The geometry, ground plane included.
     pub mesh: Mesh,
+    /// The default camera framing the objects.
     pub camera: Camera,
+    /// What loading dropped or repaired.
     pub report: MeshReport,
+    bvh: BvhCache,
+}
+
+/// The BVH a scene built last, shared by clones of the scene.
+#[derive(Default)]
+struct BvhCache(std::sync::Mutex<Option<std::sync::Arc<bvh::SceneBvh>>>);
+
+impl std::fmt::Debug for BvhCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let built = self.0.lock().map(|b| b.is_some()).unwrap_or(false);
+        write!(f, "BvhCache {{ built: {built} }}")
+    }
+}
+
+impl Clone for BvhCache {
+    fn clone(&self) -> BvhCache {
+        let held = self.0.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        BvhCache(std::sync::Mutex::new(held))
+    }
 }
 
 impl Scene {
@@ -132,12 +160,34 @@ impl Scene {
                 (scene, Camera::framing(lo, hi), report)
             }
         };
-        Ok(Scene {
-            name: spec.to_string(),
+        Ok(Scene::new(spec.to_string(), mesh, camera, report))
+    }
+
+    /// A scene of `mesh` seen by `camera`; `report` says what loading the
+    /// mesh repaired.
+    pub fn new(name: String, mesh: Mesh, camera: Camera, report: MeshReport) -> Scene {
+        Scene {
+            name,
             mesh,
             camera,
             report,
-        })
+            bvh: BvhCache::default(),
+        }
+    }
+
+    /// The scene's BVH: built on first use, then shared, and built again
+    /// only if the mesh's geometry has changed since ([`bvh::geometry_key`]).
+    pub fn bvh(&self) -> std::sync::Arc<bvh::SceneBvh> {
+        let key = bvh::geometry_key(&self.mesh);
+        let mut held = self.bvh.0.lock().unwrap_or_else(|e| e.into_inner());
+        match &*held {
+            Some(b) if b.key == key => b.clone(),
+            _ => {
+                let b = std::sync::Arc::new(bvh::SceneBvh::build(&self.mesh));
+                *held = Some(b.clone());
+                b
+            }
+        }
     }
 }
 

@@ -14,8 +14,11 @@ use crate::error::{Error, Result};
 /// An equirectangular RGB map, row-major (row 0 at +z).
 #[derive(Clone, Debug)]
 pub struct Equirect {
+    /// Width in texels.
     pub width: usize,
+    /// Height in texels.
     pub height: usize,
+    /// Linear RGB, row-major, top row first.
     pub rgb: Vec<[f32; 3]>,
 }
 
@@ -71,9 +74,8 @@ pub fn load_equirect_bytes(bytes: &[u8], ext: &str, path: &Path) -> Result<(Equi
                 .decode()
                 .map_err(|e| bad(path, format!("not a readable Radiance .hdr file: {e}")))?;
             // The decoded image is the one copy: a 16k × 8k map is 1.5 GiB,
-            // and old-style RLE lets a 60 KB file decode 82 M texels (2.9 GB
-            // of RSS with a clone and a collect after the decode, 0.99 GB
-            // now: nothing is copied).
+            // and old-style RLE lets a 60 KB file decode 82 M texels, so
+            // every copy of them would cost another gigabyte.
             let img = img.into_rgb32f();
             let (width, height) = (img.width() as usize, img.height() as usize);
             let raw: Vec<f32> = img.into_raw();
@@ -163,8 +165,8 @@ fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
         ));
     }
     // The exr crate also sizes its block buffers by the header: a 483-byte
-    // file with 8x4 pixels in tiles of 64x167772224 made it fill 1.9 GB
-    // before finding the data missing (the fuzz target). A layer may hold at
+    // file with 8x4 pixels in tiles of 64x167772224 would make it fill
+    // 1.9 GB before finding the data missing. A layer may hold at
     // most a 16k x 8k RGBA fp32 map's bytes, a tile at most 256 MiB.
     for h in meta.headers.iter() {
         let bpp = h.channels.bytes_per_pixel.max(1);

@@ -77,6 +77,7 @@ pub fn texel_solid_angle(n: usize) -> f32 {
 /// An N×N equal-area octahedral map of RGB values.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SphericalMap {
+    /// Map size N (N × N texels).
     pub n: usize,
     /// Row-major: index iy·N + ix.
     pub rgb: Vec<[f32; 3]>,
@@ -86,6 +87,7 @@ impl SphericalMap {
     /// The default resolution (3×128×128).
     pub const DEFAULT_N: usize = 128;
 
+    /// A black N × N map.
     pub fn zeros(n: usize) -> SphericalMap {
         SphericalMap {
             n,

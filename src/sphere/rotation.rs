@@ -6,8 +6,10 @@
 //! `[m00, m10, m20, m01, m11, m21]`. Decoding is Gram–Schmidt:
 //! b1 = N(a1), b2 = N(a2 − (b1·a2) b1), b3 = b1 × b2, the columns of M.
 
+/// A rotation matrix, row-major.
 pub type Mat3 = [[f32; 3]; 3];
 
+/// The 6D representation of `m`: its first two columns.
 pub fn to_r6(m: &Mat3) -> [f32; 6] {
     [m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1]]
 }
@@ -52,6 +54,7 @@ pub fn axis_angle(axis: [f32; 3], angle: f32) -> Mat3 {
     ]
 }
 
+/// `m · v`.
 pub fn apply(m: &Mat3, v: [f32; 3]) -> [f32; 3] {
     [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
 }

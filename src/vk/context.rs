@@ -17,10 +17,10 @@ use crate::error::{Error, Result};
 #[derive(Clone, Debug, Default)]
 pub struct ContextOptions {
     /// Device index (as listed by `nbf info`) or a case-insensitive substring of
-    /// its name. `None` reads `NBF_DEVICE`, else picks discrete > integrated > CPU.
+    /// its name. `None` picks discrete > integrated > CPU.
     pub device: Option<String>,
     /// Enable the Khronos validation layer with synchronization validation and
-    /// count its messages (see [`Context::validation`]). Also `NBF_VALIDATION=1`.
+    /// count its messages (see [`Context::validation`]).
     pub validation: bool,
     /// Folder for an on-disk `VkPipelineCache`, one file per pipelineCacheUUID.
     pub pipeline_cache_dir: Option<PathBuf>,
@@ -34,7 +34,7 @@ pub struct ContextOptions {
     /// Pretend the device has smaller limits, so splitting can be tested cheaply.
     pub limits_override: LimitsOverride,
     /// The fused-MLP kernel shape to use instead of the device's choice
-    /// ([`MlpVariant::for_device`]); `None` reads `NBF_MLP_VARIANT`.
+    /// ([`MlpVariant::for_device`]); `None` takes the device's choice.
     pub mlp_variant: Option<MlpVariant>,
 }
 
@@ -58,6 +58,7 @@ pub enum MlpVariant {
 }
 
 impl MlpVariant {
+    /// Every variant.
     pub const ALL: [MlpVariant; 4] = [
         MlpVariant::Invocation,
         MlpVariant::Workgroup,
@@ -65,6 +66,7 @@ impl MlpVariant {
         MlpVariant::CoopMatrixEmulated,
     ];
 
+    /// The variant's name (as [`MlpVariant::parse`] reads it).
     pub fn name(self) -> &'static str {
         match self {
             MlpVariant::Invocation => "invocation",
@@ -74,6 +76,7 @@ impl MlpVariant {
         }
     }
 
+    /// A variant by its name.
     pub fn parse(s: &str) -> Option<MlpVariant> {
         MlpVariant::ALL
             .into_iter()
@@ -129,24 +132,9 @@ impl MlpVariant {
         }
     }
 
-    /// `requested`, else `NBF_MLP_VARIANT`, else [`MlpVariant::for_device`];
-    /// an unknown name or a variant the device cannot run is an error.
+    /// `requested`, else [`MlpVariant::for_device`]; a variant the device
+    /// cannot run is an error.
     pub fn select(caps: &Capabilities, requested: Option<MlpVariant>) -> Result<MlpVariant> {
-        let requested = match requested {
-            Some(v) => Some(v),
-            None => match std::env::var("NBF_MLP_VARIANT") {
-                Ok(s) if !s.trim().is_empty() => {
-                    Some(MlpVariant::parse(&s).ok_or_else(|| Error::BadEnv {
-                        name: "NBF_MLP_VARIANT",
-                        why: format!(
-                            "unknown MLP variant {s:?}; one of: {}",
-                            MlpVariant::ALL.map(MlpVariant::name).join(", ")
-                        ),
-                    })?)
-                }
-                _ => None,
-            },
-        };
         match requested {
             None => Ok(MlpVariant::for_device(caps)),
             Some(v) => match v.unsupported_reason(caps) {
@@ -163,11 +151,15 @@ impl MlpVariant {
 /// One matrix shape VK_NV_cooperative_matrix reports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CoopMatrixShape {
+    /// Rows of A and C.
     pub m: u32,
+    /// Columns of B and C.
     pub n: u32,
+    /// Columns of A, rows of B.
     pub k: u32,
     /// Component types of A, B, C and D ("f16", "f32", or "other").
     pub types: [&'static str; 4],
+    /// Subgroup scope (the only scope the kernels use).
     pub subgroup_scope: bool,
 }
 
@@ -201,34 +193,53 @@ impl std::fmt::Display for CoopMatrixShape {
 /// Smaller-than-real limits for tests; `None` keeps the device's value.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LimitsOverride {
+    /// maxStorageBufferRange.
     pub max_storage_buffer_range: Option<u64>,
+    /// maxUniformBufferRange.
     pub max_uniform_buffer_range: Option<u64>,
+    /// maxTexelBufferElements.
     pub max_texel_buffer_elements: Option<u64>,
+    /// maxComputeWorkGroupCount.
     pub max_workgroup_count: Option<[u32; 3]>,
 }
 
 /// The limits nbf's launchers respect.
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
+    /// maxStorageBufferRange.
     pub max_storage_buffer_range: u64,
+    /// maxUniformBufferRange.
     pub max_uniform_buffer_range: u64,
+    /// maxTexelBufferElements.
     pub max_texel_buffer_elements: u64,
+    /// maxComputeWorkGroupCount.
     pub max_workgroup_count: [u32; 3],
+    /// maxComputeWorkGroupSize.
     pub max_workgroup_size: [u32; 3],
+    /// maxComputeWorkGroupInvocations.
     pub max_workgroup_invocations: u32,
+    /// maxComputeSharedMemorySize.
     pub max_shared_memory: u32,
+    /// maxPushConstantsSize.
     pub max_push_constants_size: u32,
+    /// minStorageBufferOffsetAlignment.
     pub min_storage_buffer_offset_alignment: u64,
+    /// minUniformBufferOffsetAlignment.
     pub min_uniform_buffer_offset_alignment: u64,
+    /// minTexelBufferOffsetAlignment.
     pub min_texel_buffer_offset_alignment: u64,
 }
 
 /// What the device offers and what nbf enabled on it.
 #[derive(Clone, Debug)]
 pub struct Capabilities {
+    /// The device's name.
     pub device_name: String,
+    /// Discrete, integrated, CPU, ...
     pub device_type: vk::PhysicalDeviceType,
+    /// The device's Vulkan version.
     pub api_version: u32,
+    /// The driver's name and version.
     pub driver: String,
     /// `storageBuffer16BitAccess` enabled.
     pub storage_buffer_16bit: bool,
@@ -236,15 +247,21 @@ pub struct Capabilities {
     pub shader_float16: bool,
     /// `shaderInt8` enabled.
     pub shader_int8: bool,
+    /// The subgroup size of compute shaders.
     pub subgroup_size: u32,
+    /// Subgroup operations in compute shaders.
     pub subgroup_ops: vk::SubgroupFeatureFlags,
+    /// VK_KHR_push_descriptor enabled.
     pub push_descriptor: bool,
     /// Timestamps on the compute queue, and the tick length in ns.
     pub timestamps: bool,
+    /// Nanoseconds per timestamp tick.
     pub timestamp_period_ns: f32,
     /// Host-visible memory is device memory (CPU device or integrated GPU): no staging.
     pub unified_memory: bool,
+    /// The pipeline cache's UUID (names its file).
     pub pipeline_cache_uuid: [u8; 16],
+    /// The limits nbf respects.
     pub limits: Limits,
     /// Shapes of VK_NV_cooperative_matrix, where nbf enabled it (empty: none).
     pub cooperative_matrix: Vec<CoopMatrixShape>,
@@ -253,6 +270,7 @@ pub struct Capabilities {
 }
 
 impl Capabilities {
+    /// A CPU device (lavapipe, SwiftShader).
     pub fn is_cpu(&self) -> bool {
         self.device_type == vk::PhysicalDeviceType::CPU
     }
@@ -277,17 +295,23 @@ pub struct RawDevice {
     /// Keeps the Vulkan loader loaded for as long as anything uses the device.
     #[allow(dead_code)]
     pub entry: ash::Entry,
+    /// The engine's instance.
     pub instance: ash::Instance,
+    /// The physical device.
     pub physical_device: vk::PhysicalDevice,
+    /// The engine's device.
     pub device: ash::Device,
     /// A queue family with COMPUTE, and the queue nbf submits to in `run()`.
     pub queue_family: u32,
+    /// The queue nbf submits to in `run()`.
     pub queue: vk::Queue,
     /// The caller's allocator, shared; `None` makes nbf create one on the device.
     pub allocator: Option<Arc<Mutex<Allocator>>>,
     /// Features the caller enabled when it created the device.
     pub storage_buffer_16bit: bool,
+    /// `shaderFloat16` enabled.
     pub shader_float16: bool,
+    /// `shaderInt8` enabled.
     pub shader_int8: bool,
     /// Whether the caller enabled VK_KHR_push_descriptor.
     pub push_descriptor: bool,
@@ -485,8 +509,7 @@ impl Context {
     pub fn new(opts: &ContextOptions) -> Result<Context> {
         // SAFETY: loading the system Vulkan loader.
         let entry = unsafe { ash::Entry::load() }.map_err(|e| Error::NoLoader(e.to_string()))?;
-        let validation = opts.validation
-            || std::env::var("NBF_VALIDATION").is_ok_and(|v| v != "0" && !v.is_empty());
+        let validation = opts.validation;
         // SAFETY: plain queries.
         let inst_version = unsafe { entry.try_enumerate_instance_version() }
             .map_err(Error::vk("vkEnumerateInstanceVersion"))?
@@ -567,10 +590,7 @@ impl Context {
                     instance.destroy_instance(None);
                 }
             };
-        let selector = opts
-            .device
-            .clone()
-            .or_else(|| std::env::var("NBF_DEVICE").ok());
+        let selector = opts.device.clone();
         let (pd, family, _ts_bits) = match select_device(&instance, selector.as_deref()) {
             Ok(x) => x,
             Err(e) => {
@@ -794,9 +814,11 @@ impl Context {
         })
     }
 
+    /// What the device offers and what nbf enabled.
     pub fn caps(&self) -> &Capabilities {
         &self.shared.caps
     }
+    /// The limits nbf respects (after any override).
     pub fn limits(&self) -> &Limits {
         &self.shared.caps.limits
     }
@@ -810,15 +832,19 @@ impl Context {
     pub fn validation_log(&self) -> std::sync::Arc<ValidationLog> {
         self.shared.validation.clone()
     }
+    /// The device.
     pub fn device(&self) -> &ash::Device {
         &self.shared.device
     }
+    /// The instance.
     pub fn instance(&self) -> &ash::Instance {
         &self.shared.instance
     }
+    /// The physical device.
     pub fn physical_device(&self) -> vk::PhysicalDevice {
         self.shared.physical
     }
+    /// The compute queue's family.
     pub fn queue_family(&self) -> u32 {
         self.shared.queue_family
     }

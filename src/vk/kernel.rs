@@ -17,7 +17,9 @@ use crate::error::{Error, Result};
 pub struct KernelDesc {
     /// Kernel variant name, e.g. `dense_f16s` (also the profile label).
     pub name: &'static str,
+    /// The SPIR-V module.
     pub spv: &'static [u8],
+    /// Its bindings in order.
     pub bindings: &'static [Binding],
     /// Push-constant block size in bytes (0 for none).
     pub push_size: u32,
@@ -71,6 +73,7 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
+    /// The kernel variant's name.
     pub fn name(&self) -> &'static str {
         self.name
     }
@@ -90,8 +93,11 @@ impl Pipeline {
 /// binding number), anything else it binds, and the push-constant block size.
 #[derive(Debug, PartialEq, Eq)]
 pub struct Reflection {
+    /// Buffer bindings of set 0, by binding number.
     pub buffer_bindings: Vec<(u32, Binding)>,
+    /// Other bindings: (set, binding, kind).
     pub other_bindings: Vec<(u32, u32, String)>,
+    /// Push-constant block size in bytes.
     pub push_size: u32,
 }
 

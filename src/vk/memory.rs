@@ -26,18 +26,24 @@ pub struct Buffer {
 /// A byte range of a buffer, as bound to one descriptor.
 #[derive(Clone, Copy, Debug)]
 pub struct BufferRange {
+    /// The buffer.
     pub buffer: vk::Buffer,
+    /// Start in bytes.
     pub offset: u64,
+    /// Length in bytes.
     pub range: u64,
 }
 
 impl Buffer {
+    /// The Vulkan buffer.
     pub fn raw(&self) -> vk::Buffer {
         self.raw
     }
+    /// Size in bytes.
     pub fn size(&self) -> u64 {
         self.size
     }
+    /// The name it was created with (errors, profiles).
     pub fn name(&self) -> &str {
         &self.name
     }

@@ -158,9 +158,11 @@ impl Context {
 }
 
 impl<'a> Recorder<'a> {
+    /// The context it records for.
     pub fn context(&self) -> &'a Context {
         self.ctx
     }
+    /// The command buffer it records into.
     pub fn command_buffer(&self) -> vk::CommandBuffer {
         self.cmd
     }
@@ -538,27 +540,36 @@ impl Drop for Recording {
 /// GPU time of one dispatch.
 #[derive(Clone, Debug)]
 pub struct Dispatch {
+    /// The kernel's name.
     pub label: &'static str,
+    /// Device time, ns.
     pub ns: f64,
 }
 
 /// Per-dispatch GPU times of one recording, in recording order.
 #[derive(Clone, Debug, Default)]
 pub struct Profile {
+    /// The dispatches in recording order.
     pub dispatches: Vec<Dispatch>,
 }
 
 /// Totals for one kernel name.
 #[derive(Clone, Debug)]
 pub struct KernelSummary {
+    /// The kernel's name.
     pub label: &'static str,
+    /// Dispatches of it.
     pub count: usize,
+    /// Their total time, ns.
     pub total_ns: f64,
+    /// The median, ns.
     pub median_ns: f64,
+    /// The fastest, ns.
     pub min_ns: f64,
 }
 
 impl Profile {
+    /// The total of every dispatch, ns.
     pub fn total_ns(&self) -> f64 {
         self.dispatches.iter().map(|d| d.ns).sum()
     }

@@ -17,10 +17,9 @@ pub fn ctx_with(mut opts: ContextOptions) -> Context {
 
 /// [`ctx`] for a test binary whose time goes into compiling pipelines
 /// rather than running them: lavapipe is asked to skip LLVM's optimisation
-/// passes (`GALLIVM_PERF=nopt`), unless `GALLIVM_PERF` is set already. From
-/// a cold shader cache the kernel tests' binaries run 1.2–8 times as fast
-/// without the passes (the fused MLP's 612 s against 167 s), their
-/// dispatches being small. Either compile is a valid implementation of the
+/// passes (`GALLIVM_PERF=nopt`), unless `GALLIVM_PERF` is set already: the
+/// kernel tests' dispatches are small, so their time goes into compiling,
+/// and unoptimised compiles are several times faster. Either compile is a valid implementation of the
 /// same SPIR-V, and the tests' tolerances bound the rounding of any
 /// evaluation order Vulkan allows (contracted or not), so both must pass.
 /// Mesa reads the variable once, when the process first loads the driver:

@@ -11,8 +11,9 @@ use nbf::render::methods::{
     Budgets, LightCoefficients, SgFit, ViewRequest, sg_frame, sh_frame, trace_view_coefficients,
     wavelet_frame,
 };
-use nbf::render::shading::{NeuralShading, builtin_sky};
+use nbf::render::shading::NeuralShading;
 use nbf::scene::Scene;
+use nbf::sphere::builtin_sky;
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::Context;
 
@@ -36,7 +37,6 @@ pub fn every_kernel(
             height: 3,
             target,
             batch: 4,
-            quiet: true,
         };
         let (lat, _) = precompute(ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
         let mut r = NeuralShading::new(ctx, m, &lat, p).unwrap();

@@ -245,6 +245,7 @@ impl SgDpi {
         )?;
         Ok(SgDpi(s))
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.0.desc.name
     }
@@ -265,6 +266,7 @@ impl SgDpi {
         self.0.rows(ctx, name, pixels)
     }
 
+    /// Records the shading of the rows of `t` (per-pixel lobes) into `y` (RGB).
     pub fn record(&self, rec: &mut Recorder<'_>, t: &Rows, y: &Rows) -> Result<()> {
         check_rows(self.name(), t, 3 * 4 * self.0.j2, y, self.0.precision)?;
         self.0.record(
@@ -277,6 +279,7 @@ impl SgDpi {
         )
     }
 
+    /// Values clamped to the fp16 range since the last call (and resets the count).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
         self.0.k.saturated.take(ctx)
     }
@@ -342,6 +345,7 @@ impl SgTpi {
         )?;
         Ok(SgTpi(s))
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.0.desc.name
     }
@@ -362,6 +366,7 @@ impl SgTpi {
         self.0.rows(ctx, name, pixels)
     }
 
+    /// Records the shading of the rows of `v` and `b` (visibility and BRDF lobes) into `y` (RGB).
     pub fn record(&self, rec: &mut Recorder<'_>, v: &Rows, b: &Rows, y: &Rows) -> Result<()> {
         let cols = 3 * 4 * self.0.j2;
         check_rows(self.name(), v, cols, y, self.0.precision)?;
@@ -383,6 +388,7 @@ impl SgTpi {
         )
     }
 
+    /// Values clamped to the fp16 range since the last call (and resets the count).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
         self.0.k.saturated.take(ctx)
     }

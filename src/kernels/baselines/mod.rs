@@ -183,7 +183,9 @@ impl PixelKernel {
 /// (what rounding errors scale with).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RefRgb {
+    /// The value.
     pub rgb: [f64; 3],
+    /// The sum of the magnitudes of its terms.
     pub abs: [f64; 3],
 }
 

@@ -35,6 +35,7 @@ pub struct ShDpi {
 }
 
 impl ShDpi {
+    /// The kernel for SH to degree `l_max`.
     pub fn new(ctx: &Context, l_max: usize, precision: Precision) -> Result<ShDpi> {
         let c = sh::count(l_max);
         let me = ShDpi {
@@ -52,9 +53,11 @@ impl ShDpi {
     fn spec(&self) -> Vec<(u32, u32)> {
         vec![(0, WORKGROUP_SIZE), (1, pad8(self.c) as u32)]
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.desc().name
     }
+    /// Coefficients per channel ((l_max + 1)²).
     pub fn coefficients(&self) -> usize {
         self.c
     }
@@ -126,6 +129,7 @@ impl ShDpi {
             .collect()
     }
 
+    /// The highest band.
     pub fn l_max(&self) -> usize {
         self.l_max
     }
@@ -147,6 +151,7 @@ pub struct ShTpi {
 }
 
 impl ShTpi {
+    /// The kernel for SH to degree `l_max`.
     pub fn new(ctx: &Context, l_max: usize, precision: Precision) -> Result<ShTpi> {
         let c = sh::count(l_max);
         let c8 = pad8(c);
@@ -176,6 +181,7 @@ impl ShTpi {
     fn spec(&self) -> Vec<(u32, u32)> {
         vec![(0, WORKGROUP_SIZE), (1, pad8(self.c) as u32)]
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.desc().name
     }
@@ -254,6 +260,7 @@ impl ShTpi {
         )
     }
 
+    /// Values clamped to the fp16 range since the last call (and resets the count).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
         self.k.saturated.take(ctx)
     }

@@ -21,7 +21,9 @@ fn check_increasing(kernel: &str, what: &str, s: &haar::Sparse) -> Result<()> {
 /// Per-pixel kept wavelet coefficients on the device: values (storage type)
 /// and u16 indices in the same layout, the scaling coefficient first (index 0).
 pub struct HaarTransport {
+    /// The kept values, one row per pixel.
     pub values: Rows,
+    /// Their u16 indices, in the same layout.
     pub indices: Buffer,
     /// (index, value) pairs per channel, padded to 8.
     pub pairs8: usize,
@@ -162,6 +164,7 @@ impl HaarDpi {
     fn spec(&self) -> Vec<(u32, u32)> {
         vec![(0, WORKGROUP_SIZE), (1, self.pairs8 as u32)]
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.desc().name
     }
@@ -215,6 +218,7 @@ impl HaarDpi {
         )
     }
 
+    /// Records the shading of the pixels of `t` into `y` (RGB).
     pub fn record(&self, rec: &mut Recorder<'_>, t: &HaarTransport, y: &Rows) -> Result<()> {
         if t.pairs8 != self.pairs8 || t.n_map != self.n_map || t.pad != 0 {
             return Err(Error::arg(
@@ -236,6 +240,7 @@ impl HaarDpi {
         )
     }
 
+    /// Values clamped to the fp16 range since the last call (and resets the count).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
         self.k.saturated.take(ctx)
     }
@@ -319,6 +324,7 @@ impl HaarTpi {
             (2, self.n_map as u32),
         ]
     }
+    /// The kernel variant's name (the profile label).
     pub fn name(&self) -> &'static str {
         self.desc().name
     }
@@ -372,6 +378,7 @@ impl HaarTpi {
         )
     }
 
+    /// Records the shading of the pixels into `y` (RGB).
     pub fn record(
         &self,
         rec: &mut Recorder<'_>,
@@ -413,6 +420,7 @@ impl HaarTpi {
         )
     }
 
+    /// Values clamped to the fp16 range since the last call (and resets the count).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
         self.k.saturated.take(ctx)
     }

@@ -1,0 +1,259 @@
+//! `nbf animate`: the light rotating about z, every method's frames and
+//! their temporal error.
+
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::render::methods::{Basis, Budgets, LightCoefficients, Method, SgFit};
+use nbf::render::{compare as cmp, output, shading};
+use nbf::sphere::octahedral::SphericalMap;
+use nbf::vk::ContextOptions;
+
+use crate::apps::*;
+use crate::choices::*;
+
+/// `nbf animate`.
+#[derive(clap::Args)]
+pub struct AnimateArgs {
+    #[arg(long, default_value = "builtin:teapot")]
+    pub scene: String,
+    #[arg(long, default_value = "builtin:sky")]
+    pub env: String,
+    #[arg(long, default_value_t = 24)]
+    pub frames: usize,
+    /// The total rotation over the animation (the last frame stops one step short).
+    #[arg(long, default_value_t = 360.0)]
+    pub degrees: f32,
+    #[arg(long, default_value = "64x64")]
+    pub res: Res,
+    /// Methods besides the ground truth.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "neural,sh,wavelet,sg"
+    )]
+    pub methods: Vec<MethodChoice>,
+    #[arg(long, default_value = "out/animate")]
+    pub out: std::path::PathBuf,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+pub fn animate(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: AnimateArgs,
+) -> anyhow::Result<()> {
+    use nbf_cli::lab::bench::stability;
+    use nbf_cli::lab::plot;
+    let t0 = Instant::now();
+    if a.frames < 2 {
+        anyhow::bail!(
+            "--frames {}: an animation needs at least 2 frames",
+            a.frames
+        );
+    }
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let light = load_light(&a.env, n)?;
+    let f_n = a.frames;
+    let degs: Vec<f32> = (0..f_n)
+        .map(|f| a.degrees * f as f32 / f_n as f32)
+        .collect();
+    println!(
+        "nbf animate: {} under {} rotating {}° about z over {f_n} frames, {w}x{h}, {}, on {} ({p:?})",
+        scene.name,
+        a.env,
+        a.degrees,
+        app.name().to_uppercase(),
+        ctx.caps().device_name
+    );
+    let want = |m: &str| a.methods.iter().any(|&x| Method::from(x).name() == m);
+    let mut b = Budgets::equal_storage();
+    b.sh_degrees.retain(|_| want("sh"));
+    b.haar_details.retain(|_| want("wavelet"));
+    b.sg_lobes.retain(|_| want("sg"));
+    let fit = SgFit::default();
+    let rotated: Vec<SphericalMap> = degs
+        .iter()
+        .map(|&d| {
+            if d == 0.0 {
+                light.clone()
+            } else {
+                light.rotated(&light_rotation(d), 2)
+            }
+        })
+        .collect();
+    let refs: Vec<&SphericalMap> = rotated.iter().collect();
+    let tc = Instant::now();
+    let v = traced_view(&ctx, &scene, (w, h), app, &refs, &b, fit, &a.common)?;
+    println!(
+        "  traced {} pixels once: GT under {f_n} rotations and the classical coefficients ({:.1} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    let lc = LightCoefficients::new(&light, &b, fit);
+    // Per method: its frames (per valid pixel), per-frame ms.
+    let mut runs: Vec<(String, Vec<shading::PixelValues>, Vec<f64>)> = Vec::new();
+    if want("neural") {
+        let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+        print_precompute(&nv);
+        same_pixels(&v.index, &nv.lat.index)?;
+        let mut r = shading::NeuralShading::new(&ctx, &models, &nv.lat, p)?;
+        r.set_light(&ctx, &light)?;
+        let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
+        r.frame(&ctx, r6(1.0))?; // warm-up: pipelines compile on first use
+        let (mut fr, mut ms, mut stages) = (Vec::new(), Vec::new(), Vec::new());
+        for &d in &degs {
+            // The rotation net every frame, frame 0 (identity) included: the
+            // light moves every frame, and skipping the net at 0° would make
+            // a jump of the net's own error between frames 0 and 1.
+            let (rgb, t) = r.frame(&ctx, r6(d))?;
+            fr.push(rgb);
+            ms.push(t.rotation + t.light_term + t.per_pixel);
+            stages.push([t.rotation, t.light_term, t.per_pixel]);
+        }
+        let med = |k: usize| {
+            let mut v: Vec<f64> = stages.iter().map(|s| s[k]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        println!(
+            "  neural per frame, median (device): rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms",
+            med(0),
+            med(1),
+            med(2)
+        );
+        runs.push(("neural".into(), fr, ms));
+    }
+    for basis in Basis::EQUAL_STORAGE {
+        if !want(basis.name()) {
+            continue;
+        }
+        let (mut fr, mut ms) = (Vec::new(), Vec::new());
+        for (k, &d) in degs.iter().enumerate() {
+            // Each basis by its own rule (the wavelets project the rotated
+            // map again, every frame).
+            let lr = lc.rotated(Some((&light_rotation(d), &rotated[k])));
+            let f = basis.frame(&ctx, &v, &lr, p)?;
+            fr.push(f.rgb);
+            ms.push(f.ms);
+        }
+        runs.push((basis.name().into(), fr, ms));
+    }
+    runs.push(("gt".into(), v.gt.clone(), vec![f64::NAN; f_n]));
+    // Frames: one exposure for the whole animation (the GT's first frame).
+    let e = output::auto_exposure(&cmp::frame_image(&v, &v.gt[0]));
+    let mut tonemap_ms = 0.0;
+    for (m, fr, _) in &runs {
+        let dir = a.out.join(m);
+        create_dir(&dir)?;
+        for (k, rgb) in fr.iter().enumerate() {
+            let tt = Instant::now();
+            let img = output::to_rgb8(&cmp::frame_image(&v, rgb), e);
+            tonemap_ms += tt.elapsed().as_secs_f64() * 1e3;
+            output::write_rgb8_png(&dir.join(format!("frame_{k:03}.png")), &img)?;
+        }
+    }
+    // Stability table and figure.
+    println!(
+        "\n| method | mean DSSIM | mean frame-to-frame change | GT's | temporal error | median ms/frame |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let mut series = Vec::new();
+    let mut csv = String::from("method,frame,change,gt_change,dssim,ms\n");
+    for (m, fr, ms) in &runs {
+        let st = stability(fr, &v.gt);
+        let dssim: Vec<f64> = fr
+            .iter()
+            .zip(&v.gt)
+            .map(|(x, g)| {
+                let gi = cmp::frame_image(&v, g);
+                let ge = output::auto_exposure(&gi);
+                cmp::score(&cmp::frame_image(&v, x), &gi, ge).dssim
+            })
+            .collect();
+        let mut sorted: Vec<f64> = ms.iter().copied().filter(|x| x.is_finite()).collect();
+        sorted.sort_by(f64::total_cmp);
+        let med = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        println!(
+            "| {m} | {:.4} | {:.4} | {:.4} | {:.4} | {} |",
+            mean(&dssim),
+            mean(&st.change),
+            mean(&st.gt_change),
+            st.temporal_error,
+            if med.is_finite() {
+                format!("{med:.3}")
+            } else {
+                "-".into()
+            }
+        );
+        for k in 0..f_n {
+            csv += &format!(
+                "{m},{k},{},{},{},{}\n",
+                if k == 0 { f64::NAN } else { st.change[k - 1] },
+                if k == 0 {
+                    f64::NAN
+                } else {
+                    st.gt_change[k - 1]
+                },
+                dssim[k],
+                ms[k]
+            );
+        }
+        series.push(plot::Series {
+            name: m.clone(),
+            color: plot::method_color(m),
+            points: st
+                .change
+                .iter()
+                .enumerate()
+                .map(|(k, c)| ((k + 1) as f64, *c))
+                .collect(),
+        });
+    }
+    let title = format!(
+        "frame-to-frame change per method, {} frames on {}",
+        f_n,
+        ctx.caps().device_name
+    );
+    let chart = plot::chart(
+        &series,
+        &plot::Axes {
+            title: &title,
+            x_label: "frame",
+            y_label: "mean |frame t - frame t-1| / mean of the ground truth",
+            log_x: false,
+            log_y: true,
+        },
+    )?;
+    let fig = a.out.join("stability.png");
+    output::write_rgb8_png(&fig, &chart)?;
+    let csv_path = a.out.join("stability.csv");
+    output::write_text(&csv_path, &csv)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
+        f_n * runs.len()
+    );
+    println!(
+        "wrote {}/{{{}}}/frame_*.png, {}, {} in {:.1} s",
+        a.out.display(),
+        runs.iter()
+            .map(|r| r.0.as_str())
+            .collect::<Vec<_>>()
+            .join(","),
+        fig.display(),
+        csv_path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}

@@ -1,0 +1,242 @@
+//! `nbf bake`: the scene's own shading net (the work is in `nbf_train::bake`).
+
+use std::path::PathBuf;
+
+use nbf::kernels::Precision;
+use nbf::vk::{Context, ContextOptions};
+use nbf_train::bake::{BakeErrors, BakeLight, BakeOptions, Progress};
+
+use crate::apps::CommonArgs;
+use crate::apps::{check_validation, load_light, warn_precompute};
+use crate::choices::Res;
+
+/// `nbf bake`.
+#[derive(clap::Args)]
+pub struct BakeArgs {
+    /// builtin:teapot, builtin:glossy, builtin:sphere, builtin:box, or an .obj/.ply mesh.
+    #[arg(long, default_value = "builtin:teapot")]
+    pub scene: String,
+    /// The lights the scene is shown under (repeat for several): .exr/.hdr files or
+    /// builtin:sky. They are rotated about the up axis during the bake.
+    #[arg(long = "env", required = true)]
+    pub envs: Vec<String>,
+    /// The view's resolution WxH (the pixels the bake samples from).
+    #[arg(long, default_value = "128x128")]
+    pub res: Res,
+    /// Wall-clock budget in minutes beyond the latent precompute (targets and training);
+    /// default 2.8 for DPI, 4.8 for TPI.
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Stop after this many training steps even within the budget.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Share of the valid pixels trained on (the rest are held out).
+    #[arg(long, default_value_t = 0.3)]
+    pub fraction: f64,
+    /// Share of the training pixels chosen to cover the pixels' latent space
+    /// (each the pixel farthest from those chosen so far) instead of at random:
+    /// rare pixels (creases, silhouettes) get trained on.
+    #[arg(long, default_value_t = 0.3)]
+    pub cover: f64,
+    /// Weight of the neighbour term: the errors of training pixels near each other
+    /// in the view (within --smooth-radius pixels, at one angle) pulled together,
+    /// against the speckle SSIM punishes; 0 turns it off.
+    #[arg(long, default_value_t = 10.0)]
+    pub smooth: f64,
+    /// The neighbour term's window half-width in pixels of the view.
+    #[arg(long, default_value_t = 3)]
+    pub smooth_radius: usize,
+    /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
+    /// targets for the training pixels and these only).
+    #[arg(long, default_value_t = 2048)]
+    pub held_out_pixels: usize,
+    /// Training angles per light about the up axis (0 degrees is one).
+    #[arg(long, default_value_t = 24)]
+    pub rotations: usize,
+    /// Held-out angles per light (validation).
+    #[arg(long, default_value_t = 8)]
+    pub held_out_rotations: usize,
+    /// Pairs (light angle, pixel) per step.
+    #[arg(long, default_value_t = 1024)]
+    pub batch: usize,
+    /// Starting learning rate (cosine decay to a tenth).
+    #[arg(long, default_value_t = 3e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Train the head alone: the pixels keep the starting encoder (by
+    /// default the last layer of the pixels' encoder trains beside the head,
+    /// the lights keep theirs, and the folder gets its own pixel encoder)
+    #[arg(long)]
+    pub head_only: bool,
+    /// The baked weights folder (new, empty, or this bake's own to resume).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+fn errors_line(e: &BakeErrors) -> String {
+    format!(
+        "train {:.4}, held-out pixels {:.4}, held-out rotations {:.4} (prediction/truth R {:.2} G {:.2} B {:.2})",
+        e.train.rel,
+        e.held_out_pixels.rel,
+        e.held_out_rotations.rel,
+        e.held_out_rotations.ratio[0],
+        e.held_out_rotations.ratio[1],
+        e.held_out_rotations.ratio[2]
+    )
+}
+
+pub fn bake(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: BakeArgs,
+) -> anyhow::Result<()> {
+    let t0 = std::time::Instant::now();
+    // The starting weights are given by --weights; the output folder is not them.
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let Res { w, h } = a.res;
+    let ctx = Context::new(opts)?;
+    let p = Precision::select(ctx.caps(), requested)?;
+    let models = a.common.models()?;
+    let n = models.spec.encoder.map_size;
+    let lights = a
+        .envs
+        .iter()
+        .map(|e| {
+            Ok(BakeLight {
+                name: e.clone(),
+                map: load_light(e, n)?,
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut o = BakeOptions::new(app, &a.out);
+    o.width = w;
+    o.height = h;
+    if let Some(m) = a.minutes {
+        if !(m > 0.0 && m.is_finite()) {
+            anyhow::bail!("--minutes {m}: a positive number of minutes");
+        }
+        o.budget_s = m * 60.0;
+    }
+    o.max_steps = a.steps;
+    o.train_fraction = a.fraction;
+    o.cover = a.cover;
+    o.smooth = a.smooth;
+    o.smooth_radius = a.smooth_radius;
+    o.held_out_sample = a.held_out_pixels;
+    o.rotations = a.rotations;
+    o.held_out_rotations = a.held_out_rotations;
+    o.batch = a.batch.max(1);
+    o.lr = a.lr;
+    o.seed = a.seed;
+    o.encoder_tail = !a.head_only;
+    o.precision = p;
+    o.cache_dir = a.common.cache_dir();
+    o.base = a
+        .common
+        .weights
+        .as_ref()
+        .map_or("shipped".into(), |d| d.display().to_string());
+    println!(
+        "nbf bake: {} under {} at {w}x{h}, {} head, {} of the pixels x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
+        scene.name,
+        a.envs.join(", "),
+        app.name().to_uppercase(),
+        a.fraction,
+        a.rotations,
+        a.held_out_rotations,
+        o.budget_s / 60.0,
+        a.steps.map_or(String::new(), |s| format!(" or {s} steps")),
+        a.out.display()
+    );
+    let bar = if a.common.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(1)
+    };
+    let target_style = indicatif::ProgressStyle::with_template(
+        "{spinner} targets [{bar:30}] {pos}/{len} pixels ETA {eta}",
+    )?
+    .progress_chars("=> ");
+    let train_style =
+        indicatif::ProgressStyle::with_template("{spinner} bake [{bar:30}] {msg} ETA {eta}")?
+            .progress_chars("=> ");
+    let mut stage = 0;
+    let mut last_val = f32::NAN;
+    let mut latents_bar = Some(crate::progress::PrecomputeBar::new(a.common.quiet));
+    let report = nbf_train::bake::bake(&ctx, &scene, &models, &lights, &o, |pr| match pr {
+        Progress::Latents { done, all, rays } => {
+            if let Some(b) = latents_bar.as_mut() {
+                b.update(*done, *all, *rays);
+            }
+        }
+        Progress::Targets { done, all } => {
+            latents_bar = None;
+            if stage != 1 {
+                stage = 1;
+                bar.set_style(target_style.clone());
+                bar.set_length(*all as u64);
+                bar.reset_eta();
+            }
+            bar.set_position(*done as u64);
+        }
+        Progress::Resumed { step, spent_s } => {
+            bar.println(format!(
+                "resuming the bake in {} at step {step} ({spent_s:.0} s spent)",
+                a.out.display()
+            ));
+        }
+        Progress::Step {
+            step,
+            max_steps,
+            spent_s,
+            budget_s,
+            loss,
+            val,
+        } => {
+            latents_bar = None;
+            if stage != 2 {
+                stage = 2;
+                bar.set_style(train_style.clone());
+                bar.reset_eta();
+                bar.set_length(1000);
+            }
+            // Progress is whichever of the budget and the step limit binds first.
+            let f = (spent_s / budget_s)
+                .max(max_steps.map_or(0.0, |m| *step as f64 / m.max(1) as f64))
+                .min(1.0);
+            bar.set_position((f * 1000.0) as u64);
+            if val.is_finite() {
+                last_val = *val;
+            }
+            bar.set_message(format!(
+                "step {step}, loss {loss:.4}, held-out {last_val:.4}, {spent_s:.0}/{budget_s:.0} s"
+            ));
+        }
+    });
+    bar.finish_and_clear();
+    let r = report?;
+    warn_precompute(&r.precompute);
+    println!(
+        "  {} valid pixels, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
+        r.valid_pixels,
+        r.train_pixels,
+        r.held_out_pixels,
+        r.steps,
+        r.targets_s,
+        r.train_s,
+        if r.resumed { " (resumed)" } else { "" }
+    );
+    println!("  relative error before: {}", errors_line(&r.before));
+    println!("  relative error after:  {}", errors_line(&r.after));
+    println!(
+        "wrote the baked weights and {} into {} in {:.1} s; use them with --weights {}",
+        nbf::render::baked::MANIFEST,
+        r.out.display(),
+        t0.elapsed().as_secs_f64(),
+        r.out.display()
+    );
+    check_validation(&ctx)
+}

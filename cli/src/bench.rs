@@ -1,0 +1,313 @@
+//! `nbf bench`: run time against error over storage budgets.
+
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::precompute::App;
+use nbf::render::methods::{Budgets, SgFit};
+use nbf::render::output;
+use nbf::sphere::octahedral::SphericalMap;
+use nbf::vk::ContextOptions;
+
+use crate::apps::*;
+use crate::choices::*;
+
+/// `nbf bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Scenes (repeat the option for several).
+    #[arg(long = "scene", default_value = "builtin:teapot")]
+    pub scenes: Vec<String>,
+    /// Lights (repeat for several): .exr/.hdr files or builtin:sky.
+    #[arg(long = "env", default_value = "builtin:sky")]
+    pub envs: Vec<String>,
+    /// Each light also rotated about z by 360/K degree steps (K in all; 1: unrotated only).
+    #[arg(long, default_value_t = 2)]
+    pub rotations: usize,
+    #[arg(long, default_value = "64x64")]
+    pub res: Res,
+    #[arg(long, default_value = "out/bench")]
+    pub out: std::path::PathBuf,
+    /// Storage multipliers of 64 numbers per channel.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,40")]
+    pub scales: Vec<f64>,
+    /// Largest SG lobe count (the per-pixel fits grow with it).
+    #[arg(long, default_value_t = 64)]
+    pub sg_max: usize,
+    /// Largest SH degree for TPI (the Gaunt product grows as (L+1)^4 per pixel).
+    #[arg(long, default_value_t = 15)]
+    pub tpi_sh_max: usize,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// The budgets of a sweep: storage 64·s per channel for each scale s
+/// (SH degree ⌊√(64s)⌋ − 1, wavelet details (64s − 1)/2, SG lobes 16s up
+/// to `sg_max`; TPI's SH up to degree `tpi_sh_max`: its Gaunt product
+/// grows as (L+1)⁴ per pixel).
+fn sweep_budgets(scales: &[f64], app: App, sg_max: usize, tpi_sh_max: usize, n: usize) -> Budgets {
+    let mut b = Budgets {
+        sh_degrees: Vec::new(),
+        haar_details: Vec::new(),
+        sg_lobes: Vec::new(),
+    };
+    let push = |v: &mut Vec<usize>, x: usize| {
+        if !v.contains(&x) {
+            v.push(x);
+        }
+    };
+    for &s in scales {
+        let t = (64.0 * s).round().max(4.0) as usize;
+        let l = ((t as f64).sqrt().floor() as usize)
+            .saturating_sub(1)
+            .max(1);
+        if app == App::Dpi || l <= tpi_sh_max {
+            push(&mut b.sh_degrees, l);
+        }
+        push(&mut b.haar_details, ((t - 1) / 2).clamp(1, n * n - 1));
+        let j = (t / 4).max(1);
+        if j <= sg_max {
+            push(&mut b.sg_lobes, j);
+        }
+    }
+    b
+}
+
+pub fn bench(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: BenchArgs,
+) -> anyhow::Result<()> {
+    use nbf_cli::lab::bench::{self as bn, BenchRow};
+    use nbf_cli::lab::plot;
+    let t0 = Instant::now();
+    if a.scales.is_empty() || a.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        anyhow::bail!("--scales: positive storage multipliers, e.g. 1,2,4,8,16,40");
+    }
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let lights: Vec<(String, SphericalMap)> = a
+        .envs
+        .iter()
+        .map(|e| Ok((e.clone(), load_light(e, n)?)))
+        .collect::<anyhow::Result<_>>()?;
+    let rotations = a.rotations.max(1);
+    let mut precisions = vec![p];
+    if p != Precision::F32 {
+        precisions.push(Precision::F32);
+    }
+    println!(
+        "nbf bench: {} scene(s) x {} light(s) x {rotations} rotation(s), {w}x{h}, storage x{:?} of 64 per channel, on {} ({p:?}, MLP kernel {})",
+        a.scenes.len(),
+        lights.len(),
+        a.scales,
+        ctx.caps().device_name,
+        ctx.caps().mlp_variant.name()
+    );
+    let fit = SgFit::default();
+    // One application per sweep: its table and plot compare like with like.
+    let mut scenes = Vec::new();
+    for spec in &a.scenes {
+        scenes.push(a.common.scene(spec)?);
+    }
+    if let Some((s, t)) = scenes.iter().find(|s| s.1 != scenes[0].1) {
+        anyhow::bail!(
+            "bench one application at a time: {} is {}, {} is {} (pass --app dpi or --app tpi)",
+            scenes[0].0.name,
+            scenes[0].1.name().to_uppercase(),
+            s.name,
+            t.name().to_uppercase()
+        );
+    }
+    let mut rows: Vec<BenchRow> = Vec::new();
+    for (scene, app) in scenes {
+        let an = app.name();
+        let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
+        println!(
+            "\n{} ({}): SH degrees {:?}, wavelet details {:?}, SG lobes {:?}",
+            scene.name,
+            an.to_uppercase(),
+            b.sh_degrees,
+            b.haar_details,
+            b.sg_lobes
+        );
+        let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+        print_precompute(&nv);
+        // Every light under every rotation, for the ground truth.
+        let mut variants: Vec<(usize, f32, SphericalMap)> = Vec::new();
+        for (li, (_, l)) in lights.iter().enumerate() {
+            for r in 0..rotations {
+                let deg = 360.0 * r as f32 / rotations as f32;
+                let m = if deg == 0.0 {
+                    l.clone()
+                } else {
+                    l.rotated(&light_rotation(deg), 2)
+                };
+                variants.push((li, deg, m));
+            }
+        }
+        let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
+        let tc = Instant::now();
+        let v = traced_view(&ctx, &scene, (w, h), app, &refs, &b, fit, &a.common)?;
+        println!(
+            "  traced {} pixels once: GT under {} lights, SH to degree {}, {} wavelet details, SG fits ({:.1} s)",
+            v.pixels(),
+            refs.len(),
+            b.sh_degrees.iter().max().unwrap_or(&0),
+            b.haar_details.iter().max().unwrap_or(&0),
+            tc.elapsed().as_secs_f64()
+        );
+        same_pixels(&v.index, &nv.lat.index)?;
+        let view = bn::SweepView {
+            scene: &scene.name,
+            app,
+            latents: &nv.lat,
+            traced: &v,
+            budgets: &b,
+        };
+        rows.extend(bn::sweep_view(
+            &ctx,
+            &models,
+            &precisions,
+            p,
+            &view,
+            &lights,
+            &variants,
+            fit,
+            |line| println!("{line}"),
+        )?);
+    }
+    // CSV, table, Pareto plot.
+    let mut csv = format!("{}\n", bn::CSV_HEADER);
+    for r in &rows {
+        csv += &r.csv();
+        csv.push('\n');
+    }
+    let csv_path = a.out.join("bench.csv");
+    output::write_text(&csv_path, &csv)?;
+    let sum = bn::summarize(&rows);
+    let neural_ref = sum
+        .iter()
+        .find(|s| s.method == "neural" && s.config == format!("{p:?}"))
+        .map(|s| s.mean_dssim)
+        .unwrap_or(f64::NAN);
+    let mut table = String::from(
+        "| method | budget | storage/ch | x neural | mean DSSIM | mean rel. L1 | median ms/frame | timed on | frames |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for s in &sum {
+        table += &format!(
+            "| {} | {} | {} | {:.1} | {:.4} | {:.4} | {:.3} | {} | {} |\n",
+            s.method,
+            s.config,
+            s.storage_floats,
+            s.storage_floats as f64 / (models.spec.latent / 3) as f64,
+            s.mean_dssim,
+            s.mean_rel_l1,
+            s.median_ms,
+            if s.device { "device" } else { "CPU" },
+            s.frames
+        );
+    }
+    table += &format!(
+        "\nstorage each basis needs to match neural ({p:?}, mean DSSIM {neural_ref:.4}), per channel (neural: 64):\n"
+    );
+    for m in ["sh", "wavelet", "sg"] {
+        let pts: Vec<(usize, f64)> = sum
+            .iter()
+            .filter(|s| s.method == m)
+            .map(|s| (s.storage_floats, s.mean_dssim))
+            .collect();
+        if pts.is_empty() {
+            continue;
+        }
+        let max = pts.iter().map(|q| q.0).max().unwrap_or(0);
+        let best = pts.iter().map(|q| q.1).fold(f64::MAX, f64::min);
+        table += &match bn::storage_to_match(&pts, neural_ref) {
+            Some(st) => format!(
+                "- {m}: {st:.0} numbers ({:.1}x)\n",
+                st / (models.spec.latent / 3) as f64
+            ),
+            None => format!(
+                "- {m}: not reached up to {max} numbers ({:.1}x; best mean DSSIM {best:.4})\n",
+                max as f64 / (models.spec.latent / 3) as f64
+            ),
+        };
+    }
+    println!("\n{table}");
+    output::write_text(&a.out.join("bench.md"), &table)?;
+    let mut series: Vec<plot::Series> = Vec::new();
+    let mut storage_series: Vec<plot::Series> = Vec::new();
+    for (m, label) in [
+        ("neural", None),
+        ("sh", Some("sh")),
+        ("wavelet", Some("wavelet")),
+        ("sg", Some("sg")),
+    ] {
+        let mut groups: Vec<(String, Vec<&bn::Summary>)> = Vec::new();
+        for s in sum.iter().filter(|s| s.method == m) {
+            let name = label.map_or(format!("neural {}", s.config), String::from);
+            match groups.iter_mut().find(|g| g.0 == name) {
+                Some(g) => g.1.push(s),
+                None => groups.push((name, vec![s])),
+            }
+        }
+        for (name, g) in groups {
+            let color = plot::method_color(&name);
+            series.push(plot::Series {
+                name: name.clone(),
+                color,
+                points: g.iter().map(|s| (s.median_ms, s.mean_dssim)).collect(),
+            });
+            storage_series.push(plot::Series {
+                name,
+                color,
+                points: g
+                    .iter()
+                    .map(|s| (s.storage_floats as f64, s.mean_dssim))
+                    .collect(),
+            });
+        }
+    }
+    let device = &ctx.caps().device_name;
+    let title1 = format!("time per frame vs error, {device}");
+    let title2 = format!(
+        "storage vs error ({} frames per point)",
+        sum.first().map_or(0, |s| s.frames)
+    );
+    let c1 = plot::chart(
+        &series,
+        &plot::Axes {
+            title: &title1,
+            x_label: "median device time per frame (ms)",
+            y_label: "mean DSSIM against the ground truth",
+            log_x: true,
+            log_y: true,
+        },
+    )?;
+    let c2 = plot::chart(
+        &storage_series,
+        &plot::Axes {
+            title: &title2,
+            x_label: "stored numbers per pixel and channel",
+            y_label: "mean DSSIM against the ground truth",
+            log_x: true,
+            log_y: true,
+        },
+    )?;
+    let png = a.out.join("pareto.png");
+    output::write_rgb8_png(&png, &plot::hstack(&[c1, c2]))?;
+    println!(
+        "wrote {}, {}, {} in {:.1} s",
+        csv_path.display(),
+        a.out.join("bench.md").display(),
+        png.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}

@@ -1,0 +1,168 @@
+//! `nbf compare`: every method at equal storage on one view and light.
+
+use std::time::Instant;
+
+use nbf::kernels::Precision;
+use nbf::metrics::Image;
+use nbf::render::methods::{Budgets, SgFit};
+use nbf::render::{compare as cmp, output};
+use nbf::vk::ContextOptions;
+use nbf_cli::lab::figure;
+
+use crate::apps::*;
+use crate::choices::*;
+
+/// `nbf compare`.
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    #[arg(long, default_value = "builtin:teapot")]
+    pub scene: String,
+    /// An equirectangular .exr/.hdr environment map, builtin:sky,
+    /// builtin:uniform:R,G,B (the same radiance from every direction), or
+    /// builtin:split:R,G,B:R,G,B (one radiance above the horizon, one below).
+    #[arg(long, default_value = "builtin:sky")]
+    pub env: String,
+    #[arg(long, default_value = "128x128")]
+    pub res: Res,
+    #[arg(long, default_value = "out/compare")]
+    pub out: std::path::PathBuf,
+    /// Light rotation about the up (z) axis in degrees, each method by its own rule: the
+    /// rotation net in latent space (neural), exact coefficient rotation (SH, SG), the map
+    /// rotated and re-projected (wavelet) or rotated (ground truth).
+    #[arg(long, default_value_t = 0.0)]
+    pub rotate: f32,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+pub fn compare(
+    opts: &ContextOptions,
+    requested: Option<Precision>,
+    a: CompareArgs,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (scene, app) = a.common.scene(&a.scene)?;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let light = load_light(&a.env, n)?;
+    let an = app.name();
+    let weights = a
+        .common
+        .weights
+        .as_ref()
+        .map_or("shipped".to_string(), |d| d.display().to_string());
+    println!(
+        "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?}, MLP kernel {})",
+        scene.name,
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        an.to_uppercase(),
+        ctx.caps().device_name,
+        ctx.caps().mlp_variant.name()
+    );
+    let rot = light_rotation(a.rotate);
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
+    let turn = (a.rotate != 0.0).then_some(cmp::Turn {
+        rotation: &rot,
+        rotated: &lit,
+    });
+    let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
+    print_precompute(&nv);
+    let b = Budgets::equal_storage();
+    let fit = SgFit::default();
+    let tc = Instant::now();
+    let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
+    println!(
+        "  traced {} pixels' maps once for GT, SH, wavelet and SG ({:.1} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    same_pixels(&v.index, &nv.lat.index)?;
+    let c = cmp::compare_light(&ctx, p, &models, &nv.lat, &v, 0, &light, turn, fit)?;
+    print_neural_stages(&c.neural, nv.lat.index.len(), turn.is_some(), app);
+    let (gt, e, g_mean) = (&c.gt, c.exposure, c.gt_mean);
+    let wq = csv_field(&weights);
+    let mut csv = format!("{CSV_HEADER}\n");
+    csv += &format!(
+        "gt,{an},{},0,0,inf,,{wq},{},{:.6},{:.6},{:.6}\n",
+        n * n,
+        a.rotate,
+        g_mean[0],
+        g_mean[1],
+        g_mean[2]
+    );
+    let mut tonemap_ms = 0.0;
+    let mut tonemap = |img: &Image| {
+        let t = Instant::now();
+        let out = output::to_rgb8(img, e);
+        tonemap_ms += t.elapsed().as_secs_f64() * 1e3;
+        out
+    };
+    let mut panels = vec![(
+        tonemap(gt),
+        vec!["ground truth".to_string(), format!("{n}x{n} map")],
+    )];
+    let mut heat = vec![(cmp::error_map(gt, gt), vec!["|error| / mean".to_string()])];
+    println!(
+        "\n| method | storage/ch | DSSIM | rel. L1 | PSNR dB | ms/frame | mean R, G, B (GT {:.4}, {:.4}, {:.4}) |",
+        g_mean[0], g_mean[1], g_mean[2]
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for sf in &c.frames {
+        let (f, img, s, m) = (&sf.frame, &sf.image, sf.scores, sf.mean);
+        let on = if f.device { "" } else { " (CPU)" };
+        println!(
+            "| {} ({}) | {} | {:.4} | {:.4} | {:.2} | {:.3}{on} | {:.4}, {:.4}, {:.4} |",
+            f.method, f.config, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, m[0], m[1], m[2]
+        );
+        csv += &format!(
+            "{},{an},{},{},{},{},{},{wq},{},{:.6},{:.6},{:.6}\n",
+            f.method, f.storage_floats, s.dssim, s.rel_l1, s.psnr, f.ms, a.rotate, m[0], m[1], m[2]
+        );
+        output::write_exr(&a.out.join(format!("{}.exr", f.method)), img)?;
+        panels.push((
+            tonemap(img),
+            vec![
+                f.method.to_string(),
+                format!("DSSIM {:.4}", s.dssim),
+                format!("{:.2} ms{on}", f.ms),
+            ],
+        ));
+        heat.push((cmp::error_map(img, gt), vec![f.method.to_string()]));
+    }
+    output::write_exr(&a.out.join("gt.exr"), gt)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.2} ms for {} frames",
+        c.frames.len() + 1
+    );
+    let grid = figure::panel_row(&refs(&panels), 256);
+    let hgrid = figure::panel_row(&refs(&heat), 256);
+    let g = a.out.join("compare.png");
+    output::write_rgb8_png(&g, &grid)?;
+    let hm = a.out.join("errors.png");
+    output::write_rgb8_png(&hm, &hgrid)?;
+    let mp = a.out.join("metrics.csv");
+    output::write_text(&mp, &csv)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        g.display(),
+        hm.display(),
+        mp.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
