@@ -704,8 +704,9 @@ fn neighbour_term_bake_fits_and_is_recorded() {
     );
     assert_ne!(m1.dpi.layers, m0.dpi.layers);
     let manifest = std::fs::read_to_string(with.join(MANIFEST)).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     assert!(
-        manifest.contains("\"smooth\":10,") && manifest.contains("\"smooth_radius\":1,"),
+        v["smooth"].as_f64() == Some(10.0) && v["smooth_radius"].as_u64() == Some(1),
         "{manifest}"
     );
 }

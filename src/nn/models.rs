@@ -192,11 +192,10 @@ impl Models {
         Models::load(&masters).map(Some)
     }
 
-    /// A number from the manifest (`"key":value`), if present.
+    /// A number at the top level of the shipped manifest (the regression
+    /// sets' errors, for one), if present.
     pub fn manifest_value(key: &str) -> Option<f64> {
-        let k = format!("\"{key}\":");
-        let rest = &MANIFEST[MANIFEST.find(&k)? + k.len()..];
-        let end = rest.find([',', '}']).unwrap_or(rest.len());
-        rest[..end].trim().parse().ok()
+        let v: serde_json::Value = serde_json::from_str(MANIFEST).ok()?;
+        v.get(key)?.as_f64()
     }
 }

@@ -38,12 +38,15 @@ pub fn baked_for(dir: &Path) -> Result<Option<BakedFor>> {
         path: p.clone(),
         why: format!("{why}: not a bake manifest (rerun nbf bake)"),
     };
-    let scene = json_str(&text, "scene").ok_or_else(|| bad("no scene"))?;
-    let scene_key = json_str(&text, "scene_key")
-        .and_then(|k| u64::from_str_radix(&k, 16).ok())
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(&format!("not JSON ({e})")))?;
+    let field = |key: &str| json.get(key).and_then(|v| v.as_str());
+    let scene = field("scene").ok_or_else(|| bad("no scene"))?.to_string();
+    let scene_key = field("scene_key")
+        .and_then(|k| u64::from_str_radix(k, 16).ok())
         .ok_or_else(|| bad("no scene_key"))?;
-    let app = json_str(&text, "app")
-        .and_then(|a| App::parse(&a))
+    let app = field("app")
+        .and_then(App::parse)
         .ok_or_else(|| bad("no app"))?;
     Ok(Some(BakedFor {
         scene,
@@ -71,11 +74,4 @@ pub fn check_baked_for(dir: &Path, scene: &Scene, app: App) -> Result<()> {
         });
     }
     Ok(())
-}
-
-/// `"key":"value"` of a flat JSON text.
-fn json_str(text: &str, key: &str) -> Option<String> {
-    let k = format!("\"{key}\":\"");
-    let rest = &text[text.find(&k)? + k.len()..];
-    Some(rest[..rest.find('"')?].to_string())
 }

@@ -45,7 +45,7 @@ use crate::data::Rng;
 use crate::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient, pair_loss_gradient};
 use crate::model::relative_l1;
 use crate::tail::EncoderTail;
-use crate::{TrainMlp, json_num};
+use crate::{TrainMlp, manifest_text};
 use nbf::error::{Error, Result};
 use nbf::hash::fnv1a as fnv;
 use nbf::kernels::Precision;
@@ -1579,34 +1579,93 @@ fn view_targets(
     Ok(out)
 }
 
-fn json_text(s: &str) -> String {
-    s.chars()
-        .flat_map(|c| match c {
-            '"' => vec!['\\', '"'],
-            '\\' => vec!['\\', '\\'],
-            c if (c as u32) < 0x20 => format!("\\u{:04x}", c as u32).chars().collect(),
-            c => vec![c],
-        })
-        .collect()
+/// A set's errors as `bake.json` records them.
+#[derive(serde::Serialize)]
+struct SetJson {
+    rel_error: f32,
+    ratio_rgb: [f32; 3],
 }
 
-fn set_json(e: &SetError) -> String {
-    format!(
-        "{{\"rel_error\":{},\"ratio_rgb\":[{},{},{}]}}",
-        json_num(e.rel as f64),
-        json_num(e.ratio[0] as f64),
-        json_num(e.ratio[1] as f64),
-        json_num(e.ratio[2] as f64)
-    )
+impl From<&SetError> for SetJson {
+    fn from(e: &SetError) -> SetJson {
+        SetJson {
+            rel_error: e.rel,
+            ratio_rgb: e.ratio,
+        }
+    }
 }
 
-fn errors_json(e: &BakeErrors) -> String {
-    format!(
-        "{{\"train\":{},\"held_out_pixels\":{},\"held_out_rotations\":{}}}",
-        set_json(&e.train),
-        set_json(&e.held_out_pixels),
-        set_json(&e.held_out_rotations)
-    )
+/// The three sets' errors as `bake.json` records them.
+#[derive(serde::Serialize)]
+struct ErrorsJson {
+    train: SetJson,
+    held_out_pixels: SetJson,
+    held_out_rotations: SetJson,
+}
+
+impl From<&BakeErrors> for ErrorsJson {
+    fn from(e: &BakeErrors) -> ErrorsJson {
+        ErrorsJson {
+            train: (&e.train).into(),
+            held_out_pixels: (&e.held_out_pixels).into(),
+            held_out_rotations: (&e.held_out_rotations).into(),
+        }
+    }
+}
+
+/// The view a bake trained on.
+#[derive(serde::Serialize)]
+struct ViewJson {
+    width: u32,
+    height: u32,
+    eye: [f32; 3],
+    target: [f32; 3],
+    fov_y: f32,
+}
+
+/// A light a bake trained under, and the factor the light rule divided it by.
+#[derive(serde::Serialize)]
+struct LightJson<'a> {
+    name: &'a str,
+    scale: f64,
+}
+
+/// `bake.json`: what [`crate::bake`] read and made, for the folder's user
+/// and for [`nbf::render::baked::baked_for`].
+#[derive(serde::Serialize)]
+struct BakeManifest<'a> {
+    scene: &'a str,
+    scene_key: String,
+    app: &'static str,
+    trained: String,
+    base_weights: &'a str,
+    view: ViewJson,
+    lights: Vec<LightJson<'a>>,
+    train_angles_deg: Vec<f64>,
+    held_out_angles_deg: Vec<f64>,
+    valid_pixels: usize,
+    train_pixels: usize,
+    held_out_pixels: usize,
+    train_fraction: f64,
+    cover: f64,
+    smooth: f64,
+    smooth_radius: usize,
+    steps: usize,
+    batch: usize,
+    lr: f64,
+    seed: u64,
+    precision: String,
+    budget_s: f64,
+    targets_s: f64,
+    train_s: f64,
+    before: ErrorsJson,
+    after: ErrorsJson,
+}
+
+/// `x` rounded to `digits` decimals (the manifest's angles and seconds).
+fn rounded(x: f64, digits: i32) -> f64 {
+    let k = 10f64.powi(digits);
+    (x * k).round() / k
 }
 
 fn manifest_json(
@@ -1619,76 +1678,55 @@ fn manifest_json(
     held_angles: &[f32],
 ) -> String {
     let c = &scene.camera;
-    let lights_json: Vec<String> = lights
-        .iter()
-        .zip(scales)
-        .map(|(l, s)| {
-            format!(
-                "{{\"name\":\"{}\",\"scale\":{}}}",
-                json_text(&l.name),
-                json_num(*s)
-            )
-        })
-        .collect();
-    let angles = |a: &[f32]| {
-        a.iter()
-            .map(|x| format!("{x:.3}"))
-            .collect::<Vec<_>>()
-            .join(",")
-    };
-    format!(
-        concat!(
-            "{{\"scene\":\"{}\",\"scene_key\":\"{:016x}\",\"app\":\"{}\",\"trained\":\"{}\",",
-            "\"base_weights\":\"{}\",",
-            "\"view\":{{\"width\":{},\"height\":{},\"eye\":[{},{},{}],\"target\":[{},{},{}],\"fov_y\":{}}},",
-            "\"lights\":[{}],\"train_angles_deg\":[{}],\"held_out_angles_deg\":[{}],",
-            "\"valid_pixels\":{},\"train_pixels\":{},\"held_out_pixels\":{},\"train_fraction\":{},\"cover\":{},",
-            "\"smooth\":{},\"smooth_radius\":{},",
-            "\"steps\":{},\"batch\":{},\"lr\":{},\"seed\":{},\"precision\":\"{:?}\",",
-            "\"budget_s\":{},\"targets_s\":{:.1},\"train_s\":{:.1},",
-            "\"before\":{},\"after\":{}}}\n"
-        ),
-        json_text(&scene.name),
-        precompute::scene_key(scene),
-        o.app.name(),
-        format!(
-            "{} head{}",
-            r.head,
-            if o.encoder_tail {
-                " and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)"
-            } else {
-                " (encoder, decoder and rotation net as given)"
-            }
-        ),
-        json_text(&o.base),
-        o.width,
-        o.height,
-        c.eye.x,
-        c.eye.y,
-        c.eye.z,
-        c.target.x,
-        c.target.y,
-        c.target.z,
-        c.fov_y,
-        lights_json.join(","),
-        angles(train_angles),
-        angles(held_angles),
-        r.valid_pixels,
-        r.train_pixels,
-        r.held_out_pixels,
-        o.train_fraction,
-        o.cover,
-        o.smooth,
-        o.smooth_radius,
-        r.steps,
-        o.batch,
-        o.lr,
-        o.seed,
-        o.precision,
-        json_num(o.budget_s),
-        r.targets_s,
-        r.train_s,
-        errors_json(&r.before),
-        errors_json(&r.after)
-    )
+    let angles = |a: &[f32]| a.iter().map(|&x| rounded(x as f64, 3)).collect();
+    let trained = format!(
+        "{} head{}",
+        r.head,
+        if o.encoder_tail {
+            " and the pixels' encoder's last layer (the lights' encoder, the decoder and the rotation net as given)"
+        } else {
+            " (encoder, decoder and rotation net as given)"
+        }
+    );
+    manifest_text(&BakeManifest {
+        scene: &scene.name,
+        scene_key: format!("{:016x}", precompute::scene_key(scene)),
+        app: o.app.name(),
+        trained,
+        base_weights: &o.base,
+        view: ViewJson {
+            width: o.width,
+            height: o.height,
+            eye: c.eye.to_array(),
+            target: c.target.to_array(),
+            fov_y: c.fov_y,
+        },
+        lights: lights
+            .iter()
+            .zip(scales)
+            .map(|(l, &scale)| LightJson {
+                name: &l.name,
+                scale,
+            })
+            .collect(),
+        train_angles_deg: angles(train_angles),
+        held_out_angles_deg: angles(held_angles),
+        valid_pixels: r.valid_pixels,
+        train_pixels: r.train_pixels,
+        held_out_pixels: r.held_out_pixels,
+        train_fraction: o.train_fraction,
+        cover: o.cover,
+        smooth: o.smooth,
+        smooth_radius: o.smooth_radius,
+        steps: r.steps,
+        batch: o.batch,
+        lr: o.lr,
+        seed: o.seed,
+        precision: format!("{:?}", o.precision),
+        budget_s: o.budget_s,
+        targets_s: rounded(r.targets_s, 1),
+        train_s: rounded(r.train_s, 1),
+        before: (&r.before).into(),
+        after: (&r.after).into(),
+    })
 }

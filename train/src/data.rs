@@ -717,7 +717,10 @@ pub fn write_dataset(
         done += k;
         progress("per-pixel maps", done, o.transports);
     }
-    // Recorded only when used, so that data made without it keeps its hash.
+    // Written as text of a fixed layout: the manifest's bytes identify the
+    // data (their FNV-1a is what a shipped manifest records), so the same
+    // data always gets the same bytes, and an option is recorded only when
+    // used.
     let mut skies = if o.skies > 0.0 {
         format!(",\"skies\":{}", o.skies)
     } else {

@@ -19,8 +19,8 @@ use candle_core::Device;
 
 use super::cache::MatrixCache;
 use super::data::{Shard, apply_light_norm, load_kind, load_kind_shards};
-use super::json_num;
 use super::latent::{CacheKeys, LatentData, PixelTail, encode_all, train_head};
+use super::manifest_text;
 use super::model::HeadLoss;
 use super::product::{App, ProductModel};
 use super::run::{LogPoint, TrainOptions};
@@ -217,6 +217,30 @@ pub struct StageData {
     pub cached: Option<(usize, usize)>,
 }
 
+/// The joint stage's `manifest.json`.
+#[derive(serde::Serialize)]
+struct JointManifest {
+    netspec: String,
+    light_norm: &'static str,
+    data: String,
+    steps: usize,
+    batch: usize,
+    lr: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lr_decay: Option<f64>,
+    seed: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    energy: Option<f32>,
+    final_loss: f32,
+    final_l_ed: f32,
+    final_l_dpi: f32,
+    val_dpi_rel_error: f32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    with_tpi: Option<bool>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    val_tpi_rel_error: Option<f32>,
+}
+
 /// The joint stage: encoder, decoder and `app`'s head trained together on
 /// DATA (validated on VAL) into `o.out`: the weights, `fp32/` masters,
 /// `curve.csv` and `manifest.json`.
@@ -301,41 +325,25 @@ pub fn joint_stage(
     };
     // Fields only some runs use are written only then, so that earlier
     // runs' manifests read as before.
-    let optional = |used: bool, key: &str, value: String| {
-        if used {
-            format!(",\"{key}\":{value}")
-        } else {
-            String::new()
-        }
+    let with_tpi = o.with_tpi.then_some(true);
+    let manifest = JointManifest {
+        netspec: format!("{:016x}", fnv1a_of(format!("{spec:?}").as_bytes())),
+        light_norm: norm.as_str(),
+        data: data.display().to_string(),
+        steps: last.step,
+        batch: o.batch,
+        lr: o.lr,
+        lr_decay: (o.lr_decay > 0.0).then_some(o.lr_decay),
+        seed: o.seed,
+        energy: (o.energy > 0.0).then_some(o.energy),
+        final_loss: last.loss,
+        final_l_ed: last.l_ed,
+        final_l_dpi: last.l_dpi,
+        val_dpi_rel_error: val_last,
+        with_tpi,
+        val_tpi_rel_error: log.last().map(|p| p.val_tpi).filter(|_| o.with_tpi),
     };
-    let manifest = format!(
-        "{{\"netspec\":\"{:016x}\",\"light_norm\":\"{}\",\"data\":\"{}\",\"steps\":{},\"batch\":{},\"lr\":{}{},\"seed\":{}{},\"final_loss\":{},\"final_l_ed\":{},\"final_l_dpi\":{},\"val_dpi_rel_error\":{}}}\n",
-        fnv1a_of(format!("{spec:?}").as_bytes()),
-        norm.as_str(),
-        data.display(),
-        last.step,
-        o.batch,
-        o.lr,
-        optional(o.lr_decay > 0.0, "lr_decay", o.lr_decay.to_string()),
-        o.seed,
-        optional(o.energy > 0.0, "energy", o.energy.to_string()),
-        json_num(last.loss),
-        json_num(last.l_ed),
-        json_num(last.l_dpi),
-        json_num(val_last)
-    );
-    let manifest = match log.last().map(|p| p.val_tpi).filter(|_| o.with_tpi) {
-        Some(v) => manifest.replacen(
-            "}\n",
-            &format!(
-                ",\"with_tpi\":true,\"val_tpi_rel_error\":{}}}\n",
-                json_num(v)
-            ),
-            1,
-        ),
-        None if o.with_tpi => manifest.replacen("}\n", ",\"with_tpi\":true}\n", 1),
-        None => manifest,
-    };
+    let manifest = manifest_text(&manifest);
     let mp = out.join("manifest.json");
     std::fs::write(&mp, manifest).map_err(Error::io(&mp))?;
     Ok(StageReport {
@@ -556,46 +564,59 @@ struct HeadFacts<'a> {
 }
 
 /// A head stage's `NAME-manifest.json`.
+#[derive(serde::Serialize)]
+struct HeadManifest<'a> {
+    encoder: String,
+    encoder_fnv1a: String,
+    init: String,
+    hidden: &'a [usize],
+    data: String,
+    extra_lights: String,
+    lights: usize,
+    mixes: usize,
+    pixels: usize,
+    steps: usize,
+    batch: usize,
+    lr: f64,
+    lr_decay: f64,
+    seed: u64,
+    loss: &'static str,
+    final_loss: f32,
+    channel_gains: Option<&'a [f64]>,
+    pixel_encoder: Option<String>,
+    tail_lr_scale: Option<f64>,
+    val_rel_error: f32,
+}
+
 fn head_manifest(s: &HeadStage, o: &TrainOptions, f: &HeadFacts) -> String {
-    let HeadFacts {
-        hs,
-        train,
-        step,
-        last_loss,
-        gains,
-        val_last,
-        ..
-    } = *f;
-    format!(
-        "{{\"encoder\":\"{}\",\"encoder_fnv1a\":\"{:016x}\",\"init\":\"{}\",\"hidden\":{:?},\"data\":\"{}\",\"extra_lights\":\"{}\",\"lights\":{},\"mixes\":{},\"pixels\":{},\"steps\":{step},\"batch\":{},\"lr\":{},\"lr_decay\":{},\"seed\":{},\"loss\":\"{}\",\"final_loss\":{},\"channel_gains\":{},\"pixel_encoder\":{},\"tail_lr_scale\":{},\"val_rel_error\":{}}}\n",
-        s.encoder.display(),
-        f.encoder_fnv1a,
-        s.init.map_or("he".into(), |p| p.display().to_string()),
-        hs.hidden,
-        s.data.display(),
-        s.extra_lights
+    let train = f.train;
+    manifest_text(&HeadManifest {
+        encoder: s.encoder.display().to_string(),
+        encoder_fnv1a: format!("{:016x}", f.encoder_fnv1a),
+        init: s.init.map_or("he".into(), |p| p.display().to_string()),
+        hidden: &f.hs.hidden,
+        data: s.data.display().to_string(),
+        extra_lights: s
+            .extra_lights
             .iter()
             .map(|p| p.display().to_string())
             .collect::<Vec<_>>()
             .join(","),
-        train.n_lights - train.mixes.len(),
-        train.mixes.len(),
-        train.n_pixels,
-        o.batch,
-        o.lr,
-        o.lr_decay,
-        o.seed,
-        s.loss.name(),
-        json_num(last_loss),
-        gains.map_or("null".into(), |g| format!(
-            "[{}]",
-            g.iter().map(|&v| json_num(v)).collect::<Vec<_>>().join(",")
-        )),
-        s.pixel_encoder
-            .map_or("null".into(), |p| json_string(&p.display().to_string())),
-        s.tail_lr_scale.map_or("null".into(), json_num),
-        json_num(val_last)
-    )
+        lights: train.n_lights - train.mixes.len(),
+        mixes: train.mixes.len(),
+        pixels: train.n_pixels,
+        steps: f.step,
+        batch: o.batch,
+        lr: o.lr,
+        lr_decay: o.lr_decay,
+        seed: o.seed,
+        loss: s.loss.name(),
+        final_loss: f.last_loss,
+        channel_gains: f.gains,
+        pixel_encoder: s.pixel_encoder.map(|p| p.display().to_string()),
+        tail_lr_scale: s.tail_lr_scale,
+        val_rel_error: f.val_last,
+    })
 }
 
 /// The head a stage starts from: `s.init` (a joint stage's head, without
@@ -800,15 +821,18 @@ pub fn rotation_stage(
         .find(|p| p.val_dpi.is_finite())
         .map_or(f32::NAN, |p| p.val_dpi);
     let mp = out.join("rotation-manifest.json");
-    std::fs::write(
-        &mp,
-        format!(
-            "{{\"encoder\":\"{}\",\"steps\":{step},\"val_latent_l1\":{}}}\n",
-            encoder.display(),
-            json_num(val)
-        ),
-    )
-    .map_err(Error::io(&mp))?;
+    #[derive(serde::Serialize)]
+    struct RotationManifest {
+        encoder: String,
+        steps: usize,
+        val_latent_l1: f32,
+    }
+    let manifest = RotationManifest {
+        encoder: encoder.display().to_string(),
+        steps: step,
+        val_latent_l1: val,
+    };
+    std::fs::write(&mp, manifest_text(&manifest)).map_err(Error::io(&mp))?;
     Ok(StageReport {
         step,
         loss: log.last().map_or(f32::NAN, |p| p.loss),
@@ -1060,26 +1084,28 @@ pub fn evaluate_run(
     Ok(t)
 }
 
-/// `s` as a JSON string literal: quotes, backslashes and control
-/// characters escaped, every other character as it is (Rust's `{:?}`
-/// writes `\u{..}` escapes that JSON readers reject, for combining marks
-/// among others).
-fn json_string(s: &str) -> String {
-    let mut o = String::with_capacity(s.len() + 2);
-    o.push('"');
-    for c in s.chars() {
-        match c {
-            '"' => o.push_str("\\\""),
-            '\\' => o.push_str("\\\\"),
-            '\n' => o.push_str("\\n"),
-            '\t' => o.push_str("\\t"),
-            '\r' => o.push_str("\\r"),
-            c if (c as u32) < 0x20 => o.push_str(&format!("\\u{:04x}", c as u32)),
-            c => o.push(c),
-        }
-    }
-    o.push('"');
-    o
+/// A shipped folder's `manifest.json`: the run's and the heads' manifests
+/// as they were written, the data's identity, the regression sets' errors
+/// and the evaluation table.
+#[derive(serde::Serialize)]
+struct ShipManifest<'a> {
+    run: Box<serde_json::value::RawValue>,
+    heads: std::collections::BTreeMap<&'static str, Box<serde_json::value::RawValue>>,
+    data_manifest_fnv1a: String,
+    regression_dpi_rel_error: f32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    regression_tpi_rel_error: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    regression_rotation_latent_l1: Option<f32>,
+    eval: &'a str,
+}
+
+/// A manifest's text as JSON kept verbatim, or an error naming its file.
+fn raw_json(text: &str, path: &Path) -> Result<Box<serde_json::value::RawValue>> {
+    serde_json::value::RawValue::from_string(text.trim().to_string()).map_err(|e| Error::BadFile {
+        path: path.to_path_buf(),
+        why: format!("not JSON: {e}"),
+    })
 }
 
 /// What [`ship`] copied.
@@ -1109,15 +1135,16 @@ pub fn ship(
     let rm = run.join("manifest.json");
     let run_manifest = std::fs::read_to_string(&rm).map_err(Error::io(&rm))?;
     // The training data's manifest, named by the run's manifest ("data":"DIR").
-    let data_dir = run_manifest
-        .split("\"data\":\"")
-        .nth(1)
-        .and_then(|r| r.split('"').next())
-        .ok_or_else(|| Error::BadFile {
-            path: rm.clone(),
-            why: "names no training data (\"data\":\"DIR\")".into(),
-        })?;
-    let dm = Path::new(data_dir).join("manifest.json");
+    #[derive(serde::Deserialize)]
+    struct RunData {
+        data: String,
+    }
+    let run_data: RunData = serde_json::from_str(&run_manifest).map_err(|e| Error::BadFile {
+        path: rm.clone(),
+        why: format!("names no training data (\"data\":\"DIR\"): {e}"),
+    })?;
+    let run_json = raw_json(&run_manifest, &rm)?;
+    let dm = Path::new(&run_data.data).join("manifest.json");
     let data_manifest = std::fs::read(&dm).map_err(Error::io(&dm))?;
     let spec = &m.dpi.spec;
     let dev = Device::Cpu;
@@ -1126,7 +1153,7 @@ pub fn ship(
     let pixels = m.pixel_encoder.as_ref().map(|(e, _)| e);
     let reg = validate_with(&m.dpi, pixels, &rl, &[&rt[..]], &dev).map_err(tr("regression set"))?;
     // The TPI and rotation guards, when those heads ship.
-    let mut extra = String::new();
+    let (mut reg_tpi, mut reg_rotation) = (None, None);
     if let Some(net) = &m.tpi {
         let [tl, tv, tb] = super::data::regression_tpi_set(ctx, spec.encoder.map_size, norm)?;
         let mt = ProductModel {
@@ -1138,11 +1165,11 @@ pub fn ship(
         };
         let e = validate_with(&mt, pixels, &tl, &[&tv[..], &tb[..]], &dev)
             .map_err(tr("TPI regression set"))?;
-        extra += &format!(",\"regression_tpi_rel_error\":{e}");
+        reg_tpi = Some(e);
     }
     if let Some(net) = &m.rotation {
         let e = rotation_error(&m.dpi.encoder, net, &rl).map_err(tr("rotation regression set"))?;
-        extra += &format!(",\"regression_rotation_latent_l1\":{e}");
+        reg_rotation = Some(e);
     }
     std::fs::create_dir_all(dir.join("fp32")).map_err(Error::io(dir))?;
     let mut files = vec![
@@ -1163,7 +1190,7 @@ pub fn ship(
         std::fs::copy(src, &tmp).map_err(Error::io(src))?;
         std::fs::rename(&tmp, dst).map_err(Error::io(dst))
     };
-    let mut heads_json = Vec::new();
+    let mut heads_json = std::collections::BTreeMap::new();
     for (src, name) in &files {
         copy(src, &dir.join(format!("{name}.safetensors")))?;
         // The fp32 master beside it, when the stage wrote one; else from
@@ -1180,16 +1207,18 @@ pub fn ship(
         // The second stage's manifest, when the file came from one.
         let hm = src.with_file_name(format!("{name}-manifest.json"));
         if let Ok(j) = std::fs::read_to_string(&hm) {
-            heads_json.push(format!("\"{name}\":{}", j.trim()));
+            heads_json.insert(*name, raw_json(&j, &hm)?);
         }
     }
-    let manifest = format!(
-        "{{\"run\":{},\"heads\":{{{}}},\"data_manifest_fnv1a\":\"{:016x}\",\"regression_dpi_rel_error\":{reg}{extra},\"eval\":{}}}\n",
-        run_manifest.trim(),
-        heads_json.join(","),
-        fnv1a_of(&data_manifest),
-        json_string(table)
-    );
+    let manifest = manifest_text(&ShipManifest {
+        run: run_json,
+        heads: heads_json,
+        data_manifest_fnv1a: format!("{:016x}", fnv1a_of(&data_manifest)),
+        regression_dpi_rel_error: reg,
+        regression_tpi_rel_error: reg_tpi,
+        regression_rotation_latent_l1: reg_rotation,
+        eval: table,
+    });
     let mp = dir.join("manifest.json");
     let tmp = mp.with_extension("tmp");
     std::fs::write(&tmp, manifest).map_err(Error::io(&tmp))?;
@@ -1255,20 +1284,5 @@ pub fn master_from_checkpoint(spec: &NetSpec, src: &Path, name: &str, dst: &Path
         "decoder" => t.decoder.export().save(dst, name, &spec.decoder, f32),
         "dpi" => t.net.export().save(dst, name, &spec.dpi, f32),
         _ => Ok(()),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::json_string;
-
-    /// JSON's escapes for what needs one; every other character, combining
-    /// marks and non-Latin letters included, passes through unescaped.
-    #[test]
-    fn json_string_escapes_only_what_json_needs() {
-        assert_eq!(
-            json_string("a \"q\" \\ b\n\tc\u{1}f\u{303} ° −"),
-            "\"a \\\"q\\\" \\\\ b\\n\\tc\\u0001f\u{303} ° −\""
-        );
     }
 }
