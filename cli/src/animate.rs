@@ -45,7 +45,6 @@ pub fn animate(
     requested: Option<Precision>,
     a: AnimateArgs,
 ) -> anyhow::Result<()> {
-    use nbf_cli::lab::bench::stability;
     use nbf_cli::lab::plot;
     let t0 = Instant::now();
     if a.frames < 2 {
@@ -102,83 +101,162 @@ pub fn animate(
     );
     let lc = LightCoefficients::new(&light, &b, fit);
     // Per method: its frames (per valid pixel), per-frame ms.
-    let mut runs: Vec<(String, Vec<shading::PixelValues>, Vec<f64>)> = Vec::new();
+    let mut runs: Vec<MethodRun> = Vec::new();
     if want("neural") {
         let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
         print_precompute(&nv);
         same_pixels(&v.index, &nv.lat.index)?;
         let mut r = shading::NeuralShading::new(&ctx, &models, &nv.lat, p)?;
         r.set_light(&ctx, &light)?;
-        let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
-        r.frame(&ctx, r6(1.0))?; // warm-up: pipelines compile on first use
-        let (mut fr, mut ms, mut stages) = (Vec::new(), Vec::new(), Vec::new());
-        for &d in &degs {
-            // The rotation net every frame, frame 0 (identity) included: the
-            // light moves every frame, and skipping the net at 0° would make
-            // a jump of the net's own error between frames 0 and 1.
-            let (rgb, t) = r.frame(&ctx, r6(d))?;
-            fr.push(rgb);
-            ms.push(t.rotation + t.light_term + t.per_pixel);
-            stages.push([t.rotation, t.light_term, t.per_pixel]);
-        }
-        let med = |k: usize| {
-            let mut v: Vec<f64> = stages.iter().map(|s| s[k]).collect();
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        println!(
-            "  neural per frame, median (device): rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms",
-            med(0),
-            med(1),
-            med(2)
-        );
-        runs.push(("neural".into(), fr, ms));
+        runs.push(neural_frames(&ctx, &mut r, &degs)?);
     }
     for basis in Basis::EQUAL_STORAGE {
-        if !want(basis.name()) {
-            continue;
+        if want(basis.name()) {
+            runs.push(basis_frames(&ctx, basis, (&v, &lc), (&degs, &rotated), p)?);
         }
-        let (mut fr, mut ms) = (Vec::new(), Vec::new());
-        for (k, &d) in degs.iter().enumerate() {
-            // Each basis by its own rule (the wavelets project the rotated
-            // map again, every frame).
-            let lr = lc.rotated(Some((&light_rotation(d), &rotated[k])));
-            let f = basis.frame(&ctx, &v, &lr, p)?;
-            fr.push(f.rgb);
-            ms.push(f.ms);
-        }
-        runs.push((basis.name().into(), fr, ms));
     }
     runs.push(("gt".into(), v.gt.clone(), vec![f64::NAN; f_n]));
-    // Frames: one exposure for the whole animation (the GT's first frame).
-    let e = output::auto_exposure(&cmp::frame_image(&v, &v.gt[0]));
+    let tonemap_ms = write_frames(&a.out, &runs, &v)?;
+    let (csv, series) = stability_report(&runs, &v, f_n);
+    let title = format!(
+        "frame-to-frame change per method, {} frames on {}",
+        f_n,
+        ctx.caps().device_name
+    );
+    let chart = plot::chart(
+        &series,
+        &plot::Axes {
+            title: &title,
+            x_label: "frame",
+            y_label: "mean |frame t - frame t-1| / mean of the ground truth",
+            log_x: false,
+            log_y: true,
+        },
+    )?;
+    let fig = a.out.join("stability.png");
+    output::write_rgb8_png(&fig, &chart)?;
+    let csv_path = a.out.join("stability.csv");
+    output::write_text(&csv_path, &csv)?;
+    println!(
+        "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
+        f_n * runs.len()
+    );
+    println!(
+        "wrote {}/{{{}}}/frame_*.png, {}, {} in {:.1} s",
+        a.out.display(),
+        runs.iter()
+            .map(|r| r.0.as_str())
+            .collect::<Vec<_>>()
+            .join(","),
+        fig.display(),
+        csv_path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+/// One method's animation: its name, its frames (per valid pixel) and
+/// each frame's time in ms.
+type MethodRun = (String, Vec<shading::PixelValues>, Vec<f64>);
+
+/// The neural frames: the rotation net every frame, frame 0 (identity)
+/// included (the light moves every frame, and skipping the net at 0° would
+/// make a jump of the net's own error between frames 0 and 1); prints the
+/// median stage times.
+fn neural_frames(
+    ctx: &nbf::vk::Context,
+    r: &mut shading::NeuralShading,
+    degs: &[f32],
+) -> anyhow::Result<MethodRun> {
+    let r6 = |d: f32| Some(nbf::sphere::rotation::to_r6(&light_rotation(d)));
+    r.frame(ctx, r6(1.0))?; // warm-up: pipelines compile on first use
+    let (mut fr, mut ms, mut stages) = (Vec::new(), Vec::new(), Vec::new());
+    for &d in degs {
+        let (rgb, t) = r.frame(ctx, r6(d))?;
+        fr.push(rgb);
+        ms.push(t.rotation + t.light_term + t.per_pixel);
+        stages.push([t.rotation, t.light_term, t.per_pixel]);
+    }
+    let med = |k: usize| {
+        let mut v: Vec<f64> = stages.iter().map(|s| s[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "  neural per frame, median (device): rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms",
+        med(0),
+        med(1),
+        med(2)
+    );
+    Ok(("neural".into(), fr, ms))
+}
+
+/// A basis's frames, each by its own rule (the wavelets project the
+/// rotated map again, every frame).
+fn basis_frames(
+    ctx: &nbf::vk::Context,
+    basis: Basis,
+    (v, lc): (&nbf::render::methods::ViewCoefficients, &LightCoefficients),
+    (degs, rotated): (&[f32], &[SphericalMap]),
+    p: Precision,
+) -> anyhow::Result<MethodRun> {
+    let (mut fr, mut ms) = (Vec::new(), Vec::new());
+    for (k, &d) in degs.iter().enumerate() {
+        let lr = lc.rotated(Some((&light_rotation(d), &rotated[k])));
+        let f = basis.frame(ctx, v, &lr, p)?;
+        fr.push(f.rgb);
+        ms.push(f.ms);
+    }
+    Ok((basis.name().into(), fr, ms))
+}
+
+/// Every method's frames as PNGs in OUT/METHOD/, with one exposure for the
+/// whole animation (the ground truth's first frame); the ms spent
+/// tonemapping.
+fn write_frames(
+    out: &std::path::Path,
+    runs: &[MethodRun],
+    v: &nbf::render::methods::ViewCoefficients,
+) -> anyhow::Result<f64> {
+    let e = output::auto_exposure(&cmp::frame_image(v, &v.gt[0]));
     let mut tonemap_ms = 0.0;
-    for (m, fr, _) in &runs {
-        let dir = a.out.join(m);
+    for (m, fr, _) in runs {
+        let dir = out.join(m);
         create_dir(&dir)?;
         for (k, rgb) in fr.iter().enumerate() {
             let tt = Instant::now();
-            let img = output::to_rgb8(&cmp::frame_image(&v, rgb), e);
+            let img = output::to_rgb8(&cmp::frame_image(v, rgb), e);
             tonemap_ms += tt.elapsed().as_secs_f64() * 1e3;
             output::write_rgb8_png(&dir.join(format!("frame_{k:03}.png")), &img)?;
         }
     }
-    // Stability table and figure.
+    Ok(tonemap_ms)
+}
+
+/// Prints the stability table; the csv (a row per method and frame) and
+/// the chart's series (frame-to-frame change per method).
+fn stability_report(
+    runs: &[MethodRun],
+    v: &nbf::render::methods::ViewCoefficients,
+    f_n: usize,
+) -> (String, Vec<nbf_cli::lab::plot::Series>) {
+    use nbf_cli::lab::bench::stability;
+    use nbf_cli::lab::plot;
     println!(
         "\n| method | mean DSSIM | mean frame-to-frame change | GT's | temporal error | median ms/frame |"
     );
     println!("|---|---|---|---|---|---|");
     let mut series = Vec::new();
     let mut csv = String::from("method,frame,change,gt_change,dssim,ms\n");
-    for (m, fr, ms) in &runs {
+    for (m, fr, ms) in runs {
         let st = stability(fr, &v.gt);
         let dssim: Vec<f64> = fr
             .iter()
             .zip(&v.gt)
             .map(|(x, g)| {
-                let gi = cmp::frame_image(&v, g);
+                let gi = cmp::frame_image(v, g);
                 let ge = output::auto_exposure(&gi);
-                cmp::score(&cmp::frame_image(&v, x), &gi, ge).dssim
+                cmp::score(&cmp::frame_image(v, x), &gi, ge).dssim
             })
             .collect();
         let mut sorted: Vec<f64> = ms.iter().copied().filter(|x| x.is_finite()).collect();
@@ -221,39 +299,5 @@ pub fn animate(
                 .collect(),
         });
     }
-    let title = format!(
-        "frame-to-frame change per method, {} frames on {}",
-        f_n,
-        ctx.caps().device_name
-    );
-    let chart = plot::chart(
-        &series,
-        &plot::Axes {
-            title: &title,
-            x_label: "frame",
-            y_label: "mean |frame t - frame t-1| / mean of the ground truth",
-            log_x: false,
-            log_y: true,
-        },
-    )?;
-    let fig = a.out.join("stability.png");
-    output::write_rgb8_png(&fig, &chart)?;
-    let csv_path = a.out.join("stability.csv");
-    output::write_text(&csv_path, &csv)?;
-    println!(
-        "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
-        f_n * runs.len()
-    );
-    println!(
-        "wrote {}/{{{}}}/frame_*.png, {}, {} in {:.1} s",
-        a.out.display(),
-        runs.iter()
-            .map(|r| r.0.as_str())
-            .collect::<Vec<_>>()
-            .join(","),
-        fig.display(),
-        csv_path.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_validation(&ctx)
+    (csv, series)
 }

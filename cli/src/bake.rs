@@ -111,6 +111,49 @@ pub fn bake(
             })
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let o = bake_options(&a, app, p)?;
+    println!(
+        "nbf bake: {} under {} at {w}x{h}, {} head, {} of the pixels x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
+        scene.name,
+        a.envs.join(", "),
+        app.name().to_uppercase(),
+        a.fraction,
+        a.rotations,
+        a.held_out_rotations,
+        o.budget_s / 60.0,
+        a.steps.map_or(String::new(), |s| format!(" or {s} steps")),
+        a.out.display()
+    );
+    let mut bar = BakeBar::new(a.common.quiet, &a.out)?;
+    let report = nbf_train::bake::bake(&ctx, &scene, &models, &lights, &o, |pr| bar.show(pr));
+    drop(bar);
+    let r = report?;
+    warn_precompute(&r.precompute);
+    println!(
+        "  {} valid pixels, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
+        r.valid_pixels,
+        r.train_pixels,
+        r.held_out_pixels,
+        r.steps,
+        r.targets_s,
+        r.train_s,
+        if r.resumed { " (resumed)" } else { "" }
+    );
+    println!("  relative error before: {}", errors_line(&r.before));
+    println!("  relative error after:  {}", errors_line(&r.after));
+    println!(
+        "wrote the baked weights and {} into {} in {:.1} s; use them with --weights {}",
+        nbf::render::baked::MANIFEST,
+        r.out.display(),
+        t0.elapsed().as_secs_f64(),
+        r.out.display()
+    );
+    check_validation(&ctx)
+}
+
+/// The bake's options from the command line (`p`: the render's precision).
+fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<BakeOptions> {
+    let Res { w, h } = a.res;
     let mut o = BakeOptions::new(app, &a.out);
     o.width = w;
     o.height = h;
@@ -139,104 +182,100 @@ pub fn bake(
         .weights
         .as_ref()
         .map_or("shipped".into(), |d| d.display().to_string());
-    println!(
-        "nbf bake: {} under {} at {w}x{h}, {} head, {} of the pixels x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
-        scene.name,
-        a.envs.join(", "),
-        app.name().to_uppercase(),
-        a.fraction,
-        a.rotations,
-        a.held_out_rotations,
-        o.budget_s / 60.0,
-        a.steps.map_or(String::new(), |s| format!(" or {s} steps")),
-        a.out.display()
-    );
-    let bar = if a.common.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(1)
-    };
-    let target_style = indicatif::ProgressStyle::with_template(
-        "{spinner} targets [{bar:30}] {pos}/{len} pixels ETA {eta}",
-    )?
-    .progress_chars("=> ");
-    let train_style =
-        indicatif::ProgressStyle::with_template("{spinner} bake [{bar:30}] {msg} ETA {eta}")?
-            .progress_chars("=> ");
-    let mut stage = 0;
-    let mut last_val = f32::NAN;
-    let mut latents_bar = Some(crate::progress::PrecomputeBar::new(a.common.quiet));
-    let report = nbf_train::bake::bake(&ctx, &scene, &models, &lights, &o, |pr| match pr {
-        Progress::Latents { done, all, rays } => {
-            if let Some(b) = latents_bar.as_mut() {
-                b.update(*done, *all, *rays);
+    Ok(o)
+}
+
+/// The bake's progress: the precompute's bar while the view's latents are
+/// traced, then one bar for the targets and one for the training steps.
+struct BakeBar {
+    bar: indicatif::ProgressBar,
+    target_style: indicatif::ProgressStyle,
+    train_style: indicatif::ProgressStyle,
+    stage: u8,
+    last_val: f32,
+    latents: Option<crate::progress::PrecomputeBar>,
+    out: PathBuf,
+}
+
+impl BakeBar {
+    fn new(quiet: bool, out: &std::path::Path) -> anyhow::Result<BakeBar> {
+        let bar = if quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(1)
+        };
+        let style = |t: &str| -> anyhow::Result<indicatif::ProgressStyle> {
+            Ok(indicatif::ProgressStyle::with_template(t)?.progress_chars("=> "))
+        };
+        Ok(BakeBar {
+            bar,
+            target_style: style("{spinner} targets [{bar:30}] {pos}/{len} pixels ETA {eta}")?,
+            train_style: style("{spinner} bake [{bar:30}] {msg} ETA {eta}")?,
+            stage: 0,
+            last_val: f32::NAN,
+            latents: Some(crate::progress::PrecomputeBar::new(quiet)),
+            out: out.to_path_buf(),
+        })
+    }
+
+    fn show(&mut self, pr: &Progress) {
+        let bar = &self.bar;
+        match pr {
+            Progress::Latents { done, all, rays } => {
+                if let Some(b) = self.latents.as_mut() {
+                    b.update(*done, *all, *rays);
+                }
+            }
+            Progress::Targets { done, all } => {
+                self.latents = None;
+                if self.stage != 1 {
+                    self.stage = 1;
+                    bar.set_style(self.target_style.clone());
+                    bar.set_length(*all as u64);
+                    bar.reset_eta();
+                }
+                bar.set_position(*done as u64);
+            }
+            Progress::Resumed { step, spent_s } => {
+                bar.println(format!(
+                    "resuming the bake in {} at step {step} ({spent_s:.0} s spent)",
+                    self.out.display()
+                ));
+            }
+            Progress::Step {
+                step,
+                max_steps,
+                spent_s,
+                budget_s,
+                loss,
+                val,
+            } => {
+                self.latents = None;
+                if self.stage != 2 {
+                    self.stage = 2;
+                    bar.set_style(self.train_style.clone());
+                    bar.reset_eta();
+                    bar.set_length(1000);
+                }
+                // Progress is whichever of the budget and the step limit binds first.
+                let f = (spent_s / budget_s)
+                    .max(max_steps.map_or(0.0, |m| *step as f64 / m.max(1) as f64))
+                    .min(1.0);
+                bar.set_position((f * 1000.0) as u64);
+                if val.is_finite() {
+                    self.last_val = *val;
+                }
+                bar.set_message(format!(
+                    "step {step}, loss {loss:.4}, held-out {:.4}, {spent_s:.0}/{budget_s:.0} s",
+                    self.last_val
+                ));
             }
         }
-        Progress::Targets { done, all } => {
-            latents_bar = None;
-            if stage != 1 {
-                stage = 1;
-                bar.set_style(target_style.clone());
-                bar.set_length(*all as u64);
-                bar.reset_eta();
-            }
-            bar.set_position(*done as u64);
-        }
-        Progress::Resumed { step, spent_s } => {
-            bar.println(format!(
-                "resuming the bake in {} at step {step} ({spent_s:.0} s spent)",
-                a.out.display()
-            ));
-        }
-        Progress::Step {
-            step,
-            max_steps,
-            spent_s,
-            budget_s,
-            loss,
-            val,
-        } => {
-            latents_bar = None;
-            if stage != 2 {
-                stage = 2;
-                bar.set_style(train_style.clone());
-                bar.reset_eta();
-                bar.set_length(1000);
-            }
-            // Progress is whichever of the budget and the step limit binds first.
-            let f = (spent_s / budget_s)
-                .max(max_steps.map_or(0.0, |m| *step as f64 / m.max(1) as f64))
-                .min(1.0);
-            bar.set_position((f * 1000.0) as u64);
-            if val.is_finite() {
-                last_val = *val;
-            }
-            bar.set_message(format!(
-                "step {step}, loss {loss:.4}, held-out {last_val:.4}, {spent_s:.0}/{budget_s:.0} s"
-            ));
-        }
-    });
-    bar.finish_and_clear();
-    let r = report?;
-    warn_precompute(&r.precompute);
-    println!(
-        "  {} valid pixels, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
-        r.valid_pixels,
-        r.train_pixels,
-        r.held_out_pixels,
-        r.steps,
-        r.targets_s,
-        r.train_s,
-        if r.resumed { " (resumed)" } else { "" }
-    );
-    println!("  relative error before: {}", errors_line(&r.before));
-    println!("  relative error after:  {}", errors_line(&r.after));
-    println!(
-        "wrote the baked weights and {} into {} in {:.1} s; use them with --weights {}",
-        nbf::render::baked::MANIFEST,
-        r.out.display(),
-        t0.elapsed().as_secs_f64(),
-        r.out.display()
-    );
-    check_validation(&ctx)
+    }
+}
+
+impl Drop for BakeBar {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
 }

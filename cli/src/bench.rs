@@ -79,39 +79,56 @@ pub fn bench(
     a: BenchArgs,
 ) -> anyhow::Result<()> {
     use nbf_cli::lab::bench::{self as bn, BenchRow};
-    use nbf_cli::lab::plot;
     let t0 = Instant::now();
     if a.scales.is_empty() || a.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         anyhow::bail!("--scales: positive storage multipliers, e.g. 1,2,4,8,16,40");
     }
-    let Setup {
-        w,
-        h,
-        ctx,
-        p,
-        models,
-        n,
-    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let setup = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let (w, h, ctx, p, n) = (setup.w, setup.h, &setup.ctx, setup.p, setup.n);
     let lights: Vec<(String, SphericalMap)> = a
         .envs
         .iter()
         .map(|e| Ok((e.clone(), load_light(e, n)?)))
         .collect::<anyhow::Result<_>>()?;
-    let rotations = a.rotations.max(1);
-    let mut precisions = vec![p];
-    if p != Precision::F32 {
-        precisions.push(Precision::F32);
-    }
     println!(
-        "nbf bench: {} scene(s) x {} light(s) x {rotations} rotation(s), {w}x{h}, storage x{:?} of 64 per channel, on {} ({p:?}, MLP kernel {})",
+        "nbf bench: {} scene(s) x {} light(s) x {} rotation(s), {w}x{h}, storage x{:?} of 64 per channel, on {} ({p:?}, MLP kernel {})",
         a.scenes.len(),
         lights.len(),
+        a.rotations.max(1),
         a.scales,
         ctx.caps().device_name,
         ctx.caps().mlp_variant.name()
     );
-    let fit = SgFit::default();
-    // One application per sweep: its table and plot compare like with like.
+    let mut rows: Vec<BenchRow> = Vec::new();
+    for (scene, app) in bench_scenes(&a)? {
+        rows.extend(sweep_scene(&a, &setup, &lights, &scene, app)?);
+    }
+    let mut csv = format!("{}\n", bn::CSV_HEADER);
+    for r in &rows {
+        csv += &r.csv();
+        csv.push('\n');
+    }
+    let csv_path = a.out.join("bench.csv");
+    output::write_text(&csv_path, &csv)?;
+    let sum = bn::summarize(&rows);
+    let table = bench_table(&sum, p, setup.models.spec.latent / 3);
+    println!("\n{table}");
+    output::write_text(&a.out.join("bench.md"), &table)?;
+    let png = a.out.join("pareto.png");
+    output::write_rgb8_png(&png, &pareto_charts(&sum, &ctx.caps().device_name)?)?;
+    println!(
+        "wrote {}, {}, {} in {:.1} s",
+        csv_path.display(),
+        a.out.join("bench.md").display(),
+        png.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(ctx)
+}
+
+/// The sweep's scenes, all of one application: its table and plot compare
+/// like with like.
+fn bench_scenes(a: &BenchArgs) -> anyhow::Result<Vec<(nbf::scene::Scene, App)>> {
     let mut scenes = Vec::new();
     for spec in &a.scenes {
         scenes.push(a.common.scene(spec)?);
@@ -125,73 +142,97 @@ pub fn bench(
             t.name().to_uppercase()
         );
     }
-    let mut rows: Vec<BenchRow> = Vec::new();
-    for (scene, app) in scenes {
-        let an = app.name();
-        let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
-        println!(
-            "\n{} ({}): SH degrees {:?}, wavelet details {:?}, SG lobes {:?}",
-            scene.name,
-            an.to_uppercase(),
-            b.sh_degrees,
-            b.haar_details,
-            b.sg_lobes
-        );
-        let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
-        print_precompute(&nv);
-        // Every light under every rotation, for the ground truth.
-        let mut variants: Vec<(usize, f32, SphericalMap)> = Vec::new();
-        for (li, (_, l)) in lights.iter().enumerate() {
-            for r in 0..rotations {
-                let deg = 360.0 * r as f32 / rotations as f32;
-                let m = if deg == 0.0 {
-                    l.clone()
-                } else {
-                    l.rotated(&light_rotation(deg), 2)
-                };
-                variants.push((li, deg, m));
-            }
+    Ok(scenes)
+}
+
+/// One scene's rows: its view traced once (the ground truth under every
+/// light and rotation, every basis at every budget), then every method at
+/// every budget.
+fn sweep_scene(
+    a: &BenchArgs,
+    setup: &Setup,
+    lights: &[(String, SphericalMap)],
+    scene: &nbf::scene::Scene,
+    app: App,
+) -> anyhow::Result<Vec<nbf_cli::lab::bench::BenchRow>> {
+    use nbf_cli::lab::bench as bn;
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        models,
+        n,
+    } = setup;
+    let (w, h, p, n) = (*w, *h, *p, *n);
+    let rotations = a.rotations.max(1);
+    let mut precisions = vec![p];
+    if p != Precision::F32 {
+        precisions.push(Precision::F32);
+    }
+    let fit = SgFit::default();
+    let an = app.name();
+    let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
+    println!(
+        "\n{} ({}): SH degrees {:?}, wavelet details {:?}, SG lobes {:?}",
+        scene.name,
+        an.to_uppercase(),
+        b.sh_degrees,
+        b.haar_details,
+        b.sg_lobes
+    );
+    let nv = neural_view(ctx, p, models, scene, app, (w, h), &a.common)?;
+    print_precompute(&nv);
+    // Every light under every rotation, for the ground truth.
+    let mut variants: Vec<(usize, f32, SphericalMap)> = Vec::new();
+    for (li, (_, l)) in lights.iter().enumerate() {
+        for r in 0..rotations {
+            let deg = 360.0 * r as f32 / rotations as f32;
+            let m = if deg == 0.0 {
+                l.clone()
+            } else {
+                l.rotated(&light_rotation(deg), 2)
+            };
+            variants.push((li, deg, m));
         }
-        let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
-        let tc = Instant::now();
-        let v = traced_view(&ctx, &scene, (w, h), app, &refs, &b, fit, &a.common)?;
-        println!(
-            "  traced {} pixels once: GT under {} lights, SH to degree {}, {} wavelet details, SG fits ({:.1} s)",
-            v.pixels(),
-            refs.len(),
-            b.sh_degrees.iter().max().unwrap_or(&0),
-            b.haar_details.iter().max().unwrap_or(&0),
-            tc.elapsed().as_secs_f64()
-        );
-        same_pixels(&v.index, &nv.lat.index)?;
-        let view = bn::SweepView {
-            scene: &scene.name,
-            app,
-            latents: &nv.lat,
-            traced: &v,
-            budgets: &b,
-        };
-        rows.extend(bn::sweep_view(
-            &ctx,
-            &models,
-            &precisions,
-            p,
-            &view,
-            &lights,
-            &variants,
-            fit,
-            |line| println!("{line}"),
-        )?);
     }
-    // CSV, table, Pareto plot.
-    let mut csv = format!("{}\n", bn::CSV_HEADER);
-    for r in &rows {
-        csv += &r.csv();
-        csv.push('\n');
-    }
-    let csv_path = a.out.join("bench.csv");
-    output::write_text(&csv_path, &csv)?;
-    let sum = bn::summarize(&rows);
+    let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
+    let tc = Instant::now();
+    let v = traced_view(ctx, scene, (w, h), app, &refs, &b, fit, &a.common)?;
+    println!(
+        "  traced {} pixels once: GT under {} lights, SH to degree {}, {} wavelet details, SG fits ({:.1} s)",
+        v.pixels(),
+        refs.len(),
+        b.sh_degrees.iter().max().unwrap_or(&0),
+        b.haar_details.iter().max().unwrap_or(&0),
+        tc.elapsed().as_secs_f64()
+    );
+    same_pixels(&v.index, &nv.lat.index)?;
+    let view = bn::SweepView {
+        scene: &scene.name,
+        app,
+        latents: &nv.lat,
+        traced: &v,
+        budgets: &b,
+    };
+    Ok(bn::sweep_view(
+        ctx,
+        models,
+        &precisions,
+        p,
+        &view,
+        lights,
+        &variants,
+        fit,
+        |line| println!("{line}"),
+    )?)
+}
+
+/// The sweep's table (markdown) and the storage each basis needs to match
+/// the neural method at `p` (`per_channel`: the latent's numbers per
+/// channel).
+fn bench_table(sum: &[nbf_cli::lab::bench::Summary], p: Precision, per_channel: usize) -> String {
+    use nbf_cli::lab::bench as bn;
     let neural_ref = sum
         .iter()
         .find(|s| s.method == "neural" && s.config == format!("{p:?}"))
@@ -200,13 +241,13 @@ pub fn bench(
     let mut table = String::from(
         "| method | budget | storage/ch | x neural | mean DSSIM | mean rel. L1 | median ms/frame | timed on | frames |\n|---|---|---|---|---|---|---|---|---|\n",
     );
-    for s in &sum {
+    for s in sum {
         table += &format!(
             "| {} | {} | {} | {:.1} | {:.4} | {:.4} | {:.3} | {} | {} |\n",
             s.method,
             s.config,
             s.storage_floats,
-            s.storage_floats as f64 / (models.spec.latent / 3) as f64,
+            s.storage_floats as f64 / per_channel as f64,
             s.mean_dssim,
             s.mean_rel_l1,
             s.median_ms,
@@ -229,18 +270,23 @@ pub fn bench(
         let max = pts.iter().map(|q| q.0).max().unwrap_or(0);
         let best = pts.iter().map(|q| q.1).fold(f64::MAX, f64::min);
         table += &match bn::storage_to_match(&pts, neural_ref) {
-            Some(st) => format!(
-                "- {m}: {st:.0} numbers ({:.1}x)\n",
-                st / (models.spec.latent / 3) as f64
-            ),
+            Some(st) => format!("- {m}: {st:.0} numbers ({:.1}x)\n", st / per_channel as f64),
             None => format!(
                 "- {m}: not reached up to {max} numbers ({:.1}x; best mean DSSIM {best:.4})\n",
-                max as f64 / (models.spec.latent / 3) as f64
+                max as f64 / per_channel as f64
             ),
         };
     }
-    println!("\n{table}");
-    output::write_text(&a.out.join("bench.md"), &table)?;
+    table
+}
+
+/// Time per frame against error, and storage against error, side by side:
+/// one line per method (per precision for neural), a point per budget.
+fn pareto_charts(
+    sum: &[nbf_cli::lab::bench::Summary],
+    device: &str,
+) -> anyhow::Result<image::RgbImage> {
+    use nbf_cli::lab::{bench as bn, plot};
     let mut series: Vec<plot::Series> = Vec::new();
     let mut storage_series: Vec<plot::Series> = Vec::new();
     for (m, label) in [
@@ -274,7 +320,6 @@ pub fn bench(
             });
         }
     }
-    let device = &ctx.caps().device_name;
     let title1 = format!("time per frame vs error, {device}");
     let title2 = format!(
         "storage vs error ({} frames per point)",
@@ -300,14 +345,5 @@ pub fn bench(
             log_y: true,
         },
     )?;
-    let png = a.out.join("pareto.png");
-    output::write_rgb8_png(&png, &plot::hstack(&[c1, c2]))?;
-    println!(
-        "wrote {}, {}, {} in {:.1} s",
-        csv_path.display(),
-        a.out.join("bench.md").display(),
-        png.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_validation(&ctx)
+    Ok(plot::hstack(&[c1, c2]))
 }

@@ -105,13 +105,51 @@ pub fn stress(
     if p != Precision::F32 {
         precisions.push(Precision::F32);
     }
+    let ctx_m = (&ctx, &models);
+    md += &dynamic_range_table(ctx_m, (&nv.lat, &v), &lights, &precisions)?;
+    if app == App::Dpi {
+        md += &colour_table(ctx_m, (&nv.lat, &v), gt_lights.len() - 1, p)?;
+    }
+    md += &refused_lights(&light, n);
+    md += &special_maps_table(ctx_m, &light, &a.env, p)?;
+    md += &rotation_chains_table(ctx_m, &light)?;
+    println!("\n{md}");
+    let path = a.out.join("stress.md");
+    output::write_text(&path, &md)?;
+    println!(
+        "wrote {} in {:.1} s",
+        path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+/// The engine's context and the networks every table runs.
+type Nets<'a> = (&'a nbf::vk::Context, &'a nbf::nn::models::Models);
+
+/// The view's latents and its traced coefficients and ground truths.
+type View<'a> = (
+    &'a nbf::precompute::Latents,
+    &'a nbf::render::methods::ViewCoefficients,
+);
+
+/// Every method under the scaled and the extreme lights, per precision:
+/// relative L1 against the ground truth, non-finite outputs, saturations.
+fn dynamic_range_table(
+    (ctx, models): Nets,
+    (lat, v): View,
+    lights: &[nbf_cli::lab::stress::StressLight],
+    precisions: &[Precision],
+) -> anyhow::Result<String> {
+    use nbf_cli::lab::stress as st;
+    let mut md = String::new();
     md += &format!(
         "## Dynamic range ({} pixels; relative L1 vs GT, non-finite outputs, fp16 saturations)\n\n| light | precision | neural | sh | wavelet | sg | non-finite | saturated |\n|---|---|---|---|---|---|---|---|\n",
         v.pixels()
     );
-    for &q in &precisions {
-        let rows = st::lights(&ctx, &models, &nv.lat, &v, &lights, q)?;
-        for l in &lights {
+    for &q in precisions {
+        let rows = st::lights(ctx, models, lat, v, lights, q)?;
+        for l in lights {
             let r: Vec<&st::LightRow> = rows.iter().filter(|r| r.light == l.label).collect();
             let get = |m: &str| {
                 r.iter()
@@ -130,27 +168,43 @@ pub fn stress(
             );
         }
     }
-    // Colour: uniform lights of saturated colours (DPI is linear per
-    // channel: a channel the light lacks must stay dark).
-    if app == App::Dpi {
-        let cols = st::check_colours(6, 1);
-        let rows = st::colours(&ctx, &models, &nv.lat, &v, gt_lights.len() - 1, &cols, p)?;
-        md += "\n## Colour (uniform lights; per-channel mean of the frame, neural vs GT)\n\n| light R, G, B | neural R, G, B | GT R, G, B | worst lit channel: relative error | dark channels: error / brightest GT |\n|---|---|---|---|---|\n";
-        for r in &rows {
-            let f = |v: [f64; 3]| format!("{:.3}, {:.3}, {:.3}", v[0], v[1], v[2]);
-            md += &format!(
-                "| {:.2}, {:.2}, {:.2} | {} | {} | {:.3} | {:.3} |\n",
-                r.colour[0],
-                r.colour[1],
-                r.colour[2],
-                f(r.neural),
-                f(r.gt),
-                r.worst_lit_error(),
-                r.dark_leak()
-            );
-        }
+    Ok(md)
+}
+
+/// Uniform lights of saturated colours (DPI is linear per channel: a
+/// channel the light lacks must stay dark); `white` is the view's index of
+/// its white light's ground truth.
+fn colour_table(
+    (ctx, models): Nets,
+    (lat, v): View,
+    white: usize,
+    p: Precision,
+) -> anyhow::Result<String> {
+    use nbf_cli::lab::stress as st;
+    let cols = st::check_colours(6, 1);
+    let rows = st::colours(ctx, models, lat, v, white, &cols, p)?;
+    let mut md = String::from(
+        "\n## Colour (uniform lights; per-channel mean of the frame, neural vs GT)\n\n| light R, G, B | neural R, G, B | GT R, G, B | worst lit channel: relative error | dark channels: error / brightest GT |\n|---|---|---|---|---|\n",
+    );
+    for r in &rows {
+        let f = |v: [f64; 3]| format!("{:.3}, {:.3}, {:.3}", v[0], v[1], v[2]);
+        md += &format!(
+            "| {:.2}, {:.2}, {:.2} | {} | {} | {:.3} | {:.3} |\n",
+            r.colour[0],
+            r.colour[1],
+            r.colour[2],
+            f(r.neural),
+            f(r.gt),
+            r.worst_lit_error(),
+            r.dark_leak()
+        );
     }
-    // Refused inputs.
+    Ok(md)
+}
+
+/// Lights the renderer must refuse, and what it said.
+fn refused_lights(light: &SphericalMap, n: usize) -> String {
+    let mut md = String::new();
     md += "\n## Refused lights\n\n";
     let mut nan = light.clone();
     nan.rgb[5][1] = f32::NAN;
@@ -164,11 +218,23 @@ pub fn stress(
             e.map_or("ACCEPTED (a bug)".to_string(), |e| format!("refused: {e}"))
         );
     }
-    // Special transport maps.
-    let sp = st::special(&ctx, &models, &light, p)?;
+    md
+}
+
+/// The special transport maps (fully occluded, fully open, grazing, a
+/// one-texel opening) under `light` (named `env`).
+fn special_maps_table(
+    (ctx, models): Nets,
+    light: &SphericalMap,
+    env: &str,
+    p: Precision,
+) -> anyhow::Result<String> {
+    use nbf_cli::lab::stress as st;
+    let mut md = String::new();
+    let sp = st::special(ctx, models, light, p)?;
     md += &format!(
         "\n## Special transport maps (DPI under {}; neural on the device in {p:?}, the bases on the CPU)\n\n| map | GT (lum) | neural | sh | wavelet | sg |\n|---|---|---|---|---|---|\n",
-        a.env
+        env
     );
     let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
     for r in &sp {
@@ -183,8 +249,14 @@ pub fn stress(
                 .join(" | ")
         );
     }
-    // Rotation chains.
-    let drift = st::rotation_drift(&ctx, &models, &light, 3.6, &[1, 10, 100])?;
+    Ok(md)
+}
+
+/// Chains of small rotations against one rotation by their sum.
+fn rotation_chains_table((ctx, models): Nets, light: &SphericalMap) -> anyhow::Result<String> {
+    use nbf_cli::lab::stress as st;
+    let mut md = String::new();
+    let drift = st::rotation_drift(ctx, models, light, 3.6, &[1, 10, 100])?;
     md += "\n## Rotation chains (k steps of 3.6 deg about a tilted axis vs one rotation by 3.6k deg)\n\n| k | neural chain vs E(rotated map) | neural once vs E(rotated map) | SH chain vs once (L2) | wavelet: map resampled k times vs once (L2) |\n|---|---|---|---|---|\n";
     for d in &drift {
         md += &format!(
@@ -192,13 +264,5 @@ pub fn stress(
             d.steps, d.neural_chain, d.neural_once, d.sh_chain, d.wavelet_chain
         );
     }
-    println!("\n{md}");
-    let path = a.out.join("stress.md");
-    output::write_text(&path, &md)?;
-    println!(
-        "wrote {} in {:.1} s",
-        path.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_validation(&ctx)
+    Ok(md)
 }
