@@ -69,12 +69,7 @@ impl Rows {
         cols: usize,
         precision: Precision,
     ) -> Result<Rows> {
-        if data.len() != n * cols {
-            return Err(Error::arg(
-                name,
-                format!("{} values given for {n} rows of {cols}", data.len()),
-            ));
-        }
+        check_values(name, data, (n, cols), |v: &f32| v.is_finite())?;
         let rows = Rows::new(ctx, name, n, cols, precision)?;
         rows.write(ctx, data)?;
         Ok(rows)
@@ -85,28 +80,9 @@ impl Rows {
     /// beyond fp16's ±65504 are clamped for fp16 storage, and their number is
     /// returned (0 for fp32 storage).
     pub fn write(&self, ctx: &Context, data: &[f32]) -> Result<usize> {
-        if data.len() != self.n * self.cols {
-            return Err(Error::arg(
-                self.buffer.name(),
-                format!(
-                    "{} values given for {} rows of {}",
-                    data.len(),
-                    self.n,
-                    self.cols
-                ),
-            ));
-        }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(Error::arg(
-                self.buffer.name(),
-                format!(
-                    "value {} at row {} column {} is not finite",
-                    data[i],
-                    i / self.cols,
-                    i % self.cols
-                ),
-            ));
-        }
+        check_values(self.buffer.name(), data, (self.n, self.cols), |v: &f32| {
+            v.is_finite()
+        })?;
         let s = self.stride;
         match self.precision {
             Precision::F32 => {
@@ -146,23 +122,7 @@ impl Rows {
         cols: usize,
         precision: Precision,
     ) -> Result<Rows> {
-        if data.len() != n * cols {
-            return Err(Error::arg(
-                name,
-                format!("{} values given for {n} rows of {cols}", data.len()),
-            ));
-        }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(Error::arg(
-                name,
-                format!(
-                    "value {} at row {} column {} is not finite",
-                    data[i],
-                    i / cols,
-                    i % cols
-                ),
-            ));
-        }
+        check_values(name, data, (n, cols), |v: &half::f16| v.is_finite())?;
         let rows = Rows::new(ctx, name, n, cols, precision)?;
         let s = rows.stride;
         match precision {
@@ -307,5 +267,33 @@ impl Rows {
             ],
             x.n,
         )
+    }
+}
+
+/// Refuses `data` unless it holds `n` rows of `cols` values, all finite
+/// (the error names `name` and, for a value, its row and column).
+fn check_values<T: std::fmt::Display>(
+    name: &str,
+    data: &[T],
+    (n, cols): (usize, usize),
+    finite: impl Fn(&T) -> bool,
+) -> Result<()> {
+    if data.len() != n * cols {
+        return Err(Error::arg(
+            name,
+            format!("{} values given for {n} rows of {cols}", data.len()),
+        ));
+    }
+    match data.iter().position(|v| !finite(v)) {
+        None => Ok(()),
+        Some(i) => Err(Error::arg(
+            name,
+            format!(
+                "value {} at row {} column {} is not finite",
+                data[i],
+                i / cols,
+                i % cols
+            ),
+        )),
     }
 }

@@ -510,23 +510,8 @@ impl DenseConvNet {
                 let rows = bsz * out * out;
                 let patches = &mut self.patches[i];
                 patches.resize(rows * kc, 0.0);
-                let index = &plan.index;
-                let (cin, hh) = (l.cin, h * h);
-                patches
-                    .par_chunks_mut(out * out * kc)
-                    .enumerate()
-                    .for_each(|(b, pm)| {
-                        let xm = &x_in[b * hh * cin..][..hh * cin];
-                        for (row, idx) in pm.chunks_mut(kc).zip(index.chunks(taps)) {
-                            for (dst, &t) in row.chunks_mut(cin).zip(idx) {
-                                if t == OUTSIDE {
-                                    dst.fill(0.0);
-                                } else {
-                                    copy_small(dst, &xm[t as usize * cin..][..cin]);
-                                }
-                            }
-                        }
-                    });
+                let shape = (taps, l.cin, out * out, h * h);
+                gather_taps(patches, x_in, &plan.index, shape);
                 unsafe {
                     // SAFETY: patches rows × kc, mat kc × cout, y rows × cout.
                     product(
@@ -826,6 +811,33 @@ fn column_sums(m: &[f32], cols: usize) -> Vec<f32> {
     sums
 }
 
+/// Per map, each of its `rows` rows of `taps` taps: the `width` values of
+/// the source map's texel at each tap (zeros outside the map); a source
+/// map has `texels` texels. A convolution's patches, and a transposed
+/// convolution's per-tap rows of the output gradient.
+fn gather_taps(
+    dst: &mut [f32],
+    src: &[f32],
+    index: &[u32],
+    (taps, width, rows, texels): (usize, usize, usize, usize),
+) {
+    let kc = taps * width;
+    dst.par_chunks_mut(rows * kc)
+        .enumerate()
+        .for_each(|(b, dm)| {
+            let sm = &src[b * texels * width..][..texels * width];
+            for (row, idx) in dm.chunks_mut(kc).zip(index.chunks(taps)) {
+                for (d, &t) in row.chunks_mut(width).zip(idx) {
+                    if t == OUTSIDE {
+                        d.fill(0.0);
+                    } else {
+                        copy_small(d, &sm[t as usize * width..][..width]);
+                    }
+                }
+            }
+        });
+}
+
 /// One layer's backward buffers: its weight matrix as the product reads
 /// it and that matrix's gradient, the gradient at its output, the
 /// gradient at its input when asked for, and scratch.
@@ -903,23 +915,7 @@ fn transposed_backward(
     let (l, h, out, taps) = (plan.shape, plan.h, plan.out, plan.taps());
     let (cout, kc, rows) = (l.cout, taps * l.cout, bsz * h * h);
     g.cols.resize(rows * kc, 0.0);
-    let index = &plan.index;
-    let d_ref: &[f32] = g.d_out;
-    g.cols
-        .par_chunks_mut(h * h * kc)
-        .enumerate()
-        .for_each(|(b, cm)| {
-            let dm = &d_ref[b * out * out * cout..][..out * out * cout];
-            for (row, idx) in cm.chunks_mut(kc).zip(index.chunks(taps)) {
-                for (dst, &t) in row.chunks_mut(cout).zip(idx) {
-                    if t == OUTSIDE {
-                        dst.fill(0.0);
-                    } else {
-                        copy_small(dst, &dm[t as usize * cout..][..cout]);
-                    }
-                }
-            }
-        });
+    gather_taps(g.cols, g.d_out, &plan.index, (taps, cout, h * h, out * out));
     unsafe {
         // SAFETY: x_in^T cin × rows, cols rows × kc, mg cin × kc.
         product(
