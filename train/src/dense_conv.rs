@@ -417,24 +417,7 @@ impl DenseConvNet {
             .zip(&self.state.params)
             .zip(&mut self.mats)
         {
-            let l = &plan.shape;
-            let (ci_n, co_n, kk) = (l.cin, l.cout, l.kernel);
-            for ci in 0..ci_n {
-                for co in 0..co_n {
-                    for ky in 0..kk {
-                        for kx in 0..kk {
-                            let t = ky * kk + kx;
-                            if l.transposed {
-                                let src = ((ci * co_n + co) * kk + ky) * kk + kx;
-                                mat[ci * (kk * kk * co_n) + t * co_n + co] = w[src];
-                            } else {
-                                let src = ((co * ci_n + ci) * kk + ky) * kk + kx;
-                                mat[(t * ci_n + ci) * co_n + co] = w[src];
-                            }
-                        }
-                    }
-                }
-            }
+            for_each_weight(&plan.shape, |torch, m| mat[m] = w[torch]);
         }
     }
 
@@ -446,24 +429,7 @@ impl DenseConvNet {
             .zip(&mut self.state.grads)
             .zip(&self.mat_grads)
         {
-            let l = &plan.shape;
-            let (ci_n, co_n, kk) = (l.cin, l.cout, l.kernel);
-            for ci in 0..ci_n {
-                for co in 0..co_n {
-                    for ky in 0..kk {
-                        for kx in 0..kk {
-                            let t = ky * kk + kx;
-                            if l.transposed {
-                                let dst = ((ci * co_n + co) * kk + ky) * kk + kx;
-                                gw[dst] = mg[ci * (kk * kk * co_n) + t * co_n + co];
-                            } else {
-                                let dst = ((co * ci_n + ci) * kk + ky) * kk + kx;
-                                gw[dst] = mg[(t * ci_n + ci) * co_n + co];
-                            }
-                        }
-                    }
-                }
-            }
+            for_each_weight(&plan.shape, |torch, m| gw[torch] = mg[m]);
         }
     }
 
@@ -836,6 +802,29 @@ fn gather_taps(
                 }
             }
         });
+}
+
+/// Every weight of a layer as (its index in PyTorch's layout, its index in
+/// the product matrix `mats` holds: conv (K²·Cin) × Cout with rows (ky, kx,
+/// ci); transposed Cin × (K²·Cout) with columns (ky, kx, co)).
+fn for_each_weight(l: &ConvShape, mut f: impl FnMut(usize, usize)) {
+    let (ci_n, co_n, kk) = (l.cin, l.cout, l.kernel);
+    for ci in 0..ci_n {
+        for co in 0..co_n {
+            for ky in 0..kk {
+                for kx in 0..kk {
+                    let t = ky * kk + kx;
+                    if l.transposed {
+                        let torch = ((ci * co_n + co) * kk + ky) * kk + kx;
+                        f(torch, ci * (kk * kk * co_n) + t * co_n + co);
+                    } else {
+                        let torch = ((co * ci_n + ci) * kk + ky) * kk + kx;
+                        f(torch, (t * ci_n + ci) * co_n + co);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// One layer's backward buffers: its weight matrix as the product reads

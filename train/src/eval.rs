@@ -397,11 +397,31 @@ pub fn evaluate(m: &ProductModel, heads: Heads, d: &HeldOut, o: &EvalOptions) ->
     let mut s = String::new();
     reconstruction_table(&mut s, &b, d, &l);
     sun_table(&mut s, m, &b)?;
-    dpi_pairs_table(&mut s, m, heads, &b, d, o, &l)?;
+    let e = Evaluation {
+        m,
+        heads,
+        b: &b,
+        d,
+        o,
+        l: &l,
+    };
+    dpi_pairs_table(&mut s, &e)?;
     shaded_view_table(&mut s, d);
-    tpi_table(&mut s, m, heads, &b, d, o, &l)?;
-    rotation_table(&mut s, m, heads, &b, d, o, &l)?;
+    tpi_table(&mut s, &e)?;
+    rotation_table(&mut s, &e)?;
     Ok(s)
+}
+
+/// What the tables of one evaluation read: the model, its heads, the bases,
+/// the held-out data, the options and the lights' representations.
+#[derive(Clone, Copy)]
+struct Evaluation<'a> {
+    m: &'a ProductModel,
+    heads: Heads<'a>,
+    b: &'a Bases,
+    d: &'a HeldOut<'a>,
+    o: &'a EvalOptions,
+    l: &'a LightReps,
 }
 
 /// The classical bases at equal storage (64 numbers per channel).
@@ -546,15 +566,15 @@ fn sun_table(s: &mut String, m: &ProductModel, b: &Bases) -> Result<()> {
 
 /// DPI on every pair of the first `o.dpi_lights` lights with every
 /// transport map: relative error per method, per channel and its bias.
-fn dpi_pairs_table(
-    s: &mut String,
-    m: &ProductModel,
-    heads: Heads,
-    b: &Bases,
-    d: &HeldOut,
-    o: &EvalOptions,
-    l: &LightReps,
-) -> Result<()> {
+fn dpi_pairs_table(s: &mut String, e: &Evaluation) -> Result<()> {
+    let Evaluation {
+        m,
+        heads,
+        b,
+        d,
+        o,
+        l,
+    } = *e;
     let (sh, haar, sg) = (&b.sh, &b.haar, &b.sg);
     let LightReps {
         zl,
@@ -703,15 +723,15 @@ fn shaded_view_table(s: &mut String, d: &HeldOut) {
 }
 
 /// TPI on triples of a light and a pixel's visibility and BRDF slice.
-fn tpi_table(
-    s: &mut String,
-    m: &ProductModel,
-    heads: Heads,
-    b: &Bases,
-    d: &HeldOut,
-    o: &EvalOptions,
-    l: &LightReps,
-) -> Result<()> {
+fn tpi_table(s: &mut String, e: &Evaluation) -> Result<()> {
+    let Evaluation {
+        m,
+        heads,
+        b,
+        d,
+        o,
+        l,
+    } = *e;
     let (sh, haar, sg) = (&b.sh, &b.haar, &b.sg);
     let LightReps {
         zl,
@@ -780,15 +800,15 @@ fn tpi_table(
 
 /// Rotation of held-out lights: D(R(z, α)) and D(E(rotate(f, α))) against
 /// rotate(f, α), beside the bases' rotations.
-fn rotation_table(
-    s: &mut String,
-    m: &ProductModel,
-    heads: Heads,
-    b: &Bases,
-    d: &HeldOut,
-    o: &EvalOptions,
-    l: &LightReps,
-) -> Result<()> {
+fn rotation_table(s: &mut String, e: &Evaluation) -> Result<()> {
+    let Evaluation {
+        m,
+        heads,
+        b,
+        d,
+        o,
+        l,
+    } = *e;
     let (sh, haar, sg) = (&b.sh, &b.haar, &b.sg);
     let LightReps {
         zl,
