@@ -222,7 +222,7 @@ fn variant_lines(
     }
     let want = reference::mlp(spec, weights, &xs, sub, |v| p.round(v));
     let y = Rows::new(ctx, "y-variant", n, spec.output, p).expect("y");
-    let chosen = ctx.caps().mlp_variant;
+    let chosen = MlpVariant::for_device(ctx.caps());
     let mut rows: Vec<(String, f64, f64)> = Vec::new();
     let mut t_chosen = None;
     for v in MlpVariant::ALL {

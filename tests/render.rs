@@ -463,7 +463,9 @@ fn compare_light_scores_each_method_against_its_own_light() {
         batch: 32,
     };
     let (lat, _) = precompute(&ctx, &scene, &encoder, &popts, |_, _, _| {}).unwrap();
-    let c = compare_light(&ctx, p, &models, &lat, &view, 1, &white, None, fit).unwrap();
+    let mut shading = NeuralShading::new(&ctx, &models, &lat, p).unwrap();
+    let s = &mut shading;
+    let c = compare_light(&ctx, s, &models, &lat, &view, 1, &white, None, fit).unwrap();
     let names: Vec<&str> = c.frames.iter().map(|f| f.frame.method).collect();
     assert_eq!(names, ["neural", "sh", "wavelet", "sg"]);
     assert!(c.gt_mean.iter().all(|&g| g > 0.1), "{:?}", c.gt_mean);
@@ -481,10 +483,12 @@ fn compare_light_scores_each_method_against_its_own_light() {
         );
     }
     // A light the view was not traced under, and another view's pixels.
-    assert!(compare_light(&ctx, p, &models, &lat, &view, 2, &white, None, fit).is_err());
+    assert!(compare_light(&ctx, s, &models, &lat, &view, 2, &white, None, fit).is_err());
     let mut other = lat.clone();
     other.index.pop();
     other.data.truncate(other.index.len() * other.latent);
-    assert!(compare_light(&ctx, p, &models, &other, &view, 1, &white, None, fit).is_err());
+    let mut shading = NeuralShading::new(&ctx, &models, &other, p).unwrap();
+    let s = &mut shading;
+    assert!(compare_light(&ctx, s, &models, &other, &view, 1, &white, None, fit).is_err());
     common::assert_clean(&ctx);
 }

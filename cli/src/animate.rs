@@ -40,11 +40,7 @@ pub struct AnimateArgs {
     pub common: CommonArgs,
 }
 
-pub fn animate(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: AnimateArgs,
-) -> anyhow::Result<()> {
+pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> anyhow::Result<()> {
     use nbf_cli::lab::plot;
     let t0 = Instant::now();
     if a.frames < 2 {
@@ -59,6 +55,7 @@ pub fn animate(
         h,
         ctx,
         p,
+        variant,
         models,
         n,
     } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
@@ -106,7 +103,7 @@ pub fn animate(
         let nv = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
         print_precompute(&nv);
         same_pixels(&v.index, &nv.lat.index)?;
-        let mut r = shading::NeuralShading::new(&ctx, &models, &nv.lat, p)?;
+        let mut r = shading::NeuralShading::with_variant(&ctx, &models, &nv.lat, p, variant)?;
         r.set_light(&ctx, &light)?;
         runs.push(neural_frames(&ctx, &mut r, &degs)?);
     }

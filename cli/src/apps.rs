@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use nbf::kernels::Precision;
+use nbf::kernels::{MlpVariant, Precision};
 use nbf::nn::models::Models;
 use nbf::precompute::{App, Latents, PrecomputeOptions, PrecomputeStats};
 pub use nbf::render::compare::{NeuralFrame, neural_frame};
@@ -114,12 +114,33 @@ impl CommonArgs {
     }
 }
 
+/// The kernels the user asked for (`--precision`, `--mlp-variant`);
+/// `None` takes the device's choice.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Requested {
+    pub precision: Option<Precision>,
+    pub mlp_variant: Option<MlpVariant>,
+}
+
+impl Requested {
+    /// The precision on `ctx`'s device (an error where it cannot run it).
+    pub fn precision(&self, ctx: &Context) -> nbf::Result<Precision> {
+        Precision::select(ctx.caps(), self.precision)
+    }
+    /// The MLP kernel shape on `ctx`'s device (an error where it cannot run it).
+    pub fn mlp_variant(&self, ctx: &Context) -> nbf::Result<MlpVariant> {
+        MlpVariant::select(ctx.caps(), self.mlp_variant)
+    }
+}
+
 /// What every application command sets up first.
 pub(crate) struct Setup {
     pub w: u32,
     pub h: u32,
     pub ctx: Context,
     pub p: Precision,
+    /// The MLP kernel shape asked for or the device's.
+    pub variant: MlpVariant,
     pub models: Models,
     /// The encoder's map resolution (lights are loaded at it).
     pub n: usize,
@@ -132,7 +153,7 @@ impl CommonArgs {
     pub(crate) fn setup(
         &self,
         opts: &ContextOptions,
-        requested: Option<Precision>,
+        requested: Requested,
         res: Res,
         min: u32,
         out: &Path,
@@ -142,7 +163,8 @@ impl CommonArgs {
             anyhow::bail!("--res {res}: DSSIM's 11x11 window needs at least {min}x{min} pixels");
         }
         let ctx = Context::new(opts)?;
-        let p = Precision::select(ctx.caps(), requested)?;
+        let p = requested.precision(&ctx)?;
+        let variant = requested.mlp_variant(&ctx)?;
         let models = self.models()?;
         let n = models.spec.encoder.map_size;
         create_dir(out)?;
@@ -151,6 +173,7 @@ impl CommonArgs {
             h,
             ctx,
             p,
+            variant,
             models,
             n,
         })

@@ -7,7 +7,7 @@ use nbf::vk::{Context, ContextOptions};
 use nbf_train::bake::{BakeErrors, BakeLight, BakeOptions, Progress};
 
 use crate::apps::CommonArgs;
-use crate::apps::{check_validation, load_light, warn_precompute};
+use crate::apps::{Requested, check_validation, load_light, warn_precompute};
 use crate::choices::Res;
 
 /// `nbf bake`.
@@ -88,17 +88,13 @@ fn errors_line(e: &BakeErrors) -> String {
     )
 }
 
-pub fn bake(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: BakeArgs,
-) -> anyhow::Result<()> {
+pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     // The starting weights are given by --weights; the output folder is not them.
     let (scene, app) = a.common.scene(&a.scene)?;
     let Res { w, h } = a.res;
     let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
+    let p = requested.precision(&ctx)?;
     let models = a.common.models()?;
     let n = models.spec.encoder.map_size;
     let lights = a

@@ -73,11 +73,7 @@ fn sweep_budgets(scales: &[f64], app: App, sg_max: usize, tpi_sh_max: usize, n: 
     b
 }
 
-pub fn bench(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: BenchArgs,
-) -> anyhow::Result<()> {
+pub fn bench(opts: &ContextOptions, requested: Requested, a: BenchArgs) -> anyhow::Result<()> {
     use nbf_cli::lab::bench::{self as bn, BenchRow};
     let t0 = Instant::now();
     if a.scales.is_empty() || a.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
@@ -97,7 +93,7 @@ pub fn bench(
         a.rotations.max(1),
         a.scales,
         ctx.caps().device_name,
-        ctx.caps().mlp_variant.name()
+        setup.variant.name()
     );
     let mut rows: Vec<BenchRow> = Vec::new();
     for (scene, app) in bench_scenes(&a)? {
@@ -161,6 +157,7 @@ fn sweep_scene(
         h,
         ctx,
         p,
+        variant,
         models,
         n,
     } = setup;
@@ -214,6 +211,7 @@ fn sweep_scene(
         latents: &nv.lat,
         traced: &v,
         budgets: &b,
+        mlp_variant: *variant,
     };
     Ok(bn::sweep_view(
         ctx,

@@ -2,7 +2,6 @@
 
 use std::time::Instant;
 
-use nbf::kernels::Precision;
 use nbf::metrics::Image;
 use nbf::render::methods::{Budgets, SgFit};
 use nbf::render::{compare as cmp, output};
@@ -35,11 +34,7 @@ pub struct CompareArgs {
     pub common: CommonArgs,
 }
 
-pub fn compare(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: CompareArgs,
-) -> anyhow::Result<()> {
+pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let (scene, app) = a.common.scene(&a.scene)?;
     let Setup {
@@ -47,6 +42,7 @@ pub fn compare(
         h,
         ctx,
         p,
+        variant,
         models,
         n,
     } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
@@ -68,7 +64,7 @@ pub fn compare(
         },
         an.to_uppercase(),
         ctx.caps().device_name,
-        ctx.caps().mlp_variant.name()
+        variant.name()
     );
     let rot = light_rotation(a.rotate);
     let lit = if a.rotate != 0.0 {
@@ -92,7 +88,9 @@ pub fn compare(
         tc.elapsed().as_secs_f64()
     );
     same_pixels(&v.index, &nv.lat.index)?;
-    let c = cmp::compare_light(&ctx, p, &models, &nv.lat, &v, 0, &light, turn, fit)?;
+    let mut shading = nbf::NeuralShading::with_variant(&ctx, &models, &nv.lat, p, variant)?;
+    let s = &mut shading;
+    let c = cmp::compare_light(&ctx, s, &models, &nv.lat, &v, 0, &light, turn, fit)?;
     print_neural_stages(&c.neural, nv.lat.index.len(), turn.is_some(), app);
     let (gt, e, g_mean) = (&c.gt, c.exposure, c.gt_mean);
     let wq = csv_field(&weights);

@@ -1,13 +1,13 @@
 //! `nbf info`: the devices, the chosen one's capabilities and limits, and
 //! the kernel variants it uses.
 
-use nbf::kernels::Precision;
+use crate::apps::Requested;
 use nbf::kernels::dense::{Activation, Dense, DenseShape};
 use nbf::kernels::mlp::{FusedMlp, MlpVariant};
 use nbf::nn::{MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions};
 
-pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Result<()> {
+pub fn info(opts: &ContextOptions, requested: Requested) -> anyhow::Result<()> {
     println!("Vulkan devices:");
     for d in Context::list_devices()? {
         println!("  {d}");
@@ -62,7 +62,8 @@ pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Resu
         "  maxPushConstantsSize:      {} B",
         l.max_push_constants_size
     );
-    let p = Precision::select(c, requested)?;
+    let p = requested.precision(&ctx)?;
+    let variant = requested.mlp_variant(&ctx)?;
     println!("kernel variants:");
     for (what, k, m) in [
         ("DPI first layer", 384, 256),
@@ -93,7 +94,7 @@ pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Resu
     println!("  VK_NV_cooperative_matrix:  {coop}");
     println!(
         "  MLP kernel:                {} (chosen for this device: {})",
-        c.mlp_variant.name(),
+        variant.name(),
         MlpVariant::for_device(c).name()
     );
     for v in MlpVariant::ALL {
@@ -105,7 +106,7 @@ pub fn info(opts: &ContextOptions, requested: Option<Precision>) -> anyhow::Resu
     // DPI and TPI with the first-layer split, as the renderer runs them.
     for (spec, split) in [(&net.dpi, true), (&net.tpi, true), (&net.rotation, false)] {
         let w = MlpWeights::random(spec, 1);
-        let m = FusedMlp::new(&ctx, spec, &w, p, split)?;
+        let m = FusedMlp::with_variant(&ctx, spec, &w, p, split, variant)?;
         println!(
             "  MLP {:<9} {:?}: {} ({})",
             spec.name,

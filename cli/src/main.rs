@@ -192,12 +192,14 @@ fn error_text(e: &anyhow::Error) -> String {
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
-    let requested = cli.precision.map(Precision::from);
+    let requested = apps::Requested {
+        precision: cli.precision.map(Precision::from),
+        mlp_variant: cli.mlp_variant.map(Into::into),
+    };
     let opts = ContextOptions {
         device: cli.device.clone(),
         validation: cli.validation,
         no_fp16: cli.no_fp16,
-        mlp_variant: cli.mlp_variant.map(Into::into),
         ..Default::default()
     };
     // No subcommand: `nbf render` with its own defaults (one source for them).
@@ -226,7 +228,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
 
 fn bake_command(
     opts: &ContextOptions,
-    requested: Option<Precision>,
+    requested: apps::Requested,
     args: bake::BakeArgs,
 ) -> anyhow::Result<()> {
     bake::bake(opts, requested, args)

@@ -5,7 +5,6 @@ use std::time::Instant;
 use crate::apps;
 use crate::choices::{AppName, Res};
 
-use nbf::kernels::Precision;
 use nbf::vk::{Context, ContextOptions};
 
 #[derive(clap::Args)]
@@ -39,7 +38,7 @@ pub struct PrecomputeArgs {
 /// `nbf precompute`.
 pub fn command(
     opts: &ContextOptions,
-    requested: Option<Precision>,
+    requested: apps::Requested,
     a: PrecomputeArgs,
 ) -> anyhow::Result<()> {
     use crate::apps::default_cache_dir;
@@ -63,7 +62,7 @@ pub fn command(
         eprintln!("warning: {warn}");
     }
     let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
+    let p = requested.precision(&ctx)?;
     // The shipped encoder (models/), or the user's (--weights DIR; a baked
     // folder's own pixel encoder where it has one).
     let models = match &weights {

@@ -3,7 +3,6 @@
 
 use std::time::Instant;
 
-use nbf::kernels::Precision;
 use nbf::metrics::Image;
 use nbf::render::methods::{LightCoefficients, Method, SgFit};
 use nbf::render::{compare as cmp, output, shading};
@@ -40,11 +39,7 @@ pub struct RenderArgs {
     pub common: CommonArgs,
 }
 
-pub fn render(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: RenderArgs,
-) -> anyhow::Result<()> {
+pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let (scene, app) = a.common.scene(&a.scene)?;
     let Setup {
@@ -52,6 +47,7 @@ pub fn render(
         h,
         ctx,
         p,
+        variant,
         models,
         n,
     } = a.common.setup(opts, requested, a.res, 1, &a.out)?;
@@ -72,7 +68,7 @@ pub fn render(
         a.method.name(),
         ctx.caps().device_name,
         p,
-        ctx.caps().mlp_variant.name()
+        variant.name()
     );
     let lit = if a.rotate != 0.0 {
         light.rotated(&rot, 2)
@@ -84,7 +80,8 @@ pub fn render(
     if methods.contains(&Method::Neural) {
         let v = neural_view(&ctx, p, &models, &scene, app, (w, h), &a.common)?;
         print_precompute(&v);
-        let f = neural_frame(&ctx, p, &models, &v.lat, &light, r6)?;
+        let mut shading = nbf::NeuralShading::with_variant(&ctx, &models, &v.lat, p, variant)?;
+        let f = neural_frame(&ctx, &mut shading, &light, r6)?;
         print_neural_stages(&f, v.lat.index.len(), r6.is_some(), app);
         images.push((
             "neural".into(),

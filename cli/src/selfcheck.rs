@@ -1,5 +1,6 @@
 //! `nbf self-check`: a check of the kernels on one synthetic DPI frame.
 
+use crate::apps::Requested;
 use std::time::Instant;
 
 use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
@@ -24,14 +25,11 @@ fn seeded(len: usize, seed: u64, scale: f32) -> Vec<f32> {
         .collect()
 }
 
-pub fn self_check(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    size: usize,
-) -> anyhow::Result<()> {
+pub fn self_check(opts: &ContextOptions, requested: Requested, size: usize) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let ctx = Context::new(opts)?;
-    let p = Precision::select(ctx.caps(), requested)?;
+    let p = requested.precision(&ctx)?;
+    let variant = requested.mlp_variant(&ctx)?;
     let spec = NetSpec::default().dpi;
     let n = size * size;
     println!(
@@ -48,7 +46,7 @@ pub fn self_check(
     );
     let round = |v: Vec<f32>| v.into_iter().map(|x| p.round(x)).collect::<Vec<_>>();
     let weights = MlpWeights::random(&spec, 10).rounded(|v| p.round(v));
-    let net = FusedMlp::new(&ctx, &spec, &weights, p, true)?;
+    let net = FusedMlp::with_variant(&ctx, &spec, &weights, p, true, variant)?;
     let lw = spec.inputs[0];
     let tw = net.row_input_width();
     // The "G-buffer": pixels inside a disc are hits, the rest background.

@@ -27,11 +27,7 @@ pub struct StressArgs {
     pub common: CommonArgs,
 }
 
-pub fn stress(
-    opts: &ContextOptions,
-    requested: Option<Precision>,
-    a: StressArgs,
-) -> anyhow::Result<()> {
+pub fn stress(opts: &ContextOptions, requested: Requested, a: StressArgs) -> anyhow::Result<()> {
     use nbf_cli::lab::stress::{self as st, StressLight};
     let t0 = Instant::now();
     let (scene, app) = a.common.scene(&a.scene)?;
@@ -40,6 +36,7 @@ pub fn stress(
         h,
         ctx,
         p,
+        variant,
         models,
         n,
     } = a.common.setup(opts, requested, a.res, 1, &a.out)?;
@@ -105,7 +102,11 @@ pub fn stress(
     if p != Precision::F32 {
         precisions.push(Precision::F32);
     }
-    let ctx_m = (&ctx, &models);
+    let ctx_m = Nets {
+        ctx: &ctx,
+        models: &models,
+        mlp_variant: variant,
+    };
     md += &dynamic_range_table(ctx_m, (&nv.lat, &v), &lights, &precisions)?;
     if app == App::Dpi {
         md += &colour_table(ctx_m, (&nv.lat, &v), gt_lights.len() - 1, p)?;
@@ -124,8 +125,7 @@ pub fn stress(
     check_validation(&ctx)
 }
 
-/// The engine's context and the networks every table runs.
-type Nets<'a> = (&'a nbf::vk::Context, &'a nbf::nn::models::Models);
+use nbf_cli::lab::stress::Nets;
 
 /// The view's latents and its traced coefficients and ground truths.
 type View<'a> = (
@@ -136,7 +136,7 @@ type View<'a> = (
 /// Every method under the scaled and the extreme lights, per precision:
 /// relative L1 against the ground truth, non-finite outputs, saturations.
 fn dynamic_range_table(
-    (ctx, models): Nets,
+    nets: Nets,
     (lat, v): View,
     lights: &[nbf_cli::lab::stress::StressLight],
     precisions: &[Precision],
@@ -148,7 +148,7 @@ fn dynamic_range_table(
         v.pixels()
     );
     for &q in precisions {
-        let rows = st::lights(ctx, models, lat, v, lights, q)?;
+        let rows = st::lights(nets, lat, v, lights, q)?;
         for l in lights {
             let r: Vec<&st::LightRow> = rows.iter().filter(|r| r.light == l.label).collect();
             let get = |m: &str| {
@@ -174,15 +174,10 @@ fn dynamic_range_table(
 /// Uniform lights of saturated colours (DPI is linear per channel: a
 /// channel the light lacks must stay dark); `white` is the view's index of
 /// its white light's ground truth.
-fn colour_table(
-    (ctx, models): Nets,
-    (lat, v): View,
-    white: usize,
-    p: Precision,
-) -> anyhow::Result<String> {
+fn colour_table(nets: Nets, (lat, v): View, white: usize, p: Precision) -> anyhow::Result<String> {
     use nbf_cli::lab::stress as st;
     let cols = st::check_colours(6, 1);
-    let rows = st::colours(ctx, models, lat, v, white, &cols, p)?;
+    let rows = st::colours(nets, lat, v, white, &cols, p)?;
     let mut md = String::from(
         "\n## Colour (uniform lights; per-channel mean of the frame, neural vs GT)\n\n| light R, G, B | neural R, G, B | GT R, G, B | worst lit channel: relative error | dark channels: error / brightest GT |\n|---|---|---|---|---|\n",
     );
@@ -224,14 +219,14 @@ fn refused_lights(light: &SphericalMap, n: usize) -> String {
 /// The special transport maps (fully occluded, fully open, grazing, a
 /// one-texel opening) under `light` (named `env`).
 fn special_maps_table(
-    (ctx, models): Nets,
+    nets: Nets,
     light: &SphericalMap,
     env: &str,
     p: Precision,
 ) -> anyhow::Result<String> {
     use nbf_cli::lab::stress as st;
     let mut md = String::new();
-    let sp = st::special(ctx, models, light, p)?;
+    let sp = st::special(nets, light, p)?;
     md += &format!(
         "\n## Special transport maps (DPI under {}; neural on the device in {p:?}, the bases on the CPU)\n\n| map | GT (lum) | neural | sh | wavelet | sg |\n|---|---|---|---|---|---|\n",
         env
@@ -253,10 +248,10 @@ fn special_maps_table(
 }
 
 /// Chains of small rotations against one rotation by their sum.
-fn rotation_chains_table((ctx, models): Nets, light: &SphericalMap) -> anyhow::Result<String> {
+fn rotation_chains_table(nets: Nets, light: &SphericalMap) -> anyhow::Result<String> {
     use nbf_cli::lab::stress as st;
     let mut md = String::new();
-    let drift = st::rotation_drift(ctx, models, light, 3.6, &[1, 10, 100])?;
+    let drift = st::rotation_drift(nets, light, 3.6, &[1, 10, 100])?;
     md += "\n## Rotation chains (k steps of 3.6 deg about a tilted axis vs one rotation by 3.6k deg)\n\n| k | neural chain vs E(rotated map) | neural once vs E(rotated map) | SH chain vs once (L2) | wavelet: map resampled k times vs once (L2) |\n|---|---|---|---|---|\n";
     for d in &drift {
         md += &format!(

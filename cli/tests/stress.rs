@@ -12,7 +12,16 @@ use nbf::render::methods::{Budgets, SgFit, ViewRequest, trace_view_coefficients}
 use nbf::scene::Scene;
 use nbf::sphere::builtin_sky;
 use nbf::sphere::octahedral::SphericalMap;
-use nbf_cli::lab::stress::{self, StressLight};
+use nbf_cli::lab::stress::{self, Nets, StressLight};
+
+/// The shipped networks on `ctx` with the device's MLP kernel shape.
+fn nets<'a>(ctx: &'a nbf::Context, models: &'a Models) -> Nets<'a> {
+    Nets {
+        ctx,
+        models,
+        mlp_variant: nbf::kernels::MlpVariant::for_device(ctx.caps()),
+    }
+}
 
 fn scaled(m: &SphericalMap, s: f32) -> SphericalMap {
     SphericalMap {
@@ -70,7 +79,7 @@ fn every_method_is_scale_invariant_and_finite_across_the_dynamic_range() {
             batch: 16,
         };
         let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
-        let rows = stress::lights(&ctx, &m, &lat, &v, &lights, p).unwrap();
+        let rows = stress::lights(nets(&ctx, &m), &lat, &v, &lights, p).unwrap();
         for r in &rows {
             println!(
                 "{p:?} {} {}: rel L1 {:.4}, saturated {}",
@@ -119,8 +128,7 @@ fn special_transport_maps() {
     let m = Models::shipped().unwrap();
     let light = builtin_sky(m.spec.encoder.map_size);
     let rows = stress::special(
-        &ctx,
-        &m,
+        nets(&ctx, &m),
         &light,
         Precision::select(ctx.caps(), None).unwrap(),
     )
@@ -158,7 +166,7 @@ fn rotation_chains_drift_boundedly() {
     let ctx = common::ctx();
     let m = Models::shipped().unwrap();
     let light = builtin_sky(m.spec.encoder.map_size);
-    let d = stress::rotation_drift(&ctx, &m, &light, 3.6, &[1, 10, 100]).unwrap();
+    let d = stress::rotation_drift(nets(&ctx, &m), &light, 3.6, &[1, 10, 100]).unwrap();
     for r in &d {
         println!("{r:?}");
         assert!(r.neural_chain.is_finite() && r.neural_once.is_finite());
@@ -224,7 +232,8 @@ fn uniform_lights_keep_their_colour() {
         batch: 16,
     };
     let (lat, _) = precompute(&ctx, &scene, &enc, &o, |_, _, _| {}).unwrap();
-    let rows = stress::colours(&ctx, &m, &lat, &v, 0, &stress::check_colours(6, 1), p).unwrap();
+    let rows =
+        stress::colours(nets(&ctx, &m), &lat, &v, 0, &stress::check_colours(6, 1), p).unwrap();
     for r in &rows {
         println!(
             "light {:?}: neural {:?} GT {:?} (lit {:.4}, dark {:.4})",

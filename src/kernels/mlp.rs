@@ -12,8 +12,117 @@ use crate::error::{Error, Result};
 use crate::kernels::dense::{Activation, Dense, DenseShape, WeightBinding};
 use crate::kernels::{Precision, Rows, SaturationCounter, buffer_in, spv_variants, variant_desc};
 use crate::nn::{MlpSpec, MlpWeights};
-pub use crate::vk::MlpVariant;
-use crate::vk::{Binding, Buffer, Context, KernelDesc, Pipeline, Recorder};
+use crate::vk::{Binding, Buffer, Capabilities, Context, KernelDesc, Pipeline, Recorder};
+
+/// The shape of kernel that runs the MLPs ([`FusedMlp`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MlpVariant {
+    /// `glsl/mlp_fused.comp`: every invocation carries its rows through all
+    /// layers in private arrays; the fastest shape on CPU devices (lavapipe).
+    Invocation,
+    /// `glsl/mlp_tiled.comp`: a workgroup per tile of rows, the activations
+    /// in shared memory (fp16 for the fp16 precisions), each layer's weights
+    /// staged through shared memory in slices that the whole tile reuses.
+    Workgroup,
+    /// `mlp_tiled.comp` with VK_NV_cooperative_matrix: 16 x 16 x 16 fp16
+    /// matrix products with fp32 accumulation, per subgroup.
+    CoopMatrix,
+    /// The cooperative-matrix kernel with its three matrix operations done
+    /// by plain arithmetic: runs anywhere with fp16 storage and arithmetic,
+    /// so that its tiling and layouts are checked where the extension is not.
+    CoopMatrixEmulated,
+}
+
+impl MlpVariant {
+    /// Every variant.
+    pub const ALL: [MlpVariant; 4] = [
+        MlpVariant::Invocation,
+        MlpVariant::Workgroup,
+        MlpVariant::CoopMatrix,
+        MlpVariant::CoopMatrixEmulated,
+    ];
+
+    /// The variant's name (as [`MlpVariant::parse`] reads it).
+    pub fn name(self) -> &'static str {
+        match self {
+            MlpVariant::Invocation => "invocation",
+            MlpVariant::Workgroup => "workgroup",
+            MlpVariant::CoopMatrix => "coopmat",
+            MlpVariant::CoopMatrixEmulated => "coopmat-emu",
+        }
+    }
+
+    /// A variant by its name.
+    pub fn parse(s: &str) -> Option<MlpVariant> {
+        MlpVariant::ALL
+            .into_iter()
+            .find(|v| v.name().eq_ignore_ascii_case(s.trim()))
+    }
+
+    /// Why this device cannot run the variant at all (`None`: it can).
+    /// Whether a given network fits (shared memory, precision) is the
+    /// launcher's to decide; it falls back to the next shape when not.
+    pub fn unsupported_reason(self, caps: &Capabilities) -> Option<String> {
+        let fp16 = caps.storage_buffer_16bit && caps.shader_float16;
+        match self {
+            MlpVariant::Invocation => None,
+            MlpVariant::Workgroup => (caps.limits.max_workgroup_invocations < 64)
+                .then(|| "fewer than 64 invocations per workgroup".into()),
+            MlpVariant::CoopMatrixEmulated => {
+                (!fp16).then(|| "it needs storageBuffer16BitAccess and shaderFloat16".into())
+            }
+            MlpVariant::CoopMatrix => {
+                if !fp16 {
+                    Some("it needs storageBuffer16BitAccess and shaderFloat16".into())
+                } else if !caps.cooperative_matrix.iter().any(|s| s.is_f16_16x16x16()) {
+                    Some(if caps.cooperative_matrix.is_empty() {
+                        "the device has no VK_NV_cooperative_matrix".into()
+                    } else {
+                        "VK_NV_cooperative_matrix has no 16x16x16 fp16 x fp16 + fp32 subgroup shape"
+                            .into()
+                    })
+                } else if caps.subgroup_size < 32 {
+                    // The kernel keeps one accumulator scratch per 32 invocations.
+                    Some(format!(
+                        "subgroups of {} invocations (it needs 32 or more)",
+                        caps.subgroup_size
+                    ))
+                } else {
+                    None
+                }
+            }
+        }
+    }
+
+    /// The device's choice: CPU devices the per-invocation shape (shared
+    /// memory and barriers cost there what they save on a GPU), GPUs the
+    /// cooperative-matrix kernel where the extension has its shape, else the
+    /// workgroup-tiled one.
+    pub fn for_device(caps: &Capabilities) -> MlpVariant {
+        if caps.is_cpu() {
+            MlpVariant::Invocation
+        } else if MlpVariant::CoopMatrix.unsupported_reason(caps).is_none() {
+            MlpVariant::CoopMatrix
+        } else {
+            MlpVariant::Workgroup
+        }
+    }
+
+    /// `requested`, else [`MlpVariant::for_device`]; a variant the device
+    /// cannot run is an error.
+    pub fn select(caps: &Capabilities, requested: Option<MlpVariant>) -> Result<MlpVariant> {
+        match requested {
+            None => Ok(MlpVariant::for_device(caps)),
+            Some(v) => match v.unsupported_reason(caps) {
+                None => Ok(v),
+                Some(why) => Err(Error::Unsupported {
+                    device: caps.device_name.clone(),
+                    why: format!("the {} MLP variant: {why}", v.name()),
+                }),
+            },
+        }
+    }
+}
 
 /// MT in mlp_fused.comp.
 const BLOCK: usize = 16;
@@ -266,7 +375,7 @@ impl FusedMlp {
     /// [`FusedMlp::record_light`] once per frame before [`FusedMlp::record`],
     /// and give `record` rows of the remaining segments only.
     ///
-    /// The kernel shape is the context's choice (`Capabilities::mlp_variant`);
+    /// The kernel shape is the device's choice ([`MlpVariant::for_device`]);
     /// see [`FusedMlp::with_variant`].
     pub fn new(
         ctx: &Context,
@@ -275,7 +384,7 @@ impl FusedMlp {
         precision: Precision,
         split_first_layer: bool,
     ) -> Result<FusedMlp> {
-        let v = ctx.caps().mlp_variant;
+        let v = MlpVariant::for_device(ctx.caps());
         Self::with_variant(ctx, spec, weights, precision, split_first_layer, v)
     }
 

@@ -12,6 +12,7 @@ pub mod rotation;
 mod rows;
 pub mod transport;
 
+pub use mlp::MlpVariant;
 pub use rows::Rows;
 
 use crate::error::{Error, Result};

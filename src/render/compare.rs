@@ -81,17 +81,14 @@ pub struct NeuralFrame {
     pub wall_ms: f64,
 }
 
-/// The neural frame of the view whose precompute is `lat` under `light`
-/// (rotated by `r6` through the rotation net when some).
+/// The frame of the view `r` shades under `light` (rotated by `r6` through
+/// the rotation net when some).
 pub fn neural_frame(
     ctx: &Context,
-    p: Precision,
-    models: &Models,
-    lat: &Latents,
+    r: &mut NeuralShading,
     light: &SphericalMap,
     r6: Option<[f32; 6]>,
 ) -> Result<NeuralFrame> {
-    let mut r = NeuralShading::new(ctx, models, lat, p)?;
     let encode_ms = r.set_light(ctx, light)?;
     r.frame(ctx, r6)?;
     r.forget_rotation();
@@ -169,7 +166,7 @@ pub fn frame_mean(index: &[u32], img: &Image) -> [f64; 3] {
     m.map(|x| x / index.len().max(1) as f64)
 }
 
-/// The neural frame (from the precompute `lat`) and each basis at equal
+/// The neural frame (`shading`, made from the precompute `lat`) and each basis at equal
 /// storage (from the traced `view`) under `light`, turned by `turn` where
 /// some, scored against the view's ground truth under its light `li` (which
 /// must be `light`, or `turn.rotated` where the light turns). The view must
@@ -177,7 +174,7 @@ pub fn frame_mean(index: &[u32], img: &Image) -> [f64; 3] {
 #[allow(clippy::too_many_arguments)]
 pub fn compare_light(
     ctx: &Context,
-    p: Precision,
+    shading: &mut NeuralShading,
     models: &Models,
     lat: &Latents,
     view: &ViewCoefficients,
@@ -202,7 +199,8 @@ pub fn compare_light(
         )
     })?;
     let r6 = turn.map(|t| to_r6(t.rotation));
-    let neural = neural_frame(ctx, p, models, lat, light, r6)?;
+    let p = shading.precision();
+    let neural = neural_frame(ctx, shading, light, r6)?;
     // The light projected once, unrotated; SH and SG rotate their
     // coefficients exactly, the wavelets re-project the rotated map.
     let lc = LightCoefficients::new(light, &view.budgets, fit);

@@ -15,7 +15,7 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::encoder::{Encoder, EncoderScratch};
-use crate::kernels::mlp::{FusedMlp, Items};
+use crate::kernels::mlp::{FusedMlp, Items, MlpVariant};
 use crate::kernels::transport::TransportMaps;
 use crate::kernels::{Precision, Rows};
 use crate::nn::light_features::LightFeatures;
@@ -121,12 +121,28 @@ pub struct NeuralShading {
 impl NeuralShading {
     /// `latents`: the precompute of the view; its target picks the
     /// application (`App::Dpi`: the DPI net on transport latents,
-    /// `App::Tpi`: the TPI net on visibility + BRDF latents).
+    /// `App::Tpi`: the TPI net on visibility + BRDF latents). The MLP
+    /// kernels are the device's shape ([`MlpVariant::for_device`]).
     pub fn new(
         ctx: &Context,
         models: &Models,
         latents: &Latents,
         precision: Precision,
+    ) -> Result<NeuralShading> {
+        let variant = MlpVariant::for_device(ctx.caps());
+        Self::with_variant(ctx, models, latents, precision, variant)
+    }
+
+    /// [`NeuralShading::new`] with the MLP kernel shape given: an error
+    /// where the device cannot run it; a network it cannot take here falls
+    /// back as [`FusedMlp::with_variant`] says ([`NeuralShading::mlp_variant`]
+    /// tells which one runs the per-pixel net).
+    pub fn with_variant(
+        ctx: &Context,
+        models: &Models,
+        latents: &Latents,
+        precision: Precision,
+        variant: MlpVariant,
     ) -> Result<NeuralShading> {
         let spec = &models.spec;
         let (net_spec, net_weights) = match latents.target {
@@ -158,7 +174,7 @@ impl NeuralShading {
         let f32p = Precision::F32;
         let encoder = Encoder::new(ctx, &spec.encoder, &models.encoder, f32p)?;
         let scratch = encoder.scratch(ctx, 1)?;
-        let net = FusedMlp::new(ctx, net_spec, net_weights, precision, true)?;
+        let net = FusedMlp::with_variant(ctx, net_spec, net_weights, precision, true, variant)?;
         let features = LightFeatures::new(net_spec, n);
         let light_rows = if features.width() > 0 {
             let row = |name| Rows::new(ctx, name, 1, net_spec.inputs[0], f32p);
@@ -177,7 +193,14 @@ impl NeuralShading {
             scratch,
             light_map: Rows::new(ctx, "render.light", n * n, 3, f32p)?,
             z_light: Rows::new(ctx, "render.z_light", 1, spec.latent, f32p)?,
-            rotation: FusedMlp::new(ctx, &spec.rotation, &models.rotation, f32p, false)?,
+            rotation: FusedMlp::with_variant(
+                ctx,
+                &spec.rotation,
+                &models.rotation,
+                f32p,
+                false,
+                variant,
+            )?,
             rot_in: Rows::new(ctx, "render.rot_in", 1, spec.latent + 6, f32p)?,
             z_rot: Rows::new(ctx, "render.z_rot", 1, spec.latent, f32p)?,
             z_host: vec![0.0; spec.latent],
@@ -202,6 +225,11 @@ impl NeuralShading {
     /// The kernels' precision.
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// The kernel shape that runs the per-pixel net.
+    pub fn mlp_variant(&self) -> MlpVariant {
+        self.net.variant()
     }
 
     /// The application: DPI or TPI.

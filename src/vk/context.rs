@@ -33,119 +33,6 @@ pub struct ContextOptions {
     pub force_staging: bool,
     /// Pretend the device has smaller limits, so splitting can be tested cheaply.
     pub limits_override: LimitsOverride,
-    /// The fused-MLP kernel shape to use instead of the device's choice
-    /// ([`MlpVariant::for_device`]); `None` takes the device's choice.
-    pub mlp_variant: Option<MlpVariant>,
-}
-
-/// The shape of kernel that runs the MLPs (`kernels::mlp::FusedMlp`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MlpVariant {
-    /// `glsl/mlp_fused.comp`: every invocation carries its rows through all
-    /// layers in private arrays; the fastest shape on CPU devices (lavapipe).
-    Invocation,
-    /// `glsl/mlp_tiled.comp`: a workgroup per tile of rows, the activations
-    /// in shared memory (fp16 for the fp16 precisions), each layer's weights
-    /// staged through shared memory in slices that the whole tile reuses.
-    Workgroup,
-    /// `mlp_tiled.comp` with VK_NV_cooperative_matrix: 16 x 16 x 16 fp16
-    /// matrix products with fp32 accumulation, per subgroup.
-    CoopMatrix,
-    /// The cooperative-matrix kernel with its three matrix operations done
-    /// by plain arithmetic: runs anywhere with fp16 storage and arithmetic,
-    /// so that its tiling and layouts are checked where the extension is not.
-    CoopMatrixEmulated,
-}
-
-impl MlpVariant {
-    /// Every variant.
-    pub const ALL: [MlpVariant; 4] = [
-        MlpVariant::Invocation,
-        MlpVariant::Workgroup,
-        MlpVariant::CoopMatrix,
-        MlpVariant::CoopMatrixEmulated,
-    ];
-
-    /// The variant's name (as [`MlpVariant::parse`] reads it).
-    pub fn name(self) -> &'static str {
-        match self {
-            MlpVariant::Invocation => "invocation",
-            MlpVariant::Workgroup => "workgroup",
-            MlpVariant::CoopMatrix => "coopmat",
-            MlpVariant::CoopMatrixEmulated => "coopmat-emu",
-        }
-    }
-
-    /// A variant by its name.
-    pub fn parse(s: &str) -> Option<MlpVariant> {
-        MlpVariant::ALL
-            .into_iter()
-            .find(|v| v.name().eq_ignore_ascii_case(s.trim()))
-    }
-
-    /// Why this device cannot run the variant at all (`None`: it can).
-    /// Whether a given network fits (shared memory, precision) is the
-    /// launcher's to decide; it falls back to the next shape when not.
-    pub fn unsupported_reason(self, caps: &Capabilities) -> Option<String> {
-        let fp16 = caps.storage_buffer_16bit && caps.shader_float16;
-        match self {
-            MlpVariant::Invocation => None,
-            MlpVariant::Workgroup => (caps.limits.max_workgroup_invocations < 64)
-                .then(|| "fewer than 64 invocations per workgroup".into()),
-            MlpVariant::CoopMatrixEmulated => {
-                (!fp16).then(|| "it needs storageBuffer16BitAccess and shaderFloat16".into())
-            }
-            MlpVariant::CoopMatrix => {
-                if !fp16 {
-                    Some("it needs storageBuffer16BitAccess and shaderFloat16".into())
-                } else if !caps.cooperative_matrix.iter().any(|s| s.is_f16_16x16x16()) {
-                    Some(if caps.cooperative_matrix.is_empty() {
-                        "the device has no VK_NV_cooperative_matrix".into()
-                    } else {
-                        "VK_NV_cooperative_matrix has no 16x16x16 fp16 x fp16 + fp32 subgroup shape"
-                            .into()
-                    })
-                } else if caps.subgroup_size < 32 {
-                    // The kernel keeps one accumulator scratch per 32 invocations.
-                    Some(format!(
-                        "subgroups of {} invocations (it needs 32 or more)",
-                        caps.subgroup_size
-                    ))
-                } else {
-                    None
-                }
-            }
-        }
-    }
-
-    /// The device's choice: CPU devices the per-invocation shape (shared
-    /// memory and barriers cost there what they save on a GPU), GPUs the
-    /// cooperative-matrix kernel where the extension has its shape, else the
-    /// workgroup-tiled one.
-    pub fn for_device(caps: &Capabilities) -> MlpVariant {
-        if caps.is_cpu() {
-            MlpVariant::Invocation
-        } else if MlpVariant::CoopMatrix.unsupported_reason(caps).is_none() {
-            MlpVariant::CoopMatrix
-        } else {
-            MlpVariant::Workgroup
-        }
-    }
-
-    /// `requested`, else [`MlpVariant::for_device`]; a variant the device
-    /// cannot run is an error.
-    pub fn select(caps: &Capabilities, requested: Option<MlpVariant>) -> Result<MlpVariant> {
-        match requested {
-            None => Ok(MlpVariant::for_device(caps)),
-            Some(v) => match v.unsupported_reason(caps) {
-                None => Ok(v),
-                Some(why) => Err(Error::Unsupported {
-                    device: caps.device_name.clone(),
-                    why: format!("the {} MLP variant: {why}", v.name()),
-                }),
-            },
-        }
-    }
 }
 
 /// One matrix shape VK_NV_cooperative_matrix reports.
@@ -265,8 +152,6 @@ pub struct Capabilities {
     pub limits: Limits,
     /// Shapes of VK_NV_cooperative_matrix, where nbf enabled it (empty: none).
     pub cooperative_matrix: Vec<CoopMatrixShape>,
-    /// The MLP kernel shape chosen for this device ([`MlpVariant::select`]).
-    pub mlp_variant: MlpVariant,
 }
 
 impl Capabilities {
@@ -751,8 +636,6 @@ impl Context {
         // From here on, Shared's Drop cleans up whatever was created.
         let mut caps = query_caps(&instance, physical, queue_family, s16, f16, i8, push, &opts);
         caps.cooperative_matrix = coop;
-        let mlp_variant = MlpVariant::select(&caps, opts.mlp_variant);
-        caps.mlp_variant = *mlp_variant.as_ref().unwrap_or(&MlpVariant::Invocation);
         let push_desc = push.then(|| ash::khr::push_descriptor::Device::new(&instance, &device));
         let mut shared = Shared {
             entry,
@@ -807,8 +690,6 @@ impl Context {
             &shared.caps.pipeline_cache_uuid,
             opts.pipeline_cache_dir.as_deref(),
         )?;
-        // An unknown or unrunnable requested variant: an error (Shared's Drop cleans up).
-        mlp_variant?;
         Ok(Context {
             shared: Arc::new(shared),
         })
@@ -992,7 +873,6 @@ fn query_caps(
         pipeline_cache_uuid: p.pipeline_cache_uuid,
         limits,
         cooperative_matrix: Vec::new(),
-        mlp_variant: MlpVariant::Invocation,
     }
 }
 

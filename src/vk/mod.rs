@@ -9,8 +9,8 @@ mod validation;
 
 pub use ash::vk as raw;
 pub use context::{
-    Capabilities, Context, ContextOptions, CoopMatrixShape, Limits, LimitsOverride, MlpVariant,
-    RawDevice, describe_device,
+    Capabilities, Context, ContextOptions, CoopMatrixShape, Limits, LimitsOverride, RawDevice,
+    describe_device,
 };
 pub use kernel::{
     Binding, KernelDesc, Pipeline, Reflection, SpecConstants, check_interface, reflect,

@@ -31,6 +31,7 @@ use nbf::error::{Error, Result};
 use nbf::hash::fnv1a_of;
 use nbf::nn::models::{PIXEL_ENCODER_FILE, PIXEL_ENCODER_NAME};
 use nbf::nn::{ConvWeights, LightNorm, MlpSpec, MlpWeights, NetSpec, WeightsDtype};
+use nbf::render::shading::NeuralShading;
 use nbf::sphere::octahedral::SphericalMap;
 use nbf::vk::Context;
 
@@ -1002,7 +1003,9 @@ pub fn view_comparison(
         .iter()
         .enumerate()
         .map(|(i, l)| {
-            nbf::render::compare::compare_light(ctx, p, models, &lat, &view, i, l, None, fit)
+            let mut shading = NeuralShading::new(ctx, models, &lat, p)?;
+            let s = &mut shading;
+            nbf::render::compare::compare_light(ctx, s, models, &lat, &view, i, l, None, fit)
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(eval::ViewComparison {

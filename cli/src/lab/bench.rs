@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use nbf::error::Result;
-use nbf::kernels::Precision;
+use nbf::kernels::{MlpVariant, Precision};
 use nbf::nn::models::Models;
 use nbf::precompute::{App, Latents};
 use nbf::render::compare::{frame_image, score};
@@ -42,6 +42,8 @@ pub struct SweepView<'a> {
     pub latents: &'a Latents,
     pub traced: &'a ViewCoefficients,
     pub budgets: &'a Budgets,
+    /// The kernel shape the neural frames run with.
+    pub mlp_variant: MlpVariant,
 }
 
 /// Scores every method on one view: for each light variant (an index into
@@ -77,7 +79,7 @@ pub fn sweep_view(
     let mut rows = Vec::new();
     let mut nets: Vec<NeuralShading> = precisions
         .iter()
-        .map(|&q| NeuralShading::new(ctx, models, view.latents, q))
+        .map(|&q| NeuralShading::with_variant(ctx, models, view.latents, q, view.mlp_variant))
         .collect::<Result<_>>()?;
     let mut lc_cache: Option<(usize, LightCoefficients)> = None;
     for (vi, (li, deg, rotated)) in variants.iter().enumerate() {

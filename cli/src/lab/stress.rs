@@ -9,7 +9,7 @@ use glam::Vec3;
 use nbf::basis::{haar, sg, sh};
 use nbf::error::Result;
 use nbf::kernels::encoder::Encoder;
-use nbf::kernels::mlp::{FusedMlp, Items};
+use nbf::kernels::mlp::{FusedMlp, Items, MlpVariant};
 use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
 use nbf::precompute::{App, Latents};
@@ -19,6 +19,15 @@ use nbf::vk::Context;
 
 use nbf::render::methods::{self, Budgets, LightCoefficients, SgFit, ViewCoefficients};
 use nbf::render::shading::NeuralShading;
+
+/// The device and the networks every stress table runs, and the MLP kernel
+/// shape they run with.
+#[derive(Clone, Copy)]
+pub struct Nets<'a> {
+    pub ctx: &'a Context,
+    pub models: &'a Models,
+    pub mlp_variant: MlpVariant,
+}
 
 /// One method's frame under one stressed light.
 #[derive(Clone, Debug)]
@@ -62,16 +71,20 @@ pub struct StressLight {
 /// Every method at equal storage under each light, on one view's latents
 /// (`lat`) and coefficients (`v`, traced with the lights `gt` refers to).
 pub fn lights(
-    ctx: &Context,
-    models: &Models,
+    nets: Nets,
     lat: &Latents,
     v: &ViewCoefficients,
     lights: &[StressLight],
     p: Precision,
 ) -> Result<Vec<LightRow>> {
+    let Nets {
+        ctx,
+        models,
+        mlp_variant,
+    } = nets;
     let b = Budgets::equal_storage();
     let fit = SgFit::default();
-    let mut net = NeuralShading::new(ctx, models, lat, p)?;
+    let mut net = NeuralShading::with_variant(ctx, models, lat, p, mlp_variant)?;
     let mut rows = Vec::new();
     for l in lights {
         let gt = &v.gt[l.gt];
@@ -165,18 +178,22 @@ pub fn check_colours(random: usize, seed: u64) -> Vec<[f32; 3]> {
 /// radiance 1 (DPI is linear per channel: the coloured light's truth is
 /// that frame's channels times the colour).
 pub fn colours(
-    ctx: &Context,
-    models: &Models,
+    nets: Nets,
     lat: &Latents,
     v: &ViewCoefficients,
     white: usize,
     colours: &[[f32; 3]],
     p: Precision,
 ) -> Result<Vec<ColourRow>> {
+    let Nets {
+        ctx,
+        models,
+        mlp_variant,
+    } = nets;
     let n = models.spec.encoder.map_size;
     let gt = &v.gt[white];
     let count = gt.len().max(1) as f64;
-    let mut net = NeuralShading::new(ctx, models, lat, p)?;
+    let mut net = NeuralShading::with_variant(ctx, models, lat, p, mlp_variant)?;
     let mut rows = Vec::new();
     for &c in colours {
         net.set_light(ctx, &SphericalMap::from_fn(n, 1, |_| c))?;
@@ -282,12 +299,12 @@ pub struct SpecialRow {
 
 /// The special maps through every method under `light` (neural: the maps
 /// encoded on the device in precision `p`, the DPI net with the light term).
-pub fn special(
-    ctx: &Context,
-    models: &Models,
-    light: &SphericalMap,
-    p: Precision,
-) -> Result<Vec<SpecialRow>> {
+pub fn special(nets: Nets, light: &SphericalMap, p: Precision) -> Result<Vec<SpecialRow>> {
+    let Nets {
+        ctx,
+        models,
+        mlp_variant,
+    } = nets;
     let spec = &models.spec;
     let n = spec.encoder.map_size;
     let maps = special_maps(n);
@@ -316,7 +333,7 @@ pub fn special(
         latent: spec.latent,
         data,
     };
-    let mut net = NeuralShading::new(ctx, models, &lat, p)?;
+    let mut net = NeuralShading::with_variant(ctx, models, &lat, p, mlp_variant)?;
     net.set_light(ctx, light)?;
     let (rgb, _) = net.frame(ctx, None)?;
     let shb = sh::project(light, methods::SH_DEGREE);
@@ -386,12 +403,16 @@ fn rel_l1_vec(a: &[f32], b: &[f32]) -> f64 {
 
 /// Rotation chains of `counts` steps of `step_deg` degrees about a tilted axis.
 pub fn rotation_drift(
-    ctx: &Context,
-    models: &Models,
+    nets: Nets,
     light: &SphericalMap,
     step_deg: f32,
     counts: &[usize],
 ) -> Result<Vec<DriftRow>> {
+    let Nets {
+        ctx,
+        models,
+        mlp_variant,
+    } = nets;
     let spec = &models.spec;
     let n = spec.encoder.map_size;
     let f32p = Precision::F32;
@@ -412,7 +433,14 @@ pub fn rotation_drift(
         v.truncate(spec.latent);
         Ok(v)
     };
-    let net = FusedMlp::new(ctx, &spec.rotation, &models.rotation, f32p, false)?;
+    let net = FusedMlp::with_variant(
+        ctx,
+        &spec.rotation,
+        &models.rotation,
+        f32p,
+        false,
+        mlp_variant,
+    )?;
     let x = Rows::new(ctx, "drift.in", 1, spec.latent + 6, f32p)?;
     let y = Rows::new(ctx, "drift.out", 1, spec.latent, f32p)?;
     let rotate = |zl: &[f32], r6: [f32; 6]| -> Result<Vec<f32>> {
