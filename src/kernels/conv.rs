@@ -200,17 +200,10 @@ impl Conv2d {
         self.saturated.take(ctx)
     }
 
-    /// Records the convolution of every map of `input` into `out` (a latent
-    /// input and a latent output in one layer are not supported).
-    pub fn record(
-        &self,
-        rec: &mut Recorder<'_>,
-        input: ConvInput<'_>,
-        out: ConvOutput<'_>,
-    ) -> Result<()> {
+    /// The input's rows, whether they are latents, and how many maps they hold.
+    fn check_input<'a>(&self, input: ConvInput<'a>) -> Result<(&'a Rows, bool, usize)> {
         let name = self.name();
         let per_in = self.h * self.w;
-        let per_out = self.ho * self.wo;
         let (x, latent_in) = match input {
             ConvInput::Maps(x) => (x, false),
             ConvInput::Latent(x) => (x, true),
@@ -242,6 +235,13 @@ impl Conv2d {
         if x.precision != self.precision {
             return Err(Error::arg(name, "input precision differs from the layer's"));
         }
+        Ok((x, latent_in, maps))
+    }
+
+    /// The output's rows for `maps` maps and whether they are latents.
+    fn check_output<'a>(&self, out: ConvOutput<'a>, maps: usize) -> Result<(&'a Rows, bool)> {
+        let name = self.name();
+        let per_out = self.ho * self.wo;
         let (y, latent) = match out {
             ConvOutput::Maps(y) => {
                 if y.cols != self.shape.cout || y.n != maps * per_out {
@@ -272,23 +272,37 @@ impl Conv2d {
                 (y, true)
             }
         };
-        if latent && latent_in {
-            return Err(Error::arg(
-                name,
-                "a latent input and a latent output in one layer",
-            ));
-        }
         if y.precision != self.precision {
             return Err(Error::arg(
                 name,
                 "output precision differs from the layer's",
             ));
         }
+        Ok((y, latent))
+    }
+
+    /// Records the convolution of every map of `input` into `out` (a latent
+    /// input and a latent output in one layer are not supported).
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        input: ConvInput<'_>,
+        out: ConvOutput<'_>,
+    ) -> Result<()> {
+        let name = self.name();
+        let per_in = self.h * self.w;
+        let per_out = self.ho * self.wo;
+        let (x, latent_in, maps) = self.check_input(input)?;
+        let (y, latent) = self.check_output(out, maps)?;
+        if latent && latent_in {
+            return Err(Error::arg(
+                name,
+                "a latent input and a latent output in one layer",
+            ));
+        }
         if maps == 0 {
             return Ok(());
         }
-        // Chunks of whole maps that fit the texel and storage ranges.
-        let lim = *rec.context().limits();
         let in_bytes = if latent_in {
             x.row_bytes()
         } else {
@@ -299,31 +313,8 @@ impl Conv2d {
         } else {
             per_out as u64 * y.row_bytes()
         };
-        let chunk = crate::kernels::dense::chunk_rows(
-            &[
-                (
-                    in_bytes,
-                    lim.max_texel_buffer_elements * 16,
-                    lim.min_texel_buffer_offset_alignment,
-                ),
-                (
-                    out_bytes,
-                    lim.max_storage_buffer_range,
-                    lim.min_storage_buffer_offset_alignment,
-                ),
-                // A latent input is also bound as a storage buffer (scalar loads).
-                if latent_in {
-                    (
-                        in_bytes,
-                        lim.max_storage_buffer_range,
-                        lim.min_storage_buffer_offset_alignment,
-                    )
-                } else {
-                    (1, u64::MAX, 1)
-                },
-            ],
-            maps,
-        )?;
+        let lim = *rec.context().limits();
+        let chunk = maps_per_dispatch(&lim, in_bytes, out_bytes, latent_in, maps)?;
         let slope = match self.shape.act {
             Activation::LeakyRelu(s) => s,
             _ => 0.0,
@@ -383,6 +374,35 @@ impl Conv2d {
         }
         Ok(())
     }
+}
+
+/// Chunks of whole maps that fit the texel and storage ranges (a latent
+/// input is also bound as a storage buffer, for scalar loads).
+fn maps_per_dispatch(
+    lim: &crate::vk::Limits,
+    in_bytes: u64,
+    out_bytes: u64,
+    latent_in: bool,
+    maps: usize,
+) -> Result<usize> {
+    let storage = |bytes| {
+        (
+            bytes,
+            lim.max_storage_buffer_range,
+            lim.min_storage_buffer_offset_alignment,
+        )
+    };
+    let texel_in = (
+        in_bytes,
+        lim.max_texel_buffer_elements * 16,
+        lim.min_texel_buffer_offset_alignment,
+    );
+    let storage_in = if latent_in {
+        storage(in_bytes)
+    } else {
+        (1, u64::MAX, 1)
+    };
+    crate::kernels::dense::chunk_rows(&[texel_in, storage(out_bytes), storage_in], maps)
 }
 
 fn with_io(spec: &[(u32, u32)], latent_out: bool, latent_in: bool) -> Vec<(u32, u32)> {

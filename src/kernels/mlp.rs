@@ -369,6 +369,189 @@ pub struct FusedMlp {
     tiled: Option<TiledShape>,
 }
 
+/// Refuses networks the kernel is not written for; returns the LeakyReLU
+/// slope the kernel applies (one for hidden and output layers).
+fn check_network(spec: &MlpSpec, precision: Precision, split_first_layer: bool) -> Result<f32> {
+    let name = desc(precision, WeightBinding::Texel).name;
+    let nl = spec.widths().len() - 1;
+    if nl > MAX_LAYERS {
+        return Err(Error::arg(
+            name,
+            format!("{nl} layers; the kernel takes at most {MAX_LAYERS}"),
+        ));
+    }
+    if split_first_layer && spec.inputs.len() < 2 {
+        return Err(Error::arg(
+            name,
+            "the first-layer split needs at least two input segments",
+        ));
+    }
+    if spec.hidden_act != spec.output_act
+        && matches!(spec.hidden_act, Activation::LeakyRelu(_))
+        && matches!(spec.output_act, Activation::LeakyRelu(_))
+        && spec.hidden_act.slope() != spec.output_act.slope()
+    {
+        return Err(Error::arg(
+            name,
+            "hidden and output LeakyReLU slopes must be equal",
+        ));
+    }
+    Ok(if matches!(spec.hidden_act, Activation::LeakyRelu(_)) {
+        spec.hidden_act.slope()
+    } else {
+        spec.output_act.slope()
+    })
+}
+
+/// One layer's weights (row-major, outputs x inputs) and biases.
+type Layer = (Vec<f32>, Vec<f32>);
+
+/// The layers the per-row kernel runs (layer 0 without its first `light_w`
+/// columns) and, where `light_w > 0`, the one-row fp32 layer of those
+/// columns that makes the light term.
+fn split_layer0(
+    ctx: &Context,
+    weights: &MlpWeights,
+    full: &[usize],
+    light_w: usize,
+) -> Result<(Vec<Layer>, Option<Dense>)> {
+    let (w0, b0) = &weights.layers[0];
+    let (k_full, m0) = (full[0], full[1]);
+    let mut layers = weights.layers.clone();
+    layers[0].0 = (0..m0)
+        .flat_map(|i| w0[i * k_full + light_w..(i + 1) * k_full].iter().copied())
+        .collect();
+    if light_w == 0 {
+        return Ok((layers, None));
+    }
+    let wl: Vec<f32> = (0..m0)
+        .flat_map(|i| w0[i * k_full..i * k_full + light_w].iter().copied())
+        .collect();
+    let shape = DenseShape {
+        k: light_w,
+        m: m0,
+        act: Activation::None,
+    };
+    let light = Dense::new(ctx, shape, &wl, b0, Precision::F32)?;
+    Ok((layers, Some(light)))
+}
+
+/// Which kernel takes a network of per-row `widths`: the variant asked for,
+/// or the next one where the network does not fit it (no fp32 matrix
+/// kernel; a tile must fit the device's shared memory).
+fn kernel_for(
+    caps: &Capabilities,
+    variant: MlpVariant,
+    precision: Precision,
+    widths: &[usize],
+) -> (MlpVariant, Option<TiledShape>) {
+    let wg = if caps.is_cpu() || caps.limits.max_workgroup_invocations < TILED_WG {
+        TILED_WG_SMALL
+    } else {
+        TILED_WG
+    };
+    let shared = caps.limits.max_shared_memory;
+    let esz = if precision == Precision::F32 { 4 } else { 2 };
+    let matrix_fit = (precision != Precision::F32
+        && matches!(
+            variant,
+            MlpVariant::CoopMatrix | MlpVariant::CoopMatrixEmulated
+        ))
+    .then(|| TiledShape::fit(widths, 2, true, shared, wg))
+    .flatten();
+    match (matrix_fit, variant) {
+        (Some(t), v) => (v, Some(t)),
+        (None, MlpVariant::Invocation) => (MlpVariant::Invocation, None),
+        (None, _) => match TiledShape::fit(widths, esz, false, shared, wg) {
+            Some(t) => (MlpVariant::Workgroup, Some(t)),
+            None => (MlpVariant::Invocation, None),
+        },
+    }
+}
+
+/// The weights layer after layer, as the kernels read them: blocks of 16
+/// outputs x K8 inputs (the per-invocation and workgroup kernels), or W^T
+/// [K16][MP] row-major (the matrix kernels); and the biases of layers 1..
+/// padded to blocks (layer 0's bias is in the light term `c`).
+fn pack_layers(
+    layers: &[Layer],
+    widths: &[usize],
+    matrix: bool,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut wt: Vec<f32> = Vec::new();
+    let mut bt: Vec<f32> = Vec::new();
+    for (l, (w, b)) in layers.iter().enumerate() {
+        let (k, m) = (widths[l], widths[l + 1]);
+        let mp = m.next_multiple_of(BLOCK);
+        let start = wt.len();
+        if matrix {
+            let k16 = k.next_multiple_of(16);
+            wt.resize(start + k16 * mp, 0.0);
+            for mi in 0..m {
+                for ki in 0..k {
+                    wt[start + ki * mp + mi] = w[mi * k + ki];
+                }
+            }
+        } else {
+            let k8 = k.next_multiple_of(8);
+            wt.resize(start + k8 * mp, 0.0);
+            for mi in 0..m {
+                let (blk, col) = (mi / BLOCK, mi % BLOCK);
+                for ki in 0..k {
+                    wt[start + blk * k8 * BLOCK + ki * BLOCK + col] = w[mi * k + ki];
+                }
+            }
+        }
+        if l > 0 {
+            let s = bt.len();
+            bt.resize(s + mp, 0.0);
+            bt[s..s + m].copy_from_slice(b);
+        }
+    }
+    bt.resize(bt.len().max(8), 0.0);
+    (wt, bt)
+}
+
+/// The shader's specialization constants: layer count, widths, activations
+/// and the widest hidden layer (in blocks of 16).
+fn spec_constants(spec: &MlpSpec, widths: &[usize], nl: usize) -> Vec<(u32, u32)> {
+    let hmax = widths[1..nl]
+        .iter()
+        .map(|w| w.next_multiple_of(BLOCK))
+        .max()
+        .unwrap_or(BLOCK);
+    let mut spec_consts = vec![(1, nl as u32)];
+    for i in 0..=MAX_LAYERS {
+        spec_consts.push((2 + i as u32, widths.get(i).copied().unwrap_or(8) as u32));
+    }
+    spec_consts.push((8, spec.hidden_act.code()));
+    spec_consts.push((9, spec.output_act.code()));
+    spec_consts.push((10, hmax as u32));
+    spec_consts
+}
+
+/// A texel buffer where the per-invocation kernel's weights fit one, else a
+/// storage buffer; an error where they fit neither.
+fn weight_binding_for(
+    ctx: &Context,
+    spec: &MlpSpec,
+    weights: &Buffer,
+    per_invocation: bool,
+) -> Result<WeightBinding> {
+    let lim = *ctx.limits();
+    if per_invocation && weights.size() <= lim.max_texel_buffer_elements * 16 {
+        Ok(WeightBinding::Texel)
+    } else if weights.size() <= lim.max_storage_buffer_range {
+        Ok(WeightBinding::Storage)
+    } else {
+        Err(Error::Limit {
+            what: format!("the weights of {} ({} bytes)", spec.name, weights.size()),
+            limit_name: "maxStorageBufferRange",
+            limit: lim.max_storage_buffer_range,
+        })
+    }
+}
+
 impl FusedMlp {
     /// Uploads `weights` for `spec`. With `split_first_layer`, input segment 0
     /// (the light latent) is taken out of the per-row kernel: call
@@ -408,116 +591,24 @@ impl FusedMlp {
                 why: format!("the {} MLP variant: {why}", variant.name()),
             });
         }
-        let name = desc(precision, WeightBinding::Texel).name;
+        let slope = check_network(spec, precision, split_first_layer)?;
         let full = spec.widths();
         let nl = full.len() - 1;
-        if nl > MAX_LAYERS {
-            return Err(Error::arg(
-                name,
-                format!("{nl} layers; the kernel takes at most {MAX_LAYERS}"),
-            ));
-        }
-        if split_first_layer && spec.inputs.len() < 2 {
-            return Err(Error::arg(
-                name,
-                "the first-layer split needs at least two input segments",
-            ));
-        }
         let light_w = if split_first_layer { spec.inputs[0] } else { 0 };
         let mut widths = full.clone();
         widths[0] -= light_w;
-        let (w0, b0) = &weights.layers[0];
-        let k_full = full[0];
-        let m0 = full[1];
-        // Per-row part of layer 0: columns light_w.. of W0.
-        let mut layers: Vec<(Vec<f32>, Vec<f32>)> = weights.layers.clone();
-        layers[0].0 = (0..m0)
-            .flat_map(|i| w0[i * k_full + light_w..(i + 1) * k_full].iter().copied())
-            .collect();
-        let light = if split_first_layer {
-            let wl: Vec<f32> = (0..m0)
-                .flat_map(|i| w0[i * k_full..i * k_full + light_w].iter().copied())
-                .collect();
-            Some(Dense::new(
-                ctx,
-                DenseShape {
-                    k: light_w,
-                    m: m0,
-                    act: Activation::None,
-                },
-                &wl,
-                b0,
-                Precision::F32,
-            )?)
-        } else {
-            None
-        };
-        let c = Rows::upload(ctx, "mlp.c", b0, 1, m0, Precision::F32)?;
-        // Which kernel takes this network: the variant asked for, or the next
-        // one where the network does not fit it.
-        let caps = ctx.caps();
-        let wg = if caps.is_cpu() || caps.limits.max_workgroup_invocations < TILED_WG {
-            TILED_WG_SMALL
-        } else {
-            TILED_WG
-        };
-        let shared = caps.limits.max_shared_memory;
-        let esz = if precision == Precision::F32 { 4 } else { 2 };
-        let fit_matrix = || {
-            (precision != Precision::F32)
-                .then(|| TiledShape::fit(&widths, 2, true, shared, wg))
-                .flatten()
-        };
-        let fit_workgroup = || TiledShape::fit(&widths, esz, false, shared, wg);
-        let matrix_fit = matches!(
-            variant,
-            MlpVariant::CoopMatrix | MlpVariant::CoopMatrixEmulated
-        )
-        .then(fit_matrix)
-        .flatten();
-        let (variant, tiled) = match (matrix_fit, variant) {
-            (Some(t), v) => (v, Some(t)),
-            (None, MlpVariant::Invocation) => (MlpVariant::Invocation, None),
-            (None, _) => match fit_workgroup() {
-                Some(t) => (MlpVariant::Workgroup, Some(t)),
-                None => (MlpVariant::Invocation, None),
-            },
-        };
+        let (layers, light) = split_layer0(ctx, weights, &full, light_w)?;
+        let c = Rows::upload(
+            ctx,
+            "mlp.c",
+            &weights.layers[0].1,
+            1,
+            full[1],
+            Precision::F32,
+        )?;
+        let (variant, tiled) = kernel_for(ctx.caps(), variant, precision, &widths);
         let matrix = tiled.is_some_and(|t| t.matrix);
-        // Weights layer after layer: blocks of 16 outputs x K8 inputs (the
-        // per-invocation and workgroup kernels), or W^T [K16][MP] row-major
-        // in fp16 (the matrix kernels); biases of layers 1.. padded to blocks.
-        let mut wt: Vec<f32> = Vec::new();
-        let mut bt: Vec<f32> = Vec::new();
-        for (l, (w, b)) in layers.iter().enumerate() {
-            let (k, m) = (widths[l], widths[l + 1]);
-            let mp = m.next_multiple_of(BLOCK);
-            let start = wt.len();
-            if matrix {
-                let k16 = k.next_multiple_of(16);
-                wt.resize(start + k16 * mp, 0.0);
-                for mi in 0..m {
-                    for ki in 0..k {
-                        wt[start + ki * mp + mi] = w[mi * k + ki];
-                    }
-                }
-            } else {
-                let k8 = k.next_multiple_of(8);
-                wt.resize(start + k8 * mp, 0.0);
-                for mi in 0..m {
-                    let (blk, col) = (mi / BLOCK, mi % BLOCK);
-                    for ki in 0..k {
-                        wt[start + blk * k8 * BLOCK + ki * BLOCK + col] = w[mi * k + ki];
-                    }
-                }
-            }
-            if l > 0 {
-                let s = bt.len();
-                bt.resize(s + mp, 0.0);
-                bt[s..s + m].copy_from_slice(b);
-            }
-        }
-        bt.resize(bt.len().max(8), 0.0);
+        let (wt, bt) = pack_layers(&layers, &widths, matrix);
         let stored = if matrix {
             Precision::F16Storage
         } else {
@@ -525,50 +616,8 @@ impl FusedMlp {
         };
         let weights_buf = buffer_in(ctx, "mlp.w", &wt, stored)?;
         let biases = buffer_in(ctx, "mlp.b", &bt, stored)?;
-        let hmax = widths[1..nl]
-            .iter()
-            .map(|w| w.next_multiple_of(BLOCK))
-            .max()
-            .unwrap_or(BLOCK);
-        let mut spec_consts = vec![(1, nl as u32)];
-        for i in 0..=MAX_LAYERS {
-            spec_consts.push((2 + i as u32, widths.get(i).copied().unwrap_or(8) as u32));
-        }
-        spec_consts.push((8, spec.hidden_act.code()));
-        spec_consts.push((9, spec.output_act.code()));
-        spec_consts.push((10, hmax as u32));
-        let lim = *ctx.limits();
-        let weight_binding =
-            if tiled.is_none() && weights_buf.size() <= lim.max_texel_buffer_elements * 16 {
-                WeightBinding::Texel
-            } else if weights_buf.size() <= lim.max_storage_buffer_range {
-                WeightBinding::Storage
-            } else {
-                return Err(Error::Limit {
-                    what: format!(
-                        "the weights of {} ({} bytes)",
-                        spec.name,
-                        weights_buf.size()
-                    ),
-                    limit_name: "maxStorageBufferRange",
-                    limit: lim.max_storage_buffer_range,
-                });
-            };
-        if spec.hidden_act != spec.output_act
-            && matches!(spec.hidden_act, Activation::LeakyRelu(_))
-            && matches!(spec.output_act, Activation::LeakyRelu(_))
-            && spec.hidden_act.slope() != spec.output_act.slope()
-        {
-            return Err(Error::arg(
-                name,
-                "hidden and output LeakyReLU slopes must be equal",
-            ));
-        }
-        let slope = if matches!(spec.hidden_act, Activation::LeakyRelu(_)) {
-            spec.hidden_act.slope()
-        } else {
-            spec.output_act.slope()
-        };
+        let weight_binding = weight_binding_for(ctx, spec, &weights_buf, tiled.is_none())?;
+        let spec_consts = spec_constants(spec, &widths, nl);
         let net = FusedMlp {
             spec: spec.clone(),
             precision,

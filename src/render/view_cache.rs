@@ -195,6 +195,121 @@ impl Reader<'_> {
         let n = self.count(4)?;
         (0..n).map(|_| Ok(self.u32()? as usize)).collect()
     }
+    /// The ground truths: per light, RGB per pixel.
+    fn ground_truths(&mut self, pixels: usize) -> Result<Vec<Vec<[f32; 3]>>> {
+        let lights = self.count(4)?;
+        let mut gt = Vec::with_capacity(lights);
+        for _ in 0..lights {
+            if self.count(12)? != pixels {
+                return Err(self.bad("a ground truth of another pixel count"));
+            }
+            gt.push(
+                (0..pixels)
+                    .map(|_| Ok([self.f32()?, self.f32()?, self.f32()?]))
+                    .collect::<Result<Vec<_>>>()?,
+            );
+        }
+        Ok(gt)
+    }
+    /// The SH coefficients per map and channel, to the budgets' top degree.
+    fn sh_section(&mut self, budgets: &Budgets, maps: usize) -> Result<Vec<[Vec<f32>; 3]>> {
+        let sh_len = budgets
+            .sh_degrees
+            .iter()
+            .max()
+            .map_or(0, |&l| (l + 1) * (l + 1));
+        let sh_maps = self.count(12)?;
+        if sh_maps != if sh_len > 0 { maps } else { 0 } {
+            return Err(self.bad("SH coefficients for another pixel count"));
+        }
+        let mut sh = Vec::with_capacity(sh_maps);
+        for _ in 0..sh_maps {
+            let mut m: [Vec<f32>; 3] = Default::default();
+            for c in &mut m {
+                if self.count(4)? != sh_len {
+                    return Err(self.bad("SH coefficients of another degree"));
+                }
+                *c = (0..sh_len).map(|_| self.f32()).collect::<Result<_>>()?;
+            }
+            sh.push(m);
+        }
+        Ok(sh)
+    }
+    /// The Haar coefficients per map and channel (details indexed inside an
+    /// `n`x`n` map, no more than the budgets keep).
+    fn haar_section(
+        &mut self,
+        budgets: &Budgets,
+        maps: usize,
+        n: usize,
+    ) -> Result<Vec<[HaarChannel; 3]>> {
+        let haar_k = budgets.haar_details.iter().copied().max();
+        let haar_maps = self.count(24)?;
+        if haar_maps != if haar_k.is_some() { maps } else { 0 } {
+            return Err(self.bad("Haar coefficients for another pixel count"));
+        }
+        let mut haar = Vec::with_capacity(haar_maps);
+        for _ in 0..haar_maps {
+            let mut m = Vec::with_capacity(3);
+            for _ in 0..3 {
+                let scaling = self.f32()?;
+                let k = self.count(8)?;
+                if Some(k) > haar_k {
+                    return Err(self.bad("more Haar details than the budgets keep"));
+                }
+                let details = (0..k)
+                    .map(|_| {
+                        let (i, x) = (self.u32()?, self.f32()?);
+                        if i == 0 || i as usize >= n * n {
+                            return Err(self.bad("a Haar detail index outside the map"));
+                        }
+                        Ok((i, x))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                m.push(HaarChannel { scaling, details });
+            }
+            haar.push(m.try_into().map_err(|_| self.bad("three channels"))?);
+        }
+        Ok(haar)
+    }
+    /// The SG fits per budget, map and channel.
+    #[allow(clippy::type_complexity)]
+    fn sg_section(
+        &mut self,
+        budgets: &Budgets,
+        maps: usize,
+    ) -> Result<Vec<Vec<[Vec<sg::Lobe>; 3]>>> {
+        if self.count(4)? != budgets.sg_lobes.len() {
+            return Err(self.bad("SG fits for other budgets"));
+        }
+        let mut sgc = Vec::with_capacity(budgets.sg_lobes.len());
+        for &lobes in &budgets.sg_lobes {
+            if self.count(12)? != maps {
+                return Err(self.bad("SG fits for another pixel count"));
+            }
+            let mut per = Vec::with_capacity(maps);
+            for _ in 0..maps {
+                let mut m: [Vec<sg::Lobe>; 3] = Default::default();
+                for c in &mut m {
+                    let k = self.count(56)?;
+                    if k > lobes {
+                        return Err(self.bad("more SG lobes than the budget"));
+                    }
+                    *c = (0..k).map(|_| self.lobe()).collect::<Result<_>>()?;
+                }
+                per.push(m);
+            }
+            sgc.push(per);
+        }
+        Ok(sgc)
+    }
+    fn lobe(&mut self) -> Result<sg::Lobe> {
+        Ok(sg::Lobe {
+            axis: [self.f64()?, self.f64()?, self.f64()?],
+            sharpness: self.f64()?,
+            amplitude: [self.f64()?, self.f64()?, self.f64()?],
+        })
+    }
 }
 
 /// A view cache file's bytes (`path` names it in errors): the structure of
@@ -242,95 +357,10 @@ pub fn parse_view(b: &[u8], path: &Path, key: u64) -> Result<ViewCoefficients> {
         return Err(r.bad("pixel indices outside the image or not increasing"));
     }
     let maps = pixels * app.kinds().len();
-    let lights = r.count(4)?;
-    let mut gt = Vec::with_capacity(lights);
-    for _ in 0..lights {
-        if r.count(12)? != pixels {
-            return Err(r.bad("a ground truth of another pixel count"));
-        }
-        gt.push(
-            (0..pixels)
-                .map(|_| Ok([r.f32()?, r.f32()?, r.f32()?]))
-                .collect::<Result<Vec<_>>>()?,
-        );
-    }
-    let sh_len = budgets
-        .sh_degrees
-        .iter()
-        .max()
-        .map_or(0, |&l| (l + 1) * (l + 1));
-    let sh_maps = r.count(12)?;
-    if sh_maps != if sh_len > 0 { maps } else { 0 } {
-        return Err(r.bad("SH coefficients for another pixel count"));
-    }
-    let mut sh = Vec::with_capacity(sh_maps);
-    for _ in 0..sh_maps {
-        let mut m: [Vec<f32>; 3] = Default::default();
-        for c in &mut m {
-            if r.count(4)? != sh_len {
-                return Err(r.bad("SH coefficients of another degree"));
-            }
-            *c = (0..sh_len).map(|_| r.f32()).collect::<Result<_>>()?;
-        }
-        sh.push(m);
-    }
-    let haar_k = budgets.haar_details.iter().copied().max();
-    let haar_maps = r.count(24)?;
-    if haar_maps != if haar_k.is_some() { maps } else { 0 } {
-        return Err(r.bad("Haar coefficients for another pixel count"));
-    }
-    let mut haar = Vec::with_capacity(haar_maps);
-    for _ in 0..haar_maps {
-        let mut m = Vec::with_capacity(3);
-        for _ in 0..3 {
-            let scaling = r.f32()?;
-            let k = r.count(8)?;
-            if Some(k) > haar_k {
-                return Err(r.bad("more Haar details than the budgets keep"));
-            }
-            let details = (0..k)
-                .map(|_| {
-                    let (i, x) = (r.u32()?, r.f32()?);
-                    if i == 0 || i as usize >= n * n {
-                        return Err(r.bad("a Haar detail index outside the map"));
-                    }
-                    Ok((i, x))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            m.push(HaarChannel { scaling, details });
-        }
-        haar.push(m.try_into().map_err(|_| r.bad("three channels"))?);
-    }
-    if r.count(4)? != budgets.sg_lobes.len() {
-        return Err(r.bad("SG fits for other budgets"));
-    }
-    let mut sgc = Vec::with_capacity(budgets.sg_lobes.len());
-    for &lobes in &budgets.sg_lobes {
-        if r.count(12)? != maps {
-            return Err(r.bad("SG fits for another pixel count"));
-        }
-        let mut per = Vec::with_capacity(maps);
-        for _ in 0..maps {
-            let mut m: [Vec<sg::Lobe>; 3] = Default::default();
-            for c in &mut m {
-                let k = r.count(56)?;
-                if k > lobes {
-                    return Err(r.bad("more SG lobes than the budget"));
-                }
-                *c = (0..k)
-                    .map(|_| {
-                        Ok(sg::Lobe {
-                            axis: [r.f64()?, r.f64()?, r.f64()?],
-                            sharpness: r.f64()?,
-                            amplitude: [r.f64()?, r.f64()?, r.f64()?],
-                        })
-                    })
-                    .collect::<Result<_>>()?;
-            }
-            per.push(m);
-        }
-        sgc.push(per);
-    }
+    let gt = r.ground_truths(pixels)?;
+    let sh = r.sh_section(&budgets, maps)?;
+    let haar = r.haar_section(&budgets, maps, n)?;
+    let sgc = r.sg_section(&budgets, maps)?;
     if r.at != body {
         return Err(r.bad("bytes after the last section"));
     }

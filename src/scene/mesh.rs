@@ -402,13 +402,27 @@ fn load_ply(path: &Path) -> Result<(Mesh, MeshReport)> {
 /// The scan is tolerant: a line it does not understand is left to ply-rs's
 /// own error.
 fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
-    // The header ends at the first *line* that is end_header (ply-rs reads
-    // lines; "end_header" inside a comment does not end it: the fuzz run
-    // found an overflowing count after such a comment). Without one, ply-rs
-    // reads every line as header: scan them all.
-    let mut end = bytes.len();
-    let mut body = bytes.len();
-    let mut at = 0;
+    let Some((end, body)) = ply_header_end(bytes) else {
+        // No end_header: ply-rs reads every line as header and reports it;
+        // only the numbers need checking.
+        return check_header_numbers(bytes, path);
+    };
+    check_header_numbers(&bytes[..end], path)?;
+    let header = String::from_utf8_lossy(&bytes[..end]);
+    let (binary, elements) = ply_elements(&header);
+    if binary {
+        check_binary_counts(&elements, (bytes.len() - body) as u128, path)
+    } else {
+        let lines = bytes[body..].iter().filter(|&&b| b == b'\n').count() as u128 + 1;
+        check_ascii_counts(&elements, lines, path)
+    }
+}
+
+/// Where the header ends: the start of the first *line* that is end_header
+/// (ply-rs reads lines; "end_header" inside a comment does not end it: the
+/// fuzz run found an overflowing count after such a comment), and where the
+/// body starts; `None` without such a line.
+fn ply_header_end(bytes: &[u8]) -> Option<(usize, usize)> {
     // ply-rs's rule: "end_header", spaces or tabs, then at most one line break.
     let ends_header = |line: &[u8]| {
         line.strip_prefix(b"end_header").is_some_and(|rest| {
@@ -420,17 +434,21 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
             matches!(rest, b"" | b"\n" | b"\r" | b"\r\n")
         })
     };
+    let mut at = 0;
     for line in bytes.split_inclusive(|&b| b == b'\n') {
         if ends_header(line) {
-            end = at;
-            body = at + line.len();
-            break;
+            return Some((at, at + line.len()));
         }
         at += line.len();
     }
+    None
+}
+
+/// Refuses a header number beyond 64 bits (ply-rs would overflow on it).
+fn check_header_numbers(header: &[u8], path: &Path) -> Result<()> {
     let mut run = 0usize;
     let mut value = 0u128;
-    for &b in &bytes[..end] {
+    for &b in header {
         if b.is_ascii_digit() {
             run += 1;
             value = value.saturating_mul(10).saturating_add((b - b'0') as u128);
@@ -445,11 +463,12 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
             value = 0;
         }
     }
-    if end == bytes.len() {
-        return Ok(()); // no end_header: ply-rs reports it
-    }
-    let body_len = (bytes.len() - body) as u128;
-    let header = String::from_utf8_lossy(&bytes[..end]);
+    Ok(())
+}
+
+/// Whether the body is binary, and each element's name, declared count and
+/// minimum bytes per element (its scalars and list counts).
+fn ply_elements(header: &str) -> (bool, Vec<(String, u128, u128)>) {
     let scalar_size = |t: &str| -> Option<u128> {
         Some(match t {
             "char" | "int8" | "uchar" | "uint8" => 1,
@@ -460,7 +479,6 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
         })
     };
     let mut binary = false;
-    // (name, declared count, minimum bytes per element)
     let mut elements: Vec<(String, u128, u128)> = Vec::new();
     for line in header.lines() {
         let w: Vec<&str> = line.split_whitespace().collect();
@@ -484,25 +502,35 @@ fn check_ply_header(bytes: &[u8], path: &Path) -> Result<()> {
             _ => {}
         }
     }
-    if !binary {
-        let lines = bytes[body..].iter().filter(|&&b| b == b'\n').count() as u128 + 1;
-        let mut need = 0u128;
-        for (name, count, _) in &elements {
-            need = need.saturating_add(*count);
-            if need > lines {
-                return Err(bad(
-                    path,
-                    format!(
-                        "cannot read PLY: element `{name}` declares {count} elements, more than \
-                         the {lines} lines of the ASCII body hold (one line per element)"
-                    ),
-                ));
-            }
-        }
-        return Ok(());
-    }
+    (binary, elements)
+}
+
+/// An ASCII body holds one element per line.
+fn check_ascii_counts(elements: &[(String, u128, u128)], lines: u128, path: &Path) -> Result<()> {
     let mut need = 0u128;
-    for (name, count, min) in &elements {
+    for (name, count, _) in elements {
+        need = need.saturating_add(*count);
+        if need > lines {
+            return Err(bad(
+                path,
+                format!(
+                    "cannot read PLY: element `{name}` declares {count} elements, more than \
+                     the {lines} lines of the ASCII body hold (one line per element)"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A binary body holds at least each element's minimum bytes per element.
+fn check_binary_counts(
+    elements: &[(String, u128, u128)],
+    body_len: u128,
+    path: &Path,
+) -> Result<()> {
+    let mut need = 0u128;
+    for (name, count, min) in elements {
         // No properties: nothing read per element; allow one per body byte
         // (what a file could plausibly mean) and no more.
         let per = (*min).max(1);

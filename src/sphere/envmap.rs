@@ -132,13 +132,6 @@ pub const MAX_TILE_BYTES: usize = 4096 * 4096 * 16;
 
 fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
     use exr::prelude::*;
-    let convert = |path: &Path| {
-        format!(
-            "convert it once with `oiiotool {} --clamp:min=0 -o {}` (apt-get install openimageio-tools)",
-            path.display(),
-            path.with_extension("hdr").display()
-        )
-    };
     let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
         .map_err(|e| bad(path, format!("not a readable OpenEXR file: {e}")))?;
     let dwa = meta.headers.iter().any(|h| {
@@ -147,6 +140,31 @@ fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
             exr::compression::Compression::DWAA(_) | exr::compression::Compression::DWAB(_)
         )
     });
+    check_exr_sizes(&meta, path)?;
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .rgba_channels(
+            |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
+            |(w, px): &mut (usize, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                px[pos.y() * *w + pos.x()] = [r, g, b];
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .from_buffered(std::io::Cursor::new(bytes))
+        .map_err(|e| exr_read_error(&e, path, dwa))?;
+    let size = img.layer_data.size;
+    Ok(Equirect {
+        width: size.width(),
+        height: size.height(),
+        rgb: img.layer_data.channel_data.pixels.1,
+    })
+}
+
+/// Refuses layer and tile sizes no environment map has, before the decoder
+/// allocates what the header announces.
+fn check_exr_sizes(meta: &exr::meta::MetaData, path: &Path) -> Result<()> {
     // The decoder allocates what the header announces: refuse sizes no
     // environment map has before it does (a 16-byte header can ask for
     // terabytes).
@@ -195,49 +213,42 @@ fn load_exr(bytes: &[u8], path: &Path) -> Result<Equirect> {
             ));
         }
     }
-    let img = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .rgba_channels(
-            |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
-            |(w, px): &mut (usize, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
-                px[pos.y() * *w + pos.x()] = [r, g, b];
-            },
+    Ok(())
+}
+
+/// The error of a failed read: truncated, DWAA/DWAB the crate cannot
+/// decode (with the command that converts it), or unreadable.
+fn exr_read_error(e: &exr::error::Error, path: &Path, dwa: bool) -> Error {
+    let convert = |path: &Path| {
+        format!(
+            "convert it once with `oiiotool {} --clamp:min=0 -o {}` (apt-get install openimageio-tools)",
+            path.display(),
+            path.with_extension("hdr").display()
         )
-        .first_valid_layer()
-        .all_attributes()
-        .from_buffered(std::io::Cursor::new(bytes))
-    .map_err(|e| {
-        let short = e.to_string().contains("missing bytes");
-        if short && !dwa {
-            // The pixel data ends early: the header promised more.
-            bad(path, format!("truncated or corrupt OpenEXR file ({e})"))
-        } else if short {
-            bad(
-                path,
-                format!(
-                    "truncated or corrupt, or a DWAA/DWAB-compressed OpenEXR the exr crate cannot decode ({e}); if the file is whole, {}",
-                    convert(path)
-                ),
-            )
-        } else if dwa {
-            bad(
-                path,
-                format!(
-                    "DWAA/DWAB-compressed OpenEXR that the exr crate cannot decode ({e}); {}",
-                    convert(path)
-                ),
-            )
-        } else {
-            bad(path, format!("not a readable OpenEXR file: {e}"))
-        }
-    })?;
-    let size = img.layer_data.size;
-    Ok(Equirect {
-        width: size.width(),
-        height: size.height(),
-        rgb: img.layer_data.channel_data.pixels.1,
-    })
+    };
+    let short = e.to_string().contains("missing bytes");
+    if short && !dwa {
+        // The pixel data ends early: the header promised more.
+        bad(path, format!("truncated or corrupt OpenEXR file ({e})"))
+    } else if short {
+        bad(
+            path,
+            format!(
+                "truncated or corrupt, or a DWAA/DWAB-compressed OpenEXR the exr crate cannot decode ({e}); if the file is whole, {}",
+                convert(path)
+            ),
+        )
+    } else if dwa {
+        bad(
+            path,
+            format!(
+                "DWAA/DWAB-compressed OpenEXR that the exr crate cannot decode ({e}); {}",
+                convert(path)
+            ),
+        )
+    } else {
+        bad(path, format!("not a readable OpenEXR file: {e}"))
+    }
 }
 
 impl Equirect {

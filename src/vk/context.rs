@@ -394,193 +394,35 @@ impl Context {
     pub fn new(opts: &ContextOptions) -> Result<Context> {
         // SAFETY: loading the system Vulkan loader.
         let entry = unsafe { ash::Entry::load() }.map_err(|e| Error::NoLoader(e.to_string()))?;
-        let validation = opts.validation;
-        // SAFETY: plain queries.
-        let inst_version = unsafe { entry.try_enumerate_instance_version() }
-            .map_err(Error::vk("vkEnumerateInstanceVersion"))?
-            .unwrap_or(vk::API_VERSION_1_0);
-        if inst_version < VK_12 {
-            return Err(Error::NoDevice(format!(
-                " (the Vulkan loader is version {}.{}; nbf needs 1.2)",
-                vk::api_version_major(inst_version),
-                vk::api_version_minor(inst_version)
-            )));
-        }
-        let api = inst_version.min(vk::API_VERSION_1_3);
-        let app = vk::ApplicationInfo::default()
-            .application_name(c"nbf")
-            .engine_name(c"nbf")
-            .api_version(api);
-        let mut layers: Vec<*const c_char> = Vec::new();
-        let mut exts: Vec<*const c_char> = Vec::new();
-        if validation {
-            // SAFETY: plain query.
-            let have = unsafe { entry.enumerate_instance_layer_properties() }
-                .map_err(Error::vk("vkEnumerateInstanceLayerProperties"))?;
-            if !have
-                .iter()
-                .any(|l| cstr_array(&l.layer_name) == validation::LAYER_NAME.to_str().unwrap())
-            {
-                return Err(Error::Unsupported {
-                    device: "instance".into(),
-                    why:
-                        "validation was requested but VK_LAYER_KHRONOS_validation is not installed \
-                          (apt-get install vulkan-validationlayers)"
-                            .into(),
-                });
-            }
-            layers.push(validation::LAYER_NAME.as_ptr());
-            exts.push(ash::ext::debug_utils::NAME.as_ptr());
-        }
         let log = Arc::new(ValidationLog::default());
-        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut vfeatures =
-            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
-        let mut inst_messenger = validation::messenger_info(&log);
-        let mut ici = vk::InstanceCreateInfo::default()
-            .application_info(&app)
-            .enabled_layer_names(&layers)
-            .enabled_extension_names(&exts);
-        if validation {
-            ici = ici.push_next(&mut vfeatures).push_next(&mut inst_messenger);
-        }
-        // SAFETY: valid create info.
-        let instance = unsafe { entry.create_instance(&ici, None) }.map_err(instance_error)?;
-        let debug = if validation {
-            let du = ash::ext::debug_utils::Instance::new(&entry, &instance);
-            // SAFETY: valid create info; log outlives the messenger (both in Shared).
-            match unsafe {
-                du.create_debug_utils_messenger(&validation::messenger_info(&log), None)
-            } {
-                Ok(m) => Some((du, m)),
-                Err(e) => {
-                    // SAFETY: nothing else was created from the instance.
-                    unsafe { instance.destroy_instance(None) };
-                    return Err(Error::Vk {
-                        call: "vkCreateDebugUtilsMessengerEXT",
-                        result: e,
-                    });
-                }
-            }
-        } else {
-            None
-        };
-        let destroy_instance =
-            |debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
-                // SAFETY: no device was created yet.
+        let (instance, debug) = create_instance(&entry, opts.validation, &log)?;
+        let opened = open_device(&entry, &instance, opts);
+        let d = match opened {
+            Ok(d) => d,
+            Err(e) => {
+                // SAFETY: no device was created.
                 unsafe {
                     if let Some((du, m)) = debug {
                         du.destroy_debug_utils_messenger(m, None);
                     }
                     instance.destroy_instance(None);
                 }
-            };
-        let selector = opts.device.clone();
-        let (pd, family, _ts_bits) = match select_device(&instance, selector.as_deref()) {
-            Ok(x) => x,
-            Err(e) => {
-                destroy_instance(debug);
                 return Err(e);
             }
         };
-        // Features: query, then enable what nbf can use.
-        let mut f11 = vk::PhysicalDeviceVulkan11Features::default();
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
-        {
-            let mut f2 = vk::PhysicalDeviceFeatures2::default()
-                .push_next(&mut f11)
-                .push_next(&mut f12);
-            // SAFETY: device supports 1.2 (checked), so these structs are valid.
-            unsafe { instance.get_physical_device_features2(pd, &mut f2) };
-        }
-        let want16 = !opts.no_fp16;
-        let s16 = want16 && f11.storage_buffer16_bit_access == vk::TRUE;
-        let f16 = want16 && f12.shader_float16 == vk::TRUE;
-        let i8 = f12.shader_int8 == vk::TRUE;
-        // SAFETY: plain query.
-        let dev_exts = unsafe { instance.enumerate_device_extension_properties(pd) }
-            .map_err(Error::vk("vkEnumerateDeviceExtensionProperties"));
-        let dev_exts = match dev_exts {
-            Ok(x) => x,
-            Err(e) => {
-                destroy_instance(debug);
-                return Err(e);
-            }
-        };
-        let has_ext = |name: &CStr| {
-            dev_exts
-                .iter()
-                .any(|e| cstr_array(&e.extension_name) == name.to_str().unwrap_or(""))
-        };
-        let push = !opts.no_push_descriptor && has_ext(ash::khr::push_descriptor::NAME);
-        let mut dexts: Vec<*const c_char> = Vec::new();
-        if push {
-            dexts.push(ash::khr::push_descriptor::NAME.as_ptr());
-        }
-        // Cooperative matrices: only with fp16 (the kernel's inputs), and only
-        // when the feature is there; the shapes decide whether the kernel runs.
-        // The kernel's GLSL (GL_KHR_memory_scope_semantics) puts the module
-        // in the Vulkan memory model: that feature too.
-        let coop = if s16
-            && f16
-            && f12.vulkan_memory_model == vk::TRUE
-            && has_ext(ash::nv::cooperative_matrix::NAME)
-        {
-            coop_matrix_shapes(&entry, &instance, pd)
-        } else {
-            Vec::new()
-        };
-        if !coop.is_empty() {
-            dexts.push(ash::nv::cooperative_matrix::NAME.as_ptr());
-        }
-        let mut ecoop =
-            vk::PhysicalDeviceCooperativeMatrixFeaturesNV::default().cooperative_matrix(true);
-        let mut e11 =
-            vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(s16);
-        let mut e12 = vk::PhysicalDeviceVulkan12Features::default()
-            .shader_float16(f16)
-            .shader_int8(i8)
-            .vulkan_memory_model(!coop.is_empty());
-        let prio = [1.0f32];
-        let qci = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(family)
-            .queue_priorities(&prio)];
-        let dci = vk::DeviceCreateInfo::default()
-            .queue_create_infos(&qci)
-            .enabled_extension_names(&dexts)
-            .push_next(&mut e11)
-            .push_next(&mut e12);
-        let dci = if coop.is_empty() {
-            dci
-        } else {
-            dci.push_next(&mut ecoop)
-        };
-        // SAFETY: valid create info for this physical device.
-        let device = match unsafe { instance.create_device(pd, &dci, None) } {
-            Ok(d) => d,
-            Err(e) => {
-                destroy_instance(debug);
-                return Err(Error::Vk {
-                    call: "vkCreateDevice",
-                    result: e,
-                });
-            }
-        };
-        // SAFETY: queue 0 of the family we created.
-        let queue = unsafe { device.get_device_queue(family, 0) };
         Self::assemble(Assemble {
             entry,
             instance,
-            physical: pd,
-            device,
-            queue,
-            queue_family: family,
+            physical: d.physical,
+            device: d.device,
+            queue: d.queue,
+            queue_family: d.family,
             allocator: None,
-            s16,
-            f16,
-            i8,
-            push,
-            coop,
+            s16: d.enabled.s16,
+            f16: d.enabled.f16,
+            i8: d.enabled.i8,
+            push: d.enabled.push,
+            coop: d.enabled.coop,
             owned: true,
             debug,
             log,
@@ -771,6 +613,206 @@ fn instance_error(result: vk::Result) -> Error {
             result,
         },
     }
+}
+
+/// The validation layer's messenger on an instance.
+type Messenger = (ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT);
+
+/// A Vulkan 1.2+ instance; with `validation`, the Khronos layer with
+/// synchronization validation and a messenger counting into `log`.
+fn create_instance(
+    entry: &ash::Entry,
+    validation: bool,
+    log: &Arc<ValidationLog>,
+) -> Result<(ash::Instance, Option<Messenger>)> {
+    // SAFETY: plain queries.
+    let inst_version = unsafe { entry.try_enumerate_instance_version() }
+        .map_err(Error::vk("vkEnumerateInstanceVersion"))?
+        .unwrap_or(vk::API_VERSION_1_0);
+    if inst_version < VK_12 {
+        return Err(Error::NoDevice(format!(
+            " (the Vulkan loader is version {}.{}; nbf needs 1.2)",
+            vk::api_version_major(inst_version),
+            vk::api_version_minor(inst_version)
+        )));
+    }
+    let api = inst_version.min(vk::API_VERSION_1_3);
+    let app = vk::ApplicationInfo::default()
+        .application_name(c"nbf")
+        .engine_name(c"nbf")
+        .api_version(api);
+    let mut layers: Vec<*const c_char> = Vec::new();
+    let mut exts: Vec<*const c_char> = Vec::new();
+    if validation {
+        // SAFETY: plain query.
+        let have = unsafe { entry.enumerate_instance_layer_properties() }
+            .map_err(Error::vk("vkEnumerateInstanceLayerProperties"))?;
+        if !have
+            .iter()
+            .any(|l| cstr_array(&l.layer_name) == validation::LAYER_NAME.to_str().unwrap())
+        {
+            return Err(Error::Unsupported {
+                device: "instance".into(),
+                why: "validation was requested but VK_LAYER_KHRONOS_validation is not installed \
+                      (apt-get install vulkan-validationlayers)"
+                    .into(),
+            });
+        }
+        layers.push(validation::LAYER_NAME.as_ptr());
+        exts.push(ash::ext::debug_utils::NAME.as_ptr());
+    }
+    let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+    let mut vfeatures = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+    let mut inst_messenger = validation::messenger_info(log);
+    let mut ici = vk::InstanceCreateInfo::default()
+        .application_info(&app)
+        .enabled_layer_names(&layers)
+        .enabled_extension_names(&exts);
+    if validation {
+        ici = ici.push_next(&mut vfeatures).push_next(&mut inst_messenger);
+    }
+    // SAFETY: valid create info.
+    let instance = unsafe { entry.create_instance(&ici, None) }.map_err(instance_error)?;
+    if !validation {
+        return Ok((instance, None));
+    }
+    let du = ash::ext::debug_utils::Instance::new(entry, &instance);
+    // SAFETY: valid create info; log outlives the messenger (both in Shared).
+    match unsafe { du.create_debug_utils_messenger(&validation::messenger_info(log), None) } {
+        Ok(m) => Ok((instance, Some((du, m)))),
+        Err(e) => {
+            // SAFETY: nothing else was created from the instance.
+            unsafe { instance.destroy_instance(None) };
+            Err(Error::Vk {
+                call: "vkCreateDebugUtilsMessengerEXT",
+                result: e,
+            })
+        }
+    }
+}
+
+/// What nbf enables on a device: 16-bit storage, fp16 and int8 arithmetic,
+/// push descriptors, and the cooperative-matrix shapes (empty: not enabled).
+struct Enabled {
+    s16: bool,
+    f16: bool,
+    i8: bool,
+    push: bool,
+    coop: Vec<CoopMatrixShape>,
+    memory_model: bool,
+}
+
+/// A device created by nbf, its queue and what was enabled on it.
+struct OpenedDevice {
+    physical: vk::PhysicalDevice,
+    family: u32,
+    device: ash::Device,
+    queue: vk::Queue,
+    enabled: Enabled,
+}
+
+/// Queries `pd`'s features and extensions and picks what nbf can use.
+fn device_features(
+    entry: &ash::Entry,
+    instance: &ash::Instance,
+    pd: vk::PhysicalDevice,
+    opts: &ContextOptions,
+) -> Result<Enabled> {
+    let mut f11 = vk::PhysicalDeviceVulkan11Features::default();
+    let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+    {
+        let mut f2 = vk::PhysicalDeviceFeatures2::default()
+            .push_next(&mut f11)
+            .push_next(&mut f12);
+        // SAFETY: device supports 1.2 (checked), so these structs are valid.
+        unsafe { instance.get_physical_device_features2(pd, &mut f2) };
+    }
+    let want16 = !opts.no_fp16;
+    let s16 = want16 && f11.storage_buffer16_bit_access == vk::TRUE;
+    let f16 = want16 && f12.shader_float16 == vk::TRUE;
+    let i8 = f12.shader_int8 == vk::TRUE;
+    // SAFETY: plain query.
+    let dev_exts = unsafe { instance.enumerate_device_extension_properties(pd) }
+        .map_err(Error::vk("vkEnumerateDeviceExtensionProperties"))?;
+    let has_ext = |name: &CStr| {
+        dev_exts
+            .iter()
+            .any(|e| cstr_array(&e.extension_name) == name.to_str().unwrap_or(""))
+    };
+    let push = !opts.no_push_descriptor && has_ext(ash::khr::push_descriptor::NAME);
+    // Cooperative matrices: only with fp16 (the kernel's inputs), and only
+    // when the feature is there; the shapes decide whether the kernel runs.
+    // The kernel's GLSL (GL_KHR_memory_scope_semantics) puts the module
+    // in the Vulkan memory model: that feature too.
+    let coop = if s16
+        && f16
+        && f12.vulkan_memory_model == vk::TRUE
+        && has_ext(ash::nv::cooperative_matrix::NAME)
+    {
+        coop_matrix_shapes(entry, instance, pd)
+    } else {
+        Vec::new()
+    };
+    Ok(Enabled {
+        s16,
+        f16,
+        i8,
+        push,
+        memory_model: !coop.is_empty(),
+        coop,
+    })
+}
+
+/// Selects the device `opts` names (or the best) and creates it with one
+/// compute queue and what [`device_features`] picked.
+fn open_device(
+    entry: &ash::Entry,
+    instance: &ash::Instance,
+    opts: &ContextOptions,
+) -> Result<OpenedDevice> {
+    let (pd, family, _ts_bits) = select_device(instance, opts.device.as_deref())?;
+    let enabled = device_features(entry, instance, pd, opts)?;
+    let mut dexts: Vec<*const c_char> = Vec::new();
+    if enabled.push {
+        dexts.push(ash::khr::push_descriptor::NAME.as_ptr());
+    }
+    if !enabled.coop.is_empty() {
+        dexts.push(ash::nv::cooperative_matrix::NAME.as_ptr());
+    }
+    let mut ecoop =
+        vk::PhysicalDeviceCooperativeMatrixFeaturesNV::default().cooperative_matrix(true);
+    let mut e11 =
+        vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(enabled.s16);
+    let mut e12 = vk::PhysicalDeviceVulkan12Features::default()
+        .shader_float16(enabled.f16)
+        .shader_int8(enabled.i8)
+        .vulkan_memory_model(enabled.memory_model);
+    let prio = [1.0f32];
+    let qci = [vk::DeviceQueueCreateInfo::default()
+        .queue_family_index(family)
+        .queue_priorities(&prio)];
+    let dci = vk::DeviceCreateInfo::default()
+        .queue_create_infos(&qci)
+        .enabled_extension_names(&dexts)
+        .push_next(&mut e11)
+        .push_next(&mut e12);
+    let dci = if enabled.coop.is_empty() {
+        dci
+    } else {
+        dci.push_next(&mut ecoop)
+    };
+    // SAFETY: valid create info for this physical device.
+    let device =
+        unsafe { instance.create_device(pd, &dci, None) }.map_err(Error::vk("vkCreateDevice"))?;
+    // SAFETY: queue 0 of the family we created.
+    let queue = unsafe { device.get_device_queue(family, 0) };
+    Ok(OpenedDevice {
+        physical: pd,
+        family,
+        device,
+        queue,
+        enabled,
+    })
 }
 
 struct Assemble {

@@ -163,6 +163,48 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
     Ok(r)
 }
 
+/// The SPIR-V opcodes, decorations, capabilities and enumerants that the
+/// rewrite for reflection reads.
+mod op {
+    pub(super) const OP_CAPABILITY: u32 = 17;
+    pub(super) const OP_TYPE_BOOL: u32 = 20;
+    pub(super) const OP_TYPE_INT: u32 = 21;
+    pub(super) const OP_TYPE_IMAGE: u32 = 25;
+    pub(super) const OP_CONSTANT_TRUE: u32 = 41;
+    pub(super) const OP_CONSTANT: u32 = 43;
+    pub(super) const OP_CONSTANT_NULL: u32 = 46;
+    pub(super) const OP_DECORATE: u32 = 71;
+    pub(super) const DECORATION_SPEC_ID: u32 = 1;
+    pub(super) const OP_SPEC_CONSTANT_TRUE: u32 = 48;
+    pub(super) const OP_SPEC_CONSTANT_FALSE: u32 = 49;
+    pub(super) const OP_SPEC_CONSTANT: u32 = 50;
+    pub(super) const OP_SPEC_CONSTANT_COMPOSITE: u32 = 51;
+    pub(super) const OP_SPEC_CONSTANT_OP: u32 = 52;
+    pub(super) const OP_UNDEF: u32 = 1;
+    pub(super) const OP_MEMORY_MODEL: u32 = 14;
+    pub(super) const OP_LOAD: u32 = 61;
+    pub(super) const OP_STORE: u32 = 62;
+    pub(super) const MEMORY_MODEL_GLSL450: u32 = 1;
+    pub(super) const MEMORY_MODEL_VULKAN: u32 = 3;
+    pub(super) const CAP_VULKAN_MEMORY_MODEL: u32 = 5345;
+    pub(super) const OP_EXTENSION: u32 = 10;
+    pub(super) const OP_TYPE_VECTOR: u32 = 23;
+    pub(super) const OP_CONSTANT_COMPOSITE: u32 = 44;
+    pub(super) const OP_COMPOSITE_CONSTRUCT: u32 = 80;
+    pub(super) const CAP_COOP_MATRIX_NV: u32 = 5357;
+    pub(super) const OP_TYPE_COOP_MATRIX_NV: u32 = 5358;
+    pub(super) const OP_COOP_MATRIX_LOAD_NV: u32 = 5359;
+    pub(super) const OP_COOP_MATRIX_STORE_NV: u32 = 5360;
+    pub(super) const OP_COOP_MATRIX_MUL_ADD_NV: u32 = 5361;
+    pub(super) const OP_COOP_MATRIX_LENGTH_NV: u32 = 5362;
+    pub(super) const DIM_1D: u32 = 0;
+    pub(super) const DIM_BUFFER: u32 = 5;
+    pub(super) const CAP_SAMPLED_1D: u32 = 43;
+    pub(super) const CAP_IMAGE_1D: u32 = 44;
+    pub(super) const CAP_SAMPLED_BUFFER: u32 = 46;
+    pub(super) const CAP_IMAGE_BUFFER: u32 = 47;
+}
+
 /// The module's words rewritten for naga, whose SPIR-V front end lacks two
 /// things nbf's kernels use; neither changes the interface that is reflected:
 /// - specialization constants: `OpSpecConstant{,True,False,Composite}`
@@ -184,43 +226,6 @@ pub fn reflect(name: &str, spv: &[u8]) -> Result<Reflection> {
 ///   Only function bodies change: the bindings, their types and the push
 ///   constants are the module's own.
 fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
-    const OP_CAPABILITY: u32 = 17;
-    const OP_TYPE_BOOL: u32 = 20;
-    const OP_TYPE_INT: u32 = 21;
-    const OP_TYPE_IMAGE: u32 = 25;
-    const OP_CONSTANT_TRUE: u32 = 41;
-    const OP_CONSTANT: u32 = 43;
-    const OP_CONSTANT_NULL: u32 = 46;
-    const OP_DECORATE: u32 = 71;
-    const DECORATION_SPEC_ID: u32 = 1;
-    const OP_SPEC_CONSTANT_TRUE: u32 = 48;
-    const OP_SPEC_CONSTANT_FALSE: u32 = 49;
-    const OP_SPEC_CONSTANT: u32 = 50;
-    const OP_SPEC_CONSTANT_COMPOSITE: u32 = 51;
-    const OP_SPEC_CONSTANT_OP: u32 = 52;
-    const OP_UNDEF: u32 = 1;
-    const OP_MEMORY_MODEL: u32 = 14;
-    const OP_LOAD: u32 = 61;
-    const OP_STORE: u32 = 62;
-    const MEMORY_MODEL_GLSL450: u32 = 1;
-    const MEMORY_MODEL_VULKAN: u32 = 3;
-    const CAP_VULKAN_MEMORY_MODEL: u32 = 5345;
-    const OP_EXTENSION: u32 = 10;
-    const OP_TYPE_VECTOR: u32 = 23;
-    const OP_CONSTANT_COMPOSITE: u32 = 44;
-    const OP_COMPOSITE_CONSTRUCT: u32 = 80;
-    const CAP_COOP_MATRIX_NV: u32 = 5357;
-    const OP_TYPE_COOP_MATRIX_NV: u32 = 5358;
-    const OP_COOP_MATRIX_LOAD_NV: u32 = 5359;
-    const OP_COOP_MATRIX_STORE_NV: u32 = 5360;
-    const OP_COOP_MATRIX_MUL_ADD_NV: u32 = 5361;
-    const OP_COOP_MATRIX_LENGTH_NV: u32 = 5362;
-    const DIM_1D: u32 = 0;
-    const DIM_BUFFER: u32 = 5;
-    const CAP_SAMPLED_1D: u32 = 43;
-    const CAP_IMAGE_1D: u32 = 44;
-    const CAP_SAMPLED_BUFFER: u32 = 46;
-    const CAP_IMAGE_BUFFER: u32 = 47;
     if !spv.len().is_multiple_of(4) || spv.len() < 20 {
         return None;
     }
@@ -231,15 +236,7 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
     if words[0] != 0x0723_0203 {
         return None;
     }
-    let mut int_width = std::collections::HashMap::new();
-    let mut bools = std::collections::HashSet::new();
-    let mut matrices = std::collections::HashSet::new();
-    let ext_name = |w: &[u32]| -> Vec<u8> {
-        w.iter()
-            .flat_map(|x| x.to_le_bytes())
-            .take_while(|&b| b != 0)
-            .collect()
-    };
+    let mut rewrite = ReflectionRewrite::default();
     let mut out = words[..5].to_vec();
     let mut i = 5;
     while i < words.len() {
@@ -247,58 +244,37 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
         if count == 0 || i + count > words.len() {
             return None;
         }
-        let op = words[i] & 0xffff;
-        let at = out.len();
+        rewrite.push(&words[i..i + count], &mut out);
+        i += count;
+    }
+    Some(out)
+}
+
+/// The types [`for_reflection`] has seen so far: integer widths, booleans
+/// and cooperative-matrix types, by result id.
+#[derive(Default)]
+struct ReflectionRewrite {
+    int_width: std::collections::HashMap<u32, u32>,
+    bools: std::collections::HashSet<u32>,
+    matrices: std::collections::HashSet<u32>,
+}
+
+impl ReflectionRewrite {
+    /// Appends the instruction `w` (all its words) to `out`, rewritten.
+    fn push(&mut self, w: &[u32], out: &mut Vec<u32>) {
+        use op::*;
+        let (op, count) = (w[0] & 0xffff, w.len());
         match op {
             OP_TYPE_INT if count >= 3 => {
-                int_width.insert(words[i + 1], words[i + 2]);
+                self.int_width.insert(w[1], w[2]);
             }
             OP_TYPE_BOOL if count >= 2 => {
-                bools.insert(words[i + 1]);
+                self.bools.insert(w[1]);
             }
             _ => {}
         }
-        if op == OP_DECORATE && count >= 3 && words[i + 2] == DECORATION_SPEC_ID {
-            // Dropped with the specialization: the constants are plain now.
-        } else if (op == OP_EXTENSION
-            && ext_name(&words[i + 1..i + count]) == b"SPV_NV_cooperative_matrix")
-            || (op == OP_CAPABILITY
-                && count == 2
-                && matches!(words[i + 1], CAP_COOP_MATRIX_NV | CAP_VULKAN_MEMORY_MODEL))
-            || op == OP_COOP_MATRIX_STORE_NV
-        {
-            // Cooperative matrices: dropped (see above).
-        } else if op == OP_TYPE_COOP_MATRIX_NV && count >= 3 {
-            matrices.insert(words[i + 1]);
-            out.extend_from_slice(&[(4 << 16) | OP_TYPE_VECTOR, words[i + 1], words[i + 2], 4]);
-        } else if matches!(
-            op,
-            OP_COOP_MATRIX_LOAD_NV | OP_COOP_MATRIX_MUL_ADD_NV | OP_COOP_MATRIX_LENGTH_NV
-        ) && count >= 3
-            || (op == OP_COMPOSITE_CONSTRUCT && count >= 3 && matrices.contains(&words[i + 1]))
-        {
-            out.extend_from_slice(&[(3 << 16) | OP_UNDEF, words[i + 1], words[i + 2]]);
-        } else if op == OP_MEMORY_MODEL && count == 3 && words[i + 2] == MEMORY_MODEL_VULKAN {
-            out.extend_from_slice(&[words[i], words[i + 1], MEMORY_MODEL_GLSL450]);
-        } else if (op == OP_LOAD && count > 4) || (op == OP_STORE && count > 3) {
-            let keep = if op == OP_LOAD { 4 } else { 3 };
-            out.push(((keep as u32) << 16) | op);
-            out.extend_from_slice(&words[i + 1..i + keep]);
-        } else if op == OP_CONSTANT_COMPOSITE && count >= 3 && matrices.contains(&words[i + 1]) {
-            out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, words[i + 1], words[i + 2]]);
-        } else if op == OP_SPEC_CONSTANT_OP && count >= 4 {
-            let (ty, id) = (words[i + 1], words[i + 2]);
-            match int_width.get(&ty) {
-                Some(64) => out.extend_from_slice(&[(5 << 16) | OP_CONSTANT, ty, id, 1, 0]),
-                Some(_) => out.extend_from_slice(&[(4 << 16) | OP_CONSTANT, ty, id, 1]),
-                None if bools.contains(&ty) => {
-                    out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_TRUE, ty, id])
-                }
-                None => out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, ty, id]),
-            }
-        } else {
-            out.extend_from_slice(&words[i..i + count]);
-        }
+        let at = out.len();
+        self.rewrite(w, out);
         // OpSpecConstant{True,False,,Composite} (48..51) -> OpConstant{True,False,,Composite} (41..44).
         if matches!(
             op,
@@ -319,9 +295,60 @@ fn for_reflection(spv: &[u8]) -> Option<Vec<u32>> {
                 _ => {}
             }
         }
-        i += count;
     }
-    Some(out)
+
+    /// The instruction `w` as reflection takes it: dropped, replaced, cut
+    /// short or kept (see [`for_reflection`]).
+    fn rewrite(&mut self, w: &[u32], out: &mut Vec<u32>) {
+        use op::*;
+        let (op, count) = (w[0] & 0xffff, w.len());
+        let ext_name = |w: &[u32]| -> Vec<u8> {
+            w.iter()
+                .flat_map(|x| x.to_le_bytes())
+                .take_while(|&b| b != 0)
+                .collect()
+        };
+        if op == OP_DECORATE && count >= 3 && w[2] == DECORATION_SPEC_ID {
+            // Dropped with the specialization: the constants are plain now.
+        } else if (op == OP_EXTENSION && ext_name(&w[1..]) == b"SPV_NV_cooperative_matrix")
+            || (op == OP_CAPABILITY
+                && count == 2
+                && matches!(w[1], CAP_COOP_MATRIX_NV | CAP_VULKAN_MEMORY_MODEL))
+            || op == OP_COOP_MATRIX_STORE_NV
+        {
+            // Cooperative matrices: dropped (see for_reflection).
+        } else if op == OP_TYPE_COOP_MATRIX_NV && count >= 3 {
+            self.matrices.insert(w[1]);
+            out.extend_from_slice(&[(4 << 16) | OP_TYPE_VECTOR, w[1], w[2], 4]);
+        } else if matches!(
+            op,
+            OP_COOP_MATRIX_LOAD_NV | OP_COOP_MATRIX_MUL_ADD_NV | OP_COOP_MATRIX_LENGTH_NV
+        ) && count >= 3
+            || (op == OP_COMPOSITE_CONSTRUCT && count >= 3 && self.matrices.contains(&w[1]))
+        {
+            out.extend_from_slice(&[(3 << 16) | OP_UNDEF, w[1], w[2]]);
+        } else if op == OP_MEMORY_MODEL && count == 3 && w[2] == MEMORY_MODEL_VULKAN {
+            out.extend_from_slice(&[w[0], w[1], MEMORY_MODEL_GLSL450]);
+        } else if (op == OP_LOAD && count > 4) || (op == OP_STORE && count > 3) {
+            let keep = if op == OP_LOAD { 4 } else { 3 };
+            out.push(((keep as u32) << 16) | op);
+            out.extend_from_slice(&w[1..keep]);
+        } else if op == OP_CONSTANT_COMPOSITE && count >= 3 && self.matrices.contains(&w[1]) {
+            out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, w[1], w[2]]);
+        } else if op == OP_SPEC_CONSTANT_OP && count >= 4 {
+            let (ty, id) = (w[1], w[2]);
+            match self.int_width.get(&ty) {
+                Some(64) => out.extend_from_slice(&[(5 << 16) | OP_CONSTANT, ty, id, 1, 0]),
+                Some(_) => out.extend_from_slice(&[(4 << 16) | OP_CONSTANT, ty, id, 1]),
+                None if self.bools.contains(&ty) => {
+                    out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_TRUE, ty, id])
+                }
+                None => out.extend_from_slice(&[(3 << 16) | OP_CONSTANT_NULL, ty, id]),
+            }
+        } else {
+            out.extend_from_slice(w);
+        }
+    }
 }
 
 /// Checks a kernel's Rust description against the module.

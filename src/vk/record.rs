@@ -24,7 +24,7 @@ use std::sync::Arc;
 
 use ash::vk;
 
-use super::context::{Context, Shared};
+use super::context::{Context, Limits, Shared};
 use super::kernel::{Binding, Pipeline};
 use super::memory::BufferRange;
 use crate::error::{Error, Result};
@@ -237,86 +237,28 @@ impl<'a> Recorder<'a> {
         groups: [u32; 3],
     ) -> Result<()> {
         let lim = *self.ctx.limits();
-        if buffers.len() != pipe.bindings.len() {
-            return Err(Error::arg(
-                pipe.name,
-                format!(
-                    "{} buffers given, the kernel has {} bindings",
-                    buffers.len(),
-                    pipe.bindings.len()
-                ),
-            ));
-        }
-        if push.len() != pipe.push_size as usize {
-            return Err(Error::arg(
-                pipe.name,
-                format!(
-                    "{} push-constant bytes given, the kernel takes {}",
-                    push.len(),
-                    pipe.push_size
-                ),
-            ));
-        }
-        for (i, (b, kind)) in buffers.iter().zip(pipe.bindings).enumerate() {
-            let (max, max_name, align, align_name) = match kind {
-                Binding::Storage => (
-                    lim.max_storage_buffer_range,
-                    "maxStorageBufferRange",
-                    lim.min_storage_buffer_offset_alignment,
-                    "minStorageBufferOffsetAlignment",
-                ),
-                Binding::Uniform => (
-                    lim.max_uniform_buffer_range,
-                    "maxUniformBufferRange",
-                    lim.min_uniform_buffer_offset_alignment,
-                    "minUniformBufferOffsetAlignment",
-                ),
-                Binding::TexelRgba32Uint => (
-                    lim.max_texel_buffer_elements * 16,
-                    "maxTexelBufferElements (x16 bytes)",
-                    lim.min_texel_buffer_offset_alignment,
-                    "minTexelBufferOffsetAlignment",
-                ),
-            };
-            if *kind == Binding::TexelRgba32Uint && b.range % 16 != 0 {
-                return Err(Error::arg(
-                    pipe.name,
-                    format!(
-                        "binding {i}: a texel-buffer range of {} bytes is not whole texels",
-                        b.range
-                    ),
-                ));
-            }
-            if b.range > max {
-                return Err(Error::Limit {
-                    what: format!("kernel {} binding {i} ({} bytes)", pipe.name, b.range),
-                    limit_name: max_name,
-                    limit: max,
-                });
-            }
-            if b.offset % align.max(1) != 0 {
-                return Err(Error::arg(
-                    pipe.name,
-                    format!(
-                        "binding {i} offset {} is not a multiple of {align_name} ({align})",
-                        b.offset
-                    ),
-                ));
-            }
-        }
+        check_arguments(pipe, buffers, push, &lim)?;
         if groups.contains(&0) {
             return Ok(());
         }
+        let views = self.texel_views(pipe, buffers)?;
+        self.timestamp(Some(label))?;
+        self.bind(pipe, buffers, &views, push)?;
         let dev = self.ctx.device();
-        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
-            .iter()
-            .map(|b| {
-                [vk::DescriptorBufferInfo::default()
-                    .buffer(b.buffer)
-                    .offset(b.offset)
-                    .range(b.range)]
-            })
-            .collect();
+        // SAFETY: cmd is recording with the pipeline and its bindings bound.
+        unsafe { dispatch_within(dev, self.cmd, groups, lim.max_workgroup_count) };
+        self.timestamp(None)?;
+        Ok(())
+    }
+
+    /// A texel view of each texel-buffer binding (null for the others),
+    /// destroyed with the Recording.
+    fn texel_views(
+        &mut self,
+        pipe: &Pipeline,
+        buffers: &[BufferRange],
+    ) -> Result<Vec<[vk::BufferView; 1]>> {
+        let dev = self.ctx.device();
         let mut views: Vec<[vk::BufferView; 1]> = Vec::with_capacity(buffers.len());
         for (b, kind) in buffers.iter().zip(pipe.bindings) {
             let mut v = vk::BufferView::null();
@@ -326,14 +268,35 @@ impl<'a> Recorder<'a> {
                     .format(vk::Format::R32G32B32A32_UINT)
                     .offset(b.offset)
                     .range(b.range);
-                // SAFETY: valid create info (range and alignment checked above);
-                // the view is destroyed with the Recording.
+                // SAFETY: valid create info (range and alignment checked by
+                // check_arguments); the view is destroyed with the Recording.
                 v = unsafe { dev.create_buffer_view(&vi, None) }
                     .map_err(Error::vk("vkCreateBufferView"))?;
                 self.views.push(v);
             }
             views.push([v]);
         }
+        Ok(views)
+    }
+
+    /// Binds the pipeline, its buffers (pushed, or through a pool's set)
+    /// and the push constants.
+    fn bind(
+        &mut self,
+        pipe: &Pipeline,
+        buffers: &[BufferRange],
+        views: &[[vk::BufferView; 1]],
+        push: &[u8],
+    ) -> Result<()> {
+        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+            .iter()
+            .map(|b| {
+                [vk::DescriptorBufferInfo::default()
+                    .buffer(b.buffer)
+                    .offset(b.offset)
+                    .range(b.range)]
+            })
+            .collect();
         let write = |i: usize, set: vk::DescriptorSet| {
             let w = vk::WriteDescriptorSet::default()
                 .dst_set(set)
@@ -345,11 +308,28 @@ impl<'a> Recorder<'a> {
                 w.buffer_info(&infos[i])
             }
         };
-        self.timestamp(Some(label))?;
-        // SAFETY: cmd is recording; the set layout matches the writes (checked above).
+        let set = if pipe.push_descriptor {
+            None
+        } else {
+            Some(self.allocate_set(pipe)?)
+        };
+        let dev = self.ctx.device();
+        // SAFETY: cmd is recording; the set layout matches the writes
+        // (check_arguments checked their count and kinds).
         unsafe {
             dev.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipe.pipeline);
-            if pipe.push_descriptor {
+            if let Some(set) = set {
+                let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, set)).collect();
+                dev.update_descriptor_sets(&writes, &[]);
+                dev.cmd_bind_descriptor_sets(
+                    self.cmd,
+                    vk::PipelineBindPoint::COMPUTE,
+                    pipe.layout,
+                    0,
+                    &[set],
+                    &[],
+                );
+            } else {
                 let writes: Vec<_> = (0..buffers.len())
                     .map(|i| write(i, vk::DescriptorSet::null()))
                     .collect();
@@ -366,18 +346,6 @@ impl<'a> Recorder<'a> {
                     0,
                     &writes,
                 );
-            } else {
-                let set = self.allocate_set(pipe)?;
-                let writes: Vec<_> = (0..buffers.len()).map(|i| write(i, set)).collect();
-                dev.update_descriptor_sets(&writes, &[]);
-                dev.cmd_bind_descriptor_sets(
-                    self.cmd,
-                    vk::PipelineBindPoint::COMPUTE,
-                    pipe.layout,
-                    0,
-                    &[set],
-                    &[],
-                );
             }
             if !push.is_empty() {
                 dev.cmd_push_constants(
@@ -388,29 +356,7 @@ impl<'a> Recorder<'a> {
                     push,
                 );
             }
-            let max = lim.max_workgroup_count;
-            let mut z = 0;
-            while z < groups[2] {
-                let nz = (groups[2] - z).min(max[2]);
-                let mut y = 0;
-                while y < groups[1] {
-                    let ny = (groups[1] - y).min(max[1]);
-                    let mut x = 0;
-                    while x < groups[0] {
-                        let nx = (groups[0] - x).min(max[0]);
-                        if (x, y, z) == (0, 0, 0) {
-                            dev.cmd_dispatch(self.cmd, nx, ny, nz);
-                        } else {
-                            dev.cmd_dispatch_base(self.cmd, x, y, z, nx, ny, nz);
-                        }
-                        x += nx;
-                    }
-                    y += ny;
-                }
-                z += nz;
-            }
         }
-        self.timestamp(None)?;
         Ok(())
     }
 
@@ -626,5 +572,131 @@ impl std::fmt::Display for Profile {
             )?;
         }
         Ok(())
+    }
+}
+
+/// The buffers and push constants against the kernel's interface and the
+/// device's ranges and alignments.
+fn check_arguments(
+    pipe: &Pipeline,
+    buffers: &[BufferRange],
+    push: &[u8],
+    lim: &Limits,
+) -> Result<()> {
+    if buffers.len() != pipe.bindings.len() {
+        return Err(Error::arg(
+            pipe.name,
+            format!(
+                "{} buffers given, the kernel has {} bindings",
+                buffers.len(),
+                pipe.bindings.len()
+            ),
+        ));
+    }
+    if push.len() != pipe.push_size as usize {
+        return Err(Error::arg(
+            pipe.name,
+            format!(
+                "{} push-constant bytes given, the kernel takes {}",
+                push.len(),
+                pipe.push_size
+            ),
+        ));
+    }
+    for (i, (b, kind)) in buffers.iter().zip(pipe.bindings).enumerate() {
+        check_binding(pipe.name, i, b, *kind, lim)?;
+    }
+    Ok(())
+}
+
+/// One binding's range and offset against the device's limits for its kind.
+fn check_binding(
+    name: &'static str,
+    i: usize,
+    b: &BufferRange,
+    kind: Binding,
+    lim: &Limits,
+) -> Result<()> {
+    let (max, max_name, align, align_name) = match kind {
+        Binding::Storage => (
+            lim.max_storage_buffer_range,
+            "maxStorageBufferRange",
+            lim.min_storage_buffer_offset_alignment,
+            "minStorageBufferOffsetAlignment",
+        ),
+        Binding::Uniform => (
+            lim.max_uniform_buffer_range,
+            "maxUniformBufferRange",
+            lim.min_uniform_buffer_offset_alignment,
+            "minUniformBufferOffsetAlignment",
+        ),
+        Binding::TexelRgba32Uint => (
+            lim.max_texel_buffer_elements * 16,
+            "maxTexelBufferElements (x16 bytes)",
+            lim.min_texel_buffer_offset_alignment,
+            "minTexelBufferOffsetAlignment",
+        ),
+    };
+    if kind == Binding::TexelRgba32Uint && !b.range.is_multiple_of(16) {
+        return Err(Error::arg(
+            name,
+            format!(
+                "binding {i}: a texel-buffer range of {} bytes is not whole texels",
+                b.range
+            ),
+        ));
+    }
+    if b.range > max {
+        return Err(Error::Limit {
+            what: format!("kernel {name} binding {i} ({} bytes)", b.range),
+            limit_name: max_name,
+            limit: max,
+        });
+    }
+    if !b.offset.is_multiple_of(align.max(1)) {
+        return Err(Error::arg(
+            name,
+            format!(
+                "binding {i} offset {} is not a multiple of {align_name} ({align})",
+                b.offset
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Records `groups` workgroups as dispatches of at most `max` per
+/// dimension (vkCmdDispatchBase for all but the first), one global grid.
+///
+/// # Safety
+/// `cmd` is recording, with a compute pipeline and its bindings bound.
+unsafe fn dispatch_within(
+    dev: &ash::Device,
+    cmd: vk::CommandBuffer,
+    groups: [u32; 3],
+    max: [u32; 3],
+) {
+    let mut z = 0;
+    while z < groups[2] {
+        let nz = (groups[2] - z).min(max[2]);
+        let mut y = 0;
+        while y < groups[1] {
+            let ny = (groups[1] - y).min(max[1]);
+            let mut x = 0;
+            while x < groups[0] {
+                let nx = (groups[0] - x).min(max[0]);
+                // SAFETY: as the function's contract.
+                unsafe {
+                    if (x, y, z) == (0, 0, 0) {
+                        dev.cmd_dispatch(cmd, nx, ny, nz);
+                    } else {
+                        dev.cmd_dispatch_base(cmd, x, y, z, nx, ny, nz);
+                    }
+                }
+                x += nx;
+            }
+            y += ny;
+        }
+        z += nz;
     }
 }
