@@ -41,7 +41,6 @@ pub struct AnimateArgs {
 }
 
 pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> anyhow::Result<()> {
-    use nbf_cli::lab::plot;
     let t0 = Instant::now();
     if a.frames < 2 {
         anyhow::bail!(
@@ -114,26 +113,7 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
     }
     runs.push(("gt".into(), v.gt.clone(), vec![f64::NAN; f_n]));
     let tonemap_ms = write_frames(&a.out, &runs, &v)?;
-    let (csv, series) = stability_report(&runs, &v, f_n);
-    let title = format!(
-        "frame-to-frame change per method, {} frames on {}",
-        f_n,
-        ctx.caps().device_name
-    );
-    let chart = plot::chart(
-        &series,
-        &plot::Axes {
-            title: &title,
-            x_label: "frame",
-            y_label: "mean |frame t - frame t-1| / mean of the ground truth",
-            log_x: false,
-            log_y: true,
-        },
-    )?;
-    let fig = a.out.join("stability.png");
-    output::write_rgb8_png(&fig, &chart)?;
-    let csv_path = a.out.join("stability.csv");
-    output::write_text(&csv_path, &csv)?;
+    let (fig, csv_path) = write_stability(&a.out, &runs, &v, &ctx.caps().device_name)?;
     println!(
         "  tonemap (CPU) {tonemap_ms:.1} ms for {} frames",
         f_n * runs.len()
@@ -150,6 +130,38 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
         t0.elapsed().as_secs_f64()
     );
     check_validation(&ctx)
+}
+
+/// The frame-to-frame change per method: stability.csv and its chart,
+/// stability.png (the paths returned in that order).
+fn write_stability(
+    out: &std::path::Path,
+    runs: &[MethodRun],
+    v: &nbf::render::methods::ViewCoefficients,
+    device: &str,
+) -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf)> {
+    use nbf_cli::lab::plot;
+    let f_n = runs.first().map_or(0, |r| r.1.len());
+    let (csv, series) = stability_report(runs, v, f_n);
+    let title = format!(
+        "frame-to-frame change per method, {} frames on {}",
+        f_n, device
+    );
+    let chart = plot::chart(
+        &series,
+        &plot::Axes {
+            title: &title,
+            x_label: "frame",
+            y_label: "mean |frame t - frame t-1| / mean of the ground truth",
+            log_x: false,
+            log_y: true,
+        },
+    )?;
+    let fig = out.join("stability.png");
+    output::write_rgb8_png(&fig, &chart)?;
+    let csv_path = out.join("stability.csv");
+    output::write_text(&csv_path, &csv)?;
+    Ok((fig, csv_path))
 }
 
 /// One method's animation: its name, its frames (per valid pixel) and

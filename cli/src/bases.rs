@@ -2,6 +2,12 @@
 
 use std::time::Instant;
 
+use nbf::basis::{Basis, HaarBasis, SgBasis, ShBasis};
+use nbf::metrics::{self, Image};
+use nbf::render::output;
+use nbf::sphere::envmap::{Equirect, load_equirect};
+use nbf::sphere::octahedral::SphericalMap;
+
 #[derive(clap::Args)]
 pub struct CompareBasesArgs {
     /// Equirectangular .hdr or .exr map.
@@ -15,10 +21,6 @@ pub struct CompareBasesArgs {
 }
 
 pub fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> anyhow::Result<()> {
-    use nbf::basis::{Basis, HaarBasis, SgBasis, ShBasis};
-    use nbf::metrics::{self, Image};
-    use nbf::sphere::envmap::load_equirect;
-    use nbf::sphere::octahedral::SphericalMap;
     if !n.is_power_of_two() || n < 16 {
         anyhow::bail!("--n must be a power of two of at least 16 (the Haar transform), got {n}");
     }
@@ -29,29 +31,7 @@ pub fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> 
         .and_then(|s| s.to_str())
         .unwrap_or("env")
         .to_string();
-    // All at ~64 numbers per channel, through the one basis interface.
-    fn run_basis<B: Basis>(b: &B, fit_on: &SphericalMap, n: usize) -> (SphericalMap, usize, f64) {
-        let t0 = Instant::now();
-        let c = b.project(fit_on);
-        let m = b.reconstruct(&c, n);
-        (m, b.storage_floats(&c), t0.elapsed().as_secs_f64())
-    }
-    let (sh_map, sh_storage, t_sh) = run_basis(&ShBasis::new(7), &gt, n);
-    let (haar_map, haar_storage, t_haar) = run_basis(&HaarBasis { k: 31 }, &gt, n);
-    // SG lobes are fitted on a 64x64 copy (the fit's cost grows with texels).
-    let fit_map = if n > 64 {
-        eq.to_octahedral(64, 4)
-    } else {
-        gt.clone()
-    };
-    let (sg_map, sg_storage, t_sg) = run_basis(
-        &SgBasis {
-            lobes: 16,
-            steps: 400,
-        },
-        &fit_map,
-        n,
-    );
+    let [sh, haar, sg] = reconstructions(&eq, &gt, n);
     // Tonemap: a fixed exposure per map, mean luminance to 0.18.
     let mean: f64 = gt
         .rgb
@@ -70,9 +50,9 @@ pub fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> 
     std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
     let methods: [(&str, &str, &SphericalMap, usize, f64); 4] = [
         ("gt", "GT", &gt, 0, 0.0),
-        ("sh", "SH L=7", &sh_map, sh_storage, t_sh),
-        ("wavelet", "wavelet 1+31", &haar_map, haar_storage, t_haar),
-        ("sg", "SG 16 lobes", &sg_map, sg_storage, t_sg),
+        ("sh", "SH L=7", &sh.0, sh.1, sh.2),
+        ("wavelet", "wavelet 1+31", &haar.0, haar.1, haar.2),
+        ("sg", "SG 16 lobes", &sg.0, sg.1, sg.2),
     ];
     let mut panels: Vec<(image::RgbImage, Vec<String>)> = Vec::new();
     let mut csv =
@@ -114,16 +94,42 @@ pub fn compare_bases(env: &std::path::Path, out: &std::path::Path, n: usize) -> 
     // Panels at least 256 pixels wide, so that the captions fit.
     let grid = nbf_cli::lab::figure::panel_row(&refs, 256);
     let png = out.join(format!("{name}_bases.png"));
-    let tmp = out.join(format!(".{name}_bases.png.tmp"));
-    grid.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, &png).map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
+    output::write_rgb8_png(&png, &grid)?;
     let csv_path = out.join(format!("{name}_metrics.csv"));
-    std::fs::write(&csv_path, csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv_path.display()))?;
+    output::write_text(&csv_path, &csv)?;
     println!(
         "wrote {} (GT | SH | wavelet | SG, DSSIM under each) and {}",
         png.display(),
         csv_path.display()
     );
     Ok(())
+}
+
+/// A map through one basis: its reconstruction, the floats it stores per
+/// channel, and the CPU seconds of projecting and reconstructing.
+fn run_basis<B: Basis>(b: &B, fit_on: &SphericalMap, n: usize) -> (SphericalMap, usize, f64) {
+    let t0 = Instant::now();
+    let c = b.project(fit_on);
+    let m = b.reconstruct(&c, n);
+    (m, b.storage_floats(&c), t0.elapsed().as_secs_f64())
+}
+
+/// SH (degree 7), Haar (scaling + 31) and 16 SG lobes, all about 64
+/// numbers per channel, through the one basis interface. SG lobes are
+/// fitted on a 64x64 copy (the fit's cost grows with texels).
+fn reconstructions(eq: &Equirect, gt: &SphericalMap, n: usize) -> [(SphericalMap, usize, f64); 3] {
+    let fit_map = if n > 64 {
+        eq.to_octahedral(64, 4)
+    } else {
+        gt.clone()
+    };
+    let sg = SgBasis {
+        lobes: 16,
+        steps: 400,
+    };
+    [
+        run_basis(&ShBasis::new(7), gt, n),
+        run_basis(&HaarBasis { k: 31 }, gt, n),
+        run_basis(&sg, &fit_map, n),
+    ]
 }

@@ -92,8 +92,28 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
     let s = &mut shading;
     let c = cmp::compare_light(&ctx, s, &models, &nv.lat, &v, 0, &light, turn, fit)?;
     print_neural_stages(&c.neural, nv.lat.index.len(), turn.is_some(), app);
+    write_comparison(&a, &c, n, an, &weights)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        a.out.join("compare.png").display(),
+        a.out.join("errors.png").display(),
+        a.out.join("metrics.csv").display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&ctx)
+}
+
+/// Prints the table of `c` and writes each frame's EXR, metrics.csv and
+/// the panels (compare.png, errors.png) into the output folder.
+fn write_comparison(
+    a: &CompareArgs,
+    c: &cmp::LightComparison,
+    n: usize,
+    an: &str,
+    weights: &str,
+) -> anyhow::Result<()> {
     let (gt, e, g_mean) = (&c.gt, c.exposure, c.gt_mean);
-    let wq = csv_field(&weights);
+    let wq = csv_field(weights);
     let mut csv = format!("{CSV_HEADER}\n");
     csv += &format!(
         "gt,{an},{},0,0,inf,,{wq},{},{:.6},{:.6},{:.6}\n",
@@ -155,12 +175,5 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
     output::write_rgb8_png(&hm, &hgrid)?;
     let mp = a.out.join("metrics.csv");
     output::write_text(&mp, &csv)?;
-    println!(
-        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
-        g.display(),
-        hm.display(),
-        mp.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_validation(&ctx)
+    Ok(())
 }

@@ -1,11 +1,12 @@
 //! `nbf info`: the devices, the chosen one's capabilities and limits, and
 //! the kernel variants it uses.
 
-use crate::apps::Requested;
 use nbf::kernels::dense::{Activation, Dense, DenseShape};
 use nbf::kernels::mlp::{FusedMlp, MlpVariant};
 use nbf::nn::{MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions};
+
+use crate::apps::Requested;
 
 pub fn info(opts: &ContextOptions, requested: Requested) -> anyhow::Result<()> {
     println!("Vulkan devices:");
@@ -14,54 +15,8 @@ pub fn info(opts: &ContextOptions, requested: Requested) -> anyhow::Result<()> {
     }
     let ctx = Context::new(opts)?;
     let c = ctx.caps();
-    let l = c.limits;
-    println!("\nselected: {} ({:?})", c.device_name, c.device_type);
-    println!("  driver:                    {}", c.driver);
-    println!(
-        "  Vulkan:                    {}.{}.{}",
-        ash::vk::api_version_major(c.api_version),
-        ash::vk::api_version_minor(c.api_version),
-        ash::vk::api_version_patch(c.api_version)
-    );
-    println!("  storageBuffer16BitAccess:  {}", c.storage_buffer_16bit);
-    println!("  shaderFloat16:             {}", c.shader_float16);
-    println!("  shaderInt8:                {}", c.shader_int8);
-    println!(
-        "  subgroup size / ops:       {} / {:?}",
-        c.subgroup_size, c.subgroup_ops
-    );
-    println!("  push descriptors:          {}", c.push_descriptor);
-    println!(
-        "  timestamps:                {} ({} ns/tick)",
-        c.timestamps, c.timestamp_period_ns
-    );
-    println!("  unified memory:            {}", c.unified_memory);
-    println!("limits:");
-    println!(
-        "  maxStorageBufferRange:     {} MiB",
-        l.max_storage_buffer_range >> 20
-    );
-    println!(
-        "  maxUniformBufferRange:     {} KiB",
-        l.max_uniform_buffer_range >> 10
-    );
-    println!(
-        "  maxTexelBufferElements:    {}",
-        l.max_texel_buffer_elements
-    );
-    println!("  maxComputeWorkGroupCount:  {:?}", l.max_workgroup_count);
-    println!(
-        "  maxComputeWorkGroupSize:   {:?} ({} invocations)",
-        l.max_workgroup_size, l.max_workgroup_invocations
-    );
-    println!(
-        "  maxComputeSharedMemory:    {} KiB",
-        l.max_shared_memory >> 10
-    );
-    println!(
-        "  maxPushConstantsSize:      {} B",
-        l.max_push_constants_size
-    );
+    print_capabilities(c);
+    print_limits(&c.limits);
     let p = requested.precision(&ctx)?;
     let variant = requested.mlp_variant(&ctx)?;
     println!("kernel variants:");
@@ -119,4 +74,59 @@ pub fn info(opts: &ContextOptions, requested: Requested) -> anyhow::Result<()> {
         anyhow::bail!("the validation layer reported problems (see above)");
     }
     Ok(())
+}
+
+/// What the device offers and what nbf enabled.
+fn print_capabilities(c: &nbf::vk::Capabilities) {
+    println!("\nselected: {} ({:?})", c.device_name, c.device_type);
+    println!("  driver:                    {}", c.driver);
+    println!(
+        "  Vulkan:                    {}.{}.{}",
+        ash::vk::api_version_major(c.api_version),
+        ash::vk::api_version_minor(c.api_version),
+        ash::vk::api_version_patch(c.api_version)
+    );
+    println!("  storageBuffer16BitAccess:  {}", c.storage_buffer_16bit);
+    println!("  shaderFloat16:             {}", c.shader_float16);
+    println!("  shaderInt8:                {}", c.shader_int8);
+    println!(
+        "  subgroup size / ops:       {} / {:?}",
+        c.subgroup_size, c.subgroup_ops
+    );
+    println!("  push descriptors:          {}", c.push_descriptor);
+    println!(
+        "  timestamps:                {} ({} ns/tick)",
+        c.timestamps, c.timestamp_period_ns
+    );
+    println!("  unified memory:            {}", c.unified_memory);
+}
+
+/// The limits nbf respects.
+fn print_limits(l: &nbf::vk::Limits) {
+    println!("limits:");
+    println!(
+        "  maxStorageBufferRange:     {} MiB",
+        l.max_storage_buffer_range >> 20
+    );
+    println!(
+        "  maxUniformBufferRange:     {} KiB",
+        l.max_uniform_buffer_range >> 10
+    );
+    println!(
+        "  maxTexelBufferElements:    {}",
+        l.max_texel_buffer_elements
+    );
+    println!("  maxComputeWorkGroupCount:  {:?}", l.max_workgroup_count);
+    println!(
+        "  maxComputeWorkGroupSize:   {:?} ({} invocations)",
+        l.max_workgroup_size, l.max_workgroup_invocations
+    );
+    println!(
+        "  maxComputeSharedMemory:    {} KiB",
+        l.max_shared_memory >> 10
+    );
+    println!(
+        "  maxPushConstantsSize:      {} B",
+        l.max_push_constants_size
+    );
 }

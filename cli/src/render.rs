@@ -135,12 +135,21 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
             shading::to_image(w, h, &index, &vals.remove(0)),
         ));
     }
+    write_images(&a.out, &images)?;
+    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+    check_validation(&ctx)
+}
+
+/// Writes each image as EXR and tonemapped PNG (one exposure for all: the
+/// last image's, the ground truth's when there is one) and prints the
+/// neural frame's scores when it and the ground truth were made.
+fn write_images(out: &std::path::Path, images: &[(String, Image)]) -> anyhow::Result<()> {
     // One exposure for every image (the ground truth's when there is one).
     let e = output::auto_exposure(&images.last().expect("a method ran").1);
     let mut tonemap_ms = 0.0;
-    for (name, img) in &images {
-        let exr = a.out.join(format!("render-{name}.exr"));
-        let png = a.out.join(format!("render-{name}.png"));
+    for (name, img) in images {
+        let exr = out.join(format!("render-{name}.exr"));
+        let png = out.join(format!("render-{name}.png"));
         output::write_exr(&exr, img)?;
         let tt = Instant::now();
         let rgb8 = output::to_rgb8(img, e);
@@ -149,13 +158,12 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         println!("  wrote {} and {}", exr.display(), png.display());
     }
     println!("  tonemap (CPU) {tonemap_ms:.2} ms");
-    if let [(_, nimg), (_, gimg)] = &images[..] {
+    if let [(_, nimg), (_, gimg)] = images {
         let s = cmp::score(nimg, gimg, e);
         println!(
             "  neural vs ground truth: DSSIM {:.4}, relative L1 {:.4}, PSNR {:.2} dB",
             s.dssim, s.rel_l1, s.psnr
         );
     }
-    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
-    check_validation(&ctx)
+    Ok(())
 }

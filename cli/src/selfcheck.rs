@@ -1,13 +1,14 @@
 //! `nbf self-check`: a check of the kernels on one synthetic DPI frame.
 
-use crate::apps::Requested;
 use std::time::Instant;
 
 use nbf::kernels::mlp::{FusedMlp, IndexList, Items};
 use nbf::kernels::reference;
 use nbf::kernels::{Precision, Rows};
-use nbf::nn::{MlpWeights, NetSpec};
+use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions, Profile};
+
+use crate::apps::Requested;
 
 #[derive(clap::Args)]
 /// Arguments of `nbf self-check`.
@@ -49,17 +50,7 @@ pub fn self_check(opts: &ContextOptions, requested: Requested, size: usize) -> a
     let net = FusedMlp::with_variant(&ctx, &spec, &weights, p, true, variant)?;
     let lw = spec.inputs[0];
     let tw = net.row_input_width();
-    // The "G-buffer": pixels inside a disc are hits, the rest background.
-    let c = (size as f32 - 1.0) / 2.0;
-    let valid: Vec<u32> = (0..n as u32)
-        .filter(|&i| {
-            let (x, y) = (
-                (i as usize % size) as f32 - c,
-                (i as usize / size) as f32 - c,
-            );
-            x * x + y * y <= c * c
-        })
-        .collect();
+    let valid = disc_pixels(size);
     let z_light = seeded(lw, 2, 1.0);
     let z_t = round(seeded(n * tw, 1, 1.0));
     let zl = Rows::upload(&ctx, "z_light", &z_light, 1, lw, Precision::F32)?;
@@ -102,26 +93,9 @@ pub fn self_check(opts: &ContextOptions, requested: Requested, size: usize) -> a
         flop / mlp_ns,
         setup.as_secs_f64() * 1e3
     );
-    // Check 64 valid pixels against the scalar reference (full concatenated input).
     let got = rgb.read(&ctx)?;
-    let step = (valid.len() / 64).max(1);
-    let mut max_rel = 0f64;
-    let mut checked = 0;
-    for &px in valid.iter().step_by(step) {
-        let px = px as usize;
-        let mut input: Vec<f32> = z_light.clone();
-        input.extend_from_slice(&z_t[px * tw..(px + 1) * tw]);
-        let want = reference::mlp(&spec, &weights, &input, 1, |v| p.round(v));
-        for (ch, &w) in want.iter().enumerate() {
-            let g = got[px * 3 + ch] as f64;
-            max_rel = max_rel.max((g - w as f64).abs() / (w as f64).abs().max(0.1));
-        }
-        checked += 1;
-    }
-    // Background pixels were never written.
-    let untouched = (0..n as u32)
-        .filter(|i| valid.binary_search(i).is_err())
-        .all(|i| got[i as usize * 3..i as usize * 3 + 3] == [0.0; 3]);
+    let (checked, max_rel, untouched) =
+        against_reference(&spec, &weights, p, &z_light, &z_t, &valid, &got);
     println!(
         "check vs scalar reference on {checked} pixels: max relative error {max_rel:.2e}; background untouched: {untouched}"
     );
@@ -136,4 +110,54 @@ pub fn self_check(opts: &ContextOptions, requested: Requested, size: usize) -> a
         anyhow::bail!("the validation layer reported problems (see above)");
     }
     Ok(())
+}
+
+/// The "G-buffer": pixels inside a disc are hits, the rest background.
+fn disc_pixels(size: usize) -> Vec<u32> {
+    let c = (size as f32 - 1.0) / 2.0;
+    (0..(size * size) as u32)
+        .filter(|&i| {
+            let (x, y) = (
+                (i as usize % size) as f32 - c,
+                (i as usize / size) as f32 - c,
+            );
+            x * x + y * y <= c * c
+        })
+        .collect()
+}
+
+/// The frame `got` against the scalar reference on 64 of the `valid`
+/// pixels (full concatenated input): the pixels checked, the largest
+/// relative error, and whether the background was left untouched.
+fn against_reference(
+    spec: &MlpSpec,
+    weights: &MlpWeights,
+    p: Precision,
+    z_light: &[f32],
+    z_t: &[f32],
+    valid: &[u32],
+    got: &[f32],
+) -> (usize, f64, bool) {
+    let n = got.len() / 3;
+    let tw = z_t.len() / n.max(1);
+    // Check 64 valid pixels against the scalar reference (full concatenated input).
+    let step = (valid.len() / 64).max(1);
+    let mut max_rel = 0f64;
+    let mut checked = 0;
+    for &px in valid.iter().step_by(step) {
+        let px = px as usize;
+        let mut input: Vec<f32> = z_light.to_vec();
+        input.extend_from_slice(&z_t[px * tw..(px + 1) * tw]);
+        let want = reference::mlp(spec, weights, &input, 1, |v| p.round(v));
+        for (ch, &w) in want.iter().enumerate() {
+            let g = got[px * 3 + ch] as f64;
+            max_rel = max_rel.max((g - w as f64).abs() / (w as f64).abs().max(0.1));
+        }
+        checked += 1;
+    }
+    // Background pixels were never written.
+    let untouched = (0..n as u32)
+        .filter(|i| valid.binary_search(i).is_err())
+        .all(|i| got[i as usize * 3..i as usize * 3 + 3] == [0.0; 3]);
+    (checked, max_rel, untouched)
 }

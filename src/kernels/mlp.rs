@@ -473,11 +473,7 @@ fn kernel_for(
 /// outputs x K8 inputs (the per-invocation and workgroup kernels), or W^T
 /// [K16][MP] row-major (the matrix kernels); and the biases of layers 1..
 /// padded to blocks (layer 0's bias is in the light term `c`).
-fn pack_layers(
-    layers: &[Layer],
-    widths: &[usize],
-    matrix: bool,
-) -> (Vec<f32>, Vec<f32>) {
+fn pack_layers(layers: &[Layer], widths: &[usize], matrix: bool) -> (Vec<f32>, Vec<f32>) {
     let mut wt: Vec<f32> = Vec::new();
     let mut bt: Vec<f32> = Vec::new();
     for (l, (w, b)) in layers.iter().enumerate() {

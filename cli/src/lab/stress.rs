@@ -14,7 +14,7 @@ use nbf::kernels::{Precision, Rows};
 use nbf::nn::models::Models;
 use nbf::precompute::{App, Latents};
 use nbf::sphere::octahedral::{self, SphericalMap};
-use nbf::sphere::rotation::{axis_angle, to_r6};
+use nbf::sphere::rotation::{Mat3, axis_angle, to_r6};
 use nbf::vk::Context;
 
 use nbf::render::methods::{self, Budgets, LightCoefficients, SgFit, ViewCoefficients};
@@ -466,35 +466,8 @@ pub fn rotation_drift(
             zc = rotate(&zc, to_r6(&step))?;
         }
         let once = rotate(&z0, to_r6(&total))?;
-        // SH: exact rotations, rounding only.
-        let rs = sh::Rotation::new(&step.map(|r| r.map(|v| v as f64)), methods::SH_DEGREE);
-        let rt = sh::Rotation::new(&total.map(|r| r.map(|v| v as f64)), methods::SH_DEGREE);
-        let mut shc = sh0.clone();
-        for _ in 0..count {
-            shc = shc.map(|c| rs.apply(&c));
-        }
-        let sh_once = sh0.clone().map(|c| rt.apply(&c));
-        let l2 = |a: &[f64], b: &[f64]| {
-            let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-            let den: f64 = b.iter().map(|y| y * y).sum();
-            (num / den.max(1e-300)).sqrt()
-        };
-        let sh_chain = (0..3).map(|c| l2(&shc[c], &sh_once[c])).fold(0.0, f64::max);
-        // Wavelets: resample the map each step.
-        let mut m = light.clone();
-        for _ in 0..count {
-            m = m.rotated(&step, 2);
-        }
-        let once_map = light.rotated(&total, 2);
-        let (hc, ho) = (haar::project(&m), haar::project(&once_map));
-        let wavelet_chain = (0..3)
-            .map(|c| {
-                l2(
-                    &haar::reconstruct(&haar::truncate(&hc[c], n, k)),
-                    &haar::reconstruct(&haar::truncate(&ho[c], n, k)),
-                )
-            })
-            .fold(0.0, f64::max);
+        let sh_chain = sh_chain_drift(&sh0, &step, &total, count);
+        let wavelet_chain = wavelet_chain_drift(light, &step, &total, count, k);
         rows.push(DriftRow {
             steps: count,
             neural_chain: rel_l1_vec(&zc, &want),
@@ -504,4 +477,52 @@ pub fn rotation_drift(
         });
     }
     Ok(rows)
+}
+
+/// Relative L2 distance of `a` from `b`.
+fn rel_l2(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    (num / den.max(1e-300)).sqrt()
+}
+
+/// SH coefficients `sh0` rotated `count` times by `step` against once by
+/// `total` (exact rotations: rounding only), the worst channel.
+fn sh_chain_drift(sh0: &[Vec<f64>; 3], step: &Mat3, total: &Mat3, count: usize) -> f64 {
+    let rs = sh::Rotation::new(&step.map(|r| r.map(|v| v as f64)), methods::SH_DEGREE);
+    let rt = sh::Rotation::new(&total.map(|r| r.map(|v| v as f64)), methods::SH_DEGREE);
+    let mut shc = sh0.clone();
+    for _ in 0..count {
+        shc = shc.map(|c| rs.apply(&c));
+    }
+    let sh_once = sh0.clone().map(|c| rt.apply(&c));
+    (0..3)
+        .map(|c| rel_l2(&shc[c], &sh_once[c]))
+        .fold(0.0, f64::max)
+}
+
+/// The wavelets' map resampled `count` times by `step` against once by
+/// `total`, each kept to `k` details, the worst channel.
+fn wavelet_chain_drift(
+    light: &SphericalMap,
+    step: &Mat3,
+    total: &Mat3,
+    count: usize,
+    k: usize,
+) -> f64 {
+    let n = light.n;
+    let mut m = light.clone();
+    for _ in 0..count {
+        m = m.rotated(step, 2);
+    }
+    let once_map = light.rotated(total, 2);
+    let (hc, ho) = (haar::project(&m), haar::project(&once_map));
+    (0..3)
+        .map(|c| {
+            rel_l2(
+                &haar::reconstruct(&haar::truncate(&hc[c], n, k)),
+                &haar::reconstruct(&haar::truncate(&ho[c], n, k)),
+            )
+        })
+        .fold(0.0, f64::max)
 }
