@@ -1310,42 +1310,48 @@ fn write_models(
     Ok(())
 }
 
-/// Builds the bake's data: light latents per angle (the frame's own
-/// kernels), the view's targets under every rotated light, the pixel split.
-#[allow(clippy::too_many_arguments)]
-fn make_data(
+/// The light rows of a bake: per light and angle (the training angles,
+/// then the held-out ones), the row a frame feeds the head, the normalised
+/// light rotated by it (the ground truth's), and which rows train and which
+/// are held out.
+struct LightRows {
+    light_z: Vec<f32>,
+    rotated: Vec<SphericalMap>,
+    train_rows: Vec<u32>,
+    held_rows: Vec<u32>,
+}
+
+/// Light rows (latents, then any light features) as a frame computes them
+/// (fp32 light path), for every light under every angle.
+fn light_rows(
     ctx: &Context,
-    scene: &Scene,
     models: &Models,
-    lights: &[BakeLight],
     lat: &Latents,
-    o: &BakeOptions,
-    tail: &mut Option<EncoderTail>,
-    progress: &mut impl FnMut(&Progress),
-) -> Result<BakeData> {
-    let n = models.spec.encoder.map_size;
-    let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    lights: &[BakeLight],
+    (train_angles, held_angles): (&[f32], &[f32]),
+) -> Result<LightRows> {
     let per_light = train_angles.len() + held_angles.len();
-    // Light rows (latents, then any light features) as a frame computes
-    // them (fp32 light path).
     let mut r = NeuralShading::new(ctx, models, lat, Precision::F32)?;
-    let mut light_z = Vec::new();
-    let mut rotated: Vec<SphericalMap> = Vec::new();
-    let (mut train_rows, mut held_rows) = (Vec::new(), Vec::new());
+    let mut out = LightRows {
+        light_z: Vec::new(),
+        rotated: Vec::new(),
+        train_rows: Vec::new(),
+        held_rows: Vec::new(),
+    };
     for (li, l) in lights.iter().enumerate() {
         r.set_light(ctx, &l.map)?;
         let mut normalized = l.map.clone();
         models.light_norm.normalize(&mut normalized);
-        for (ai, &deg) in train_angles.iter().chain(&held_angles).enumerate() {
+        for (ai, &deg) in train_angles.iter().chain(held_angles).enumerate() {
             let row = (li * per_light + ai) as u32;
             if ai < train_angles.len() {
-                train_rows.push(row);
+                out.train_rows.push(row);
             } else {
-                held_rows.push(row);
+                out.held_rows.push(row);
             }
             let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
             let r6 = (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&rot));
-            light_z.extend(r.light_input(ctx, r6)?);
+            out.light_z.extend(r.light_input(ctx, r6)?);
             // The ground truth rotates the map as a rendered frame's does, in
             // the units the renderer scales its output from: the unrotated
             // light normalised by the weights' rule (per-channel factors and
@@ -1355,13 +1361,24 @@ fn make_data(
             } else {
                 normalized.clone()
             };
-            rotated.push(m);
+            out.rotated.push(m);
         }
     }
-    drop(r);
-    let rows = rotated.len();
-    // The pixels traced: the training sample and a sample of the rest, in
-    // the valid-pixel order; the data's pixels are positions in this list.
+    Ok(out)
+}
+
+/// The pixels a bake traces (valid-pixel positions, sorted) and, as
+/// positions in that list, its training pixels, held-out sample and the
+/// pixels the channel gains are fitted on.
+struct TracedPixels {
+    traced: Vec<u32>,
+    train_pixels: Vec<u32>,
+    held_pixels: Vec<u32>,
+    gain_pixels: Vec<u32>,
+}
+
+/// The training sample and a sample of the rest, in the valid-pixel order.
+fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
     let (train_all, held_all, random_all) = if o.cover > 0.0 {
         let w = lat.maps_per_pixel() * lat.latent;
         let z: Vec<f32> = lat.data.iter().map(|v| v.to_f32()).collect();
@@ -1378,8 +1395,42 @@ fn make_data(
             .map(|p| traced.binary_search(p).expect("traced holds it") as u32)
             .collect()
     };
-    let (train_pixels, held_pixels) = (position(&train_all), position(&held_sample));
-    let gain_pixels = position(&random_all);
+    TracedPixels {
+        train_pixels: position(&train_all),
+        held_pixels: position(&held_sample),
+        gain_pixels: position(&random_all),
+        traced,
+    }
+}
+
+/// Builds the bake's data: light latents per angle (the frame's own
+/// kernels), the view's targets under every rotated light, the pixel split.
+#[allow(clippy::too_many_arguments)]
+fn make_data(
+    ctx: &Context,
+    scene: &Scene,
+    models: &Models,
+    lights: &[BakeLight],
+    lat: &Latents,
+    o: &BakeOptions,
+    tail: &mut Option<EncoderTail>,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<BakeData> {
+    let n = models.spec.encoder.map_size;
+    let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let LightRows {
+        light_z,
+        rotated,
+        train_rows,
+        held_rows,
+    } = light_rows(ctx, models, lat, lights, (&train_angles, &held_angles))?;
+    let rows = rotated.len();
+    let TracedPixels {
+        traced,
+        train_pixels,
+        held_pixels,
+        gain_pixels,
+    } = traced_pixels(lat, o);
     if o.encoder_tail {
         *tail = Some(EncoderTail::new(
             &models.spec.encoder,

@@ -625,6 +625,80 @@ pub struct DatasetOptions {
 /// The real HDRIs held out for validation.
 pub const HELD_OUT: [&str; 2] = ["courtyard", "sunset"];
 
+/// The real HDRIs of `o.envmaps` on this side of the split (the held-out
+/// ones for a validation set, the others for training), at `o.n`.
+fn real_hdris(o: &DatasetOptions) -> Result<Vec<SphericalMap>> {
+    let mut real = Vec::new();
+    let Some(d) = &o.envmaps else {
+        return Ok(real);
+    };
+    for name in [
+        "city",
+        "courtyard",
+        "forest",
+        "interior",
+        "night",
+        "studio",
+        "sunrise",
+        "sunset",
+    ] {
+        if HELD_OUT.contains(&name) != o.validation {
+            continue;
+        }
+        let p = d.join(format!("{name}.exr"));
+        if p.exists() {
+            real.push(
+                nbf::sphere::envmap::load_equirect(&p)?
+                    .0
+                    .to_octahedral(o.n, 2),
+            );
+        }
+    }
+    Ok(real)
+}
+
+/// One light of the mix `o` asks for: a point light, a real HDRI's
+/// variation, a physical sky or a procedural light; normalised.
+fn draw_light(rng: &mut Rng, o: &DatasetOptions, real: &[SphericalMap]) -> SphericalMap {
+    let mut m = if o.points > 0.0 && rng.f() < o.points {
+        point_light(rng, o.n, o.palette)
+    } else if !real.is_empty() && rng.below(2) == 0 {
+        let i = rng.below(real.len());
+        real_light_in(rng, &real[i], o.palette)
+    } else if o.skies > 0.0 && rng.f() < o.skies {
+        physical_sky(rng, o.n)
+    } else {
+        procedural_light_in(rng, o.n, o.palette)
+    };
+    normalize_light(&mut m);
+    m
+}
+
+/// The dataset's manifest, written as text of a fixed layout: its bytes
+/// identify the data (their FNV-1a is what a shipped manifest records), so
+/// the same data always gets the same bytes, and an option is recorded
+/// only when used.
+fn dataset_manifest(o: &DatasetOptions, real_hdris: usize, entries: &[String]) -> String {
+    let mut skies = if o.skies > 0.0 {
+        format!(",\"skies\":{}", o.skies)
+    } else {
+        String::new()
+    };
+    if o.points > 0.0 {
+        skies += &format!(",\"points\":{}", o.points);
+    }
+    format!(
+        "{{\"n\":{},\"seed\":{},\"palette\":\"{}\"{skies},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
+        o.n,
+        o.seed,
+        o.palette.name(),
+        o.validation,
+        real_hdris,
+        HELD_OUT,
+        entries.join(",\n  ")
+    )
+}
+
 pub fn write_dataset(
     ctx: &Context,
     o: &DatasetOptions,
@@ -635,52 +709,13 @@ pub fn write_dataset(
         source: e,
     })?;
     let mut rng = Rng::new(o.seed);
-    let mut real = Vec::new();
-    if let Some(d) = &o.envmaps {
-        for name in [
-            "city",
-            "courtyard",
-            "forest",
-            "interior",
-            "night",
-            "studio",
-            "sunrise",
-            "sunset",
-        ] {
-            if HELD_OUT.contains(&name) != o.validation {
-                continue;
-            }
-            let p = d.join(format!("{name}.exr"));
-            if p.exists() {
-                real.push(
-                    nbf::sphere::envmap::load_equirect(&p)?
-                        .0
-                        .to_octahedral(o.n, 2),
-                );
-            }
-        }
-    }
+    let real = real_hdris(o)?;
     let per_shard = 64;
     let mut entries = Vec::new();
     let mut done = 0;
     while done < o.lights {
         let k = per_shard.min(o.lights - done);
-        let maps: Vec<SphericalMap> = (0..k)
-            .map(|_| {
-                let mut m = if o.points > 0.0 && rng.f() < o.points {
-                    point_light(&mut rng, o.n, o.palette)
-                } else if !real.is_empty() && rng.below(2) == 0 {
-                    let i = rng.below(real.len());
-                    real_light_in(&mut rng, &real[i], o.palette)
-                } else if o.skies > 0.0 && rng.f() < o.skies {
-                    physical_sky(&mut rng, o.n)
-                } else {
-                    procedural_light_in(&mut rng, o.n, o.palette)
-                };
-                normalize_light(&mut m);
-                m
-            })
-            .collect();
+        let maps: Vec<SphericalMap> = (0..k).map(|_| draw_light(&mut rng, o, &real)).collect();
         let file = format!("light-{:03}.safetensors", entries.len());
         let h = write_shard(&o.dir.join(&file), &maps, false)?;
         entries.push(format!(
@@ -717,28 +752,7 @@ pub fn write_dataset(
         done += k;
         progress("per-pixel maps", done, o.transports);
     }
-    // Written as text of a fixed layout: the manifest's bytes identify the
-    // data (their FNV-1a is what a shipped manifest records), so the same
-    // data always gets the same bytes, and an option is recorded only when
-    // used.
-    let mut skies = if o.skies > 0.0 {
-        format!(",\"skies\":{}", o.skies)
-    } else {
-        String::new()
-    };
-    if o.points > 0.0 {
-        skies += &format!(",\"points\":{}", o.points);
-    }
-    let manifest = format!(
-        "{{\"n\":{},\"seed\":{},\"palette\":\"{}\"{skies},\"validation\":{},\"real_hdris\":{},\"held_out\":{:?},\"shards\":[\n  {}\n]}}\n",
-        o.n,
-        o.seed,
-        o.palette.name(),
-        o.validation,
-        real.len(),
-        HELD_OUT,
-        entries.join(",\n  ")
-    );
+    let manifest = dataset_manifest(o, real.len(), &entries);
     let h = nbf::hash::fnv1a_of(manifest.as_bytes());
     let p = o.dir.join("manifest.json");
     std::fs::write(&p, &manifest).map_err(|e| Error::Io { path: p, source: e })?;

@@ -491,7 +491,7 @@ impl DenseTrainer {
         // δ at the output: the incoming gradient times the output
         // activation's slope.
         let out_act = self.shapes[last].act;
-        let [d_cur, d_next] = &mut self.delta;
+        let d_cur = &mut self.delta[0];
         d_cur.clear();
         d_cur.extend(
             d_out
@@ -499,106 +499,29 @@ impl DenseTrainer {
                 .zip(&self.acts[last])
                 .map(|(&d, &o)| d * act_slope(out_act, o)),
         );
-
         for i in (0..=last).rev() {
             let s = self.shapes[i];
             let (m, k) = (s.m, s.k);
+            let [d_cur, d_next] = &mut self.delta;
             let (gw, gb) = &mut self.state.grads[i];
-            // Bias: the column sums of δ.
-            gb.iter_mut().for_each(|v| *v = 0.0);
-            for row in d_cur.chunks(m) {
-                for (g, &d) in gb.iter_mut().zip(row) {
-                    *g += d;
-                }
-            }
-            // δ^T as an m × n matrix: element (j, r) is δ[r·m + j].
-            let dt = (d_cur.as_ptr(), 1isize, m as isize);
-            let mut gdst = |col0: usize| (gw[col0..].as_mut_ptr(), k as isize, 1isize);
+            column_sums(gb, d_cur, m);
             match (i, &x) {
-                (0, DenseInput::Rows(v)) => unsafe {
+                (0, DenseInput::Rows(v)) => {
                     // SAFETY: v is n × k_in, δ n × m, gw m × k.
-                    product(
-                        (m, k, n),
-                        gdst(0),
-                        dt,
-                        (v.as_ptr(), k_in as isize, 1),
-                        false,
-                        par,
-                    );
-                },
-                (0, DenseInput::Split { first, pick, rest }) => {
-                    let kr = k_in - k0;
-                    let u = first.len() / k0.max(1);
-                    unsafe {
-                        // SAFETY: rest n × kr into the columns k0.. of gw.
-                        product(
-                            (m, kr, n),
-                            gdst(k0),
-                            dt,
-                            (rest.as_ptr(), kr as isize, 1),
-                            false,
-                            par,
-                        );
-                    }
-                    // The first segment: δ summed per distinct row, then
-                    // (u × m)^T · first (u × k0).
-                    self.light_grad.clear();
-                    self.light_grad.resize(u * m, 0.0);
-                    for (row, &p) in d_cur.chunks(m).zip(pick.iter()) {
-                        let g = &mut self.light_grad[p as usize * m..][..m];
-                        for (gv, &d) in g.iter_mut().zip(row) {
-                            *gv += d;
-                        }
-                    }
-                    unsafe {
-                        // SAFETY: light_grad u × m, first u × k0, into the
-                        // columns ..k0 of gw.
-                        product(
-                            (m, k0, u),
-                            gdst(0),
-                            (self.light_grad.as_ptr(), 1, m as isize),
-                            (first.as_ptr(), k0 as isize, 1),
-                            false,
-                            Parallelism::None,
-                        );
-                    }
+                    unsafe { weight_grad(gw, d_cur, (v, k_in), (m, k, n), par) };
+                }
+                (0, &DenseInput::Split { first, pick, rest }) => {
+                    let split = (first, pick, rest);
+                    let dims = (m, k0, k_in, n);
+                    split_weight_grad(gw, d_cur, split, dims, &mut self.light_grad, par);
                 }
                 _ => {
                     let a = &self.acts[i - 1];
-                    unsafe {
-                        // SAFETY: the previous output is n × k.
-                        product(
-                            (m, k, n),
-                            gdst(0),
-                            dt,
-                            (a.as_ptr(), k as isize, 1),
-                            false,
-                            par,
-                        );
-                    }
-                    // δ for the previous layer: (δ · W) ⊙ act'(its output).
-                    d_next.resize(n * k, 0.0);
+                    // SAFETY: the previous output is n × k.
+                    unsafe { weight_grad(gw, d_cur, (a, k), (m, k, n), par) };
                     let w = &self.state.params[i].0;
-                    unsafe {
-                        // SAFETY: δ n × m, w m × k, d_next n × k.
-                        product(
-                            (n, k, m),
-                            (d_next.as_mut_ptr(), k as isize, 1),
-                            (d_cur.as_ptr(), m as isize, 1),
-                            (w.as_ptr(), k as isize, 1),
-                            false,
-                            par,
-                        );
-                    }
                     let act = self.shapes[i - 1].act;
-                    d_next
-                        .par_chunks_mut(k)
-                        .zip(a.par_chunks(k))
-                        .for_each(|(d, av)| {
-                            for (dv, &y) in d.iter_mut().zip(av) {
-                                *dv *= act_slope(act, y);
-                            }
-                        });
+                    delta_through(d_next, d_cur, (w, a, act), (n, k, m), par);
                     std::mem::swap(d_cur, d_next);
                 }
             }
@@ -809,4 +732,119 @@ impl DenseTrainer {
         self.step = s[0] as usize;
         Ok((((s[1] as u64) << 32) | s[2] as u64, extra))
     }
+}
+
+/// `gb` = the column sums of δ (n × m): the bias gradient.
+fn column_sums(gb: &mut [f32], d: &[f32], m: usize) {
+    gb.iter_mut().for_each(|v| *v = 0.0);
+    for row in d.chunks(m) {
+        for (g, &dv) in gb.iter_mut().zip(row) {
+            *g += dv;
+        }
+    }
+}
+
+/// `gw` (m × k, starting at its column 0) = δ^T · input, for δ n × m and
+/// the input n rows of stride `stride`.
+///
+/// # Safety
+/// `input` holds n rows of `stride` ≥ k values; `d` n × m; `gw` m × k.
+unsafe fn weight_grad(
+    gw: &mut [f32],
+    d: &[f32],
+    (input, stride): (&[f32], usize),
+    (m, k, n): (usize, usize, usize),
+    par: Parallelism,
+) {
+    // δ^T as an m × n matrix: element (j, r) is δ[r·m + j].
+    let dt = (d.as_ptr(), 1isize, m as isize);
+    // SAFETY: the caller's contract.
+    unsafe {
+        product(
+            (m, k, n),
+            (gw.as_mut_ptr(), k as isize, 1),
+            dt,
+            (input.as_ptr(), stride as isize, 1),
+            false,
+            par,
+        );
+    }
+}
+
+/// The first layer's weight gradient under the first-layer split: the
+/// columns k0.. from the per-row `rest`, the columns ..k0 from δ summed per
+/// distinct first-segment row (into `light_grad`, u × m) times `first`.
+fn split_weight_grad(
+    gw: &mut [f32],
+    d: &[f32],
+    (first, pick, rest): (&[f32], &[u32], &[f32]),
+    (m, k0, k_in, n): (usize, usize, usize, usize),
+    light_grad: &mut Vec<f32>,
+    par: Parallelism,
+) {
+    let k = k_in;
+    let kr = k_in - k0;
+    let u = first.len() / k0.max(1);
+    let dt = (d.as_ptr(), 1isize, m as isize);
+    // SAFETY: rest n × kr into the columns k0.. of gw (m × k).
+    unsafe {
+        product(
+            (m, kr, n),
+            (gw[k0..].as_mut_ptr(), k as isize, 1),
+            dt,
+            (rest.as_ptr(), kr as isize, 1),
+            false,
+            par,
+        );
+    }
+    light_grad.clear();
+    light_grad.resize(u * m, 0.0);
+    for (row, &p) in d.chunks(m).zip(pick.iter()) {
+        let g = &mut light_grad[p as usize * m..][..m];
+        for (gv, &dv) in g.iter_mut().zip(row) {
+            *gv += dv;
+        }
+    }
+    // SAFETY: light_grad u × m, first u × k0, into the columns ..k0 of gw.
+    unsafe {
+        product(
+            (m, k0, u),
+            (gw.as_mut_ptr(), k as isize, 1),
+            (light_grad.as_ptr(), 1, m as isize),
+            (first.as_ptr(), k0 as isize, 1),
+            false,
+            Parallelism::None,
+        );
+    }
+}
+
+/// δ for the previous layer: (δ · W) ⊙ act'(its output `a`), for δ n × m,
+/// W m × k and `a` n × k.
+fn delta_through(
+    d_next: &mut Vec<f32>,
+    d: &[f32],
+    (w, a, act): (&[f32], &[f32], Activation),
+    (n, k, m): (usize, usize, usize),
+    par: Parallelism,
+) {
+    d_next.resize(n * k, 0.0);
+    // SAFETY: δ n × m, w m × k, d_next n × k.
+    unsafe {
+        product(
+            (n, k, m),
+            (d_next.as_mut_ptr(), k as isize, 1),
+            (d.as_ptr(), m as isize, 1),
+            (w.as_ptr(), k as isize, 1),
+            false,
+            par,
+        );
+    }
+    d_next
+        .par_chunks_mut(k)
+        .zip(a.par_chunks(k))
+        .for_each(|(dv, av)| {
+            for (x, &y) in dv.iter_mut().zip(av) {
+                *x *= act_slope(act, y);
+            }
+        });
 }

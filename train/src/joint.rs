@@ -273,9 +273,8 @@ impl JointTrainer {
         1..=self.head.kinds().len()
     }
 
-    /// The forward pass of one batch: the losses, and their gradients at
-    /// the outputs kept for [`JointTrainer::backward`].
-    pub fn forward(&mut self, b: &Batch) -> nbf::Result<JointLosses> {
+    /// Refuses a batch of map groups this trainer's heads do not read.
+    fn check_batch(&self, b: &Batch) -> nbf::Result<()> {
         let groups = b.groups.len();
         let side = if self.tpi.is_some() { 2 } else { 0 };
         if groups != 1 + self.head.kinds().len() + side || (side > 0) != b.tpi_target.is_some() {
@@ -292,6 +291,13 @@ impl JointTrainer {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The forward pass of one batch: the losses, and their gradients at
+    /// the outputs kept for [`JointTrainer::backward`].
+    pub fn forward(&mut self, b: &Batch) -> nbf::Result<JointLosses> {
+        self.check_batch(b)?;
         let mut sizes = Vec::new();
         self.maps.clear();
         for g in &b.groups {
@@ -322,31 +328,7 @@ impl JointTrainer {
                 "the encoder's first layer applies no μ-law: L_ED has no target domain",
             ));
         }
-        let tmaps = self.encoder.layer_input();
-        let count = rec.len() as f32;
-        self.d_rec.resize(rec.len(), 0.0);
-        let l_ed = ordered_sum(
-            self.d_rec
-                .par_chunks_mut(4096)
-                .zip(rec.par_chunks(4096))
-                .zip(tmaps.par_chunks(4096))
-                .map(|((d, r), t)| {
-                    let mut s = 0f64;
-                    for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
-                        let e = rv - tv;
-                        s += e.abs() as f64;
-                        *dv = if e > 0.0 {
-                            0.05 / count
-                        } else if e < 0.0 {
-                            -0.05 / count
-                        } else {
-                            0.0
-                        };
-                    }
-                    s
-                }),
-        );
-        let l_ed = (l_ed / count as f64) as f32;
+        let l_ed = reconstruction_l1(rec, self.encoder.layer_input(), &mut self.d_rec);
         let l_energy = if self.energy > 0.0 {
             let n = self.spec.encoder.map_size;
             let mu = self.spec.encoder.layers[0].mu_law.unwrap_or(16.0);
@@ -807,4 +789,34 @@ mod tests {
             );
         }
     }
+}
+
+/// L_ED: the mean L1 of the reconstruction `rec` against `tmaps` (the
+/// encoder's μ-law-compressed input), its gradient weighted by 0.05 into
+/// `d_rec`.
+fn reconstruction_l1(rec: &[f32], tmaps: &[f32], d_rec: &mut Vec<f32>) -> f32 {
+    let count = rec.len() as f32;
+    d_rec.resize(rec.len(), 0.0);
+    let l_ed = ordered_sum(
+        d_rec
+            .par_chunks_mut(4096)
+            .zip(rec.par_chunks(4096))
+            .zip(tmaps.par_chunks(4096))
+            .map(|((d, r), t)| {
+                let mut s = 0f64;
+                for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
+                    let e = rv - tv;
+                    s += e.abs() as f64;
+                    *dv = if e > 0.0 {
+                        0.05 / count
+                    } else if e < 0.0 {
+                        -0.05 / count
+                    } else {
+                        0.0
+                    };
+                }
+                s
+            }),
+    );
+    (l_ed / count as f64) as f32
 }

@@ -507,23 +507,7 @@ pub fn head_stage(
     )
     .map_err(tr("head stage"))?;
     drop(csv);
-    let mut w = net.export().map_err(tr("exporting the head"))?;
-    // The relative loss is median-like: its optimum can leave a channel's
-    // sum a few percent under the targets' (a colour cast). A gain per
-    // channel on training pairs removes it; nothing held out is seen.
-    let gains = if s.channel_gains {
-        let r = train
-            .channel_ratio(&net, GAIN_PAIRS, o.seed ^ 0x6A1E)
-            .map_err(tr("fitting the channel gains"))?;
-        w.divide_outputs(&r);
-        Some(r)
-    } else {
-        None
-    };
-    let net = match gains {
-        Some(_) => TrainMlp::from_weights(hs, &w, &dev).map_err(tr("the gained head"))?,
-        None => net,
-    };
+    let (net, w, gains) = channel_gains(net, hs, &train, s.channel_gains.then_some(o.seed))?;
     save_fp16_and_master(out, &format!("{name}.safetensors"), |p, d| {
         w.save(p, name, hs, d)
     })?;
@@ -551,6 +535,29 @@ pub fn head_stage(
         seconds: t1.elapsed().as_secs_f64(),
         curve: Some(curve),
     })
+}
+
+/// The head's weights, with a gain per output channel divided out where
+/// `seed` is some. The relative loss is median-like: its optimum can leave
+/// a channel's sum a few percent under the targets' (a colour cast). A gain
+/// per channel fitted on training pairs removes it; nothing held out is
+/// seen.
+fn channel_gains(
+    net: TrainMlp,
+    hs: &MlpSpec,
+    train: &LatentData,
+    seed: Option<u64>,
+) -> Result<(TrainMlp, MlpWeights, Option<Vec<f64>>)> {
+    let mut w = net.export().map_err(tr("exporting the head"))?;
+    let Some(seed) = seed else {
+        return Ok((net, w, None));
+    };
+    let r = train
+        .channel_ratio(&net, GAIN_PAIRS, seed ^ 0x6A1E)
+        .map_err(tr("fitting the channel gains"))?;
+    w.divide_outputs(&r);
+    let net = TrainMlp::from_weights(hs, &w, &Device::Cpu).map_err(tr("the gained head"))?;
+    Ok((net, w, Some(r)))
 }
 
 /// What a head stage's manifest records beside its options.
