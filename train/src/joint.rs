@@ -732,6 +732,36 @@ fn flat_u32(t: &Tensor) -> nbf::Result<Vec<u32>> {
     t.to_vec1().map_err(candle)
 }
 
+/// L_ED: the mean L1 of the reconstruction `rec` against `tmaps` (the
+/// encoder's μ-law-compressed input), its gradient weighted by 0.05 into
+/// `d_rec`.
+fn reconstruction_l1(rec: &[f32], tmaps: &[f32], d_rec: &mut Vec<f32>) -> f32 {
+    let count = rec.len() as f32;
+    d_rec.resize(rec.len(), 0.0);
+    let l_ed = ordered_sum(
+        d_rec
+            .par_chunks_mut(4096)
+            .zip(rec.par_chunks(4096))
+            .zip(tmaps.par_chunks(4096))
+            .map(|((d, r), t)| {
+                let mut s = 0f64;
+                for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
+                    let e = rv - tv;
+                    s += e.abs() as f64;
+                    *dv = if e > 0.0 {
+                        0.05 / count
+                    } else if e < 0.0 {
+                        -0.05 / count
+                    } else {
+                        0.0
+                    };
+                }
+                s
+            }),
+    );
+    (l_ed / count as f64) as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::pooled_energy;
@@ -789,34 +819,4 @@ mod tests {
             );
         }
     }
-}
-
-/// L_ED: the mean L1 of the reconstruction `rec` against `tmaps` (the
-/// encoder's μ-law-compressed input), its gradient weighted by 0.05 into
-/// `d_rec`.
-fn reconstruction_l1(rec: &[f32], tmaps: &[f32], d_rec: &mut Vec<f32>) -> f32 {
-    let count = rec.len() as f32;
-    d_rec.resize(rec.len(), 0.0);
-    let l_ed = ordered_sum(
-        d_rec
-            .par_chunks_mut(4096)
-            .zip(rec.par_chunks(4096))
-            .zip(tmaps.par_chunks(4096))
-            .map(|((d, r), t)| {
-                let mut s = 0f64;
-                for ((dv, &rv), &tv) in d.iter_mut().zip(r).zip(t) {
-                    let e = rv - tv;
-                    s += e.abs() as f64;
-                    *dv = if e > 0.0 {
-                        0.05 / count
-                    } else if e < 0.0 {
-                        -0.05 / count
-                    } else {
-                        0.0
-                    };
-                }
-                s
-            }),
-    );
-    (l_ed / count as f64) as f32
 }
