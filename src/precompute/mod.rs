@@ -17,7 +17,7 @@ use half::f16;
 use crate::error::{Error, Result};
 use crate::kernels::bvh::BvhTracer;
 use crate::kernels::encoder::Encoder;
-use crate::kernels::transport::{FLAG_NOTHING_ABOVE, MapKind, TransportMaps};
+use crate::kernels::transport::{FLAG_NOTHING_ABOVE, MapKind, PixelRecord, TransportMaps};
 use crate::kernels::{Precision, Rows};
 use crate::nn::ConvWeights;
 use crate::scene::Scene;
@@ -28,6 +28,7 @@ use gbuffer::GBuffer;
 pub use crate::scene::App;
 
 pub mod gbuffer;
+pub mod surface;
 
 /// What to precompute.
 #[derive(Clone, Debug)]
@@ -311,6 +312,94 @@ struct BatchBuffers {
     latents: Rows,
 }
 
+/// The map tracing and encoding of a precompute, for any shading points.
+pub(crate) struct MapBatches<'a> {
+    /// The scene's BVH on the device.
+    pub tracer: &'a BvhTracer,
+    /// The maps' encoder.
+    pub encoder: &'a Encoder,
+    /// The maps of each point, in the order of its latents.
+    pub kinds: &'a [MapKind],
+    /// Points traced and encoded per batch (clamped to one storage binding).
+    pub batch: usize,
+}
+
+impl MapBatches<'_> {
+    /// Traces the maps of `records`, encodes them and appends each record's
+    /// latents (one per kind) to `data`, in batches; `after_batch(done,
+    /// rays, data)` is called after each with the records done so far.
+    pub fn trace_and_encode(
+        &self,
+        ctx: &Context,
+        records: &[PixelRecord],
+        stats: &mut PrecomputeStats,
+        data: &mut Vec<f16>,
+        mut after_batch: impl FnMut(usize, u64, &[f16]) -> Result<()>,
+    ) -> Result<()> {
+        let encoder = self.encoder;
+        let n = encoder.spec.map_size;
+        let p: Precision = encoder.precision;
+        let kernel = TransportMaps::new(ctx, p)?;
+        let latent = encoder.spec.output_width();
+        let batch = self.batch.max(1).min(TransportMaps::max_batch(ctx, n, p));
+        // Texel directions once, to count the rays a point traces.
+        let dirs: Vec<glam::Vec3> = (0..n * n)
+            .map(|t| {
+                glam::Vec3::from(crate::sphere::octahedral::square_to_sphere([
+                    ((t % n) as f32 + 0.5) / n as f32,
+                    ((t / n) as f32 + 0.5) / n as f32,
+                ]))
+            })
+            .collect();
+        let mut bufs: Option<BatchBuffers> = None;
+        let mut done = 0;
+        for chunk in records.chunks(batch) {
+            let count = chunk.len();
+            if bufs.as_ref().map(|b| b.pixels) != Some(count) {
+                // Free the old size first: peak memory stays one batch.
+                drop(bufs.take());
+                bufs = Some(BatchBuffers {
+                    pixels: count,
+                    maps: Rows::new(ctx, "precompute.maps", count * n * n, 3, p)?,
+                    scratch: encoder.scratch(ctx, count)?,
+                    latents: Rows::new(ctx, "precompute.latents", count, latent, p)?,
+                });
+            }
+            let b = bufs.as_ref().expect("allocated above");
+            let px = TransportMaps::upload_pixels(ctx, "precompute.pixels", chunk)?;
+            let mut batch_latents = Vec::with_capacity(self.kinds.len());
+            for &kind in self.kinds {
+                ctx.run(|rec| {
+                    kernel.record(rec, self.tracer, kind, &px, count, n, &b.maps)?;
+                    rec.compute_barrier();
+                    encoder.record(rec, &b.maps, &b.scratch, &b.latents)
+                })?;
+                batch_latents.push(b.latents.read_f16(ctx)?);
+                stats.peak_device_bytes = stats.peak_device_bytes.max(device_bytes(ctx));
+            }
+            for i in 0..count {
+                for l in &batch_latents {
+                    data.extend_from_slice(&l[i * latent..(i + 1) * latent]);
+                }
+            }
+            if self.kinds.iter().any(|&k| k != MapKind::Brdf) {
+                for r in chunk.iter().filter(|r| r.flags & FLAG_NOTHING_ABOVE == 0) {
+                    let (nrm, ng) = (glam::Vec3::from(r.normal), glam::Vec3::from(r.geo_normal));
+                    stats.rays += dirs
+                        .iter()
+                        .filter(|w| nrm.dot(**w) > 0.0 && ng.dot(**w) > 0.0)
+                        .count() as u64;
+                }
+            }
+            stats.batches += 1;
+            done += count;
+            after_batch(done, stats.rays, data)?;
+        }
+        stats.saturated += kernel.take_saturated(ctx)? as u64;
+        Ok(())
+    }
+}
+
 /// Traces and encodes the latents of `scene` at `opts` (no cache; see
 /// [`precompute_cached`]). `encoder` is the per-pixel maps' encoder, built
 /// from [`Models::pixel_encoder`](crate::nn::models::Models::pixel_encoder)
@@ -324,8 +413,6 @@ pub fn precompute(
     opts: &PrecomputeOptions,
     mut progress: impl FnMut(usize, usize, u64),
 ) -> Result<(Latents, PrecomputeStats)> {
-    let n = encoder.spec.map_size;
-    let p: Precision = encoder.precision;
     if opts.width == 0 || opts.height == 0 || opts.batch == 0 {
         return Err(Error::arg(
             "precompute",
@@ -344,66 +431,21 @@ pub fn precompute(
         .iter()
         .filter(|r| r.flags & FLAG_NOTHING_ABOVE != 0)
         .count();
-    let kernel = TransportMaps::new(ctx, p)?;
     let latent = encoder.spec.output_width();
-    let kinds = opts.target.kinds();
-    let mut data: Vec<f16> = Vec::with_capacity(g.pixels.len() * kinds.len() * latent);
-    let batch = opts.batch.min(TransportMaps::max_batch(ctx, n, p));
-    // Texel directions once, to count the rays a pixel traces.
-    let dirs: Vec<glam::Vec3> = (0..n * n)
-        .map(|t| {
-            glam::Vec3::from(crate::sphere::octahedral::square_to_sphere([
-                ((t % n) as f32 + 0.5) / n as f32,
-                ((t / n) as f32 + 0.5) / n as f32,
-            ]))
-        })
-        .collect();
+    let mut data: Vec<f16> =
+        Vec::with_capacity(g.pixels.len() * opts.target.kinds().len() * latent);
     let t1 = Instant::now();
-    let mut bufs: Option<BatchBuffers> = None;
-    let mut done = 0;
-    for chunk in g.pixels.chunks(batch) {
-        let count = chunk.len();
-        if bufs.as_ref().map(|b| b.pixels) != Some(count) {
-            // Free the old size first: peak memory stays one batch.
-            drop(bufs.take());
-            bufs = Some(BatchBuffers {
-                pixels: count,
-                maps: Rows::new(ctx, "precompute.maps", count * n * n, 3, p)?,
-                scratch: encoder.scratch(ctx, count)?,
-                latents: Rows::new(ctx, "precompute.latents", count, latent, p)?,
-            });
-        }
-        let b = bufs.as_ref().expect("allocated above");
-        let px = TransportMaps::upload_pixels(ctx, "precompute.pixels", chunk)?;
-        let mut batch_latents = Vec::with_capacity(kinds.len());
-        for &kind in kinds {
-            ctx.run(|rec| {
-                kernel.record(rec, &tracer, kind, &px, count, n, &b.maps)?;
-                rec.compute_barrier();
-                encoder.record(rec, &b.maps, &b.scratch, &b.latents)
-            })?;
-            batch_latents.push(b.latents.read_f16(ctx)?);
-            stats.peak_device_bytes = stats.peak_device_bytes.max(device_bytes(ctx));
-        }
-        for i in 0..count {
-            for l in &batch_latents {
-                data.extend_from_slice(&l[i * latent..(i + 1) * latent]);
-            }
-        }
-        if kinds.iter().any(|&k| k != MapKind::Brdf) {
-            for r in chunk.iter().filter(|r| r.flags & FLAG_NOTHING_ABOVE == 0) {
-                let (nrm, ng) = (glam::Vec3::from(r.normal), glam::Vec3::from(r.geo_normal));
-                stats.rays += dirs
-                    .iter()
-                    .filter(|w| nrm.dot(**w) > 0.0 && ng.dot(**w) > 0.0)
-                    .count() as u64;
-            }
-        }
-        stats.batches += 1;
-        done += count;
-        progress(done, g.pixels.len(), stats.rays);
-    }
-    stats.saturated = kernel.take_saturated(ctx)? as u64;
+    let total = g.pixels.len();
+    let batches = MapBatches {
+        tracer: &tracer,
+        encoder,
+        kinds: opts.target.kinds(),
+        batch: opts.batch,
+    };
+    batches.trace_and_encode(ctx, &g.pixels, &mut stats, &mut data, |done, rays, _| {
+        progress(done, total, rays);
+        Ok(())
+    })?;
     stats.trace_and_encode = t1.elapsed();
     Ok((
         Latents {

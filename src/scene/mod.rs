@@ -6,6 +6,7 @@ pub mod builtin;
 pub mod bvh;
 pub mod camera;
 pub mod mesh;
+pub mod surface;
 
 pub use bvh::SceneBvh;
 pub use camera::Camera;
