@@ -25,6 +25,8 @@ kernels=(
   "sg_tpi f16s f32 f16a"
   "bvh_trace closest any"
   "transport_map f16s f32 f16a"
+  "camera_hits closest"
+  "surface_interp f16s f32 f16a"
 )
 for line in "${kernels[@]}"; do
   read -r name variants <<<"$line"

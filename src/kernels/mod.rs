@@ -10,6 +10,7 @@ pub mod mlp;
 pub mod reference;
 pub mod rotation;
 mod rows;
+pub mod surface;
 pub mod transport;
 
 pub use mlp::MlpVariant;
@@ -268,10 +269,14 @@ pub fn all_modules() -> Vec<crate::vk::KernelDesc> {
             ]
             .into_iter()
             .chain(baselines::descs(p))
-            .chain([transport::desc(p)])
+            .chain([transport::desc(p), surface::interp_desc(p)])
         })
         .chain(mlp::tiled_modules())
-        .chain([bvh::desc(bvh::Query::Closest), bvh::desc(bvh::Query::Any)])
+        .chain([
+            bvh::desc(bvh::Query::Closest),
+            bvh::desc(bvh::Query::Any),
+            surface::camera_desc(),
+        ])
         .collect()
 }
 

@@ -1,0 +1,200 @@
+//! Frames of surface points: the camera's primary rays on the device
+//! against the brute-force reference, and the per-pixel rows (barycentric
+//! interpolation and masking) against the scalar reference in every
+//! precision, on odd image sizes and row widths.
+mod common;
+
+use nbf::kernels::surface::{
+    CameraHits, PixelRows, SurfaceInterp, reference_camera_hits, reference_interpolate,
+};
+use nbf::kernels::{Precision, Rows};
+use nbf::scene::Scene;
+use nbf::scene::bvh::Hit;
+use nbf::scene::surface::SurfacePoints;
+
+#[test]
+fn camera_hits_match_the_brute_force_reference() {
+    let ctx = common::ctx();
+    let scene = Scene::open("builtin:box").unwrap();
+    let surface = SurfacePoints::tessellate(&scene.mesh, Some(1.0)).unwrap();
+    let hits = CameraHits::new(&ctx, &surface).unwrap();
+    for (camera, wh) in [
+        (scene.camera, (23u32, 17u32)),
+        (
+            scene.camera.with_spec("eye=7:5:4,fov=30").unwrap(),
+            (16, 31),
+        ),
+    ] {
+        let n = (wh.0 * wh.1) as usize;
+        let buf = CameraHits::hits_buffer(&ctx, wh.0, wh.1).unwrap();
+        ctx.run(|rec| hits.record(rec, &camera, wh, &buf)).unwrap();
+        let got = CameraHits::read_hits(&ctx, &buf, n).unwrap();
+        let want = reference_camera_hits(&surface, &camera, wh);
+        assert!(want.iter().filter(|h| h.is_some()).count() > n / 4);
+        let mut differ = 0;
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            match (g, w) {
+                (Some(g), Some(w)) if g.triangle == w.triangle => {
+                    // The same ray and test up to the ray direction's last
+                    // bits (GLSL's normalize against glam's).
+                    assert!(
+                        (g.t - w.t).abs() <= 1e-4 * w.t,
+                        "pixel {i}: t {} vs {}",
+                        g.t,
+                        w.t
+                    );
+                    assert!(
+                        (g.u - w.u).abs() <= 1e-4 && (g.v - w.v).abs() <= 1e-4,
+                        "pixel {i}"
+                    );
+                }
+                (None, None) => {}
+                // A shared edge or a silhouette: the last bits of the ray's
+                // direction may give another answer, on a few pixels only.
+                _ => differ += 1,
+            }
+        }
+        assert!(differ * 100 <= n, "{differ} of {n} pixels differ");
+    }
+    common::assert_clean(&ctx);
+}
+
+/// Seeded values in [-2, 2).
+fn values(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as f32 / (1u64 << 24) as f32 * 4.0 - 2.0
+        })
+        .collect()
+}
+
+#[test]
+fn interpolation_and_masking_match_the_reference() {
+    let ctx = common::ctx();
+    let scene = Scene::open("builtin:box").unwrap();
+    let surface = SurfacePoints::tessellate(&scene.mesh, Some(2.0)).unwrap();
+    let points = surface.len();
+    let tris = surface.mesh.triangles.len();
+    // 37 pixels: every seventh misses, the others on seeded triangles at
+    // seeded barycentric coordinates (corners and edges included).
+    let r = values(2 * 37, 9);
+    let hits: Vec<Option<Hit>> = (0..37)
+        .map(|i| {
+            (i % 7 != 3).then(|| {
+                let (a, b) = ((r[2 * i] + 2.0) / 4.0, (r[2 * i + 1] + 2.0) / 4.0);
+                let (u, v) = match i % 5 {
+                    0 => (0.0, 0.0),
+                    1 => (1.0, 0.0),
+                    2 => (a, 1.0 - a),
+                    _ if a + b > 1.0 => (1.0 - a, 1.0 - b),
+                    _ => (a, b),
+                };
+                Hit {
+                    t: 1.0,
+                    triangle: (i * 7919 % tris) as u32,
+                    u,
+                    v,
+                }
+            })
+        })
+        .collect();
+    let raw: Vec<[f32; 4]> = hits
+        .iter()
+        .map(|h| match h {
+            Some(h) => [h.t, f32::from_bits(h.triangle), h.u, h.v],
+            None => [f32::INFINITY, f32::from_bits(u32::MAX), 0.0, 0.0],
+        })
+        .collect();
+    let hit_buf = ctx.buffer_from("hits", &raw).unwrap();
+    for p in Precision::ALL {
+        if Precision::select(ctx.caps(), Some(p)).is_err() {
+            continue;
+        }
+        let interp = SurfaceInterp::new(&ctx, &surface, p).unwrap();
+        for cols in [3, 5, 192] {
+            let vals: Vec<f32> = values(points * cols, cols as u64)
+                .into_iter()
+                .map(|v| p.round(v))
+                .collect();
+            let x = Rows::upload(&ctx, "points", &vals, points, cols, p).unwrap();
+            let out = Rows::new(&ctx, "pixels", 37, cols, p).unwrap();
+            ctx.run(|rec| interp.record(rec, &hit_buf, 37, PixelRows::Interpolate(&x), &out))
+                .unwrap();
+            let got = out.read(&ctx).unwrap();
+            let want = reference_interpolate(&hits, &surface.mesh.triangles, &vals, cols, |v| v);
+            // fp32: the reference's arithmetic up to fused multiply-adds (a
+            // few ulp of the terms); fp16 storage: one rounding of the sum
+            // on store (2^-11 relative) plus that; fp16 arithmetic: each of
+            // the three products and two sums rounded (5 · 2^-11 of the
+            // terms' magnitude).
+            let rel = match p {
+                Precision::F32 => 4.0 * f32::EPSILON,
+                Precision::F16Storage => 2f32.powi(-11) + 4.0 * f32::EPSILON,
+                Precision::F16Arith => 5.0 * 2f32.powi(-11),
+            };
+            for (px, h) in hits.iter().enumerate() {
+                for c in 0..cols {
+                    let (g, w) = (got[px * cols + c], want[px * cols + c]);
+                    let scale = match h {
+                        Some(h) => {
+                            let t = surface.mesh.triangles[h.triangle as usize];
+                            let wts = [1.0 - h.u - h.v, h.u, h.v];
+                            (0..3)
+                                .map(|k| (wts[k] * vals[t[k] as usize * cols + c]).abs())
+                                .sum::<f32>()
+                        }
+                        None => 0.0,
+                    };
+                    assert!(
+                        (g - w).abs() <= rel * scale.max(w.abs()),
+                        "{p:?} {cols} columns, pixel {px} value {c}: {g} vs {w}"
+                    );
+                }
+            }
+            // Masking keeps a hit pixel's own row exactly, zeroes a missed one.
+            let own: Vec<f32> = values(37 * cols, 77)
+                .into_iter()
+                .map(|v| p.round(v))
+                .collect();
+            let rows = Rows::upload(&ctx, "own", &own, 37, cols, p).unwrap();
+            ctx.run(|rec| interp.record(rec, &hit_buf, 37, PixelRows::Mask(&rows), &out))
+                .unwrap();
+            let masked = out.read(&ctx).unwrap();
+            for (px, h) in hits.iter().enumerate() {
+                let want = if h.is_some() {
+                    &own[px * cols..(px + 1) * cols]
+                } else {
+                    &[0.0; 192][..cols]
+                };
+                assert_eq!(
+                    &masked[px * cols..(px + 1) * cols],
+                    want,
+                    "{p:?} pixel {px}"
+                );
+            }
+        }
+        assert_eq!(interp.take_saturated(&ctx).unwrap(), 0);
+        // Rows of the wrong shape or precision are refused.
+        let other = if p == Precision::F32 {
+            Precision::F16Storage
+        } else {
+            Precision::F32
+        };
+        let x = Rows::new(&ctx, "x", points, 3, other).unwrap();
+        let out = Rows::new(&ctx, "o", 37, 3, p).unwrap();
+        assert!(
+            ctx.run(|rec| interp.record(rec, &hit_buf, 37, PixelRows::Interpolate(&x), &out))
+                .is_err()
+        );
+        let x = Rows::new(&ctx, "x", points - 1, 3, p).unwrap();
+        assert!(
+            ctx.run(|rec| interp.record(rec, &hit_buf, 37, PixelRows::Interpolate(&x), &out))
+                .is_err()
+        );
+    }
+    common::assert_clean(&ctx);
+}
