@@ -198,3 +198,88 @@ fn interpolation_and_masking_match_the_reference() {
     }
     common::assert_clean(&ctx);
 }
+
+/// A plane under a light from every direction: every point sees the same
+/// transport, so every point's colour is the same and interpolating them
+/// must give that colour at every pixel, in both modes.
+#[test]
+fn interpolation_is_exact_on_a_plane_under_a_constant_light() {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::nn::models::Models;
+    use nbf::precompute::surface::precompute_surface;
+    use nbf::render::surface::{ShadeMode, SurfaceShading};
+    use nbf::scene::{Camera, Material, MeshReport};
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let albedo = [0.6, 0.5, 0.4];
+    let mesh = nbf::scene::builtin::plane(
+        1.0,
+        0.0,
+        Material {
+            base_color: albedo,
+            ..Material::default()
+        },
+    );
+    let camera = Camera {
+        eye: glam::Vec3::new(0.2, -0.2, 1.5),
+        target: glam::Vec3::ZERO,
+        fov_y: 30.0,
+    };
+    let scene = Scene::new("plane".into(), mesh, camera, MeshReport::default());
+    let surface = SurfacePoints::tessellate(&scene.mesh, Some(0.7)).unwrap();
+    let p = Precision::F16Storage;
+    let enc = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p).unwrap();
+    let ok = |_: usize, _: usize, _: u64, _: &[half::f16]| Ok(());
+    let (lat, _) = precompute_surface(&ctx, &scene, &surface, &enc, 64, Vec::new(), ok).unwrap();
+    let n = models.spec.encoder.map_size;
+    let white = nbf::sphere::octahedral::SphericalMap::from_fn(n, 1, |_| [1.0; 3]);
+    let (w, h) = (19, 13);
+    let mut frames = Vec::new();
+    for mode in [ShadeMode::Points, ShadeMode::Pixels] {
+        let mut s = SurfaceShading::new(&ctx, &models, &surface, &lat, mode, (w, h), p).unwrap();
+        s.set_light(&ctx, &white).unwrap();
+        let t = s.frame(&ctx, &camera, None).unwrap();
+        assert!(
+            t.shading > 0.0 && t.primary > 0.0 && t.interpolation > 0.0,
+            "{t:?}"
+        );
+        let rgb = s.read_rgb(&ctx).unwrap();
+        let seen = s.read_coverage(&ctx).unwrap();
+        assert!(seen.iter().all(|&c| c), "the plane fills the view");
+        // One colour everywhere: the points' colours differ by nothing but
+        // the fp16 rounding of identical inputs, interpolation by the
+        // rounding of weights that sum to 1 and of the store.
+        let c0 = rgb[0];
+        for (i, c) in rgb.iter().enumerate() {
+            for k in 0..3 {
+                assert!(
+                    (c[k] - c0[k]).abs() <= 2e-3 * c0[k],
+                    "{mode:?} pixel {i}: {c:?} vs {c0:?}"
+                );
+            }
+        }
+        // Against the exact answer, the albedo (∫ max(0, n·ω)/π dω = 1):
+        // the shipped network's own error, a few percent.
+        for k in 0..3 {
+            assert!(
+                (c0[k] / albedo[k] - 1.0).abs() < 0.1,
+                "{mode:?}: {c0:?} vs {albedo:?}"
+            );
+        }
+        // Only the camera moves: the points mode runs no network.
+        let moved = camera.with_spec("eye=-0.2:0.1:1.4").unwrap();
+        let t2 = s.frame(&ctx, &moved, None).unwrap();
+        match mode {
+            ShadeMode::Points => assert_eq!(t2.shading, 0.0, "{t2:?}"),
+            ShadeMode::Pixels => assert!(t2.shading > 0.0),
+        }
+        frames.push(c0);
+    }
+    for k in 0..3 {
+        assert!(
+            (frames[0][k] - frames[1][k]).abs() <= 2e-3 * frames[0][k],
+            "{frames:?}"
+        );
+    }
+    common::assert_clean(&ctx);
+}

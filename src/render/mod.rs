@@ -9,4 +9,5 @@ pub mod light;
 pub mod methods;
 pub mod output;
 pub mod shading;
+pub mod surface;
 pub mod view_cache;

@@ -286,6 +286,27 @@ impl NeuralShading {
         Ok((self.read_rgb(ctx)?, t))
     }
 
+    /// Runs the rotation net for a frame under the light rotated by `r6`
+    /// (before [`NeuralShading::record_shading`] with `rotated`), only when
+    /// `r6` differs from the last rotation; returns its device ms (0 when
+    /// it did not run).
+    pub fn prepare_rotation(&mut self, ctx: &Context, r6: [f32; 6]) -> Result<f64> {
+        self.rotate_light(ctx, r6)
+    }
+
+    /// Whether the rotation net last ran for `r6` (a frame under it needs
+    /// no new rotation).
+    pub fn rotated_for(&self, r6: [f32; 6]) -> bool {
+        self.last_r6 == Some(r6)
+    }
+
+    /// The per-pixel latent rows the shading net reads (one row per valid
+    /// pixel or point): the precompute's, or what a caller's kernel writes
+    /// into them before [`NeuralShading::record_shading`].
+    pub fn latent_rows(&self) -> &Rows {
+        &self.z_t
+    }
+
     /// Runs the rotation net on the light's latent when `r6` differs from
     /// the last rotation; returns its device ms (0 when it did not run).
     fn rotate_light(&mut self, ctx: &Context, r: [f32; 6]) -> Result<f64> {

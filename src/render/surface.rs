@@ -1,0 +1,280 @@
+//! Frames of a camera-free scene: DPI latents at the scene's surface points
+//! ([`crate::precompute::surface`]), shaded for any camera. A frame traces
+//! the camera's primary rays on the device; each pixel gets its triangle and
+//! barycentric coordinates, and then, by [`ShadeMode`]:
+//! - *points*: the DPI network runs once per surface point when the light
+//!   changes or turns, and each pixel interpolates its triangle's shaded
+//!   colours: a frame in which only the camera moved runs no network;
+//! - *pixels*: each pixel interpolates its triangle's latents and the
+//!   network runs per pixel.
+//!
+//! Diffuse transport does not depend on the view, so both are exact at the
+//! points; between them the interpolation's error is the method's, charged
+//! against a ground truth traced at each pixel's own surface point.
+
+use crate::error::{Error, Result};
+use crate::kernels::Rows;
+use crate::kernels::surface::{CameraHits, PixelRows, SurfaceInterp};
+use crate::kernels::{MlpVariant, Precision};
+use crate::nn::models::Models;
+use crate::precompute::{App, Latents};
+use crate::render::shading::{NeuralShading, PixelValues};
+use crate::scene::Camera;
+use crate::scene::surface::SurfacePoints;
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::{Buffer, Context, Profile};
+
+/// Where a surface scene's network runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShadeMode {
+    /// Once per surface point when the light changes; pixels interpolate
+    /// the points' colours.
+    Points,
+    /// Once per pixel, on latents interpolated from the points'.
+    Pixels,
+}
+
+impl ShadeMode {
+    /// `points` or `pixels`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ShadeMode::Points => "points",
+            ShadeMode::Pixels => "pixels",
+        }
+    }
+}
+
+/// Device times of one frame, ms (0 for a stage that did not run).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SurfaceFrameTimes {
+    /// The camera's primary rays.
+    pub primary: f64,
+    /// The rotation net (only when the light turned).
+    pub rotation: f64,
+    /// The light term and the network (per point when the light changed,
+    /// or per pixel).
+    pub shading: f64,
+    /// The per-pixel interpolation (and the mask of the pixels mode).
+    pub interpolation: f64,
+}
+
+impl SurfaceFrameTimes {
+    /// The sum of the stages.
+    pub fn total(&self) -> f64 {
+        self.primary + self.rotation + self.shading + self.interpolation
+    }
+}
+
+/// The neural renderer of a surface scene at one image size: device
+/// buffers for the hits, the points' or pixels' latents and the frame's
+/// RGB, allocated once; the camera and the light rotation per frame.
+pub struct SurfaceShading {
+    mode: ShadeMode,
+    size: (u32, u32),
+    camera: CameraHits,
+    interp: SurfaceInterp,
+    /// Points mode: the network over the points' latents; pixels mode: over
+    /// one row per pixel that the interpolation writes.
+    net: NeuralShading,
+    /// Pixels mode: the points' latents the interpolation reads.
+    point_latents: Option<Rows>,
+    hits: Buffer,
+    rgb: Rows,
+    /// Points mode: the rotation the points' colours were shaded under
+    /// (`Some(None)`: unrotated; `None`: not shaded for this light).
+    shaded: Option<Option<[f32; 6]>>,
+}
+
+impl SurfaceShading {
+    /// A renderer of `surface` whose points' DPI latents are `latents`
+    /// (one row per point, [`crate::precompute::surface`]), for images of
+    /// `size`, in `precision` with the device's MLP kernel shape.
+    pub fn new(
+        ctx: &Context,
+        models: &Models,
+        surface: &SurfacePoints,
+        latents: &Latents,
+        mode: ShadeMode,
+        size: (u32, u32),
+        precision: Precision,
+    ) -> Result<SurfaceShading> {
+        let variant = MlpVariant::for_device(ctx.caps());
+        Self::with_variant(
+            ctx, models, surface, latents, mode, size, precision, variant,
+        )
+    }
+
+    /// [`SurfaceShading::new`] with the MLP kernel shape given.
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_variant(
+        ctx: &Context,
+        models: &Models,
+        surface: &SurfacePoints,
+        latents: &Latents,
+        mode: ShadeMode,
+        (w, h): (u32, u32),
+        precision: Precision,
+        variant: MlpVariant,
+    ) -> Result<SurfaceShading> {
+        if latents.target != App::Dpi || latents.index.len() != surface.len() {
+            return Err(Error::arg(
+                "surface shading",
+                format!(
+                    "{} {} latents for {} surface points; surface scenes shade DPI, one latent per point",
+                    latents.index.len(),
+                    latents.target.name().to_uppercase(),
+                    surface.len()
+                ),
+            ));
+        }
+        let pixels = w as usize * h as usize;
+        if pixels == 0 {
+            return Err(Error::arg("surface shading", "an image of no pixels"));
+        }
+        let (net, point_latents) = match mode {
+            ShadeMode::Points => (
+                NeuralShading::with_variant(ctx, models, latents, precision, variant)?,
+                None,
+            ),
+            ShadeMode::Pixels => {
+                let rows = Rows::upload_f16(
+                    ctx,
+                    "surface.point_latents",
+                    &latents.data,
+                    latents.index.len(),
+                    latents.latent,
+                    precision,
+                )?;
+                let per_pixel = Latents {
+                    width: w,
+                    height: h,
+                    target: App::Dpi,
+                    index: (0..pixels as u32).collect(),
+                    latent: latents.latent,
+                    data: vec![half::f16::ZERO; pixels * latents.latent],
+                };
+                let net = NeuralShading::with_variant(ctx, models, &per_pixel, precision, variant)?;
+                (net, Some(rows))
+            }
+        };
+        Ok(SurfaceShading {
+            mode,
+            size: (w, h),
+            camera: CameraHits::new(ctx, surface)?,
+            interp: SurfaceInterp::new(ctx, surface, precision)?,
+            net,
+            point_latents,
+            hits: CameraHits::hits_buffer(ctx, w, h)?,
+            rgb: Rows::new(ctx, "surface.rgb", pixels, 3, precision)?,
+            shaded: None,
+        })
+    }
+
+    /// The shading mode.
+    pub fn mode(&self) -> ShadeMode {
+        self.mode
+    }
+
+    /// Encodes a new light (once per light change); returns the device ms.
+    pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
+        self.shaded = None;
+        self.net.set_light(ctx, light)
+    }
+
+    /// One frame seen by `camera` under the current light rotated by `r6`
+    /// (None: unrotated). In the points mode the network runs only when the
+    /// light or its rotation changed since the last frame. Read the image
+    /// with [`SurfaceShading::read_rgb`].
+    pub fn frame(
+        &mut self,
+        ctx: &Context,
+        camera: &Camera,
+        r6: Option<[f32; 6]>,
+    ) -> Result<SurfaceFrameTimes> {
+        let mut t = SurfaceFrameTimes::default();
+        if let Some(r) = r6 {
+            t.rotation = self.net.prepare_rotation(ctx, r)?;
+        }
+        let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
+        let prof = ctx.run(|rec| self.record_frame(rec, camera, r6.is_some(), reshade))?;
+        if self.mode == ShadeMode::Points {
+            self.shaded = Some(r6);
+        }
+        Self::stage_times(&prof, &mut t);
+        Ok(t)
+    }
+
+    /// Records a frame: primary rays, then (points) the per-point network
+    /// when `reshade` and the interpolation of the colours, or (pixels) the
+    /// interpolation of the latents, the network and the mask.
+    fn record_frame(
+        &self,
+        rec: &mut crate::vk::Recorder<'_>,
+        camera: &Camera,
+        rotated: bool,
+        reshade: bool,
+    ) -> Result<()> {
+        let pixels = self.size.0 as usize * self.size.1 as usize;
+        self.camera.record(rec, camera, self.size, &self.hits)?;
+        match &self.point_latents {
+            None => {
+                if reshade {
+                    self.net.record_shading(rec, rotated)?;
+                }
+                rec.compute_barrier();
+                let colours = PixelRows::Interpolate(self.net.rgb_rows());
+                self.interp
+                    .record(rec, &self.hits, pixels, colours, &self.rgb)
+            }
+            Some(z) => {
+                rec.compute_barrier();
+                let latents = self.net.latent_rows();
+                self.interp
+                    .record(rec, &self.hits, pixels, PixelRows::Interpolate(z), latents)?;
+                rec.compute_barrier();
+                self.net.record_shading(rec, rotated)?;
+                rec.compute_barrier();
+                let own = PixelRows::Mask(self.net.rgb_rows());
+                self.interp.record(rec, &self.hits, pixels, own, &self.rgb)
+            }
+        }
+    }
+
+    /// The stages' device times from a frame's profile, by kernel.
+    fn stage_times(prof: &Profile, t: &mut SurfaceFrameTimes) {
+        for d in &prof.dispatches {
+            let ms = d.ns * 1e-6;
+            if d.label == crate::kernels::surface::camera_desc().name {
+                t.primary += ms;
+            } else if d.label.starts_with("surface_interp") {
+                t.interpolation += ms;
+            } else {
+                t.shading += ms;
+            }
+        }
+    }
+
+    /// The last frame's RGB of every pixel (raster order, y down; zero
+    /// where the ray missed), scaled back to the light's units.
+    pub fn read_rgb(&self, ctx: &Context) -> Result<PixelValues> {
+        let v = self.rgb.read(ctx)?;
+        let s = self.net.light_scale().map(|x| x as f32);
+        Ok(v.chunks(3)
+            .map(|c| [c[0] * s[0], c[1] * s[1], c[2] * s[2]])
+            .collect())
+    }
+
+    /// Which pixels of the last frame saw the scene (raster order).
+    pub fn read_coverage(&self, ctx: &Context) -> Result<Vec<bool>> {
+        let n = self.size.0 as usize * self.size.1 as usize;
+        Ok(CameraHits::read_hits(ctx, &self.hits, n)?
+            .iter()
+            .map(Option::is_some)
+            .collect())
+    }
+
+    /// Values the kernels saturated on store (fp16 range) since the last call.
+    pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
+        Ok(self.net.take_saturated(ctx)? + self.interp.take_saturated(ctx)?)
+    }
+}
