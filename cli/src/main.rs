@@ -21,6 +21,7 @@ mod progress;
 mod render;
 mod selfcheck;
 mod stress;
+mod surface;
 mod train;
 mod training;
 

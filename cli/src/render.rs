@@ -36,6 +36,8 @@ pub struct RenderArgs {
     #[arg(long, default_value = "out")]
     pub out: std::path::PathBuf,
     #[command(flatten)]
+    pub surface: crate::surface::SurfaceArgs,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
@@ -70,6 +72,30 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         p,
         variant.name()
     );
+    if a.surface.surface {
+        if app != nbf::precompute::App::Dpi || a.method != RenderMethod::Both {
+            anyhow::bail!(
+                "--surface shades DPI scenes by the neural method beside the ground truth \
+                 (--method both); glossy transport depends on the view"
+            );
+        }
+        let s = &a.surface;
+        let (c, out) = (&a.common, &a.out);
+        crate::surface::render_surface(
+            &ctx,
+            p,
+            &models,
+            &scene,
+            s,
+            c,
+            &light,
+            a.rotate,
+            (w, h),
+            out,
+        )?;
+        println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+        return check_validation(&ctx);
+    }
     let lit = if a.rotate != 0.0 {
         light.rotated(&rot, 2)
     } else {

@@ -10,6 +10,12 @@
 //! triangles of two materials share is duplicated), so a point's albedo is
 //! its triangles'. The tessellated triangles lie in the original ones: the
 //! geometry is unchanged, only its vertices are denser.
+//!
+//! A view's G-buffer turns each normal towards the camera; points have no
+//! camera, and meshes often wind parts of themselves inside out (the Utah
+//! teapot's spout and handle). So each connected part is oriented by its
+//! points: where most of them find the hemisphere behind their normal open
+//! and the one in front enclosed, the part's normals are turned round.
 
 use std::collections::HashMap;
 
@@ -17,7 +23,7 @@ use glam::Vec3;
 
 use crate::error::{Error, Result};
 use crate::kernels::transport::{FLAG_NOTHING_ABOVE, PixelRecord};
-use crate::scene::bvh::SceneBvh;
+use crate::scene::bvh::{SceneBvh, TraceRay};
 use crate::scene::mesh::Mesh;
 
 /// The most points a tessellation may make (each point traces one map of
@@ -64,6 +70,7 @@ impl SurfacePoints {
         }
         let mut t = Tessellation::per_material(mesh);
         while t.split_long_edges(max_edge)? {}
+        t.orient_parts(&SceneBvh::build(mesh), (hi - lo).length());
         Ok(t.finish(mesh, max_edge))
     }
 
@@ -203,6 +210,59 @@ impl Tessellation {
         Ok(true)
     }
 
+    /// Turns round the normals of each connected part (triangles sharing
+    /// points) that faces inwards: more than half its points see an
+    /// enclosed hemisphere in front of the normal and an open one behind it
+    /// (a quarter more of [`ORIENT_RAYS`] rays escaping behind). Open
+    /// surfaces (a ground plane) see both sides open and keep their normals.
+    fn orient_parts(&mut self, bvh: &SceneBvh, size: f32) {
+        use rayon::prelude::*;
+        let n = self.positions.len();
+        let mut part: Vec<usize> = (0..n).collect();
+        fn root(part: &mut [usize], mut i: usize) -> usize {
+            while part[i] != i {
+                part[i] = part[part[i]];
+                i = part[i];
+            }
+            i
+        }
+        for t in &self.triangles {
+            let a = root(&mut part, t[0] as usize);
+            for &v in &t[1..] {
+                let b = root(&mut part, v as usize);
+                part[b] = a;
+            }
+        }
+        let eps = 1e-4 * size.max(1e-6);
+        let inward: Vec<bool> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let (p, nrm) = (self.positions[i], self.normals[i]);
+                let open = |side: Vec3| escaping(bvh, p + eps * side, side);
+                open(-nrm) > open(nrm) + ORIENT_RAYS / 4
+            })
+            .collect();
+        let mut votes: HashMap<usize, (usize, usize)> = HashMap::new();
+        for (i, &flip) in inward.iter().enumerate() {
+            let e = votes.entry(root(&mut part, i)).or_default();
+            e.0 += flip as usize;
+            e.1 += 1;
+        }
+        for i in 0..n {
+            let (flip, all) = votes[&root(&mut part, i)];
+            if 2 * flip > all {
+                self.normals[i] = -self.normals[i];
+            }
+        }
+        for t in &mut self.triangles {
+            let r = root(&mut part, t[0] as usize);
+            let (flip, all) = votes[&r];
+            if 2 * flip > all {
+                t.swap(1, 2);
+            }
+        }
+    }
+
     /// The points and their mesh; geometric normals from the triangles.
     fn finish(self, mesh: &Mesh, max_edge: f32) -> SurfacePoints {
         let mut geo = vec![Vec3::ZERO; self.positions.len()];
@@ -235,6 +295,30 @@ impl Tessellation {
             max_edge,
         }
     }
+}
+
+/// Rays per hemisphere that decide a point's open side.
+const ORIENT_RAYS: usize = 16;
+
+/// How many of [`ORIENT_RAYS`] directions spread over the hemisphere
+/// around `n` escape the scene from `p`.
+fn escaping(bvh: &SceneBvh, p: Vec3, n: Vec3) -> usize {
+    let (t, b) = n.any_orthonormal_pair();
+    (0..ORIENT_RAYS)
+        .filter(|&k| {
+            // A Fibonacci spiral over the hemisphere, cosine-spaced in height.
+            let z = 1.0 - (k as f32 + 0.5) / ORIENT_RAYS as f32;
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            let phi = k as f32 * 2.399_963;
+            let d = r * phi.cos() * t + r * phi.sin() * b + z * n;
+            !bvh.any(&TraceRay {
+                org: p,
+                tmin: 0.0,
+                dir: d,
+                tmax: f32::INFINITY,
+            })
+        })
+        .count()
 }
 
 /// `tri` re-triangulated by the midpoints `edge_mid` gives for its edges,
@@ -343,6 +427,28 @@ mod tests {
         assert_eq!(s.len(), 6);
         for (t, &mat) in s.mesh.triangles.iter().zip(&s.mesh.material_ids) {
             assert!(t.iter().all(|&v| s.point_materials[v as usize] == mat));
+        }
+    }
+
+    #[test]
+    fn a_part_wound_inside_out_is_turned_round_and_the_ground_is_not() {
+        let c = Vec3::new(0.0, 0.0, 1.2);
+        let mut ball = builtin::sphere(c, 0.8, 8, 12, Material::default());
+        for t in &mut ball.triangles {
+            t.swap(1, 2);
+        }
+        ball.normals.iter_mut().for_each(|n| *n = -*n);
+        let mut m = builtin::plane(3.0, 0.2, Material::default());
+        m.append(&ball);
+        let s = SurfacePoints::tessellate(&m, Some(0.5)).unwrap();
+        for (i, p) in s.mesh.positions.iter().enumerate() {
+            let n = s.mesh.normals[i];
+            if (p.z - 0.2).abs() < 1e-6 && (p.truncate() - c.truncate()).length() > 0.9 {
+                assert!(n.z > 0.99, "ground point {i} {p}: {n}");
+            } else if ((*p - c).length() - 0.8).abs() < 1e-3 {
+                assert!(n.dot((*p - c).normalize()) > 0.5, "ball point {i} {p}: {n}");
+                assert!(s.geo_normals[i].dot(n) > 0.0);
+            }
         }
     }
 
