@@ -36,6 +36,18 @@ pub struct AnimateArgs {
     pub methods: Vec<MethodChoice>,
     #[arg(long, default_value = "out/animate")]
     pub out: std::path::PathBuf,
+    /// A moving camera instead of a turning light: N views on a circle about the scene,
+    /// shaded from its surface points in both modes (points and pixels) beside the ground
+    /// truth; frames.csv, contact.png and orbit.png in the output folder.
+    #[arg(long, value_name = "N")]
+    pub orbit: Option<usize>,
+    /// With --orbit: the light's rotation about z over the orbit, in degrees.
+    #[arg(long, default_value_t = 0.0)]
+    pub light_degrees: f32,
+    /// With --orbit: the longest edge of the surface tessellation, in scene units (default:
+    /// 1/64 of the scene's bounding-box diagonal).
+    #[arg(long)]
+    pub max_edge: Option<f32>,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -49,6 +61,9 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
         );
     }
     let (scene, app) = a.common.scene(&a.scene)?;
+    if let Some(views) = a.orbit {
+        return orbit_command(opts, requested, &a, &scene, app, views);
+    }
     let Setup {
         w,
         h,
@@ -162,6 +177,53 @@ fn write_stability(
     let csv_path = out.join("stability.csv");
     output::write_text(&csv_path, &csv)?;
     Ok((fig, csv_path))
+}
+
+/// `nbf animate --orbit N`.
+fn orbit_command(
+    opts: &ContextOptions,
+    requested: Requested,
+    a: &AnimateArgs,
+    scene: &nbf::scene::Scene,
+    app: nbf::precompute::App,
+    views: usize,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    if views < 2 {
+        anyhow::bail!("--orbit {views}: an orbit needs at least 2 views");
+    }
+    if app != nbf::precompute::App::Dpi {
+        anyhow::bail!("--orbit shades DPI scenes: glossy transport depends on the view");
+    }
+    let setup = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let light = load_light(&a.env, setup.n)?;
+    println!(
+        "nbf animate: {} under {}, the camera on a circle of {views} views{}, {}x{}, DPI from surface points, on {} ({:?})",
+        scene.name,
+        a.env,
+        if a.light_degrees != 0.0 {
+            format!(", the light turning {}° about z", a.light_degrees)
+        } else {
+            String::new()
+        },
+        setup.w,
+        setup.h,
+        setup.ctx.caps().device_name,
+        setup.p
+    );
+    let (c, out) = (&a.common, &a.out);
+    crate::orbit::orbit(
+        &setup,
+        scene,
+        a.max_edge,
+        c,
+        &light,
+        views,
+        a.light_degrees,
+        out,
+    )?;
+    println!("done in {:.1} s", t0.elapsed().as_secs_f64());
+    check_validation(&setup.ctx)
 }
 
 /// One method's animation: its name, its frames (per valid pixel) and

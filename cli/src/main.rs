@@ -16,6 +16,7 @@ mod bench;
 mod choices;
 mod compare;
 mod info;
+mod orbit;
 mod precompute;
 mod progress;
 mod render;

@@ -66,11 +66,11 @@ pub fn surface_view(
     p: Precision,
     models: &Models,
     scene: &Scene,
-    s: &SurfaceArgs,
+    max_edge: Option<f32>,
     c: &CommonArgs,
 ) -> anyhow::Result<SurfaceView> {
     let tp = Instant::now();
-    let surface = SurfacePoints::tessellate(&scene.mesh, s.max_edge)?;
+    let surface = SurfacePoints::tessellate(&scene.mesh, max_edge)?;
     let encoder = Encoder::new(ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
     let mut bar = crate::progress::PrecomputeBar::new(c.quiet);
     let (lat, stats, _) = precompute_surface_cached(
@@ -130,7 +130,7 @@ pub fn render_surface(
     (w, h): (u32, u32),
     out: &std::path::Path,
 ) -> anyhow::Result<()> {
-    let sv = surface_view(ctx, p, models, scene, s, c)?;
+    let sv = surface_view(ctx, p, models, scene, s.max_edge, c)?;
     let mode = ShadeMode::from(s.shade);
     let mut r = SurfaceShading::new(ctx, models, &sv.surface, &sv.lat, mode, (w, h), p)?;
     let encode_ms = r.set_light(ctx, light)?;
