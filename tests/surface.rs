@@ -35,7 +35,7 @@ fn surface_latents_match_the_cpu_chain() {
     assert_eq!(stats.batches, surface.len().div_ceil(32));
     assert!(stats.rays > 0);
     let bvh = scene.bvh();
-    let records = surface.records(&bvh);
+    let records = nbf::precompute::surface::point_records(&surface, &bvh);
     // Points on the ground beside the box, on its faces and on its top.
     for i in [0, surface.len() / 3, surface.len() / 2, surface.len() - 1] {
         let m = reference_map(&bvh, &records[i], MapKind::Transport, spec.encoder.map_size);

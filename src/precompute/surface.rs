@@ -18,9 +18,9 @@ use super::{
 use crate::error::{Error, Result};
 use crate::kernels::bvh::BvhTracer;
 use crate::kernels::encoder::Encoder;
-use crate::kernels::transport::FLAG_NOTHING_ABOVE;
+use crate::kernels::transport::{FLAG_NOTHING_ABOVE, PixelRecord};
 use crate::nn::ConvWeights;
-use crate::scene::bvh::geometry_key;
+use crate::scene::bvh::{SceneBvh, geometry_key};
 use crate::scene::surface::SurfacePoints;
 use crate::scene::{App, Scene};
 use crate::vk::Context;
@@ -56,6 +56,44 @@ pub fn point_latents(target: App, points: usize, latent: usize, data: Vec<f16>) 
         latent,
         data,
     }
+}
+
+/// Each point's shading record for the map kernels: position, normals,
+/// material, and the flag for points whose hemisphere holds no geometry
+/// of `bvh` (the scene's). The view direction, which diffuse transport
+/// does not read, is the normal.
+pub fn point_records(surface: &SurfacePoints, bvh: &SceneBvh) -> Vec<PixelRecord> {
+    let mesh = &surface.mesh;
+    let (lo, hi) = mesh.bounds();
+    // The G-buffer's offset: 1e-4 of the scene's size.
+    let eps = 1e-4 * (hi - lo).length().max(1e-6);
+    (0..surface.len())
+        .map(|i| {
+            let p = mesh.positions[i];
+            let n = mesh.normals[i];
+            let ng = surface.geo_normals[i];
+            let m = mesh.materials[surface.point_materials[i] as usize];
+            let flags = if bvh.geometry_above(p, ng, eps) {
+                0
+            } else {
+                FLAG_NOTHING_ABOVE
+            };
+            PixelRecord {
+                position: p.to_array(),
+                eps,
+                normal: n.to_array(),
+                flags,
+                geo_normal: ng.to_array(),
+                _pad0: 0.0,
+                base_color: m.base_color,
+                roughness: m.roughness,
+                view: n.to_array(),
+                metallic: m.metallic,
+                specular: m.specular,
+                _pad1: [0.0; 3],
+            }
+        })
+        .collect()
 }
 
 /// The cache key of a surface precompute: no camera and no resolution in
@@ -121,7 +159,7 @@ pub fn precompute_surface(
     let t0 = Instant::now();
     let bvh = scene.bvh();
     let tracer = BvhTracer::from_bvh(ctx, &bvh)?;
-    let records = surface.records(&bvh);
+    let records = point_records(surface, &bvh);
     stats.gbuffer = t0.elapsed();
     stats.valid_pixels = points;
     stats.skipped_pixels = records

@@ -22,7 +22,6 @@ use std::collections::HashMap;
 use glam::Vec3;
 
 use crate::error::{Error, Result};
-use crate::kernels::transport::{FLAG_NOTHING_ABOVE, PixelRecord};
 use crate::scene::bvh::{SceneBvh, TraceRay};
 use crate::scene::mesh::Mesh;
 
@@ -82,43 +81,6 @@ impl SurfacePoints {
     /// Whether there are no points.
     pub fn is_empty(&self) -> bool {
         self.mesh.positions.is_empty()
-    }
-
-    /// Each point's shading record for the map kernels: position, normals,
-    /// material, and the flag for points whose hemisphere holds no geometry
-    /// of `bvh` (the scene's). The view direction, which diffuse transport
-    /// does not read, is the normal.
-    pub fn records(&self, bvh: &SceneBvh) -> Vec<PixelRecord> {
-        let (lo, hi) = self.mesh.bounds();
-        // The G-buffer's offset: 1e-4 of the scene's size.
-        let eps = 1e-4 * (hi - lo).length().max(1e-6);
-        (0..self.len())
-            .map(|i| {
-                let p = self.mesh.positions[i];
-                let n = self.mesh.normals[i];
-                let ng = self.geo_normals[i];
-                let m = self.mesh.materials[self.point_materials[i] as usize];
-                let flags = if bvh.geometry_above(p, ng, eps) {
-                    0
-                } else {
-                    FLAG_NOTHING_ABOVE
-                };
-                PixelRecord {
-                    position: p.to_array(),
-                    eps,
-                    normal: n.to_array(),
-                    flags,
-                    geo_normal: ng.to_array(),
-                    _pad0: 0.0,
-                    base_color: m.base_color,
-                    roughness: m.roughness,
-                    view: n.to_array(),
-                    metallic: m.metallic,
-                    specular: m.specular,
-                    _pad1: [0.0; 3],
-                }
-            })
-            .collect()
     }
 }
 
