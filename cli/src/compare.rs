@@ -31,12 +31,24 @@ pub struct CompareArgs {
     #[arg(long, default_value_t = 0.0)]
     pub rotate: f32,
     #[command(flatten)]
+    pub surface: crate::surface::SurfaceArgs,
+    #[command(flatten)]
     pub common: CommonArgs,
 }
 
 pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let (scene, app) = a.common.scene(&a.scene)?;
+    let setup = a.common.setup(opts, requested, a.res, 11, &a.out)?;
+    let light = load_light(&a.env, setup.n)?;
+    let weights = a
+        .common
+        .weights
+        .as_ref()
+        .map_or("shipped".to_string(), |d| d.display().to_string());
+    if a.surface.surface {
+        return compare_surface_command(&setup, &scene, app, &a, &light, &weights, t0);
+    }
     let Setup {
         w,
         h,
@@ -45,14 +57,8 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
         variant,
         models,
         n,
-    } = a.common.setup(opts, requested, a.res, 11, &a.out)?;
-    let light = load_light(&a.env, n)?;
+    } = setup;
     let an = app.name();
-    let weights = a
-        .common
-        .weights
-        .as_ref()
-        .map_or("shipped".to_string(), |d| d.display().to_string());
     println!(
         "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?}, MLP kernel {})",
         scene.name,
@@ -92,7 +98,13 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
     let s = &mut shading;
     let c = cmp::compare_light(&ctx, s, &models, &nv.lat, &v, 0, &light, turn, fit)?;
     print_neural_stages(&c.neural, nv.lat.index.len(), turn.is_some(), app);
-    write_comparison(&a, &c, n, an, &weights)?;
+    let scored = Scored {
+        gt: &c.gt,
+        exposure: c.exposure,
+        gt_mean: c.gt_mean,
+        frames: &c.frames,
+    };
+    write_comparison(&a, &scored, n, an, &weights)?;
     println!(
         "\nwrote {}, {}, {} and the EXRs in {:.1} s",
         a.out.join("compare.png").display(),
@@ -103,16 +115,62 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
     check_validation(&ctx)
 }
 
+/// `nbf compare --surface`.
+fn compare_surface_command(
+    setup: &Setup,
+    scene: &nbf::scene::Scene,
+    app: nbf::precompute::App,
+    a: &CompareArgs,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    weights: &str,
+    t0: Instant,
+) -> anyhow::Result<()> {
+    if app != nbf::precompute::App::Dpi {
+        anyhow::bail!("--surface shades DPI scenes: glossy transport depends on the view");
+    }
+    println!(
+        "nbf compare: {} under {}{}, {}x{}, DPI from surface points, 64 numbers per channel, weights {weights}, on {} ({:?})",
+        scene.name,
+        a.env,
+        if a.rotate != 0.0 {
+            format!(" rotated {}° about z", a.rotate)
+        } else {
+            String::new()
+        },
+        setup.w,
+        setup.h,
+        setup.ctx.caps().device_name,
+        setup.p
+    );
+    crate::surface::compare_surface(setup, scene, a, light, weights)?;
+    println!(
+        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
+        a.out.join("compare.png").display(),
+        a.out.join("errors.png").display(),
+        a.out.join("metrics.csv").display(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_validation(&setup.ctx)
+}
+
+/// Every method's frame scored against the ground truth.
+pub(crate) struct Scored<'a> {
+    pub gt: &'a Image,
+    pub exposure: f32,
+    pub gt_mean: [f64; 3],
+    pub frames: &'a [cmp::ScoredFrame],
+}
+
 /// Prints the table of `c` and writes each frame's EXR, metrics.csv and
 /// the panels (compare.png, errors.png) into the output folder.
-fn write_comparison(
+pub(crate) fn write_comparison(
     a: &CompareArgs,
-    c: &cmp::LightComparison,
+    c: &Scored,
     n: usize,
     an: &str,
     weights: &str,
 ) -> anyhow::Result<()> {
-    let (gt, e, g_mean) = (&c.gt, c.exposure, c.gt_mean);
+    let (gt, e, g_mean) = (c.gt, c.exposure, c.gt_mean);
     let wq = csv_field(weights);
     let mut csv = format!("{CSV_HEADER}\n");
     csv += &format!(
@@ -140,7 +198,7 @@ fn write_comparison(
         g_mean[0], g_mean[1], g_mean[2]
     );
     println!("|---|---|---|---|---|---|---|");
-    for sf in &c.frames {
+    for sf in c.frames {
         let (f, img, s, m) = (&sf.frame, &sf.image, sf.scores, sf.mean);
         let on = if f.device { "" } else { " (CPU)" };
         println!(

@@ -183,3 +183,108 @@ pub fn render_surface(
     );
     Ok(())
 }
+
+/// `nbf compare --surface`: the neural frame of the surface points and
+/// every basis at equal storage with its coefficients per point, all
+/// interpolated per pixel alike, against the ground truth traced at each
+/// pixel's own point; the same files as `nbf compare`.
+pub fn compare_surface(
+    setup: &crate::apps::Setup,
+    scene: &Scene,
+    a: &crate::compare::CompareArgs,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    weights: &str,
+) -> anyhow::Result<()> {
+    use nbf::render::methods::{Basis, Budgets, LightCoefficients, SgFit};
+    use nbf::render::view_cache::trace_point_coefficients_cached;
+    let crate::apps::Setup {
+        w,
+        h,
+        ctx,
+        p,
+        variant,
+        models,
+        n,
+    } = setup;
+    let (w, h, p, n) = (*w, *h, *p, *n);
+    let s = &a.surface;
+    let sv = surface_view(ctx, p, models, scene, s.max_edge, &a.common)?;
+    let mode = ShadeMode::from(s.shade);
+    let size = (w, h);
+    let mut r =
+        SurfaceShading::with_variant(ctx, models, &sv.surface, &sv.lat, mode, size, p, *variant)?;
+    r.set_light(ctx, light)?;
+    let r6 = crate::apps::light_r6(a.rotate);
+    r.frame(ctx, &scene.camera, crate::apps::light_r6(a.rotate + 0.5))?; // warm-up
+    let t = r.frame(ctx, &scene.camera, r6)?;
+    let neural = full_image(w, h, r.read_rgb(ctx)?);
+    let rot = crate::apps::light_rotation(a.rotate);
+    let lit = if a.rotate != 0.0 {
+        light.rotated(&rot, 2)
+    } else {
+        light.clone()
+    };
+    let (b, fit) = (Budgets::equal_storage(), SgFit::default());
+    let tc = Instant::now();
+    let cache = a.common.cache_dir();
+    let (pc, used) =
+        trace_point_coefficients_cached(ctx, scene, &sv.surface, (&b, fit), 64, cache.as_deref())?;
+    println!(
+        "  the points' SH, wavelet and SG coefficients {} ({:.1} s)",
+        if used.read.is_some() {
+            "from the cache"
+        } else {
+            "traced"
+        },
+        tc.elapsed().as_secs_f64()
+    );
+    let (index, mut vals) =
+        shading::ground_truth(ctx, scene, w, h, nbf::precompute::App::Dpi, &[&lit], 64)?;
+    let gt = shading::to_image(w, h, &index, &vals.remove(0));
+    let e = output::auto_exposure(&gt);
+    let scored = |method: &'static str, config: String, image: Image, ms: f64| cmp::ScoredFrame {
+        frame: nbf::render::methods::MethodFrame {
+            method,
+            config,
+            storage_floats: models.spec.latent / 3,
+            rgb: image.rgb.clone(),
+            ms,
+            device: true,
+            saturated: 0,
+        },
+        scores: cmp::score(&image, &gt, e),
+        mean: cmp::frame_mean(&index, &image),
+        image,
+    };
+    let mut frames = vec![scored(
+        "neural",
+        format!("{p:?}, {}", mode.name()),
+        neural,
+        t.total(),
+    )];
+    // The light projected once, unrotated; SH and SG rotate their
+    // coefficients exactly, the wavelets re-project the rotated map.
+    let lc = LightCoefficients::new(light, &b, fit);
+    let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+    for basis in Basis::EQUAL_STORAGE {
+        let f = basis.frame(ctx, &pc, &lr, p)?;
+        let (rgb, interp_ms) = r.interpolate_points(ctx, &f.rgb)?;
+        let ms = f.ms + interp_ms + t.primary;
+        frames.push(scored(f.method, f.config, full_image(w, h, rgb), ms));
+    }
+    println!(
+        "  neural frame ({} mode): primary {:.3} ms, rotation {:.3} ms, shading {:.3} ms, interpolation {:.3} ms",
+        mode.name(),
+        t.primary,
+        t.rotation,
+        t.shading,
+        t.interpolation
+    );
+    let c = crate::compare::Scored {
+        gt: &gt,
+        exposure: e,
+        gt_mean: cmp::frame_mean(&index, &gt),
+        frames: &frames,
+    };
+    crate::compare::write_comparison(a, &c, n, "dpi", weights)
+}

@@ -365,53 +365,120 @@ pub fn trace_view_coefficients(
         budgets,
         fit,
     } = *req;
-    let n = lights.first().map_or(128, |l| l.n);
-    for l in lights {
-        check_light(l, n, "compare light")?;
-    }
-    let sh_max = budgets.sh_degrees.iter().copied().max();
-    let haar_max = budgets.haar_details.iter().copied().max();
-    let projector = sh_max.map(|l| sh::Projector::new(l, n));
-    let mut gt: Vec<PixelValues> = vec![Vec::new(); lights.len()];
-    let (mut shc, mut hc) = (Vec::new(), Vec::new());
-    let mut sgc: Vec<Vec<[Vec<sg::Lobe>; 3]>> = vec![Vec::new(); budgets.sg_lobes.len()];
-    let kinds = app.kinds().len();
+    let mut acc = Coefficients::new(app, lights, budgets, fit)?;
+    let n = acc.n;
     let index = trace_view(ctx, scene, width, height, n, app, batch, None, |_, maps| {
-        for (li, l) in lights.iter().enumerate() {
+        acc.add(maps);
+        Ok(())
+    })?;
+    Ok(acc.finish((width, height), index))
+}
+
+/// [`trace_view_coefficients`] at shading points instead of a view's
+/// pixels (a surface's points, DPI): the result's "pixels" are the
+/// records, as a `records.len()` × 1 image.
+pub fn trace_point_coefficients(
+    ctx: &Context,
+    scene: &Scene,
+    records: &[crate::kernels::transport::PixelRecord],
+    (lights, budgets, fit): (&[&SphericalMap], &Budgets, SgFit),
+    batch: usize,
+) -> Result<ViewCoefficients> {
+    let mut acc = Coefficients::new(App::Dpi, lights, budgets, fit)?;
+    let n = acc.n;
+    let bvh = scene.bvh();
+    let tracer = crate::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    crate::render::shading::trace_records(ctx, &tracer, records, n, App::Dpi, batch, |_, maps| {
+        acc.add(maps);
+        Ok(())
+    })?;
+    let index = (0..records.len() as u32).collect();
+    Ok(acc.finish((records.len() as u32, 1), index))
+}
+
+/// The ground truths and basis coefficients of traced maps, batch by batch.
+struct Coefficients<'a> {
+    app: App,
+    n: usize,
+    lights: &'a [&'a SphericalMap],
+    budgets: &'a Budgets,
+    fit: SgFit,
+    projector: Option<sh::Projector>,
+    haar_max: Option<usize>,
+    gt: Vec<PixelValues>,
+    sh: Vec<[Vec<f32>; 3]>,
+    haar: Vec<[HaarChannel; 3]>,
+    sg: Vec<Vec<[Vec<sg::Lobe>; 3]>>,
+}
+
+impl<'a> Coefficients<'a> {
+    fn new(
+        app: App,
+        lights: &'a [&'a SphericalMap],
+        budgets: &'a Budgets,
+        fit: SgFit,
+    ) -> Result<Coefficients<'a>> {
+        let n = lights.first().map_or(128, |l| l.n);
+        for l in lights {
+            check_light(l, n, "compare light")?;
+        }
+        let sh_max = budgets.sh_degrees.iter().copied().max();
+        Ok(Coefficients {
+            app,
+            n,
+            lights,
+            budgets,
+            fit,
+            projector: sh_max.map(|l| sh::Projector::new(l, n)),
+            haar_max: budgets.haar_details.iter().copied().max(),
+            gt: vec![Vec::new(); lights.len()],
+            sh: Vec::new(),
+            haar: Vec::new(),
+            sg: vec![Vec::new(); budgets.sg_lobes.len()],
+        })
+    }
+
+    /// One batch's maps (per point, the application's maps one after another).
+    fn add(&mut self, maps: &[SphericalMap]) {
+        let kinds = self.app.kinds().len();
+        for (li, l) in self.lights.iter().enumerate() {
             let v: Vec<[f32; 3]> = maps.par_chunks(kinds).map(|m| product(l, m)).collect();
-            gt[li].extend(v);
+            self.gt[li].extend(v);
         }
-        if let Some(p) = &projector {
-            shc.extend(p.project(maps));
+        if let Some(p) = &self.projector {
+            self.sh.extend(p.project(maps));
         }
-        if let Some(k) = haar_max {
+        if let Some(k) = self.haar_max {
             let v: Vec<[HaarChannel; 3]> = maps
                 .par_iter()
                 .map(|m| haar::project(m).map(|c| HaarChannel::of(&c, k)))
                 .collect();
-            hc.extend(v);
+            self.haar.extend(v);
         }
-        for (j, out) in budgets.sg_lobes.iter().zip(sgc.iter_mut()) {
+        let fit = self.fit;
+        for (j, out) in self.budgets.sg_lobes.iter().zip(self.sg.iter_mut()) {
             let v: Vec<[Vec<sg::Lobe>; 3]> = maps
                 .par_iter()
                 .map(|m| sg::fit_rgb_fast(m, *j, fit.pixel_n.min(m.n), fit.pixel_steps))
                 .collect();
             out.extend(v);
         }
-        Ok(())
-    })?;
-    Ok(ViewCoefficients {
-        width,
-        height,
-        app,
-        n,
-        index,
-        gt,
-        budgets: budgets.clone(),
-        sh: shc,
-        haar: hc,
-        sg: sgc,
-    })
+    }
+
+    fn finish(self, (width, height): (u32, u32), index: Vec<u32>) -> ViewCoefficients {
+        ViewCoefficients {
+            width,
+            height,
+            app: self.app,
+            n: self.n,
+            index,
+            gt: self.gt,
+            budgets: self.budgets.clone(),
+            sh: self.sh,
+            haar: self.haar,
+            sg: self.sg,
+        }
+    }
 }
 
 /// One method's frame and its time per frame (ms; the light's projection

@@ -431,18 +431,11 @@ pub fn trace_view(
     target: App,
     batch: usize,
     subset: Option<&[u32]>,
-    mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+    each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
 ) -> Result<Vec<u32>> {
     let bvh = scene.bvh();
     let tracer = crate::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
     let g = GBuffer::trace(ctx, &tracer, &bvh, scene, width, height)?;
-    let kernel = TransportMaps::new(ctx, Precision::F32)?;
-    let batch = batch.clamp(1, TransportMaps::max_batch(ctx, n, Precision::F32));
-    let kinds = target.kinds();
-    let maps: Vec<Rows> = kinds
-        .iter()
-        .map(|_| Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32))
-        .collect::<Result<_>>()?;
     let chosen: Vec<_>;
     let pixels = match subset {
         None => &g.pixels[..],
@@ -460,11 +453,35 @@ pub fn trace_view(
             &chosen[..]
         }
     };
-    for (b, chunk) in pixels.chunks(batch).enumerate() {
+    trace_records(ctx, &tracer, pixels, n, target, batch, each)?;
+    Ok(g.index)
+}
+
+/// Traces the maps `target` needs at each of `records` (shading points of
+/// a view or a surface), `batch` at a time, and hands each batch to `each`
+/// (its first record's position in `records`, and per record its maps, one
+/// after another).
+pub fn trace_records(
+    ctx: &Context,
+    tracer: &crate::kernels::bvh::BvhTracer,
+    records: &[crate::kernels::transport::PixelRecord],
+    n: usize,
+    target: App,
+    batch: usize,
+    mut each: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+) -> Result<()> {
+    let kernel = TransportMaps::new(ctx, Precision::F32)?;
+    let batch = batch.clamp(1, TransportMaps::max_batch(ctx, n, Precision::F32));
+    let kinds = target.kinds();
+    let maps: Vec<Rows> = kinds
+        .iter()
+        .map(|_| Rows::new(ctx, "view.maps", batch * n * n, 3, Precision::F32))
+        .collect::<Result<_>>()?;
+    for (b, chunk) in records.chunks(batch).enumerate() {
         let buf = TransportMaps::upload_pixels(ctx, "view.pixels", chunk)?;
         ctx.run(|rec| {
             for (&kind, m) in kinds.iter().zip(&maps) {
-                kernel.record(rec, &tracer, kind, &buf, chunk.len(), n, m)?;
+                kernel.record(rec, tracer, kind, &buf, chunk.len(), n, m)?;
             }
             Ok(())
         })?;
@@ -483,7 +500,7 @@ pub fn trace_view(
         }
         each(b * batch, &list)?;
     }
-    Ok(g.index)
+    Ok(())
 }
 
 /// The ground truth of a view: per valid pixel ∫ L·T dω (DPI) or

@@ -264,6 +264,31 @@ impl SurfaceShading {
             .collect())
     }
 
+    /// Another method's colours at the surface points (one RGB per point, in
+    /// the light's units), interpolated for the last frame's camera as the
+    /// points mode does; returns every pixel's RGB and the interpolation's
+    /// device ms. The bases at equal storage get the same points and the
+    /// same interpolation as the network.
+    pub fn interpolate_points(
+        &self,
+        ctx: &Context,
+        point_rgb: &[[f32; 3]],
+    ) -> Result<(PixelValues, f64)> {
+        let points = point_rgb.len();
+        let flat: Vec<f32> = point_rgb.iter().flatten().copied().collect();
+        let p = self.rgb.precision;
+        let x = Rows::upload(ctx, "surface.point_rgb", &flat, points, 3, p)?;
+        let out = Rows::new(ctx, "surface.basis_rgb", self.rgb.n, 3, p)?;
+        let pixels = self.size.0 as usize * self.size.1 as usize;
+        let prof = ctx.run(|rec| {
+            self.interp
+                .record(rec, &self.hits, pixels, PixelRows::Interpolate(&x), &out)
+        })?;
+        let v = out.read(ctx)?;
+        let rgb = v.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        Ok((rgb, prof.total_ns() * 1e-6))
+    }
+
     /// Which pixels of the last frame saw the scene (raster order).
     pub fn read_coverage(&self, ctx: &Context) -> Result<Vec<bool>> {
         let n = self.size.0 as usize * self.size.1 as usize;

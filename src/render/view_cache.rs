@@ -17,10 +17,14 @@ use std::path::{Path, PathBuf};
 use crate::basis::sg;
 use crate::error::{Error, Result};
 use crate::precompute::{App, fnv, hash_camera, hash_scene};
+use crate::scene::Scene;
+use crate::scene::bvh::geometry_key;
+use crate::scene::surface::SurfacePoints;
 use crate::vk::Context;
 
 use super::methods::{
-    Budgets, HaarChannel, ViewCoefficients, ViewRequest, trace_view_coefficients,
+    Budgets, HaarChannel, SgFit, ViewCoefficients, ViewRequest, trace_point_coefficients,
+    trace_view_coefficients,
 };
 
 const MAGIC: &[u8; 8] = b"NBFVIEW\x01";
@@ -40,20 +44,25 @@ pub fn view_key(req: &ViewRequest) -> u64 {
         fnv(&mut h, &(l.n as u64).to_le_bytes());
         fnv(&mut h, bytemuck::cast_slice(&l.rgb));
     }
+    hash_budgets(&mut h, budgets, fit);
+    h
+}
+
+/// Adds the budgets and the SG fits' settings to a hash.
+fn hash_budgets(h: &mut u64, budgets: &Budgets, fit: SgFit) {
     for list in [
         &budgets.sh_degrees,
         &budgets.haar_details,
         &budgets.sg_lobes,
     ] {
-        fnv(&mut h, &(list.len() as u64).to_le_bytes());
+        fnv(h, &(list.len() as u64).to_le_bytes());
         for &v in list {
-            fnv(&mut h, &(v as u64).to_le_bytes());
+            fnv(h, &(v as u64).to_le_bytes());
         }
     }
     for v in [fit.pixel_n, fit.pixel_steps, fit.light_n, fit.light_steps] {
-        fnv(&mut h, &(v as u64).to_le_bytes());
+        fnv(h, &(v as u64).to_le_bytes());
     }
-    h
 }
 
 /// The cache file of a key in `dir`.
@@ -398,14 +407,57 @@ pub fn trace_view_coefficients_cached(
     batch: usize,
     cache_dir: Option<&Path>,
 ) -> Result<(ViewCoefficients, ViewCacheUse)> {
-    let (lights, budgets) = (req.lights, req.budgets);
     let key = view_key(req);
+    read_or_trace(key, cache_dir, req.lights.len(), req.budgets, || {
+        trace_view_coefficients(ctx, req, batch)
+    })
+}
+
+/// The cache key of a surface's coefficients: the scene, the tessellated
+/// mesh, the budgets and the fits; no camera, and no light (the points'
+/// coefficients are traced without ground truths, which a frame traces
+/// per pixel).
+pub fn points_key(scene: &Scene, surface: &SurfacePoints, budgets: &Budgets, fit: SgFit) -> u64 {
+    let mut h = crate::hash::FNV_OFFSET;
+    fnv(&mut h, b"nbf-points-v1");
+    hash_scene(&mut h, scene);
+    fnv(&mut h, &geometry_key(&surface.mesh).to_le_bytes());
+    hash_budgets(&mut h, budgets, fit);
+    h
+}
+
+/// The basis coefficients of a surface's points (no ground truths)
+/// through the cache in `cache_dir`, as [`trace_view_coefficients_cached`].
+pub fn trace_point_coefficients_cached(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    (budgets, fit): (&Budgets, SgFit),
+    batch: usize,
+    cache_dir: Option<&Path>,
+) -> Result<(ViewCoefficients, ViewCacheUse)> {
+    let key = points_key(scene, surface, budgets, fit);
+    read_or_trace(key, cache_dir, 0, budgets, || {
+        let records = crate::precompute::surface::point_records(surface, &scene.bvh());
+        trace_point_coefficients(ctx, scene, &records, (&[], budgets, fit), batch)
+    })
+}
+
+/// The cached coefficients of `key` when the file holds `lights` ground
+/// truths and `budgets`, else `trace`'s, written to the cache.
+fn read_or_trace(
+    key: u64,
+    cache_dir: Option<&Path>,
+    lights: usize,
+    budgets: &Budgets,
+    trace: impl FnOnce() -> Result<ViewCoefficients>,
+) -> Result<(ViewCoefficients, ViewCacheUse)> {
     let path = cache_dir.map(|d| view_cache_path(d, key));
     let mut used = ViewCacheUse::default();
     if let Some(path) = &path {
         match std::fs::read(path) {
             Ok(b) => match parse_view(&b, path, key) {
-                Ok(v) if v.gt.len() == lights.len() && &v.budgets == budgets => {
+                Ok(v) if v.gt.len() == lights && &v.budgets == budgets => {
                     used.read = Some(path.clone());
                     return Ok((v, used));
                 }
@@ -418,7 +470,7 @@ pub fn trace_view_coefficients_cached(
             Err(e) => used.rejected = Some(format!("{}: {e}", path.display())),
         }
     }
-    let v = trace_view_coefficients(ctx, req, batch)?;
+    let v = trace()?;
     if let Some(path) = &path {
         write_atomic(path, &encode_view(key, &v))?;
         used.written = Some(path.clone());
