@@ -195,7 +195,7 @@ pub fn compare_surface(
     light: &nbf::sphere::octahedral::SphericalMap,
     weights: &str,
 ) -> anyhow::Result<()> {
-    use nbf::render::methods::{Basis, Budgets, LightCoefficients, SgFit};
+    use nbf::render::methods::{Basis, Budgets, LightCoefficients, MethodFrame, SgFit};
     use nbf::render::view_cache::trace_point_coefficients_cached;
     let crate::apps::Setup {
         w,
@@ -242,26 +242,22 @@ pub fn compare_surface(
         shading::ground_truth(ctx, scene, w, h, nbf::precompute::App::Dpi, &[&lit], 64)?;
     let gt = shading::to_image(w, h, &index, &vals.remove(0));
     let e = output::auto_exposure(&gt);
-    let scored = |method: &'static str, config: String, image: Image, ms: f64| cmp::ScoredFrame {
-        frame: nbf::render::methods::MethodFrame {
-            method,
-            config,
-            storage_floats: models.spec.latent / 3,
-            rgb: image.rgb.clone(),
-            ms,
-            device: true,
-            saturated: 0,
-        },
+    let scored = |frame: MethodFrame, image: Image| cmp::ScoredFrame {
+        frame,
         scores: cmp::score(&image, &gt, e),
         mean: cmp::frame_mean(&index, &image),
         image,
     };
-    let mut frames = vec![scored(
-        "neural",
-        format!("{p:?}, {}", mode.name()),
-        neural,
-        t.total(),
-    )];
+    let neural_frame = MethodFrame {
+        method: "neural",
+        config: format!("{p:?}, {}", mode.name()),
+        storage_floats: models.spec.latent / 3,
+        rgb: neural.rgb.clone(),
+        ms: t.total(),
+        device: true,
+        saturated: r.take_saturated(ctx)?,
+    };
+    let mut frames = vec![scored(neural_frame, neural)];
     // The light projected once, unrotated; SH and SG rotate their
     // coefficients exactly, the wavelets re-project the rotated map.
     let lc = LightCoefficients::new(light, &b, fit);
@@ -269,8 +265,14 @@ pub fn compare_surface(
     for basis in Basis::EQUAL_STORAGE {
         let f = basis.frame(ctx, &pc, &lr, p)?;
         let (rgb, interp_ms) = r.interpolate_points(ctx, &f.rgb)?;
-        let ms = f.ms + interp_ms + t.primary;
-        frames.push(scored(f.method, f.config, full_image(w, h, rgb), ms));
+        let image = full_image(w, h, rgb);
+        let frame = MethodFrame {
+            // Each method pays the frame's primary rays and its interpolation.
+            ms: f.ms + interp_ms + t.primary,
+            rgb: image.rgb.clone(),
+            ..f
+        };
+        frames.push(scored(frame, image));
     }
     println!(
         "  neural frame ({} mode): primary {:.3} ms, rotation {:.3} ms, shading {:.3} ms, interpolation {:.3} ms",
