@@ -115,37 +115,18 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         ));
     }
     if let Some(&Method::Basis(basis)) = methods.iter().find(|m| matches!(m, Method::Basis(_))) {
-        let b = basis.budgets();
-        let fit = SgFit::default();
-        let tc = Instant::now();
-        let v = traced_view(&ctx, &scene, (w, h), app, &[&lit], &b, fit, &a.common)?;
-        println!(
-            "  precompute: {} valid pixels, maps traced and projected ({:.2} s)",
-            v.pixels(),
-            tc.elapsed().as_secs_f64()
-        );
-        let tl = Instant::now();
-        // The light projected once (SH and SG rotate exactly; the
-        // wavelets re-project the rotated map).
-        let lc = LightCoefficients::new(&light, &b, fit);
-        let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
-        println!(
-            "  light projection (once per light, CPU) {:.1} ms",
-            tl.elapsed().as_secs_f64() * 1e3
-        );
-        let f = basis.frame(&ctx, &v, &lr, p)?;
-        println!(
-            "  frame ({}, {}): {:.3} ms {}",
-            f.method,
-            f.config,
-            f.ms,
-            if f.device {
-                "device (timestamps)"
-            } else {
-                "CPU (wall clock; no device kernel)"
-            }
-        );
-        images.push((basis.name().into(), cmp::frame_image(&v, &f.rgb)));
+        let turn = (a.rotate != 0.0).then_some((&rot, &lit));
+        let img = basis_image(
+            &ctx,
+            p,
+            &scene,
+            app,
+            basis,
+            (&light, turn),
+            (w, h),
+            &a.common,
+        )?;
+        images.push((basis.name().into(), img));
     }
     if methods.contains(&Method::GroundTruth) {
         let tg = Instant::now();
@@ -192,4 +173,57 @@ fn write_images(out: &std::path::Path, images: &[(String, Image)]) -> anyhow::Re
         );
     }
     Ok(())
+}
+
+/// One basis's frame of the view under `light` (turned by `turn`, the
+/// rotation and the rotated map, where some), its stages printed.
+#[allow(clippy::too_many_arguments)]
+fn basis_image(
+    ctx: &nbf::vk::Context,
+    p: nbf::kernels::Precision,
+    scene: &nbf::scene::Scene,
+    app: nbf::precompute::App,
+    basis: nbf::render::methods::Basis,
+    (light, turn): (
+        &nbf::sphere::octahedral::SphericalMap,
+        Option<(
+            &nbf::sphere::rotation::Mat3,
+            &nbf::sphere::octahedral::SphericalMap,
+        )>,
+    ),
+    (w, h): (u32, u32),
+    common: &CommonArgs,
+) -> anyhow::Result<Image> {
+    let lit = turn.map_or(light, |t| t.1);
+    let b = basis.budgets();
+    let fit = SgFit::default();
+    let tc = Instant::now();
+    let v = traced_view(ctx, scene, (w, h), app, &[lit], &b, fit, common)?;
+    println!(
+        "  precompute: {} valid pixels, maps traced and projected ({:.2} s)",
+        v.pixels(),
+        tc.elapsed().as_secs_f64()
+    );
+    let tl = Instant::now();
+    // The light projected once (SH and SG rotate exactly; the
+    // wavelets re-project the rotated map).
+    let lc = LightCoefficients::new(light, &b, fit);
+    let lr = lc.rotated(turn);
+    println!(
+        "  light projection (once per light, CPU) {:.1} ms",
+        tl.elapsed().as_secs_f64() * 1e3
+    );
+    let f = basis.frame(ctx, &v, &lr, p)?;
+    println!(
+        "  frame ({}, {}): {:.3} ms {}",
+        f.method,
+        f.config,
+        f.ms,
+        if f.device {
+            "device (timestamps)"
+        } else {
+            "CPU (wall clock; no device kernel)"
+        }
+    );
+    Ok(cmp::frame_image(&v, &f.rgb))
 }
