@@ -91,15 +91,16 @@ fn the_cache_is_exact_resumable_and_refuses_what_does_not_match() {
         batch: 16,
         checkpoint_every: std::time::Duration::ZERO,
     };
-    let run = |stop_after: usize| {
+    // A run into `dir` with `w`, stopped once `stop_after` points are done.
+    let run_in = |dir: &std::path::Path, w: &ConvWeights, stop_after: usize| {
         precompute_surface_cached(
             &ctx,
             &scene,
             &surface,
             &enc,
-            &weights,
+            w,
             &opts,
-            Some(dir.path()),
+            Some(dir),
             |done, _, _| {
                 if done >= stop_after {
                     Err(nbf::Error::arg("test", "interrupted"))
@@ -109,6 +110,7 @@ fn the_cache_is_exact_resumable_and_refuses_what_does_not_match() {
             },
         )
     };
+    let run = |stop_after: usize| run_in(dir.path(), &weights, stop_after);
     // Interrupted after two batches: an error, the points done kept.
     let e = run(32).unwrap_err();
     assert!(e.to_string().contains("interrupted"), "{e}");
@@ -120,17 +122,7 @@ fn the_cache_is_exact_resumable_and_refuses_what_does_not_match() {
     assert!(!partial_path(dir.path(), key).exists());
     let path = path.unwrap();
     let fresh = tempfile::tempdir().unwrap();
-    let (whole, _, _) = precompute_surface_cached(
-        &ctx,
-        &scene,
-        &surface,
-        &enc,
-        &weights,
-        &opts,
-        Some(fresh.path()),
-        |_, _, _| Ok(()),
-    )
-    .unwrap();
+    let (whole, _, _) = run_in(fresh.path(), &weights, usize::MAX).unwrap();
     assert_eq!(resumed, whole, "a resumed run differs from one run");
     // Read back exactly.
     let (again, s2, _) = run(usize::MAX).unwrap();
@@ -151,17 +143,7 @@ fn the_cache_is_exact_resumable_and_refuses_what_does_not_match() {
     // Another key's file under this key's name: refused.
     let w2 = ConvWeights::random(&spec.encoder, 6);
     let other = tempfile::tempdir().unwrap();
-    let (_, _, other_path) = precompute_surface_cached(
-        &ctx,
-        &scene,
-        &surface,
-        &enc,
-        &w2,
-        &opts,
-        Some(other.path()),
-        |_, _, _| Ok(()),
-    )
-    .unwrap();
+    let (_, _, other_path) = run_in(other.path(), &w2, usize::MAX).unwrap();
     std::fs::copy(other_path.unwrap(), &path).unwrap();
     let (_, s4, _) = run(usize::MAX).unwrap();
     assert!(

@@ -133,6 +133,16 @@ impl Requested {
     }
 }
 
+/// " rotated D° about z" for a light turned by `deg`, "" for none: the
+/// commands' headings.
+pub(crate) fn rotated_about_z(deg: f32) -> String {
+    if deg != 0.0 {
+        format!(" rotated {deg}° about z")
+    } else {
+        String::new()
+    }
+}
+
 /// What every application command sets up first.
 pub(crate) struct Setup {
     pub w: u32,

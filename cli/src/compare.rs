@@ -63,11 +63,7 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
         "nbf compare: {} under {}{}, {w}x{h}, {}, 64 numbers per channel, weights {weights}, on {} ({p:?}, MLP kernel {})",
         scene.name,
         a.env,
-        if a.rotate != 0.0 {
-            format!(" rotated {}° about z", a.rotate)
-        } else {
-            String::new()
-        },
+        rotated_about_z(a.rotate),
         an.to_uppercase(),
         ctx.caps().device_name,
         variant.name()
@@ -105,13 +101,7 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
         frames: &c.frames,
     };
     write_comparison(&a, &scored, n, an, &weights)?;
-    println!(
-        "\nwrote {}, {}, {} and the EXRs in {:.1} s",
-        a.out.join("compare.png").display(),
-        a.out.join("errors.png").display(),
-        a.out.join("metrics.csv").display(),
-        t0.elapsed().as_secs_f64()
-    );
+    print_written(&a.out, t0);
     check_validation(&ctx)
 }
 
@@ -132,25 +122,26 @@ fn compare_surface_command(
         "nbf compare: {} under {}{}, {}x{}, DPI from surface points, 64 numbers per channel, weights {weights}, on {} ({:?})",
         scene.name,
         a.env,
-        if a.rotate != 0.0 {
-            format!(" rotated {}° about z", a.rotate)
-        } else {
-            String::new()
-        },
+        rotated_about_z(a.rotate),
         setup.w,
         setup.h,
         setup.ctx.caps().device_name,
         setup.p
     );
     crate::surface::compare_surface(setup, scene, a, light, weights)?;
+    print_written(&a.out, t0);
+    check_validation(&setup.ctx)
+}
+
+/// The files a comparison wrote, and its wall time.
+fn print_written(out: &std::path::Path, t0: Instant) {
     println!(
         "\nwrote {}, {}, {} and the EXRs in {:.1} s",
-        a.out.join("compare.png").display(),
-        a.out.join("errors.png").display(),
-        a.out.join("metrics.csv").display(),
+        out.join("compare.png").display(),
+        out.join("errors.png").display(),
+        out.join("metrics.csv").display(),
         t0.elapsed().as_secs_f64()
     );
-    check_validation(&setup.ctx)
 }
 
 /// Every method's frame scored against the ground truth.

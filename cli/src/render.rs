@@ -61,11 +61,7 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         scene.name,
         scene.mesh.triangles.len(),
         a.env,
-        if a.rotate != 0.0 {
-            format!(" rotated {}° about z", a.rotate)
-        } else {
-            String::new()
-        },
+        rotated_about_z(a.rotate),
         app.name().to_uppercase(),
         a.method.name(),
         ctx.caps().device_name,

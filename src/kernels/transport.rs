@@ -76,6 +76,32 @@ pub struct PixelRecord {
 pub const FLAG_NOTHING_ABOVE: u32 = 1;
 
 impl PixelRecord {
+    /// The record of a shading point at `p` with shading normal `n` and
+    /// geometric normal `ng` (unit, on the same side), seen from `view`
+    /// (unit, towards the viewer), of material `m`; `flags` as
+    /// [`PixelRecord::flags`], `eps` the ray offset.
+    pub fn shading_point(
+        (p, n, ng, view): (Vec3, Vec3, Vec3, Vec3),
+        m: &Material,
+        eps: f32,
+        flags: u32,
+    ) -> PixelRecord {
+        PixelRecord {
+            position: p.to_array(),
+            eps,
+            normal: n.to_array(),
+            flags,
+            geo_normal: ng.to_array(),
+            _pad0: 0.0,
+            base_color: m.base_color,
+            roughness: m.roughness,
+            view: view.to_array(),
+            metallic: m.metallic,
+            specular: m.specular,
+            _pad1: [0.0; 3],
+        }
+    }
+
     /// The pixel's material.
     pub fn material(&self) -> Material {
         Material {

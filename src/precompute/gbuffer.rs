@@ -92,20 +92,9 @@ impl GBuffer {
             };
             g.index.push(i as u32);
             g.triangle.push(h.triangle);
-            g.pixels.push(PixelRecord {
-                position: p.to_array(),
-                eps,
-                normal: n.to_array(),
-                flags,
-                geo_normal: ng.to_array(),
-                _pad0: 0.0,
-                base_color: m.base_color,
-                roughness: m.roughness,
-                view: (-r.dir).normalize().to_array(),
-                metallic: m.metallic,
-                specular: m.specular,
-                _pad1: [0.0; 3],
-            });
+            let view = (-r.dir).normalize();
+            g.pixels
+                .push(PixelRecord::shading_point((p, n, ng, view), &m, eps, flags));
         }
         Ok(g)
     }

@@ -154,15 +154,20 @@ pub fn cache_key(
     for v in [opts.width, opts.height, opts.target.code()] {
         fnv(&mut h, &v.to_le_bytes());
     }
+    hash_encoder(&mut h, encoder, weights);
+    h
+}
+
+/// Adds an encoder's spec, precision and weights to a hash.
+pub(crate) fn hash_encoder(h: &mut u64, encoder: &Encoder, weights: &ConvWeights) {
     fnv(
-        &mut h,
+        h,
         format!("{:?}{:?}", encoder.spec, encoder.precision).as_bytes(),
     );
     for (w, b) in &weights.layers {
-        fnv(&mut h, bytemuck::cast_slice(w));
-        fnv(&mut h, bytemuck::cast_slice(b));
+        fnv(h, bytemuck::cast_slice(w));
+        fnv(h, bytemuck::cast_slice(b));
     }
-    h
 }
 
 const MAGIC: &[u8; 8] = b"NBFLAT\x00\x01";

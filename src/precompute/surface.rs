@@ -12,8 +12,8 @@ use std::time::Instant;
 use half::f16;
 
 use super::{
-    Latents, MapBatches, PrecomputeStats, cache_path, fnv, hash_scene, parse_cache, read_cache,
-    write_cache,
+    Latents, MapBatches, PrecomputeStats, cache_path, fnv, hash_encoder, hash_scene, parse_cache,
+    read_cache, write_cache,
 };
 use crate::error::{Error, Result};
 use crate::kernels::bvh::BvhTracer;
@@ -78,20 +78,7 @@ pub fn point_records(surface: &SurfacePoints, bvh: &SceneBvh) -> Vec<PixelRecord
             } else {
                 FLAG_NOTHING_ABOVE
             };
-            PixelRecord {
-                position: p.to_array(),
-                eps,
-                normal: n.to_array(),
-                flags,
-                geo_normal: ng.to_array(),
-                _pad0: 0.0,
-                base_color: m.base_color,
-                roughness: m.roughness,
-                view: n.to_array(),
-                metallic: m.metallic,
-                specular: m.specular,
-                _pad1: [0.0; 3],
-            }
+            PixelRecord::shading_point((p, n, ng, n), &m, eps, flags)
         })
         .collect()
 }
@@ -109,14 +96,7 @@ pub fn surface_cache_key(
     hash_scene(&mut h, scene);
     fnv(&mut h, &geometry_key(&surface.mesh).to_le_bytes());
     fnv(&mut h, &surface.max_edge.to_bits().to_le_bytes());
-    fnv(
-        &mut h,
-        format!("{:?}{:?}", encoder.spec, encoder.precision).as_bytes(),
-    );
-    for (w, b) in &weights.layers {
-        fnv(&mut h, bytemuck::cast_slice(w));
-        fnv(&mut h, bytemuck::cast_slice(b));
-    }
+    hash_encoder(&mut h, encoder, weights);
     h
 }
 

@@ -567,18 +567,7 @@ impl DenseTrainer {
         match x {
             DenseInput::Rows(_) => {
                 d_first.clear();
-                d_rest.resize(n * k, 0.0);
-                unsafe {
-                    // SAFETY: δ n × m, w m × k, d_rest n × k.
-                    product(
-                        (n, k, m),
-                        (d_rest.as_mut_ptr(), k as isize, 1),
-                        (delta.as_ptr(), m as isize, 1),
-                        (w.as_ptr(), k as isize, 1),
-                        false,
-                        par,
-                    );
-                }
+                times_weights(d_rest, delta, w, (n, k, m), par);
             }
             DenseInput::Split { first, .. } => {
                 let u = first.len() / k0.max(1);
@@ -827,18 +816,7 @@ fn delta_through(
     (n, k, m): (usize, usize, usize),
     par: Parallelism,
 ) {
-    d_next.resize(n * k, 0.0);
-    // SAFETY: δ n × m, w m × k, d_next n × k.
-    unsafe {
-        product(
-            (n, k, m),
-            (d_next.as_mut_ptr(), k as isize, 1),
-            (d.as_ptr(), m as isize, 1),
-            (w.as_ptr(), k as isize, 1),
-            false,
-            par,
-        );
-    }
+    times_weights(d_next, d, w, (n, k, m), par);
     d_next
         .par_chunks_mut(k)
         .zip(a.par_chunks(k))
@@ -847,4 +825,31 @@ fn delta_through(
                 *x *= act_slope(act, y);
             }
         });
+}
+
+/// `out` (resized to n × k) = δ (n × m) · W (m × k): the gradient flowing
+/// back through a layer's weights.
+fn times_weights(
+    out: &mut Vec<f32>,
+    d: &[f32],
+    w: &[f32],
+    (n, k, m): (usize, usize, usize),
+    par: Parallelism,
+) {
+    assert!(
+        d.len() >= n * m && w.len() >= m * k,
+        "δ or W smaller than their shapes"
+    );
+    out.resize(n * k, 0.0);
+    // SAFETY: out n × k, δ n × m and w m × k (sizes checked above).
+    unsafe {
+        product(
+            (n, k, m),
+            (out.as_mut_ptr(), k as isize, 1),
+            (d.as_ptr(), m as isize, 1),
+            (w.as_ptr(), k as isize, 1),
+            false,
+            par,
+        );
+    }
 }
