@@ -161,5 +161,8 @@ fn thread_safety_is_what_the_docs_say() {
     send_sync::<nbf::kernels::baselines::HaarTpi>();
     send_sync::<nbf::kernels::baselines::SgTpi>();
     send_sync::<nbf::kernels::bvh::BvhTracer>();
+    send_sync::<nbf::kernels::surface::CameraHits>();
+    send_sync::<nbf::kernels::surface::SurfaceInterp>();
     send_sync::<NeuralShading>();
+    send_sync::<nbf::render::surface::SurfaceShading>();
 }

@@ -68,6 +68,8 @@ impl SurfaceFrameTimes {
 /// The neural renderer of a surface scene at one image size: device
 /// buffers for the hits, the points' or pixels' latents and the frame's
 /// RGB, allocated once; the camera and the light rotation per frame.
+///
+/// Threads: `Send + Sync`; `set_light` and `frame` take `&mut self`.
 pub struct SurfaceShading {
     mode: ShadeMode,
     size: (u32, u32),
