@@ -253,7 +253,9 @@ impl SurfaceInterp {
     }
 
     /// Records the rows of `pixels` pixels into `out` (one row per pixel,
-    /// the values' width) from `hits` and `from`.
+    /// the values' width) from `hits` and `from`. `hits` must come from a
+    /// [`CameraHits`] of the same surface (its triangle indices index this
+    /// surface's triangles).
     pub fn record(
         &self,
         rec: &mut Recorder<'_>,
