@@ -328,3 +328,38 @@ fn unwritable_outputs_are_named() {
     assert!(err.contains("a-file"), "{err}");
     assert_eq!(std::fs::read(&file).unwrap(), b"x", "the file is untouched");
 }
+
+#[test]
+fn surface_options_that_cannot_work_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // A glossy scene's transport depends on the view: no surface frames.
+    let o = nbf(&[
+        "render",
+        "--surface",
+        "--scene",
+        "builtin:glossy",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    refused(&o, &out, &["--surface", "DPI"]);
+    for bad in ["0", "-1", "NaN"] {
+        let arg = format!("--max-edge={bad}");
+        let o = render(&out, &["--surface", &arg]);
+        refused(&o, &out, &["maximum edge length"]);
+    }
+    // An edge so short that the points would not fit in memory.
+    let o = render(&out, &["--surface", "--max-edge", "0.00001"]);
+    refused(&o, &out, &["points", "longer"]);
+    // An orbit needs two views.
+    let o = nbf(&[
+        "animate",
+        "--orbit",
+        "1",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    refused(&o, &out, &["--orbit 1", "2 views"]);
+}
