@@ -18,7 +18,7 @@ use nbf::scene::surface::SurfacePoints;
 
 /// The built-in box on its ground, edges of at most `max_edge`.
 fn box_points(scene: &Scene, max_edge: f32) -> SurfacePoints {
-    SurfacePoints::tessellate(&scene.mesh, Some(max_edge)).unwrap()
+    SurfacePoints::tessellate(scene, Some(max_edge)).unwrap()
 }
 
 #[test]
@@ -67,7 +67,7 @@ fn the_cache_key_holds_no_camera_but_geometry_tessellation_and_weights() {
     let mut moved = scene.clone();
     moved.camera = moved.camera.with_spec("eye=9:-4:3,fov=20").unwrap();
     assert_eq!(surface_cache_key(&moved, &surface, &enc, &weights), key);
-    let finer = SurfacePoints::tessellate(&scene.mesh, Some(1.0)).unwrap();
+    let finer = SurfacePoints::tessellate(&scene, Some(1.0)).unwrap();
     assert_ne!(surface_cache_key(&scene, &finer, &enc, &weights), key);
     let mut bent = scene.clone();
     bent.mesh.positions[0].z += 0.01;

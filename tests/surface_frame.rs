@@ -16,7 +16,7 @@ use nbf::scene::surface::SurfacePoints;
 fn camera_hits_match_the_brute_force_reference() {
     let ctx = common::ctx();
     let scene = Scene::open("builtin:box").unwrap();
-    let surface = SurfacePoints::tessellate(&scene.mesh, Some(1.0)).unwrap();
+    let surface = SurfacePoints::tessellate(&scene, Some(1.0)).unwrap();
     let hits = CameraHits::new(&ctx, &surface).unwrap();
     for (camera, wh) in [
         (scene.camera, (23u32, 17u32)),
@@ -76,7 +76,7 @@ fn values(n: usize, seed: u64) -> Vec<f32> {
 fn interpolation_and_masking_match_the_reference() {
     let ctx = common::ctx();
     let scene = Scene::open("builtin:box").unwrap();
-    let surface = SurfacePoints::tessellate(&scene.mesh, Some(2.0)).unwrap();
+    let surface = SurfacePoints::tessellate(&scene, Some(2.0)).unwrap();
     let points = surface.len();
     let tris = surface.mesh.triangles.len();
     // 37 pixels: every seventh misses, the others on seeded triangles at
@@ -226,7 +226,7 @@ fn interpolation_is_exact_on_a_plane_under_a_constant_light() {
         fov_y: 30.0,
     };
     let scene = Scene::new("plane".into(), mesh, camera, MeshReport::default());
-    let surface = SurfacePoints::tessellate(&scene.mesh, Some(0.7)).unwrap();
+    let surface = SurfacePoints::tessellate(&scene, Some(0.7)).unwrap();
     let p = Precision::F16Storage;
     let enc = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p).unwrap();
     let ok = |_: usize, _: usize, _: u64, _: &[half::f16]| Ok(());

@@ -70,7 +70,7 @@ pub fn surface_view(
     c: &CommonArgs,
 ) -> anyhow::Result<SurfaceView> {
     let tp = Instant::now();
-    let surface = SurfacePoints::tessellate(&scene.mesh, max_edge)?;
+    let surface = SurfacePoints::tessellate(scene, max_edge)?;
     let encoder = Encoder::new(ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
     let mut bar = crate::progress::PrecomputeBar::new(c.quiet);
     let (lat, stats, _) = precompute_surface_cached(

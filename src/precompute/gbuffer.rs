@@ -56,10 +56,7 @@ impl GBuffer {
         ctx.run(|rec| tracer.record(rec, Query::Closest, &rb, n, &out))?;
         let hits = BvhTracer::read_hits(ctx, &out, n)?;
         let mesh = &scene.mesh;
-        let (lo, hi) = mesh.bounds();
-        // Offsets at 1e-4 of the scene's size: far above fp32 rounding of
-        // positions, far below any feature of the scene.
-        let eps = 1e-4 * (hi - lo).length().max(1e-6);
+        let eps = mesh.ray_offset();
         let mut g = GBuffer {
             width,
             height,

@@ -64,9 +64,7 @@ pub fn point_latents(target: App, points: usize, latent: usize, data: Vec<f16>) 
 /// does not read, is the normal.
 pub fn point_records(surface: &SurfacePoints, bvh: &SceneBvh) -> Vec<PixelRecord> {
     let mesh = &surface.mesh;
-    let (lo, hi) = mesh.bounds();
-    // The G-buffer's offset: 1e-4 of the scene's size.
-    let eps = 1e-4 * (hi - lo).length().max(1e-6);
+    let eps = mesh.ray_offset();
     (0..surface.len())
         .map(|i| {
             let p = mesh.positions[i];

@@ -186,6 +186,14 @@ impl Mesh {
         )
     }
 
+    /// How far rays start off the surface: 1e-4 of the bounding box's
+    /// diagonal, far above fp32 rounding of positions and far below any
+    /// feature of the scene.
+    pub fn ray_offset(&self) -> f32 {
+        let (lo, hi) = self.bounds();
+        1e-4 * (hi - lo).length().max(1e-6)
+    }
+
     /// The geometric (face) normal of triangle `t`, unit length.
     pub fn face_normal(&self, t: usize) -> Vec3 {
         let [a, b, c] = self.triangles[t].map(|i| self.positions[i as usize]);

@@ -22,6 +22,7 @@ use std::collections::HashMap;
 use glam::Vec3;
 
 use crate::error::{Error, Result};
+use crate::scene::Scene;
 use crate::scene::bvh::{SceneBvh, TraceRay};
 use crate::scene::mesh::Mesh;
 
@@ -54,11 +55,13 @@ pub struct SurfacePoints {
 }
 
 impl SurfacePoints {
-    /// `mesh` tessellated so that no edge is longer than `max_edge` (scene
-    /// units; `None`: [`DEFAULT_EDGE_FRACTION`] of the bounding box
-    /// diagonal). An error for a non-positive or non-finite length, or one
-    /// that would make more than [`MAX_POINTS`] points.
-    pub fn tessellate(mesh: &Mesh, max_edge: Option<f32>) -> Result<SurfacePoints> {
+    /// `scene`'s mesh tessellated so that no edge is longer than `max_edge`
+    /// (scene units; `None`: [`DEFAULT_EDGE_FRACTION`] of the bounding box
+    /// diagonal), its parts oriented against the scene's own BVH. An error
+    /// for a non-positive or non-finite length, or one that would make more
+    /// than [`MAX_POINTS`] points.
+    pub fn tessellate(scene: &Scene, max_edge: Option<f32>) -> Result<SurfacePoints> {
+        let mesh = &scene.mesh;
         let (lo, hi) = mesh.bounds();
         let max_edge = max_edge.unwrap_or((hi - lo).length() * DEFAULT_EDGE_FRACTION);
         if !max_edge.is_finite() || max_edge <= 0.0 {
@@ -69,7 +72,7 @@ impl SurfacePoints {
         }
         let mut t = Tessellation::per_material(mesh);
         while t.split_long_edges(max_edge)? {}
-        t.orient_parts(&SceneBvh::build(mesh), (hi - lo).length());
+        t.orient_parts(&scene.bvh(), mesh.ray_offset());
         Ok(t.finish(mesh, max_edge))
     }
 
@@ -177,7 +180,7 @@ impl Tessellation {
     /// enclosed hemisphere in front of the normal and an open one behind it
     /// (a quarter more of [`ORIENT_RAYS`] rays escaping behind). Open
     /// surfaces (a ground plane) see both sides open and keep their normals.
-    fn orient_parts(&mut self, bvh: &SceneBvh, size: f32) {
+    fn orient_parts(&mut self, bvh: &SceneBvh, eps: f32) {
         use rayon::prelude::*;
         let n = self.positions.len();
         let mut part: Vec<usize> = (0..n).collect();
@@ -195,7 +198,6 @@ impl Tessellation {
                 part[b] = a;
             }
         }
-        let eps = 1e-4 * size.max(1e-6);
         let inward: Vec<bool> = (0..n)
             .into_par_iter()
             .map(|i| {
@@ -327,7 +329,14 @@ fn split_triangle(
 mod tests {
     use super::*;
     use crate::scene::builtin;
-    use crate::scene::mesh::Material;
+    use crate::scene::mesh::{Material, MeshReport};
+
+    fn tessellate(m: &Mesh, max_edge: f32) -> Result<SurfacePoints> {
+        let (lo, hi) = m.bounds();
+        let camera = crate::scene::Camera::framing(lo, hi);
+        let scene = Scene::new("test".into(), m.clone(), camera, MeshReport::default());
+        SurfacePoints::tessellate(&scene, Some(max_edge))
+    }
 
     fn edges_within(s: &SurfacePoints, max_edge: f32) -> bool {
         s.mesh.triangles.iter().all(|t| {
@@ -351,7 +360,7 @@ mod tests {
     #[test]
     fn a_plane_is_tessellated_without_t_junctions_and_keeps_its_area() {
         let plane = builtin::plane(1.0, 0.0, Material::default());
-        let s = SurfacePoints::tessellate(&plane, Some(0.3)).unwrap();
+        let s = tessellate(&plane, 0.3).unwrap();
         assert!(edges_within(&s, 0.3));
         assert!((area(&s.mesh) - area(&plane)).abs() < 1e-4 * area(&plane));
         // Conforming: every interior edge is shared by exactly two triangles
@@ -384,7 +393,7 @@ mod tests {
             ..Material::default()
         });
         m.material_ids[1] = 1;
-        let s = SurfacePoints::tessellate(&m, Some(10.0)).unwrap();
+        let s = tessellate(&m, 10.0).unwrap();
         // Two triangles sharing a diagonal: 4 corners, 2 of them shared.
         assert_eq!(s.len(), 6);
         for (t, &mat) in s.mesh.triangles.iter().zip(&s.mesh.material_ids) {
@@ -402,7 +411,7 @@ mod tests {
         ball.normals.iter_mut().for_each(|n| *n = -*n);
         let mut m = builtin::plane(3.0, 0.2, Material::default());
         m.append(&ball);
-        let s = SurfacePoints::tessellate(&m, Some(0.5)).unwrap();
+        let s = tessellate(&m, 0.5).unwrap();
         for (i, p) in s.mesh.positions.iter().enumerate() {
             let n = s.mesh.normals[i];
             if (p.z - 0.2).abs() < 1e-6 && (p.truncate() - c.truncate()).length() > 0.9 {
@@ -418,9 +427,9 @@ mod tests {
     fn bad_edge_lengths_are_refused() {
         let plane = builtin::plane(1.0, 0.0, Material::default());
         for e in [0.0, -1.0, f32::NAN, f32::INFINITY] {
-            assert!(SurfacePoints::tessellate(&plane, Some(e)).is_err(), "{e}");
+            assert!(tessellate(&plane, e).is_err(), "{e}");
         }
-        let e = SurfacePoints::tessellate(&plane, Some(1e-4)).unwrap_err();
+        let e = tessellate(&plane, 1e-4).unwrap_err();
         assert!(e.to_string().contains("points"), "{e}");
     }
 }
