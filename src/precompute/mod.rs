@@ -29,6 +29,7 @@ pub use crate::scene::App;
 
 pub mod gbuffer;
 pub mod surface;
+pub mod surface_file;
 
 /// What to precompute.
 #[derive(Clone, Debug)]
