@@ -64,6 +64,15 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
     if let Some(views) = a.orbit {
         return orbit_command(opts, requested, &a, &scene, app, views);
     }
+    if crate::surface::surface_baked(&a.common)? {
+        anyhow::bail!(
+            "the weights in {} were baked on the surface: animate them with a moving camera, --orbit N (and --light-degrees D to turn the light)",
+            a.common
+                .weights
+                .as_ref()
+                .map_or(String::new(), |d| d.display().to_string())
+        );
+    }
     let Setup {
         w,
         h,

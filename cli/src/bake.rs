@@ -20,9 +20,17 @@ pub struct BakeArgs {
     /// builtin:sky. They are rotated about the up axis during the bake.
     #[arg(long = "env", required = true)]
     pub envs: Vec<String>,
-    /// The view's resolution WxH (the pixels the bake samples from).
+    /// The view's resolution WxH (the pixels the bake samples from; not with --surface).
     #[arg(long, default_value = "128x128")]
     pub res: Res,
+    /// Bake on the scene's surface points instead of one view's pixels (DPI): the folder
+    /// then holds the points and their latents, and renders from any --camera.
+    #[arg(long)]
+    pub surface: bool,
+    /// With --surface: the longest edge of the tessellation, in scene units (default:
+    /// 1/64 of the scene's bounding-box diagonal).
+    #[arg(long)]
+    pub max_edge: Option<f32>,
     /// Wall-clock budget in minutes beyond the latent precompute (targets and training);
     /// default 2.8 for DPI, 4.8 for TPI.
     #[arg(long)]
@@ -30,7 +38,7 @@ pub struct BakeArgs {
     /// Stop after this many training steps even within the budget.
     #[arg(long)]
     pub steps: Option<usize>,
-    /// Share of the valid pixels trained on (the rest are held out).
+    /// Share of the valid pixels (or surface points) trained on (the rest are held out).
     #[arg(long, default_value_t = 0.3)]
     pub fraction: f64,
     /// Share of the training pixels chosen to cover the pixels' latent space
@@ -43,7 +51,8 @@ pub struct BakeArgs {
     /// against the speckle SSIM punishes; 0 turns it off.
     #[arg(long, default_value_t = 10.0)]
     pub smooth: f64,
-    /// The neighbour term's window half-width in pixels of the view.
+    /// The neighbour term's window half-width in pixels of the view (with --surface: in
+    /// edges of the tessellated mesh).
     #[arg(long, default_value_t = 3)]
     pub smooth_radius: usize,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
@@ -108,12 +117,18 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let o = bake_options(&a, app, p)?;
+    let on = if a.surface {
+        "its surface points".to_string()
+    } else {
+        format!("{w}x{h}")
+    };
     println!(
-        "nbf bake: {} under {} at {w}x{h}, {} head, {} of the pixels x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
+        "nbf bake: {} under {} at {on}, {} head, {} of the {} x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
         scene.name,
         a.envs.join(", "),
         app.name().to_uppercase(),
         a.fraction,
+        if a.surface { "points" } else { "pixels" },
         a.rotations,
         a.held_out_rotations,
         o.budget_s / 60.0,
@@ -125,9 +140,31 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     drop(bar);
     let r = report?;
     warn_precompute(&r.precompute);
+    if let Some(s) = &r.surface {
+        warn_precompute(&s.precompute);
+        println!(
+            "  surface: {} points, {} triangles (edges up to {:.4}); their latents through the baked encoder {}",
+            s.points,
+            s.triangles,
+            s.max_edge,
+            if s.precompute.from_cache {
+                "from the cache".to_string()
+            } else {
+                format!(
+                    "traced and encoded in {:.1} s",
+                    s.precompute.trace_and_encode.as_secs_f64()
+                )
+            }
+        );
+    }
     println!(
-        "  {} valid pixels, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
+        "  {} valid {}, {} trained on, {} held out validated on; {} steps; targets {:.1} s, training {:.1} s{}",
         r.valid_pixels,
+        if r.surface.is_some() {
+            "points"
+        } else {
+            "pixels"
+        },
         r.train_pixels,
         r.held_out_pixels,
         r.steps,
@@ -153,6 +190,19 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
     let mut o = BakeOptions::new(app, &a.out);
     o.width = w;
     o.height = h;
+    if a.surface {
+        if app != nbf::App::Dpi {
+            anyhow::bail!(
+                "--surface bakes DPI scenes: glossy transport depends on the view (bake {} without --surface)",
+                a.scene
+            );
+        }
+        o.samples = nbf_train::bake::BakeSamples::Surface {
+            max_edge: a.max_edge,
+        };
+    } else if a.max_edge.is_some() {
+        anyhow::bail!("--max-edge is the surface tessellation's: give it with --surface");
+    }
     if let Some(m) = a.minutes {
         if !(m > 0.0 && m.is_finite()) {
             anyhow::bail!("--minutes {m}: a positive number of minutes");
@@ -190,6 +240,7 @@ struct BakeBar {
     stage: u8,
     last_val: f32,
     latents: Option<crate::progress::PrecomputeBar>,
+    quiet: bool,
     out: PathBuf,
 }
 
@@ -205,11 +256,12 @@ impl BakeBar {
         };
         Ok(BakeBar {
             bar,
-            target_style: style("{spinner} targets [{bar:30}] {pos}/{len} pixels ETA {eta}")?,
+            target_style: style("{spinner} targets [{bar:30}] {pos}/{len} samples ETA {eta}")?,
             train_style: style("{spinner} bake [{bar:30}] {msg} ETA {eta}")?,
             stage: 0,
             last_val: f32::NAN,
             latents: Some(crate::progress::PrecomputeBar::new(quiet)),
+            quiet,
             out: out.to_path_buf(),
         })
     }
@@ -218,9 +270,16 @@ impl BakeBar {
         let bar = &self.bar;
         match pr {
             Progress::Latents { done, all, rays } => {
-                if let Some(b) = self.latents.as_mut() {
-                    b.update(*done, *all, *rays);
+                // A surface bake ends with its points' latents through the
+                // baked encoder: the training bar gives way to a new one.
+                if self.stage == 2 {
+                    self.stage = 3;
+                    bar.finish_and_clear();
                 }
+                let quiet = self.quiet;
+                self.latents
+                    .get_or_insert_with(|| crate::progress::PrecomputeBar::new(quiet))
+                    .update(*done, *all, *rays);
             }
             Progress::Targets { done, all } => {
                 self.latents = None;

@@ -46,7 +46,7 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
         .weights
         .as_ref()
         .map_or("shipped".to_string(), |d| d.display().to_string());
-    if a.surface.surface {
+    if a.surface.surface || crate::surface::surface_baked(&a.common)? {
         return compare_surface_command(&setup, &scene, app, &a, &light, &weights, t0);
     }
     let Setup {

@@ -68,7 +68,7 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         p,
         variant.name()
     );
-    if a.surface.surface {
+    if a.surface.surface || crate::surface::surface_baked(&a.common)? {
         if app != nbf::precompute::App::Dpi || a.method != RenderMethod::Both {
             anyhow::bail!(
                 "--surface shades DPI scenes by the neural method beside the ground truth \

@@ -59,8 +59,19 @@ pub struct SurfaceView {
     pub lat: Latents,
 }
 
-/// The surface points of `scene` and their DPI latents through the cache
-/// of `--cache`, with the precompute's progress bar.
+/// Whether `--weights` names a folder baked on a scene's surface (`nbf
+/// bake --surface`): its points and latents are in it, and the commands
+/// shade from them.
+pub fn surface_baked(c: &CommonArgs) -> anyhow::Result<bool> {
+    Ok(match &c.weights {
+        Some(dir) => nbf::render::baked::baked_for(dir)?.is_some_and(|b| b.surface),
+        None => false,
+    })
+}
+
+/// The surface points of `scene` and their DPI latents: a surface bake's
+/// own (`--weights`), or traced through the cache of `--cache` with the
+/// precompute's progress bar.
 pub fn surface_view(
     ctx: &Context,
     p: Precision,
@@ -70,6 +81,32 @@ pub fn surface_view(
     c: &CommonArgs,
 ) -> anyhow::Result<SurfaceView> {
     let tp = Instant::now();
+    if let Some(dir) = c
+        .weights
+        .as_ref()
+        .filter(|_| surface_baked(c).unwrap_or(false))
+    {
+        let b = nbf::render::baked::load_baked_surface(dir, Some(scene))?;
+        if let Some(e) = max_edge.filter(|&e| e != b.surface.max_edge) {
+            anyhow::bail!(
+                "--max-edge {e}: the points of {} were tessellated to {} when it was baked; leave --max-edge out",
+                dir.display(),
+                b.surface.max_edge
+            );
+        }
+        println!(
+            "  surface: {} points, {} triangles (edges up to {:.4}); latents of the bake in {} ({:.2} s)",
+            b.surface.len(),
+            b.surface.mesh.triangles.len(),
+            b.surface.max_edge,
+            dir.display(),
+            tp.elapsed().as_secs_f64()
+        );
+        return Ok(SurfaceView {
+            surface: b.surface,
+            lat: b.latents,
+        });
+    }
     let surface = SurfacePoints::tessellate(scene, max_edge)?;
     let encoder = Encoder::new(ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
     let mut bar = crate::progress::PrecomputeBar::new(c.quiet);

@@ -44,6 +44,7 @@ const MAX_LATENT: usize = 1 << 12;
 pub struct BakedSurface {
     /// The key of the scene baked ([`super::scene_key`]).
     pub scene_key: u64,
+    /// The points, their normals and materials, and the tessellated mesh.
     pub surface: SurfacePoints,
     /// One DPI latent per point ([`super::surface::point_latents`]).
     pub latents: Latents,

@@ -7,6 +7,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::precompute::surface_file::{BakedSurface, SURFACE_FILE, read_surface_file};
 use crate::precompute::{self, App};
 use crate::scene::Scene;
 
@@ -24,6 +25,9 @@ pub struct BakedFor {
     pub scene_key: u64,
     /// The application baked.
     pub app: App,
+    /// Baked on the scene's surface points: the folder holds them and
+    /// their latents ([`SURFACE_FILE`]) and serves any camera.
+    pub surface: bool,
 }
 
 /// Reads `DIR/bake.json` when there is one (None: not a baked folder).
@@ -48,10 +52,16 @@ pub fn baked_for(dir: &Path) -> Result<Option<BakedFor>> {
     let app = field("app")
         .and_then(App::parse)
         .ok_or_else(|| bad("no app"))?;
+    let surface = match field("samples") {
+        None | Some("view") => false,
+        Some("surface") => true,
+        Some(other) => return Err(bad(&format!("samples \"{other}\""))),
+    };
     Ok(Some(BakedFor {
         scene,
         scene_key,
         app,
+        surface,
     }))
 }
 
@@ -74,4 +84,43 @@ pub fn check_baked_for(dir: &Path, scene: &Scene, app: App) -> Result<()> {
         });
     }
     Ok(())
+}
+
+/// The surface points and latents of a folder baked on a scene's surface
+/// (`nbf bake --surface`), checked against its manifest and, when given,
+/// against `scene`: an error naming the file for a folder that is not a
+/// surface bake, a damaged or missing surface file, or one of another scene.
+pub fn load_baked_surface(dir: &Path, scene: Option<&Scene>) -> Result<BakedSurface> {
+    let manifest = dir.join(MANIFEST);
+    let b = baked_for(dir)?.ok_or_else(|| Error::BadFile {
+        path: manifest.clone(),
+        why: "missing: the folder is not a baked scene (bake one with nbf bake --surface)".into(),
+    })?;
+    if !b.surface {
+        return Err(Error::BadFile {
+            path: manifest,
+            why: format!(
+                "the folder was baked on one view of {}, not on its surface: it holds no surface points (bake with nbf bake --surface)",
+                b.scene
+            ),
+        });
+    }
+    let path = dir.join(SURFACE_FILE);
+    let s = read_surface_file(&path)?;
+    let mismatch = |of: &str| Error::BadFile {
+        path: path.clone(),
+        why: format!(
+            "its points are of another scene than {of}: the folder is mixed up (bake it again)"
+        ),
+    };
+    if s.scene_key != b.scene_key {
+        return Err(mismatch(&format!("the manifest's ({})", b.scene)));
+    }
+    if let Some(scene) = scene {
+        check_baked_for(dir, scene, App::Dpi)?;
+        if s.scene_key != precompute::scene_key(scene) {
+            return Err(mismatch(&scene.name));
+        }
+    }
+    Ok(s)
 }

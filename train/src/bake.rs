@@ -52,10 +52,14 @@ use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::{Models, PIXEL_ENCODER_FILE};
 use nbf::nn::{ConvWeights, MlpSpec, MlpWeights, WeightsDtype};
+use nbf::precompute::surface::{SurfacePrecompute, point_records, precompute_surface_cached};
+use nbf::precompute::surface_file::{BakedSurface, SURFACE_FILE, write_surface_file};
 use nbf::precompute::{self, App, Latents, PrecomputeOptions, PrecomputeStats};
 use nbf::render::baked::{MANIFEST, STATE, check_baked_for};
 use nbf::render::shading::{self, NeuralShading};
 use nbf::scene::Scene;
+use nbf::scene::bvh::geometry_key;
+use nbf::scene::surface::SurfacePoints;
 use nbf::sphere::octahedral::{SphericalMap, texel_solid_angle};
 use nbf::vk::Context;
 
@@ -71,10 +75,25 @@ pub struct BakeLight {
 /// Batch rows per distinct pixel in a step that trains the encoder tail.
 const TAIL_ROWS_PER_PIXEL: usize = 4;
 
+/// What a bake samples and trains on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BakeSamples {
+    /// The valid pixels of the scene's view at `width` × `height`.
+    View,
+    /// The scene's surface points ([`SurfacePoints`]), tessellated to edges
+    /// of at most `max_edge` (None: the default); DPI only. The folder
+    /// gets the points and their latents ([`SURFACE_FILE`]) and serves
+    /// every camera.
+    Surface { max_edge: Option<f32> },
+}
+
 /// What to bake and how.
 #[derive(Clone, Debug)]
 pub struct BakeOptions {
     pub app: App,
+    /// Pixels of a view, or surface points.
+    pub samples: BakeSamples,
+    /// The view's size (view bakes only).
     pub width: u32,
     pub height: u32,
     /// Share of the valid pixels the head trains on (the rest are held out).
@@ -133,6 +152,7 @@ impl BakeOptions {
     pub fn new(app: App, out: &Path) -> BakeOptions {
         BakeOptions {
             app,
+            samples: BakeSamples::View,
             width: 128,
             height: 128,
             train_fraction: 0.3,
@@ -218,6 +238,18 @@ pub struct BakeReport {
     pub precompute: PrecomputeStats,
     /// The state was resumed (an earlier run had stopped).
     pub resumed: bool,
+    /// A surface bake's points and the final precompute of their latents.
+    pub surface: Option<SurfaceReport>,
+}
+
+/// What a surface bake wrote besides the weights.
+#[derive(Clone, Debug)]
+pub struct SurfaceReport {
+    pub points: usize,
+    pub triangles: usize,
+    pub max_edge: f32,
+    /// The precompute of every point's latent through the baked encoder.
+    pub precompute: PrecomputeStats,
 }
 
 fn candle(what: &Path) -> impl FnOnce(candle_core::Error) -> Error + '_ {
@@ -533,18 +565,34 @@ impl BakeData {
 /// The identity of a bake's arguments: a rerun with the same one resumes.
 /// The budget and the step limit are not part of it (a rerun with more
 /// minutes trains on).
-fn fingerprint(scene: &Scene, models: &Models, lights: &[BakeLight], o: &BakeOptions) -> u64 {
+fn fingerprint(
+    scene: &Scene,
+    source: &Source,
+    models: &Models,
+    lights: &[BakeLight],
+    o: &BakeOptions,
+) -> u64 {
     let mut h = nbf::hash::FNV_OFFSET;
     fnv(&mut h, b"nbf-bake-v2");
     fnv(&mut h, &precompute::scene_key(scene).to_le_bytes());
-    precompute::hash_camera(&mut h, &scene.camera);
+    let dims = match source {
+        Source::View => {
+            precompute::hash_camera(&mut h, &scene.camera);
+            format!("{}x{}", o.width, o.height)
+        }
+        Source::Surface(s) => {
+            fnv(&mut h, b"surface");
+            fnv(&mut h, &geometry_key(&s.mesh).to_le_bytes());
+            fnv(&mut h, &s.max_edge.to_bits().to_le_bytes());
+            String::new()
+        }
+    };
     fnv(
         &mut h,
         format!(
-            "{:?}{}x{}{}/{}/{}/{}/{}{}{}{}{}{}{:?}{}",
+            "{:?}{}{}/{}/{}/{}/{}{}{}{}{}{}{:?}{}",
             o.app,
-            o.width,
-            o.height,
+            dims,
             o.train_fraction,
             o.cover,
             o.smooth,
@@ -622,12 +670,13 @@ pub fn bake(
 ) -> Result<BakeReport> {
     let scales = check_bake(models, lights, o)?;
     check_out(&o.out, scene, o.app)?;
-    let files = StateFiles::open(scene, models, lights, o)?;
-    let (lat, pstats) = view_latents(ctx, scene, models, o, &mut progress)?;
+    let source = Source::new(scene, o)?;
+    let files = StateFiles::open(scene, &source, models, lights, o)?;
+    let (lat, pstats) = source.latents(ctx, scene, models, o, &mut progress)?;
     let mut tail = None;
     let (mut data, targets_s) = bake_data(
         ctx,
-        (scene, models, lights, &lat),
+        (scene, &source, models, lights, &lat),
         o,
         &files,
         &mut tail,
@@ -637,9 +686,14 @@ pub fn bake(
     let base = head.candle(head.weights, &o.out)?;
     let before = data.errors(&base, ERROR_PAIRS).map_err(candle(&o.out))?;
     let mut run = resume(models, head, o, &files, &mut tail, targets_s, &mut progress)?;
+    let neighbours = if o.smooth > 0.0 {
+        source.neighbours(&data, o.width, o.smooth_radius)
+    } else {
+        Vec::new()
+    };
     train_within_budget(
         &mut run,
-        &mut data,
+        (&mut data, &neighbours),
         tail.as_mut(),
         head,
         o,
@@ -660,9 +714,18 @@ pub fn bake(
         .map_err(candle(&o.out))?;
 
     // The folder: every network (Models::load opens it), the baked head
-    // replacing the starting one; the manifest last.
+    // replacing the starting one, a surface bake's points and latents; the
+    // manifest last.
     write_models(&o.out, models, o.app, &baked, pixel_encoder.as_ref())?;
+    let surface = match &source {
+        Source::View => None,
+        Source::Surface(s) => {
+            let e = pixel_encoder.as_ref().unwrap_or(models.pixel_encoder());
+            Some(write_surface(ctx, scene, s, models, e, o, &mut progress)?)
+        }
+    };
     let report = BakeReport {
+        surface,
         out: o.out.clone(),
         head: head.name,
         valid_pixels: lat.index.len(),
@@ -707,13 +770,26 @@ fn check_bake(models: &Models, lights: &[BakeLight], o: &BakeOptions) -> Result<
     for l in lights {
         scales.push(shading::check_light(&l.map, n, &l.name)?);
     }
-    if o.width == 0 || o.height == 0 || !(o.train_fraction > 0.0 && o.train_fraction < 1.0) {
+    let view = o.samples == BakeSamples::View;
+    if view && (o.width == 0 || o.height == 0) {
+        return Err(Error::arg(
+            "bake",
+            format!("a {}x{} view (it needs pixels)", o.width, o.height),
+        ));
+    }
+    if !(o.train_fraction > 0.0 && o.train_fraction < 1.0) {
         return Err(Error::arg(
             "bake",
             format!(
-                "a {}x{} view and a training share of {} (it must lie in (0, 1): the rest is held out)",
-                o.width, o.height, o.train_fraction
+                "a training share of {} (it must lie in (0, 1): the rest is held out)",
+                o.train_fraction
             ),
+        ));
+    }
+    if !view && o.app != App::Dpi {
+        return Err(Error::arg(
+            "bake",
+            "a surface bake of a TPI scene: glossy transport depends on the view, so surface scenes shade DPI only",
         ));
     }
     if !(0.0..=1.0).contains(&o.cover) {
@@ -754,13 +830,14 @@ impl StateFiles {
     /// arguments, and records this bake's fingerprint in it.
     fn open(
         scene: &Scene,
+        source: &Source,
         models: &Models,
         lights: &[BakeLight],
         o: &BakeOptions,
     ) -> Result<StateFiles> {
         let state = o.out.join(STATE);
         std::fs::create_dir_all(&state).map_err(Error::io(&state))?;
-        let fp = fingerprint(scene, models, lights, o);
+        let fp = fingerprint(scene, source, models, lights, o);
         if let Some(prev) = read_state_fingerprint(&state)?
             && prev != fp
         {
@@ -812,18 +889,6 @@ fn view_latents(
         o.cache_dir.as_deref(),
         |done, all, rays| progress(&Progress::Latents { done, all, rays }),
     )?;
-    if lat.index.len() < 2 {
-        return Err(Error::arg(
-            "bake",
-            format!(
-                "the {}x{} view of {} has {} valid pixels: nothing to train and hold out",
-                o.width,
-                o.height,
-                scene.name,
-                lat.index.len()
-            ),
-        ));
-    }
     Ok((lat, pstats))
 }
 
@@ -834,7 +899,7 @@ fn view_latents(
 /// set up.
 fn bake_data(
     ctx: &Context,
-    (scene, models, lights, lat): (&Scene, &Models, &[BakeLight], &Latents),
+    (scene, source, models, lights, lat): (&Scene, &Source, &Models, &[BakeLight], &Latents),
     o: &BakeOptions,
     files: &StateFiles,
     tail: &mut Option<EncoderTail>,
@@ -851,7 +916,7 @@ fn bake_data(
         return Ok(d);
     }
     let t = Instant::now();
-    let d = make_data(ctx, scene, models, lights, lat, o, tail, progress)?;
+    let d = make_data(ctx, (scene, source), models, lights, lat, o, tail, progress)?;
     let s = t.elapsed().as_secs_f64();
     d.save(&files.data, files.fingerprint, s)
         .map_err(candle(&files.data))?;
@@ -1129,7 +1194,7 @@ impl StepBatch {
 #[allow(clippy::too_many_arguments)]
 fn train_within_budget(
     run: &mut BakeRun,
-    data: &mut BakeData,
+    (data, neighbours): (&mut BakeData, &[Vec<u32>]),
     mut tail: Option<&mut EncoderTail>,
     head: Head,
     o: &BakeOptions,
@@ -1138,11 +1203,6 @@ fn train_within_budget(
     progress: &mut impl FnMut(&Progress),
 ) -> Result<()> {
     let inputs = StepInputs::of(data, &o.out)?;
-    let neighbours = if o.smooth > 0.0 {
-        neighbour_lists(&data.raster, &data.train_pixels, o.width, o.smooth_radius)
-    } else {
-        Vec::new()
-    };
     let width = head.spec.input_width() - head.spec.inputs[0];
     let mut batch = StepBatch::new(o, width, tail.is_some(), !neighbours.is_empty());
     let t0 = Instant::now();
@@ -1161,7 +1221,7 @@ fn train_within_budget(
         }
         .min(1.0);
         run.net.lr = crate::run::cosine_lr(o.lr, frac, 0.1);
-        batch.draw(&mut run.rng, data, &neighbours);
+        batch.draw(&mut run.rng, data, neighbours);
         batch.fill(data, &inputs, tail.as_deref_mut())?;
         let loss = batch.step(
             &mut run.net,
@@ -1408,7 +1468,7 @@ fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
 #[allow(clippy::too_many_arguments)]
 fn make_data(
     ctx: &Context,
-    scene: &Scene,
+    (scene, source): (&Scene, &Source),
     models: &Models,
     lights: &[BakeLight],
     lat: &Latents,
@@ -1440,12 +1500,11 @@ fn make_data(
             o.lr,
         )?);
     }
-    let targets = view_targets(
+    let targets = source.targets(
         ctx,
         scene,
         o,
-        n,
-        &rotated,
+        (n, &rotated),
         lat,
         &traced,
         |first, maps| match tail.as_mut() {
@@ -1537,97 +1596,319 @@ fn sample_sorted(list: &[u32], count: usize, seed: u64) -> Vec<u32> {
     idx
 }
 
-/// The product of each pixel of `traced` (positions in the valid-pixel
-/// order) with every light of `lights`, as (light, traced pixel, channel)
-/// rows: the maps traced in batches (one tracing pass), each batch reduced
-/// by one fp32 matrix product per channel (sums of N² non-negative terms:
-/// relative error ~1e-6, far below the loss's 0.01 floor).
-#[allow(clippy::too_many_arguments)]
-fn view_targets(
-    ctx: &Context,
-    scene: &Scene,
-    o: &BakeOptions,
-    n: usize,
-    lights: &[SphericalMap],
-    lat: &Latents,
-    traced: &[u32],
-    mut on_maps: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
-    progress: &mut impl FnMut(&Progress),
-) -> Result<Vec<f32>> {
-    let texels = n * n;
-    let k = lights.len();
-    let pixels = traced.len();
-    let dw = texel_solid_angle(n);
-    // Per channel, the lights as a (k, texels) matrix.
-    let lmat: Vec<Vec<f32>> = (0..3)
-        .map(|c| {
-            lights
-                .iter()
-                .flat_map(|l| l.rgb.iter().map(move |t| t[c]))
-                .collect()
-        })
-        .collect();
-    let mut out = vec![0f32; k * pixels * 3];
-    let per = o.app.kinds().len();
-    let mut done = 0;
-    let index = shading::trace_view(
-        ctx,
-        scene,
-        o.width,
-        o.height,
-        n,
-        o.app,
-        64,
-        Some(traced),
-        |first, maps| {
-            on_maps(first, maps)?;
-            let b = maps.len() / per;
-            let mut pm = vec![0f32; b * texels];
-            let mut c_out = vec![0f32; k * b];
-            for c in 0..3 {
-                for (i, m) in maps.chunks(per).enumerate() {
-                    let row = &mut pm[i * texels..(i + 1) * texels];
-                    for (t, v) in row.iter_mut().enumerate() {
-                        *v = m.iter().map(|x| x.rgb[t][c]).product();
-                    }
-                }
-                // c_out (k × b) = L (k × texels) · P^T (texels × b).
-                unsafe {
-                    matrixmultiply::sgemm(
-                        k,
-                        texels,
-                        b,
-                        dw,
-                        lmat[c].as_ptr(),
-                        texels as isize,
-                        1,
-                        pm.as_ptr(),
-                        1,
-                        texels as isize,
-                        0.0,
-                        c_out.as_mut_ptr(),
-                        b as isize,
-                        1,
-                    );
-                }
-                for li in 0..k {
-                    for i in 0..b {
-                        out[(li * pixels + first + i) * 3 + c] = c_out[li * b + i];
-                    }
+/// The products ∫ L·T of traced maps with every light, as (light, traced
+/// sample, channel) rows: each batch of maps reduced by one fp32 matrix
+/// product per channel (sums of N² non-negative terms: relative error
+/// ~1e-6, far below the loss's 0.01 floor).
+struct TargetSums {
+    /// Per channel, the lights as a (k, texels) matrix.
+    lmat: Vec<Vec<f32>>,
+    k: usize,
+    texels: usize,
+    samples: usize,
+    /// Maps per sample.
+    per: usize,
+    dw: f32,
+    out: Vec<f32>,
+}
+
+impl TargetSums {
+    fn new(lights: &[SphericalMap], n: usize, samples: usize, per: usize) -> TargetSums {
+        let lmat = (0..3)
+            .map(|c| {
+                lights
+                    .iter()
+                    .flat_map(|l| l.rgb.iter().map(move |t| t[c]))
+                    .collect()
+            })
+            .collect();
+        TargetSums {
+            lmat,
+            k: lights.len(),
+            texels: n * n,
+            samples,
+            per,
+            dw: texel_solid_angle(n),
+            out: vec![0f32; lights.len() * samples * 3],
+        }
+    }
+
+    /// Adds the batch of samples `first..` (`per` maps each, in order).
+    fn add(&mut self, first: usize, maps: &[SphericalMap]) {
+        let (k, texels) = (self.k, self.texels);
+        let b = maps.len() / self.per;
+        let mut pm = vec![0f32; b * texels];
+        let mut c_out = vec![0f32; k * b];
+        for c in 0..3 {
+            for (i, m) in maps.chunks(self.per).enumerate() {
+                let row = &mut pm[i * texels..(i + 1) * texels];
+                for (t, v) in row.iter_mut().enumerate() {
+                    *v = m.iter().map(|x| x.rgb[t][c]).product();
                 }
             }
-            done += b;
-            progress(&Progress::Targets { done, all: pixels });
+            // c_out (k × b) = L (k × texels) · P^T (texels × b).
+            unsafe {
+                matrixmultiply::sgemm(
+                    k,
+                    texels,
+                    b,
+                    self.dw,
+                    self.lmat[c].as_ptr(),
+                    texels as isize,
+                    1,
+                    pm.as_ptr(),
+                    1,
+                    texels as isize,
+                    0.0,
+                    c_out.as_mut_ptr(),
+                    b as isize,
+                    1,
+                );
+            }
+            for li in 0..k {
+                for i in 0..b {
+                    self.out[(li * self.samples + first + i) * 3 + c] = c_out[li * b + i];
+                }
+            }
+        }
+    }
+}
+
+/// The samples of a bake, set up: a view's pixels or the scene's surface
+/// points.
+enum Source {
+    View,
+    Surface(SurfacePoints),
+}
+
+impl Source {
+    fn new(scene: &Scene, o: &BakeOptions) -> Result<Source> {
+        match o.samples {
+            BakeSamples::View => Ok(Source::View),
+            BakeSamples::Surface { max_edge } => {
+                Ok(Source::Surface(SurfacePoints::tessellate(scene, max_edge)?))
+            }
+        }
+    }
+
+    /// Every sample's latents by the starting pixel encoder (through the
+    /// cache): the render's own inputs.
+    fn latents(
+        &self,
+        ctx: &Context,
+        scene: &Scene,
+        models: &Models,
+        o: &BakeOptions,
+        progress: &mut impl FnMut(&Progress),
+    ) -> Result<(Latents, PrecomputeStats)> {
+        let (lat, stats) = match self {
+            Source::View => view_latents(ctx, scene, models, o, progress)?,
+            Source::Surface(s) => {
+                surface_latents(ctx, scene, s, models, models.pixel_encoder(), o, progress)?
+            }
+        };
+        if lat.index.len() < 2 {
+            return Err(Error::arg(
+                "bake",
+                format!(
+                    "{} of {} has {} valid samples: nothing to train and hold out",
+                    match self {
+                        Source::View => format!("the {}x{} view", o.width, o.height),
+                        Source::Surface(_) => "the surface".to_string(),
+                    },
+                    scene.name,
+                    lat.index.len()
+                ),
+            ));
+        }
+        Ok((lat, stats))
+    }
+
+    /// The product of each sample of `traced` (positions in the valid-sample
+    /// order) with every light of `lights`, as (light, traced sample,
+    /// channel) rows: the maps traced in batches (one tracing pass), each
+    /// batch handed to `on_maps` too.
+    #[allow(clippy::too_many_arguments)]
+    fn targets(
+        &self,
+        ctx: &Context,
+        scene: &Scene,
+        o: &BakeOptions,
+        (n, lights): (usize, &[SphericalMap]),
+        lat: &Latents,
+        traced: &[u32],
+        mut on_maps: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+        progress: &mut impl FnMut(&Progress),
+    ) -> Result<Vec<f32>> {
+        let all = traced.len();
+        let mut sums = TargetSums::new(lights, n, all, o.app.kinds().len());
+        let mut done = 0;
+        let mut each = |first: usize, maps: &[SphericalMap]| -> Result<()> {
+            on_maps(first, maps)?;
+            sums.add(first, maps);
+            done += maps.len() / sums.per;
+            progress(&Progress::Targets { done, all });
+            Ok(())
+        };
+        match self {
+            Source::View => {
+                let (w, h) = (o.width, o.height);
+                let index =
+                    shading::trace_view(ctx, scene, w, h, n, o.app, 64, Some(traced), &mut each)?;
+                if index != lat.index {
+                    return Err(Error::arg(
+                        "bake",
+                        "the precompute and the tracing pass saw different pixels",
+                    ));
+                }
+            }
+            Source::Surface(s) => {
+                let bvh = scene.bvh();
+                let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+                let records = point_records(s, &bvh);
+                let chosen: Vec<_> = traced.iter().map(|&p| records[p as usize]).collect();
+                shading::trace_records(ctx, &tracer, &chosen, n, o.app, 64, &mut each)?;
+            }
+        }
+        Ok(sums.out)
+    }
+
+    /// For each training sample, the other training samples near it: within
+    /// `radius` pixels in the view, or `radius` edges on the surface.
+    fn neighbours(&self, data: &BakeData, width: u32, radius: usize) -> Vec<Vec<u32>> {
+        match self {
+            Source::View => neighbour_lists(&data.raster, &data.train_pixels, width, radius),
+            Source::Surface(s) => surface_neighbour_lists(
+                &s.mesh.triangles,
+                s.len(),
+                &data.raster,
+                &data.train_pixels,
+                radius,
+            ),
+        }
+    }
+}
+
+/// For each of `members` (positions into `points`, each a surface point's
+/// index among `count`), the other members at most `rings` edges away from
+/// it on the mesh of `triangles`: the neighbour term's candidates.
+pub fn surface_neighbour_lists(
+    triangles: &[[u32; 3]],
+    count: usize,
+    points: &[u32],
+    members: &[u32],
+    rings: usize,
+) -> Vec<Vec<u32>> {
+    let mut adjacent: Vec<Vec<u32>> = vec![Vec::new(); count];
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+            if a < count && b < count {
+                adjacent[a].push(b as u32);
+                adjacent[b].push(a as u32);
+            }
+        }
+    }
+    for a in &mut adjacent {
+        a.sort_unstable();
+        a.dedup();
+    }
+    let mut member_at: Vec<Option<u32>> = vec![None; count];
+    for &m in members {
+        if let Some(&p) = points.get(m as usize)
+            && (p as usize) < count
+        {
+            member_at[p as usize] = Some(m);
+        }
+    }
+    // Breadth-first to `rings` edges, `seen` stamped with the search's id.
+    let mut seen = vec![u32::MAX; count];
+    let (mut front, mut next) = (Vec::new(), Vec::new());
+    members
+        .iter()
+        .enumerate()
+        .map(|(id, &m)| {
+            let mut v = Vec::new();
+            let Some(&start) = points.get(m as usize).filter(|&&p| (p as usize) < count) else {
+                return v;
+            };
+            front.clear();
+            front.push(start);
+            seen[start as usize] = id as u32;
+            for _ in 0..rings {
+                next.clear();
+                for &p in &front {
+                    for &q in &adjacent[p as usize] {
+                        if seen[q as usize] != id as u32 {
+                            seen[q as usize] = id as u32;
+                            next.push(q);
+                            if let Some(other) = member_at[q as usize] {
+                                v.push(other);
+                            }
+                        }
+                    }
+                }
+                std::mem::swap(&mut front, &mut next);
+            }
+            v.sort_unstable();
+            v
+        })
+        .collect()
+}
+
+/// Every point's latent through `weights` (the pixels' encoder: the
+/// starting one, or the baked one for the folder), by the surface
+/// precompute and its cache.
+fn surface_latents(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    models: &Models,
+    weights: &ConvWeights,
+    o: &BakeOptions,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<(Latents, PrecomputeStats)> {
+    let encoder = Encoder::new(ctx, &models.spec.encoder, weights, o.precision)?;
+    let (lat, stats, _) = precompute_surface_cached(
+        ctx,
+        scene,
+        surface,
+        &encoder,
+        weights,
+        &SurfacePrecompute::default(),
+        o.cache_dir.as_deref(),
+        |done, all, rays| {
+            progress(&Progress::Latents { done, all, rays });
             Ok(())
         },
     )?;
-    if index != lat.index {
-        return Err(Error::arg(
-            "bake",
-            "the precompute and the tracing pass saw different pixels",
-        ));
-    }
-    Ok(out)
+    Ok((lat, stats))
+}
+
+/// The folder's surface file: the points and their latents through the
+/// baked pixel encoder `weights`.
+fn write_surface(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    models: &Models,
+    weights: &ConvWeights,
+    o: &BakeOptions,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<SurfaceReport> {
+    let (latents, stats) = surface_latents(ctx, scene, surface, models, weights, o, progress)?;
+    let baked = BakedSurface {
+        scene_key: precompute::scene_key(scene),
+        surface: surface.clone(),
+        latents,
+    };
+    write_surface_file(&o.out.join(SURFACE_FILE), &baked)?;
+    Ok(SurfaceReport {
+        points: surface.len(),
+        triangles: surface.mesh.triangles.len(),
+        max_edge: surface.max_edge,
+        precompute: stats,
+    })
 }
 
 /// A set's errors as `bake.json` records them.
@@ -1664,6 +1945,15 @@ impl From<&BakeErrors> for ErrorsJson {
     }
 }
 
+/// The surface points a bake trained on and wrote.
+#[derive(serde::Serialize)]
+struct SurfaceJson {
+    file: &'static str,
+    points: usize,
+    triangles: usize,
+    max_edge: f32,
+}
+
 /// The view a bake trained on.
 #[derive(serde::Serialize)]
 struct ViewJson {
@@ -1690,7 +1980,12 @@ struct BakeManifest<'a> {
     app: &'static str,
     trained: String,
     base_weights: &'a str,
-    view: ViewJson,
+    /// "view" or "surface".
+    samples: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    view: Option<ViewJson>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    surface: Option<SurfaceJson>,
     lights: Vec<LightJson<'a>>,
     train_angles_deg: Vec<f64>,
     held_out_angles_deg: Vec<f64>,
@@ -1745,13 +2040,23 @@ fn manifest_json(
         app: o.app.name(),
         trained,
         base_weights: &o.base,
-        view: ViewJson {
+        samples: match r.surface {
+            None => "view",
+            Some(_) => "surface",
+        },
+        view: r.surface.is_none().then(|| ViewJson {
             width: o.width,
             height: o.height,
             eye: c.eye.to_array(),
             target: c.target.to_array(),
             fov_y: c.fov_y,
-        },
+        }),
+        surface: r.surface.as_ref().map(|s| SurfaceJson {
+            file: SURFACE_FILE,
+            points: s.points,
+            triangles: s.triangles,
+            max_edge: s.max_edge,
+        }),
         lights: lights
             .iter()
             .zip(scales)
