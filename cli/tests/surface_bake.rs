@@ -1,0 +1,295 @@
+//! Surface bakes: a tiny `nbf bake --surface` lowers its held-out error,
+//! its folder holds the points and their latents through the baked
+//! encoder, `--weights` renders from them at a camera the bake never saw
+//! (the very frame the library shades from the folder), and a damaged or
+//! mismatched folder is refused naming the file.
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use nbf::kernels::Precision;
+use nbf::kernels::encoder::Encoder;
+use nbf::nn::models::Models;
+use nbf::precompute::App;
+use nbf::precompute::surface::precompute_surface;
+use nbf::precompute::surface_file::{SURFACE_FILE, read_surface_file, write_surface_file};
+use nbf::render::baked::{baked_for, load_baked_surface};
+use nbf::render::surface::{ShadeMode, SurfaceShading};
+use nbf::scene::Scene;
+use nbf::scene::surface::SurfacePoints;
+use nbf::sphere::builtin_sky;
+use nbf_train::bake::{BakeLight, BakeOptions, BakeSamples, bake};
+
+const EDGE: f32 = 1.0;
+const CAMERA: &str = "eye=6:-5:4";
+
+fn nbf(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_nbf"))
+        .args(args)
+        .output()
+        .expect("run nbf")
+}
+
+fn ok(out: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(!stderr.contains("[vulkan validation]"), "{stderr}");
+    stdout
+}
+
+fn failed(out: &std::process::Output) -> String {
+    assert!(
+        !out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// The box scene's points at edges of 1 (669 points) under the built-in
+/// sky: 8 training angles and 2 held out, 60 held-out points validated on.
+fn tiny(out: &Path, steps: usize) -> BakeOptions {
+    let mut o = BakeOptions::new(App::Dpi, out);
+    o.samples = BakeSamples::Surface {
+        max_edge: Some(EDGE),
+    };
+    o.held_out_sample = 60;
+    o.rotations = 8;
+    o.held_out_rotations = 2;
+    o.batch = 256;
+    o.lr = 1e-3;
+    o.max_steps = Some(steps);
+    o.budget_s = 600.0;
+    o.precision = Precision::F16Storage;
+    o
+}
+
+/// The pixels of an EXR the CLI wrote.
+fn read_exr(path: &Path) -> Vec<[f32; 3]> {
+    use exr::prelude::*;
+    let img = read_first_rgba_layer_from_file(
+        path,
+        |res, _| vec![[0f32; 3]; res.width() * res.height()],
+        |px: &mut Vec<[f32; 3]>, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+            px[pos.y() * 32 + pos.x()] = [r, g, b];
+        },
+    )
+    .expect("reads the EXR");
+    img.layer_data.channel_data.pixels
+}
+
+#[test]
+fn a_tiny_surface_bake_renders_any_camera_through_weights() {
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let n = models.spec.encoder.map_size;
+    let lights = [BakeLight {
+        name: "builtin:sky".into(),
+        map: builtin_sky(n),
+    }];
+    let scene = Scene::open("builtin:box").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 150), |_| {}).unwrap();
+    common::assert_clean(&ctx);
+    let s = r.surface.as_ref().expect("a surface report");
+    let points = SurfacePoints::tessellate(&scene, Some(EDGE)).unwrap();
+    assert_eq!((s.points, r.valid_pixels), (points.len(), points.len()));
+    // The shipped head errs by ~1.2 on these points (the box's flat faces
+    // under the sky are far from its training data); 150 steps bring the
+    // points the bake never saw, at angles it never saw, below a quarter of
+    // that (measured 0.06).
+    let (b, a) = (r.before, r.after);
+    println!("before {b:?}\nafter {a:?}");
+    assert!(
+        a.held_out_rotations.rel * 4.0 < b.held_out_rotations.rel,
+        "{b:?} -> {a:?}"
+    );
+    // The folder's latents are the baked encoder's of every point, by the
+    // surface precompute's kernels: equal, value for value.
+    let baked = Models::load(&out).unwrap();
+    assert_ne!(baked.pixel_encoder().layers, models.pixel_encoder().layers);
+    let file = read_surface_file(&out.join(SURFACE_FILE)).unwrap();
+    assert_eq!(file.surface.mesh.positions, points.mesh.positions);
+    assert_eq!(file.surface.mesh.triangles, points.mesh.triangles);
+    let enc = Encoder::new(
+        &ctx,
+        &baked.spec.encoder,
+        baked.pixel_encoder(),
+        Precision::F16Storage,
+    )
+    .unwrap();
+    let (fresh, _) =
+        precompute_surface(&ctx, &scene, &points, &enc, 64, Vec::new(), |_, _, _, _| {
+            Ok(())
+        })
+        .unwrap();
+    assert_eq!(file.latents, fresh);
+    assert!(baked_for(&out).unwrap().expect("a manifest").surface);
+
+    // `nbf render --weights` at a camera of its own: the frame the library
+    // shades from the folder, and nothing traced but the frame's rays and
+    // the ground truth.
+    let render_out = dir.path().join("render");
+    let w = out.to_str().unwrap();
+    let o = render_out.to_str().unwrap();
+    let args = [
+        "--precision",
+        "f16s",
+        "render",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--weights",
+        w,
+        "--camera",
+        CAMERA,
+        "--res",
+        "32x32",
+        "--out",
+        o,
+        "--quiet",
+    ];
+    let text = ok(&nbf(&args));
+    assert!(text.contains("latents of the bake"), "{text}");
+    assert!(!text.contains("shadow rays traced"), "{text}");
+    let mut camera_scene = Scene::open("builtin:box").unwrap();
+    camera_scene.camera = camera_scene.camera.with_spec(CAMERA).unwrap();
+    let loaded = load_baked_surface(&out, Some(&scene)).unwrap();
+    let p = Precision::F16Storage;
+    let mut sh = SurfaceShading::new(
+        &ctx,
+        &baked,
+        &loaded.surface,
+        &loaded.latents,
+        ShadeMode::Points,
+        (32, 32),
+        p,
+    )
+    .unwrap();
+    sh.set_light(&ctx, &builtin_sky(n)).unwrap();
+    sh.frame(&ctx, &camera_scene.camera, None).unwrap();
+    let want = sh.read_rgb(&ctx).unwrap();
+    common::assert_clean(&ctx);
+    let got = read_exr(&render_out.join("render-neural.exr"));
+    // The same kernels on the same inputs in the same precision: the EXR
+    // holds the frame's f32 values, so they agree to the last bit.
+    assert_eq!(got.len(), want.len());
+    assert!(got.iter().zip(&want).all(|(g, w)| g == w));
+    assert!(want.iter().any(|c| c[0] > 0.0));
+    damaged_folders_are_refused(dir.path(), &out);
+}
+
+/// A copy of the baked folder `out` in `root/name`.
+fn copy_of(root: &Path, out: &Path, name: &str) -> std::path::PathBuf {
+    let to = root.join(name);
+    std::fs::create_dir_all(&to).unwrap();
+    for e in std::fs::read_dir(out).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+    to
+}
+
+fn render_with(weights: &Path, scene: &str, extra: &[&str]) -> String {
+    let w = weights.to_str().unwrap();
+    let o = weights.join("render-out");
+    let mut args = vec![
+        "render",
+        "--scene",
+        scene,
+        "--env",
+        "builtin:sky",
+        "--weights",
+        w,
+        "--res",
+        "16x16",
+        "--quiet",
+        "--out",
+    ];
+    args.push(o.to_str().unwrap());
+    args.extend_from_slice(extra);
+    failed(&nbf(&args))
+}
+
+/// Corrupt, missing and mismatched surface files, another scene and
+/// another tessellation: each refused with the file or the option named.
+fn damaged_folders_are_refused(root: &Path, out: &Path) {
+    let flipped = copy_of(root, out, "flipped");
+    let f = flipped.join(SURFACE_FILE);
+    let mut bytes = std::fs::read(&f).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    std::fs::write(&f, bytes).unwrap();
+    let e = render_with(&flipped, "builtin:box", &[]);
+    assert!(e.contains(SURFACE_FILE) && e.contains("checksum"), "{e}");
+
+    let missing = copy_of(root, out, "missing");
+    std::fs::remove_file(missing.join(SURFACE_FILE)).unwrap();
+    let e = render_with(&missing, "builtin:box", &[]);
+    assert!(e.contains(SURFACE_FILE), "{e}");
+
+    // Points of another scene under this bake's manifest.
+    let swapped = copy_of(root, out, "swapped");
+    let mut s = read_surface_file(&swapped.join(SURFACE_FILE)).unwrap();
+    s.scene_key ^= 1;
+    write_surface_file(&swapped.join(SURFACE_FILE), &s).unwrap();
+    let e = render_with(&swapped, "builtin:box", &[]);
+    assert!(
+        e.contains(SURFACE_FILE) && e.contains("another scene"),
+        "{e}"
+    );
+
+    let e = render_with(out, "builtin:sphere", &[]);
+    assert!(
+        e.contains("bake.json") && e.contains("baked for builtin:box"),
+        "{e}"
+    );
+    let e = render_with(out, "builtin:box", &["--max-edge", "0.5"]);
+    assert!(
+        e.contains("--max-edge") && e.contains("leave --max-edge out"),
+        "{e}"
+    );
+}
+
+#[test]
+fn surface_bakes_of_what_they_cannot_bake_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("glossy");
+    let o = out.to_str().unwrap();
+    let args = [
+        "bake",
+        "--scene",
+        "builtin:glossy",
+        "--env",
+        "builtin:sky",
+        "--surface",
+        "--out",
+        o,
+    ];
+    let e = failed(&nbf(&args));
+    assert!(
+        e.contains("--surface") && e.contains("glossy transport"),
+        "{e}"
+    );
+    let args = [
+        "bake",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--max-edge",
+        "1",
+        "--out",
+        o,
+    ];
+    let e = failed(&nbf(&args));
+    assert!(e.contains("--max-edge") && e.contains("--surface"), "{e}");
+    assert!(!out.exists());
+}
