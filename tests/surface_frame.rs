@@ -283,3 +283,81 @@ fn interpolation_is_exact_on_a_plane_under_a_constant_light() {
     }
     common::assert_clean(&ctx);
 }
+
+/// A baked scene's frames recorded into one command buffer each — a light
+/// change and its frame together, rotations, a moving camera, in both
+/// shading modes — are the frames the standalone renderer gives the same
+/// lights, rotations and cameras, value for value, validation clean.
+#[test]
+fn recorded_frames_equal_the_standalone_ones() {
+    use nbf::kernels::encoder::Encoder;
+    use nbf::nn::models::Models;
+    use nbf::precompute::scene_key;
+    use nbf::precompute::surface::precompute_surface;
+    use nbf::precompute::surface_file::BakedSurface;
+    use nbf::render::baked::BakedScene;
+    use nbf::render::surface::{ShadeMode, SurfaceShading};
+    use nbf::sphere::rotation::{axis_angle, to_r6};
+
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let scene = Scene::open("builtin:box").unwrap();
+    let surface = SurfacePoints::tessellate(&scene, Some(1.0)).unwrap();
+    let p = Precision::F16Storage;
+    let enc = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p).unwrap();
+    let (latents, _) = precompute_surface(
+        &ctx,
+        &scene,
+        &surface,
+        &enc,
+        64,
+        Vec::new(),
+        |_, _, _, _| Ok(()),
+    )
+    .unwrap();
+    let baked = BakedSurface {
+        scene_key: scene_key(&scene),
+        surface,
+        latents,
+    };
+    let n = models.spec.encoder.map_size;
+    let sky = nbf::sphere::builtin_sky(n);
+    let mut warm = sky.clone();
+    for t in &mut warm.rgb {
+        *t = [t[0] * 1.3, t[1] * 0.9, t[2] * 0.6];
+    }
+    let r6 = |deg: f32| to_r6(&axis_angle([0.0, 0.0, 1.0], deg.to_radians()));
+    // (light change, rotation, camera) per frame.
+    let frames: Vec<(
+        Option<&nbf::sphere::octahedral::SphericalMap>,
+        Option<[f32; 6]>,
+        &str,
+    )> = vec![
+        (Some(&sky), None, "eye=6:-5:4"),
+        (None, None, "eye=5:6:4"),
+        (None, Some(r6(40.0)), "eye=5:6:4"),
+        (None, Some(r6(40.0)), "eye=-6:2:5"),
+        (Some(&warm), Some(r6(40.0)), "eye=-6:2:5"),
+        (None, Some(r6(-75.0)), "eye=3:-7:6"),
+    ];
+    let size = (29u32, 21u32);
+    for mode in [ShadeMode::Points, ShadeMode::Pixels] {
+        let mut engine = BakedScene::new(&ctx, &models, &baked, size, p, mode).unwrap();
+        let s = &baked.surface;
+        let mut own = SurfaceShading::new(&ctx, &models, s, &baked.latents, mode, size, p).unwrap();
+        for (i, (light, rot, eye)) in frames.iter().enumerate() {
+            let camera = scene.camera.with_spec(eye).unwrap();
+            if let Some(l) = light {
+                engine.set_light(&ctx, l).unwrap();
+                own.set_light(&ctx, l).unwrap();
+            }
+            ctx.run(|rec| engine.record_frame(rec, &camera, *rot))
+                .unwrap();
+            own.frame(&ctx, &camera, *rot).unwrap();
+            let (got, want) = (engine.read_rgb(&ctx).unwrap(), own.read_rgb(&ctx).unwrap());
+            assert!(want.iter().filter(|c| c[1] > 0.0).count() > 50, "frame {i}");
+            assert!(got == want, "{mode:?} frame {i} differs");
+        }
+    }
+    common::assert_clean(&ctx);
+}

@@ -98,14 +98,13 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
     let s = r.surface.as_ref().expect("a surface report");
     let points = SurfacePoints::tessellate(&scene, Some(EDGE)).unwrap();
     assert_eq!((s.points, r.valid_pixels), (points.len(), points.len()));
-    // The shipped head errs by ~1.2 on these points (the box's flat faces
-    // under the sky are far from its training data); 150 steps bring the
-    // points the bake never saw, at angles it never saw, below a quarter of
-    // that (measured 0.06).
+    // The shipped head errs by 0.77 on the held-out points at the held-out
+    // angles (the box's flat faces under the sky are far from its training
+    // data); 150 steps bring that to 0.022 (measured), asserted below a tenth.
     let (b, a) = (r.before, r.after);
     println!("before {b:?}\nafter {a:?}");
     assert!(
-        a.held_out_rotations.rel * 4.0 < b.held_out_rotations.rel,
+        a.held_out_rotations.rel * 10.0 < b.held_out_rotations.rel,
         "{b:?} -> {a:?}"
     );
     // The folder's latents are the baked encoder's of every point, by the

@@ -206,6 +206,69 @@ impl Rows {
         })
     }
 
+    /// Records a copy of the first `count` values of row 0 into `dst`'s
+    /// row 0 from column `at`, on the device (a transfer: the caller places
+    /// the barriers). Both must store the same type.
+    pub fn record_copy_into(
+        &self,
+        rec: &mut crate::vk::Recorder<'_>,
+        dst: &Rows,
+        at: usize,
+        count: usize,
+    ) -> Result<()> {
+        if self.precision.storage_bytes() != dst.precision.storage_bytes()
+            || count > self.cols
+            || at + count > dst.cols
+        {
+            return Err(Error::arg(
+                dst.buffer.name(),
+                format!(
+                    "a copy of {count} values of {} ({:?}, {} wide) to column {at} of {} wide {:?} rows",
+                    self.buffer.name(),
+                    self.precision,
+                    self.cols,
+                    dst.cols,
+                    dst.precision
+                ),
+            ));
+        }
+        let b = self.precision.storage_bytes() as u64;
+        rec.copy_buffer(
+            (&self.buffer, 0),
+            (&dst.buffer, at as u64 * b),
+            count as u64 * b,
+        )
+    }
+
+    /// Records a write of `values` into row 0 from column `at`, inside the
+    /// command buffer (fp32 rows only; a transfer: the caller places the
+    /// barriers). NaN and ±Inf are refused as by [`Rows::write`].
+    pub fn record_write(
+        &self,
+        rec: &mut crate::vk::Recorder<'_>,
+        at: usize,
+        values: &[f32],
+    ) -> Result<()> {
+        if self.precision != Precision::F32 || at + values.len() > self.cols {
+            return Err(Error::arg(
+                self.buffer.name(),
+                format!(
+                    "a recorded write of {} values at column {at} of {} wide {:?} rows (fp32 only)",
+                    values.len(),
+                    self.cols,
+                    self.precision
+                ),
+            ));
+        }
+        if values.is_empty() {
+            return Ok(());
+        }
+        check_values(self.buffer.name(), values, (1, values.len()), |v: &f32| {
+            v.is_finite()
+        })?;
+        rec.update_buffer(&self.buffer, at as u64 * 4, bytemuck::cast_slice(values))
+    }
+
     /// Bytes per row.
     pub fn row_bytes(&self) -> u64 {
         (self.stride * self.precision.storage_bytes()) as u64

@@ -3,13 +3,23 @@
 //! application it was made for. Loading such a folder for another scene is
 //! refused here, since a bake is worse than the shipped networks anywhere
 //! but on its own scene.
+//!
+//! A folder baked on the scene's surface (`nbf bake --surface`) also holds
+//! its points and their latents ([`SURFACE_FILE`]): a complete scene for
+//! any camera, which an engine opens as a [`BakedScene`] without the
+//! scene's source mesh.
 
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::kernels::{Precision, Rows};
+use crate::nn::models::Models;
 use crate::precompute::surface_file::{BakedSurface, SURFACE_FILE, read_surface_file};
 use crate::precompute::{self, App};
-use crate::scene::Scene;
+use crate::render::surface::{ShadeMode, SurfaceShading};
+use crate::scene::{Camera, Scene};
+use crate::sphere::octahedral::SphericalMap;
+use crate::vk::Context;
 
 /// The manifest a bake writes into its folder.
 pub const MANIFEST: &str = "bake.json";
@@ -123,4 +133,96 @@ pub fn load_baked_surface(dir: &Path, scene: Option<&Scene>) -> Result<BakedSurf
         }
     }
     Ok(s)
+}
+
+/// A scene baked on its surface, as an engine holds it: the baked networks,
+/// the points' latents on the device, the tessellated mesh the primary rays
+/// trace, and the buffers of frames of one size. Per frame one call,
+/// [`BakedScene::record_frame`], records everything into the engine's
+/// command buffer for a camera and a light rotation; nothing is read back
+/// to the host between a light change and its frame, or inside a frame.
+///
+/// Threads: `Send + Sync`; `set_light` and `record_frame` take `&mut self`.
+pub struct BakedScene {
+    shading: SurfaceShading,
+    points: usize,
+    triangles: usize,
+}
+
+impl BakedScene {
+    /// The baked folder `dir` (`nbf bake --surface`): its networks and its
+    /// points, for frames of `size` in `precision`, shaded per point
+    /// ([`ShadeMode::Points`]: a frame in which only the camera moved runs
+    /// no network) or per pixel.
+    pub fn open(
+        ctx: &Context,
+        dir: &Path,
+        size: (u32, u32),
+        precision: Precision,
+        mode: ShadeMode,
+    ) -> Result<BakedScene> {
+        let models = Models::load(dir)?;
+        let baked = load_baked_surface(dir, None)?;
+        Self::new(ctx, &models, &baked, size, precision, mode)
+    }
+
+    /// A baked scene from networks and surface points already in memory
+    /// (`baked` made with `models`' pixel encoder).
+    pub fn new(
+        ctx: &Context,
+        models: &Models,
+        baked: &BakedSurface,
+        size: (u32, u32),
+        precision: Precision,
+        mode: ShadeMode,
+    ) -> Result<BakedScene> {
+        let s = &baked.surface;
+        Ok(BakedScene {
+            shading: SurfaceShading::new(ctx, models, s, &baked.latents, mode, size, precision)?,
+            points: s.len(),
+            triangles: s.mesh.triangles.len(),
+        })
+    }
+
+    /// Sets a new light: its map and features are uploaded now; its
+    /// encoding is recorded into the next frame's command buffer.
+    pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
+        self.shading.upload_light(ctx, light)
+    }
+
+    /// Records the frame seen by `camera` under the light rotated by `r6`
+    /// (None: unrotated) into `rec` (see [`SurfaceShading::record`] for what
+    /// runs and the caller's barriers); the image lands in
+    /// [`BakedScene::rgb_rows`].
+    pub fn record_frame(
+        &mut self,
+        rec: &mut crate::vk::Recorder<'_>,
+        camera: &Camera,
+        r6: Option<[f32; 6]>,
+    ) -> Result<()> {
+        self.shading.record(rec, camera, r6)
+    }
+
+    /// The frame's image on the device: one RGB row per pixel, raster order,
+    /// in units of the normalised light ([`BakedScene::light_scale`]).
+    pub fn rgb_rows(&self) -> &Rows {
+        self.shading.rgb_rows()
+    }
+
+    /// The factors the current light was divided by, per channel: the
+    /// image's values times these are in the light's own units.
+    pub fn light_scale(&self) -> [f64; 3] {
+        self.shading.light_scale()
+    }
+
+    /// The last frame's RGB per pixel in the light's units, read back (after
+    /// the frame's work has completed).
+    pub fn read_rgb(&self, ctx: &Context) -> Result<crate::render::shading::PixelValues> {
+        self.shading.read_rgb(ctx)
+    }
+
+    /// The surface points and the tessellated mesh's triangles.
+    pub fn size(&self) -> (usize, usize) {
+        (self.points, self.triangles)
+    }
 }

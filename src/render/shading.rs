@@ -98,10 +98,12 @@ pub struct NeuralShading {
     light_map: Rows,
     z_light: Rows,
     rotation: FusedMlp,
+    /// The rotation net's input: the light's latent (copied on the device
+    /// from the encoder's output), then the rotation's 6D code.
     rot_in: Rows,
     z_rot: Rows,
-    /// Host copy of the unrotated light latent (the rotation net's input).
-    z_host: Vec<f32>,
+    /// A light was uploaded and its encoding is not recorded yet.
+    encode_pending: bool,
     last_r6: Option<[f32; 6]>,
     /// The head's light features (none when its spec has none), those of
     /// the current light, and the head's light rows — latent then features,
@@ -176,8 +178,15 @@ impl NeuralShading {
         let scratch = encoder.scratch(ctx, 1)?;
         let net = FusedMlp::with_variant(ctx, net_spec, net_weights, precision, true, variant)?;
         let features = LightFeatures::new(net_spec, n);
+        // Rows the device fills only in part are zeroed once, padding
+        // included.
+        let zeroed = |name, cols| -> Result<Rows> {
+            let r = Rows::new(ctx, name, 1, cols, f32p)?;
+            r.write(ctx, &vec![0.0; cols])?;
+            Ok(r)
+        };
         let light_rows = if features.width() > 0 {
-            let row = |name| Rows::new(ctx, name, 1, net_spec.inputs[0], f32p);
+            let row = |name| zeroed(name, net_spec.inputs[0]);
             Some([row("render.light_row")?, row("render.light_row_rotated")?])
         } else {
             None
@@ -201,9 +210,9 @@ impl NeuralShading {
                 false,
                 variant,
             )?,
-            rot_in: Rows::new(ctx, "render.rot_in", 1, spec.latent + 6, f32p)?,
+            rot_in: zeroed("render.rot_in", spec.latent + 6)?,
             z_rot: Rows::new(ctx, "render.z_rot", 1, spec.latent, f32p)?,
-            z_host: vec![0.0; spec.latent],
+            encode_pending: false,
             last_r6: None,
             z_t: Rows::upload_f16(
                 ctx,
@@ -238,25 +247,89 @@ impl NeuralShading {
     }
 
     /// Encodes a new light (once per light change); returns the device ms.
+    /// Nothing is read back: the latent goes from the encoder to the
+    /// rotation net's input and the light rows by copies on the device.
     pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
+        self.upload_light(ctx, light)?;
+        let prof = ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
+        Ok(ms(&prof))
+    }
+
+    /// Uploads a new light — its normalised map and its light features,
+    /// computed on the host from the map — without encoding it: the next
+    /// [`NeuralShading::record_light`] records the encoding (an engine's
+    /// command buffer can hold the light change and its frame).
+    pub fn upload_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
         check_light(light, self.n, "render light")?;
         let mut m = light.clone();
         let scale = self.light_norm.normalize(&mut m);
         let flat: Vec<f32> = m.rgb.iter().flatten().copied().collect();
         self.light_map.write(ctx, &flat)?;
-        let prof = ctx.run(|rec| {
-            self.encoder
-                .record(rec, &self.light_map, &self.scratch, &self.z_light)
-        })?;
-        self.z_host = self.z_light.read(ctx)?;
-        self.z_host.truncate(self.latent);
         self.f_host = self.features.of(std::slice::from_ref(&m)).remove(0);
         if let Some([row, _]) = &self.light_rows {
-            row.write(ctx, &[&self.z_host[..], &self.f_host].concat())?;
+            // The latent's columns are the encoder's, copied in on the device.
+            row.write(ctx, &[&vec![0.0; self.latent][..], &self.f_host].concat())?;
         }
         self.scale = scale;
         self.last_r6 = None;
-        Ok(ms(&prof))
+        self.encode_pending = true;
+        Ok(())
+    }
+
+    /// Records what the light needs before a frame under `r6` (None:
+    /// unrotated), all on the device: the encoding of a light uploaded since
+    /// the last call, its latent copied into the rotation net's input and the
+    /// light row, then, when `r6` differs from the last rotation, the 6D code
+    /// written into the command buffer, the rotation net, and its output and
+    /// the rotated light features copied into the rotated light row.
+    /// Returns whether anything was recorded (the shading must then run
+    /// again). Barriers are placed between these steps and after them.
+    pub fn record_light(
+        &mut self,
+        rec: &mut crate::vk::Recorder<'_>,
+        r6: Option<[f32; 6]>,
+    ) -> Result<bool> {
+        let mut recorded = false;
+        if self.encode_pending {
+            self.encoder
+                .record(rec, &self.light_map, &self.scratch, &self.z_light)?;
+            rec.compute_to_transfer_barrier();
+            self.z_light
+                .record_copy_into(rec, &self.rot_in, 0, self.latent)?;
+            if let Some([row, _]) = &self.light_rows {
+                self.z_light.record_copy_into(rec, row, 0, self.latent)?;
+            }
+            rec.transfer_to_compute_barrier();
+            self.encode_pending = false;
+            recorded = true;
+        }
+        if let Some(r) = r6
+            && self.last_r6 != Some(r)
+        {
+            self.record_rotation(rec, r)?;
+            recorded = true;
+        }
+        Ok(recorded)
+    }
+
+    /// The rotation's part of [`NeuralShading::record_light`].
+    fn record_rotation(&mut self, rec: &mut crate::vk::Recorder<'_>, r: [f32; 6]) -> Result<()> {
+        let rot = rotation_of(&r)?;
+        // Earlier dispatches of this command buffer may still read the rows
+        // written here.
+        rec.compute_to_transfer_barrier();
+        self.rot_in.record_write(rec, self.latent, &r)?;
+        rec.transfer_to_compute_barrier();
+        self.rotation
+            .record(rec, &self.rot_in, &self.z_rot, Items::All)?;
+        if let Some([_, row]) = &self.light_rows {
+            rec.compute_to_transfer_barrier();
+            self.z_rot.record_copy_into(rec, row, 0, self.latent)?;
+            row.record_write(rec, self.latent, &self.features.rotate(&self.f_host, &rot))?;
+            rec.transfer_to_compute_barrier();
+        }
+        self.last_r6 = Some(r);
+        Ok(())
     }
 
     /// Forgets the last rotation, so that the next rotated frame reruns the
@@ -274,6 +347,10 @@ impl NeuralShading {
         r6: Option<[f32; 6]>,
     ) -> Result<(Vec<[f32; 3]>, FrameTimes)> {
         let mut t = FrameTimes::default();
+        if self.encode_pending {
+            let p = ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
+            t.encode_light = ms(&p);
+        }
         if let Some(r) = r6 {
             t.rotation = self.rotate_light(ctx, r)?;
         }
@@ -286,18 +363,19 @@ impl NeuralShading {
         Ok((self.read_rgb(ctx)?, t))
     }
 
-    /// Runs the rotation net for a frame under the light rotated by `r6`
-    /// (before [`NeuralShading::record_shading`] with `rotated`), only when
-    /// `r6` differs from the last rotation; returns its device ms (0 when
-    /// it did not run).
-    pub fn prepare_rotation(&mut self, ctx: &Context, r6: [f32; 6]) -> Result<f64> {
-        self.rotate_light(ctx, r6)
-    }
-
-    /// Whether the rotation net last ran for `r6` (a frame under it needs
-    /// no new rotation).
-    pub fn rotated_for(&self, r6: [f32; 6]) -> bool {
-        self.last_r6 == Some(r6)
+    /// Runs what the light needs before a frame under `r6` (before
+    /// [`NeuralShading::record_shading`]): the encoding of a light uploaded
+    /// since ([`NeuralShading::upload_light`]) and the rotation net when `r6`
+    /// differs from the last rotation. Returns the device ms (0 when
+    /// nothing ran); whether the shading must run again is
+    /// [`NeuralShading::record_light`]'s answer.
+    pub fn prepare_light(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<f64> {
+        let pending = self.encode_pending || r6.is_some_and(|r| self.last_r6 != Some(r));
+        if !pending {
+            return Ok(0.0);
+        }
+        let p = ctx.run(|rec| self.record_light(rec, r6).map(|_| ()))?;
+        Ok(ms(&p))
     }
 
     /// The per-pixel latent rows the shading net reads (one row per valid
@@ -310,23 +388,10 @@ impl NeuralShading {
     /// Runs the rotation net on the light's latent when `r6` differs from
     /// the last rotation; returns its device ms (0 when it did not run).
     fn rotate_light(&mut self, ctx: &Context, r: [f32; 6]) -> Result<f64> {
-        if self.last_r6 == Some(r) {
+        if self.last_r6 == Some(r) && !self.encode_pending {
             return Ok(0.0);
         }
-        let mut x = self.z_host.clone();
-        x.extend_from_slice(&r);
-        self.rot_in.write(ctx, &x)?;
-        let p = ctx.run(|rec| {
-            self.rotation
-                .record(rec, &self.rot_in, &self.z_rot, Items::All)
-        })?;
-        if let Some([_, row]) = &self.light_rows {
-            let mut z = self.z_rot.read(ctx)?;
-            z.truncate(self.latent);
-            z.extend(self.features.rotate(&self.f_host, &rotation_of(&r)?));
-            row.write(ctx, &z)?;
-        }
-        self.last_r6 = Some(r);
+        let p = ctx.run(|rec| self.record_light(rec, Some(r)).map(|_| ()))?;
         Ok(ms(&p))
     }
 
@@ -334,18 +399,26 @@ impl NeuralShading {
     /// by `r6`: E(light) unrotated, else the rotation net's R(E(light), r6),
     /// computed by the same kernels and precision as a frame, then the
     /// light features (rotated exactly) when the net has them. A scene bake
-    /// trains the shading net on exactly these inputs.
+    /// trains the shading net on exactly these inputs; they are read back
+    /// for it (a frame reads nothing back).
     pub fn light_input(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<Vec<f32>> {
-        match r6 {
-            None => Ok([&self.z_host[..], &self.f_host].concat()),
+        if self.encode_pending {
+            ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
+        }
+        let (rows, features) = match r6 {
+            None => (&self.z_light, self.f_host.clone()),
             Some(r) => {
                 self.rotate_light(ctx, r)?;
-                let mut z = self.z_rot.read(ctx)?;
-                z.truncate(self.latent);
-                z.extend(self.features.rotate(&self.f_host, &rotation_of(&r)?));
-                Ok(z)
+                (
+                    &self.z_rot,
+                    self.features.rotate(&self.f_host, &rotation_of(&r)?),
+                )
             }
-        }
+        };
+        let mut z = rows.read(ctx)?;
+        z.truncate(self.latent);
+        z.extend(features);
+        Ok(z)
     }
 
     /// Records the per-frame shading — the light term, then the per-pixel
@@ -354,6 +427,12 @@ impl NeuralShading {
     /// last rotation [`NeuralShading::frame`] computed. Read the result with
     /// [`NeuralShading::read_rgb`] once the work has completed.
     pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>, rotated: bool) -> Result<()> {
+        if self.encode_pending {
+            return Err(Error::arg(
+                "render",
+                "the light was uploaded but its encoding not recorded: record_light comes first",
+            ));
+        }
         let rotated = rotated && self.last_r6.is_some();
         let zl = match (&self.light_rows, rotated) {
             (Some([_, row]), true) => row,

@@ -183,6 +183,52 @@ impl SurfaceShading {
         self.net.set_light(ctx, light)
     }
 
+    /// Uploads a new light without encoding it: the next
+    /// [`SurfaceShading::record`] records its encoding with the frame.
+    pub fn upload_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
+        self.shaded = None;
+        self.net.upload_light(ctx, light)
+    }
+
+    /// Records one frame seen by `camera` under the current light rotated
+    /// by `r6` (None: unrotated) into a caller's recording — an engine's
+    /// command buffer — with nothing read back: the encoding of a light
+    /// uploaded since the last frame, the rotation net when the rotation
+    /// changed, the network (per point only when one of those changed, in
+    /// the points mode), the primary rays and the interpolation into
+    /// [`SurfaceShading::rgb_rows`]. The caller places the barrier from the
+    /// compute writes to whatever reads the image, keeps the recording alive
+    /// until the work completes, and does not reuse the image rows before.
+    pub fn record(
+        &mut self,
+        rec: &mut crate::vk::Recorder<'_>,
+        camera: &Camera,
+        r6: Option<[f32; 6]>,
+    ) -> Result<()> {
+        if self.net.record_light(rec, r6)? {
+            self.shaded = None;
+            rec.compute_barrier();
+        }
+        let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
+        self.record_frame(rec, camera, r6.is_some(), reshade)?;
+        if self.mode == ShadeMode::Points {
+            self.shaded = Some(r6);
+        }
+        Ok(())
+    }
+
+    /// The frame's image on the device: one RGB row per pixel (raster
+    /// order, y down; zero where the ray missed), in units of the
+    /// normalised light (multiply by [`SurfaceShading::light_scale`]).
+    pub fn rgb_rows(&self) -> &Rows {
+        &self.rgb
+    }
+
+    /// The factors the current light was divided by, per channel.
+    pub fn light_scale(&self) -> [f64; 3] {
+        self.net.light_scale()
+    }
+
     /// One frame seen by `camera` under the current light rotated by `r6`
     /// (None: unrotated). In the points mode the network runs only when the
     /// light or its rotation changed since the last frame. Read the image
@@ -194,9 +240,9 @@ impl SurfaceShading {
         r6: Option<[f32; 6]>,
     ) -> Result<SurfaceFrameTimes> {
         let mut t = SurfaceFrameTimes::default();
-        if let Some(r) = r6 {
-            t.rotation = self.net.prepare_rotation(ctx, r)?;
-        }
+        // The rotation (and a light uploaded without its encoding) first,
+        // timed apart from the frame.
+        t.rotation = self.net.prepare_light(ctx, r6)?;
         let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
         let prof = ctx.run(|rec| self.record_frame(rec, camera, r6.is_some(), reshade))?;
         if self.mode == ShadeMode::Points {

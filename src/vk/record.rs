@@ -193,6 +193,108 @@ impl<'a> Recorder<'a> {
         };
     }
 
+    /// Compute-write -> transfer-read/write barrier (before a copy or an
+    /// update of what a dispatch wrote, or of what it still reads).
+    pub fn compute_to_transfer_barrier(&mut self) {
+        self.memory_barrier(
+            (
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::SHADER_READ,
+            ),
+            (
+                vk::PipelineStageFlags::TRANSFER,
+                vk::AccessFlags::TRANSFER_READ | vk::AccessFlags::TRANSFER_WRITE,
+            ),
+        );
+    }
+
+    /// Transfer-write -> compute-read/write barrier (after a copy or an
+    /// update, before the dispatches that read it).
+    pub fn transfer_to_compute_barrier(&mut self) {
+        self.memory_barrier(
+            (
+                vk::PipelineStageFlags::TRANSFER,
+                vk::AccessFlags::TRANSFER_WRITE,
+            ),
+            (
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE,
+            ),
+        );
+    }
+
+    fn memory_barrier(
+        &mut self,
+        (src_stage, src_access): (vk::PipelineStageFlags, vk::AccessFlags),
+        (dst_stage, dst_access): (vk::PipelineStageFlags, vk::AccessFlags),
+    ) {
+        let mb = [vk::MemoryBarrier::default()
+            .src_access_mask(src_access)
+            .dst_access_mask(dst_access)];
+        // SAFETY: cmd is in the recording state (caller contract).
+        unsafe {
+            self.ctx.device().cmd_pipeline_barrier(
+                self.cmd,
+                src_stage,
+                dst_stage,
+                vk::DependencyFlags::empty(),
+                &mb,
+                &[],
+                &[],
+            )
+        };
+    }
+
+    /// Records a copy of `bytes` bytes from `src` at `src_offset` to `dst`
+    /// at `dst_offset` (a transfer: place the barriers around it). An error
+    /// for a range outside either buffer.
+    pub fn copy_buffer(
+        &mut self,
+        (src, src_offset): (&super::Buffer, u64),
+        (dst, dst_offset): (&super::Buffer, u64),
+        bytes: u64,
+    ) -> Result<()> {
+        src.range(src_offset, bytes)?;
+        dst.range(dst_offset, bytes)?;
+        let region = [vk::BufferCopy {
+            src_offset,
+            dst_offset,
+            size: bytes,
+        }];
+        // SAFETY: both ranges checked inside their buffers; recording state.
+        unsafe {
+            self.ctx
+                .device()
+                .cmd_copy_buffer(self.cmd, src.raw(), dst.raw(), &region)
+        };
+        Ok(())
+    }
+
+    /// Records an update of `dst` at `offset` with `data` inside the command
+    /// buffer (vkCmdUpdateBuffer: a few numbers, such as a rotation, that the
+    /// frame's dispatches read; a transfer: place the barriers around it).
+    /// An error for a range outside the buffer, one not a multiple of 4
+    /// bytes, or more than 65,536 bytes.
+    pub fn update_buffer(&mut self, dst: &super::Buffer, offset: u64, data: &[u8]) -> Result<()> {
+        let n = data.len() as u64;
+        if n == 0 || !n.is_multiple_of(4) || !offset.is_multiple_of(4) || n > 65536 {
+            return Err(Error::arg(
+                dst.name(),
+                format!(
+                    "an update of {n} bytes at {offset}: it takes 4 to 65,536 bytes, 4-aligned"
+                ),
+            ));
+        }
+        dst.range(offset, n)?;
+        // SAFETY: the range is checked inside the buffer; recording state.
+        unsafe {
+            self.ctx
+                .device()
+                .cmd_update_buffer(self.cmd, dst.raw(), offset, data)
+        };
+        Ok(())
+    }
+
     fn timestamp(&mut self, label: Option<&'static str>) -> Result<()> {
         if !self.profile {
             return Ok(());
