@@ -1,13 +1,17 @@
 //! Embedding nbf in an engine: the engine owns the Vulkan instance, device,
-//! queue and command buffer; nbf wraps them with `Context::from_raw`, sets up
-//! its buffers (precompute, light encoding: standalone, at load time), and
-//! per frame only *records* the DPI shading into the engine's command buffer
-//! next to the engine's own work. The engine submits, waits, and reads the
-//! image back; nbf never submits that frame.
+//! queue and command buffers; nbf wraps them with `Context::from_raw` and
+//! opens a scene baked on its surface (`nbf bake --surface`) as a
+//! `BakedScene`. Per frame the engine begins its command buffer, does its
+//! own work, and nbf *records* the frame for the engine's camera and light
+//! rotation into it — a light change and its frame in the same command
+//! buffer, nothing read back to the host in between — then the engine
+//! submits, waits and reads the image. The camera moves every frame.
 //!
-//! `cargo run --release --example embed` (writes out/embed.png). The
-//! Khronos validation layer with synchronization validation is on; any
-//! message fails the run.
+//! `cargo run --release --example embed -- [BAKED_DIR]` (writes
+//! out/embed.png, one tile per frame). Without a folder the example makes
+//! a surface scene of the built-in box from the shipped weights at load
+//! time. The Khronos validation layer with synchronization validation is
+//! on; any message fails the run.
 
 use std::ffi::c_void;
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -15,11 +19,17 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use ash::vk;
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
+use nbf::metrics::Image;
 use nbf::nn::models::Models;
-use nbf::precompute::{App, PrecomputeOptions, precompute};
-use nbf::render::shading::{NeuralShading, to_image};
-use nbf::scene::Scene;
+use nbf::precompute::scene_key;
+use nbf::precompute::surface::precompute_surface;
+use nbf::precompute::surface_file::BakedSurface;
+use nbf::render::baked::BakedScene;
+use nbf::render::surface::ShadeMode;
+use nbf::scene::surface::SurfacePoints;
+use nbf::scene::{Camera, Scene};
 use nbf::sphere::builtin_sky;
+use nbf::sphere::rotation::{axis_angle, to_r6};
 use nbf::vk::{Context, ContextOptions, RawDevice};
 
 static MESSAGES: AtomicU32 = AtomicU32::new(0);
@@ -100,7 +110,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         )?;
         let queue = device.get_device_queue(family, 0);
         let pool = device.create_command_pool(
-            &vk::CommandPoolCreateInfo::default().queue_family_index(family),
+            &vk::CommandPoolCreateInfo::default()
+                .queue_family_index(family)
+                .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
             None,
         )?;
         let fence = device.create_fence(&vk::FenceCreateInfo::default(), None)?;
@@ -124,91 +136,126 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 &ContextOptions::default(),
             )?;
             let p = Precision::select(ctx.caps(), None)?;
-            let models = Models::shipped()?;
-            let scene = Scene::open("builtin:sphere")?;
-            let (w, h) = (64u32, 48u32);
-            let encoder = Encoder::new(&ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
-            let opts = PrecomputeOptions {
-                width: w,
-                height: h,
-                target: App::Dpi,
-                batch: 64,
+            let size = (64u32, 48u32);
+            let folder = std::env::args().nth(1).map(std::path::PathBuf::from);
+            let open = || -> Result<BakedScene, Box<dyn std::error::Error>> {
+                Ok(match &folder {
+                    Some(dir) => BakedScene::open(&ctx, dir, size, p, ShadeMode::Points)?,
+                    None => box_scene(&ctx, size, p)?,
+                })
             };
-            let (latents, _) = precompute(&ctx, &scene, &encoder, &opts, |_, _, _| {})?;
-            drop(encoder);
-            let mut dpi = NeuralShading::new(&ctx, &models, &latents, p)?;
-            dpi.set_light(&ctx, &builtin_sky(models.spec.encoder.map_size))?;
-
-            // ---- one frame in the engine's command buffer -------------------
+            let mut scene = open()?;
+            // A second instance renders the same frames standalone (nbf
+            // submitting): the engine's frames must equal them.
+            let mut standalone = open()?;
+            let n = Models::shipped()?.spec.encoder.map_size;
+            let sky = builtin_sky(n);
+            let mut dusk = sky.clone();
+            for t in &mut dusk.rgb {
+                *t = [t[0] * 1.4, t[1] * 0.8, t[2] * 0.5];
+            }
+            let framing = scene.camera();
             let cmd = device.allocate_command_buffers(
                 &vk::CommandBufferAllocateInfo::default()
                     .command_pool(pool)
                     .level(vk::CommandBufferLevel::PRIMARY)
                     .command_buffer_count(1),
             )?[0];
-            device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())?;
-            // The engine's own work first (here: clearing the RGB rows nbf will
-            // overwrite), then the barrier nbf's contract asks for.
-            let rgb = dpi.rgb_rows();
-            device.cmd_fill_buffer(cmd, rgb.buffer.raw(), 0, vk::WHOLE_SIZE, 0);
-            let before = [vk::MemoryBarrier::default()
-                .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
-                .dst_access_mask(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE)];
-            device.cmd_pipeline_barrier(
-                cmd,
-                vk::PipelineStageFlags::TRANSFER,
-                vk::PipelineStageFlags::COMPUTE_SHADER,
-                vk::DependencyFlags::empty(),
-                &before,
-                &[],
-                &[],
-            );
-            let mut rec = ctx.recorder(cmd, true);
-            dpi.record_shading(&mut rec, false)?;
-            let recording = rec.finish();
-            let after = [vk::MemoryBarrier::default()
-                .src_access_mask(vk::AccessFlags::SHADER_WRITE)
-                .dst_access_mask(vk::AccessFlags::HOST_READ | vk::AccessFlags::TRANSFER_READ)];
-            device.cmd_pipeline_barrier(
-                cmd,
-                vk::PipelineStageFlags::COMPUTE_SHADER,
-                vk::PipelineStageFlags::HOST | vk::PipelineStageFlags::TRANSFER,
-                vk::DependencyFlags::empty(),
-                &after,
-                &[],
-                &[],
-            );
-            device.end_command_buffer(cmd)?;
-            let cmds = [cmd];
-            device.queue_submit(
-                queue,
-                &[vk::SubmitInfo::default().command_buffers(&cmds)],
-                fence,
-            )?;
-            device.wait_for_fences(&[fence], true, u64::MAX)?;
-            let profile = recording.profile()?;
-            drop(recording);
-            let embedded = dpi.read_rgb(&ctx)?;
-
-            // The same frame standalone (nbf submits): the engine's frame must equal it.
-            let (standalone, _) = dpi.frame(&ctx, None)?;
-            if embedded != standalone {
-                return Err("the embedded frame differs from the standalone one".into());
+            let frames = 6;
+            let mut tiles = Vec::new();
+            for f in 0..frames {
+                // The engine's camera on a circle about the scene; the light
+                // set before the first frame and changed before the fourth,
+                // turning from the third frame on.
+                let camera = orbit(&framing, f as f32 / frames as f32);
+                let light = match f {
+                    0 => Some(&sky),
+                    3 => Some(&dusk),
+                    _ => None,
+                };
+                let r6 = (f >= 2)
+                    .then(|| to_r6(&axis_angle([0.0, 0.0, 1.0], (25.0 * f as f32).to_radians())));
+                if let Some(l) = light {
+                    scene.set_light(&ctx, l)?;
+                    standalone.set_light(&ctx, l)?;
+                }
+                device.reset_command_buffer(cmd, vk::CommandBufferResetFlags::empty())?;
+                device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())?;
+                // The engine's own work first (here: clearing the image rows
+                // nbf will overwrite), then the barrier nbf's contract asks for.
+                let rgb = scene.rgb_rows();
+                device.cmd_fill_buffer(cmd, rgb.buffer.raw(), 0, vk::WHOLE_SIZE, 0);
+                barrier(
+                    &device,
+                    cmd,
+                    (
+                        vk::PipelineStageFlags::TRANSFER,
+                        vk::AccessFlags::TRANSFER_WRITE,
+                    ),
+                    (
+                        vk::PipelineStageFlags::COMPUTE_SHADER,
+                        vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE,
+                    ),
+                );
+                let mut rec = ctx.recorder(cmd, true);
+                scene.record_frame(&mut rec, &camera, r6)?;
+                let recording = rec.finish();
+                barrier(
+                    &device,
+                    cmd,
+                    (
+                        vk::PipelineStageFlags::COMPUTE_SHADER,
+                        vk::AccessFlags::SHADER_WRITE,
+                    ),
+                    (
+                        vk::PipelineStageFlags::HOST | vk::PipelineStageFlags::TRANSFER,
+                        vk::AccessFlags::HOST_READ | vk::AccessFlags::TRANSFER_READ,
+                    ),
+                );
+                device.end_command_buffer(cmd)?;
+                let cmds = [cmd];
+                device.reset_fences(&[fence])?;
+                device.queue_submit(
+                    queue,
+                    &[vk::SubmitInfo::default().command_buffers(&cmds)],
+                    fence,
+                )?;
+                device.wait_for_fences(&[fence], true, u64::MAX)?;
+                let profile = recording.profile()?;
+                drop(recording);
+                let embedded = scene.read_rgb(&ctx)?;
+                ctx.run(|rec| standalone.record_frame(rec, &camera, r6))?;
+                if embedded != standalone.read_rgb(&ctx)? {
+                    return Err(format!(
+                        "frame {f}: the embedded frame differs from the standalone one"
+                    )
+                    .into());
+                }
+                println!(
+                    "frame {f}: camera at ({:.2}, {:.2}, {:.2}){}{}, {} dispatches in the engine's command buffer, {:.3} ms device",
+                    camera.eye.x,
+                    camera.eye.y,
+                    camera.eye.z,
+                    if light.is_some() { ", new light" } else { "" },
+                    if r6.is_some() { ", light turned" } else { "" },
+                    profile.dispatches.len(),
+                    profile.total_ns() * 1e-6
+                );
+                tiles.push(embedded);
             }
+            let (points, triangles) = scene.size();
             std::fs::create_dir_all("out")?;
-            let img = to_image(w, h, &latents.index, &embedded);
+            let img = strip(&tiles, size);
             nbf::render::output::write_png(
                 std::path::Path::new("out/embed.png"),
                 &img,
                 nbf::render::output::auto_exposure(&img),
             )?;
             println!(
-                "embedded DPI frame: {} valid pixels of {w}x{h}, {} dispatches in the engine's command buffer, {:.3} ms device; equal to the standalone frame; wrote out/embed.png",
-                latents.index.len(),
-                profile.dispatches.len(),
-                profile.total_ns() * 1e-6
+                "{frames} frames of a moving camera over {points} surface points ({triangles} triangles) at {}x{}, each equal to the standalone frame; wrote out/embed.png",
+                size.0, size.1
             );
-            device.free_command_buffers(pool, &cmds);
+            device.free_command_buffers(pool, &[cmd]);
         }
 
         // ---- engine teardown ------------------------------------------------
@@ -223,4 +270,94 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("{n} validation messages").into());
     }
     Ok(())
+}
+
+/// The built-in box as a surface scene from the shipped weights, traced at
+/// load time (what `nbf bake --surface` writes, without the bake).
+fn box_scene(
+    ctx: &Context,
+    size: (u32, u32),
+    p: Precision,
+) -> Result<BakedScene, Box<dyn std::error::Error>> {
+    let models = Models::shipped()?;
+    let scene = Scene::open("builtin:box")?;
+    let surface = SurfacePoints::tessellate(&scene, Some(1.0))?;
+    let encoder = Encoder::new(ctx, &models.spec.encoder, models.pixel_encoder(), p)?;
+    let (latents, _) = precompute_surface(
+        ctx,
+        &scene,
+        &surface,
+        &encoder,
+        64,
+        Vec::new(),
+        |_, _, _, _| Ok(()),
+    )?;
+    let baked = BakedSurface {
+        scene_key: scene_key(&scene),
+        camera: scene.camera,
+        surface,
+        latents,
+    };
+    Ok(BakedScene::new(
+        ctx,
+        &models,
+        &baked,
+        size,
+        p,
+        ShadeMode::Points,
+    )?)
+}
+
+/// `framing` turned about the vertical through its target by `turn` of a
+/// full circle.
+fn orbit(framing: &Camera, turn: f32) -> Camera {
+    let a = turn * std::f32::consts::TAU;
+    let d = framing.eye - framing.target;
+    let (s, c) = a.sin_cos();
+    Camera {
+        eye: framing.target + glam::Vec3::new(c * d.x - s * d.y, s * d.x + c * d.y, d.z),
+        ..*framing
+    }
+}
+
+/// One memory barrier in the engine's command buffer.
+unsafe fn barrier(
+    device: &ash::Device,
+    cmd: vk::CommandBuffer,
+    (src_stage, src): (vk::PipelineStageFlags, vk::AccessFlags),
+    (dst_stage, dst): (vk::PipelineStageFlags, vk::AccessFlags),
+) {
+    let mb = [vk::MemoryBarrier::default()
+        .src_access_mask(src)
+        .dst_access_mask(dst)];
+    // SAFETY: cmd is recording (the caller's contract).
+    unsafe {
+        device.cmd_pipeline_barrier(
+            cmd,
+            src_stage,
+            dst_stage,
+            vk::DependencyFlags::empty(),
+            &mb,
+            &[],
+            &[],
+        )
+    };
+}
+
+/// The frames side by side.
+fn strip(tiles: &[Vec<[f32; 3]>], (w, h): (u32, u32)) -> Image {
+    let (w, h) = (w as usize, h as usize);
+    let mut rgb = vec![[0f32; 3]; tiles.len() * w * h];
+    for (k, t) in tiles.iter().enumerate() {
+        for y in 0..h {
+            for x in 0..w {
+                rgb[y * w * tiles.len() + k * w + x] = t[y * w + x];
+            }
+        }
+    }
+    Image {
+        width: w * tiles.len(),
+        height: h,
+        rgb,
+    }
 }

@@ -317,6 +317,7 @@ fn recorded_frames_equal_the_standalone_ones() {
     .unwrap();
     let baked = BakedSurface {
         scene_key: scene_key(&scene),
+        camera: scene.camera,
         surface,
         latents,
     };

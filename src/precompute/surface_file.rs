@@ -8,7 +8,8 @@
 //! Layout, little-endian: an 8-byte magic, the key of the scene it was
 //! baked from, the tessellated mesh's geometry key, then points, triangles,
 //! materials and latent width (u32 each), the maximum edge length (f32) and
-//! a reserved u32; then positions, smooth normals and geometric normals
+//! a reserved u32; the scene's own camera (eye, target, vertical field of
+//! view: 7 f32); then positions, smooth normals and geometric normals
 //! (points × 3 f32 each), the points' materials (u32), the triangles
 //! (3 u32 each), their materials (u32), the materials (6 f32 each: base
 //! colour, roughness, metallic, specular), the latents (points × latent
@@ -23,16 +24,16 @@ use half::f16;
 
 use super::{Latents, fnv};
 use crate::error::{Error, Result};
-use crate::scene::App;
 use crate::scene::bvh::geometry_key;
 use crate::scene::mesh::{Material, Mesh};
 use crate::scene::surface::{MAX_POINTS, SurfacePoints};
+use crate::scene::{App, Camera};
 
 /// The file's name inside a baked surface folder.
 pub const SURFACE_FILE: &str = "surface.nbfsurf";
 
 const MAGIC: &[u8; 8] = b"NBFSURF\x01";
-const HEADER: usize = 48;
+const HEADER: usize = 48 + 28;
 /// The most triangles a file may announce (a tessellation of
 /// [`MAX_POINTS`] points has about twice as many).
 const MAX_TRIANGLES: usize = 4 * MAX_POINTS;
@@ -44,6 +45,8 @@ const MAX_LATENT: usize = 1 << 12;
 pub struct BakedSurface {
     /// The key of the scene baked ([`super::scene_key`]).
     pub scene_key: u64,
+    /// The scene's own camera: a first view for an engine.
+    pub camera: Camera,
     /// The points, their normals and materials, and the tessellated mesh.
     pub surface: SurfacePoints,
     /// One DPI latent per point ([`super::surface::point_latents`]).
@@ -75,6 +78,11 @@ pub fn write_surface_file(path: &Path, b: &BakedSurface) -> Result<()> {
     }
     v.extend_from_slice(&s.max_edge.to_le_bytes());
     v.extend_from_slice(&0u32.to_le_bytes());
+    let c = &b.camera;
+    for x in [c.eye.to_array(), c.target.to_array()].concat() {
+        v.extend_from_slice(&x.to_le_bytes());
+    }
+    v.extend_from_slice(&c.fov_y.to_le_bytes());
     for vecs in [&m.positions, &m.normals, &s.geo_normals] {
         for p in vecs.iter() {
             v.extend_from_slice(bytemuck::cast_slice(&p.to_array()));
@@ -182,6 +190,19 @@ pub fn parse_surface_file(b: &[u8], path: &Path) -> Result<BakedSurface> {
     if h.to_le_bytes() != b[want - 8..] {
         return Err(bad("checksum mismatch: corrupt".into()));
     }
+    let f32_at = |o: usize| f32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
+    let cam: Vec<f32> = (0..7).map(|i| f32_at(48 + 4 * i)).collect();
+    let camera = Camera {
+        eye: Vec3::from_slice(&cam[0..3]),
+        target: Vec3::from_slice(&cam[3..6]),
+        fov_y: cam[6],
+    };
+    if cam.iter().any(|x| !x.is_finite())
+        || !(camera.fov_y > 0.0 && camera.fov_y < 180.0)
+        || (camera.target - camera.eye).length() < 1e-6
+    {
+        return Err(bad("a camera that is not a view: corrupt".into()));
+    }
     let (surface, latents) = parse_body(b, &c, max_edge).map_err(bad)?;
     if geometry_key(&surface.mesh) != u64_at(16) {
         return Err(bad(
@@ -190,6 +211,7 @@ pub fn parse_surface_file(b: &[u8], path: &Path) -> Result<BakedSurface> {
     }
     Ok(BakedSurface {
         scene_key: u64_at(8),
+        camera,
         surface,
         latents,
     })
@@ -277,6 +299,7 @@ mod tests {
             .collect();
         BakedSurface {
             scene_key: super::super::scene_key(&scene),
+            camera: scene.camera,
             latents: super::super::surface::point_latents(App::Dpi, n, 192, data),
             surface,
         }
@@ -291,6 +314,7 @@ mod tests {
         write_surface_file(&path, &b).expect("writes");
         let r = read_surface_file(&path).expect("reads");
         assert_eq!(r.scene_key, b.scene_key);
+        assert_eq!(r.camera, b.camera);
         assert_eq!(r.latents, b.latents);
         assert_eq!(r.surface.mesh.positions, b.surface.mesh.positions);
         assert_eq!(r.surface.mesh.normals, b.surface.mesh.normals);

@@ -147,6 +147,8 @@ pub struct BakedScene {
     shading: SurfaceShading,
     points: usize,
     triangles: usize,
+    bounds: (glam::Vec3, glam::Vec3),
+    camera: Camera,
 }
 
 impl BakedScene {
@@ -181,6 +183,8 @@ impl BakedScene {
             shading: SurfaceShading::new(ctx, models, s, &baked.latents, mode, size, precision)?,
             points: s.len(),
             triangles: s.mesh.triangles.len(),
+            bounds: s.mesh.bounds(),
+            camera: baked.camera,
         })
     }
 
@@ -224,5 +228,15 @@ impl BakedScene {
     /// The surface points and the tessellated mesh's triangles.
     pub fn size(&self) -> (usize, usize) {
         (self.points, self.triangles)
+    }
+
+    /// The camera of the scene it was baked from: a first view.
+    pub fn camera(&self) -> Camera {
+        self.camera
+    }
+
+    /// The scene's bounding box, ground included.
+    pub fn bounds(&self) -> (glam::Vec3, glam::Vec3) {
+        self.bounds
     }
 }

@@ -1899,6 +1899,7 @@ fn write_surface(
     let (latents, stats) = surface_latents(ctx, scene, surface, models, weights, o, progress)?;
     let baked = BakedSurface {
         scene_key: precompute::scene_key(scene),
+        camera: scene.camera,
         surface: surface.clone(),
         latents,
     };
