@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")"
 nbf=../target/release/nbf
 c=corpus
-rm -rf "$c" && mkdir -p "$c"/{weights,mesh_obj,mesh_ply,cache,envmap}
+rm -rf "$c" && mkdir -p "$c"/{weights,mesh_obj,mesh_ply,cache,envmap,surface}
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 
 # weights: the shipped files' headers (the JSON the loader parses first) and
@@ -89,3 +89,27 @@ data = b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y %d +X %d\n" % (h, w) + px
 open(sys.argv[1], 'wb').write(b"\x00" + data)
 PY
 ls -l "$c"/*
+
+# surface: a baked surface file of one triangle (3 points, one material,
+# latents of 192), valid, and the same cut short.
+mkdir -p "$c/surface"
+python3 - "$c/surface" <<'PY'
+import struct, sys
+def fnv(b, h=0xcbf29ce484222325):
+    for x in b:
+        h ^= x
+        h = (h * 0x100000001b3) & 0xFFFFFFFFFFFFFFFF
+    return h
+f32 = lambda *v: struct.pack('<%df' % len(v), *v)
+u32 = lambda *v: struct.pack('<%dI' % len(v), *v)
+pos = f32(0, 0, 0, 1, 0, 0, 0, 1, 0)
+nrm = f32(0, 0, 1) * 3
+tri, mid = u32(0, 1, 2), u32(0)
+geo = fnv(pos + tri + mid)
+body = (b'NBFSURF\x01' + struct.pack('<QQ', 0x1234, geo) + u32(3, 1, 1, 192) + f32(0.5) + u32(0)
+        + f32(3, -3, 2, 0, 0, 0, 40) + pos + nrm + nrm + u32(0, 0, 0) + tri + mid
+        + f32(0.8, 0.8, 0.8, 0.5, 0, 0.5) + struct.pack('<e', 0.25) * (3 * 192))
+full = body + struct.pack('<Q', fnv(body))
+open(sys.argv[1] + '/triangle.nbfsurf', 'wb').write(full)
+open(sys.argv[1] + '/triangle-cut.nbfsurf', 'wb').write(full[:len(full) // 2])
+PY

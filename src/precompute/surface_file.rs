@@ -327,6 +327,18 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// The fuzz corpus's seed, written by fuzz/make-seeds.sh from the
+    /// layout in this module's documentation alone, reads as what it holds.
+    #[test]
+    fn a_file_made_from_the_documented_layout_reads() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/surface/triangle.nbfsurf");
+        let b = read_surface_file(&p).expect("the seed reads");
+        assert_eq!((b.surface.len(), b.surface.mesh.triangles.len()), (3, 1));
+        assert_eq!(b.scene_key, 0x1234);
+        assert_eq!(b.camera.fov_y, 40.0);
+        assert!(b.latents.data.iter().all(|&x| x == f16::from_f32(0.25)));
+    }
+
     #[test]
     fn damaged_files_are_refused_naming_the_file() {
         let b = baked();
