@@ -52,224 +52,294 @@ unsafe extern "system" fn on_message(
     vk::FALSE
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    // SAFETY: the engine's Vulkan objects are created here and destroyed in
-    // reverse order after every nbf object that uses them is dropped.
-    unsafe {
-        // ---- the engine's device -------------------------------------------
-        let entry = ash::Entry::load()?;
-        let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
-        let layers = [c"VK_LAYER_KHRONOS_validation".as_ptr()];
-        let exts = [ash::ext::debug_utils::NAME.as_ptr()];
-        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut vf = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
-        let instance = entry.create_instance(
-            &vk::InstanceCreateInfo::default()
-                .application_info(&app)
-                .enabled_layer_names(&layers)
-                .enabled_extension_names(&exts)
-                .push_next(&mut vf),
-            None,
-        )?;
-        let du = ash::ext::debug_utils::Instance::new(&entry, &instance);
-        let messenger = du.create_debug_utils_messenger(
-            &vk::DebugUtilsMessengerCreateInfoEXT::default()
-                .message_severity(
-                    vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
-                        | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
-                )
-                .message_type(
-                    vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
-                        | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION,
-                )
-                .pfn_user_callback(Some(on_message)),
-            None,
-        )?;
-        let pd = instance.enumerate_physical_devices()?[0];
-        let family = instance
-            .get_physical_device_queue_family_properties(pd)
-            .iter()
-            .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
-            .ok_or("no compute queue")? as u32;
-        let mut f11 =
-            vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(true);
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(true);
-        let prio = [1.0];
-        let qci = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(family)
-            .queue_priorities(&prio)];
-        let dexts = [ash::khr::push_descriptor::NAME.as_ptr()];
-        let device = instance.create_device(
-            pd,
-            &vk::DeviceCreateInfo::default()
-                .queue_create_infos(&qci)
-                .enabled_extension_names(&dexts)
-                .push_next(&mut f11)
-                .push_next(&mut f12),
-            None,
-        )?;
-        let queue = device.get_device_queue(family, 0);
-        let pool = device.create_command_pool(
-            &vk::CommandPoolCreateInfo::default()
-                .queue_family_index(family)
-                .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
-            None,
-        )?;
-        let fence = device.create_fence(&vk::FenceCreateInfo::default(), None)?;
+/// The engine's Vulkan objects.
+struct Engine {
+    entry: ash::Entry,
+    instance: ash::Instance,
+    debug: ash::ext::debug_utils::Instance,
+    messenger: vk::DebugUtilsMessengerEXT,
+    pd: vk::PhysicalDevice,
+    family: u32,
+    device: ash::Device,
+    queue: vk::Queue,
+    pool: vk::CommandPool,
+    fence: vk::Fence,
+}
 
-        {
-            // ---- nbf on the engine's device, set up at load time ------------
-            let ctx = Context::from_raw(
-                RawDevice {
-                    entry: entry.clone(),
-                    instance: instance.clone(),
-                    physical_device: pd,
-                    device: device.clone(),
-                    queue_family: family,
-                    queue,
-                    allocator: None,
-                    storage_buffer_16bit: true,
-                    shader_float16: true,
-                    shader_int8: false,
-                    push_descriptor: true,
-                },
-                &ContextOptions::default(),
+impl Engine {
+    /// The instance with the validation layer (synchronization validation
+    /// on), a device with a compute queue, a command pool and a fence.
+    unsafe fn create() -> Result<Engine, Box<dyn std::error::Error>> {
+        // SAFETY: plain object creation; destroyed in `destroy`.
+        unsafe {
+            let entry = ash::Entry::load()?;
+            let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
+            let layers = [c"VK_LAYER_KHRONOS_validation".as_ptr()];
+            let exts = [ash::ext::debug_utils::NAME.as_ptr()];
+            let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+            let mut vf = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+            let instance = entry.create_instance(
+                &vk::InstanceCreateInfo::default()
+                    .application_info(&app)
+                    .enabled_layer_names(&layers)
+                    .enabled_extension_names(&exts)
+                    .push_next(&mut vf),
+                None,
             )?;
-            let p = Precision::select(ctx.caps(), None)?;
-            let size = (64u32, 48u32);
-            let folder = std::env::args().nth(1).map(std::path::PathBuf::from);
-            let open = || -> Result<BakedScene, Box<dyn std::error::Error>> {
-                Ok(match &folder {
-                    Some(dir) => BakedScene::open(&ctx, dir, size, p, ShadeMode::Points)?,
-                    None => box_scene(&ctx, size, p)?,
-                })
-            };
-            let mut scene = open()?;
-            // A second instance renders the same frames standalone (nbf
-            // submitting): the engine's frames must equal them.
-            let mut standalone = open()?;
-            let n = Models::shipped()?.spec.encoder.map_size;
-            let sky = builtin_sky(n);
-            let mut dusk = sky.clone();
-            for t in &mut dusk.rgb {
-                *t = [t[0] * 1.4, t[1] * 0.8, t[2] * 0.5];
-            }
-            let framing = scene.camera();
-            let cmd = device.allocate_command_buffers(
-                &vk::CommandBufferAllocateInfo::default()
-                    .command_pool(pool)
-                    .level(vk::CommandBufferLevel::PRIMARY)
-                    .command_buffer_count(1),
-            )?[0];
-            let frames = 6;
-            let mut tiles = Vec::new();
-            for f in 0..frames {
-                // The engine's camera on a circle about the scene; the light
-                // set before the first frame and changed before the fourth,
-                // turning from the third frame on.
-                let camera = orbit(&framing, f as f32 / frames as f32);
-                let light = match f {
-                    0 => Some(&sky),
-                    3 => Some(&dusk),
-                    _ => None,
-                };
-                let r6 = (f >= 2)
-                    .then(|| to_r6(&axis_angle([0.0, 0.0, 1.0], (25.0 * f as f32).to_radians())));
-                if let Some(l) = light {
-                    scene.set_light(&ctx, l)?;
-                    standalone.set_light(&ctx, l)?;
-                }
-                device.reset_command_buffer(cmd, vk::CommandBufferResetFlags::empty())?;
-                device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())?;
-                // The engine's own work first (here: clearing the image rows
-                // nbf will overwrite), then the barrier nbf's contract asks for.
-                let rgb = scene.rgb_rows();
-                device.cmd_fill_buffer(cmd, rgb.buffer.raw(), 0, vk::WHOLE_SIZE, 0);
-                barrier(
-                    &device,
-                    cmd,
-                    (
-                        vk::PipelineStageFlags::TRANSFER,
-                        vk::AccessFlags::TRANSFER_WRITE,
-                    ),
-                    (
-                        vk::PipelineStageFlags::COMPUTE_SHADER,
-                        vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE,
-                    ),
-                );
-                let mut rec = ctx.recorder(cmd, true);
-                scene.record_frame(&mut rec, &camera, r6)?;
-                let recording = rec.finish();
-                barrier(
-                    &device,
-                    cmd,
-                    (
-                        vk::PipelineStageFlags::COMPUTE_SHADER,
-                        vk::AccessFlags::SHADER_WRITE,
-                    ),
-                    (
-                        vk::PipelineStageFlags::HOST | vk::PipelineStageFlags::TRANSFER,
-                        vk::AccessFlags::HOST_READ | vk::AccessFlags::TRANSFER_READ,
-                    ),
-                );
-                device.end_command_buffer(cmd)?;
-                let cmds = [cmd];
-                device.reset_fences(&[fence])?;
-                device.queue_submit(
-                    queue,
-                    &[vk::SubmitInfo::default().command_buffers(&cmds)],
-                    fence,
-                )?;
-                device.wait_for_fences(&[fence], true, u64::MAX)?;
-                let profile = recording.profile()?;
-                drop(recording);
-                let embedded = scene.read_rgb(&ctx)?;
-                ctx.run(|rec| standalone.record_frame(rec, &camera, r6))?;
-                if embedded != standalone.read_rgb(&ctx)? {
-                    return Err(format!(
-                        "frame {f}: the embedded frame differs from the standalone one"
+            let du = ash::ext::debug_utils::Instance::new(&entry, &instance);
+            let messenger = du.create_debug_utils_messenger(
+                &vk::DebugUtilsMessengerCreateInfoEXT::default()
+                    .message_severity(
+                        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
+                            | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
                     )
-                    .into());
-                }
-                println!(
-                    "frame {f}: camera at ({:.2}, {:.2}, {:.2}){}{}, {} dispatches in the engine's command buffer, {:.3} ms device",
-                    camera.eye.x,
-                    camera.eye.y,
-                    camera.eye.z,
-                    if light.is_some() { ", new light" } else { "" },
-                    if r6.is_some() { ", light turned" } else { "" },
-                    profile.dispatches.len(),
-                    profile.total_ns() * 1e-6
-                );
-                tiles.push(embedded);
-            }
-            let (points, triangles) = scene.size();
-            std::fs::create_dir_all("out")?;
-            let img = strip(&tiles, size);
-            nbf::render::output::write_png(
-                std::path::Path::new("out/embed.png"),
-                &img,
-                nbf::render::output::auto_exposure(&img),
+                    .message_type(
+                        vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                            | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION,
+                    )
+                    .pfn_user_callback(Some(on_message)),
+                None,
             )?;
-            println!(
-                "{frames} frames of a moving camera over {points} surface points ({triangles} triangles) at {}x{}, each equal to the standalone frame; wrote out/embed.png",
-                size.0, size.1
-            );
-            device.free_command_buffers(pool, &[cmd]);
+            let pd = instance.enumerate_physical_devices()?[0];
+            let family = instance
+                .get_physical_device_queue_family_properties(pd)
+                .iter()
+                .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
+                .ok_or("no compute queue")? as u32;
+            let mut f11 =
+                vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(true);
+            let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(true);
+            let prio = [1.0];
+            let qci = [vk::DeviceQueueCreateInfo::default()
+                .queue_family_index(family)
+                .queue_priorities(&prio)];
+            let dexts = [ash::khr::push_descriptor::NAME.as_ptr()];
+            let device = instance.create_device(
+                pd,
+                &vk::DeviceCreateInfo::default()
+                    .queue_create_infos(&qci)
+                    .enabled_extension_names(&dexts)
+                    .push_next(&mut f11)
+                    .push_next(&mut f12),
+                None,
+            )?;
+            let queue = device.get_device_queue(family, 0);
+            let pool = device.create_command_pool(
+                &vk::CommandPoolCreateInfo::default()
+                    .queue_family_index(family)
+                    .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
+                None,
+            )?;
+            let fence = device.create_fence(&vk::FenceCreateInfo::default(), None)?;
+            Ok(Engine {
+                entry,
+                instance,
+                debug: du,
+                messenger,
+                pd,
+                family,
+                device,
+                queue,
+                pool,
+                fence,
+            })
         }
-
-        // ---- engine teardown ------------------------------------------------
-        device.destroy_fence(fence, None);
-        device.destroy_command_pool(pool, None);
-        device.destroy_device(None);
-        du.destroy_debug_utils_messenger(messenger, None);
-        instance.destroy_instance(None);
     }
+
+    /// nbf on the engine's device.
+    fn nbf_context(&self) -> Result<Context, Box<dyn std::error::Error>> {
+        Ok(Context::from_raw(
+            RawDevice {
+                entry: self.entry.clone(),
+                instance: self.instance.clone(),
+                physical_device: self.pd,
+                device: self.device.clone(),
+                queue_family: self.family,
+                queue: self.queue,
+                allocator: None,
+                storage_buffer_16bit: true,
+                shader_float16: true,
+                shader_int8: false,
+                push_descriptor: true,
+            },
+            &ContextOptions::default(),
+        )?)
+    }
+
+    /// Teardown, after every nbf object on the device is dropped.
+    unsafe fn destroy(self) {
+        // SAFETY: nothing uses these objects any more.
+        unsafe {
+            self.device.destroy_fence(self.fence, None);
+            self.device.destroy_command_pool(self.pool, None);
+            self.device.destroy_device(None);
+            self.debug
+                .destroy_debug_utils_messenger(self.messenger, None);
+            self.instance.destroy_instance(None);
+        }
+    }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // SAFETY: the engine's objects outlive every nbf object (dropped inside
+    // `frames`), and are destroyed once.
+    let engine = unsafe { Engine::create()? };
+    let r = frames(&engine);
+    unsafe { engine.destroy() };
+    r?;
     let n = MESSAGES.load(Ordering::SeqCst);
     if n > 0 {
         return Err(format!("{n} validation messages").into());
     }
     Ok(())
+}
+
+/// Opens the scene twice (the engine's, and one nbf renders standalone to
+/// check against) and runs the frames of a moving camera.
+fn frames(engine: &Engine) -> Result<(), Box<dyn std::error::Error>> {
+    // ---- nbf on the engine's device, set up at load time ----------------
+    let ctx = engine.nbf_context()?;
+    let p = Precision::select(ctx.caps(), None)?;
+    let size = (64u32, 48u32);
+    let folder = std::env::args().nth(1).map(std::path::PathBuf::from);
+    let open = || -> Result<BakedScene, Box<dyn std::error::Error>> {
+        Ok(match &folder {
+            Some(dir) => BakedScene::open(&ctx, dir, size, p, ShadeMode::Points)?,
+            None => box_scene(&ctx, size, p)?,
+        })
+    };
+    let mut scene = open()?;
+    let mut standalone = open()?;
+    let n = Models::shipped()?.spec.encoder.map_size;
+    let sky = builtin_sky(n);
+    let mut dusk = sky.clone();
+    for t in &mut dusk.rgb {
+        *t = [t[0] * 1.4, t[1] * 0.8, t[2] * 0.5];
+    }
+    let framing = scene.camera();
+    // SAFETY: a command buffer of the engine's pool, freed below.
+    let cmd = unsafe {
+        engine.device.allocate_command_buffers(
+            &vk::CommandBufferAllocateInfo::default()
+                .command_pool(engine.pool)
+                .level(vk::CommandBufferLevel::PRIMARY)
+                .command_buffer_count(1),
+        )?[0]
+    };
+    let count = 6;
+    let mut tiles = Vec::new();
+    for f in 0..count {
+        // The engine's camera on a circle about the scene; the light set
+        // before the first frame and changed before the fourth, turning
+        // from the third frame on.
+        let camera = orbit(&framing, f as f32 / count as f32);
+        let light = match f {
+            0 => Some(&sky),
+            3 => Some(&dusk),
+            _ => None,
+        };
+        let r6 =
+            (f >= 2).then(|| to_r6(&axis_angle([0.0, 0.0, 1.0], (25.0 * f as f32).to_radians())));
+        if let Some(l) = light {
+            scene.set_light(&ctx, l)?;
+            standalone.set_light(&ctx, l)?;
+        }
+        // SAFETY: `cmd` is idle (the last frame's fence was waited on).
+        let profile = unsafe { engine_frame(engine, cmd, &ctx, &mut scene, &camera, r6)? };
+        let embedded = scene.read_rgb(&ctx)?;
+        ctx.run(|rec| standalone.record_frame(rec, &camera, r6))?;
+        if embedded != standalone.read_rgb(&ctx)? {
+            return Err(
+                format!("frame {f}: the embedded frame differs from the standalone one").into(),
+            );
+        }
+        println!(
+            "frame {f}: camera at ({:.2}, {:.2}, {:.2}){}{}, {} dispatches in the engine's command buffer, {:.3} ms device",
+            camera.eye.x,
+            camera.eye.y,
+            camera.eye.z,
+            if light.is_some() { ", new light" } else { "" },
+            if r6.is_some() { ", light turned" } else { "" },
+            profile.dispatches.len(),
+            profile.total_ns() * 1e-6
+        );
+        tiles.push(embedded);
+    }
+    let (points, triangles) = scene.size();
+    std::fs::create_dir_all("out")?;
+    let img = strip(&tiles, size);
+    nbf::render::output::write_png(
+        std::path::Path::new("out/embed.png"),
+        &img,
+        nbf::render::output::auto_exposure(&img),
+    )?;
+    println!(
+        "{count} frames of a moving camera over {points} surface points ({triangles} triangles) at {}x{}, each equal to the standalone frame; wrote out/embed.png",
+        size.0, size.1
+    );
+    // SAFETY: the work is complete.
+    unsafe { engine.device.free_command_buffers(engine.pool, &[cmd]) };
+    Ok(())
+}
+
+/// One frame in the engine's command buffer: the engine's own work (here:
+/// clearing the image rows nbf overwrites) and the barrier nbf's contract
+/// asks for, nbf's recording, the barrier to the engine's readers; submit
+/// and wait.
+unsafe fn engine_frame(
+    engine: &Engine,
+    cmd: vk::CommandBuffer,
+    ctx: &Context,
+    scene: &mut BakedScene,
+    camera: &Camera,
+    r6: Option<[f32; 6]>,
+) -> Result<nbf::vk::Profile, Box<dyn std::error::Error>> {
+    let device = &engine.device;
+    // SAFETY: `cmd` is idle and of a pool that allows resets; the
+    // recording lives until the fence says the work is done.
+    unsafe {
+        device.reset_command_buffer(cmd, vk::CommandBufferResetFlags::empty())?;
+        device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())?;
+        let rgb = scene.rgb_rows();
+        device.cmd_fill_buffer(cmd, rgb.buffer.raw(), 0, vk::WHOLE_SIZE, 0);
+        barrier(
+            device,
+            cmd,
+            (
+                vk::PipelineStageFlags::TRANSFER,
+                vk::AccessFlags::TRANSFER_WRITE,
+            ),
+            (
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE,
+            ),
+        );
+        let mut rec = ctx.recorder(cmd, true);
+        scene.record_frame(&mut rec, camera, r6)?;
+        let recording = rec.finish();
+        barrier(
+            device,
+            cmd,
+            (
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::AccessFlags::SHADER_WRITE,
+            ),
+            (
+                vk::PipelineStageFlags::HOST | vk::PipelineStageFlags::TRANSFER,
+                vk::AccessFlags::HOST_READ | vk::AccessFlags::TRANSFER_READ,
+            ),
+        );
+        device.end_command_buffer(cmd)?;
+        let cmds = [cmd];
+        device.reset_fences(&[engine.fence])?;
+        device.queue_submit(
+            engine.queue,
+            &[vk::SubmitInfo::default().command_buffers(&cmds)],
+            engine.fence,
+        )?;
+        device.wait_for_fences(&[engine.fence], true, u64::MAX)?;
+        Ok(recording.profile()?)
+    }
 }
 
 /// The built-in box as a surface scene from the shipped weights, traced at
