@@ -64,15 +64,7 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
     if let Some(views) = a.orbit {
         return orbit_command(opts, requested, &a, &scene, app, views);
     }
-    if crate::surface::surface_baked(&a.common)? {
-        anyhow::bail!(
-            "the weights in {} were baked on the surface: animate them with a moving camera, --orbit N (and --light-degrees D to turn the light)",
-            a.common
-                .weights
-                .as_ref()
-                .map_or(String::new(), |d| d.display().to_string())
-        );
-    }
+    refuse_surface_bake(&a)?;
     let Setup {
         w,
         h,
@@ -186,6 +178,20 @@ fn write_stability(
     let csv_path = out.join("stability.csv");
     output::write_text(&csv_path, &csv)?;
     Ok((fig, csv_path))
+}
+
+/// A surface bake's folder animates with a moving camera (`--orbit`).
+fn refuse_surface_bake(a: &AnimateArgs) -> anyhow::Result<()> {
+    if crate::surface::surface_baked(&a.common)? {
+        anyhow::bail!(
+            "the weights in {} were baked on the surface: animate them with a moving camera, --orbit N (and --light-degrees D to turn the light)",
+            a.common
+                .weights
+                .as_ref()
+                .map_or(String::new(), |d| d.display().to_string())
+        );
+    }
+    Ok(())
 }
 
 /// `nbf animate --orbit N`.
