@@ -41,6 +41,10 @@ pub struct BakeArgs {
     /// Share of the valid pixels (or surface points) trained on (the rest are held out).
     #[arg(long, default_value_t = 0.3)]
     pub fraction: f64,
+    /// The most pixels (or points) trained on (default: all of --fraction for a view,
+    /// 4096 with --surface: the targets' tracing, inside the budget, grows with them).
+    #[arg(long)]
+    pub max_train: Option<usize>,
     /// Share of the training pixels chosen to cover the pixels' latent space
     /// (each the pixel farthest from those chosen so far) instead of at random:
     /// rare pixels (creases, silhouettes) get trained on.
@@ -123,12 +127,14 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
         format!("{w}x{h}")
     };
     println!(
-        "nbf bake: {} under {} at {on}, {} head, {} of the {} x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
+        "nbf bake: {} under {} at {on}, {} head, {} of the {}{} x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
         scene.name,
         a.envs.join(", "),
         app.name().to_uppercase(),
         a.fraction,
         if a.surface { "points" } else { "pixels" },
+        o.max_train
+            .map_or(String::new(), |m| format!(" (at most {m})")),
         a.rotations,
         a.held_out_rotations,
         o.budget_s / 60.0,
@@ -184,6 +190,12 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     check_validation(&ctx)
 }
 
+/// The most surface points a surface bake trains on by default: with the
+/// held-out sample, the targets of about 6,000 points are traced inside the
+/// budget (the built-in teapot's 30 % is 2,417 points; the bunny scene's
+/// would be 11,721).
+const SURFACE_MAX_TRAIN: usize = 4096;
+
 /// The bake's options from the command line (`p`: the render's precision).
 fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<BakeOptions> {
     let Res { w, h } = a.res;
@@ -200,8 +212,14 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
         o.samples = nbf_train::bake::BakeSamples::Surface {
             max_edge: a.max_edge,
         };
+        o.max_train = Some(a.max_train.unwrap_or(SURFACE_MAX_TRAIN));
     } else if a.max_edge.is_some() {
         anyhow::bail!("--max-edge is the surface tessellation's: give it with --surface");
+    } else {
+        o.max_train = a.max_train;
+    }
+    if o.max_train == Some(0) {
+        anyhow::bail!("--max-train 0: the bake needs a point or pixel to train on");
     }
     if let Some(m) = a.minutes {
         if !(m > 0.0 && m.is_finite()) {

@@ -50,13 +50,15 @@ fn failed(out: &std::process::Output) -> String {
 }
 
 /// The box scene's points at edges of 1 (669 points) under the built-in
-/// sky: 8 training angles and 2 held out, 60 held-out points validated on.
+/// sky: 8 training angles and 2 held out, 150 points trained on (of the
+/// 201 that 30 % would take), 60 held-out points validated on.
 fn tiny(out: &Path, steps: usize) -> BakeOptions {
     let mut o = BakeOptions::new(App::Dpi, out);
     o.samples = BakeSamples::Surface {
         max_edge: Some(EDGE),
     };
     o.held_out_sample = 60;
+    o.max_train = Some(150);
     o.rotations = 8;
     o.held_out_rotations = 2;
     o.batch = 256;
@@ -98,6 +100,7 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
     let s = r.surface.as_ref().expect("a surface report");
     let points = SurfacePoints::tessellate(&scene, Some(EDGE)).unwrap();
     assert_eq!((s.points, r.valid_pixels), (points.len(), points.len()));
+    assert_eq!((r.train_pixels, r.held_out_pixels), (150, 60));
     // The shipped head errs by 0.77 on the held-out points at the held-out
     // angles (the box's flat faces under the sky are far from its training
     // data); 150 steps bring that to 0.022 (measured), asserted below a tenth.
@@ -290,5 +293,19 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     ];
     let e = failed(&nbf(&args));
     assert!(e.contains("--max-edge") && e.contains("--surface"), "{e}");
+    let args = [
+        "bake",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--surface",
+        "--max-train",
+        "0",
+        "--out",
+        o,
+    ];
+    let e = failed(&nbf(&args));
+    assert!(e.contains("--max-train 0"), "{e}");
     assert!(!out.exists());
 }

@@ -98,6 +98,10 @@ pub struct BakeOptions {
     pub height: u32,
     /// Share of the valid pixels the head trains on (the rest are held out).
     pub train_fraction: f64,
+    /// The most samples trained on (None: `train_fraction` of them): the
+    /// targets' tracing, inside the budget, grows with the sample, and a
+    /// large mesh's surface has many times a view's pixels.
+    pub max_train: Option<usize>,
     /// Share of those training pixels chosen to cover the pixels' latent
     /// space (k-centre on the starting encoder's latents) rather than at
     /// random: [`split_pixels_covering`].
@@ -156,6 +160,7 @@ impl BakeOptions {
             width: 128,
             height: 128,
             train_fraction: 0.3,
+            max_train: None,
             cover: 0.3,
             smooth: 10.0,
             smooth_radius: 3,
@@ -615,6 +620,9 @@ fn fingerprint(
     // The targets are in the units of the light rule: another rule is
     // another bake.
     fnv(&mut h, models.light_norm.as_str().as_bytes());
+    if let Some(m) = o.max_train {
+        fnv(&mut h, format!("max-train {m}").as_bytes());
+    }
     let head = match o.app {
         App::Dpi => &models.dpi,
         App::Tpi => &models.tpi,
@@ -1439,12 +1447,16 @@ struct TracedPixels {
 
 /// The training sample and a sample of the rest, in the valid-pixel order.
 fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
+    let count = lat.index.len().max(1);
+    let fraction = o.max_train.map_or(o.train_fraction, |m| {
+        o.train_fraction.min(m as f64 / count as f64)
+    });
     let (train_all, held_all, random_all) = if o.cover > 0.0 {
         let w = lat.maps_per_pixel() * lat.latent;
         let z: Vec<f32> = lat.data.iter().map(|v| v.to_f32()).collect();
-        split_pixels_covering(&z, w, o.train_fraction, o.cover, o.seed)
+        split_pixels_covering(&z, w, fraction, o.cover, o.seed)
     } else {
-        let (a, b) = split_pixels(lat.index.len(), o.train_fraction, o.seed);
+        let (a, b) = split_pixels(lat.index.len(), fraction, o.seed);
         (a.clone(), b, a)
     };
     let held_sample = sample_sorted(&held_all, o.held_out_sample.max(1), o.seed ^ 0x4E1D);
@@ -1994,6 +2006,8 @@ struct BakeManifest<'a> {
     train_pixels: usize,
     held_out_pixels: usize,
     train_fraction: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_train: Option<usize>,
     cover: f64,
     smooth: f64,
     smooth_radius: usize,
@@ -2072,6 +2086,7 @@ fn manifest_json(
         train_pixels: r.train_pixels,
         held_out_pixels: r.held_out_pixels,
         train_fraction: o.train_fraction,
+        max_train: o.max_train,
         cover: o.cover,
         smooth: o.smooth,
         smooth_radius: o.smooth_radius,
