@@ -4,6 +4,7 @@
 //! error that writes nothing, and interrupted bakes resume.
 #[path = "../../tests/common/mod.rs"]
 mod common;
+mod run;
 
 use std::path::Path;
 use std::process::Command;
@@ -15,30 +16,7 @@ use nbf::render::baked::{MANIFEST, STATE, baked_for};
 use nbf::scene::Scene;
 use nbf::sphere::builtin_sky;
 use nbf_train::bake::{BakeErrors, BakeLight, BakeOptions, bake};
-
-fn nbf(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_nbf"))
-        .args(args)
-        .output()
-        .expect("run nbf")
-}
-
-fn ok(out: &std::process::Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert!(!stderr.contains("[vulkan validation]"), "{stderr}");
-    stdout
-}
-
-fn failed(out: &std::process::Output) -> String {
-    assert!(
-        !out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use run::{failed, nbf, ok};
 
 /// A tiny bake: the sphere at 20x20 under the built-in sky, 8 training and
 /// 2 held-out angles (with 4 training angles, 90° apart, the held-out

@@ -5,9 +5,9 @@
 //! mismatched folder is refused naming the file.
 #[path = "../../tests/common/mod.rs"]
 mod common;
+mod run;
 
 use std::path::Path;
-use std::process::Command;
 
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
@@ -21,33 +21,10 @@ use nbf::scene::Scene;
 use nbf::scene::surface::SurfacePoints;
 use nbf::sphere::builtin_sky;
 use nbf_train::bake::{BakeLight, BakeOptions, BakeSamples, bake};
+use run::{failed, nbf, ok};
 
 const EDGE: f32 = 1.0;
 const CAMERA: &str = "eye=6:-5:4";
-
-fn nbf(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_nbf"))
-        .args(args)
-        .output()
-        .expect("run nbf")
-}
-
-fn ok(out: &std::process::Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert!(!stderr.contains("[vulkan validation]"), "{stderr}");
-    stdout
-}
-
-fn failed(out: &std::process::Output) -> String {
-    assert!(
-        !out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
 
 /// The box scene's points at edges of 1 (669 points) under the built-in
 /// sky: 8 training angles and 2 held out, 150 points trained on (of the
