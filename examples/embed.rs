@@ -13,9 +13,6 @@
 //! time. The Khronos validation layer with synchronization validation is
 //! on; any message fails the run.
 
-use std::ffi::c_void;
-use std::sync::atomic::{AtomicU32, Ordering};
-
 use ash::vk;
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
@@ -30,164 +27,20 @@ use nbf::scene::surface::SurfacePoints;
 use nbf::scene::{Camera, Scene};
 use nbf::sphere::builtin_sky;
 use nbf::sphere::rotation::{axis_angle, to_r6};
-use nbf::vk::{Context, ContextOptions, RawDevice};
+use nbf::vk::Context;
 
-static MESSAGES: AtomicU32 = AtomicU32::new(0);
-
-unsafe extern "system" fn on_message(
-    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
-    _: vk::DebugUtilsMessageTypeFlagsEXT,
-    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
-    _: *mut c_void,
-) -> vk::Bool32 {
-    if severity.intersects(
-        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
-            | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
-    ) {
-        MESSAGES.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: the layer passes a valid callback data struct.
-        let msg = unsafe { (*data).message_as_c_str() }.map(|s| s.to_string_lossy().into_owned());
-        eprintln!("[engine validation] {msg:?}");
-    }
-    vk::FALSE
-}
-
-/// The engine's Vulkan objects.
-struct Engine {
-    entry: ash::Entry,
-    instance: ash::Instance,
-    debug: ash::ext::debug_utils::Instance,
-    messenger: vk::DebugUtilsMessengerEXT,
-    pd: vk::PhysicalDevice,
-    family: u32,
-    device: ash::Device,
-    queue: vk::Queue,
-    pool: vk::CommandPool,
-    fence: vk::Fence,
-}
-
-impl Engine {
-    /// The instance with the validation layer (synchronization validation
-    /// on), a device with a compute queue, a command pool and a fence.
-    unsafe fn create() -> Result<Engine, Box<dyn std::error::Error>> {
-        // SAFETY: plain object creation; destroyed in `destroy`.
-        unsafe {
-            let entry = ash::Entry::load()?;
-            let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
-            let layers = [c"VK_LAYER_KHRONOS_validation".as_ptr()];
-            let exts = [ash::ext::debug_utils::NAME.as_ptr()];
-            let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-            let mut vf = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
-            let instance = entry.create_instance(
-                &vk::InstanceCreateInfo::default()
-                    .application_info(&app)
-                    .enabled_layer_names(&layers)
-                    .enabled_extension_names(&exts)
-                    .push_next(&mut vf),
-                None,
-            )?;
-            let du = ash::ext::debug_utils::Instance::new(&entry, &instance);
-            let messenger = du.create_debug_utils_messenger(
-                &vk::DebugUtilsMessengerCreateInfoEXT::default()
-                    .message_severity(
-                        vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
-                            | vk::DebugUtilsMessageSeverityFlagsEXT::WARNING,
-                    )
-                    .message_type(
-                        vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
-                            | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION,
-                    )
-                    .pfn_user_callback(Some(on_message)),
-                None,
-            )?;
-            let pd = instance.enumerate_physical_devices()?[0];
-            let family = instance
-                .get_physical_device_queue_family_properties(pd)
-                .iter()
-                .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
-                .ok_or("no compute queue")? as u32;
-            let mut f11 =
-                vk::PhysicalDeviceVulkan11Features::default().storage_buffer16_bit_access(true);
-            let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(true);
-            let prio = [1.0];
-            let qci = [vk::DeviceQueueCreateInfo::default()
-                .queue_family_index(family)
-                .queue_priorities(&prio)];
-            let dexts = [ash::khr::push_descriptor::NAME.as_ptr()];
-            let device = instance.create_device(
-                pd,
-                &vk::DeviceCreateInfo::default()
-                    .queue_create_infos(&qci)
-                    .enabled_extension_names(&dexts)
-                    .push_next(&mut f11)
-                    .push_next(&mut f12),
-                None,
-            )?;
-            let queue = device.get_device_queue(family, 0);
-            let pool = device.create_command_pool(
-                &vk::CommandPoolCreateInfo::default()
-                    .queue_family_index(family)
-                    .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
-                None,
-            )?;
-            let fence = device.create_fence(&vk::FenceCreateInfo::default(), None)?;
-            Ok(Engine {
-                entry,
-                instance,
-                debug: du,
-                messenger,
-                pd,
-                family,
-                device,
-                queue,
-                pool,
-                fence,
-            })
-        }
-    }
-
-    /// nbf on the engine's device.
-    fn nbf_context(&self) -> Result<Context, Box<dyn std::error::Error>> {
-        Ok(Context::from_raw(
-            RawDevice {
-                entry: self.entry.clone(),
-                instance: self.instance.clone(),
-                physical_device: self.pd,
-                device: self.device.clone(),
-                queue_family: self.family,
-                queue: self.queue,
-                allocator: None,
-                storage_buffer_16bit: true,
-                shader_float16: true,
-                shader_int8: false,
-                push_descriptor: true,
-            },
-            &ContextOptions::default(),
-        )?)
-    }
-
-    /// Teardown, after every nbf object on the device is dropped.
-    unsafe fn destroy(self) {
-        // SAFETY: nothing uses these objects any more.
-        unsafe {
-            self.device.destroy_fence(self.fence, None);
-            self.device.destroy_command_pool(self.pool, None);
-            self.device.destroy_device(None);
-            self.debug
-                .destroy_debug_utils_messenger(self.messenger, None);
-            self.instance.destroy_instance(None);
-        }
-    }
-}
+#[path = "common/engine.rs"]
+mod engine;
+use engine::Engine;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // SAFETY: the engine's objects outlive every nbf object (dropped inside
     // `frames`), and are destroyed once.
-    let engine = unsafe { Engine::create()? };
+    let engine = unsafe { Engine::create(vk::QueueFlags::COMPUTE)? };
     let r = frames(&engine);
     unsafe { engine.destroy() };
     r?;
-    let n = MESSAGES.load(Ordering::SeqCst);
+    let n = engine::messages();
     if n > 0 {
         return Err(format!("{n} validation messages").into());
     }
@@ -330,14 +183,7 @@ unsafe fn engine_frame(
             ),
         );
         device.end_command_buffer(cmd)?;
-        let cmds = [cmd];
-        device.reset_fences(&[engine.fence])?;
-        device.queue_submit(
-            engine.queue,
-            &[vk::SubmitInfo::default().command_buffers(&cmds)],
-            engine.fence,
-        )?;
-        device.wait_for_fences(&[engine.fence], true, u64::MAX)?;
+        engine.submit_and_wait(cmd)?;
         Ok(recording.profile()?)
     }
 }

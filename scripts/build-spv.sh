@@ -43,3 +43,22 @@ for line in "${kernels[@]}"; do
       -o "$out/${name}_${v//-/_}.spv" "$root/glsl/$name.comp"
   done
 done
+# The engine shaders of examples/own_shader/, compiled against the public
+# include as an engine compiles its own: one line per module, the source,
+# the module's name after example_own_shader_, then its macros. The f32 and
+# binding6 modules are also what tests/own_shader.rs shows refused for
+# weights of another precision or other bindings.
+examples=(
+  "own_shader.comp comp_f16s -DNBF_F16S"
+  "own_shader.comp comp_f32 -DNBF_F32"
+  "own_shader.comp comp_f16s_binding6 -DNBF_F16S -DNBF_BINDING=6"
+  "own_shader.frag frag_f16s -DNBF_F16S"
+  "own_shader.frag frag_f32 -DNBF_F32"
+  "own_shader.vert vert"
+)
+for line in "${examples[@]}"; do
+  read -r src name defs <<<"$line"
+  # shellcheck disable=SC2086 # the macros are separate words
+  glslangValidator --quiet --target-env vulkan1.2 -I"$root/glsl/include" $defs \
+    -o "$out/example_own_shader_${name}.spv" "$root/examples/own_shader/$src"
+done

@@ -66,6 +66,16 @@ pub enum Error {
         /// The disagreement.
         why: String,
     },
+    /// An engine's shader that calls `nbf_shade.glsl` was compiled for
+    /// another interface than the one its weights were set up for
+    /// (bindings, specialization constants or precision).
+    #[error("shader {shader}: {why}")]
+    ShaderInterface {
+        /// The engine's name for the module.
+        shader: String,
+        /// The disagreement, naming the macro that decides it.
+        why: String,
+    },
     /// A kernel was called with arguments it cannot take.
     #[error("kernel {kernel}: {why}")]
     InvalidArgument {

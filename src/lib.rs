@@ -84,6 +84,7 @@ pub mod nn;
 pub mod precompute;
 pub mod render;
 pub mod scene;
+pub mod shade;
 pub mod sphere;
 pub mod vk;
 

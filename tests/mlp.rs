@@ -9,27 +9,6 @@ use nbf::kernels::{Precision, Rows};
 use nbf::nn::{MlpSpec, MlpWeights, NetSpec};
 use nbf::vk::{Context, ContextOptions, LimitsOverride};
 
-/// Tolerance per output, with S the reference chain run on |x|, |W|, |b|
-/// (`mlp_abs_scale`): each of L layers adds at most γ_{K+2} relative error
-/// on its own sums, and errors of earlier layers pass through later ones
-/// scaled by at most |W| (activations are 1-Lipschitz), so the total is
-/// bounded by Σ_l (K_l + 3)·u · S.
-/// The fp16 variants keep hidden activations in fp16 and the reference
-/// rounds them the same way, but a sum that differs by a few u may round to
-/// the neighbouring half: up to one fp16 ulp (2^-10 relative) per hidden
-/// layer, again passed on scaled by at most |W|: + (L-1)·2^-10·S. The output
-/// itself is rounded to fp16: + half an ulp of it.
-fn tolerance(spec: &MlpSpec, p: Precision, s: f64, want: f64) -> f64 {
-    let layers = spec.layers();
-    let ks: f64 = layers.iter().map(|l| l.k as f64 + 3.0).sum();
-    let mut t = ks * p.unit_roundoff() * s;
-    if p != Precision::F32 {
-        t += (layers.len() - 1) as f64 * 2f64.powi(-10) * s;
-        t += want.abs() * 2f64.powi(-11) + 2f64.powi(-25);
-    }
-    t
-}
-
 fn check_case(ctx: &Context, spec: &MlpSpec, p: Precision, n: usize, split: bool, seed: u64) {
     check_variant(ctx, spec, p, n, split, seed, None);
 }
@@ -119,7 +98,7 @@ fn compare(
     let want = reference::mlp(spec, weights, x, n, hidden_round);
     let scale = reference::mlp_abs_scale(spec, weights, x, n);
     for i in 0..n * spec.output {
-        let tol = tolerance(spec, p, scale[i] as f64, want[i] as f64);
+        let tol = common::mlp_tolerance(spec, p, scale[i] as f64, want[i] as f64);
         let err = (got[i] as f64 - want[i] as f64).abs();
         assert!(
             err <= tol,

@@ -635,6 +635,26 @@ impl FusedMlp {
         Ok(net)
     }
 
+    /// What the per-invocation kernel reads, in its layout: the packed
+    /// weights, the biases of layers 1.., and the layer-0 bias (the light
+    /// term with the split); `None` for the tiled kernels, whose layout
+    /// differs.
+    pub(crate) fn invocation_buffers(&self) -> Option<(&Buffer, &Buffer, &Rows)> {
+        self.tiled
+            .is_none()
+            .then_some((&self.weights, &self.biases, &self.c))
+    }
+
+    /// Widths the kernel sees: [per-row input, hidden..., output].
+    pub(crate) fn kernel_widths(&self) -> &[usize] {
+        &self.widths
+    }
+
+    /// The LeakyReLU slope the kernel applies.
+    pub(crate) fn slope(&self) -> f32 {
+        self.slope
+    }
+
     /// The kernel shape that runs this network.
     pub fn variant(&self) -> MlpVariant {
         self.variant

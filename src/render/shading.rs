@@ -433,15 +433,23 @@ impl NeuralShading {
                 "the light was uploaded but its encoding not recorded: record_light comes first",
             ));
         }
+        self.net.record_light(rec, self.light_row(rotated))?;
+        self.net.record(rec, &self.z_t, &self.rgb, Items::All)
+    }
+
+    /// The device row the shading net's light segment reads: the light's
+    /// latent (then its features, where the net has them), unrotated or,
+    /// with `rotated`, of the last rotation recorded. What an engine's own
+    /// shader takes its light term from ([`crate::shade::ShaderNet::record_light_term`]),
+    /// valid once [`NeuralShading::record_light`] is recorded before it.
+    pub fn light_row(&self, rotated: bool) -> &Rows {
         let rotated = rotated && self.last_r6.is_some();
-        let zl = match (&self.light_rows, rotated) {
+        match (&self.light_rows, rotated) {
             (Some([_, row]), true) => row,
             (Some([row, _]), false) => row,
             (None, true) => &self.z_rot,
             (None, false) => &self.z_light,
-        };
-        self.net.record_light(rec, zl)?;
-        self.net.record(rec, &self.z_t, &self.rgb, Items::All)
+        }
     }
 
     /// The RGB rows (device) the shading writes: one row of 3 per valid pixel,

@@ -223,6 +223,19 @@ impl<'a> Recorder<'a> {
         );
     }
 
+    /// Compute-write -> shader-read barrier towards `dst_stages` (an
+    /// engine's own compute or graphics stages that read what nbf wrote,
+    /// such as the light term of [`crate::shade::ShaderNet`]).
+    pub fn compute_to_shader_read_barrier(&mut self, dst_stages: vk::PipelineStageFlags) {
+        self.memory_barrier(
+            (
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::AccessFlags::SHADER_WRITE,
+            ),
+            (dst_stages, vk::AccessFlags::SHADER_READ),
+        );
+    }
+
     fn memory_barrier(
         &mut self,
         (src_stage, src_access): (vk::PipelineStageFlags, vk::AccessFlags),

@@ -81,3 +81,30 @@ impl Rng {
         (0..n).map(|_| self.sym() * scale).collect()
     }
 }
+
+/// Tolerance per output, with S the reference chain run on |x|, |W|, |b|
+/// (`mlp_abs_scale`): each of L layers adds at most γ_{K+2} relative error
+/// on its own sums, and errors of earlier layers pass through later ones
+/// scaled by at most |W| (activations are 1-Lipschitz), so the total is
+/// bounded by Σ_l (K_l + 3)·u · S.
+/// The fp16 variants keep hidden activations in fp16 and the reference
+/// rounds them the same way, but a sum that differs by a few u may round to
+/// the neighbouring half: up to one fp16 ulp (2^-10 relative) per hidden
+/// layer, again passed on scaled by at most |W|: + (L-1)·2^-10·S. The output
+/// itself is rounded to fp16: + half an ulp of it.
+pub fn mlp_tolerance(
+    spec: &nbf::nn::MlpSpec,
+    p: nbf::kernels::Precision,
+    s: f64,
+    want: f64,
+) -> f64 {
+    use nbf::kernels::Precision;
+    let layers = spec.layers();
+    let ks: f64 = layers.iter().map(|l| l.k as f64 + 3.0).sum();
+    let mut t = ks * p.unit_roundoff() * s;
+    if p != Precision::F32 {
+        t += (layers.len() - 1) as f64 * 2f64.powi(-10) * s;
+        t += want.abs() * 2f64.powi(-11) + 2f64.powi(-25);
+    }
+    t
+}
