@@ -329,11 +329,12 @@ fn recorded_frames_equal_the_standalone_ones() {
     }
     let r6 = |deg: f32| to_r6(&axis_angle([0.0, 0.0, 1.0], deg.to_radians()));
     // (light change, rotation, camera) per frame.
-    let frames: Vec<(
-        Option<&nbf::sphere::octahedral::SphericalMap>,
+    type FrameSpec<'a> = (
+        Option<&'a nbf::sphere::octahedral::SphericalMap>,
         Option<[f32; 6]>,
-        &str,
-    )> = vec![
+        &'a str,
+    );
+    let frames: Vec<FrameSpec<'_>> = vec![
         (Some(&sky), None, "eye=6:-5:4"),
         (None, None, "eye=5:6:4"),
         (None, Some(r6(40.0)), "eye=5:6:4"),

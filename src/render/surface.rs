@@ -239,10 +239,12 @@ impl SurfaceShading {
         camera: &Camera,
         r6: Option<[f32; 6]>,
     ) -> Result<SurfaceFrameTimes> {
-        let mut t = SurfaceFrameTimes::default();
         // The rotation (and a light uploaded without its encoding) first,
         // timed apart from the frame.
-        t.rotation = self.net.prepare_light(ctx, r6)?;
+        let mut t = SurfaceFrameTimes {
+            rotation: self.net.prepare_light(ctx, r6)?,
+            ..Default::default()
+        };
         let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
         let prof = ctx.run(|rec| self.record_frame(rec, camera, r6.is_some(), reshade))?;
         if self.mode == ShadeMode::Points {
