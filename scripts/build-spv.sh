@@ -50,9 +50,11 @@ done
 # weights of another precision or other bindings.
 examples=(
   "own_shader.comp comp_f16s -DNBF_F16S"
+  "own_shader.comp comp_f16a -DNBF_F16A"
   "own_shader.comp comp_f32 -DNBF_F32"
   "own_shader.comp comp_f16s_binding6 -DNBF_F16S -DNBF_BINDING=6"
   "own_shader.frag frag_f16s -DNBF_F16S"
+  "own_shader.frag frag_f16a -DNBF_F16A"
   "own_shader.frag frag_f32 -DNBF_F32"
   "own_shader.vert vert"
 )

@@ -120,7 +120,7 @@ fn reference_and_tolerance(
     (want, tol)
 }
 
-/// DPI and TPI with the shipped weights, fp16 storage and fp32, on random
+/// DPI and TPI with the shipped weights, in every precision, on random
 /// latents: the include through both shaders against the scalar reference
 /// and against nbf's own fused kernel on the same rows, each within the
 /// fused kernel's tolerance (its declared bound against the reference;
@@ -130,11 +130,17 @@ fn include_matches_the_fused_kernel_and_the_reference() {
     let ctx = common::ctx();
     let models = Models::shipped().unwrap();
     let (rows, n) = gbuffer_rows();
-    for p in [Precision::F16Storage, Precision::F32] {
-        for (spec, weights) in [
-            (&models.spec.dpi, &models.dpi),
-            (&models.spec.tpi, &models.tpi),
-        ] {
+    for p in Precision::ALL {
+        // fp16 arithmetic is emulated on lavapipe, several times slower:
+        // there the DPI net only.
+        let nets = match p {
+            Precision::F16Arith => vec![(&models.spec.dpi, &models.dpi)],
+            _ => vec![
+                (&models.spec.dpi, &models.dpi),
+                (&models.spec.tpi, &models.tpi),
+            ],
+        };
+        for (spec, weights) in nets {
             let w = weights.rounded(|v| p.round(v));
             let mut rng = Rng::new(41 + spec.input_width() as u64);
             let lw = spec.inputs[0];

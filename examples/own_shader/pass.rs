@@ -53,7 +53,12 @@ pub fn shaders(p: Precision) -> Shaders {
             vert,
             frag: spv!("example_own_shader_frag_f32.spv"),
         },
-        _ => Shaders {
+        Precision::F16Arith => Shaders {
+            comp: spv!("example_own_shader_comp_f16a.spv"),
+            vert,
+            frag: spv!("example_own_shader_frag_f16a.spv"),
+        },
+        Precision::F16Storage => Shaders {
             comp: spv!("example_own_shader_comp_f16s.spv"),
             vert,
             frag: spv!("example_own_shader_frag_f16s.spv"),
