@@ -166,4 +166,5 @@ fn thread_safety_is_what_the_docs_say() {
     send_sync::<NeuralShading>();
     send_sync::<nbf::render::surface::SurfaceShading>();
     send_sync::<nbf::render::baked::BakedScene>();
+    send_sync::<nbf::shade::ShaderNet>();
 }
