@@ -93,6 +93,11 @@ fn run(engine: &Engine) -> Result<(), Failure> {
                 .fold(0f32, f32::max)
         };
         let (dc, df) = (diff(&computed), diff(&fragment));
+        if let Some([c, fr]) = pass.times_ms()? {
+            println!(
+                "frame {f}: the engine's compute pass {c:.2} ms, its render pass {fr:.2} ms (device)"
+            );
+        }
         println!(
             "frame {f}{}: {} pixels shaded in the engine's compute and fragment shaders; largest relative difference to nbf's renderer {dc:.2e} (compute), {df:.2e} (fragment)",
             turn.map_or(String::new(), |d| format!(" (light turned {d}°)")),

@@ -102,6 +102,9 @@ pub struct LightingPass<'c> {
     render_pass: vk::RenderPass,
     framebuffer: vk::Framebuffer,
     graphics: vk::Pipeline,
+    /// Timestamps before and after the compute pass and the render pass
+    /// (`None` where the queue has no timestamps).
+    queries: Option<vk::QueryPool>,
 }
 
 impl<'c> LightingPass<'c> {
@@ -178,6 +181,17 @@ impl<'c> LightingPass<'c> {
                 &spec.info(),
                 (width, height),
             )?;
+            let queries = match ctx.caps().timestamps {
+                true => Some(
+                    device.create_query_pool(
+                        &vk::QueryPoolCreateInfo::default()
+                            .query_type(vk::QueryType::TIMESTAMP)
+                            .query_count(4),
+                        None,
+                    )?,
+                ),
+                false => None,
+            };
             Ok(LightingPass {
                 ctx,
                 width,
@@ -196,6 +210,7 @@ impl<'c> LightingPass<'c> {
                 render_pass,
                 framebuffer,
                 graphics,
+                queries,
             })
         }
     }
@@ -262,6 +277,14 @@ impl<'c> LightingPass<'c> {
                     vk::AccessFlags::SHADER_WRITE,
                 ),
             );
+            let stamp = |i: u32| {
+                if let Some(q) = self.queries {
+                    d.cmd_write_timestamp(cmd, vk::PipelineStageFlags::BOTTOM_OF_PIPE, q, i);
+                }
+            };
+            if let Some(q) = self.queries {
+                d.cmd_reset_query_pool(cmd, q, 0, 4);
+            }
             let push = bytemuck::bytes_of(frame);
             let push_stages = vk::ShaderStageFlags::COMPUTE | vk::ShaderStageFlags::FRAGMENT;
             // The compute pass: one invocation per pixel.
@@ -275,11 +298,14 @@ impl<'c> LightingPass<'c> {
                 &[],
             );
             d.cmd_push_constants(cmd, self.layout, push_stages, 0, push);
+            stamp(0);
             d.cmd_dispatch(cmd, w.div_ceil(8), h.div_ceil(8), 1);
+            stamp(1);
             // The full-screen pass: one fragment per pixel.
             let clear = [vk::ClearValue {
                 color: vk::ClearColorValue { float32: [0.0; 4] },
             }];
+            stamp(2);
             d.cmd_begin_render_pass(
                 cmd,
                 &vk::RenderPassBeginInfo::default()
@@ -307,6 +333,7 @@ impl<'c> LightingPass<'c> {
             d.cmd_push_constants(cmd, self.layout, push_stages, 0, push);
             d.cmd_draw(cmd, 3, 1, 0, 0);
             d.cmd_end_render_pass(cmd);
+            stamp(3);
             image_barrier(
                 d,
                 cmd,
@@ -367,6 +394,28 @@ impl<'c> LightingPass<'c> {
         Ok([read(&self.readback[0])?, read(&self.readback[1])?])
     }
 
+    /// Device ms of the last frame's compute pass and render pass (`None`
+    /// without timestamps), once its work completed.
+    pub fn times_ms(&self) -> Result<Option<[f64; 2]>, Failure> {
+        let Some(q) = self.queries else {
+            return Ok(None);
+        };
+        let mut t = [0u64; 4];
+        // SAFETY: the four queries were written by the completed frame.
+        unsafe {
+            self.ctx.device().get_query_pool_results(
+                q,
+                0,
+                &mut t,
+                vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT,
+            )?
+        };
+        let ms = |a: u64, b: u64| {
+            b.saturating_sub(a) as f64 * self.ctx.caps().timestamp_period_ns as f64 * 1e-6
+        };
+        Ok(Some([ms(t[0], t[1]), ms(t[2], t[3])]))
+    }
+
     /// The latent buffer (the engine's; nbf never reads it).
     pub fn latent_bytes(&self) -> u64 {
         self.latents.size()
@@ -380,6 +429,9 @@ impl Drop for LightingPass<'_> {
         // `record`); each object is destroyed once.
         unsafe {
             let _ = d.device_wait_idle();
+            if let Some(q) = self.queries {
+                d.destroy_query_pool(q, None);
+            }
             d.destroy_pipeline(self.graphics, None);
             d.destroy_framebuffer(self.framebuffer, None);
             d.destroy_render_pass(self.render_pass, None);
