@@ -85,12 +85,17 @@ fn own_kernel_ms(ctx: &Context, case: &Case<'_>, p: Precision, n: usize) -> f64 
 
 /// The engine's compute and render pass over a G-buffer of `n` pixels
 /// (64 wide, every pixel shaded): median device ms of each.
-fn include_ms(ctx: &Context, case: &Case<'_>, p: Precision, n: usize) -> [f64; 2] {
+fn include_ms(
+    ctx: &Context,
+    case: &Case<'_>,
+    p: Precision,
+    shaders: &pass::Shaders,
+    n: usize,
+) -> [f64; 2] {
     let size = (64u32, (n / 64) as u32);
     let rows: Vec<u32> = (0..n as u32).collect();
     let net = ShaderNet::new(ctx, case.spec, case.weights, p).expect("shader net");
-    let pass =
-        LightingPass::new(ctx, &net, &pass::shaders(p), size, &rows, &case.latents).expect("pass");
+    let pass = LightingPass::new(ctx, &net, shaders, size, &rows, &case.latents).expect("pass");
     let readers =
         ash::vk::PipelineStageFlags::COMPUTE_SHADER | ash::vk::PipelineStageFlags::FRAGMENT_SHADER;
     let frame = Frame {
@@ -142,15 +147,29 @@ fn main() {
         .map(|(_, c)| own_kernel_ms(&ctx, c, p, n))
         .collect();
     for ((app, case), own) in cases.iter().zip(own) {
-        let [comp, frag] = include_ms(&ctx, case, p, n);
         let ns = |ms: f64| ms * 1e6 / n as f64;
         println!(
-            "  {app:?}: nbf's kernel {own:8.2} ms ({:7.1} ns/pixel) | include, compute pass {comp:8.2} ms ({:7.1} ns/pixel, {:.2}x) | include, fragment pass {frag:8.2} ms ({:7.1} ns/pixel, {:.2}x)",
-            ns(own),
-            ns(comp),
-            comp / own,
-            ns(frag),
-            frag / own
+            "  {app:?}: nbf's kernel {own:8.2} ms ({:7.1} ns/pixel)",
+            ns(own)
         );
+        let mut variants = vec![pass::shaders(p)];
+        if variants[0].texel_weights {
+            variants.push(pass::storage_buffer_shaders(p));
+        }
+        for shaders in &variants {
+            let [comp, frag] = include_ms(&ctx, case, p, shaders, n);
+            println!(
+                "    include, weights as a {:14} compute pass {comp:8.2} ms ({:8.1} ns/pixel, {:5.2}x nbf's) | fragment pass {frag:8.2} ms ({:8.1} ns/pixel, {:5.2}x)",
+                if shaders.texel_weights {
+                    "texel buffer:"
+                } else {
+                    "storage buffer:"
+                },
+                ns(comp),
+                comp / own,
+                ns(frag),
+                frag / own
+            );
+        }
     }
 }

@@ -53,6 +53,8 @@ examples=(
   "own_shader.comp comp_f16a -DNBF_F16A"
   "own_shader.comp comp_f32 -DNBF_F32"
   "own_shader.comp comp_f16s_binding6 -DNBF_F16S -DNBF_BINDING=6"
+  "own_shader.comp comp_f16s_texel -DNBF_F16S -DNBF_WEIGHTS_TEXEL"
+  "own_shader.frag frag_f16s_texel -DNBF_F16S -DNBF_WEIGHTS_TEXEL"
   "own_shader.frag frag_f16s -DNBF_F16S"
   "own_shader.frag frag_f16a -DNBF_F16A"
   "own_shader.frag frag_f32 -DNBF_F32"

@@ -45,13 +45,13 @@ fn gbuffer_rows() -> (Vec<u32>, usize) {
 fn run_pass(
     ctx: &Context,
     net: &ShaderNet,
-    p: Precision,
+    shaders: &pass::Shaders,
     rows: &[u32],
     latents: &[f16],
     light_row: &Rows,
     scale: [f32; 3],
 ) -> [Vec<[f32; 4]>; 2] {
-    let pass = LightingPass::new(ctx, net, &pass::shaders(p), SIZE, rows, latents).unwrap();
+    let pass = LightingPass::new(ctx, net, shaders, SIZE, rows, latents).unwrap();
     let readers =
         ash::vk::PipelineStageFlags::COMPUTE_SHADER | ash::vk::PipelineStageFlags::FRAGMENT_SHADER;
     ctx.run(|rec| {
@@ -153,10 +153,19 @@ fn include_matches_the_fused_kernel_and_the_reference() {
                 .collect();
             let net = ShaderNet::new(&ctx, spec, &w, p).unwrap();
             let light_row = Rows::upload(&ctx, "light", &light, 1, lw, Precision::F32).unwrap();
-            let images = run_pass(&ctx, &net, p, &rows, &latents, &light_row, [1.0; 3]);
             let (want, tol) = reference_and_tolerance(spec, &w, &light, &latents, n, p);
-            let what = format!("{} {p:?}", spec.name);
-            check_images(&images, &rows, &want, &tol, &format!("{what} vs reference"));
+            // The weights as a texel buffer (fp16 storage) and as a storage buffer.
+            let mut variants = vec![pass::storage_buffer_shaders(p)];
+            if pass::shaders(p).texel_weights {
+                variants.push(pass::shaders(p));
+            }
+            let mut images = Vec::new();
+            for shaders in &variants {
+                let img = run_pass(&ctx, &net, shaders, &rows, &latents, &light_row, [1.0; 3]);
+                let what = format!("{} {p:?} texel {}", spec.name, shaders.texel_weights);
+                check_images(&img, &rows, &want, &tol, &format!("{what} vs reference"));
+                images.push((what, img));
+            }
             // nbf's own kernel on the same rows and light.
             let fused = FusedMlp::new(&ctx, spec, &w, p, true).unwrap();
             let lat32: Vec<f32> = latents.iter().map(|h| h.to_f32()).collect();
@@ -169,13 +178,15 @@ fn include_matches_the_fused_kernel_and_the_reference() {
             .unwrap();
             let kernel = y.read(&ctx).unwrap();
             let tol2: Vec<f64> = tol.iter().map(|t| 2.0 * t).collect();
-            check_images(
-                &images,
-                &rows,
-                &kernel,
-                &tol2,
-                &format!("{what} vs nbf's kernel"),
-            );
+            for (what, img) in &images {
+                check_images(
+                    img,
+                    &rows,
+                    &kernel,
+                    &tol2,
+                    &format!("{what} vs nbf's kernel"),
+                );
+            }
         }
     }
     common::assert_clean(&ctx);
@@ -220,7 +231,7 @@ fn scene_images_match_nbf_render() {
         let images = run_pass(
             &ctx,
             &net,
-            p,
+            &pass::shaders(p),
             &rows,
             &latents.data,
             shading.light_row(r6.is_some()),
@@ -271,8 +282,8 @@ fn mismatched_shaders_are_refused_at_pipeline_creation() {
         Ok(_) => panic!("a mismatched shader was accepted"),
         Err(e) => e.to_string(),
     };
-    let f16s = pass::shaders(Precision::F16Storage);
-    let f32s = pass::shaders(Precision::F32);
+    let f16s = pass::storage_buffer_shaders(Precision::F16Storage);
+    let f32s = pass::storage_buffer_shaders(Precision::F32);
     let e = err(pass::Shaders {
         comp: f32s.comp,
         ..f16s
@@ -298,6 +309,26 @@ fn mismatched_shaders_are_refused_at_pipeline_creation() {
         e.contains("binding 6") && e.contains("binding 2") && e.contains("NBF_BINDING"),
         "{e}"
     );
+    // A storage-buffer module where the interface says texel buffer, and
+    // the other way round.
+    let texel = pass::shaders(Precision::F16Storage);
+    assert!(texel.texel_weights);
+    let e = err(pass::Shaders {
+        comp: f16s.comp,
+        ..texel
+    });
+    assert!(
+        e.contains("storage buffer") && e.contains("NBF_WEIGHTS_TEXEL"),
+        "{e}"
+    );
+    let e = err(pass::Shaders {
+        frag: texel.frag,
+        ..f16s
+    });
+    assert!(
+        e.contains("own_shader.frag") && e.contains("NBF_WEIGHTS_TEXEL"),
+        "{e}"
+    );
     // The Rust side told another first constant id than the shader's.
     let other = ShaderInterface {
         first_constant_id: 0,
@@ -320,6 +351,8 @@ fn mismatched_shaders_are_refused_at_pipeline_creation() {
     net.check_module("own_shader.comp", f16s.comp, &pass::IFACE)
         .unwrap();
     net.check_module("own_shader.frag", f16s.frag, &pass::IFACE)
+        .unwrap();
+    net.check_module("own_shader.comp", texel.comp, &texel.iface())
         .unwrap();
     common::assert_clean(&ctx);
 }

@@ -17,11 +17,14 @@ use nbf::vk::{Buffer, Context};
 type Failure = Box<dyn std::error::Error>;
 
 /// Where the engine's shaders put nbf's resources (`gbuffer.glsl`): after
-/// its own bindings 0 and 1, and after its own specialization constants.
+/// its own bindings 0 and 1, and after its own specialization constants;
+/// the weights as a storage buffer (the texel modules say otherwise in
+/// [`Shaders::iface`]).
 pub const IFACE: ShaderInterface = ShaderInterface {
     set: 0,
     first_binding: 2,
     first_constant_id: 8,
+    texel_weights: false,
 };
 /// The engine's binding of the compute pass's output image.
 const SHADED_BINDING: u32 = 5;
@@ -36,6 +39,18 @@ pub struct Shaders {
     pub vert: &'static [u8],
     /// The fragment shader of the full-screen pass.
     pub frag: &'static [u8],
+    /// Whether they were compiled with `NBF_WEIGHTS_TEXEL`.
+    pub texel_weights: bool,
+}
+
+impl Shaders {
+    /// The interface these modules were compiled for.
+    pub fn iface(&self) -> ShaderInterface {
+        ShaderInterface {
+            texel_weights: self.texel_weights,
+            ..IFACE
+        }
+    }
 }
 
 macro_rules! spv {
@@ -44,24 +59,42 @@ macro_rules! spv {
     };
 }
 
-/// The shaders compiled with the precision macro for weights of `p`.
+/// The shaders compiled with the precision macro for weights of `p`, the
+/// weights as a texel buffer where the example ships such modules (fp16
+/// storage), else as a storage buffer.
 pub fn shaders(p: Precision) -> Shaders {
+    match p {
+        Precision::F16Storage => Shaders {
+            comp: spv!("example_own_shader_comp_f16s_texel.spv"),
+            vert: spv!("example_own_shader_vert.spv"),
+            frag: spv!("example_own_shader_frag_f16s_texel.spv"),
+            texel_weights: true,
+        },
+        _ => storage_buffer_shaders(p),
+    }
+}
+
+/// The shaders for weights of `p` bound as a storage buffer.
+pub fn storage_buffer_shaders(p: Precision) -> Shaders {
     let vert = spv!("example_own_shader_vert.spv");
     match p {
         Precision::F32 => Shaders {
             comp: spv!("example_own_shader_comp_f32.spv"),
             vert,
             frag: spv!("example_own_shader_frag_f32.spv"),
+            texel_weights: false,
         },
         Precision::F16Arith => Shaders {
             comp: spv!("example_own_shader_comp_f16a.spv"),
             vert,
             frag: spv!("example_own_shader_frag_f16a.spv"),
+            texel_weights: false,
         },
         Precision::F16Storage => Shaders {
             comp: spv!("example_own_shader_comp_f16s.spv"),
             vert,
             frag: spv!("example_own_shader_frag_f16s.spv"),
+            texel_weights: false,
         },
     }
 }
@@ -123,8 +156,9 @@ impl<'c> LightingPass<'c> {
         if rows.len() != (width * height) as usize {
             return Err("the G-buffer has the wrong number of pixels".into());
         }
-        net.check_module("own_shader.comp", shaders.comp, &IFACE)?;
-        net.check_module("own_shader.frag", shaders.frag, &IFACE)?;
+        let iface = shaders.iface();
+        net.check_module("own_shader.comp", shaders.comp, &iface)?;
+        net.check_module("own_shader.frag", shaders.frag, &iface)?;
         let mut halves = latents.to_vec();
         halves.resize(halves.len().next_multiple_of(2).max(2), f16::ZERO);
         let words: Vec<u32> = bytemuck::cast_slice::<f16, u32>(&halves).to_vec();
@@ -157,10 +191,10 @@ impl<'c> LightingPass<'c> {
         let device = ctx.device();
         // SAFETY: plain object creation on a live device; destroyed in `Drop`.
         unsafe {
-            let (set_layout, layout) = layouts(device)?;
+            let (set_layout, layout) = layouts(device, &iface)?;
             let (pool, set) = descriptor_set(device, set_layout)?;
-            write_set(device, set, net, [&gbuffer, &shaded], &latents);
-            let spec = net.specialization(&IFACE);
+            write_set(device, set, net, &iface, [&gbuffer, &shaded], &latents)?;
+            let spec = net.specialization(&iface);
             let compute = compute_pipeline(device, layout, shaders.comp, &spec.info())?;
             let render_pass = render_pass(device)?;
             let attachments = [colour.view];
@@ -577,6 +611,7 @@ unsafe fn image_barrier(
 /// nbf's three buffers) and the pipeline layout with the push constants.
 unsafe fn layouts(
     d: &ash::Device,
+    iface: &ShaderInterface,
 ) -> Result<(vk::DescriptorSetLayout, vk::PipelineLayout), Failure> {
     let stages = vk::ShaderStageFlags::COMPUTE | vk::ShaderStageFlags::FRAGMENT;
     let one = |binding, ty| {
@@ -591,7 +626,7 @@ unsafe fn layouts(
         one(1, vk::DescriptorType::STORAGE_BUFFER),
         one(SHADED_BINDING, vk::DescriptorType::STORAGE_IMAGE),
     ];
-    bindings.extend(ShaderNet::layout_bindings(&IFACE, stages));
+    bindings.extend(ShaderNet::layout_bindings(iface, stages));
     // SAFETY: valid create infos.
     unsafe {
         let set_layout = d.create_descriptor_set_layout(
@@ -627,6 +662,10 @@ unsafe fn descriptor_set(
             ty: vk::DescriptorType::STORAGE_BUFFER,
             descriptor_count: 4,
         },
+        vk::DescriptorPoolSize {
+            ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+            descriptor_count: 1,
+        },
     ];
     // SAFETY: valid create and allocate infos.
     unsafe {
@@ -651,9 +690,10 @@ unsafe fn write_set(
     d: &ash::Device,
     set: vk::DescriptorSet,
     net: &ShaderNet,
+    iface: &ShaderInterface,
     [gbuffer, shaded]: [&Image; 2],
     latents: &Buffer,
-) {
+) -> Result<(), Failure> {
     let img = |v| {
         [vk::DescriptorImageInfo {
             sampler: vk::Sampler::null(),
@@ -668,6 +708,10 @@ unsafe fn write_set(
         range: vk::WHOLE_SIZE,
     }];
     let nbf = net.buffer_infos();
+    let view = [net.weights_view().unwrap_or_default()];
+    if iface.texel_weights && view[0] == vk::BufferView::null() {
+        return Err("the weights have no texel view on this device".into());
+    }
     let write = |binding, ty| {
         vk::WriteDescriptorSet::default()
             .dst_set(set)
@@ -680,16 +724,17 @@ unsafe fn write_set(
         write(SHADED_BINDING, vk::DescriptorType::STORAGE_IMAGE).image_info(&s),
     ];
     for (i, info) in nbf.iter().enumerate() {
-        writes.push(
-            write(
-                IFACE.first_binding + i as u32,
-                vk::DescriptorType::STORAGE_BUFFER,
-            )
-            .buffer_info(std::slice::from_ref(info)),
-        );
+        let binding = iface.first_binding + i as u32;
+        writes.push(if i == 0 && iface.texel_weights {
+            write(binding, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&view)
+        } else {
+            write(binding, vk::DescriptorType::STORAGE_BUFFER)
+                .buffer_info(std::slice::from_ref(info))
+        });
     }
     // SAFETY: the set is not in use; every resource is live.
     unsafe { d.update_descriptor_sets(&writes, &[]) };
+    Ok(())
 }
 
 unsafe fn module(d: &ash::Device, spv: &[u8]) -> Result<vk::ShaderModule, Failure> {

@@ -15,6 +15,10 @@
 //                           NBF_BINDING + 2  nbf_c, the light term  readonly buffer of vec4 (fp32)
 //                         (storage buffers; the names are what ShaderNet::check_module
 //                         looks for, so keep the module's debug names)
+//   NBF_WEIGHTS_TEXEL     (optional) the weights as a uniform texel buffer
+//                         (utextureBuffer, R32G32B32A32_UINT view) rather than
+//                         a storage buffer: faster on CPU devices; the Rust
+//                         side's ShaderInterface::texel_weights says the same
 //   NBF_CONSTANT_ID       its first specialization constant id (default 0);
 //                         nbf takes twelve, NBF_CONSTANT_ID + 0 .. + 11:
 //                           +0 layers, +1..+6 widths (per-item input, hidden..., output),
@@ -56,6 +60,9 @@
 
 #extension GL_GOOGLE_include_directive : require
 #extension GL_EXT_control_flow_attributes : require
+#if defined(NBF_WEIGHTS_TEXEL)
+#extension GL_EXT_samplerless_texture_functions : require
+#endif
 
 #ifndef NBF_SET
 #define NBF_SET 0
@@ -89,7 +96,16 @@ layout(constant_id = NBF_CONSTANT_ID + 9) const uint NBF_HMAX = 16;
 layout(constant_id = NBF_CONSTANT_ID + 10) const float NBF_SLOPE = 0.01;
 layout(constant_id = NBF_CONSTANT_ID + 11) const uint NBF_STORAGE = NBF_STORAGE_BITS;
 
+#if defined(NBF_WEIGHTS_TEXEL)
+// The weights as a texel buffer (R32G32B32A32_UINT view, ShaderNet::weights_view):
+// on CPU devices (lavapipe) a texel fetch is one gather where a storage
+// buffer load is a loop over the lanes.
+layout(set = NBF_SET, binding = NBF_BINDING + 0) uniform utextureBuffer nbf_w;
+#define NBF_WLOAD(i) texelFetch(nbf_w, int(i))
+#else
 layout(set = NBF_SET, binding = NBF_BINDING + 0) readonly buffer NbfWeights { uvec4 v[]; } nbf_w;
+#define NBF_WLOAD(i) nbf_w.v[i]
+#endif
 layout(set = NBF_SET, binding = NBF_BINDING + 1) readonly buffer NbfBiases { uvec4 v[]; } nbf_b;
 layout(set = NBF_SET, binding = NBF_BINDING + 2) readonly buffer NbfLightTerm { vec4 v[]; } nbf_c;
 
@@ -134,7 +150,7 @@ void nbf_fma8(uint l, uint blk, uint kk, afp xv[8]) {
     const uint wi0 = nbf_woff(l) + (blk * nbf_k8(l) + kk) * NBF_WPK;
     [[unroll]] for (uint j = 0; j < 8; j++) {
         [[unroll]] for (uint cw = 0; cw < NBF_WPK; cw++) {
-            const uvec4 word = nbf_w.v[wi0 + j * NBF_WPK + cw];
+            const uvec4 word = NBF_WLOAD(wi0 + j * NBF_WPK + cw);
 #if SFP_PER_UVEC4 == 8
             nbf_acc[2 * cw] += xv[j] * sfp_lo(word);
             nbf_acc[2 * cw + 1] += xv[j] * sfp_hi(word);

@@ -63,7 +63,8 @@ const BLOCK_NAMES: [&str; 3] = ["nbf_w", "nbf_b", "nbf_c"];
 
 /// Where an engine's shader put the include's resources: the values of its
 /// macros `NBF_SET`, `NBF_BINDING` and `NBF_CONSTANT_ID` (all 0 when the
-/// shader leaves them undefined).
+/// shader leaves them undefined), and whether it defines
+/// `NBF_WEIGHTS_TEXEL`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ShaderInterface {
     /// `NBF_SET`: the descriptor set of the three bindings.
@@ -72,6 +73,9 @@ pub struct ShaderInterface {
     pub first_binding: u32,
     /// `NBF_CONSTANT_ID`: the first of the twelve specialization ids.
     pub first_constant_id: u32,
+    /// `NBF_WEIGHTS_TEXEL`: the weights bound as a uniform texel buffer
+    /// ([`ShaderNet::weights_view`]) rather than a storage buffer.
+    pub texel_weights: bool,
 }
 
 /// Specialization constants for an engine's pipeline: nbf's, to which the
@@ -132,6 +136,23 @@ impl Specialization {
 /// Threads: `Send + Sync`; every method takes `&self`.
 pub struct ShaderNet {
     net: FusedMlp,
+    /// An R32G32B32A32_UINT view of the weights (`None` where they exceed
+    /// maxTexelBufferElements).
+    view: Option<WeightsView>,
+}
+
+/// A buffer view destroyed with its owner.
+struct WeightsView {
+    device: ash::Device,
+    view: vk::BufferView,
+}
+
+impl Drop for WeightsView {
+    fn drop(&mut self) {
+        // SAFETY: the view is ours; engines wait for their work to finish
+        // before dropping the ShaderNet whose view their descriptors use.
+        unsafe { self.device.destroy_buffer_view(self.view, None) };
+    }
 }
 
 impl ShaderNet {
@@ -145,13 +166,30 @@ impl ShaderNet {
     ) -> Result<ShaderNet> {
         let net =
             FusedMlp::with_variant(ctx, spec, weights, precision, true, MlpVariant::Invocation)?;
-        if net.invocation_buffers().is_none() {
+        let Some((w, _, _)) = net.invocation_buffers() else {
             return Err(Error::arg(
                 spec.name,
                 "the per-invocation kernel layout was not available for this network",
             ));
-        }
-        Ok(ShaderNet { net })
+        };
+        let view = if w.size() <= ctx.limits().max_texel_buffer_elements * 16 {
+            let info = vk::BufferViewCreateInfo::default()
+                .buffer(w.raw())
+                .format(vk::Format::R32G32B32A32_UINT)
+                .offset(0)
+                .range(vk::WHOLE_SIZE);
+            // SAFETY: a live buffer made with texel-buffer usage, its size
+            // within the limit checked above.
+            let view = unsafe { ctx.device().create_buffer_view(&info, None) }
+                .map_err(Error::vk("vkCreateBufferView"))?;
+            Some(WeightsView {
+                device: ctx.device().clone(),
+                view,
+            })
+        } else {
+            None
+        };
+        Ok(ShaderNet { net, view })
     }
 
     /// The DPI or TPI network of `models`.
@@ -194,23 +232,36 @@ impl ShaderNet {
         Ok(())
     }
 
-    /// The include's three bindings (storage buffers) for the engine's
-    /// descriptor set layout, visible to `stages`.
+    /// The include's three bindings for the engine's descriptor set
+    /// layout, visible to `stages`: storage buffers, the first a uniform
+    /// texel buffer with `iface.texel_weights`.
     pub fn layout_bindings(
         iface: &ShaderInterface,
         stages: vk::ShaderStageFlags,
     ) -> [vk::DescriptorSetLayoutBinding<'static>; 3] {
         std::array::from_fn(|i| {
+            let ty = if i == 0 && iface.texel_weights {
+                vk::DescriptorType::UNIFORM_TEXEL_BUFFER
+            } else {
+                vk::DescriptorType::STORAGE_BUFFER
+            };
             vk::DescriptorSetLayoutBinding::default()
                 .binding(iface.first_binding + i as u32)
-                .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                .descriptor_type(ty)
                 .descriptor_count(1)
                 .stage_flags(stages)
         })
     }
 
-    /// The buffers for those bindings, in binding order: weights, biases,
-    /// light term.
+    /// The weights' texel view for a shader with `NBF_WEIGHTS_TEXEL`
+    /// (binding `NBF_BINDING` + 0); `None` where the weights exceed the
+    /// device's maxTexelBufferElements (bind them as a storage buffer).
+    pub fn weights_view(&self) -> Option<vk::BufferView> {
+        self.view.as_ref().map(|v| v.view)
+    }
+
+    /// The buffers for the bindings, in binding order: weights (for a
+    /// storage-buffer binding), biases, light term.
     pub fn buffer_infos(&self) -> [vk::DescriptorBufferInfo; 3] {
         let (w, b, c) = self.net.invocation_buffers().expect("checked in new");
         [w, b, &c.buffer].map(|buf| {
@@ -300,6 +351,28 @@ impl ShaderNet {
                 }
                 Some(_) => {}
             }
+        }
+        let texel =
+            f.storage_class_of(BLOCK_NAMES[0]) == Some(spirv::STORAGE_CLASS_UNIFORM_CONSTANT);
+        if texel != iface.texel_weights {
+            return Err(err(format!(
+                "binds the weights as a {}, the interface as a {}: NBF_WEIGHTS_TEXEL differs from ShaderInterface::texel_weights",
+                if texel {
+                    "texel buffer"
+                } else {
+                    "storage buffer"
+                },
+                if iface.texel_weights {
+                    "texel buffer"
+                } else {
+                    "storage buffer"
+                },
+            )));
+        }
+        if texel && self.view.is_none() {
+            return Err(err(
+                "binds the weights as a texel buffer, but they exceed the device's maxTexelBufferElements: compile it without NBF_WEIGHTS_TEXEL".into(),
+            ));
         }
         Ok(())
     }

@@ -13,7 +13,10 @@ const OP_NAME: u32 = 5;
 const OP_SPEC_CONSTANT_TRUE: u32 = 48;
 const OP_SPEC_CONSTANT_FALSE: u32 = 49;
 const OP_SPEC_CONSTANT: u32 = 50;
+const OP_VARIABLE: u32 = 59;
 const OP_DECORATE: u32 = 71;
+/// The storage class of texel buffers, images and samplers.
+pub(crate) const STORAGE_CLASS_UNIFORM_CONSTANT: u32 = 0;
 const DECORATION_SPEC_ID: u32 = 1;
 const DECORATION_BINDING: u32 = 33;
 const DECORATION_DESCRIPTOR_SET: u32 = 34;
@@ -30,6 +33,8 @@ pub(crate) struct ModuleFacts {
     spec_ids: HashMap<u32, u32>,
     /// Result id → first word of the default value (booleans as 0 or 1).
     spec_defaults: HashMap<u32, u32>,
+    /// Variable id → storage class.
+    storage_classes: HashMap<u32, u32>,
 }
 
 impl ModuleFacts {
@@ -77,6 +82,9 @@ impl ModuleFacts {
             (OP_SPEC_CONSTANT, [_ty, id, value, ..]) => {
                 self.spec_defaults.insert(*id, *value);
             }
+            (OP_VARIABLE, [_ty, id, class, ..]) => {
+                self.storage_classes.insert(*id, *class);
+            }
             (OP_SPEC_CONSTANT_TRUE, [_ty, id]) => {
                 self.spec_defaults.insert(*id, 1);
             }
@@ -90,13 +98,23 @@ impl ModuleFacts {
     /// The (set, binding) of the object named `name` (`None` where the
     /// module names nothing so); a missing decoration reads as `None`.
     pub(crate) fn binding_of(&self, name: &str) -> Option<(Option<u32>, Option<u32>)> {
-        let id = self
-            .names
+        let id = self.bound_variable(name)?;
+        Some((self.sets.get(&id).copied(), self.bindings.get(&id).copied()))
+    }
+
+    /// The storage class of the bound variable named `name`.
+    pub(crate) fn storage_class_of(&self, name: &str) -> Option<u32> {
+        self.storage_classes
+            .get(&self.bound_variable(name)?)
+            .copied()
+    }
+
+    fn bound_variable(&self, name: &str) -> Option<u32> {
+        self.names
             .iter()
             .filter(|(id, n)| n.as_str() == name && self.bindings.contains_key(id))
             .map(|(id, _)| *id)
-            .next()?;
-        Some((self.sets.get(&id).copied(), self.bindings.get(&id).copied()))
+            .next()
     }
 
     /// The default value of specialization constant `spec_id` (its first
@@ -149,6 +167,10 @@ mod tests {
             7,
             DECORATION_BINDING,
             3,
+            (4 << 16) | OP_VARIABLE,
+            5,
+            7,
+            12,
             (4 << 16) | OP_DECORATE,
             9,
             DECORATION_SPEC_ID,
@@ -161,6 +183,7 @@ mod tests {
         let f = ModuleFacts::scan(&spv).unwrap();
         assert_eq!(f.binding_of("nbf_w"), Some((Some(1), Some(3))));
         assert_eq!(f.binding_of("nbf_b"), None);
+        assert_eq!(f.storage_class_of("nbf_w"), Some(12));
         assert_eq!(f.spec_default(20), Some(16));
         assert!(f.has_spec(20) && !f.has_spec(21));
     }
