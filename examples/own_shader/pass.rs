@@ -169,25 +169,7 @@ impl<'c> LightingPass<'c> {
             ctx.create_buffer("engine.readback-compute", bytes)?,
             ctx.create_buffer("engine.readback-fragment", bytes)?,
         ];
-        let storage = vk::ImageUsageFlags::STORAGE;
-        let gbuffer = image(
-            ctx,
-            (width, height),
-            vk::Format::R32_UINT,
-            storage | vk::ImageUsageFlags::TRANSFER_DST,
-        )?;
-        let shaded = image(
-            ctx,
-            (width, height),
-            FORMAT,
-            storage | vk::ImageUsageFlags::TRANSFER_SRC,
-        )?;
-        let colour = image(
-            ctx,
-            (width, height),
-            FORMAT,
-            vk::ImageUsageFlags::COLOR_ATTACHMENT | vk::ImageUsageFlags::TRANSFER_SRC,
-        )?;
+        let [gbuffer, shaded, colour] = images(ctx, (width, height))?;
         let device = ctx.device();
         // SAFETY: plain object creation on a live device; destroyed in `Drop`.
         unsafe {
@@ -259,11 +241,27 @@ impl<'c> LightingPass<'c> {
     /// `cmd` is recording, on this pass's device, and no earlier work on
     /// these images is still running.
     pub unsafe fn record(&self, cmd: vk::CommandBuffer, frame: &Frame) {
+        let push = bytemuck::bytes_of(frame);
+        // SAFETY: the caller's contract; every object here is live.
+        unsafe {
+            self.record_gbuffer_upload(cmd);
+            if let Some(q) = self.queries {
+                self.ctx.device().cmd_reset_query_pool(cmd, q, 0, 4);
+            }
+            self.record_compute(cmd, push);
+            self.record_render_pass(cmd, push);
+            self.record_readback(cmd);
+        }
+    }
+
+    /// The G-buffer copied in and made readable by both passes; the compute
+    /// pass's image made writable.
+    unsafe fn record_gbuffer_upload(&self, cmd: vk::CommandBuffer) {
         let d = self.ctx.device();
         let stages =
             vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::FRAGMENT_SHADER;
         let (w, h) = (self.width, self.height);
-        // SAFETY: the caller's contract; every object here is live.
+        // SAFETY: `record`'s contract.
         unsafe {
             image_barrier(
                 d,
@@ -311,16 +309,30 @@ impl<'c> LightingPass<'c> {
                     vk::AccessFlags::SHADER_WRITE,
                 ),
             );
-            let stamp = |i: u32| {
-                if let Some(q) = self.queries {
-                    d.cmd_write_timestamp(cmd, vk::PipelineStageFlags::BOTTOM_OF_PIPE, q, i);
-                }
+        }
+    }
+
+    /// A timestamp into query `i` (where the queue has them).
+    unsafe fn stamp(&self, cmd: vk::CommandBuffer, i: u32) {
+        if let Some(q) = self.queries {
+            // SAFETY: `record`'s contract; the query was reset this frame.
+            unsafe {
+                self.ctx.device().cmd_write_timestamp(
+                    cmd,
+                    vk::PipelineStageFlags::BOTTOM_OF_PIPE,
+                    q,
+                    i,
+                )
             };
-            if let Some(q) = self.queries {
-                d.cmd_reset_query_pool(cmd, q, 0, 4);
-            }
-            let push = bytemuck::bytes_of(frame);
-            let push_stages = vk::ShaderStageFlags::COMPUTE | vk::ShaderStageFlags::FRAGMENT;
+        }
+    }
+
+    unsafe fn record_compute(&self, cmd: vk::CommandBuffer, push: &[u8]) {
+        let d = self.ctx.device();
+        let push_stages = vk::ShaderStageFlags::COMPUTE | vk::ShaderStageFlags::FRAGMENT;
+        let (w, h) = (self.width, self.height);
+        // SAFETY: `record`'s contract.
+        unsafe {
             // The compute pass: one invocation per pixel.
             d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.compute);
             d.cmd_bind_descriptor_sets(
@@ -332,14 +344,23 @@ impl<'c> LightingPass<'c> {
                 &[],
             );
             d.cmd_push_constants(cmd, self.layout, push_stages, 0, push);
-            stamp(0);
+            self.stamp(cmd, 0);
             d.cmd_dispatch(cmd, w.div_ceil(8), h.div_ceil(8), 1);
-            stamp(1);
+            self.stamp(cmd, 1);
+        }
+    }
+
+    unsafe fn record_render_pass(&self, cmd: vk::CommandBuffer, push: &[u8]) {
+        let d = self.ctx.device();
+        let push_stages = vk::ShaderStageFlags::COMPUTE | vk::ShaderStageFlags::FRAGMENT;
+        let (w, h) = (self.width, self.height);
+        // SAFETY: `record`'s contract.
+        unsafe {
             // The full-screen pass: one fragment per pixel.
             let clear = [vk::ClearValue {
                 color: vk::ClearColorValue { float32: [0.0; 4] },
             }];
-            stamp(2);
+            self.stamp(cmd, 2);
             d.cmd_begin_render_pass(
                 cmd,
                 &vk::RenderPassBeginInfo::default()
@@ -367,7 +388,16 @@ impl<'c> LightingPass<'c> {
             d.cmd_push_constants(cmd, self.layout, push_stages, 0, push);
             d.cmd_draw(cmd, 3, 1, 0, 0);
             d.cmd_end_render_pass(cmd);
-            stamp(3);
+            self.stamp(cmd, 3);
+        }
+    }
+
+    /// Both images copied to the host-readable buffers.
+    unsafe fn record_readback(&self, cmd: vk::CommandBuffer) {
+        let d = self.ctx.device();
+        let (w, h) = (self.width, self.height);
+        // SAFETY: `record`'s contract.
+        unsafe {
             image_barrier(
                 d,
                 cmd,
@@ -487,6 +517,32 @@ impl Drop for LightingPass<'_> {
             }
         }
     }
+}
+
+/// The G-buffer (r32ui, filled by a copy), the compute pass's output
+/// (a storage image) and the render pass's colour attachment.
+fn images(ctx: &Context, size: (u32, u32)) -> Result<[Image; 3], Failure> {
+    let storage = vk::ImageUsageFlags::STORAGE;
+    Ok([
+        image(
+            ctx,
+            size,
+            vk::Format::R32_UINT,
+            storage | vk::ImageUsageFlags::TRANSFER_DST,
+        )?,
+        image(
+            ctx,
+            size,
+            FORMAT,
+            storage | vk::ImageUsageFlags::TRANSFER_SRC,
+        )?,
+        image(
+            ctx,
+            size,
+            FORMAT,
+            vk::ImageUsageFlags::COLOR_ATTACHMENT | vk::ImageUsageFlags::TRANSFER_SRC,
+        )?,
+    ])
 }
 
 /// A 2D image of `format` with its memory (device-local) and view.
