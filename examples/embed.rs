@@ -34,17 +34,7 @@ mod engine;
 use engine::Engine;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    // SAFETY: the engine's objects outlive every nbf object (dropped inside
-    // `frames`), and are destroyed once.
-    let engine = unsafe { Engine::create(vk::QueueFlags::COMPUTE)? };
-    let r = frames(&engine);
-    unsafe { engine.destroy() };
-    r?;
-    let n = engine::messages();
-    if n > 0 {
-        return Err(format!("{n} validation messages").into());
-    }
-    Ok(())
+    engine::run_with(vk::QueueFlags::COMPUTE, frames)
 }
 
 /// Opens the scene twice (the engine's, and one nbf renders standalone to

@@ -32,17 +32,7 @@ type Failure = Box<dyn std::error::Error>;
 const SIZE: (u32, u32) = (48, 48);
 
 fn main() -> Result<(), Failure> {
-    // SAFETY: the engine's objects outlive every nbf object (dropped inside
-    // `run`), and are destroyed once.
-    let engine = unsafe { Engine::create(vk::QueueFlags::COMPUTE | vk::QueueFlags::GRAPHICS)? };
-    let r = run(&engine);
-    unsafe { engine.destroy() };
-    r?;
-    let n = engine::messages();
-    if n > 0 {
-        return Err(format!("{n} validation messages").into());
-    }
-    Ok(())
+    engine::run_with(vk::QueueFlags::COMPUTE | vk::QueueFlags::GRAPHICS, run)
 }
 
 fn run(engine: &Engine) -> Result<(), Failure> {

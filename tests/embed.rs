@@ -3,6 +3,7 @@
 mod common;
 
 #[path = "../examples/common/engine.rs"]
+#[allow(dead_code)]
 mod engine;
 
 use ash::vk;

@@ -186,3 +186,23 @@ impl Engine {
 pub fn messages() -> u32 {
     MESSAGES.load(Ordering::SeqCst)
 }
+
+/// An example's whole life: the engine with a queue of `queue_flags`,
+/// `work` on it (every nbf object made inside it is dropped when it
+/// returns), the engine's teardown, and an error for any validation
+/// message.
+pub fn run_with(
+    queue_flags: vk::QueueFlags,
+    work: impl FnOnce(&Engine) -> Result<(), Box<dyn std::error::Error>>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    // SAFETY: the engine's objects outlive every nbf object (dropped inside
+    // `work`), and are destroyed once.
+    let engine = unsafe { Engine::create(queue_flags)? };
+    let r = work(&engine);
+    unsafe { engine.destroy() };
+    r?;
+    match messages() {
+        0 => Ok(()),
+        n => Err(format!("{n} validation messages").into()),
+    }
+}
