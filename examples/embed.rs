@@ -60,15 +60,8 @@ fn frames(engine: &Engine) -> Result<(), Box<dyn std::error::Error>> {
         *t = [t[0] * 1.4, t[1] * 0.8, t[2] * 0.5];
     }
     let framing = scene.camera();
-    // SAFETY: a command buffer of the engine's pool, freed below.
-    let cmd = unsafe {
-        engine.device.allocate_command_buffers(
-            &vk::CommandBufferAllocateInfo::default()
-                .command_pool(engine.pool)
-                .level(vk::CommandBufferLevel::PRIMARY)
-                .command_buffer_count(1),
-        )?[0]
-    };
+    // A command buffer of the engine's pool, freed below.
+    let cmd = engine.command_buffer()?;
     let count = 6;
     let mut tiles = Vec::new();
     for f in 0..count {

@@ -59,15 +59,8 @@ fn run(engine: &Engine) -> Result<(), Failure> {
     }
     let pass = LightingPass::new(&ctx, &net, &pass::shaders(p), SIZE, &rows, &latents.data)?;
     shading.upload_light(&ctx, &builtin_sky(models.spec.encoder.map_size))?;
-    // SAFETY: a command buffer of the engine's pool, freed below.
-    let cmd = unsafe {
-        engine.device.allocate_command_buffers(
-            &vk::CommandBufferAllocateInfo::default()
-                .command_pool(engine.pool)
-                .level(vk::CommandBufferLevel::PRIMARY)
-                .command_buffer_count(1),
-        )?[0]
-    };
+    // A command buffer of the engine's pool, freed below.
+    let cmd = engine.command_buffer()?;
     let mut tiles = Vec::new();
     for (f, turn) in [None, Some(40.0f32)].into_iter().enumerate() {
         let r6 = turn.map(|deg| to_r6(&axis_angle([0.0, 0.0, 1.0], deg.to_radians())));

@@ -44,14 +44,7 @@ fn record_into_the_engines_command_buffer() {
             let yr = Rows::new(&ctx, "y", 300, 24, p).unwrap();
 
             // The engine's own frame: its own command buffer, work and barriers.
-            let cmd = device
-                .allocate_command_buffers(
-                    &vk::CommandBufferAllocateInfo::default()
-                        .command_pool(engine.pool)
-                        .level(vk::CommandBufferLevel::PRIMARY)
-                        .command_buffer_count(1),
-                )
-                .unwrap()[0];
+            let cmd = engine.command_buffer().unwrap();
             device
                 .begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
                 .unwrap();

@@ -162,6 +162,20 @@ impl Engine {
         }
     }
 
+    /// A primary command buffer of the engine's pool (the caller frees it).
+    pub fn command_buffer(&self) -> Result<vk::CommandBuffer, vk::Result> {
+        // SAFETY: a live device and pool.
+        let cmds = unsafe {
+            self.device.allocate_command_buffers(
+                &vk::CommandBufferAllocateInfo::default()
+                    .command_pool(self.pool)
+                    .level(vk::CommandBufferLevel::PRIMARY)
+                    .command_buffer_count(1),
+            )?
+        };
+        Ok(cmds[0])
+    }
+
     /// Submits `cmd` (ended) and waits for it.
     ///
     /// # Safety

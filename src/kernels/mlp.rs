@@ -580,6 +580,23 @@ impl FusedMlp {
         split_first_layer: bool,
         variant: MlpVariant,
     ) -> Result<FusedMlp> {
+        let net = Self::upload(ctx, spec, weights, precision, split_first_layer, variant)?;
+        // The large-batch pipeline now, so that interface errors surface here.
+        net.pipeline(ctx, usize::MAX, false)?;
+        Ok(net)
+    }
+
+    /// [`FusedMlp::with_variant`] without building the per-row kernel's
+    /// pipeline: for users of the weights and the light term alone (an
+    /// engine's own shader, [`crate::shade::ShaderNet`]).
+    pub(crate) fn upload(
+        ctx: &Context,
+        spec: &MlpSpec,
+        weights: &MlpWeights,
+        precision: Precision,
+        split_first_layer: bool,
+        variant: MlpVariant,
+    ) -> Result<FusedMlp> {
         weights.check(spec)?;
         if let Some(why) = variant.unsupported_reason(ctx.caps()) {
             return Err(Error::Unsupported {
@@ -630,8 +647,6 @@ impl FusedMlp {
             variant,
             tiled,
         };
-        // The large-batch pipeline now, so that interface errors surface here.
-        net.pipeline(ctx, usize::MAX, false)?;
         Ok(net)
     }
 

@@ -164,8 +164,9 @@ impl ShaderNet {
         weights: &MlpWeights,
         precision: Precision,
     ) -> Result<ShaderNet> {
-        let net =
-            FusedMlp::with_variant(ctx, spec, weights, precision, true, MlpVariant::Invocation)?;
+        // The per-invocation kernel's weights and light term; its per-row
+        // pipeline is the engine's shader's job, so none is built.
+        let net = FusedMlp::upload(ctx, spec, weights, precision, true, MlpVariant::Invocation)?;
         let Some((w, _, _)) = net.invocation_buffers() else {
             return Err(Error::arg(
                 spec.name,
