@@ -31,18 +31,19 @@ pub struct BakeArgs {
     /// 1/64 of the scene's bounding-box diagonal).
     #[arg(long)]
     pub max_edge: Option<f32>,
-    /// Wall-clock budget in minutes beyond the latent precompute (targets and training);
-    /// default 2.8 for DPI, 4.8 for TPI.
-    #[arg(long)]
-    pub minutes: Option<f64>,
-    /// Stop after this many training steps even within the budget.
+    /// Training steps, the bake's budget (default 6000 for DPI, 4000 for TPI): the same
+    /// steps, and so the same baked weights, on any machine.
     #[arg(long)]
     pub steps: Option<usize>,
+    /// A wall-clock cap in minutes on the targets and the training: the bake stops at
+    /// whichever of --steps and the cap comes first (a capped bake depends on the
+    /// machine's speed).
+    #[arg(long)]
+    pub minutes: Option<f64>,
     /// Share of the valid pixels (or surface points) trained on (the rest are held out).
     #[arg(long, default_value_t = 0.3)]
     pub fraction: f64,
-    /// The most pixels (or points) trained on (default: all of --fraction for a view,
-    /// 4096 with --surface: the targets' tracing, inside the budget, grows with them).
+    /// The most pixels (or points) trained on (default: all of --fraction).
     #[arg(long)]
     pub max_train: Option<usize>,
     /// Share of the training pixels chosen to cover the pixels' latent space
@@ -59,6 +60,13 @@ pub struct BakeArgs {
     /// edges of the tessellated mesh).
     #[arg(long, default_value_t = 3)]
     pub smooth_radius: usize,
+    /// With --surface: positions inside the triangles (whose corners all train) where
+    /// the colour a frame interpolates is charged against the truth (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub interior: usize,
+    /// With --surface: the weight of that interpolated term.
+    #[arg(long, default_value_t = 1.0)]
+    pub interior_weight: f64,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
     /// targets for the training pixels and these only).
     #[arg(long, default_value_t = 2048)]
@@ -127,7 +135,7 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
         format!("{w}x{h}")
     };
     println!(
-        "nbf bake: {} under {} at {on}, {} head, {} of the {}{} x {} training angles per light ({} held out), budget {:.1} min{}; into {}",
+        "nbf bake: {} under {} at {on}, {} head, {} of the {}{} x {} training angles per light ({} held out), {} steps{}; into {}",
         scene.name,
         a.envs.join(", "),
         app.name().to_uppercase(),
@@ -137,8 +145,9 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
             .map_or(String::new(), |m| format!(" (at most {m})")),
         a.rotations,
         a.held_out_rotations,
-        o.budget_s / 60.0,
-        a.steps.map_or(String::new(), |s| format!(" or {s} steps")),
+        o.steps,
+        o.budget_s
+            .map_or(String::new(), |b| format!(" or {:.1} min", b / 60.0)),
         a.out.display()
     );
     let mut bar = BakeBar::new(a.common.quiet, &a.out)?;
@@ -147,20 +156,9 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     let r = report?;
     warn_precompute(&r.precompute);
     if let Some(s) = &r.surface {
-        warn_precompute(&s.precompute);
         println!(
-            "  surface: {} points, {} triangles (edges up to {:.4}); their latents through the baked encoder {}",
-            s.points,
-            s.triangles,
-            s.max_edge,
-            if s.precompute.from_cache {
-                "from the cache".to_string()
-            } else {
-                format!(
-                    "traced and encoded in {:.1} s",
-                    s.precompute.trace_and_encode.as_secs_f64()
-                )
-            }
+            "  surface: {} points, {} triangles (edges up to {:.4}); every point's maps traced once ({:.1} s) for the targets and the latents through the baked encoder",
+            s.points, s.triangles, s.max_edge, r.targets_s
         );
     }
     println!(
@@ -190,12 +188,6 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     check_validation(&ctx)
 }
 
-/// The most surface points a surface bake trains on by default: with the
-/// held-out sample, the targets of about 6,000 points are traced inside the
-/// budget (the built-in teapot's 30 % is 2,417 points; the bunny scene's
-/// would be 11,721).
-const SURFACE_MAX_TRAIN: usize = 4096;
-
 /// The bake's options from the command line (`p`: the render's precision).
 fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<BakeOptions> {
     let Res { w, h } = a.res;
@@ -212,7 +204,7 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
         o.samples = nbf_train::bake::BakeSamples::Surface {
             max_edge: a.max_edge,
         };
-        o.max_train = Some(a.max_train.unwrap_or(SURFACE_MAX_TRAIN));
+        o.max_train = a.max_train;
     } else if a.max_edge.is_some() {
         anyhow::bail!("--max-edge is the surface tessellation's: give it with --surface");
     } else {
@@ -225,14 +217,24 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
         if !(m > 0.0 && m.is_finite()) {
             anyhow::bail!("--minutes {m}: a positive number of minutes");
         }
-        o.budget_s = m * 60.0;
+        o.budget_s = Some(m * 60.0);
     }
-    o.max_steps = a.steps;
+    if let Some(steps) = a.steps {
+        o.steps = steps;
+    }
     o.train_fraction = a.fraction;
     o.cover = a.cover;
     o.smooth = a.smooth;
     o.smooth_radius = a.smooth_radius;
     o.held_out_sample = a.held_out_pixels;
+    o.interior = a.interior;
+    if !(a.interior_weight >= 0.0 && a.interior_weight.is_finite()) {
+        anyhow::bail!(
+            "--interior-weight {}: a finite weight of at least 0",
+            a.interior_weight
+        );
+    }
+    o.interior_weight = a.interior_weight;
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
     o.batch = a.batch.max(1);
@@ -254,6 +256,8 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
 struct BakeBar {
     bar: indicatif::ProgressBar,
     target_style: indicatif::ProgressStyle,
+    points_style: indicatif::ProgressStyle,
+    interior_style: indicatif::ProgressStyle,
     train_style: indicatif::ProgressStyle,
     stage: u8,
     last_val: f32,
@@ -275,6 +279,12 @@ impl BakeBar {
         Ok(BakeBar {
             bar,
             target_style: style("{spinner} targets [{bar:30}] {pos}/{len} samples ETA {eta}")?,
+            points_style: style(
+                "{spinner} surface points' maps [{bar:30}] {pos}/{len} points ETA {eta}",
+            )?,
+            interior_style: style(
+                "{spinner} inside the triangles [{bar:30}] {pos}/{len} samples ETA {eta}",
+            )?,
             train_style: style("{spinner} bake [{bar:30}] {msg} ETA {eta}")?,
             stage: 0,
             last_val: f32::NAN,
@@ -288,12 +298,6 @@ impl BakeBar {
         let bar = &self.bar;
         match pr {
             Progress::Latents { done, all, rays } => {
-                // A surface bake ends with its points' latents through the
-                // baked encoder: the training bar gives way to a new one.
-                if self.stage == 2 {
-                    self.stage = 3;
-                    bar.finish_and_clear();
-                }
                 let quiet = self.quiet;
                 self.latents
                     .get_or_insert_with(|| crate::progress::PrecomputeBar::new(quiet))
@@ -315,9 +319,23 @@ impl BakeBar {
                     self.out.display()
                 ));
             }
+            Progress::Points { done, all } | Progress::Interior { done, all } => {
+                self.latents = None;
+                let (stage, style) = match pr {
+                    Progress::Points { .. } => (4, &self.points_style),
+                    _ => (5, &self.interior_style),
+                };
+                if self.stage != stage {
+                    self.stage = stage;
+                    bar.set_style(style.clone());
+                    bar.set_length(*all as u64);
+                    bar.reset_eta();
+                }
+                bar.set_position(*done as u64);
+            }
             Progress::Step {
                 step,
-                max_steps,
+                steps,
                 spent_s,
                 budget_s,
                 loss,
@@ -330,16 +348,16 @@ impl BakeBar {
                     bar.reset_eta();
                     bar.set_length(1000);
                 }
-                // Progress is whichever of the budget and the step limit binds first.
-                let f = (spent_s / budget_s)
-                    .max(max_steps.map_or(0.0, |m| *step as f64 / m.max(1) as f64))
+                // Progress is whichever of the steps and the cap binds first.
+                let f = (*step as f64 / (*steps).max(1) as f64)
+                    .max(budget_s.map_or(0.0, |b| spent_s / b))
                     .min(1.0);
                 bar.set_position((f * 1000.0) as u64);
                 if val.is_finite() {
                     self.last_val = *val;
                 }
                 bar.set_message(format!(
-                    "step {step}, loss {loss:.4}, held-out {:.4}, {spent_s:.0}/{budget_s:.0} s",
+                    "step {step}/{steps}, loss {loss:.4}, held-out {:.4}, {spent_s:.0} s",
                     self.last_val
                 ));
             }

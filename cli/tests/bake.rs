@@ -35,8 +35,7 @@ fn tiny(out: &Path, steps: usize) -> BakeOptions {
     o.smooth = 0.0;
     o.batch = 256;
     o.lr = 1e-3;
-    o.max_steps = Some(steps);
-    o.budget_s = 600.0;
+    o.steps = steps;
     o.precision = Precision::F32;
     o
 }
@@ -459,7 +458,7 @@ fn killed_bake_leaves_no_weights_and_resumes() {
     ];
     let mut child = Command::new(env!("CARGO_BIN_EXE_nbf"))
         .args(args)
-        .args(["--minutes", "10"])
+        .args(["--steps", "1000000"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()

@@ -12,15 +12,16 @@ use std::path::Path;
 use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::Models;
+use nbf::nn::models::PIXEL_ENCODER_FILE;
 use nbf::precompute::App;
 use nbf::precompute::surface::precompute_surface;
 use nbf::precompute::surface_file::{SURFACE_FILE, read_surface_file, write_surface_file};
-use nbf::render::baked::{baked_for, load_baked_surface};
+use nbf::render::baked::{MANIFEST, STATE, baked_for, load_baked_surface};
 use nbf::render::surface::{ShadeMode, SurfaceShading};
 use nbf::scene::Scene;
 use nbf::scene::surface::SurfacePoints;
 use nbf::sphere::builtin_sky;
-use nbf_train::bake::{BakeLight, BakeOptions, BakeSamples, bake};
+use nbf_train::bake::{BakeLight, BakeOptions, BakeSamples, Progress, bake};
 use run::{failed, nbf, ok};
 
 const EDGE: f32 = 1.0;
@@ -40,8 +41,7 @@ fn tiny(out: &Path, steps: usize) -> BakeOptions {
     o.held_out_rotations = 2;
     o.batch = 256;
     o.lr = 1e-3;
-    o.max_steps = Some(steps);
-    o.budget_s = 600.0;
+    o.steps = steps;
     o.precision = Precision::F16Storage;
     o
 }
@@ -87,8 +87,14 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
         a.held_out_rotations.rel * 10.0 < b.held_out_rotations.rel,
         "{b:?} -> {a:?}"
     );
-    // The folder's latents are the baked encoder's of every point, by the
-    // surface precompute's kernels: equal, value for value.
+    // The folder's latents are the baked encoder's of every point: the
+    // bake's fp32 chain on the CPU, rounded to fp16, against the surface
+    // precompute's kernels in fp32 on the device rounded the same way. The
+    // two chains sum the same products in other orders through four layers
+    // of 1,024-term sums, which moves a latent by up to ~1e-4 of the
+    // latents' largest magnitude (measured 1.1e-4 on this bake); rounding
+    // to fp16 then adds at most one step (2^-10 relative). Allowed: one
+    // step plus 4e-4 of that magnitude.
     let baked = Models::load(&out).unwrap();
     assert_ne!(baked.pixel_encoder().layers, models.pixel_encoder().layers);
     let file = read_surface_file(&out.join(SURFACE_FILE)).unwrap();
@@ -98,7 +104,7 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
         &ctx,
         &baked.spec.encoder,
         baked.pixel_encoder(),
-        Precision::F16Storage,
+        Precision::F32,
     )
     .unwrap();
     let (fresh, _) =
@@ -106,7 +112,26 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
             Ok(())
         })
         .unwrap();
-    assert_eq!(file.latents, fresh);
+    assert_eq!(
+        (file.latents.index.len(), file.latents.latent),
+        (fresh.index.len(), fresh.latent)
+    );
+    let scale = fresh
+        .data
+        .iter()
+        .map(|b| b.to_f32().abs())
+        .fold(0f32, f32::max);
+    let worst = file
+        .latents
+        .data
+        .iter()
+        .zip(&fresh.data)
+        .map(|(a, b)| {
+            let (a, b) = (a.to_f32(), b.to_f32());
+            (a - b).abs() / (b.abs() * 2f32.powi(-10) + 4e-4 * scale)
+        })
+        .fold(0f32, f32::max);
+    assert!(worst <= 1.0, "{worst} times the allowed difference");
     assert!(baked_for(&out).unwrap().expect("a manifest").surface);
 
     // `nbf render --weights` at a camera of its own: the frame the library
@@ -285,4 +310,67 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     let e = failed(&nbf(&args));
     assert!(e.contains("--max-train 0"), "{e}");
     assert!(!out.exists());
+}
+
+/// Stopped at step 50 through its cancel flag, a surface bake keeps its
+/// state and writes no weights; the rerun resumes at step 51 and ends with
+/// the files an uninterrupted bake of the same arguments writes, byte for
+/// byte (the budget is a count of steps and the schedule follows it, the
+/// checkpoint holds the parameters, the Adam moments and the RNG).
+#[test]
+fn an_interrupted_surface_bake_resumes_to_the_uninterrupted_weights() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let ctx = common::ctx();
+    let models = Models::shipped().unwrap();
+    let n = models.spec.encoder.map_size;
+    let lights = [BakeLight {
+        name: "builtin:sky".into(),
+        map: builtin_sky(n),
+    }];
+    let scene = Scene::open("builtin:box").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    let r = bake(&ctx, &scene, &models, &lights, &tiny(&whole, 120), |_| {}).unwrap();
+    assert!(!r.resumed);
+    let parts = dir.path().join("parts");
+    let cancel = Arc::new(AtomicBool::new(false));
+    let mut o = tiny(&parts, 120);
+    o.cancel = Some(cancel.clone());
+    let stop = |p: &Progress| {
+        if let Progress::Step { step: 50, .. } = p {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    };
+    let e = bake(&ctx, &scene, &models, &lights, &o, stop)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("interrupted at step 50") && e.contains(STATE),
+        "{e}"
+    );
+    for f in [MANIFEST, "dpi.safetensors", SURFACE_FILE] {
+        assert!(
+            !parts.join(f).exists(),
+            "{f} written by an interrupted bake"
+        );
+    }
+    cancel.store(false, Ordering::Relaxed);
+    let mut steps = Vec::new();
+    let r = bake(&ctx, &scene, &models, &lights, &o, |p| {
+        if let Progress::Step { step, .. } = p {
+            steps.push(*step);
+        }
+    })
+    .unwrap();
+    common::assert_clean(&ctx);
+    assert!(r.resumed);
+    assert_eq!((steps.first(), r.steps), (Some(&51), 120));
+    for f in ["dpi.safetensors", PIXEL_ENCODER_FILE, SURFACE_FILE] {
+        let (a, b) = (whole.join(f), parts.join(f));
+        assert!(
+            std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
+            "{f}: the resumed bake's differs from the uninterrupted one's"
+        );
+    }
 }

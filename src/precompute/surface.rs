@@ -81,6 +81,63 @@ pub fn point_records(surface: &SurfacePoints, bvh: &SceneBvh) -> Vec<PixelRecord
         .collect()
 }
 
+/// A position inside one triangle of a surface's tessellated mesh: the
+/// triangle's index and the barycentric weights of its three corners (in
+/// the triangle's vertex order, summing to 1), the weights a frame
+/// interpolates the corners' colours by.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InteriorSample {
+    /// The triangle (an index into the mesh's triangles).
+    pub triangle: u32,
+    /// Its corners' weights.
+    pub weights: [f32; 3],
+}
+
+/// The shading record at each of `samples`, as [`point_records`] makes a
+/// point's: the position and the smooth normal interpolated from the
+/// triangle's corners, the triangle's face normal on the side of the smooth
+/// one, the corners' material. An error names a sample whose triangle is
+/// not in the mesh.
+pub fn interior_records(
+    surface: &SurfacePoints,
+    bvh: &SceneBvh,
+    samples: &[InteriorSample],
+) -> Result<Vec<PixelRecord>> {
+    let mesh = &surface.mesh;
+    let eps = mesh.ray_offset();
+    samples
+        .iter()
+        .map(|s| {
+            let tri = mesh.triangles.get(s.triangle as usize).ok_or_else(|| {
+                Error::arg(
+                    "interior records",
+                    format!(
+                        "triangle {} of a mesh of {}",
+                        s.triangle,
+                        mesh.triangles.len()
+                    ),
+                )
+            })?;
+            let [a, b, c] = tri.map(|i| i as usize);
+            let [wa, wb, wc] = s.weights;
+            let p = mesh.positions[a] * wa + mesh.positions[b] * wb + mesh.positions[c] * wc;
+            let n = (mesh.normals[a] * wa + mesh.normals[b] * wb + mesh.normals[c] * wc)
+                .normalize_or(surface.geo_normals[a]);
+            let face = (mesh.positions[b] - mesh.positions[a])
+                .cross(mesh.positions[c] - mesh.positions[a])
+                .normalize_or(n);
+            let ng = if face.dot(n) < 0.0 { -face } else { face };
+            let m = mesh.materials[surface.point_materials[a] as usize];
+            let flags = if bvh.geometry_above(p, ng, eps) {
+                0
+            } else {
+                FLAG_NOTHING_ABOVE
+            };
+            Ok(PixelRecord::shading_point((p, n, ng, n), &m, eps, flags))
+        })
+        .collect()
+}
+
 /// The cache key of a surface precompute: no camera and no resolution in
 /// it, so every view of the scene shares it.
 pub fn surface_cache_key(

@@ -19,7 +19,7 @@
 //!    relative L1 of training), on random pairs of training pixels (a
 //!    seeded sample, `train_fraction` of the valid pixels without
 //!    replacement, a `cover` share of it chosen to cover the latent space)
-//!    × training rotations, within a wall-clock budget, half of each
+//!    × training rotations, for a count of steps, half of each
 //!    step's pixels paired with a training pixel near it in the view whose
 //!    error the loss pulls its own towards (SSIM punishes speckle); one
 //!    gain per output channel, fitted on the randomly drawn training
@@ -29,20 +29,33 @@
 //!    lights, angles, steps, wall time and the error before and after on
 //!    held-out pixels and held-out rotations.
 //!
+//! A surface bake ([`BakeSamples::Surface`]) traces every point's map once,
+//! and that one pass gives all it needs: the targets of every point under
+//! every rotated light (so any share of the points can train), the frozen
+//! front of the pixels' encoder run on each map, and from those features
+//! the starting latents and, after training, the folder's latents through
+//! the baked encoder. No map is traced twice and none outlives its batch.
+//!
 //! Interrupted work resumes: the traced data and a checkpoint (parameters,
 //! Adam moments, RNG, the seconds spent) live in `DIR/.bake/`, each file
 //! written to a temporary name and renamed; rerunning with the same
-//! arguments continues where it stopped, and a larger budget trains on.
-//! Weights files are written the same way, the manifest last.
+//! arguments continues where it stopped and, since the schedule follows the
+//! step count, ends with the weights an uninterrupted bake makes; more
+//! steps train on. Weights files are written the same way, the manifest
+//! last.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 
 use crate::data::Rng;
-use crate::dense::{DenseInput, DenseLoss, DenseTrainer, loss_gradient, pair_loss_gradient};
+use crate::dense::{
+    DenseInput, DenseLoss, DenseTrainer, interpolated_loss_gradient, loss_gradient,
+    pair_loss_gradient,
+};
 use crate::model::relative_l1;
 use crate::tail::EncoderTail;
 use crate::{TrainMlp, manifest_text};
@@ -52,7 +65,7 @@ use nbf::kernels::Precision;
 use nbf::kernels::encoder::Encoder;
 use nbf::nn::models::{Models, PIXEL_ENCODER_FILE};
 use nbf::nn::{ConvWeights, MlpSpec, MlpWeights, WeightsDtype};
-use nbf::precompute::surface::{SurfacePrecompute, point_records, precompute_surface_cached};
+use nbf::precompute::surface::{InteriorSample, interior_records, point_latents, point_records};
 use nbf::precompute::surface_file::{BakedSurface, SURFACE_FILE, write_surface_file};
 use nbf::precompute::{self, App, Latents, PrecomputeOptions, PrecomputeStats};
 use nbf::render::baked::{MANIFEST, STATE, check_baked_for};
@@ -71,6 +84,15 @@ pub struct BakeLight {
     pub name: String,
     pub map: SphericalMap,
 }
+
+/// The default steps of a DPI bake.
+pub const DPI_STEPS: usize = 6000;
+/// The default steps of a TPI bake (its head reads one more latent per pixel).
+pub const TPI_STEPS: usize = 4000;
+
+/// A step draws one interior sample per this many point rows (each sample
+/// adds three rows, its triangle's corners).
+const INTERIOR_SHARE: usize = 16;
 
 /// Batch rows per distinct pixel in a step that trains the encoder tail.
 const TAIL_ROWS_PER_PIXEL: usize = 4;
@@ -114,6 +136,15 @@ pub struct BakeOptions {
     pub smooth: f64,
     /// The neighbours' window half-width in pixels.
     pub smooth_radius: usize,
+    /// Positions inside the surface's triangles whose ground truth a
+    /// surface bake traces (seeded, area-weighted, in triangles whose three
+    /// corners all train; 0: none). The loss then also charges, at each, the
+    /// colour a frame interpolates there from the corners' outputs against
+    /// the truth: frames are drawn from interpolated points, so the corners
+    /// are fitted for the triangle's inside, not only for themselves.
+    pub interior: usize,
+    /// Weight of the interpolated term against the points' own relative L1.
+    pub interior_weight: f64,
     /// Held-out pixels the bake traces targets for, a seeded sample of the
     /// rest (validation only: the tracing pass is most of a bake's fixed
     /// cost, and a few thousand pixels measure the held-out error well).
@@ -122,11 +153,21 @@ pub struct BakeOptions {
     pub rotations: usize,
     /// Held-out angles per light (validation only).
     pub held_out_rotations: usize,
-    /// Wall-clock budget of the bake in seconds beyond the latent
-    /// precompute: the targets' tracing and the training.
-    pub budget_s: f64,
-    /// Stop after this many steps even within the budget (tests, sweeps).
-    pub max_steps: Option<usize>,
+    /// Training steps: the bake's budget, and the length of its learning
+    /// rate's schedule. A count of steps rather than seconds, so that one
+    /// command trains the same steps, and bakes the same weights, on any
+    /// machine; the time it took is reported beside it.
+    pub steps: usize,
+    /// An optional wall-clock cap in seconds on the targets and the
+    /// training: the bake stops at whichever of `steps` and the cap comes
+    /// first (the schedule then follows the larger share spent), so a
+    /// capped bake depends on the machine's speed.
+    pub budget_s: Option<f64>,
+    /// Set (from another thread: a Ctrl-C handler, an engine's UI) to stop
+    /// the bake at the next step: the state is checkpointed and
+    /// [`bake`] returns an error saying so; a rerun with the same arguments
+    /// resumes, and ends with the weights an uninterrupted bake makes.
+    pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// Pairs per step.
     pub batch: usize,
     /// Starting learning rate (cosine decay to a tenth over the budget).
@@ -149,10 +190,9 @@ pub struct BakeOptions {
 
 impl BakeOptions {
     /// The defaults for `app` into `out`: 128×128, 30 % of the pixels (2,048
-    /// of the rest held out for validation), 24 training and 8 held-out angles, 1024 pairs per step, lr 3e-3, and a
-    /// budget of 2.8 minutes for DPI and 4.8 for TPI (the TPI head is wider
-    /// per pixel and its targets trace two maps; with the final errors and
-    /// the writing, the teapot bakes in under 3 and 5 minutes).
+    /// of the rest held out for validation), 24 training and 8 held-out
+    /// angles, 1024 pairs per step, lr 3e-3, [`DPI_STEPS`] or [`TPI_STEPS`]
+    /// steps and no wall-clock cap.
     pub fn new(app: App, out: &Path) -> BakeOptions {
         BakeOptions {
             app,
@@ -165,13 +205,16 @@ impl BakeOptions {
             smooth: 10.0,
             smooth_radius: 3,
             held_out_sample: 2048,
+            interior: 0,
+            interior_weight: 1.0,
             rotations: 24,
             held_out_rotations: 8,
-            budget_s: match app {
-                App::Dpi => 168.0,
-                App::Tpi => 288.0,
+            steps: match app {
+                App::Dpi => DPI_STEPS,
+                App::Tpi => TPI_STEPS,
             },
-            max_steps: None,
+            budget_s: None,
+            cancel: None,
             batch: 1024,
             lr: 3e-3,
             seed: 1,
@@ -192,12 +235,20 @@ pub enum Progress {
     Latents { done: usize, all: usize, rays: u64 },
     /// Tracing the view's maps for the targets: pixels done of all.
     Targets { done: usize, all: usize },
-    /// One training step: seconds spent of the budget (targets included).
+    /// Tracing every surface point's maps once (a surface bake): the
+    /// targets, the encoder's features and the points' latents come from
+    /// this one pass. Points done of all.
+    Points { done: usize, all: usize },
+    /// Tracing the positions inside triangles of a surface bake's
+    /// interpolated term: samples done of all.
+    Interior { done: usize, all: usize },
+    /// One training step of `steps`: seconds spent (targets included), and
+    /// the wall-clock cap when one was given.
     Step {
         step: usize,
-        max_steps: Option<usize>,
+        steps: usize,
         spent_s: f64,
-        budget_s: f64,
+        budget_s: Option<f64>,
         loss: f32,
         /// Relative error on held-out pixels (NaN when not measured now).
         val: f32,
@@ -253,8 +304,6 @@ pub struct SurfaceReport {
     pub points: usize,
     pub triangles: usize,
     pub max_edge: f32,
-    /// The precompute of every point's latent through the baked encoder.
-    pub precompute: PrecomputeStats,
 }
 
 fn candle(what: &Path) -> impl FnOnce(candle_core::Error) -> Error + '_ {
@@ -400,6 +449,19 @@ struct BakeData {
     held_pixels: Vec<u32>,
     /// Each pixel's raster index (y · width + x) in the view.
     raster: Vec<u32>,
+    /// A surface bake's interior samples (None for a view).
+    interior: Option<InteriorTargets>,
+}
+
+/// Positions inside the surface's triangles and their ground truth: what a
+/// frame's interpolation is charged against.
+struct InteriorTargets {
+    /// Per sample, its triangle's corners (sample positions of the bake).
+    corners: Vec<[u32; 3]>,
+    /// Per sample, the corners' barycentric weights.
+    weights: Vec<[f32; 3]>,
+    /// (rows · samples, 3): ∫ L·T at the sample under every light row.
+    targets: Vec<f32>,
 }
 
 impl BakeData {
@@ -543,6 +605,7 @@ impl BakeData {
             gain_pixels: get("gain_pixels")?.to_vec1()?,
             held_pixels: get("held_pixels")?.to_vec1()?,
             raster: get("raster")?.to_vec1()?,
+            interior: None,
         };
         let rows = d.light_z.dim(0)?;
         let ok = d.targets.dims() == [rows * pixels, 3]
@@ -623,6 +686,12 @@ fn fingerprint(
     if let Some(m) = o.max_train {
         fnv(&mut h, format!("max-train {m}").as_bytes());
     }
+    if let Source::Surface(_) = source {
+        fnv(
+            &mut h,
+            format!("interior {} {}", o.interior, o.interior_weight).as_bytes(),
+        );
+    }
     let head = match o.app {
         App::Dpi => &models.dpi,
         App::Tpi => &models.tpi,
@@ -680,16 +749,41 @@ pub fn bake(
     check_out(&o.out, scene, o.app)?;
     let source = Source::new(scene, o)?;
     let files = StateFiles::open(scene, &source, models, lights, o)?;
-    let (lat, pstats) = source.latents(ctx, scene, models, o, &mut progress)?;
     let mut tail = None;
-    let (mut data, targets_s) = bake_data(
-        ctx,
-        (scene, &source, models, lights, &lat),
-        o,
-        &files,
-        &mut tail,
-        &mut progress,
-    )?;
+    let (lat, pstats, mut data, targets_s) = match &source {
+        Source::View => {
+            let (lat, pstats) = view_samples(ctx, scene, models, o, &mut progress)?;
+            let (data, targets_s) = bake_data(
+                ctx,
+                (scene, models, lights, &lat),
+                o,
+                &files,
+                &mut tail,
+                &mut progress,
+            )?;
+            (lat, pstats, data, targets_s)
+        }
+        Source::Surface(s) => {
+            let t = Instant::now();
+            let pass = surface_pass(ctx, scene, s, models, lights, o, &mut progress)?;
+            let (lat, data) = surface_data(
+                ctx,
+                (scene, s),
+                models,
+                lights,
+                o,
+                pass,
+                &mut tail,
+                &mut progress,
+            )?;
+            (
+                lat,
+                PrecomputeStats::default(),
+                data,
+                t.elapsed().as_secs_f64(),
+            )
+        }
+    };
     let head = Head::of(models, o.app);
     let base = head.candle(head.weights, &o.out)?;
     let before = data.errors(&base, ERROR_PAIRS).map_err(candle(&o.out))?;
@@ -727,10 +821,7 @@ pub fn bake(
     write_models(&o.out, models, o.app, &baked, pixel_encoder.as_ref())?;
     let surface = match &source {
         Source::View => None,
-        Source::Surface(s) => {
-            let e = pixel_encoder.as_ref().unwrap_or(models.pixel_encoder());
-            Some(write_surface(ctx, scene, s, models, e, o, &mut progress)?)
-        }
+        Source::Surface(s) => Some(write_surface(scene, s, &data, o)?),
     };
     let report = BakeReport {
         surface,
@@ -777,6 +868,12 @@ fn check_bake(models: &Models, lights: &[BakeLight], o: &BakeOptions) -> Result<
     let mut scales = Vec::new();
     for l in lights {
         scales.push(shading::check_light(&l.map, n, &l.name)?);
+    }
+    if o.steps == 0 {
+        return Err(Error::arg(
+            "bake",
+            "0 training steps (the budget is a count of steps: give at least one)",
+        ));
     }
     let view = o.samples == BakeSamples::View;
     if view && (o.width == 0 || o.height == 0) {
@@ -907,7 +1004,7 @@ fn view_latents(
 /// set up.
 fn bake_data(
     ctx: &Context,
-    (scene, source, models, lights, lat): (&Scene, &Source, &Models, &[BakeLight], &Latents),
+    (scene, models, lights, lat): (&Scene, &Models, &[BakeLight], &Latents),
     o: &BakeOptions,
     files: &StateFiles,
     tail: &mut Option<EncoderTail>,
@@ -924,7 +1021,7 @@ fn bake_data(
         return Ok(d);
     }
     let t = Instant::now();
-    let d = make_data(ctx, (scene, source), models, lights, lat, o, tail, progress)?;
+    let d = make_data(ctx, scene, models, lights, lat, o, tail, progress)?;
     let s = t.elapsed().as_secs_f64();
     d.save(&files.data, files.fingerprint, s)
         .map_err(candle(&files.data))?;
@@ -1047,21 +1144,31 @@ impl StepInputs {
 ///
 /// With a tail, each drawn pixel serves [`TAIL_ROWS_PER_PIXEL`] rows (at
 /// independent angles): the tail's product and its feature copy are per
-/// distinct pixel, and dominate the step otherwise. Row k reads pixel
-/// k mod `distinct`. The neighbour term: the first half of the distinct
-/// pixels drawn at random, the second half each a training pixel near its
-/// partner in the view (pixel j and j + half), read at the same angles.
+/// distinct pixel, and dominate the step otherwise. Row k < `batch` reads
+/// pixel k mod `distinct`. The neighbour term: the first half of the
+/// distinct pixels drawn at random, the second half each a training pixel
+/// near its partner in the view (pixel j and j + half), read at the same
+/// angles. A surface bake's interior samples follow: sample j is rows
+/// `batch + 3j ..+ 3`, its triangle's corners at one angle, each its own
+/// distinct pixel (`distinct + 3j + i`).
 struct StepBatch {
     batch: usize,
     width: usize,
     distinct: usize,
     half: usize,
+    /// Interior samples per step.
+    interior: usize,
+    interior_weight: f32,
     picks: Vec<u32>,
     pix: Vec<usize>,
     paired: Vec<bool>,
     row_pairs: Vec<(usize, usize)>,
+    /// The step's interior samples (indices into the bake's).
+    samples: Vec<usize>,
     rest: Vec<f32>,
     y: Vec<f32>,
+    y_interior: Vec<f32>,
+    w_interior: Vec<[f32; 3]>,
     d_first: Vec<f32>,
     d_rest: Vec<f32>,
     d_pix: Vec<f32>,
@@ -1069,33 +1176,59 @@ struct StepBatch {
 }
 
 impl StepBatch {
-    fn new(o: &BakeOptions, width: usize, tail: bool, neighbours: bool) -> StepBatch {
+    fn new(
+        o: &BakeOptions,
+        width: usize,
+        tail: bool,
+        neighbours: bool,
+        interior: bool,
+    ) -> StepBatch {
         let distinct = if tail {
             o.batch.div_ceil(TAIL_ROWS_PER_PIXEL)
         } else {
             o.batch
         };
         let half = if neighbours { distinct / 2 } else { 0 };
+        let samples = if interior {
+            o.batch.div_ceil(INTERIOR_SHARE)
+        } else {
+            0
+        };
+        let rows = o.batch + 3 * samples;
         StepBatch {
             batch: o.batch,
             width,
             distinct,
             half,
+            interior: samples,
+            interior_weight: o.interior_weight as f32,
             picks: Vec::new(),
-            pix: vec![0; distinct],
+            pix: vec![0; distinct + 3 * samples],
             paired: vec![false; half],
             row_pairs: Vec::new(),
-            rest: vec![0f32; o.batch * width],
+            samples: vec![0; samples],
+            rest: vec![0f32; rows * width],
             y: vec![0f32; o.batch * 3],
+            y_interior: vec![0f32; samples * 3],
+            w_interior: vec![[0f32; 3]; samples],
             d_first: Vec::new(),
             d_rest: Vec::new(),
-            d_pix: vec![0f32; distinct * width],
+            d_pix: vec![0f32; (distinct + 3 * samples) * width],
             d_out: Vec::new(),
         }
     }
 
-    /// Draws the batch's angles and pixels, and the row pairs of the
-    /// neighbour term.
+    /// The distinct pixel row `k` reads.
+    fn distinct_of(&self, k: usize) -> usize {
+        if k < self.batch {
+            k % self.distinct
+        } else {
+            self.distinct + (k - self.batch)
+        }
+    }
+
+    /// Draws the batch's angles and pixels, the row pairs of the
+    /// neighbour term, and the interior samples with their angles.
     fn draw(&mut self, rng: &mut Rng, data: &BakeData, neighbours: &[Vec<u32>]) {
         let (half, distinct) = (self.half, self.distinct);
         self.picks.clear();
@@ -1114,7 +1247,7 @@ impl StepBatch {
             }
         }
         // Without the term, and the odd one out of an odd count: at random.
-        for q in self.pix.iter_mut().skip(2 * half) {
+        for q in self.pix[..distinct].iter_mut().skip(2 * half) {
             *q = data.train_pixels[rng.below(data.train_pixels.len())] as usize;
         }
         // Partners' rows at the same angles; the row pairs the term reads.
@@ -1131,38 +1264,62 @@ impl StepBatch {
         for &(k, k2) in &self.row_pairs {
             self.picks[k2] = self.picks[k];
         }
+        if let Some(interior) = data.interior.as_ref().filter(|_| self.interior > 0) {
+            for j in 0..self.interior {
+                let q = rng.below(interior.corners.len());
+                let pick = rng.below(data.train_rows.len()) as u32;
+                self.samples[j] = q;
+                for (i, &corner) in interior.corners[q].iter().enumerate() {
+                    self.pix[distinct + 3 * j + i] = corner as usize;
+                    self.picks.push(pick);
+                }
+            }
+        }
     }
 
     /// The drawn rows' pixel latents (through the tail when there is one)
-    /// and targets.
+    /// and targets, the interior samples' blend weights and targets.
     fn fill(
         &mut self,
         data: &BakeData,
         inputs: &StepInputs,
         tail: Option<&mut EncoderTail>,
     ) -> Result<()> {
-        let (width, distinct) = (self.width, self.distinct);
+        let width = self.width;
         for (k, &pick) in self.picks.iter().enumerate() {
-            let p = self.pix[k % distinct];
+            let p = self.pix[self.distinct_of(k)];
             if tail.is_none() {
                 self.rest[k * width..][..width]
                     .copy_from_slice(&inputs.pixel_z[p * width..][..width]);
             }
-            let pair = data.train_rows[pick as usize] as usize * data.pixels + p;
-            self.y[k * 3..][..3].copy_from_slice(&inputs.targets[pair * 3..][..3]);
+            if k < self.batch {
+                let pair = data.train_rows[pick as usize] as usize * data.pixels + p;
+                self.y[k * 3..][..3].copy_from_slice(&inputs.targets[pair * 3..][..3]);
+            }
+        }
+        if let Some(interior) = data.interior.as_ref().filter(|_| self.interior > 0) {
+            let count = interior.corners.len();
+            for (j, &q) in self.samples.iter().enumerate() {
+                let row = data.train_rows[self.picks[self.batch + 3 * j] as usize] as usize;
+                self.y_interior[j * 3..][..3]
+                    .copy_from_slice(&interior.targets[(row * count + q) * 3..][..3]);
+                self.w_interior[j] = interior.weights[q];
+            }
         }
         if let Some(t) = tail {
             let z = t.forward(self.pix.iter().copied())?;
-            for (k, r) in self.rest.chunks_exact_mut(width).enumerate() {
-                r.copy_from_slice(&z[(k % distinct) * width..][..width]);
+            for k in 0..self.picks.len() {
+                let d = self.distinct_of(k);
+                self.rest[k * width..][..width].copy_from_slice(&z[d * width..][..width]);
             }
         }
         Ok(())
     }
 
-    /// The head's step on the filled batch (the relative loss plus the
-    /// neighbour term), and the tail's from the latents' gradient: each
-    /// distinct pixel's, the sum over its rows. The loss.
+    /// The head's step on the filled batch (the relative loss, the
+    /// neighbour term and the interpolated term), and the tail's from the
+    /// latents' gradient: each distinct pixel's, the sum over its rows.
+    /// The loss.
     fn step(
         &mut self,
         net: &mut DenseTrainer,
@@ -1177,16 +1334,32 @@ impl StepBatch {
         };
         let out = net.forward(x)?;
         self.d_out.resize(out.len(), 0.0);
-        let mut loss = loss_gradient(DenseLoss::Relative, out, &self.y, 3, &mut self.d_out);
-        loss += pair_loss_gradient(out, &self.y, 3, &self.row_pairs, smooth, &mut self.d_out);
+        let (points, corners) = out.split_at(self.batch * 3);
+        let (d_points, d_corners) = self.d_out.split_at_mut(self.batch * 3);
+        let mut loss = loss_gradient(DenseLoss::Relative, points, &self.y, 3, d_points);
+        loss += pair_loss_gradient(points, &self.y, 3, &self.row_pairs, smooth, d_points);
+        if self.interior > 0 {
+            loss += interpolated_loss_gradient(
+                corners,
+                &self.w_interior,
+                &self.y_interior,
+                3,
+                self.interior_weight,
+                d_corners,
+            );
+        }
         net.backward_from(x, &self.d_out)?;
         if let Some(t) = tail {
             net.input_gradient(x, &mut self.d_first, &mut self.d_rest)?;
-            let (width, distinct) = (self.width, self.distinct);
+            let width = self.width;
             self.d_pix.fill(0.0);
-            for (k, r) in self.d_rest.chunks_exact(width).enumerate() {
-                let d = &mut self.d_pix[(k % distinct) * width..][..width];
-                for (a, b) in d.iter_mut().zip(r) {
+            for k in 0..self.picks.len() {
+                let d = self.distinct_of(k);
+                let (dst, src) = (
+                    &mut self.d_pix[d * width..][..width],
+                    &self.d_rest[k * width..][..width],
+                );
+                for (a, b) in dst.iter_mut().zip(src) {
                     *a += b;
                 }
             }
@@ -1212,22 +1385,37 @@ fn train_within_budget(
 ) -> Result<()> {
     let inputs = StepInputs::of(data, &o.out)?;
     let width = head.spec.input_width() - head.spec.inputs[0];
-    let mut batch = StepBatch::new(o, width, tail.is_some(), !neighbours.is_empty());
+    let interior = data
+        .interior
+        .as_ref()
+        .is_some_and(|t| !t.corners.is_empty());
+    let mut batch = StepBatch::new(o, width, tail.is_some(), !neighbours.is_empty(), interior);
     let t0 = Instant::now();
     let start_s = run.train_s;
     let mut last_save = Instant::now();
-    let budget_train = (o.budget_s - targets_s).max(0.0);
+    let budget_train = o.budget_s.map(|b| (b - targets_s).max(0.0));
     loop {
         let spent = start_s + t0.elapsed().as_secs_f64();
-        if spent >= budget_train || o.max_steps.is_some_and(|m| run.net.step >= m) {
+        if run.net.step >= o.steps || budget_train.is_some_and(|b| spent >= b) {
             break;
         }
-        // Cosine decay over the budget (or the step limit when it binds first).
-        let frac = match o.max_steps {
-            Some(m) => (run.net.step as f64 / m.max(1) as f64).max(spent / budget_train.max(1e-9)),
-            None => spent / budget_train.max(1e-9),
+        if o.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
+            save_run(run, tail.as_deref(), files, spent)?;
+            return Err(Error::Training {
+                stage: "bake".into(),
+                why: format!(
+                    "interrupted at step {} of {}: the state is in {}; rerun the same command to resume",
+                    run.net.step,
+                    o.steps,
+                    files.head.parent().unwrap_or(&o.out).display()
+                ),
+            });
         }
-        .min(1.0);
+        // Cosine decay over the steps (or over the cap when it binds first).
+        let by_steps = run.net.step as f64 / o.steps.max(1) as f64;
+        let frac = budget_train
+            .map_or(by_steps, |b| by_steps.max(spent / b.max(1e-9)))
+            .min(1.0);
         run.net.lr = crate::run::cosine_lr(o.lr, frac, 0.1);
         batch.draw(&mut run.rng, data, neighbours);
         batch.fill(data, &inputs, tail.as_deref_mut())?;
@@ -1250,7 +1438,7 @@ fn train_within_budget(
         }
         progress(&Progress::Step {
             step: run.net.step,
-            max_steps: o.max_steps,
+            steps: o.steps,
             spent_s: targets_s + start_s + t0.elapsed().as_secs_f64(),
             budget_s: o.budget_s,
             loss,
@@ -1379,12 +1567,10 @@ fn write_models(
 }
 
 /// The light rows of a bake: per light and angle (the training angles,
-/// then the held-out ones), the row a frame feeds the head, the normalised
-/// light rotated by it (the ground truth's), and which rows train and which
-/// are held out.
+/// then the held-out ones), the row a frame feeds the head, and which rows
+/// train and which are held out.
 struct LightRows {
     light_z: Vec<f32>,
-    rotated: Vec<SphericalMap>,
     train_rows: Vec<u32>,
     held_rows: Vec<u32>,
 }
@@ -1402,14 +1588,11 @@ fn light_rows(
     let mut r = NeuralShading::new(ctx, models, lat, Precision::F32)?;
     let mut out = LightRows {
         light_z: Vec::new(),
-        rotated: Vec::new(),
         train_rows: Vec::new(),
         held_rows: Vec::new(),
     };
     for (li, l) in lights.iter().enumerate() {
         r.set_light(ctx, &l.map)?;
-        let mut normalized = l.map.clone();
-        models.light_norm.normalize(&mut normalized);
         for (ai, &deg) in train_angles.iter().chain(held_angles).enumerate() {
             let row = (li * per_light + ai) as u32;
             if ai < train_angles.len() {
@@ -1420,19 +1603,35 @@ fn light_rows(
             let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
             let r6 = (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&rot));
             out.light_z.extend(r.light_input(ctx, r6)?);
-            // The ground truth rotates the map as a rendered frame's does, in
-            // the units the renderer scales its output from: the unrotated
-            // light normalised by the weights' rule (per-channel factors and
-            // fills commute with the rotation).
-            let m = if deg != 0.0 {
-                normalized.rotated(&rot, 2)
-            } else {
-                normalized.clone()
-            };
-            out.rotated.push(m);
         }
     }
     Ok(out)
+}
+
+/// Every light under every angle in the order of [`light_rows`], as the
+/// ground truth sees it: the map rotated as a rendered frame's is, in the
+/// units the renderer scales its output from (the unrotated light
+/// normalised by the weights' rule; per-channel factors and fills commute
+/// with the rotation).
+fn rotated_lights(
+    models: &Models,
+    lights: &[BakeLight],
+    (train_angles, held_angles): (&[f32], &[f32]),
+) -> Vec<SphericalMap> {
+    let mut out = Vec::new();
+    for l in lights {
+        let mut normalized = l.map.clone();
+        models.light_norm.normalize(&mut normalized);
+        for &deg in train_angles.iter().chain(held_angles) {
+            out.push(if deg != 0.0 {
+                let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
+                normalized.rotated(&rot, 2)
+            } else {
+                normalized.clone()
+            });
+        }
+    }
+    out
 }
 
 /// The pixels a bake traces (valid-pixel positions, sorted) and, as
@@ -1445,8 +1644,10 @@ struct TracedPixels {
     gain_pixels: Vec<u32>,
 }
 
-/// The training sample and a sample of the rest, in the valid-pixel order.
-fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
+/// The training sample and a sample of the rest, in the valid-pixel order;
+/// `all`: every sample is kept (a surface bake's pass has traced them all),
+/// so the positions are the samples themselves.
+fn split_samples(lat: &Latents, o: &BakeOptions, all: bool) -> TracedPixels {
     let count = lat.index.len().max(1);
     let fraction = o.max_train.map_or(o.train_fraction, |m| {
         o.train_fraction.min(m as f64 / count as f64)
@@ -1460,7 +1661,11 @@ fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
         (a.clone(), b, a)
     };
     let held_sample = sample_sorted(&held_all, o.held_out_sample.max(1), o.seed ^ 0x4E1D);
-    let mut traced: Vec<u32> = train_all.iter().chain(&held_sample).copied().collect();
+    let mut traced: Vec<u32> = if all {
+        (0..lat.index.len() as u32).collect()
+    } else {
+        train_all.iter().chain(&held_sample).copied().collect()
+    };
     traced.sort_unstable();
     let position = |list: &[u32]| -> Vec<u32> {
         list.iter()
@@ -1480,7 +1685,7 @@ fn traced_pixels(lat: &Latents, o: &BakeOptions) -> TracedPixels {
 #[allow(clippy::too_many_arguments)]
 fn make_data(
     ctx: &Context,
-    (scene, source): (&Scene, &Source),
+    scene: &Scene,
     models: &Models,
     lights: &[BakeLight],
     lat: &Latents,
@@ -1492,17 +1697,17 @@ fn make_data(
     let (train_angles, held_angles) = bake_angles(o.rotations, o.held_out_rotations, o.seed);
     let LightRows {
         light_z,
-        rotated,
         train_rows,
         held_rows,
     } = light_rows(ctx, models, lat, lights, (&train_angles, &held_angles))?;
+    let rotated = rotated_lights(models, lights, (&train_angles, &held_angles));
     let rows = rotated.len();
     let TracedPixels {
         traced,
         train_pixels,
         held_pixels,
         gain_pixels,
-    } = traced_pixels(lat, o);
+    } = split_samples(lat, o, false);
     if o.encoder_tail {
         *tail = Some(EncoderTail::new(
             &models.spec.encoder,
@@ -1512,7 +1717,7 @@ fn make_data(
             o.lr,
         )?);
     }
-    let targets = source.targets(
+    let targets = view_targets(
         ctx,
         scene,
         o,
@@ -1549,6 +1754,7 @@ fn make_data(
         gain_pixels,
         held_pixels,
         raster: traced.iter().map(|&p| lat.index[p as usize]).collect(),
+        interior: None,
     })
 }
 
@@ -1686,6 +1892,67 @@ impl TargetSums {
     }
 }
 
+/// The view's latents through the cache ([`view_latents`]), refused when
+/// the view has too few valid pixels to train and hold out.
+fn view_samples(
+    ctx: &Context,
+    scene: &Scene,
+    models: &Models,
+    o: &BakeOptions,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<(Latents, PrecomputeStats)> {
+    let (lat, stats) = view_latents(ctx, scene, models, o, progress)?;
+    if lat.index.len() < 2 {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "the {}x{} view of {} has {} valid samples: nothing to train and hold out",
+                o.width,
+                o.height,
+                scene.name,
+                lat.index.len()
+            ),
+        ));
+    }
+    Ok((lat, stats))
+}
+
+/// The product of each pixel of `traced` (positions in the valid-pixel
+/// order) with every light of `lights`, as (light, traced pixel, channel)
+/// rows: the view's maps traced in batches (one tracing pass), each batch
+/// handed to `on_maps` too.
+#[allow(clippy::too_many_arguments)]
+fn view_targets(
+    ctx: &Context,
+    scene: &Scene,
+    o: &BakeOptions,
+    (n, lights): (usize, &[SphericalMap]),
+    lat: &Latents,
+    traced: &[u32],
+    mut on_maps: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<Vec<f32>> {
+    let all = traced.len();
+    let mut sums = TargetSums::new(lights, n, all, o.app.kinds().len());
+    let mut done = 0;
+    let each = |first: usize, maps: &[SphericalMap]| -> Result<()> {
+        on_maps(first, maps)?;
+        sums.add(first, maps);
+        done += maps.len() / sums.per;
+        progress(&Progress::Targets { done, all });
+        Ok(())
+    };
+    let (w, h) = (o.width, o.height);
+    let index = shading::trace_view(ctx, scene, w, h, n, o.app, 64, Some(traced), each)?;
+    if index != lat.index {
+        return Err(Error::arg(
+            "bake",
+            "the precompute and the tracing pass saw different pixels",
+        ));
+    }
+    Ok(sums.out)
+}
+
 /// The samples of a bake, set up: a view's pixels or the scene's surface
 /// points.
 enum Source {
@@ -1701,88 +1968,6 @@ impl Source {
                 Ok(Source::Surface(SurfacePoints::tessellate(scene, max_edge)?))
             }
         }
-    }
-
-    /// Every sample's latents by the starting pixel encoder (through the
-    /// cache): the render's own inputs.
-    fn latents(
-        &self,
-        ctx: &Context,
-        scene: &Scene,
-        models: &Models,
-        o: &BakeOptions,
-        progress: &mut impl FnMut(&Progress),
-    ) -> Result<(Latents, PrecomputeStats)> {
-        let (lat, stats) = match self {
-            Source::View => view_latents(ctx, scene, models, o, progress)?,
-            Source::Surface(s) => {
-                surface_latents(ctx, scene, s, models, models.pixel_encoder(), o, progress)?
-            }
-        };
-        if lat.index.len() < 2 {
-            return Err(Error::arg(
-                "bake",
-                format!(
-                    "{} of {} has {} valid samples: nothing to train and hold out",
-                    match self {
-                        Source::View => format!("the {}x{} view", o.width, o.height),
-                        Source::Surface(_) => "the surface".to_string(),
-                    },
-                    scene.name,
-                    lat.index.len()
-                ),
-            ));
-        }
-        Ok((lat, stats))
-    }
-
-    /// The product of each sample of `traced` (positions in the valid-sample
-    /// order) with every light of `lights`, as (light, traced sample,
-    /// channel) rows: the maps traced in batches (one tracing pass), each
-    /// batch handed to `on_maps` too.
-    #[allow(clippy::too_many_arguments)]
-    fn targets(
-        &self,
-        ctx: &Context,
-        scene: &Scene,
-        o: &BakeOptions,
-        (n, lights): (usize, &[SphericalMap]),
-        lat: &Latents,
-        traced: &[u32],
-        mut on_maps: impl FnMut(usize, &[SphericalMap]) -> Result<()>,
-        progress: &mut impl FnMut(&Progress),
-    ) -> Result<Vec<f32>> {
-        let all = traced.len();
-        let mut sums = TargetSums::new(lights, n, all, o.app.kinds().len());
-        let mut done = 0;
-        let mut each = |first: usize, maps: &[SphericalMap]| -> Result<()> {
-            on_maps(first, maps)?;
-            sums.add(first, maps);
-            done += maps.len() / sums.per;
-            progress(&Progress::Targets { done, all });
-            Ok(())
-        };
-        match self {
-            Source::View => {
-                let (w, h) = (o.width, o.height);
-                let index =
-                    shading::trace_view(ctx, scene, w, h, n, o.app, 64, Some(traced), &mut each)?;
-                if index != lat.index {
-                    return Err(Error::arg(
-                        "bake",
-                        "the precompute and the tracing pass saw different pixels",
-                    ));
-                }
-            }
-            Source::Surface(s) => {
-                let bvh = scene.bvh();
-                let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
-                let records = point_records(s, &bvh);
-                let chosen: Vec<_> = traced.iter().map(|&p| records[p as usize]).collect();
-                shading::trace_records(ctx, &tracer, &chosen, n, o.app, 64, &mut each)?;
-            }
-        }
-        Ok(sums.out)
     }
 
     /// For each training sample, the other training samples near it: within
@@ -1868,47 +2053,245 @@ pub fn surface_neighbour_lists(
         .collect()
 }
 
-/// Every point's latent through `weights` (the pixels' encoder: the
-/// starting one, or the baked one for the folder), by the surface
-/// precompute and its cache.
-fn surface_latents(
-    ctx: &Context,
-    scene: &Scene,
-    surface: &SurfacePoints,
-    models: &Models,
-    weights: &ConvWeights,
-    o: &BakeOptions,
-    progress: &mut impl FnMut(&Progress),
-) -> Result<(Latents, PrecomputeStats)> {
-    let encoder = Encoder::new(ctx, &models.spec.encoder, weights, o.precision)?;
-    let (lat, stats, _) = precompute_surface_cached(
-        ctx,
-        scene,
-        surface,
-        &encoder,
-        weights,
-        &SurfacePrecompute::default(),
-        o.cache_dir.as_deref(),
-        |done, all, rays| {
-            progress(&Progress::Latents { done, all, rays });
-            Ok(())
-        },
-    )?;
-    Ok((lat, stats))
+/// What one tracing pass over a surface's points gives a bake: every
+/// point's encoder features (the frozen front of the pixels' encoder) and
+/// its targets under every light row, in the point order.
+struct SurfacePass {
+    encoder: EncoderTail,
+    targets: Vec<f32>,
+    stats: PrecomputeStats,
 }
 
-/// The folder's surface file: the points and their latents through the
-/// baked pixel encoder `weights`.
-fn write_surface(
+/// Traces every point's transport map once and keeps what the bake needs
+/// of it: the encoder front's features (so that the starting latents, the
+/// tail's training and the folder's latents through the baked encoder all
+/// come from them, with no second tracing pass) and the targets ∫ L·T under
+/// every rotated light (so that every point can be trained on). The front
+/// runs on the CPU in fp32; the maps do not outlive their batch.
+fn surface_pass(
     ctx: &Context,
     scene: &Scene,
     surface: &SurfacePoints,
     models: &Models,
-    weights: &ConvWeights,
+    lights: &[BakeLight],
     o: &BakeOptions,
     progress: &mut impl FnMut(&Progress),
+) -> Result<SurfacePass> {
+    let points = surface.len();
+    if points < 2 {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "the surface of {} has {points} points: nothing to train and hold out",
+                scene.name
+            ),
+        ));
+    }
+    let t0 = Instant::now();
+    let n = models.spec.encoder.map_size;
+    let angles = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let rotated = rotated_lights(models, lights, (&angles.0, &angles.1));
+    let mut encoder = EncoderTail::new(
+        &models.spec.encoder,
+        models.pixel_encoder(),
+        points,
+        1,
+        o.lr,
+    )?;
+    let mut sums = TargetSums::new(&rotated, n, points, 1);
+    let bvh = scene.bvh();
+    let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    let records = point_records(surface, &bvh);
+    let mut done = 0;
+    shading::trace_records(ctx, &tracer, &records, n, App::Dpi, 64, |first, maps| {
+        encoder.push_maps(first, maps)?;
+        sums.add(first, maps);
+        done += maps.len();
+        progress(&Progress::Points { done, all: points });
+        Ok(())
+    })?;
+    let stats = PrecomputeStats {
+        valid_pixels: points,
+        trace_and_encode: t0.elapsed(),
+        ..Default::default()
+    };
+    Ok(SurfacePass {
+        encoder,
+        targets: sums.out,
+        stats,
+    })
+}
+
+/// A surface bake's data from its pass: every point is a sample (the
+/// split chooses which train), the starting latents are the front's
+/// features through the starting last layer. The encoder becomes the
+/// bake's tail when the tail trains.
+#[allow(clippy::too_many_arguments)]
+fn surface_data(
+    ctx: &Context,
+    (scene, surface): (&Scene, &SurfacePoints),
+    models: &Models,
+    lights: &[BakeLight],
+    o: &BakeOptions,
+    mut pass: SurfacePass,
+    tail: &mut Option<EncoderTail>,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<(Latents, BakeData)> {
+    let points = pass.stats.valid_pixels;
+    let start = pass.encoder.all_latents()?;
+    let latent = models.spec.encoder.output_width();
+    let lat = point_latents(
+        App::Dpi,
+        points,
+        latent,
+        start.iter().map(|&v| half::f16::from_f32(v)).collect(),
+    );
+    let angles = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let rows = light_rows(ctx, models, &lat, lights, (&angles.0, &angles.1))?;
+    let split = split_samples(&lat, o, true);
+    let interior = interior_targets(ctx, scene, surface, models, lights, o, &split, progress)?;
+    let t = |e: candle_core::Error| Error::arg("bake", e.to_string());
+    let dev = Device::Cpu;
+    let light_width = models.spec.dpi.inputs[0];
+    let count = rows.train_rows.len() + rows.held_rows.len();
+    let data = BakeData {
+        light_z: Tensor::from_vec(rows.light_z, (count, light_width), &dev).map_err(t)?,
+        pixel_z: Tensor::from_vec(start, (points, latent), &dev).map_err(t)?,
+        targets: Tensor::from_vec(pass.targets, (count * points, 3), &dev).map_err(t)?,
+        pixels: points,
+        train_rows: rows.train_rows,
+        held_rows: rows.held_rows,
+        train_pixels: split.train_pixels,
+        gain_pixels: split.gain_pixels,
+        held_pixels: split.held_pixels,
+        raster: split.traced,
+        interior: Some(interior),
+    };
+    if o.encoder_tail {
+        *tail = Some(pass.encoder);
+    }
+    Ok((lat, data))
+}
+
+/// `count` seeded positions inside the triangles of `surface` whose three
+/// corners are all marked in `train`: each triangle drawn with probability
+/// proportional to its area (a frame's pixels fall on a triangle in
+/// proportion to its area, seen head-on), the position uniform in it.
+pub fn interior_samples(
+    surface: &SurfacePoints,
+    train: &[bool],
+    count: usize,
+    seed: u64,
+) -> Vec<InteriorSample> {
+    let mesh = &surface.mesh;
+    let mut eligible = Vec::new();
+    let mut cumulative = Vec::new();
+    let mut total = 0f64;
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        if !tri.iter().all(|&i| train.get(i as usize) == Some(&true)) {
+            continue;
+        }
+        let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
+        let area = 0.5 * (b - a).cross(c - a).length() as f64;
+        if area > 0.0 {
+            total += area;
+            eligible.push(t as u32);
+            cumulative.push(total);
+        }
+    }
+    if eligible.is_empty() {
+        return Vec::new();
+    }
+    let mut rng = Rng::new(seed ^ 0x1A7E_C0DE);
+    (0..count)
+        .map(|_| {
+            let x = rng.f() as f64 * total;
+            let k = cumulative
+                .partition_point(|&c| c <= x)
+                .min(eligible.len() - 1);
+            let (r1, r2) = (rng.f().sqrt(), rng.f());
+            InteriorSample {
+                triangle: eligible[k],
+                weights: [1.0 - r1, r1 * (1.0 - r2), r1 * r2],
+            }
+        })
+        .collect()
+}
+
+/// The interior samples of a surface bake ([`BakeOptions::interior`]) and
+/// their targets under every light row: their maps traced once (targets
+/// only: the frame never encodes them).
+#[allow(clippy::too_many_arguments)]
+fn interior_targets(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    models: &Models,
+    lights: &[BakeLight],
+    o: &BakeOptions,
+    split: &TracedPixels,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<InteriorTargets> {
+    let mut train = vec![false; surface.len()];
+    for &p in &split.train_pixels {
+        train[split.traced[p as usize] as usize] = true;
+    }
+    let samples = interior_samples(surface, &train, o.interior, o.seed);
+    let mesh = &surface.mesh;
+    let corners: Vec<[u32; 3]> = samples
+        .iter()
+        .map(|s| mesh.triangles[s.triangle as usize])
+        .collect();
+    let weights = samples.iter().map(|s| s.weights).collect();
+    if samples.is_empty() {
+        return Ok(InteriorTargets {
+            corners,
+            weights,
+            targets: Vec::new(),
+        });
+    }
+    let n = models.spec.encoder.map_size;
+    let angles = bake_angles(o.rotations, o.held_out_rotations, o.seed);
+    let rotated = rotated_lights(models, lights, (&angles.0, &angles.1));
+    let mut sums = TargetSums::new(&rotated, n, samples.len(), 1);
+    let bvh = scene.bvh();
+    let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    let records = interior_records(surface, &bvh, &samples)?;
+    let all = samples.len();
+    let mut done = 0;
+    shading::trace_records(ctx, &tracer, &records, n, App::Dpi, 64, |first, maps| {
+        sums.add(first, maps);
+        done += maps.len();
+        progress(&Progress::Interior { done, all });
+        Ok(())
+    })?;
+    Ok(InteriorTargets {
+        corners,
+        weights,
+        targets: sums.out,
+    })
+}
+
+/// The folder's surface file: the points and the bake's final latents of
+/// every point (through the baked encoder).
+fn write_surface(
+    scene: &Scene,
+    surface: &SurfacePoints,
+    data: &BakeData,
+    o: &BakeOptions,
 ) -> Result<SurfaceReport> {
-    let (latents, stats) = surface_latents(ctx, scene, surface, models, weights, o, progress)?;
+    let z: Vec<f32> = data
+        .pixel_z
+        .flatten_all()
+        .and_then(|t| t.to_vec1())
+        .map_err(candle(&o.out))?;
+    let latent = z.len() / surface.len().max(1);
+    let latents = point_latents(
+        App::Dpi,
+        surface.len(),
+        latent,
+        z.iter().map(|&v| half::f16::from_f32(v)).collect(),
+    );
     let baked = BakedSurface {
         scene_key: precompute::scene_key(scene),
         camera: scene.camera,
@@ -1920,7 +2303,6 @@ fn write_surface(
         points: surface.len(),
         triangles: surface.mesh.triangles.len(),
         max_edge: surface.max_edge,
-        precompute: stats,
     })
 }
 
@@ -2016,7 +2398,8 @@ struct BakeManifest<'a> {
     lr: f64,
     seed: u64,
     precision: String,
-    budget_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    budget_s: Option<f64>,
     targets_s: f64,
     train_s: f64,
     before: ErrorsJson,

@@ -157,6 +157,42 @@ pub fn pair_loss_gradient(
     (total / count as f64) as f32
 }
 
+/// The interpolated term of a surface bake: rows of `out` come in threes,
+/// the outputs at a triangle's three corners (rows of `c`), and sample j's
+/// prediction is their blend by `weights[j]`, the colour a frame
+/// interpolates at that position. `weight` × the relative L1 of the blend
+/// against `target` (a row of `c` per sample), |x − y| / (|y| + 0.01) as in
+/// [`loss_gradient`], its mean over the samples' values; its gradient
+/// (each corner gets its weight's share) is written into `d_out` (rows of
+/// `out`). Returns the term.
+pub fn interpolated_loss_gradient(
+    out: &[f32],
+    weights: &[[f32; 3]],
+    target: &[f32],
+    c: usize,
+    weight: f32,
+    d_out: &mut [f32],
+) -> f32 {
+    let samples = weights.len();
+    let count = (samples * c).max(1) as f32;
+    let mut total = 0f64;
+    for (j, w) in weights.iter().enumerate() {
+        for ch in 0..c {
+            let corner = |i: usize| (3 * j + i) * c + ch;
+            let blend: f32 = (0..3).map(|i| w[i] * out[corner(i)]).sum();
+            let t = target[j * c + ch];
+            let scale = weight / (t.abs() + 0.01);
+            let e = blend - t;
+            total += (e.abs() * scale) as f64;
+            let g = sign(e) * scale / count;
+            for i in 0..3 {
+                d_out[corner(i)] = w[i] * g;
+            }
+        }
+    }
+    (total / count as f64) as f32
+}
+
 fn sign(e: f32) -> f32 {
     if e > 0.0 {
         1.0

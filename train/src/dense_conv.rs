@@ -171,46 +171,69 @@ fn gathered_map_forward(g: Gather, wt: &[f32], xm: &[f32], ym: &mut [f32]) {
     }
 }
 
+/// Output channels per block of the gathered backward.
+const CO_BLOCK: usize = 4;
+
 /// One map's weight gradient, added into `gw` (co, tap, ci), from its input
 /// `xm` and the gradient `d` at its outputs' pre-activations (out² ×
 /// Cout). Per tap and block of 16 input channels, every output channel's
-/// sum over the output texels stays in a register.
+/// sum over the output texels stays in a register, and each input load
+/// serves every output channel.
 #[inline(always)]
 fn gathered_map_backward(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32]) {
+    let mut co0 = 0;
+    while co0 < g.cout {
+        match g.cout - co0 {
+            1 => backward_block::<1>(g, xm, d, gw, co0),
+            2 => backward_block::<2>(g, xm, d, gw, co0),
+            3 => backward_block::<3>(g, xm, d, gw, co0),
+            _ => backward_block::<CO_BLOCK>(g, xm, d, gw, co0),
+        }
+        co0 += CO_BLOCK.min(g.cout - co0);
+    }
+}
+
+/// Output channels `co0..co0 + B` of [`gathered_map_backward`].
+#[inline(always)]
+fn backward_block<const B: usize>(g: Gather, xm: &[f32], d: &[f32], gw: &mut [f32], co0: usize) {
     let (index, taps, cin, cout) = (g.index, g.taps, g.cin, g.cout);
     let full = cin - cin % LANES;
     let out2 = index.len() / taps;
     for t in 0..taps {
         for c0 in (0..full).step_by(LANES) {
-            for co in 0..cout {
-                let mut acc = [0f32; LANES];
-                for o in 0..out2 {
-                    let texel = index[o * taps + t];
-                    if texel == OUTSIDE {
-                        continue;
-                    }
-                    let xs = &xm[texel as usize * cin + c0..][..LANES];
-                    let dv = d[o * cout + co];
+            let mut acc = [[0f32; LANES]; B];
+            for o in 0..out2 {
+                let texel = index[o * taps + t];
+                if texel == OUTSIDE {
+                    continue;
+                }
+                let xs = &xm[texel as usize * cin + c0..][..LANES];
+                for j in 0..B {
+                    let dv = d[o * cout + co0 + j];
                     for l in 0..LANES {
-                        acc[l] += dv * xs[l];
+                        acc[j][l] += dv * xs[l];
                     }
                 }
-                let gs = &mut gw[(co * taps + t) * cin + c0..][..LANES];
+            }
+            for j in 0..B {
+                let gs = &mut gw[((co0 + j) * taps + t) * cin + c0..][..LANES];
                 for l in 0..LANES {
-                    gs[l] += acc[l];
+                    gs[l] += acc[j][l];
                 }
             }
         }
         for c in full..cin {
-            for co in 0..cout {
-                let mut acc = 0f32;
-                for o in 0..out2 {
-                    let texel = index[o * taps + t];
-                    if texel != OUTSIDE {
-                        acc += d[o * cout + co] * xm[texel as usize * cin + c];
+            let mut acc = [0f32; B];
+            for o in 0..out2 {
+                let texel = index[o * taps + t];
+                if texel != OUTSIDE {
+                    for j in 0..B {
+                        acc[j] += d[o * cout + co0 + j] * xm[texel as usize * cin + c];
                     }
                 }
-                gw[(co * taps + t) * cin + c] += acc;
+            }
+            for j in 0..B {
+                gw[((co0 + j) * taps + t) * cin + c] += acc[j];
             }
         }
     }

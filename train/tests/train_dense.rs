@@ -331,3 +331,68 @@ fn pair_loss_gradient_is_the_terms_derivative() {
         assert!((g - fd).abs() < 1e-3, "value {i}: {g} vs {fd}");
     }
 }
+
+/// The interpolated term of a surface bake against its definition computed
+/// directly, and its gradient against central differences of it: at step
+/// 1e-3 on blends kept 0.05 away from their targets (the |·| kink), the
+/// term is linear over the step, so the f32 rounding of a few products
+/// (~1e-6) bounds the difference.
+#[test]
+fn interpolated_loss_gradient_is_the_terms_derivative() {
+    use nbf_train::dense::interpolated_loss_gradient;
+    let mut rng = Rng::new(11);
+    let (samples, c) = (5, 3);
+    let target = values(&mut rng, samples * c, 1.0);
+    let mut out = values(&mut rng, 3 * samples * c, 1.0);
+    let weights: Vec<[f32; 3]> = (0..samples)
+        .map(|_| {
+            let (a, b) = (rng.f(), rng.f());
+            let s = a.sqrt();
+            [1.0 - s, s * (1.0 - b), s * b]
+        })
+        .collect();
+    let blend = |o: &[f32], j: usize, ch: usize| -> f32 {
+        (0..3)
+            .map(|i| weights[j][i] * o[(3 * j + i) * c + ch])
+            .sum()
+    };
+    // Away from the kinks: move a corner until each blend is 0.05 off.
+    for j in 0..samples {
+        for ch in 0..c {
+            while (blend(&out, j, ch) - target[j * c + ch]).abs() < 0.05 {
+                out[(3 * j) * c + ch] += 0.1;
+            }
+        }
+    }
+    let weight = 1.5;
+    let direct = |o: &[f32]| -> f64 {
+        let mut s = 0f64;
+        for j in 0..samples {
+            for ch in 0..c {
+                let t = target[j * c + ch];
+                s += (weight * (blend(o, j, ch) - t).abs() / (t.abs() + 0.01)) as f64;
+            }
+        }
+        s / (samples * c) as f64
+    };
+    let mut d = vec![9.0f32; out.len()];
+    let term = interpolated_loss_gradient(&out, &weights, &target, c, weight, &mut d);
+    assert!(
+        (term as f64 - direct(&out)).abs() < 1e-5,
+        "{term} vs {}",
+        direct(&out)
+    );
+    let h = 1e-3f32;
+    for i in 0..out.len() {
+        let (mut up, mut dn) = (out.clone(), out.clone());
+        up[i] += h;
+        dn[i] -= h;
+        let fd = (direct(&up) - direct(&dn)) / (2.0 * h as f64);
+        // Written, not added: the 9.0 that d held is gone.
+        assert!(
+            (d[i] as f64 - fd).abs() < 1e-3,
+            "value {i}: {} vs {fd}",
+            d[i]
+        );
+    }
+}
