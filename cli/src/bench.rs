@@ -37,6 +37,11 @@ pub struct BenchArgs {
     /// Largest SH degree for TPI (the Gaunt product grows as (L+1)^4 per pixel).
     #[arg(long, default_value_t = 15)]
     pub tpi_sh_max: usize,
+    /// Shade from the scene's surface points (with --weights of a surface bake: its
+    /// points and latents) at the scene's camera (--camera): every basis gets the same
+    /// points and the same interpolation.
+    #[command(flatten)]
+    pub surface: crate::surface::SurfaceArgs,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -95,9 +100,14 @@ pub fn bench(opts: &ContextOptions, requested: Requested, a: BenchArgs) -> anyho
         ctx.caps().device_name,
         setup.variant.name()
     );
+    let on_surface = a.surface.surface || crate::surface::surface_baked(&a.common)?;
     let mut rows: Vec<BenchRow> = Vec::new();
     for (scene, app) in bench_scenes(&a)? {
-        rows.extend(sweep_scene(&a, &setup, &lights, &scene, app)?);
+        rows.extend(if on_surface {
+            sweep_surface_scene(&a, &setup, &lights, &scene, app)?
+        } else {
+            sweep_scene(&a, &setup, &lights, &scene, app)?
+        });
     }
     let mut csv = format!("{}\n", bn::CSV_HEADER);
     for r in &rows {
@@ -180,19 +190,7 @@ fn sweep_scene(
     );
     let nv = neural_view(ctx, p, models, scene, app, (w, h), &a.common)?;
     print_precompute(&nv);
-    // Every light under every rotation, for the ground truth.
-    let mut variants: Vec<(usize, f32, SphericalMap)> = Vec::new();
-    for (li, (_, l)) in lights.iter().enumerate() {
-        for r in 0..rotations {
-            let deg = 360.0 * r as f32 / rotations as f32;
-            let m = if deg == 0.0 {
-                l.clone()
-            } else {
-                l.rotated(&light_rotation(deg), 2)
-            };
-            variants.push((li, deg, m));
-        }
-    }
+    let variants = light_variants(lights, rotations);
     let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
     let tc = Instant::now();
     let v = traced_view(ctx, scene, (w, h), app, &refs, &b, fit, &a.common)?;
@@ -226,6 +224,148 @@ fn sweep_scene(
     )?)
 }
 
+/// Every light under every rotation (`rotations` equal steps about z, 0°
+/// first): its index, the angle, the rotated map (the ground truth's).
+fn light_variants(
+    lights: &[(String, SphericalMap)],
+    rotations: usize,
+) -> Vec<(usize, f32, SphericalMap)> {
+    let mut variants = Vec::new();
+    for (li, (_, l)) in lights.iter().enumerate() {
+        for r in 0..rotations {
+            let deg = 360.0 * r as f32 / rotations as f32;
+            let m = if deg == 0.0 {
+                l.clone()
+            } else {
+                l.rotated(&light_rotation(deg), 2)
+            };
+            variants.push((li, deg, m));
+        }
+    }
+    variants
+}
+
+/// One surface scene's rows at its camera: the points and their latents (a
+/// surface bake's own, or the surface precompute's), the points' basis
+/// coefficients at every budget (through the cache), the frame's ground
+/// truth traced at each pixel under every light variant; then the neural
+/// frame and every basis at every budget, each basis's point colours
+/// interpolated as the neural frame's are.
+fn sweep_surface_scene(
+    a: &BenchArgs,
+    setup: &Setup,
+    lights: &[(String, SphericalMap)],
+    scene: &nbf::scene::Scene,
+    app: App,
+) -> anyhow::Result<Vec<nbf_cli::lab::bench::BenchRow>> {
+    use nbf::render::methods::LightCoefficients;
+    use nbf::render::surface::{ShadeMode, SurfaceShading};
+    use nbf::render::{compare as cmp, shading};
+    use nbf_cli::lab::bench::BenchRow;
+    if app != App::Dpi {
+        anyhow::bail!(
+            "bench from surface points shades DPI scenes: {} is {}",
+            scene.name,
+            app.name().to_uppercase()
+        );
+    }
+    let Setup {
+        w,
+        h,
+        ctx,
+        p,
+        variant,
+        models,
+        n,
+    } = setup;
+    let (w, h, p, n) = (*w, *h, *p, *n);
+    let fit = SgFit::default();
+    let b = sweep_budgets(&a.scales, app, a.sg_max, a.tpi_sh_max, n);
+    println!(
+        "
+{} (DPI from surface points): SH degrees {:?}, wavelet details {:?}, SG lobes {:?}",
+        scene.name, b.sh_degrees, b.haar_details, b.sg_lobes
+    );
+    let sv = crate::surface::surface_view(ctx, p, models, scene, a.surface.max_edge, &a.common)?;
+    let mode = ShadeMode::from(a.surface.shade);
+    let mut r =
+        SurfaceShading::with_variant(ctx, models, &sv.surface, &sv.lat, mode, (w, h), p, *variant)?;
+    let variants = light_variants(lights, a.rotations.max(1));
+    let refs: Vec<&SphericalMap> = variants.iter().map(|v| &v.2).collect();
+    let tc = Instant::now();
+    let cache = a.common.cache_dir();
+    let (pc, _) = nbf::render::view_cache::trace_point_coefficients_cached(
+        ctx,
+        scene,
+        &sv.surface,
+        (&b, fit),
+        64,
+        cache.as_deref(),
+    )?;
+    let (index, gts) = shading::ground_truth(ctx, scene, w, h, app, &refs, 64)?;
+    println!(
+        "  {} points' coefficients and the ground truth of {} pixels under {} lights ({:.1} s)",
+        sv.surface.len(),
+        index.len(),
+        refs.len(),
+        tc.elapsed().as_secs_f64()
+    );
+    let mut rows = Vec::new();
+    let mut light: Option<(usize, LightCoefficients)> = None;
+    for (vi, (li, deg, rotated)) in variants.iter().enumerate() {
+        let (lname, map) = &lights[*li];
+        if light.as_ref().is_none_or(|l| l.0 != *li) {
+            r.set_light(ctx, map)?;
+            light = Some((*li, LightCoefficients::new(map, &b, fit)));
+        }
+        let lc = &light.as_ref().expect("set above").1;
+        let gt = shading::to_image(w, h, &index, &gts[vi]);
+        let e = output::auto_exposure(&gt);
+        // Warm-up at another angle (pipelines compile, the rotation runs),
+        // then the timed frame.
+        r.frame(ctx, &scene.camera, light_r6(deg + 0.5))?;
+        let t = r.frame(ctx, &scene.camera, light_r6(*deg))?;
+        let neural = crate::surface::full_image(w, h, r.read_rgb(ctx)?);
+        let mut frames = vec![(
+            "neural",
+            format!("{p:?}, {}", mode.name()),
+            models.spec.latent / 3,
+            neural,
+            t.total(),
+            true,
+        )];
+        let rot = light_rotation(*deg);
+        let lr = lc.rotated((*deg != 0.0).then_some((&rot, rotated)));
+        for basis in b.bases() {
+            let f = basis.frame(ctx, &pc, &lr, p)?;
+            let (rgb, interp_ms) = r.interpolate_points(ctx, &f.rgb)?;
+            let image = crate::surface::full_image(w, h, rgb);
+            // Each basis pays the frame's primary rays and its interpolation.
+            let ms = f.ms + interp_ms + t.primary;
+            frames.push((f.method, f.config, f.storage_floats, image, ms, f.device));
+        }
+        for (method, config, storage_floats, image, ms, device) in frames {
+            let s = cmp::score(&image, &gt, e);
+            rows.push(BenchRow {
+                method,
+                config,
+                app: app.name(),
+                storage_floats,
+                scene: scene.name.clone(),
+                light: lname.clone(),
+                rotation_deg: *deg,
+                dssim: s.dssim,
+                rel_l1: s.rel_l1,
+                psnr: s.psnr,
+                ms,
+                device,
+            });
+        }
+        println!("  {lname} rotated {deg:5.1}°: {} frames scored", rows.len());
+    }
+    Ok(rows)
+}
+
 /// The sweep's table (markdown) and the storage each basis needs to match
 /// the neural method at `p` (`per_channel`: the latent's numbers per
 /// channel).
@@ -233,7 +373,7 @@ fn bench_table(sum: &[nbf_cli::lab::bench::Summary], p: Precision, per_channel: 
     use nbf_cli::lab::bench as bn;
     let neural_ref = sum
         .iter()
-        .find(|s| s.method == "neural" && s.config == format!("{p:?}"))
+        .find(|s| s.method == "neural" && s.config.split(',').next() == Some(&format!("{p:?}")))
         .map(|s| s.mean_dssim)
         .unwrap_or(f64::NAN);
     let mut table = String::from(

@@ -185,7 +185,58 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
     assert_eq!(got.len(), want.len());
     assert!(got.iter().zip(&want).all(|(g, w)| g == w));
     assert!(want.iter().any(|c| c[0] > 0.0));
+    bench_from_the_points(dir.path(), &out);
     damaged_folders_are_refused(dir.path(), &out);
+}
+
+/// `nbf bench --weights` on a surface bake: the neural frame from its
+/// points, every basis at every budget on the same points and
+/// interpolation, and the storage each needs to match neural.
+fn bench_from_the_points(root: &Path, out: &Path) {
+    let bench_out = root.join("bench");
+    let w = out.to_str().unwrap();
+    let args = [
+        "bench",
+        "--scene",
+        "builtin:box",
+        "--weights",
+        w,
+        "--camera",
+        CAMERA,
+        "--res",
+        "16x16",
+        "--scales",
+        "1,2",
+        "--rotations",
+        "1",
+        "--sg-max",
+        "16",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        bench_out.to_str().unwrap(),
+    ];
+    let text = ok(&nbf(&args));
+    assert!(text.contains("DPI from surface points"), "{text}");
+    let csv = std::fs::read_to_string(bench_out.join("bench.csv")).unwrap();
+    // neural, SH 7 and 10, wavelets 31 and 63, SG 16: one frame each.
+    assert_eq!(csv.lines().count(), 1 + 6, "{csv}");
+    assert!(
+        csv.contains("neural,dpi,64,") && csv.contains("points"),
+        "{csv}"
+    );
+    for method in ["sh,", "wavelet,", "sg,"] {
+        assert!(
+            csv.lines().any(|l| l.starts_with(method)),
+            "{method} in {csv}"
+        );
+    }
+    let md = std::fs::read_to_string(bench_out.join("bench.md")).unwrap();
+    assert!(
+        md.contains("storage each basis needs to match neural"),
+        "{md}"
+    );
+    assert!(bench_out.join("pareto.png").exists());
 }
 
 /// A copy of the baked folder `out` in `root/name`.
