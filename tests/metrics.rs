@@ -74,3 +74,58 @@ fn tonemap_l1_and_psnr() {
     assert!((metrics::psnr(&b, &a) - 10.0 * (4.0f64 / (0.25 / 6.0)).log10()).abs() < 1e-5);
     assert!(metrics::psnr(&a, &a).is_infinite());
 }
+
+/// A 48×20 image, dark left of column 23 and bright from it on, with a
+/// faint gradient so that no two other neighbours differ by much.
+fn step_image() -> Image {
+    let (w, h) = (48, 20);
+    let rgb = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let v = if x < 23 { 0.1 } else { 0.8 } + 0.002 * y as f32;
+            [v, v, v]
+        })
+        .collect();
+    Image {
+        width: w,
+        height: h,
+        rgb,
+    }
+}
+
+#[test]
+fn sharp_edges_mark_the_band_around_a_jump() {
+    let img = step_image();
+    let band = metrics::sharp_edges(&img, 0.1, 2);
+    for (i, &b) in band.iter().enumerate() {
+        let x = i % img.width;
+        // Columns 22 and 23 differ; two more on each side are the dilation.
+        assert_eq!(b, (20..=25).contains(&x), "pixel {i} (column {x})");
+    }
+    assert!(metrics::sharp_edges(&img, 0.8, 2).iter().all(|&b| !b));
+}
+
+/// Over every pixel the banded DSSIM is the whole image's (the same mean,
+/// summed in another order); an error only at the edge reads larger inside
+/// the band than over the image; an empty band or a mask of another size
+/// gives None.
+#[test]
+fn dssim_in_a_band() {
+    let gt = step_image();
+    let mut soft = gt.clone();
+    for (i, p) in soft.rgb.iter_mut().enumerate() {
+        let x = i % gt.width;
+        if x == 22 || x == 23 {
+            *p = [0.45; 3];
+        }
+    }
+    let all = vec![true; gt.rgb.len()];
+    let whole = metrics::dssim(&soft, &gt).unwrap();
+    let over_all = metrics::dssim_in(&soft, &gt, &all).unwrap();
+    assert!((whole - over_all).abs() < 1e-12, "{whole} vs {over_all}");
+    let band = metrics::sharp_edges(&gt, 0.1, 2);
+    let inside = metrics::dssim_in(&soft, &gt, &band).unwrap();
+    assert!(inside > 2.0 * whole, "{inside} vs {whole}");
+    assert!(metrics::dssim_in(&soft, &gt, &vec![false; gt.rgb.len()]).is_none());
+    assert!(metrics::dssim_in(&soft, &gt, &[true; 3]).is_none());
+}

@@ -31,7 +31,7 @@ pub struct BakeArgs {
     /// 1/64 of the scene's bounding-box diagonal).
     #[arg(long)]
     pub max_edge: Option<f32>,
-    /// Training steps, the bake's budget (default 6000 for DPI, 4000 for TPI): the same
+    /// Training steps, the bake's budget (default 14000 for DPI, 10000 for TPI): the same
     /// steps, and so the same baked weights, on any machine.
     #[arg(long)]
     pub steps: Option<usize>,
@@ -40,9 +40,11 @@ pub struct BakeArgs {
     /// machine's speed).
     #[arg(long)]
     pub minutes: Option<f64>,
-    /// Share of the valid pixels (or surface points) trained on (the rest are held out).
-    #[arg(long, default_value_t = 0.3)]
-    pub fraction: f64,
+    /// Share of the valid pixels (or surface points) trained on, the rest held out
+    /// (default 0.3 of a view's pixels; 0.9 of the surface points: a frame shades every
+    /// point, and the one tracing pass gives the targets of all of them).
+    #[arg(long)]
+    pub fraction: Option<f64>,
     /// The most pixels (or points) trained on (default: all of --fraction).
     #[arg(long)]
     pub max_train: Option<usize>,
@@ -139,7 +141,7 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
         scene.name,
         a.envs.join(", "),
         app.name().to_uppercase(),
-        a.fraction,
+        o.train_fraction,
         if a.surface { "points" } else { "pixels" },
         o.max_train
             .map_or(String::new(), |m| format!(" (at most {m})")),
@@ -188,6 +190,9 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     check_validation(&ctx)
 }
 
+/// The share of a surface's points a surface bake trains on by default.
+const SURFACE_FRACTION: f64 = 0.9;
+
 /// The bake's options from the command line (`p`: the render's precision).
 fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<BakeOptions> {
     let Res { w, h } = a.res;
@@ -222,7 +227,11 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
     if let Some(steps) = a.steps {
         o.steps = steps;
     }
-    o.train_fraction = a.fraction;
+    o.train_fraction = a.fraction.unwrap_or(if a.surface {
+        SURFACE_FRACTION
+    } else {
+        o.train_fraction
+    });
     o.cover = a.cover;
     o.smooth = a.smooth;
     o.smooth_radius = a.smooth_radius;

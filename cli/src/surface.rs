@@ -325,5 +325,44 @@ pub fn compare_surface(
         gt_mean: cmp::frame_mean(&index, &gt),
         frames: &frames,
     };
-    crate::compare::write_comparison(a, &c, n, "dpi", weights)
+    crate::compare::write_comparison(a, &c, n, "dpi", weights)?;
+    write_edge_scores(&a.out, &gt, e, &frames)
+}
+
+/// The luminance jump between neighbours of the tonemapped ground truth
+/// that counts as a sharp edge (a tenth of the display range), and the
+/// band's half-width around it in pixels.
+const EDGE_JUMP: f32 = 0.1;
+const EDGE_BAND: usize = 2;
+
+/// Each frame's DSSIM inside the band around the ground truth's sharp
+/// edges (its shadows' boundaries under a sun, and silhouettes): a frame
+/// that softens a hard shadow scores worse there than over the image.
+/// Printed, and written to `edges.csv`.
+fn write_edge_scores(
+    out: &std::path::Path,
+    gt: &Image,
+    exposure: f32,
+    frames: &[cmp::ScoredFrame],
+) -> anyhow::Result<()> {
+    use nbf::metrics;
+    let gt_display = metrics::tonemap(gt, exposure);
+    let band = metrics::sharp_edges(&gt_display, EDGE_JUMP, EDGE_BAND);
+    let pixels = band.iter().filter(|&&b| b).count();
+    let mut csv = String::from("method,band_pixels,dssim_band,dssim\n");
+    let mut line = format!("  sharp edges of the ground truth ({pixels} pixels): DSSIM inside");
+    for f in frames {
+        let inside = metrics::dssim_in(&metrics::tonemap(&f.image, exposure), &gt_display, &band);
+        let shown = inside.map_or("-".to_string(), |d| format!("{d:.4}"));
+        line += &format!(" {} {shown},", f.frame.method);
+        csv += &format!(
+            "{},{pixels},{},{}\n",
+            f.frame.method,
+            inside.map_or(String::new(), |d| d.to_string()),
+            f.scores.dssim
+        );
+    }
+    println!("{}", line.trim_end_matches(','));
+    output::write_text(&out.join("edges.csv"), &csv)?;
+    Ok(())
 }

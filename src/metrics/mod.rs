@@ -64,6 +64,94 @@ fn gaussian() -> [f64; 2 * RADIUS + 1] {
 /// scikit-image does, cropping (11−1)/2 pixels at each border). Population
 /// (not sample) covariances. Images smaller than 11×11 give `None`.
 pub fn ssim(a: &Image, b: &Image) -> Option<f64> {
+    let maps = ssim_maps(a, b)?;
+    let (w, h) = (a.width, a.height);
+    let mut total = 0f64;
+    for map in &maps {
+        let mut sum = 0f64;
+        let mut count = 0usize;
+        for yy in RADIUS..h - RADIUS {
+            for xx in RADIUS..w - RADIUS {
+                sum += map[yy * w + xx];
+                count += 1;
+            }
+        }
+        total += sum / count as f64;
+    }
+    Some(total / 3.0)
+}
+
+/// [`dssim`] over the pixels of `mask` (one flag per pixel) whose window
+/// lies inside the image: (1 − their mean SSIM) / 2. `None` for images
+/// smaller than 11×11, a mask of another size, or one with no such pixel.
+pub fn dssim_in(a: &Image, b: &Image, mask: &[bool]) -> Option<f64> {
+    let maps = ssim_maps(a, b)?;
+    let (w, h) = (a.width, a.height);
+    if mask.len() != w * h {
+        return None;
+    }
+    let (mut sum, mut count) = (0f64, 0usize);
+    for yy in RADIUS..h - RADIUS {
+        for xx in RADIUS..w - RADIUS {
+            let i = yy * w + xx;
+            if mask[i] {
+                sum += (maps[0][i] + maps[1][i] + maps[2][i]) / 3.0;
+                count += 1;
+            }
+        }
+    }
+    (count > 0).then(|| (1.0 - sum / count as f64) / 2.0)
+}
+
+/// The pixels within `dilate` pixels (in x and in y) of a sharp edge of
+/// `img` (values in [0, 1], a tonemapped frame): two neighbours, side by
+/// side or one above the other, whose luminances differ by more than
+/// `jump`. Under a sun these are its shadows' boundaries, and silhouettes.
+pub fn sharp_edges(img: &Image, jump: f32, dilate: usize) -> Vec<bool> {
+    let (w, h) = (img.width, img.height);
+    let luma: Vec<f32> = img
+        .rgb
+        .iter()
+        .map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2])
+        .collect();
+    let mut edge = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)]
+                .into_iter()
+                .flatten()
+            {
+                if (luma[i] - luma[j]).abs() > jump {
+                    edge[i] = true;
+                    edge[j] = true;
+                }
+            }
+        }
+    }
+    let d = dilate as isize;
+    let mut band = vec![false; w * h];
+    for y in 0..h as isize {
+        for x in 0..w as isize {
+            let near = (-d..=d).any(|dy| {
+                (-d..=d).any(|dx| {
+                    let (nx, ny) = (x + dx, y + dy);
+                    nx >= 0
+                        && ny >= 0
+                        && nx < w as isize
+                        && ny < h as isize
+                        && edge[(ny * w as isize + nx) as usize]
+                })
+            });
+            band[(y * w as isize + x) as usize] = near;
+        }
+    }
+    band
+}
+
+/// Per channel, the SSIM of every pixel whose window lies inside the
+/// image (0 elsewhere).
+fn ssim_maps(a: &Image, b: &Image) -> Option<[Vec<f64>; 3]> {
     if a.width != b.width
         || a.height != b.height
         || a.width < 2 * RADIUS + 1
@@ -74,8 +162,7 @@ pub fn ssim(a: &Image, b: &Image) -> Option<f64> {
     let (w, h) = (a.width, a.height);
     let g = gaussian();
     let (c1, c2) = ((0.01f64).powi(2), (0.03f64).powi(2));
-    let mut total = 0f64;
-    for c in 0..3 {
+    let channel = |c: usize| -> Vec<f64> {
         // Separable weighted sums of x, y, x², y², xy.
         let planes: [Vec<f64>; 5] = {
             let x: Vec<f64> = a.rgb.iter().map(|p| p[c] as f64).collect();
@@ -111,8 +198,7 @@ pub fn ssim(a: &Image, b: &Image) -> Option<f64> {
                 o
             })
             .collect();
-        let mut sum = 0f64;
-        let mut count = 0usize;
+        let mut map = vec![0f64; w * h];
         for yy in RADIUS..h - RADIUS {
             for xx in RADIUS..w - RADIUS {
                 let i = yy * w + xx;
@@ -120,14 +206,13 @@ pub fn ssim(a: &Image, b: &Image) -> Option<f64> {
                 let vx = filtered[2][i] - mx * mx;
                 let vy = filtered[3][i] - my * my;
                 let cxy = filtered[4][i] - mx * my;
-                sum += ((2.0 * mx * my + c1) * (2.0 * cxy + c2))
+                map[i] = ((2.0 * mx * my + c1) * (2.0 * cxy + c2))
                     / ((mx * mx + my * my + c1) * (vx + vy + c2));
-                count += 1;
             }
         }
-        total += sum / count as f64;
-    }
-    Some(total / 3.0)
+        map
+    };
+    Some([channel(0), channel(1), channel(2)])
 }
 
 /// (1 − SSIM) / 2.

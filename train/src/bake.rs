@@ -86,9 +86,9 @@ pub struct BakeLight {
 }
 
 /// The default steps of a DPI bake.
-pub const DPI_STEPS: usize = 6000;
+pub const DPI_STEPS: usize = 14_000;
 /// The default steps of a TPI bake (its head reads one more latent per pixel).
-pub const TPI_STEPS: usize = 4000;
+pub const TPI_STEPS: usize = 10_000;
 
 /// A step draws one interior sample per this many point rows (each sample
 /// adds three rows, its triangle's corners).
