@@ -30,6 +30,11 @@ pub struct CompareArgs {
     /// rotated and re-projected (wavelet) or rotated (ground truth).
     #[arg(long, default_value_t = 0.0)]
     pub rotate: f32,
+    /// With a surface scene: also the frame of the exact products at the points,
+    /// interpolated as every method's colours are (the interpolation's own error; it
+    /// traces every point's map).
+    #[arg(long)]
+    pub exact_points: bool,
     #[command(flatten)]
     pub surface: crate::surface::SurfaceArgs,
     #[command(flatten)]

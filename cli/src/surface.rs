@@ -311,6 +311,17 @@ pub fn compare_surface(
         };
         frames.push(scored(frame, image));
     }
+    if a.exact_points {
+        let f = exact_points_frame(ctx, scene, &sv.surface, &lit, n, &r)?;
+        let image = full_image(w, h, f.rgb.clone());
+        frames.push(scored(
+            MethodFrame {
+                ms: f.ms + t.primary,
+                ..f
+            },
+            image,
+        ));
+    }
     println!(
         "  neural frame ({} mode): primary {:.3} ms, rotation {:.3} ms, shading {:.3} ms, interpolation {:.3} ms",
         mode.name(),
@@ -327,6 +338,41 @@ pub fn compare_surface(
     };
     crate::compare::write_comparison(a, &c, n, "dpi", weights)?;
     write_edge_scores(&a.out, &gt, e, &frames)
+}
+
+/// The exact product of `light` with every point's map, interpolated by
+/// `r` as the methods' point colours are: what the frame would be with no
+/// error at the points (the "points exact" row of `compare --exact-points`).
+fn exact_points_frame(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    n: usize,
+    r: &SurfaceShading,
+) -> anyhow::Result<nbf::render::methods::MethodFrame> {
+    let bvh = scene.bvh();
+    let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    let records = nbf::precompute::surface::point_records(surface, &bvh);
+    let mut exact = Vec::with_capacity(records.len());
+    let dpi = nbf::precompute::App::Dpi;
+    shading::trace_records(ctx, &tracer, &records, n, dpi, 64, |_, maps| {
+        exact.extend(
+            maps.iter()
+                .map(|m| shading::product(light, std::slice::from_ref(m))),
+        );
+        Ok(())
+    })?;
+    let (rgb, interp_ms) = r.interpolate_points(ctx, &exact)?;
+    Ok(nbf::render::methods::MethodFrame {
+        method: "points exact",
+        config: format!("{n}x{n} map, interpolated"),
+        storage_floats: n * n,
+        rgb,
+        ms: interp_ms,
+        device: true,
+        saturated: 0,
+    })
 }
 
 /// The luminance jump between neighbours of the tonemapped ground truth

@@ -185,8 +185,53 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
     assert_eq!(got.len(), want.len());
     assert!(got.iter().zip(&want).all(|(g, w)| g == w));
     assert!(want.iter().any(|c| c[0] > 0.0));
+    compare_from_the_points(dir.path(), &out);
     bench_from_the_points(dir.path(), &out);
     damaged_folders_are_refused(dir.path(), &out);
+}
+
+/// `nbf compare --weights --exact-points` on a surface bake: every
+/// method's frame, the exact products at the points interpolated the same
+/// way (closer to the truth than the 31 wavelet details), and each frame's
+/// DSSIM inside the band around the ground truth's sharp edges.
+fn compare_from_the_points(root: &Path, out: &Path) {
+    let cmp_out = root.join("compare");
+    let args = [
+        "compare",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--weights",
+        out.to_str().unwrap(),
+        "--camera",
+        CAMERA,
+        "--res",
+        "32x32",
+        "--exact-points",
+        "--no-cache",
+        "--quiet",
+        "--out",
+        cmp_out.to_str().unwrap(),
+    ];
+    let text = ok(&nbf(&args));
+    assert!(text.contains("sharp edges of the ground truth"), "{text}");
+    let csv = std::fs::read_to_string(cmp_out.join("metrics.csv")).unwrap();
+    let dssim = |method: &str| -> f64 {
+        let line = csv
+            .lines()
+            .find(|l| l.starts_with(&format!("{method},")))
+            .unwrap_or_else(|| panic!("{method} in {csv}"));
+        line.split(',').nth(3).unwrap().parse().unwrap()
+    };
+    assert!(dssim("points exact") < dssim("wavelet"), "{csv}");
+    let edges = std::fs::read_to_string(cmp_out.join("edges.csv")).unwrap();
+    for method in ["neural,", "sh,", "wavelet,", "sg,", "points exact,"] {
+        assert!(
+            edges.lines().any(|l| l.starts_with(method)),
+            "{method} in {edges}"
+        );
+    }
 }
 
 /// `nbf bench --weights` on a surface bake: the neural frame from its
