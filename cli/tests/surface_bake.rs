@@ -46,6 +46,18 @@ fn tiny(out: &Path, steps: usize) -> BakeOptions {
     o
 }
 
+/// The device, the shipped networks, the box scene and the built-in sky.
+fn box_under_sky() -> (nbf::vk::Context, Models, Scene, [BakeLight; 1]) {
+    let models = Models::shipped().unwrap();
+    let n = models.spec.encoder.map_size;
+    let lights = [BakeLight {
+        name: "builtin:sky".into(),
+        map: builtin_sky(n),
+    }];
+    let scene = Scene::open("builtin:box").unwrap();
+    (common::ctx(), models, scene, lights)
+}
+
 /// The pixels of an EXR the CLI wrote.
 fn read_exr(path: &Path) -> Vec<[f32; 3]> {
     use exr::prelude::*;
@@ -62,14 +74,8 @@ fn read_exr(path: &Path) -> Vec<[f32; 3]> {
 
 #[test]
 fn a_tiny_surface_bake_renders_any_camera_through_weights() {
-    let ctx = common::ctx();
-    let models = Models::shipped().unwrap();
+    let (ctx, models, scene, lights) = box_under_sky();
     let n = models.spec.encoder.map_size;
-    let lights = [BakeLight {
-        name: "builtin:sky".into(),
-        map: builtin_sky(n),
-    }];
-    let scene = Scene::open("builtin:box").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
     let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 150), |_| {}).unwrap();
@@ -405,6 +411,22 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     ];
     let e = failed(&nbf(&args));
     assert!(e.contains("--max-train 0"), "{e}");
+    let base = [
+        "bake",
+        "--scene",
+        "builtin:box",
+        "--env",
+        "builtin:sky",
+        "--surface",
+        "--out",
+        o,
+    ];
+    let e = failed(&nbf(&[&base[..], &["--steps", "0"]].concat()));
+    assert!(e.contains("0 training steps"), "{e}");
+    let e = failed(&nbf(&[&base[..], &["--interior-weight", "-1"]].concat()));
+    assert!(e.contains("--interior-weight -1"), "{e}");
+    let e = failed(&nbf(&[&base[..], &["--minutes", "0"]].concat()));
+    assert!(e.contains("--minutes 0"), "{e}");
     assert!(!out.exists());
 }
 
@@ -417,14 +439,7 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
 fn an_interrupted_surface_bake_resumes_to_the_uninterrupted_weights() {
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
-    let ctx = common::ctx();
-    let models = Models::shipped().unwrap();
-    let n = models.spec.encoder.map_size;
-    let lights = [BakeLight {
-        name: "builtin:sky".into(),
-        map: builtin_sky(n),
-    }];
-    let scene = Scene::open("builtin:box").unwrap();
+    let (ctx, models, scene, lights) = box_under_sky();
     let dir = tempfile::tempdir().unwrap();
     let whole = dir.path().join("whole");
     let r = bake(&ctx, &scene, &models, &lights, &tiny(&whole, 120), |_| {}).unwrap();

@@ -965,8 +965,9 @@ impl StateFiles {
 }
 
 /// The view's latents (through the cache): the render's own per-pixel
-/// inputs, by the encoder a frame uses.
-fn view_latents(
+/// inputs, by the encoder a frame uses; refused when the view has too few
+/// valid pixels to train and hold out.
+fn view_samples(
     ctx: &Context,
     scene: &Scene,
     models: &Models,
@@ -994,6 +995,18 @@ fn view_latents(
         o.cache_dir.as_deref(),
         |done, all, rays| progress(&Progress::Latents { done, all, rays }),
     )?;
+    if lat.index.len() < 2 {
+        return Err(Error::arg(
+            "bake",
+            format!(
+                "the {}x{} view of {} has {} valid samples: nothing to train and hold out",
+                o.width,
+                o.height,
+                scene.name,
+                lat.index.len()
+            ),
+        ));
+    }
     Ok((lat, pstats))
 }
 
@@ -1890,31 +1903,6 @@ impl TargetSums {
             }
         }
     }
-}
-
-/// The view's latents through the cache ([`view_latents`]), refused when
-/// the view has too few valid pixels to train and hold out.
-fn view_samples(
-    ctx: &Context,
-    scene: &Scene,
-    models: &Models,
-    o: &BakeOptions,
-    progress: &mut impl FnMut(&Progress),
-) -> Result<(Latents, PrecomputeStats)> {
-    let (lat, stats) = view_latents(ctx, scene, models, o, progress)?;
-    if lat.index.len() < 2 {
-        return Err(Error::arg(
-            "bake",
-            format!(
-                "the {}x{} view of {} has {} valid samples: nothing to train and hold out",
-                o.width,
-                o.height,
-                scene.name,
-                lat.index.len()
-            ),
-        ));
-    }
-    Ok((lat, stats))
 }
 
 /// The product of each pixel of `traced` (positions in the valid-pixel
