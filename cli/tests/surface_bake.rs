@@ -423,7 +423,7 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     ];
     let e = failed(&nbf(&[&base[..], &["--steps", "0"]].concat()));
     assert!(e.contains("0 training steps"), "{e}");
-    let e = failed(&nbf(&[&base[..], &["--interior-weight", "-1"]].concat()));
+    let e = failed(&nbf(&[&base[..], &["--interior-weight=-1"]].concat()));
     assert!(e.contains("--interior-weight -1"), "{e}");
     let e = failed(&nbf(&[&base[..], &["--minutes", "0"]].concat()));
     assert!(e.contains("--minutes 0"), "{e}");
