@@ -769,8 +769,7 @@ pub fn bake(
             let (lat, data) = surface_data(
                 ctx,
                 (scene, s),
-                models,
-                lights,
+                (models, lights),
                 o,
                 pass,
                 &mut tail,
@@ -2043,11 +2042,16 @@ pub fn surface_neighbour_lists(
 
 /// What one tracing pass over a surface's points gives a bake: every
 /// point's encoder features (the frozen front of the pixels' encoder) and
-/// its targets under every light row, in the point order.
+/// its targets under every light row, in the point order; and what the
+/// pass set up that the interior samples' pass reuses (the bake's angles,
+/// the rotated lights, the tracer).
 struct SurfacePass {
     encoder: EncoderTail,
     targets: Vec<f32>,
     stats: PrecomputeStats,
+    angles: (Vec<f32>, Vec<f32>),
+    rotated: Vec<SphericalMap>,
+    tracer: nbf::kernels::bvh::BvhTracer,
 }
 
 /// Traces every point's transport map once and keeps what the bake needs
@@ -2107,6 +2111,9 @@ fn surface_pass(
         encoder,
         targets: sums.out,
         stats,
+        angles,
+        rotated,
+        tracer,
     })
 }
 
@@ -2114,12 +2121,10 @@ fn surface_pass(
 /// split chooses which train), the starting latents are the front's
 /// features through the starting last layer. The encoder becomes the
 /// bake's tail when the tail trains.
-#[allow(clippy::too_many_arguments)]
 fn surface_data(
     ctx: &Context,
     (scene, surface): (&Scene, &SurfacePoints),
-    models: &Models,
-    lights: &[BakeLight],
+    (models, lights): (&Models, &[BakeLight]),
     o: &BakeOptions,
     mut pass: SurfacePass,
     tail: &mut Option<EncoderTail>,
@@ -2134,10 +2139,11 @@ fn surface_data(
         latent,
         start.iter().map(|&v| half::f16::from_f32(v)).collect(),
     );
-    let angles = bake_angles(o.rotations, o.held_out_rotations, o.seed);
-    let rows = light_rows(ctx, models, &lat, lights, (&angles.0, &angles.1))?;
+    let angles = (&pass.angles.0[..], &pass.angles.1[..]);
+    let rows = light_rows(ctx, models, &lat, lights, angles)?;
     let split = split_samples(&lat, o, true);
-    let interior = interior_targets(ctx, scene, surface, models, lights, o, &split, progress)?;
+    let n = models.spec.encoder.map_size;
+    let interior = interior_targets(ctx, (scene, surface), &pass, n, o, &split, progress)?;
     let t = |e: candle_core::Error| Error::arg("bake", e.to_string());
     let dev = Device::Cpu;
     let light_width = models.spec.dpi.inputs[0];
@@ -2209,13 +2215,11 @@ pub fn interior_samples(
 /// The interior samples of a surface bake ([`BakeOptions::interior`]) and
 /// their targets under every light row: their maps traced once (targets
 /// only: the frame never encodes them).
-#[allow(clippy::too_many_arguments)]
 fn interior_targets(
     ctx: &Context,
-    scene: &Scene,
-    surface: &SurfacePoints,
-    models: &Models,
-    lights: &[BakeLight],
+    (scene, surface): (&Scene, &SurfacePoints),
+    pass: &SurfacePass,
+    n: usize,
     o: &BakeOptions,
     split: &TracedPixels,
     progress: &mut impl FnMut(&Progress),
@@ -2238,21 +2242,24 @@ fn interior_targets(
             targets: Vec::new(),
         });
     }
-    let n = models.spec.encoder.map_size;
-    let angles = bake_angles(o.rotations, o.held_out_rotations, o.seed);
-    let rotated = rotated_lights(models, lights, (&angles.0, &angles.1));
-    let mut sums = TargetSums::new(&rotated, n, samples.len(), 1);
-    let bvh = scene.bvh();
-    let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
-    let records = interior_records(surface, &bvh, &samples)?;
+    let mut sums = TargetSums::new(&pass.rotated, n, samples.len(), 1);
+    let records = interior_records(surface, &scene.bvh(), &samples)?;
     let all = samples.len();
     let mut done = 0;
-    shading::trace_records(ctx, &tracer, &records, n, App::Dpi, 64, |first, maps| {
-        sums.add(first, maps);
-        done += maps.len();
-        progress(&Progress::Interior { done, all });
-        Ok(())
-    })?;
+    shading::trace_records(
+        ctx,
+        &pass.tracer,
+        &records,
+        n,
+        App::Dpi,
+        64,
+        |first, maps| {
+            sums.add(first, maps);
+            done += maps.len();
+            progress(&Progress::Interior { done, all });
+            Ok(())
+        },
+    )?;
     Ok(InteriorTargets {
         corners,
         weights,
