@@ -69,6 +69,20 @@ pub struct BakeArgs {
     /// With --surface: the weight of that interpolated term.
     #[arg(long, default_value_t = 1.0)]
     pub interior_weight: f64,
+    /// With --surface: after the training, each point's latent is fitted to its own
+    /// targets under the training angles for this many steps, the head fixed (0: the
+    /// latents stay the baked encoder's).
+    #[arg(long, default_value_t = 0)]
+    pub refine_steps: usize,
+    /// The training angles each refinement step reads per point.
+    #[arg(long, default_value_t = 12)]
+    pub refine_rows: usize,
+    /// The refinement's starting learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub refine_lr: f64,
+    /// Weight of the refinement's pull towards the encoder's latent.
+    #[arg(long, default_value_t = 0.0)]
+    pub refine_prior: f64,
     /// Held-out pixels validated on (a seeded sample of the rest; the bake traces
     /// targets for the training pixels and these only).
     #[arg(long, default_value_t = 2048)]
@@ -244,6 +258,13 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
         );
     }
     o.interior_weight = a.interior_weight;
+    o.refine = nbf_train::refine::RefineSettings {
+        steps: a.refine_steps,
+        rows_per_step: a.refine_rows.max(1),
+        lr: a.refine_lr,
+        prior: a.refine_prior,
+        seed: a.seed,
+    };
     o.rotations = a.rotations;
     o.held_out_rotations = a.held_out_rotations;
     o.batch = a.batch.max(1);
@@ -267,6 +288,7 @@ struct BakeBar {
     target_style: indicatif::ProgressStyle,
     points_style: indicatif::ProgressStyle,
     interior_style: indicatif::ProgressStyle,
+    refine_style: indicatif::ProgressStyle,
     train_style: indicatif::ProgressStyle,
     stage: u8,
     last_val: f32,
@@ -293,6 +315,9 @@ impl BakeBar {
             )?,
             interior_style: style(
                 "{spinner} inside the triangles [{bar:30}] {pos}/{len} samples ETA {eta}",
+            )?,
+            refine_style: style(
+                "{spinner} refining the points' latents [{bar:30}] {pos}/{len} chunks ETA {eta}",
             )?,
             train_style: style("{spinner} bake [{bar:30}] {msg} ETA {eta}")?,
             stage: 0,
@@ -328,11 +353,14 @@ impl BakeBar {
                     self.out.display()
                 ));
             }
-            Progress::Points { done, all } | Progress::Interior { done, all } => {
+            Progress::Points { done, all }
+            | Progress::Interior { done, all }
+            | Progress::Refine { done, all } => {
                 self.latents = None;
                 let (stage, style) = match pr {
                     Progress::Points { .. } => (4, &self.points_style),
-                    _ => (5, &self.interior_style),
+                    Progress::Interior { .. } => (5, &self.interior_style),
+                    _ => (6, &self.refine_style),
                 };
                 if self.stage != stage {
                     self.stage = stage;

@@ -186,6 +186,10 @@ pub struct BakeOptions {
     /// at an equal budget it lowers the held-out error of every bake
     /// measured (docs/training.md, "Scene bake").
     pub encoder_tail: bool,
+    /// After the training, each surface point's latent fitted to its own
+    /// targets under the training angles with the head fixed
+    /// ([`crate::refine`]; `steps` 0: the latents stay the encoder's).
+    pub refine: crate::refine::RefineSettings,
 }
 
 impl BakeOptions {
@@ -223,6 +227,7 @@ impl BakeOptions {
             out: out.to_path_buf(),
             base: "shipped".into(),
             encoder_tail: true,
+            refine: crate::refine::RefineSettings::default(),
         }
     }
 }
@@ -253,6 +258,8 @@ pub enum Progress {
         /// Relative error on held-out pixels (NaN when not measured now).
         val: f32,
     },
+    /// Refining the surface points' latents: chunks done of all.
+    Refine { done: usize, all: usize },
     /// The state on disk was picked up.
     Resumed { step: usize, spent_s: f64 },
 }
@@ -809,6 +816,9 @@ pub fn bake(
         }
         None => models.pixel_encoder.clone(),
     };
+    if matches!(source, Source::Surface(_)) {
+        refine_points(&mut data, &run.net, head, o, &mut progress)?;
+    }
     let baked = with_channel_gains(&run.net, &data, head, o)?;
     let after = data
         .errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS)
@@ -1496,6 +1506,39 @@ fn save_run(
     run.net
         .save(&files.head, run.rng.state(), &[train_s])
         .map_err(candle(&files.head))
+}
+
+/// Every surface point's latent refined against its targets under the
+/// training angles, the trained head fixed ([`crate::refine`]).
+fn refine_points(
+    data: &mut BakeData,
+    net: &DenseTrainer,
+    head: Head,
+    o: &BakeOptions,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<()> {
+    if o.refine.steps == 0 {
+        return Ok(());
+    }
+    let inputs = StepInputs::of(data, &o.out)?;
+    let pixels = data.pixels;
+    let mut targets = Vec::with_capacity(data.train_rows.len() * pixels * 3);
+    for &r in &data.train_rows {
+        targets.extend_from_slice(&inputs.targets[r as usize * pixels * 3..][..pixels * 3]);
+    }
+    let weights = net.export();
+    let input = crate::refine::RefineInputs {
+        spec: head.spec,
+        weights: &weights,
+        light_rows: &inputs.train_z,
+        targets: &targets,
+    };
+    let mut z = inputs.pixel_z;
+    let all = pixels.div_ceil(32);
+    progress(&Progress::Refine { done: 0, all });
+    crate::refine::refine_latents(&input, &mut z, &o.refine, &|_, _| {})?;
+    progress(&Progress::Refine { done: all, all });
+    data.set_pixel_latents(z)
 }
 
 /// The trained head with one gain per output channel folded into its last

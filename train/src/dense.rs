@@ -642,6 +642,70 @@ impl DenseTrainer {
         Ok(())
     }
 
+    /// The gradient with respect to the per-row inputs (for `Split`, the
+    /// segments after the first; for `Rows`, all of them) of a loss whose
+    /// gradient at the last forward's outputs is `d_out`, into `d_rest`
+    /// (n × that width): backward through the layers without the weights'
+    /// gradients, for inputs fitted with the network fixed.
+    pub fn rest_gradient(
+        &mut self,
+        x: DenseInput,
+        d_out: &[f32],
+        d_rest: &mut Vec<f32>,
+    ) -> nbf::Result<()> {
+        let n = self.check_input(&x)?;
+        let c = self.spec.output;
+        let last = self.shapes.len() - 1;
+        if self.acts[last].len() != n * c || d_out.len() != n * c {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "an output gradient of {} values after a forward of {} rows",
+                    d_out.len(),
+                    self.acts[last].len() / c.max(1)
+                ),
+            ));
+        }
+        let par = self.parallelism;
+        let out_act = self.shapes[last].act;
+        let [d_cur, d_next] = &mut self.delta;
+        d_cur.clear();
+        d_cur.extend(
+            d_out
+                .iter()
+                .zip(&self.acts[last])
+                .map(|(&d, &o)| d * act_slope(out_act, o)),
+        );
+        for i in (1..=last).rev() {
+            let (m, k) = (self.shapes[i].m, self.shapes[i].k);
+            let w = &self.state.params[i].0;
+            let a = &self.acts[i - 1];
+            let act = self.shapes[i - 1].act;
+            delta_through(d_next, d_cur, (w, a, act), (n, k, m), par);
+            std::mem::swap(d_cur, d_next);
+        }
+        let (m, k) = (self.shapes[0].m, self.shapes[0].k);
+        let k0 = match x {
+            DenseInput::Rows(_) => 0,
+            DenseInput::Split { .. } => self.spec.inputs[0],
+        };
+        let kr = k - k0;
+        d_rest.resize(n * kr, 0.0);
+        let w = &self.state.params[0].0;
+        // SAFETY: δ n × m and the columns k0.. of w (m × k) into d_rest n × kr.
+        unsafe {
+            product(
+                (n, kr, m),
+                (d_rest.as_mut_ptr(), kr as isize, 1),
+                (d_cur.as_ptr(), m as isize, 1),
+                (w[k0..].as_ptr(), k as isize, 1),
+                false,
+                par,
+            );
+        }
+        Ok(())
+    }
+
     /// forward, backward and update: the step's loss (before the update).
     pub fn train_step(
         &mut self,

@@ -18,6 +18,7 @@ pub mod latent;
 pub mod model;
 pub mod optim;
 pub mod product;
+pub mod refine;
 pub mod run;
 pub mod stages;
 pub mod tail;
