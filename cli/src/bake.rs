@@ -72,7 +72,7 @@ pub struct BakeArgs {
     /// With --surface: after the training, each point's latent is fitted to its own
     /// targets under the training angles for this many steps, the head fixed (0: the
     /// latents stay the baked encoder's).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = nbf_train::refine::REFINE_STEPS)]
     pub refine_steps: usize,
     /// The training angles each refinement step reads per point.
     #[arg(long, default_value_t = 12)]
@@ -194,6 +194,12 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     );
     println!("  relative error before: {}", errors_line(&r.before));
     println!("  relative error after:  {}", errors_line(&r.after));
+    if let Some(e) = &r.refined {
+        println!(
+            "  with the points' latents refined ({} steps): train {:.4}, held-out rotations {:.4}",
+            a.refine_steps, e.train.rel, e.held_out_rotations.rel
+        );
+    }
     println!(
         "wrote the baked weights and {} into {} in {:.1} s; use them with --weights {}",
         nbf::render::baked::MANIFEST,
@@ -317,7 +323,7 @@ impl BakeBar {
                 "{spinner} inside the triangles [{bar:30}] {pos}/{len} samples ETA {eta}",
             )?,
             refine_style: style(
-                "{spinner} refining the points' latents [{bar:30}] {pos}/{len} chunks ETA {eta}",
+                "{spinner} refining the points' latents [{bar:30}] {pos}/{len} points ETA {eta}",
             )?,
             train_style: style("{spinner} bake [{bar:30}] {msg} ETA {eta}")?,
             stage: 0,

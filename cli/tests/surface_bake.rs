@@ -78,8 +78,13 @@ fn a_tiny_surface_bake_renders_any_camera_through_weights() {
     let n = models.spec.encoder.map_size;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("baked");
-    let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 150), |_| {}).unwrap();
+    // The latents as the baked encoder gives them (no refinement): checked
+    // against the device's encoder below.
+    let mut o = tiny(&out, 150);
+    o.refine.steps = 0;
+    let r = bake(&ctx, &scene, &models, &lights, &o, |_| {}).unwrap();
     common::assert_clean(&ctx);
+    assert!(r.refined.is_none());
     let s = r.surface.as_ref().expect("a surface report");
     let points = SurfacePoints::tessellate(&scene, Some(EDGE)).unwrap();
     assert_eq!((s.points, r.valid_pixels), (points.len(), points.len()));
@@ -428,6 +433,30 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     let e = failed(&nbf(&[&base[..], &["--minutes", "0"]].concat()));
     assert!(e.contains("--minutes 0"), "{e}");
     assert!(!out.exists());
+}
+
+/// The refinement fits every point's latent to its targets under the
+/// training angles: the training pairs' error falls (measured 0.033 to
+/// 0.014 on this bake, asserted by a fifth), the held-out angles, which
+/// it never reads, do not get worse by more than a tenth (measured: 0.044
+/// to 0.030), and the folder holds the refined latents, which the manifest
+/// says.
+#[test]
+fn refined_latents_fit_the_training_angles() {
+    let (ctx, models, scene, lights) = box_under_sky();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("baked");
+    let r = bake(&ctx, &scene, &models, &lights, &tiny(&out, 150), |_| {}).unwrap();
+    common::assert_clean(&ctx);
+    let (a, f) = (r.after, r.refined.expect("refined errors"));
+    println!("after {a:?}\nrefined {f:?}");
+    assert!(f.train.rel < 0.8 * a.train.rel, "{a:?} -> {f:?}");
+    assert!(
+        f.held_out_rotations.rel < 1.1 * a.held_out_rotations.rel,
+        "{a:?} -> {f:?}"
+    );
+    let manifest = std::fs::read_to_string(out.join(MANIFEST)).unwrap();
+    assert!(manifest.contains("\"refine\":{\"steps\":60"), "{manifest}");
 }
 
 /// Stopped at step 50 through its cancel flag, a surface bake keeps its

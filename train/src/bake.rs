@@ -258,7 +258,7 @@ pub enum Progress {
         /// Relative error on held-out pixels (NaN when not measured now).
         val: f32,
     },
-    /// Refining the surface points' latents: chunks done of all.
+    /// Refining the surface points' latents: points done of all.
     Refine { done: usize, all: usize },
     /// The state on disk was picked up.
     Resumed { step: usize, spent_s: f64 },
@@ -297,7 +297,13 @@ pub struct BakeReport {
     pub targets_s: f64,
     pub train_s: f64,
     pub before: BakeErrors,
+    /// After the training, with the latents of the baked encoder.
     pub after: BakeErrors,
+    /// With the refined latents the folder holds (a surface bake with
+    /// refinement steps). Every point is refined against its own targets
+    /// under the training angles, so here the held-out points are held out
+    /// from the training of the head only; the held-out angles stay unseen.
+    pub refined: Option<BakeErrors>,
     pub precompute: PrecomputeStats,
     /// The state was resumed (an earlier run had stopped).
     pub resumed: bool,
@@ -816,13 +822,20 @@ pub fn bake(
         }
         None => models.pixel_encoder.clone(),
     };
-    if matches!(source, Source::Surface(_)) {
-        refine_points(&mut data, &run.net, head, o, &mut progress)?;
-    }
     let baked = with_channel_gains(&run.net, &data, head, o)?;
     let after = data
         .errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS)
         .map_err(candle(&o.out))?;
+    let refined = match &source {
+        Source::Surface(_) if o.refine.steps > 0 => {
+            refine_points(&mut data, &baked, head, o, &mut progress)?;
+            let e = data
+                .errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS)
+                .map_err(candle(&o.out))?;
+            Some(e)
+        }
+        _ => None,
+    };
 
     // The folder: every network (Models::load opens it), the baked head
     // replacing the starting one, a surface bake's points and latents; the
@@ -844,6 +857,7 @@ pub fn bake(
         train_s: run.train_s,
         before,
         after,
+        refined,
         precompute: pstats,
         resumed: run.resumed,
     };
@@ -1509,35 +1523,34 @@ fn save_run(
 }
 
 /// Every surface point's latent refined against its targets under the
-/// training angles, the trained head fixed ([`crate::refine`]).
+/// training angles, the baked head fixed ([`crate::refine`]).
 fn refine_points(
     data: &mut BakeData,
-    net: &DenseTrainer,
+    baked: &MlpWeights,
     head: Head,
     o: &BakeOptions,
     progress: &mut impl FnMut(&Progress),
 ) -> Result<()> {
-    if o.refine.steps == 0 {
-        return Ok(());
-    }
     let inputs = StepInputs::of(data, &o.out)?;
     let pixels = data.pixels;
     let mut targets = Vec::with_capacity(data.train_rows.len() * pixels * 3);
     for &r in &data.train_rows {
         targets.extend_from_slice(&inputs.targets[r as usize * pixels * 3..][..pixels * 3]);
     }
-    let weights = net.export();
     let input = crate::refine::RefineInputs {
         spec: head.spec,
-        weights: &weights,
+        weights: baked,
         light_rows: &inputs.train_z,
         targets: &targets,
     };
     let mut z = inputs.pixel_z;
-    let all = pixels.div_ceil(32);
-    progress(&Progress::Refine { done: 0, all });
-    crate::refine::refine_latents(&input, &mut z, &o.refine, &|_, _| {})?;
-    progress(&Progress::Refine { done: all, all });
+    progress(&Progress::Refine {
+        done: 0,
+        all: pixels,
+    });
+    crate::refine::refine_latents(&input, &mut z, &o.refine, &mut |done, all| {
+        progress(&Progress::Refine { done, all })
+    })?;
     data.set_pixel_latents(z)
 }
 
@@ -2442,6 +2455,19 @@ struct BakeManifest<'a> {
     train_s: f64,
     before: ErrorsJson,
     after: ErrorsJson,
+    /// Refinement of the points' latents: its settings and errors.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    refine: Option<RefineJson>,
+}
+
+#[derive(serde::Serialize)]
+struct RefineJson {
+    steps: usize,
+    rows_per_step: usize,
+    lr: f64,
+    prior: f64,
+    train: SetJson,
+    held_out_rotations: SetJson,
 }
 
 /// `x` rounded to `digits` decimals (the manifest's angles and seconds).
@@ -2521,5 +2547,13 @@ fn manifest_json(
         train_s: rounded(r.train_s, 1),
         before: (&r.before).into(),
         after: (&r.after).into(),
+        refine: r.refined.as_ref().map(|e| RefineJson {
+            steps: o.refine.steps,
+            rows_per_step: o.refine.rows_per_step,
+            lr: o.refine.lr,
+            prior: o.refine.prior,
+            train: (&e.train).into(),
+            held_out_rotations: (&e.held_out_rotations).into(),
+        }),
     })
 }

@@ -35,10 +35,15 @@ pub struct RefineSettings {
     pub seed: u64,
 }
 
+/// The refinement's default steps: on the built-in teapot, 60 steps take
+/// the held-out angles' error most of the way that 120 do (docs/results.md,
+/// "Surface bakes").
+pub const REFINE_STEPS: usize = 60;
+
 impl Default for RefineSettings {
     fn default() -> Self {
         RefineSettings {
-            steps: 0,
+            steps: REFINE_STEPS,
             rows_per_step: 12,
             lr: 1e-3,
             prior: 0.0,
@@ -64,12 +69,12 @@ pub struct RefineInputs<'a> {
 const POINTS_PER_CHUNK: usize = 32;
 
 /// Refines `latents` (points × the head's per-point width) in place;
-/// `progress(done, all)` after each chunk (from any thread).
+/// `progress(done, all)` in points, between groups of chunks.
 pub fn refine_latents(
     input: &RefineInputs,
     latents: &mut [f32],
     s: &RefineSettings,
-    progress: &(impl Fn(usize, usize) + Sync),
+    progress: &mut impl FnMut(usize, usize),
 ) -> nbf::Result<()> {
     let k0 = input.spec.inputs[0];
     let width = input.spec.input_width() - k0;
@@ -97,19 +102,21 @@ pub fn refine_latents(
     }
     // Validates the head once (a chunk's trainer fails the same way).
     DenseTrainer::from_weights(input.spec, input.weights, 0.0)?;
-    let all = points.div_ceil(POINTS_PER_CHUNK);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    latents
-        .par_chunks_mut(POINTS_PER_CHUNK * width)
-        .enumerate()
-        .try_for_each(|(c, chunk)| -> nbf::Result<()> {
-            let first = c * POINTS_PER_CHUNK;
-            refine_chunk(input, (first, chunk), (rows, width), s)?;
-            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            progress(d, all);
-            Ok(())
-        })
+    let group = POINTS_PER_CHUNK * CHUNKS_PER_GROUP;
+    for (g, part) in latents.chunks_mut(group * width).enumerate() {
+        part.par_chunks_mut(POINTS_PER_CHUNK * width)
+            .enumerate()
+            .try_for_each(|(c, chunk)| {
+                let first = g * group + c * POINTS_PER_CHUNK;
+                refine_chunk(input, (first, chunk), (rows, width), s)
+            })?;
+        progress((g * group + part.len() / width).min(points), points);
+    }
+    Ok(())
 }
+
+/// Chunks refined in parallel between two progress reports.
+const CHUNKS_PER_GROUP: usize = 16;
 
 /// Adam over one chunk's latents (points `first ..`).
 fn refine_chunk(
