@@ -508,33 +508,11 @@ impl DenseTrainer {
     /// the last forward's outputs is `d_out` (n × output): for losses the
     /// caller composes (e.g. on differences of rows).
     pub fn backward_from(&mut self, x: DenseInput, d_out: &[f32]) -> nbf::Result<()> {
-        let n = self.check_input(&x)?;
-        let c = self.spec.output;
+        let n = self.output_delta(&x, d_out)?;
         let last = self.shapes.len() - 1;
-        if self.acts[last].len() != n * c || d_out.len() != n * c {
-            return Err(invalid(
-                &self.spec,
-                format!(
-                    "an output gradient of {} values after a forward of {} rows",
-                    d_out.len(),
-                    self.acts[last].len() / c.max(1)
-                ),
-            ));
-        }
         let par = self.parallelism;
         let k_in = self.spec.input_width();
         let k0 = self.spec.inputs[0];
-        // δ at the output: the incoming gradient times the output
-        // activation's slope.
-        let out_act = self.shapes[last].act;
-        let d_cur = &mut self.delta[0];
-        d_cur.clear();
-        d_cur.extend(
-            d_out
-                .iter()
-                .zip(&self.acts[last])
-                .map(|(&d, &o)| d * act_slope(out_act, o)),
-        );
         for i in (0..=last).rev() {
             let s = self.shapes[i];
             let (m, k) = (s.m, s.k);
@@ -563,6 +541,35 @@ impl DenseTrainer {
             }
         }
         Ok(())
+    }
+
+    /// δ at the output into the first δ buffer (`d_out`, n × output, times
+    /// the output activation's slope) after checking `x` and `d_out`
+    /// against the last forward; the rows n.
+    fn output_delta(&mut self, x: &DenseInput, d_out: &[f32]) -> nbf::Result<usize> {
+        let n = self.check_input(x)?;
+        let c = self.spec.output;
+        let last = self.shapes.len() - 1;
+        if self.acts[last].len() != n * c || d_out.len() != n * c {
+            return Err(invalid(
+                &self.spec,
+                format!(
+                    "an output gradient of {} values after a forward of {} rows",
+                    d_out.len(),
+                    self.acts[last].len() / c.max(1)
+                ),
+            ));
+        }
+        let out_act = self.shapes[last].act;
+        let d_cur = &mut self.delta[0];
+        d_cur.clear();
+        d_cur.extend(
+            d_out
+                .iter()
+                .zip(&self.acts[last])
+                .map(|(&d, &o)| d * act_slope(out_act, o)),
+        );
+        Ok(n)
     }
 
     /// One AdamW update from the last backward's gradients (the same rule
@@ -653,29 +660,10 @@ impl DenseTrainer {
         d_out: &[f32],
         d_rest: &mut Vec<f32>,
     ) -> nbf::Result<()> {
-        let n = self.check_input(&x)?;
-        let c = self.spec.output;
+        let n = self.output_delta(&x, d_out)?;
         let last = self.shapes.len() - 1;
-        if self.acts[last].len() != n * c || d_out.len() != n * c {
-            return Err(invalid(
-                &self.spec,
-                format!(
-                    "an output gradient of {} values after a forward of {} rows",
-                    d_out.len(),
-                    self.acts[last].len() / c.max(1)
-                ),
-            ));
-        }
         let par = self.parallelism;
-        let out_act = self.shapes[last].act;
         let [d_cur, d_next] = &mut self.delta;
-        d_cur.clear();
-        d_cur.extend(
-            d_out
-                .iter()
-                .zip(&self.acts[last])
-                .map(|(&d, &o)| d * act_slope(out_act, o)),
-        );
         for i in (1..=last).rev() {
             let (m, k) = (self.shapes[i].m, self.shapes[i].k);
             let w = &self.state.params[i].0;
