@@ -196,8 +196,8 @@ pub fn bake(opts: &ContextOptions, requested: Requested, a: BakeArgs) -> anyhow:
     println!("  relative error after:  {}", errors_line(&r.after));
     if let Some(e) = &r.refined {
         println!(
-            "  with the points' latents refined ({} steps): train {:.4}, held-out rotations {:.4}",
-            a.refine_steps, e.train.rel, e.held_out_rotations.rel
+            "  with the points' latents refined ({} steps, {:.1} s): train {:.4}, held-out rotations {:.4}",
+            a.refine_steps, r.refine_s, e.train.rel, e.held_out_rotations.rel
         );
     }
     println!(

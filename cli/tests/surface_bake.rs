@@ -456,7 +456,11 @@ fn refined_latents_fit_the_training_angles() {
         "{a:?} -> {f:?}"
     );
     let manifest = std::fs::read_to_string(out.join(MANIFEST)).unwrap();
-    assert!(manifest.contains("\"refine\":{\"steps\":60"), "{manifest}");
+    assert!(
+        manifest.contains("\"steps\":60,\"rows_per_step\":12"),
+        "{manifest}"
+    );
+    assert!(r.refine_s > 0.0);
 }
 
 /// Stopped at step 50 through its cancel flag, a surface bake keeps its

@@ -296,6 +296,8 @@ pub struct BakeReport {
     /// Seconds spent on the targets and on training (all runs of a resumed bake).
     pub targets_s: f64,
     pub train_s: f64,
+    /// Seconds refining the points' latents (0 without refinement).
+    pub refine_s: f64,
     pub before: BakeErrors,
     /// After the training, with the latents of the baked encoder.
     pub after: BakeErrors,
@@ -826,16 +828,16 @@ pub fn bake(
     let after = data
         .errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS)
         .map_err(candle(&o.out))?;
+    let t_refine = Instant::now();
     let refined = match &source {
         Source::Surface(_) if o.refine.steps > 0 => {
             refine_points(&mut data, &baked, head, o, &mut progress)?;
-            let e = data
-                .errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS)
-                .map_err(candle(&o.out))?;
-            Some(e)
+            Some(data.errors(&head.candle(&baked, &o.out)?, ERROR_PAIRS))
         }
         _ => None,
     };
+    let refine_s = t_refine.elapsed().as_secs_f64();
+    let refined = refined.transpose().map_err(candle(&o.out))?;
 
     // The folder: every network (Models::load opens it), the baked head
     // replacing the starting one, a surface bake's points and latents; the
@@ -855,6 +857,7 @@ pub fn bake(
         steps: run.net.step,
         targets_s,
         train_s: run.train_s,
+        refine_s,
         before,
         after,
         refined,
@@ -2462,6 +2465,7 @@ struct BakeManifest<'a> {
 
 #[derive(serde::Serialize)]
 struct RefineJson {
+    seconds: f64,
     steps: usize,
     rows_per_step: usize,
     lr: f64,
@@ -2548,6 +2552,7 @@ fn manifest_json(
         before: (&r.before).into(),
         after: (&r.after).into(),
         refine: r.refined.as_ref().map(|e| RefineJson {
+            seconds: rounded(r.refine_s, 1),
             steps: o.refine.steps,
             rows_per_step: o.refine.rows_per_step,
             lr: o.refine.lr,
