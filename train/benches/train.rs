@@ -3,9 +3,11 @@
 //! through the graph-free `DenseTrainer`, and the joint stage (encoder,
 //! decoder and DPI head) through candle and through the graph-free
 //! `JointTrainer` (and the shared stage, a TPI head beside, graph-free),
-//! and the bake's encoder tail (the encoder's last layer)
-//! through the patch path and the gathered path. Prints steps/s, the median time of forward, backward and
-//! update per step, and the ratios.
+//! the bake's encoder tail (the encoder's last layer) through the patch
+//! path and the gathered path, and a step of the surface bake's latent
+//! refinement through the full backward and the input-only one. Prints
+//! steps/s, the median time of forward, backward and update per step, and
+//! the ratios.
 //!
 //! Run: `cargo bench --features train --bench train` (NBF_BENCH_STEPS sets
 //! the timed steps per row, default 20; the candle joint stage times a
@@ -287,6 +289,43 @@ fn encoder_tail(steps: usize, gathered: bool) -> Split {
     })
 }
 
+/// A refinement step on one chunk as `nbf_train::refine` runs it (32
+/// points × 12 of 48 angles through the DPI head, one thread): the full
+/// backward and the input gradient after it, or the input-only backward.
+fn refine_step(steps: usize, input_only: bool) -> Split {
+    let spec = NetSpec::default().dpi;
+    let mut rng = Rng::new(3);
+    let w = MlpWeights::random(&spec, 3);
+    let mut net = DenseTrainer::from_weights(&spec, &w, 0.0)
+        .unwrap()
+        .single_threaded();
+    let (n, u) = (32 * 12, 48);
+    let k0 = spec.inputs[0];
+    let kr = spec.input_width() - k0;
+    let mut vals = |len: usize| -> Vec<f32> { (0..len).map(|_| rng.range(-1.0, 1.0)).collect() };
+    let (first, rest, d_out) = (vals(u * k0), vals(n * kr), vals(n * 3));
+    let pick: Vec<u32> = (0..n).map(|i| (i % u) as u32).collect();
+    let x = DenseInput::Split {
+        first: &first,
+        pick: &pick,
+        rest: &rest,
+    };
+    let (mut d_first, mut d_rest) = (Vec::new(), Vec::new());
+    timed(steps, || {
+        let t = Instant::now();
+        net.forward(x).unwrap();
+        let f = ms(t);
+        let t = Instant::now();
+        if input_only {
+            net.rest_gradient(x, &d_out, &mut d_rest).unwrap();
+        } else {
+            net.backward_from(x, &d_out).unwrap();
+            net.input_gradient(x, &mut d_first, &mut d_rest).unwrap();
+        }
+        (f, ms(t), 0.0)
+    })
+}
+
 fn row(name: &str, path: &str, s: Split) {
     println!(
         "{name:<28} {path:<8} {:>9.1} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
@@ -361,6 +400,13 @@ fn main() {
             "",
             a.step / b.step
         );
+    }
+    if "latent refinement (384 rows)".contains(only.as_str()) {
+        let a = refine_step(steps, false);
+        let b = refine_step(steps, true);
+        row("latent refinement (384 rows)", "full", a);
+        row("latent refinement (384 rows)", "inputs", b);
+        println!("{:<28} inputs / full: {:.2}x steps/s", "", a.step / b.step);
     }
     if !"joint E+D+dpi".contains(only.as_str()) {
         return;
