@@ -402,20 +402,6 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     ];
     let e = failed(&nbf(&args));
     assert!(e.contains("--max-edge") && e.contains("--surface"), "{e}");
-    let args = [
-        "bake",
-        "--scene",
-        "builtin:box",
-        "--env",
-        "builtin:sky",
-        "--surface",
-        "--max-train",
-        "0",
-        "--out",
-        o,
-    ];
-    let e = failed(&nbf(&args));
-    assert!(e.contains("--max-train 0"), "{e}");
     let base = [
         "bake",
         "--scene",
@@ -426,6 +412,8 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
         "--out",
         o,
     ];
+    let e = failed(&nbf(&[&base[..], &["--max-train", "0"]].concat()));
+    assert!(e.contains("--max-train 0"), "{e}");
     let e = failed(&nbf(&[&base[..], &["--steps", "0"]].concat()));
     assert!(e.contains("0 training steps"), "{e}");
     let e = failed(&nbf(&[&base[..], &["--interior-weight=-1"]].concat()));
