@@ -264,6 +264,15 @@ fn bake_options(a: &BakeArgs, app: nbf::App, p: Precision) -> anyhow::Result<Bak
         );
     }
     o.interior_weight = a.interior_weight;
+    if !(a.refine_lr > 0.0 && a.refine_lr.is_finite()) {
+        anyhow::bail!("--refine-lr {}: a positive learning rate", a.refine_lr);
+    }
+    if !(a.refine_prior >= 0.0 && a.refine_prior.is_finite()) {
+        anyhow::bail!(
+            "--refine-prior {}: a finite weight of at least 0",
+            a.refine_prior
+        );
+    }
     o.refine = nbf_train::refine::RefineSettings {
         steps: a.refine_steps,
         rows_per_step: a.refine_rows.max(1),

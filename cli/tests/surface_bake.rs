@@ -418,6 +418,10 @@ fn surface_bakes_of_what_they_cannot_bake_are_refused() {
     assert!(e.contains("0 training steps"), "{e}");
     let e = failed(&nbf(&[&base[..], &["--interior-weight=-1"]].concat()));
     assert!(e.contains("--interior-weight -1"), "{e}");
+    let e = failed(&nbf(&[&base[..], &["--refine-lr", "0"]].concat()));
+    assert!(e.contains("--refine-lr 0"), "{e}");
+    let e = failed(&nbf(&[&base[..], &["--refine-prior=-1"]].concat()));
+    assert!(e.contains("--refine-prior -1"), "{e}");
     let e = failed(&nbf(&[&base[..], &["--minutes", "0"]].concat()));
     assert!(e.contains("--minutes 0"), "{e}");
     assert!(!out.exists());
