@@ -99,7 +99,7 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
             if d == 0.0 {
                 light.clone()
             } else {
-                light.rotated(&light_rotation(d), 2)
+                light.rotated(&light_rotation(d), SphericalMap::ROTATION_SAMPLES)
             }
         })
         .collect();

@@ -237,7 +237,7 @@ fn light_variants(
             let m = if deg == 0.0 {
                 l.clone()
             } else {
-                l.rotated(&light_rotation(deg), 2)
+                l.rotated(&light_rotation(deg), SphericalMap::ROTATION_SAMPLES)
             };
             variants.push((li, deg, m));
         }

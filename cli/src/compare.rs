@@ -75,7 +75,10 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
     );
     let rot = light_rotation(a.rotate);
     let lit = if a.rotate != 0.0 {
-        light.rotated(&rot, 2)
+        light.rotated(
+            &rot,
+            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
+        )
     } else {
         light.clone()
     };

@@ -118,7 +118,7 @@ pub fn orbit(
         let deg = light_degrees * k as f32 / frames as f32;
         let rot = light_rotation(deg);
         let lit = if deg != 0.0 {
-            light.rotated(&rot, 2)
+            light.rotated(&rot, SphericalMap::ROTATION_SAMPLES)
         } else {
             light.clone()
         };

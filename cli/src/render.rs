@@ -93,7 +93,10 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         return check_validation(&ctx);
     }
     let lit = if a.rotate != 0.0 {
-        light.rotated(&rot, 2)
+        light.rotated(
+            &rot,
+            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
+        )
     } else {
         light.clone()
     };

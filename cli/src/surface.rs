@@ -192,7 +192,10 @@ pub fn render_surface(
     }
     let neural = full_image(w, h, rgb);
     let lit = if rotate != 0.0 {
-        light.rotated(&crate::apps::light_rotation(rotate), 2)
+        light.rotated(
+            &crate::apps::light_rotation(rotate),
+            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
+        )
     } else {
         light.clone()
     };
@@ -257,7 +260,10 @@ pub fn compare_surface(
     let neural = full_image(w, h, r.read_rgb(ctx)?);
     let rot = crate::apps::light_rotation(a.rotate);
     let lit = if a.rotate != 0.0 {
-        light.rotated(&rot, 2)
+        light.rotated(
+            &rot,
+            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
+        )
     } else {
         light.clone()
     };

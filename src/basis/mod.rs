@@ -116,7 +116,9 @@ impl Basis for HaarBasis {
     /// No closed form: reconstruct, rotate the map, re-project, re-truncate
     /// (that cost is part of the comparison).
     fn rotate(&self, c: &Self::Coeffs, r: &Mat3) -> Self::Coeffs {
-        let m = self.reconstruct(c, c[0].n).rotated(r, 2);
+        let m = self
+            .reconstruct(c, c[0].n)
+            .rotated(r, SphericalMap::ROTATION_SAMPLES);
         self.project(&m)
     }
     fn dpi(&self, a: &Self::Coeffs, b: &Self::Coeffs) -> [f64; 3] {

@@ -87,6 +87,15 @@ impl SphericalMap {
     /// The default resolution (3×128×128).
     pub const DEFAULT_N: usize = 128;
 
+    /// Lookups per texel side when a light is rotated for what is compared
+    /// against it (the ground truth, a bake's targets, a basis without a
+    /// closed-form rotation). A sun of one texel spreads over the bilinear
+    /// footprint; too few lookups per texel sample that footprint unevenly,
+    /// so the sun's energy, and a sunlit frame's brightness, would change
+    /// with the angle. 8×8 keep it within a fraction of a percent at every
+    /// angle and a constant map exactly constant.
+    pub const ROTATION_SAMPLES: usize = 8;
+
     /// A black N × N map.
     pub fn zeros(n: usize) -> SphericalMap {
         SphericalMap {
@@ -519,6 +528,28 @@ mod tests {
         assert!((rot.integral()[0] - m.integral()[0]).abs() < 1e-3 * m.integral()[0]);
         let back = rot.rotated(&rt, 2);
         assert!(m.relative_l2(&back) < 4e-3);
+    }
+
+    #[test]
+    fn a_rotated_light_keeps_a_small_suns_energy() {
+        use crate::sphere::rotation::axis_angle;
+        let n = 128;
+        let mut m = SphericalMap::from_fn(n, 1, |d| [0.2 + 0.1 * d[2]; 3]);
+        m.rgb[77 * n + 40] = [5000.0; 3];
+        let e0 = m.integral()[0];
+        let constant = SphericalMap::from_fn(n, 1, |_| [1.0; 3]);
+        for k in 0..12 {
+            let axis = [0.1 * k as f32, 0.3, 1.0];
+            let r = axis_angle(axis, (1.7 + 7.3 * k as f32).to_radians());
+            let e = m.rotated(&r, SphericalMap::ROTATION_SAMPLES).integral()[0];
+            // The sun is 96 % of the map's energy; the lookups' uneven
+            // sampling of its footprint is what could change it, by a few
+            // percent with 2×2 lookups a texel and by at most 0.2 % with
+            // 8×8 at these angles.
+            assert!((e / e0 - 1.0).abs() < 5e-3, "{k}: {e} vs {e0}");
+            let c = constant.rotated(&r, SphericalMap::ROTATION_SAMPLES);
+            assert!(c.rgb.iter().flatten().all(|v| (v - 1.0).abs() < 1e-5), "{k}");
+        }
     }
 
     #[test]

@@ -1696,7 +1696,7 @@ fn rotated_lights(
         for &deg in train_angles.iter().chain(held_angles) {
             out.push(if deg != 0.0 {
                 let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
-                normalized.rotated(&rot, 2)
+                normalized.rotated(&rot, SphericalMap::ROTATION_SAMPLES)
             } else {
                 normalized.clone()
             });

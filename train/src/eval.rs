@@ -821,7 +821,9 @@ fn rotation_table(s: &mut String, e: &Evaluation) -> Result<()> {
     if let (Some(rot), true) = (heads.rotation, nr > 0) {
         let mut rng = super::data::Rng::new(0xA0_7A7E);
         let rots: Vec<_> = (0..nr).map(|_| rng.rotation()).collect();
-        let gt: Vec<SphericalMap> = (0..nr).map(|i| d.lights[i].rotated(&rots[i], 2)).collect();
+        let gt: Vec<SphericalMap> = (0..nr)
+            .map(|i| d.lights[i].rotated(&rots[i], SphericalMap::ROTATION_SAMPLES))
+            .collect();
         let r6: Vec<f32> = rots.iter().flat_map(nbf::sphere::rotation::to_r6).collect();
         let x = Tensor::cat(
             &[

@@ -460,7 +460,7 @@ pub fn rotation_drift(
     for &count in counts {
         let step = axis_angle(axis, step_deg.to_radians());
         let total = axis_angle(axis, (step_deg * count as f32).to_radians());
-        let want = encode(&normalized.rotated(&total, 2))?;
+        let want = encode(&normalized.rotated(&total, SphericalMap::ROTATION_SAMPLES))?;
         let mut zc = z0.clone();
         for _ in 0..count {
             zc = rotate(&zc, to_r6(&step))?;
@@ -513,9 +513,9 @@ fn wavelet_chain_drift(
     let n = light.n;
     let mut m = light.clone();
     for _ in 0..count {
-        m = m.rotated(step, 2);
+        m = m.rotated(step, SphericalMap::ROTATION_SAMPLES);
     }
-    let once_map = light.rotated(total, 2);
+    let once_map = light.rotated(total, SphericalMap::ROTATION_SAMPLES);
     let (hc, ho) = (haar::project(&m), haar::project(&once_map));
     (0..3)
         .map(|c| {
