@@ -1,4 +1,5 @@
-//! `nbf compare`: every method at equal storage on one view and light.
+//! `nbf compare`: every method at equal storage on one view and light, or
+//! from any camera on a surface scene's points.
 
 use std::time::Instant;
 
@@ -8,8 +9,15 @@ use nbf::render::{compare as cmp, output};
 use nbf::vk::ContextOptions;
 use nbf_cli::lab::figure;
 
+use nbf::render::shading;
+use nbf::render::surface::{ShadeMode, SurfaceShading};
+use nbf::scene::Scene;
+use nbf::scene::surface::SurfacePoints;
+use nbf::vk::Context;
+
 use crate::apps::*;
 use crate::choices::*;
+use crate::surface::{full_image, surface_view};
 
 /// `nbf compare`.
 #[derive(clap::Args)]
@@ -136,7 +144,7 @@ fn compare_surface_command(
         setup.ctx.caps().device_name,
         setup.p
     );
-    crate::surface::compare_surface(setup, scene, a, light, weights)?;
+    compare_surface(setup, scene, a, light, weights)?;
     print_written(&a.out, t0);
     check_validation(&setup.ctx)
 }
@@ -232,5 +240,200 @@ pub(crate) fn write_comparison(
     output::write_rgb8_png(&hm, &hgrid)?;
     let mp = a.out.join("metrics.csv");
     output::write_text(&mp, &csv)?;
+    Ok(())
+}
+
+/// `nbf compare --surface`: the neural frame of the surface points and
+/// every basis at equal storage with its coefficients per point, all
+/// interpolated per pixel alike, against the ground truth traced at each
+/// pixel's own point; the same files as `nbf compare`.
+fn compare_surface(
+    setup: &crate::apps::Setup,
+    scene: &Scene,
+    a: &CompareArgs,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    weights: &str,
+) -> anyhow::Result<()> {
+    use nbf::render::methods::{Basis, Budgets, LightCoefficients, MethodFrame, SgFit};
+    use nbf::render::view_cache::trace_point_coefficients_cached;
+    let crate::apps::Setup {
+        w,
+        h,
+        ctx,
+        p,
+        variant,
+        models,
+        n,
+    } = setup;
+    let (w, h, p, n) = (*w, *h, *p, *n);
+    let s = &a.surface;
+    let sv = surface_view(ctx, p, models, scene, s.max_edge, &a.common)?;
+    let mode = ShadeMode::from(s.shade);
+    let size = (w, h);
+    let mut r =
+        SurfaceShading::with_variant(ctx, models, &sv.surface, &sv.lat, mode, size, p, *variant)?;
+    r.set_light(ctx, light)?;
+    let r6 = crate::apps::light_r6(a.rotate);
+    r.frame(ctx, &scene.camera, crate::apps::light_r6(a.rotate + 0.5))?; // warm-up
+    let t = r.frame(ctx, &scene.camera, r6)?;
+    let neural = full_image(w, h, r.read_rgb(ctx)?);
+    let rot = crate::apps::light_rotation(a.rotate);
+    let lit = if a.rotate != 0.0 {
+        light.rotated(
+            &rot,
+            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
+        )
+    } else {
+        light.clone()
+    };
+    let (b, fit) = (Budgets::equal_storage(), SgFit::default());
+    let tc = Instant::now();
+    let cache = a.common.cache_dir();
+    let (pc, used) =
+        trace_point_coefficients_cached(ctx, scene, &sv.surface, (&b, fit), 64, cache.as_deref())?;
+    println!(
+        "  the points' SH, wavelet and SG coefficients {} ({:.1} s)",
+        if used.read.is_some() {
+            "from the cache"
+        } else {
+            "traced"
+        },
+        tc.elapsed().as_secs_f64()
+    );
+    let (index, mut vals) =
+        shading::ground_truth(ctx, scene, w, h, nbf::precompute::App::Dpi, &[&lit], 64)?;
+    let gt = shading::to_image(w, h, &index, &vals.remove(0));
+    let e = output::auto_exposure(&gt);
+    let scored = |frame: MethodFrame, image: Image| cmp::ScoredFrame {
+        frame,
+        scores: cmp::score(&image, &gt, e),
+        mean: cmp::frame_mean(&index, &image),
+        image,
+    };
+    let neural_frame = MethodFrame {
+        method: "neural",
+        config: format!("{p:?}, {}", mode.name()),
+        storage_floats: models.spec.latent / 3,
+        rgb: neural.rgb.clone(),
+        ms: t.total(),
+        device: true,
+        saturated: r.take_saturated(ctx)?,
+    };
+    let mut frames = vec![scored(neural_frame, neural)];
+    // The light projected once, unrotated; SH and SG rotate their
+    // coefficients exactly, the wavelets re-project the rotated map.
+    let lc = LightCoefficients::new(light, &b, fit);
+    let lr = lc.rotated((a.rotate != 0.0).then_some((&rot, &lit)));
+    for basis in Basis::EQUAL_STORAGE {
+        let f = basis.frame(ctx, &pc, &lr, p)?;
+        let (rgb, interp_ms) = r.interpolate_points(ctx, &f.rgb)?;
+        let image = full_image(w, h, rgb);
+        let frame = MethodFrame {
+            // Each method pays the frame's primary rays and its interpolation.
+            ms: f.ms + interp_ms + t.primary,
+            rgb: image.rgb.clone(),
+            ..f
+        };
+        frames.push(scored(frame, image));
+    }
+    if a.exact_points {
+        let f = exact_points_frame(ctx, scene, &sv.surface, &lit, n, &r)?;
+        let image = full_image(w, h, f.rgb.clone());
+        frames.push(scored(
+            MethodFrame {
+                ms: f.ms + t.primary,
+                ..f
+            },
+            image,
+        ));
+    }
+    println!(
+        "  neural frame ({} mode): primary {:.3} ms, rotation {:.3} ms, shading {:.3} ms, interpolation {:.3} ms",
+        mode.name(),
+        t.primary,
+        t.rotation,
+        t.shading,
+        t.interpolation
+    );
+    let c = Scored {
+        gt: &gt,
+        exposure: e,
+        gt_mean: cmp::frame_mean(&index, &gt),
+        frames: &frames,
+    };
+    write_comparison(a, &c, n, "dpi", weights)?;
+    write_edge_scores(&a.out, &gt, e, &frames)
+}
+
+/// The exact product of `light` with every point's map, interpolated by
+/// `r` as the methods' point colours are: what the frame would be with no
+/// error at the points (the "points exact" row of `compare --exact-points`).
+fn exact_points_frame(
+    ctx: &Context,
+    scene: &Scene,
+    surface: &SurfacePoints,
+    light: &nbf::sphere::octahedral::SphericalMap,
+    n: usize,
+    r: &SurfaceShading,
+) -> anyhow::Result<nbf::render::methods::MethodFrame> {
+    let bvh = scene.bvh();
+    let tracer = nbf::kernels::bvh::BvhTracer::from_bvh(ctx, &bvh)?;
+    let records = nbf::precompute::surface::point_records(surface, &bvh);
+    let mut exact = Vec::with_capacity(records.len());
+    let dpi = nbf::precompute::App::Dpi;
+    shading::trace_records(ctx, &tracer, &records, n, dpi, 64, |_, maps| {
+        exact.extend(
+            maps.iter()
+                .map(|m| shading::product(light, std::slice::from_ref(m))),
+        );
+        Ok(())
+    })?;
+    let (rgb, interp_ms) = r.interpolate_points(ctx, &exact)?;
+    Ok(nbf::render::methods::MethodFrame {
+        method: "points exact",
+        config: format!("{n}x{n} map, interpolated"),
+        storage_floats: n * n,
+        rgb,
+        ms: interp_ms,
+        device: true,
+        saturated: 0,
+    })
+}
+
+/// The luminance jump between neighbours of the tonemapped ground truth
+/// that counts as a sharp edge (a tenth of the display range), and the
+/// band's half-width around it in pixels.
+const EDGE_JUMP: f32 = 0.1;
+const EDGE_BAND: usize = 2;
+
+/// Each frame's DSSIM inside the band around the ground truth's sharp
+/// edges (its shadows' boundaries under a sun, and silhouettes): a frame
+/// that softens a hard shadow scores worse there than over the image.
+/// Printed, and written to `edges.csv`.
+fn write_edge_scores(
+    out: &std::path::Path,
+    gt: &Image,
+    exposure: f32,
+    frames: &[cmp::ScoredFrame],
+) -> anyhow::Result<()> {
+    use nbf::metrics;
+    let gt_display = metrics::tonemap(gt, exposure);
+    let band = metrics::sharp_edges(&gt_display, EDGE_JUMP, EDGE_BAND);
+    let pixels = band.iter().filter(|&&b| b).count();
+    let mut csv = String::from("method,band_pixels,dssim_band,dssim\n");
+    let mut line = format!("  sharp edges of the ground truth ({pixels} pixels): DSSIM inside");
+    for f in frames {
+        let inside = metrics::dssim_in(&metrics::tonemap(&f.image, exposure), &gt_display, &band);
+        let shown = inside.map_or("-".to_string(), |d| format!("{d:.4}"));
+        line += &format!(" {} {shown},", f.frame.method);
+        csv += &format!(
+            "{},{pixels},{},{}\n",
+            f.frame.method,
+            inside.map_or(String::new(), |d| d.to_string()),
+            f.scores.dssim
+        );
+    }
+    println!("{}", line.trim_end_matches(','));
+    output::write_text(&out.join("edges.csv"), &csv)?;
     Ok(())
 }

@@ -548,7 +548,10 @@ mod tests {
             // 8×8 at these angles.
             assert!((e / e0 - 1.0).abs() < 5e-3, "{k}: {e} vs {e0}");
             let c = constant.rotated(&r, SphericalMap::ROTATION_SAMPLES);
-            assert!(c.rgb.iter().flatten().all(|v| (v - 1.0).abs() < 1e-5), "{k}");
+            assert!(
+                c.rgb.iter().flatten().all(|v| (v - 1.0).abs() < 1e-5),
+                "{k}"
+            );
         }
     }
 
