@@ -105,7 +105,7 @@ fn include_ms(
     let (mut comp, mut frag) = (Vec::new(), Vec::new());
     for i in 0..6 {
         ctx.run(|rec| {
-            net.record_light_term(rec, &case.light, readers)?;
+            net.record_light_term_from_row(rec, &case.light, readers)?;
             // SAFETY: nbf's recording command buffer; the pass is idle.
             unsafe { pass.record(rec.command_buffer(), &frame) };
             Ok(())

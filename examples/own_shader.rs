@@ -58,7 +58,9 @@ fn run(engine: &Engine) -> Result<(), Failure> {
         rows[px as usize] = row as u32;
     }
     let pass = LightingPass::new(&ctx, &net, &pass::shaders(p), SIZE, &rows, &latents.data)?;
-    shading.upload_light(&ctx, &builtin_sky(models.spec.encoder.map_size))?;
+    shading
+        .light_mut()
+        .upload(&ctx, &builtin_sky(models.spec.encoder.map_size))?;
     // A command buffer of the engine's pool, freed below.
     let cmd = engine.command_buffer()?;
     let mut tiles = Vec::new();
@@ -131,8 +133,8 @@ unsafe fn frame(
         device.reset_command_buffer(cmd, vk::CommandBufferResetFlags::empty())?;
         device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())?;
         let mut rec = ctx.recorder(cmd, false);
-        shading.record_light(&mut rec, r6)?;
-        net.record_light_term(&mut rec, shading.light_row(r6.is_some()), readers)?;
+        shading.light_mut().record(&mut rec, r6)?;
+        net.record_light_term(&mut rec, shading.light(), readers)?;
         // nbf's recording holds objects the command buffer uses (texel
         // buffer views): it lives until the work is done.
         let recording = rec.finish();

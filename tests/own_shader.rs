@@ -16,6 +16,7 @@ use nbf::kernels::encoder::Encoder;
 use nbf::kernels::mlp::{FusedMlp, Items};
 use nbf::kernels::{Precision, Rows, reference};
 use nbf::nn::{MlpSpec, MlpWeights};
+use nbf::render::light_path::LightPath;
 use nbf::shade::{ShaderInterface, ShaderNet};
 use nbf::sphere::builtin_sky;
 use nbf::sphere::rotation::{axis_angle, to_r6};
@@ -40,22 +41,32 @@ fn gbuffer_rows() -> (Vec<u32>, usize) {
     (rows, n)
 }
 
+/// Where a pass's light term comes from: a row of the test's own, or a
+/// renderer's light path.
+enum LightSource<'a> {
+    Row(&'a Rows),
+    Path(&'a LightPath),
+}
+
 /// Runs the example's pass over `latents` under the light term of
-/// `light_row`; returns the compute and the fragment image.
+/// `light`; returns the compute and the fragment image.
 fn run_pass(
     ctx: &Context,
     net: &ShaderNet,
     shaders: &pass::Shaders,
     rows: &[u32],
     latents: &[f16],
-    light_row: &Rows,
+    light: LightSource<'_>,
     scale: [f32; 3],
 ) -> [Vec<[f32; 4]>; 2] {
     let pass = LightingPass::new(ctx, net, shaders, SIZE, rows, latents).unwrap();
     let readers =
         ash::vk::PipelineStageFlags::COMPUTE_SHADER | ash::vk::PipelineStageFlags::FRAGMENT_SHADER;
     ctx.run(|rec| {
-        net.record_light_term(rec, light_row, readers)?;
+        match light {
+            LightSource::Row(row) => net.record_light_term_from_row(rec, row, readers)?,
+            LightSource::Path(path) => net.record_light_term(rec, path, readers)?,
+        }
         let frame = Frame {
             light_scale: [scale[0], scale[1], scale[2], 0.0],
             background: [-7.0; 4],
@@ -161,7 +172,15 @@ fn include_matches_the_fused_kernel_and_the_reference() {
             }
             let mut images = Vec::new();
             for shaders in &variants {
-                let img = run_pass(&ctx, &net, shaders, &rows, &latents, &light_row, [1.0; 3]);
+                let img = run_pass(
+                    &ctx,
+                    &net,
+                    shaders,
+                    &rows,
+                    &latents,
+                    LightSource::Row(&light_row),
+                    [1.0; 3],
+                );
                 let what = format!("{} {p:?} texel {}", spec.name, shaders.texel_weights);
                 check_images(&img, &rows, &want, &tol, &format!("{what} vs reference"));
                 images.push((what, img));
@@ -226,7 +245,7 @@ fn scene_images_match_nbf_render() {
     for turn in [None, Some(40.0f32)] {
         let r6 = turn.map(|d| to_r6(&axis_angle([0.0, 0.0, 1.0], d.to_radians())));
         let (rgb, _) = shading.frame(&ctx, r6).unwrap();
-        let light = shading.light_input(&ctx, r6).unwrap();
+        let light = shading.light_mut().read_row(&ctx, r6).unwrap();
         let s = shading.light_scale().map(|x| x as f32);
         let images = run_pass(
             &ctx,
@@ -234,7 +253,7 @@ fn scene_images_match_nbf_render() {
             &pass::shaders(p),
             &rows,
             &latents.data,
-            shading.light_row(r6.is_some()),
+            LightSource::Path(shading.light()),
             s,
         );
         let (want, tol) =

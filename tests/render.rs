@@ -122,6 +122,80 @@ fn neural_frame_matches_the_scalar_chain() {
 }
 
 #[test]
+fn the_light_path_records_what_each_rotation_still_needs() {
+    use nbf::kernels::MlpVariant;
+    use nbf::render::light_path::{LightPath, LightRecorded};
+    let ctx = common::ctx();
+    let m = Models::shipped().unwrap();
+    let spec = &m.spec;
+    let light = builtin_sky(spec.encoder.map_size);
+    let (_, flat) = normalised(&light, m.light_norm);
+    let z_l = reference::encoder(&spec.encoder, &m.encoder, &flat, |v| v);
+    let turn = |deg: f32| {
+        nbf::sphere::rotation::to_r6(&nbf::sphere::rotation::axis_angle(
+            [0.0, 0.0, 1.0],
+            deg.to_radians(),
+        ))
+    };
+    let (a, b) = (Some(turn(30.0)), Some(turn(75.0)));
+    let variant = MlpVariant::for_device(ctx.caps());
+    let mut path = LightPath::new(&ctx, &m, &spec.dpi, variant).unwrap();
+    path.upload(&ctx, &light).unwrap();
+    assert!(
+        path.check_recorded().is_err(),
+        "an uploaded light is not encoded yet"
+    );
+    let rec = |encoded, rotated, row_changed| LightRecorded {
+        encoded,
+        rotated,
+        row_changed,
+    };
+    // Each request, what it must record, and whether the live row changes.
+    let steps = [
+        (None, rec(true, false, true)),
+        (None, rec(false, false, false)),
+        (a, rec(false, true, true)),
+        (a, rec(false, false, false)),
+        (None, rec(false, false, true)),
+        (a, rec(false, false, true)),
+        (b, rec(false, true, true)),
+    ];
+    for (k, (r6, want)) in steps.into_iter().enumerate() {
+        let before = path.generation();
+        let mut got = LightRecorded::default();
+        ctx.run(|r| {
+            got = path.record(r, r6)?;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(got, want, "step {k}");
+        assert_eq!(path.generation() != before, want.row_changed, "step {k}");
+    }
+    path.check_recorded().unwrap();
+    // The live row is the one last asked for: unrotated, the encoder's
+    // latent (fp32 path: the summation order only, 1e-5 relative).
+    ctx.run(|r| path.record(r, None).map(|_| ())).unwrap();
+    let row = path.row().read(&ctx).unwrap();
+    for (i, (g, w)) in row.iter().zip(&z_l).enumerate() {
+        assert!(
+            (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+            "latent {i}: {g} vs {w}"
+        );
+    }
+    // A new light asks for its encoding again, and a rotation after it for
+    // the rotation net, in one record.
+    path.upload(&ctx, &light).unwrap();
+    let mut got = LightRecorded::default();
+    ctx.run(|r| {
+        got = path.record(r, b)?;
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(got, rec(true, true, true));
+    common::assert_clean(&ctx);
+}
+
+#[test]
 fn ground_truth_is_the_quadrature_of_the_transport_maps() {
     use nbf::kernels::bvh::BvhTracer;
     use nbf::kernels::transport::{MapKind, reference_map};

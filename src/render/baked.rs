@@ -191,7 +191,7 @@ impl BakedScene {
     /// Sets a new light: its map and features are uploaded now; its
     /// encoding is recorded into the next frame's command buffer.
     pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
-        self.shading.upload_light(ctx, light)
+        self.shading.light_mut().upload(ctx, light)
     }
 
     /// Records the frame seen by `camera` under the light rotated by `r6`

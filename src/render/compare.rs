@@ -91,7 +91,7 @@ pub fn neural_frame(
 ) -> Result<NeuralFrame> {
     let encode_ms = r.set_light(ctx, light)?;
     r.frame(ctx, r6)?;
-    r.forget_rotation();
+    r.light_mut().forget_rotation();
     let tf = Instant::now();
     let (rgb, times) = r.frame(ctx, r6)?;
     Ok(NeuralFrame {

@@ -6,6 +6,7 @@
 pub mod baked;
 pub mod compare;
 pub mod light;
+pub mod light_path;
 pub mod methods;
 pub mod output;
 pub mod shading;

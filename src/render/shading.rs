@@ -14,17 +14,16 @@
 //! batches, never all held at once).
 
 use crate::error::{Error, Result};
-use crate::kernels::encoder::{Encoder, EncoderScratch};
 use crate::kernels::mlp::{FusedMlp, Items, MlpVariant};
 use crate::kernels::transport::TransportMaps;
 use crate::kernels::{Precision, Rows};
-use crate::nn::light_features::LightFeatures;
 use crate::nn::models::Models;
 use crate::precompute::gbuffer::GBuffer;
 use crate::precompute::{App, Latents};
+use crate::render::light_path::LightPath;
 use crate::scene::Scene;
 use crate::sphere::octahedral::SphericalMap;
-use crate::vk::{Context, Profile};
+use crate::vk::Context;
 
 /// Mean over texels of the luminance-free channel mean (the light's scale).
 pub(crate) fn light_scale(m: &SphericalMap) -> f64 {
@@ -78,10 +77,6 @@ impl FrameTimes {
     }
 }
 
-fn ms(p: &Profile) -> f64 {
-    p.total_ns() * 1e-6
-}
-
 /// The neural renderer of one view (DPI or TPI, as its precompute):
 /// device buffers for the light, its latent, the pixels' latents and their
 /// RGB, allocated once.
@@ -90,34 +85,13 @@ fn ms(p: &Profile) -> f64 {
 /// light state per renderer), `record_shading` takes `&self`.
 pub struct NeuralShading {
     target: App,
-    n: usize,
-    latent: usize,
     precision: Precision,
-    encoder: Encoder,
-    scratch: EncoderScratch,
-    light_map: Rows,
-    z_light: Rows,
-    rotation: FusedMlp,
-    /// The rotation net's input: the light's latent (copied on the device
-    /// from the encoder's output), then the rotation's 6D code.
-    rot_in: Rows,
-    z_rot: Rows,
-    /// A light was uploaded and its encoding is not recorded yet.
-    encode_pending: bool,
-    last_r6: Option<[f32; 6]>,
-    /// The head's light features (none when its spec has none), those of
-    /// the current light, and the head's light rows — latent then features,
-    /// unrotated and rotated — when it has features.
-    features: LightFeatures,
-    f_host: Vec<f32>,
-    light_rows: Option<[Rows; 2]>,
+    /// The light's encoding, rotation and features for the shading net.
+    light: LightPath,
     net: FusedMlp,
     z_t: Rows,
     rgb: Rows,
     pixels: usize,
-    light_norm: crate::nn::LightNorm,
-    /// The factors divided out of the current light, per channel.
-    scale: [f64; 3],
 }
 
 impl NeuralShading {
@@ -168,52 +142,12 @@ impl NeuralShading {
                 ),
             ));
         }
-        let n = spec.encoder.map_size;
         let pixels = latents.index.len();
-        // The light's path (one map, one latent row) runs in fp32: the
-        // first-layer light term takes an fp32 latent, and its cost is
-        // once per light, not per pixel.
-        let f32p = Precision::F32;
-        let encoder = Encoder::new(ctx, &spec.encoder, &models.encoder, f32p)?;
-        let scratch = encoder.scratch(ctx, 1)?;
         let net = FusedMlp::with_variant(ctx, net_spec, net_weights, precision, true, variant)?;
-        let features = LightFeatures::new(net_spec, n);
-        // Rows the device fills only in part are zeroed once, padding
-        // included.
-        let zeroed = |name, cols| -> Result<Rows> {
-            let r = Rows::new(ctx, name, 1, cols, f32p)?;
-            r.write(ctx, &vec![0.0; cols])?;
-            Ok(r)
-        };
-        let light_rows = if features.width() > 0 {
-            let row = |name| zeroed(name, net_spec.inputs[0]);
-            Some([row("render.light_row")?, row("render.light_row_rotated")?])
-        } else {
-            None
-        };
         Ok(NeuralShading {
-            features,
-            f_host: Vec::new(),
-            light_rows,
             target: latents.target,
-            n,
-            latent: spec.latent,
             precision,
-            scratch,
-            light_map: Rows::new(ctx, "render.light", n * n, 3, f32p)?,
-            z_light: Rows::new(ctx, "render.z_light", 1, spec.latent, f32p)?,
-            rotation: FusedMlp::with_variant(
-                ctx,
-                &spec.rotation,
-                &models.rotation,
-                f32p,
-                false,
-                variant,
-            )?,
-            rot_in: zeroed("render.rot_in", spec.latent + 6)?,
-            z_rot: Rows::new(ctx, "render.z_rot", 1, spec.latent, f32p)?,
-            encode_pending: false,
-            last_r6: None,
+            light: LightPath::new(ctx, models, net_spec, variant)?,
             z_t: Rows::upload_f16(
                 ctx,
                 "render.z_transport",
@@ -224,10 +158,7 @@ impl NeuralShading {
             )?,
             rgb: Rows::new(ctx, "render.rgb", pixels.max(1), 3, precision)?,
             net,
-            encoder,
             pixels,
-            light_norm: models.light_norm,
-            scale: [1.0; 3],
         })
     }
 
@@ -250,92 +181,19 @@ impl NeuralShading {
     /// Nothing is read back: the latent goes from the encoder to the
     /// rotation net's input and the light rows by copies on the device.
     pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
-        self.upload_light(ctx, light)?;
-        let prof = ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
-        Ok(ms(&prof))
+        self.light.upload(ctx, light)?;
+        Ok(self.light.prepare(ctx, None)?.encode)
     }
 
-    /// Uploads a new light — its normalised map and its light features,
-    /// computed on the host from the map — without encoding it: the next
-    /// [`NeuralShading::record_light`] records the encoding (an engine's
-    /// command buffer can hold the light change and its frame).
-    pub fn upload_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
-        check_light(light, self.n, "render light")?;
-        let mut m = light.clone();
-        let scale = self.light_norm.normalize(&mut m);
-        let flat: Vec<f32> = m.rgb.iter().flatten().copied().collect();
-        self.light_map.write(ctx, &flat)?;
-        self.f_host = self.features.of(std::slice::from_ref(&m)).remove(0);
-        if let Some([row, _]) = &self.light_rows {
-            // The latent's columns are the encoder's, copied in on the device.
-            row.write(ctx, &[&vec![0.0; self.latent][..], &self.f_host].concat())?;
-        }
-        self.scale = scale;
-        self.last_r6 = None;
-        self.encode_pending = true;
-        Ok(())
+    /// The light's path: upload a light, record its encoding and rotation
+    /// into an engine's command buffer ([`LightPath::record`]).
+    pub fn light_mut(&mut self) -> &mut LightPath {
+        &mut self.light
     }
 
-    /// Records what the light needs before a frame under `r6` (None:
-    /// unrotated), all on the device: the encoding of a light uploaded since
-    /// the last call, its latent copied into the rotation net's input and the
-    /// light row, then, when `r6` differs from the last rotation, the 6D code
-    /// written into the command buffer, the rotation net, and its output and
-    /// the rotated light features copied into the rotated light row.
-    /// Returns whether anything was recorded (the shading must then run
-    /// again). Barriers are placed between these steps and after them.
-    pub fn record_light(
-        &mut self,
-        rec: &mut crate::vk::Recorder<'_>,
-        r6: Option<[f32; 6]>,
-    ) -> Result<bool> {
-        let mut recorded = false;
-        if self.encode_pending {
-            self.encoder
-                .record(rec, &self.light_map, &self.scratch, &self.z_light)?;
-            rec.compute_to_transfer_barrier();
-            self.z_light
-                .record_copy_into(rec, &self.rot_in, 0, self.latent)?;
-            if let Some([row, _]) = &self.light_rows {
-                self.z_light.record_copy_into(rec, row, 0, self.latent)?;
-            }
-            rec.transfer_to_compute_barrier();
-            self.encode_pending = false;
-            recorded = true;
-        }
-        if let Some(r) = r6
-            && self.last_r6 != Some(r)
-        {
-            self.record_rotation(rec, r)?;
-            recorded = true;
-        }
-        Ok(recorded)
-    }
-
-    /// The rotation's part of [`NeuralShading::record_light`].
-    fn record_rotation(&mut self, rec: &mut crate::vk::Recorder<'_>, r: [f32; 6]) -> Result<()> {
-        let rot = rotation_of(&r)?;
-        // Earlier dispatches of this command buffer may still read the rows
-        // written here.
-        rec.compute_to_transfer_barrier();
-        self.rot_in.record_write(rec, self.latent, &r)?;
-        rec.transfer_to_compute_barrier();
-        self.rotation
-            .record(rec, &self.rot_in, &self.z_rot, Items::All)?;
-        if let Some([_, row]) = &self.light_rows {
-            rec.compute_to_transfer_barrier();
-            self.z_rot.record_copy_into(rec, row, 0, self.latent)?;
-            row.record_write(rec, self.latent, &self.features.rotate(&self.f_host, &rot))?;
-            rec.transfer_to_compute_barrier();
-        }
-        self.last_r6 = Some(r);
-        Ok(())
-    }
-
-    /// Forgets the last rotation, so that the next rotated frame reruns the
-    /// rotation net (to time it, or after the net's weights changed).
-    pub fn forget_rotation(&mut self) {
-        self.last_r6 = None;
+    /// The light's path: its row, its scale, its generation.
+    pub fn light(&self) -> &LightPath {
+        &self.light
     }
 
     /// One frame under the current light rotated by `r6` (None: unrotated;
@@ -346,36 +204,18 @@ impl NeuralShading {
         ctx: &Context,
         r6: Option<[f32; 6]>,
     ) -> Result<(Vec<[f32; 3]>, FrameTimes)> {
-        let mut t = FrameTimes::default();
-        if self.encode_pending {
-            let p = ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
-            t.encode_light = ms(&p);
-        }
-        if let Some(r) = r6 {
-            t.rotation = self.rotate_light(ctx, r)?;
-        }
+        let lt = self.light.prepare(ctx, r6)?;
+        let mut t = FrameTimes {
+            encode_light: lt.encode,
+            rotation: lt.rotation,
+            ..Default::default()
+        };
         if self.pixels > 0 {
-            let rotated = r6.is_some();
-            let p = ctx.run(|rec| self.record_shading(rec, rotated))?;
+            let p = ctx.run(|rec| self.record_shading(rec))?;
             t.light_term = p.dispatches.first().map_or(0.0, |d| d.ns * 1e-6);
             t.per_pixel = p.dispatches.iter().skip(1).map(|d| d.ns).sum::<f64>() * 1e-6;
         }
         Ok((self.read_rgb(ctx)?, t))
-    }
-
-    /// Runs what the light needs before a frame under `r6` (before
-    /// [`NeuralShading::record_shading`]): the encoding of a light uploaded
-    /// since ([`NeuralShading::upload_light`]) and the rotation net when `r6`
-    /// differs from the last rotation. Returns the device ms (0 when
-    /// nothing ran); whether the shading must run again is
-    /// [`NeuralShading::record_light`]'s answer.
-    pub fn prepare_light(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<f64> {
-        let pending = self.encode_pending || r6.is_some_and(|r| self.last_r6 != Some(r));
-        if !pending {
-            return Ok(0.0);
-        }
-        let p = ctx.run(|rec| self.record_light(rec, r6).map(|_| ()))?;
-        Ok(ms(&p))
     }
 
     /// The per-pixel latent rows the shading net reads (one row per valid
@@ -385,71 +225,15 @@ impl NeuralShading {
         &self.z_t
     }
 
-    /// Runs the rotation net on the light's latent when `r6` differs from
-    /// the last rotation; returns its device ms (0 when it did not run).
-    fn rotate_light(&mut self, ctx: &Context, r: [f32; 6]) -> Result<f64> {
-        if self.last_r6 == Some(r) && !self.encode_pending {
-            return Ok(0.0);
-        }
-        let p = ctx.run(|rec| self.record_light(rec, Some(r)).map(|_| ()))?;
-        Ok(ms(&p))
-    }
-
-    /// The light row the shading net takes for the current light rotated
-    /// by `r6`: E(light) unrotated, else the rotation net's R(E(light), r6),
-    /// computed by the same kernels and precision as a frame, then the
-    /// light features (rotated exactly) when the net has them. A scene bake
-    /// trains the shading net on exactly these inputs; they are read back
-    /// for it (a frame reads nothing back).
-    pub fn light_input(&mut self, ctx: &Context, r6: Option<[f32; 6]>) -> Result<Vec<f32>> {
-        if self.encode_pending {
-            ctx.run(|rec| self.record_light(rec, None).map(|_| ()))?;
-        }
-        let (rows, features) = match r6 {
-            None => (&self.z_light, self.f_host.clone()),
-            Some(r) => {
-                self.rotate_light(ctx, r)?;
-                (
-                    &self.z_rot,
-                    self.features.rotate(&self.f_host, &rotation_of(&r)?),
-                )
-            }
-        };
-        let mut z = rows.read(ctx)?;
-        z.truncate(self.latent);
-        z.extend(features);
-        Ok(z)
-    }
-
-    /// Records the per-frame shading — the light term, then the per-pixel
-    /// MLP into the RGB rows — into a caller's recording (an engine's command
-    /// buffer, see `examples/embed.rs`); `rotated`: use the latent of the
-    /// last rotation [`NeuralShading::frame`] computed. Read the result with
+    /// Records the per-frame shading — the light term from the light's
+    /// live row, then the per-pixel MLP into the RGB rows — into a caller's
+    /// recording (an engine's command buffer, see `examples/embed.rs`),
+    /// after the light's own [`LightPath::record`]. Read the result with
     /// [`NeuralShading::read_rgb`] once the work has completed.
-    pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>, rotated: bool) -> Result<()> {
-        if self.encode_pending {
-            return Err(Error::arg(
-                "render",
-                "the light was uploaded but its encoding not recorded: record_light comes first",
-            ));
-        }
-        self.net.record_light(rec, self.light_row(rotated))?;
+    pub fn record_shading(&self, rec: &mut crate::vk::Recorder<'_>) -> Result<()> {
+        self.light.check_recorded()?;
+        self.net.record_light(rec, self.light.row())?;
         self.net.record(rec, &self.z_t, &self.rgb, Items::All)
-    }
-
-    /// The device row the shading net's light segment reads: the light's
-    /// latent (then its features, where the net has them), unrotated or,
-    /// with `rotated`, of the last rotation recorded. What an engine's own
-    /// shader takes its light term from ([`crate::shade::ShaderNet::record_light_term`]),
-    /// valid once [`NeuralShading::record_light`] is recorded before it.
-    pub fn light_row(&self, rotated: bool) -> &Rows {
-        let rotated = rotated && self.last_r6.is_some();
-        match (&self.light_rows, rotated) {
-            (Some([_, row]), true) => row,
-            (Some([row, _]), false) => row,
-            (None, true) => &self.z_rot,
-            (None, false) => &self.z_light,
-        }
     }
 
     /// The RGB rows (device) the shading writes: one row of 3 per valid pixel,
@@ -461,40 +245,28 @@ impl NeuralShading {
     /// Values the encoder, the rotation net and the shading net saturated on
     /// store (fp16 range) since the last call (after the work completed).
     pub fn take_saturated(&self, ctx: &Context) -> Result<u32> {
-        Ok(self.encoder.take_saturated(ctx)?
-            + self.rotation.take_saturated(ctx)?
-            + self.net.take_saturated(ctx)?)
+        Ok(self.light.take_saturated(ctx)? + self.net.take_saturated(ctx)?)
     }
 
     /// The factors the current light was divided by, per channel (see
     /// [`crate::nn::LightNorm`]; 0 for a channel the light lacks).
     pub fn light_scale(&self) -> [f64; 3] {
-        self.scale
+        self.light.scale()
     }
 
     /// How this renderer scales lights before encoding them (the weights').
     pub fn light_norm(&self) -> crate::nn::LightNorm {
-        self.light_norm
+        self.light.light_norm()
     }
 
     /// The last shading's RGB per valid pixel, scaled back to the light's units.
     pub fn read_rgb(&self, ctx: &Context) -> Result<PixelValues> {
         let v = self.rgb.read(ctx)?;
-        let s = self.scale.map(|x| x as f32);
+        let s = self.light.scale().map(|x| x as f32);
         Ok((0..self.pixels)
             .map(|i| [v[3 * i] * s[0], v[3 * i + 1] * s[1], v[3 * i + 2] * s[2]])
             .collect())
     }
-}
-
-/// The rotation a 6D code encodes, or an error naming it.
-fn rotation_of(r: &[f32; 6]) -> Result<crate::sphere::rotation::Mat3> {
-    crate::sphere::rotation::from_r6(r).ok_or_else(|| {
-        Error::arg(
-            "render",
-            format!("{r:?} encodes no rotation (6D code of two parallel or zero columns)"),
-        )
-    })
 }
 
 /// RGB per valid pixel of a view.
@@ -543,7 +315,6 @@ pub fn trace_view(
     trace_records(ctx, &tracer, pixels, n, target, batch, each)?;
     Ok(g.index)
 }
-
 /// Traces the maps `target` needs at each of `records` (shading points of
 /// a view or a surface), `batch` at a time, and hands each batch to `each`
 /// (its first record's position in `records`, and per record its maps, one

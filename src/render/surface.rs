@@ -18,6 +18,7 @@ use crate::kernels::surface::{CameraHits, PixelRows, SurfaceInterp};
 use crate::kernels::{MlpVariant, Precision};
 use crate::nn::models::Models;
 use crate::precompute::{App, Latents};
+use crate::render::light_path::LightPath;
 use crate::render::shading::{NeuralShading, PixelValues};
 use crate::scene::Camera;
 use crate::scene::surface::SurfacePoints;
@@ -82,9 +83,9 @@ pub struct SurfaceShading {
     point_latents: Option<Rows>,
     hits: Buffer,
     rgb: Rows,
-    /// Points mode: the rotation the points' colours were shaded under
-    /// (`Some(None)`: unrotated; `None`: not shaded for this light).
-    shaded: Option<Option<[f32; 6]>>,
+    /// Points mode: the light path's generation the points' colours were
+    /// shaded under (None: not shaded yet).
+    shaded: Option<u64>,
 }
 
 impl SurfaceShading {
@@ -179,15 +180,13 @@ impl SurfaceShading {
 
     /// Encodes a new light (once per light change); returns the device ms.
     pub fn set_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<f64> {
-        self.shaded = None;
         self.net.set_light(ctx, light)
     }
 
-    /// Uploads a new light without encoding it: the next
-    /// [`SurfaceShading::record`] records its encoding with the frame.
-    pub fn upload_light(&mut self, ctx: &Context, light: &SphericalMap) -> Result<()> {
-        self.shaded = None;
-        self.net.upload_light(ctx, light)
+    /// The light's path: [`LightPath::upload`] a light whose encoding the
+    /// next [`SurfaceShading::record`] records with the frame.
+    pub fn light_mut(&mut self) -> &mut LightPath {
+        self.net.light_mut()
     }
 
     /// Records one frame seen by `camera` under the current light rotated
@@ -205,16 +204,10 @@ impl SurfaceShading {
         camera: &Camera,
         r6: Option<[f32; 6]>,
     ) -> Result<()> {
-        if self.net.record_light(rec, r6)? {
-            self.shaded = None;
+        if self.net.light_mut().record(rec, r6)?.any() {
             rec.compute_barrier();
         }
-        let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
-        self.record_frame(rec, camera, r6.is_some(), reshade)?;
-        if self.mode == ShadeMode::Points {
-            self.shaded = Some(r6);
-        }
-        Ok(())
+        self.record_shaded_frame(rec, camera)
     }
 
     /// The frame's image on the device: one RGB row per pixel (raster
@@ -241,17 +234,31 @@ impl SurfaceShading {
     ) -> Result<SurfaceFrameTimes> {
         // The rotation (and a light uploaded without its encoding) first,
         // timed apart from the frame.
+        let light = self.net.light_mut().prepare(ctx, r6)?;
         let mut t = SurfaceFrameTimes {
-            rotation: self.net.prepare_light(ctx, r6)?,
+            rotation: light.encode + light.rotation,
             ..Default::default()
         };
-        let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(r6);
-        let prof = ctx.run(|rec| self.record_frame(rec, camera, r6.is_some(), reshade))?;
-        if self.mode == ShadeMode::Points {
-            self.shaded = Some(r6);
-        }
+        let prof = ctx.run(|rec| self.record_shaded_frame(rec, camera))?;
         Self::stage_times(&prof, &mut t);
         Ok(t)
+    }
+
+    /// Records a frame under the light's live row: the points' colours are
+    /// shaded again only when that row changed since they last were (the
+    /// pixels mode shades every frame).
+    fn record_shaded_frame(
+        &mut self,
+        rec: &mut crate::vk::Recorder<'_>,
+        camera: &Camera,
+    ) -> Result<()> {
+        let generation = self.net.light().generation();
+        let reshade = self.mode == ShadeMode::Pixels || self.shaded != Some(generation);
+        self.record_frame(rec, camera, reshade)?;
+        if self.mode == ShadeMode::Points {
+            self.shaded = Some(generation);
+        }
+        Ok(())
     }
 
     /// Records a frame: primary rays, then (points) the per-point network
@@ -261,7 +268,6 @@ impl SurfaceShading {
         &self,
         rec: &mut crate::vk::Recorder<'_>,
         camera: &Camera,
-        rotated: bool,
         reshade: bool,
     ) -> Result<()> {
         let pixels = self.size.0 as usize * self.size.1 as usize;
@@ -269,7 +275,7 @@ impl SurfaceShading {
         match &self.point_latents {
             None => {
                 if reshade {
-                    self.net.record_shading(rec, rotated)?;
+                    self.net.record_shading(rec)?;
                 }
                 rec.compute_barrier();
                 let colours = PixelRows::Interpolate(self.net.rgb_rows());
@@ -282,7 +288,7 @@ impl SurfaceShading {
                 self.interp
                     .record(rec, &self.hits, pixels, PixelRows::Interpolate(z), latents)?;
                 rec.compute_barrier();
-                self.net.record_shading(rec, rotated)?;
+                self.net.record_shading(rec)?;
                 rec.compute_barrier();
                 let own = PixelRows::Mask(self.net.rgb_rows());
                 self.interp.record(rec, &self.hits, pixels, own, &self.rgb)

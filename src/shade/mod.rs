@@ -27,6 +27,7 @@ use crate::kernels::{Precision, Rows};
 use crate::nn::models::Models;
 use crate::nn::{MlpSpec, MlpWeights};
 use crate::precompute::App;
+use crate::render::light_path::LightPath;
 use crate::vk::{Context, Recorder};
 use spirv::ModuleFacts;
 
@@ -218,11 +219,24 @@ impl ShaderNet {
         self.net.row_input_width()
     }
 
-    /// Records the light term from `light_row` (one fp32 row of the
-    /// network's light segment: [`crate::NeuralShading::light_row`]), then
+    /// Records the light term from the light's live row (after the light's
+    /// own [`LightPath::record`] in the same or an earlier submission), then
     /// a barrier from that write to shader reads in `readers` (the stages of
     /// the engine's pass that call `nbf_shade`).
     pub fn record_light_term(
+        &self,
+        rec: &mut Recorder<'_>,
+        light: &LightPath,
+        readers: vk::PipelineStageFlags,
+    ) -> Result<()> {
+        light.check_recorded()?;
+        self.record_light_term_from_row(rec, light.row(), readers)
+    }
+
+    /// [`ShaderNet::record_light_term`] from a light row of the caller's
+    /// own: one fp32 row of the network's light segment (its latent, then
+    /// its light features where the network has them).
+    pub fn record_light_term_from_row(
         &self,
         rec: &mut Recorder<'_>,
         light_row: &Rows,

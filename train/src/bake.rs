@@ -1673,7 +1673,7 @@ fn light_rows(
             }
             let rot = nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians());
             let r6 = (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&rot));
-            out.light_z.extend(r.light_input(ctx, r6)?);
+            out.light_z.extend(r.light_mut().read_row(ctx, r6)?);
         }
     }
     Ok(out)

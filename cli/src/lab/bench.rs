@@ -103,9 +103,9 @@ pub fn sweep_view(
         let mut frames: Vec<MethodFrame> = Vec::new();
         for net in nets.iter_mut() {
             // Warm-up (pipelines compile on first use), then the timed frame.
-            net.forget_rotation();
+            net.light_mut().forget_rotation();
             net.frame(ctx, r6)?;
-            net.forget_rotation();
+            net.light_mut().forget_rotation();
             let (rgb, t) = net.frame(ctx, r6)?;
             log(format!(
                 "    neural {:?}: rotation net {:.3} ms, light term {:.3} ms, per-pixel MLP {:.3} ms (device)",
