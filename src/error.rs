@@ -9,8 +9,10 @@ use ash::vk;
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Everything that can go wrong in nbf, each naming what failed and, where
-/// a user can act on it, what to do.
+/// a user can act on it, what to do. Later versions may add variants: a
+/// `match` outside nbf keeps a wildcard arm.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// The Vulkan loader (libvulkan.so.1) could not be opened.
     #[error(

@@ -26,7 +26,7 @@
 //                           layer (a multiple of 16), +10 LeakyReLU slope (float);
 //                           +11 the storage precision this file was compiled for
 //                           (16 or 32): not set by the engine, nbf's
-//                           `ShaderInterface::check` reads it off the SPIR-V and
+//                           `ShaderNet::check_module` reads it off the SPIR-V and
 //                           refuses weights of the other precision.
 // and the function that gives the network its per-item input (the prototype
 // is below; the engine writes the body, reading its own buffers):
@@ -38,7 +38,8 @@
 // What it gives:
 //   vec3 nbf_shade(uint item);
 //     the network's RGB for `item` under the frame's light, in units of the
-//     normalised light: multiply by ShaderNet::light_scale (per channel).
+//     normalised light: multiply by LightPath::scale (per channel; also
+//     NeuralShading::light_scale, BakedScene::light_scale).
 //
 // Layouts (elements of the storage precision, packed 8 halves or 4 floats
 // per uvec4; the same as glsl/mlp_fused.comp's):
@@ -48,7 +49,8 @@
 //            light's columns are folded into the light term.
 //   biases   of layers 1.., each padded to a multiple of 16
 //   light term  W1 floats: c = W_light z_light + b0, written by
-//            ShaderNet::record_light_term once per frame (or light change)
+//            ShaderNet::record_light_term from the LightPath's live row,
+//            once per frame (or light change)
 //
 // Arithmetic: one item per call, fp32 sums (fp16 with NBF_F16A), inputs and
 // hidden activations rounded to the storage precision between layers, as
