@@ -95,13 +95,7 @@ pub fn animate(opts: &ContextOptions, requested: Requested, a: AnimateArgs) -> a
     let fit = SgFit::default();
     let rotated: Vec<SphericalMap> = degs
         .iter()
-        .map(|&d| {
-            if d == 0.0 {
-                light.clone()
-            } else {
-                light.rotated(&light_rotation(d), SphericalMap::ROTATION_SAMPLES)
-            }
-        })
+        .map(|&d| crate::apps::rotated_light(&light, d))
         .collect();
     let refs: Vec<&SphericalMap> = rotated.iter().collect();
     let tc = Instant::now();

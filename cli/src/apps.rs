@@ -253,6 +253,19 @@ pub fn light_rotation(deg: f32) -> nbf::sphere::rotation::Mat3 {
     nbf::sphere::rotation::axis_angle([0.0, 0.0, 1.0], deg.to_radians())
 }
 
+/// `light` as the ground truth sees it turned `deg` about the up axis (the
+/// light itself unrotated).
+pub fn rotated_light(
+    light: &nbf::sphere::octahedral::SphericalMap,
+    deg: f32,
+) -> nbf::sphere::octahedral::SphericalMap {
+    if deg == 0.0 {
+        return light.clone();
+    }
+    let samples = nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES;
+    light.rotated(&light_rotation(deg), samples)
+}
+
 /// The rotation net's input for `--rotate DEG` (None: unrotated, the net is skipped).
 pub fn light_r6(deg: f32) -> Option<[f32; 6]> {
     (deg != 0.0).then(|| nbf::sphere::rotation::to_r6(&light_rotation(deg)))

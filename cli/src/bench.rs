@@ -234,11 +234,7 @@ fn light_variants(
     for (li, (_, l)) in lights.iter().enumerate() {
         for r in 0..rotations {
             let deg = 360.0 * r as f32 / rotations as f32;
-            let m = if deg == 0.0 {
-                l.clone()
-            } else {
-                l.rotated(&light_rotation(deg), SphericalMap::ROTATION_SAMPLES)
-            };
+            let m = rotated_light(l, deg);
             variants.push((li, deg, m));
         }
     }

@@ -82,14 +82,7 @@ pub fn compare(opts: &ContextOptions, requested: Requested, a: CompareArgs) -> a
         variant.name()
     );
     let rot = light_rotation(a.rotate);
-    let lit = if a.rotate != 0.0 {
-        light.rotated(
-            &rot,
-            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
-        )
-    } else {
-        light.clone()
-    };
+    let lit = rotated_light(&light, a.rotate);
     let turn = (a.rotate != 0.0).then_some(cmp::Turn {
         rotation: &rot,
         rotated: &lit,
@@ -278,14 +271,7 @@ fn compare_surface(
     let t = r.frame(ctx, &scene.camera, r6)?;
     let neural = full_image(w, h, r.read_rgb(ctx)?);
     let rot = crate::apps::light_rotation(a.rotate);
-    let lit = if a.rotate != 0.0 {
-        light.rotated(
-            &rot,
-            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
-        )
-    } else {
-        light.clone()
-    };
+    let lit = rotated_light(light, a.rotate);
     let (b, fit) = (Budgets::equal_storage(), SgFit::default());
     let tc = Instant::now();
     let cache = a.common.cache_dir();

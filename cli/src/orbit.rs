@@ -117,11 +117,7 @@ pub fn orbit(
         let camera = orbit_camera(&scene.camera, k, frames);
         let deg = light_degrees * k as f32 / frames as f32;
         let rot = light_rotation(deg);
-        let lit = if deg != 0.0 {
-            light.rotated(&rot, SphericalMap::ROTATION_SAMPLES)
-        } else {
-            light.clone()
-        };
+        let lit = crate::apps::rotated_light(light, deg);
         let mut view = scene.clone();
         view.camera = camera;
         let (index, mut vals) = shading::ground_truth(ctx, &view, w, h, App::Dpi, &[&lit], 64)?;

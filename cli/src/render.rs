@@ -92,14 +92,7 @@ pub fn render(opts: &ContextOptions, requested: Requested, a: RenderArgs) -> any
         println!("done in {:.1} s", t0.elapsed().as_secs_f64());
         return check_validation(&ctx);
     }
-    let lit = if a.rotate != 0.0 {
-        light.rotated(
-            &rot,
-            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
-        )
-    } else {
-        light.clone()
-    };
+    let lit = crate::apps::rotated_light(&light, a.rotate);
     let methods = a.method.methods();
     let mut images: Vec<(String, Image)> = Vec::new();
     if methods.contains(&Method::Neural) {

@@ -191,14 +191,7 @@ pub fn render_surface(
         );
     }
     let neural = full_image(w, h, rgb);
-    let lit = if rotate != 0.0 {
-        light.rotated(
-            &crate::apps::light_rotation(rotate),
-            nbf::sphere::octahedral::SphericalMap::ROTATION_SAMPLES,
-        )
-    } else {
-        light.clone()
-    };
+    let lit = crate::apps::rotated_light(light, rotate);
     let tg = Instant::now();
     let app = nbf::precompute::App::Dpi;
     let (index, mut vals) = shading::ground_truth(ctx, scene, w, h, app, &[&lit], 64)?;
